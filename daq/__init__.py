@@ -1,0 +1,1 @@
+"""Data acquisition: trajectories, recording sessions, recovery."""

@@ -1,0 +1,50 @@
+"""Plain, frozen descriptions of a bus and of one joint's drive.
+
+``daq.config`` loads them from the cell's TOML; ``drivers`` and the simulated
+cell consume them. Units are SI on the joint side unless the field name says
+otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+TorqueSource = Literal["auto", "current", "torque"]
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """Which CAN interface to open: a name from ``drivers.interfaces`` plus its settings."""
+
+    interface: str = "virtual"
+    channel: str = "dynid"
+    bitrate: int = 1_000_000
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class JointSpec:
+    """One joint's drive, encoder and torque model.
+
+    ``tau_joint = direction * gear_ratio * efficiency * kt_nm_per_a * i`` (current path) or
+    ``direction * gear_ratio * efficiency * rated_torque_nm * raw / 1000`` (torque path,
+    CiA 402 0x6077 is in thousandths of the rated torque).
+    Joint position: ``q = direction * 2*pi * (enc - offset_counts) / (counts_per_rev * gear_ratio)``.
+    """
+
+    name: str
+    node_id: int
+    gear_ratio: float
+    kt_nm_per_a: float
+    counts_per_rev: int
+    efficiency: float = 1.0
+    direction: int = 1
+    offset_counts: int = 0
+    rated_torque_nm: float | None = None
+    rated_current_a: float | None = None
+    ddq_max: float | None = None  # rad/s^2, joint side (URDF has none)
+    following_error_rad: float = 0.05
+    torque_source: TorqueSource = "auto"
+    eds: Path | None = None  # per-drive object dictionary; None: the cell's default
