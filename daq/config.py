@@ -1,0 +1,392 @@
+"""The cell configuration: one TOML file -> frozen dataclasses.
+
+File layout (see ``fixtures/rh06/cell.toml``)::
+
+    [robot]  urdf = "rh06.urdf"
+    [bus]    interface, channel, bitrate, [bus.options] (passed to python-can)
+    [cell]   rate_hz, eds, heartbeat_period_ms, heartbeat_timeout_ms, margin,
+             approach_speed
+    [[joints]] one table per drive, in joint order (see :data:`_JOINT_KEYS`)
+
+Relative paths resolve against the folder of the configuration file.
+
+Precedence: ``overrides`` (command-line flags), then the environment, then the
+file. Environment variables (all optional):
+
+=============================  ===============================
+``DYNID_CONFIG``               path of the configuration file
+``DYNID_BUS_INTERFACE``        ``bus.interface``
+``DYNID_BUS_CHANNEL``          ``bus.channel``
+``DYNID_BUS_BITRATE``          ``bus.bitrate`` (bit/s)
+``DYNID_RATE_HZ``              ``cell.rate_hz`` (Hz)
+``DYNID_MARGIN``               ``cell.margin`` (fraction)
+``DYNID_APPROACH_SPEED``       ``cell.approach_speed`` (fraction)
+``DYNID_HEARTBEAT_PERIOD_MS``  ``cell.heartbeat_period_ms``
+``DYNID_HEARTBEAT_TIMEOUT_MS`` ``cell.heartbeat_timeout_ms``
+``DYNID_EDS``                  ``cell.eds``
+``DYNID_URDF``                 ``robot.urdf``
+=============================  ===============================
+
+``overrides`` uses the same dotted keys (``{"bus.channel": "can1"}``); values may be
+strings (as from the environment) or already typed.
+
+Every bad value raises :class:`daq.errors.ConfigError` with one sentence naming
+the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from daq.errors import ConfigError
+from drivers.spec import BusSpec, JointSpec
+
+__all__ = [
+    "DEFAULT_CONFIG",
+    "ENV_VARS",
+    "CellConfig",
+    "load_config",
+]
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "fixtures" / "rh06" / "cell.toml"
+
+#: environment variable -> dotted configuration key
+ENV_VARS: dict[str, str] = {
+    "DYNID_BUS_INTERFACE": "bus.interface",
+    "DYNID_BUS_CHANNEL": "bus.channel",
+    "DYNID_BUS_BITRATE": "bus.bitrate",
+    "DYNID_RATE_HZ": "cell.rate_hz",
+    "DYNID_MARGIN": "cell.margin",
+    "DYNID_APPROACH_SPEED": "cell.approach_speed",
+    "DYNID_HEARTBEAT_PERIOD_MS": "cell.heartbeat_period_ms",
+    "DYNID_HEARTBEAT_TIMEOUT_MS": "cell.heartbeat_timeout_ms",
+    "DYNID_EDS": "cell.eds",
+    "DYNID_URDF": "robot.urdf",
+}
+
+_INTERFACES = ("socketcan", "pcan", "kvaser", "slcan", "virtual")
+_TORQUE_SOURCES = ("auto", "current", "torque")
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """Everything ``daq record`` needs to know about one cell.
+
+    ``rate_hz`` in Hz; heartbeat times in ms; ``margin`` and ``approach_speed`` are
+    fractions (0..1) of the joint limits. ``joints`` are in joint (model) order.
+    """
+
+    path: Path
+    robot_urdf: Path
+    bus: BusSpec
+    rate_hz: float
+    eds: Path
+    heartbeat_period_ms: int
+    heartbeat_timeout_ms: int
+    margin: float
+    approach_speed: float
+    joints: tuple[JointSpec, ...]
+
+    @property
+    def folder(self) -> Path:
+        """Folder of the configuration file (trajectory names resolve here)."""
+        return self.path.parent
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.joints)
+
+    def eds_for(self, joint: JointSpec) -> Path:
+        """Object dictionary of one drive: its own, or the cell's default."""
+        return joint.eds if joint.eds is not None else self.eds
+
+
+# --------------------------------------------------------------------------- value checks
+
+
+class _Reader:
+    """Typed access to one TOML table, raising ConfigError that names file and key."""
+
+    def __init__(self, file: Path, prefix: str, table: Mapping[str, Any]) -> None:
+        self.file = file
+        self.prefix = prefix
+        self.table = table
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def fail(self, name: str, what: str) -> ConfigError:
+        return ConfigError(f"{self.file}: key '{self.key(name)}' {what}.")
+
+    def has(self, name: str) -> bool:
+        return name in self.table
+
+    def raw(self, name: str) -> Any:
+        if name not in self.table:
+            raise self.fail(name, "is missing")
+        return self.table[name]
+
+    def string(self, name: str, default: str | None = None) -> str:
+        if name not in self.table and default is not None:
+            return default
+        v = self.raw(name)
+        if not isinstance(v, str) or not v:
+            raise self.fail(name, f"must be a non-empty string, not {v!r}")
+        return v
+
+    def integer(self, name: str, default: int | None = None, *, minimum: int | None = None) -> int:
+        if name not in self.table and default is not None:
+            v: Any = default
+        else:
+            v = self.raw(name)
+        if isinstance(v, str):
+            try:
+                v = int(v.strip())
+            except ValueError:
+                raise self.fail(name, f"must be an integer, not {v!r}") from None
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.fail(name, f"must be an integer, not {v!r}")
+        if minimum is not None and v < minimum:
+            raise self.fail(name, f"must be at least {minimum}, not {v}")
+        return v
+
+    def number(
+        self,
+        name: str,
+        default: float | None = None,
+        *,
+        positive: bool = False,
+        nonneg: bool = False,
+        at_most: float | None = None,
+    ) -> float:
+        if name not in self.table and default is not None:
+            v: Any = default
+        else:
+            v = self.raw(name)
+        if isinstance(v, str):
+            try:
+                v = float(v.strip())
+            except ValueError:
+                raise self.fail(name, f"must be a number, not {v!r}") from None
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.fail(name, f"must be a number, not {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.fail(name, f"must be finite, not {v}")
+        if positive and v <= 0:
+            raise self.fail(name, f"must be positive, not {v}")
+        if nonneg and v < 0:
+            raise self.fail(name, f"must not be negative, not {v}")
+        if at_most is not None and v > at_most:
+            raise self.fail(name, f"must be at most {at_most}, not {v}")
+        return v
+
+    def optional_number(self, name: str, *, positive: bool = False) -> float | None:
+        if name not in self.table:
+            return None
+        return self.number(name, positive=positive)
+
+    def path(self, name: str, base: Path, default: str | None = None) -> Path:
+        s = self.string(name, default)
+        p = Path(s).expanduser()
+        if not p.is_absolute():
+            p = base / p
+        if not p.is_file():
+            raise self.fail(name, f"names a file that does not exist ({p})")
+        return p.resolve()
+
+    def unknown(self, allowed: tuple[str, ...]) -> None:
+        for k in self.table:
+            if k not in allowed:
+                raise self.fail(k, "is unknown (allowed: " + ", ".join(allowed) + ")")
+
+
+_TOP_KEYS = ("robot", "bus", "cell", "joints")
+_ROBOT_KEYS = ("urdf",)
+_BUS_KEYS = ("interface", "channel", "bitrate", "options")
+_CELL_KEYS = (
+    "rate_hz",
+    "eds",
+    "heartbeat_period_ms",
+    "heartbeat_timeout_ms",
+    "margin",
+    "approach_speed",
+)
+_JOINT_KEYS = (
+    "name",
+    "node_id",
+    "gear_ratio",
+    "kt_nm_per_a",
+    "efficiency",
+    "counts_per_rev",
+    "direction",
+    "offset_counts",
+    "rated_torque_nm",
+    "rated_current_a",
+    "ddq_max_deg_s2",
+    "following_error_rad",
+    "torque_source",
+    "eds",
+)
+
+
+def _table(r: _Reader, name: str) -> Mapping[str, Any]:
+    v = r.table.get(name, {})
+    if not isinstance(v, Mapping):
+        raise r.fail(name, "must be a table")
+    return v
+
+
+def _apply(data: dict[str, Any], file: Path, key: str, value: Any, origin: str) -> None:
+    """Put one dotted override into the parsed TOML tree."""
+    section, _, name = key.partition(".")
+    if not name or section not in ("robot", "bus", "cell"):
+        raise ConfigError(f"{file}: key '{key}' from {origin} is not a known setting.")
+    tab = data.setdefault(section, {})
+    if not isinstance(tab, dict):
+        raise ConfigError(f"{file}: key '{section}' must be a table.")
+    tab[name] = value
+
+
+def _resolve_path(path: str | os.PathLike[str] | None, env: Mapping[str, str]) -> Path:
+    if path is not None:
+        return Path(path)
+    if env.get("DYNID_CONFIG"):
+        return Path(env["DYNID_CONFIG"])
+    return DEFAULT_CONFIG
+
+
+def load_config(
+    path: str | os.PathLike[str] | None = None,
+    env: Mapping[str, str] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> CellConfig:
+    """Load and check a cell configuration.
+
+    ``path``: the TOML file (default: ``$DYNID_CONFIG``, else ``fixtures/rh06/cell.toml``).
+    ``env``: environment to read ``DYNID_*`` from (default ``os.environ``).
+    ``overrides``: dotted keys from command-line flags; ``None`` values are ignored.
+    """
+    env = os.environ if env is None else env
+    file = _resolve_path(path, env).expanduser()
+    try:
+        with open(file, "rb") as fh:
+            data: dict[str, Any] = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{file}: configuration file does not exist.") from None
+    except OSError as exc:
+        raise ConfigError(f"{file}: cannot read the configuration file ({exc}).") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{file}: not valid TOML ({exc}).") from exc
+    file = file.resolve()
+    base = file.parent
+
+    for var, key in ENV_VARS.items():
+        if env.get(var):
+            _apply(data, file, key, env[var], f"environment variable {var}")
+    for key, value in (overrides or {}).items():
+        if value is not None:
+            _apply(data, file, key, value, "the command line")
+
+    top = _Reader(file, "", data)
+    top.unknown(_TOP_KEYS)
+
+    robot = _Reader(file, "robot", _table(top, "robot"))
+    robot.unknown(_ROBOT_KEYS)
+    urdf = robot.path("urdf", base)
+
+    bus_r = _Reader(file, "bus", _table(top, "bus"))
+    bus_r.unknown(_BUS_KEYS)
+    interface = bus_r.string("interface")
+    if interface not in _INTERFACES:
+        raise bus_r.fail("interface", f"must be one of {', '.join(_INTERFACES)}, not {interface!r}")
+    options = _table(bus_r, "options")
+    bus = BusSpec(
+        interface=interface,
+        channel=bus_r.string("channel"),
+        bitrate=bus_r.integer("bitrate", 1_000_000, minimum=1),
+        options=dict(options),
+    )
+
+    cell = _Reader(file, "cell", _table(top, "cell"))
+    cell.unknown(_CELL_KEYS)
+    rate_hz = cell.number("rate_hz", positive=True)
+    eds = cell.path("eds", base)
+    hb_period = cell.integer("heartbeat_period_ms", minimum=1)
+    hb_timeout = cell.integer("heartbeat_timeout_ms", minimum=1)
+    if hb_timeout <= hb_period:
+        raise cell.fail(
+            "heartbeat_timeout_ms",
+            f"must be longer than heartbeat_period_ms ({hb_timeout} <= {hb_period})",
+        )
+    margin = cell.number("margin", 0.05, nonneg=True)
+    if margin >= 0.5:
+        raise cell.fail("margin", f"must be below 0.5, not {margin}")
+    approach = cell.number("approach_speed", 0.1, positive=True, at_most=1.0)
+
+    raw_joints = data.get("joints")
+    if not isinstance(raw_joints, list) or not raw_joints:
+        raise ConfigError(f"{file}: key 'joints' must hold at least one [[joints]] table.")
+    joints: list[JointSpec] = []
+    seen_ids: dict[int, str] = {}
+    seen_names: set[str] = set()
+    for i, tab in enumerate(raw_joints):
+        if not isinstance(tab, Mapping):
+            raise ConfigError(f"{file}: key 'joints[{i}]' must be a table.")
+        j = _Reader(file, f"joints[{i}]", tab)
+        j.unknown(_JOINT_KEYS)
+        name = j.string("name")
+        if name in seen_names:
+            raise j.fail("name", f"repeats joint name {name!r}")
+        seen_names.add(name)
+        node_id = j.integer("node_id", minimum=1)
+        if node_id > 127:
+            raise j.fail("node_id", f"must be a CANopen node id 1..127, not {node_id}")
+        if node_id in seen_ids:
+            raise j.fail("node_id", f"repeats node id {node_id} of joint {seen_ids[node_id]!r}")
+        seen_ids[node_id] = name
+        direction = j.integer("direction", 1)
+        if direction not in (1, -1):
+            raise j.fail("direction", f"must be +1 or -1, not {direction}")
+        ddq_deg = j.optional_number("ddq_max_deg_s2", positive=True)
+        src = j.string("torque_source", "auto")
+        if src not in _TORQUE_SOURCES:
+            raise j.fail("torque_source", f"must be one of {', '.join(_TORQUE_SOURCES)}")
+        joints.append(
+            JointSpec(
+                name=name,
+                node_id=node_id,
+                gear_ratio=j.number("gear_ratio", positive=True),
+                kt_nm_per_a=j.number("kt_nm_per_a", positive=True),
+                counts_per_rev=j.integer("counts_per_rev", minimum=1),
+                efficiency=j.number("efficiency", 1.0, positive=True, at_most=1.0),
+                direction=direction,
+                offset_counts=j.integer("offset_counts", 0),
+                rated_torque_nm=j.optional_number("rated_torque_nm", positive=True),
+                rated_current_a=j.optional_number("rated_current_a", positive=True),
+                ddq_max=None if ddq_deg is None else math.radians(ddq_deg),
+                following_error_rad=j.number("following_error_rad", 0.05, positive=True),
+                torque_source=src,  # type: ignore[arg-type]
+                eds=j.path("eds", base) if j.has("eds") else None,
+            )
+        )
+
+    return CellConfig(
+        path=file,
+        robot_urdf=urdf,
+        bus=bus,
+        rate_hz=rate_hz,
+        eds=eds,
+        heartbeat_period_ms=hb_period,
+        heartbeat_timeout_ms=hb_timeout,
+        margin=margin,
+        approach_speed=approach,
+        joints=tuple(joints),
+    )
