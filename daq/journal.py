@@ -1,0 +1,328 @@
+"""The recording journal: every SYNC cycle on disk as soon as it arrives.
+
+A journal is one Arrow IPC *stream* file (``<out>.journal.arrows``). Its schema
+message comes first and carries the JSON header under the schema metadata key
+``dynid.journal`` (format :data:`JOURNAL_FORMAT`, joint names, rate, and the
+session metadata the recorder will write); then record batches of
+:attr:`JournalWriter.BATCH_SECONDS` of samples each follow. The file is flushed
+and ``os.fsync``-ed at least every :attr:`JournalWriter.FSYNC_PERIOD_S`, so a
+crash, a kill or a power loss loses at most the last second; :func:`read_journal`
+reads every complete batch of a file cut anywhere.
+
+Columns (``i`` = 1..n): ``cycle`` (int64, SYNC counter), ``t_master`` (float64, s,
+the master's clock as the drive cell reports it), ``phase`` (int8, :class:`Phase`),
+``valid`` (bool), ``q_cmd{i}``, ``q{i}``, ``cur{i}``, ``tau{i}`` (float64, SI, NaN
+when missing), ``enc{i}`` (int64, null when missing), ``status{i}`` (uint16, null
+when missing).
+
+Writing happens on a daemon thread fed by an unbounded queue: :meth:`JournalWriter.append`
+never touches the disk, so the SYNC loop never waits for it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.ipc as ipc
+
+from daq.errors import JournalError
+
+__all__ = [
+    "HEADER_KEY",
+    "JOURNAL_FORMAT",
+    "JournalContents",
+    "JournalWriter",
+    "Phase",
+    "SampleLike",
+    "journal_path",
+    "journal_schema",
+    "read_journal",
+]
+
+log = logging.getLogger(__name__)
+
+JOURNAL_FORMAT = "dynid.journal/1"
+HEADER_KEY = b"dynid.journal"
+JOURNAL_SUFFIX = ".journal.arrows"
+
+FLOAT_FIELDS = ("q_cmd", "q", "cur", "tau")
+
+
+class Phase(IntEnum):
+    """Which part of the setpoint stream a cycle belongs to."""
+
+    APPROACH = 0
+    TRAJECTORY = 1
+    REST = 2
+
+
+class SampleLike(Protocol):
+    """What the journal needs of one cycle (``drivers.cell.CycleSample``); arrays (n,)."""
+
+    cycle: int
+    t: float
+    q_cmd: Any
+    q: Any
+    enc: Any
+    cur: Any
+    tau: Any
+    status: Any
+    valid: Any
+
+
+def journal_path(out: str | os.PathLike[str]) -> Path:
+    """``session.parquet`` -> ``session.parquet.journal.arrows`` (same folder)."""
+    out = Path(out)
+    return out.with_name(out.name + JOURNAL_SUFFIX)
+
+
+def journal_schema(n_joints: int, header: dict[str, Any]) -> pa.Schema:
+    """Schema of a journal of ``n_joints`` joints, carrying ``header`` as JSON."""
+    fields: list[pa.Field] = [
+        pa.field("cycle", pa.int64(), nullable=False),
+        pa.field("t_master", pa.float64()),
+        pa.field("phase", pa.int8(), nullable=False),
+        pa.field("valid", pa.bool_(), nullable=False),
+    ]
+    for i in range(1, n_joints + 1):
+        fields += [pa.field(f"{name}{i}", pa.float64()) for name in FLOAT_FIELDS]
+        fields.append(pa.field(f"enc{i}", pa.int64()))
+        fields.append(pa.field(f"status{i}", pa.uint16()))
+    head = dict(header)
+    head.setdefault("format", JOURNAL_FORMAT)
+    head["n_joints"] = n_joints
+    return pa.schema(fields, metadata={HEADER_KEY: json.dumps(head).encode()})
+
+
+class _Buffer:
+    """Preallocated column buffers for one record batch."""
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.n = n
+        self.rows = rows
+        self.k = 0
+        self.cycle = np.zeros(rows, np.int64)
+        self.t = np.zeros(rows, np.float64)
+        self.phase = np.zeros(rows, np.int8)
+        self.valid = np.zeros(rows, np.bool_)
+        self.f = {name: np.zeros((rows, n), np.float64) for name in FLOAT_FIELDS}
+        self.enc = np.zeros((rows, n), np.float64)
+        self.status = np.zeros((rows, n), np.float64)
+
+    def add(self, s: SampleLike, phase: int) -> None:
+        k = self.k
+        self.cycle[k] = int(s.cycle)
+        self.t[k] = float(s.t)
+        self.phase[k] = int(phase)
+        self.valid[k] = bool(np.all(s.valid))
+        for name in FLOAT_FIELDS:
+            self.f[name][k] = getattr(s, name)
+        self.enc[k] = s.enc
+        self.status[k] = s.status
+        self.k = k + 1
+
+    def batch(self, schema: pa.Schema) -> pa.RecordBatch:
+        k = self.k
+        cols: list[pa.Array] = [
+            pa.array(self.cycle[:k].copy()),
+            pa.array(self.t[:k].copy()),
+            pa.array(self.phase[:k].copy()),
+            pa.array(self.valid[:k].copy()),
+        ]
+        for i in range(self.n):
+            for name in FLOAT_FIELDS:
+                cols.append(pa.array(self.f[name][:k, i].copy()))
+            enc = self.enc[:k, i]
+            bad = ~np.isfinite(enc)
+            cols.append(pa.array(np.where(bad, 0, enc).astype(np.int64), mask=bad))
+            st = self.status[:k, i]
+            bad = ~np.isfinite(st)
+            cols.append(pa.array(np.where(bad, 0, st).astype(np.uint16), mask=bad))
+        self.k = 0
+        return pa.RecordBatch.from_arrays(cols, schema=schema)
+
+
+_STOP = object()
+
+
+class JournalWriter:
+    """Append cycles to a journal from the SYNC loop; a thread writes them.
+
+    Use as a context manager; :meth:`close` is idempotent and drains the queue.
+    ``rate_hz`` sizes the record batches (:attr:`BATCH_SECONDS` of samples each).
+    The file is created exclusively (an existing journal is never overwritten).
+    An error of the writer thread (disk full, ...) stops writing and is kept in
+    :attr:`error` for the caller; what was written before stays readable.
+    """
+
+    #: seconds of samples per record batch
+    BATCH_SECONDS = 0.1
+    #: the file is fsync-ed at least this often while samples arrive (s)
+    FSYNC_PERIOD_S = 1.0
+    #: a partial batch is written when no sample arrived for this long (s)
+    IDLE_FLUSH_S = 0.2
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        n_joints: int,
+        rate_hz: float,
+        header: dict[str, Any] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.n_joints = int(n_joints)
+        self.schema = journal_schema(self.n_joints, {"rate_hz": rate_hz, **(header or {})})
+        self.batch_rows = max(1, round(rate_hz * self.BATCH_SECONDS))
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._closed = False
+        self._lock = threading.Lock()
+        self.rows_written = 0
+        self.batches_written = 0
+        self.error: BaseException | None = None
+        # open, write the schema (header) and make it durable before any sample
+        self._fh = open(self.path, "xb")  # noqa: SIM115 - closed by the writer thread
+        self._writer = ipc.new_stream(self._fh, self.schema)
+        self._sync()
+        self._thread = threading.Thread(target=self._run, name="dynid-journal", daemon=True)
+        self._thread.start()
+
+    # -- producer side (SYNC loop) ------------------------------------------------------
+
+    def append(self, sample: SampleLike, phase: int = Phase.TRAJECTORY) -> None:
+        """Queue one cycle for writing; never blocks, never touches the disk."""
+        if self._closed:
+            raise JournalError(f"{self.path}: journal is closed; sample of cycle "
+                               f"{sample.cycle} not recorded.")
+        self._queue.put((sample, int(phase)))
+
+    def close(self) -> None:
+        """Write what is queued, end the stream, fsync and close (idempotent)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._queue.put(_STOP)
+        self._thread.join()
+
+    def __enter__(self) -> JournalWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- writer thread ------------------------------------------------------------------
+
+    def _sync(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._last_sync = time.monotonic()
+
+    def _write(self, buf: _Buffer) -> None:
+        if buf.k == 0:
+            return
+        rows = buf.k
+        self._writer.write_batch(buf.batch(self.schema))
+        self.rows_written += rows
+        self.batches_written += 1
+        self._fh.flush()
+        if time.monotonic() - self._last_sync >= self.FSYNC_PERIOD_S:
+            self._sync()
+
+    def _run(self) -> None:
+        buf = _Buffer(self.n_joints, self.batch_rows)
+        try:
+            while True:
+                try:
+                    item = self._queue.get(timeout=self.IDLE_FLUSH_S)
+                except queue.Empty:
+                    self._write(buf)
+                    if time.monotonic() - self._last_sync >= self.FSYNC_PERIOD_S:
+                        self._sync()
+                    continue
+                if item is _STOP:
+                    break
+                sample, phase = item
+                buf.add(sample, phase)
+                if buf.k >= buf.rows:
+                    self._write(buf)
+            self._write(buf)
+            self._writer.close()
+            self._sync()
+        except BaseException as exc:  # kept for the recorder; the journal keeps what it has
+            log.error("journal %s: writer failed: %s", self.path, exc)
+            self.error = exc
+        finally:
+            with contextlib.suppress(OSError):
+                self._fh.close()
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class JournalContents:
+    """What :func:`read_journal` found: the header, the rows of every complete batch."""
+
+    path: Path
+    header: dict[str, Any]
+    table: pa.Table
+    complete: bool  # no cut batch found (a stream cut between batches also reads as complete)
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.header["n_joints"])
+
+
+def read_journal(path: str | os.PathLike[str]) -> JournalContents:
+    """Read a journal, keeping every complete record batch of a file cut anywhere.
+
+    Raises :class:`JournalError` when not even the schema/header can be read.
+    """
+    path = Path(path)
+    try:
+        fh = open(path, "rb")  # noqa: SIM115
+    except OSError as exc:
+        raise JournalError(f"{path}: cannot open the journal ({exc.strerror}).") from exc
+    with fh:
+        try:
+            reader = ipc.open_stream(fh)
+            schema = reader.schema
+        except (pa.ArrowException, OSError, EOFError, ValueError) as exc:
+            raise JournalError(
+                f"{path}: not a dynid journal or cut before its header was complete."
+            ) from exc
+        meta = schema.metadata or {}
+        if HEADER_KEY not in meta:
+            raise JournalError(f"{path}: Arrow stream without a '{HEADER_KEY.decode()}' header.")
+        try:
+            header = json.loads(meta[HEADER_KEY])
+        except ValueError as exc:
+            raise JournalError(f"{path}: journal header is not valid JSON.") from exc
+        if not isinstance(header, dict) or header.get("format") != JOURNAL_FORMAT:
+            raise JournalError(f"{path}: journal header is not '{JOURNAL_FORMAT}'.")
+        batches: list[pa.RecordBatch] = []
+        complete = False
+        while True:
+            try:
+                batches.append(reader.read_next_batch())
+            except StopIteration:
+                complete = True
+                break
+            except (pa.ArrowException, OSError, EOFError, ValueError) as exc:
+                log.warning("journal %s: stops after %d complete batches (%s)",
+                            path, len(batches), exc)
+                break
+    table = pa.Table.from_batches(batches, schema=schema)
+    return JournalContents(path=path, header=header, table=table, complete=complete)

@@ -1,0 +1,52 @@
+"""``daq recover``: a journal cut by a crash, a kill or a power loss -> a valid session.
+
+Everything up to the last complete record batch is kept; the session's
+``stop_reason`` is ``"recovered"``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from daq.errors import JournalError
+from daq.journal import JOURNAL_SUFFIX
+from daq.session_writer import session_from_journal
+
+__all__ = ["default_output", "recover"]
+
+
+def default_output(journal: Path) -> Path:
+    """``x.parquet.journal.arrows`` -> ``x.parquet``; any other name -> ``<name>.parquet``."""
+    name = journal.name
+    if name.endswith(JOURNAL_SUFFIX) and len(name) > len(JOURNAL_SUFFIX):
+        return journal.with_name(name[: -len(JOURNAL_SUFFIX)])
+    return journal.with_name(name + ".parquet")
+
+
+def recover(
+    journal: str | os.PathLike[str],
+    out: str | os.PathLike[str] | None = None,
+    *,
+    force: bool = False,
+    keep_journal: bool = False,
+) -> tuple[Path, int]:
+    """Write the session recovered from ``journal``; returns ``(path, rows)``.
+
+    Refuses (``JournalError``) to overwrite an existing ``out`` unless ``force``.
+    The journal is deleted after the session is safely written unless ``keep_journal``.
+    """
+    journal = Path(journal)
+    if not journal.is_file():
+        raise JournalError(f"{journal}: journal file does not exist.")
+    target = Path(out) if out is not None else default_output(journal)
+    if target.exists() and not force:
+        raise JournalError(f"{target}: output exists; refusing to overwrite it (use --force).")
+    rows = session_from_journal(
+        journal,
+        target,
+        stop_reason="recovered",
+        stop_detail=f"recovered from {journal.name}",
+        remove_journal=not keep_journal,
+    )
+    return target, rows

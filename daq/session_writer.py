@@ -1,0 +1,195 @@
+"""Journal -> ``dynid.session/1`` Parquet file.
+
+Decisions (documented in the session's metadata too):
+
+* ``t`` comes from the SYNC counter: ``t = (cycle - cycle_0) / rate_hz``. It is
+  strictly increasing (cycles are), 0 at the first sample, and a lost cycle shows as
+  a gap in both ``cycle`` and ``t``. The master's own clock is kept in the extra
+  column ``t_master``.
+* every recorded cycle goes into the session, the slow approach to the start pose
+  and the closing rest included; the extra column ``phase`` (``approach``,
+  ``trajectory``, ``rest``) tells them apart and ``meta["phases"]`` gives the first
+  and last cycle of each. ``ident`` ignores unknown columns (the data of every phase
+  obey the same dynamic model).
+* rows where a drive did not answer have ``valid = false`` and NaN (null for
+  ``enc``/``status``) in that drive's columns.
+
+The Parquet file is written by ``ident.session.write_session`` (atomic, validated
+against the contract). The journal is removed only after that succeeded.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import importlib
+import json
+import logging
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from daq.errors import JournalError
+from daq.journal import Phase, read_journal
+
+__all__ = [
+    "SESSION_FORMAT",
+    "frame_from_table",
+    "robot_info",
+    "session_from_journal",
+    "utc_now",
+    "write_session",
+]
+
+log = logging.getLogger(__name__)
+
+SESSION_FORMAT = "dynid.session/1"
+_SESSION_COLUMNS = ("q", "tau", "q_cmd", "enc", "cur", "status")
+
+
+def utc_now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def robot_info(urdf: str | os.PathLike[str]) -> dict[str, str]:
+    """``{"name", "urdf", "urdf_sha256"}`` of a URDF file (name from ``<robot name=>``)."""
+    urdf = Path(urdf)
+    data = urdf.read_bytes()
+    try:
+        name = ET.fromstring(data).get("name") or urdf.stem
+    except ET.ParseError:
+        name = urdf.stem
+    return {"name": name, "urdf": urdf.name, "urdf_sha256": hashlib.sha256(data).hexdigest()}
+
+
+def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
+    """Journal rows (any order, maybe repeated) -> session columns, sorted by cycle.
+
+    Returns a DataFrame with ``t, q{i}, tau{i}, q_cmd{i}, enc{i}, cur{i}, status{i},
+    cycle, valid, phase, t_master``.
+    """
+    names = set(table.column_names)
+    n = 0
+    while f"q{n + 1}" in names:
+        n += 1
+    cycle = table.column("cycle").to_numpy().astype(np.int64)
+    order = np.argsort(cycle, kind="stable")
+    keep = order[np.concatenate(([True], np.diff(cycle[order]) > 0))] if len(order) else order
+    if len(keep) != len(cycle):
+        log.warning("journal holds %d repeated cycles; first kept", len(cycle) - len(keep))
+    cyc = cycle[keep]
+    cols: dict[str, Any] = {}
+    cols["t"] = (cyc - cyc[0]) / float(rate_hz) if len(cyc) else np.zeros(0)
+    for base in _SESSION_COLUMNS:
+        for i in range(1, n + 1):
+            col = table.column(f"{base}{i}").take(pa.array(keep))
+            if base == "enc":
+                cols[f"{base}{i}"] = pd.array(col.to_pylist(), dtype="Int64")
+            elif base == "status":
+                cols[f"{base}{i}"] = pd.array(col.to_pylist(), dtype="UInt16")
+            else:
+                cols[f"{base}{i}"] = col.to_numpy(zero_copy_only=False).astype(np.float64)
+    cols["cycle"] = cyc
+    cols["valid"] = table.column("valid").to_numpy(zero_copy_only=False)[keep].astype(bool)
+    phases = table.column("phase").to_numpy(zero_copy_only=False)[keep]
+    cols["phase"] = [Phase(int(p)).name.lower() for p in phases]
+    cols["t_master"] = table.column("t_master").to_numpy(zero_copy_only=False)[keep]
+    return pd.DataFrame(cols)
+
+
+def _phase_ranges(frame: pd.DataFrame) -> dict[str, list[int]]:
+    out: dict[str, list[int]] = {}
+    for name, grp in frame.groupby("phase", sort=False):
+        out[str(name)] = [int(grp["cycle"].min()), int(grp["cycle"].max())]
+    return out
+
+
+def _fallback_write_session(path: Path, frame: pd.DataFrame, meta: dict[str, Any]) -> None:
+    """Atomic Parquet write used only while ``ident.session.write_session`` is absent."""
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    md = dict(table.schema.metadata or {})
+    md[b"dynid"] = json.dumps(meta).encode()
+    table = table.replace_schema_metadata(md)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        pq.write_table(table, tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _writer() -> Callable[[Path, pd.DataFrame, dict[str, Any]], None]:
+    try:
+        mod = importlib.import_module("ident.session")
+        fn = mod.write_session
+    except (ImportError, AttributeError):
+        log.warning("ident.session.write_session not available; using daq's fallback writer")
+        return _fallback_write_session
+    return fn  # type: ignore[no-any-return,unused-ignore]
+
+
+def write_session(path: str | os.PathLike[str], frame: pd.DataFrame, meta: dict[str, Any]) -> None:
+    """Write one session file through ``ident.session.write_session``."""
+    _writer()(Path(path), frame, meta)
+
+
+def session_from_journal(
+    journal: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    stop_reason: str,
+    stop_detail: str = "",
+    remove_journal: bool = True,
+    extra_meta: dict[str, Any] | None = None,
+) -> int:
+    """Turn a journal (complete or cut) into the session file ``out``; returns its rows.
+
+    The session metadata is the journal header's ``session`` object plus ``format``,
+    ``created``, ``stop_reason``, ``stop_detail``, ``phases`` and ``t_source``. The
+    journal is deleted only after the Parquet file is in place (``remove_journal``).
+    Raises :class:`JournalError` when the journal holds no complete batch.
+    """
+    journal = Path(journal)
+    out = Path(out)
+    contents = read_journal(journal)
+    header = contents.header
+    if contents.table.num_rows == 0:
+        raise JournalError(f"{journal}: the journal holds no complete batch of samples.")
+    rate = float(header.get("rate_hz") or 0.0)
+    if rate <= 0:
+        raise JournalError(f"{journal}: journal header lacks a positive 'rate_hz'.")
+    frame = frame_from_table(contents.table, rate)
+    meta: dict[str, Any] = dict(header.get("session") or {})
+    meta.update(
+        {
+            "format": SESSION_FORMAT,
+            "created": meta.get("created") or utc_now(),
+            "rate_hz": rate,
+            "source": meta.get("source", "daq"),
+            "stop_reason": stop_reason,
+            "stop_detail": stop_detail,
+            "phases": _phase_ranges(frame),
+            "t_source": "sync_counter",
+            "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - len(frame)),
+            "invalid_rows": int((~frame["valid"]).sum()),
+        }
+    )
+    if "joints" not in meta:
+        meta["joints"] = [{"name": n} for n in header.get("joint_names", [])]
+    if extra_meta:
+        meta.update(extra_meta)
+    write_session(out, frame, meta)
+    if remove_journal:
+        journal.unlink()
+    return len(frame)

@@ -1,0 +1,171 @@
+"""daq.journal + daq.recover: cut anywhere, recover every complete batch."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from daq.errors import JournalError
+from daq.journal import JournalWriter, Phase, journal_path, read_journal
+from daq.recover import default_output, recover
+
+from .helpers import fake_samples, read_session_checked, session_meta
+
+RATE = 1000.0  # 100-row batches
+
+
+def _write(path: Path, n_cycles: int, drop_every: int = 0) -> list:
+    samples = fake_samples(n_cycles, drop_every=drop_every)
+    with JournalWriter(path, 6, RATE, header={"session": {"source": "daq", "joints": [
+            {"name": f"joint{i}"} for i in range(1, 7)]}}) as w:
+        for k, s in enumerate(samples):
+            w.append(s, Phase.APPROACH if k < 100 else Phase.TRAJECTORY)
+    assert w.error is None
+    return samples
+
+
+def _batch_ends(data: bytes) -> list[int]:
+    """Byte offsets at which each message (schema, then batches) of a stream ends."""
+    buf = pa.BufferReader(data)
+    ends = []
+    while True:
+        try:
+            msg = pa.ipc.read_message(buf)
+        except (OSError, EOFError, pa.ArrowInvalid, StopIteration):
+            break
+        if msg is None:
+            break
+        ends.append(buf.tell())
+    return ends
+
+
+def test_round_trip_complete(tmp_path: Path) -> None:
+    j = journal_path(tmp_path / "s.parquet")
+    assert j.name == "s.parquet.journal.arrows"
+    samples = _write(j, 1050, drop_every=10)
+    c = read_journal(j)
+    assert c.table.num_rows == 1050 and c.complete and c.n_joints == 6
+    assert c.header["rate_hz"] == RATE
+    np.testing.assert_array_equal(c.table.column("cycle").to_numpy(), np.arange(1050))
+    q2 = c.table.column("q2").to_numpy(zero_copy_only=False)
+    assert np.isnan(q2[9]) and q2[8] == samples[8].q[1]
+    assert c.table.column("enc2").null_count == 105
+    assert c.table.column("valid").to_numpy(zero_copy_only=False).sum() == 1050 - 105
+
+    out, rows = recover(j)
+    assert out == tmp_path / "s.parquet" and rows == 1050
+    assert not j.exists()
+    frame = read_session_checked(out)
+    assert len(frame) == 1050
+    np.testing.assert_allclose(frame["t"].to_numpy(), np.arange(1050) / RATE)
+    assert frame["valid"].sum() == 1050 - 105
+    assert list(frame["phase"][:2]) == ["approach", "approach"]
+    assert frame["phase"].iloc[-1] == "trajectory"
+    meta = session_meta(out)
+    assert meta["stop_reason"] == "recovered"
+    assert meta["phases"] == {"approach": [0, 99], "trajectory": [100, 1049]}
+    assert meta["invalid_rows"] == 105 and meta["lost_cycles"] == 0
+    assert np.isnan(frame["tau2"].iloc[9]) and frame["enc2"].isna().sum() == 105
+
+
+def test_truncated_at_random_offsets(tmp_path: Path) -> None:
+    j = tmp_path / "full.journal.arrows"
+    _write(j, 1050)
+    data = j.read_bytes()
+    ends = _batch_ends(data)
+    assert len(ends) >= 12  # schema + 11 batches (+ end marker)
+    schema_end, batch_ends = ends[0], ends[1:12]
+    rng = np.random.default_rng(42)
+    offsets = list(rng.integers(schema_end, len(data), size=25)) + batch_ends[:3] + [
+        schema_end, len(data) - 1]
+    for k, off in enumerate(offsets):
+        cut = tmp_path / f"cut{k}.parquet.journal.arrows"
+        cut.write_bytes(data[:off])
+        complete = sum(e <= off for e in batch_ends)
+        expected = min(1050, 100 * complete)
+        if expected == 0:
+            with pytest.raises(JournalError, match="no complete batch"):
+                recover(cut)
+            assert cut.exists()  # nothing destroyed
+            continue
+        out, rows = recover(cut)
+        assert rows == expected, (off, complete)
+        frame = read_session_checked(out)
+        np.testing.assert_array_equal(frame["cycle"].to_numpy(), np.arange(expected))
+
+
+def test_cut_inside_header_is_refused(tmp_path: Path) -> None:
+    j = tmp_path / "x.journal.arrows"
+    _write(j, 10)
+    data = j.read_bytes()
+    j.write_bytes(data[: _batch_ends(data)[0] - 5])
+    with pytest.raises(JournalError, match="header"):
+        recover(j)
+    assert j.exists()
+
+
+def test_not_a_journal_and_missing(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.journal.arrows"
+    bad.write_bytes(b"hello world, not arrow")
+    with pytest.raises(JournalError, match=str(bad)):
+        read_journal(bad)
+    with pytest.raises(JournalError, match="does not exist"):
+        recover(tmp_path / "none.journal.arrows")
+
+
+def test_recover_refuses_existing_output(tmp_path: Path) -> None:
+    j = tmp_path / "r.parquet.journal.arrows"
+    _write(j, 300)
+    out = default_output(j)
+    out.write_bytes(b"precious")
+    with pytest.raises(JournalError, match="refusing"):
+        recover(j)
+    assert out.read_bytes() == b"precious" and j.exists()
+    _, rows = recover(j, force=True, keep_journal=True)
+    assert rows == 300 and j.exists()
+
+
+def test_journal_never_overwrites(tmp_path: Path) -> None:
+    j = tmp_path / "e.journal.arrows"
+    j.write_bytes(b"old")
+    with pytest.raises(FileExistsError):
+        JournalWriter(j, 6, RATE)
+    assert j.read_bytes() == b"old"
+
+
+def test_partial_batch_reaches_disk_while_idle(tmp_path: Path, monkeypatch) -> None:
+    """A crash while the recorder waits: what was appended is already on disk."""
+    monkeypatch.setattr(JournalWriter, "IDLE_FLUSH_S", 0.02)
+    j = tmp_path / "i.journal.arrows"
+    w = JournalWriter(j, 6, RATE)
+    for s in fake_samples(30):
+        w.append(s)
+    deadline = time.monotonic() + 5
+    while w.rows_written < 30 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert read_journal(j).table.num_rows == 30  # read while still open: no end marker
+    w.close()
+    w.close()  # idempotent
+    with pytest.raises(JournalError, match="closed"):
+        w.append(fake_samples(1)[0])
+
+
+def test_writer_keeps_up_with_1000_cycles_per_second(tmp_path: Path) -> None:
+    j = tmp_path / "k.journal.arrows"
+    samples = fake_samples(1000)
+    backlog = []
+    with JournalWriter(j, 6, RATE) as w:
+        t0 = time.perf_counter()
+        for k, s in enumerate(samples):
+            while time.perf_counter() < t0 + k / RATE:
+                pass
+            w.append(s)
+            if k % 100 == 99:
+                backlog.append(k + 1 - w.rows_written)
+    assert read_journal(j).table.num_rows == 1000
+    # never more than half a second of samples waiting for the disk
+    assert max(backlog) < 500, backlog
