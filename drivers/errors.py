@@ -1,0 +1,147 @@
+"""Errors raised by ``drivers``; all derive from :class:`ident.errors.DynidError`.
+
+Every :class:`DriveError` carries the CANopen ``node_id`` it concerns (``None`` when it
+concerns the bus or the whole cell). Errors coming from python-can or canopen are
+re-raised as one of these with ``raise ... from exc`` so the original cause is kept.
+"""
+
+from __future__ import annotations
+
+from ident.errors import DynidError, InputError
+
+__all__ = [
+    "BusError",
+    "ConfigurationError",
+    "DriveError",
+    "DriveFaulted",
+    "EmergencyReceived",
+    "FollowingError",
+    "HeartbeatLost",
+    "SdoError",
+    "StateTransitionTimeout",
+    "StopRequested",
+    "UnsafeSetpoint",
+]
+
+
+class DriveError(DynidError):
+    """Root of the drive and bus errors.
+
+    :param message: one sentence describing the problem.
+    :param node_id: CANopen node id of the drive concerned, ``None`` for the bus or cell.
+    """
+
+    def __init__(self, message: str, *, node_id: int | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.node_id = node_id
+
+
+class BusError(DriveError):
+    """The CAN bus cannot be opened, or a frame cannot be sent on it."""
+
+
+class SdoError(DriveError):
+    """An SDO transfer failed: aborted by the drive (``abort_code`` kept) or unanswered.
+
+    ``abort_code`` is the CiA 301 abort code (``None`` when the drive did not answer);
+    ``explanation`` is canopen's text for it.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        node_id: int | None = None,
+        abort_code: int | None = None,
+        explanation: str = "",
+        index: int | None = None,
+        subindex: int | None = None,
+    ) -> None:
+        super().__init__(message, node_id=node_id)
+        self.abort_code = abort_code
+        self.explanation = explanation
+        self.index = index
+        self.subindex = subindex
+
+
+class HeartbeatLost(DriveError):
+    """A drive's heartbeat has been silent for longer than ``timeout_s``."""
+
+    def __init__(self, message: str, *, node_id: int | None = None, timeout_s: float = 0.0) -> None:
+        super().__init__(message, node_id=node_id)
+        self.timeout_s = timeout_s
+
+
+class EmergencyReceived(DriveError):
+    """A drive sent an EMCY frame (CiA 301 error code, error register, vendor bytes).
+
+    ``explanation`` comes from :mod:`drivers.emcy` (the CiA 301/402 code table).
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        node_id: int | None = None,
+        code: int = 0,
+        register: int = 0,
+        data: bytes = b"",
+        explanation: str = "",
+    ) -> None:
+        super().__init__(message, node_id=node_id)
+        self.code = code
+        self.register = register
+        self.data = data
+        self.explanation = explanation
+
+
+class DriveFaulted(DriveError):
+    """A drive's statusword shows the CiA 402 FAULT (or FAULT REACTION ACTIVE) state."""
+
+    def __init__(self, message: str, *, node_id: int | None = None, statusword: int = 0) -> None:
+        super().__init__(message, node_id=node_id)
+        self.statusword = statusword
+
+
+class FollowingError(DriveError):
+    """``|q_cmd - q|`` beyond the joint's limit, or statusword bit 13 set in CSP mode."""
+
+    def __init__(
+        self, message: str, *, node_id: int | None = None, error_rad: float = float("nan")
+    ) -> None:
+        super().__init__(message, node_id=node_id)
+        self.error_rad = error_rad
+
+
+class StateTransitionTimeout(DriveError):
+    """A CiA 402 state (or operation mode) was not reached in time.
+
+    ``wanted`` and ``seen`` are the names of the state wanted and of the last state seen
+    (``"no answer"`` when the drive never reported one).
+    """
+
+    def __init__(
+        self, message: str, *, node_id: int | None = None, wanted: str = "", seen: str = ""
+    ) -> None:
+        super().__init__(message, node_id=node_id)
+        self.wanted = wanted
+        self.seen = seen
+
+
+class UnsafeSetpoint(DriveError):
+    """The setpoint guard refused a setpoint; nothing was sent."""
+
+    def __init__(
+        self, message: str, *, node_id: int | None = None, joint: int | None = None
+    ) -> None:
+        super().__init__(message, node_id=node_id)
+        self.joint = joint
+
+
+class ConfigurationError(DriveError, InputError):
+    """A drive lacks a needed object, an EDS is invalid, or rated values disagree with config."""
+
+
+class StopRequested(DriveError):
+    """The run was stopped on request (Ctrl-C or :meth:`drivers.cell.DriveCell.request_stop`)."""
