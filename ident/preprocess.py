@@ -1,0 +1,297 @@
+"""Filtering, resampling, differentiation and trimming of a session.
+
+Steps, per segment (a run of valid samples with no gap longer than
+``max_gap_periods`` nominal periods; segments are never interpolated across):
+
+1. resample onto a uniform grid at ``rate_hz`` with a cubic spline through the
+   true sample times (skipped when the samples are already uniform);
+2. zero-phase Butterworth low-pass (``scipy.signal.butter`` SOS + ``sosfiltfilt``)
+   on q and tau (and the drive's dq when used);
+3. dq and ddq by second-order central differences on the uniform grid
+   (``numpy.gradient``), or dq from the drive and ddq from its differences;
+4. trim ``trim_s`` from both ends of the segment (filter and difference edges);
+5. keep every ``decimate``-th sample.
+
+The raw file is never altered. Every setting used, including the derived ones, is
+returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import re
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from ident.config import PreprocessSettings
+from ident.errors import ConfigError, SessionError
+from ident.session import Session, min_samples
+
+__all__ = [
+    "Prepared",
+    "PreprocessSettings",
+    "preprocess",
+    "resolve_settings",
+    "segments_of",
+    "trajectory_bandwidth_hz",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """Preprocessed samples on a uniform grid, concatenated over segments.
+
+    ``t`` (M,) s; ``q`` rad, ``dq`` rad/s, ``ddq`` rad/s², ``tau`` N·m, each (M, n);
+    ``coulomb`` (M, n) the Coulomb friction regressor ``sign(dq)``, low-pass filtered
+    exactly like tau when ``filter_coulomb`` (parallel filtering: a filtered torque
+    step is matched by a filtered model step); ``segment`` (M,) index of the segment
+    each sample came from.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    tau: np.ndarray
+    coulomb: np.ndarray
+    segment: np.ndarray
+    settings: PreprocessSettings
+    info: dict[str, Any]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def samples(self) -> int:
+        return int(self.t.shape[0])
+
+
+def nominal_period(session: Session) -> float:
+    """Nominal sample interval (s): the metadata's ``rate_hz`` when it agrees within 5 %
+    with the median interval between consecutive valid samples, else that median."""
+    t = session.t[session.valid]
+    if t.shape[0] < 2:
+        raise SessionError(f"{session.path}: fewer than two valid samples.")
+    median = float(np.median(np.diff(t)))
+    rate = session.meta.get("rate_hz")
+    if isinstance(rate, int | float) and rate > 0 and abs(1.0 / rate - median) < 0.05 * median:
+        return 1.0 / float(rate)
+    return median
+
+
+def segments_of(t: np.ndarray, period: float, max_gap_periods: float) -> list[slice]:
+    """Split sorted times at gaps longer than ``max_gap_periods`` periods."""
+    if t.shape[0] == 0:
+        return []
+    cuts = np.flatnonzero(np.diff(t) > max_gap_periods * period) + 1
+    bounds = [0, *cuts.tolist(), t.shape[0]]
+    return [slice(a, b) for a, b in itertools.pairwise(bounds) if b > a]
+
+
+_ORDER_KEYS = ("order", "harmonics", "n_harmonics")
+_HZ_KEYS = ("base_frequency_hz", "base_hz", "f0_hz", "fundamental_hz")
+_RAD_KEYS = ("base_frequency_rad_s", "wf", "omega_f", "base_omega")
+
+
+def trajectory_bandwidth_hz(meta: dict[str, Any]) -> float | None:
+    """Highest harmonic of the session's trajectory (order × base frequency, Hz), if known."""
+    traj = meta.get("trajectory")
+    if not isinstance(traj, dict):
+        return None
+    order = next((traj[k] for k in _ORDER_KEYS if isinstance(traj.get(k), int | float)), None)
+    if order is None and isinstance(traj.get("kind"), str):
+        m = re.fullmatch(r"fourier(\d+)", traj["kind"])
+        order = int(m.group(1)) if m else None
+    f0 = next((float(traj[k]) for k in _HZ_KEYS if isinstance(traj.get(k), int | float)), None)
+    if f0 is None:
+        w = next((float(traj[k]) for k in _RAD_KEYS if isinstance(traj.get(k), int | float)), None)
+        f0 = w / (2 * math.pi) if w is not None else None
+    if order is None or f0 is None or not (order > 0 and f0 > 0):
+        return None
+    return float(order) * f0
+
+
+def _spectral_bandwidth_hz(t: np.ndarray, q: np.ndarray, rate: float, fraction: float) -> float:
+    """Frequency below which ``fraction`` of the velocity spectrum's energy lies (Hz)."""
+    grid = t[0] + np.arange(int((t[-1] - t[0]) * rate) + 1) / rate
+    qs = np.column_stack([np.interp(grid, t, q[:, k]) for k in range(q.shape[1])])
+    qs = qs - qs.mean(axis=0)
+    spec = np.abs(np.fft.rfft(qs * np.hanning(len(grid))[:, None], axis=0)) ** 2
+    f = np.fft.rfftfreq(len(grid), 1.0 / rate)
+    vel = spec * (f**2)[:, None]
+    total = vel.sum(axis=0)
+    keep = total > 0
+    if not np.any(keep):
+        return float(f[-1])
+    energy = (vel[:, keep] / total[keep]).mean(axis=1)
+    cum = np.cumsum(energy)
+    return float(f[min(int(np.searchsorted(cum, fraction)), len(f) - 1)])
+
+
+def resolve_settings(session: Session, settings: PreprocessSettings) -> PreprocessSettings:
+    """Settings with every derived value (rate, cutoff, trim) filled in for this session."""
+    period = nominal_period(session)
+    rate = settings.rate_hz or 1.0 / period
+    nyq = rate / 2.0 / settings.decimate
+    cutoff = settings.cutoff_hz
+    if cutoff is None:
+        band = trajectory_bandwidth_hz(session.meta)
+        if band is None:
+            valid = session.valid
+            band = _spectral_bandwidth_hz(
+                session.t[valid], session.q[valid], rate, settings.energy_fraction
+            )
+        cutoff = min(settings.bandwidth_factor * band, settings.max_cutoff_fraction * nyq)
+    elif cutoff >= nyq:
+        raise ConfigError(
+            f"cutoff {cutoff:g} Hz is not below the Nyquist rate {nyq:g} Hz of "
+            f"{session.path.name} (sampled at {rate:g} Hz, decimated by {settings.decimate})."
+        )
+    trim = settings.trim_s
+    if trim is None:
+        trim = settings.settle_cycles / cutoff + 2.0 / rate
+    return replace(settings, rate_hz=float(rate), cutoff_hz=float(cutoff), trim_s=float(trim))
+
+
+def _uniform(t: np.ndarray, period: float, tol: float) -> bool:
+    return t.shape[0] < 2 or bool(np.all(np.abs(np.diff(t) - period) <= tol * period))
+
+
+def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    from scipy.interpolate import CubicSpline
+
+    return np.asarray(CubicSpline(t, x, axis=0)(grid))
+
+
+def preprocess(session: Session, settings: PreprocessSettings | None = None) -> Prepared:
+    """Filter, resample, differentiate, trim and decimate a session (see the module doc).
+
+    ``settings`` with ``None`` fields are resolved from the data first
+    (:func:`resolve_settings`). Raises :class:`SessionError` when too few samples
+    remain, :class:`ConfigError` for a cutoff at or above the Nyquist rate.
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    s = resolve_settings(session, settings or PreprocessSettings())
+    assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
+    rate, period = s.rate_hz, 1.0 / s.rate_hz
+    if s.use_drive_velocity and session.dq is None:
+        raise ConfigError(
+            f"{session.path}: drive velocity was asked for but the file has no dq columns."
+        )
+    sos = butter(s.filter_order, s.cutoff_hz, btype="low", fs=rate, output="sos")
+    padlen = 3 * (2 * sos.shape[0] + 1)
+    n_trim = math.ceil(s.trim_s * rate - 1e-9)
+    valid = session.valid
+    t_all = session.t[valid]
+    sources = [session.q[valid], session.tau[valid]]
+    if s.use_drive_velocity:
+        assert session.dq is not None
+        sources.append(session.dq[valid])
+    segs = segments_of(t_all, nominal_period(session), s.max_gap_periods)
+    keys = ("t", "q", "dq", "ddq", "tau", "sgn", "seg")
+    out: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+    notes: list[str] = []
+    resampled = False
+    dropped = 0
+    for k, seg in enumerate(segs):
+        ts = t_all[seg]
+        n_grid = math.floor((ts[-1] - ts[0]) / period + 1e-9) + 1
+        if n_grid - 2 * n_trim <= max(padlen, 3):
+            dropped += 1
+            continue
+        if _uniform(ts, period, s.uniform_tolerance) and ts.shape[0] == n_grid:
+            grid = ts
+            arrays = [x[seg] for x in sources]
+        else:
+            resampled = True
+            grid = ts[0] + np.arange(n_grid) * period
+            arrays = [_resample(ts, x[seg], grid) for x in sources]
+        filt = [sosfiltfilt(sos, x, axis=0, padlen=padlen) for x in arrays]
+        qf, tauf = filt[0], filt[1]
+        dqf = filt[2] if s.use_drive_velocity else np.gradient(qf, period, axis=0, edge_order=2)
+        ddqf = np.gradient(dqf, period, axis=0, edge_order=2)
+        sgn = np.sign(dqf)
+        if s.filter_coulomb:
+            sgn = sosfiltfilt(sos, sgn, axis=0, padlen=padlen)
+        keep = slice(n_trim, n_grid - n_trim, s.decimate)
+        out["t"].append(grid[keep])
+        out["q"].append(qf[keep])
+        out["dq"].append(dqf[keep])
+        out["ddq"].append(ddqf[keep])
+        out["tau"].append(tauf[keep])
+        out["sgn"].append(sgn[keep])
+        out["seg"].append(np.full(out["t"][-1].shape[0], k, dtype=np.int64))
+    if dropped:
+        notes.append(
+            f"{session.path.name}: {dropped} of {len(segs)} segments were too short for the "
+            f"filter and the {s.trim_s:g} s trim and were skipped."
+        )
+    n = session.n
+    if not out["t"]:
+        raise SessionError(
+            f"{session.path}: no segment is longer than twice the {s.trim_s:g} s edge trim; "
+            "too few samples to identify the base parameters."
+        )
+    arr = {k: np.concatenate(v) for k, v in out.items()}
+    used = int(arr["t"].shape[0])
+    if used < min_samples(n):
+        raise SessionError(
+            f"{session.path}: only {used} samples remain after trimming and decimation, too few "
+            f"to identify the base parameters (at least {min_samples(n)} needed)."
+        )
+    derivative = (
+        "drive dq (filtered); ddq by central differences of dq on the uniform grid"
+        if s.use_drive_velocity
+        else "central differences (numpy.gradient, 2nd order) of filtered q on the uniform grid"
+    )
+    info: dict[str, Any] = {
+        "filter": "butterworth",
+        "order": s.filter_order,
+        "cutoff_hz": s.cutoff_hz,
+        "zero_phase": True,
+        "derivative": derivative,
+        "trim_s": s.trim_s,
+        "decimate": s.decimate,
+        "rate_hz": rate,
+        "resample": "cubic spline onto a uniform grid" if resampled else "none (uniform samples)",
+        "max_gap_periods": s.max_gap_periods,
+        "coulomb_regressor": (
+            "sign(dq) low-pass filtered like tau (parallel filtering)"
+            if s.filter_coulomb
+            else "sign(dq)"
+        ),
+        "segments": len(segs) - dropped,
+        "samples_used": used,
+        "valid_rows": int(valid.sum()),
+        "cutoff_source": _cutoff_source(session, settings or PreprocessSettings()),
+    }
+    for note in notes:
+        log.info("%s", note)
+    return Prepared(
+        t=arr["t"],
+        q=arr["q"],
+        dq=arr["dq"],
+        ddq=arr["ddq"],
+        tau=arr["tau"],
+        coulomb=arr["sgn"],
+        segment=arr["seg"],
+        settings=s,
+        info=info,
+        notes=notes,
+    )
+
+
+def _cutoff_source(session: Session, settings: PreprocessSettings) -> str:
+    if settings.cutoff_hz is not None:
+        return "given"
+    if trajectory_bandwidth_hz(session.meta) is not None:
+        return f"{settings.bandwidth_factor:g} x trajectory order x base frequency (metadata)"
+    return (
+        f"{settings.bandwidth_factor:g} x frequency holding {settings.energy_fraction:.0%} "
+        "of the velocity spectrum"
+    )

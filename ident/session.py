@@ -1,0 +1,463 @@
+"""Reading and writing session files (``dynid.session/1``, ``../shared/SESSION_FORMAT.md``).
+
+:func:`read_session` applies every rule of the contract and raises
+:class:`ident.errors.SessionError` with one sentence naming the file (and the
+column and row where that applies). :func:`write_session` validates what it is
+given and writes it atomically (temporary file in the same folder, fsync,
+``os.replace``), so a crash never leaves a half-written session behind.
+
+Only the columns ``ident`` needs are read (``t``, ``q{i}``, ``tau{i}``,
+optional ``dq{i}`` and ``valid``), so extra logger columns cost no memory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ident.errors import ModelError, SessionError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from ident.model import RobotModel
+
+__all__ = [
+    "LIMIT_TOLERANCE_RAD",
+    "SESSION_FORMAT",
+    "Session",
+    "min_samples",
+    "read_meta",
+    "read_session",
+    "robot_for_session",
+    "session_joint_names",
+    "sha256_file",
+    "write_session",
+]
+
+log = logging.getLogger(__name__)
+
+SESSION_FORMAT = "dynid.session/1"
+META_KEY = b"dynid"
+
+#: Positions may leave the model's limits by this much (rad, 2°) before a file is rejected:
+#: encoders overshoot a little at a limit, degrees or a wrong offset overshoot by far more.
+LIMIT_TOLERANCE_RAD = math.radians(2.0)
+
+
+def min_samples(n_joints: int) -> int:
+    """Fewest valid samples a session must hold to identify the base parameters.
+
+    Each sample gives ``n`` equations and there are at most ``13·n`` base parameters,
+    so ``13·n / n`` samples are the algebraic minimum; we ask for as many samples as
+    there are full parameters (``13·n``) and never fewer than 100 so that filtering
+    and differentiation have data to work on.
+    """
+    return max(13 * n_joints, 100)
+
+
+@dataclass(frozen=True)
+class Session:
+    """One session, validated and mapped to the robot model's joints.
+
+    Shapes: ``t`` (N,) s; ``q``, ``tau`` (N, n) rad and N·m; ``dq`` (N, n) rad/s or
+    ``None`` when the file has no drive velocity; ``valid`` (N,) bool. Columns are in
+    the robot model's joint order (``joint_names``). Rows with ``valid == False`` may
+    hold NaN.
+    """
+
+    path: Path
+    sha256: str
+    t: np.ndarray
+    q: np.ndarray
+    tau: np.ndarray
+    dq: np.ndarray | None
+    valid: np.ndarray
+    joint_names: tuple[str, ...]
+    meta: dict[str, Any]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return int(self.q.shape[1])
+
+    @property
+    def samples(self) -> int:
+        """Number of rows (valid or not)."""
+        return int(self.t.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        """Time between the first and the last sample (s)."""
+        return float(self.t[-1] - self.t[0]) if self.samples else 0.0
+
+
+def sha256_file(path: Path) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _parquet_file(path: Path) -> Any:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if not path.is_file():
+        raise SessionError(f"{path}: no such session file.")
+    try:
+        return pq.ParquetFile(path)
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise SessionError(f"{path}: not a Parquet file ({exc}).") from exc
+
+
+def _meta_from_schema(path: Path, schema: Any) -> dict[str, Any] | None:
+    raw = (schema.metadata or {}).get(META_KEY)
+    if raw is None:
+        return None
+    try:
+        meta = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SessionError(
+            f"{path}: the 'dynid' metadata is not valid JSON ({exc.__class__.__name__}: {exc})."
+        ) from exc
+    _check_meta(path, meta)
+    return dict(meta)
+
+
+def _check_meta(path: Path | str, meta: Any) -> None:
+    if not isinstance(meta, dict):
+        raise SessionError(f"{path}: the 'dynid' metadata is not a JSON object.")
+    fmt = meta.get("format")
+    if fmt != SESSION_FORMAT:
+        raise SessionError(
+            f"{path}: the 'dynid' metadata has format {fmt!r}, expected {SESSION_FORMAT!r}."
+        )
+    joints = meta.get("joints")
+    if not isinstance(joints, list) or not joints:
+        raise SessionError(f"{path}: the 'dynid' metadata has no 'joints' list.")
+    names = []
+    for k, j in enumerate(joints):
+        if not isinstance(j, dict) or not isinstance(j.get("name"), str) or not j["name"]:
+            raise SessionError(f"{path}: the 'dynid' metadata joints[{k}] has no 'name' string.")
+        names.append(j["name"])
+    if len(set(names)) != len(names):
+        raise SessionError(f"{path}: the 'dynid' metadata names a joint twice ({names}).")
+
+
+def read_meta(path: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The ``dynid`` metadata of a session (validated), or ``None`` when the file has none."""
+    p = Path(path)
+    return _meta_from_schema(p, _parquet_file(p).schema_arrow)
+
+
+def session_joint_names(path: str | os.PathLike[str]) -> tuple[str, ...] | None:
+    """Joint names the session's metadata declares, in column order, or ``None``."""
+    meta = read_meta(path)
+    if meta is None:
+        return None
+    return tuple(j["name"] for j in meta["joints"])
+
+
+def robot_for_session(
+    path: str | os.PathLike[str], urdf: str | os.PathLike[str] | None = None
+) -> RobotModel:
+    """Load the robot model that fits a session: the joints its metadata names, others locked.
+
+    Without metadata the URDF's actuated joints are used in model order.
+    """
+    from ident.model import load_robot
+
+    names = session_joint_names(path)
+    try:
+        return load_robot(
+            None if urdf is None else Path(urdf), joints=list(names) if names else None
+        )
+    except ModelError as exc:
+        raise ModelError(f"{path}: the robot model does not fit this session: {exc}") from exc
+
+
+def _column_kind(path: Path, schema: Any, name: str) -> None:
+    import pyarrow as pa
+
+    typ = schema.field(name).type
+    if pa.types.is_boolean(typ) or not (pa.types.is_floating(typ) or pa.types.is_integer(typ)):
+        raise SessionError(f"{path}: column {name} is {typ}, not numeric.")
+
+
+def _first_bad_row(bad: np.ndarray) -> int:
+    return int(np.flatnonzero(bad)[0])
+
+
+def read_session(
+    path: str | os.PathLike[str],
+    robot: RobotModel | None = None,
+    *,
+    joints: Sequence[str] | None = None,
+) -> Session:
+    """Read and validate a session file against ``dynid.session/1`` and a robot model.
+
+    ``robot``: the model to check against (``None``: :func:`robot_for_session` with the
+    default URDF). ``joints``: names of the session's joints in column order, overriding
+    the metadata (for files from other sources without metadata). Session joint ``i``
+    is mapped to the model joint of that name; columns of the returned
+    :class:`Session` are in model order.
+
+    Raises :class:`SessionError` (one sentence naming the file, column and row).
+    """
+    p = Path(path)
+    pf = _parquet_file(p)
+    schema = pf.schema_arrow
+    meta = _meta_from_schema(p, schema)
+    notes: list[str] = []
+    if robot is None:
+        robot = robot_for_session(p)
+    model_names = tuple(robot.joint_names)
+    n_model = len(model_names)
+
+    if joints is not None:
+        names: tuple[str, ...] | None = tuple(joints)
+    elif meta is not None:
+        names = tuple(j["name"] for j in meta["joints"])
+    else:
+        names = None
+    columns = set(schema.names)
+    if names is None:
+        n_file = 0
+        while f"q{n_file + 1}" in columns:
+            n_file += 1
+        if n_file != n_model:
+            raise SessionError(
+                f"{p}: the file has {n_file} joint position columns (q1..q{n_file}) but the "
+                f"robot model {robot.name!r} has {n_model} joints."
+            )
+        names = model_names
+        notes.append(
+            f"{p.name} has no 'dynid' metadata: columns 1..{n_model} were mapped to the "
+            f"model's joints in model order ({', '.join(model_names)})."
+        )
+    if len(names) != n_model:
+        raise SessionError(
+            f"{p}: the session has {len(names)} joints ({', '.join(names)}) but the robot "
+            f"model {robot.name!r} has {n_model} ({', '.join(model_names)})."
+        )
+    unknown = [nm for nm in names if nm not in model_names]
+    if unknown:
+        raise SessionError(
+            f"{p}: joint {unknown[0]!r} named in the session is not among the robot model's "
+            f"joints ({', '.join(model_names)})."
+        )
+    # order[k] = session column index (0-based) of model joint k
+    order = [names.index(nm) for nm in model_names]
+    n = n_model
+
+    required = ["t"] + [f"q{i}" for i in range(1, n + 1)] + [f"tau{i}" for i in range(1, n + 1)]
+    for name in required:
+        if name not in columns:
+            raise SessionError(f"{p}: required column {name} is missing.")
+    for name in required:
+        _column_kind(p, schema, name)
+    dq_cols = [f"dq{i}" for i in range(1, n + 1)]
+    has_dq = all(c in columns for c in dq_cols)
+    if has_dq:
+        for name in dq_cols:
+            _column_kind(p, schema, name)
+    elif any(c in columns for c in dq_cols):
+        notes.append(f"{p.name}: only some dq columns are present; drive velocity is ignored.")
+    has_valid = "valid" in columns
+    if has_valid:
+        import pyarrow as pa
+
+        vt = schema.field("valid").type
+        if not (pa.types.is_boolean(vt) or pa.types.is_integer(vt)):
+            raise SessionError(f"{p}: column valid is {vt}, not bool.")
+
+    wanted = required + (dq_cols if has_dq else []) + (["valid"] if has_valid else [])
+    try:
+        table = pf.read(columns=wanted)
+    except Exception as exc:  # pyarrow raises several unrelated types for corrupt pages
+        raise SessionError(f"{p}: the Parquet data cannot be read ({exc}).") from exc
+
+    def col(name: str) -> np.ndarray:
+        return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)
+
+    t = col("t")
+    n_rows = t.shape[0]
+    if has_valid:
+        vraw = table.column("valid").to_numpy(zero_copy_only=False)
+        if vraw.dtype == object:  # nulls present
+            raise SessionError(f"{p}: column valid has null entries.")
+        valid = np.asarray(vraw, dtype=bool)
+    else:
+        valid = np.ones(n_rows, dtype=bool)
+
+    if not np.all(np.isfinite(t)):
+        row = _first_bad_row(~np.isfinite(t))
+        raise SessionError(f"{p}: column t row {row} holds {t[row]}, not a finite time.")
+    if n_rows > 1:
+        dt = np.diff(t)
+        if np.any(dt <= 0):
+            row = _first_bad_row(dt <= 0) + 1
+            raise SessionError(
+                f"{p}: column t is not strictly increasing at row {row} "
+                f"({t[row - 1]!r} then {t[row]!r})."
+            )
+    if n_rows and t[0] != 0.0:
+        notes.append(f"{p.name}: t starts at {t[0]:.6g} s, not 0; times are used as recorded.")
+
+    q = np.empty((n_rows, n))
+    tau = np.empty((n_rows, n))
+    dq = np.empty((n_rows, n)) if has_dq else None
+    for k, si in enumerate(order):
+        for name, dest in ((f"q{si + 1}", q), (f"tau{si + 1}", tau)) + (
+            ((f"dq{si + 1}", dq),) if dq is not None else ()
+        ):
+            values = col(name)
+            bad = valid & ~np.isfinite(values)
+            if np.any(bad):
+                row = _first_bad_row(bad)
+                raise SessionError(
+                    f"{p}: column {name} row {row} holds {values[row]} in a valid row."
+                )
+            dest[:, k] = values
+
+    n_valid = int(valid.sum())
+    need = min_samples(n)
+    if n_valid < need:
+        raise SessionError(
+            f"{p}: only {n_valid} valid samples, too few to identify the base parameters "
+            f"of {n} joints (at least {need} needed)."
+        )
+
+    q_min = np.asarray(robot.q_min, dtype=float)
+    q_max = np.asarray(robot.q_max, dtype=float)
+    for k in range(n):
+        qk = q[valid, k]
+        lo, hi = q_min[k], q_max[k]
+        below = qk < lo - LIMIT_TOLERANCE_RAD if np.isfinite(lo) else np.zeros_like(qk, bool)
+        above = qk > hi + LIMIT_TOLERANCE_RAD if np.isfinite(hi) else np.zeros_like(qk, bool)
+        bad = below | above
+        if np.any(bad):
+            row = int(np.flatnonzero(valid)[_first_bad_row(bad)])
+            value = q[row, k]
+            raise SessionError(
+                f"{p}: column q{order[k] + 1} row {row} holds {math.degrees(value):.2f}° for "
+                f"{model_names[k]}, outside the model's limits [{math.degrees(lo):.2f}°, "
+                f"{math.degrees(hi):.2f}°] by more than {math.degrees(LIMIT_TOLERANCE_RAD):.0f}° "
+                "(positions must be radians, joint side, with the right offset)."
+            )
+    if n_valid < n_rows:
+        notes.append(
+            f"{p.name}: {n_rows - n_valid} of {n_rows} rows are not valid and are skipped."
+        )
+    for note in notes:
+        log.info("%s", note)
+    return Session(
+        path=p,
+        sha256=sha256_file(p),
+        t=t,
+        q=q,
+        tau=tau,
+        dq=dq,
+        valid=valid,
+        joint_names=model_names,
+        meta=meta or {},
+        notes=notes,
+    )
+
+
+def _check_frame(path: Path, frame: pd.DataFrame, n: int) -> None:
+    import pandas as pd
+
+    required = ["t"] + [f"q{i}" for i in range(1, n + 1)] + [f"tau{i}" for i in range(1, n + 1)]
+    for c in required:
+        if c not in frame.columns:
+            raise SessionError(f"{path}: required column {c} is missing from the data to write.")
+        if not pd.api.types.is_numeric_dtype(frame[c]) or pd.api.types.is_bool_dtype(frame[c]):
+            raise SessionError(f"{path}: column {c} to write is {frame[c].dtype}, not numeric.")
+    if "valid" in frame.columns:
+        if not pd.api.types.is_bool_dtype(frame["valid"]):
+            raise SessionError(
+                f"{path}: column valid to write is {frame['valid'].dtype}, not bool."
+            )
+        valid = frame["valid"].to_numpy(dtype=bool)
+    else:
+        valid = np.ones(len(frame), dtype=bool)
+    t = frame["t"].to_numpy(dtype=float)
+    if not np.all(np.isfinite(t)):
+        raise SessionError(f"{path}: column t to write row {_first_bad_row(~np.isfinite(t))} "
+                           "is not finite.")
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        row = _first_bad_row(np.diff(t) <= 0) + 1
+        raise SessionError(f"{path}: column t to write is not strictly increasing at row {row}.")
+    for c in required[1:]:
+        bad = valid & ~np.isfinite(frame[c].to_numpy(dtype=float))
+        if np.any(bad):
+            raise SessionError(
+                f"{path}: column {c} to write row {_first_bad_row(bad)} is not finite "
+                "in a valid row."
+            )
+
+
+def write_session(
+    path: str | os.PathLike[str], frame: pd.DataFrame, meta: Mapping[str, Any]
+) -> None:
+    """Write a contract-valid session file atomically.
+
+    ``frame``: one row per sample with at least ``t``, ``q{i}``, ``tau{i}`` for the
+    ``n = len(meta["joints"])`` joints (SI units, joint side); other contract columns
+    (``dq{i}``, ``valid``, ``cycle`` ...) and extra columns are written as given.
+    ``meta``: the ``dynid`` metadata object (``format`` is set to
+    :data:`SESSION_FORMAT` when absent). Raises :class:`SessionError` when the data
+    would break the contract; nothing is written then.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    p = Path(path)
+    meta_d = dict(meta)
+    meta_d.setdefault("format", SESSION_FORMAT)
+    _check_meta(p, meta_d)
+    n = len(meta_d["joints"])
+    _check_frame(p, frame, n)
+    try:
+        meta_json = json.dumps(meta_d, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise SessionError(f"{p}: the metadata to write is not JSON-serialisable ({exc}).") from exc
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}), META_KEY: meta_json})
+    folder = p.parent if str(p.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            pq.write_table(table, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a session is meant to be shared
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    try:
+        dir_fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(dir_fd)
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)
