@@ -1,0 +1,76 @@
+"""The one small abstract class every CAN bus backend implements."""
+
+from __future__ import annotations
+
+import logging
+from abc import ABC, abstractmethod
+from types import TracebackType
+from typing import Any, ClassVar
+
+import can
+
+from drivers.errors import BusError, ConfigurationError
+from drivers.spec import BusSpec
+
+__all__ = ["BusBackend"]
+
+log = logging.getLogger(__name__)
+
+
+class BusBackend(ABC):
+    """Opens one python-can bus from a :class:`BusSpec`.
+
+    Subclasses set :attr:`name` and implement :meth:`_open`. :meth:`open` turns python-can's
+    (and the OS's) failures into :class:`BusError` (bad settings into
+    :class:`ConfigurationError`), raised ``from`` the original exception. The backend is a
+    context manager; :meth:`shutdown` is idempotent.
+    """
+
+    name: ClassVar[str] = ""
+
+    def __init__(self, spec: BusSpec) -> None:
+        self.spec = spec
+        self.bus: can.BusABC | None = None
+
+    @abstractmethod
+    def _open(self) -> can.BusABC:
+        """Create the python-can bus (may raise python-can / OS exceptions)."""
+
+    def _kwargs(self, **defaults: Any) -> dict[str, Any]:
+        kw = dict(defaults)
+        kw.update(self.spec.options)
+        return kw
+
+    def open(self) -> can.BusABC:
+        """Open the bus (once) and return it."""
+        if self.bus is not None:
+            return self.bus
+        where = f"{self.name} channel {self.spec.channel!r}"
+        try:
+            self.bus = self._open()
+        except (ValueError, TypeError) as exc:
+            raise ConfigurationError(f"cannot open CAN {where}: bad setting ({exc})") from exc
+        except (can.CanError, OSError, ImportError, AttributeError) as exc:
+            raise BusError(f"cannot open CAN {where}: {exc}") from exc
+        log.info("opened CAN %s at %d bit/s", where, self.spec.bitrate)
+        return self.bus
+
+    def shutdown(self) -> None:
+        """Close the bus; safe to call more than once."""
+        bus, self.bus = self.bus, None
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except (can.CanError, OSError) as exc:
+                log.warning("closing CAN %s %r failed: %s", self.name, self.spec.channel, exc)
+
+    def __enter__(self) -> can.BusABC:
+        return self.open()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.shutdown()

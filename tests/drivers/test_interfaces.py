@@ -1,0 +1,96 @@
+import os
+import subprocess
+import sys
+import textwrap
+
+import can
+import pytest
+
+from drivers.errors import BusError, ConfigurationError
+from drivers.interfaces import BACKENDS, make_backend, open_bus
+from drivers.spec import BusSpec
+from ident.errors import InputError
+
+
+def test_virtual_by_name_carries_frames():
+    a = open_bus(BusSpec("virtual", "t-iface"))
+    b = open_bus(BusSpec("Virtual", "t-iface"))
+    try:
+        a.send(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False))
+        msg = b.recv(timeout=1.0)
+        assert msg is not None and msg.arbitration_id == 0x123 and bytes(msg.data) == b"\x01\x02"
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_backend_is_context_manager_with_idempotent_shutdown():
+    backend = make_backend(BusSpec("virtual", "t-ctx"))
+    with backend as bus:
+        assert isinstance(bus, can.BusABC)
+    backend.shutdown()
+    backend.shutdown()
+    assert backend.bus is None
+
+
+@pytest.mark.parametrize("name", ["udp_multicast", "multicast", "UDP_MULTICAST"])
+def test_multicast_refused(name):
+    with pytest.raises(ConfigurationError, match="refused") as e:
+        open_bus(BusSpec(name, "239.0.0.1"))
+    assert isinstance(e.value, InputError)
+
+
+def test_unknown_refused():
+    with pytest.raises(ConfigurationError, match="unknown CAN interface 'nope'"):
+        open_bus(BusSpec("nope", "x"))
+
+
+def test_open_failure_is_bus_error_from_python_can():
+    with pytest.raises(BusError) as e:
+        open_bus(BusSpec("socketcan", "dynid-no-such-if0"))
+    assert e.value.__cause__ is not None
+
+
+def test_slcan_bad_bitrate_is_configuration_error():
+    with pytest.raises(ConfigurationError):
+        open_bus(BusSpec("slcan", "loop://", bitrate=123, options={"sleep_after_open": 0}))
+
+
+def test_backends_imported_only_when_asked():
+    code = textwrap.dedent(
+        """
+        import sys
+        from drivers.interfaces import open_bus
+        from drivers.spec import BusSpec
+        mods = %r
+        assert not [m for m in mods if m in sys.modules], 'imported too early'
+        bus = open_bus(BusSpec('virtual', 'x'))
+        bus.shutdown()
+        loaded = sorted(m for m in mods if m in sys.modules)
+        print(','.join(loaded))
+        """
+    ) % (
+        [m for m, _ in BACKENDS.values()]
+        + ["can.interfaces.pcan", "can.interfaces.kvaser", "can.interfaces.slcan",
+           "can.interfaces.socketcan", "can.interfaces.virtual"]
+    )
+    env = dict(os.environ)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))),
+                         check=True)
+    assert out.stdout.strip() == "can.interfaces.virtual,drivers.interfaces.virtual"
+
+
+@pytest.mark.vcan
+def test_vcan0_when_present():
+    if not os.path.exists("/sys/class/net/vcan0"):
+        pytest.skip("no vcan0 interface here")
+    a = open_bus(BusSpec("socketcan", "vcan0"))
+    b = open_bus(BusSpec("socketcan", "vcan0"))
+    try:
+        a.send(can.Message(arbitration_id=0x321, data=b"\x07", is_extended_id=False))
+        msg = b.recv(timeout=1.0)
+        assert msg is not None and msg.arbitration_id == 0x321
+    finally:
+        a.shutdown()
+        b.shutdown()
