@@ -1,0 +1,169 @@
+"""The ``daq`` command: ``record``, ``recover``, ``sim serve`` and ``traj``.
+
+Exit status: 0 done; 1 a recording that stopped early (fault, Ctrl-C; the data are
+kept) or any other dynid error; 2 bad input (file, flag, config, a trajectory beyond
+a limit); 130 Ctrl-C outside a recording. Errors are one sentence on stderr, never a
+traceback (``DYNID_DEBUG=1`` shows it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ident.errors import DynidError, InputError
+
+__all__ = ["build_parser", "main"]
+
+
+def _config_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    return {
+        "bus.interface": getattr(args, "interface", None),
+        "bus.channel": getattr(args, "channel", None),
+        "bus.bitrate": getattr(args, "bitrate", None),
+        "cell.rate_hz": getattr(args, "rate", None),
+    }
+
+
+def _load_config(args: argparse.Namespace) -> Any:
+    from daq.config import load_config
+
+    return load_config(args.config, os.environ, _config_overrides(args))
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from daq.recorder import RecordRequest, record
+
+    cfg = _load_config(args)
+    req = RecordRequest(
+        config=cfg,
+        traj=args.traj,
+        out=Path(args.out),
+        sim=args.sim,
+        periods=args.periods,
+        candump=Path(args.candump) if args.candump else None,
+        inject=tuple(args.inject or ()),
+        force=args.force,
+        rest_s=args.rest,
+        progress=not args.no_progress,
+    )
+    result = record(req)
+    if result.ok:
+        print(result.sentence())
+        return 0
+    print(f"daq record: {result.sentence()}", file=sys.stderr)
+    return 1
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from daq.recover import recover
+
+    out, rows = recover(args.journal, args.out, force=args.force, keep_journal=args.keep_journal)
+    print(f"{out}: {rows} samples recovered.")
+    return 0
+
+
+def _cmd_sim_serve(args: argparse.Namespace) -> int:
+    from daq.sim_serve import serve
+
+    cfg = _load_config(args)
+    return serve(cfg, host=args.host, port=args.port, inject=tuple(args.inject or ()),
+                 seed=args.seed, ready_file=args.ready_file)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="daq", description="dynid data acquisition")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    def cell_flags(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--config", help="cell TOML (default $DYNID_CONFIG or fixtures/rh06)")
+        sp.add_argument("--interface", help="bus interface (overrides env and file)")
+        sp.add_argument("--channel", help="bus channel (overrides env and file)")
+        sp.add_argument("--bitrate", type=int, help="bus bitrate, bit/s")
+        sp.add_argument("--rate", type=float, help="SYNC rate, Hz")
+        sp.add_argument("--inject", action="append", metavar="FAULT",
+                        help="simulated fault, e.g. heartbeat_stop:node=2:at=100 (repeatable)")
+
+    r = sub.add_parser("record", help="drive a trajectory and record a session")
+    r.add_argument("--traj", required=True, help="trajectory name (in the config's folder) or file")
+    cell_flags(r)
+    r.add_argument("--sim", action="store_true", help="record from an in-process simulated cell")
+    r.add_argument("--periods", type=int, default=1, help="repeat the trajectory N times")
+    r.add_argument("--candump", help="also log every frame (.log, .asc or .blf)")
+    r.add_argument("--out", required=True, help="session file to write (.parquet)")
+    r.add_argument("--force", action="store_true", help="replace an existing --out")
+    r.add_argument("--rest", type=float, default=0.5, help="rest after the trajectory, s")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_record)
+
+    rc = sub.add_parser("recover", help="turn a cut journal into a session")
+    rc.add_argument("journal", help="the <out>.journal.arrows file")
+    rc.add_argument("--out", help="session to write (default: the journal's name without suffix)")
+    rc.add_argument("--force", action="store_true", help="replace an existing --out")
+    rc.add_argument("--keep-journal", action="store_true", help="do not delete the journal")
+    rc.set_defaults(func=_cmd_recover)
+
+    sim = sub.add_parser("sim", help="simulated cell")
+    simsub = sim.add_subparsers(dest="sim_command", metavar="SIMCOMMAND")
+    simsub.required = True
+    sv = simsub.add_parser("serve", help="serve a simulated cell over slcan on 127.0.0.1")
+    cell_flags(sv)
+    sv.add_argument("--host", default="127.0.0.1", help="loopback address only")
+    sv.add_argument("--port", type=int, default=0, help="TCP port (0: any free port)")
+    sv.add_argument("--seed", type=int, default=0)
+    sv.add_argument("--ready-file", help="write the port number here once listening")
+    sv.set_defaults(func=_cmd_sim_serve)
+
+    try:
+        traj_cli = importlib.import_module("daq.traj.cli")
+    except ImportError:
+        traj_cli = None
+    if traj_cli is not None and hasattr(traj_cli, "register"):
+        traj_cli.register(sub)
+    return p
+
+
+def _one_sentence(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    debug = bool(os.environ.get("DYNID_DEBUG"))
+    try:
+        return int(args.func(args))
+    except InputError as exc:
+        if debug:
+            raise
+        print(f"daq: {_one_sentence(exc)}", file=sys.stderr)
+        return 2
+    except DynidError as exc:
+        if debug:
+            raise
+        print(f"daq: {_one_sentence(exc)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("daq: interrupted (Ctrl-C); nothing was moving.", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        if debug:
+            raise
+        name = f"{exc.filename}: " if exc.filename else ""
+        print(f"daq: {name}{exc.strerror or exc}.", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,580 @@
+"""``daq record``: drive the robot along a trajectory and record every SYNC cycle.
+
+Order of work (nothing reaches a bus before step 3):
+
+1. :func:`prepare` loads the robot and the trajectory, repeats it ``periods`` times,
+   checks it against the cell's limits with the configured margin, and refuses an
+   output that exists (journal included) unless ``force``.
+2. with ``sim`` a :class:`drivers.sim.cell.SimCell` is started in this process on a
+   private ``virtual`` channel; otherwise the configured bus is used.
+3. :func:`record` brings the drives up, reads the pose, plans a slow quintic move to
+   the trajectory's start (``approach_speed`` of the velocity limits), checks it, and
+   runs *approach + trajectory + rest* as one setpoint stream in
+   :meth:`drivers.cell.DriveCell.run` (whose :class:`drivers.guard.SetpointGuard`
+   checks every setpoint once more).
+4. every cycle goes to the journal (:mod:`daq.journal`) as it arrives; at the end, and
+   after any fault, the journal becomes the session (:mod:`daq.session_writer`) with
+   ``stop_reason``/``stop_detail`` in its metadata; the journal is removed only after
+   the session is safely written.
+
+Stop reasons: ``completed``, ``heartbeat_lost``, ``emergency``, ``drive_fault``,
+``following_error``, ``bus_error``, ``stop_requested`` (Ctrl-C, SIGTERM or
+:meth:`Recording.request_stop`), ``unsafe_setpoint``, ``drive_error``, ``error`` (a
+crash in our own code), ``interrupted`` (a KeyboardInterrupt that escaped the cell).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daq.config import CellConfig
+from daq.errors import ConfigError, InputError, JournalError, RecordingError
+from daq.journal import Phase, journal_path
+from daq.session_writer import SESSION_FORMAT, robot_info, session_from_journal, utc_now
+from drivers.spec import BusSpec
+
+__all__ = [
+    "STOP_REASONS",
+    "Plan",
+    "RecordRequest",
+    "RecordResult",
+    "Recording",
+    "build_stream",
+    "prepare",
+    "raise_for",
+    "record",
+    "stop_reason_for",
+    "truth_path",
+]
+
+log = logging.getLogger(__name__)
+
+TOOL_VERSION = "0.1.0"
+
+STOP_REASONS = (
+    "completed",
+    "heartbeat_lost",
+    "emergency",
+    "drive_fault",
+    "following_error",
+    "bus_error",
+    "stop_requested",
+    "unsafe_setpoint",
+    "drive_error",
+    "error",
+    "interrupted",
+)
+
+_sim_channels = itertools.count()
+
+
+def truth_path(out: str | os.PathLike[str]) -> Path:
+    """``session.parquet`` -> ``session.parquet.truth.json`` (the simulator's truth)."""
+    out = Path(out)
+    return out.with_name(out.name + ".truth.json")
+
+
+def stop_reason_for(exc: BaseException) -> str:
+    """The session's ``stop_reason`` for an exception that ended a recording."""
+    from drivers import errors as de
+
+    table: list[tuple[type[BaseException], str]] = [
+        (de.HeartbeatLost, "heartbeat_lost"),
+        (de.EmergencyReceived, "emergency"),
+        (de.DriveFaulted, "drive_fault"),
+        (de.FollowingError, "following_error"),
+        (de.BusError, "bus_error"),
+        (de.StopRequested, "stop_requested"),
+        (de.UnsafeSetpoint, "unsafe_setpoint"),
+        (de.DriveError, "drive_error"),
+        (KeyboardInterrupt, "interrupted"),
+    ]
+    for cls, name in table:
+        if isinstance(exc, cls):
+            return name
+    return "error"
+
+
+@dataclass(frozen=True)
+class RecordRequest:
+    """What to record. ``traj``: a name (resolved in the config's folder) or a path."""
+
+    config: CellConfig
+    traj: str
+    out: Path
+    sim: bool = False
+    periods: int = 1
+    candump: Path | None = None
+    inject: tuple[str, ...] = ()
+    force: bool = False
+    #: seconds of rest at the end pose after the trajectory
+    rest_s: float = 0.5
+    progress: bool = False
+    #: SimCell's initial pose (rad); ``None``: the simulator's default
+    sim_q0: tuple[float, ...] | None = None
+    sim_seed: int = 0
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Checked, bus-free part of a recording."""
+
+    request: RecordRequest
+    robot: Any  # ident.model.RobotModel
+    limits: Any  # daq.limits.JointLimits (hard limits, no margin)
+    trajectory: Any  # daq.traj.base.Trajectory, repeated `periods` times
+    traj_file: Path
+    journal: Path
+    truth: Path | None
+
+
+@dataclass
+class RecordResult:
+    """How a recording ended. ``rows``: samples in the session (0: none written)."""
+
+    out: Path
+    rows: int
+    stop_reason: str
+    stop_detail: str
+    error: BaseException | None = None
+    truth: Path | None = None
+    journal_kept: Path | None = None
+    n_cycles_planned: int = 0
+    lost_cycles: int = 0
+    invalid_rows: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.stop_reason == "completed" and self.rows > 0
+
+    def sentence(self) -> str:
+        """One sentence for stderr."""
+        if self.ok:
+            return f"{self.out}: {self.rows} samples recorded."
+        where = f"{self.out} ({self.rows} samples kept)" if self.rows else "no session written"
+        kept = f"; journal kept at {self.journal_kept}" if self.journal_kept else ""
+        return f"recording stopped ({self.stop_reason}): {self.stop_detail}; {where}{kept}."
+
+
+# --------------------------------------------------------------------------- preparation
+
+
+def _ddq_limits(cfg: CellConfig) -> np.ndarray:
+    missing = [j.name for j in cfg.joints if j.ddq_max is None]
+    if missing:
+        raise ConfigError(
+            f"{cfg.path}: key 'ddq_max_deg_s2' is missing for {', '.join(missing)} "
+            "(a URDF has no acceleration limits)."
+        )
+    return np.array([j.ddq_max for j in cfg.joints], dtype=float)
+
+
+def _repeat(traj: Any, periods: int) -> Any:
+    from daq.traj.quintic import concatenate
+
+    if periods == 1:
+        return traj
+    return concatenate([traj] * periods)
+
+
+def prepare(req: RecordRequest) -> Plan:
+    """Everything that needs no bus: load, repeat, limit-check, refuse existing outputs.
+
+    Raises an :class:`InputError` (``LimitViolation``, ``TrajectoryError``,
+    ``ConfigError``, ``ModelError``) before anything is opened.
+    """
+    from daq.limits import check_trajectory, limits_for
+    from daq.traj.io import load_trajectory, resolve_trajectory_path
+    from ident.model import load_robot
+
+    cfg = req.config
+    if req.periods < 1:
+        raise InputError(f"--periods must be at least 1, not {req.periods}.")
+    if not req.rest_s >= 0:
+        raise InputError(f"the closing rest must not be negative, not {req.rest_s} s.")
+    out = Path(req.out)
+    journal = journal_path(out)
+    truth = truth_path(out) if req.sim else None
+    if not out.parent.is_dir():
+        raise InputError(f"{out}: the output folder does not exist.")
+    if not req.force:
+        for p in (out, journal):
+            if p.exists():
+                raise InputError(f"{p}: exists; refusing to overwrite a recording (use --force).")
+    elif journal.exists():
+        # a journal is a recording too: even --force never destroys unrecovered samples
+        raise InputError(f"{journal}: an unrecovered journal exists; run 'daq recover' first.")
+    robot = load_robot(cfg.robot_urdf, joints=list(cfg.joint_names))
+    limits = limits_for(robot, _ddq_limits(cfg))
+    traj_file = resolve_trajectory_path(req.traj, cfg.folder)
+    traj = load_trajectory(req.traj, cfg.folder)
+    if traj.n_joints != len(cfg.joints):
+        raise InputError(
+            f"{traj_file}: trajectory has {traj.n_joints} joints, the cell {len(cfg.joints)}."
+        )
+    traj = _repeat(traj, req.periods)
+    report = check_trajectory(traj, limits, margin=cfg.margin, rate_hz=cfg.rate_hz)
+    try:
+        report.raise_if_violated()
+    except InputError as exc:
+        raise type(exc)(f"{traj_file}: {exc}") from exc
+    log.info("trajectory %s: %.2f s, limits OK\n%s", traj_file, traj.duration, report.table())
+    return Plan(req, robot, limits, traj, traj_file, journal, truth)
+
+
+# --------------------------------------------------------------------------- setpoints
+
+
+def build_stream(
+    approach: Any, traj: Any, rest_s: float, rate_hz: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Setpoints (N, n) rad at ``k / rate_hz`` and their phases (N,) int8.
+
+    approach (0 .. Ta), trajectory (Ta .. Ta+T), rest at the end pose (the rest).
+    """
+    from daq.traj.quintic import concatenate, rest
+
+    parts = [approach, traj]
+    if rest_s > 0:
+        parts.append(rest(traj.end_pose, rest_s))
+    whole = concatenate(parts)
+    n_cycles = math.floor(whole.duration * rate_hz + 1e-9) + 1
+    t = np.arange(n_cycles) / rate_hz
+    q, _, _ = whole.sample(np.minimum(t, whole.duration))
+    phase = np.full(n_cycles, Phase.REST, np.int8)
+    phase[t < approach.duration + traj.duration] = Phase.TRAJECTORY
+    phase[t < approach.duration] = Phase.APPROACH
+    return np.ascontiguousarray(q), phase
+
+
+# --------------------------------------------------------------------------- recording
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
+    if hasattr(x, "__dataclass_fields__"):
+        return {k: _jsonable(getattr(x, k)) for k in x.__dataclass_fields__}
+    return x
+
+
+def _session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
+    cfg = plan.request.config
+    traj = plan.trajectory
+    return {
+        "format": SESSION_FORMAT,
+        "created": utc_now(),
+        "tool_version": TOOL_VERSION,
+        "robot": robot_info(cfg.robot_urdf),
+        "joints": [
+            {
+                "name": j.name,
+                "node_id": j.node_id,
+                "gear_ratio": j.gear_ratio,
+                "kt_nm_per_a": j.kt_nm_per_a,
+                "efficiency": j.efficiency,
+                "counts_per_rev": j.counts_per_rev,
+                "direction": j.direction,
+                "offset_counts": j.offset_counts,
+            }
+            for j in cfg.joints
+        ],
+        "rate_hz": cfg.rate_hz,
+        "trajectory": {
+            "kind": str(getattr(traj, "kind", "unknown")),
+            "file": plan.traj_file.name,
+            "periods": plan.request.periods,
+            "duration_s": float(traj.duration),
+        },
+        "bus": {"interface": bus.interface, "channel": bus.channel, "bitrate": bus.bitrate},
+        "source": "daq",
+        "config": str(cfg.path),
+        "margin": cfg.margin,
+        "simulated": plan.request.sim,
+        "inject": list(plan.request.inject),
+    }
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stop: Callable[[str], None]) -> Iterator[None]:
+    """SIGINT/SIGTERM -> ``stop(reason)`` (a controlled stop), main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    names = {signal.SIGINT: "Ctrl-C (SIGINT)", signal.SIGTERM: "SIGTERM"}
+    old: dict[signal.Signals, Any] = {}
+
+    def handler(signum: int, _frame: Any) -> None:
+        stop(names.get(signal.Signals(signum), f"signal {signum}"))
+
+    for sig in names:
+        old[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+class _Progress:
+    """tqdm on stderr: cycles done, elapsed/remaining, lost cycles."""
+
+    EVERY = 20
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.bar: Any = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="cyc", file=sys.stderr, mininterval=0.5,
+                            dynamic_ncols=True, leave=True)
+        self.pending = 0
+
+    def step(self, lost: int) -> None:
+        if self.bar is None:
+            return
+        self.pending += 1
+        if self.pending >= self.EVERY:
+            self.bar.update(self.pending)
+            self.bar.set_postfix(lost=lost, refresh=False)
+            self.pending = 0
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.update(self.pending)
+            self.bar.close()
+
+
+class Recording:
+    """One run of ``daq record`` (used by :func:`record`; tests drive it directly).
+
+    :meth:`request_stop` may be called from any thread or a signal handler: the
+    cell comes to a controlled stop and the session is saved with
+    ``stop_reason = "stop_requested"``.
+    """
+
+    def __init__(self, plan: Plan) -> None:
+        self.plan = plan
+        self.cell: Any = None
+        self.sim: Any = None
+        self._stop_reason: str | None = None
+        self._started = threading.Event()
+        self._lost = 0
+        self._invalid = 0
+        self._last_cycle: int | None = None
+        self.n_cycles = 0
+        self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
+
+    # -- control ----------------------------------------------------------------------
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        self._stop_reason = reason
+        cell = self.cell
+        if cell is not None:
+            cell.request_stop(reason)
+
+    def wait_started(self, timeout: float | None = None) -> bool:
+        """Block until the first sample was recorded."""
+        return self._started.wait(timeout)
+
+    # -- the run ----------------------------------------------------------------------
+
+    def _bus(self) -> BusSpec:
+        cfg = self.plan.request.config
+        if not self.plan.request.sim:
+            return cfg.bus
+        channel = f"dynid-sim-{os.getpid()}-{next(_sim_channels)}"
+        return BusSpec(interface="virtual", channel=channel, bitrate=cfg.bus.bitrate)
+
+    def _start_sim(self, stack: contextlib.ExitStack, bus: BusSpec) -> None:
+        from daq.sim_serve import make_sim_cell
+
+        req = self.plan.request
+        q0 = None if req.sim_q0 is None else np.asarray(req.sim_q0, float)
+        sim = make_sim_cell(req.config, bus, inject=req.inject, q0=q0, seed=req.sim_seed)
+        self.sim = stack.enter_context(sim)
+
+    def _write_truth(self) -> None:
+        truth = self.plan.truth
+        if self.sim is None or truth is None:
+            return
+        data: dict[str, Any] = {"format": "dynid.truth/1", "source": "drivers.sim"}
+        try:
+            data["parameters"] = _jsonable(self.sim.true_parameters())
+        except Exception as exc:  # truth is a test aid: never lose the session over it
+            log.warning("cannot read the simulator's true parameters: %s", exc)
+        tmp = truth.with_name(f".{truth.name}.tmp")
+        tmp.write_text(json.dumps(data, allow_nan=True))
+        os.replace(tmp, truth)
+
+    def run(self) -> RecordResult:
+        """Record; never raises for a drive fault (the result says how it ended).
+
+        Raises :class:`InputError` for bad input found after the bus is up (an
+        approach beyond a limit): the drives are then stopped and nothing moved.
+        """
+        from drivers.cell import DriveCell
+
+        from daq.journal import JournalWriter
+        from daq.limits import check_setpoints, check_trajectory
+        from daq.traj.quintic import point_to_point
+        from drivers.guard import SetpointGuard
+
+        plan = self.plan
+        req = plan.request
+        cfg = req.config
+        lim = plan.limits
+        bus = self._bus()
+        dt = 1.0 / cfg.rate_hz
+        error: BaseException | None = None
+        stop_reason = "completed"
+        stop_detail = ""
+        journal: JournalWriter | None = None
+        n = len(cfg.joints)
+        with contextlib.ExitStack() as stack:
+            try:
+                if req.sim:
+                    self._start_sim(stack, bus)
+                guard = SetpointGuard(lim.q_min, lim.q_max, lim.dq_max, lim.ddq_max, dt)
+                self.cell = stack.enter_context(
+                    DriveCell(
+                        bus,
+                        cfg.joints,
+                        cfg.eds,
+                        guard=guard,
+                        heartbeat_period_ms=cfg.heartbeat_period_ms,
+                        candump=req.candump,
+                    )
+                )
+                if self._stop_reason is not None:
+                    self.cell.request_stop(self._stop_reason)
+                self.cell.connect()
+                q_now = np.asarray(self.cell.positions(), dtype=float)
+                approach = point_to_point(q_now, plan.trajectory.start_pose, lim,
+                                          cfg.approach_speed)
+                rep = check_trajectory(approach, lim, margin=0.0, rate_hz=cfg.rate_hz)
+                rep.raise_if_violated()
+                q_cmd, phases = build_stream(approach, plan.trajectory, req.rest_s, cfg.rate_hz)
+                check_setpoints(q_cmd, dt, lim)
+                self.n_cycles = len(q_cmd)
+                journal = JournalWriter(
+                    plan.journal, n, cfg.rate_hz,
+                    header={"session": _session_meta(plan, bus),
+                            "joint_names": list(cfg.joint_names),
+                            "n_cycles_planned": self.n_cycles},
+                )
+                stack.callback(journal.close)
+                self.cell.start(cfg.rate_hz)
+                progress = _Progress(self.n_cycles, req.progress)
+                stack.callback(progress.close)
+                last = len(phases) - 1
+                jw = journal
+
+                def on_sample(s: Any) -> None:
+                    k = int(s.cycle)
+                    jw.append(s, int(phases[min(max(k, 0), last)]))
+                    if self._last_cycle is not None and k > self._last_cycle + 1:
+                        self._lost += k - self._last_cycle - 1
+                    self._last_cycle = k
+                    if not bool(np.all(s.valid)):
+                        self._invalid += 1
+                    self._started.set()
+                    progress.step(self._lost + self._invalid)
+                    if self.on_cycle is not None:
+                        self.on_cycle(s)
+
+                with _stop_on_signals(self.request_stop):
+                    self.cell.run(lambda k: q_cmd[k], self.n_cycles, on_sample, cfg.rate_hz)
+            except InputError:
+                if journal is None:
+                    raise  # nothing recorded, nothing moved: bad input
+                error = sys.exc_info()[1]
+            except (Exception, KeyboardInterrupt) as exc:
+                error = exc
+            if error is not None:
+                stop_reason = stop_reason_for(error)
+                stop_detail = str(error) or type(error).__name__
+                if stop_reason in ("error", "interrupted", "unsafe_setpoint") and self.cell:
+                    # DriveCell stops on its own faults; for ours we do it here
+                    with contextlib.suppress(Exception):
+                        self.cell.quick_stop_all()
+                if stop_reason == "error":
+                    log.error("recording crashed", exc_info=error)
+            # ExitStack closes: progress, journal (drained + fsync), cell, sim
+        if error is not None and not isinstance(error, Exception):
+            log.warning("recording interrupted: %s", stop_detail)
+        self._write_truth()
+        return self._finish(journal, stop_reason, stop_detail, error)
+
+    def _finish(
+        self, journal: Any, stop_reason: str, stop_detail: str, error: BaseException | None
+    ) -> RecordResult:
+        plan = self.plan
+        out = Path(plan.request.out)
+        res = RecordResult(out=out, rows=0, stop_reason=stop_reason, stop_detail=stop_detail,
+                           error=error, truth=plan.truth if self.sim is not None else None,
+                           n_cycles_planned=self.n_cycles, lost_cycles=self._lost,
+                           invalid_rows=self._invalid)
+        if journal is None:
+            return res
+        if journal.error is not None:
+            res.stop_detail += f" (journal writer failed: {journal.error})"
+        try:
+            res.rows = session_from_journal(
+                plan.journal, out, stop_reason=stop_reason, stop_detail=stop_detail,
+                extra_meta={"n_cycles_planned": self.n_cycles},
+            )
+        except JournalError as exc:
+            if "no complete batch" in str(exc):
+                plan.journal.unlink(missing_ok=True)  # nothing was recorded
+            else:
+                res.journal_kept = plan.journal
+            res.stop_detail += f" ({exc})"
+            if res.stop_reason == "completed":
+                res.stop_reason = "error"
+        except InputError as exc:  # the session would break the contract: keep the journal
+            res.journal_kept = plan.journal
+            res.stop_detail += f" (session not written: {exc})"
+            if res.stop_reason == "completed":
+                res.stop_reason = "error"
+        return res
+
+
+def record(req: RecordRequest) -> RecordResult:
+    """Prepare (bus-free checks) and run one recording. See the module docstring."""
+    plan = prepare(req)
+    return Recording(plan).run()
+
+
+def raise_for(result: RecordResult) -> None:
+    """Raise :class:`RecordingError` (cause kept) unless the recording completed."""
+    if result.ok:
+        return
+    err = RecordingError(result.sentence())
+    if result.error is not None:
+        raise err from result.error
+    raise err
+

@@ -1,0 +1,115 @@
+"""``daq sim serve``: a simulated cell behind an slcan-over-TCP bridge on loopback.
+
+The process runs a :class:`drivers.sim.cell.SimCell` on a private ``virtual``
+channel and a :class:`drivers.sim.slcan_bridge.SlcanBridge` that speaks the slcan
+ASCII protocol on ``127.0.0.1:PORT``. A recorder configured with
+``interface = "slcan"``, ``channel = "socket://127.0.0.1:PORT"`` then talks to it
+exactly as to a USB-CAN adapter on the cell PC. Only loopback addresses are
+accepted; the server stops on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import os
+import signal
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daq.config import CellConfig
+from daq.errors import ConfigError, InputError
+from drivers.spec import BusSpec
+
+__all__ = ["make_sim_cell", "serve", "true_params_path"]
+
+log = logging.getLogger(__name__)
+
+
+def true_params_path(cfg: CellConfig) -> Path:
+    """The simulator's truth file: ``true_params.toml`` next to the cell config."""
+    p = cfg.folder / "true_params.toml"
+    if not p.is_file():
+        raise ConfigError(f"{p}: the simulated cell needs its true parameters file.")
+    return p
+
+
+def make_sim_cell(
+    cfg: CellConfig,
+    bus: BusSpec,
+    *,
+    inject: Sequence[str] = (),
+    q0: np.ndarray | None = None,
+    seed: int = 0,
+) -> Any:
+    """A not-yet-entered :class:`drivers.sim.cell.SimCell` for ``cfg`` on ``bus``.
+
+    Physics from the config's URDF and ``true_params.toml``; ``inject`` fault strings
+    (``heartbeat_stop:node=2:at=100``) go to its fault plan.
+    """
+    from drivers.sim.cell import SimCell
+    from drivers.sim.faults import FaultPlan
+    from drivers.sim.physics import RobotPhysics
+
+    physics = RobotPhysics.from_files(
+        cfg.robot_urdf, true_params_path(cfg), joints=list(cfg.joint_names)
+    )
+    faults = FaultPlan.parse(list(inject)) if inject else None
+    return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
+
+
+def _check_loopback(host: str) -> None:
+    try:
+        ok = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        ok = host == "localhost"
+    if not ok:
+        raise InputError(f"--host {host}: the simulated cell serves on loopback addresses only.")
+
+
+def serve(
+    cfg: CellConfig,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 0,
+    inject: Sequence[str] = (),
+    seed: int = 0,
+    ready_file: str | os.PathLike[str] | None = None,
+    stop: threading.Event | None = None,
+) -> int:
+    """Serve until SIGINT/SIGTERM (or ``stop`` is set); returns the exit status (0).
+
+    ``ready_file``: the listening port is written there (atomically) once the
+    bridge accepts connections, so a parent process can wait for it.
+    """
+    _check_loopback(host)
+    if not 0 <= port <= 65535:
+        raise InputError(f"--port {port}: not a TCP port number.")
+    from drivers.sim.slcan_bridge import SlcanBridge
+
+    stop = stop or threading.Event()
+    channel = f"dynid-serve-{os.getpid()}"
+    bus = BusSpec(interface="virtual", channel=channel, bitrate=cfg.bus.bitrate)
+    old: dict[signal.Signals, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        with make_sim_cell(cfg, bus, inject=inject, seed=seed), \
+                SlcanBridge(host, port, channel) as bridge:
+            actual = int(getattr(bridge, "port", port))
+            log.warning("simulated cell serving slcan on socket://%s:%d", host, actual)
+            if ready_file is not None:
+                rf = Path(ready_file)
+                tmp = rf.with_name(f".{rf.name}.tmp")
+                tmp.write_text(f"{actual}\n")
+                os.replace(tmp, rf)
+            stop.wait()
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    return 0

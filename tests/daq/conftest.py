@@ -1,0 +1,45 @@
+"""Fixtures of the daq tests: a private copy of the RH06 cell with short trajectories."""
+
+from __future__ import annotations
+
+import itertools
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from .helpers import FIXTURES
+
+_channels = itertools.count()
+
+Q0 = np.array([0.0, -1.2, -0.5, 0.0, 0.3, 0.0])
+
+
+def short_fourier(scale: float = 1.0, period_s: float = 2.0):
+    """A rest-to-rest 2-harmonic Fourier trajectory about ``Q0`` (sum a = 0, sum l b = 0)."""
+    from daq.traj.fourier import FourierTrajectory
+
+    wf = 2 * np.pi / period_s
+    a = scale * np.tile([0.2, -0.2], (6, 1))
+    b = scale * np.tile([0.1, -0.05], (6, 1))
+    return FourierTrajectory(wf, a, b, Q0)
+
+
+@pytest.fixture()
+def cell_dir(tmp_path: Path) -> Path:
+    """tmp folder with cell.toml (virtual channel unique per test), URDF, EDS, truth, and
+    trajectories ``short`` (2 s) and ``wild`` (beyond the velocity limits)."""
+    from daq.traj.io import save_trajectory
+
+    d = tmp_path / "cell"
+    d.mkdir()
+    for f in FIXTURES.iterdir():
+        if f.is_file():
+            shutil.copy(f, d / f.name)
+    text = (FIXTURES / "cell.toml").read_text()
+    text = text.replace('channel = "dynid-cell"', f'channel = "dynid-test-{next(_channels)}"')
+    (d / "cell.toml").write_text(text)
+    save_trajectory(short_fourier(), d / "short.traj.json")
+    save_trajectory(short_fourier(scale=40.0), d / "wild.traj.json")
+    return d
