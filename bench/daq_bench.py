@@ -1,0 +1,145 @@
+"""daq bench: SYNC rates six simulated drives sustain, jitter, CPU use, bus load.
+
+Run: ``.venv/bin/python bench/daq_bench.py [--seconds 60] [--rates 200,350,500,750,1000]``
+(``--seconds 5`` for a quick look). Prints; asserts nothing.
+
+For each rate a :class:`drivers.sim.cell.SimCell` (six drives on a private
+``virtual`` channel, in this process) is driven by :class:`drivers.cell.DriveCell`
+holding the measured pose for ``--seconds``; a rate is *sustained* when no cycle was
+lost (no gap in the cycle counter, no invalid row). Jitter is the spread of the
+master's SYNC period (``CycleSample.t`` differences); CPU is ``time.process_time``
+of the whole process (master + simulator + journal) over wall time at 200 Hz.
+The bus load comes from frame lengths (:mod:`daq.busload`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from daq.busload import bus_load  # noqa: E402
+from daq.config import load_config  # noqa: E402
+
+
+def print_bus_load(n: int, heartbeat_ms: float, rates: list[float]) -> None:
+    print("bus load of the PDO layout: per cycle 1 SYNC + n RPDO (6 B) + n TPDO (8 B), "
+          f"plus heartbeats every {heartbeat_ms:g} ms; n = {n}")
+    for stuffing in (True, False):
+        tag = "worst-case bit stuffing" if stuffing else "no stuffing (nominal)"
+        for bitrate in (500_000, 1_000_000):
+            b = bus_load(n, 200.0, bitrate, heartbeat_period_ms=heartbeat_ms,
+                         worst_case_stuffing=stuffing)
+            parts = []
+            for r in rates:
+                at = bus_load(n, r, bitrate, heartbeat_period_ms=heartbeat_ms,
+                              worst_case_stuffing=stuffing)
+                parts.append(f"{r:g} Hz {100 * at.load:.0f} %")
+            loads = ", ".join(parts)
+            print(f"  {bitrate // 1000:>5} kbit/s, {tag}: {b.bits_per_cycle} bit/cycle, "
+                  f"max {b.max_rate_hz:.0f} Hz; load {loads}")
+
+
+def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[str, float]:
+    """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures."""
+    from drivers.cell import DriveCell
+
+    from daq.journal import JournalWriter
+    from daq.sim_serve import make_sim_cell
+    from drivers.guard import SetpointGuard
+    from drivers.spec import BusSpec
+
+    n = len(cfg.joints)
+    bus = BusSpec(interface="virtual", channel=f"dynid-bench-{rate:g}", bitrate=cfg.bus.bitrate)
+    big = np.full(n, 1e3)
+    guard = SetpointGuard(-big, big, big, big * 1e3, 1.0 / rate)
+    n_cycles = int(seconds * rate)
+    ts = np.full(n_cycles, np.nan)
+    cycles = np.full(n_cycles, -1, np.int64)
+    invalid = 0
+    count = 0
+    error = ""
+    jpath = journal_dir / f"bench-{rate:g}.journal.arrows"
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(make_sim_cell(cfg, bus))
+        cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
+                                             heartbeat_period_ms=cfg.heartbeat_period_ms))
+        cell.connect()
+        q0 = np.asarray(cell.positions(), float)
+        journal = stack.enter_context(JournalWriter(jpath, n, rate))
+        cell.start(rate)
+
+        def on_sample(s: Any) -> None:
+            nonlocal invalid, count
+            journal.append(s)
+            if count < n_cycles:
+                ts[count] = s.t
+                cycles[count] = s.cycle
+            count += 1
+            if not bool(np.all(s.valid)):
+                invalid += 1
+
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        try:
+            cell.run(lambda k: q0, n_cycles, on_sample, rate)
+        except Exception as exc:  # a bench reports, it does not stop
+            error = f"{type(exc).__name__}: {exc}"
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    jpath.unlink(missing_ok=True)
+    got = cycles[cycles >= 0]
+    lost = n_cycles - len(got)
+    period = np.diff(ts[np.isfinite(ts)])
+    dev = np.abs(period - 1.0 / rate) if period.size else np.array([np.nan])
+    return {
+        "rate": rate,
+        "received": float(len(got)),
+        "lost": float(lost),
+        "invalid": float(invalid),
+        "p50_us": float(np.percentile(dev, 50) * 1e6),
+        "p99_us": float(np.percentile(dev, 99) * 1e6),
+        "max_us": float(np.max(dev) * 1e6),
+        "cpu": cpu / wall if wall > 0 else float("nan"),
+        "error": error,  # type: ignore[dict-item]
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seconds", type=float, default=60.0, help="run length per rate (s)")
+    p.add_argument("--rates", default="200,350,500,750,1000", help="comma-separated Hz")
+    p.add_argument("--config", default=None, help="cell TOML (default fixtures/rh06)")
+    p.add_argument("--bus-load-only", action="store_true")
+    args = p.parse_args(argv)
+    rates = [float(r) for r in args.rates.split(",")]
+    cfg = load_config(args.config, env={})
+    print_bus_load(len(cfg.joints), cfg.heartbeat_period_ms, rates)
+    if args.bus_load_only:
+        return 0
+    print(f"\nsimulated cell, {len(cfg.joints)} drives, virtual bus, {args.seconds:g} s per rate")
+    print(f"{'rate Hz':>8} {'received':>9} {'lost':>6} {'invalid':>8} {'jit p50 us':>11} "
+          f"{'p99 us':>8} {'max us':>8} {'CPU':>6}")
+    best = 0.0
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in rates:
+            r = run_rate(cfg, rate, args.seconds, Path(tmp))
+            print(f"{rate:>8g} {r['received']:>9.0f} {r['lost']:>6.0f} {r['invalid']:>8.0f} "
+                  f"{r['p50_us']:>11.0f} {r['p99_us']:>8.0f} {r['max_us']:>8.0f} "
+                  f"{100 * r['cpu']:>5.0f}%" + (f"  ({r['error']})" if r["error"] else ""))
+            if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
+                best = max(best, rate)
+    print(f"\nhighest rate with zero lost cycles for {args.seconds:g} s: "
+          f"{best:g} Hz" if best else "\nno rate was sustained without lost cycles")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
