@@ -29,6 +29,7 @@ __all__ = [
     "parameter_list",
     "parameter_vector",
     "read_result",
+    "settings_of",
     "validate_result",
     "write_result",
 ]
@@ -115,6 +116,33 @@ def parameter_vector(
             f"{path}: methods.{method}.parameters lacks {joints[a]} {PARAM_NAMES[b]}."
         )
     return out.reshape(-1)
+
+
+def settings_of(result: Mapping[str, Any], path: Path | str = "result.json") -> Any:
+    """The :class:`ident.config.PreprocessSettings` a result was produced with.
+
+    Taken from ``preprocessing.settings`` (written by ``ident run``); results from
+    other tools fall back to the contract fields (order, cutoff, trim, decimate).
+    """
+    from ident.config import PreprocessSettings
+    from ident.errors import ConfigError
+
+    prep = result["preprocessing"]
+    raw = prep.get("settings")
+    if not isinstance(raw, Mapping):
+        raw = {
+            "filter_order": prep["order"],
+            "cutoff_hz": prep["cutoff_hz"],
+            "trim_s": prep["trim_s"],
+            "decimate": prep["decimate"],
+        }
+    known = PreprocessSettings.__dataclass_fields__
+    values = {k: v for k, v in raw.items() if k in known}
+    values["rate_hz"] = None  # re-derived from the session being predicted
+    try:
+        return PreprocessSettings(**values)
+    except (TypeError, ConfigError) as exc:
+        raise ResultError(f"{path}: preprocessing settings are invalid ({exc}).") from exc
 
 
 def validate_result(result: Any, path: Path | str = "result.json") -> None:

@@ -1,0 +1,239 @@
+"""The ``ident`` command: ``ident run | predict | show``.
+
+Every :class:`ident.errors.InputError` becomes one sentence on stderr and exit
+status 2, any other :class:`ident.errors.DynidError` one sentence and exit 1;
+neither prints a traceback. Inputs are never overwritten or deleted: outputs go
+into the ``--out`` folder (``run``) or the ``--out`` file (``predict``).
+
+Settings precedence: command-line flags, then environment variables
+(:data:`ident.config.ENV_VARS`), then the ``--config`` TOML file, then defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any
+
+from ident.errors import ConfigError, DynidError, InputError
+
+__all__ = ["main"]
+
+log = logging.getLogger("ident")
+
+#: --ga-* flag -> GASettings field
+GA_FLAGS = {
+    "seed": "seed",
+    "ga_population": "population",
+    "ga_generations": "generations",
+    "ga_bits": "gene_bits",
+    "ga_crossover": "crossover",
+    "ga_mutation": "mutation",
+    "ga_box": "box",
+    "ga_fitness": "fitness",
+}
+#: preprocessing flag -> PreprocessSettings field
+PREP_FLAGS = {
+    "cutoff": "cutoff_hz",
+    "filter_order": "filter_order",
+    "trim": "trim_s",
+    "decimate": "decimate",
+    "use_drive_velocity": "use_drive_velocity",
+}
+
+
+def _validation_arg(text: str) -> tuple[str, str]:
+    label, sep, path = text.partition("=")
+    if not sep or not label or not path:
+        raise argparse.ArgumentTypeError(f"expected LABEL=FILE, got {text!r}")
+    return label, path
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="ident", description="Identify a robot's dynamic parameters (OLS, WLS, WLS-GA)."
+    )
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="identify from a session and validate")
+    run.add_argument("session", help="session file (dynid.session/1 Parquet)")
+    run.add_argument("--robot", help="URDF of the robot (default: the RH06 fixture)")
+    run.add_argument("--out", help="output folder (default: ident_<session name>)")
+    run.add_argument("--config", help="TOML settings file with [preprocess] and [ga] tables")
+    run.add_argument("--validate", action="append", default=[], type=_validation_arg,
+                     metavar="LABEL=FILE", help="validation session (repeatable)")
+    run.add_argument("--methods", nargs="+", default=None,
+                     help="methods to run (default: ols wls wls-ga)")
+    run.add_argument("--cutoff", type=float, help="low-pass cutoff in Hz (default: derived)")
+    run.add_argument("--filter-order", type=int, help="Butterworth order (default 4)")
+    run.add_argument("--trim", type=float, help="seconds trimmed at each segment edge")
+    run.add_argument("--decimate", type=int, help="keep every K-th sample after filtering")
+    run.add_argument("--use-drive-velocity", action="store_true", default=None,
+                     help="take dq from the drive's dq columns instead of differentiating q")
+    run.add_argument("--seed", type=int, help="GA seed")
+    run.add_argument("--ga-population", type=int)
+    run.add_argument("--ga-generations", type=int)
+    run.add_argument("--ga-bits", type=int, help="gene length in bits")
+    run.add_argument("--ga-crossover", type=float, help="crossover probability")
+    run.add_argument("--ga-mutation", type=float, help="mutation probability")
+    run.add_argument("--ga-box", type=float,
+                     help="search box half-width in WLS standard deviations")
+    run.add_argument("--ga-fitness", choices=("weighted", "unweighted"))
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    run.add_argument("--quiet", action="store_true", help="no progress bars, no tables")
+
+    pr = sub.add_parser("predict", help="predict joint torques of a session from a result")
+    pr.add_argument("result", help="result.json written by 'ident run'")
+    pr.add_argument("session", help="session file")
+    pr.add_argument("--method", default="wls-ga", help="method whose parameters to use")
+    pr.add_argument("--robot", help="URDF (default: the one recorded in the result)")
+    pr.add_argument("--out", help="predicted.parquet or .csv (default: next to the result)")
+
+    sh = sub.add_parser("show", help="print the tables of a result")
+    sh.add_argument("result", help="result.json")
+    return ap
+
+
+def _merge(
+    cls: type, base: Any, sections: Sequence[dict[str, Any]], where: str
+) -> Any:
+    """``base`` with the fields in ``sections`` applied in order (later wins)."""
+    names = {f.name for f in fields(cls)}
+    values: dict[str, Any] = {}
+    for sec in sections:
+        for k, v in sec.items():
+            if k not in names:
+                raise ConfigError(f"{where}: unknown setting {k!r}.")
+            values[k] = v
+    try:
+        return replace(base, **values)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: invalid settings ({exc}).") from exc
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from ident.config import PreprocessSettings, env_overrides, load_config
+    from ident.estimators import GASettings
+    from ident.pipeline import METHODS, run
+
+    file_cfg = load_config(args.config) if args.config else {}
+    env_cfg = env_overrides()
+    given = {a: v for a, v in vars(args).items() if v is not None}
+    flags_prep = {f: given[a] for a, f in PREP_FLAGS.items() if a in given}
+    flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given}
+    ga_fields = {f.name for f in fields(GASettings)}
+    flags_ga = {k: v for k, v in flags_ga.items() if k in ga_fields}
+    prep = _merge(PreprocessSettings, PreprocessSettings(),
+                  [file_cfg.get("preprocess", {}), env_cfg.get("preprocess", {}), flags_prep],
+                  "settings")
+    ga = _merge(GASettings, GASettings(),
+                [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
+    session = Path(args.session)
+    out = Path(args.out) if args.out else Path(f"ident_{session.stem}")
+    result = run(
+        session,
+        robot_urdf=args.robot,
+        out_dir=out,
+        settings=prep,
+        validations=args.validate,
+        methods=tuple(args.methods) if args.methods else METHODS,
+        ga=ga,
+        progress=not args.quiet,
+        plots=not args.no_plots,
+    )
+    if not args.quiet:
+        from ident.report import tables
+
+        print(tables(result))
+        print(f"wrote {out / 'result.json'} and {out / 'report.md'}")
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from ident.report import tables
+    from ident.result import read_result
+
+    print(tables(read_result(args.result)), end="")
+    return 0
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    import numpy as np
+    import pandas as pd
+
+    from ident.model import load_robot
+    from ident.pipeline import predict_prepared
+    from ident.preprocess import preprocess
+    from ident.result import parameter_vector, read_result, settings_of
+    from ident.session import read_session
+
+    rpath, spath = Path(args.result), Path(args.session)
+    result = read_result(rpath)
+    params = parameter_vector(result, args.method, rpath)
+    urdf = args.robot or result["robot"].get("urdf")
+    robot = load_robot(urdf, joints=result["robot"]["joints"])
+    if robot.urdf_sha256 != result["robot"].get("urdf_sha256", robot.urdf_sha256):
+        log.warning("%s: the URDF differs from the one the result was identified with", urdf)
+    session = read_session(spath, robot)
+    prep = preprocess(session, settings_of(result, rpath))
+    pred = predict_prepared(robot, params, prep)
+    out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
+    if out.resolve() in {rpath.resolve(), spath.resolve()}:
+        raise ConfigError(f"{out}: the output would overwrite an input file.")
+    if out.suffix.lower() not in (".parquet", ".csv"):
+        raise ConfigError(f"{out}: the output must end in .parquet or .csv.")
+    cols: dict[str, Any] = {"t": prep.t}
+    for k in range(robot.n):
+        cols[f"tau{k + 1}_pred"] = pred[:, k]
+    for k in range(robot.n):
+        cols[f"tau{k + 1}"] = prep.tau[:, k]
+    frame = pd.DataFrame(cols)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    try:
+        if out.suffix.lower() == ".csv":
+            frame.to_csv(tmp, index=False)
+        else:
+            frame.to_parquet(tmp, index=False)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    rms = np.sqrt(np.mean((prep.tau - pred) ** 2, axis=0))
+    print(f"wrote {out} ({prep.samples} samples); RMS per joint (N·m): "
+          + " ".join(f"{x:.4g}" for x in rms))
+    return 0
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or exc.__class__.__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit status (0 ok, 1 identification/other error, 2 bad input)."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="ident: %(message)s")
+    commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show}
+    try:
+        return commands[args.command](args)
+    except InputError as exc:
+        print(f"ident: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except DynidError as exc:
+        print(f"ident: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("ident: interrupted.", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,341 @@
+"""``ident run``: session -> preprocessing -> base regressor -> OLS / WLS / WLS-GA -> result.
+
+The regressor is built in chunks of :data:`CHUNK` samples, reduced to the base
+columns and streamed into :class:`ident.lsq.LSQBuilder`, so memory does not grow
+with the session's length: only the ``(M, n)`` preprocessed states are held.
+Validation sessions are read with the same robot model and preprocessed with the
+same (resolved) settings; their torque RMS per joint and method, and the
+improvement over WLS, are the paper's Tables 2 and 3.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import ident
+from ident.config import PreprocessSettings
+from ident.errors import ConfigError, InputError
+from ident.params import I_FC, N_PARAMS, full_names
+from ident.preprocess import Prepared, preprocess
+from ident.result import RESULT_FORMAT, parameter_list, write_result
+from ident.session import read_session, robot_for_session
+
+__all__ = [
+    "CHUNK",
+    "METHODS",
+    "PLOT_POINTS",
+    "ValidationData",
+    "base_blocks",
+    "predict_prepared",
+    "run",
+]
+
+log = logging.getLogger(__name__)
+
+#: Samples per regressor block (memory per block: CHUNK · n · 13n · 8 bytes).
+CHUNK = 2000
+#: Method keys in the result, in report order.
+METHODS = ("ols", "wls", "wls-ga")
+#: At most this many samples of each validation set are kept for the torque plots.
+PLOT_POINTS = 4000
+
+
+@dataclass
+class ValidationData:
+    """Measured and predicted torque of one validation set, thinned for plotting."""
+
+    label: str
+    path: Path
+    t: np.ndarray
+    measured: np.ndarray
+    predicted: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def base_blocks(
+    robot: Any, base: Any, prep: Prepared, *, chunk: int = CHUNK, progress: bool = False
+) -> Iterator[tuple[slice, np.ndarray]]:
+    """Yield ``(rows, Yb)``: base regressor blocks ``(len(rows), n, rank)`` of ``prep``.
+
+    The Coulomb columns take ``prep.coulomb`` (``sign(dq)``, filtered like tau when the
+    settings say so) so the model matches the filtered torque.
+    """
+    from ident.regressor import regressor_chunks
+
+    n = robot.n
+    rows_j = np.arange(n)
+    cols_fc = N_PARAMS * rows_j + I_FC
+    for rows, y in regressor_chunks(
+        robot, prep.q, prep.dq, prep.ddq, chunk=chunk, progress=progress
+    ):
+        y[:, rows_j, cols_fc] = prep.coulomb[rows]
+        yield rows, base.reduce(y)
+
+
+def predict_prepared(robot: Any, parameters: np.ndarray, prep: Prepared, *,
+                     chunk: int = CHUNK) -> np.ndarray:
+    """Joint torque ``(M, n)`` N·m of the full ``(13n,)`` parameters on preprocessed states.
+
+    Uses the same Coulomb regressor as the identification (``prep.coulomb``), so the
+    prediction is comparable with the filtered measured torque ``prep.tau``.
+    """
+    from ident.regressor import regressor_chunks
+
+    p = np.asarray(parameters, dtype=float)
+    n = robot.n
+    rows_j = np.arange(n)
+    cols_fc = N_PARAMS * rows_j + I_FC
+    out = np.empty(prep.q.shape)
+    for rows, y in regressor_chunks(robot, prep.q, prep.dq, prep.ddq, chunk=chunk):
+        y[:, rows_j, cols_fc] = prep.coulomb[rows]
+        out[rows] = y @ p
+    return out
+
+
+def _estimators(ga: Any, progress: bool) -> dict[str, Callable[[Any], Any]]:
+    from ident.estimators.ols import ols
+    from ident.estimators.wls import wls
+
+    def run_ga(lsq: Any) -> Any:
+        from ident.estimators import wls_ga
+
+        return wls_ga(lsq, ga, progress=progress)
+
+    return {"ols": ols, "wls": wls, "wls-ga": run_ga}
+
+
+def _finite_or_none(values: Any) -> list[float | None]:
+    return [float(x) if math.isfinite(x) else None for x in np.asarray(values, dtype=float)]
+
+
+def _ga_record(ga: Any, est: Any) -> dict[str, Any]:
+    extra = dict(getattr(est, "extra", {}) or {})
+    rec = {k: v for k, v in dataclasses.asdict(ga).items() if _jsonable(v)}
+    rec.setdefault("gene_bits", rec.get("bits"))
+    rec["best_fitness"] = [float(x) for x in extra.get("best_fitness", [])]
+    for k, v in extra.items():
+        if k != "best_fitness" and _jsonable(v):
+            rec.setdefault(k, v)
+    return rec
+
+
+def _jsonable(v: Any) -> bool:
+    if isinstance(v, bool | int | str) or v is None:
+        return True
+    if isinstance(v, float):
+        return math.isfinite(v)
+    if isinstance(v, list | tuple):
+        return all(_jsonable(x) for x in v)
+    return False
+
+
+def _check_outputs(out_dir: Path, inputs: Sequence[Path]) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"{out_dir}: the output folder is an existing file.")
+    resolved = {p.resolve() for p in inputs}
+    for name in ("result.json", "report.md"):
+        if (out_dir / name).resolve() in resolved:
+            raise ConfigError(f"{out_dir / name}: output would overwrite an input file.")
+
+
+def run(
+    session_path: str | os.PathLike[str],
+    *,
+    robot_urdf: str | os.PathLike[str] | None = None,
+    out_dir: str | os.PathLike[str],
+    settings: PreprocessSettings | None = None,
+    validations: Sequence[tuple[str, str | os.PathLike[str]]] = (),
+    methods: Sequence[str] = METHODS,
+    ga: Any = None,
+    progress: bool = True,
+    plots: bool = True,
+    chunk: int = CHUNK,
+    base_seed: int = 0,
+) -> dict[str, Any]:
+    """Identify the robot's base parameters from one session and validate them.
+
+    Writes ``result.json`` (``dynid.result/1``), ``report.md`` and (unless ``plots`` is
+    false) PNG figures into ``out_dir``, and returns the result object. Raises
+    :class:`ident.errors.InputError` subclasses for bad files or settings and
+    :class:`ident.errors.IdentificationError` when the data do not identify the model.
+    """
+    from ident.base import compute_base
+    from ident.lsq import LSQBuilder
+
+    settings = settings or PreprocessSettings()
+    methods = tuple(dict.fromkeys(m.lower() for m in methods))
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise ConfigError(
+            f"unknown method {unknown[0] if unknown else '(none)'!r}; choose from "
+            f"{', '.join(METHODS)}."
+        )
+    session_path = Path(session_path)
+    out = Path(out_dir)
+    labels = [lab for lab, _ in validations]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"validation labels must be unique, got {', '.join(labels)}.")
+    _check_outputs(out, [session_path, *(Path(p) for _, p in validations)])
+    if ga is None and "wls-ga" in methods:
+        from ident.estimators import GASettings
+
+        ga = GASettings()
+    t_start = time.perf_counter()
+
+    robot = robot_for_session(session_path, robot_urdf)
+    session = read_session(session_path, robot)
+    prep = preprocess(session, settings)
+    log.info("%s: %d samples after preprocessing (%s)", session_path.name, prep.samples,
+             prep.info)
+    base = compute_base(robot, seed=base_seed)
+    builder = LSQBuilder(robot.n, base.rank)
+    for rows, yb in base_blocks(robot, base, prep, chunk=chunk, progress=progress):
+        builder.add(yb, prep.tau[rows])
+    lsq = builder.build()
+
+    estimators = _estimators(ga, progress)
+    m_samples = prep.samples
+    records: dict[str, Any] = {}
+    betas: dict[str, np.ndarray] = {}
+    for m in methods:
+        est = estimators[m](lsq)
+        beta = np.asarray(est.base, dtype=float)
+        betas[m] = beta
+        train_rms = np.sqrt(np.asarray(lsq.residual_ss(beta), dtype=float) / m_samples)
+        rec: dict[str, Any] = {
+            "parameters": parameter_list(robot.joint_names, base.to_full(beta)),
+            "base": [float(x) for x in beta],
+        }
+        if est.base_std is not None:
+            rec["base_std"] = [float(x) if math.isfinite(x) else 0.0 for x in est.base_std]
+            rec["base_rel_std_pct"] = _finite_or_none(est.relative_std_pct())
+            rec["base_std_source"] = m
+        elif "wls" in records:  # the GA gives none: its search box comes from the WLS ones
+            rec["base_std"] = list(records["wls"]["base_std"])
+            rec["base_std_source"] = "wls"
+        else:
+            rec["base_std"] = [0.0] * base.rank
+            rec["base_std_source"] = "none (the method gives no standard deviation)"
+        rec["train_rms"] = [float(x) for x in train_rms]
+        rec["seconds"] = float(est.seconds)
+        rec["extra"] = {k: v for k, v in dict(est.extra or {}).items() if _jsonable(v)}
+        if m == "wls-ga":
+            rec["ga"] = _ga_record(ga, est)
+        records[m] = rec
+
+    val_records: list[dict[str, Any]] = []
+    val_data: list[ValidationData] = []
+    val_settings = replace(prep.settings, rate_hz=settings.rate_hz)
+    for label, vpath in validations:
+        rec, data = _validate(robot, base, betas, label, Path(vpath), val_settings, chunk)
+        val_records.append(rec)
+        val_data.append(data)
+
+    fn = full_names(robot.joint_names)
+    result: dict[str, Any] = {
+        "format": RESULT_FORMAT,
+        "tool_version": ident.__version__,
+        "robot": {
+            "name": robot.name,
+            "urdf": str(robot.urdf_path),
+            "urdf_sha256": robot.urdf_sha256,
+            "joints": list(robot.joint_names),
+            "locked": [list(x) for x in getattr(robot, "locked", ())],
+        },
+        "session": {
+            "path": str(session_path),
+            "sha256": session.sha256,
+            "samples": session.samples,
+            "duration_s": session.duration_s,
+            "valid_samples": int(session.valid.sum()),
+            "notes": list(session.notes) + list(prep.notes),
+        },
+        "preprocessing": {**prep.info, "settings": prep.settings.to_dict()},
+        "base": {
+            "rank": base.rank,
+            "names": list(base.names),
+            "independent": [fn[c] for c in base.independent],
+            "condition_number": float(_condition_number(lsq)),
+        },
+        "methods": records,
+        "validation": val_records,
+        "seconds_total": time.perf_counter() - t_start,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_result(out / "result.json", result)
+    figures: list[str] = []
+    if plots:
+        from ident import plots as plotting
+
+        figures = plotting.write_all(out, result, val_data)
+    from ident.report import write_report
+
+    write_report(out / "report.md", result, figures)
+    return result
+
+
+def _condition_number(lsq: Any) -> float:
+    """2-norm condition number of the stacked (unweighted) base regressor of all joints."""
+    a, _ = lsq.stacked()
+    sv = np.linalg.svd(a, compute_uv=False)
+    return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+
+
+def _validate(
+    robot: Any,
+    base: Any,
+    betas: dict[str, np.ndarray],
+    label: str,
+    path: Path,
+    settings: PreprocessSettings,
+    chunk: int,
+) -> tuple[dict[str, Any], ValidationData]:
+    try:
+        session = read_session(path, robot)
+    except InputError as exc:
+        raise type(exc)(f"validation set {label!r}: {exc}") from exc
+    prep = preprocess(session, settings)
+    n = robot.n
+    ss = {m: np.zeros(n) for m in betas}
+    m_samples = prep.samples
+    step = max(1, math.ceil(m_samples / PLOT_POINTS))
+    keep = np.arange(0, m_samples, step)
+    data = ValidationData(label, path, prep.t[keep], prep.tau[keep])
+    pred_keep = {m: np.empty((keep.shape[0], n)) for m in betas}
+    for rows, yb in base_blocks(robot, base, prep, chunk=chunk):
+        tau = prep.tau[rows]
+        sel = (keep >= rows.start) & (keep < rows.stop)
+        for m, beta in betas.items():
+            pred = yb @ beta
+            ss[m] += np.sum((tau - pred) ** 2, axis=0)
+            pred_keep[m][sel] = pred[keep[sel] - rows.start]
+    data.predicted = pred_keep
+    rms = {m: np.sqrt(v / m_samples) for m, v in ss.items()}
+    imp: dict[str, list[float]] = {}
+    if "wls" in rms:
+        ref = rms["wls"]
+        for m, v in rms.items():
+            if m != "wls":
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    pct = np.where(ref > 0, (ref - v) / ref * 100.0, 0.0)
+                imp[m] = [float(x) for x in pct]
+    record = {
+        "session": str(path),
+        "label": label,
+        "sha256": session.sha256,
+        "samples": session.samples,
+        "rms": {m: [float(x) for x in v] for m, v in rms.items()},
+        "torque_rms": [float(x) for x in np.sqrt(np.mean(prep.tau**2, axis=0))],
+        "improvement_vs_wls_pct": imp,
+        "preprocessing": prep.info,
+    }
+    return record, data

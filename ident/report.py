@@ -1,0 +1,144 @@
+"""Plain-text tables and the Markdown report of an identification result.
+
+:func:`tables` renders the RMS, improvement-vs-WLS and base-parameter tables as
+aligned plain text (``ident show`` prints them); :func:`write_report` writes
+``report.md`` with the same tables and the PNG figures embedded.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["format_table", "tables", "write_report"]
+
+
+def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """Columns padded to their widest cell; numbers right-aligned, text left-aligned."""
+
+    def cell(x: Any) -> str:
+        if x is None:
+            return "-"
+        if isinstance(x, float):
+            return f"{x:.4g}" if abs(x) < 1e5 else f"{x:.3e}"
+        return str(x)
+
+    body = [[cell(x) for x in r] for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in body)) if body else len(h)
+              for i, h in enumerate(header)]
+    numeric = [all(isinstance(r[i], int | float) or r[i] is None for r in rows) and bool(rows)
+               for i in range(len(header))]
+
+    def line(cells: Sequence[str]) -> str:
+        out = [c.rjust(w) if num else c.ljust(w)
+               for c, w, num in zip(cells, widths, numeric, strict=True)]
+        return "  ".join(out).rstrip()
+
+    return "\n".join([line(header), line(["-" * w for w in widths]), *(line(r) for r in body)])
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    def cell(x: Any) -> str:
+        if x is None:
+            return "-"
+        return f"{x:.4g}" if isinstance(x, float) else str(x).replace("|", "\\|")
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(x) for x in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[list[Any]]]]:
+    joints = result["robot"]["joints"]
+    methods = list(result["methods"])
+    out: list[tuple[str, Sequence[str], list[list[Any]]]] = []
+    out.append((
+        "Training torque RMS (N·m)",
+        ["joint", *methods],
+        [[j, *(result["methods"][m]["train_rms"][k] for m in methods)]
+         for k, j in enumerate(joints)],
+    ))
+    for v in result["validation"]:
+        ms = list(v["rms"])
+        out.append((
+            f"Validation '{v['label']}' torque RMS (N·m) ({v['session']})",
+            ["joint", *ms],
+            [[j, *(v["rms"][m][k] for m in ms)] for k, j in enumerate(joints)],
+        ))
+        imp = v.get("improvement_vs_wls_pct", {})
+        if imp:
+            mi = list(imp)
+            out.append((
+                f"Validation '{v['label']}' improvement vs WLS (%)",
+                ["joint", *mi],
+                [[j, *(imp[m][k] for m in mi)] for k, j in enumerate(joints)],
+            ))
+    base = result["base"]
+    header = ["#", "base parameter"]
+    for m in methods:
+        header += [m, f"{m} σ%"] if m != "wls-ga" else [m]
+    rows = []
+    for i, name in enumerate(base["names"]):
+        row: list[Any] = [i + 1, name if len(name) <= 60 else name[:57] + "..."]
+        for m in methods:
+            rec = result["methods"][m]
+            row.append(rec["base"][i])
+            if m != "wls-ga":
+                rel = rec.get("base_rel_std_pct")
+                row.append(rel[i] if rel else None)
+        rows.append(row)
+    out.append((
+        f"Base parameters (rank {base['rank']}, condition number {base['condition_number']:.4g})",
+        header,
+        rows,
+    ))
+    return out
+
+
+def tables(result: dict[str, Any]) -> str:
+    """Every table of a result as aligned plain text."""
+    parts = []
+    for title, header, rows in _sections(result):
+        parts.append(f"{title}\n{format_table(header, rows)}")
+    return "\n\n".join(parts) + "\n"
+
+
+def write_report(path: Path, result: dict[str, Any], figures: Sequence[str] = ()) -> Path:
+    """Write ``report.md`` (tables and embedded PNGs) atomically."""
+    prep = result["preprocessing"]
+    sess = result["session"]
+    lines = [
+        f"# Identification report: {result['robot']['name']}",
+        "",
+        f"- session: `{sess['path']}` ({sess['samples']} samples, {sess['duration_s']:.1f} s, "
+        f"sha256 `{sess['sha256'][:12]}…`)",
+        f"- joints: {', '.join(result['robot']['joints'])}",
+        f"- preprocessing: {prep['filter']} order {prep['order']}, cutoff "
+        f"{prep['cutoff_hz']:.3g} Hz, zero phase {prep['zero_phase']}, trim {prep['trim_s']:.3g} s,"
+        f" decimate {prep['decimate']}; derivative: {prep['derivative']}",
+        "- methods: " + ", ".join(
+            f"{m} ({r['seconds']:.2f} s)" for m, r in result["methods"].items()
+        ),
+        "",
+    ]
+    for note in sess.get("notes", []):
+        lines.append(f"> {note}")
+    for title, header, rows in _sections(result):
+        lines += [f"## {title}", "", _md_table(header, rows), ""]
+    if figures:
+        lines += ["## Figures", ""]
+        lines += [f"![{name}]({name})" for name in figures]
+        lines.append("")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines))
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
