@@ -376,8 +376,11 @@ class Recording:
     ``stop_reason = "stop_requested"``.
     """
 
-    def __init__(self, plan: Plan) -> None:
+    def __init__(self, plan: Plan, cell_factory: Callable[..., Any] | None = None) -> None:
         self.plan = plan
+        #: builds the drive cell: ``factory(bus, joints, eds, *, guard, heartbeat_period_ms,
+        #: candump)``; default :class:`drivers.cell.DriveCell`
+        self.cell_factory = cell_factory
         self.cell: Any = None
         self.sim: Any = None
         self._stop_reason: str | None = None
@@ -436,8 +439,6 @@ class Recording:
         Raises :class:`InputError` for bad input found after the bus is up (an
         approach beyond a limit): the drives are then stopped and nothing moved.
         """
-        from drivers.cell import DriveCell
-
         from daq.journal import JournalWriter
         from daq.limits import check_setpoints, check_trajectory
         from daq.traj.quintic import point_to_point
@@ -459,8 +460,13 @@ class Recording:
                 if req.sim:
                     self._start_sim(stack, bus)
                 guard = SetpointGuard(lim.q_min, lim.q_max, lim.dq_max, lim.ddq_max, dt)
+                factory = self.cell_factory
+                if factory is None:
+                    from drivers.cell import DriveCell
+
+                    factory = DriveCell
                 self.cell = stack.enter_context(
-                    DriveCell(
+                    factory(
                         bus,
                         cfg.joints,
                         cfg.eds,
