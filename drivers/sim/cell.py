@@ -1,0 +1,247 @@
+"""The simulated robot cell: n :class:`SimDrive` peers and the robot's physics on one bus.
+
+:class:`SimCell` opens its OWN python-can bus on ``bus.channel`` (normally the
+``virtual`` interface, where the master opens another instance of the same channel)
+and serves SYNC: on every SYNC frame it latches each drive's setpoint, steps the
+physics by the SYNC period, writes the actual values into each drive and sends the
+drives' TPDOs. All of that runs in canopen's notifier thread under one lock; nothing
+in it blocks or sleeps.
+
+SYNC period: 0x1006 (communication cycle period, µs) once the master wrote it, else
+0x60C2 (interpolation time period) once written, else the time between SYNC frames.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import logging
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NamedTuple
+
+import can
+import canopen
+import numpy as np
+
+from drivers.sim.drive import SimDrive
+from drivers.sim.errors import SimError
+from drivers.sim.faults import FaultPlan
+from drivers.sim.physics import Physics, PhysicsState, ServoPhysics
+from drivers.spec import BusSpec, JointSpec
+
+__all__ = ["SimCell", "TruthSample"]
+
+logger = logging.getLogger(__name__)
+
+
+class TruthSample(NamedTuple):
+    """What really happened at one SYNC: ``q, dq, ddq, tau_true`` (n,) SI, joint side."""
+
+    sync_index: int
+    t: float
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    tau_true: np.ndarray
+
+
+class SimCell:
+    """Simulated CiA 402 drives of one robot on a CAN bus (see module docstring).
+
+    :param bus: where to open the cell's own bus (interface and channel).
+    :param joints: one :class:`JointSpec` per drive, in joint order.
+    :param eds: the default EDS of every drive, or one EDS per drive
+        (a JointSpec's own ``eds`` wins).
+    :param physics: default :class:`ServoPhysics` (servo lag, no load).
+    :param faults: faults to inject at given SYNC counts.
+    :param q0: start position (n,) rad, default zeros.
+    :param truth_capacity: how many :class:`TruthSample` the ring buffer keeps.
+    """
+
+    MAX_MEASURED_DT_S: float = 0.1  #: a longer gap between SYNCs is a pause, not a period
+
+    def __init__(
+        self,
+        bus: BusSpec,
+        joints: Sequence[JointSpec],
+        eds: Path | str | Sequence[Path | str],
+        *,
+        physics: Physics | None = None,
+        faults: FaultPlan | None = None,
+        q0: np.ndarray | None = None,
+        seed: int = 0,
+        truth_capacity: int = 200_000,
+    ) -> None:
+        self.joints = tuple(joints)
+        n = len(self.joints)
+        if n == 0:
+            raise SimError("a simulated cell needs at least one joint")
+        if isinstance(eds, str | Path):
+            eds_list: list[Path | str] = [eds] * n
+        else:
+            eds_list = list(eds)
+            if len(eds_list) != n:
+                raise SimError(f"{len(eds_list)} EDS files given for {n} drives")
+        self.physics: Physics = physics if physics is not None else ServoPhysics(n)
+        if self.physics.n_joints != n:
+            raise SimError(f"the physics has {self.physics.n_joints} joints, the cell {n} drives")
+        self.faults = faults if faults is not None else FaultPlan([])
+        self.lock = threading.RLock()
+        self.truth: collections.deque[TruthSample] = collections.deque(maxlen=truth_capacity)
+        self.sync_count = 0
+        self._last_sync_ts: float | None = None
+        self._t = 0.0
+        self._closed = False
+        self._sync_subs: set[int] = set()
+        opts = dict(bus.options)
+        try:
+            self._bus = can.Bus(interface=bus.interface, channel=bus.channel, **opts)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise SimError(
+                f"cannot open the simulated cell's bus {bus.interface}:{bus.channel}: {exc}"
+            ) from exc
+        self.network = canopen.Network(self._bus)
+        self.network.connect()
+        self.drives: list[SimDrive] = []
+        try:
+            for k, spec in enumerate(self.joints):
+                path = spec.eds if spec.eds is not None else eds_list[k]
+                self.drives.append(
+                    SimDrive(
+                        self.network,
+                        spec.node_id,
+                        path,
+                        spec,
+                        lock=self.lock,
+                        on_sync_cobid=self._resubscribe_sync,
+                        seed=seed,
+                    )
+                )
+            q_start = np.zeros(n) if q0 is None else np.asarray(q0, float).reshape(n)
+            self.state: PhysicsState = self.physics.reset(q_start)
+            for k, d in enumerate(self.drives):
+                d.set_initial(float(self.state.q[k]))
+                d.update(float(self.state.q[k]), 0.0, float(self.state.tau_measured[k]))
+            self._resubscribe_sync()
+            for d in self.drives:
+                d.boot()
+        except BaseException:
+            self.shutdown()
+            raise
+
+    # ------------------------------------------------------------------ public
+    def __enter__(self) -> SimCell:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+    def shutdown(self) -> None:
+        """Stop every drive and close the bus; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        for d in self.drives:
+            d.shutdown()
+        with self.lock:
+            for cob in list(self._sync_subs):
+                self._unsub(cob)
+        try:
+            self.network.disconnect()
+        except Exception as exc:  # closing anyway: keep the cause in the log only
+            logger.debug("simulated cell bus did not close cleanly: %s", exc)
+
+    def drive(self, node_id: int) -> SimDrive:
+        """The drive with CANopen ``node_id``."""
+        for d in self.drives:
+            if d.node_id == node_id:
+                return d
+        raise KeyError(node_id)
+
+    def true_parameters(self) -> dict[str, dict[str, float]]:
+        """The physics' true parameters ``{joint: {m, mx, ..., fv}}`` (empty without a robot)."""
+        return self.physics.true_parameters() or {}
+
+    def truth_arrays(self) -> dict[str, np.ndarray]:
+        """The truth ring buffer stacked.
+
+        ``sync_index, t`` (N,) and ``q, dq, ddq, tau_true`` (N, n).
+        """
+        with self.lock:
+            samples = list(self.truth)
+        n = len(self.joints)
+        if not samples:
+            z = np.zeros((0, n))
+            return {
+                "sync_index": np.zeros(0, int),
+                "t": np.zeros(0),
+                "q": z,
+                "dq": z.copy(),
+                "ddq": z.copy(),
+                "tau_true": z.copy(),
+            }
+        return {
+            "sync_index": np.array([s.sync_index for s in samples]),
+            "t": np.array([s.t for s in samples]),
+            "q": np.stack([s.q for s in samples]),
+            "dq": np.stack([s.dq for s in samples]),
+            "ddq": np.stack([s.ddq for s in samples]),
+            "tau_true": np.stack([s.tau_true for s in samples]),
+        }
+
+    # ------------------------------------------------------------------ SYNC
+    def _resubscribe_sync(self) -> None:
+        wanted = set()
+        for d in self.drives:
+            cob = d._read(0x1005, 0) if 0x1005 in d.od else 0x80
+            wanted.add(cob & 0x7FF)
+        for cob in self._sync_subs - wanted:
+            self._unsub(cob)
+        for cob in wanted - self._sync_subs:
+            self.network.subscribe(cob, self._on_sync)
+        self._sync_subs = wanted
+
+    def _unsub(self, cob: int) -> None:
+        with contextlib.suppress(KeyError, ValueError):
+            self.network.unsubscribe(cob, self._on_sync)
+        self._sync_subs.discard(cob)
+
+    def _period(self, timestamp: float) -> float:
+        d0 = self.drives[0]
+        store = d0.node.data_store
+        if 0x1006 in store and 0x1006 in d0.od:
+            us = d0._read(0x1006, 0)
+            if us > 0:
+                return us * 1e-6
+        if 0x60C2 in store and 0x60C2 in d0.od:
+            value, exponent = d0._read(0x60C2, 1), d0._read(0x60C2, 2)
+            if value > 0:
+                return float(value * 10.0**exponent)
+        last, self._last_sync_ts = self._last_sync_ts, timestamp
+        if last is None:
+            return 0.0
+        dt = timestamp - last
+        return dt if 0.0 < dt <= self.MAX_MEASURED_DT_S else 0.0
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self._closed:
+            return
+        with self.lock:
+            self.sync_count += 1
+            k = self.sync_count
+            self.faults.fire(k, self)
+            dt = self._period(timestamp)
+            drives = self.drives
+            q_cmd = np.array([d.setpoint(dt) for d in drives])
+            st = self.physics.step(q_cmd, dt)
+            self.state = st
+            self._t += dt
+            q, dq, tau = st.q.tolist(), st.dq.tolist(), st.tau_measured.tolist()
+            for i, d in enumerate(drives):
+                d.update(q[i], dq[i], tau[i])
+            self.truth.append(TruthSample(k, self._t, st.q, st.dq, st.ddq, st.tau))
+            for d in drives:
+                d.on_sync()
+                d.send_tpdos()

@@ -1,0 +1,602 @@
+"""One simulated CiA 402 servo drive: a real CANopen peer built from ANY CiA 402 EDS.
+
+:class:`SimDrive` wraps a :class:`canopen.LocalNode`: canopen serves SDO and NMT, this
+module adds the boot-up message, the heartbeat producer (0x1017), the EMCY producer,
+the CiA 402 state machine driven by controlword writes (SDO or RPDO), RPDO decoding
+and TPDO packing per the mapping the master wrote. The cyclic part (latch the target,
+report actual values, send TPDOs) is driven by :class:`drivers.sim.cell.SimCell` on
+SYNC; every method marked "cell" expects the cell's lock to be held.
+
+Units: joint side SI inside; on the bus encoder counts (position), counts/s
+(velocity), thousandths of 0x6075 / 0x6076 (current / torque actual).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import logging
+import math
+import random
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import canopen
+from canopen.objectdictionary import ODVariable
+from canopen.sdo import SdoAbortedError
+
+from drivers.sim.errors import ConfigurationError
+from drivers.sim.heartbeat import HeartbeatProducer
+from drivers.sim.pdo import PdoChannel, check_mapping, read_channels
+from drivers.sim.statemachine import (
+    CSP,
+    DriveState,
+    on_controlword,
+    on_standstill,
+    statusword,
+)
+from drivers.spec import JointSpec
+
+__all__ = ["NMT_OPERATIONAL", "NMT_PRE_OPERATIONAL", "NMT_STOPPED", "SimDrive"]
+
+logger = logging.getLogger(__name__)
+
+NMT_STOPPED, NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 4, 5, 127
+ABORT_UNSUPPORTED_ACCESS = 0x06010000
+ABORT_VALUE_RANGE = 0x06090030
+EMCY_PDO_LENGTH = 0x8210  #: PDO not processed due to length error
+FE_WINDOW_OFF = 0xFFFFFFFF
+REQUIRED = (0x6040, 0x6041, 0x6064)
+DEFAULT_QUICK_STOP_DECEL = 5.0  # rad/s^2, joint side, when neither 0x6085 nor ddq_max is known
+
+
+class _SimNode(canopen.LocalNode):
+    """A LocalNode that tells its drive after a write has been stored."""
+
+    def __init__(self, node_id: int, od: canopen.ObjectDictionary, after_write: Callable) -> None:
+        super().__init__(node_id, od)
+        self._after_write = after_write
+
+    def set_data(
+        self, index: int, subindex: int, data: bytes, check_writable: bool = False
+    ) -> None:
+        super().set_data(index, subindex, data, check_writable)
+        self._after_write(index, subindex)
+
+
+def load_od(eds: Path | str | canopen.ObjectDictionary, node_id: int) -> canopen.ObjectDictionary:
+    """Import an EDS for ``node_id``; a broken file becomes a :class:`ConfigurationError`."""
+    if isinstance(eds, canopen.ObjectDictionary):
+        return eds
+    try:
+        od = canopen.import_od(str(eds), node_id)
+    except Exception as exc:
+        raise ConfigurationError(f"EDS {eds} cannot be read: {exc}.", node_id=node_id) from exc
+    missing = [f"0x{i:04X}" for i in REQUIRED if i not in od]
+    if missing:
+        raise ConfigurationError(
+            f"EDS {eds} is no CiA 402 drive: it lacks {', '.join(missing)}.", node_id=node_id
+        )
+    return od
+
+
+class SimDrive:
+    """A simulated CiA 402 drive on ``network`` (see module docstring).
+
+    :param network: a connected :class:`canopen.Network` (the drive sends on it).
+    :param node_id: CANopen node id 1..127.
+    :param eds: EDS path (or an imported dictionary) of any CiA 402 drive.
+    :param spec: the joint's gear, encoder and torque constants.
+    :param lock: the cell's lock guarding every state change (one per cell).
+    """
+
+    def __init__(
+        self,
+        network: canopen.Network,
+        node_id: int,
+        eds: Path | str | canopen.ObjectDictionary,
+        spec: JointSpec,
+        *,
+        lock: threading.RLock | None = None,
+        on_sync_cobid: Callable[[], None] | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.spec = spec
+        self.node_id = node_id
+        self._network = network
+        self._lock = lock if lock is not None else threading.RLock()
+        self._on_sync_cobid = on_sync_cobid
+        self._rng = random.Random(seed * 1000 + node_id)
+        od = load_od(eds, node_id)
+        self.od = od
+        self.has_current = 0x6078 in od
+        self.has_torque = 0x6077 in od
+        self._counts_per_rad = spec.gear_ratio * spec.counts_per_rev / (2.0 * math.pi)
+        # cyclic state (joint side, SI)
+        self._state = DriveState.NOT_READY_TO_SWITCH_ON
+        self._cw = 0
+        self._mode = 0
+        self._target_counts = 0
+        self._pos_counts = spec.offset_counts
+        self._vel_counts = 0
+        self._current_pm = 0
+        self._torque_pm = 0
+        self._error_code = 0
+        self._error_register = 0
+        self._following_error = False
+        self._q = 0.0
+        self._dq = 0.0
+        self._hold_q = 0.0
+        self._ramp_v = 0.0
+        # fault injection
+        self._frozen = False
+        self._drift = 0.0
+        self._drop_cycles = 0
+        self._drop_p = 0.0
+        self._corrupt = 0
+        self._sdo_delay_s = 0.0
+        self._timers: set[threading.Timer] = set()
+        # PDO configuration
+        self._pdo_dirty = True
+        self._tpdos: list[tuple[PdoChannel, list[Callable[[], int | float]]]] = []
+        self._rpdo_subs: list[tuple[int, Callable]] = []
+        self._sync_count = 0
+        self._last_sent: dict[int, bytes] = {}
+        self.tpdo_sent = 0  #: TPDO frames sent so far
+        self._dynamic: dict[tuple[int, int], Callable[[], int]] = {
+            (0x6041, 0): lambda: self.statusword,
+            (0x6061, 0): lambda: self._mode,
+            (0x6064, 0): lambda: self._pos_counts,
+            (0x606C, 0): lambda: self._vel_counts,
+            (0x6077, 0): lambda: self._torque_pm,
+            (0x6078, 0): lambda: self._current_pm,
+            (0x603F, 0): lambda: self._error_code,
+            (0x1001, 0): lambda: self._error_register,
+        }
+        self.node = _SimNode(node_id, od, self._after_write)
+        self._serve_sdo = self.node.sdo.on_request
+        self.node.sdo.on_request = self._sdo_gate  # type: ignore[method-assign]
+        # this module produces the heartbeat itself (stoppable), not canopen's periodic task
+        self.node._write_callbacks.remove(self.node.nmt.on_write)
+        self.node.add_write_callback(self._on_write)
+        self.node.add_read_callback(self._on_read)
+        self._seeds = self._seed_values()
+        self._restore(range(0x0000, 0x10000))
+        self.heartbeat = HeartbeatProducer(network, node_id, lambda: self.node.nmt._state)
+        self._refresh_cache()
+        network.add_node(self.node)
+        network.subscribe(0, self._on_nmt)
+        self._closed = False
+
+    # ------------------------------------------------------------------ life cycle
+    def boot(self) -> None:
+        """Power-on: boot-up message, PRE-OPERATIONAL, SWITCH ON DISABLED, heartbeat per 0x1017."""
+        with self._lock:
+            self.node.nmt._state = 0
+            self._network.send_message(0x700 + self.node_id, b"\x00")
+            self.node.nmt._state = NMT_PRE_OPERATIONAL
+            self._state = DriveState.SWITCH_ON_DISABLED
+            self._hold_q = self._q
+            self._pdo_dirty = True
+            self.heartbeat.set_period(self._read(0x1017, 0) / 1000.0 if 0x1017 in self.od else 0.0)
+
+    def shutdown(self) -> None:
+        """Stop the heartbeat, pending delayed SDO answers and every subscription; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self.heartbeat.close()
+        for timer in list(self._timers):
+            timer.cancel()
+        with self._lock:
+            self._unsubscribe_rpdos()
+            with contextlib.suppress(KeyError, ValueError):
+                self._network.unsubscribe(0, self._on_nmt)
+            if self._network.nodes.get(self.node_id) is self.node:
+                del self._network[self.node_id]
+
+    # ------------------------------------------------------------------ read-only views
+    @property
+    def state(self) -> DriveState:
+        return self._state
+
+    @property
+    def nmt_state(self) -> int:
+        return int(self.node.nmt._state)
+
+    @property
+    def statusword(self) -> int:
+        st = self._state
+        following = st == DriveState.OPERATION_ENABLED and self._mode == CSP and not self._frozen
+        at_rest = st == DriveState.QUICK_STOP_ACTIVE and self._ramp_v == 0.0
+        return statusword(
+            st,
+            following=following,
+            following_error=self._following_error,
+            target_reached=at_rest,
+            warning=bool(self._error_register) and st != DriveState.FAULT,
+        )
+
+    @property
+    def mode(self) -> int:
+        return self._mode
+
+    @property
+    def target_counts(self) -> int:
+        return self._target_counts
+
+    @property
+    def position_counts(self) -> int:
+        return self._pos_counts
+
+    @property
+    def error_code(self) -> int:
+        return self._error_code
+
+    def q_from_counts(self, counts: int) -> float:
+        """Joint angle (rad) of an encoder count (JointSpec convention)."""
+        return self.spec.direction * (counts - self.spec.offset_counts) / self._counts_per_rad
+
+    def counts_from_q(self, q: float) -> int:
+        """Encoder count of a joint angle (rad), rounded and wrapped to INTEGER32."""
+        raw = round(self.spec.offset_counts + self.spec.direction * q * self._counts_per_rad)
+        return (raw + 2**31) % 2**32 - 2**31
+
+    # ------------------------------------------------------------------ cyclic part (cell)
+    def set_initial(self, q: float) -> None:
+        """Cell: the joint starts at ``q`` (rad) at rest."""
+        self._q, self._dq, self._hold_q, self._ramp_v = q, 0.0, q, 0.0
+        self._pos_counts = self.counts_from_q(q)
+        self._target_counts = self._pos_counts
+
+    def setpoint(self, dt: float) -> float:
+        """Cell, on SYNC: the joint position (rad) the servo tracks during the next ``dt`` s."""
+        st = self._state
+        if st == DriveState.OPERATION_ENABLED:
+            if self._frozen:
+                self._hold_q += self._drift * dt
+            elif self._mode == CSP:
+                self._hold_q = self.q_from_counts(self._target_counts)
+        elif st in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE):
+            v, dv = self._ramp_v, self._decel * dt
+            nv = v - dv if v > dv else (v + dv if v < -dv else 0.0)
+            self._hold_q += 0.5 * (v + nv) * dt
+            self._ramp_v = nv
+        return self._hold_q
+
+    def update(self, q: float, dq: float, tau: float) -> None:
+        """Cell, after the physics step: actual ``q`` (rad), ``dq`` (rad/s), joint torque (N·m)."""
+        spec = self.spec
+        self._q, self._dq = q, dq
+        self._pos_counts = self.counts_from_q(q)
+        self._vel_counts = round(spec.direction * dq * self._counts_per_rad)
+        tau_motor = tau / (spec.direction * spec.gear_ratio * spec.efficiency)
+        if self._rated_current_a > 0.0:
+            amps = tau_motor / spec.kt_nm_per_a
+            self._current_pm = _int16(1000.0 * amps / self._rated_current_a)
+        if self._rated_torque_nm > 0.0:
+            self._torque_pm = _int16(1000.0 * tau_motor / self._rated_torque_nm)
+        st = self._state
+        if st == DriveState.OPERATION_ENABLED and self._mode == CSP:
+            err = abs(self._target_counts - self._pos_counts)
+            self._following_error = self._fe_window != FE_WINDOW_OFF and err > self._fe_window
+        else:
+            self._following_error = False
+        stopping = (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE)
+        if st in stopping and self._ramp_v == 0.0:
+            self._state = on_standstill(st, self._qs_option)
+
+    def on_sync(self) -> None:
+        """Cell, on SYNC before :meth:`send_tpdos`: apply a changed PDO configuration."""
+        if self._pdo_dirty:
+            self._rebuild_pdos()
+        self._sync_count += 1
+
+    def send_tpdos(self) -> int:
+        """Cell, on SYNC: send every due TPDO from the current mapping; returns frames sent."""
+        if self.node.nmt._state != NMT_OPERATIONAL:
+            return 0
+        if self._drop_cycles > 0:
+            self._drop_cycles -= 1
+            return 0
+        if self._drop_p > 0.0 and self._rng.random() < self._drop_p:
+            return 0
+        sent = 0
+        for channel, getters in self._tpdos:
+            tt = channel.trans_type
+            if tt <= 240:
+                if tt > 1 and self._sync_count % tt:
+                    continue
+                data = channel.pack([g() for g in getters])
+            else:  # event driven: on change (checked on SYNC)
+                data = channel.pack([g() for g in getters])
+                if self._last_sent.get(channel.number) == data:
+                    continue
+            self._last_sent[channel.number] = data
+            if self._corrupt > 0:
+                self._corrupt -= 1
+                data = data[:-1] if len(data) > 1 else data + b"\xff"
+            self._network.send_message(channel.cob_id, data)
+            sent += 1
+        self.tpdo_sent += sent
+        return sent
+
+    # ------------------------------------------------------------------ fault injection
+    def fault(self, code: int = 0x1000) -> None:
+        """Go to FAULT REACTION ACTIVE (then FAULT) with ``code`` in 0x603F and an EMCY."""
+        with self._lock:
+            self._error_code = code & 0xFFFF
+            self._error_register |= _register_bits(code)
+            self.node.emcy.send(self._error_code, self._error_register)
+            if self._state not in (DriveState.FAULT, DriveState.NOT_READY_TO_SWITCH_ON):
+                self._ramp_v = self._dq
+                self._hold_q = self._q
+                moving = (
+                    self._state
+                    in (
+                        DriveState.OPERATION_ENABLED,
+                        DriveState.QUICK_STOP_ACTIVE,
+                    )
+                    and self._dq != 0.0
+                )
+                self._state = DriveState.FAULT_REACTION_ACTIVE if moving else DriveState.FAULT
+
+    def send_emcy(self, code: int, register: int | None = None, data: bytes = b"") -> None:
+        """Send one EMCY frame (the drive's state does not change)."""
+        reg = self._error_register | _register_bits(code) if register is None else register
+        self.node.emcy.send(code & 0xFFFF, reg & 0xFF, data)
+
+    def freeze(self, drift_rad_s: float = 0.0) -> None:
+        """Stop following setpoints: the joint holds (or drifts at ``drift_rad_s``)."""
+        with self._lock:
+            self._frozen, self._drift, self._hold_q = True, drift_rad_s, self._q
+
+    def drop_tpdos(self, cycles: int = 0, probability: float = 0.0) -> None:
+        """Skip the TPDOs of the next ``cycles`` SYNCs, and/or each SYNC with ``probability``."""
+        with self._lock:
+            self._drop_cycles, self._drop_p = max(0, cycles), probability
+
+    def corrupt_tpdos(self, count: int = 1) -> None:
+        """Send the next ``count`` TPDO frames one byte short (a length error)."""
+        with self._lock:
+            self._corrupt = max(0, count)
+
+    def set_sdo_delay(self, seconds: float) -> None:
+        """Answer every SDO request ``seconds`` late (0: at once)."""
+        self._sdo_delay_s = max(0.0, seconds)
+
+    # ------------------------------------------------------------------ bus callbacks
+    def _sdo_gate(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self.node.nmt._state == NMT_STOPPED or self._closed:
+            return
+        if self._sdo_delay_s <= 0.0:
+            with self._lock:
+                self._serve_sdo(can_id, data, timestamp)
+            return
+        timer = threading.Timer(self._sdo_delay_s, self._late_sdo, (can_id, bytes(data), timestamp))
+        timer.daemon = True
+        self._timers.add(timer)
+        timer.start()
+
+    def _late_sdo(self, can_id: int, data: bytes, timestamp: float) -> None:
+        self._timers = {
+            t for t in self._timers if t.is_alive() and t is not threading.current_thread()
+        }
+        if self._closed:
+            return
+        with self._lock:
+            self._serve_sdo(can_id, bytearray(data), timestamp)
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < 2 or data[1] not in (0, self.node_id):
+            return
+        cmd = data[0]
+        with self._lock:
+            if cmd == 129:  # reset node: application and communication parameters
+                self._restore(range(0x0000, 0x10000))
+                self._state = DriveState.NOT_READY_TO_SWITCH_ON
+                self._error_code, self._error_register, self._mode = 0, 0, 0
+                self._refresh_cache()
+                self.boot()
+            elif cmd == 130:  # reset communication
+                self._restore(range(0x1000, 0x2000))
+                self._refresh_cache()
+                self.boot()
+            elif cmd == 1:
+                self._rebuild_pdos()
+                self._sync_count = 0
+
+    def _on_rpdo(self, channel: PdoChannel, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self.node.nmt._state != NMT_OPERATIONAL:
+            return
+        if len(data) < channel.size:
+            self.node.emcy.send(EMCY_PDO_LENGTH, self._error_register | 0x10)
+            return
+        with self._lock:
+            for obj, a, b in channel.slices():
+                try:
+                    self.node.set_data(obj.index, obj.subindex, bytes(data[a:b]))
+                except SdoAbortedError as exc:
+                    logger.debug(
+                        "node %d: RPDO value for 0x%04X refused: %s", self.node_id, obj.index, exc
+                    )
+
+    def _on_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
+        getter = self._dynamic.get((index, subindex))
+        return getter() if getter is not None else None
+
+    def _on_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+        """Before a write is stored: validate it and react (state machine, mode, target)."""
+        if index == 0x6040:
+            cw = int(od.decode_raw(data))
+            self._enter(on_controlword(self._state, cw, self._cw, self._qs_option))
+            self._cw = cw
+        elif index == 0x607A:
+            self._target_counts = int(od.decode_raw(data))
+        elif index == 0x6060:
+            mode = int(od.decode_raw(data))
+            supported = self._read(0x6502, 0) if 0x6502 in self.od else 1 << (CSP - 1)
+            if mode != 0 and not (1 <= mode <= 32 and supported >> (mode - 1) & 1):
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
+            self._mode = mode
+        elif index == 0x1017:
+            self.heartbeat.set_period(int(od.decode_raw(data)) / 1000.0)
+        elif 0x1600 <= index < 0x1800 or 0x1A00 <= index < 0x1C00:
+            self._check_mapping_write(index, subindex, int(od.decode_raw(data)))
+        elif (0x1400 <= index < 0x1600 or 0x1800 <= index < 0x1A00) and subindex == 1:
+            old = self._read(index, 1)
+            new = int(od.decode_raw(data))
+            if not old & 1 << 31 and not new & 1 << 31 and (old ^ new) & 0x1FFFFFFF:
+                raise SdoAbortedError(
+                    ABORT_VALUE_RANGE
+                )  # CiA 301: change a COB-ID only while invalid
+
+    def _check_mapping_write(self, index: int, subindex: int, value: int) -> None:
+        comm = index - 0x200
+        if comm in self.od and not self._read(comm, 1) & 1 << 31:
+            raise SdoAbortedError(ABORT_UNSUPPORTED_ACCESS)  # PDO valid: mapping frozen
+        if subindex == 0:
+            if value:
+                check_mapping(self.od, [self._read(index, s) for s in range(1, value + 1)])
+        elif self._read(index, 0) != 0:
+            raise SdoAbortedError(ABORT_UNSUPPORTED_ACCESS)  # entries only while sub 0 == 0
+        else:
+            check_mapping(self.od, [value] if value else [])
+
+    def _after_write(self, index: int, subindex: int) -> None:
+        if 0x1400 <= index < 0x1C00:
+            self._pdo_dirty = True
+        elif index == 0x1005 and self._on_sync_cobid is not None:
+            self._on_sync_cobid()
+        if index in (0x6065, 0x6075, 0x6076, 0x605A, 0x6085):
+            self._refresh_cache()
+
+    # ------------------------------------------------------------------ helpers
+    def _enter(self, new: DriveState) -> None:
+        old = self._state
+        if new == old:
+            return
+        if new == DriveState.OPERATION_ENABLED:
+            # take the actual position as the target: enabling never makes the joint jump
+            self._target_counts = self._pos_counts
+            target = self.od.get_variable(0x607A, 0)
+            if target is not None:
+                self.node.data_store.setdefault(0x607A, {})[0] = target.encode_raw(self._pos_counts)
+            self._hold_q = self._q
+        elif new == DriveState.QUICK_STOP_ACTIVE:
+            self._ramp_v = self._dq if old == DriveState.OPERATION_ENABLED else 0.0
+            self._hold_q = self._q
+            if self._qs_option == 0:
+                new = DriveState.SWITCH_ON_DISABLED
+        elif old == DriveState.OPERATION_ENABLED:
+            self._hold_q = self._q
+        if old == DriveState.FAULT and new == DriveState.SWITCH_ON_DISABLED:
+            self._error_code, self._error_register = 0, 0
+            self.node.emcy.reset()
+        logger.debug("node %d: %s -> %s", self.node_id, old.name, new.name)
+        self._state = new
+
+    def _read(self, index: int, subindex: int) -> int:
+        """Current value of an object (decoded), via the node (stored, callback or default)."""
+        obj = self.node._find_object(index, subindex)
+        return int(obj.decode_raw(self.node.get_data(index, subindex)))
+
+    def _refresh_cache(self) -> None:
+        spec, od = self.spec, self.od
+        self._fe_window = self._read(0x6065, 0) if 0x6065 in od else FE_WINDOW_OFF
+        self._qs_option = self._read(0x605A, 0) if 0x605A in od else 2
+        self._rated_current_a = self._read(0x6075, 0) / 1000.0 if 0x6075 in od else 0.0
+        self._rated_torque_nm = self._read(0x6076, 0) / 1000.0 if 0x6076 in od else 0.0
+        decel = self._read(0x6085, 0) / self._counts_per_rad if 0x6085 in od else 0.0
+        if decel <= 0.0:
+            decel = spec.ddq_max or DEFAULT_QUICK_STOP_DECEL
+        self._decel = decel
+
+    def _seed_values(self) -> dict[tuple[int, int], bytes]:
+        """Values every entry starts from: commissioning from the JointSpec, then seeds
+        for entries the EDS leaves without a default (0, the node id as serial number)."""
+        spec, seeds = self.spec, {}
+        commission = {
+            (0x6075, 0): None
+            if spec.rated_current_a is None
+            else round(spec.rated_current_a * 1000),
+            (0x6076, 0): None
+            if spec.rated_torque_nm is None
+            else round(spec.rated_torque_nm * 1000),
+        }
+        for var in _variables(self.od):
+            key = (var.index, var.subindex)
+            value = commission.get(key)
+            if value is None and var.value is None and var.default is None:
+                if key == (0x6065, 0):
+                    value = round(spec.following_error_rad * self._counts_per_rad)
+                elif key == (0x1018, 4):
+                    value = self.node_id
+                elif var.data_type in (0x9, 0xA, 0xB):
+                    seeds[key] = f"sim{self.node_id}".encode()
+                    continue
+                else:
+                    value = 0
+            if value is not None and var.data_type in ODVariable.STRUCT_TYPES:
+                seeds[key] = var.encode_raw(value)
+        return seeds
+
+    def _restore(self, indices: range) -> None:
+        for index in [i for i in self.node.data_store if i in indices]:
+            del self.node.data_store[index]
+        for (index, sub), raw in self._seeds.items():
+            if index in indices:
+                self.node.data_store.setdefault(index, {})[sub] = raw
+        self._pdo_dirty = True
+
+    def _rebuild_pdos(self) -> None:
+        self._pdo_dirty = False
+        self._unsubscribe_rpdos()
+        tpdos = read_channels(self.od, self._read, 0x1800, 0x1A00)
+        self._tpdos = [
+            (ch, [self._getter(o.index, o.subindex) for o in ch.objects if o.od])
+            for ch in tpdos
+            if ch.valid
+        ]
+        self._last_sent.clear()
+        for ch in read_channels(self.od, self._read, 0x1400, 0x1600):
+            if ch.valid:
+                cb = functools.partial(self._on_rpdo, ch)
+                self._network.subscribe(ch.cob_id, cb)
+                self._rpdo_subs.append((ch.cob_id, cb))
+
+    def _unsubscribe_rpdos(self) -> None:
+        for cob, cb in self._rpdo_subs:
+            with contextlib.suppress(KeyError, ValueError):
+                self._network.unsubscribe(cob, cb)
+        self._rpdo_subs.clear()
+
+    def _getter(self, index: int, subindex: int) -> Callable[[], int | float]:
+        dyn = self._dynamic.get((index, subindex))
+        if dyn is not None:
+            return dyn
+        return lambda: self._read(index, subindex)
+
+
+def _int16(x: float) -> int:
+    return max(-32768, min(32767, round(x)))
+
+
+def _register_bits(code: int) -> int:
+    """CiA 301 error register (0x1001) bits for an EMCY code: generic + the code's class."""
+    bits = 0x01 if code else 0x00
+    cls = code >> 12
+    bits |= {2: 0x02, 3: 0x04, 4: 0x08, 8: 0x10}.get(cls, 0)
+    return bits
+
+
+def _variables(od: canopen.ObjectDictionary) -> list[ODVariable]:
+    out: list[ODVariable] = []
+    for index in od:
+        obj = od[index]
+        if isinstance(obj, ODVariable):
+            out.append(obj)
+        else:
+            out.extend(v for v in obj.values() if isinstance(v, ODVariable))
+    return out
