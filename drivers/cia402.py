@@ -1,0 +1,429 @@
+"""One CiA 402 servo drive over canopen: configuration and the power state machine.
+
+:class:`Cia402Drive` wraps a plain :class:`canopen.RemoteNode` (not canopen's
+``BaseNode402``, which swallows mode timeouts and sends the controlword only for
+non-periodic RPDOs). Every state transition writes a real controlword and waits for the
+statusword to show the wanted state, woken by the TPDO callback (or re-read by SDO),
+and raises :class:`StateTransitionTimeout` when the state does not come in
+:attr:`Cia402Drive.STATE_TIMEOUT_S`.
+"""
+
+from __future__ import annotations
+
+import configparser
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable
+from enum import IntEnum
+from pathlib import Path
+
+import canopen
+from canopen.objectdictionary import ODArray, ODRecord
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from drivers.encoder import EncoderUnwrapper
+from drivers.errors import ConfigurationError, SdoError, StateTransitionTimeout
+from drivers.pdo import PdoLayout, TpdoValues, apply_layout, choose_layout
+from drivers.spec import JointSpec
+from drivers.torque import reconcile_rated
+
+__all__ = [
+    "Cia402Drive",
+    "Controlword",
+    "OpMode",
+    "State",
+    "interpolation_period",
+    "state_from_statusword",
+]
+
+log = logging.getLogger(__name__)
+
+
+class State(IntEnum):
+    """CiA 402 power drive system states."""
+
+    NOT_READY = 0
+    SWITCH_ON_DISABLED = 1
+    READY_TO_SWITCH_ON = 2
+    SWITCHED_ON = 3
+    OPERATION_ENABLED = 4
+    QUICK_STOP_ACTIVE = 5
+    FAULT_REACTION_ACTIVE = 6
+    FAULT = 7
+
+
+class OpMode(IntEnum):
+    """Modes of operation (0x6060 / 0x6061)."""
+
+    PROFILE_POSITION = 1
+    VELOCITY = 2
+    PROFILE_VELOCITY = 3
+    PROFILE_TORQUE = 4
+    HOMING = 6
+    INTERPOLATED_POSITION = 7
+    CSP = 8
+    CSV = 9
+    CST = 10
+
+
+class Controlword(IntEnum):
+    """Device control commands (0x6040)."""
+
+    DISABLE_VOLTAGE = 0x00
+    QUICK_STOP = 0x02
+    SHUTDOWN = 0x06
+    SWITCH_ON = 0x07  # also "disable operation"
+    ENABLE_OPERATION = 0x0F
+    FAULT_RESET = 0x80
+
+
+SW_FOLLOWING_ERROR = 1 << 13  #: statusword bit 13 in CSP: following error
+
+
+def state_from_statusword(sw: int) -> State:
+    """Decode the CiA 402 state from statusword bits 0-3, 5, 6."""
+    if sw & 0x4F == 0x00:
+        return State.NOT_READY
+    if sw & 0x4F == 0x40:
+        return State.SWITCH_ON_DISABLED
+    if sw & 0x4F == 0x0F:
+        return State.FAULT_REACTION_ACTIVE
+    if sw & 0x4F == 0x08:
+        return State.FAULT
+    low = sw & 0x6F
+    return {
+        0x21: State.READY_TO_SWITCH_ON,
+        0x23: State.SWITCHED_ON,
+        0x27: State.OPERATION_ENABLED,
+        0x07: State.QUICK_STOP_ACTIVE,
+    }.get(low, State.NOT_READY)
+
+
+def interpolation_period(period_s: float) -> tuple[int, int]:
+    """0x60C2 (value UNSIGNED8, index INTEGER8): value * 10**index closest to period_s."""
+    best: tuple[float, int, int] | None = None
+    for index in (-3, -4, -5, -6, -2, -1, 0):
+        value = round(period_s / 10.0**index)
+        if 1 <= value <= 255:
+            err = abs(value * 10.0**index - period_s)
+            if best is None or err < best[0] - 1e-15:
+                best = (err, value, index)
+            if err <= 1e-12 * max(period_s, 1e-9):
+                return value, index
+    if best is None:
+        raise ConfigurationError(f"cycle period {period_s} s cannot be written to 0x60C2")
+    return best[1], best[2]
+
+
+class Cia402Drive:
+    """One drive: SDO configuration, PDO layout, CiA 402 state machine.
+
+    :param network: the connected :class:`canopen.Network`.
+    :param joint: the joint's :class:`JointSpec` (node id, encoder, torque model).
+    :param eds: the drive's EDS file (or a prepared :class:`canopen.ObjectDictionary`).
+    """
+
+    STATE_TIMEOUT_S: float = 1.0  #: each CiA 402 transition must complete within this
+    STATUS_WAIT_S: float = 0.02  #: wait for a TPDO statusword before asking by SDO again
+    SDO_TIMEOUT_S: float = 0.3  #: SDO response timeout (canopen's default)
+
+    def __init__(
+        self,
+        network: canopen.Network,
+        joint: JointSpec,
+        eds: Path | str | canopen.ObjectDictionary,
+    ) -> None:
+        self.joint = joint
+        self.node_id = joint.node_id
+        self.eds_name = str(eds) if not isinstance(eds, canopen.ObjectDictionary) else "EDS"
+        od = eds if isinstance(eds, canopen.ObjectDictionary) else str(eds)
+        try:
+            self.node = canopen.RemoteNode(joint.node_id, od)
+        except (OSError, ValueError, KeyError, configparser.Error) as exc:
+            raise ConfigurationError(
+                f"{self.eds_name}: cannot read the EDS of drive {joint.node_id} ({exc})",
+                node_id=joint.node_id,
+            ) from exc
+        self.node.sdo.RESPONSE_TIMEOUT = self.SDO_TIMEOUT_S
+        network.add_node(self.node)
+        self.encoder = EncoderUnwrapper(
+            joint.counts_per_rev, joint.gear_ratio, joint.direction, joint.offset_counts
+        )
+        self.layout: PdoLayout | None = None
+        self._cond = threading.Condition()
+        self._statusword: int | None = None
+        self._status_seq = 0
+        self._last_tpdo: TpdoValues | None = None
+        #: called from canopen's notifier thread with (values, perf_counter time); must not block
+        self.tpdo_listener: Callable[[TpdoValues, float], None] | None = None
+
+    # ----------------------------------------------------------------- SDO access
+    @property
+    def od(self) -> canopen.ObjectDictionary:
+        return self.node.object_dictionary
+
+    def has(self, index: int, subindex: int | None = None) -> bool:
+        """Whether the EDS lists the object (and sub-index)."""
+        if index not in self.od:
+            return False
+        if subindex is None:
+            return True
+        obj = self.od[index]
+        return isinstance(obj, (ODRecord, ODArray)) and subindex in obj
+
+    def _var(self, index: int, subindex: int | None) -> canopen.sdo.base.Variable:
+        obj = self.node.sdo[index]
+        return obj if subindex is None else obj[subindex]
+
+    def sdo_read(self, index: int, subindex: int | None = None) -> int:
+        """Upload one object's raw value."""
+        where = f"0x{index:04X}" + ("" if subindex is None else f":{subindex}")
+        try:
+            return int(self._var(index, subindex).raw)
+        except SdoAbortedError as exc:
+            raise SdoError(
+                f"drive {self.node_id} aborted reading {where}: {exc}",
+                node_id=self.node_id, abort_code=exc.code,
+                explanation=SdoAbortedError.CODES.get(exc.code, ""),
+                index=index, subindex=subindex,
+            ) from exc
+        except SdoCommunicationError as exc:
+            raise SdoError(
+                f"drive {self.node_id} did not answer reading {where}: {exc}",
+                node_id=self.node_id, explanation=str(exc), index=index, subindex=subindex,
+            ) from exc
+        except KeyError as exc:
+            raise ConfigurationError(
+                f"{self.eds_name}: drive {self.node_id} has no object {where}",
+                node_id=self.node_id,
+            ) from exc
+
+    def sdo_write(self, index: int, subindex: int | None, value: int) -> None:
+        """Download one object's raw value."""
+        where = f"0x{index:04X}" + ("" if subindex is None else f":{subindex}")
+        try:
+            self._var(index, subindex).raw = value
+        except SdoAbortedError as exc:
+            raise SdoError(
+                f"drive {self.node_id} aborted writing {value} to {where}: {exc}",
+                node_id=self.node_id, abort_code=exc.code,
+                explanation=SdoAbortedError.CODES.get(exc.code, ""),
+                index=index, subindex=subindex,
+            ) from exc
+        except SdoCommunicationError as exc:
+            raise SdoError(
+                f"drive {self.node_id} did not answer writing {where}: {exc}",
+                node_id=self.node_id, explanation=str(exc), index=index, subindex=subindex,
+            ) from exc
+        except KeyError as exc:
+            raise ConfigurationError(
+                f"{self.eds_name}: drive {self.node_id} has no object {where}",
+                node_id=self.node_id,
+            ) from exc
+
+    # ------------------------------------------------------------ configuration
+    def configure(self, period_s: float, heartbeat_period_ms: int) -> PdoLayout:
+        """PRE-OPERATIONAL, then CSP mode, heartbeat, cycle period, rated values, PDO mapping.
+
+        :raises ConfigurationError: not a CiA 402 drive, no CSP, a needed object missing,
+            rated values disagree with the configuration by more than 5 %.
+        :raises SdoError: the drive refused or did not answer a write.
+        :raises StateTransitionTimeout: 0x6061 did not show CSP in time.
+        """
+        nid = self.node_id
+        self.node.nmt.state = "PRE-OPERATIONAL"
+        device_type = self.sdo_read(0x1000)
+        if device_type & 0xFFFF != 402:
+            raise ConfigurationError(
+                f"drive {nid} reports device type 0x{device_type:08X}, not a CiA 402 drive",
+                node_id=nid,
+            )
+        if self.has(0x6502):
+            modes = self.sdo_read(0x6502)
+            if not modes & (1 << (OpMode.CSP - 1)):
+                raise ConfigurationError(
+                    f"drive {nid} does not support cyclic synchronous position mode "
+                    f"(0x6502 = 0x{modes:08X})",
+                    node_id=nid,
+                )
+        self.set_mode(OpMode.CSP)
+        self.sdo_write(0x1017, None, int(heartbeat_period_ms))
+        if self.has(0x1006):
+            self.sdo_write(0x1006, None, round(period_s * 1e6))
+        if self.has(0x60C2, 1) and self.has(0x60C2, 2):
+            value, index = interpolation_period(period_s)
+            self.sdo_write(0x60C2, 1, value)
+            self.sdo_write(0x60C2, 2, index)
+        if self.has(0x6065):
+            window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad)
+            self.sdo_write(0x6065, None, min(window, 0xFFFFFFFE))
+        rated_current = self.sdo_read(0x6075) if self.has(0x6075) else None
+        rated_torque = self.sdo_read(0x6076) if self.has(0x6076) else None
+        self.joint = reconcile_rated(self.joint, rated_current, rated_torque)
+        layout = choose_layout(self.od, nid, self.joint.torque_source, source=self.eds_name)
+        if layout.torque_source == "current" and self.joint.rated_current_a is None:
+            raise ConfigurationError(
+                f"drive {nid}: 0x6078 current actual needs the motor rated current, but neither "
+                "the drive (0x6075) nor the configuration gives it",
+                node_id=nid,
+            )
+        if layout.torque_source == "torque" and self.joint.rated_torque_nm is None:
+            raise ConfigurationError(
+                f"drive {nid}: 0x6077 torque actual needs the motor rated torque, but neither "
+                "the drive (0x6076) nor the configuration gives it",
+                node_id=nid,
+            )
+        apply_layout(self.node, layout)
+        self.node.network.subscribe(layout.tpdo_cob_id, self._on_tpdo)
+        self.layout = layout
+        log.info("drive %d configured: CSP, %s, torque source %s", nid,
+                 [hex(e.index) for e in layout.tpdo], layout.torque_source)
+        return layout
+
+    def set_mode(self, mode: OpMode) -> None:
+        """Write 0x6060 and wait until 0x6061 shows it (raises StateTransitionTimeout)."""
+        self.sdo_write(0x6060, None, int(mode))
+        if not self.has(0x6061):
+            return
+        deadline = time.monotonic() + self.STATE_TIMEOUT_S
+        while True:
+            shown = self.sdo_read(0x6061)
+            if shown == int(mode):
+                return
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise StateTransitionTimeout(
+                    f"drive {self.node_id} did not enter mode {mode.name} within "
+                    f"{self.STATE_TIMEOUT_S:g} s (0x6061 shows {shown})",
+                    node_id=self.node_id, wanted=mode.name, seen=str(shown),
+                )
+            with self._cond:
+                self._cond.wait(min(remaining, self.STATUS_WAIT_S))
+
+    # --------------------------------------------------------------- process data
+    def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """canopen notifier thread: decode, store, wake waiters. Never blocks."""
+        t = time.perf_counter()
+        layout = self.layout
+        if layout is None:
+            return
+        try:
+            values = layout.decode_tpdo(data)
+        except Exception:  # a malformed frame must not stop the notifier
+            log.warning("drive %d: TPDO of %d bytes does not match its mapping",
+                        self.node_id, len(data))
+            return
+        with self._cond:
+            self._last_tpdo = values
+            self._statusword = values.statusword
+            self._status_seq += 1
+            self._cond.notify_all()
+        listener = self.tpdo_listener
+        if listener is not None:
+            listener(values, t)
+
+    @property
+    def last_tpdo(self) -> TpdoValues | None:
+        return self._last_tpdo
+
+    def read_position(self) -> tuple[int, float]:
+        """SDO read of 0x6064: (unwrapped counts, joint rad)."""
+        counts = self.encoder.update(self.sdo_read(0x6064))
+        return counts, float(self.encoder.to_joint(counts))
+
+    # -------------------------------------------------------------- state machine
+    def read_statusword(self) -> int:
+        sw = self.sdo_read(0x6041)
+        with self._cond:
+            self._statusword = sw
+        return sw
+
+    @property
+    def statusword(self) -> int | None:
+        """Last statusword seen (TPDO or SDO), ``None`` before any."""
+        return self._statusword
+
+    def state(self) -> State:
+        """The current state, read by SDO."""
+        return state_from_statusword(self.read_statusword())
+
+    def write_controlword(self, cw: int) -> None:
+        self.sdo_write(0x6040, None, int(cw))
+
+    def wait_state(self, wanted: State | Iterable[State], timeout: float | None = None) -> State:
+        """Wait until the statusword shows one of ``wanted``.
+
+        :raises StateTransitionTimeout: not reached within ``timeout`` (default
+            :attr:`STATE_TIMEOUT_S`); carries the state wanted and the last state seen.
+        """
+        wanted_set = {wanted} if isinstance(wanted, State) else set(wanted)
+        limit = self.STATE_TIMEOUT_S if timeout is None else timeout
+        deadline = time.monotonic() + limit
+        seen: State | None = None
+        while True:
+            try:
+                seen = state_from_statusword(self.read_statusword())
+            except SdoError as exc:
+                if exc.abort_code is not None:
+                    raise
+            if seen in wanted_set:
+                return seen
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                names = "/".join(sorted(s.name for s in wanted_set))
+                seen_name = "no answer" if seen is None else seen.name
+                raise StateTransitionTimeout(
+                    f"drive {self.node_id} did not reach {names} within {limit:g} s "
+                    f"(still {seen_name})",
+                    node_id=self.node_id, wanted=names, seen=seen_name,
+                )
+            with self._cond:
+                seq = self._status_seq
+                self._cond.wait_for(lambda s=seq: self._status_seq != s,  # type: ignore[misc]
+                                    timeout=min(remaining, self.STATUS_WAIT_S))
+
+    def fault_reset(self) -> State:
+        """Fault reset with a real rising edge of bit 7 (0x00 then 0x80)."""
+        self.write_controlword(Controlword.DISABLE_VOLTAGE)
+        self.write_controlword(Controlword.FAULT_RESET)
+        return self.wait_state(State.SWITCH_ON_DISABLED)
+
+    def enable_operation(self) -> None:
+        """Walk the CiA 402 state machine to OPERATION ENABLED (resetting a fault first)."""
+        state = self.state()
+        for _ in range(12):
+            if state == State.OPERATION_ENABLED:
+                return
+            if state == State.FAULT:
+                log.warning("drive %d is in FAULT, resetting it", self.node_id)
+                state = self.fault_reset()
+            elif state == State.FAULT_REACTION_ACTIVE:
+                state = self.wait_state(State.FAULT)
+            elif state == State.NOT_READY:
+                state = self.wait_state(State.SWITCH_ON_DISABLED)
+            elif state == State.QUICK_STOP_ACTIVE:
+                self.write_controlword(Controlword.DISABLE_VOLTAGE)
+                state = self.wait_state(State.SWITCH_ON_DISABLED)
+            elif state == State.SWITCH_ON_DISABLED:
+                self.write_controlword(Controlword.SHUTDOWN)
+                state = self.wait_state(State.READY_TO_SWITCH_ON)
+            elif state == State.READY_TO_SWITCH_ON:
+                self.write_controlword(Controlword.SWITCH_ON)
+                state = self.wait_state(State.SWITCHED_ON)
+            elif state == State.SWITCHED_ON:
+                self.write_controlword(Controlword.ENABLE_OPERATION)
+                state = self.wait_state(State.OPERATION_ENABLED)
+        raise StateTransitionTimeout(
+            f"drive {self.node_id} did not settle in OPERATION_ENABLED (last {state.name})",
+            node_id=self.node_id, wanted=State.OPERATION_ENABLED.name, seen=state.name,
+        )
+
+    def quick_stop(self) -> None:
+        """Controlword 0x02 (quick stop) by SDO."""
+        self.write_controlword(Controlword.QUICK_STOP)
+
+    def disable(self) -> None:
+        """Controlword 0x00 (disable voltage) by SDO."""
+        self.write_controlword(Controlword.DISABLE_VOLTAGE)

@@ -1,0 +1,300 @@
+"""The process data layout of one drive, chosen from its object dictionary (EDS).
+
+TPDO1 (drive -> master, transmission type 1: on every SYNC):
+    0x6064 position actual value (32 bit)
+    + 0x6078 current actual value (16) -- or 0x6077 torque actual value where 0x6078 is
+      missing, or nothing (``torque_source == "none"``, position only)
+    + 0x6041 statusword (16)
+RPDO1 (master -> drive, transmission type 1: applied at the next SYNC):
+    0x607A target position (32) + 0x6040 controlword (16)
+
+:func:`choose_layout` only reads the object dictionary (no bus); :func:`apply_layout`
+writes the mapping to the drive by SDO (the drive must be PRE-OPERATIONAL), using the
+predefined connection set COB-IDs (0x180 + id, 0x200 + id), and disables every other
+PDO of the drive so the bus carries only what the cycle needs.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+from dataclasses import dataclass
+from typing import Literal
+
+import canopen
+from canopen.objectdictionary import ODArray, ODRecord, ODVariable
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from drivers.errors import ConfigurationError, SdoError
+
+__all__ = [
+    "ActualSource",
+    "MapEntry",
+    "PdoLayout",
+    "TpdoValues",
+    "apply_layout",
+    "choose_layout",
+]
+
+log = logging.getLogger(__name__)
+
+ActualSource = Literal["current", "torque", "none"]
+
+POSITION_ACTUAL = 0x6064
+CURRENT_ACTUAL = 0x6078
+TORQUE_ACTUAL = 0x6077
+STATUSWORD = 0x6041
+TARGET_POSITION = 0x607A
+CONTROLWORD = 0x6040
+
+PDO_NOT_VALID = 1 << 31
+SYNCHRONOUS = 1  # transmission type: every SYNC
+
+
+@dataclass(frozen=True)
+class MapEntry:
+    """One mapped object: ``index``, ``subindex`` and its size in bits."""
+
+    index: int
+    subindex: int
+    bits: int
+    fmt: str  # struct code of the object's data type
+
+    @property
+    def raw(self) -> int:
+        """The 32-bit mapping entry ``index << 16 | subindex << 8 | bits``."""
+        return self.index << 16 | self.subindex << 8 | self.bits
+
+
+@dataclass(frozen=True)
+class TpdoValues:
+    """Decoded TPDO1 of one cycle (raw drive units)."""
+
+    position: int  # counts, INTEGER32 as sent
+    actual: int | None  # 0x6078 / 0x6077 raw (thousandths of rated), None when not mapped
+    statusword: int
+
+
+@dataclass(frozen=True)
+class PdoLayout:
+    """The PDO mapping of one drive and how to pack / unpack its frames."""
+
+    node_id: int
+    torque_source: ActualSource
+    tpdo: tuple[MapEntry, ...]
+    rpdo: tuple[MapEntry, ...]
+
+    @property
+    def tpdo_cob_id(self) -> int:
+        return 0x180 + self.node_id
+
+    @property
+    def rpdo_cob_id(self) -> int:
+        return 0x200 + self.node_id
+
+    @property
+    def _tpdo_struct(self) -> struct.Struct:
+        return struct.Struct("<" + "".join(e.fmt for e in self.tpdo))
+
+    @property
+    def _rpdo_struct(self) -> struct.Struct:
+        return struct.Struct("<" + "".join(e.fmt for e in self.rpdo))
+
+    @property
+    def tpdo_size(self) -> int:
+        return self._tpdo_struct.size
+
+    def decode_tpdo(self, data: bytes | bytearray) -> TpdoValues:
+        """Unpack a TPDO1 payload; raises ``struct.error`` when its length is wrong."""
+        values = self._tpdo_struct.unpack(bytes(data))
+        if self.torque_source == "none":
+            return TpdoValues(int(values[0]), None, int(values[1]))
+        return TpdoValues(int(values[0]), int(values[1]), int(values[2]))
+
+    def encode_rpdo(self, target: int, controlword: int) -> bytes:
+        """Pack RPDO1: target position (INTEGER32 counts) and controlword."""
+        return self._rpdo_struct.pack(int(target), int(controlword) & 0xFFFF)
+
+
+def _variable(od: canopen.ObjectDictionary, index: int, subindex: int = 0) -> ODVariable | None:
+    if index not in od:
+        return None
+    obj = od[index]
+    if isinstance(obj, ODVariable):
+        return obj if subindex == 0 else None
+    if isinstance(obj, (ODRecord, ODArray)) and subindex in obj:
+        sub = obj[subindex]
+        return sub if isinstance(sub, ODVariable) else None
+    return None
+
+
+def _entry(od: canopen.ObjectDictionary, index: int, source: str) -> MapEntry | None:
+    var = _variable(od, index)
+    if var is None:
+        return None
+    if not var.pdo_mappable:
+        log.warning("%s: object 0x%04X is not PDO-mappable", source, index)
+        return None
+    st = None if var.data_type is None else ODVariable.STRUCT_TYPES.get(var.data_type)
+    if st is None:
+        raise ConfigurationError(f"{source}: object 0x{index:04X} has no fixed-size data type")
+    return MapEntry(index, 0, len(var), st.format.lstrip("<"))
+
+
+def _slots(od: canopen.ObjectDictionary, map_index: int) -> int:
+    """How many mapping entries the mapping record ``map_index`` offers (sub 1..)."""
+    if map_index not in od:
+        return 0
+    obj = od[map_index]
+    if not isinstance(obj, (ODRecord, ODArray)):
+        return 0
+    n = 0
+    while n + 1 in obj:
+        n += 1
+    return n
+
+
+def choose_layout(
+    od: canopen.ObjectDictionary,
+    node_id: int,
+    torque_source: str = "auto",
+    *,
+    source: str = "EDS",
+) -> PdoLayout:
+    """The TPDO1/RPDO1 layout for a drive described by ``od``.
+
+    :param torque_source: ``"auto"`` (0x6078, else 0x6077, else none), ``"current"`` or
+        ``"torque"`` (the object must exist).
+    :param source: names the EDS in error messages.
+    :raises ConfigurationError: a needed object or PDO is missing.
+    """
+    required = {}
+    for index, what in (
+        (POSITION_ACTUAL, "position actual value"),
+        (STATUSWORD, "statusword"),
+        (TARGET_POSITION, "target position"),
+        (CONTROLWORD, "controlword"),
+    ):
+        entry = _entry(od, index, source)
+        if entry is None:
+            raise ConfigurationError(
+                f"{source}: drive {node_id} has no PDO-mappable 0x{index:04X} {what}",
+                node_id=node_id,
+            )
+        required[index] = entry
+    current = _entry(od, CURRENT_ACTUAL, source)
+    torque = _entry(od, TORQUE_ACTUAL, source)
+    actual: MapEntry | None
+    chosen: ActualSource
+    if torque_source == "current":
+        if current is None:
+            raise ConfigurationError(
+                f"{source}: drive {node_id} has no PDO-mappable 0x6078 current actual value "
+                "but the configuration asks for torque_source = \"current\"",
+                node_id=node_id,
+            )
+        actual, chosen = current, "current"
+    elif torque_source == "torque":
+        if torque is None:
+            raise ConfigurationError(
+                f"{source}: drive {node_id} has no PDO-mappable 0x6077 torque actual value "
+                "but the configuration asks for torque_source = \"torque\"",
+                node_id=node_id,
+            )
+        actual, chosen = torque, "torque"
+    elif torque_source == "auto":
+        if current is not None:
+            actual, chosen = current, "current"
+        elif torque is not None:
+            actual, chosen = torque, "torque"
+        else:
+            actual, chosen = None, "none"
+    else:
+        raise ConfigurationError(
+            f"torque_source of drive {node_id} must be auto, current or torque, "
+            f"got {torque_source!r}",
+            node_id=node_id,
+        )
+    tpdo = tuple(
+        e for e in (required[POSITION_ACTUAL], actual, required[STATUSWORD]) if e is not None
+    )
+    rpdo = (required[TARGET_POSITION], required[CONTROLWORD])
+    for com, mapping, entries, name in (
+        (0x1800, 0x1A00, tpdo, "TPDO1"),
+        (0x1400, 0x1600, rpdo, "RPDO1"),
+    ):
+        if com not in od:
+            raise ConfigurationError(
+                f"{source}: drive {node_id} has no {name} (0x{com:04X})", node_id=node_id
+            )
+        if _slots(od, mapping) < len(entries):
+            raise ConfigurationError(
+                f"{source}: drive {node_id} {name} mapping 0x{mapping:04X} has fewer than "
+                f"{len(entries)} entries",
+                node_id=node_id,
+            )
+        if sum(e.bits for e in entries) > 64:
+            raise ConfigurationError(f"{source}: drive {node_id} {name} exceeds 8 bytes")
+    return PdoLayout(node_id=node_id, torque_source=chosen, tpdo=tpdo, rpdo=rpdo)
+
+
+def _sdo_error(node_id: int, what: str, exc: Exception) -> SdoError:
+    if isinstance(exc, SdoAbortedError):
+        return SdoError(
+            f"drive {node_id} refused {what}: {exc}",
+            node_id=node_id,
+            abort_code=exc.code,
+            explanation=SdoAbortedError.CODES.get(exc.code, ""),
+        )
+    return SdoError(f"drive {node_id} did not answer while writing {what}: {exc}",
+                    node_id=node_id, explanation=str(exc))
+
+
+def _configure_map(pdo_map: canopen.pdo.PdoMap, cob_id: int, entries: tuple[MapEntry, ...],
+                   rtr_allowed: bool) -> None:
+    pdo_map.clear()
+    for e in entries:
+        pdo_map.add_variable(e.index, e.subindex, e.bits)
+    pdo_map.cob_id = cob_id
+    pdo_map.enabled = True
+    pdo_map.rtr_allowed = rtr_allowed
+    pdo_map.trans_type = SYNCHRONOUS
+    com_od = pdo_map.com_record.od
+    pdo_map.inhibit_time = 0 if 3 in com_od and com_od[3].writable else None
+    pdo_map.event_timer = 0 if 5 in com_od and com_od[5].writable else None
+    pdo_map.sync_start_value = None
+    pdo_map.save()
+
+
+def apply_layout(node: canopen.RemoteNode, layout: PdoLayout) -> None:
+    """Write ``layout`` into the drive (PRE-OPERATIONAL) and disable its other PDOs.
+
+    :raises SdoError: the drive refused a write (abort code kept) or did not answer.
+    """
+    nid = layout.node_id
+    try:
+        _configure_map(node.tpdo[1], layout.tpdo_cob_id, layout.tpdo, rtr_allowed=False)
+    except (SdoAbortedError, SdoCommunicationError) as exc:
+        raise _sdo_error(nid, "the TPDO1 mapping", exc) from exc
+    try:
+        _configure_map(node.rpdo[1], layout.rpdo_cob_id, layout.rpdo, rtr_allowed=True)
+    except (SdoAbortedError, SdoCommunicationError) as exc:
+        raise _sdo_error(nid, "the RPDO1 mapping", exc) from exc
+    for pdo_base in (node.tpdo, node.rpdo):
+        for number, pdo_map in (pdo_base.map or {}).items():
+            if number == 1:
+                continue
+            _disable(nid, pdo_map)
+
+
+def _disable(node_id: int, pdo_map: canopen.pdo.PdoMap) -> None:
+    sub = pdo_map.com_record[1]
+    try:
+        cob = int(sub.raw)
+        if not cob & PDO_NOT_VALID:
+            sub.raw = cob | PDO_NOT_VALID
+    except SdoAbortedError as exc:
+        log.warning("drive %d: cannot disable PDO 0x%04X (%s)", node_id, sub.od.index, exc)
+    except SdoCommunicationError as exc:
+        raise _sdo_error(node_id, f"0x{sub.od.index:04X}", exc) from exc
+    pdo_map.enabled = False

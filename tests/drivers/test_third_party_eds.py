@@ -1,0 +1,83 @@
+"""The driver configures drives described by third-party EDS files, not only our own."""
+
+import canopen
+import pytest
+
+from drivers.cia402 import Cia402Drive, State
+from drivers.errors import ConfigurationError
+from drivers.pdo import choose_layout
+
+from .conftest import THIRD_PARTY, joint
+from .localdrive import LocalDrive
+
+E35 = THIRD_PARTY / "e35.eds"
+ROS2 = THIRD_PARTY / "ros2_cia402_slave.eds"
+
+pytestmark = pytest.mark.skipif(not E35.exists() or not ROS2.exists(),
+                                reason="third-party EDS files not present")
+
+
+@pytest.fixture
+def fast(monkeypatch):
+    monkeypatch.setattr(Cia402Drive, "STATE_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(Cia402Drive, "SDO_TIMEOUT_S", 0.2)
+
+
+def test_e35_configured_with_current_and_its_rated_values(master, channel, fast):
+    # e35 reports 3000 mA / 310 mN·m; several of its objects have no default (seeded by the peer)
+    peer = LocalDrive(channel, 5, E35)
+    try:
+        drive = Cia402Drive(master, joint(5, rated_current_a=3.0, rated_torque_nm=0.31), E35)
+        layout = drive.configure(0.005, 50)
+        assert layout.torque_source == "current"
+        # its EDS fixes TPDO1 COB-ID at 0x1A0 (node 32); we use the predefined set for node 5
+        assert peer.raw(0x1800, 1) & 0x7FF == 0x185
+        assert [peer.raw(0x1A00, s) for s in range(1, peer.raw(0x1A00, 0) + 1)] == [
+            0x60640020, 0x60780010, 0x60410010]
+        assert [peer.raw(0x1600, s) for s in range(1, peer.raw(0x1600, 0) + 1)] == [
+            0x607A0020, 0x60400010]
+        assert peer.raw(0x6060) == 8
+        drive.enable_operation()
+        assert drive.state() == State.OPERATION_ENABLED
+    finally:
+        peer.close()
+
+
+def test_e35_rated_mismatch_refused(master, channel, fast):
+    peer = LocalDrive(channel, 5, E35)
+    try:
+        drive = Cia402Drive(master, joint(5), E35)  # config says 7.5 A, drive says 3 A
+        with pytest.raises(ConfigurationError, match="0x6075"):
+            drive.configure(0.005, 50)
+    finally:
+        peer.close()
+
+
+def test_ros2_slave_has_no_current_or_torque(master, channel, fast):
+    peer = LocalDrive(channel, 2, ROS2)
+    try:
+        drive = Cia402Drive(master, joint(2, rated_current_a=None, rated_torque_nm=None), ROS2)
+        layout = drive.configure(0.005, 50)
+        assert layout.torque_source == "none"
+        assert [peer.raw(0x1A00, s) for s in range(1, peer.raw(0x1A00, 0) + 1)] == [
+            0x60640020, 0x60410010]
+        # its default RPDO1/TPDO1 COB-IDs were disabled (bit 31); now enabled
+        assert not peer.raw(0x1400, 1) & (1 << 31)
+        assert not peer.raw(0x1800, 1) & (1 << 31)
+        drive.enable_operation()
+    finally:
+        peer.close()
+
+
+def test_layout_decodes_frames_of_both():
+    e35 = choose_layout(canopen.import_od(str(E35), 5), 5)
+    assert e35.tpdo_size == 8
+    v = e35.decode_tpdo(bytes.fromhex("feffffff" "e803" "3712"))
+    assert (v.position, v.actual, v.statusword) == (-2, 1000, 0x1237)
+    ros = choose_layout(canopen.import_od(str(ROS2), 2), 2)
+    assert ros.tpdo_size == 6
+    v = ros.decode_tpdo(bytes.fromhex("10000000" "5002"))
+    assert (v.position, v.actual, v.statusword) == (16, None, 0x0250)
+    assert ros.encode_rpdo(-1, 0x0F) == bytes.fromhex("ffffffff" "0f00")
+    with pytest.raises(ConfigurationError, match="torque_source"):
+        choose_layout(canopen.import_od(str(ROS2), 2), 2, "current")
