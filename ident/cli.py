@@ -119,21 +119,24 @@ def _merge(
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from ident.config import PreprocessSettings, env_overrides, load_config
-    from ident.estimators import GASettings
     from ident.pipeline import METHODS, run
 
     file_cfg = load_config(args.config) if args.config else {}
     env_cfg = env_overrides()
     given = {a: v for a, v in vars(args).items() if v is not None}
     flags_prep = {f: given[a] for a, f in PREP_FLAGS.items() if a in given}
-    flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given}
-    ga_fields = {f.name for f in fields(GASettings)}
-    flags_ga = {k: v for k, v in flags_ga.items() if k in ga_fields}
     prep = _merge(PreprocessSettings, PreprocessSettings(),
                   [file_cfg.get("preprocess", {}), env_cfg.get("preprocess", {}), flags_prep],
                   "settings")
-    ga = _merge(GASettings, GASettings(),
-                [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
+    methods = tuple(m.lower() for m in args.methods) if args.methods else METHODS
+    ga = None
+    if "wls-ga" in methods:
+        from ident.estimators import GASettings
+
+        ga_fields = {f.name for f in fields(GASettings)}
+        flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
+        ga = _merge(GASettings, GASettings(),
+                    [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
     session = Path(args.session)
     out = Path(args.out) if args.out else Path(f"ident_{session.stem}")
     result = run(
@@ -142,7 +145,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         out_dir=out,
         settings=prep,
         validations=args.validate,
-        methods=tuple(args.methods) if args.methods else METHODS,
+        methods=methods,
         ga=ga,
         progress=not args.quiet,
         plots=not args.no_plots,

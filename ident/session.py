@@ -182,10 +182,17 @@ def robot_for_session(
     from ident.model import load_robot
 
     names = session_joint_names(path)
+    urdf_path = None if urdf is None else Path(urdf)
     try:
-        return load_robot(
-            None if urdf is None else Path(urdf), joints=list(names) if names else None
-        )
+        full = load_robot(urdf_path)
+        if names and len(names) > full.n:
+            raise SessionError(
+                f"{path}: the session has {len(names)} joints ({', '.join(names)}) but the "
+                f"robot model {full.name!r} has {full.n} ({', '.join(full.joint_names)})."
+            )
+        if not names or tuple(names) == tuple(full.joint_names):
+            return full
+        return load_robot(urdf_path, joints=list(names))
     except ModelError as exc:
         raise ModelError(f"{path}: the robot model does not fit this session: {exc}") from exc
 
