@@ -57,6 +57,7 @@ __all__ = [
     "prepare",
     "raise_for",
     "record",
+    "sim_rest_pose",
     "stop_reason_for",
     "truth_path",
 ]
@@ -265,6 +266,13 @@ def build_stream(
 # --------------------------------------------------------------------------- recording
 
 
+def sim_rest_pose(limits: Any) -> np.ndarray:
+    """Where a simulated robot starts (n,) rad: 0 where 0 is inside ``limits``, else the
+    middle of the joint's range (RH06: joint 2 has no zero in its range)."""
+    inside = (limits.q_min < 0.0) & (limits.q_max > 0.0)
+    return np.where(inside, 0.0, 0.5 * (limits.q_min + limits.q_max))
+
+
 def _jsonable(x: Any) -> Any:
     if isinstance(x, np.ndarray):
         return x.tolist()
@@ -416,7 +424,10 @@ class Recording:
         from daq.sim_serve import make_sim_cell
 
         req = self.plan.request
-        q0 = None if req.sim_q0 is None else np.asarray(req.sim_q0, float)
+        if req.sim_q0 is not None:
+            q0 = np.asarray(req.sim_q0, float)
+        else:
+            q0 = sim_rest_pose(self.plan.limits.with_margin(req.config.margin))
         sim = make_sim_cell(req.config, bus, inject=req.inject, q0=q0, seed=req.sim_seed)
         self.sim = stack.enter_context(sim)
 

@@ -54,11 +54,13 @@ def make_sim_cell(
     from drivers.sim.cell import SimCell
     from drivers.sim.faults import FaultPlan
     from drivers.sim.physics import RobotPhysics
+    from drivers.sim.truth import TrueParameters, build_model
 
-    physics = RobotPhysics.from_files(
-        cfg.robot_urdf, true_params_path(cfg), joints=list(cfg.joint_names)
-    )
-    faults = FaultPlan.parse(list(inject)) if inject else None
+    names = list(cfg.joint_names)
+    model, _ = build_model(cfg.robot_urdf, names)
+    true = TrueParameters.from_toml(true_params_path(cfg), model, names)
+    physics = RobotPhysics(cfg.robot_urdf, names, true, seed=seed)
+    faults = FaultPlan.parse(",".join(inject)) if inject else None
     return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
 
 
