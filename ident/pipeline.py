@@ -10,12 +10,11 @@ improvement over WLS, are the paper's Tables 2 and 3.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import os
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -101,30 +100,30 @@ def predict_prepared(robot: Any, parameters: np.ndarray, prep: Prepared, *,
     return out
 
 
-def _estimators(ga: Any, progress: bool) -> dict[str, Callable[[Any], Any]]:
-    from ident.estimators.ols import ols
-    from ident.estimators.wls import wls
+def _estimate(method: str, lsq: Any, done: dict[str, Any], ga: Any, progress: bool) -> Any:
+    from ident.estimators import ols, wls, wls_ga
 
-    def run_ga(lsq: Any) -> Any:
-        from ident.estimators import wls_ga
+    if method == "ols":
+        return ols(lsq)
+    if method == "wls":
+        return wls(lsq)
+    if "wls" not in done:  # the GA searches around the WLS estimate
+        done["wls"] = wls(lsq)
+    return wls_ga(lsq, done["wls"], ga, progress=progress)
 
-        return wls_ga(lsq, ga, progress=progress)
 
-    return {"ols": ols, "wls": wls, "wls-ga": run_ga}
+def _finite_or_zero(values: Any) -> list[float]:
+    return [float(x) if math.isfinite(x) else 0.0 for x in np.asarray(values, dtype=float)]
 
 
 def _finite_or_none(values: Any) -> list[float | None]:
     return [float(x) if math.isfinite(x) else None for x in np.asarray(values, dtype=float)]
 
 
-def _ga_record(ga: Any, est: Any) -> dict[str, Any]:
+def _ga_record(est: Any) -> dict[str, Any]:
     extra = dict(getattr(est, "extra", {}) or {})
-    rec = {k: v for k, v in dataclasses.asdict(ga).items() if _jsonable(v)}
-    rec.setdefault("gene_bits", rec.get("bits"))
+    rec = {k: v for k, v in extra.items() if _jsonable(v)}
     rec["best_fitness"] = [float(x) for x in extra.get("best_fitness", [])]
-    for k, v in extra.items():
-        if k != "best_fitness" and _jsonable(v):
-            rec.setdefault(k, v)
     return rec
 
 
@@ -172,8 +171,9 @@ def run(
     from ident.lsq import LSQBuilder
 
     settings = settings or PreprocessSettings()
-    methods = tuple(dict.fromkeys(m.lower() for m in methods))
-    unknown = [m for m in methods if m not in METHODS]
+    asked = [m.lower() for m in methods]
+    unknown = [m for m in asked if m not in METHODS]
+    methods = tuple(m for m in METHODS if m in asked)
     if unknown or not methods:
         raise ConfigError(
             f"unknown method {unknown[0] if unknown else '(none)'!r}; choose from "
@@ -202,12 +202,13 @@ def run(
         builder.add(yb, prep.tau[rows])
     lsq = builder.build()
 
-    estimators = _estimators(ga, progress)
     m_samples = prep.samples
     records: dict[str, Any] = {}
     betas: dict[str, np.ndarray] = {}
+    done: dict[str, Any] = {}
     for m in methods:
-        est = estimators[m](lsq)
+        est = _estimate(m, lsq, done, ga, progress)
+        done[m] = est
         beta = np.asarray(est.base, dtype=float)
         betas[m] = beta
         train_rms = np.sqrt(np.asarray(lsq.residual_ss(beta), dtype=float) / m_samples)
@@ -216,20 +217,22 @@ def run(
             "base": [float(x) for x in beta],
         }
         if est.base_std is not None:
-            rec["base_std"] = [float(x) if math.isfinite(x) else 0.0 for x in est.base_std]
+            rec["base_std"] = _finite_or_zero(est.base_std)
             rec["base_rel_std_pct"] = _finite_or_none(est.relative_std_pct())
             rec["base_std_source"] = m
-        elif "wls" in records:  # the GA gives none: its search box comes from the WLS ones
-            rec["base_std"] = list(records["wls"]["base_std"])
+        elif "wls" in done and done["wls"].base_std is not None:
+            # the GA gives none; its search box is scaled by the WLS ones
+            rec["base_std"] = _finite_or_zero(done["wls"].base_std)
             rec["base_std_source"] = "wls"
         else:
             rec["base_std"] = [0.0] * base.rank
             rec["base_std_source"] = "none (the method gives no standard deviation)"
         rec["train_rms"] = [float(x) for x in train_rms]
         rec["seconds"] = float(est.seconds)
-        rec["extra"] = {k: v for k, v in dict(est.extra or {}).items() if _jsonable(v)}
         if m == "wls-ga":
-            rec["ga"] = _ga_record(ga, est)
+            rec["ga"] = _ga_record(est)
+        else:
+            rec["extra"] = {k: v for k, v in dict(est.extra or {}).items() if _jsonable(v)}
         records[m] = rec
 
     val_records: list[dict[str, Any]] = []
