@@ -432,16 +432,28 @@ class Recording:
         self.sim = stack.enter_context(sim)
 
     def _write_truth(self) -> None:
+        """``<out>.truth.json``: the simulator's true parameters (result-contract order) and
+        its per-SYNC truth (``sync_index``, ``t``, ``q``, ``tau_true`` (N, n)) as lists."""
         truth = self.plan.truth
         if self.sim is None or truth is None:
             return
-        data: dict[str, Any] = {"format": "dynid.truth/1", "source": "drivers.sim"}
+        from drivers.sim.truth import CONTRACT_NAMES
+
+        data: dict[str, Any] = {
+            "format": "dynid.truth/1",
+            "source": "drivers.sim",
+            "parameter_order": list(CONTRACT_NAMES),
+            "joint_names": list(self.plan.request.config.joint_names),
+        }
         try:
-            data["parameters"] = _jsonable(self.sim.true_parameters())
+            data["joints"] = _jsonable(self.sim.true_parameters())
+            arrays = self.sim.truth_arrays()
+            data["samples"] = {k: _jsonable(arrays[k]) for k in ("sync_index", "t", "q",
+                                                                 "tau_true")}
         except Exception as exc:  # truth is a test aid: never lose the session over it
-            log.warning("cannot read the simulator's true parameters: %s", exc)
+            log.warning("cannot read the simulator's truth: %s", exc)
         tmp = truth.with_name(f".{truth.name}.tmp")
-        tmp.write_text(json.dumps(data, allow_nan=True))
+        tmp.write_text(json.dumps(data))
         os.replace(tmp, truth)
 
     def run(self) -> RecordResult:

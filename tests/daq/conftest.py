@@ -13,7 +13,9 @@ from .helpers import FIXTURES
 
 _channels = itertools.count()
 
-Q0 = np.array([0.0, -1.2, -0.5, 0.0, 0.3, 0.0])
+#: near the middle of every RH06 joint range, where a simulated robot starts
+#: (daq.recorder.sim_rest_pose), so the approach is short
+Q0 = np.array([0.0, -1.5708, -0.6109, 0.0, 0.0, 0.0])
 
 
 def short_fourier(scale: float = 1.0, period_s: float = 2.0):
@@ -37,6 +39,10 @@ def cell_dir(tmp_path: Path) -> Path:
     for f in FIXTURES.iterdir():
         if f.is_file():
             shutil.copy(f, d / f.name)
+    if not (d / "true_params.toml").exists():  # until the fixture lands: some friction
+        (d / "true_params.toml").write_text(
+            "".join(f"[joints.joint{i}]\nIm = 0.05\nfc = 1.0\nfv = 0.5\n" for i in range(1, 7))
+        )
     text = (FIXTURES / "cell.toml").read_text()
     text = text.replace('channel = "dynid-cell"', f'channel = "dynid-test-{next(_channels)}"')
     (d / "cell.toml").write_text(text)

@@ -1,0 +1,127 @@
+"""daq record against the simulated cell (drivers.sim) through the real DriveCell."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daq.cli import main
+from daq.config import load_config
+from daq.journal import journal_path
+from daq.recorder import RecordRequest, Recording, prepare, truth_path
+
+from .helpers import read_session_checked, session_meta
+
+pytest.importorskip("drivers.cell")
+pytest.importorskip("drivers.sim.cell")
+
+RATE = 200.0
+
+
+def _recording(cell_dir: Path, out: Path, inject: tuple[str, ...] = (), rest_s: float = 0.3,
+               ) -> Recording:
+    cfg = load_config(cell_dir / "cell.toml", env={}, overrides={"cell.rate_hz": RATE})
+    req = RecordRequest(config=cfg, traj="short", out=out, sim=True, inject=inject,
+                        rest_s=rest_s)
+    return Recording(prepare(req))
+
+
+def _align_truth(frame, truth: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Session rows and truth samples of the same SYNC, matched on joint positions."""
+    tq = np.asarray(truth["samples"]["q"])
+    ttau = np.asarray(truth["samples"]["tau_true"])
+    q = frame[[f"q{i}" for i in range(1, 7)]].to_numpy()
+    tau = frame[[f"tau{i}" for i in range(1, 7)]].to_numpy()
+    ok = frame["valid"].to_numpy()
+    best = None
+    for shift in range(-3, 4):  # the sample of cycle k may carry the state of SYNC k +- 1
+        idx = np.arange(len(frame)) + shift + (len(tq) - len(frame))
+        use = ok & (idx >= 0) & (idx < len(tq))
+        err = np.nanmax(np.abs(q[use] - tq[idx[use]]))
+        if best is None or err < best[0]:
+            best = (err, idx, use)
+    assert best is not None
+    err, idx, use = best
+    assert err < 1e-4, err  # positions agree to encoder resolution
+    return tau[use], ttau[idx[use]]
+
+
+def test_record_sim_cli_matches_truth(cell_dir: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "s.parquet"
+    code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"), "--sim",
+                 "--rate", str(RATE), "--rest", "0.3", "--out", str(out), "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    frame = read_session_checked(out)
+    meta = session_meta(out)
+    assert meta["stop_reason"] == "completed" and meta["simulated"] is True
+    assert meta["rate_hz"] == RATE and meta["lost_cycles"] == 0 and meta["invalid_rows"] == 0
+    assert set(meta["phases"]) == {"approach", "trajectory", "rest"}
+    assert not journal_path(out).exists()
+    truth = json.loads(truth_path(out).read_text())
+    assert set(truth["joints"]) == {f"joint{i}" for i in range(1, 7)}
+    tau, tau_true = _align_truth(frame, truth)
+    cfg = load_config(cell_dir / "cell.toml", env={})
+    # current resolution: 1/1000 of the rated current, times gear ratio and Kt
+    step = np.array([j.gear_ratio * j.kt_nm_per_a * (j.rated_current_a or 1.0) / 1000
+                     for j in cfg.joints])
+    err = np.abs(tau - tau_true)
+    assert np.all(err.max(axis=0) <= 3 * step + 1e-3), (err.max(axis=0), step)
+    assert np.max(np.abs(tau_true)) > 10  # the robot really carried load
+
+
+@pytest.mark.parametrize(
+    ("fault", "reason"),
+    [
+        ("heartbeat_stop:node=2:at=150", "heartbeat_lost"),
+        ("emcy:node=3:at=150", "emergency"),
+        ("fault:node=1:at=150", "drive_fault"),
+        ("following_error:node=4:at=150:drift=2.0", "following_error"),
+    ],
+)
+def test_injected_fault_ends_with_data_kept(cell_dir: Path, tmp_path: Path, fault: str,
+                                            reason: str) -> None:
+    out = tmp_path / "f.parquet"
+    rec = _recording(cell_dir, out, inject=(fault,))
+    res = rec.run()
+    assert res.stop_reason == reason, res.sentence()
+    assert not res.ok and 100 <= res.rows < rec.n_cycles
+    meta = session_meta(out)
+    assert meta["stop_reason"] == reason and meta["stop_detail"]
+    frame = read_session_checked(out)
+    assert len(frame) == res.rows
+    assert not journal_path(out).exists()
+
+
+def test_dropped_tpdos_are_invalid_rows(cell_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "d.parquet"
+    rec = _recording(cell_dir, out, inject=("drop_tpdo:node=2:at=120:cycles=3",))
+    res = rec.run()
+    assert res.ok, res.sentence()
+    frame = read_session_checked(out)
+    bad = ~frame["valid"].to_numpy()
+    assert bad.sum() == 3
+    assert frame.loc[bad, "q2"].isna().all() and not frame.loc[bad, "q1"].isna().any()
+    assert session_meta(out)["invalid_rows"] == 3
+
+
+def test_sigint_is_a_controlled_stop(cell_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "c.parquet"
+    rec = _recording(cell_dir, out)
+    fired = threading.Event()
+
+    def on_cycle(s) -> None:
+        if s.cycle == 150 and not fired.is_set():
+            fired.set()
+            signal.raise_signal(signal.SIGINT)
+
+    rec.on_cycle = on_cycle
+    res = rec.run()
+    assert res.stop_reason == "stop_requested", res.sentence()
+    assert 150 <= res.rows < rec.n_cycles
+    assert session_meta(out)["stop_reason"] == "stop_requested"
+    assert len(read_session_checked(out)) == res.rows

@@ -1,0 +1,58 @@
+"""``daq sim serve`` in a subprocess + ``daq record`` over slcan on socket://127.0.0.1:PORT."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from daq.cli import main
+
+from .helpers import read_session_checked, session_meta
+
+pytest.importorskip("drivers.cell")
+pytest.importorskip("drivers.sim.slcan_bridge")
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_record_through_slcan_bridge(cell_dir: Path, tmp_path: Path, capsys) -> None:
+    ready = tmp_path / "port"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daq.cli", "sim", "serve", "--config", str(cell_dir / "cell.toml"),
+         "--port", "0", "--ready-file", str(ready)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    try:
+        deadline = time.monotonic() + 20
+        while not ready.exists():
+            assert proc.poll() is None, proc.communicate()[1].decode()
+            assert time.monotonic() < deadline, "sim serve did not come up"
+            time.sleep(0.05)
+        port = int(ready.read_text())
+        out = tmp_path / "slcan.parquet"
+        code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+                     "--interface", "slcan", "--channel", f"socket://127.0.0.1:{port}",
+                     "--rate", "100", "--rest", "0.2", "--out", str(out), "--no-progress"])
+        assert code == 0, capsys.readouterr().err
+        frame = read_session_checked(out)
+        meta = session_meta(out)
+        assert meta["stop_reason"] == "completed"
+        assert meta["bus"] == {"interface": "slcan", "channel": f"socket://127.0.0.1:{port}",
+                               "bitrate": 1_000_000}
+        assert frame["valid"].all()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            rc = proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            raise
+    assert rc == 0
