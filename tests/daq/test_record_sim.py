@@ -13,7 +13,7 @@ import pytest
 from daq.cli import main
 from daq.config import load_config
 from daq.journal import journal_path
-from daq.recorder import RecordRequest, Recording, prepare, truth_path
+from daq.recorder import Recording, RecordRequest, prepare, truth_path
 
 from .helpers import read_session_checked, session_meta
 
