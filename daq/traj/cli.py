@@ -87,6 +87,7 @@ def _provenance(args: argparse.Namespace, cell: _Cell, command: str) -> dict[str
     return {
         "created": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "tool": f"daq traj {command}",
+        "command": " ".join(["daq", *getattr(args, "argv", sys.argv[1:])]),
         "robot": _robot_info(cell.robot),
         "joint_names": list(cell.robot.joint_names),
         "limits": cell.limits.to_dict(),
@@ -337,7 +338,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="daq")
     sub = parser.add_subparsers(dest="command", required=True)
     register(sub)
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         return int(args.func(args))
     except InputError as exc:

@@ -31,6 +31,8 @@ __all__ = [
 ]
 
 SUFFIX = ".traj.json"
+FILE_MODE = 0o644
+"""Permissions of a written trajectory file (a temporary file is created 0600)."""
 DEFAULT_SEARCH_DIR = Path(__file__).resolve().parents[2] / "fixtures" / "rh06"
 
 
@@ -148,6 +150,7 @@ def save_trajectory(
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
