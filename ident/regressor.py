@@ -30,12 +30,16 @@ from ident.params import I_FC, I_FV, I_IM, N_INERTIAL, N_PARAMS, PIN_OF_CONTRACT
 
 #: Default number of samples per block in :func:`regressor_chunks`.
 CHUNK = 4096
+#: Samples per internal buffer of pinocchio output (kept small to stay in cache).
+BLOCK = 256
 
 
 def column_maps(n: int) -> tuple[np.ndarray, np.ndarray]:
     """Index arrays ``(dest, src)`` with ``Y[..., dest] = Ypin[..., src]`` for ``n`` joints.
 
     ``Ypin`` is pinocchio's ``(n, 10n)`` regressor, ``Y`` the ``(n, 13n)`` contract one.
+    (The regressor itself applies the same map as one ``np.take`` of
+    :data:`ident.params.PIN_OF_CONTRACT` over a ``(..., n, 10)`` view, which is faster.)
     """
     j = np.repeat(np.arange(n), N_INERTIAL)
     k = np.tile(np.arange(N_INERTIAL), n)
@@ -68,25 +72,37 @@ def _fill(
     q: np.ndarray,
     dq: np.ndarray,
     ddq: np.ndarray,
-    dest: np.ndarray,
-    src: np.ndarray,
     bar: tqdm | None,
 ) -> np.ndarray:
+    """Regressor of one chunk; pinocchio's output goes through a small reused block buffer.
+
+    The block buffer stays in cache and is allocated once per chunk, so the only
+    fresh memory is the output itself (page faults on big fresh buffers cost as
+    much as the reordering).
+    """
     n_s, n = q.shape
-    ypin = np.empty((n_s, n, N_INERTIAL * n))
+    out = np.empty((n_s, n, n, N_PARAMS))  # sample, row, joint of the parameter, parameter
+    buf = np.empty((min(BLOCK, n_s), n, N_INERTIAL * n))
     model = robot.model
     reg = pinocchio.computeJointTorqueRegressor
-    for k in range(n_s):
-        ypin[k] = reg(model, data, q[k], dq[k], ddq[k])
-    if bar is not None:
-        bar.update(n_s)
-    out = np.zeros((n_s, n, N_PARAMS * n))
-    out[..., dest] = ypin[..., src]
+    for start in range(0, n_s, BLOCK):
+        stop = min(start + BLOCK, n_s)
+        for k, (qk, dqk, ddqk) in enumerate(
+            zip(q[start:stop], dq[start:stop], ddq[start:stop], strict=True)
+        ):
+            buf[k] = reg(model, data, qk, dqk, ddqk)
+        nb = stop - start
+        out[start:stop, ..., :N_INERTIAL] = np.take(
+            buf[:nb].reshape(nb, n, n, N_INERTIAL), PIN_OF_CONTRACT, axis=3
+        )
+        if bar is not None:
+            bar.update(nb)
+    out[..., N_INERTIAL:] = 0.0
     rows = np.arange(n)
-    out[:, rows, N_PARAMS * rows + I_IM] = ddq
-    out[:, rows, N_PARAMS * rows + I_FC] = np.sign(dq)
-    out[:, rows, N_PARAMS * rows + I_FV] = dq
-    return out
+    out[:, rows, rows, I_IM] = ddq
+    out[:, rows, rows, I_FC] = np.sign(dq)
+    out[:, rows, rows, I_FV] = dq
+    return out.reshape(n_s, n, N_PARAMS * n)
 
 
 def regressor_chunks(
@@ -106,14 +122,13 @@ def regressor_chunks(
     q, dq, ddq = _check_states(robot, q, dq, ddq)
     if chunk < 1:
         raise ValueError(f"chunk must be positive, got {chunk}")
-    dest, src = column_maps(robot.n)
     data = robot.model.createData()
     n_s = q.shape[0]
     bar = tqdm(total=n_s, desc="regressor", unit="sample", file=sys.stderr) if progress else None
     try:
         for start in range(0, n_s, chunk):
             rows = slice(start, min(start + chunk, n_s))
-            yield rows, _fill(robot, data, q[rows], dq[rows], ddq[rows], dest, src, bar)
+            yield rows, _fill(robot, data, q[rows], dq[rows], ddq[rows], bar)
     finally:
         if bar is not None:
             bar.close()

@@ -8,6 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+import ident.regressor
 from ident.errors import ModelError
 from ident.model import RobotModel, load_robot
 from ident.params import model_parameters
@@ -77,11 +78,14 @@ def test_parameter_columns_follow_names() -> None:
                                               ypin[:, 10 * j + pin_names.index(name)])
 
 
-def test_chunks_and_predict_agree() -> None:
+def test_chunks_and_predict_agree(monkeypatch) -> None:
     robot = load_robot()
     rng = np.random.default_rng(5)
     q, dq, ddq = _states(robot, rng, 23)
     y = regressor(robot, q, dq, ddq)
+    monkeypatch.setattr(ident.regressor, "BLOCK", 4)  # internal blocks not dividing N
+    np.testing.assert_array_equal(regressor(robot, q, dq, ddq), y)
+    monkeypatch.undo()
     parts = list(regressor_chunks(robot, q, dq, ddq, chunk=5))
     assert [r.start for r, _ in parts] == [0, 5, 10, 15, 20]
     np.testing.assert_array_equal(np.concatenate([b for _, b in parts]), y)

@@ -1,0 +1,128 @@
+"""Speed figures of the identification numerics (printed, never asserted).
+
+Run: ``.venv/bin/python bench/ident_bench.py [--samples 4000] [--repeat 3]``
+
+* regressor build time per sample against a bare loop of
+  ``pinocchio.computeJointTorqueRegressor`` on the same states (target ratio ≤ 1.5);
+* WLS-GA with the paper's settings on the RH06 base, for two session lengths
+  (target ≤ 0.2 s, and independent of the length: the GA works on ``JointLSQ``).
+
+Engineer B's ``ident run`` timings live in ``bench/ident_run_bench.py``
+(``bench_ident_run()``); :func:`main` calls it when that file exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio
+
+from ident.base import compute_base, random_states
+from ident.estimators import GASettings, wls, wls_ga
+from ident.lsq import LSQBuilder
+from ident.model import RobotModel, load_robot
+from ident.params import model_parameters
+from ident.regressor import regressor, regressor_chunks
+
+
+def _best_of(fn, repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return float(best)
+
+
+def bench_regressor(robot: RobotModel, n_samples: int, repeat: int) -> dict[str, float]:
+    """Per-sample time of :func:`ident.regressor.regressor` vs the bare pinocchio loop."""
+    rng = np.random.default_rng(0)
+    q, dq, ddq = random_states(robot, rng, n_samples)
+    model = robot.model
+
+    def bare() -> None:
+        data = model.createData()
+        reg = pinocchio.computeJointTorqueRegressor
+        for k in range(n_samples):
+            reg(model, data, q[k], dq[k], ddq[k])
+
+    # interleaved, best of `repeat` each: the machine is shared, so take the quietest run
+    t_bare, t_ours = np.inf, np.inf
+    for _ in range(repeat):
+        t_bare = min(t_bare, _best_of(bare, 1))
+        t_ours = min(t_ours, _best_of(lambda: regressor(robot, q, dq, ddq), 1))
+    return {
+        "samples": n_samples,
+        "bare_us": 1e6 * t_bare / n_samples,
+        "ours_us": 1e6 * t_ours / n_samples,
+        "ratio": t_ours / t_bare,
+    }
+
+
+def _session_lsq(robot: RobotModel, n_samples: int, seed: int = 0):
+    """JointLSQ of a synthetic noisy session of ``n_samples`` (streamed in chunks)."""
+    base = compute_base(robot)
+    rng = np.random.default_rng(seed)
+    p = model_parameters(robot, np.full(robot.n, 0.1), np.ones(robot.n), np.ones(robot.n))
+    noise = np.linspace(1.0, 0.1, robot.n)
+    q, dq, ddq = random_states(robot, rng, n_samples)
+    builder = LSQBuilder(robot.n, base.rank)
+    for _, y in regressor_chunks(robot, q, dq, ddq):
+        tau = y @ p + rng.normal(size=y.shape[:2]) * noise
+        builder.add(base.reduce(y), tau)
+    return builder.build()
+
+
+def bench_ga(robot: RobotModel, lengths: list[int], repeat: int) -> list[dict[str, float]]:
+    """WLS-GA time (paper settings) for sessions of the given lengths."""
+    rows = []
+    settings = GASettings()
+    for n_samples in lengths:
+        lsq = _session_lsq(robot, n_samples)
+        seed = wls(lsq)
+        t = _best_of(lambda lsq=lsq, seed=seed: wls_ga(lsq, seed, settings), repeat)
+        rows.append({"samples": n_samples, "rank": lsq.r, "ga_s": t,
+                     "wls_s": seed.seconds})
+    return rows
+
+
+def bench_ident_run_if_present() -> None:
+    """Run engineer B's ``bench/ident_run_bench.py::bench_ident_run`` when it exists."""
+    path = Path(__file__).with_name("ident_run_bench.py")
+    if not path.is_file():
+        print("ident run: bench/ident_run_bench.py not present (engineer B)")
+        return
+    spec = importlib.util.spec_from_file_location("ident_run_bench", path)
+    if spec is None or spec.loader is None:
+        print(f"ident run: cannot load {path}")
+        return
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.bench_ident_run()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=4000, help="regressor samples")
+    ap.add_argument("--repeat", type=int, default=7, help="best of this many runs")
+    ap.add_argument("--lengths", type=int, nargs="+", default=[2000, 20000],
+                    help="session lengths for the GA timing")
+    args = ap.parse_args(argv)
+    robot = load_robot()
+    r = bench_regressor(robot, args.samples, args.repeat)
+    print(f"regressor ({robot.name}, n={robot.n}, {r['samples']} samples): "
+          f"bare pinocchio loop {r['bare_us']:.1f} us/sample, ident.regressor "
+          f"{r['ours_us']:.1f} us/sample, ratio {r['ratio']:.2f} (target <= 1.5)")
+    for g in bench_ga(robot, args.lengths, args.repeat):
+        print(f"wls-ga ({robot.name}, rank {g['rank']}, session {g['samples']} samples, "
+              f"paper settings): {g['ga_s']:.3f} s (target <= 0.2 s); wls {g['wls_s']*1e3:.1f} ms")
+    bench_ident_run_if_present()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
