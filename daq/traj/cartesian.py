@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from daq.errors import TrajectoryError
+from daq.errors import LimitViolation, TrajectoryError
 from daq.limits import JointLimits, check_trajectory
 from daq.traj.quintic import QUINTIC_PEAK_ACC, QUINTIC_PEAK_VEL, quintic_blend
 from daq.traj.sampled import SampledTrajectory
@@ -276,14 +276,15 @@ def cartesian_trajectory(
     rotation: np.ndarray | None = None,
     rate_hz: float = 100.0,
     margin: float = 0.0,
-    max_joint_step: float = 0.05,
+    step_factor: float = 1.2,
 ) -> SampledTrajectory:
     """Joint trajectory of ``robot`` (``.model``, ``.tcp_frame``) moving the tool point along
     ``path`` at the constant ``rotation`` (3, 3) (default: the orientation at ``q_seed``).
 
     The first knot is the IK of the path start warm-started from ``q_seed`` (n,) rad. Knots
-    are at ``rate_hz``; consecutive knots may differ by at most ``max_joint_step`` rad (else
-    IK changed branch). The result is checked against ``limits`` with ``margin`` and against
+    are at ``rate_hz``; a knot step faster than ``step_factor`` times a joint's velocity
+    limit (too fast a path, or IK changing branch near a singularity) is refused at once.
+    The result is checked against ``limits`` with ``margin`` and against
     the path (0.1 mm, 0.01°); see the module docstring for the errors raised.
     """
     solver = IKSolver(robot.model, robot.tcp_frame)
@@ -307,12 +308,16 @@ def cartesian_trajectory(
                 f"inverse kinematics does not converge at t = {t[k]:.2f} s, tool point "
                 f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m: the {path.kind} leaves the workspace."
             )
-        if k > 0 and float(np.max(np.abs(sol - q))) > max_joint_step:
-            j = int(np.argmax(np.abs(sol - q)))
-            raise TrajectoryError(
-                f"inverse kinematics jumps {np.degrees(abs(sol[j] - q[j])):.1f}° on "
-                f"{limits.names[j]} at t = {t[k]:.2f} s: the {path.kind} crosses a singularity."
-            )
+        if k > 0:
+            speed_j = np.abs(sol - q) * rate  # rad/s over one knot step
+            over = speed_j / (step_factor * limits.dq_max)
+            j = int(np.argmax(over))
+            if over[j] > 1.0:
+                raise LimitViolation(
+                    f"{limits.names[j]} velocity {np.degrees(speed_j[j]):.1f}°/s above the limit "
+                    f"{np.degrees(limits.dq_max[j]):.1f}°/s at t = {t[k]:.2f} s: the "
+                    f"{path.kind} is too fast or crosses a singularity."
+                )
         knots[k] = sol
         q = sol
     meta = {

@@ -1,0 +1,85 @@
+"""Excitation design: deterministic, at rest, feasible, better than its start."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from daq.errors import TrajectoryError
+from daq.limits import JointLimits, check_trajectory
+from daq.traj.design import DesignProblem, design_excitation
+
+
+@pytest.fixture(scope="module")
+def reduce(robot):  # type: ignore[no-untyped-def]
+    from ident.base import compute_base
+
+    return compute_base(robot).reduce
+
+
+def _problem(robot, limits, reduce, **kw) -> DesignProblem:  # type: ignore[no-untyped-def]
+    opts = {"order": 5, "margin": 0.1, "n_obj": 24, "n_con": 40, "reduce": reduce}
+    opts.update(kw)
+    return DesignProblem(robot, limits, **opts)
+
+
+def test_design_is_deterministic_and_improves(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
+    runs = []
+    for _ in range(2):
+        prob = _problem(robot, table1, reduce)
+        runs.append(design_excitation(prob, starts=1, seed=7, maxiter=8, rate_hz=100.0))
+    a, b = (r.trajectory for r in runs)
+    np.testing.assert_array_equal(a.a, b.a)
+    np.testing.assert_array_equal(a.b, b.b)
+    np.testing.assert_array_equal(a.q0, b.q0)
+    res = runs[0]
+    assert res.final_values[0] < res.start_values[0] - 0.1  # log cond went down
+    other = design_excitation(_problem(robot, table1, reduce), starts=1, seed=8, maxiter=2,
+                              rate_hz=100.0)
+    assert not np.array_equal(other.trajectory.a, a.a)
+
+
+def test_designed_trajectory_is_at_rest_and_within_limits(  # type: ignore[no-untyped-def]
+    robot, table1: JointLimits, reduce
+) -> None:
+    prob = _problem(robot, table1, reduce, floor=0.3)
+    res = design_excitation(prob, starts=1, seed=3, maxiter=8, periods=2, rate_hz=200.0)
+    traj = res.trajectory
+    assert traj.periods == 2
+    _, dq, ddq = traj.sample(np.array([0.0, traj.period, traj.duration]))
+    assert np.abs(dq).max() < 1e-9 and np.abs(ddq).max() < 1e-9
+    assert check_trajectory(traj, table1, margin=0.1, rate_hz=200.0).ok
+    t = traj.times(50.0)
+    assert prob.tool_height(traj.sample(t)[0]).min() >= 0.3
+    assert np.isfinite(res.design_grid.cond) and res.design_grid.cond >= 1.0
+    assert res.dense.cond == pytest.approx(res.design_grid.cond, rel=0.5)
+
+
+def test_logdet_criterion_runs(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
+    prob = _problem(robot, table1, reduce, criterion="logdet")
+    res = design_excitation(prob, starts=1, seed=0, maxiter=4, rate_hz=100.0)
+    assert res.final_values[0] <= res.start_values[0] + 1e-9
+    assert res.report()["criterion"] == "logdet"
+
+
+def test_floor_jacobian_matches_finite_differences(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
+    prob = _problem(robot, table1, reduce, n_con=8)
+    x = prob.random_start(np.random.default_rng(1))
+    jac = prob.floor_jac(x)
+    h = 1e-6
+    for i in (0, 3, 10, 30):
+        e = np.zeros_like(x)
+        e[i] = h
+        fd = (prob.floor_fun(x + e) - prob.floor_fun(x - e)) / (2 * h)
+        np.testing.assert_allclose(jac[:, i], fd, atol=1e-6)
+
+
+def test_impossible_floor_is_refused(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
+    prob = _problem(robot, table1, reduce, floor=5.0)
+    with pytest.raises(TrajectoryError, match="no feasible"):
+        design_excitation(prob, starts=1, seed=0, maxiter=2)
+
+
+def test_bad_criterion(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(TrajectoryError, match="criterion"):
+        _problem(robot, table1, reduce, criterion="trace")
