@@ -19,12 +19,13 @@ from collections.abc import Callable, Iterable
 from enum import IntEnum
 from pathlib import Path
 
+import can
 import canopen
 from canopen.objectdictionary import ODArray, ODRecord
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.encoder import EncoderUnwrapper
-from drivers.errors import ConfigurationError, SdoError, StateTransitionTimeout
+from drivers.errors import BusError, ConfigurationError, SdoError, StateTransitionTimeout
 from drivers.pdo import PdoLayout, TpdoValues, apply_layout, choose_layout
 from drivers.spec import JointSpec
 from drivers.torque import reconcile_rated
@@ -123,6 +124,7 @@ class Cia402Drive:
     :param network: the connected :class:`canopen.Network`.
     :param joint: the joint's :class:`JointSpec` (node id, encoder, torque model).
     :param eds: the drive's EDS file (or a prepared :class:`canopen.ObjectDictionary`).
+    :param state_timeout_s, sdo_timeout_s: override :attr:`STATE_TIMEOUT_S` / :attr:`SDO_TIMEOUT_S`.
     """
 
     STATE_TIMEOUT_S: float = 1.0  #: each CiA 402 transition must complete within this
@@ -134,7 +136,14 @@ class Cia402Drive:
         network: canopen.Network,
         joint: JointSpec,
         eds: Path | str | canopen.ObjectDictionary,
+        *,
+        state_timeout_s: float | None = None,
+        sdo_timeout_s: float | None = None,
     ) -> None:
+        if state_timeout_s is not None:
+            self.STATE_TIMEOUT_S = state_timeout_s
+        if sdo_timeout_s is not None:
+            self.SDO_TIMEOUT_S = sdo_timeout_s
         self.joint = joint
         self.node_id = joint.node_id
         self.eds_name = str(eds) if not isinstance(eds, canopen.ObjectDictionary) else "EDS"
@@ -199,6 +208,9 @@ class Cia402Drive:
                 f"{self.eds_name}: drive {self.node_id} has no object {where}",
                 node_id=self.node_id,
             ) from exc
+        except can.CanError as exc:
+            raise BusError(f"CAN bus error during an SDO transfer with drive {self.node_id} "
+                           f"({where}): {exc}", node_id=self.node_id) from exc
 
     def sdo_write(self, index: int, subindex: int | None, value: int) -> None:
         """Download one object's raw value."""
@@ -222,6 +234,9 @@ class Cia402Drive:
                 f"{self.eds_name}: drive {self.node_id} has no object {where}",
                 node_id=self.node_id,
             ) from exc
+        except can.CanError as exc:
+            raise BusError(f"CAN bus error during an SDO transfer with drive {self.node_id} "
+                           f"({where}): {exc}", node_id=self.node_id) from exc
 
     # ------------------------------------------------------------ configuration
     def configure(self, period_s: float, heartbeat_period_ms: int) -> PdoLayout:

@@ -1,0 +1,555 @@
+"""The n CiA 402 drives of one robot on one CAN bus, and the SYNC master loop.
+
+:class:`DriveCell` opens the bus, boots and configures every drive in cyclic
+synchronous position mode (:meth:`DriveCell.start`) and runs the cycle
+(:meth:`DriveCell.run`): for cycle k it checks the setpoint with the
+:class:`~drivers.guard.SetpointGuard`, writes every RPDO (target + controlword 0x0F),
+sends SYNC and collects the TPDOs that arrive before the cycle's deadline into one
+:class:`CycleSample`. canopen's notifier thread only stores frames and sets events;
+``on_sample`` runs in the caller's thread. Any fault ends in a quick stop of every drive
+and the matching :class:`~drivers.errors.DriveError`, after the samples received so far
+were handed out.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from types import TracebackType
+
+import can
+import canopen
+import numpy as np
+
+from drivers.cia402 import (
+    SW_FOLLOWING_ERROR,
+    Cia402Drive,
+    Controlword,
+    State,
+    state_from_statusword,
+)
+from drivers.emcy import explain
+from drivers.errors import (
+    BusError,
+    ConfigurationError,
+    DriveError,
+    DriveFaulted,
+    EmergencyReceived,
+    FollowingError,
+    StopRequested,
+)
+from drivers.guard import SetpointGuard
+from drivers.heartbeat import HeartbeatWatchdog
+from drivers.interfaces import open_bus
+from drivers.interfaces.candump import CandumpListener
+from drivers.pdo import TpdoValues
+from drivers.spec import BusSpec, JointSpec
+from drivers.torque import current_raw_to_amps, current_to_torque, torque_raw_to_torque
+
+__all__ = ["CycleSample", "DriveCell", "RunSummary"]
+
+log = logging.getLogger(__name__)
+
+SYNC_COB_ID = 0x80
+
+
+@dataclass(frozen=True)
+class CycleSample:
+    """What the master knows after SYNC cycle ``cycle`` (shapes (n,), SI, joint side)."""
+
+    cycle: int  # SYNC cycle counter (0 at the first cycle of run())
+    t: float  # s, master monotonic clock at this cycle's SYNC, relative to run()'s first SYNC
+    q_cmd: np.ndarray  # (n,) rad commanded for this cycle
+    q: np.ndarray  # (n,) rad, NaN where the drive's TPDO is missing
+    enc: np.ndarray  # (n,) int64 unwrapped motor counts (last known where missing)
+    cur: np.ndarray  # (n,) A, NaN where missing or not measured
+    tau: np.ndarray  # (n,) N·m from the torque model, NaN where missing
+    status: np.ndarray  # (n,) uint16 statusword (last known where missing)
+    valid: bool  # every drive answered in this cycle
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Statistics of one :meth:`DriveCell.run` (jitter: actual minus scheduled SYNC time, s)."""
+
+    cycles: int
+    lost_cycles: int  # SYNC slots skipped because the loop was late by a whole period
+    invalid_rows: int  # samples with valid=False
+    sync_jitter_mean_s: float
+    sync_jitter_std_s: float
+    sync_jitter_max_s: float
+
+
+class _Network(canopen.Network):
+    """canopen network whose sent frames also reach the CAN log (python-can echoes none)."""
+
+    candump: CandumpListener | None = None
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        super().send_message(can_id, data, remote)
+        if self.candump is not None:
+            self.candump.log_sent(can_id, bytes(data), remote)
+
+
+class DriveCell:
+    """The drives of one robot (see module docstring). A context manager.
+
+    :param bus: the CAN interface.
+    :param joints: one :class:`JointSpec` per drive, in joint order.
+    :param eds: default EDS of every drive (a JointSpec's own ``eds`` wins).
+    :param guard: checks every setpoint before it is sent; its ``dt`` must be the cycle time.
+    :param heartbeat_period_ms: producer heartbeat time written to every drive (0x1017).
+    :param candump: record every frame to this ``.log`` / ``.blf`` / ``.asc`` file.
+    :param sync_counter: 0: SYNC without data; 2..240: CiA 301 counter byte with this
+        overflow value (written to 0x1019 of every drive).
+    """
+
+    HEARTBEAT_TIMEOUT_S: float = 0.2  #: a drive silent longer than this is lost
+    STATE_TIMEOUT_S: float = 1.0  #: each CiA 402 transition must complete within this
+    TPDO_TIMEOUT_FRACTION: float = 0.8  #: of the cycle: a later TPDO is missing for the cycle
+    BOOT_TIMEOUT_S: float = 0.5  #: wait for boot-up after NMT reset communication
+    SDO_TIMEOUT_S: float = 0.3  #: SDO response timeout
+    MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
+    NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
+
+    def __init__(
+        self,
+        bus: BusSpec,
+        joints: Sequence[JointSpec],
+        eds: Path,
+        *,
+        guard: SetpointGuard,
+        heartbeat_period_ms: int = 50,
+        candump: Path | None = None,
+        sync_counter: int = 0,
+    ) -> None:
+        self.bus_spec = bus
+        self.joints = tuple(joints)
+        if not self.joints:
+            raise ConfigurationError("a drive cell needs at least one joint")
+        ids = [j.node_id for j in self.joints]
+        if len(set(ids)) != len(ids) or not all(1 <= i <= 127 for i in ids):
+            raise ConfigurationError(f"node ids must be distinct and in 1..127, got {ids}")
+        if guard.n != len(self.joints):
+            raise ConfigurationError(
+                f"the setpoint guard has {guard.n} joints, the cell {len(self.joints)}"
+            )
+        if sync_counter and not 2 <= sync_counter <= 240:
+            raise ConfigurationError(f"SYNC counter overflow must be 2..240, got {sync_counter}")
+        self.eds = Path(eds)
+        self.guard = guard
+        self.heartbeat_period_ms = int(heartbeat_period_ms)
+        self.candump_path = None if candump is None else Path(candump)
+        self.sync_counter = int(sync_counter)
+        self.network: _Network | None = None
+        self.drives: list[Cia402Drive] = []
+        self._watchdog: HeartbeatWatchdog | None = None
+        self._candump: CandumpListener | None = None
+        self._rate_hz: float | None = None
+        self._enabled = False
+        self._closed = False
+        self._lock = threading.Lock()
+        self._cycle = threading.Condition(self._lock)
+        self._wake = threading.Event()
+        self._fault: DriveError | None = None
+        self._emcy: dict[int, EmergencyReceived] = {}
+        self._stop_reason: str | None = None
+        self._accepting: int | None = None
+        self._got: list[TpdoValues | None] = []
+        self._n_got = 0
+        self._sync_value = 0
+        self._targets: list[int] = []
+
+    # ------------------------------------------------------------------ life cycle
+    def __enter__(self) -> DriveCell:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.shutdown()
+
+    @property
+    def n(self) -> int:
+        return len(self.joints)
+
+    def connect(self) -> None:
+        """Open the bus, add the drives, NMT reset communication and wait for their boot-up."""
+        if self.network is not None:
+            return
+        if self._closed:
+            raise DriveError("this drive cell was shut down; create a new one")
+        if self.candump_path is not None:
+            self._candump = CandumpListener(self.candump_path, self.bus_spec.channel)
+        try:
+            network = _Network(open_bus(self.bus_spec))
+        except DriveError:
+            self._stop_candump()
+            raise
+        network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
+        if self._candump is not None:
+            network.candump = self._candump
+            network.listeners.append(self._candump)  # type: ignore[arg-type]
+        network.connect()
+        self.network = network
+        for j in self.joints:
+            drive = Cia402Drive(
+                network, j, j.eds if j.eds is not None else self.eds,
+                state_timeout_s=self.STATE_TIMEOUT_S, sdo_timeout_s=self.SDO_TIMEOUT_S,
+            )
+            drive.node.emcy.add_callback(partial(self._on_emcy, j.node_id))
+            self.drives.append(drive)
+        self._watchdog = HeartbeatWatchdog(
+            [d.node for d in self.drives], self._set_fault, self.HEARTBEAT_TIMEOUT_S
+        )
+        self._watchdog.clear_bootup()
+        for d in self.drives:
+            d.node.nmt.send_command(0x82)  # reset communication
+        silent = self._watchdog.wait_bootup(self.BOOT_TIMEOUT_S)
+        for d in self.drives:
+            if d.node_id in silent:  # no boot-up (heartbeat off?): it must answer SDO at least
+                log.info("drive %d sent no boot-up; probing it by SDO", d.node_id)
+                d.sdo_read(0x1000)
+
+    def start(self, rate_hz: float) -> None:
+        """Configure every drive for CSP at ``rate_hz`` and enable operation.
+
+        Targets are set to the actual positions before enabling, and the guard is reset
+        to them. On any error every drive is quick-stopped before the error is raised.
+        """
+        if not (rate_hz > 0 and math.isfinite(rate_hz)):
+            raise ConfigurationError(f"the SYNC rate must be a positive number, got {rate_hz!r}")
+        period = 1.0 / rate_hz
+        if abs(self.guard.dt - period) > 1e-9 * max(period, 1.0):
+            raise ConfigurationError(
+                f"the setpoint guard checks steps of {self.guard.dt:g} s but the cell would "
+                f"run at {period:g} s"
+            )
+        self.connect()
+        assert self.network is not None and self._watchdog is not None
+        self._got = [None] * self.n
+        try:
+            for i, d in enumerate(self.drives):
+                d.configure(period, self.heartbeat_period_ms)
+                if self.sync_counter:
+                    if not d.has(0x1019):
+                        raise ConfigurationError(
+                            f"drive {d.node_id} has no 0x1019 synchronous counter overflow",
+                            node_id=d.node_id,
+                        )
+                    d.sdo_write(0x1019, None, self.sync_counter)
+                d.tpdo_listener = partial(self._on_tpdo, i)
+            for d in self.drives:
+                d.node.nmt.state = "OPERATIONAL"
+            self._watchdog.arm()
+            with self._lock:
+                self._fault, self._emcy = None, {}
+            q0 = np.zeros(self.n)
+            self._targets = []
+            for i, d in enumerate(self.drives):
+                raw = d.sdo_read(0x6064)
+                q0[i] = d.encoder.to_joint(d.encoder.update(raw))
+                d.sdo_write(0x607A, None, raw)
+                self._targets.append(raw)
+            self._enabled = True
+            for d in self.drives:
+                d.enable_operation()
+            self.guard.reset(q0)
+            self._rate_hz = float(rate_hz)
+            self._raise_pending()
+        except BaseException:
+            self.quick_stop_all()
+            raise
+        log.info("drive cell started at %g Hz, torque sources %s", rate_hz, self.torque_sources())
+
+    def positions(self) -> np.ndarray:
+        """(n,) rad: joint positions from the latest TPDOs once running, else read by SDO."""
+        self.connect()
+        q = np.empty(self.n)
+        for i, d in enumerate(self.drives):
+            tp = d.last_tpdo if self._rate_hz is not None else None
+            counts = d.encoder.update(tp.position if tp is not None else d.sdo_read(0x6064))
+            q[i] = d.encoder.to_joint(counts)
+        return q
+
+    def torque_sources(self) -> tuple[str, ...]:
+        """Per drive: ``"current"`` | ``"torque"`` | ``"none"`` (after :meth:`start`)."""
+        return tuple(d.layout.torque_source if d.layout else "none" for d in self.drives)
+
+    # ------------------------------------------------------------- notifier side
+    def _set_fault(self, error: DriveError) -> None:
+        with self._lock:
+            if self._fault is None:
+                self._fault = error
+        self._wake.set()
+
+    def _on_emcy(self, node_id: int, entry: canopen.emcy.EmcyError) -> None:
+        if entry.code & 0xFF00 == 0:  # error reset
+            return
+        text = explain(entry.code)
+        err = EmergencyReceived(
+            f"drive {node_id} sent EMCY 0x{entry.code:04X} ({text}), error register "
+            f"0x{entry.register:02X}",
+            node_id=node_id, code=entry.code, register=entry.register,
+            data=bytes(entry.data), explanation=text,
+        )
+        with self._lock:
+            self._emcy.setdefault(node_id, err)
+        if self._enabled:
+            self._set_fault(err)
+
+    def _on_tpdo(self, index: int, values: TpdoValues, t: float) -> None:
+        with self._cycle:
+            if self._accepting is None:
+                return  # late: its cycle is closed
+            if self._got[index] is None:
+                self._n_got += 1
+            self._got[index] = values
+            if self._n_got == len(self._got):
+                self._cycle.notify_all()
+
+    # -------------------------------------------------------------------- sending
+    def _send(self, can_id: int, data: bytes) -> None:
+        assert self.network is not None
+        try:
+            self.network.send_message(can_id, data)
+        except (can.CanError, OSError) as exc:
+            raise BusError(f"cannot send frame 0x{can_id:03X} on the CAN bus: {exc}") from exc
+
+    def _send_sync(self) -> None:
+        if self.sync_counter:
+            self._sync_value = self._sync_value % self.sync_counter + 1
+            self._send(SYNC_COB_ID, bytes([self._sync_value]))
+        else:
+            self._send(SYNC_COB_ID, b"")
+
+    def _send_rpdos(self, controlword: int) -> None:
+        for d, target in zip(self.drives, self._targets, strict=True):
+            assert d.layout is not None
+            self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword))
+
+    # ---------------------------------------------------------------------- cycle
+    def request_stop(self, reason: str) -> None:
+        """Thread-safe: make :meth:`run` stop at the next cycle with :class:`StopRequested`."""
+        with self._lock:
+            if self._stop_reason is None:
+                self._stop_reason = reason
+        self._wake.set()
+
+    def _raise_pending(self) -> None:
+        with self._lock:
+            fault, reason = self._fault, self._stop_reason
+        if fault is not None:
+            raise fault
+        if reason is not None:
+            raise StopRequested(f"stop requested: {reason}")
+
+    def run(
+        self,
+        setpoints: Callable[[int], np.ndarray],
+        n_cycles: int,
+        on_sample: Callable[[CycleSample], None],
+        rate_hz: float,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> RunSummary:
+        """The SYNC master loop over ``n_cycles`` cycles (see module docstring).
+
+        :raises UnsafeSetpoint: the guard refused ``setpoints(k)`` (it was not sent).
+        :raises DriveError: heartbeat lost, EMCY, FAULT, following error, bus error;
+            :class:`StopRequested` on Ctrl-C or :meth:`request_stop`. Every drive is
+            quick-stopped first.
+        """
+        if self._rate_hz is None or not self._enabled:
+            raise DriveError("the drive cell is not started (call start() first)")
+        if abs(rate_hz - self._rate_hz) > 1e-9 * self._rate_hz:
+            raise ConfigurationError(
+                f"run() at {rate_hz:g} Hz but the drives were configured for {self._rate_hz:g} Hz"
+            )
+        assert self._watchdog is not None
+        period = 1.0 / rate_hz
+        n = self.n
+        jitter: list[float] = []
+        lost = invalid = done = 0
+        missing = np.zeros(n, dtype=int)
+        prev_cmd = self.guard.last
+        t_first: float | None = None
+        next_t = time.perf_counter() + period
+        try:
+            for k in range(n_cycles):
+                self._raise_pending()
+                q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
+                self.guard.check(q_cmd)
+                targets = [d.encoder.target_raw(float(q))
+                           for d, q in zip(self.drives, q_cmd, strict=True)]
+                now = time.perf_counter()
+                if now < next_t:
+                    self._wake.wait(next_t - now)
+                    self._raise_pending()
+                elif now - next_t >= period:
+                    skipped = int((now - next_t) // period)
+                    lost += skipped
+                    next_t += skipped * period
+                self._targets = targets
+                self._send_rpdos(Controlword.ENABLE_OPERATION)
+                with self._cycle:
+                    self._got = [None] * n
+                    self._n_got = 0
+                    self._accepting = k
+                t_sync = time.perf_counter()
+                self._send_sync()
+                jitter.append(t_sync - next_t)
+                if t_first is None:
+                    t_first = t_sync
+                deadline = t_sync + self.TPDO_TIMEOUT_FRACTION * period
+                with self._cycle:
+                    self._cycle.wait_for(lambda: self._n_got == n,
+                                         timeout=max(0.0, deadline - time.perf_counter()))
+                    self._accepting = None
+                    got = list(self._got)
+                sample = self._sample(k, t_sync - t_first, q_cmd, got)
+                done += 1
+                invalid += not sample.valid
+                missing = np.where([g is None for g in got], missing + 1, 0)
+                on_sample(sample)
+                self._watchdog.check()
+                self._check(sample, prev_cmd, missing)
+                prev_cmd = q_cmd
+                if progress is not None:
+                    progress(k + 1, n_cycles)
+                next_t += period
+        except KeyboardInterrupt as exc:
+            self.quick_stop_all()
+            raise StopRequested("stopped by Ctrl-C") from exc
+        except BaseException:
+            self.quick_stop_all()
+            raise
+        j = np.asarray(jitter) if jitter else np.zeros(1)
+        return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),
+                          float(np.abs(j).max()))
+
+    def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None]
+                ) -> CycleSample:
+        n = self.n
+        q = np.full(n, np.nan)
+        enc = np.zeros(n, dtype=np.int64)
+        cur = np.full(n, np.nan)
+        tau = np.full(n, np.nan)
+        status = np.zeros(n, dtype=np.uint16)
+        for i, (d, v) in enumerate(zip(self.drives, got, strict=True)):
+            if v is None:
+                enc[i] = d.encoder.last or 0
+                status[i] = d.statusword or 0
+                continue
+            enc[i] = d.encoder.update(v.position)
+            q[i] = d.encoder.to_joint(int(enc[i]))
+            status[i] = v.statusword
+            source = d.layout.torque_source if d.layout else "none"
+            if source == "current" and v.actual is not None:
+                cur[i] = current_raw_to_amps(v.actual, d.joint.rated_current_a or 0.0)
+                tau[i] = current_to_torque(cur[i], d.joint)
+            elif source == "torque" and v.actual is not None:
+                tau[i] = torque_raw_to_torque(v.actual, d.joint)
+        for a in (q, enc, cur, tau, status):
+            a.setflags(write=False)
+        qc = q_cmd.copy()
+        qc.setflags(write=False)
+        return CycleSample(k, t, qc, q, enc, cur, tau, status, all(v is not None for v in got))
+
+    def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
+        """After a sample was handed out: FAULT, pending faults, following error."""
+        for i, d in enumerate(self.drives):
+            if np.isnan(s.q[i]):
+                continue
+            state = state_from_statusword(int(s.status[i]))
+            if state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                with self._lock:
+                    emcy = self._emcy.get(d.node_id)
+                why = f" after EMCY 0x{emcy.code:04X} ({emcy.explanation})" if emcy else ""
+                raise DriveFaulted(
+                    f"drive {d.node_id} ({d.joint.name}) is in {state.name}{why}",
+                    node_id=d.node_id, statusword=int(s.status[i]),
+                ) from emcy
+        self._raise_pending()
+        for i, d in enumerate(self.drives):
+            if np.isnan(s.q[i]):
+                if missing[i] >= self.MAX_MISSING_CYCLES:
+                    raise DriveError(f"drive {d.node_id} ({d.joint.name}) sent no TPDO for "
+                                     f"{missing[i]} cycles", node_id=d.node_id)
+                continue
+            err = abs(s.q[i] - s.q_cmd[i])
+            if prev_cmd is not None:  # the drive may sample before applying this target
+                err = min(err, abs(s.q[i] - prev_cmd[i]))
+            if err > d.joint.following_error_rad:
+                raise FollowingError(
+                    f"joint {d.joint.name} (drive {d.node_id}) is {err:.4g} rad from its "
+                    f"setpoint, beyond {d.joint.following_error_rad:g} rad",
+                    node_id=d.node_id, error_rad=float(err),
+                )
+            if int(s.status[i]) & SW_FOLLOWING_ERROR:
+                raise FollowingError(
+                    f"drive {d.node_id} ({d.joint.name}) reports a following error "
+                    "(statusword bit 13)",
+                    node_id=d.node_id, error_rad=float(err),
+                )
+
+    # ----------------------------------------------------------------- stopping
+    def quick_stop_all(self) -> None:
+        """Quick stop EVERY drive: RPDO with controlword 0x02 + SYNC, then 0x6040 = 0x02 by SDO.
+
+        Never raises; failures are logged (a lost drive cannot be reached anyway).
+        """
+        if self.network is None or not self._enabled:
+            return
+        self._enabled = False
+        try:
+            if all(d.layout is not None for d in self.drives) and self._targets:
+                self._send_rpdos(Controlword.QUICK_STOP)
+                self._send_sync()
+        except DriveError as exc:
+            log.error("quick stop by RPDO failed: %s", exc)
+        for d in self.drives:
+            try:
+                d.quick_stop()
+            except DriveError as exc:
+                log.error("quick stop of drive %d by SDO failed: %s", d.node_id, exc)
+        log.warning("all drives quick-stopped")
+
+    def shutdown(self) -> None:
+        """Idempotent: quick stop if enabled, disable voltage, NMT pre-operational, close."""
+        if self._closed:
+            return
+        self._closed = True
+        network = self.network
+        try:
+            if network is not None:
+                self.quick_stop_all()
+                for d in self.drives:
+                    try:
+                        d.disable()
+                        d.node.nmt.state = "PRE-OPERATIONAL"
+                    except (DriveError, can.CanError, OSError) as exc:
+                        log.warning("drive %d: disabling failed: %s", d.node_id, exc)
+        finally:
+            if self._watchdog is not None:
+                self._watchdog.close()
+            if network is not None:
+                try:
+                    network.disconnect()
+                except (can.CanError, OSError) as exc:
+                    log.warning("closing the CAN bus failed: %s", exc)
+            self.network = None
+            self._rate_hz = None
+            self._stop_candump()
+
+    def _stop_candump(self) -> None:
+        if self._candump is not None:
+            self._candump.stop()
