@@ -162,7 +162,10 @@ def load_robot(
     """
     path = Path(urdf if urdf is not None else DEFAULT_URDF).expanduser().resolve()
     full = _parse(path)
-    sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    try:
+        sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise ModelError(f"{path}: cannot read the URDF ({exc.strerror}).") from exc
     movable = [full.names[i] for i in range(1, full.njoints)]
     if not movable:
         raise ModelError(f"{path}: the URDF has no movable joint.")

@@ -31,8 +31,12 @@ Steps, as the paper describes them, with the choices it leaves open made here:
   **mutation:** every bit flips independently with probability ``mutation``.
 * **Elitism:** the best individual so far replaces the worst child. So the best
   fitness per generation never decreases and never ends below the seed's.
+  (With ``elitism=False`` a generation's best may drop; the estimate returned is
+  still the best individual ever evaluated.)
 * **History:** ``extra["best_fitness"]`` has ``generations + 1`` floats: the
-  initial population's best, then the best after each generation.
+  initial population's best, then the best of each generation's population.
+  ``extra["seed_fitness"]`` is the seed's own fitness, ``extra["box_lower"]`` and
+  ``extra["box_upper"]`` the bounds ``R`` and ``T``.
 
 Reproducible: every random draw comes from ``numpy.random.default_rng(seed)``.
 """
