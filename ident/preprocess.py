@@ -167,6 +167,22 @@ def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.asarray(CubicSpline(t, x, axis=0)(grid))
 
 
+def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool) -> np.ndarray:
+    """The Coulomb regressor ``sign(dq)`` on the grid, treated exactly like tau.
+
+    When the samples were resampled, the measured torque's friction steps were seen
+    at the true sample times ``ts`` and then spline-resampled; so ``sign(dq)`` is
+    taken at ``ts`` too and resampled by the same spline (parallel resampling),
+    otherwise a step smeared by the resampling would bias the estimate.
+    """
+    if not resampled:
+        return np.sign(dqf)
+    from scipy.interpolate import CubicSpline
+
+    dq_at_samples = CubicSpline(grid, dqf, axis=0)(ts)
+    return _resample(ts, np.sign(dq_at_samples), grid)
+
+
 def preprocess(session: Session, settings: PreprocessSettings | None = None) -> Prepared:
     """Filter, resample, differentiate, trim and decimate a session (see the module doc).
 
@@ -215,9 +231,11 @@ def preprocess(session: Session, settings: PreprocessSettings | None = None) -> 
         qf, tauf = filt[0], filt[1]
         dqf = filt[2] if s.use_drive_velocity else np.gradient(qf, period, axis=0, edge_order=2)
         ddqf = np.gradient(dqf, period, axis=0, edge_order=2)
-        sgn = np.sign(dqf)
         if s.filter_coulomb:
+            sgn = _coulomb(grid, dqf, ts, resampled=grid is not ts)
             sgn = sosfiltfilt(sos, sgn, axis=0, padlen=padlen)
+        else:
+            sgn = np.sign(dqf)
         keep = slice(n_trim, n_grid - n_trim, s.decimate)
         out["t"].append(grid[keep])
         out["q"].append(qf[keep])

@@ -98,10 +98,11 @@ def torque(robot: SimRobot, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> n
     return tau + robot.im * ddq + robot.fc * np.sign(dq) + robot.fv * dq
 
 
-def sample_times(
+def sample_indices(
     duration: float, rate_hz: float, *, jitter: float = 0.0, drop: float = 0.0, seed: int = 0
-) -> np.ndarray:
-    """Sample times from 0: nominal period, ± ``jitter`` of a period, ``drop`` fraction lost."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, k)``: sample times from 0 (nominal period, ± ``jitter`` of a period, ``drop``
+    fraction lost) and the nominal index ``k`` of each kept sample."""
     rng = np.random.default_rng(seed + 1000)
     period = 1.0 / rate_hz
     n = round(duration * rate_hz)
@@ -109,11 +110,18 @@ def sample_times(
     if jitter:
         t = t + rng.uniform(-jitter, jitter, n) * period
         t[0] = 0.0
+    keep = np.ones(n, dtype=bool)
     if drop:
         keep = rng.random(n) >= drop
         keep[0] = keep[-1] = True
-        t = t[keep]
-    return t - t[0]
+    return t[keep] - t[0], np.flatnonzero(keep)
+
+
+def sample_times(
+    duration: float, rate_hz: float, *, jitter: float = 0.0, drop: float = 0.0, seed: int = 0
+) -> np.ndarray:
+    """Sample times only (see :func:`sample_indices`)."""
+    return sample_indices(duration, rate_hz, jitter=jitter, drop=drop, seed=seed)[0]
 
 
 def make_frame(
@@ -124,12 +132,20 @@ def make_frame(
     noise: float = 0.0,
     seed: int = 0,
     with_dq: bool = False,
+    index: np.ndarray | None = None,
 ) -> tuple[pd.DataFrame, np.ndarray]:
-    """Session columns for the trajectory at times ``t``; also the exact torque (N, n)."""
+    """Session columns for the trajectory at times ``t``; also the exact torque (N, n).
+
+    ``noise``: white torque noise, fraction of each joint's torque std; sample ``i`` gets
+    the draw of nominal index ``index[i]`` (default ``i``), so sessions that differ only
+    in jitter and lost samples share their noise.
+    """
     q, dq, ddq = traj.sample(t)
     tau = torque(robot, q, dq, ddq)
     rng = np.random.default_rng(seed + 2000)
-    tau_meas = tau + noise * rng.normal(size=tau.shape) * np.std(tau, axis=0)
+    k = np.arange(len(t)) if index is None else np.asarray(index)
+    draws = rng.normal(size=(int(k.max()) + 1 if k.size else 0, robot.n))[k]
+    tau_meas = tau + noise * draws * np.std(tau, axis=0)
     cols: dict[str, Any] = {"t": t}
     for i in range(robot.n):
         cols[f"q{i + 1}"] = q[:, i]
@@ -175,13 +191,19 @@ def write(
     with_dq: bool = False,
     traj: Fourier | None = None,
     meta: dict[str, Any] | None = None,
+    noise_seed: int | None = None,
 ) -> tuple[Path, Fourier]:
-    """Write a contract-valid simulated session; return its path and trajectory."""
+    """Write a contract-valid simulated session; return its path and trajectory.
+
+    ``seed`` draws the trajectory (unless given), jitter and losses; ``noise_seed``
+    (default ``seed``) the torque noise.
+    """
     from ident.session import write_session
 
     traj = traj or fourier(robot, seed)
-    t = sample_times(duration, rate_hz, jitter=jitter, drop=drop, seed=seed)
-    frame, _ = make_frame(robot, traj, t, noise=noise, seed=seed, with_dq=with_dq)
+    t, k = sample_indices(duration, rate_hz, jitter=jitter, drop=drop, seed=seed)
+    frame, _ = make_frame(robot, traj, t, noise=noise, with_dq=with_dq, index=k,
+                          seed=seed if noise_seed is None else noise_seed)
     write_session(path, frame, meta or meta_for(robot, traj, rate_hz))
     return path, traj
 
