@@ -132,3 +132,18 @@ def test_weighted_fitness_cannot_beat_wls(problem) -> None:
 def test_bad_settings(kwargs) -> None:
     with pytest.raises(ConfigError, match="GA settings"):
         GASettings(**kwargs)
+
+
+def test_without_elitism_returns_best_ever(problem) -> None:
+    lsq, seed = problem
+    est = wls_ga(lsq, seed, GASettings(elitism=False, generations=30))
+    hist = est.extra["best_fitness"]
+    assert len(hist) == 31
+    assert _fitness(lsq, est.base) == pytest.approx(max(hist), rel=1e-12)
+
+
+def test_progress_goes_to_stderr(problem, capsys) -> None:
+    lsq, seed = problem
+    wls_ga(lsq, seed, GASettings(generations=3), progress=True)
+    captured = capsys.readouterr()
+    assert captured.out == "" and "wls-ga" in captured.err

@@ -103,3 +103,13 @@ def test_shape_errors() -> None:
         regressor(robot, z, z, np.zeros((3, 6)))
     with pytest.raises(ModelError, match="78 parameters"):
         predict(robot, np.zeros(77), z, z, z)
+
+
+def test_progress_bar_on_stderr_only_when_asked(capsys) -> None:
+    robot = load_robot()
+    q, dq, ddq = _states(robot, np.random.default_rng(1), 10)
+    regressor(robot, q, dq, ddq)
+    assert capsys.readouterr().err == ""
+    regressor(robot, q, dq, ddq, progress=True)
+    captured = capsys.readouterr()
+    assert captured.out == "" and "regressor" in captured.err
