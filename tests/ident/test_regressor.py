@@ -12,7 +12,7 @@ import ident.regressor
 from ident.errors import ModelError
 from ident.model import RobotModel, load_robot
 from ident.params import model_parameters
-from ident.regressor import predict, regressor, regressor_chunks
+from ident.regressor import column_maps, predict, regressor, regressor_chunks
 
 ARM4 = Path(__file__).resolve().parents[1] / "data" / "arm4_gripper.urdf"
 
@@ -76,6 +76,9 @@ def test_parameter_columns_follow_names() -> None:
             for c, name in enumerate(contract):
                 np.testing.assert_array_equal(y[k, :, 13 * j + c],
                                               ypin[:, 10 * j + pin_names.index(name)])
+        dest, src = column_maps(robot.n)
+        np.testing.assert_array_equal(y[k][:, dest], ypin[:, src])
+        assert sorted(src.tolist()) == list(range(10 * robot.n))
 
 
 def test_chunks_and_predict_agree(monkeypatch) -> None:
