@@ -43,6 +43,7 @@ from drivers.errors import (
     EmergencyReceived,
     FollowingError,
     StopRequested,
+    UnsafeSetpoint,
 )
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
@@ -429,6 +430,9 @@ class DriveCell:
         except KeyboardInterrupt as exc:
             self.quick_stop_all()
             raise StopRequested("stopped by Ctrl-C") from exc
+        except UnsafeSetpoint:
+            self.quick_stop_all(by_rpdo=False)  # the refused setpoint never reaches the bus
+            raise
         except BaseException:
             self.quick_stop_all()
             raise
@@ -502,8 +506,9 @@ class DriveCell:
                 )
 
     # ----------------------------------------------------------------- stopping
-    def quick_stop_all(self) -> None:
-        """Quick stop EVERY drive: RPDO with controlword 0x02 + SYNC, then 0x6040 = 0x02 by SDO.
+    def quick_stop_all(self, *, by_rpdo: bool = True) -> None:
+        """Quick stop EVERY drive: RPDO with controlword 0x02 (last target kept) + SYNC, then
+        0x6040 = 0x02 by SDO (``by_rpdo=False``: SDO only).
 
         Never raises; failures are logged (a lost drive cannot be reached anyway).
         """
@@ -511,7 +516,7 @@ class DriveCell:
             return
         self._enabled = False
         try:
-            if all(d.layout is not None for d in self.drives) and self._targets:
+            if by_rpdo and all(d.layout is not None for d in self.drives) and self._targets:
                 self._send_rpdos(Controlword.QUICK_STOP)
                 self._send_sync()
         except DriveError as exc:

@@ -1,0 +1,265 @@
+"""DriveCell against D2's simulated cell (real CANopen peers on the virtual bus)."""
+
+from __future__ import annotations
+
+import struct
+import threading
+
+import can
+import canopen
+import numpy as np
+import pytest
+
+from drivers.cell import CycleSample, DriveCell
+from drivers.errors import (
+    ConfigurationError,
+    DriveFaulted,
+    EmergencyReceived,
+    FollowingError,
+    HeartbeatLost,
+    StopRequested,
+    UnsafeSetpoint,
+)
+from drivers.guard import SetpointGuard
+from drivers.spec import BusSpec, JointSpec
+
+from .conftest import GSK_EDS, joint
+
+sim_cell = pytest.importorskip("drivers.sim.cell")
+sim_faults = pytest.importorskip("drivers.sim.faults")
+
+RATE = 50.0
+N = 6
+
+
+class Sniffer(can.Listener):
+    """Every frame on the channel, as (arbitration id, data)."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.frames: list[tuple[int, bytes]] = []
+        self._lock = threading.Lock()
+        self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:
+            self.frames.append((msg.arbitration_id, bytes(msg.data)))
+
+    def close(self) -> None:
+        self.notifier.stop()
+        self.bus.shutdown()
+
+    def rpdo_controlwords(self, node_id: int) -> list[int]:
+        with self._lock:
+            return [struct.unpack_from("<H", d, 4)[0] for i, d in self.frames
+                    if i == 0x200 + node_id and len(d) == 6]
+
+    def sdo_controlwords(self, node_id: int) -> list[int]:
+        with self._lock:
+            return [struct.unpack_from("<H", d, 4)[0] for i, d in self.frames
+                    if i == 0x600 + node_id and d[0] & 0xE0 == 0x20 and d[1:3] == b"\x40\x60"]
+
+    def count(self, can_id: int) -> int:
+        with self._lock:
+            return sum(1 for i, _ in self.frames if i == can_id)
+
+
+def joints() -> list[JointSpec]:
+    return [joint(i, direction=(-1) ** i, following_error_rad=0.05) for i in range(1, N + 1)]
+
+
+def guard() -> SetpointGuard:
+    return SetpointGuard(-np.full(N, 3.0), np.full(N, 3.0), np.full(N, 2.0), np.full(N, 20.0),
+                         1.0 / RATE)
+
+
+def wave(k: int) -> np.ndarray:
+    t = k / RATE
+    return 0.3 * (1.0 - np.cos(2.0 * t)) * np.linspace(1.0, 0.5, N)
+
+
+@pytest.fixture
+def fast(monkeypatch):
+    monkeypatch.setattr(canopen.Network, "NOTIFIER_CYCLE", 0.05)  # quicker teardown
+    monkeypatch.setattr(DriveCell, "HEARTBEAT_TIMEOUT_S", 0.15)
+    monkeypatch.setattr(DriveCell, "STATE_TIMEOUT_S", 0.3)
+    monkeypatch.setattr(DriveCell, "SDO_TIMEOUT_S", 0.1)
+    monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 0.3)
+
+
+@pytest.fixture
+def env(channel, fast):
+    bus = BusSpec("virtual", channel)
+    made = []
+
+    def make(faults=(), **kw):
+        sim = sim_cell.SimCell(bus, joints(), GSK_EDS, faults=sim_faults.FaultPlan(list(faults)))
+        sniffer = Sniffer(channel)
+        cell = DriveCell(bus, joints(), GSK_EDS, guard=guard(), **kw)
+        made.append((cell, sniffer, sim))
+        return cell, sniffer, sim
+
+    yield make
+    for cell, sniffer, sim in made:
+        cell.shutdown()
+        sniffer.close()
+        sim.shutdown()
+
+
+def assert_all_quick_stopped(sniffer: Sniffer) -> None:
+    for node_id in range(1, N + 1):
+        cws = sniffer.rpdo_controlwords(node_id) + sniffer.sdo_controlwords(node_id)
+        assert 0x02 in cws, f"drive {node_id} got no quick stop"
+
+
+def test_run_six_drives_valid_samples(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    assert cell.torque_sources() == ("current",) * N
+    np.testing.assert_allclose(cell.positions(), 0.0, atol=1e-5)
+    samples: list[CycleSample] = []
+    progress: list[int] = []
+    summary = cell.run(wave, 40, samples.append, RATE, progress=lambda k, n: progress.append(k))
+    assert summary.cycles == 40 and summary.invalid_rows == 0 and summary.lost_cycles == 0
+    assert [s.cycle for s in samples] == list(range(40)) and progress[-1] == 40
+    assert all(s.valid for s in samples)
+    t = np.array([s.t for s in samples])
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0.5 / RATE)
+    q = np.stack([s.q for s in samples])
+    q_cmd = np.stack([s.q_cmd for s in samples])
+    assert np.max(np.abs(q - q_cmd)) < 0.05 and q[-1, 0] > 0.01  # it moved, and followed
+    assert samples[-1].status.dtype == np.uint16 and samples[-1].enc.dtype == np.int64
+    assert np.all(samples[-1].status & 0x6F == 0x27)  # OPERATION ENABLED
+    # encoder sign follows the joint direction
+    assert np.sign(samples[-1].enc[0]) == -1 and np.sign(samples[-1].enc[1]) == 1
+    assert sniffer.count(0x80) >= 40
+    assert len(sniffer.rpdo_controlwords(3)) == 40 and set(sniffer.rpdo_controlwords(3)) == {0x0F}
+
+
+def _run_until_error(cell, error, n=100, **kw):
+    samples: list[CycleSample] = []
+    with pytest.raises(error) as e:
+        cell.run(kw.pop("setpoints", wave), n, kw.pop("on_sample", samples.append), RATE)
+    return e.value, samples
+
+
+def test_heartbeat_stop_quick_stops_all(env):
+    cell, sniffer, _ = env([sim_faults.Fault("heartbeat_stop", node_id=2, at_cycle=5)])
+    cell.start(RATE)
+    err, samples = _run_until_error(cell, HeartbeatLost)
+    assert err.node_id == 2
+    assert len(samples) >= 5 and all(s.valid for s in samples)
+    assert_all_quick_stopped(sniffer)
+
+
+def test_emcy_quick_stops_all(env):
+    cell, sniffer, _ = env([sim_faults.Fault("emcy", node_id=3, at_cycle=8, code=0x3210)])
+    cell.start(RATE)
+    err, samples = _run_until_error(cell, EmergencyReceived)
+    assert (err.node_id, err.code, err.explanation) == (3, 0x3210, "DC link over-voltage")
+    assert len(samples) >= 6
+    assert_all_quick_stopped(sniffer)
+
+
+def test_fault_state_quick_stops_all(env):
+    cell, sniffer, _ = env([sim_faults.Fault("fault", node_id=1, at_cycle=10, code=0x2310)])
+    cell.start(RATE)
+    err, samples = _run_until_error(cell, DriveFaulted)
+    assert err.node_id == 1 and "0x2310" in str(err)
+    assert samples[-1].status[0] & 0x4F in (0x08, 0x0F)  # the faulted sample was delivered
+    assert_all_quick_stopped(sniffer)
+
+
+def test_following_error_quick_stops_all(env):
+    cell, sniffer, _ = env([sim_faults.Fault("following_error", node_id=4, at_cycle=3)])
+    cell.start(RATE)
+    fast_wave = lambda k: 1.5 * (1.0 - np.cos(1.0 * k / RATE)) * np.ones(N)  # noqa: E731
+    err, samples = _run_until_error(cell, FollowingError, setpoints=fast_wave)
+    assert err.node_id == 4 and err.error_rad > 0.04
+    assert len(samples) > 3 and abs(samples[-1].q[3] - samples[-1].q_cmd[3]) > 0.04
+    assert_all_quick_stopped(sniffer)
+
+
+def test_request_stop_from_another_thread(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    samples: list[CycleSample] = []
+
+    def on_sample(s):
+        samples.append(s)
+        if s.cycle == 6:
+            threading.Thread(target=cell.request_stop, args=("operator",)).start()
+
+    err, _ = _run_until_error(cell, StopRequested, on_sample=on_sample)
+    assert "operator" in str(err)
+    assert 7 <= len(samples) <= 9
+    assert_all_quick_stopped(sniffer)
+
+
+def test_ctrl_c_is_stop_requested(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+
+    def setpoints(k):
+        if k == 4:
+            raise KeyboardInterrupt
+        return wave(k)
+
+    err, samples = _run_until_error(cell, StopRequested, setpoints=setpoints)
+    assert isinstance(err.__cause__, KeyboardInterrupt) and len(samples) == 4
+    assert_all_quick_stopped(sniffer)
+
+
+def test_unsafe_setpoint_never_sent(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    before = [sniffer.count(0x200 + i) for i in range(1, N + 1)]
+    jump = lambda k: np.full(N, 0.5)  # noqa: E731  0.5 rad in one 20 ms cycle: 25 rad/s
+    err, samples = _run_until_error(cell, UnsafeSetpoint, setpoints=jump)
+    assert samples == [] and "rad/s" in str(err)
+    assert [sniffer.count(0x200 + i) for i in range(1, N + 1)] == before == [0] * N
+    for node_id in range(1, N + 1):  # stopped by SDO
+        assert 0x02 in sniffer.sdo_controlwords(node_id)
+
+
+def test_dropped_tpdo_is_an_invalid_row_not_filled_in(env):
+    cell, _, _ = env([sim_faults.Fault("drop_tpdo", node_id=5, at_cycle=6, cycles=2)])
+    cell.start(RATE)
+    samples: list[CycleSample] = []
+    summary = cell.run(wave, 15, samples.append, RATE)
+    bad = [s for s in samples if not s.valid]
+    assert summary.invalid_rows == len(bad) == 2
+    last_good = samples[bad[0].cycle - 1]
+    assert last_good.valid
+    for s in bad:
+        assert np.isnan(s.q[4]) and np.isnan(s.tau[4]) and np.isnan(s.cur[4])
+        assert np.all(np.isfinite(np.delete(s.q, 4)))
+        assert s.enc[4] == last_good.enc[4]  # last known count, flagged invalid
+    assert samples[bad[-1].cycle + 1].valid
+
+
+def test_candump_records_both_directions(env, tmp_path):
+    log = tmp_path / "bus.log"
+    cell, _, _ = env(candump=log)
+    cell.start(RATE)
+    cell.run(wave, 5, lambda s: None, RATE)
+    cell.shutdown()
+    text = log.read_text()
+    assert " 080#" in text  # our SYNC (sent)
+    assert " 181#" in text and " 201#" in text  # TPDO (received), RPDO (sent)
+    with pytest.raises(ConfigurationError, match="already exists"):
+        DriveCell(BusSpec("virtual", "x"), joints(), GSK_EDS, guard=guard(), candump=log).connect()
+
+
+def test_guard_cycle_time_must_match(env):
+    cell, _, _ = env()
+    with pytest.raises(ConfigurationError, match="guard"):
+        cell.start(RATE * 2)
+
+
+def test_shutdown_idempotent_and_disables(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    cell.shutdown()
+    cell.shutdown()
+    assert 0x00 in sniffer.sdo_controlwords(1)
