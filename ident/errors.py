@@ -41,4 +41,4 @@ class ModelError(InputError):
 
 
 class IdentificationError(DynidError):
-    """The identification itself cannot proceed (e.g. the data do not excite the base parameters)."""
+    """The identification cannot proceed (e.g. the data do not excite the base parameters)."""
