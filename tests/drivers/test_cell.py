@@ -263,3 +263,61 @@ def test_shutdown_idempotent_and_disables(env):
     cell.shutdown()
     cell.shutdown()
     assert 0x00 in sniffer.sdo_controlwords(1)
+
+
+def test_bus_error_during_run(env):
+    from drivers.errors import BusError
+
+    cell, _, _ = env()
+    cell.start(RATE)
+    cell.network.bus.shutdown()  # the adapter goes away
+    err, samples = _run_until_error(cell, BusError)
+    assert samples == [] and isinstance(err.__cause__, can.CanError)
+
+
+def test_sync_counter_byte(fast, tmp_path):
+    eds = tmp_path / "with_1019.eds"
+    eds.write_text(GSK_EDS.read_text() + (
+        "\n[1019]\nParameterName=Synchronous counter overflow value\nObjectType=0x7\n"
+        "DataType=0x0005\nAccessType=rw\nDefaultValue=0\nPDOMapping=0\n"))
+    bus = BusSpec("virtual", f"sync-counter-{tmp_path.name}")
+    sniffer = Sniffer(bus.channel)
+    js = joints()[:2]
+    g = SetpointGuard(-np.full(2, 3.0), np.full(2, 3.0), np.full(2, 2.0), np.full(2, 20.0),
+                      1 / RATE)
+    try:
+        with sim_cell.SimCell(bus, js, eds) as sim, \
+                DriveCell(bus, js, eds, guard=g, sync_counter=3) as cell:
+            cell.start(RATE)
+            cell.run(lambda k: np.zeros(2), 7, lambda s: None, RATE)
+            assert sim.drive(1)._read(0x1019, 0) == 3
+        with sniffer._lock:
+            syncs = [d for i, d in sniffer.frames if i == 0x80]
+        assert syncs[:7] == [bytes([c]) for c in (1, 2, 3, 1, 2, 3, 1)]
+    finally:
+        sniffer.close()
+    with pytest.raises(ConfigurationError, match="overflow"):
+        DriveCell(bus, js, eds, guard=g, sync_counter=1)
+
+
+def test_sync_counter_needs_0x1019(env):
+    cell, _, _ = env(sync_counter=4)
+    with pytest.raises(ConfigurationError, match="0x1019"):
+        cell.start(RATE)
+
+
+@pytest.mark.vcan
+def test_run_on_vcan0_when_present(fast):
+    import os
+
+    if not os.path.exists("/sys/class/net/vcan0"):
+        pytest.skip("no vcan0 interface here")
+    bus = BusSpec("socketcan", "vcan0")
+    js = joints()[:2]
+    g = SetpointGuard(-np.full(2, 3.0), np.full(2, 3.0), np.full(2, 2.0), np.full(2, 20.0),
+                      1 / RATE)
+    with sim_cell.SimCell(bus, js, GSK_EDS), DriveCell(bus, js, GSK_EDS, guard=g) as cell:
+        cell.start(RATE)
+        samples: list[CycleSample] = []
+        cell.run(lambda k: np.zeros(2), 10, samples.append, RATE)
+    assert len(samples) == 10 and all(s.valid for s in samples)

@@ -81,3 +81,31 @@ def test_layout_decodes_frames_of_both():
     assert ros.encode_rpdo(-1, 0x0F) == bytes.fromhex("ffffffff" "0f00")
     with pytest.raises(ConfigurationError, match="torque_source"):
         choose_layout(canopen.import_od(str(ROS2), 2), 2, "current")
+
+
+def test_mixed_cell_runs_with_simulated_third_party_drives(channel, monkeypatch):
+    """D2's SimDrive built from each EDS: the whole cycle works, ros2's drive without torque."""
+    import numpy as np
+
+    sim_cell = pytest.importorskip("drivers.sim.cell")
+    from drivers.cell import DriveCell
+    from drivers.guard import SetpointGuard
+    from drivers.spec import BusSpec
+
+    from .conftest import GSK_EDS
+
+    monkeypatch.setattr(canopen.Network, "NOTIFIER_CYCLE", 0.05)
+    js = [joint(1),
+          joint(2, rated_current_a=3.0, rated_torque_nm=0.31, counts_per_rev=4096, eds=E35),
+          joint(3, rated_current_a=None, rated_torque_nm=None, counts_per_rev=4096, eds=ROS2)]
+    bus = BusSpec("virtual", channel)
+    g = SetpointGuard(-np.ones(3), np.ones(3), np.ones(3), np.full(3, 20.0), 0.02)
+    samples = []
+    with sim_cell.SimCell(bus, js, GSK_EDS), DriveCell(bus, js, GSK_EDS, guard=g) as cell:
+        cell.start(50.0)
+        assert cell.torque_sources() == ("current", "current", "none")
+        cell.run(lambda k: 0.1 * (1 - np.cos(2 * k / 50)) * np.ones(3), 20, samples.append, 50.0)
+    assert all(s.valid for s in samples)
+    last = samples[-1]
+    assert np.all(np.abs(last.q - last.q_cmd) < 0.05) and last.q[2] > 0.005
+    assert np.isfinite(last.tau[:2]).all() and np.isnan(last.tau[2]) and np.isnan(last.cur[2])
