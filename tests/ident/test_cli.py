@@ -1,0 +1,163 @@
+"""The ``ident`` command line: run, show, predict, settings precedence, one-sentence errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ident.cli import main
+from tests.ident import simdata
+
+GA = ["--ga-population", "8", "--ga-generations", "3", "--seed", "4"]
+
+
+@pytest.fixture(scope="module")
+def produced(tmp_path_factory) -> dict[str, Any]:
+    d = tmp_path_factory.mktemp("cli")
+    sim = simdata.sim_robot()
+    train, _ = simdata.write(d / "train.parquet", sim, 41, duration=20.0)
+    val, _ = simdata.write(d / "line.parquet", sim, 42, duration=10.0)
+    out = d / "out"
+    code = main(["run", str(train), "--out", str(out), "--validate", f"line={val}", *GA,
+                 "--quiet"])
+    assert code == 0
+    return {"dir": d, "train": train, "val": val, "out": out,
+            "result": json.loads((out / "result.json").read_text())}
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def test_run_writes_result_report_and_plots(produced) -> None:
+    out = produced["out"]
+    res = produced["result"]
+    assert (out / "report.md").is_file()
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == ["ga_fitness.png", "rms_line.png", "validation_line.png"]
+    report = (out / "report.md").read_text()
+    assert "![validation_line.png](validation_line.png)" in report
+    assert "improvement vs WLS" in report
+    ga = res["methods"]["wls-ga"]["ga"]
+    assert (ga["population"], ga["generations"], ga["seed"]) == (8, 3, 4)
+
+
+def test_show_prints_aligned_tables(produced, capsys) -> None:
+    assert main(["show", str(produced["out"] / "result.json")]) == 0
+    text = capsys.readouterr().out
+    assert "Validation 'line' torque RMS" in text and "improvement vs WLS" in text
+    block = text.split("\n\n")[0].splitlines()
+    assert block[0].startswith("Training torque RMS")
+    header, rule, *rows = block[1:]
+    assert len(rows) == 6 and rows[0].split()[0] == "joint1"
+    assert len({len(line) for line in [header, rule]}) == 1  # columns padded to one width
+    # the numbers printed are the ones in the file
+    assert float(rows[1].split()[2]) == pytest.approx(
+        produced["result"]["methods"]["wls"]["train_rms"][1], rel=1e-3)
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_predict_writes_predicted_torques(produced, suffix: str, capsys) -> None:
+    out = produced["dir"] / f"pred{suffix}"
+    code = main(["predict", str(produced["out"] / "result.json"), str(produced["val"]),
+                 "--method", "wls", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    frame = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
+    assert list(frame.columns[:7]) == ["t", *(f"tau{i}_pred" for i in range(1, 7))]
+    rms = np.sqrt(np.mean((frame[[f"tau{i}" for i in range(1, 7)]].to_numpy()
+                           - frame[[f"tau{i}_pred" for i in range(1, 7)]].to_numpy()) ** 2,
+                          axis=0))
+    # the same numbers 'ident run' reported for this validation set
+    np.testing.assert_allclose(rms, produced["result"]["validation"][0]["rms"]["wls"],
+                               rtol=1e-6)
+
+
+def test_predict_default_output_goes_next_to_the_result(produced) -> None:
+    assert main(["predict", str(produced["out"] / "result.json"), str(produced["val"])]) == 0
+    assert (produced["out"] / "predicted_line.parquet").is_file()
+
+
+def test_predict_never_overwrites_its_input(produced, capsys) -> None:
+    before = produced["val"].read_bytes()
+    code = main(["predict", str(produced["out"] / "result.json"), str(produced["val"]),
+                 "--out", str(produced["val"])])
+    assert code == 2 and "overwrite" in _one_error_line(capsys)
+    assert produced["val"].read_bytes() == before
+
+
+def test_predict_unknown_method_exit_2(produced, capsys) -> None:
+    code = main(["predict", str(produced["out"] / "result.json"), str(produced["val"]),
+                 "--method", "rls"])
+    line = _one_error_line(capsys)
+    assert code == 2 and "rls" in line and "result.json" in line
+
+
+def test_unknown_method_and_bad_cutoff_exit_2(produced, tmp_path: Path, capsys) -> None:
+    code = main(["run", str(produced["train"]), "--out", str(tmp_path / "o"), "--methods",
+                 "lasso", "--quiet"])
+    assert code == 2 and "lasso" in _one_error_line(capsys)
+    code = main(["run", str(produced["train"]), "--out", str(tmp_path / "o"), "--methods",
+                 "ols", "--cutoff", "150", "--quiet"])
+    assert code == 2 and "Nyquist" in _one_error_line(capsys)
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_bad_validation_file_names_the_set(produced, tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "arc.parquet"
+    bad.write_bytes(b"PAR1 nonsense")
+    code = main(["run", str(produced["train"]), "--out", str(tmp_path / "o"), "--methods",
+                 "ols", "--validate", f"arc={bad}", "--no-plots", "--quiet"])
+    line = _one_error_line(capsys)
+    assert code == 2 and "'arc'" in line and str(bad) in line
+
+
+def test_settings_precedence_flags_env_file(produced, tmp_path: Path, monkeypatch) -> None:
+    cfg = tmp_path / "ident.toml"
+    cfg.write_text("[preprocess]\ncutoff_hz = 3.0\nfilter_order = 3\n")
+    base = ["run", str(produced["train"]), "--methods", "ols", "--no-plots", "--quiet",
+            "--config", str(cfg)]
+
+    def prep(out: str, *extra: str) -> dict[str, Any]:
+        assert main([*base, "--out", str(tmp_path / out), *extra]) == 0
+        return json.loads((tmp_path / out / "result.json").read_text())["preprocessing"]
+
+    p = prep("file")
+    assert (p["cutoff_hz"], p["order"]) == (3.0, 3)
+    monkeypatch.setenv("DYNID_CUTOFF_HZ", "4.0")
+    p = prep("env")
+    assert (p["cutoff_hz"], p["order"]) == (4.0, 3)
+    p = prep("flag", "--cutoff", "6.0", "--filter-order", "2")
+    assert (p["cutoff_hz"], p["order"]) == (6.0, 2)
+
+
+def test_bad_config_file_exit_2(produced, tmp_path: Path, capsys) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[preprocess]\ncutof_hz = 3.0\n")
+    code = main(["run", str(produced["train"]), "--out", str(tmp_path / "o"), "--methods", "ols",
+                 "--config", str(cfg), "--quiet"])
+    line = _one_error_line(capsys)
+    assert code == 2 and "cutof_hz" in line and str(cfg) in line
+
+
+def test_bad_environment_value_exit_2(produced, tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.setenv("DYNID_DECIMATE", "two")
+    code = main(["run", str(produced["train"]), "--out", str(tmp_path / "o"), "--methods", "ols",
+                 "--quiet"])
+    assert code == 2 and "DYNID_DECIMATE" in _one_error_line(capsys)
+
+
+def test_output_folder_that_is_a_file_exit_2(produced, tmp_path: Path, capsys) -> None:
+    f = tmp_path / "taken"
+    f.write_text("keep me")
+    code = main(["run", str(produced["train"]), "--out", str(f), "--methods", "ols", "--quiet"])
+    assert code == 2 and "taken" in _one_error_line(capsys)
+    assert f.read_text() == "keep me"
