@@ -134,6 +134,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
         maxiter=args.maxiter,
         periods=args.periods,
         rate_hz=args.rate,
+        screen=args.screen,
         progress=progress,
     )
     extra = _provenance(args, cell, "design")
@@ -143,6 +144,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
             "achieved": res.design_grid.to_dict(),
             "seed": args.seed,
             "starts": args.starts,
+            "screen": args.screen,
             "floor_m": None if args.no_floor else args.floor,
             "rate_hz": args.rate,
             "n_obj": args.n_obj,
@@ -293,6 +295,8 @@ def register(subparsers: Any) -> None:
     d.add_argument("--no-floor", action="store_true", help="no floor constraint")
     d.add_argument("--starts", type=int, default=4, help="random starts (4)")
     d.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    d.add_argument("--screen", type=int, default=10,
+                   help="draw SCREEN x STARTS random starts, optimise the best STARTS (10)")
     d.add_argument("--maxiter", type=int, default=100, help="SLSQP iterations per start (100)")
     d.add_argument("--periods", type=int, default=1, help="periods written to the file (1)")
     d.add_argument("--rate", type=float, default=1000.0, help="dense check rate, Hz (1000)")

@@ -338,19 +338,24 @@ def design_excitation(
     maxiter: int = 100,
     periods: int = 1,
     rate_hz: float = 1000.0,
+    screen: int = 1,
     progress: Callable[[str], None] | None = None,
 ) -> DesignResult:
     """Optimise ``problem`` from ``starts`` random feasible points (``default_rng(seed)``)
-    and return the best candidate that passes the dense check."""
+    and return the best candidate that passes the dense check.
+
+    With ``screen > 1``, ``screen * starts`` random feasible points are drawn and the
+    ``starts`` with the best objective are optimised."""
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
     best: tuple[float, np.ndarray, float] | None = None
     start_values: list[float] = []
     final_values: list[float] = []
     problem.n_evals = 0
-    for k in range(starts):
-        x0 = problem.random_start(rng)
-        f0 = problem.objective(x0)
+    pool = [problem.random_start(rng) for _ in range(max(1, screen) * starts)]
+    scored = sorted(((problem.objective(x), i) for i, x in enumerate(pool)))[:starts]
+    for k, (f0, i) in enumerate(scored):
+        x0 = pool[i]
         start_values.append(round(f0, 6))
         res = minimize(
             problem.objective,
