@@ -28,7 +28,6 @@ import canopen
 import numpy as np
 
 from drivers.cia402 import (
-    SW_FOLLOWING_ERROR,
     Cia402Drive,
     Controlword,
     State,
@@ -41,17 +40,15 @@ from drivers.errors import (
     DriveError,
     DriveFaulted,
     EmergencyReceived,
-    FollowingError,
     StopRequested,
     UnsafeSetpoint,
 )
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
 from drivers.interfaces import open_bus
-from drivers.interfaces.candump import CandumpListener
+from drivers.interfaces.candump import CandumpListener, LoggedNetwork
 from drivers.pdo import TpdoValues
 from drivers.spec import BusSpec, JointSpec
-from drivers.torque import current_raw_to_amps, current_to_torque, torque_raw_to_torque
 
 __all__ = ["CycleSample", "DriveCell", "RunSummary"]
 
@@ -85,17 +82,6 @@ class RunSummary:
     sync_jitter_mean_s: float
     sync_jitter_std_s: float
     sync_jitter_max_s: float
-
-
-class _Network(canopen.Network):
-    """canopen network whose sent frames also reach the CAN log (python-can echoes none)."""
-
-    candump: CandumpListener | None = None
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        super().send_message(can_id, data, remote)
-        if self.candump is not None:
-            self.candump.log_sent(can_id, bytes(data), remote)
 
 
 class DriveCell:
@@ -148,7 +134,7 @@ class DriveCell:
         self.heartbeat_period_ms = int(heartbeat_period_ms)
         self.candump_path = None if candump is None else Path(candump)
         self.sync_counter = int(sync_counter)
-        self.network: _Network | None = None
+        self.network: LoggedNetwork | None = None
         self.drives: list[Cia402Drive] = []
         self._watchdog: HeartbeatWatchdog | None = None
         self._candump: CandumpListener | None = None
@@ -189,13 +175,14 @@ class DriveCell:
             return
         if self._closed:
             raise DriveError("this drive cell was shut down; create a new one")
+        bus = open_bus(self.bus_spec)
+        network = LoggedNetwork(bus)
         if self.candump_path is not None:
-            self._candump = CandumpListener(self.candump_path, self.bus_spec.channel)
-        try:
-            network = _Network(open_bus(self.bus_spec))
-        except DriveError:
-            self._stop_candump()
-            raise
+            try:
+                self._candump = CandumpListener(self.candump_path, self.bus_spec.channel)
+            except DriveError:
+                bus.shutdown()
+                raise
         network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
         if self._candump is not None:
             network.candump = self._candump
@@ -240,14 +227,7 @@ class DriveCell:
         self._got = [None] * self.n
         try:
             for i, d in enumerate(self.drives):
-                d.configure(period, self.heartbeat_period_ms)
-                if self.sync_counter:
-                    if not d.has(0x1019):
-                        raise ConfigurationError(
-                            f"drive {d.node_id} has no 0x1019 synchronous counter overflow",
-                            node_id=d.node_id,
-                        )
-                    d.sdo_write(0x1019, None, self.sync_counter)
+                d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
                 d.tpdo_listener = partial(self._on_tpdo, i)
             for d in self.drives:
                 d.node.nmt.state = "OPERATIONAL"
@@ -257,9 +237,7 @@ class DriveCell:
             q0 = np.zeros(self.n)
             self._targets = []
             for i, d in enumerate(self.drives):
-                raw = d.sdo_read(0x6064)
-                q0[i] = d.encoder.to_joint(d.encoder.update(raw))
-                d.sdo_write(0x607A, None, raw)
+                raw, q0[i] = d.hold_position()
                 self._targets.append(raw)
             self._enabled = True
             for d in self.drives:
@@ -450,18 +428,10 @@ class DriveCell:
         status = np.zeros(n, dtype=np.uint16)
         for i, (d, v) in enumerate(zip(self.drives, got, strict=True)):
             if v is None:
-                enc[i] = d.encoder.last or 0
-                status[i] = d.statusword or 0
-                continue
-            enc[i] = d.encoder.update(v.position)
-            q[i] = d.encoder.to_joint(int(enc[i]))
-            status[i] = v.statusword
-            source = d.layout.torque_source if d.layout else "none"
-            if source == "current" and v.actual is not None:
-                cur[i] = current_raw_to_amps(v.actual, d.joint.rated_current_a or 0.0)
-                tau[i] = current_to_torque(cur[i], d.joint)
-            elif source == "torque" and v.actual is not None:
-                tau[i] = torque_raw_to_torque(v.actual, d.joint)
+                enc[i], status[i] = d.encoder.last or 0, d.statusword or 0
+            else:
+                enc[i], q[i], cur[i], tau[i] = d.convert(v)
+                status[i] = v.statusword
         for a in (q, enc, cur, tau, status):
             a.setflags(write=False)
         qc = q_cmd.copy()
@@ -489,21 +459,10 @@ class DriveCell:
                     raise DriveError(f"drive {d.node_id} ({d.joint.name}) sent no TPDO for "
                                      f"{missing[i]} cycles", node_id=d.node_id)
                 continue
-            err = abs(s.q[i] - s.q_cmd[i])
-            if prev_cmd is not None:  # the drive may sample before applying this target
-                err = min(err, abs(s.q[i] - prev_cmd[i]))
-            if err > d.joint.following_error_rad:
-                raise FollowingError(
-                    f"joint {d.joint.name} (drive {d.node_id}) is {err:.4g} rad from its "
-                    f"setpoint, beyond {d.joint.following_error_rad:g} rad",
-                    node_id=d.node_id, error_rad=float(err),
-                )
-            if int(s.status[i]) & SW_FOLLOWING_ERROR:
-                raise FollowingError(
-                    f"drive {d.node_id} ({d.joint.name}) reports a following error "
-                    "(statusword bit 13)",
-                    node_id=d.node_id, error_rad=float(err),
-                )
+            prev = None if prev_cmd is None else float(prev_cmd[i])
+            err = d.following_error(float(s.q[i]), float(s.q_cmd[i]), prev, int(s.status[i]))
+            if err is not None:
+                raise err
 
     # ----------------------------------------------------------------- stopping
     def quick_stop_all(self, *, by_rpdo: bool = True) -> None:

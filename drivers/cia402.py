@@ -25,10 +25,21 @@ from canopen.objectdictionary import ODArray, ODRecord
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.encoder import EncoderUnwrapper
-from drivers.errors import BusError, ConfigurationError, SdoError, StateTransitionTimeout
+from drivers.errors import (
+    BusError,
+    ConfigurationError,
+    FollowingError,
+    SdoError,
+    StateTransitionTimeout,
+)
 from drivers.pdo import PdoLayout, TpdoValues, apply_layout, choose_layout
 from drivers.spec import JointSpec
-from drivers.torque import reconcile_rated
+from drivers.torque import (
+    current_raw_to_amps,
+    current_to_torque,
+    reconcile_rated,
+    torque_raw_to_torque,
+)
 
 __all__ = [
     "Cia402Drive",
@@ -239,8 +250,12 @@ class Cia402Drive:
                            f"({where}): {exc}", node_id=self.node_id) from exc
 
     # ------------------------------------------------------------ configuration
-    def configure(self, period_s: float, heartbeat_period_ms: int) -> PdoLayout:
+    def configure(
+        self, period_s: float, heartbeat_period_ms: int, *, sync_counter: int = 0
+    ) -> PdoLayout:
         """PRE-OPERATIONAL, then CSP mode, heartbeat, cycle period, rated values, PDO mapping.
+
+        ``sync_counter`` > 0 is written to 0x1019 (SYNC counter overflow; the drive must have it).
 
         :raises ConfigurationError: not a CiA 402 drive, no CSP, a needed object missing,
             rated values disagree with the configuration by more than 5 %.
@@ -274,6 +289,13 @@ class Cia402Drive:
         if self.has(0x6065):
             window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad)
             self.sdo_write(0x6065, None, min(window, 0xFFFFFFFE))
+        if sync_counter:
+            if not self.has(0x1019):
+                raise ConfigurationError(
+                    f"{self.eds_name}: drive {nid} has no 0x1019 synchronous counter overflow",
+                    node_id=nid,
+                )
+            self.sdo_write(0x1019, None, sync_counter)
         rated_current = self.sdo_read(0x6075) if self.has(0x6075) else None
         rated_torque = self.sdo_read(0x6076) if self.has(0x6076) else None
         self.joint = reconcile_rated(self.joint, rated_current, rated_torque)
@@ -342,6 +364,55 @@ class Cia402Drive:
     @property
     def last_tpdo(self) -> TpdoValues | None:
         return self._last_tpdo
+
+    def convert(self, values: TpdoValues) -> tuple[int, float, float, float]:
+        """One TPDO in SI: (unwrapped counts, q rad, current A or NaN, joint torque N·m or NaN).
+
+        Feeds the encoder unwrapper, so call it once per TPDO, in order.
+        """
+        counts = self.encoder.update(values.position)
+        q = float(self.encoder.to_joint(counts))
+        source = self.layout.torque_source if self.layout is not None else "none"
+        cur = tau = math.nan
+        if values.actual is not None and source == "current":
+            cur = float(current_raw_to_amps(values.actual, self.joint.rated_current_a or 0.0))
+            tau = float(current_to_torque(cur, self.joint))
+        elif values.actual is not None and source == "torque":
+            tau = float(torque_raw_to_torque(values.actual, self.joint))
+        return counts, q, cur, tau
+
+    def following_error(
+        self, q: float, q_cmd: float, q_cmd_prev: float | None, statusword: int
+    ) -> FollowingError | None:
+        """The following error of one cycle, if any (rad, joint side).
+
+        ``|q - q_cmd|`` is taken against the nearer of this and the previous cycle's command
+        (drives differ in whether they sample before or after applying the new target);
+        statusword bit 13 (CSP following error) counts too.
+        """
+        err = abs(q - q_cmd)
+        if q_cmd_prev is not None:
+            err = min(err, abs(q - q_cmd_prev))
+        name, nid = self.joint.name, self.node_id
+        if err > self.joint.following_error_rad:
+            return FollowingError(
+                f"joint {name} (drive {nid}) is {err:.4g} rad from its setpoint, beyond "
+                f"{self.joint.following_error_rad:g} rad",
+                node_id=nid, error_rad=err,
+            )
+        if statusword & SW_FOLLOWING_ERROR:
+            return FollowingError(
+                f"drive {nid} ({name}) reports a following error (statusword bit 13)",
+                node_id=nid, error_rad=err,
+            )
+        return None
+
+    def hold_position(self) -> tuple[int, float]:
+        """Read 0x6064 and write it to 0x607A (no jump on enable): (raw counts, q rad)."""
+        raw = self.sdo_read(0x6064)
+        q = float(self.encoder.to_joint(self.encoder.update(raw)))
+        self.sdo_write(0x607A, None, raw)
+        return raw, q
 
     def read_position(self) -> tuple[int, float]:
         """SDO read of 0x6064: (unwrapped counts, joint rad)."""

@@ -14,10 +14,11 @@ import time
 from pathlib import Path
 
 import can
+import canopen
 
 from drivers.errors import BusError, ConfigurationError
 
-__all__ = ["SUFFIXES", "CandumpListener"]
+__all__ = ["SUFFIXES", "CandumpListener", "LoggedNetwork"]
 
 log = logging.getLogger(__name__)
 
@@ -71,3 +72,14 @@ class CandumpListener(can.Listener):
                 writer.stop()
             except (OSError, ValueError) as exc:
                 log.warning("closing the CAN log %s failed: %s", self.path, exc)
+
+
+class LoggedNetwork(canopen.Network):
+    """canopen network whose sent frames also reach :attr:`candump` (python-can echoes none)."""
+
+    candump: CandumpListener | None = None
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        super().send_message(can_id, data, remote)
+        if self.candump is not None:
+            self.candump.log_sent(can_id, bytes(data), remote)
