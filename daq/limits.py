@@ -39,7 +39,8 @@ log = logging.getLogger(__name__)
 QUANTITIES = ("position", "velocity", "acceleration")
 _UNITS = {"position": "°", "velocity": "°/s", "acceleration": "°/s²"}
 MIN_POINTS_PER_PERIOD = 2000
-"""check_trajectory samples at least this many points over the trajectory."""
+"""check_trajectory samples at least this many points per period of a periodic trajectory
+(per trajectory otherwise)."""
 
 
 def _vec(name: str, value: Any, n: int | None = None) -> np.ndarray:
@@ -115,7 +116,9 @@ class LimitReport:
     """Worst margin per joint (n,) of a trajectory against ``limits`` (see module docstring).
 
     ``peak_*`` hold the worst value reached (rad, rad/s, rad/s^2; the position closest to
-    or beyond a bound) so that a violation can be reported with numbers.
+    or beyond a bound) so that a violation can be reported with numbers; ``peak_time``
+    maps each quantity to the times (n,) s of those peaks; ``q_lowest, q_highest`` (n,)
+    rad are the range of positions visited.
     """
 
     names: tuple[str, ...]
@@ -128,6 +131,8 @@ class LimitReport:
     peak_velocity: np.ndarray = field(default_factory=lambda: np.zeros(0))
     peak_acceleration: np.ndarray = field(default_factory=lambda: np.zeros(0))
     peak_time: dict[str, np.ndarray] = field(default_factory=dict)
+    q_lowest: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    q_highest: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def margins(self) -> np.ndarray:
         """(3, n): position, velocity, acceleration margins."""
@@ -179,11 +184,10 @@ class LimitReport:
             f"{'|dq|°/s':>10}{'vel %':>8}{'|ddq|°/s²':>11}{'acc %':>8}"
         )
         lines = [head]
-        qmin = self.peak_time.get("q_lo")
-        qmax = self.peak_time.get("q_hi")
+        have_range = self.q_lowest.size == len(self.names)
         for j, name in enumerate(self.names):
-            lo = float(np.degrees(qmin[j])) if qmin is not None else float("nan")
-            hi = float(np.degrees(qmax[j])) if qmax is not None else float("nan")
+            lo = float(np.degrees(self.q_lowest[j])) if have_range else float("nan")
+            hi = float(np.degrees(self.q_highest[j])) if have_range else float("nan")
             lines.append(
                 f"{name:<10}{lo:>9.1f}{hi:>9.1f}{100 * self.position_margin[j]:>8.1f}"
                 f"{np.degrees(self.peak_velocity[j]):>10.1f}{100 * self.velocity_margin[j]:>8.1f}"
@@ -236,17 +240,18 @@ def _report(
             "position": t[ipos],
             "velocity": t[ivel],
             "acceleration": t[iacc],
-            "q_lo": q.min(axis=0),
-            "q_hi": q.max(axis=0),
         },
+        q_lowest=q.min(axis=0),
+        q_highest=q.max(axis=0),
     )
 
 
 def check_trajectory(
     traj: Trajectory, limits: JointLimits, *, margin: float = 0.0, rate_hz: float = 1000.0
 ) -> LimitReport:
-    """Sample ``traj`` densely (at least ``rate_hz`` and at least 2000 points) and report the
-    worst margin per joint against ``limits``; ``report.ok`` means every margin >= ``margin``.
+    """Sample ``traj`` densely (at least ``rate_hz``, at least 2000 points per period) and
+    report the worst margin per joint against ``limits``; ``report.ok`` means every margin
+    is at least ``margin``.
 
     Nothing is raised here; call :meth:`LimitReport.raise_if_violated` to refuse the motion.
     """
@@ -256,7 +261,8 @@ def check_trajectory(
         raise TrajectoryError(
             f"trajectory has {traj.n_joints} joints but the limits have {limits.n}."
         )
-    count = max(MIN_POINTS_PER_PERIOD, int(np.ceil(traj.duration * rate_hz)) + 1)
+    periods = max(1, int(getattr(traj, "periods", 1)))
+    count = max(MIN_POINTS_PER_PERIOD * periods, int(np.ceil(traj.duration * rate_hz)) + 1)
     t = np.linspace(0.0, traj.duration, count)
     q, dq, ddq = traj.sample(t)
     report = _report(t, q, dq, ddq, limits, margin)

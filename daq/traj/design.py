@@ -52,6 +52,8 @@ log = logging.getLogger(__name__)
 CRITERIA = ("cond", "logdet")
 DEFAULT_FLOOR = 0.30
 """m above the base origin (the robot's mounting plane): lowest allowed tool point."""
+RANK_PENALTY = 40.0
+"""Objective value of a rank-deficient observation matrix (log cond of about 1e17)."""
 SHRINK_STEP = 0.98
 MIN_SHRINK = 0.3
 
@@ -79,6 +81,10 @@ class DesignProblem:
 
     ``robot``: an ``ident.model.RobotModel``; ``reduce``: maps ``(..., 13n)`` regressor
     columns to the ``r`` base columns (default ``ident.base.compute_base(robot).reduce``).
+    ``floor``: lowest tool point z in m, base frame (default :data:`DEFAULT_FLOOR`, 0.30 m
+    above the base origin, i.e. the mounting plane of the RH06: keeps the torch clear of
+    the floor and a low fixture table); ``None`` for no floor. ``freq_hz``: base
+    frequency (0.05 Hz: ``wf = 0.314`` rad/s, a 20 s period).
     """
 
     def __init__(
@@ -168,7 +174,7 @@ class DesignProblem:
         ev = np.linalg.eigvalsh(gram)
         if ev[0] <= ev[-1] * 1e-15:
             crit = _criteria(w)
-            return 40.0 if not np.isfinite(crit.cond) else float(np.log(crit.cond))
+            return RANK_PENALTY if not np.isfinite(crit.cond) else float(np.log(crit.cond))
         if self.criterion == "cond":
             return float(0.5 * (np.log(ev[-1]) - np.log(ev[0])))
         return float(-np.sum(np.log(ev)) / ev.size)
@@ -220,8 +226,8 @@ class DesignProblem:
 
     def floor_fun(self, x: np.ndarray) -> np.ndarray:
         q = self.states(x, "con")[0]
-        assert self.floor is not None
-        return self.tool_height(q) - self.floor
+        floor = -np.inf if self.floor is None else self.floor
+        return self.tool_height(q) - floor
 
     def floor_jac(self, x: np.ndarray) -> np.ndarray:
         q = self.states(x, "con")[0]

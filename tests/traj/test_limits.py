@@ -117,3 +117,15 @@ def test_bad_limits_are_refused() -> None:
         JointLimits(("a", "b"), [0.0], [1.0], [1.0], [1.0])
     with pytest.raises(TrajectoryError):
         _limits().with_margin(1.5)
+
+
+def test_check_trajectory_samples_every_period_densely() -> None:
+    # a velocity spike of the 60th harmonic of a 3-period series, checked at a low rate:
+    # 2000 points in all would alias it, 2000 per period resolves it
+    lim = JointLimits(("j",), [-10.0], [10.0], [1.0], [1e6])
+    a = [[0.0] * 59 + [1.01]]
+    traj = FourierTrajectory(2 * np.pi, a, [[0.0] * 60], [0.0], periods=3)
+    rep = check_trajectory(traj, lim, rate_hz=1.0)
+    assert not rep.ok
+    assert rep.velocity_margin[0] == pytest.approx(-0.01, abs=2e-3)
+    np.testing.assert_allclose(rep.q_lowest, -rep.q_highest, atol=1e-3)
