@@ -39,6 +39,7 @@ class _Cell:
     limits: JointLimits
     margin: float
     config_path: Path
+    rate_hz: float  # the cell's recording rate
 
 
 def _floats(text: str, what: str, count: int | None = None) -> np.ndarray:
@@ -74,7 +75,7 @@ def _cell(args: argparse.Namespace) -> _Cell:
     margin = cfg.margin if getattr(args, "margin", None) is None else float(args.margin)
     if not 0.0 <= margin < 1.0:
         raise ConfigError(f"--margin must be in [0, 1), got {margin}.")
-    return _Cell(robot, limits_for(robot, acc), margin, cfg.path)
+    return _Cell(robot, limits_for(robot, acc), margin, cfg.path, cfg.rate_hz)
 
 
 def _robot_info(robot: Any) -> dict[str, Any]:
@@ -133,7 +134,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
         seed=args.seed,
         maxiter=args.maxiter,
         periods=args.periods,
-        rate_hz=args.rate,
+        rate_hz=args.check_rate,
         screen=args.screen,
         progress=progress,
     )
@@ -146,13 +147,14 @@ def _cmd_design(args: argparse.Namespace) -> int:
             "starts": args.starts,
             "screen": args.screen,
             "floor_m": None if args.no_floor else args.floor,
-            "rate_hz": args.rate,
+            "sample_rate_hz": cell.rate_hz if args.rate is None else args.rate,
+            "check_rate_hz": args.check_rate,
             "n_obj": args.n_obj,
             "n_con": args.n_con,
         }
     )
     traj = res.trajectory
-    rep = check_trajectory(traj, cell.limits, margin=cell.margin, rate_hz=args.rate)
+    rep = check_trajectory(traj, cell.limits, margin=cell.margin, rate_hz=args.check_rate)
     rep.raise_if_violated()
     save_trajectory(traj, out, extra)
     print(rep.table())
@@ -299,7 +301,10 @@ def register(subparsers: Any) -> None:
                    help="draw SCREEN x STARTS random starts, optimise the best STARTS (10)")
     d.add_argument("--maxiter", type=int, default=100, help="SLSQP iterations per start (100)")
     d.add_argument("--periods", type=int, default=1, help="periods written to the file (1)")
-    d.add_argument("--rate", type=float, default=1000.0, help="dense check rate, Hz (1000)")
+    d.add_argument("--rate", type=float,
+                   help="recording sample rate written to the file, Hz (the config's rate_hz)")
+    d.add_argument("--check-rate", type=float, default=1000.0,
+                   help="rate of the dense limit and floor check, Hz (1000)")
     d.add_argument("--n-obj", type=int, default=80, help="regressor samples per period (80)")
     d.add_argument("--n-con", type=int, default=120, help="constraint samples per period (120)")
     d.add_argument("--out", required=True, help="output .traj.json")

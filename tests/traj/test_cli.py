@@ -90,12 +90,13 @@ def test_arc_too_fast_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_design_command_small(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "d.traj.json"
     argv = ["traj", "design", "--starts", "1", "--maxiter", "3", "--n-obj", "20", "--n-con",
-            "30", "--rate", "100", "--seed", "2", "--out", str(out)]
+            "30", "--check-rate", "100", "--seed", "2", "--out", str(out)]
     code, _, err = _run(argv, capsys)
     assert code == 0, err
     data = json.loads(out.read_text())
     assert data["kind"] == "fourier" and data["seed"] == 2 and data["margin"] == 0.1
     assert set(data["achieved"]) == {"cond", "logdet"}
+    assert data["sample_rate_hz"] == 200.0 and data["check_rate_hz"] == 100.0
     assert data["limits"]["ddq_max_deg_s2"] == [135.0, 135.0, 200.0, 200.0, 200.0, 200.0]
     traj = load_trajectory(out)
     assert np.abs(traj.sample(np.array([0.0]))[1]).max() < 1e-9
