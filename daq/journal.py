@@ -129,8 +129,14 @@ class _Buffer:
         self.valid[k] = bool(np.all(s.valid))
         for name in FLOAT_FIELDS:
             self.f[name][k] = getattr(s, name)
+        # a drive that did not answer: its enc/status are "last known" in the sample;
+        # the session holds null there (SESSION_FORMAT: NaN in the columns it lacks)
+        missing = ~np.isfinite(np.asarray(s.q, dtype=np.float64))
         self.enc[k] = s.enc
         self.status[k] = s.status
+        if missing.any():
+            self.enc[k, missing] = np.nan
+            self.status[k, missing] = np.nan
         self.k = k + 1
 
     def batch(self, schema: pa.Schema) -> pa.RecordBatch:

@@ -366,6 +366,8 @@ class Recording:
                         candump=req.candump,
                     )
                 )
+                # the cell's own timeout is a class attribute: the config's wins
+                self.cell.HEARTBEAT_TIMEOUT_S = cfg.heartbeat_timeout_ms / 1000.0
                 if self._stop_reason is not None:
                     self.cell.request_stop(self._stop_reason)
                 self.cell.connect()
