@@ -61,6 +61,7 @@ class SimCell:
     """
 
     MAX_MEASURED_DT_S: float = 0.1  #: a longer gap between SYNCs is a pause, not a period
+    NOTIFIER_CYCLE_S: float = 0.05  #: receive-thread wake-up; bounds how long shutdown waits
 
     def __init__(
         self,
@@ -103,6 +104,7 @@ class SimCell:
                 f"cannot open the simulated cell's bus {bus.interface}:{bus.channel}: {exc}"
             ) from exc
         self.network = canopen.Network(self._bus)
+        self.network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
         self.network.connect()
         self.drives: list[SimDrive] = []
         try:
