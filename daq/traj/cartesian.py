@@ -239,6 +239,11 @@ class IKSolver:
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return pin.SE3(self.data.oMf[self.frame_id])
 
+    def smallest_singular_value(self, q: np.ndarray) -> float:
+        """Smallest singular value of the frame Jacobian (6, n) at ``q`` (local frame)."""
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
+        return float(np.linalg.svd(jac, compute_uv=False)[-1])
+
     def solve(self, target: pin.SE3, q_seed: np.ndarray) -> np.ndarray | None:
         """Joint positions reaching ``target`` near ``q_seed``; ``None`` if not converged."""
         q = np.array(q_seed, dtype=float)
@@ -277,6 +282,7 @@ def cartesian_trajectory(
     rate_hz: float = 100.0,
     margin: float = 0.0,
     step_factor: float = 1.2,
+    min_singular: float = 0.02,
 ) -> SampledTrajectory:
     """Joint trajectory of ``robot`` (``.model``, ``.tcp_frame``) moving the tool point along
     ``path`` at the constant ``rotation`` (3, 3) (default: the orientation at ``q_seed``).
@@ -284,8 +290,10 @@ def cartesian_trajectory(
     The first knot is the IK of the path start warm-started from ``q_seed`` (n,) rad. Knots
     are at ``rate_hz``; a knot step faster than ``step_factor`` times a joint's velocity
     limit (too fast a path, or IK changing branch near a singularity) is refused at once.
-    The result is checked against ``limits`` with ``margin`` and against
-    the path (0.1 mm, 0.01°); see the module docstring for the errors raised.
+    A knot where the smallest singular value of the tool Jacobian (local frame, m and rad
+    mixed) is below ``min_singular`` is refused as too near a singularity (0.02 is about
+    3° from the RH06 wrist singularity q5 = 0). The result is checked against ``limits``
+    with ``margin`` and against the path (0.1 mm, 0.01°); see the module docstring.
     """
     solver = IKSolver(robot.model, robot.tcp_frame)
     q_seed = np.asarray(q_seed, dtype=float)
@@ -318,6 +326,13 @@ def cartesian_trajectory(
                     f"{np.degrees(limits.dq_max[j]):.1f}°/s at t = {t[k]:.2f} s: the "
                     f"{path.kind} is too fast or crosses a singularity."
                 )
+        sigma = solver.smallest_singular_value(sol)
+        if sigma < min_singular:
+            raise TrajectoryError(
+                f"the {path.kind} passes too near a singularity at t = {t[k]:.2f} s, tool point "
+                f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m (Jacobian singular value {sigma:.4f} < "
+                f"{min_singular}): choose another seed pose or tool orientation."
+            )
         knots[k] = sol
         q = sol
     meta = {

@@ -113,3 +113,11 @@ def test_too_fast_path_is_refused_by_the_limits(robot, table1: JointLimits) -> N
         cartesian_trajectory(robot, line, SEED, table1, timing=timing)
     msg = str(info.value)
     assert "joint" in msg and ("velocity" in msg or "acceleration" in msg)
+
+
+def test_path_through_the_wrist_singularity_is_refused(robot, table1: JointLimits) -> None:  # type: ignore[no-untyped-def]
+    seed = np.radians([0.0, -80.0, -20.0, 0.0, 1.0, 0.0])  # q5 = 1°: wrist nearly straight
+    start = _tool(robot, seed[None])[0][0]
+    line = LinePath(start, start + np.array([0.0, 0.05, 0.0]))
+    with pytest.raises(TrajectoryError, match="singularity"):
+        cartesian_trajectory(robot, line, seed, table1, speed=0.05, accel=0.5)
