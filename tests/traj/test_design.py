@@ -83,3 +83,23 @@ def test_impossible_floor_is_refused(robot, table1: JointLimits, reduce) -> None
 def test_bad_criterion(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(TrajectoryError, match="criterion"):
         _problem(robot, table1, reduce, criterion="trace")
+
+
+def test_design_works_for_another_joint_count() -> None:
+    # not the fixture's six joints: the first three of the RH06, wrist locked
+    from daq.limits import limits_for
+    from ident.model import load_robot
+
+    from .conftest import FIXTURES
+
+    small = load_robot(FIXTURES / "rh06.urdf", joints=["joint1", "joint2", "joint3"],
+                       locked_q={"joint5": 0.7})
+    lim = limits_for(small, np.radians([135.0, 135.0, 200.0]))
+    prob = DesignProblem(small, lim, order=4, n_obj=20, n_con=30, margin=0.1)
+    assert prob.nvar == 3 * 7
+    res = design_excitation(prob, starts=1, seed=0, maxiter=5, rate_hz=100.0)
+    traj = res.trajectory
+    assert traj.n_joints == 3 and traj.order == 4
+    assert check_trajectory(traj, lim, margin=0.1).ok
+    _, dq, ddq = traj.sample(np.array([0.0, traj.duration]))
+    assert np.abs(dq).max() < 1e-9 and np.abs(ddq).max() < 1e-9
