@@ -454,6 +454,12 @@ class DriveCell:
                 ) from emcy
         self._raise_pending()
         for i, d in enumerate(self.drives):
+            state = state_from_statusword(int(s.status[i]))
+            if not np.isnan(s.q[i]) and state != State.OPERATION_ENABLED:
+                raise DriveError(f"drive {d.node_id} ({d.joint.name}) left OPERATION_ENABLED "
+                                 f"(statusword 0x{int(s.status[i]):04X}: {state.name})",
+                                 node_id=d.node_id)
+        for i, d in enumerate(self.drives):
             if np.isnan(s.q[i]):
                 if missing[i] >= self.MAX_MISSING_CYCLES:
                     raise DriveError(f"drive {d.node_id} ({d.joint.name}) sent no TPDO for "

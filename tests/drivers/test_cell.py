@@ -321,3 +321,19 @@ def test_run_on_vcan0_when_present(fast):
         samples: list[CycleSample] = []
         cell.run(lambda k: np.zeros(2), 10, samples.append, RATE)
     assert len(samples) == 10 and all(s.valid for s in samples)
+
+
+def test_drive_leaving_operation_enabled_stops_the_cell(env):
+    from drivers.errors import DriveError
+
+    cell, sniffer, sim = env()
+    cell.start(RATE)
+
+    def on_sample(s):
+        if s.cycle == 3:  # someone switches drive 6 off behind our back (e.g. its own panel)
+            with sim.lock:
+                sim.drive(6).node.set_data(0x6040, 0, b"\x00\x00")  # disable voltage
+
+    err, _ = _run_until_error(cell, DriveError, on_sample=on_sample)
+    assert err.node_id == 6 and "SWITCH_ON_DISABLED" in str(err)
+    assert_all_quick_stopped(sniffer)
