@@ -10,8 +10,13 @@ from tests.sim.helpers import Master, channel_name
 
 def joint(i: int, **kw: object) -> JointSpec:
     args: dict[str, object] = dict(
-        name=f"joint{i}", node_id=i, gear_ratio=12.0, kt_nm_per_a=1.33, counts_per_rev=131072,
-        rated_torque_nm=10.0, rated_current_a=7.5,
+        name=f"joint{i}",
+        node_id=i,
+        gear_ratio=12.0,
+        kt_nm_per_a=1.33,
+        counts_per_rev=131072,
+        rated_torque_nm=10.0,
+        rated_current_a=7.5,
     )
     args.update(kw)
     return JointSpec(**args)  # type: ignore[arg-type]

@@ -84,7 +84,7 @@ def test_ros2_eds_has_no_current_object_so_the_drive_reports_position_only() -> 
 def test_broken_eds_is_a_configuration_error_naming_the_file(tmp_path) -> None:
     bad = tmp_path / "bad.eds"
     bad.write_text("[1000]\nParameterName=x\nObjectType=0x7\n")
-    with pytest.raises(ConfigurationError, match="bad.eds"):
+    with pytest.raises(ConfigurationError, match=r"bad\.eds"):
         load_od(bad, 1)
     no402 = tmp_path / "no402.eds"
     text = EDS.read_text().replace("[6041]", "[2041]").replace("=0x6041", "=0x2041")

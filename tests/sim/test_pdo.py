@@ -1,0 +1,104 @@
+"""SYNC -> TPDO per the master's mapping, RPDO setpoints followed through the servo lag."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from drivers.sim.cell import SimCell
+from drivers.sim.physics import ServoPhysics
+from drivers.sim.statemachine import DriveState
+from tests.sim.conftest import joint
+from tests.sim.helpers import EDS, enable
+
+
+def test_no_tpdo_before_operational_then_one_per_sync_with_the_default_mapping(bus, master) -> None:
+    q0 = np.array([0.1, -0.2])
+    with SimCell(bus, [joint(1), joint(2)], EDS, q0=q0) as cell:
+        master.sync(3)
+        assert not master.log.wait(lambda: bool(master.log.of(0x181)), 0.1)
+        master.node(1).nmt.state = "OPERATIONAL"
+        master.node(2).nmt.state = "OPERATIONAL"
+        master.sync(5, wait_ids=(0x181, 0x182))
+        for node_id in (1, 2):
+            frames = master.log.of(0x180 + node_id)
+            assert len(frames) == 5
+            pos, cur, sw = struct.unpack("<ihH", frames[-1][1])
+            d = cell.drive(node_id)
+            assert pos == d.counts_from_q(q0[node_id - 1])
+            assert cur == 0  # no load in the servo-only physics
+            assert sw & 0x4F == 0x40  # switch on disabled
+        assert cell.sync_count == 8
+
+
+def test_remapped_tpdo_and_second_tpdo_arrive_with_the_new_layout(bus, master) -> None:
+    with SimCell(bus, [joint(3)], EDS, q0=np.array([0.3])) as cell:
+        node = master.node(3)
+        node.tpdo.read()
+        node.tpdo[1].clear()
+        node.tpdo[1].add_variable(0x6041)
+        node.tpdo[1].add_variable(0x6061)
+        node.tpdo[1].add_variable(0x6064)
+        node.tpdo[1].trans_type = 1
+        node.tpdo[1].enabled = True
+        node.tpdo[2].clear()
+        node.tpdo[2].add_variable(0x606C)
+        node.tpdo[2].trans_type = 2  # every second SYNC
+        node.tpdo[2].enabled = True
+        node.tpdo.save()
+        node.sdo[0x6060].raw = 8
+        node.nmt.state = "OPERATIONAL"
+        master.sync(4, wait_ids=(0x183,))
+        sw, mode, pos = struct.unpack("<Hbi", master.log.of(0x183)[-1][1])
+        assert mode == 8 and pos == cell.drive(3).counts_from_q(0.3) and sw & 0x40
+        assert master.log.wait(lambda: len(master.log.of(0x283)) == 2, 0.5)
+        assert all(len(d) == 4 for _, d in master.log.of(0x283))
+
+
+def test_rpdo_target_is_followed_with_the_servo_lag(bus, master) -> None:
+    bw = 40.0
+    dt = 0.002
+    physics = ServoPhysics(1, servo_bandwidth_hz=bw)
+    with SimCell(bus, [joint(1)], EDS, physics=physics) as cell:
+        node = master.node(1)
+        node.sdo[0x1006].raw = round(dt * 1e6)
+        enable(node)
+        node.rpdo.read()
+        node.nmt.state = "OPERATIONAL"
+        drive = cell.drive(1)
+        v = 0.5  # rad/s ramp
+        positions = []
+        for k in range(1, 201):
+            node.rpdo[1]["Target position"].raw = drive.counts_from_q(v * k * dt)
+            node.rpdo[1]["Controlword"].raw = 0x0F
+            node.rpdo[1].transmit()
+            master.sync(1, wait_ids=(0x181,))
+            positions.append(struct.unpack("<ihH", master.log.of(0x181)[-1][1])[0])
+        assert drive.state == DriveState.OPERATION_ENABLED
+        q = np.array([drive.q_from_counts(c) for c in positions])
+        t = np.arange(1, 201) * dt
+        # steady state: 2/w behind the setpoint ramp (the sample of SYNC k is the state at
+        # t_k, the reference interpolated up to the k-th setpoint)
+        lag = (v * t[-1] - q[-1]) / v
+        expected = 2.0 / (2 * np.pi * bw)
+        assert abs(lag - expected) < 0.1 * expected
+        assert np.all(np.diff(q) >= -1e-9)  # monotone, no overshoot on a ramp
+        truth = cell.truth_arrays()
+        assert truth["q"].shape == (200, 1)
+        np.testing.assert_allclose(truth["t"], t, rtol=1e-9)
+
+
+def test_rpdo_controlword_drives_the_state_machine_and_short_rpdo_is_refused(bus, master) -> None:
+    with SimCell(bus, [joint(2)], EDS) as cell:
+        node = master.node(2)
+        node.sdo[0x6060].raw = 8
+        node.nmt.state = "OPERATIONAL"
+        master.sync(1, wait_ids=(0x182,))
+        for cw in (0x06, 0x07, 0x0F):
+            master.send(0x202, struct.pack("<iH", 0, cw))
+            master.sync(1, wait_ids=(0x182,))
+        assert cell.drive(2).state == DriveState.OPERATION_ENABLED
+        master.send(0x202, b"\x00\x00")  # 2 bytes instead of 6
+        frames = master.log.wait_count(0x82, 1, timeout=1.0)
+        assert frames and frames[-1][1][:2] == struct.pack("<H", 0x8210)
