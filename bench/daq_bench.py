@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import sys
 import tempfile
 import time
@@ -51,10 +52,9 @@ def print_bus_load(n: int, heartbeat_ms: float, rates: list[float]) -> None:
 
 def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[str, float]:
     """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures."""
-    from drivers.cell import DriveCell
-
     from daq.journal import JournalWriter
     from daq.sim_serve import make_sim_cell
+    from drivers.cell import DriveCell
     from drivers.guard import SetpointGuard
     from drivers.spec import BusSpec
 
@@ -89,14 +89,17 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
                 invalid += 1
 
         cpu0, wall0 = time.process_time(), time.perf_counter()
+        skipped = 0
         try:
-            cell.run(lambda k: q0, n_cycles, on_sample, rate)
+            summary = cell.run(lambda k: q0, n_cycles, on_sample, rate)
+            skipped = summary.lost_cycles
         except Exception as exc:  # a bench reports, it does not stop
             error = f"{type(exc).__name__}: {exc}"
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     jpath.unlink(missing_ok=True)
     got = cycles[cycles >= 0]
-    lost = n_cycles - len(got)
+    # lost: SYNC slots the master skipped (late by a whole period) or never reached
+    lost = skipped + (n_cycles - count if count < n_cycles else 0)
     period = np.diff(ts[np.isfinite(ts)])
     dev = np.abs(period - 1.0 / rate) if period.size else np.array([np.nan])
     return {
@@ -120,11 +123,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bus-load-only", action="store_true")
     args = p.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",")]
+    logging.basicConfig(level=logging.ERROR)  # the cell's "quick-stopped" at each end
     cfg = load_config(args.config, env={})
     print_bus_load(len(cfg.joints), cfg.heartbeat_period_ms, rates)
     if args.bus_load_only:
         return 0
     print(f"\nsimulated cell, {len(cfg.joints)} drives, virtual bus, {args.seconds:g} s per rate")
+    print("lost: SYNC slots skipped; invalid: cycles where a TPDO missed its deadline "
+          "(80 % of the period); jitter: |SYNC period - 1/rate|")
     print(f"{'rate Hz':>8} {'received':>9} {'lost':>6} {'invalid':>8} {'jit p50 us':>11} "
           f"{'p99 us':>8} {'max us':>8} {'CPU':>6}")
     best = 0.0
