@@ -62,9 +62,12 @@ def _align_truth(frame, truth: dict) -> tuple[np.ndarray, np.ndarray]:
 
 def test_record_sim_cli_matches_truth(cell_dir: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "s.parquet"
+    dump = tmp_path / "bus.log"
     code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"), "--sim",
-                 "--rate", str(RATE), "--rest", "0.3", "--out", str(out), "--no-progress"])
+                 "--rate", str(RATE), "--rest", "0.3", "--out", str(out), "--no-progress",
+                 "--candump", str(dump)])
     assert code == 0, capsys.readouterr().err
+    assert dump.stat().st_size > 1000  # every frame logged
     frame = read_session_checked(out)
     meta = session_meta(out)
     assert meta["stop_reason"] == "completed" and meta["simulated"] is True
@@ -142,3 +145,55 @@ def test_sigint_is_a_controlled_stop(cell_dir: Path, tmp_path: Path) -> None:
     assert 150 <= res.rows < rec.n_cycles
     assert session_meta(out)["stop_reason"] == "stop_requested"
     assert len(read_session_checked(out)) == res.rows
+
+
+def test_crash_in_our_own_code_stops_and_keeps_data(cell_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "x.parquet"
+    rec = _recording(cell_dir, out)
+
+    def on_cycle(s) -> None:
+        if s.cycle == 140:
+            raise ZeroDivisionError("bug in a sample hook")
+
+    rec.on_cycle = on_cycle
+    res = rec.run()
+    assert res.stop_reason == "error" and "bug in a sample hook" in res.stop_detail
+    assert res.rows == 141
+    assert session_meta(out)["stop_reason"] == "error"
+    assert len(read_session_checked(out)) == 141
+
+
+def test_killed_recorder_leaves_a_recoverable_journal(cell_dir: Path, tmp_path: Path) -> None:
+    """SIGKILL in the middle of a recording (no cleanup at all) -> daq recover."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "k.parquet"
+    j = journal_path(out)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daq.cli", "record", "--traj", "short", "--config",
+         str(cell_dir / "cell.toml"), "--sim", "--rate", str(RATE), "--out", str(out),
+         "--no-progress"],
+        cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        # wait until a few batches are on disk (the header alone is ~2 kB)
+        while not (j.exists() and j.stat().st_size > 150_000):
+            assert proc.poll() is None, "recorder ended before it was killed"
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert not out.exists()
+    assert main(["recover", str(j)]) == 0
+    frame = read_session_checked(out)
+    assert len(frame) >= 200 and len(frame) % 20 == 0  # whole 0.1 s batches at 200 Hz
+    meta = session_meta(out)
+    assert meta["stop_reason"] == "recovered" and meta["simulated"] is True
+    assert meta["phases"]["approach"][0] == 0
