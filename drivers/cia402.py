@@ -193,6 +193,14 @@ class Cia402Drive:
         obj = self.od[index]
         return isinstance(obj, (ODRecord, ODArray)) and subindex in obj
 
+    def writable(self, index: int, subindex: int | None = None) -> bool:
+        """Whether the EDS lists the object (optional ones are skipped when absent or ro)."""
+        if not self.has(index, subindex):
+            return False
+        obj = self.od[index]
+        var = obj if subindex is None else obj[subindex]  # type: ignore[index]
+        return bool(getattr(var, "writable", False))
+
     def _var(self, index: int, subindex: int | None) -> canopen.sdo.base.Variable:
         obj = self.node.sdo[index]
         return obj if subindex is None else obj[subindex]
@@ -280,13 +288,17 @@ class Cia402Drive:
                 )
         self.set_mode(OpMode.CSP)
         self.sdo_write(0x1017, None, int(heartbeat_period_ms))
-        if self.has(0x1006):
+        if self.writable(0x1005):  # the master produces SYNC on 0x80; the drive must not
+            cob = self.sdo_read(0x1005)
+            if cob != 0x80:
+                self.sdo_write(0x1005, None, 0x80)
+        if self.writable(0x1006):
             self.sdo_write(0x1006, None, round(period_s * 1e6))
-        if self.has(0x60C2, 1) and self.has(0x60C2, 2):
+        if self.writable(0x60C2, 1) and self.writable(0x60C2, 2):
             value, index = interpolation_period(period_s)
             self.sdo_write(0x60C2, 1, value)
             self.sdo_write(0x60C2, 2, index)
-        if self.has(0x6065):
+        if self.writable(0x6065):
             window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad)
             self.sdo_write(0x6065, None, min(window, 0xFFFFFFFE))
         if sync_counter:

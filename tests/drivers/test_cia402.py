@@ -34,11 +34,13 @@ def test_interpolation_period():
 
 def test_configure_writes_csp_heartbeat_periods_and_mapping(master, channel):
     peer = LocalDrive(channel, 3, GSK_EDS)
+    peer.node.data_store[0x1005] = {0: (0x40000080).to_bytes(4, "little")}  # SYNC producer
     try:
         j = joint(3)
         drive = Cia402Drive(master, j, GSK_EDS)
         layout = drive.configure(period_s=0.005, heartbeat_period_ms=50)
         assert layout.torque_source == "current"
+        assert peer.raw(0x1005) == 0x80  # the master is the only SYNC producer
         assert peer.node.nmt.state == "PRE-OPERATIONAL"
         assert peer.raw(0x6060) == OpMode.CSP
         assert peer.raw(0x1017) == 50
