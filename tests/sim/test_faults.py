@@ -1,0 +1,146 @@
+"""Every fault kind has an observable effect on the bus; the CLI string form parses."""
+
+from __future__ import annotations
+
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from drivers.sim.cell import SimCell
+from drivers.sim.errors import FaultSpecError
+from drivers.sim.faults import FAULT_KINDS, Fault, FaultPlan, parse_fault, parse_faults
+from drivers.sim.statemachine import DriveState, state_from_statusword
+from tests.sim.conftest import joint
+from tests.sim.helpers import EDS, enable
+
+PACE = (0x182,)  # drive 2 is never faulted (except by emcy): its TPDO paces the SYNCs
+
+
+def _cell(bus, master, text: str, *, hb_ms: int = 0):
+    cell = SimCell(bus, [joint(1), joint(2)], EDS, faults=FaultPlan.parse(text))
+    nodes = [master.node(1), master.node(2)]
+    for node in nodes:
+        node.sdo[0x1006].raw = 2000
+        if hb_ms:
+            node.sdo[0x1017].raw = hb_ms
+        enable(node)
+        node.nmt.state = "OPERATIONAL"
+    return cell, nodes
+
+
+def test_parse_fault_strings() -> None:
+    f = parse_fault("heartbeat_stop:node=2:at=100")
+    assert (f.kind, f.node_id, f.at_cycle) == ("heartbeat_stop", 2, 100)
+    f = parse_fault(" emcy:node=1:at=50:code=0x3210 ")
+    assert f.params["code"] == 0x3210
+    assert parse_fault(str(f)) == f  # round trip
+    plan = parse_faults("drop_tpdo:node=3:at=7:cycles=2,sdo_late:node=1:at=1:delay_ms=20.5")
+    assert [p.kind for p in plan] == ["drop_tpdo", "sdo_late"]
+    assert plan[1].params["delay_ms"] == 20.5 and plan[0].params["p"] == 0.0
+    assert parse_faults("") == []
+    assert set(FAULT_KINDS) == {"heartbeat_stop", "emcy", "drop_tpdo", "fault", "sdo_late",
+                                "following_error", "corrupt_frame"}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["", "explode:node=1:at=1", "emcy:node=1", "emcy:at=3", "emcy:node=1:at=3:colour=2",
+     "emcy:node=x:at=3", "emcy:node=1:at=0", "emcy:node=300:at=3", "emcy:node=1:at=3:code"],
+)  # fmt: skip
+def test_bad_fault_strings_are_input_errors(text: str) -> None:
+    with pytest.raises(FaultSpecError):
+        parse_fault(text)
+
+
+def test_heartbeat_stop_silences_the_drive(bus, master) -> None:
+    cell, _ = _cell(bus, master, "heartbeat_stop:node=1:at=3", hb_ms=10)
+    with cell:
+        master.log.wait_count(0x701, 5)
+        master.sync(3, wait_ids=PACE)
+        n1 = len(master.log.of(0x701))
+        t0 = time.monotonic()
+        master.log.wait(lambda: time.monotonic() - t0 > 0.12, 0.12)
+        assert len(master.log.of(0x701)) <= n1 + 1  # at most one already on its way
+        assert len(master.log.wait_count(0x702, len(master.log.of(0x702)) + 5)) > 5  # 2 alive
+        assert cell.faults.fired and cell.drive(1).heartbeat.suspended
+
+
+def test_emcy_fault_sends_the_code(bus, master) -> None:
+    cell, _ = _cell(bus, master, "emcy:node=2:at=2:code=0x3210")
+    with cell:
+        master.sync(3, wait_ids=PACE)
+        frames = master.log.wait_count(0x82, 1)
+        code, reg = struct.unpack_from("<HB", frames[-1][1])
+        assert code == 0x3210 and reg & 0x04  # voltage class bit
+        assert cell.drive(2).state == DriveState.OPERATION_ENABLED
+
+
+def test_drop_tpdo_skips_k_cycles(bus, master) -> None:
+    cell, _ = _cell(bus, master, "drop_tpdo:node=1:at=3:cycles=4")
+    with cell:
+        master.sync(10, wait_ids=PACE)
+        master.log.wait(lambda: False, 0.05)
+        assert len(master.log.of(0x182)) == 10
+        assert len(master.log.of(0x181)) == 6
+
+
+def test_fault_goes_to_fault_state_with_code_and_emcy(bus, master) -> None:
+    cell, nodes = _cell(bus, master, "fault:node=1:at=2:code=0x2310")
+    with cell:
+        master.sync(4, wait_ids=PACE)
+        frames = master.log.wait_count(0x81, 1)
+        assert struct.unpack_from("<H", frames[-1][1])[0] == 0x2310
+        master.log.wait(lambda: len(master.log.of(0x181)) >= 4, 0.5)
+        sw = struct.unpack("<ihH", master.log.of(0x181)[-1][1])[2]
+        assert state_from_statusword(sw) == DriveState.FAULT
+        assert nodes[0].sdo[0x603F].raw == 0x2310
+
+
+def test_sdo_late_answers_after_the_delay(bus, master) -> None:
+    cell, nodes = _cell(bus, master, "sdo_late:node=1:at=1:delay_ms=150")
+    with cell:
+        master.sync(1, wait_ids=PACE)
+        t0 = time.monotonic()
+        nodes[1].sdo[0x1000].raw  # noqa: B018  (drive 2: prompt)
+        assert time.monotonic() - t0 < 0.1
+        t0 = time.monotonic()
+        assert nodes[0].sdo[0x1000].raw == 0x00020192
+        assert time.monotonic() - t0 >= 0.15
+
+
+def test_following_error_sets_bit_13_once_beyond_the_window(bus, master) -> None:
+    cell, nodes = _cell(bus, master, "following_error:node=1:at=5")
+    with cell:
+        nodes[0].sdo[0x6065].raw = 5000
+        drive = cell.drive(1)
+        bits = []
+        for k in range(1, 41):
+            master.send(0x201, struct.pack("<iH", drive.counts_from_q(0.002 * k), 0x0F))
+            master.sync(1, wait_ids=PACE)
+            master.log.wait(lambda k=k: len(master.log.of(0x181)) >= k, 0.5)
+            bits.append(bool(struct.unpack("<ihH", master.log.of(0x181)[-1][1])[2] & 1 << 13))
+        assert not any(bits[:6])
+        assert bits[-1]
+        q = np.array(
+            [drive.q_from_counts(struct.unpack("<ihH", d)[0]) for _, d in master.log.of(0x181)]
+        )
+        assert np.ptp(q[-10:]) < 1e-3  # frozen
+
+
+def test_corrupt_frame_sends_a_short_tpdo(bus, master) -> None:
+    cell, _ = _cell(bus, master, "corrupt_frame:node=1:at=3")
+    with cell:
+        master.sync(5, wait_ids=PACE)
+        master.log.wait(lambda: len(master.log.of(0x181)) >= 5, 0.5)
+        lengths = [len(d) for _, d in master.log.of(0x181)]
+        assert lengths == [8, 8, 7, 8, 8]
+
+
+def test_fault_plan_fires_each_fault_once_and_ignores_unknown_nodes(bus) -> None:
+    plan = FaultPlan([Fault("emcy", 9, 1), Fault("corrupt_frame", 1, 1, count=2)])
+    with SimCell(bus, [joint(1)], EDS, faults=plan) as cell:
+        plan.fire(1, cell)
+        plan.fire(1, cell)
+        assert [f.kind for f in plan.fired] == ["corrupt_frame"]
