@@ -197,3 +197,43 @@ def test_killed_recorder_leaves_a_recoverable_journal(cell_dir: Path, tmp_path: 
     meta = session_meta(out)
     assert meta["stop_reason"] == "recovered" and meta["simulated"] is True
     assert meta["phases"]["approach"][0] == 0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_cli_signal_saves_session_and_exits_1(cell_dir: Path, tmp_path: Path, sig) -> None:
+    """Ctrl-C / SIGTERM to a running ``daq record``: controlled stop, session kept, exit 1."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "sig.parquet"
+    j = journal_path(out)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daq.cli", "record", "--traj", "short", "--config",
+         str(cell_dir / "cell.toml"), "--sim", "--rate", str(RATE), "--out", str(out),
+         "--no-progress"],
+        cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while not (j.exists() and j.stat().st_size > 150_000):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1
+    text = err.decode()
+    assert "Traceback" not in text
+    assert "stop_requested" in text and "samples kept" in text
+    meta = session_meta(out)
+    assert meta["stop_reason"] == "stop_requested"
+    assert len(read_session_checked(out)) >= 200
+    assert not j.exists()
