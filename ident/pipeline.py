@@ -194,6 +194,15 @@ def run(
     robot = robot_for_session(session_path, robot_urdf)
     session = read_session(session_path, robot)
     prep = preprocess(session, settings)
+    session_record = {
+        "path": str(session_path),
+        "sha256": session.sha256,
+        "samples": session.samples,
+        "duration_s": session.duration_s,
+        "valid_samples": int(session.valid.sum()),
+        "notes": list(session.notes) + list(prep.notes),
+    }
+    del session  # only the preprocessed states are needed from here on
     log.info("%s: %d samples after preprocessing (%s)", session_path.name, prep.samples,
              prep.info)
     base = compute_base(robot, seed=base_seed)
@@ -201,8 +210,8 @@ def run(
     for rows, yb in base_blocks(robot, base, prep, chunk=chunk, progress=progress):
         builder.add(yb, prep.tau[rows])
     lsq = builder.build()
-
-    m_samples = prep.samples
+    m_samples, prep_info, prep_settings = prep.samples, prep.info, prep.settings
+    del prep
     records: dict[str, Any] = {}
     betas: dict[str, np.ndarray] = {}
     done: dict[str, Any] = {}
@@ -237,7 +246,7 @@ def run(
 
     val_records: list[dict[str, Any]] = []
     val_data: list[ValidationData] = []
-    val_settings = replace(prep.settings, rate_hz=settings.rate_hz)
+    val_settings = replace(prep_settings, rate_hz=settings.rate_hz)
     for label, vpath in validations:
         rec, data = _validate(robot, base, betas, label, Path(vpath), val_settings, chunk)
         val_records.append(rec)
@@ -254,15 +263,8 @@ def run(
             "joints": list(robot.joint_names),
             "locked": [list(x) for x in getattr(robot, "locked", ())],
         },
-        "session": {
-            "path": str(session_path),
-            "sha256": session.sha256,
-            "samples": session.samples,
-            "duration_s": session.duration_s,
-            "valid_samples": int(session.valid.sum()),
-            "notes": list(session.notes) + list(prep.notes),
-        },
-        "preprocessing": {**prep.info, "settings": prep.settings.to_dict()},
+        "session": session_record,
+        "preprocessing": {**prep_info, "settings": prep_settings.to_dict()},
         "base": {
             "rank": base.rank,
             "names": list(base.names),

@@ -203,65 +203,79 @@ def preprocess(session: Session, settings: PreprocessSettings | None = None) -> 
     padlen = 3 * (2 * sos.shape[0] + 1)
     n_trim = math.ceil(s.trim_s * rate - 1e-9)
     valid = session.valid
-    t_all = session.t[valid]
-    sources = [session.q[valid], session.tau[valid]]
-    if s.use_drive_velocity:
-        assert session.dq is not None
-        sources.append(session.dq[valid])
+    rows_valid = np.flatnonzero(valid)
+    t_all = session.t[rows_valid]
     segs = segments_of(t_all, nominal_period(session), s.max_gap_periods)
-    keys = ("t", "q", "dq", "ddq", "tau", "sgn", "seg")
-    out: dict[str, list[np.ndarray]] = {k: [] for k in keys}
-    notes: list[str] = []
-    resampled = False
-    dropped = 0
+    n = session.n
+    # plan: grid size and kept samples of every segment, so outputs are allocated once
+    plan: list[tuple[int, slice, int, bool]] = []  # (segment index, rows, grid size, uniform)
     for k, seg in enumerate(segs):
         ts = t_all[seg]
         n_grid = math.floor((ts[-1] - ts[0]) / period + 1e-9) + 1
         if n_grid - 2 * n_trim <= max(padlen, 3):
-            dropped += 1
             continue
-        if _uniform(ts, period, s.uniform_tolerance) and ts.shape[0] == n_grid:
-            grid = ts
-            arrays = [x[seg] for x in sources]
-        else:
-            resampled = True
-            grid = ts[0] + np.arange(n_grid) * period
-            arrays = [_resample(ts, x[seg], grid) for x in sources]
-        filt = [sosfiltfilt(sos, x, axis=0, padlen=padlen) for x in arrays]
-        qf, tauf = filt[0], filt[1]
-        dqf = filt[2] if s.use_drive_velocity else np.gradient(qf, period, axis=0, edge_order=2)
-        ddqf = np.gradient(dqf, period, axis=0, edge_order=2)
-        if s.filter_coulomb:
-            sgn = _coulomb(grid, dqf, ts, resampled=grid is not ts)
-            sgn = sosfiltfilt(sos, sgn, axis=0, padlen=padlen)
-        else:
-            sgn = np.sign(dqf)
-        keep = slice(n_trim, n_grid - n_trim, s.decimate)
-        out["t"].append(grid[keep])
-        out["q"].append(qf[keep])
-        out["dq"].append(dqf[keep])
-        out["ddq"].append(ddqf[keep])
-        out["tau"].append(tauf[keep])
-        out["sgn"].append(sgn[keep])
-        out["seg"].append(np.full(out["t"][-1].shape[0], k, dtype=np.int64))
+        uniform = _uniform(ts, period, s.uniform_tolerance) and ts.shape[0] == n_grid
+        plan.append((k, seg, n_grid, uniform))
+    dropped = len(segs) - len(plan)
+    notes: list[str] = []
     if dropped:
         notes.append(
             f"{session.path.name}: {dropped} of {len(segs)} segments were too short for the "
             f"filter and the {s.trim_s:g} s trim and were skipped."
         )
-    n = session.n
-    if not out["t"]:
+    if not plan:
         raise SessionError(
             f"{session.path}: no segment is longer than twice the {s.trim_s:g} s edge trim; "
             "too few samples to identify the base parameters."
         )
-    arr = {k: np.concatenate(v) for k, v in out.items()}
-    used = int(arr["t"].shape[0])
+    sizes = [len(range(n_trim, n_grid - n_trim, s.decimate)) for _, _, n_grid, _ in plan]
+    used = int(sum(sizes))
     if used < min_samples(n):
         raise SessionError(
             f"{session.path}: only {used} samples remain after trimming and decimation, too few "
             f"to identify the base parameters (at least {min_samples(n)} needed)."
         )
+    arr: dict[str, np.ndarray] = {
+        key: np.empty((used, n)) for key in ("q", "dq", "ddq", "tau", "sgn")
+    }
+    arr["t"] = np.empty(used)
+    arr["seg"] = np.empty(used, dtype=np.int64)
+    resampled = not all(u for *_, u in plan)
+    pos = 0
+    # one segment and one joint at a time: temporaries stay O(segment length), 1-D
+    for (k, seg, n_grid, uniform), size in zip(plan, sizes, strict=True):
+        ts = t_all[seg]
+        rows = rows_valid[seg]
+        grid = ts if uniform else ts[0] + np.arange(n_grid) * period
+        keep = slice(n_trim, n_grid - n_trim, s.decimate)
+        out = slice(pos, pos + size)
+        arr["t"][out] = grid[keep]
+        arr["seg"][out] = k
+
+        def on_grid(x: np.ndarray, ts: np.ndarray = ts, grid: np.ndarray = grid,
+                    uniform: bool = uniform) -> np.ndarray:
+            return x if uniform else _resample(ts, x, grid)
+
+        for j in range(n):
+            qf = sosfiltfilt(sos, on_grid(session.q[rows, j]), padlen=padlen)
+            if s.use_drive_velocity:
+                assert session.dq is not None
+                dqf = sosfiltfilt(sos, on_grid(session.dq[rows, j]), padlen=padlen)
+            else:
+                dqf = np.gradient(qf, period, edge_order=2)
+            ddqf = np.gradient(dqf, period, edge_order=2)
+            if s.filter_coulomb:
+                sgn = sosfiltfilt(sos, _coulomb(grid, dqf, ts, resampled=not uniform),
+                                  padlen=padlen)
+            else:
+                sgn = np.sign(dqf)
+            arr["q"][out, j] = qf[keep]
+            arr["dq"][out, j] = dqf[keep]
+            arr["ddq"][out, j] = ddqf[keep]
+            arr["sgn"][out, j] = sgn[keep]
+            tauf = sosfiltfilt(sos, on_grid(session.tau[rows, j]), padlen=padlen)
+            arr["tau"][out, j] = tauf[keep]
+        pos += size
     derivative = (
         "drive dq (filtered); ddq by central differences of dq on the uniform grid"
         if s.use_drive_velocity
@@ -283,7 +297,7 @@ def preprocess(session: Session, settings: PreprocessSettings | None = None) -> 
             if s.filter_coulomb
             else "sign(dq)"
         ),
-        "segments": len(segs) - dropped,
+        "segments": len(plan),
         "samples_used": used,
         "valid_rows": int(valid.sum()),
         "cutoff_source": _cutoff_source(session, settings or PreprocessSettings()),

@@ -53,6 +53,9 @@ META_KEY = b"dynid"
 #: Positions may leave the model's limits by this much (rad, 2°) before a file is rejected:
 #: encoders overshoot a little at a limit, degrees or a wrong offset overshoot by far more.
 LIMIT_TOLERANCE_RAD = math.radians(2.0)
+#: Rows per Parquet row group written by :func:`write_session` (readers decode one
+#: row group at a time, so this bounds their memory).
+ROW_GROUP_ROWS = 65536
 
 
 def min_samples(n_joints: int) -> int:
@@ -292,24 +295,45 @@ def read_session(
         if not (pa.types.is_boolean(vt) or pa.types.is_integer(vt)):
             raise SessionError(f"{p}: column valid is {vt}, not bool.")
 
-    wanted = required + (dq_cols if has_dq else []) + (["valid"] if has_valid else [])
+    n_rows = int(pf.metadata.num_rows)
+    t = np.empty(n_rows)
+    q = np.empty((n_rows, n))
+    tau = np.empty((n_rows, n))
+    dq = np.empty((n_rows, n)) if has_dq else None
+    valid = np.ones(n_rows, dtype=bool)
+    # column name -> (destination array, column index in it or None for 1-D)
+    dest: dict[str, tuple[np.ndarray, int | None]] = {"t": (t, None)}
+    for k, si in enumerate(order):
+        dest[f"q{si + 1}"] = (q, k)
+        dest[f"tau{si + 1}"] = (tau, k)
+        if dq is not None:
+            dest[f"dq{si + 1}"] = (dq, k)
+    pos = 0
     try:
-        table = pf.read(columns=wanted)
+        # one column of one row group at a time into preallocated arrays: Arrow holds
+        # at most one column chunk, whatever the file's row-group size
+        for rg in range(pf.metadata.num_row_groups):
+            size = pf.metadata.row_group(rg).num_rows
+            rows = slice(pos, pos + size)
+            for name, (arr, ck) in dest.items():
+                chunk = pf.read_row_group(rg, columns=[name]).column(0)
+                values = chunk.to_numpy(zero_copy_only=False)
+                if ck is None:
+                    arr[rows] = values
+                else:
+                    arr[rows, ck] = values
+            if has_valid:
+                vcol = pf.read_row_group(rg, columns=["valid"]).column(0)
+                if vcol.null_count:
+                    raise SessionError(f"{p}: column valid has null entries.")
+                valid[rows] = vcol.to_numpy(zero_copy_only=False).astype(bool)
+            pos += size
+    except SessionError:
+        raise
     except Exception as exc:  # pyarrow raises several unrelated types for corrupt pages
         raise SessionError(f"{p}: the Parquet data cannot be read ({exc}).") from exc
-
-    def col(name: str) -> np.ndarray:
-        return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)
-
-    t = col("t")
-    n_rows = t.shape[0]
-    if has_valid:
-        vraw = table.column("valid").to_numpy(zero_copy_only=False)
-        if vraw.dtype == object:  # nulls present
-            raise SessionError(f"{p}: column valid has null entries.")
-        valid = np.asarray(vraw, dtype=bool)
-    else:
-        valid = np.ones(n_rows, dtype=bool)
+    if pos != n_rows:
+        raise SessionError(f"{p}: the file holds {pos} rows, its footer says {n_rows}.")
 
     if not np.all(np.isfinite(t)):
         row = _first_bad_row(~np.isfinite(t))
@@ -324,22 +348,15 @@ def read_session(
             )
     if n_rows and t[0] != 0.0:
         notes.append(f"{p.name}: t starts at {t[0]:.6g} s, not 0; times are used as recorded.")
-
-    q = np.empty((n_rows, n))
-    tau = np.empty((n_rows, n))
-    dq = np.empty((n_rows, n)) if has_dq else None
-    for k, si in enumerate(order):
-        for name, dest in ((f"q{si + 1}", q), (f"tau{si + 1}", tau)) + (
-            ((f"dq{si + 1}", dq),) if dq is not None else ()
-        ):
-            values = col(name)
-            bad = valid & ~np.isfinite(values)
-            if np.any(bad):
-                row = _first_bad_row(bad)
-                raise SessionError(
-                    f"{p}: column {name} row {row} holds {values[row]} in a valid row."
-                )
-            dest[:, k] = values
+    for name, (arr, ck) in dest.items():
+        if ck is None:
+            continue
+        bad = valid & ~np.isfinite(arr[:, ck])
+        if np.any(bad):
+            row = _first_bad_row(bad)
+            raise SessionError(
+                f"{p}: column {name} row {row} holds {arr[row, ck]} in a valid row."
+            )
 
     n_valid = int(valid.sum())
     need = min_samples(n)
@@ -450,7 +467,7 @@ def write_session(
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=folder)
     try:
         with os.fdopen(fd, "wb") as fh:
-            pq.write_table(table, fh)
+            pq.write_table(table, fh, row_group_size=ROW_GROUP_ROWS)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; a session is meant to be shared
