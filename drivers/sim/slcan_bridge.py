@@ -1,0 +1,363 @@
+"""A loopback TCP server speaking the Lawicel slcan ASCII protocol, bridged to a CAN bus.
+
+The master reaches a simulated cell in another process through it as
+``BusSpec("slcan", "socket://127.0.0.1:PORT")`` (python-can's slcan backend opens the
+URL with ``serial.serial_for_url``). Each TCP client gets its own instance of the
+python-can bus ``interface``/``channel`` (normally ``virtual``, where a
+:class:`drivers.sim.cell.SimCell` lives) once it sends ``O``; frames flow both ways
+until ``C`` or the connection closes.
+
+Commands: ``O`` open, ``L`` open listen-only, ``C`` close, ``S0``..``S8`` bit rate
+(only while closed), ``sxxyy`` BTR, ``V`` version, ``N`` serial number, ``F`` status
+flags, ``Z``/``X``/``M``/``m``/``W``/``Q``/``U`` accepted and ignored,
+``tIIILDD..`` / ``TIIIIIIIILDD..`` data frames, ``rIIIL`` / ``RIIIIIIIIL`` remote
+frames. Every command ends in ``\\r``; the answer is ``\\r`` (ok) or ``\\a`` (error).
+Frames sent by the client are acknowledged with ``z\\r`` / ``Z\\r`` only when
+``ack_frames`` is set (python-can's client ignores them). Bounded: at most
+``max_clients`` connections, lines of at most ``MAX_LINE`` characters.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import logging
+import socket
+import threading
+from typing import Any
+
+import can
+
+from drivers.sim.errors import SimError
+
+__all__ = ["SlcanBridge", "format_frame", "parse_frame"]
+
+logger = logging.getLogger(__name__)
+
+OK, BELL = b"\r", b"\a"
+BITRATES = {0: 10_000, 1: 20_000, 2: 50_000, 3: 100_000, 4: 125_000, 5: 250_000,
+            6: 500_000, 7: 800_000, 8: 1_000_000}  # fmt: skip
+
+
+def parse_frame(line: str) -> can.Message:
+    """``tIIILDD..`` / ``TIIIIIIIILDD..`` / ``rIIIL`` / ``RIIIIIIIIL`` -> a message.
+
+    Raises :class:`ValueError` for a malformed line.
+    """
+    kind = line[:1]
+    if kind not in ("t", "T", "r", "R"):
+        raise ValueError(f"not a frame: {line!r}")
+    extended = kind in ("T", "R")
+    n_id = 8 if extended else 3
+    can_id = int(line[1 : 1 + n_id], 16)
+    dlc = int(line[1 + n_id : 2 + n_id])
+    if len(line) < 2 + n_id or can_id > (0x1FFFFFFF if extended else 0x7FF) or not 0 <= dlc <= 8:
+        raise ValueError(f"bad id or length: {line!r}")
+    remote = kind in ("r", "R")
+    payload = line[2 + n_id :]
+    if remote:
+        if payload:
+            raise ValueError(f"remote frame with data: {line!r}")
+        data = b""
+    else:
+        if len(payload) != 2 * dlc:
+            raise ValueError(f"length {dlc} but {len(payload) // 2} data bytes: {line!r}")
+        data = bytes.fromhex(payload)
+    return can.Message(
+        arbitration_id=can_id,
+        is_extended_id=extended,
+        is_remote_frame=remote,
+        dlc=dlc,
+        data=data,
+    )
+
+
+def format_frame(msg: can.Message) -> bytes | None:
+    """A message as one slcan line with ``\\r`` (None for error and FD frames)."""
+    if msg.is_error_frame or msg.is_fd:
+        return None
+    if msg.is_remote_frame:
+        head = f"R{msg.arbitration_id:08X}" if msg.is_extended_id else f"r{msg.arbitration_id:03X}"
+        return f"{head}{msg.dlc:d}\r".encode()
+    head = f"T{msg.arbitration_id:08X}" if msg.is_extended_id else f"t{msg.arbitration_id:03X}"
+    return f"{head}{len(msg.data):d}{bytes(msg.data).hex().upper()}\r".encode()
+
+
+class _Client:
+    """One TCP connection: a socket reader thread and, while open, a bus reader thread."""
+
+    def __init__(self, bridge: SlcanBridge, sock: socket.socket, peer: Any) -> None:
+        self.bridge = bridge
+        self.sock = sock
+        self.peer = peer
+        self.bus: can.BusABC | None = None
+        self.listen_only = False
+        self.bitrate = 1_000_000
+        self._send_lock = threading.Lock()
+        self._bus_thread: threading.Thread | None = None
+        self._bus_stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, name=f"slcan-{peer}", daemon=True)
+
+    def write(self, data: bytes) -> None:
+        with self._send_lock:
+            self.sock.sendall(data)
+
+    def _serve(self) -> None:
+        buf = b""
+        try:
+            while not self.bridge._stop.is_set():
+                chunk = self.sock.recv(4096)
+                if not chunk:
+                    break
+                buf += chunk.replace(b"\n", b"")
+                *lines, buf = buf.split(b"\r")
+                if len(buf) > self.bridge.MAX_LINE:
+                    buf = b""
+                    self.write(BELL)
+                for line in lines:
+                    self.write(self._command(line))
+        except OSError as exc:
+            logger.debug("slcan client %s gone: %s", self.peer, exc)
+        finally:
+            self.close()
+
+    def _command(self, raw: bytes) -> bytes:
+        if len(raw) > self.bridge.MAX_LINE:
+            return BELL
+        try:
+            line = raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            return BELL
+        if not line:
+            return b""
+        c = line[0]
+        if c in "tTrR":
+            return self._frame(line)
+        if c in "OL":
+            if self.bus is not None:
+                return BELL
+            self.listen_only = c == "L"
+            return OK if self._open() else BELL
+        if c == "C":
+            if self.bus is None:
+                return BELL
+            self._close_bus()
+            return OK
+        if c == "S":
+            if self.bus is not None or len(line) != 2 or not line[1].isdigit():
+                return BELL
+            rate = BITRATES.get(int(line[1]))
+            if rate is None:
+                return BELL
+            self.bitrate = rate
+            return OK
+        if c == "s":
+            return OK if self.bus is None and len(line) == 5 else BELL
+        if c == "V":
+            return b"V1013\r"
+        if c == "N":
+            return b"NSIM1\r"
+        if c == "F":
+            return b"F00\r"
+        if c in "ZXMmWQUE":
+            return OK
+        return BELL
+
+    def _frame(self, line: str) -> bytes:
+        if self.bus is None or self.listen_only:
+            return BELL
+        try:
+            msg = parse_frame(line)
+        except ValueError:
+            return BELL
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            logger.debug("slcan frame not sent: %s", exc)
+            return BELL
+        self.bridge.frames_in += 1
+        if self.bridge.ack_frames:
+            return b"Z\r" if msg.is_extended_id else b"z\r"
+        return b""
+
+    def _open(self) -> bool:
+        b = self.bridge
+        try:
+            self.bus = can.Bus(interface=b.interface, channel=b.channel, **b.bus_options)
+        except (can.CanError, OSError, ValueError) as exc:
+            logger.warning("slcan bridge cannot open %s:%s: %s", b.interface, b.channel, exc)
+            return False
+        self._bus_stop.clear()
+        self._bus_thread = threading.Thread(
+            target=self._pump, args=(self.bus,), name=f"slcan-bus-{self.peer}", daemon=True
+        )
+        self._bus_thread.start()
+        return True
+
+    def _pump(self, bus: can.BusABC) -> None:
+        """Bus -> client, until the channel is closed."""
+        while not self._bus_stop.is_set():
+            try:
+                msg = bus.recv(self.bridge.POLL_S)
+            except (can.CanError, OSError, ValueError):
+                return
+            if msg is None:
+                continue
+            line = format_frame(msg)
+            if line is None:
+                continue
+            try:
+                self.write(line)
+            except OSError:
+                return
+            self.bridge.frames_out += 1
+
+    def _close_bus(self) -> None:
+        self._bus_stop.set()
+        thread, self._bus_thread = self._bus_thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(self.bridge.JOIN_TIMEOUT_S)
+        bus, self.bus = self.bus, None
+        if bus is not None:
+            bus.shutdown()
+
+    def close(self) -> None:
+        self._close_bus()
+        with contextlib.suppress(OSError):
+            self.sock.shutdown(socket.SHUT_RDWR)
+        with contextlib.suppress(OSError):
+            self.sock.close()
+        self.bridge._forget(self)
+
+
+class SlcanBridge:
+    """TCP slcan server on a loopback address bridged to ``interface``/``channel``.
+
+    Use as a context manager (or :meth:`start` / :meth:`close`); :attr:`port` is the
+    bound port (``port=0`` picks a free one).
+    """
+
+    POLL_S: float = 0.1  #: how often blocking loops look at the stop flag
+    JOIN_TIMEOUT_S: float = 2.0  #: how long :meth:`close` waits for each thread
+    MAX_LINE: int = 64  #: longest accepted command line (characters)
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        channel: str = "dynid",
+        *,
+        interface: str = "virtual",
+        max_clients: int = 4,
+        ack_frames: bool = False,
+        bus_options: dict[str, Any] | None = None,
+    ) -> None:
+        try:
+            loopback = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = host == "localhost"
+        if not loopback:
+            raise SimError(f"the slcan bridge serves loopback addresses only, not {host!r}")
+        self.host, self._port = host, port
+        self.channel, self.interface = channel, interface
+        self.max_clients = max_clients
+        self.ack_frames = ack_frames
+        self.bus_options = dict(bus_options or {})
+        self.frames_in = 0  #: frames received from clients and put on the bus
+        self.frames_out = 0  #: frames taken from the bus and sent to clients
+        self._stop = threading.Event()
+        self._clients: set[_Client] = set()
+        self._lock = threading.Lock()
+        self._server: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+
+    @property
+    def port(self) -> int:
+        return self._port
+
+    @property
+    def url(self) -> str:
+        """What python-can's slcan backend takes as channel."""
+        return f"socket://{self.host}:{self._port}"
+
+    def start(self) -> SlcanBridge:
+        """Bind, listen and serve in a background thread; returns self."""
+        if self._server is not None:
+            return self
+        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
+        srv = socket.socket(family, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            srv.bind((self.host, self._port))
+        except OSError as exc:
+            srv.close()
+            raise SimError(
+                f"slcan bridge cannot listen on {self.host}:{self._port}: {exc}"
+            ) from exc
+        srv.listen(self.max_clients)
+        srv.settimeout(self.POLL_S)
+        self._server = srv
+        self._port = srv.getsockname()[1]
+        self._thread = threading.Thread(target=self._accept, name="slcan-accept", daemon=True)
+        self._thread.start()
+        logger.info("slcan bridge on %s -> %s:%s", self.url, self.interface, self.channel)
+        return self
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until :meth:`close` was called (True) or ``timeout`` passed (False)."""
+        return self._stop.wait(timeout)
+
+    def close(self) -> None:
+        """Stop accepting, drop every client, close every bus; idempotent."""
+        self._stop.set()
+        srv, self._server = self._server, None
+        if srv is not None:
+            with contextlib.suppress(OSError):
+                srv.close()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(self.JOIN_TIMEOUT_S)
+        with self._lock:
+            clients = list(self._clients)
+        for c in clients:
+            c.close()
+            if c.thread is not threading.current_thread():
+                c.thread.join(self.JOIN_TIMEOUT_S)
+
+    def __enter__(self) -> SlcanBridge:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def n_clients(self) -> int:
+        with self._lock:
+            return len(self._clients)
+
+    def _accept(self) -> None:
+        srv = self._server
+        while not self._stop.is_set() and srv is not None:
+            try:
+                sock, peer = srv.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with self._lock:
+                full = len(self._clients) >= self.max_clients
+            if full:
+                logger.warning(
+                    "slcan bridge: refusing %s, %d clients already", peer, self.max_clients
+                )
+                sock.close()
+                continue
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            sock.settimeout(None)
+            client = _Client(self, sock, peer)
+            with self._lock:
+                self._clients.add(client)
+            client.thread.start()
+
+    def _forget(self, client: _Client) -> None:
+        with self._lock:
+            self._clients.discard(client)
