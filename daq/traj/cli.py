@@ -120,6 +120,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
         freq_hz=args.freq,
         margin=cell.margin,
         floor=None if args.no_floor else args.floor,
+        keep_out=None if args.no_keep_out else args.keep_out,
         criterion=args.criterion,
         n_obj=args.n_obj,
         n_con=args.n_con,
@@ -147,6 +148,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
             "starts": args.starts,
             "screen": args.screen,
             "floor_m": None if args.no_floor else args.floor,
+            "keep_out_radius_m": None if args.no_keep_out else args.keep_out,
             "sample_rate_hz": cell.rate_hz if args.rate is None else args.rate,
             "check_rate_hz": args.check_rate,
             "n_obj": args.n_obj,
@@ -295,6 +297,9 @@ def register(subparsers: Any) -> None:
     d.add_argument("--criterion", choices=("cond", "logdet"), default="cond")
     d.add_argument("--floor", type=float, default=0.30, help="lowest tool point z, m (0.30)")
     d.add_argument("--no-floor", action="store_true", help="no floor constraint")
+    d.add_argument("--keep-out", type=float, default=0.30,
+                   help="tool stays this far from the base z axis, m (0.30)")
+    d.add_argument("--no-keep-out", action="store_true", help="no keep-out cylinder")
     d.add_argument("--starts", type=int, default=4, help="random starts (4)")
     d.add_argument("--seed", type=int, default=0, help="random seed (0)")
     d.add_argument("--screen", type=int, default=10,

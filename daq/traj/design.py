@@ -15,10 +15,11 @@ paper: the condition number of the plain observation matrix). ``cond``: minimise
 Constraints on a coarse grid of ``n_con`` times: joint positions, velocities and
 accelerations inside ``limits.with_margin(margin)`` (linear in the variables, exact
 Jacobians) and the tool point above the floor plane ``z >= floor`` in the base frame
+and outside a vertical keep-out cylinder of radius ``keep_out`` about the base z axis
 (pinocchio forward kinematics and frame Jacobian). Solver: SLSQP from ``starts``
 random feasible points drawn from ``numpy.random.default_rng(seed)`` (deterministic).
 After optimisation each candidate is verified densely (:func:`check_trajectory` at
-``rate_hz``, and the floor on the same grid); a candidate that fails is shrunk (all
+``rate_hz``, and the workspace on the same grid); a candidate that fails is shrunk (all
 coefficients scaled about ``q0``) until it passes.
 """
 
@@ -42,6 +43,7 @@ from daq.traj.fourier import FourierTrajectory, fourier_basis, rest_basis
 __all__ = [
     "CRITERIA",
     "DEFAULT_FLOOR",
+    "DEFAULT_KEEP_OUT",
     "DesignProblem",
     "DesignResult",
     "design_excitation",
@@ -54,6 +56,8 @@ DEFAULT_FLOOR = 0.30
 """m above the base origin (the robot's mounting plane): lowest allowed tool point."""
 RANK_PENALTY = 40.0
 """Objective value of a rank-deficient observation matrix (log cond of about 1e17)."""
+DEFAULT_KEEP_OUT = 0.30
+"""m; radius of the vertical cylinder about the base z axis the tool point stays out of."""
 SHRINK_STEP = 0.98
 MIN_SHRINK = 0.3
 
@@ -84,7 +88,10 @@ class DesignProblem:
     ``floor``: lowest tool point z in m, base frame (default :data:`DEFAULT_FLOOR`, 0.30 m
     above the base origin, i.e. the mounting plane of the RH06: keeps the torch clear of
     the floor and a low fixture table); ``None`` for no floor. ``freq_hz``: base
-    frequency (0.05 Hz: ``wf = 0.314`` rad/s, a 20 s period).
+    frequency (0.05 Hz: ``wf = 0.314`` rad/s, a 20 s period). ``keep_out``: radius in m
+    of a vertical cylinder about the base z axis (joint 1) that the tool point stays out
+    of (default :data:`DEFAULT_KEEP_OUT`, 0.30 m: the torch never reaches over the
+    robot's own base and shoulder); ``None`` for none.
     """
 
     def __init__(
@@ -96,6 +103,7 @@ class DesignProblem:
         freq_hz: float = 0.05,
         margin: float = 0.1,
         floor: float | None = DEFAULT_FLOOR,
+        keep_out: float | None = DEFAULT_KEEP_OUT,
         criterion: str = "cond",
         n_obj: int = 80,
         n_con: int = 120,
@@ -121,7 +129,10 @@ class DesignProblem:
         self.margin = float(margin)
         self.order = int(order)
         self.wf = 2.0 * np.pi * float(freq_hz)
-        self.floor = floor
+        self.floor = None if floor is None else float(floor)
+        if keep_out is not None and not keep_out > 0:
+            raise TrajectoryError(f"keep-out radius must be positive, got {keep_out} m.")
+        self.keep_out = None if keep_out is None else float(keep_out)
         self.criterion = criterion
         self.reduce = reduce
         self._regressor = regressor
@@ -216,30 +227,63 @@ class DesignProblem:
     def linear(self, x: np.ndarray) -> np.ndarray:
         return self._lin_a @ x + self._lin_b
 
-    def tool_height(self, q: np.ndarray) -> np.ndarray:
-        """Tool point z (N,) m for joint positions ``q`` (N, n)."""
-        z = np.empty(q.shape[0])
+    def tool_positions(self, q: np.ndarray) -> np.ndarray:
+        """Tool point (N, 3) m, base frame, for joint positions ``q`` (N, n)."""
+        p = np.empty((q.shape[0], 3))
         for k, qk in enumerate(q):
             pin.framesForwardKinematics(self.robot.model, self._data, qk)
-            z[k] = self._data.oMf[self._fid].translation[2]
-        return z
+            p[k] = self._data.oMf[self._fid].translation
+        return p
 
-    def floor_fun(self, x: np.ndarray) -> np.ndarray:
+    def tool_height(self, q: np.ndarray) -> np.ndarray:
+        """Tool point z (N,) m for joint positions ``q`` (N, n)."""
+        return self.tool_positions(q)[:, 2]
+
+    @property
+    def has_workspace(self) -> bool:
+        return self.floor is not None or self.keep_out is not None
+
+    def workspace_values(self, p: np.ndarray) -> np.ndarray:
+        """(N, m) margins in m, >= 0 inside the workspace: ``z - floor`` and
+        ``(x^2 + y^2 - R^2) / 2R`` (outside the keep-out cylinder of radius R)."""
+        cols = []
+        if self.floor is not None:
+            cols.append(p[:, 2] - self.floor)
+        if self.keep_out is not None:
+            r = self.keep_out
+            cols.append((p[:, 0] ** 2 + p[:, 1] ** 2 - r**2) / (2.0 * r))
+        return np.stack(cols, axis=1) if cols else np.zeros((p.shape[0], 0))
+
+    def workspace_fun(self, x: np.ndarray) -> np.ndarray:
         q = self.states(x, "con")[0]
-        floor = -np.inf if self.floor is None else self.floor
-        return self.tool_height(q) - floor
+        return self.workspace_values(self.tool_positions(q)).T.reshape(-1)
 
-    def floor_jac(self, x: np.ndarray) -> np.ndarray:
+    def workspace_jac(self, x: np.ndarray) -> np.ndarray:
+        """Jacobian of :meth:`workspace_fun` (rows floor block then keep-out block)."""
         q = self.states(x, "con")[0]
         gq = self._g_con[0]
-        jac = np.zeros((q.shape[0], self.nvar))
+        m = q.shape[0]
+        blocks = []
+        if self.floor is not None:
+            blocks.append("floor")
+        if self.keep_out is not None:
+            blocks.append("keep_out")
+        jac = np.zeros((len(blocks) * m, self.nvar))
         model, data = self.robot.model, self._data
         for k, qk in enumerate(q):
-            jz = pin.computeFrameJacobian(model, data, qk, self._fid, pin.LOCAL_WORLD_ALIGNED)[2]
-            for i in range(self.n):
-                base = i * (self.k + 1)
-                jac[k, base] = jz[i]
-                jac[k, base + 1 : base + 1 + self.k] = jz[i] * gq[k]
+            jp = pin.computeFrameJacobian(model, data, qk, self._fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+            pos = data.oMf[self._fid].translation
+            for b, name in enumerate(blocks):
+                if name == "floor":
+                    row = jp[2]
+                else:
+                    assert self.keep_out is not None
+                    row = (pos[0] * jp[0] + pos[1] * jp[1]) / self.keep_out
+                r = b * m + k
+                for i in range(self.n):
+                    base = i * (self.k + 1)
+                    jac[r, base] = row[i]
+                    jac[r, base + 1 : base + 1 + self.k] = row[i] * gq[k]
         return jac
 
     def constraints(self) -> list[dict[str, Any]]:
@@ -247,14 +291,14 @@ class DesignProblem:
         cons: list[dict[str, Any]] = [
             {"type": "ineq", "fun": self.linear, "jac": lambda _x: a},
         ]
-        if self.floor is not None:
-            cons.append({"type": "ineq", "fun": self.floor_fun, "jac": self.floor_jac})
+        if self.has_workspace:
+            cons.append({"type": "ineq", "fun": self.workspace_fun, "jac": self.workspace_jac})
         return cons
 
     def feasible(self, x: np.ndarray, tol: float = 1e-9) -> bool:
         if np.min(self.linear(x)) < -tol:
             return False
-        return self.floor is None or float(np.min(self.floor_fun(x))) >= -tol
+        return not self.has_workspace or float(np.min(self.workspace_fun(x))) >= -tol
 
     # ---- starts and dense verification -----------------------------------------------
     def random_start(
@@ -283,7 +327,8 @@ class DesignProblem:
                     return x
                 s *= 0.8
         raise TrajectoryError(
-            "no feasible excitation start found: the limits, margin and floor leave no room."
+            "no feasible excitation start found: the limits, margin, floor and keep-out "
+            "cylinder leave no room."
         )
 
     def dense_ok(self, traj: FourierTrajectory, rate_hz: float) -> bool:
@@ -291,10 +336,10 @@ class DesignProblem:
         rep = check_trajectory(one, self.limits, margin=self.margin, rate_hz=rate_hz)
         if not rep.ok:
             return False
-        if self.floor is None:
+        if not self.has_workspace:
             return True
-        t = traj.with_periods(1).times(max(rate_hz, 2000.0 / traj.period))
-        return bool(np.min(self.tool_height(traj.sample(t)[0])) >= self.floor)
+        t = one.times(max(rate_hz, 2000.0 / traj.period))
+        return bool(np.min(self.workspace_values(self.tool_positions(one.sample(t)[0]))) >= 0)
 
     def make_dense_feasible(self, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray, float] | None:
         """Shrink the coefficients of ``x`` about its offsets until the dense check passes;
@@ -370,15 +415,17 @@ def design_excitation(
             constraints=problem.constraints(),
             options={"maxiter": maxiter, "ftol": 1e-7},
         )
-        x = res.x if problem.feasible(res.x, tol=1e-6) else x0
-        fixed = problem.make_dense_feasible(x, rate_hz)
-        if fixed is None:
-            fixed = problem.make_dense_feasible(x0, rate_hz)
-        if fixed is None:
+        # the last SLSQP iterate may be slightly infeasible: shrink it (or fall back to the
+        # start) until the dense check passes, and keep whichever is better
+        candidates = []
+        for x in (res.x, x0):
+            fixed = problem.make_dense_feasible(x, rate_hz)
+            if fixed is not None:
+                candidates.append((problem.objective(fixed[0]), fixed[0], fixed[1]))
+        if not candidates:
             final_values.append(float("nan"))
             continue
-        xf, factor = fixed
-        f = problem.objective(xf)
+        f, xf, factor = min(candidates, key=lambda c: c[0])
         final_values.append(round(f, 6))
         msg = (
             f"start {k + 1}/{starts}: objective {f0:.3f} -> {f:.3f} "

@@ -27,7 +27,7 @@ def test_design_is_deterministic_and_improves(robot, table1: JointLimits, reduce
     runs = []
     for _ in range(2):
         prob = _problem(robot, table1, reduce)
-        runs.append(design_excitation(prob, starts=1, seed=7, maxiter=8, rate_hz=100.0))
+        runs.append(design_excitation(prob, starts=1, seed=7, maxiter=15, rate_hz=100.0))
     a, b = (r.trajectory for r in runs)
     np.testing.assert_array_equal(a.a, b.a)
     np.testing.assert_array_equal(a.b, b.b)
@@ -50,7 +50,9 @@ def test_designed_trajectory_is_at_rest_and_within_limits(  # type: ignore[no-un
     assert np.abs(dq).max() < 1e-9 and np.abs(ddq).max() < 1e-9
     assert check_trajectory(traj, table1, margin=0.1, rate_hz=200.0).ok
     t = traj.times(50.0)
-    assert prob.tool_height(traj.sample(t)[0]).min() >= 0.3
+    tool = prob.tool_positions(traj.sample(t)[0])
+    assert tool[:, 2].min() >= 0.3
+    assert np.hypot(tool[:, 0], tool[:, 1]).min() >= 0.3
     assert np.isfinite(res.design_grid.cond) and res.design_grid.cond >= 1.0
     assert res.dense.cond == pytest.approx(res.design_grid.cond, rel=0.5)
 
@@ -62,15 +64,16 @@ def test_logdet_criterion_runs(robot, table1: JointLimits, reduce) -> None:  # t
     assert res.report()["criterion"] == "logdet"
 
 
-def test_floor_jacobian_matches_finite_differences(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
+def test_workspace_jacobian_matches_finite_differences(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
     prob = _problem(robot, table1, reduce, n_con=8)
     x = prob.random_start(np.random.default_rng(1))
-    jac = prob.floor_jac(x)
+    jac = prob.workspace_jac(x)
+    assert jac.shape == (16, prob.nvar)  # floor and keep-out rows
     h = 1e-6
     for i in (0, 3, 10, 30):
         e = np.zeros_like(x)
         e[i] = h
-        fd = (prob.floor_fun(x + e) - prob.floor_fun(x - e)) / (2 * h)
+        fd = (prob.workspace_fun(x + e) - prob.workspace_fun(x - e)) / (2 * h)
         np.testing.assert_allclose(jac[:, i], fd, atol=1e-6)
 
 
