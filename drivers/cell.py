@@ -104,6 +104,7 @@ class DriveCell:
     SDO_TIMEOUT_S: float = 0.3  #: SDO response timeout
     MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
+    QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
 
     def __init__(
         self,
@@ -502,6 +503,7 @@ class DriveCell:
         try:
             if network is not None:
                 self.quick_stop_all()
+                self._let_ramps_finish()
                 for d in self.drives:
                     try:
                         d.disable()
@@ -519,6 +521,28 @@ class DriveCell:
             self.network = None
             self._rate_hz = None
             self._stop_candump()
+
+    def _let_ramps_finish(self) -> None:
+        """Keep SYNC going until no drive reports QUICK STOP ACTIVE (its ramp is done), at
+        most :attr:`QUICK_STOP_TIMEOUT_S`: disabling voltage earlier would cut the ramp."""
+        if self._rate_hz is None:
+            return
+        period = 1.0 / self._rate_hz
+        pace = threading.Event()  # never set: only paces the SYNC frames
+        deadline = time.perf_counter() + self.QUICK_STOP_TIMEOUT_S
+        while time.perf_counter() < deadline:
+            words = [d.statusword for d in self.drives]
+            if not any(w is not None and state_from_statusword(w) == State.QUICK_STOP_ACTIVE
+                       for w in words):
+                return
+            try:
+                self._send_sync()
+            except DriveError as exc:
+                log.error("cannot pace the quick stop with SYNC: %s", exc)
+                return
+            pace.wait(period)
+        log.warning("drives still in QUICK STOP ACTIVE after %g s; disabling them anyway",
+                    self.QUICK_STOP_TIMEOUT_S)
 
     def _stop_candump(self) -> None:
         if self._candump is not None:

@@ -339,3 +339,24 @@ def test_drive_leaving_operation_enabled_stops_the_cell(env):
     err, _ = _run_until_error(cell, DriveError, on_sample=on_sample)
     assert err.node_id == 6 and "SWITCH_ON_DISABLED" in str(err)
     assert_all_quick_stopped(sniffer)
+
+
+def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    fast_wave = lambda k: 0.5 * (1.0 - np.cos(4.0 * k / RATE)) * np.ones(N)  # noqa: E731
+
+    def on_sample(s):
+        if s.cycle == 12:
+            cell.request_stop("test")
+
+    _run_until_error(cell, StopRequested, setpoints=fast_wave, on_sample=on_sample)
+    cell.shutdown()
+    with sniffer._lock:
+        frames = list(sniffer.frames)
+    disable_at = next(k for k, (i, d) in enumerate(frames)
+                      if i == 0x601 and d[1:3] == b"\x40\x60" and d[4:6] == b"\x00\x00")
+    tpdo_states = [struct.unpack_from("<H", d, 6)[0] & 0x6F for i, d in frames[:disable_at]
+                   if i == 0x181 and len(d) == 8]
+    assert 0x07 in tpdo_states  # QUICK STOP ACTIVE was reported ...
+    assert tpdo_states[-1] & 0x4F == 0x40  # ... and SWITCH ON DISABLED before the disable
