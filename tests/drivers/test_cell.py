@@ -360,3 +360,26 @@ def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env):
                    if i == 0x181 and len(d) == 8]
     assert 0x07 in tpdo_states  # QUICK STOP ACTIVE was reported ...
     assert tpdo_states[-1] & 0x4F == 0x40  # ... and SWITCH ON DISABLED before the disable
+
+
+def test_positions_before_start_match_the_simulated_pose(channel, fast):
+    bus = BusSpec("virtual", channel)
+    q0 = np.array([0.1, -0.2, 0.3, -0.4, 0.5, -0.6])
+    js = [joint(i, direction=(-1) ** i, offset_counts=1000 * i) for i in range(1, N + 1)]
+    with sim_cell.SimCell(bus, js, GSK_EDS, q0=q0), \
+            DriveCell(bus, js, GSK_EDS, guard=guard()) as cell:
+        cell.connect()
+        np.testing.assert_allclose(cell.positions(), q0, atol=1e-5)
+        cell.start(RATE)
+        samples: list[CycleSample] = []
+        cell.run(lambda k: q0, 5, samples.append, RATE)  # hold the pose
+    np.testing.assert_allclose(samples[-1].q, q0, atol=1e-4)
+
+
+def test_corrupt_tpdo_is_an_invalid_row(env):
+    cell, _, _ = env([sim_faults.Fault("corrupt_frame", node_id=2, at_cycle=4, count=1)])
+    cell.start(RATE)
+    samples: list[CycleSample] = []
+    cell.run(wave, 8, samples.append, RATE)
+    assert not samples[3].valid and np.isnan(samples[3].q[1])
+    assert np.isfinite(samples[3].q[0]) and samples[4].valid
