@@ -26,6 +26,7 @@ __all__ = [
     "Plan",
     "RecordRequest",
     "build_stream",
+    "cell_limits",
     "prepare",
     "sim_rest_pose",
     "truth_path",
@@ -94,15 +95,24 @@ def _repeat(traj: Any, periods: int) -> Any:
     return concatenate([traj] * periods)
 
 
+def cell_limits(cfg: CellConfig) -> tuple[Any, Any]:
+    """``(robot, limits)``: the config's URDF reduced to its joints, and the hard joint
+    limits (positions and velocities from the URDF, accelerations from the config)."""
+    from daq.limits import limits_for
+    from ident.model import load_robot
+
+    robot = load_robot(cfg.robot_urdf, joints=list(cfg.joint_names))
+    return robot, limits_for(robot, _ddq_limits(cfg))
+
+
 def prepare(req: RecordRequest) -> Plan:
     """Everything that needs no bus: load, repeat, limit-check, refuse existing outputs.
 
     Raises an :class:`InputError` (``LimitViolation``, ``TrajectoryError``,
     ``ConfigError``, ``ModelError``) before anything is opened.
     """
-    from daq.limits import check_trajectory, limits_for
+    from daq.limits import check_trajectory
     from daq.traj.io import load_trajectory, resolve_trajectory_path
-    from ident.model import load_robot
 
     cfg = req.config
     if req.periods < 1:
@@ -121,8 +131,7 @@ def prepare(req: RecordRequest) -> Plan:
     elif journal.exists():
         # a journal is a recording too: even --force never destroys unrecovered samples
         raise InputError(f"{journal}: an unrecovered journal exists; run 'daq recover' first.")
-    robot = load_robot(cfg.robot_urdf, joints=list(cfg.joint_names))
-    limits = limits_for(robot, _ddq_limits(cfg))
+    robot, limits = cell_limits(cfg)
     traj_file = resolve_trajectory_path(req.traj, cfg.folder)
     traj = load_trajectory(req.traj, cfg.folder)
     if traj.n_joints != len(cfg.joints):

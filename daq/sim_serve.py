@@ -93,6 +93,10 @@ def serve(
         raise InputError(f"--port {port}: not a TCP port number.")
     from drivers.sim.slcan_bridge import SlcanBridge
 
+    from daq.record_plan import cell_limits, sim_rest_pose
+
+    _, limits = cell_limits(cfg)
+    q0 = sim_rest_pose(limits.with_margin(cfg.margin))
     stop = stop or threading.Event()
     channel = f"dynid-serve-{os.getpid()}"
     bus = BusSpec(interface="virtual", channel=channel, bitrate=cfg.bus.bitrate)
@@ -101,7 +105,7 @@ def serve(
         for sig in (signal.SIGINT, signal.SIGTERM):
             old[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
-        with make_sim_cell(cfg, bus, inject=inject, seed=seed), \
+        with make_sim_cell(cfg, bus, inject=inject, q0=q0, seed=seed), \
                 SlcanBridge(host, port, channel) as bridge:
             actual = int(getattr(bridge, "port", port))
             log.warning("simulated cell serving slcan on socket://%s:%d", host, actual)
