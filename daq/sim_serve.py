@@ -91,9 +91,8 @@ def serve(
     _check_loopback(host)
     if not 0 <= port <= 65535:
         raise InputError(f"--port {port}: not a TCP port number.")
-    from drivers.sim.slcan_bridge import SlcanBridge
-
     from daq.record_plan import cell_limits, sim_rest_pose
+    from drivers.sim.slcan_bridge import SlcanBridge
 
     _, limits = cell_limits(cfg)
     q0 = sim_rest_pose(limits.with_margin(cfg.margin))
