@@ -59,7 +59,9 @@ def _cell(args: argparse.Namespace) -> _Cell:
     from daq.config import load_config
     from ident.model import load_robot
 
-    overrides = {"robot.urdf": getattr(args, "robot", None)}
+    robot_flag = getattr(args, "robot", None)
+    # a path given on the command line is relative to the working folder, not the config's
+    overrides = {"robot.urdf": None if robot_flag is None else str(Path(robot_flag).resolve())}
     cfg = load_config(getattr(args, "config", None), overrides=overrides)
     robot = load_robot(cfg.robot_urdf)
     if getattr(args, "ddq_max", None):

@@ -114,3 +114,14 @@ def test_registered_in_the_daq_command() -> None:
     daq_cli = pytest.importorskip("daq.cli")
     code = daq_cli.main(["traj", "check", "line"])
     assert code == 0
+
+
+def test_robot_flag_is_relative_to_the_working_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "copy.urdf").write_text((FIXTURES / "rh06.urdf").read_text())
+    monkeypatch.chdir(tmp_path)
+    code, _, err = _run(["traj", "check", "line", "--robot", "copy.urdf"], capsys)
+    assert code == 0, err
+    code, _, err = _run(["traj", "check", "line", "--robot", "missing.urdf"], capsys)
+    assert code == 2 and "missing.urdf" in err
