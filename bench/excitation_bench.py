@@ -5,7 +5,8 @@ optimised fifth-order excitation against the best of ``--random`` (100) random F
 series of the same order that pass the same limits, margin and floor (dense check).
 Target: at least 10x lower, in less than 3 minutes.
 
-    .venv/bin/python bench/excitation_bench.py [--starts 4] [--screen 10] [--seed 0] [--random 100]
+    .venv/bin/python bench/excitation_bench.py [--starts 4] [--screen 10] [--seed 0]
+        [--random 100] [--floor 0.3] [--keep-out 0.3]
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def main() -> None:
     ap.add_argument("--random", type=int, default=100)
     ap.add_argument("--margin", type=float, default=0.1)
     ap.add_argument("--criterion", default="cond")
+    ap.add_argument("--floor", type=float, default=0.30, help="m; negative: none")
+    ap.add_argument("--keep-out", type=float, default=0.30, help="m; 0: none")
     args = ap.parse_args()
 
     cfg = load_config()
@@ -38,10 +41,21 @@ def main() -> None:
     limits = limits_for(robot, acc)
 
     t0 = time.perf_counter()
-    problem = DesignProblem(robot, limits, margin=args.margin, criterion=args.criterion)
+    problem = DesignProblem(
+        robot,
+        limits,
+        margin=args.margin,
+        criterion=args.criterion,
+        floor=None if args.floor < 0 else args.floor,
+        keep_out=args.keep_out or None,
+    )
     res = design_excitation(problem, starts=args.starts, seed=args.seed, screen=args.screen)
     t_design = time.perf_counter() - t0
     print(f"robot {robot.name}: {robot.n} joints, base parameters r = {compute_base(robot).rank}")
+    print(
+        f"constraints: Table 1 limits with a {args.margin:.0%} margin, floor "
+        f"{problem.floor} m, keep-out radius {problem.keep_out} m"
+    )
     print(
         f"design ({args.criterion}, {args.starts} starts, seed {args.seed}): "
         f"{t_design:.1f} s incl. setup, {res.n_evals} objective evaluations"
