@@ -119,6 +119,12 @@ def prepare(req: RecordRequest) -> Plan:
         raise InputError(f"--periods must be at least 1, not {req.periods}.")
     if not req.rest_s >= 0:
         raise InputError(f"the closing rest must not be negative, not {req.rest_s} s.")
+    if req.inject:
+        if not req.sim:
+            raise InputError("--inject needs --sim: faults are injected into the simulated cell.")
+        from drivers.sim.faults import parse_faults
+
+        parse_faults(",".join(req.inject))  # a bad fault string is bad input, found now
     out = Path(req.out)
     journal = journal_path(out)
     truth = truth_path(out) if req.sim else None

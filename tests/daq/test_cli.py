@@ -116,3 +116,13 @@ def test_sim_serve_refuses_non_loopback(cell_dir: Path, capsys) -> None:
     code = main(["sim", "serve", "--config", str(cell_dir / "cell.toml"), "--host", "0.0.0.0"])
     assert code == 2
     assert "loopback" in _one_line(capsys.readouterr().err)
+
+
+def test_inject_needs_sim_and_a_valid_fault(cell_dir: Path, tmp_path: Path, capsys) -> None:
+    base = ["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+            "--out", str(tmp_path / "x.parquet"), "--no-progress"]
+    assert main([*base, "--inject", "heartbeat_stop:node=2:at=10"]) == 2
+    assert "--sim" in _one_line(capsys.readouterr().err)
+    assert main([*base, "--sim", "--inject", "heartbeat_stop:node=2"]) == 2
+    assert "heartbeat_stop:node=2" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "x.parquet").exists()
