@@ -19,10 +19,12 @@ returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
 from __future__ import annotations
 
 import itertools
+import json
 import logging
 import math
 import re
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -93,15 +95,40 @@ def segments_of(t: np.ndarray, period: float, max_gap_periods: float) -> list[sl
 
 
 _ORDER_KEYS = ("order", "harmonics", "n_harmonics")
-_HZ_KEYS = ("base_frequency_hz", "base_hz", "f0_hz", "fundamental_hz")
+_HZ_KEYS = ("base_frequency_hz", "base_hz", "f0_hz", "fundamental_hz", "freq_hz")
 _RAD_KEYS = ("base_frequency_rad_s", "wf", "omega_f", "base_omega")
 
 
-def trajectory_bandwidth_hz(meta: dict[str, Any]) -> float | None:
-    """Highest harmonic of the session's trajectory (order × base frequency, Hz), if known."""
+def _trajectory_file(traj: dict[str, Any], folder: Path | None) -> dict[str, Any]:
+    """The trajectory file the metadata names, if it lies in ``folder`` and is JSON."""
+    name = traj.get("file")
+    if folder is None or not isinstance(name, str) or not name:
+        return {}
+    path = folder / Path(name).name
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def trajectory_bandwidth_hz(meta: dict[str, Any], folder: Path | None = None) -> float | None:
+    """Highest harmonic of the session's trajectory (order × base frequency, Hz), if known.
+
+    Read from the metadata's ``trajectory`` object, or from the trajectory file it
+    names when that file lies in ``folder`` (the session's folder).
+    """
     traj = meta.get("trajectory")
     if not isinstance(traj, dict):
         return None
+    for source in (traj, {**_trajectory_file(traj, folder), **traj}):
+        band = _bandwidth(source)
+        if band is not None:
+            return band
+    return None
+
+
+def _bandwidth(traj: dict[str, Any]) -> float | None:
     order = next((traj[k] for k in _ORDER_KEYS if isinstance(traj.get(k), int | float)), None)
     if order is None and isinstance(traj.get("kind"), str):
         m = re.fullmatch(r"fourier(\d+)", traj["kind"])
@@ -139,7 +166,7 @@ def resolve_settings(session: Session, settings: PreprocessSettings) -> Preproce
     nyq = rate / 2.0 / settings.decimate
     cutoff = settings.cutoff_hz
     if cutoff is None:
-        band = trajectory_bandwidth_hz(session.meta)
+        band = trajectory_bandwidth_hz(session.meta, session.path.parent)
         if band is None:
             valid = session.valid
             band = _spectral_bandwidth_hz(
@@ -321,7 +348,7 @@ def preprocess(session: Session, settings: PreprocessSettings | None = None) -> 
 def _cutoff_source(session: Session, settings: PreprocessSettings) -> str:
     if settings.cutoff_hz is not None:
         return "given"
-    if trajectory_bandwidth_hz(session.meta) is not None:
+    if trajectory_bandwidth_hz(session.meta, session.path.parent) is not None:
         return f"{settings.bandwidth_factor:g} x trajectory order x base frequency (metadata)"
     return (
         f"{settings.bandwidth_factor:g} x frequency holding {settings.energy_fraction:.0%} "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -63,6 +64,17 @@ def test_bandwidth_from_metadata_in_hz_rad_or_kind() -> None:
         == pytest.approx(1.0)
     assert trajectory_bandwidth_hz({"trajectory": {"kind": "line"}}) is None
     assert trajectory_bandwidth_hz({}) is None
+
+
+def test_bandwidth_from_the_trajectory_file_daq_names(tmp_path: Path) -> None:
+    (tmp_path / "f5.traj.json").write_text(
+        json.dumps({"kind": "fourier", "order": 5, "wf": 2 * math.pi * 0.05, "a": [], "b": []})
+    )
+    meta = {"trajectory": {"kind": "fourier", "file": "f5.traj.json", "periods": 2}}
+    assert trajectory_bandwidth_hz(meta, tmp_path) == pytest.approx(0.25)
+    assert trajectory_bandwidth_hz(meta) is None  # no folder: the file is not looked for
+    (tmp_path / "f5.traj.json").write_text("{broken")
+    assert trajectory_bandwidth_hz(meta, tmp_path) is None
 
 
 def test_cutoff_from_metadata_and_from_spectrum(tmp_path: Path, sim, robot) -> None:
