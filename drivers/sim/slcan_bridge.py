@@ -201,16 +201,24 @@ class _Client:
                 msg = bus.recv(self.bridge.POLL_S)
             except (can.CanError, OSError, ValueError):
                 return
-            if msg is None:
-                continue
-            line = format_frame(msg)
-            if line is None:
+            lines: list[bytes] = []
+            while msg is not None:
+                line = format_frame(msg)
+                if line is not None:
+                    lines.append(line)
+                if len(lines) >= self.bridge.MAX_BATCH:
+                    break
+                try:  # drain what is already queued: one send for the whole burst
+                    msg = bus.recv(0.0)
+                except (can.CanError, OSError, ValueError):
+                    msg = None
+            if not lines:
                 continue
             try:
-                self.write(line)
+                self.write(b"".join(lines))
             except OSError:
                 return
-            self.bridge.frames_out += 1
+            self.bridge.frames_out += len(lines)
 
     def _close_bus(self) -> None:
         self._bus_stop.set()
@@ -240,6 +248,7 @@ class SlcanBridge:
     POLL_S: float = 0.1  #: how often blocking loops look at the stop flag
     JOIN_TIMEOUT_S: float = 2.0  #: how long :meth:`close` waits for each thread
     MAX_LINE: int = 64  #: longest accepted command line (characters)
+    MAX_BATCH: int = 64  #: frames sent to a client in one write at most
 
     def __init__(
         self,

@@ -129,3 +129,23 @@ def test_only_loopback_and_bounded_clients() -> None:
         b.close()
         a.close()
     bridge.close()  # idempotent
+
+
+def test_a_burst_of_frames_arrives_complete_and_in_order() -> None:
+    ch = channel_name()
+    with SlcanBridge(channel=ch) as bridge, can.Bus(interface="virtual", channel=ch) as peer:
+        client = _client(bridge)
+        try:
+            assert client.get_version(2.0) == (10, 13)  # 'O' has been served before this
+            n = 3 * SlcanBridge.MAX_BATCH + 5
+            for k in range(n):
+                peer.send(can.Message(arbitration_id=0x180 + k % 64, is_extended_id=False,
+                                      data=k.to_bytes(2, "little")))  # fmt: skip
+            got = []
+            while len(got) < n:
+                msg = client.recv(2.0)
+                assert msg is not None, f"only {len(got)} of {n} frames arrived"
+                got.append(int.from_bytes(msg.data, "little"))
+            assert got == list(range(n))
+        finally:
+            client.shutdown()
