@@ -21,7 +21,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from ident.errors import ConfigError, DynidError, InputError
+from ident.errors import ConfigError, DynidError, InputError, ResultError
 
 __all__ = ["main"]
 
@@ -173,19 +173,25 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from ident.model import load_robot
     from ident.pipeline import predict_prepared
     from ident.preprocess import preprocess
-    from ident.result import parameter_vector, read_result, settings_of
+    from ident.result import offset_vector, parameter_vector, read_result, settings_of
     from ident.session import read_session
 
     rpath, spath = Path(args.result), Path(args.session)
     result = read_result(rpath)
+    if "model" in result["methods"].get(args.method, {}):
+        raise ResultError(
+            f"{rpath}: method {args.method!r} uses the model "
+            f"{result['methods'][args.method]['model']!r}, which this version cannot predict."
+        )
     params = parameter_vector(result, args.method, rpath)
+    offsets = offset_vector(result, args.method, rpath)
     urdf = args.robot or result["robot"].get("urdf")
     robot = load_robot(urdf, joints=result["robot"]["joints"])
     if robot.urdf_sha256 != result["robot"].get("urdf_sha256", robot.urdf_sha256):
         log.warning("%s: the URDF differs from the one the result was identified with", urdf)
     session = read_session(spath, robot)
     prep = preprocess(session, settings_of(result, rpath))
-    pred = predict_prepared(robot, params, prep)
+    pred = predict_prepared(robot, params, prep) + offsets
     out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
     if out.resolve() in {rpath.resolve(), spath.resolve()}:
         raise ConfigError(f"{out}: the output would overwrite an input file.")

@@ -26,6 +26,7 @@ __all__ = [
     "OPTIONAL_PARAMS",
     "PREPROCESSING_KEYS",
     "RESULT_FORMAT",
+    "offset_vector",
     "parameter_list",
     "parameter_vector",
     "read_result",
@@ -95,12 +96,7 @@ def parameter_vector(
     for k, entry in enumerate(methods[method]["parameters"]):
         j, nm = entry["joint"], entry["name"]
         if nm in OPTIONAL_PARAMS:
-            if entry["value"] != 0.0:
-                raise ResultError(
-                    f"{path}: methods.{method}.parameters[{k}] uses {nm!r}, a term this "
-                    "version cannot predict."
-                )
-            continue
+            continue  # see offset_vector
         if j not in joints or nm not in PARAM_NAMES:
             raise ResultError(
                 f"{path}: methods.{method}.parameters[{k}] names an unknown joint or parameter "
@@ -116,6 +112,23 @@ def parameter_vector(
             f"{path}: methods.{method}.parameters lacks {joints[a]} {PARAM_NAMES[b]}."
         )
     return out.reshape(-1)
+
+
+def offset_vector(
+    result: Mapping[str, Any], method: str, path: Path | str = "result.json"
+) -> np.ndarray:
+    """Per-joint constant torque offsets ``fo`` ``(n,)`` N·m of a method (0 where absent)."""
+    joints = list(result["robot"]["joints"])
+    out = np.zeros(len(joints))
+    for k, entry in enumerate(result["methods"][method]["parameters"]):
+        if entry["name"] == "fo":
+            if entry["joint"] not in joints:
+                raise ResultError(
+                    f"{path}: methods.{method}.parameters[{k}] names an unknown joint "
+                    f"{entry['joint']!r}."
+                )
+            out[joints.index(entry["joint"])] = float(entry["value"])
+    return out
 
 
 def settings_of(result: Mapping[str, Any], path: Path | str = "result.json") -> Any:

@@ -161,3 +161,26 @@ def test_output_folder_that_is_a_file_exit_2(produced, tmp_path: Path, capsys) -
     code = main(["run", str(produced["train"]), "--out", str(f), "--methods", "ols", "--quiet"])
     assert code == 2 and "taken" in _one_error_line(capsys)
     assert f.read_text() == "keep me"
+
+
+def test_predict_applies_constant_offsets_fo(produced, tmp_path: Path) -> None:
+    res = json.loads(json.dumps(produced["result"]))
+    res["methods"]["wls"]["parameters"].append({"joint": "joint2", "name": "fo", "value": 1.5})
+    with_fo = tmp_path / "result.json"
+    with_fo.write_text(json.dumps(res))
+    args = [str(produced["val"]), "--method", "wls"]
+    assert main(["predict", str(with_fo), *args, "--out", str(tmp_path / "a.parquet")]) == 0
+    assert main(["predict", str(produced["out"] / "result.json"), *args,
+                 "--out", str(tmp_path / "b.parquet")]) == 0
+    a, b = pd.read_parquet(tmp_path / "a.parquet"), pd.read_parquet(tmp_path / "b.parquet")
+    np.testing.assert_allclose(a["tau2_pred"] - b["tau2_pred"], 1.5)
+    np.testing.assert_allclose(a["tau1_pred"], b["tau1_pred"])
+
+
+def test_predict_refuses_an_unknown_model(produced, tmp_path: Path, capsys) -> None:
+    res = json.loads(json.dumps(produced["result"]))
+    res["methods"]["wls"]["model"] = "stribeck"
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(res))
+    code = main(["predict", str(path), str(produced["val"]), "--method", "wls"])
+    assert code == 2 and "stribeck" in _one_error_line(capsys)
