@@ -31,7 +31,8 @@ class JointSpec:
     ``tau_joint = direction * gear_ratio * efficiency * kt_nm_per_a * i`` (current path) or
     ``direction * gear_ratio * efficiency * rated_torque_nm * raw / 1000`` (torque path,
     CiA 402 0x6077 is in thousandths of the rated torque).
-    Joint position: ``q = direction * 2*pi * (enc - offset_counts) / (counts_per_rev * gear_ratio)``.
+    Joint position:
+    ``q = direction * 2*pi * (enc - offset_counts) / (counts_per_rev * gear_ratio)``.
     """
 
     name: str
