@@ -13,13 +13,11 @@ SYNC period: 0x1006 (communication cycle period, µs) once the master wrote it, 
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import logging
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NamedTuple
 
 import can
 import canopen
@@ -29,22 +27,12 @@ from drivers.sim.drive import SimDrive
 from drivers.sim.errors import SimError
 from drivers.sim.faults import FaultPlan
 from drivers.sim.physics import Physics, PhysicsState, ServoPhysics
+from drivers.sim.truth_buffer import TruthBuffer, TruthSample
 from drivers.spec import BusSpec, JointSpec
 
-__all__ = ["SimCell", "TruthSample"]
+__all__ = ["SimCell", "TruthBuffer", "TruthSample"]
 
 logger = logging.getLogger(__name__)
-
-
-class TruthSample(NamedTuple):
-    """What really happened at one SYNC: ``q, dq, ddq, tau_true`` (n,) SI, joint side."""
-
-    sync_index: int
-    t: float
-    q: np.ndarray
-    dq: np.ndarray
-    ddq: np.ndarray
-    tau_true: np.ndarray
 
 
 class SimCell:
@@ -57,10 +45,11 @@ class SimCell:
     :param physics: default :class:`ServoPhysics` (servo lag, no load).
     :param faults: faults to inject at given SYNC counts.
     :param q0: start position (n,) rad, default zeros.
-    :param truth_capacity: how many :class:`TruthSample` the ring buffer keeps.
+    :param truth_capacity: how many :class:`TruthSample` :attr:`truth` keeps (ring buffer).
     """
 
     MAX_MEASURED_DT_S: float = 0.1  #: a longer gap between SYNCs is a pause, not a period
+    MAX_LOGGED_ERRORS: int = 5  #: failing SYNCs logged with a traceback (then only counted)
     NOTIFIER_CYCLE_S: float = 0.05  #: receive-thread wake-up; bounds how long shutdown waits
 
     def __init__(
@@ -73,7 +62,7 @@ class SimCell:
         faults: FaultPlan | None = None,
         q0: np.ndarray | None = None,
         seed: int = 0,
-        truth_capacity: int = 200_000,
+        truth_capacity: int = 100_000,
     ) -> None:
         self.joints = tuple(joints)
         n = len(self.joints)
@@ -86,12 +75,14 @@ class SimCell:
             if len(eds_list) != n:
                 raise SimError(f"{len(eds_list)} EDS files given for {n} drives")
         self.physics: Physics = physics if physics is not None else ServoPhysics(n)
-        if self.physics.n_joints != n:
-            raise SimError(f"the physics has {self.physics.n_joints} joints, the cell {n} drives")
+        n_phys = getattr(self.physics, "n_joints", n)
+        if n_phys != n:
+            raise SimError(f"the physics has {n_phys} joints, the cell {n} drives")
         self.faults = faults if faults is not None else FaultPlan([])
         self.lock = threading.RLock()
-        self.truth: collections.deque[TruthSample] = collections.deque(maxlen=truth_capacity)
-        self.sync_count = 0
+        self.truth = TruthBuffer(n, truth_capacity)
+        self.sync_count = 0  #: SYNC frames served
+        self.sync_errors = 0  #: SYNCs whose processing raised (logged)
         self._last_sync_ts: float | None = None
         self._t = 0.0
         self._closed = False
@@ -164,34 +155,12 @@ class SimCell:
 
     def true_parameters(self) -> dict[str, dict[str, float]]:
         """The physics' true parameters ``{joint: {m, mx, ..., fv}}`` (empty without a robot)."""
-        return self.physics.true_parameters() or {}
+        get = getattr(self.physics, "true_parameters", None)
+        return (get() if get is not None else None) or {}
 
     def truth_arrays(self) -> dict[str, np.ndarray]:
-        """The truth ring buffer stacked.
-
-        ``sync_index, t`` (N,) and ``q, dq, ddq, tau_true`` (N, n).
-        """
-        with self.lock:
-            samples = list(self.truth)
-        n = len(self.joints)
-        if not samples:
-            z = np.zeros((0, n))
-            return {
-                "sync_index": np.zeros(0, int),
-                "t": np.zeros(0),
-                "q": z,
-                "dq": z.copy(),
-                "ddq": z.copy(),
-                "tau_true": z.copy(),
-            }
-        return {
-            "sync_index": np.array([s.sync_index for s in samples]),
-            "t": np.array([s.t for s in samples]),
-            "q": np.stack([s.q for s in samples]),
-            "dq": np.stack([s.dq for s in samples]),
-            "ddq": np.stack([s.ddq for s in samples]),
-            "tau_true": np.stack([s.tau_true for s in samples]),
-        }
+        """The truth ring buffer stacked, oldest first (see :meth:`TruthBuffer.arrays`)."""
+        return self.truth.arrays()
 
     # ------------------------------------------------------------------ SYNC
     def _resubscribe_sync(self) -> None:
@@ -233,17 +202,25 @@ class SimCell:
         with self.lock:
             self.sync_count += 1
             k = self.sync_count
-            self.faults.fire(k, self)
-            dt = self._period(timestamp)
-            drives = self.drives
-            q_cmd = np.array([d.setpoint(dt) for d in drives])
-            st = self.physics.step(q_cmd, dt)
-            self.state = st
-            self._t += dt
-            q, dq, tau = st.q.tolist(), st.dq.tolist(), st.tau_measured.tolist()
-            for i, d in enumerate(drives):
-                d.update(q[i], dq[i], tau[i])
-            self.truth.append(TruthSample(k, self._t, st.q, st.dq, st.ddq, st.tau))
-            for d in drives:
-                d.on_sync()
-                d.send_tpdos()
+            try:
+                self._cycle(k, timestamp)
+            except Exception:  # canopen would swallow it: say what broke, keep serving
+                self.sync_errors += 1
+                if self.sync_errors <= self.MAX_LOGGED_ERRORS:
+                    logger.exception("simulated cell: SYNC %d failed", k)
+
+    def _cycle(self, k: int, timestamp: float) -> None:
+        self.faults.fire(k, self)
+        dt = self._period(timestamp)
+        drives = self.drives
+        q_cmd = np.array([d.setpoint(dt) for d in drives])
+        st = self.physics.step(q_cmd, dt)
+        self.state = st
+        self._t += dt
+        q, dq, tau = st.q.tolist(), st.dq.tolist(), st.tau_measured.tolist()
+        for i, d in enumerate(drives):
+            d.update(q[i], dq[i], tau[i])
+        self.truth.append(k, self._t, st.q, st.dq, st.ddq, st.tau)
+        for d in drives:
+            d.on_sync()
+            d.send_tpdos()

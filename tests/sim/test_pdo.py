@@ -5,6 +5,7 @@ from __future__ import annotations
 import struct
 
 import numpy as np
+import pytest
 
 from drivers.sim.cell import SimCell
 from drivers.sim.physics import ServoPhysics
@@ -102,3 +103,32 @@ def test_rpdo_controlword_drives_the_state_machine_and_short_rpdo_is_refused(bus
         master.send(0x202, b"\x00\x00")  # 2 bytes instead of 6
         frames = master.log.wait_count(0x82, 1, timeout=1.0)
         assert frames and frames[-1][1][:2] == struct.pack("<H", 0x8210)
+
+
+def test_truth_ring_buffer_keeps_the_last_samples_in_order() -> None:
+    from drivers.sim.truth_buffer import TruthBuffer
+
+    buf = TruthBuffer(2, capacity=5)
+    for k in range(1, 9):
+        v = np.array([k, -k], float)
+        buf.append(k, 0.01 * k, v, 2 * v, 3 * v, 4 * v)
+    assert len(buf) == 5
+    a = buf.arrays()
+    assert a["sync_index"].tolist() == [4, 5, 6, 7, 8]
+    np.testing.assert_allclose(a["tau_true"][:, 1], [-16, -20, -24, -28, -32])
+    assert buf[-1].sync_index == 8 and buf[0].sync_index == 4
+    np.testing.assert_allclose(buf[-1].ddq, [24, -24])
+    with pytest.raises(IndexError):
+        buf[5]
+
+
+def test_a_physics_error_is_counted_and_the_cell_keeps_serving(bus, master) -> None:
+    class Broken(ServoPhysics):
+        def step(self, q_cmd, dt):
+            raise ValueError("boom")
+
+    with SimCell(bus, [joint(1)], EDS, physics=Broken(1)) as cell:
+        node = master.node(1)
+        master.sync(3)
+        assert node.sdo[0x1000].raw == 0x00020192  # still answering
+        assert cell.sync_errors == 3 and cell.sync_count == 3
