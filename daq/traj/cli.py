@@ -126,6 +126,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
         criterion=args.criterion,
         n_obj=args.n_obj,
         n_con=args.n_con,
+        n_ws=args.n_ws,
     )
 
     def progress(msg: str) -> None:
@@ -155,6 +156,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
             "check_rate_hz": args.check_rate,
             "n_obj": args.n_obj,
             "n_con": args.n_con,
+            "n_ws": args.n_ws,
         }
     )
     traj = res.trajectory
@@ -314,6 +316,7 @@ def register(subparsers: Any) -> None:
                    help="rate of the dense limit and floor check, Hz (1000)")
     d.add_argument("--n-obj", type=int, default=80, help="regressor samples per period (80)")
     d.add_argument("--n-con", type=int, default=120, help="constraint samples per period (120)")
+    d.add_argument("--n-ws", type=int, default=400, help="workspace samples per period (400)")
     d.add_argument("--out", required=True, help="output .traj.json")
     d.set_defaults(func=_cmd_design)
 

@@ -107,6 +107,8 @@ class DesignProblem:
         criterion: str = "cond",
         n_obj: int = 80,
         n_con: int = 120,
+        n_ws: int = 400,
+        workspace_buffer: float = 0.02,
         reduce: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         if criterion not in CRITERIA:
@@ -115,8 +117,8 @@ class DesignProblem:
             raise TrajectoryError(f"base frequency must be positive, got {freq_hz} Hz.")
         if limits.n != robot.n:
             raise TrajectoryError(f"{limits.n} joint limits for the {robot.n} joints of the robot.")
-        if n_obj < 2 or n_con < 4:
-            raise TrajectoryError("the design needs n_obj >= 2 and n_con >= 4 samples.")
+        if n_obj < 2 or n_con < 4 or n_ws < 4:
+            raise TrajectoryError("the design needs n_obj >= 2, n_con >= 4, n_ws >= 4 samples.")
         from ident.regressor import regressor
 
         if reduce is None:
@@ -146,6 +148,9 @@ class DesignProblem:
         self.t_con = np.arange(n_con) * period / n_con
         self._g_obj = [m @ self._basis for m in fourier_basis(self.t_obj, self.wf, self.order)]
         self._g_con = [m @ self._basis for m in fourier_basis(self.t_con, self.wf, self.order)]
+        self.t_ws = np.arange(n_ws) * period / n_ws
+        self._g_ws = [m @ self._basis for m in fourier_basis(self.t_ws, self.wf, self.order)]
+        self.workspace_buffer = float(workspace_buffer)
         self._lin_a, self._lin_b = self._linear_constraints()
         self._data = robot.model.createData()
         self._fid = robot.model.getFrameId(robot.tcp_frame)
@@ -166,9 +171,10 @@ class DesignProblem:
         return FourierTrajectory(self.wf, ab[:, : self.order], ab[:, self.order :], q0, periods)
 
     def states(self, x: np.ndarray, grid: str = "obj") -> tuple[np.ndarray, ...]:
-        """``q, dq, ddq`` (N, n) on the objective or constraint grid."""
+        """``q, dq, ddq`` (N, n) on the objective (``obj``), limit (``con``) or workspace
+        (``ws``) grid."""
         q0, c = self.split(x)
-        gq, gdq, gddq = self._g_obj if grid == "obj" else self._g_con
+        gq, gdq, gddq = {"obj": self._g_obj, "con": self._g_con, "ws": self._g_ws}[grid]
         return q0 + gq @ c.T, gdq @ c.T, gddq @ c.T
 
     # ---- objective -------------------------------------------------------------------
@@ -255,13 +261,15 @@ class DesignProblem:
         return np.stack(cols, axis=1) if cols else np.zeros((p.shape[0], 0))
 
     def workspace_fun(self, x: np.ndarray) -> np.ndarray:
-        q = self.states(x, "con")[0]
-        return self.workspace_values(self.tool_positions(q)).T.reshape(-1)
+        """Workspace margins (m) on the workspace grid, less ``workspace_buffer`` (>= 0 wanted)."""
+        q = self.states(x, "ws")[0]
+        values = self.workspace_values(self.tool_positions(q)).T.reshape(-1)
+        return values - self.workspace_buffer
 
     def workspace_jac(self, x: np.ndarray) -> np.ndarray:
         """Jacobian of :meth:`workspace_fun` (rows floor block then keep-out block)."""
-        q = self.states(x, "con")[0]
-        gq = self._g_con[0]
+        q = self.states(x, "ws")[0]
+        gq = self._g_ws[0]
         m = q.shape[0]
         blocks = []
         if self.floor is not None:

@@ -18,7 +18,7 @@ def reduce(robot):  # type: ignore[no-untyped-def]
 
 
 def _problem(robot, limits, reduce, **kw) -> DesignProblem:  # type: ignore[no-untyped-def]
-    opts = {"order": 5, "margin": 0.1, "n_obj": 24, "n_con": 40, "reduce": reduce}
+    opts = {"order": 5, "margin": 0.1, "n_obj": 24, "n_con": 40, "n_ws": 60, "reduce": reduce}
     opts.update(kw)
     return DesignProblem(robot, limits, **opts)
 
@@ -65,7 +65,7 @@ def test_logdet_criterion_runs(robot, table1: JointLimits, reduce) -> None:  # t
 
 
 def test_workspace_jacobian_matches_finite_differences(robot, table1: JointLimits, reduce) -> None:  # type: ignore[no-untyped-def]
-    prob = _problem(robot, table1, reduce, n_con=8)
+    prob = _problem(robot, table1, reduce, n_ws=8, workspace_buffer=0.0)
     x = prob.random_start(np.random.default_rng(1))
     jac = prob.workspace_jac(x)
     assert jac.shape == (16, prob.nvar)  # floor and keep-out rows
