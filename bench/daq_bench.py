@@ -88,7 +88,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
             if not bool(np.all(s.valid)):
                 invalid += 1
 
-        cpu0, wall0 = time.process_time(), time.perf_counter()
+        cpu0, wall0, thr0 = time.process_time(), time.perf_counter(), time.thread_time()
         skipped = 0
         try:
             summary = cell.run(lambda k: q0, n_cycles, on_sample, rate)
@@ -96,6 +96,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
         except Exception as exc:  # a bench reports, it does not stop
             error = f"{type(exc).__name__}: {exc}"
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+        loop_cpu = time.thread_time() - thr0
     jpath.unlink(missing_ok=True)
     got = cycles[cycles >= 0]
     # lost: SYNC slots the master skipped (late by a whole period) or never reached
@@ -111,6 +112,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
         "p99_us": float(np.percentile(dev, 99) * 1e6),
         "max_us": float(np.max(dev) * 1e6),
         "cpu": cpu / wall if wall > 0 else float("nan"),
+        "loop_cpu": loop_cpu / wall if wall > 0 else float("nan"),
         "error": error,  # type: ignore[dict-item]
     }
 
@@ -129,17 +131,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.bus_load_only:
         return 0
     print(f"\nsimulated cell, {len(cfg.joints)} drives, virtual bus, {args.seconds:g} s per rate")
+    print("CPU: whole process (master + simulated drives + journal) / wall time; loop: the "
+          "SYNC master thread alone (time.thread_time)")
     print("lost: SYNC slots skipped; invalid: cycles where a TPDO missed its deadline "
           "(80 % of the period); jitter: |SYNC period - 1/rate|")
     print(f"{'rate Hz':>8} {'received':>9} {'lost':>6} {'invalid':>8} {'jit p50 us':>11} "
-          f"{'p99 us':>8} {'max us':>8} {'CPU':>6}")
+          f"{'p99 us':>8} {'max us':>8} {'CPU':>6} {'loop':>5}")
     best = 0.0
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             r = run_rate(cfg, rate, args.seconds, Path(tmp))
             print(f"{rate:>8g} {r['received']:>9.0f} {r['lost']:>6.0f} {r['invalid']:>8.0f} "
                   f"{r['p50_us']:>11.0f} {r['p99_us']:>8.0f} {r['max_us']:>8.0f} "
-                  f"{100 * r['cpu']:>5.0f}%" + (f"  ({r['error']})" if r["error"] else ""))
+                  f"{100 * r['cpu']:>5.0f}% {100 * r['loop_cpu']:>4.0f}%"
+                  + (f"  ({r['error']})" if r["error"] else ""))
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
     print(f"\nhighest rate with zero lost cycles for {args.seconds:g} s: "
