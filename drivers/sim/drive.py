@@ -26,8 +26,8 @@ import canopen
 from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
-from drivers.sim.errors import ConfigurationError
 from drivers.sim.heartbeat import HeartbeatProducer
+from drivers.sim.od import SimNode, load_od, seed_values
 from drivers.sim.pdo import PdoChannel, check_mapping, read_channels
 from drivers.sim.statemachine import (
     CSP,
@@ -38,7 +38,7 @@ from drivers.sim.statemachine import (
 )
 from drivers.spec import JointSpec
 
-__all__ = ["NMT_OPERATIONAL", "NMT_PRE_OPERATIONAL", "NMT_STOPPED", "SimDrive"]
+__all__ = ["NMT_OPERATIONAL", "NMT_PRE_OPERATIONAL", "NMT_STOPPED", "SimDrive", "load_od"]
 
 logger = logging.getLogger(__name__)
 
@@ -47,38 +47,7 @@ ABORT_UNSUPPORTED_ACCESS = 0x06010000
 ABORT_VALUE_RANGE = 0x06090030
 EMCY_PDO_LENGTH = 0x8210  #: PDO not processed due to length error
 FE_WINDOW_OFF = 0xFFFFFFFF
-REQUIRED = (0x6040, 0x6041, 0x6064)
 DEFAULT_QUICK_STOP_DECEL = 5.0  # rad/s^2, joint side, when neither 0x6085 nor ddq_max is known
-
-
-class _SimNode(canopen.LocalNode):
-    """A LocalNode that tells its drive after a write has been stored."""
-
-    def __init__(self, node_id: int, od: canopen.ObjectDictionary, after_write: Callable) -> None:
-        super().__init__(node_id, od)
-        self._after_write = after_write
-
-    def set_data(
-        self, index: int, subindex: int, data: bytes, check_writable: bool = False
-    ) -> None:
-        super().set_data(index, subindex, data, check_writable)
-        self._after_write(index, subindex)
-
-
-def load_od(eds: Path | str | canopen.ObjectDictionary, node_id: int) -> canopen.ObjectDictionary:
-    """Import an EDS for ``node_id``; a broken file becomes a :class:`ConfigurationError`."""
-    if isinstance(eds, canopen.ObjectDictionary):
-        return eds
-    try:
-        od = canopen.import_od(str(eds), node_id)
-    except Exception as exc:
-        raise ConfigurationError(f"EDS {eds} cannot be read: {exc}.", node_id=node_id) from exc
-    missing = [f"0x{i:04X}" for i in REQUIRED if i not in od]
-    if missing:
-        raise ConfigurationError(
-            f"EDS {eds} is no CiA 402 drive: it lacks {', '.join(missing)}.", node_id=node_id
-        )
-    return od
 
 
 class SimDrive:
@@ -154,20 +123,20 @@ class SimDrive:
             (0x603F, 0): lambda: self._error_code,
             (0x1001, 0): lambda: self._error_register,
         }
-        self.node = _SimNode(node_id, od, self._after_write)
+        self._closed = False
+        self.node = SimNode(node_id, od, self._after_write)
         self._serve_sdo = self.node.sdo.on_request
         self.node.sdo.on_request = self._sdo_gate  # type: ignore[method-assign]
         # this module produces the heartbeat itself (stoppable), not canopen's periodic task
         self.node._write_callbacks.remove(self.node.nmt.on_write)
         self.node.add_write_callback(self._on_write)
         self.node.add_read_callback(self._on_read)
-        self._seeds = self._seed_values()
+        self._seeds = seed_values(od, spec, node_id, self._counts_per_rad)
         self._restore(range(0x0000, 0x10000))
         self.heartbeat = HeartbeatProducer(network, node_id, lambda: self.node.nmt._state)
         self._refresh_cache()
         network.add_node(self.node)
         network.subscribe(0, self._on_nmt)
-        self._closed = False
 
     # ------------------------------------------------------------------ life cycle
     def boot(self) -> None:
@@ -513,35 +482,6 @@ class SimDrive:
             decel = spec.ddq_max or DEFAULT_QUICK_STOP_DECEL
         self._decel = decel
 
-    def _seed_values(self) -> dict[tuple[int, int], bytes]:
-        """Values every entry starts from: commissioning from the JointSpec, then seeds
-        for entries the EDS leaves without a default (0, the node id as serial number)."""
-        spec, seeds = self.spec, {}
-        commission = {
-            (0x6075, 0): None
-            if spec.rated_current_a is None
-            else round(spec.rated_current_a * 1000),
-            (0x6076, 0): None
-            if spec.rated_torque_nm is None
-            else round(spec.rated_torque_nm * 1000),
-        }
-        for var in _variables(self.od):
-            key = (var.index, var.subindex)
-            value = commission.get(key)
-            if value is None and var.value is None and var.default is None:
-                if key == (0x6065, 0):
-                    value = round(spec.following_error_rad * self._counts_per_rad)
-                elif key == (0x1018, 4):
-                    value = self.node_id
-                elif var.data_type in (0x9, 0xA, 0xB):
-                    seeds[key] = f"sim{self.node_id}".encode()
-                    continue
-                else:
-                    value = 0
-            if value is not None and var.data_type in ODVariable.STRUCT_TYPES:
-                seeds[key] = var.encode_raw(value)
-        return seeds
-
     def _restore(self, indices: range) -> None:
         for index in [i for i in self.node.data_store if i in indices]:
             del self.node.data_store[index]
@@ -589,14 +529,3 @@ def _register_bits(code: int) -> int:
     cls = code >> 12
     bits |= {2: 0x02, 3: 0x04, 4: 0x08, 8: 0x10}.get(cls, 0)
     return bits
-
-
-def _variables(od: canopen.ObjectDictionary) -> list[ODVariable]:
-    out: list[ODVariable] = []
-    for index in od:
-        obj = od[index]
-        if isinstance(obj, ODVariable):
-            out.append(obj)
-        else:
-            out.extend(v for v in obj.values() if isinstance(v, ODVariable))
-    return out
