@@ -37,7 +37,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
-from daq.errors import JournalError
+from daq.errors import JournalError, RecordingError
 
 __all__ = [
     "HEADER_KEY",
@@ -211,6 +211,12 @@ class JournalWriter:
         if self._closed:
             raise JournalError(f"{self.path}: journal is closed; sample of cycle "
                                f"{sample.cycle} not recorded.")
+        if self.error is not None:
+            # the disk no longer takes samples: stop the motion rather than lose data
+            raise RecordingError(
+                f"{self.path}: the journal writer failed ({self.error}); "
+                f"cycle {sample.cycle} and later cannot be kept."
+            ) from self.error
         self._queue.put((sample, int(phase)))
 
     def close(self) -> None:

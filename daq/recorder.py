@@ -20,7 +20,9 @@ Order of work (nothing reaches a bus before step 3):
 Stop reasons: ``completed``, ``heartbeat_lost``, ``emergency``, ``drive_fault``,
 ``following_error``, ``bus_error``, ``stop_requested`` (Ctrl-C, SIGTERM or
 :meth:`Recording.request_stop`), ``unsafe_setpoint``, ``drive_error``, ``error`` (a
-crash in our own code), ``interrupted`` (a KeyboardInterrupt that escaped the cell).
+crash in our own code), ``interrupted`` (a KeyboardInterrupt that escaped the cell),
+``journal_failed`` (the disk stopped taking samples: the motion is stopped rather than
+recorded without being kept).
 """
 
 from __future__ import annotations
@@ -83,6 +85,7 @@ STOP_REASONS = (
     "drive_error",
     "error",
     "interrupted",
+    "journal_failed",
 )
 
 _sim_channels = itertools.count()
@@ -102,6 +105,7 @@ def stop_reason_for(exc: BaseException) -> str:
         (de.UnsafeSetpoint, "unsafe_setpoint"),
         (de.DriveError, "drive_error"),
         (KeyboardInterrupt, "interrupted"),
+        (RecordingError, "journal_failed"),
     ]
     for cls, name in table:
         if isinstance(exc, cls):
@@ -437,7 +441,8 @@ class Recording:
             if error is not None:
                 stop_reason = stop_reason_for(error)
                 stop_detail = str(error) or type(error).__name__
-                if stop_reason in ("error", "interrupted", "unsafe_setpoint") and self.cell:
+                ours = ("error", "interrupted", "unsafe_setpoint", "journal_failed")
+                if stop_reason in ours and self.cell is not None:
                     # DriveCell stops on its own faults; for ours we do it here
                     with contextlib.suppress(Exception):
                         self.cell.quick_stop_all()

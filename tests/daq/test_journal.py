@@ -169,3 +169,30 @@ def test_writer_keeps_up_with_1000_cycles_per_second(tmp_path: Path) -> None:
     assert read_journal(j).table.num_rows == 1000
     # never more than half a second of samples waiting for the disk
     assert max(backlog) < 500, backlog
+
+
+def test_writer_failure_is_reported_and_earlier_batches_kept(tmp_path: Path,
+                                                             monkeypatch) -> None:
+    from daq.errors import RecordingError
+
+    j = tmp_path / "full-disk.journal.arrows"
+    real = JournalWriter._write
+    calls = []
+
+    def failing(self, buf) -> None:
+        calls.append(buf.k)
+        if len(calls) > 3:
+            raise OSError(28, "No space left on device")
+        real(self, buf)
+
+    monkeypatch.setattr(JournalWriter, "_write", failing)
+    w = JournalWriter(j, 6, RATE)
+    samples = fake_samples(2000)
+    with pytest.raises(RecordingError, match="No space left"):
+        for s in samples:
+            w.append(s)
+            if w.error is None:
+                time.sleep(0.0002)
+    w.close()
+    assert isinstance(w.error, OSError)
+    assert read_journal(j).table.num_rows == 300  # the three batches written before

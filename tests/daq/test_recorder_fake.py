@@ -130,3 +130,31 @@ def test_approach_beyond_limit_is_bad_input_and_nothing_sent(cell_dir: Path,
         rec.run()
     assert made[0].sent == [] and not made[0].started and made[0].shutdowns >= 1
     assert not out.exists() and not journal_path(out).exists()
+
+
+def test_journal_failure_stops_the_motion(cell_dir: Path, tmp_path: Path, monkeypatch) -> None:
+    from daq.journal import JournalWriter
+
+    real = JournalWriter._write
+    calls = []
+
+    def failing(self, buf) -> None:
+        calls.append(buf.k)
+        if len(calls) > 2:
+            raise OSError(28, "No space left on device")
+        real(self, buf)
+
+    monkeypatch.setattr(JournalWriter, "_write", failing)
+    out = tmp_path / "j.parquet"
+    rec, made = _recording(cell_dir, out, q0=Q0)
+
+    def slow(_s) -> None:
+        threading.Event().wait(0.001)  # let the writer thread run between cycles
+
+    rec.on_cycle = slow
+    res = rec.run()
+    assert res.stop_reason == "journal_failed", res.sentence()
+    assert made[0].quick_stops >= 1
+    assert len(made[0].sent) < rec.n_cycles
+    # the batches on disk became a session (too short to identify, but kept)
+    assert res.rows == 20 and session_meta(out)["stop_reason"] == "journal_failed"
