@@ -176,15 +176,18 @@ def session_joint_names(path: str | os.PathLike[str]) -> tuple[str, ...] | None:
 
 
 def robot_for_session(
-    path: str | os.PathLike[str], urdf: str | os.PathLike[str] | None = None
+    path: str | os.PathLike[str],
+    urdf: str | os.PathLike[str] | None = None,
+    joints: Sequence[str] | None = None,
 ) -> RobotModel:
     """Load the robot model that fits a session: the joints its metadata names, others locked.
 
-    Without metadata the URDF's actuated joints are used in model order.
+    ``joints`` overrides the metadata's names. Without either, the URDF's actuated
+    joints are used in model order.
     """
     from ident.model import load_robot
 
-    names = session_joint_names(path)
+    names = tuple(joints) if joints is not None else session_joint_names(path)
     urdf_path = None if urdf is None else Path(urdf)
     try:
         full = load_robot(urdf_path)
@@ -234,7 +237,7 @@ def read_session(
     meta = _meta_from_schema(p, schema)
     notes: list[str] = []
     if robot is None:
-        robot = robot_for_session(p)
+        robot = robot_for_session(p, joints=joints)
     model_names = tuple(robot.joint_names)
     n_model = len(model_names)
 

@@ -184,3 +184,22 @@ def test_predict_refuses_an_unknown_model(produced, tmp_path: Path, capsys) -> N
     path.write_text(json.dumps(res))
     code = main(["predict", str(path), str(produced["val"]), "--method", "wls"])
     assert code == 2 and "stribeck" in _one_error_line(capsys)
+
+
+def test_unexciting_session_is_exit_1_one_sentence(tmp_path: Path, capsys) -> None:
+    sim = simdata.sim_robot()
+    t = np.arange(2000) / 100.0
+    q0 = (sim.model.lowerPositionLimit + sim.model.upperPositionLimit) / 2
+    q = np.tile(q0, (t.size, 1))
+    tau = simdata.torque(sim, q, np.zeros_like(q), np.zeros_like(q))
+    cols = {"t": t, **{f"q{i + 1}": q[:, i] for i in range(6)},
+            **{f"tau{i + 1}": tau[:, i] for i in range(6)}}
+    path = tmp_path / "still.parquet"
+    from ident.session import write_session
+
+    write_session(path, pd.DataFrame(cols), simdata.meta_for(sim))
+    code = main(["run", str(path), "--out", str(tmp_path / "o"), "--methods", "ols", "wls",
+                 "--cutoff", "5", "--quiet"])
+    line = _one_error_line(capsys)
+    assert code == 1 and "excite" in line
+    assert not (tmp_path / "o" / "result.json").exists()

@@ -226,3 +226,13 @@ def test_missing_file_exit_2(tmp_path: Path, capsys) -> None:
                  "--methods", "ols", "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and "nope.parquet" in err and len(err.strip().splitlines()) == 1
+
+
+def test_joint_names_given_for_a_file_without_metadata(tmp_path: Path, good) -> None:
+    frame, _ = good
+    f = frame.drop(columns=["q6", "tau6", "dq6"])
+    path = simdata.write_raw(tmp_path / "foreign.parquet", f, None)
+    names = ["joint1", "joint2", "joint3", "joint4", "joint5"]
+    s = read_session(path, joints=names)
+    assert s.joint_names == tuple(names) and s.notes == []
+    np.testing.assert_array_equal(s.q[:, 4], f["q5"].to_numpy())
