@@ -6,8 +6,8 @@ SYNC whose 1-based count equals ``at_cycle``. Kinds and their parameters:
 =================  ==========================================================
 ``heartbeat_stop``  the drive's heartbeat goes silent
 ``emcy``            one EMCY frame, ``code`` (default 0x2310)
-``drop_tpdo``       no TPDOs for ``cycles`` SYNCs (default 1) and/or each SYNC
-                    with probability ``p``
+``drop_tpdo``       no TPDOs for ``cycles`` SYNCs and/or each SYNC with
+                    probability ``p`` (neither given: one SYNC)
 ``fault``           FAULT (via FAULT REACTION ACTIVE) with ``code`` (default
                     0x2310) in 0x603F, and an EMCY
 ``sdo_late``        SDO answers come ``delay_ms`` late (default 500)
@@ -33,7 +33,7 @@ from drivers.sim.errors import FaultSpecError
 if TYPE_CHECKING:
     from drivers.sim.cell import SimCell
 
-__all__ = ["FAULT_KINDS", "Fault", "FaultPlan", "parse_fault", "parse_faults"]
+__all__ = ["FAULT_KINDS", "Fault", "FaultPlan", "parse_fault", "parse_faults", "random_plan"]
 
 logger = logging.getLogger(__name__)
 
@@ -41,7 +41,7 @@ logger = logging.getLogger(__name__)
 FAULT_KINDS: dict[str, dict[str, float]] = {
     "heartbeat_stop": {},
     "emcy": {"code": 0x2310},
-    "drop_tpdo": {"cycles": 1, "p": 0.0},
+    "drop_tpdo": {"cycles": 0, "p": 0.0},
     "fault": {"code": 0x2310},
     "sdo_late": {"delay_ms": 500},
     "following_error": {"drift": 0.0},
@@ -88,7 +88,8 @@ class Fault:
         elif self.kind == "emcy":
             drive.send_emcy(int(p["code"]))
         elif self.kind == "drop_tpdo":
-            drive.drop_tpdos(int(p["cycles"]), float(p["p"]))
+            cycles, prob = int(p["cycles"]), float(p["p"])
+            drive.drop_tpdos(cycles if cycles or prob else 1, prob)
         elif self.kind == "fault":
             drive.fault(int(p["code"]))
         elif self.kind == "sdo_late":

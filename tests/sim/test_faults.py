@@ -144,3 +144,24 @@ def test_fault_plan_fires_each_fault_once_and_ignores_unknown_nodes(bus) -> None
         plan.fire(1, cell)
         plan.fire(1, cell)
         assert [f.kind for f in plan.fired] == ["corrupt_frame"]
+
+
+def test_drop_tpdo_with_a_probability_drops_about_that_share(bus, master) -> None:
+    cell, _ = _cell(bus, master, "drop_tpdo:node=1:at=1:p=0.5")
+    with cell:
+        master.sync(200, wait_ids=PACE)
+        master.log.wait(lambda: False, 0.05)
+        n = len(master.log.of(0x181))
+        assert 60 < n < 140  # seeded: the same count every run
+        assert len(master.log.of(0x182)) == 200
+
+
+def test_random_plan_is_seeded_and_valid() -> None:
+    from drivers.sim.faults import random_plan
+
+    a = random_plan([1, 2, 3], 500, 10, seed=4).faults
+    b = random_plan([1, 2, 3], 500, 10, seed=4).faults
+    assert a == b and len(a) == 10
+    assert all(
+        f.kind in FAULT_KINDS and f.node_id in (1, 2, 3) and 1 <= f.at_cycle <= 500 for f in a
+    )
