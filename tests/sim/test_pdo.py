@@ -132,3 +132,47 @@ def test_a_physics_error_is_counted_and_the_cell_keeps_serving(bus, master) -> N
         master.sync(3)
         assert node.sdo[0x1000].raw == 0x00020192  # still answering
         assert cell.sync_errors == 3 and cell.sync_count == 3
+
+
+def test_event_driven_tpdo_is_sent_on_change_only(bus, master) -> None:
+    with SimCell(bus, [joint(1)], EDS):
+        node = master.node(1)
+        node.tpdo.read()
+        node.tpdo[1].trans_type = 255
+        node.tpdo.save()
+        node.nmt.state = "OPERATIONAL"
+        master.sync(5)
+        node.sdo[0x1000].raw  # noqa: B018  (SDO answered: the SYNCs were served)
+        assert len(master.log.of(0x181)) == 1  # nothing changed after the first
+        node.sdo[0x6040].raw = 0x06  # statusword changes
+        master.sync(3)
+        node.sdo[0x1000].raw  # noqa: B018
+        assert len(master.log.of(0x181)) == 2
+
+
+def test_a_cell_of_mixed_third_party_drives_enables_and_answers(bus, master) -> None:
+    from tests.sim.helpers import THIRD_PARTY
+
+    if len(THIRD_PARTY) < 2:
+        pytest.skip("third-party EDS not present")
+    eds = [EDS, *THIRD_PARTY[:2]]
+    with SimCell(bus, [joint(1), joint(2), joint(3)], eds) as cell:
+        for node_id, path in zip((1, 2, 3), eds, strict=True):
+            node = master.node(node_id, path)
+            enable(node)
+            assert cell.drive(node_id).state == DriveState.OPERATION_ENABLED, path.name
+            assert node.sdo[0x6061].raw == 8
+            node.tpdo.read()
+            node.tpdo[1].clear()
+            node.tpdo[1].add_variable(0x6064)
+            node.tpdo[1].add_variable(0x6041)
+            node.tpdo[1].cob_id = 0x180 + node_id
+            node.tpdo[1].trans_type = 1
+            node.tpdo[1].enabled = True
+            node.tpdo.save()
+            node.nmt.state = "OPERATIONAL"
+        master.sync(2, wait_ids=(0x181, 0x182, 0x183))
+        for node_id in (1, 2, 3):
+            pos, sw = struct.unpack("<iH", master.log.of(0x180 + node_id)[-1][1])
+            assert sw & 0x6F == 0x27 and pos == cell.drive(node_id).counts_from_q(0.0)
+        assert [d.has_current for d in cell.drives] == [0x6078 in d.od for d in cell.drives]
