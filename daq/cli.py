@@ -131,6 +131,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: loggers kept quiet by default: their messages repeat what the final sentence says
+#: (SDO aborts while stopping, "all drives quick-stopped" at every end); -v shows them
+_CHATTY = ("canopen", "can", "drivers")
+
+
+def _setup_logging(verbose: int) -> None:
+    """Default: our warnings only; ``-v``: everyone's warnings; ``-vv``: info."""
+    level = logging.INFO if verbose >= 2 else logging.WARNING
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if verbose == 0:
+        for name in _CHATTY:
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
 def _one_sentence(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text
@@ -139,8 +153,7 @@ def _one_sentence(exc: BaseException) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2)
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    _setup_logging(args.verbose)
     debug = bool(os.environ.get("DYNID_DEBUG"))
     try:
         return int(args.func(args))
