@@ -126,3 +126,18 @@ def test_inject_needs_sim_and_a_valid_fault(cell_dir: Path, tmp_path: Path, caps
     assert main([*base, "--sim", "--inject", "heartbeat_stop:node=2"]) == 2
     assert "heartbeat_stop:node=2" in _one_line(capsys.readouterr().err)
     assert not (tmp_path / "x.parquet").exists()
+
+
+def test_no_drives_on_the_bus_exit_1_one_sentence(cell_dir: Path, tmp_path: Path,
+                                                  capsys, monkeypatch) -> None:
+    from drivers.cell import DriveCell
+
+    monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 0.1)
+    monkeypatch.setattr(DriveCell, "SDO_TIMEOUT_S", 0.05)
+    out = tmp_path / "none.parquet"
+    code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+                 "--out", str(out), "--no-progress"])
+    assert code == 1
+    line = _one_line(capsys.readouterr().err)
+    assert "drive 1" in line and "no session written" in line
+    assert not out.exists() and not Path(str(out) + ".journal.arrows").exists()
