@@ -135,6 +135,7 @@ class SimDrive:
         self._restore(range(0x0000, 0x10000))
         self.heartbeat = HeartbeatProducer(network, node_id, lambda: self.node.nmt._state)
         self._refresh_cache()
+        self._mode = self._read(0x6060, 0) if 0x6060 in od else 0  # the EDS default
         network.add_node(self.node)
         network.subscribe(0, self._on_nmt)
 
@@ -365,7 +366,8 @@ class SimDrive:
             if cmd == 129:  # reset node: application and communication parameters
                 self._restore(range(0x0000, 0x10000))
                 self._state = DriveState.NOT_READY_TO_SWITCH_ON
-                self._error_code, self._error_register, self._mode = 0, 0, 0
+                self._error_code, self._error_register = 0, 0
+                self._mode = self._read(0x6060, 0) if 0x6060 in self.od else 0
                 self._refresh_cache()
                 self.boot()
             elif cmd == 130:  # reset communication

@@ -8,6 +8,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.sim.cell import SimCell
 from drivers.sim.drive import NMT_OPERATIONAL, NMT_PRE_OPERATIONAL, NMT_STOPPED
+from drivers.sim.statemachine import DriveState
 from tests.sim.conftest import joint
 from tests.sim.helpers import EDS
 
@@ -110,3 +111,21 @@ def test_pdo_mapping_follows_cia301_rules(bus, master) -> None:
         node.sdo[0x1800][1].raw = 0x181
         with pytest.raises(SdoAbortedError):
             node.sdo[0x1800][1].raw = 0x191  # a valid COB-ID changes only through invalid
+
+
+def test_mode_display_starts_from_the_eds_default_and_reset_node_restores_it(bus, master) -> None:
+    from tests.sim.helpers import THIRD_PARTY
+
+    e35 = [p for p in THIRD_PARTY if p.name == "e35.eds"]
+    if not e35:
+        pytest.skip("third-party EDS not present")
+    with SimCell(bus, [joint(1)], e35[0]) as cell:
+        node = master.node(1, e35[0])
+        assert node.sdo[0x6060].raw == 1 and node.sdo[0x6061].raw == 1  # e35 default: PP
+        node.sdo[0x6060].raw = 8
+        assert node.sdo[0x6061].raw == 8
+        n_boot = len(master.log.of(0x701))
+        node.nmt.state = "RESET"
+        assert master.log.wait(lambda: len(master.log.of(0x701)) > n_boot, 1.0)
+        assert node.sdo[0x6061].raw == 1
+        assert cell.drive(1).state == DriveState.SWITCH_ON_DISABLED
