@@ -21,7 +21,15 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from ident.errors import ConfigError, DynidError, InputError, ResultError
+# The per-chunk factorisations are small (a few thousand rows x tens of columns): BLAS
+# threads do not speed them up, and OpenBLAS's default (one thread per core it detects,
+# which may be far more than this process may use) slowed 'ident run' 50-fold on a
+# shared 2-core cell PC. So one thread, unless the user chose otherwise. This must run
+# before numpy is imported, which is why it sits here at the top of the entry point.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from ident.errors import ConfigError, DynidError, InputError, ResultError  # noqa: E402
 
 __all__ = ["main"]
 
