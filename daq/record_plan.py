@@ -70,6 +70,7 @@ class Plan:
     limits: Any  # daq.limits.JointLimits (hard limits, no margin)
     trajectory: Any  # daq.traj.base.Trajectory, repeated `periods` times
     traj_file: Path
+    traj_kind: str  # kind of the trajectory file (before repeating)
     journal: Path
     truth: Path | None
 
@@ -144,6 +145,7 @@ def prepare(req: RecordRequest) -> Plan:
         raise InputError(
             f"{traj_file}: trajectory has {traj.n_joints} joints, the cell {len(cfg.joints)}."
         )
+    kind = str(getattr(traj, "kind", "unknown"))
     traj = _repeat(traj, req.periods)
     report = check_trajectory(traj, limits, margin=cfg.margin, rate_hz=cfg.rate_hz)
     try:
@@ -151,7 +153,7 @@ def prepare(req: RecordRequest) -> Plan:
     except InputError as exc:
         raise type(exc)(f"{traj_file}: {exc}") from exc
     log.info("trajectory %s: %.2f s, limits OK\n%s", traj_file, traj.duration, report.table())
-    return Plan(req, robot, limits, traj, traj_file, journal, truth)
+    return Plan(req, robot, limits, traj, traj_file, kind, journal, truth)
 
 
 # --------------------------------------------------------------------------- setpoints

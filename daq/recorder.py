@@ -184,7 +184,8 @@ def _session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
         ],
         "rate_hz": cfg.rate_hz,
         "trajectory": {
-            "kind": str(getattr(traj, "kind", "unknown")),
+            "kind": plan.traj_kind,
+            "name": plan.request.traj,
             "file": plan.traj_file.name,
             "periods": plan.request.periods,
             "duration_s": float(traj.duration),

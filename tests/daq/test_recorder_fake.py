@@ -158,3 +158,16 @@ def test_journal_failure_stops_the_motion(cell_dir: Path, tmp_path: Path, monkey
     assert len(made[0].sent) < rec.n_cycles
     # the batches on disk became a session (too short to identify, but kept)
     assert res.rows == 20 and session_meta(out)["stop_reason"] == "journal_failed"
+
+
+def test_periods_repeat_the_trajectory(cell_dir: Path, tmp_path: Path) -> None:
+    cfg = load_config(cell_dir / "cell.toml", env={}, overrides={"cell.rate_hz": RATE})
+    out = tmp_path / "p.parquet"
+    plan = prepare(RecordRequest(config=cfg, traj="short", out=out, rest_s=0.0, periods=3))
+    res = Recording(plan, cell_factory=lambda *a, **kw: FakeCell(*a, **kw, q0=Q0)).run()
+    assert res.ok
+    meta = session_meta(out)
+    ph = meta["phases"]
+    assert ph["trajectory"][1] - ph["trajectory"][0] + 1 == pytest.approx(3 * 2.0 * RATE, abs=1)
+    assert meta["trajectory"] == {"kind": "fourier", "name": "short", "file": "short.traj.json",
+                                  "periods": 3, "duration_s": pytest.approx(6.0)}
