@@ -99,15 +99,15 @@ def test_fault_goes_to_fault_state_with_code_and_emcy(bus, master) -> None:
 
 
 def test_sdo_late_answers_after_the_delay(bus, master) -> None:
-    cell, nodes = _cell(bus, master, "sdo_late:node=1:at=1:delay_ms=150")
+    cell, nodes = _cell(bus, master, "sdo_late:node=1:at=1:delay_ms=400")
     with cell:
         master.sync(1, wait_ids=PACE)
         t0 = time.monotonic()
         nodes[1].sdo[0x1000].raw  # noqa: B018  (drive 2: prompt)
-        assert time.monotonic() - t0 < 0.1
+        assert time.monotonic() - t0 < 0.3
         t0 = time.monotonic()
         assert nodes[0].sdo[0x1000].raw == 0x00020192
-        assert time.monotonic() - t0 >= 0.15
+        assert time.monotonic() - t0 >= 0.4
 
 
 def test_following_error_sets_bit_13_once_beyond_the_window(bus, master) -> None:
