@@ -33,6 +33,7 @@ if TYPE_CHECKING:
     from ident.model import RobotModel
 
 __all__ = [
+    "LIMIT_TOLERANCE_M",
     "LIMIT_TOLERANCE_RAD",
     "SESSION_FORMAT",
     "Session",
@@ -53,6 +54,8 @@ META_KEY = b"dynid"
 #: Positions may leave the model's limits by this much (rad, 2°) before a file is rejected:
 #: encoders overshoot a little at a limit, degrees or a wrong offset overshoot by far more.
 LIMIT_TOLERANCE_RAD = math.radians(2.0)
+#: The same for prismatic joints (m).
+LIMIT_TOLERANCE_M = 0.005
 #: Rows per Parquet row group written by :func:`write_session` (readers decode one
 #: row group at a time, so this bounds their memory).
 ROW_GROUP_ROWS = 65536
@@ -201,6 +204,15 @@ def robot_for_session(
         return load_robot(urdf_path, joints=list(names))
     except ModelError as exc:
         raise ModelError(f"{path}: the robot model does not fit this session: {exc}") from exc
+
+
+def _prismatic(robot: RobotModel) -> list[bool]:
+    """Per identified joint: is it prismatic (metres) rather than revolute (radians)?"""
+    model = getattr(robot, "model", None)
+    if model is None:
+        return [False] * len(robot.joint_names)
+    kinds = [model.joints[i].shortname() for i in range(1, model.njoints)]
+    return ["Prismatic" in kd or kd.startswith("JointModelP") for kd in kinds]
 
 
 def _column_kind(path: Path, schema: Any, name: str) -> None:
@@ -371,21 +383,27 @@ def read_session(
 
     q_min = np.asarray(robot.q_min, dtype=float)
     q_max = np.asarray(robot.q_max, dtype=float)
+    prismatic = _prismatic(robot)
     for k in range(n):
+        tol = LIMIT_TOLERANCE_M if prismatic[k] else LIMIT_TOLERANCE_RAD
         qk = q[valid, k]
         lo, hi = q_min[k], q_max[k]
-        below = qk < lo - LIMIT_TOLERANCE_RAD if np.isfinite(lo) else np.zeros_like(qk, bool)
-        above = qk > hi + LIMIT_TOLERANCE_RAD if np.isfinite(hi) else np.zeros_like(qk, bool)
+        below = qk < lo - tol if np.isfinite(lo) else np.zeros_like(qk, bool)
+        above = qk > hi + tol if np.isfinite(hi) else np.zeros_like(qk, bool)
         bad = below | above
         if np.any(bad):
             row = int(np.flatnonzero(valid)[_first_bad_row(bad)])
             value = q[row, k]
-            raise SessionError(
-                f"{p}: column q{order[k] + 1} row {row} holds {math.degrees(value):.2f}° for "
-                f"{model_names[k]}, outside the model's limits [{math.degrees(lo):.2f}°, "
-                f"{math.degrees(hi):.2f}°] by more than {math.degrees(LIMIT_TOLERANCE_RAD):.0f}° "
-                "(positions must be radians, joint side, with the right offset)."
-            )
+            if prismatic[k]:
+                shown = (f"{value:.4f} m for {model_names[k]}, outside the model's limits "
+                         f"[{lo:.4f} m, {hi:.4f} m] by more than {tol * 1000:.0f} mm "
+                         "(positions must be metres, joint side, with the right offset).")
+            else:
+                shown = (f"{math.degrees(value):.2f}° for {model_names[k]}, outside the model's "
+                         f"limits [{math.degrees(lo):.2f}°, {math.degrees(hi):.2f}°] by more "
+                         f"than {math.degrees(tol):.0f}° (positions must be radians, joint "
+                         "side, with the right offset).")
+            raise SessionError(f"{p}: column q{order[k] + 1} row {row} holds {shown}")
     if n_valid < n_rows:
         notes.append(
             f"{p.name}: {n_rows - n_valid} of {n_rows} rows are not valid and are skipped."

@@ -129,3 +129,17 @@ def test_extra_urdf_joint_not_in_metadata_is_locked(tmp_path: Path) -> None:
     diff = _rel_rms(simdata.torque(plain, q, dq, ddq) - simdata.torque(sim, q, dq, ddq),
                     simdata.torque(sim, q, dq, ddq))
     assert diff.max() > 0.01
+
+
+def test_any_urdf_with_a_prismatic_joint_and_a_locked_finger(tmp_path: Path) -> None:
+    urdf = Path(__file__).resolve().parents[1] / "data" / "arm4_gripper.urdf"
+    arm = ["a1", "a2", "a3", "a4"]
+    sim = simdata.sim_robot(urdf, joints=arm)
+    train, _ = simdata.write(tmp_path / "train.parquet", sim, 51, duration=30.0)
+    val, vtraj = simdata.write(tmp_path / "val.parquet", sim, 52, duration=20.0)
+    res = run(train, robot_urdf=urdf, out_dir=tmp_path / "out", validations=[("v", val)],
+              methods=("ols", "wls"), progress=False, plots=False)
+    assert res["robot"]["joints"] == arm and res["robot"]["locked"][0][0] == "finger"
+    rel = np.asarray(res["validation"][0]["rms"]["wls"]) / res["validation"][0]["torque_rms"]
+    assert np.all(rel < 0.01), rel
+    assert np.all(_truth_error(res, "wls", sim, vtraj, urdf) < 0.01)

@@ -236,3 +236,16 @@ def test_joint_names_given_for_a_file_without_metadata(tmp_path: Path, good) -> 
     s = read_session(path, joints=names)
     assert s.joint_names == tuple(names) and s.notes == []
     np.testing.assert_array_equal(s.q[:, 4], f["q5"].to_numpy())
+
+
+def test_prismatic_joint_limit_message_is_in_metres(tmp_path: Path) -> None:
+    urdf = Path(__file__).resolve().parents[1] / "data" / "arm4_gripper.urdf"
+    arm = ["a1", "a2", "a3", "a4"]
+    sim = simdata.sim_robot(urdf, joints=arm)
+    traj = simdata.fourier(sim, 2)
+    frame, _ = simdata.make_frame(sim, traj, simdata.sample_times(5.0, 100.0))
+    frame["q3"] = frame["q3"] * 1000.0  # millimetres
+    path = tmp_path / "mm.parquet"
+    write_session(path, frame, simdata.meta_for(sim))
+    with pytest.raises(SessionError, match=r"column q3 row \d+ holds .* m for a3.*metres"):
+        read_session(path, load_robot(urdf, joints=arm))
