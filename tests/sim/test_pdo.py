@@ -176,3 +176,19 @@ def test_a_cell_of_mixed_third_party_drives_enables_and_answers(bus, master) -> 
             pos, sw = struct.unpack("<iH", master.log.of(0x180 + node_id)[-1][1])
             assert sw & 0x6F == 0x27 and pos == cell.drive(node_id).counts_from_q(0.0)
         assert [d.has_current for d in cell.drives] == [0x6078 in d.od for d in cell.drives]
+
+
+def test_sync_period_from_0x60c2_or_measured_from_the_frames(bus, master) -> None:
+    with SimCell(bus, [joint(1)], EDS) as cell:
+        node = master.node(1)
+        node.nmt.state = "OPERATIONAL"
+        master.sync(3, wait_ids=(0x181,))
+        t = cell.truth_arrays()["t"]
+        assert t[0] == 0.0 and np.all(np.diff(t) > 0.0)  # measured: wall time between SYNCs
+        node.sdo[0x60C2][1].raw = 4
+        node.sdo[0x60C2][2].raw = -3
+        master.sync(3, wait_ids=(0x181,))
+        np.testing.assert_allclose(np.diff(cell.truth_arrays()["t"])[-3:], 0.004, rtol=1e-12)
+        node.sdo[0x1006].raw = 2500  # 0x1006 wins over 0x60C2
+        master.sync(2, wait_ids=(0x181,))
+        np.testing.assert_allclose(np.diff(cell.truth_arrays()["t"])[-2:], 0.0025, rtol=1e-12)
