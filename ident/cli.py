@@ -161,6 +161,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         from ident.report import tables
 
+        for note in result["session"].get("notes", []):
+            print(f"ident: note: {note}", file=sys.stderr)
         print(tables(result))
         print(f"wrote {out / 'result.json'} and {out / 'report.md'}")
     return 0

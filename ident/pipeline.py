@@ -194,14 +194,24 @@ def run(
     robot = robot_for_session(session_path, robot_urdf)
     session = read_session(session_path, robot)
     prep = preprocess(session, settings)
-    session_record = {
+    notes: list[str] = list(session.notes) + list(prep.notes)
+    session_record: dict[str, Any] = {
         "path": str(session_path),
         "sha256": session.sha256,
         "samples": session.samples,
         "duration_s": session.duration_s,
         "valid_samples": int(session.valid.sum()),
-        "notes": list(session.notes) + list(prep.notes),
+        "notes": notes,
     }
+    recorded = session.meta.get("robot")
+    sha = recorded.get("urdf_sha256") if isinstance(recorded, dict) else None
+    if isinstance(sha, str) and sha and sha != robot.urdf_sha256:
+        notes.append(
+            f"{session_path.name} was recorded with another URDF (sha256 {sha[:12]}…) than "
+            f"the one identified with ({robot.urdf_sha256[:12]}…)."
+        )
+    for note in notes:
+        log.info("%s", note)
     del session  # only the preprocessed states are needed from here on
     log.info("%s: %d samples after preprocessing (%s)", session_path.name, prep.samples,
              prep.info)
