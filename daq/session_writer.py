@@ -2,10 +2,13 @@
 
 Decisions (documented in the session's metadata too):
 
-* ``t`` comes from the SYNC counter: ``t = (cycle - cycle_0) / rate_hz``. It is
-  strictly increasing (cycles are), 0 at the first sample, and a lost cycle shows as
-  a gap in both ``cycle`` and ``t``. The master's own clock is kept in the extra
-  column ``t_master``.
+* ``t`` is the master's monotonic clock at each cycle's SYNC, 0 at the first sample,
+  as SESSION_FORMAT.md asks (``meta["t_source"] = "master_clock"``); a SYNC slot the
+  master skipped shows as a gap in ``t``. The SYNC-counter time
+  ``(cycle - cycle_0) / rate_hz`` is kept in the extra column ``t_cycle`` (the exact
+  time base of the simulated cell, whose physics steps one period per SYNC). Should
+  the master clock ever not be strictly increasing (a journal from a broken clock),
+  ``t`` falls back to ``t_cycle`` and ``t_source`` says ``"sync_counter"``.
 * every recorded cycle goes into the session, the slow approach to the start pose
   and the closing rest included; the extra column ``phase`` (``approach``,
   ``trajectory``, ``rest``) tells them apart and ``meta["phases"]`` gives the first
@@ -72,7 +75,7 @@ def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
     """Journal rows (any order, maybe repeated) -> session columns, sorted by cycle.
 
     Returns a DataFrame with ``t, q{i}, tau{i}, q_cmd{i}, enc{i}, cur{i}, status{i},
-    cycle, valid, phase, t_master``.
+    cycle, valid, phase, t_cycle``; ``frame.attrs["t_source"]`` says where ``t`` came from.
     """
     names = set(table.column_names)
     n = 0
@@ -85,7 +88,15 @@ def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
         log.warning("journal holds %d repeated cycles; first kept", len(cycle) - len(keep))
     cyc = cycle[keep]
     cols: dict[str, Any] = {}
-    cols["t"] = (cyc - cyc[0]) / float(rate_hz) if len(cyc) else np.zeros(0)
+    t_cycle = (cyc - cyc[0]) / float(rate_hz) if len(cyc) else np.zeros(0)
+    t_master = table.column("t_master").to_numpy(zero_copy_only=False)[keep].astype(float)
+    source = "master_clock"
+    if len(t_master) and np.all(np.isfinite(t_master)) and np.all(np.diff(t_master) > 0):
+        cols["t"] = t_master - t_master[0]
+    else:
+        log.warning("master clock not strictly increasing; t from the SYNC counter")
+        cols["t"] = t_cycle
+        source = "sync_counter"
     for base in _SESSION_COLUMNS:
         for i in range(1, n + 1):
             col = table.column(f"{base}{i}").take(pa.array(keep))
@@ -99,8 +110,10 @@ def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
     cols["valid"] = table.column("valid").to_numpy(zero_copy_only=False)[keep].astype(bool)
     phases = table.column("phase").to_numpy(zero_copy_only=False)[keep]
     cols["phase"] = [Phase(int(p)).name.lower() for p in phases]
-    cols["t_master"] = table.column("t_master").to_numpy(zero_copy_only=False)[keep]
-    return pd.DataFrame(cols)
+    cols["t_cycle"] = t_cycle
+    frame = pd.DataFrame(cols)
+    frame.attrs["t_source"] = source
+    return frame
 
 
 def _phase_ranges(frame: pd.DataFrame) -> dict[str, list[int]]:
@@ -180,7 +193,7 @@ def session_from_journal(
             "stop_reason": stop_reason,
             "stop_detail": stop_detail,
             "phases": _phase_ranges(frame),
-            "t_source": "sync_counter",
+            "t_source": frame.attrs.get("t_source", "master_clock"),
             "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - len(frame)),
             "invalid_rows": int((~frame["valid"]).sum()),
         }

@@ -196,3 +196,29 @@ def test_writer_failure_is_reported_and_earlier_batches_kept(tmp_path: Path,
     w.close()
     assert isinstance(w.error, OSError)
     assert read_journal(j).table.num_rows == 300  # the three batches written before
+
+
+@pytest.mark.parametrize("broken", [False, True])
+def test_session_time_is_the_master_clock(tmp_path: Path, broken: bool) -> None:
+    rng = np.random.default_rng(7)
+    samples = fake_samples(400)
+    t = np.arange(400) / RATE + rng.uniform(0, 2e-4, 400) + 5.0  # jittered master clock
+    if broken:
+        t[200] = t[199]  # a clock that stood still once
+    for s, ti in zip(samples, t, strict=True):
+        s.t = float(ti)
+    j = tmp_path / "c.parquet.journal.arrows"
+    with JournalWriter(j, 6, RATE, header={"session": {"joints": [
+            {"name": f"joint{i}"} for i in range(1, 7)]}}) as w:
+        for s in samples:
+            w.append(s)
+    out, _ = recover(j)
+    frame = read_session_checked(out)
+    np.testing.assert_allclose(frame["t_cycle"], np.arange(400) / RATE)
+    meta = session_meta(out)
+    if broken:
+        assert meta["t_source"] == "sync_counter"
+        np.testing.assert_allclose(frame["t"], frame["t_cycle"])
+    else:
+        assert meta["t_source"] == "master_clock"
+        np.testing.assert_allclose(frame["t"], t - t[0])
