@@ -222,3 +222,29 @@ def test_session_time_is_the_master_clock(tmp_path: Path, broken: bool) -> None:
     else:
         assert meta["t_source"] == "master_clock"
         np.testing.assert_allclose(frame["t"], t - t[0])
+
+
+def test_fsync_at_least_every_period(tmp_path: Path, monkeypatch) -> None:
+    import daq.journal as jmod
+
+    real = jmod.os.fsync
+    times: list[float] = []
+
+    def counting(fd: int) -> None:
+        times.append(time.monotonic())
+        real(fd)
+
+    monkeypatch.setattr(jmod.os, "fsync", counting)
+    monkeypatch.setattr(JournalWriter, "FSYNC_PERIOD_S", 0.1)
+    j = tmp_path / "s.journal.arrows"
+    w = JournalWriter(j, 6, RATE)
+    assert len(times) == 1  # the header is durable before any sample
+    t0 = time.monotonic()
+    for k, s in enumerate(fake_samples(800)):
+        while time.monotonic() < t0 + k / RATE:
+            time.sleep(0.0005)
+        w.append(s)
+    w.close()
+    gaps = np.diff([t0, *times[1:]])
+    assert len(times) >= 6
+    assert gaps.max() < 0.1 + 0.25  # one period plus scheduling slack on a shared box
