@@ -447,8 +447,9 @@ class Recording:
                     # DriveCell stops on its own faults; for ours we do it here
                     with contextlib.suppress(Exception):
                         self.cell.quick_stop_all()
-                if stop_reason == "error":
-                    log.error("recording crashed", exc_info=error)
+                if stop_reason == "error":  # a bug: the traceback with -vv (the CLI
+                    # prints one sentence; the session is kept either way)
+                    log.info("recording crashed", exc_info=error)
             # ExitStack closes: progress, journal (drained + fsync), cell, sim
         if error is not None and not isinstance(error, Exception):
             log.warning("recording interrupted: %s", stop_detail)
