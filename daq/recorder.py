@@ -31,6 +31,7 @@ import contextlib
 import itertools
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -289,6 +290,7 @@ class Recording:
         self._lost = 0
         self._invalid = 0
         self._last_cycle: int | None = None
+        self._last_t = math.inf
         self.n_cycles = 0
         self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
 
@@ -423,7 +425,10 @@ class Recording:
                     jw.append(s, int(phases[min(max(k, 0), last)]))
                     if self._last_cycle is not None and k > self._last_cycle + 1:
                         self._lost += k - self._last_cycle - 1
-                    self._last_cycle = k
+                    gap = (float(s.t) - self._last_t) * cfg.rate_hz
+                    if gap > 1.5:  # the master skipped SYNC slots (late by whole periods)
+                        self._lost += round(gap) - 1
+                    self._last_cycle, self._last_t = k, float(s.t)
                     if not bool(np.all(s.valid)):
                         self._invalid += 1
                     self._started.set()

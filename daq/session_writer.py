@@ -46,6 +46,7 @@ __all__ = [
     "frame_from_table",
     "robot_info",
     "session_from_journal",
+    "skipped_slots",
     "utc_now",
     "write_session",
 ]
@@ -114,6 +115,16 @@ def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
     frame = pd.DataFrame(cols)
     frame.attrs["t_source"] = source
     return frame
+
+
+def skipped_slots(t: np.ndarray, rate_hz: float) -> int:
+    """SYNC slots the master skipped (it was late by whole periods), from sample times
+    ``t`` (N,) s: every gap longer than 1.5 periods counts ``round(gap * rate) - 1``."""
+    if len(t) < 2:
+        return 0
+    gaps = np.diff(np.asarray(t, dtype=float)) * float(rate_hz)
+    late = gaps > 1.5
+    return int(np.sum(np.round(gaps[late]) - 1))
 
 
 def _phase_ranges(frame: pd.DataFrame) -> dict[str, list[int]]:
@@ -196,6 +207,7 @@ def session_from_journal(
             "t_source": frame.attrs.get("t_source", "master_clock"),
             "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - len(frame)),
             "invalid_rows": int((~frame["valid"]).sum()),
+            "skipped_sync_slots": skipped_slots(frame["t"].to_numpy(), rate),
         }
     )
     if "joints" not in meta:

@@ -248,3 +248,14 @@ def test_fsync_at_least_every_period(tmp_path: Path, monkeypatch) -> None:
     gaps = np.diff([t0, *times[1:]])
     assert len(times) >= 6
     assert gaps.max() < 0.1 + 0.25  # one period plus scheduling slack on a shared box
+
+
+def test_skipped_slots_from_sample_times() -> None:
+    from daq.session_writer import skipped_slots
+
+    t = np.arange(10) / 100.0
+    assert skipped_slots(t, 100.0) == 0
+    t2 = np.concatenate([t, 0.09 + np.array([0.03, 0.04, 0.1])])  # 2 slots, then 5 slots
+    assert skipped_slots(t2, 100.0) == 2 + 5
+    jitter = t + np.array([0, 4e-3, 0, 4e-3, 0, 0, 0, 0, 0, 0])  # late, not skipped
+    assert skipped_slots(jitter, 100.0) == 0
