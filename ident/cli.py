@@ -93,6 +93,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--ga-box", type=float,
                      help="search box half-width in WLS standard deviations")
     run.add_argument("--ga-fitness", choices=("weighted", "unweighted"))
+    run.add_argument("--phase", help="use only rows whose 'phase' column has this value "
+                     "(daq sessions: trajectory)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bars, no tables")
 
@@ -102,6 +104,7 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--method", default="wls-ga", help="method whose parameters to use")
     pr.add_argument("--robot", help="URDF (default: the one recorded in the result)")
     pr.add_argument("--out", help="predicted.parquet or .csv (default: next to the result)")
+    pr.add_argument("--phase", help="use only rows whose 'phase' column has this value")
 
     sh = sub.add_parser("show", help="print the tables of a result")
     sh.add_argument("result", help="result.json")
@@ -157,6 +160,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         ga=ga,
         progress=not args.quiet,
         plots=not args.no_plots,
+        phase=args.phase,
     )
     if not args.quiet:
         from ident.report import tables
@@ -199,7 +203,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     robot = load_robot(urdf, joints=result["robot"]["joints"])
     if robot.urdf_sha256 != result["robot"].get("urdf_sha256", robot.urdf_sha256):
         log.warning("%s: the URDF differs from the one the result was identified with", urdf)
-    session = read_session(spath, robot)
+    session = read_session(spath, robot, phase=args.phase)
     prep = preprocess(session, settings_of(result, rpath))
     pred = predict_prepared(robot, params, prep) + offsets
     out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"

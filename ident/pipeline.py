@@ -159,11 +159,14 @@ def run(
     plots: bool = True,
     chunk: int = CHUNK,
     base_seed: int = 0,
+    phase: str | None = None,
 ) -> dict[str, Any]:
     """Identify the robot's base parameters from one session and validate them.
 
     Writes ``result.json`` (``dynid.result/1``), ``report.md`` and (unless ``plots`` is
-    false) PNG figures into ``out_dir``, and returns the result object. Raises
+    false) PNG figures into ``out_dir``, and returns the result object. ``phase``: use
+    only the rows of that ``phase`` (e.g. ``trajectory`` in ``daq`` sessions) of the
+    session and of every validation set. Raises
     :class:`ident.errors.InputError` subclasses for bad files or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
     """
@@ -192,7 +195,7 @@ def run(
     t_start = time.perf_counter()
 
     robot = robot_for_session(session_path, robot_urdf)
-    session = read_session(session_path, robot)
+    session = read_session(session_path, robot, phase=phase)
     prep = preprocess(session, settings)
     notes: list[str] = list(session.notes) + list(prep.notes)
     session_record: dict[str, Any] = {
@@ -258,7 +261,8 @@ def run(
     val_data: list[ValidationData] = []
     val_settings = replace(prep_settings, rate_hz=settings.rate_hz)
     for label, vpath in validations:
-        rec, data = _validate(robot, base, betas, label, Path(vpath), val_settings, chunk)
+        rec, data = _validate(robot, base, betas, label, Path(vpath), val_settings, chunk,
+                              phase)
         val_records.append(rec)
         val_data.append(data)
 
@@ -274,7 +278,7 @@ def run(
             "locked": [list(x) for x in getattr(robot, "locked", ())],
         },
         "session": session_record,
-        "preprocessing": {**prep_info, "settings": prep_settings.to_dict()},
+        "preprocessing": {**prep_info, "phase": phase, "settings": prep_settings.to_dict()},
         "base": {
             "rank": base.rank,
             "names": list(base.names),
@@ -313,9 +317,10 @@ def _validate(
     path: Path,
     settings: PreprocessSettings,
     chunk: int,
+    phase: str | None,
 ) -> tuple[dict[str, Any], ValidationData]:
     try:
-        session = read_session(path, robot)
+        session = read_session(path, robot, phase=phase)
     except InputError as exc:
         raise type(exc)(f"validation set {label!r}: {exc}") from exc
     prep = preprocess(session, settings)

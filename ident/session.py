@@ -232,8 +232,13 @@ def read_session(
     robot: RobotModel | None = None,
     *,
     joints: Sequence[str] | None = None,
+    phase: str | None = None,
 ) -> Session:
     """Read and validate a session file against ``dynid.session/1`` and a robot model.
+
+    ``phase``: keep only rows whose ``phase`` column (an extra column ``daq`` writes:
+    ``approach``, ``trajectory``, ``rest``) equals this value; the others count as not
+    valid. ``None`` (default) ignores the column, as the contract asks of readers.
 
     ``robot``: the model to check against (``None``: :func:`robot_for_session` with the
     default URDF). ``joints``: names of the session's joints in column order, overriding
@@ -309,6 +314,10 @@ def read_session(
         vt = schema.field("valid").type
         if not (pa.types.is_boolean(vt) or pa.types.is_integer(vt)):
             raise SessionError(f"{p}: column valid is {vt}, not bool.")
+    if phase is not None and "phase" not in columns:
+        raise SessionError(f"{p}: rows of phase {phase!r} were asked for but the file has no "
+                           "phase column.")
+    in_phase = np.ones(int(pf.metadata.num_rows), dtype=bool)
 
     n_rows = int(pf.metadata.num_rows)
     t = np.empty(n_rows)
@@ -342,6 +351,9 @@ def read_session(
                 if vcol.null_count:
                     raise SessionError(f"{p}: column valid has null entries.")
                 valid[rows] = vcol.to_numpy(zero_copy_only=False).astype(bool)
+            if phase is not None:
+                pcol = pf.read_row_group(rg, columns=["phase"]).column(0)
+                in_phase[rows] = np.asarray(pcol.to_pylist(), dtype=object) == phase
             pos += size
     except SessionError:
         raise
@@ -373,6 +385,11 @@ def read_session(
                 f"{p}: column {name} row {row} holds {arr[row, ck]} in a valid row."
             )
 
+    if phase is not None:
+        if not in_phase.any():
+            raise SessionError(f"{p}: no row has phase {phase!r}.")
+        notes.append(f"{p.name}: only the {int(in_phase.sum())} rows of phase {phase!r} are used.")
+        valid &= in_phase
     n_valid = int(valid.sum())
     need = min_samples(n)
     if n_valid < need:

@@ -249,3 +249,20 @@ def test_prismatic_joint_limit_message_is_in_metres(tmp_path: Path) -> None:
     write_session(path, frame, simdata.meta_for(sim))
     with pytest.raises(SessionError, match=r"column q3 row \d+ holds .* m for a3.*metres"):
         read_session(path, load_robot(urdf, joints=arm))
+
+
+def test_phase_filter_keeps_only_that_phase(tmp_path: Path, good) -> None:
+    frame, meta = good
+    phase = np.where(frame["t"] < 2.0, "approach", "trajectory")
+    path = tmp_path / "ph.parquet"
+    write_session(path, frame.assign(phase=phase), meta)
+    everything = read_session(path, load_robot())
+    assert everything.valid.all()  # the contract: unknown columns are ignored by default
+    s = read_session(path, load_robot(), phase="trajectory")
+    np.testing.assert_array_equal(s.valid, frame["t"].to_numpy() >= 2.0)
+    assert any("phase 'trajectory'" in n for n in s.notes)
+    with pytest.raises(SessionError, match="no row has phase 'rest'"):
+        read_session(path, load_robot(), phase="rest")
+    with pytest.raises(SessionError, match="no phase column"):
+        read_session(simdata.write_raw(tmp_path / "np.parquet", frame, _meta_bytes(meta)),
+                     load_robot(), phase="trajectory")
