@@ -321,9 +321,9 @@ def _validate(
 ) -> tuple[dict[str, Any], ValidationData]:
     try:
         session = read_session(path, robot, phase=phase)
+        prep = preprocess(session, settings)
     except InputError as exc:
         raise type(exc)(f"validation set {label!r}: {exc}") from exc
-    prep = preprocess(session, settings)
     n = robot.n
     ss = {m: np.zeros(n) for m in betas}
     m_samples = prep.samples
