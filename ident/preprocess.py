@@ -327,7 +327,7 @@ def preprocess(session: Session, settings: PreprocessSettings | None = None) -> 
         "segments": len(plan),
         "samples_used": used,
         "valid_rows": int(valid.sum()),
-        "cutoff_source": _cutoff_source(session, settings or PreprocessSettings()),
+        "cutoff_source": _cutoff_source(session, settings or PreprocessSettings(), s),
     }
     for note in notes:
         log.info("%s", note)
@@ -345,9 +345,13 @@ def preprocess(session: Session, settings: PreprocessSettings | None = None) -> 
     )
 
 
-def _cutoff_source(session: Session, settings: PreprocessSettings) -> str:
+def _cutoff_source(session: Session, settings: PreprocessSettings, used: PreprocessSettings) -> str:
     if settings.cutoff_hz is not None:
         return "given"
+    assert used.rate_hz is not None and used.cutoff_hz is not None
+    cap = settings.max_cutoff_fraction * used.rate_hz / 2.0 / settings.decimate
+    if math.isclose(used.cutoff_hz, cap):
+        return f"capped at {settings.max_cutoff_fraction:.0%} of the (decimated) Nyquist rate"
     if trajectory_bandwidth_hz(session.meta, session.path.parent) is not None:
         return f"{settings.bandwidth_factor:g} x trajectory order x base frequency (metadata)"
     return (

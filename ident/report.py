@@ -51,10 +51,33 @@ def _md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     return "\n".join(lines)
 
 
+def _summary_rows(result: dict[str, Any]) -> list[list[Any]]:
+    sess, prep, base = result["session"], result["preprocessing"], result["base"]
+    rows: list[list[Any]] = [
+        ["robot", f"{result['robot']['name']} ({', '.join(result['robot']['joints'])})"],
+        ["session", f"{sess['path']} ({sess['samples']} samples, {sess['duration_s']:.1f} s)"],
+        ["filter", f"{prep['filter']} order {prep['order']}, cutoff {prep['cutoff_hz']:.4g} Hz"
+                   f"{', zero phase' if prep.get('zero_phase') else ''}"],
+        ["trim / decimate", f"{prep['trim_s']:.4g} s / {prep['decimate']}"],
+        ["derivative", prep["derivative"]],
+        ["base", f"rank {base['rank']}, condition number {base['condition_number']:.4g}"],
+    ]
+    if "samples_used" in prep:
+        rows.insert(2, ["samples used", f"{prep['samples_used']} in {prep.get('segments', 1)} "
+                                        "segment(s)"])
+    ga = result["methods"].get("wls-ga", {}).get("ga")
+    if ga:
+        rows.append(["GA", f"population {ga['population']}, gene bits {ga['gene_bits']}, "
+                           f"crossover {ga['crossover']}, mutation {ga['mutation']}, "
+                           f"generations {ga['generations']}, seed {ga['seed']}"])
+    return rows
+
+
 def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[list[Any]]]]:
     joints = result["robot"]["joints"]
     methods = list(result["methods"])
     out: list[tuple[str, Sequence[str], list[list[Any]]]] = []
+    out.append(("Run", ["item", "value"], _summary_rows(result)))
     out.append((
         "Training torque RMS (N·m)",
         ["joint", *methods],

@@ -55,7 +55,9 @@ def test_show_prints_aligned_tables(produced, capsys) -> None:
     assert main(["show", str(produced["out"] / "result.json")]) == 0
     text = capsys.readouterr().out
     assert "Validation 'line' torque RMS" in text and "improvement vs WLS" in text
-    block = text.split("\n\n")[0].splitlines()
+    blocks = text.split("\n\n")
+    assert blocks[0].startswith("Run") and "cutoff" in blocks[0]
+    block = blocks[1].splitlines()
     assert block[0].startswith("Training torque RMS")
     header, rule, *rows = block[1:]
     assert len(rows) == 6 and rows[0].split()[0] == "joint1"

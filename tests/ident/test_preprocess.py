@@ -94,6 +94,8 @@ def test_cutoff_capped_below_nyquist(tmp_path: Path, sim, robot) -> None:
     s, _ = _session(tmp_path, sim, robot)
     r = resolve_settings(s, PreprocessSettings(bandwidth_factor=1000.0, decimate=2))
     assert r.cutoff_hz == pytest.approx(0.8 * 200 / 2 / 2)
+    capped = preprocess(s, PreprocessSettings(bandwidth_factor=1000.0, decimate=2))
+    assert capped.info["cutoff_source"].startswith("capped at 80%")
     with pytest.raises(ConfigError, match="Nyquist"):
         preprocess(s, PreprocessSettings(cutoff_hz=60.0, decimate=2))
 
