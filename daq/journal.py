@@ -22,6 +22,7 @@ never touches the disk, so the SYNC loop never waits for it.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import logging
 import os
@@ -46,6 +47,7 @@ __all__ = [
     "JournalWriter",
     "Phase",
     "SampleLike",
+    "journal_in_use",
     "journal_path",
     "journal_schema",
     "read_journal",
@@ -199,6 +201,9 @@ class JournalWriter:
         self.error: BaseException | None = None
         # open, write the schema (header) and make it durable before any sample
         self._fh = open(self.path, "xb")  # noqa: SIM115 - closed by the writer thread
+        # held until close: `daq recover` refuses a journal a live recorder still writes
+        with contextlib.suppress(OSError):
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         self._writer = ipc.new_stream(self._fh, self.schema)
         self._sync()
         self._thread = threading.Thread(target=self._run, name="dynid-journal", daemon=True)
@@ -295,6 +300,22 @@ class JournalContents:
     @property
     def n_joints(self) -> int:
         return int(self.header["n_joints"])
+
+
+def journal_in_use(path: str | os.PathLike[str]) -> bool:
+    """True when a live :class:`JournalWriter` (any process) still holds ``path``."""
+    try:
+        with open(path, "rb") as fh:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            except OSError:  # a file system without locks: cannot tell
+                return False
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+    except OSError:
+        return False
+    return False
 
 
 def read_journal(path: str | os.PathLike[str]) -> JournalContents:

@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 
 from daq.errors import JournalError
-from daq.journal import JOURNAL_SUFFIX
+from daq.journal import JOURNAL_SUFFIX, journal_in_use
 from daq.session_writer import session_from_journal
 
 __all__ = ["default_output", "recover"]
@@ -39,6 +39,10 @@ def recover(
     journal = Path(journal)
     if not journal.is_file():
         raise JournalError(f"{journal}: journal file does not exist.")
+    if journal_in_use(journal):
+        raise JournalError(
+            f"{journal}: a running recorder is still writing this journal; stop it first."
+        )
     target = Path(out) if out is not None else default_output(journal)
     if target.exists() and not force:
         raise JournalError(f"{target}: output exists; refusing to overwrite it (use --force).")

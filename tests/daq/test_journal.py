@@ -259,3 +259,18 @@ def test_skipped_slots_from_sample_times() -> None:
     assert skipped_slots(t2, 100.0) == 2 + 5
     jitter = t + np.array([0, 4e-3, 0, 4e-3, 0, 0, 0, 0, 0, 0])  # late, not skipped
     assert skipped_slots(jitter, 100.0) == 0
+
+
+def test_recover_refuses_a_journal_being_written(tmp_path: Path) -> None:
+    j = tmp_path / "live.parquet.journal.arrows"
+    w = JournalWriter(j, 6, RATE, header={"joint_names": [f"joint{i}" for i in range(1, 7)]})
+    try:
+        for s in fake_samples(300):
+            w.append(s)
+        with pytest.raises(JournalError, match="still writing"):
+            recover(j)
+        assert j.exists() and not (tmp_path / "live.parquet").exists()
+    finally:
+        w.close()
+    _, rows = recover(j)  # once the writer is gone, recovery works
+    assert rows == 300
