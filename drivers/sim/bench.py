@@ -6,6 +6,9 @@
    at ``--rate`` for ``--seconds`` and counts cycles whose 6 TPDOs did not all arrive
    before the next cycle was due.
 
+3. ``slcan``: python-can's slcan client through :class:`SlcanBridge` to the virtual
+   bus: round trip of one cycle (6 RPDOs + SYNC out, 6 TPDOs of an echoing peer back).
+
 Figures depend on the machine and its load; nothing here is asserted.
 """
 
@@ -116,6 +119,55 @@ def bench_bus(rate_hz: float, seconds: float) -> tuple[int, int, float, float]:
         return n, late, time.perf_counter() - t0, time.process_time() - c0
 
 
+def bench_slcan_rtt(n_cycles: int) -> np.ndarray:
+    """Round-trip times (s) of ``n_cycles`` cycles through the slcan bridge."""
+    import threading
+
+    from drivers.sim.slcan_bridge import SlcanBridge
+
+    channel = f"bench-{uuid.uuid4().hex[:8]}"
+    stop = threading.Event()
+    with (
+        SlcanBridge(channel=channel) as bridge,
+        can.Bus(interface="virtual", channel=channel) as peer,
+    ):
+
+        def echo() -> None:
+            while not stop.is_set():
+                m = peer.recv(0.05)
+                if m is not None and m.arbitration_id == 0x80:
+                    for i in range(6):
+                        peer.send(can.Message(arbitration_id=0x181 + i, is_extended_id=False,
+                                              data=bytes(8)))  # fmt: skip
+
+        thread = threading.Thread(target=echo, daemon=True)
+        thread.start()
+        from can.interfaces.slcan import slcanBus
+
+        client = slcanBus(channel=bridge.url, bitrate=1_000_000, sleep_after_open=0)
+        try:
+            client.get_version(1.0)  # the bridge has opened the channel
+            out = np.zeros(n_cycles)
+            for k in range(n_cycles):
+                t0 = time.perf_counter()
+                for i in range(6):
+                    client.send(can.Message(arbitration_id=0x201 + i, is_extended_id=False,
+                                            data=bytes(6)))  # fmt: skip
+                client.send(can.Message(arbitration_id=0x80, is_extended_id=False, data=b""))
+                seen = 0
+                while seen < 6:
+                    m = client.recv(1.0)
+                    if m is None:
+                        break
+                    seen += 0x181 <= m.arbitration_id <= 0x186
+                out[k] = time.perf_counter() - t0
+            return out
+        finally:
+            stop.set()
+            client.shutdown()
+            thread.join(1.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m drivers.sim.bench", description=__doc__)
     ap.add_argument("--rate", type=float, default=500.0, help="SYNC rate of the bus bench (Hz)")
@@ -129,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"virtual bus at {args.rate:.0f} Hz, 6 drives: {late} of {n} cycles late "
           f"(a TPDO missing when the next cycle was due); master+sim CPU "
           f"{cpu / wall * 100:.0f}% of a core")  # fmt: skip
+    rtt = bench_slcan_rtt(200) * 1e3
+    print(f"slcan bridge round trip (6 RPDO + SYNC out, 6 TPDO back): median "
+          f"{np.median(rtt):.2f} ms, p99 {np.percentile(rtt, 99):.2f} ms")  # fmt: skip
     return 0
 
 

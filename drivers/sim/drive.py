@@ -47,6 +47,9 @@ ABORT_UNSUPPORTED_ACCESS = 0x06010000
 ABORT_VALUE_RANGE = 0x06090030
 EMCY_PDO_LENGTH = 0x8210  #: PDO not processed due to length error
 FE_WINDOW_OFF = 0xFFFFFFFF
+_POWERED = frozenset(
+    (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE)
+)
 DEFAULT_QUICK_STOP_DECEL = 5.0  # rad/s^2, joint side, when neither 0x6085 nor ddq_max is known
 
 
@@ -236,18 +239,23 @@ class SimDrive:
         return self._hold_q
 
     def update(self, q: float, dq: float, tau: float) -> None:
-        """Cell, after the physics step: actual ``q`` (rad), ``dq`` (rad/s), joint torque (N·m)."""
+        """Cell, after the physics step: actual ``q`` (rad), ``dq`` (rad/s), joint torque (N·m).
+
+        Without power (any state but OPERATION ENABLED, QUICK STOP ACTIVE and FAULT
+        REACTION ACTIVE) the brake holds the joint: current and torque actual read 0.
+        """
         spec = self.spec
         self._q, self._dq = q, dq
         self._pos_counts = self.counts_from_q(q)
         self._vel_counts = round(spec.direction * dq * self._counts_per_rad)
-        tau_motor = tau / (spec.direction * spec.gear_ratio * spec.efficiency)
+        st = self._state
+        powered = st in _POWERED
+        tau_motor = tau / (spec.direction * spec.gear_ratio * spec.efficiency) if powered else 0.0
         if self._rated_current_a > 0.0:
             amps = tau_motor / spec.kt_nm_per_a
             self._current_pm = _int16(1000.0 * amps / self._rated_current_a)
         if self._rated_torque_nm > 0.0:
             self._torque_pm = _int16(1000.0 * tau_motor / self._rated_torque_nm)
-        st = self._state
         if st == DriveState.OPERATION_ENABLED and self._mode == CSP:
             err = abs(self._target_counts - self._pos_counts)
             self._following_error = self._fe_window != FE_WINDOW_OFF and err > self._fe_window

@@ -83,6 +83,17 @@ def format_frame(msg: can.Message) -> bytes | None:
     return f"{head}{len(msg.data):d}{bytes(msg.data).hex().upper()}\r".encode()
 
 
+def _quickack(sock: socket.socket) -> None:
+    """ACK at once (Linux). The client (pyserial) leaves Nagle on, so without this each
+    burst of small frames it writes waits for our delayed ACK: ~40 ms per SYNC cycle."""
+    if _TCP_QUICKACK is not None:
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.IPPROTO_TCP, _TCP_QUICKACK, 1)
+
+
+_TCP_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)
+
+
 class _Client:
     """One TCP connection: a socket reader thread and, while open, a bus reader thread."""
 
@@ -109,6 +120,7 @@ class _Client:
                 chunk = self.sock.recv(4096)
                 if not chunk:
                     break
+                _quickack(self.sock)
                 buf += chunk.replace(b"\n", b"")
                 *lines, buf = buf.split(b"\r")
                 if len(buf) > self.bridge.MAX_LINE:
@@ -361,6 +373,7 @@ class SlcanBridge:
                 sock.close()
                 continue
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            _quickack(sock)
             sock.settimeout(None)
             client = _Client(self, sock, peer)
             with self._lock:

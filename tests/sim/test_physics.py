@@ -161,3 +161,17 @@ def test_current_on_the_bus_is_tau_over_dir_n_eta_kt_within_quantisation(bus, ma
             assert abs(cur - 1000.0 * amps / spec.rated_current_a) <= 0.5 + 1e-9
             assert pos == cell.drive(spec.node_id).counts_from_q(cell.truth[-1].q[j])
         assert cell.true_parameters()["joint2"]["fc"] == 7.0
+
+
+def test_without_power_the_brake_holds_and_current_reads_zero(bus, master) -> None:
+    specs = _rh06_joints()[:2]
+    physics = RobotPhysics(URDF, NAMES[:2])
+    with SimCell(bus, specs, EDS, physics=physics, q0=np.array([0.0, -0.5])) as cell:
+        node = master.node(2)
+        node.nmt.state = "OPERATIONAL"
+        master.sync(2, wait_ids=(0x182,))
+        assert abs(cell.truth[-1].tau_true[1]) > 10.0  # gravity on joint 2...
+        assert struct.unpack("<ihH", master.log.of(0x182)[-1][1])[1] == 0  # ...borne by the brake
+        enable(node)
+        master.sync(2, wait_ids=(0x182,))
+        assert abs(struct.unpack("<ihH", master.log.of(0x182)[-1][1])[1]) > 10
