@@ -154,6 +154,12 @@ class SimDrive:
             self._pdo_dirty = True
             self.heartbeat.set_period(self._read(0x1017, 0) / 1000.0 if 0x1017 in self.od else 0.0)
 
+    def __enter__(self) -> SimDrive:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
     def shutdown(self) -> None:
         """Stop the heartbeat, pending delayed SDO answers and every subscription; idempotent."""
         if self._closed:

@@ -53,24 +53,27 @@ def test_every_eds_loads_into_a_sim_drive_and_every_entry_is_readable(eds) -> No
     net.NOTIFIER_CYCLE = 0.05
     net.connect(interface="virtual", channel=channel_name())
     try:
-        drive = SimDrive(net, 5, eds, joint(5))
-        unreadable = []
-        for index in drive.od:
-            obj = drive.od[index]
-            subs = [obj] if isinstance(obj, ODVariable) else list(obj.values())
-            for var in subs:
-                if not var.readable:
-                    continue
-                try:
-                    drive.node.get_data(var.index, var.subindex, check_readable=True)
-                except canopen.SdoAbortedError:
-                    unreadable.append(f"0x{var.index:04X}:{var.subindex}")
-        assert unreadable == []
-        assert drive.has_current == (0x6078 in drive.od)
-        drive.shutdown()
+        with SimDrive(net, 5, eds, joint(5)) as drive:
+            _check_readable(drive)
         drive.shutdown()  # idempotent
     finally:
         net.disconnect()
+
+
+def _check_readable(drive: SimDrive) -> None:
+    unreadable = []
+    for index in drive.od:
+        obj = drive.od[index]
+        subs = [obj] if isinstance(obj, ODVariable) else list(obj.values())
+        for var in subs:
+            if not var.readable:
+                continue
+            try:
+                drive.node.get_data(var.index, var.subindex, check_readable=True)
+            except canopen.SdoAbortedError:
+                unreadable.append(f"0x{var.index:04X}:{var.subindex}")
+    assert unreadable == []
+    assert drive.has_current == (0x6078 in drive.od)
 
 
 def test_ros2_eds_has_no_current_object_so_the_drive_reports_position_only() -> None:
