@@ -2,7 +2,9 @@
 
 The regressor is built in chunks of :data:`CHUNK` samples, reduced to the base
 columns and streamed into :class:`ident.lsq.LSQBuilder`, so memory does not grow
-with the session's length: only the ``(M, n)`` preprocessed states are held.
+with the session's length: the session is preprocessed block by block
+(:meth:`ident.preprocess.PrepPlan.chunks`) and only the raw ``(N, n)`` columns of
+the session file are held whole.
 Validation sessions are read with the same robot model and preprocessed with the
 same (resolved) settings; their torque RMS per joint and method, and the
 improvement over WLS, are the paper's Tables 2 and 3.
@@ -13,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -20,12 +23,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 import ident
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, InputError
 from ident.params import I_FC, N_PARAMS, full_names
-from ident.preprocess import Prepared, preprocess
+from ident.preprocess import Prepared, plan_preprocess
 from ident.result import RESULT_FORMAT, parameter_list, write_result
 from ident.session import read_session, robot_for_session
 
@@ -196,8 +200,8 @@ def run(
 
     robot = robot_for_session(session_path, robot_urdf)
     session = read_session(session_path, robot, phase=phase)
-    prep = preprocess(session, settings)
-    notes: list[str] = list(session.notes) + list(prep.notes)
+    plan = plan_preprocess(session, settings)
+    notes: list[str] = list(session.notes) + list(plan.notes)
     session_record: dict[str, Any] = {
         "path": str(session_path),
         "sha256": session.sha256,
@@ -215,16 +219,19 @@ def run(
         )
     for note in notes:
         log.info("%s", note)
-    del session  # only the preprocessed states are needed from here on
-    log.info("%s: %d samples after preprocessing (%s)", session_path.name, prep.samples,
-             prep.info)
+    log.info("%s: %d samples after preprocessing (%s)", session_path.name, plan.samples,
+             plan.info)
     base = compute_base(robot, seed=base_seed)
     builder = LSQBuilder(robot.n, base.rank)
-    for rows, yb in base_blocks(robot, base, prep, chunk=chunk, progress=progress):
-        builder.add(yb, prep.tau[rows])
+    with tqdm(total=plan.samples, desc="regressor", unit="sample", file=sys.stderr,
+              disable=not progress) as bar:
+        for block in plan.chunks():  # preprocessed block by block: memory stays bounded
+            for rows, yb in base_blocks(robot, base, block, chunk=chunk):
+                builder.add(yb, block.tau[rows])
+                bar.update(rows.stop - rows.start)
     lsq = builder.build()
-    m_samples, prep_info, prep_settings = prep.samples, prep.info, prep.settings
-    del prep
+    m_samples, prep_info, prep_settings = plan.samples, plan.info, plan.settings
+    del plan, session  # only the normal-equation factors are needed from here on
     records: dict[str, Any] = {}
     betas: dict[str, np.ndarray] = {}
     done: dict[str, Any] = {}
@@ -321,23 +328,31 @@ def _validate(
 ) -> tuple[dict[str, Any], ValidationData]:
     try:
         session = read_session(path, robot, phase=phase)
-        prep = preprocess(session, settings)
+        plan = plan_preprocess(session, settings)
     except InputError as exc:
         raise type(exc)(f"validation set {label!r}: {exc}") from exc
     n = robot.n
     ss = {m: np.zeros(n) for m in betas}
-    m_samples = prep.samples
+    tau_ss = np.zeros(n)
+    m_samples = plan.samples
     step = max(1, math.ceil(m_samples / PLOT_POINTS))
     keep = np.arange(0, m_samples, step)
-    data = ValidationData(label, path, prep.t[keep], prep.tau[keep])
+    data = ValidationData(label, path, np.empty(keep.shape[0]), np.empty((keep.shape[0], n)))
     pred_keep = {m: np.empty((keep.shape[0], n)) for m in betas}
-    for rows, yb in base_blocks(robot, base, prep, chunk=chunk):
-        tau = prep.tau[rows]
-        sel = (keep >= rows.start) & (keep < rows.stop)
-        for m, beta in betas.items():
-            pred = yb @ beta
-            ss[m] += np.sum((tau - pred) ** 2, axis=0)
-            pred_keep[m][sel] = pred[keep[sel] - rows.start]
+    pos = 0
+    for block in plan.chunks():
+        for rows, yb in base_blocks(robot, base, block, chunk=chunk):
+            tau = block.tau[rows]
+            start, stop = pos + rows.start, pos + rows.stop
+            sel = (keep >= start) & (keep < stop)
+            local = keep[sel] - pos
+            data.t[sel], data.measured[sel] = block.t[local], block.tau[local]
+            tau_ss += np.sum(tau**2, axis=0)
+            for m, beta in betas.items():
+                pred = yb @ beta
+                ss[m] += np.sum((tau - pred) ** 2, axis=0)
+                pred_keep[m][sel] = pred[keep[sel] - start]
+        pos += block.samples
     data.predicted = pred_keep
     rms = {m: np.sqrt(v / m_samples) for m, v in ss.items()}
     imp: dict[str, list[float]] = {}
@@ -354,8 +369,8 @@ def _validate(
         "sha256": session.sha256,
         "samples": session.samples,
         "rms": {m: [float(x) for x in v] for m, v in rms.items()},
-        "torque_rms": [float(x) for x in np.sqrt(np.mean(prep.tau**2, axis=0))],
+        "torque_rms": [float(x) for x in np.sqrt(tau_ss / m_samples)],
         "improvement_vs_wls_pct": imp,
-        "preprocessing": prep.info,
+        "preprocessing": plan.info,
     }
     return record, data

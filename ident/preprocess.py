@@ -23,6 +23,7 @@ import json
 import logging
 import math
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -34,8 +35,11 @@ from ident.errors import ConfigError, SessionError
 from ident.session import Session, min_samples
 
 __all__ = [
+    "CHUNK",
+    "PrepPlan",
     "Prepared",
     "PreprocessSettings",
+    "plan_preprocess",
     "preprocess",
     "resolve_settings",
     "segments_of",
@@ -210,39 +214,150 @@ def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bo
     return _resample(ts, np.sign(dq_at_samples), grid)
 
 
-def preprocess(session: Session, settings: PreprocessSettings | None = None) -> Prepared:
-    """Filter, resample, differentiate, trim and decimate a session (see the module doc).
+#: Samples per preprocessed block (see :meth:`PrepPlan.chunks`).
+CHUNK = 20000
+#: Blocks are filtered over windows reaching this many filter time scales
+#: (``1 / cutoff``) beyond them: a Butterworth's transient has died out by then.
+PAD_CYCLES = 10.0
 
-    ``settings`` with ``None`` fields are resolved from the data first
-    (:func:`resolve_settings`). Raises :class:`SessionError` when too few samples
-    remain, :class:`ConfigError` for a cutoff at or above the Nyquist rate.
+
+@dataclass(frozen=True)
+class _Segment:
+    index: int  # segment number among all segments (skipped ones included)
+    rows: np.ndarray  # session rows of its samples (valid rows only)
+    t: np.ndarray  # their times (s)
+    n_grid: int  # samples of its uniform grid
+    uniform: bool  # already uniform: the grid is the samples themselves
+    n_keep: int  # samples kept after trimming and decimation
+
+
+@dataclass(frozen=True)
+class PrepPlan:
+    """What :func:`preprocess` will do to a session, computed before any filtering.
+
+    :meth:`chunks` yields the preprocessed samples block by block (each block a
+    :class:`Prepared` of at most ``chunk`` samples), so a caller can stream a long
+    session with memory bounded by the block size; :func:`preprocess` concatenates
+    them. Every block is filtered over a window reaching :attr:`pad` grid samples
+    beyond it on both sides (or to the segment's edge), far enough for the filter's
+    and the spline's edge effects to have died out, so blocks equal the whole-segment
+    result to rounding.
     """
-    from scipy.signal import butter, sosfiltfilt
 
-    s = resolve_settings(session, settings or PreprocessSettings())
+    session: Session
+    settings: PreprocessSettings
+    segments: tuple[_Segment, ...]
+    samples: int
+    pad: int
+    info: dict[str, Any]
+    notes: list[str]
+
+    def chunks(self, chunk: int | None = None) -> Iterator[Prepared]:
+        """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`)."""
+        from scipy.signal import butter, sosfiltfilt
+
+        s, session = self.settings, self.session
+        assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
+        period = 1.0 / s.rate_hz
+        sos = butter(s.filter_order, s.cutoff_hz, btype="low", fs=s.rate_hz, output="sos")
+        padlen = _padlen(sos)
+        n_trim = _n_trim(s)
+        n = session.n
+        step = max(1, int(CHUNK if chunk is None else chunk)) * s.decimate
+        for seg in self.segments:
+            first, stop = n_trim, seg.n_grid - n_trim  # kept grid indices: first..stop by dec
+            for g0 in range(first, stop, step):
+                g1 = min(g0 + step, stop)  # this block keeps grid g0, g0+dec, ... < g1
+                w0, w1 = max(0, g0 - self.pad), min(seg.n_grid, g1 + self.pad)
+                grid = seg.t[0] + np.arange(w0, w1) * period
+                if seg.uniform:
+                    raw = slice(w0, w1)
+                    grid = seg.t[raw]
+                else:  # raw samples spanning the window, plus a few for the spline
+                    a = max(0, int(np.searchsorted(seg.t, grid[0], "right")) - 4)
+                    b = min(seg.t.size, int(np.searchsorted(seg.t, grid[-1], "left")) + 4)
+                    raw = slice(a, b)
+                ts, rows = seg.t[raw], seg.rows[raw]
+
+                def on_grid(x: np.ndarray, ts: np.ndarray = ts, grid: np.ndarray = grid,
+                            uniform: bool = seg.uniform) -> np.ndarray:
+                    return x if uniform else _resample(ts, x, grid)
+
+                keep = slice(g0 - w0, g1 - w0, s.decimate)
+                size = len(range(g0, g1, s.decimate))
+                out = {key: np.empty((size, n)) for key in ("q", "dq", "ddq", "tau", "sgn")}
+                for j in range(n):  # one joint at a time: temporaries stay 1-D
+                    qf = sosfiltfilt(sos, on_grid(session.q[rows, j]), padlen=padlen)
+                    if s.use_drive_velocity:
+                        assert session.dq is not None
+                        dqf = sosfiltfilt(sos, on_grid(session.dq[rows, j]), padlen=padlen)
+                    else:
+                        dqf = np.gradient(qf, period, edge_order=2)
+                    ddqf = np.gradient(dqf, period, edge_order=2)
+                    if s.filter_coulomb:
+                        sgn = sosfiltfilt(sos, _coulomb(grid, dqf, ts, resampled=not seg.uniform),
+                                          padlen=padlen)
+                    else:
+                        sgn = np.sign(dqf)
+                    tauf = sosfiltfilt(sos, on_grid(session.tau[rows, j]), padlen=padlen)
+                    out["q"][:, j] = qf[keep]
+                    out["dq"][:, j] = dqf[keep]
+                    out["ddq"][:, j] = ddqf[keep]
+                    out["sgn"][:, j] = sgn[keep]
+                    out["tau"][:, j] = tauf[keep]
+                yield Prepared(
+                    t=grid[keep].copy(),
+                    q=out["q"],
+                    dq=out["dq"],
+                    ddq=out["ddq"],
+                    tau=out["tau"],
+                    coulomb=out["sgn"],
+                    segment=np.full(size, seg.index, dtype=np.int64),
+                    settings=s,
+                    info=self.info,
+                    notes=self.notes,
+                )
+
+
+def _padlen(sos: np.ndarray) -> int:
+    return 3 * (2 * sos.shape[0] + 1)
+
+
+def _n_trim(s: PreprocessSettings) -> int:
+    assert s.trim_s is not None and s.rate_hz is not None
+    return math.ceil(s.trim_s * s.rate_hz - 1e-9)
+
+
+def plan_preprocess(session: Session, settings: PreprocessSettings | None = None) -> PrepPlan:
+    """Resolve the settings and lay out the segments; raise before any filtering if the
+    session cannot work (:class:`SessionError` for too few samples, :class:`ConfigError`
+    for a cutoff at or above the Nyquist rate or drive velocity that is absent)."""
+    given = settings or PreprocessSettings()
+    s = resolve_settings(session, given)
     assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
     rate, period = s.rate_hz, 1.0 / s.rate_hz
     if s.use_drive_velocity and session.dq is None:
         raise ConfigError(
             f"{session.path}: drive velocity was asked for but the file has no dq columns."
         )
-    sos = butter(s.filter_order, s.cutoff_hz, btype="low", fs=rate, output="sos")
-    padlen = 3 * (2 * sos.shape[0] + 1)
-    n_trim = math.ceil(s.trim_s * rate - 1e-9)
+    from scipy.signal import butter
+
+    padlen = _padlen(butter(s.filter_order, s.cutoff_hz, btype="low", fs=rate, output="sos"))
+    n_trim = _n_trim(s)
     valid = session.valid
     rows_valid = np.flatnonzero(valid)
     t_all = session.t[rows_valid]
     segs = segments_of(t_all, nominal_period(session), s.max_gap_periods)
     n = session.n
-    # plan: grid size and kept samples of every segment, so outputs are allocated once
-    plan: list[tuple[int, slice, int, bool]] = []  # (segment index, rows, grid size, uniform)
+    plan: list[_Segment] = []
     for k, seg in enumerate(segs):
         ts = t_all[seg]
         n_grid = math.floor((ts[-1] - ts[0]) / period + 1e-9) + 1
         if n_grid - 2 * n_trim <= max(padlen, 3):
             continue
         uniform = _uniform(ts, period, s.uniform_tolerance) and ts.shape[0] == n_grid
-        plan.append((k, seg, n_grid, uniform))
+        n_keep = len(range(n_trim, n_grid - n_trim, s.decimate))
+        plan.append(_Segment(k, rows_valid[seg], ts, n_grid, uniform, n_keep))
     dropped = len(segs) - len(plan)
     notes: list[str] = []
     if dropped:
@@ -255,54 +370,13 @@ def preprocess(session: Session, settings: PreprocessSettings | None = None) -> 
             f"{session.path}: no segment is longer than twice the {s.trim_s:g} s edge trim; "
             "too few samples to identify the base parameters."
         )
-    sizes = [len(range(n_trim, n_grid - n_trim, s.decimate)) for _, _, n_grid, _ in plan]
-    used = int(sum(sizes))
+    used = int(sum(seg.n_keep for seg in plan))
     if used < min_samples(n):
         raise SessionError(
             f"{session.path}: only {used} samples remain after trimming and decimation, too few "
             f"to identify the base parameters (at least {min_samples(n)} needed)."
         )
-    arr: dict[str, np.ndarray] = {
-        key: np.empty((used, n)) for key in ("q", "dq", "ddq", "tau", "sgn")
-    }
-    arr["t"] = np.empty(used)
-    arr["seg"] = np.empty(used, dtype=np.int64)
-    resampled = not all(u for *_, u in plan)
-    pos = 0
-    # one segment and one joint at a time: temporaries stay O(segment length), 1-D
-    for (k, seg, n_grid, uniform), size in zip(plan, sizes, strict=True):
-        ts = t_all[seg]
-        rows = rows_valid[seg]
-        grid = ts if uniform else ts[0] + np.arange(n_grid) * period
-        keep = slice(n_trim, n_grid - n_trim, s.decimate)
-        out = slice(pos, pos + size)
-        arr["t"][out] = grid[keep]
-        arr["seg"][out] = k
-
-        def on_grid(x: np.ndarray, ts: np.ndarray = ts, grid: np.ndarray = grid,
-                    uniform: bool = uniform) -> np.ndarray:
-            return x if uniform else _resample(ts, x, grid)
-
-        for j in range(n):
-            qf = sosfiltfilt(sos, on_grid(session.q[rows, j]), padlen=padlen)
-            if s.use_drive_velocity:
-                assert session.dq is not None
-                dqf = sosfiltfilt(sos, on_grid(session.dq[rows, j]), padlen=padlen)
-            else:
-                dqf = np.gradient(qf, period, edge_order=2)
-            ddqf = np.gradient(dqf, period, edge_order=2)
-            if s.filter_coulomb:
-                sgn = sosfiltfilt(sos, _coulomb(grid, dqf, ts, resampled=not uniform),
-                                  padlen=padlen)
-            else:
-                sgn = np.sign(dqf)
-            arr["q"][out, j] = qf[keep]
-            arr["dq"][out, j] = dqf[keep]
-            arr["ddq"][out, j] = ddqf[keep]
-            arr["sgn"][out, j] = sgn[keep]
-            tauf = sosfiltfilt(sos, on_grid(session.tau[rows, j]), padlen=padlen)
-            arr["tau"][out, j] = tauf[keep]
-        pos += size
+    resampled = not all(seg.uniform for seg in plan)
     derivative = (
         "drive dq (filtered); ddq by central differences of dq on the uniform grid"
         if s.use_drive_velocity
@@ -327,21 +401,48 @@ def preprocess(session: Session, settings: PreprocessSettings | None = None) -> 
         "segments": len(plan),
         "samples_used": used,
         "valid_rows": int(valid.sum()),
-        "cutoff_source": _cutoff_source(session, settings or PreprocessSettings(), s),
+        "cutoff_source": _cutoff_source(session, given, s),
     }
     for note in notes:
         log.info("%s", note)
+    pad = max(math.ceil(PAD_CYCLES / s.cutoff_hz * rate), 4 * padlen, 64)
+    return PrepPlan(session, s, tuple(plan), used, pad, info, notes)
+
+
+def preprocess(
+    session: Session, settings: PreprocessSettings | None = None, *, chunk: int = CHUNK
+) -> Prepared:
+    """Filter, resample, differentiate, trim and decimate a session (see the module doc).
+
+    ``settings`` with ``None`` fields are resolved from the data first
+    (:func:`resolve_settings`). The work is done in blocks of ``chunk`` samples
+    (:meth:`PrepPlan.chunks`) and concatenated. Raises :class:`SessionError` when too
+    few samples remain, :class:`ConfigError` for a cutoff at or above the Nyquist rate.
+    """
+    plan = plan_preprocess(session, settings)
+    n, used = session.n, plan.samples
+    arr = {key: np.empty((used, n)) for key in ("q", "dq", "ddq", "tau", "coulomb")}
+    t = np.empty(used)
+    segment = np.empty(used, dtype=np.int64)
+    pos = 0
+    for block in plan.chunks(chunk):
+        rows = slice(pos, pos + block.samples)
+        t[rows], segment[rows] = block.t, block.segment
+        for key in arr:
+            arr[key][rows] = getattr(block, key)
+        pos += block.samples
+    assert pos == used
     return Prepared(
-        t=arr["t"],
+        t=t,
         q=arr["q"],
         dq=arr["dq"],
         ddq=arr["ddq"],
         tau=arr["tau"],
-        coulomb=arr["sgn"],
-        segment=arr["seg"],
-        settings=s,
-        info=info,
-        notes=notes,
+        coulomb=arr["coulomb"],
+        segment=segment,
+        settings=plan.settings,
+        info=plan.info,
+        notes=plan.notes,
     )
 
 

@@ -143,3 +143,17 @@ def test_any_urdf_with_a_prismatic_joint_and_a_locked_finger(tmp_path: Path) -> 
     rel = np.asarray(res["validation"][0]["rms"]["wls"]) / res["validation"][0]["torque_rms"]
     assert np.all(rel < 0.01), rel
     assert np.all(_truth_error(res, "wls", sim, vtraj, urdf) < 0.01)
+
+
+def test_streaming_in_small_blocks_gives_the_same_result(clean, tmp_path: Path,
+                                                          monkeypatch) -> None:
+    import ident.preprocess
+
+    monkeypatch.setattr(ident.preprocess, "CHUNK", 700)  # ~9 blocks instead of one
+    res = run(clean["train"], out_dir=tmp_path / "out", validations=[("fourier2", clean["val"])],
+              methods=("ols", "wls"), progress=False, plots=False)
+    for m in ("ols", "wls"):
+        np.testing.assert_allclose(res["methods"][m]["base"], clean["result"]["methods"][m]["base"],
+                                   rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(res["validation"][0]["rms"][m],
+                                   clean["result"]["validation"][0]["rms"][m], rtol=1e-6)

@@ -170,3 +170,23 @@ def test_bad_settings_are_config_errors() -> None:
     for kw in ({"filter_order": 0}, {"cutoff_hz": -1.0}, {"decimate": 0}, {"trim_s": -0.1}):
         with pytest.raises(ConfigError):
             PreprocessSettings(**kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.2])
+def test_blocks_equal_the_whole_segment_result(tmp_path: Path, sim, robot, jitter) -> None:
+    def cut(frame: pd.DataFrame) -> pd.DataFrame:  # a gap: two segments
+        return frame[(frame.t < 9.0) | (frame.t > 9.5)].reset_index(drop=True)
+
+    s, _ = _session(tmp_path, sim, robot, jitter=jitter, drop=0.01 if jitter else 0.0,
+                    frame_fn=cut, with_dq=True)
+    for settings in (PreprocessSettings(), PreprocessSettings(decimate=3, cutoff_hz=4.0),
+                     PreprocessSettings(use_drive_velocity=True)):
+        whole = preprocess(s, settings, chunk=10**9)
+        blocks = preprocess(s, settings, chunk=377)
+        assert blocks.samples == whole.samples and whole.info["segments"] == 2
+        np.testing.assert_array_equal(blocks.t, whole.t)
+        np.testing.assert_array_equal(blocks.segment, whole.segment)
+        for key in ("q", "dq", "ddq", "tau", "coulomb"):
+            a, b = getattr(blocks, key), getattr(whole, key)
+            scale = np.abs(b).max(axis=0) + 1e-12
+            assert np.max(np.abs(a - b) / scale) < 1e-9, key
