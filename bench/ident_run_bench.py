@@ -9,7 +9,9 @@ fifth-order Fourier trajectory, 1 % torque noise), then ``ident run`` (OLS, WLS,
 WLS-GA with the paper's GA settings) runs in a fresh Python process that reports
 its own wall time and peak resident memory (``resource.getrusage`` max RSS), so
 one size cannot inherit another's peak. Targets: memory that does not grow with
-the session length (beyond the O(N·n) preprocessed states), 10 minutes under 30 s.
+the session length (beyond the raw ``(N, n)`` session columns, about 105 bytes per
+sample for six joints: preprocessing and the regressor are streamed in blocks),
+10 minutes under 30 s.
 """
 
 from __future__ import annotations
