@@ -244,8 +244,17 @@ def _table(r: _Reader, name: str) -> Mapping[str, Any]:
     return v
 
 
+_PATH_KEYS = ("robot.urdf", "cell.eds")
+
+
 def _apply(data: dict[str, Any], file: Path, key: str, value: Any, origin: str) -> None:
-    """Put one dotted override into the parsed TOML tree."""
+    """Put one dotted override into the parsed TOML tree.
+
+    A relative path given by a flag or the environment is relative to the working
+    folder (the file's own paths are relative to the file).
+    """
+    if key in _PATH_KEYS and isinstance(value, (str, os.PathLike)) and str(value):
+        value = str(Path(value).expanduser().absolute())
     section, _, name = key.partition(".")
     if not name or section not in ("robot", "bus", "cell"):
         raise ConfigError(f"{file}: key '{key}' from {origin} is not a known setting.")

@@ -123,3 +123,15 @@ def test_per_joint_eds_relative_to_file(cfg_dir: Path) -> None:
     c = load_config(path, env={})
     assert c.joints[2].eds == (cfg_dir / "other.eds").resolve()
     assert c.eds_for(c.joints[2]) == c.joints[2].eds
+
+
+def test_path_override_relative_to_working_folder(cfg_dir: Path, tmp_path: Path,
+                                                  monkeypatch) -> None:
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "robot.urdf").write_text((FIXTURE / "rh06.urdf").read_text())
+    monkeypatch.chdir(other)
+    c = load_config(cfg_dir / "cell.toml", env={"DYNID_URDF": "robot.urdf"})
+    assert c.robot_urdf == (other / "robot.urdf").resolve()
+    with pytest.raises(ConfigError, match=re.escape("'robot.urdf'")):
+        load_config(cfg_dir / "cell.toml", env={}, overrides={"robot.urdf": "missing.urdf"})
