@@ -19,7 +19,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 # The per-chunk factorisations are small (a few thousand rows x tens of columns): BLAS
 # threads do not speed them up, and OpenBLAS's default (one thread per core it detects,
@@ -63,11 +63,20 @@ def _validation_arg(text: str) -> tuple[str, str]:
     return label, path
 
 
+class _UsageError(ConfigError):
+    """A bad command line (argparse's complaint, as one sentence)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise _UsageError(f"{self.prog}: {message} (see --help).")
+
+
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="ident", description="Identify a robot's dynamic parameters (OLS, WLS, WLS-GA)."
     )
-    sub = ap.add_subparsers(dest="command", required=True)
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = sub.add_parser("run", help="identify from a session and validate")
     run.add_argument("session", help="session file (dynid.session/1 Parquet)")
@@ -242,7 +251,11 @@ def _one_line(exc: BaseException) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 1 identification/other error, 2 bad input)."""
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except _UsageError as exc:
+        print(f"ident: {_one_line(exc)}", file=sys.stderr)
+        return 2
     logging.basicConfig(level=logging.WARNING, format="ident: %(message)s")
     commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show}
     try:

@@ -205,3 +205,10 @@ def test_unexciting_session_is_exit_1_one_sentence(tmp_path: Path, capsys) -> No
     line = _one_error_line(capsys)
     assert code == 1 and "excite" in line
     assert not (tmp_path / "o" / "result.json").exists()
+
+
+@pytest.mark.parametrize("argv", [["run"], ["run", "s.parquet", "--validate", "nolabel"],
+                                  ["run", "s.parquet", "--decimate", "two"], ["fly"]])
+def test_bad_command_line_is_one_sentence_exit_2(argv: list[str], capsys) -> None:
+    assert main(argv) == 2
+    assert "see --help" in _one_error_line(capsys)
