@@ -68,26 +68,26 @@ def seed_values(
     """Raw values every entry starts from (and returns to on NMT reset).
 
     Commissioning from the JointSpec (0x6075 rated current in mA, 0x6076 rated torque
-    in mN·m), then seeds for entries the EDS leaves without a default: the following
-    error window from ``spec.following_error_rad``, the node id as serial number,
+    in mN·m, 0x6065 following error window = ``following_error_rad`` in counts), then
+    seeds for entries the EDS leaves without a default: the node id as serial number,
     ``"simN"`` for strings, 0 for every other number.
     """
 
     def milli(x: float | None) -> int | None:
         return None if x is None else round(x * 1000)
 
+    window = min(round(abs(spec.following_error_rad) * counts_per_rad), 0xFFFFFFFE)
     commission = {
         (0x6075, 0): milli(spec.rated_current_a),
         (0x6076, 0): milli(spec.rated_torque_nm),
+        (0x6065, 0): window,
     }
     seeds: dict[tuple[int, int], bytes] = {}
     for var in variables(od):
         key = (var.index, var.subindex)
         value = commission.get(key)
         if value is None and var.value is None and var.default is None:
-            if key == (0x6065, 0):
-                value = round(abs(spec.following_error_rad) * counts_per_rad)
-            elif key == (0x1018, 4):
+            if key == (0x1018, 4):
                 value = node_id
             elif var.data_type in _STRINGS:
                 seeds[key] = f"sim{node_id}".encode()

@@ -21,6 +21,8 @@ def test_boot_up_message_then_sdo_upload_and_download(bus, master) -> None:
         assert node.sdo[0x1000].raw == 0x00020192
         assert node.sdo[0x1008].raw == "GSK 150SJTRG servo (dynid model)"
         assert node.sdo[0x6075].raw == 7500  # commissioned from the JointSpec, mA
+        assert node.sdo[0x6076].raw == 10000  # mN·m
+        assert node.sdo[0x6065].raw == round(0.05 * 12 * 131072 / (2 * np.pi))  # counts
         node.sdo[0x6065].raw = 12345
         assert node.sdo[0x6065].raw == 12345
         assert cell.drive(2).node.data_store[0x6065][0] == (12345).to_bytes(4, "little")
@@ -47,7 +49,7 @@ def test_actual_position_is_in_encoder_counts_of_the_joint_spec(bus, master) -> 
 def test_heartbeat_arrives_at_the_period_written_to_0x1017(bus, master) -> None:
     with SimCell(bus, [joint(1)], EDS) as cell:
         node = master.node(1)
-        assert master.log.of(0x701) == [] or master.log.of(0x701)[0][1] == b"\x00"
+        assert master.log.wait_count(0x701, 1)[0][1] == b"\x00"  # boot-up first
         node.sdo[0x1017].raw = 20
         frames = master.log.wait_count(0x701, 14, timeout=2.0)[1:]  # skip the boot-up
         assert len(frames) >= 13
