@@ -92,7 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--inject", action="append", metavar="FAULT",
                         help="simulated fault, e.g. heartbeat_stop:node=2:at=100 (repeatable)")
 
-    r = sub.add_parser("record", help="drive a trajectory and record a session")
+    from daq.config import ENV_VARS
+
+    env_help = "environment (flags win, the file loses): " + ", ".join(
+        f"{var} ({key})" for var, key in ENV_VARS.items()
+    ) + ", DYNID_CONFIG (config file)"
+    r = sub.add_parser("record", help="drive a trajectory and record a session",
+                       epilog=env_help)
     r.add_argument("--traj", required=True, help="trajectory name (in the config's folder) or file")
     cell_flags(r)
     r.add_argument("--sim", action="store_true", help="record from an in-process simulated cell")
