@@ -221,26 +221,6 @@ def _stop_on_signals(stop: Callable[[str], None]) -> Iterator[None]:
             signal.signal(sig, h)
 
 
-def _tcp_nodelay(cell: Any) -> None:
-    """Workaround: turn Nagle off on an slcan ``socket://`` connection.
-
-    pyserial's socket URL handler leaves Nagle's algorithm on, so the RPDOs and the SYNC
-    of one cycle (several small writes) wait for the peer's delayed ACK: on loopback
-    most TPDOs then miss their deadline. The proper place for this is the slcan backend
-    (``drivers.interfaces.slcan``); until it does it, the recorder does it here.
-    """
-    import socket
-
-    bus = getattr(getattr(cell, "network", None), "bus", None)
-    sock = getattr(getattr(bus, "serialPortOrig", None), "_socket", None)
-    if isinstance(sock, socket.socket) and sock.family in (socket.AF_INET, socket.AF_INET6):
-        try:
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            log.info("slcan over TCP: TCP_NODELAY set")
-        except OSError as exc:
-            log.warning("cannot set TCP_NODELAY on the slcan socket: %s", exc)
-
-
 class _Progress:
     """tqdm on stderr: cycles done, elapsed/remaining, lost cycles."""
 
@@ -398,7 +378,6 @@ class Recording:
                 if self._stop_reason is not None:
                     self.cell.request_stop(self._stop_reason)
                 self.cell.connect()
-                _tcp_nodelay(self.cell)
                 q_now = np.asarray(self.cell.positions(), dtype=float)
                 approach = point_to_point(q_now, plan.trajectory.start_pose, lim,
                                           cfg.approach_speed)

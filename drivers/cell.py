@@ -102,6 +102,9 @@ class DriveCell:
     TPDO_TIMEOUT_FRACTION: float = 0.8  #: of the cycle: a later TPDO is missing for the cycle
     BOOT_TIMEOUT_S: float = 0.5  #: wait for boot-up after NMT reset communication
     SDO_TIMEOUT_S: float = 0.3  #: SDO response timeout
+    #: A TPDO stamped earlier than its cycle's SYNC by less than this (s) answered an earlier
+    #: SYNC and is dropped; stamps further off are taken as not wall-clock (device clocks).
+    STAMP_PLAUSIBLE_S: float = 10.0
     MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
@@ -149,6 +152,7 @@ class DriveCell:
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
         self._accepting: int | None = None
+        self._sync_wall = 0.0  # wall-clock time just before the open cycle's SYNC was sent
         self._got: list[TpdoValues | None] = []
         self._n_got = 0
         self._sync_value = 0
@@ -287,10 +291,16 @@ class DriveCell:
         if self._enabled:
             self._set_fault(err)
 
-    def _on_tpdo(self, index: int, values: TpdoValues, t: float) -> None:
+    def _on_tpdo(self, index: int, values: TpdoValues, stamp: float) -> None:
         with self._cycle:
             if self._accepting is None:
                 return  # late: its cycle is closed
+            if (stamp < self._sync_wall
+                    and self._sync_wall - stamp < self.STAMP_PLAUSIBLE_S):
+                # On the bus before this cycle's SYNC: the late answer to an earlier SYNC,
+                # never this cycle's data. (A bus whose stamps are not wall-clock time is
+                # recognised by their distance from it, and falls back to arrival order.)
+                return
             if self._got[index] is None:
                 self._n_got += 1
             self._got[index] = values
@@ -384,6 +394,7 @@ class DriveCell:
                     self._got = [None] * n
                     self._n_got = 0
                     self._accepting = k
+                    self._sync_wall = time.time()
                 t_sync = time.perf_counter()
                 self._send_sync()
                 jitter.append(t_sync - next_t)
@@ -472,9 +483,10 @@ class DriveCell:
                 raise err
 
     # ----------------------------------------------------------------- stopping
-    def quick_stop_all(self, *, by_rpdo: bool = True) -> None:
+    def quick_stop_all(self, *, by_rpdo: bool = True, fault: bool = True) -> None:
         """Quick stop EVERY drive: RPDO with controlword 0x02 (last target kept) + SYNC, then
-        0x6040 = 0x02 by SDO (``by_rpdo=False``: SDO only).
+        0x6040 = 0x02 by SDO (``by_rpdo=False``: SDO only). ``fault=False`` is the orderly
+        stop at the end of a run (logged at INFO, not as a warning).
 
         Never raises; failures are logged (a lost drive cannot be reached anyway).
         """
@@ -492,7 +504,7 @@ class DriveCell:
                 d.quick_stop()
             except DriveError as exc:
                 log.error("quick stop of drive %d by SDO failed: %s", d.node_id, exc)
-        log.warning("all drives quick-stopped")
+        log.log(logging.WARNING if fault else logging.INFO, "all drives quick-stopped")
 
     def shutdown(self) -> None:
         """Idempotent: quick stop if enabled, disable voltage, NMT pre-operational, close."""
@@ -502,7 +514,7 @@ class DriveCell:
         network = self.network
         try:
             if network is not None:
-                self.quick_stop_all()
+                self.quick_stop_all(fault=False)
                 self._let_ramps_finish()
                 for d in self.drives:
                     try:

@@ -176,7 +176,8 @@ class Cia402Drive:
         self._statusword: int | None = None
         self._status_seq = 0
         self._last_tpdo: TpdoValues | None = None
-        #: called from canopen's notifier thread with (values, perf_counter time); must not block
+        #: called from canopen's notifier thread with (values, frame timestamp): the bus's own
+        #: time stamp of the frame (wall-clock seconds, as python-can gives it); must not block
         self.tpdo_listener: Callable[[TpdoValues, float], None] | None = None
 
     # ----------------------------------------------------------------- SDO access
@@ -354,7 +355,6 @@ class Cia402Drive:
     # --------------------------------------------------------------- process data
     def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         """canopen notifier thread: decode, store, wake waiters. Never blocks."""
-        t = time.perf_counter()
         layout = self.layout
         if layout is None:
             return
@@ -371,7 +371,7 @@ class Cia402Drive:
             self._cond.notify_all()
         listener = self.tpdo_listener
         if listener is not None:
-            listener(values, t)
+            listener(values, timestamp)
 
     @property
     def last_tpdo(self) -> TpdoValues | None:

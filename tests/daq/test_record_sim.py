@@ -40,10 +40,9 @@ def _align_truth(frame, truth: dict) -> tuple[np.ndarray, np.ndarray]:
     row_of = {int(s): i for i, s in enumerate(sync)}
     q = frame[[f"q{i}" for i in range(1, 7)]].to_numpy()
     tau = frame[[f"tau{i}" for i in range(1, 7)]].to_numpy()
+    # every valid row, including the one after an invalid row (a late TPDO of an earlier
+    # SYNC must never be taken as this cycle's answer)
     ok = frame["valid"].to_numpy()
-    # Known drivers.cell issue (reported): a TPDO that missed cycle k-1's deadline can be
-    # taken as cycle k's answer, so the row after an invalid one may be one SYNC stale.
-    ok = ok & np.concatenate(([True], ok[:-1]))
     cycles = frame["cycle"].to_numpy()
     best = None
     for shift in range(-2, 3):

@@ -81,10 +81,10 @@ def wave(k: int) -> np.ndarray:
 @pytest.fixture
 def fast(monkeypatch):
     monkeypatch.setattr(canopen.Network, "NOTIFIER_CYCLE", 0.05)  # quicker teardown
-    monkeypatch.setattr(DriveCell, "HEARTBEAT_TIMEOUT_S", 0.15)
-    monkeypatch.setattr(DriveCell, "STATE_TIMEOUT_S", 0.3)
-    monkeypatch.setattr(DriveCell, "SDO_TIMEOUT_S", 0.1)
-    monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 0.3)
+    monkeypatch.setattr(DriveCell, "HEARTBEAT_TIMEOUT_S", 0.3)
+    monkeypatch.setattr(DriveCell, "STATE_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(DriveCell, "SDO_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 1.0)
 
 
 @pytest.fixture

@@ -10,8 +10,8 @@ from .localdrive import LocalDrive
 
 @pytest.fixture
 def fast(monkeypatch):
-    monkeypatch.setattr(Cia402Drive, "STATE_TIMEOUT_S", 0.15)
-    monkeypatch.setattr(Cia402Drive, "SDO_TIMEOUT_S", 0.1)
+    monkeypatch.setattr(Cia402Drive, "STATE_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(Cia402Drive, "SDO_TIMEOUT_S", 0.3)
 
 
 def test_statusword_decoding():

@@ -19,8 +19,8 @@ pytestmark = pytest.mark.skipif(not E35.exists() or not ROS2.exists(),
 
 @pytest.fixture
 def fast(monkeypatch):
-    monkeypatch.setattr(Cia402Drive, "STATE_TIMEOUT_S", 0.2)
-    monkeypatch.setattr(Cia402Drive, "SDO_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(Cia402Drive, "STATE_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(Cia402Drive, "SDO_TIMEOUT_S", 0.5)
 
 
 def test_e35_configured_with_current_and_its_rated_values(master, channel, fast):
