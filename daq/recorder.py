@@ -308,7 +308,8 @@ class Recording:
 
     def _write_truth(self) -> None:
         """``<out>.truth.json``: the simulator's true parameters (result-contract order) and
-        its per-SYNC truth (``sync_index``, ``t``, ``q``, ``tau_true`` (N, n)) as lists."""
+        its per-SYNC truth (``sync_index``, ``t``, ``q``, ``tau_true`` (N, n)) as lists, and the
+        standard deviation of the simulated torque measurement noise ``tau_noise_nm`` (n,)."""
         truth = self.plan.truth
         if self.sim is None or truth is None:
             return
@@ -322,6 +323,9 @@ class Recording:
         }
         try:
             data["joints"] = _jsonable(self.sim.true_parameters())
+            noise = getattr(self.sim.physics, "torque_noise_nm", None)
+            if noise is not None:
+                data["tau_noise_nm"] = _jsonable(noise)
             arrays = self.sim.truth_arrays()
             data["samples"] = {k: _jsonable(arrays[k]) for k in ("sync_index", "t", "q",
                                                                  "tau_true")}

@@ -54,14 +54,18 @@ def make_sim_cell(
     from drivers.sim.cell import SimCell
     from drivers.sim.faults import FaultPlan
     from drivers.sim.physics import RobotPhysics
-    from drivers.sim.truth import TrueParameters, build_model
+    from drivers.sim.truth import TrueParameters, build_model, current_noise
 
     names = list(cfg.joint_names)
     model, _ = build_model(cfg.robot_urdf, names)
     true = TrueParameters.from_toml(true_params_path(cfg), model, names)
-    physics = RobotPhysics(cfg.robot_urdf, names, true, seed=seed)
+    # the servo's current-reading noise, seen on the joint side through the torque model
+    gain = np.array([abs(j.gear_ratio * j.efficiency * j.kt_nm_per_a) for j in cfg.joints])
+    noise_nm = current_noise(true_params_path(cfg), names) * gain
+    physics = RobotPhysics(cfg.robot_urdf, names, true, seed=seed, torque_noise_nm=noise_nm)
     faults = FaultPlan.parse(",".join(inject)) if inject else None
-    return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
+    return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed,
+                   real_time=True)
 
 
 def _check_loopback(host: str) -> None:

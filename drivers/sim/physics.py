@@ -121,6 +121,11 @@ class RobotPhysics:
         self._rng = np.random.default_rng(seed)
         self._q_pin = np.zeros(self.model.nq)
 
+    @property
+    def torque_noise_nm(self) -> np.ndarray:
+        """(n,) standard deviation of the Gaussian noise on ``tau_measured`` (N·m)."""
+        return self._noise.copy()
+
     def torque(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """True joint torque (n,) N·m at one state (cell order)."""
         o = self._order

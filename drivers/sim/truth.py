@@ -11,6 +11,10 @@
     mass = 40.0                            # optional: absolute values replace the URDF's
     com = [0.04, 0.0, 0.09]
     inertia = [Ixx, Iyy, Izz, Ixy, Ixz, Iyz]   # about the COM, joint-frame axes, kg·m²
+    current_noise_a = 0.05                 # optional: std of the servo's current reading, A
+
+The current noise is a property of the measurement, not of the robot: it is read by
+:func:`current_noise` and is not part of :class:`TrueParameters`.
 
 Parameters are reported in the result-contract order per joint
 ``m, mx, my, mz, Ixx, Iyy, Izz, Ixy, Ixz, Iyz, Im, fc, fv`` with the inertia about the
@@ -45,7 +49,27 @@ CONTRACT_NAMES: tuple[str, ...] = (
     "m", "mx", "my", "mz", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz", "Im", "fc", "fv",
 )  # fmt: skip
 PIN_NAMES: tuple[str, ...] = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
-_KEYS = {"Im", "fc", "fv", "mass_scale", "com_shift", "mass", "com", "inertia"}
+_KEYS = {"Im", "fc", "fv", "mass_scale", "com_shift", "mass", "com", "inertia",
+         "current_noise_a"}
+
+
+def current_noise(path: Path | str, joint_names: Sequence[str]) -> np.ndarray:
+    """``(n,)`` standard deviation (A, motor side) of each servo's current reading from
+    ``true_params.toml`` (``current_noise_a``; 0 where absent)."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise TrueParametersError(f"true-parameter file {path} cannot be read: {exc}.") from exc
+    tables = doc.get("joints", {})
+    out = np.zeros(len(joint_names))
+    for i, j in enumerate(joint_names):
+        out[i] = _num(tables.get(j, {}), "current_noise_a", 0.0, path, j)
+        if out[i] < 0.0:
+            raise TrueParametersError(
+                f"true-parameter file {path}: [joints.{j}] current_noise_a must not be negative."
+            )
+    return out
 
 
 def contract_from_pin(dyn: np.ndarray) -> dict[str, float]:

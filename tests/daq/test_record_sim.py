@@ -82,8 +82,18 @@ def test_record_sim_cli_matches_truth(cell_dir: Path, tmp_path: Path, capsys) ->
     # current resolution: 1/1000 of the rated current, times gear ratio and Kt
     step = np.array([j.gear_ratio * j.kt_nm_per_a * (j.rated_current_a or 1.0) / 1000
                      for j in cfg.joints])
-    err = np.abs(tau - tau_true)
-    assert np.all(err.max(axis=0) <= 3 * step + 1e-3), (err.max(axis=0), step)
+    sigma = np.asarray(truth["tau_noise_nm"])
+    assert np.all(sigma > 0)  # the fixture's servos read their current with noise
+    err = tau - tau_true
+    # the measurement is truth + Gaussian noise + quantisation, nothing else: its spread
+    # per joint is that of the noise (within sampling error), its mean is ~0 and no
+    # sample is further off than the noise and the quantisation explain
+    spread = np.sqrt(sigma**2 + step**2 / 12)
+    n_rows = len(err)
+    assert np.all(np.abs(err.std(axis=0) / spread - 1) < 0.15 + 5 / np.sqrt(n_rows)), (
+        err.std(axis=0), spread)
+    assert np.all(np.abs(err.mean(axis=0)) < 5 * spread / np.sqrt(n_rows) + step), err.mean(0)
+    assert np.all(np.abs(err).max(axis=0) <= 5.5 * sigma + step), (np.abs(err).max(0), sigma)
     assert np.max(np.abs(tau_true)) > 10  # the robot really carried load
 
 
