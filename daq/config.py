@@ -38,12 +38,11 @@ from __future__ import annotations
 
 import math
 import os
+import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from daq.errors import ConfigError
 from drivers.spec import BusSpec, JointSpec

@@ -58,7 +58,7 @@ _SESSION_COLUMNS = ("q", "tau", "q_cmd", "enc", "cur", "status")
 
 
 def utc_now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def robot_info(urdf: str | os.PathLike[str]) -> dict[str, str]:

@@ -20,7 +20,7 @@ import hashlib
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +88,7 @@ def _robot_info(robot: Any) -> dict[str, Any]:
 
 def _provenance(args: argparse.Namespace, cell: _Cell, command: str) -> dict[str, Any]:
     return {
-        "created": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "created": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "tool": f"daq traj {command}",
         "command": " ".join(["daq", *getattr(args, "argv", sys.argv[1:])]),
         "robot": _robot_info(cell.robot),

@@ -17,12 +17,12 @@ from __future__ import annotations
 import argparse
 import struct
 import time
+import tomllib
 import uuid
 from pathlib import Path
 
 import can
 import numpy as np
-import tomllib
 
 from drivers.sim.cell import SimCell
 from drivers.sim.drive import NMT_OPERATIONAL

@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 
 from drivers.sim.errors import TrueParametersError
 from ident.errors import ModelError

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import struct
+import tomllib
 
 import numpy as np
 import pinocchio as pin
 import pytest
-import tomllib
 
 from drivers.sim.cell import SimCell
 from drivers.sim.errors import TrueParametersError
