@@ -23,7 +23,7 @@ import json
 import logging
 import math
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,10 @@ import numpy as np
 
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
-from ident.session import Session, min_samples
+from ident.session import Session, SessionFile, min_samples
+
+#: What preprocessing reads: a session in memory or a session file streamed.
+SessionData = Session | SessionFile
 
 __all__ = [
     "CHUNK",
@@ -76,13 +79,71 @@ class Prepared:
         return int(self.t.shape[0])
 
 
-def nominal_period(session: Session) -> float:
+def _valid_times(source: SessionData) -> Iterator[np.ndarray]:
+    """Times of the valid rows (s), block by block."""
+    for b in source.batches(data=False):
+        yield b.t[b.valid]
+
+
+def _valid_diffs(source: SessionData) -> Iterator[np.ndarray]:
+    """Intervals between consecutive valid samples (s), block by block."""
+    last: np.ndarray | None = None
+    for t in _valid_times(source):
+        if t.size == 0:
+            continue
+        yield np.diff(t) if last is None else np.diff(np.r_[last, t])
+        last = t[-1:]
+
+
+#: Candidates at most this many are selected in memory by :func:`_kth_smallest`.
+SELECT_CAP = 1 << 16
+
+
+def _kth_smallest(values: Callable[[], Iterator[np.ndarray]], k: int) -> float:
+    """The ``k``-th smallest (0-based) of positive finite floats streamed by ``values()``.
+
+    Exact, in a few passes with bounded memory: positive IEEE doubles sort like their
+    bit patterns, so 16-bit digits of the patterns are histogrammed from the top until
+    at most :data:`SELECT_CAP` candidates remain, which are then selected directly.
+    """
+    prefix, bits = 0, 0  # candidates: patterns whose top `bits` bits equal prefix
+
+    def candidates() -> Iterator[np.ndarray]:
+        for x in values():
+            keys = np.ascontiguousarray(x, dtype=np.float64).view(np.uint64)
+            yield keys if bits == 0 else keys[(keys >> np.uint64(64 - bits)) == prefix]
+
+    while True:
+        shift = np.uint64(64 - bits - 16)
+        hist = np.zeros(1 << 16, dtype=np.int64)
+        for keys in candidates():
+            digits = ((keys >> shift) & np.uint64(0xFFFF)).astype(np.intp)
+            hist += np.bincount(digits, minlength=1 << 16)
+        cum = np.cumsum(hist)
+        d = int(np.searchsorted(cum, k, side="right"))
+        k -= int(cum[d - 1]) if d else 0
+        prefix, bits = (prefix << 16) | d, bits + 16
+        if bits == 64:
+            return float(np.array([prefix], dtype=np.uint64).view(np.float64)[0])
+        if hist[d] <= SELECT_CAP:
+            pool = np.concatenate([np.zeros(0, np.uint64), *candidates()])
+            return float(np.partition(pool, k)[k : k + 1].view(np.float64)[0])
+
+
+def _median(values: Callable[[], Iterator[np.ndarray]], count: int) -> float:
+    """``np.median`` of ``count`` positive floats streamed by ``values()``, exactly."""
+    if count % 2:
+        return _kth_smallest(values, count // 2)
+    return (_kth_smallest(values, count // 2 - 1) + _kth_smallest(values, count // 2)) / 2.0
+
+
+def nominal_period(session: SessionData) -> float:
     """Nominal sample interval (s): the metadata's ``rate_hz`` when it agrees within 5 %
     with the median interval between consecutive valid samples, else that median."""
-    t = session.t[session.valid]
-    if t.shape[0] < 2:
+    count = session.valid_samples - 1
+    if count < 1:
         raise SessionError(f"{session.path}: fewer than two valid samples.")
-    median = float(np.median(np.diff(t)))
+    median = _median(lambda: _valid_diffs(session), count)
     rate = session.meta.get("rate_hz")
     if isinstance(rate, int | float) and rate > 0 and abs(1.0 / rate - median) < 0.05 * median:
         return 1.0 / float(rate)
@@ -146,36 +207,86 @@ def _bandwidth(traj: dict[str, Any]) -> float | None:
     return float(order) * f0
 
 
-def _spectral_bandwidth_hz(t: np.ndarray, q: np.ndarray, rate: float, fraction: float) -> float:
-    """Frequency below which ``fraction`` of the velocity spectrum's energy lies (Hz)."""
-    grid = t[0] + np.arange(int((t[-1] - t[0]) * rate) + 1) / rate
-    qs = np.column_stack([np.interp(grid, t, q[:, k]) for k in range(q.shape[1])])
-    qs = qs - qs.mean(axis=0)
-    spec = np.abs(np.fft.rfft(qs * np.hanning(len(grid))[:, None], axis=0)) ** 2
-    f = np.fft.rfftfreq(len(grid), 1.0 / rate)
-    vel = spec * (f**2)[:, None]
-    total = vel.sum(axis=0)
-    keep = total > 0
-    if not np.any(keep):
+#: The velocity spectrum for the default cutoff is estimated on at most this many
+#: samples of the uniform grid (every D-th grid sample of longer sessions).
+SPECTRUM_POINTS = 1 << 16
+
+
+def _grid_positions(source: SessionData, rate: float) -> tuple[float, int, int]:
+    """``(t0, L, D)``: the valid samples' uniform grid ``t0 + arange(L) / rate`` and the
+    decimation ``D`` that keeps it under :data:`SPECTRUM_POINTS` samples."""
+    t0 = t1 = math.nan
+    for t in _valid_times(source):
+        if t.size:
+            t0 = float(t[0]) if math.isnan(t0) else t0
+            t1 = float(t[-1])
+    length = int((t1 - t0) * rate) + 1
+    return t0, length, max(1, math.ceil(length / SPECTRUM_POINTS))
+
+
+def _spectral_bandwidth_hz(source: SessionData, rate: float, fraction: float) -> float:
+    """Frequency below which ``fraction`` of the velocity spectrum's energy lies (Hz).
+
+    Positions are interpolated linearly onto the uniform grid (every D-th sample of it,
+    :func:`_grid_positions`) while the session streams by; the spectrum is taken joint
+    by joint.
+    """
+    t0, length, dec = _grid_positions(source, rate)
+    grid = t0 + np.arange(0, length, dec) / rate
+    qs = np.empty((grid.size, source.n))
+    done = 0
+    last_t: np.ndarray | None = None
+    last_q: np.ndarray | None = None
+    for t, q in _valid_blocks(source):
+        if last_t is not None and last_q is not None:
+            t, q = np.r_[last_t, t], np.vstack([last_q, q])
+        stop = int(np.searchsorted(grid, t[-1], side="right"))
+        if stop > done:
+            for k in range(source.n):
+                qs[done:stop, k] = np.interp(grid[done:stop], t, q[:, k])
+            done = stop
+        last_t, last_q = t[-1:], q[-1:]
+    if done < grid.size and last_t is not None and last_q is not None:
+        for k in range(source.n):  # grid points past the last sample by rounding
+            qs[done:, k] = np.interp(grid[done:], last_t, last_q[:, k])
+    f = np.fft.rfftfreq(grid.size, dec / rate)
+    window = np.hanning(grid.size)
+    columns = []
+    for k in range(source.n):
+        x = qs[:, k] - qs[:, k].mean()
+        vel = np.abs(np.fft.rfft(x * window)) ** 2 * f**2
+        total = vel.sum()
+        if total > 0:
+            columns.append(vel / total)
+    if not columns:
         return float(f[-1])
-    energy = (vel[:, keep] / total[keep]).mean(axis=1)
+    energy = np.column_stack(columns).mean(axis=1)
     cum = np.cumsum(energy)
     return float(f[min(int(np.searchsorted(cum, fraction)), len(f) - 1)])
 
 
-def resolve_settings(session: Session, settings: PreprocessSettings) -> PreprocessSettings:
-    """Settings with every derived value (rate, cutoff, trim) filled in for this session."""
-    period = nominal_period(session)
+def _valid_blocks(source: SessionData) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """``(t, q)`` of the valid rows, block by block."""
+    for b in source.batches():
+        assert b.q is not None
+        if b.valid.any():
+            yield b.t[b.valid], b.q[b.valid]
+
+
+def resolve_settings(session: SessionData, settings: PreprocessSettings,
+                     period: float | None = None) -> PreprocessSettings:
+    """Settings with every derived value (rate, cutoff, trim) filled in for this session.
+
+    ``period``: the session's :func:`nominal_period` when already known.
+    """
+    period = nominal_period(session) if period is None else period
     rate = settings.rate_hz or 1.0 / period
     nyq = rate / 2.0 / settings.decimate
     cutoff = settings.cutoff_hz
     if cutoff is None:
         band = trajectory_bandwidth_hz(session.meta, session.path.parent)
         if band is None:
-            valid = session.valid
-            band = _spectral_bandwidth_hz(
-                session.t[valid], session.q[valid], rate, settings.energy_fraction
-            )
+            band = _spectral_bandwidth_hz(session, rate, settings.energy_fraction)
         cutoff = min(settings.bandwidth_factor * band, settings.max_cutoff_fraction * nyq)
     elif cutoff >= nyq:
         raise ConfigError(
@@ -224,11 +335,47 @@ PAD_CYCLES = 10.0
 @dataclass(frozen=True)
 class _Segment:
     index: int  # segment number among all segments (skipped ones included)
-    rows: np.ndarray  # session rows of its samples (valid rows only)
-    t: np.ndarray  # their times (s)
+    start: int  # index of its first sample among the session's valid samples
+    stop: int  # one past its last
+    t0: float  # time of its first sample (s)
     n_grid: int  # samples of its uniform grid
     uniform: bool  # already uniform: the grid is the samples themselves
     n_keep: int  # samples kept after trimming and decimation
+
+
+class _Buffer:
+    """The session's valid samples, streamed, held from a moving first index on.
+
+    ``lo``: index (among valid samples) of ``t[0]``; :meth:`pull` reads the next batch
+    and drops the samples before ``keep_from``.
+    """
+
+    def __init__(self, source: SessionData, use_dq: bool) -> None:
+        n = source.n
+        self._it = iter(source.batches())
+        self.lo = 0
+        self.t = np.empty(0)
+        self.q, self.tau = np.empty((0, n)), np.empty((0, n))
+        self.dq = np.empty((0, n)) if use_dq else None
+
+    @property
+    def hi(self) -> int:
+        return self.lo + int(self.t.shape[0])
+
+    def pull(self, keep_from: int) -> None:
+        b = next(self._it, None)
+        if b is None:
+            raise SessionError("the session ended before the samples its plan counted.")
+        assert b.q is not None and b.tau is not None
+        cut = min(max(0, keep_from - self.lo), int(self.t.shape[0]))
+        v = b.valid
+        self.t = np.concatenate([self.t[cut:], b.t[v]])
+        self.q = np.concatenate([self.q[cut:], b.q[v]])
+        self.tau = np.concatenate([self.tau[cut:], b.tau[v]])
+        if self.dq is not None:
+            assert b.dq is not None
+            self.dq = np.concatenate([self.dq[cut:], b.dq[v]])
+        self.lo += cut
 
 
 @dataclass(frozen=True)
@@ -236,15 +383,15 @@ class PrepPlan:
     """What :func:`preprocess` will do to a session, computed before any filtering.
 
     :meth:`chunks` yields the preprocessed samples block by block (each block a
-    :class:`Prepared` of at most ``chunk`` samples), so a caller can stream a long
-    session with memory bounded by the block size; :func:`preprocess` concatenates
-    them. Every block is filtered over a window reaching :attr:`pad` grid samples
-    beyond it on both sides (or to the segment's edge), far enough for the filter's
-    and the spline's edge effects to have died out, so blocks equal the whole-segment
-    result to rounding.
+    :class:`Prepared` of at most ``chunk`` samples), streaming the session again, so a
+    caller can process a long session with memory bounded by the block size;
+    :func:`preprocess` concatenates them. Every block is filtered over a window reaching
+    :attr:`pad` grid samples beyond it on both sides (or to the segment's edge), far
+    enough for the filter's and the spline's edge effects to have died out, so blocks
+    equal the whole-segment result to rounding.
     """
 
-    session: Session
+    session: SessionData
     settings: PreprocessSettings
     segments: tuple[_Segment, ...]
     samples: int
@@ -264,20 +411,35 @@ class PrepPlan:
         n_trim = _n_trim(s)
         n = session.n
         step = max(1, int(CHUNK if chunk is None else chunk)) * s.decimate
+        buf = _Buffer(session, s.use_drive_velocity)
         for seg in self.segments:
             first, stop = n_trim, seg.n_grid - n_trim  # kept grid indices: first..stop by dec
+            keep_from = seg.start  # no later window needs a sample before this one
             for g0 in range(first, stop, step):
                 g1 = min(g0 + step, stop)  # this block keeps grid g0, g0+dec, ... < g1
                 w0, w1 = max(0, g0 - self.pad), min(seg.n_grid, g1 + self.pad)
-                grid = seg.t[0] + np.arange(w0, w1) * period
+                grid: np.ndarray
                 if seg.uniform:
-                    raw = slice(w0, w1)
-                    grid = seg.t[raw]
+                    a, b = seg.start + w0, seg.start + w1
+                    while buf.hi < b:
+                        buf.pull(keep_from)
+                    grid = buf.t[a - buf.lo : b - buf.lo]
                 else:  # raw samples spanning the window, plus a few for the spline
-                    a = max(0, int(np.searchsorted(seg.t, grid[0], "right")) - 4)
-                    b = min(seg.t.size, int(np.searchsorted(seg.t, grid[-1], "left")) + 4)
-                    raw = slice(a, b)
-                ts, rows = seg.t[raw], seg.rows[raw]
+                    grid = seg.t0 + np.arange(w0, w1) * period
+                    while buf.hi < seg.stop and not (
+                        buf.hi - 4 >= max(buf.lo, seg.start)
+                        and buf.t[buf.hi - 4 - buf.lo] >= grid[-1]
+                    ):
+                        buf.pull(keep_from)
+                    s0 = max(buf.lo, seg.start)
+                    ts_seg = buf.t[s0 - buf.lo : min(buf.hi, seg.stop) - buf.lo]
+                    # as searchsorted over the whole segment: samples before s0 lie before
+                    # this window (no earlier window's start is after this one's)
+                    a = max(seg.start, s0 + int(np.searchsorted(ts_seg, grid[0], "right")) - 4)
+                    b = min(seg.stop, s0 + int(np.searchsorted(ts_seg, grid[-1], "left")) + 4)
+                keep_from = a
+                raw = slice(a - buf.lo, b - buf.lo)
+                ts = buf.t[raw]
 
                 def on_grid(x: np.ndarray, ts: np.ndarray = ts, grid: np.ndarray = grid,
                             uniform: bool = seg.uniform) -> np.ndarray:
@@ -287,10 +449,10 @@ class PrepPlan:
                 size = len(range(g0, g1, s.decimate))
                 out = {key: np.empty((size, n)) for key in ("q", "dq", "ddq", "tau", "sgn")}
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
-                    qf = sosfiltfilt(sos, on_grid(session.q[rows, j]), padlen=padlen)
+                    qf = sosfiltfilt(sos, on_grid(buf.q[raw, j]), padlen=padlen)
                     if s.use_drive_velocity:
-                        assert session.dq is not None
-                        dqf = sosfiltfilt(sos, on_grid(session.dq[rows, j]), padlen=padlen)
+                        assert buf.dq is not None
+                        dqf = sosfiltfilt(sos, on_grid(buf.dq[raw, j]), padlen=padlen)
                     else:
                         dqf = np.gradient(qf, period, edge_order=2)
                     ddqf = np.gradient(dqf, period, edge_order=2)
@@ -299,7 +461,7 @@ class PrepPlan:
                                           padlen=padlen)
                     else:
                         sgn = np.sign(dqf)
-                    tauf = sosfiltfilt(sos, on_grid(session.tau[rows, j]), padlen=padlen)
+                    tauf = sosfiltfilt(sos, on_grid(buf.tau[raw, j]), padlen=padlen)
                     out["q"][:, j] = qf[keep]
                     out["dq"][:, j] = dqf[keep]
                     out["ddq"][:, j] = ddqf[keep]
@@ -319,6 +481,35 @@ class PrepPlan:
                 )
 
 
+def _segment_bounds(
+    source: SessionData, nominal: float, max_gap_periods: float, period: float, tol: float
+) -> list[tuple[int, int, float, float, bool]]:
+    """``(start, stop, t_first, t_last, uniform intervals)`` of every segment (indices among
+    the valid samples), as :func:`segments_of` splits them, in one streamed pass."""
+    out: list[tuple[int, int, float, float, bool]] = []
+    start, t_first, uniform = 0, math.nan, True
+    base = 0  # valid-sample index of tt[0]
+    prev: np.ndarray | None = None
+    for t in _valid_times(source):
+        if t.size == 0:
+            continue
+        tt = t if prev is None else np.r_[prev, t]
+        if prev is None:
+            t_first = float(t[0])
+        d = np.diff(tt)  # d[j]: interval from sample base + j to base + j + 1
+        lo = 0
+        for j in np.flatnonzero(d > max_gap_periods * nominal).tolist():
+            uniform = uniform and bool(np.all(np.abs(d[lo:j] - period) <= tol * period))
+            out.append((start, base + j + 1, t_first, float(tt[j]), uniform))
+            start, t_first, uniform, lo = base + j + 1, float(tt[j + 1]), True, j + 1
+        uniform = uniform and bool(np.all(np.abs(d[lo:] - period) <= tol * period))
+        base += tt.shape[0] - 1
+        prev = tt[-1:]
+    if prev is not None:
+        out.append((start, base + 1, t_first, float(prev[0]), uniform))
+    return out
+
+
 def _padlen(sos: np.ndarray) -> int:
     return 3 * (2 * sos.shape[0] + 1)
 
@@ -328,15 +519,20 @@ def _n_trim(s: PreprocessSettings) -> int:
     return math.ceil(s.trim_s * s.rate_hz - 1e-9)
 
 
-def plan_preprocess(session: Session, settings: PreprocessSettings | None = None) -> PrepPlan:
+def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = None) -> PrepPlan:
     """Resolve the settings and lay out the segments; raise before any filtering if the
     session cannot work (:class:`SessionError` for too few samples, :class:`ConfigError`
-    for a cutoff at or above the Nyquist rate or drive velocity that is absent)."""
+    for a cutoff at or above the Nyquist rate or drive velocity that is absent).
+
+    ``session``: a :class:`ident.session.Session` or, to stream a long one, a
+    :class:`ident.session.SessionFile`; only a few passes over its times are made here.
+    """
     given = settings or PreprocessSettings()
-    s = resolve_settings(session, given)
+    nominal = nominal_period(session)
+    s = resolve_settings(session, given, nominal)
     assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
     rate, period = s.rate_hz, 1.0 / s.rate_hz
-    if s.use_drive_velocity and session.dq is None:
+    if s.use_drive_velocity and not session.has_dq:
         raise ConfigError(
             f"{session.path}: drive velocity was asked for but the file has no dq columns."
         )
@@ -344,20 +540,16 @@ def plan_preprocess(session: Session, settings: PreprocessSettings | None = None
 
     padlen = _padlen(butter(s.filter_order, s.cutoff_hz, btype="low", fs=rate, output="sos"))
     n_trim = _n_trim(s)
-    valid = session.valid
-    rows_valid = np.flatnonzero(valid)
-    t_all = session.t[rows_valid]
-    segs = segments_of(t_all, nominal_period(session), s.max_gap_periods)
+    segs = _segment_bounds(session, nominal, s.max_gap_periods, period, s.uniform_tolerance)
     n = session.n
     plan: list[_Segment] = []
-    for k, seg in enumerate(segs):
-        ts = t_all[seg]
-        n_grid = math.floor((ts[-1] - ts[0]) / period + 1e-9) + 1
+    for k, (start, stop, t_first, t_last, uniform_dt) in enumerate(segs):
+        n_grid = math.floor((t_last - t_first) / period + 1e-9) + 1
         if n_grid - 2 * n_trim <= max(padlen, 3):
             continue
-        uniform = _uniform(ts, period, s.uniform_tolerance) and ts.shape[0] == n_grid
+        uniform = uniform_dt and stop - start == n_grid
         n_keep = len(range(n_trim, n_grid - n_trim, s.decimate))
-        plan.append(_Segment(k, rows_valid[seg], ts, n_grid, uniform, n_keep))
+        plan.append(_Segment(k, start, stop, t_first, n_grid, uniform, n_keep))
     dropped = len(segs) - len(plan)
     notes: list[str] = []
     if dropped:
@@ -400,7 +592,7 @@ def plan_preprocess(session: Session, settings: PreprocessSettings | None = None
         ),
         "segments": len(plan),
         "samples_used": used,
-        "valid_rows": int(valid.sum()),
+        "valid_rows": session.valid_samples,
         "cutoff_source": _cutoff_source(session, given, s),
     }
     for note in notes:
@@ -410,7 +602,7 @@ def plan_preprocess(session: Session, settings: PreprocessSettings | None = None
 
 
 def preprocess(
-    session: Session, settings: PreprocessSettings | None = None, *, chunk: int = CHUNK
+    session: SessionData, settings: PreprocessSettings | None = None, *, chunk: int = CHUNK
 ) -> Prepared:
     """Filter, resample, differentiate, trim and decimate a session (see the module doc).
 
@@ -446,7 +638,9 @@ def preprocess(
     )
 
 
-def _cutoff_source(session: Session, settings: PreprocessSettings, used: PreprocessSettings) -> str:
+def _cutoff_source(
+    session: SessionData, settings: PreprocessSettings, used: PreprocessSettings
+) -> str:
     if settings.cutoff_hz is not None:
         return "given"
     assert used.rate_hz is not None and used.cutoff_hz is not None

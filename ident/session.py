@@ -18,7 +18,7 @@ import logging
 import math
 import os
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -36,8 +36,11 @@ __all__ = [
     "LIMIT_TOLERANCE_M",
     "LIMIT_TOLERANCE_RAD",
     "SESSION_FORMAT",
+    "Batch",
     "Session",
+    "SessionFile",
     "min_samples",
+    "open_session",
     "read_meta",
     "read_session",
     "robot_for_session",
@@ -107,6 +110,24 @@ class Session:
     def duration_s(self) -> float:
         """Time between the first and the last sample (s)."""
         return float(self.t[-1] - self.t[0]) if self.samples else 0.0
+
+    @property
+    def has_dq(self) -> bool:
+        """Does the session carry the drive's velocity?"""
+        return self.dq is not None
+
+    @property
+    def valid_samples(self) -> int:
+        """Number of valid rows."""
+        return int(self.valid.sum())
+
+    def batches(self, *, data: bool = True) -> Iterator[Batch]:
+        """The rows in blocks of :data:`ROW_GROUP_ROWS` rows (views), as a file streams them."""
+        for a in range(0, self.samples, ROW_GROUP_ROWS):
+            s = slice(a, a + ROW_GROUP_ROWS)
+            yield Batch(a, self.t[s], self.valid[s], self.q[s] if data else None,
+                        self.tau[s] if data else None,
+                        self.dq[s] if data and self.dq is not None else None)
 
 
 def sha256_file(path: Path) -> str:
@@ -227,37 +248,121 @@ def _first_bad_row(bad: np.ndarray) -> int:
     return int(np.flatnonzero(bad)[0])
 
 
-def read_session(
-    path: str | os.PathLike[str],
-    robot: RobotModel | None = None,
-    *,
-    joints: Sequence[str] | None = None,
-    phase: str | None = None,
-) -> Session:
-    """Read and validate a session file against ``dynid.session/1`` and a robot model.
+@dataclass(frozen=True)
+class Batch:
+    """Consecutive rows of a session, in the robot model's joint order.
 
-    ``phase``: keep only rows whose ``phase`` column (an extra column ``daq`` writes:
-    ``approach``, ``trajectory``, ``rest``) equals this value; the others count as not
-    valid. ``None`` (default) ignores the column, as the contract asks of readers.
-
-    ``robot``: the model to check against (``None``: :func:`robot_for_session` with the
-    default URDF). ``joints``: names of the session's joints in column order, overriding
-    the metadata (for files from other sources without metadata). Session joint ``i``
-    is mapped to the model joint of that name; columns of the returned
-    :class:`Session` are in model order.
-
-    Raises :class:`SessionError` (one sentence naming the file, column and row).
+    ``start``: file row of the first row; ``t`` (B,) s; ``valid`` (B,) bool (``phase``
+    applied); ``q``, ``tau`` (B, n) rad and N·m and ``dq`` (B, n) rad/s, each ``None``
+    when only times were asked for (``dq`` also when the file has none).
     """
-    p = Path(path)
-    pf = _parquet_file(p)
+
+    start: int
+    t: np.ndarray
+    valid: np.ndarray
+    q: np.ndarray | None
+    tau: np.ndarray | None
+    dq: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Where a session file keeps what ``ident`` reads (file column names, model order)."""
+
+    q: tuple[str, ...]
+    tau: tuple[str, ...]
+    dq: tuple[str, ...] | None
+    has_valid: bool
+    phase: str | None
+
+
+@dataclass(frozen=True)
+class SessionFile:
+    """A session file validated against the contract, read again block by block on demand.
+
+    Holds only what is small (metadata, counts, first and last time), so a long session
+    costs no memory until :meth:`batches` streams it, one Parquet row group at a time.
+    Same attributes as :class:`Session` where they apply.
+    """
+
+    path: Path
+    sha256: str
+    joint_names: tuple[str, ...]
+    meta: dict[str, Any]
+    notes: list[str]
+    samples: int
+    valid_samples: int
+    duration_s: float
+    has_dq: bool
+    layout: _Layout
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return len(self.joint_names)
+
+    def batches(self, *, data: bool = True) -> Iterator[Batch]:
+        """The file's rows, one row group at a time (``data=False``: times and validity only)."""
+        lay = self.layout
+        for start, t, valid, in_phase, q, tau, dq in _row_groups(
+            self.path, _parquet_file(self.path), lay, data=data
+        ):
+            yield Batch(start, t, valid & in_phase, q, tau, dq)
+
+
+def _row_groups(
+    p: Path, pf: Any, lay: _Layout, *, data: bool = True
+) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray, Any, Any, Any]]:
+    """``(start, t, valid, in_phase, q, tau, dq)`` per row group; q/tau/dq ``None`` unless
+    ``data``. One column of one row group is decoded at a time."""
+    n = len(lay.q)
+    pos = 0
+    n_rows = int(pf.metadata.num_rows)
+    try:
+        for rg in range(pf.metadata.num_row_groups):
+            size = pf.metadata.row_group(rg).num_rows
+
+            def col(name: str, rg: int = rg) -> Any:
+                return pf.read_row_group(rg, columns=[name]).column(0)
+
+            t = np.empty(size)
+            t[:] = col("t").to_numpy(zero_copy_only=False)
+            arrs: list[np.ndarray | None] = [None, None, None]
+            if data:
+                for slot, names in enumerate((lay.q, lay.tau, lay.dq)):
+                    if names is None:
+                        continue
+                    a = np.empty((size, n))
+                    for k, name in enumerate(names):
+                        a[:, k] = col(name).to_numpy(zero_copy_only=False)
+                    arrs[slot] = a
+            valid = np.ones(size, dtype=bool)
+            if lay.has_valid:
+                vcol = col("valid")
+                if vcol.null_count:
+                    raise SessionError(f"{p}: column valid has null entries.")
+                valid[:] = vcol.to_numpy(zero_copy_only=False).astype(bool)
+            in_phase = np.ones(size, dtype=bool)
+            if lay.phase is not None:
+                in_phase[:] = np.asarray(col("phase").to_pylist(), dtype=object) == lay.phase
+            yield pos, t, valid, in_phase, arrs[0], arrs[1], arrs[2]
+            pos += size
+    except SessionError:
+        raise
+    except Exception as exc:  # pyarrow raises several unrelated types for corrupt pages
+        raise SessionError(f"{p}: the Parquet data cannot be read ({exc}).") from exc
+    if pos != n_rows:
+        raise SessionError(f"{p}: the file holds {pos} rows, its footer says {n_rows}.")
+
+
+def _layout(
+    p: Path, pf: Any, meta: dict[str, Any] | None, robot: RobotModel,
+    joints: Sequence[str] | None, phase: str | None, notes: list[str],
+) -> _Layout:
+    """Map the file's columns to the model's joints and check the schema rules."""
     schema = pf.schema_arrow
-    meta = _meta_from_schema(p, schema)
-    notes: list[str] = []
-    if robot is None:
-        robot = robot_for_session(p, joints=joints)
     model_names = tuple(robot.joint_names)
     n_model = len(model_names)
-
     if joints is not None:
         names: tuple[str, ...] | None = tuple(joints)
     elif meta is not None:
@@ -293,7 +398,6 @@ def read_session(
     # order[k] = session column index (0-based) of model joint k
     order = [names.index(nm) for nm in model_names]
     n = n_model
-
     required = ["t"] + [f"q{i}" for i in range(1, n + 1)] + [f"tau{i}" for i in range(1, n + 1)]
     for name in required:
         if name not in columns:
@@ -317,127 +421,212 @@ def read_session(
     if phase is not None and "phase" not in columns:
         raise SessionError(f"{p}: rows of phase {phase!r} were asked for but the file has no "
                            "phase column.")
-    in_phase = np.ones(int(pf.metadata.num_rows), dtype=bool)
+    return _Layout(
+        q=tuple(f"q{si + 1}" for si in order),
+        tau=tuple(f"tau{si + 1}" for si in order),
+        dq=tuple(f"dq{si + 1}" for si in order) if has_dq else None,
+        has_valid=has_valid,
+        phase=phase,
+    )
 
-    n_rows = int(pf.metadata.num_rows)
-    t = np.empty(n_rows)
-    q = np.empty((n_rows, n))
-    tau = np.empty((n_rows, n))
-    dq = np.empty((n_rows, n)) if has_dq else None
-    valid = np.ones(n_rows, dtype=bool)
-    # column name -> (destination array, column index in it or None for 1-D)
-    dest: dict[str, tuple[np.ndarray, int | None]] = {"t": (t, None)}
-    for k, si in enumerate(order):
-        dest[f"q{si + 1}"] = (q, k)
-        dest[f"tau{si + 1}"] = (tau, k)
-        if dq is not None:
-            dest[f"dq{si + 1}"] = (dq, k)
-    pos = 0
-    try:
-        # one column of one row group at a time into preallocated arrays: Arrow holds
-        # at most one column chunk, whatever the file's row-group size
-        for rg in range(pf.metadata.num_row_groups):
-            size = pf.metadata.row_group(rg).num_rows
-            rows = slice(pos, pos + size)
-            for name, (arr, ck) in dest.items():
-                chunk = pf.read_row_group(rg, columns=[name]).column(0)
-                values = chunk.to_numpy(zero_copy_only=False)
-                if ck is None:
-                    arr[rows] = values
-                else:
-                    arr[rows, ck] = values
-            if has_valid:
-                vcol = pf.read_row_group(rg, columns=["valid"]).column(0)
-                if vcol.null_count:
-                    raise SessionError(f"{p}: column valid has null entries.")
-                valid[rows] = vcol.to_numpy(zero_copy_only=False).astype(bool)
-            if phase is not None:
-                pcol = pf.read_row_group(rg, columns=["phase"]).column(0)
-                in_phase[rows] = np.asarray(pcol.to_pylist(), dtype=object) == phase
-            pos += size
-    except SessionError:
-        raise
-    except Exception as exc:  # pyarrow raises several unrelated types for corrupt pages
-        raise SessionError(f"{p}: the Parquet data cannot be read ({exc}).") from exc
-    if pos != n_rows:
-        raise SessionError(f"{p}: the file holds {pos} rows, its footer says {n_rows}.")
 
-    if not np.all(np.isfinite(t)):
-        row = _first_bad_row(~np.isfinite(t))
-        raise SessionError(f"{p}: column t row {row} holds {t[row]}, not a finite time.")
-    if n_rows > 1:
-        dt = np.diff(t)
-        if np.any(dt <= 0):
-            row = _first_bad_row(dt <= 0) + 1
-            raise SessionError(
-                f"{p}: column t is not strictly increasing at row {row} "
-                f"({t[row - 1]!r} then {t[row]!r})."
-            )
-    if n_rows and t[0] != 0.0:
-        notes.append(f"{p.name}: t starts at {t[0]:.6g} s, not 0; times are used as recorded.")
-    for name, (arr, ck) in dest.items():
-        if ck is None:
-            continue
-        bad = valid & ~np.isfinite(arr[:, ck])
-        if np.any(bad):
-            row = _first_bad_row(bad)
-            raise SessionError(
-                f"{p}: column {name} row {row} holds {arr[row, ck]} in a valid row."
-            )
+class _Scan:
+    """First occurrence of every row rule's violation, gathered row group by row group."""
 
+    def __init__(self, lay: _Layout, q_min: np.ndarray, q_max: np.ndarray,
+                 tol: np.ndarray) -> None:
+        self.lay, self.q_min, self.q_max, self.tol = lay, q_min, q_max, tol
+        self.rows = self.n_valid = self.n_phase = 0
+        self.t_first = self.t_last = math.nan
+        self.bad_t: tuple[int, float] | None = None
+        self.bad_order: tuple[int, float, float] | None = None
+        self.bad_col: dict[str, tuple[int, float]] = {}
+        self.bad_lim: dict[int, tuple[int, float]] = {}
+
+    def add(self, start: int, t: np.ndarray, valid: np.ndarray, in_phase: np.ndarray,
+            q: np.ndarray, tau: np.ndarray, dq: np.ndarray | None) -> None:
+        if t.size == 0:
+            return
+        if self.rows == 0:
+            self.t_first = float(t[0])
+        if self.bad_t is None and not np.all(np.isfinite(t)):
+            row = _first_bad_row(~np.isfinite(t))
+            self.bad_t = (start + row, float(t[row]))
+        if self.bad_order is None:
+            prev = np.r_[self.t_last, t[:-1]] if self.rows else t[:-1]
+            cur = t if self.rows else t[1:]
+            bad = cur - prev <= 0
+            if np.any(bad):
+                i = _first_bad_row(bad)
+                row = start + i + (0 if self.rows else 1)
+                self.bad_order = (row, float(prev[i]), float(cur[i]))
+        self.t_last = float(t[-1])
+        self.rows += t.size
+        lay = self.lay
+        for slot, names in ((q, lay.q), (tau, lay.tau), (dq, lay.dq)):
+            if slot is None or names is None:
+                continue
+            for k, name in enumerate(names):
+                if name in self.bad_col:
+                    continue
+                bad = valid & ~np.isfinite(slot[:, k])
+                if np.any(bad):
+                    row = _first_bad_row(bad)
+                    self.bad_col[name] = (start + row, float(slot[row, k]))
+        use = valid & in_phase
+        self.n_phase += int(in_phase.sum())
+        self.n_valid += int(use.sum())
+        for k in range(q.shape[1]):
+            if k in self.bad_lim:
+                continue
+            lo, hi, tol = self.q_min[k], self.q_max[k], self.tol[k]
+            with np.errstate(invalid="ignore"):
+                bad = use & (((q[:, k] < lo - tol) if np.isfinite(lo) else False)
+                             | ((q[:, k] > hi + tol) if np.isfinite(hi) else False))
+            if np.any(bad):
+                row = _first_bad_row(bad)
+                self.bad_lim[k] = (start + row, float(q[row, k]))
+
+
+def open_session(
+    path: str | os.PathLike[str],
+    robot: RobotModel | None = None,
+    *,
+    joints: Sequence[str] | None = None,
+    phase: str | None = None,
+) -> SessionFile:
+    """Validate a session file against ``dynid.session/1`` and a robot model, streaming.
+
+    The same rules, arguments and one-sentence :class:`SessionError` as
+    :func:`read_session`, checked one row group at a time, so memory does not grow with
+    the session's length; the returned :class:`SessionFile` streams the rows again.
+    """
+    p = Path(path)
+    pf = _parquet_file(p)
+    meta = _meta_from_schema(p, pf.schema_arrow)
+    notes: list[str] = []
+    if robot is None:
+        robot = robot_for_session(p, joints=joints)
+    model_names = tuple(robot.joint_names)
+    lay = _layout(p, pf, meta, robot, joints, phase, notes)
+    n = len(model_names)
+    prismatic = _prismatic(robot)
+    q_min = np.asarray(robot.q_min, dtype=float)
+    q_max = np.asarray(robot.q_max, dtype=float)
+    tol = np.array([LIMIT_TOLERANCE_M if pr else LIMIT_TOLERANCE_RAD for pr in prismatic])
+    scan = _Scan(lay, q_min, q_max, tol)
+    for start, t, valid, in_phase, q, tau, dq in _row_groups(p, pf, lay):
+        scan.add(start, t, valid, in_phase, q, tau, dq)
+    n_rows = scan.rows
+    if scan.bad_t is not None:
+        row, value = scan.bad_t
+        raise SessionError(f"{p}: column t row {row} holds {value}, not a finite time.")
+    if scan.bad_order is not None:
+        row, before, after = scan.bad_order
+        raise SessionError(
+            f"{p}: column t is not strictly increasing at row {row} ({before!r} then {after!r})."
+        )
+    if n_rows and scan.t_first != 0.0:
+        notes.append(f"{p.name}: t starts at {scan.t_first:.6g} s, not 0; times are used as "
+                     "recorded.")
+    for k in range(n):
+        for name in (lay.q[k], lay.tau[k], *(() if lay.dq is None else (lay.dq[k],))):
+            if name in scan.bad_col:
+                row, value = scan.bad_col[name]
+                raise SessionError(f"{p}: column {name} row {row} holds {value} in a valid row.")
     if phase is not None:
-        if not in_phase.any():
+        if not scan.n_phase:
             raise SessionError(f"{p}: no row has phase {phase!r}.")
-        notes.append(f"{p.name}: only the {int(in_phase.sum())} rows of phase {phase!r} are used.")
-        valid &= in_phase
-    n_valid = int(valid.sum())
+        notes.append(f"{p.name}: only the {scan.n_phase} rows of phase {phase!r} are used.")
+    n_valid = scan.n_valid
     need = min_samples(n)
     if n_valid < need:
         raise SessionError(
             f"{p}: only {n_valid} valid samples, too few to identify the base parameters "
             f"of {n} joints (at least {need} needed)."
         )
-
-    q_min = np.asarray(robot.q_min, dtype=float)
-    q_max = np.asarray(robot.q_max, dtype=float)
-    prismatic = _prismatic(robot)
     for k in range(n):
-        tol = LIMIT_TOLERANCE_M if prismatic[k] else LIMIT_TOLERANCE_RAD
-        qk = q[valid, k]
-        lo, hi = q_min[k], q_max[k]
-        below = qk < lo - tol if np.isfinite(lo) else np.zeros_like(qk, bool)
-        above = qk > hi + tol if np.isfinite(hi) else np.zeros_like(qk, bool)
-        bad = below | above
-        if np.any(bad):
-            row = int(np.flatnonzero(valid)[_first_bad_row(bad)])
-            value = q[row, k]
-            if prismatic[k]:
-                shown = (f"{value:.4f} m for {model_names[k]}, outside the model's limits "
-                         f"[{lo:.4f} m, {hi:.4f} m] by more than {tol * 1000:.0f} mm "
-                         "(positions must be metres, joint side, with the right offset).")
-            else:
-                shown = (f"{math.degrees(value):.2f}° for {model_names[k]}, outside the model's "
-                         f"limits [{math.degrees(lo):.2f}°, {math.degrees(hi):.2f}°] by more "
-                         f"than {math.degrees(tol):.0f}° (positions must be radians, joint "
-                         "side, with the right offset).")
-            raise SessionError(f"{p}: column q{order[k] + 1} row {row} holds {shown}")
+        if k in scan.bad_lim:
+            row, value = scan.bad_lim[k]
+            shown = _limit_text(value, q_min[k], q_max[k], tol[k], prismatic[k], model_names[k])
+            raise SessionError(f"{p}: column {lay.q[k]} row {row} holds {shown}")
     if n_valid < n_rows:
         notes.append(
             f"{p.name}: {n_rows - n_valid} of {n_rows} rows are not valid and are skipped."
         )
     for note in notes:
         log.info("%s", note)
-    return Session(
+    return SessionFile(
         path=p,
         sha256=sha256_file(p),
+        joint_names=model_names,
+        meta=meta or {},
+        notes=notes,
+        samples=n_rows,
+        valid_samples=n_valid,
+        duration_s=scan.t_last - scan.t_first if n_rows else 0.0,
+        has_dq=lay.dq is not None,
+        layout=lay,
+    )
+
+
+def _limit_text(value: float, lo: float, hi: float, tol: float, prismatic: bool,
+                name: str) -> str:
+    if prismatic:
+        return (f"{value:.4f} m for {name}, outside the model's limits "
+                f"[{lo:.4f} m, {hi:.4f} m] by more than {tol * 1000:.0f} mm "
+                "(positions must be metres, joint side, with the right offset).")
+    return (f"{math.degrees(value):.2f}° for {name}, outside the model's "
+            f"limits [{math.degrees(lo):.2f}°, {math.degrees(hi):.2f}°] by more "
+            f"than {math.degrees(tol):.0f}° (positions must be radians, joint "
+            "side, with the right offset).")
+
+
+def read_session(
+    path: str | os.PathLike[str],
+    robot: RobotModel | None = None,
+    *,
+    joints: Sequence[str] | None = None,
+    phase: str | None = None,
+) -> Session:
+    """Read and validate a session file against ``dynid.session/1`` and a robot model.
+
+    ``phase``: keep only rows whose ``phase`` column (an extra column ``daq`` writes:
+    ``approach``, ``trajectory``, ``rest``) equals this value; the others count as not
+    valid. ``None`` (default) ignores the column, as the contract asks of readers.
+
+    ``robot``: the model to check against (``None``: :func:`robot_for_session` with the
+    default URDF). ``joints``: names of the session's joints in column order, overriding
+    the metadata (for files from other sources without metadata). Session joint ``i``
+    is mapped to the model joint of that name; columns of the returned
+    :class:`Session` are in model order. Whole arrays: long sessions are better
+    streamed with :func:`open_session`.
+
+    Raises :class:`SessionError` (one sentence naming the file, column and row).
+    """
+    src = open_session(path, robot, joints=joints, phase=phase)
+    n, rows = src.n, src.samples
+    t = np.empty(rows)
+    q = np.empty((rows, n))
+    tau = np.empty((rows, n))
+    dq = np.empty((rows, n)) if src.has_dq else None
+    valid = np.empty(rows, dtype=bool)
+    for b in src.batches():
+        s = slice(b.start, b.start + b.t.shape[0])
+        t[s], valid[s], q[s], tau[s] = b.t, b.valid, b.q, b.tau
+        if dq is not None:
+            dq[s] = b.dq
+    return Session(
+        path=src.path,
+        sha256=src.sha256,
         t=t,
         q=q,
         tau=tau,
         dq=dq,
         valid=valid,
-        joint_names=model_names,
-        meta=meta or {},
-        notes=notes,
+        joint_names=src.joint_names,
+        meta=src.meta,
+        notes=src.notes,
     )
 
 
