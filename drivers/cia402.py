@@ -11,11 +11,12 @@ and raises :class:`StateTransitionTimeout` when the state does not come in
 from __future__ import annotations
 
 import configparser
+import contextlib
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from enum import IntEnum
 from pathlib import Path
 
@@ -206,21 +207,23 @@ class Cia402Drive:
         obj = self.node.sdo[index]
         return obj if subindex is None else obj[subindex]
 
-    def sdo_read(self, index: int, subindex: int | None = None) -> int:
-        """Upload one object's raw value."""
+    @contextlib.contextmanager
+    def _sdo_errors(self, action: str, index: int, subindex: int | None) -> Iterator[None]:
+        """Map canopen's and python-can's failures of one SDO transfer onto our tree,
+        keeping the drive's abort code and its explanation."""
         where = f"0x{index:04X}" + ("" if subindex is None else f":{subindex}")
         try:
-            return int(self._var(index, subindex).raw)
+            yield
         except SdoAbortedError as exc:
             raise SdoError(
-                f"drive {self.node_id} aborted reading {where}: {exc}",
+                f"drive {self.node_id} aborted {action} {where}: {exc}",
                 node_id=self.node_id, abort_code=exc.code,
                 explanation=SdoAbortedError.CODES.get(exc.code, ""),
                 index=index, subindex=subindex,
             ) from exc
         except SdoCommunicationError as exc:
             raise SdoError(
-                f"drive {self.node_id} did not answer reading {where}: {exc}",
+                f"drive {self.node_id} did not answer {action} {where}: {exc}",
                 node_id=self.node_id, explanation=str(exc), index=index, subindex=subindex,
             ) from exc
         except KeyError as exc:
@@ -232,31 +235,15 @@ class Cia402Drive:
             raise BusError(f"CAN bus error during an SDO transfer with drive {self.node_id} "
                            f"({where}): {exc}", node_id=self.node_id) from exc
 
+    def sdo_read(self, index: int, subindex: int | None = None) -> int:
+        """Upload one object's raw value."""
+        with self._sdo_errors("reading", index, subindex):
+            return int(self._var(index, subindex).raw)
+
     def sdo_write(self, index: int, subindex: int | None, value: int) -> None:
         """Download one object's raw value."""
-        where = f"0x{index:04X}" + ("" if subindex is None else f":{subindex}")
-        try:
+        with self._sdo_errors(f"writing {value} to", index, subindex):
             self._var(index, subindex).raw = value
-        except SdoAbortedError as exc:
-            raise SdoError(
-                f"drive {self.node_id} aborted writing {value} to {where}: {exc}",
-                node_id=self.node_id, abort_code=exc.code,
-                explanation=SdoAbortedError.CODES.get(exc.code, ""),
-                index=index, subindex=subindex,
-            ) from exc
-        except SdoCommunicationError as exc:
-            raise SdoError(
-                f"drive {self.node_id} did not answer writing {where}: {exc}",
-                node_id=self.node_id, explanation=str(exc), index=index, subindex=subindex,
-            ) from exc
-        except KeyError as exc:
-            raise ConfigurationError(
-                f"{self.eds_name}: drive {self.node_id} has no object {where}",
-                node_id=self.node_id,
-            ) from exc
-        except can.CanError as exc:
-            raise BusError(f"CAN bus error during an SDO transfer with drive {self.node_id} "
-                           f"({where}): {exc}", node_id=self.node_id) from exc
 
     # ------------------------------------------------------------ configuration
     def configure(
