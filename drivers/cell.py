@@ -48,6 +48,7 @@ from drivers.heartbeat import HeartbeatWatchdog
 from drivers.interfaces import open_bus
 from drivers.interfaces.candump import CandumpListener, LoggedNetwork
 from drivers.pdo import TpdoValues
+from drivers.realtime import realtime_interpreter
 from drivers.spec import BusSpec, JointSpec
 
 __all__ = ["CycleSample", "DriveCell", "RunSummary"]
@@ -108,6 +109,12 @@ class DriveCell:
     MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
+    #: GIL switch interval (s) while :meth:`run` runs (None: the interpreter's, 5 ms): a
+    #: thread woken by a TPDO or the cycle timer then waits at most this long for the GIL.
+    SWITCH_INTERVAL_S: float | None = 0.001
+    #: freeze and disable the garbage collector while :meth:`run` runs (a full collection
+    #: pauses every thread for tens of ms); see :mod:`drivers.realtime`.
+    FREEZE_GC: bool = True
 
     def __init__(
         self,
@@ -357,6 +364,10 @@ class DriveCell:
         :raises DriveError: heartbeat lost, EMCY, FAULT, following error, bus error;
             :class:`StopRequested` on Ctrl-C or :meth:`request_stop`. Every drive is
             quick-stopped first.
+
+        While it runs, the process's garbage collector is frozen and disabled and the GIL
+        switch interval is :attr:`SWITCH_INTERVAL_S` (:attr:`FREEZE_GC`,
+        :mod:`drivers.realtime`); both are restored when it returns or raises.
         """
         if self._rate_hz is None or not self._enabled:
             raise DriveError("the drive cell is not started (call start() first)")
@@ -364,8 +375,19 @@ class DriveCell:
             raise ConfigurationError(
                 f"run() at {rate_hz:g} Hz but the drives were configured for {self._rate_hz:g} Hz"
             )
-        assert self._watchdog is not None
         period = 1.0 / rate_hz
+        with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC):
+            return self._loop(setpoints, n_cycles, on_sample, period, progress)
+
+    def _loop(
+        self,
+        setpoints: Callable[[int], np.ndarray],
+        n_cycles: int,
+        on_sample: Callable[[CycleSample], None],
+        period: float,
+        progress: Callable[[int, int], None] | None,
+    ) -> RunSummary:
+        assert self._watchdog is not None
         n = self.n
         jitter: list[float] = []
         lost = invalid = done = 0

@@ -145,6 +145,37 @@ def _run_until_error(cell, error, n=100, **kw):
     return e.value, samples
 
 
+def test_run_freezes_gc_and_shortens_switch_interval_then_restores(env):
+    import gc
+    import sys
+
+    cell, _, _ = env()
+    cell.start(RATE)
+    before = sys.getswitchinterval()
+    assert gc.isenabled() and before != cell.SWITCH_INTERVAL_S
+    seen: list[tuple[bool, float, int]] = []
+    cell.run(wave, 5, lambda s: seen.append((gc.isenabled(), sys.getswitchinterval(),
+                                             gc.get_freeze_count())), RATE)
+    assert len(seen) == 5
+    assert all(not on and sw == pytest.approx(cell.SWITCH_INTERVAL_S) and frozen > 0
+               for on, sw, frozen in seen)
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    assert sys.getswitchinterval() == before
+
+
+def test_gc_and_switch_interval_restored_after_a_fault(env):
+    import gc
+    import sys
+
+    cell, sniffer, _ = env([sim_faults.Fault("emcy", node_id=2, at_cycle=4, code=0x3210)])
+    cell.start(RATE)
+    before = sys.getswitchinterval()
+    _run_until_error(cell, EmergencyReceived)
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    assert sys.getswitchinterval() == before
+    assert_all_quick_stopped(sniffer)
+
+
 def test_heartbeat_stop_quick_stops_all(env):
     cell, sniffer, _ = env([sim_faults.Fault("heartbeat_stop", node_id=2, at_cycle=5)])
     cell.start(RATE)
