@@ -15,8 +15,12 @@ the master's clock as the drive cell reports it), ``phase`` (int8, :class:`Phase
 when missing), ``enc{i}`` (int64, null when missing), ``status{i}`` (uint16, null
 when missing).
 
-Writing happens on a daemon thread fed by an unbounded queue: :meth:`JournalWriter.append`
-never touches the disk, so the SYNC loop never waits for it.
+Writing happens on a daemon thread: :meth:`JournalWriter.append` never touches the disk,
+so the SYNC loop never waits for it. It collects the cycles of one record batch in a list
+and hands the full list to the writer, which therefore wakes once per batch (every
+:attr:`JournalWriter.BATCH_SECONDS`), not once per cycle, and never competes with the
+cycle for the GIL in between; a cycle waits in that list exactly as long as it used to
+wait in the writer's batch buffer, so a crash loses no more than before.
 """
 
 from __future__ import annotations
@@ -123,23 +127,32 @@ class _Buffer:
         self.enc = np.zeros((rows, n), np.float64)
         self.status = np.zeros((rows, n), np.float64)
 
-    def add(self, s: SampleLike, phase: int) -> None:
-        k = self.k
-        self.cycle[k] = int(s.cycle)
-        self.t[k] = float(s.t)
-        self.phase[k] = int(phase)
-        self.valid[k] = bool(np.all(s.valid))
+    def add(self, items: list[tuple[SampleLike, int]]) -> None:
+        """Append ``(sample, phase)`` rows; at most ``rows - k`` of them."""
+        k, m = self.k, len(items)
+        if k + m > self.rows:
+            raise ValueError(f"{m} rows do not fit a batch buffer holding {k} of {self.rows}")
+        if m == 0:
+            return
+        rows = slice(k, k + m)
+        samples = [s for s, _ in items]
+        self.cycle[rows] = [int(s.cycle) for s in samples]
+        self.t[rows] = [float(s.t) for s in samples]
+        self.phase[rows] = [int(p) for _, p in items]
+        self.valid[rows] = [v if isinstance(v := s.valid, bool) else bool(np.all(v))
+                            for s in samples]
         for name in FLOAT_FIELDS:
-            self.f[name][k] = getattr(s, name)
+            self.f[name][rows] = [getattr(s, name) for s in samples]
         # a drive that did not answer: its enc/status are "last known" in the sample;
         # the session holds null there (SESSION_FORMAT: NaN in the columns it lacks)
-        missing = ~np.isfinite(np.asarray(s.q, dtype=np.float64))
-        self.enc[k] = s.enc
-        self.status[k] = s.status
-        if missing.any():
-            self.enc[k, missing] = np.nan
-            self.status[k, missing] = np.nan
-        self.k = k + 1
+        missing = ~np.isfinite(self.f["q"][rows])
+        enc = self.enc[rows]
+        status = self.status[rows]
+        enc[:] = [s.enc for s in samples]
+        status[:] = [s.status for s in samples]
+        enc[missing] = np.nan
+        status[missing] = np.nan
+        self.k = k + m
 
     def batch(self, schema: pa.Schema) -> pa.RecordBatch:
         k = self.k
@@ -195,7 +208,9 @@ class JournalWriter:
         self.batch_rows = max(1, round(rate_hz * self.BATCH_SECONDS))
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._closed = False
+        # guards _pending, _closed and the order of what goes into the queue
         self._lock = threading.Lock()
+        self._pending: list[tuple[SampleLike, int]] = []
         self.rows_written = 0
         self.batches_written = 0
         self.error: BaseException | None = None
@@ -206,23 +221,34 @@ class JournalWriter:
             fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         self._writer = ipc.new_stream(self._fh, self.schema)
         self._sync()
+        # convert an empty batch once now: pyarrow imports pyarrow.compute on its first
+        # numpy conversion (~0.15 s holding the GIL), which must not happen mid-recording
+        _Buffer(self.n_joints, 1).batch(self.schema)
         self._thread = threading.Thread(target=self._run, name="dynid-journal", daemon=True)
         self._thread.start()
 
     # -- producer side (SYNC loop) ------------------------------------------------------
 
     def append(self, sample: SampleLike, phase: int = Phase.TRAJECTORY) -> None:
-        """Queue one cycle for writing; never blocks, never touches the disk."""
-        if self._closed:
-            raise JournalError(f"{self.path}: journal is closed; sample of cycle "
-                               f"{sample.cycle} not recorded.")
+        """Queue one cycle for writing; never blocks, never touches the disk.
+
+        The writer thread is woken only when a batch is full (see the module docstring).
+        """
         if self.error is not None:
             # the disk no longer takes samples: stop the motion rather than lose data
             raise RecordingError(
                 f"{self.path}: the journal writer failed ({self.error}); "
                 f"cycle {sample.cycle} and later cannot be kept."
             ) from self.error
-        self._queue.put((sample, int(phase)))
+        with self._lock:
+            if self._closed:
+                raise JournalError(f"{self.path}: journal is closed; sample of cycle "
+                                   f"{sample.cycle} not recorded.")
+            pending = self._pending
+            pending.append((sample, int(phase)))
+            if len(pending) >= self.batch_rows:
+                self._pending = []
+                self._queue.put(pending)
 
     def close(self) -> None:
         """Write what is queued, end the stream, fsync and close (idempotent)."""
@@ -230,7 +256,10 @@ class JournalWriter:
             if self._closed:
                 return
             self._closed = True
-        self._queue.put(_STOP)
+            if self._pending:
+                self._queue.put(self._pending)
+                self._pending = []
+            self._queue.put(_STOP)
         self._thread.join()
 
     def __enter__(self) -> JournalWriter:
@@ -257,23 +286,48 @@ class JournalWriter:
         if time.monotonic() - self._last_sync >= self.FSYNC_PERIOD_S:
             self._sync()
 
+    def _take_idle(self) -> list[Any]:
+        """No batch came for IDLE_FLUSH_S: everything queued and pending, in order."""
+        out: list[Any] = []
+        with self._lock:  # append puts under the lock: queue + pending is the ordered rest
+            while True:
+                try:
+                    out.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            if self._pending:
+                out.append(self._pending)
+                self._pending = []
+        return out
+
+    def _add(self, buf: _Buffer, rows: list[tuple[SampleLike, int]]) -> None:
+        start = 0
+        while start < len(rows):
+            take = min(len(rows) - start, buf.rows - buf.k)
+            buf.add(rows[start:start + take])
+            start += take
+            if buf.k >= buf.rows:
+                self._write(buf)
+
     def _run(self) -> None:
         buf = _Buffer(self.n_joints, self.batch_rows)
         try:
-            while True:
+            stop = False
+            while not stop:
                 try:
-                    item = self._queue.get(timeout=self.IDLE_FLUSH_S)
+                    items = [self._queue.get(timeout=self.IDLE_FLUSH_S)]
+                    idle = False
                 except queue.Empty:
+                    items, idle = self._take_idle(), True
+                for item in items:
+                    if item is _STOP:
+                        stop = True
+                        break
+                    self._add(buf, item)
+                if idle:
                     self._write(buf)
                     if time.monotonic() - self._last_sync >= self.FSYNC_PERIOD_S:
                         self._sync()
-                    continue
-                if item is _STOP:
-                    break
-                sample, phase = item
-                buf.add(sample, phase)
-                if buf.k >= buf.rows:
-                    self._write(buf)
             self._write(buf)
             self._writer.close()
             self._sync()

@@ -274,3 +274,47 @@ def test_recover_refuses_a_journal_being_written(tmp_path: Path) -> None:
         w.close()
     _, rows = recover(j)  # once the writer is gone, recovery works
     assert rows == 300
+
+
+def test_writer_wakes_once_per_batch_not_per_cycle(tmp_path: Path, monkeypatch) -> None:
+    """The SYNC loop hands whole batches over: the writer converts 100 rows per wake-up."""
+    import daq.journal as jmod
+
+    sizes: list[int] = []
+    real = jmod._Buffer.add
+
+    def counting(self, items) -> None:
+        sizes.append(len(items))
+        real(self, items)
+
+    monkeypatch.setattr(jmod._Buffer, "add", counting)
+    j = tmp_path / "w.journal.arrows"
+    with JournalWriter(j, 6, RATE) as w:  # 100-row batches
+        for s in fake_samples(350):
+            w.append(s)
+        deadline = time.monotonic() + 5
+        while w.rows_written < 300 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sizes == [100, 100, 100]  # the last 50 still wait for their batch
+    assert sizes == [100, 100, 100, 50]  # close writes them
+    np.testing.assert_array_equal(read_journal(j).table.column("cycle").to_numpy(),
+                                  np.arange(350))
+
+
+def test_idle_flushes_racing_hand_overs_keep_every_row_in_order(tmp_path: Path,
+                                                                 monkeypatch) -> None:
+    monkeypatch.setattr(JournalWriter, "IDLE_FLUSH_S", 0.001)
+    rng = np.random.default_rng(3)
+    j = tmp_path / "r.journal.arrows"
+    samples = fake_samples(1500, drop_every=7)
+    with JournalWriter(j, 6, RATE) as w:
+        for s in samples:
+            w.append(s)
+            if rng.random() < 0.02:
+                time.sleep(float(rng.uniform(0.0, 0.003)))  # the writer flushes a partial batch
+    assert w.error is None and w.batches_written > 15  # partial batches did happen
+    t = read_journal(j).table
+    np.testing.assert_array_equal(t.column("cycle").to_numpy(), np.arange(1500))
+    q3 = t.column("q3").to_numpy(zero_copy_only=False)
+    np.testing.assert_array_equal(q3, [s.q[2] for s in samples])
+    assert t.column("enc2").null_count == 1500 // 7
