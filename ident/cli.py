@@ -28,6 +28,10 @@ from typing import Any, NoReturn
 # before numpy is imported, which is why it sits here at the top of the entry point.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+# pyarrow's default allocator (mimalloc) let the resident set grow row group after row
+# group while a long session streamed by (+16 MB over 10 min at 500 Hz, so memory grew
+# with the session); jemalloc hands freed pages back and stays flat. Also before import.
+os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
 from ident.errors import ConfigError, DynidError, InputError, ResultError  # noqa: E402
 

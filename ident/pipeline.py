@@ -3,8 +3,8 @@
 The regressor is built in chunks of :data:`CHUNK` samples, reduced to the base
 columns and streamed into :class:`ident.lsq.LSQBuilder`, so memory does not grow
 with the session's length: the session is preprocessed block by block
-(:meth:`ident.preprocess.PrepPlan.chunks`) and only the raw ``(N, n)`` columns of
-the session file are held whole.
+(:meth:`ident.preprocess.PrepPlan.chunks`) straight from the file
+(:func:`ident.session.open_session`): no ``(N, n)`` column of the session is held whole.
 Validation sessions are read with the same robot model and preprocessed with the
 same (resolved) settings; their torque RMS per joint and method, and the
 improvement over WLS, are the paper's Tables 2 and 3.
@@ -31,7 +31,7 @@ from ident.errors import ConfigError, InputError
 from ident.params import I_FC, N_PARAMS, full_names
 from ident.preprocess import Prepared, plan_preprocess
 from ident.result import RESULT_FORMAT, parameter_list, write_result
-from ident.session import read_session, robot_for_session
+from ident.session import open_session, robot_for_session
 
 __all__ = [
     "CHUNK",
@@ -199,7 +199,7 @@ def run(
     t_start = time.perf_counter()
 
     robot = robot_for_session(session_path, robot_urdf)
-    session = read_session(session_path, robot, phase=phase)
+    session = open_session(session_path, robot, phase=phase)
     plan = plan_preprocess(session, settings)
     notes: list[str] = list(session.notes) + list(plan.notes)
     session_record: dict[str, Any] = {
@@ -207,7 +207,7 @@ def run(
         "sha256": session.sha256,
         "samples": session.samples,
         "duration_s": session.duration_s,
-        "valid_samples": int(session.valid.sum()),
+        "valid_samples": session.valid_samples,
         "notes": notes,
     }
     recorded = session.meta.get("robot")
@@ -327,7 +327,7 @@ def _validate(
     phase: str | None,
 ) -> tuple[dict[str, Any], ValidationData]:
     try:
-        session = read_session(path, robot, phase=phase)
+        session = open_session(path, robot, phase=phase)
         plan = plan_preprocess(session, settings)
     except InputError as exc:
         raise type(exc)(f"validation set {label!r}: {exc}") from exc

@@ -326,7 +326,7 @@ def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bo
 
 
 #: Samples per preprocessed block (see :meth:`PrepPlan.chunks`).
-CHUNK = 20000
+CHUNK = 8192
 #: Blocks are filtered over windows reaching this many filter time scales
 #: (``1 / cutoff``) beyond them: a Butterworth's transient has died out by then.
 PAD_CYCLES = 10.0
@@ -422,10 +422,19 @@ class PrepPlan:
                 if seg.uniform:
                     a, b = seg.start + w0, seg.start + w1
                     while buf.hi < b:
-                        buf.pull(keep_from)
+                        buf.pull(a)
                     grid = buf.t[a - buf.lo : b - buf.lo]
                 else:  # raw samples spanning the window, plus a few for the spline
                     grid = seg.t0 + np.arange(w0, w1) * period
+                    # first far enough to know where the window starts, then drop before it
+                    while buf.hi < seg.stop and not (
+                        buf.hi - 1 >= max(buf.lo, seg.start) and buf.t[-1] > grid[0]
+                    ):
+                        buf.pull(keep_from)
+                    s0 = max(buf.lo, seg.start)
+                    ts_seg = buf.t[s0 - buf.lo : min(buf.hi, seg.stop) - buf.lo]
+                    keep_from = max(seg.start, s0 + int(np.searchsorted(ts_seg, grid[0], "right"))
+                                    - 4)
                     while buf.hi < seg.stop and not (
                         buf.hi - 4 >= max(buf.lo, seg.start)
                         and buf.t[buf.hi - 4 - buf.lo] >= grid[-1]

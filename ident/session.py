@@ -18,7 +18,7 @@ import logging
 import math
 import os
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -61,7 +61,9 @@ LIMIT_TOLERANCE_RAD = math.radians(2.0)
 LIMIT_TOLERANCE_M = 0.005
 #: Rows per Parquet row group written by :func:`write_session` (readers decode one
 #: row group at a time, so this bounds their memory).
-ROW_GROUP_ROWS = 65536
+ROW_GROUP_ROWS = 16384
+#: Rows per :class:`Batch` that readers hand on (a row group is split into these).
+BATCH_ROWS = 8192
 
 
 def min_samples(n_joints: int) -> int:
@@ -122,9 +124,9 @@ class Session:
         return int(self.valid.sum())
 
     def batches(self, *, data: bool = True) -> Iterator[Batch]:
-        """The rows in blocks of :data:`ROW_GROUP_ROWS` rows (views), as a file streams them."""
-        for a in range(0, self.samples, ROW_GROUP_ROWS):
-            s = slice(a, a + ROW_GROUP_ROWS)
+        """The rows in blocks of :data:`BATCH_ROWS` rows (views), as a file streams them."""
+        for a in range(0, self.samples, BATCH_ROWS):
+            s = slice(a, a + BATCH_ROWS)
             yield Batch(a, self.t[s], self.valid[s], self.q[s] if data else None,
                         self.tau[s] if data else None,
                         self.dq[s] if data and self.dq is not None else None)
@@ -302,55 +304,62 @@ class SessionFile:
         return len(self.joint_names)
 
     def batches(self, *, data: bool = True) -> Iterator[Batch]:
-        """The file's rows, one row group at a time (``data=False``: times and validity only)."""
+        """The file's rows in blocks of at most :data:`BATCH_ROWS` (``data=False``: times and
+        validity only). One row group is decoded at a time, one column at a time."""
         lay = self.layout
-        for start, t, valid, in_phase, q, tau, dq in _row_groups(
-            self.path, _parquet_file(self.path), lay, data=data
+        n = self.n
+        for start, size, t, valid, in_phase, col in _row_groups(
+            self.path, _parquet_file(self.path), lay
         ):
-            yield Batch(start, t, valid & in_phase, q, tau, dq)
-
-
-def _row_groups(
-    p: Path, pf: Any, lay: _Layout, *, data: bool = True
-) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray, Any, Any, Any]]:
-    """``(start, t, valid, in_phase, q, tau, dq)`` per row group; q/tau/dq ``None`` unless
-    ``data``. One column of one row group is decoded at a time."""
-    n = len(lay.q)
-    pos = 0
-    n_rows = int(pf.metadata.num_rows)
-    try:
-        for rg in range(pf.metadata.num_row_groups):
-            size = pf.metadata.row_group(rg).num_rows
-
-            def col(name: str, rg: int = rg) -> Any:
-                return pf.read_row_group(rg, columns=[name]).column(0)
-
-            t = np.empty(size)
-            t[:] = col("t").to_numpy(zero_copy_only=False)
+            use = valid & in_phase
             arrs: list[np.ndarray | None] = [None, None, None]
             if data:
                 for slot, names in enumerate((lay.q, lay.tau, lay.dq)):
-                    if names is None:
-                        continue
-                    a = np.empty((size, n))
-                    for k, name in enumerate(names):
-                        a[:, k] = col(name).to_numpy(zero_copy_only=False)
-                    arrs[slot] = a
-            valid = np.ones(size, dtype=bool)
-            if lay.has_valid:
-                vcol = col("valid")
-                if vcol.null_count:
-                    raise SessionError(f"{p}: column valid has null entries.")
-                valid[:] = vcol.to_numpy(zero_copy_only=False).astype(bool)
-            in_phase = np.ones(size, dtype=bool)
-            if lay.phase is not None:
-                in_phase[:] = np.asarray(col("phase").to_pylist(), dtype=object) == lay.phase
-            yield pos, t, valid, in_phase, arrs[0], arrs[1], arrs[2]
-            pos += size
-    except SessionError:
-        raise
-    except Exception as exc:  # pyarrow raises several unrelated types for corrupt pages
-        raise SessionError(f"{p}: the Parquet data cannot be read ({exc}).") from exc
+                    if names is not None:
+                        a = np.empty((size, n))
+                        for k, name in enumerate(names):
+                            a[:, k] = col(name)
+                        arrs[slot] = a
+            for a0 in range(0, size, BATCH_ROWS):
+                r = slice(a0, a0 + BATCH_ROWS)
+                q, tau, dq = (None if x is None else x[r] for x in arrs)
+                yield Batch(start + a0, t[r], use[r], q, tau, dq)
+
+
+def _row_groups(
+    p: Path, pf: Any, lay: _Layout
+) -> Iterator[tuple[int, int, np.ndarray, np.ndarray, np.ndarray, Callable[[str], np.ndarray]]]:
+    """``(start, size, t, valid, in_phase, column)`` per row group; ``column(name)`` decodes
+    one more column of that row group. Read errors become one-sentence SessionErrors."""
+
+    def read(rg: int, name: str) -> Any:
+        try:
+            return pf.read_row_group(rg, columns=[name], use_threads=False).column(0)
+        except Exception as exc:  # pyarrow raises several unrelated types for corrupt pages
+            raise SessionError(f"{p}: the Parquet data cannot be read ({exc}).") from exc
+
+    pos = 0
+    n_rows = int(pf.metadata.num_rows)
+    for rg in range(pf.metadata.num_row_groups):
+        size = int(pf.metadata.row_group(rg).num_rows)
+
+        def column(name: str, rg: int = rg, size: int = size) -> np.ndarray:
+            out = np.empty(size)
+            out[:] = read(rg, name).to_numpy(zero_copy_only=False)
+            return out
+
+        t = column("t")
+        valid = np.ones(size, dtype=bool)
+        if lay.has_valid:
+            vcol = read(rg, "valid")
+            if vcol.null_count:
+                raise SessionError(f"{p}: column valid has null entries.")
+            valid[:] = vcol.to_numpy(zero_copy_only=False).astype(bool)
+        in_phase = np.ones(size, dtype=bool)
+        if lay.phase is not None:
+            in_phase[:] = np.asarray(read(rg, "phase").to_pylist(), dtype=object) == lay.phase
+        yield pos, size, t, valid, in_phase, column
+        pos += size
     if pos != n_rows:
         raise SessionError(f"{p}: the file holds {pos} rows, its footer says {n_rows}.")
 
@@ -443,8 +452,8 @@ class _Scan:
         self.bad_col: dict[str, tuple[int, float]] = {}
         self.bad_lim: dict[int, tuple[int, float]] = {}
 
-    def add(self, start: int, t: np.ndarray, valid: np.ndarray, in_phase: np.ndarray,
-            q: np.ndarray, tau: np.ndarray, dq: np.ndarray | None) -> None:
+    def add_times(self, start: int, t: np.ndarray, valid: np.ndarray,
+                  in_phase: np.ndarray) -> None:
         if t.size == 0:
             return
         if self.rows == 0:
@@ -462,30 +471,28 @@ class _Scan:
                 self.bad_order = (row, float(prev[i]), float(cur[i]))
         self.t_last = float(t[-1])
         self.rows += t.size
-        lay = self.lay
-        for slot, names in ((q, lay.q), (tau, lay.tau), (dq, lay.dq)):
-            if slot is None or names is None:
-                continue
-            for k, name in enumerate(names):
-                if name in self.bad_col:
-                    continue
-                bad = valid & ~np.isfinite(slot[:, k])
-                if np.any(bad):
-                    row = _first_bad_row(bad)
-                    self.bad_col[name] = (start + row, float(slot[row, k]))
-        use = valid & in_phase
         self.n_phase += int(in_phase.sum())
-        self.n_valid += int(use.sum())
-        for k in range(q.shape[1]):
-            if k in self.bad_lim:
-                continue
-            lo, hi, tol = self.q_min[k], self.q_max[k], self.tol[k]
-            with np.errstate(invalid="ignore"):
-                bad = use & (((q[:, k] < lo - tol) if np.isfinite(lo) else False)
-                             | ((q[:, k] > hi + tol) if np.isfinite(hi) else False))
+        self.n_valid += int((valid & in_phase).sum())
+
+    def add_column(self, start: int, name: str, x: np.ndarray, valid: np.ndarray) -> None:
+        """A q, tau or dq column of one row group: finite in every valid row."""
+        if name not in self.bad_col:
+            bad = valid & ~np.isfinite(x)
             if np.any(bad):
                 row = _first_bad_row(bad)
-                self.bad_lim[k] = (start + row, float(q[row, k]))
+                self.bad_col[name] = (start + row, float(x[row]))
+
+    def add_position(self, start: int, k: int, x: np.ndarray, use: np.ndarray) -> None:
+        """Joint ``k``'s positions of one row group: inside the limits where ``use``."""
+        if k in self.bad_lim:
+            return
+        lo, hi, tol = self.q_min[k], self.q_max[k], self.tol[k]
+        with np.errstate(invalid="ignore"):
+            bad = use & (((x < lo - tol) if np.isfinite(lo) else False)
+                         | ((x > hi + tol) if np.isfinite(hi) else False))
+        if np.any(bad):
+            row = _first_bad_row(bad)
+            self.bad_lim[k] = (start + row, float(x[row]))
 
 
 def open_session(
@@ -515,8 +522,15 @@ def open_session(
     q_max = np.asarray(robot.q_max, dtype=float)
     tol = np.array([LIMIT_TOLERANCE_M if pr else LIMIT_TOLERANCE_RAD for pr in prismatic])
     scan = _Scan(lay, q_min, q_max, tol)
-    for start, t, valid, in_phase, q, tau, dq in _row_groups(p, pf, lay):
-        scan.add(start, t, valid, in_phase, q, tau, dq)
+    for start, _, t, valid, in_phase, column in _row_groups(p, pf, lay):
+        scan.add_times(start, t, valid, in_phase)
+        use = valid & in_phase
+        for k in range(n):  # one column of one row group in memory at a time
+            x = column(lay.q[k])
+            scan.add_column(start, lay.q[k], x, valid)
+            scan.add_position(start, k, x, use)
+            for name in (lay.tau[k], *(() if lay.dq is None else (lay.dq[k],))):
+                scan.add_column(start, name, column(name), valid)
     n_rows = scan.rows
     if scan.bad_t is not None:
         row, value = scan.bad_t
