@@ -157,3 +157,37 @@ def test_streaming_in_small_blocks_gives_the_same_result(clean, tmp_path: Path,
                                    rtol=1e-7, atol=1e-9)
         np.testing.assert_allclose(res["validation"][0]["rms"][m],
                                    clean["result"]["validation"][0]["rms"][m], rtol=1e-6)
+
+
+def test_streamed_file_gives_the_parameters_of_the_whole_array_path(tmp_path: Path, sim,
+                                                                     monkeypatch) -> None:
+    """``run`` streams the file (many row groups, small blocks); the reference holds the
+    whole session in memory and filters every segment in one piece."""
+    import ident.session
+    from ident.base import compute_base
+    from ident.estimators import ols, wls
+    from ident.lsq import LSQBuilder
+    from ident.pipeline import base_blocks
+    from ident.preprocess import preprocess
+    from ident.session import read_session
+
+    monkeypatch.setattr(ident.session, "ROW_GROUP_ROWS", 1500)
+    path, _ = simdata.write(tmp_path / "groups.parquet", sim, 31, duration=30.0, jitter=0.1,
+                            drop=0.005, noise=0.01)
+    import pyarrow.parquet as pq
+
+    assert pq.ParquetFile(path).metadata.num_row_groups >= 4
+    res = run(path, out_dir=tmp_path / "out", methods=("ols", "wls"), progress=False,
+              plots=False)
+    robot = load_robot()
+    whole = preprocess(read_session(path, robot), chunk=10**9)
+    base = compute_base(robot, seed=0)
+    builder = LSQBuilder(robot.n, base.rank)
+    for rows, yb in base_blocks(robot, base, whole):
+        builder.add(yb, whole.tau[rows])
+    lsq = builder.build()
+    assert res["preprocessing"]["samples_used"] == whole.samples
+    for m, est in (("ols", ols(lsq)), ("wls", wls(lsq))):
+        ref = np.asarray(est.base, dtype=float)
+        got = np.asarray(res["methods"][m]["base"])
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())

@@ -190,3 +190,41 @@ def test_blocks_equal_the_whole_segment_result(tmp_path: Path, sim, robot, jitte
             a, b = getattr(blocks, key), getattr(whole, key)
             scale = np.abs(b).max(axis=0) + 1e-12
             assert np.max(np.abs(a - b) / scale) < 1e-9, key
+
+
+def test_streamed_median_is_numpys_median() -> None:
+    from ident.preprocess import _median
+
+    rng = np.random.default_rng(3)
+    cases = [rng.uniform(0.8e-3, 1.2e-3, 200_001),  # jitter: every interval distinct
+             np.repeat([0.002, 0.002 + 1e-18, 0.0021], [70_000, 70_001, 3]),  # near-uniform
+             np.r_[np.full(5, 1e-3), 50.0], np.array([2e-3])]
+    for x in cases:
+        def blocks(x: np.ndarray = x):
+            return iter(np.array_split(x, 7))
+        assert _median(blocks, x.size) == float(np.median(x))
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.2])
+def test_file_streamed_plan_equals_the_in_memory_one(tmp_path: Path, sim, robot, monkeypatch,
+                                                     jitter) -> None:
+    import ident.session
+    from ident.session import open_session
+
+    def cut(frame: pd.DataFrame) -> pd.DataFrame:  # a gap and invalid rows
+        f = frame[(frame.t < 9.0) | (frame.t > 9.5)].reset_index(drop=True)
+        f.loc[(f.t > 14.0) & (f.t < 14.3), "valid"] = False
+        return f
+
+    monkeypatch.setattr(ident.session, "ROW_GROUP_ROWS", 700)  # many row groups
+    monkeypatch.setattr(ident.session, "BATCH_ROWS", 300)
+    s, _ = _session(tmp_path, sim, robot, jitter=jitter, drop=0.01 if jitter else 0.0,
+                    frame_fn=cut, with_dq=True, meta_traj=False)
+    src = open_session(s.path, robot)
+    for settings in (PreprocessSettings(), PreprocessSettings(use_drive_velocity=True,
+                                                              decimate=2)):
+        mem = preprocess(s, settings, chunk=500)
+        streamed = preprocess(src, settings, chunk=500)
+        assert mem.info == streamed.info and mem.info["segments"] == 3
+        for key in ("t", "q", "dq", "ddq", "tau", "coulomb", "segment"):
+            np.testing.assert_array_equal(getattr(streamed, key), getattr(mem, key))

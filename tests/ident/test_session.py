@@ -266,3 +266,68 @@ def test_phase_filter_keeps_only_that_phase(tmp_path: Path, good) -> None:
     with pytest.raises(SessionError, match="no phase column"):
         read_session(simdata.write_raw(tmp_path / "np.parquet", frame, _meta_bytes(meta)),
                      load_robot(), phase="trajectory")
+
+
+# --- streaming: the same rules one row group at a time ------------------------------------
+
+
+def _small_groups(tmp: Path, frame: pd.DataFrame, meta: dict, rows: int = 97) -> Path:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    table = table.replace_schema_metadata(_meta_bytes(meta))
+    path = tmp / "groups.parquet"
+    pq.write_table(table, path, row_group_size=rows)
+    assert pq.ParquetFile(path).metadata.num_row_groups > 5
+    return path
+
+
+def test_streamed_file_equals_the_whole_arrays(tmp_path: Path, good) -> None:
+    from ident.session import open_session
+
+    frame, meta = good
+    frame = frame.copy()
+    frame.loc[300:310, "valid"] = False
+    frame.loc[300:310, "q4"] = np.nan
+    phase = np.where(frame["t"] < 1.0, "approach", "trajectory")
+    path = _small_groups(tmp_path, frame.assign(phase=phase), meta)
+    whole = read_session(path, load_robot(), phase="trajectory")
+    src = open_session(path, load_robot(), phase="trajectory")
+    assert (src.samples, src.valid_samples) == (whole.samples, int(whole.valid.sum()))
+    assert src.notes == whole.notes and src.sha256 == whole.sha256
+    assert src.duration_s == whole.duration_s and src.has_dq
+    for data in (True, False):
+        got = list(src.batches(data=data))
+        np.testing.assert_array_equal(np.concatenate([b.t for b in got]), whole.t)
+        np.testing.assert_array_equal(np.concatenate([b.valid for b in got]), whole.valid)
+        assert [b.start for b in got] == sorted({b.start for b in got})
+        if data:
+            for key in ("q", "tau", "dq"):
+                np.testing.assert_array_equal(np.concatenate([getattr(b, key) for b in got]),
+                                              getattr(whole, key))
+        else:
+            assert all(b.q is None and b.tau is None for b in got)
+
+
+@pytest.mark.parametrize(("row", "edit", "fragment"), [
+    (194, "t", "column t is not strictly increasing at row 194"),  # first row of a group
+    (400, "tau5", "column tau5 row 400 holds inf"),
+    (401, "q2", "column q2 row 401 holds"),
+    (402, "t", "column t row 402 holds nan"),
+])
+def test_rules_name_the_file_row_in_later_row_groups(tmp_path: Path, good, row: int, edit: str,
+                                                     fragment: str) -> None:
+    frame, meta = good
+    f = frame.copy()
+    if edit == "t" and "increasing" in fragment:
+        f.loc[row, "t"] = f.loc[row - 1, "t"]
+    elif edit == "t":
+        f.loc[row, "t"] = np.nan
+    elif edit == "q2":
+        f.loc[row:, "q2"] = np.degrees(f.loc[row:, "q2"]) + 10.0
+    else:
+        f.loc[row, edit] = np.inf
+    path = _small_groups(tmp_path, f, meta)
+    with pytest.raises(SessionError, match=re.escape(fragment)):
+        read_session(path, load_robot())
