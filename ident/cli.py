@@ -195,13 +195,12 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 def _cmd_predict(args: argparse.Namespace) -> int:
     import numpy as np
-    import pandas as pd
 
     from ident.model import load_robot
     from ident.pipeline import predict_prepared
-    from ident.preprocess import preprocess
+    from ident.preprocess import plan_preprocess
     from ident.result import offset_vector, parameter_vector, read_result, settings_of
-    from ident.session import read_session
+    from ident.session import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
     result = read_result(rpath)
@@ -216,37 +215,73 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     robot = load_robot(urdf, joints=result["robot"]["joints"])
     if robot.urdf_sha256 != result["robot"].get("urdf_sha256", robot.urdf_sha256):
         log.warning("%s: the URDF differs from the one the result was identified with", urdf)
-    session = read_session(spath, robot, phase=args.phase)
-    prep = preprocess(session, settings_of(result, rpath))
-    pred = predict_prepared(robot, params, prep) + offsets
+    session = open_session(spath, robot, phase=args.phase)
+    plan = plan_preprocess(session, settings_of(result, rpath))
     out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
     if out.resolve() in {rpath.resolve(), spath.resolve()}:
         raise ConfigError(f"{out}: the output would overwrite an input file.")
     if out.suffix.lower() not in (".parquet", ".csv"):
         raise ConfigError(f"{out}: the output must end in .parquet or .csv.")
-    cols: dict[str, Any] = {"t": prep.t}
-    for k in range(robot.n):
-        cols[f"tau{k + 1}_pred"] = pred[:, k]
-    for k in range(robot.n):
-        cols[f"tau{k + 1}"] = prep.tau[:, k]
-    frame = pd.DataFrame(cols)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     os.close(fd)
-    try:
-        if out.suffix.lower() == ".csv":
-            frame.to_csv(tmp, index=False)
-        else:
-            frame.to_parquet(tmp, index=False)
+    ss = np.zeros(robot.n)
+    try:  # block by block, as 'ident run' streams: memory does not grow with the session
+        with _BlockWriter(Path(tmp), csv=out.suffix.lower() == ".csv") as writer:
+            for block in plan.chunks():
+                pred = predict_prepared(robot, params, block) + offsets
+                writer.write(block.t, pred, block.tau)
+                ss += np.sum((block.tau - pred) ** 2, axis=0)
         os.chmod(tmp, 0o644)
         os.replace(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    rms = np.sqrt(np.mean((prep.tau - pred) ** 2, axis=0))
-    print(f"wrote {out} ({prep.samples} samples); RMS per joint (N·m): "
+    rms = np.sqrt(ss / plan.samples)
+    print(f"wrote {out} ({plan.samples} samples); RMS per joint (N·m): "
           + " ".join(f"{x:.4g}" for x in rms))
     return 0
+
+
+class _BlockWriter:
+    """Appends ``t, tau{i}_pred..., tau{i}...`` blocks to one Parquet or CSV file."""
+
+    def __init__(self, path: Path, *, csv: bool) -> None:
+        self.path, self.csv = path, csv
+        self._parquet: Any = None
+        self._text: Any = None
+
+    def __enter__(self) -> _BlockWriter:
+        return self
+
+    def write(self, t: Any, pred: Any, tau: Any) -> None:
+        import pandas as pd
+
+        cols: dict[str, Any] = {"t": t}
+        for k in range(pred.shape[1]):
+            cols[f"tau{k + 1}_pred"] = pred[:, k]
+        for k in range(tau.shape[1]):
+            cols[f"tau{k + 1}"] = tau[:, k]
+        frame = pd.DataFrame(cols)
+        if self.csv:
+            first = self._text is None
+            if first:
+                self._text = open(self.path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+            frame.to_csv(self._text, index=False, header=first)
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.Table.from_pandas(frame, preserve_index=False)
+        if self._parquet is None:
+            self._parquet = pq.ParquetWriter(self.path, table.schema)
+        self._parquet.write_table(table)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._parquet is not None:
+            self._parquet.close()
+        if self._text is not None:
+            self._text.close()
 
 
 def _one_line(exc: BaseException) -> str:

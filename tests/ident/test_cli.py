@@ -212,3 +212,33 @@ def test_unexciting_session_is_exit_1_one_sentence(tmp_path: Path, capsys) -> No
 def test_bad_command_line_is_one_sentence_exit_2(argv: list[str], capsys) -> None:
     assert main(argv) == 2
     assert "see --help" in _one_error_line(capsys)
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_predict_streams_blocks_equal_to_the_whole_session(produced, suffix: str, tmp_path: Path,
+                                                           monkeypatch) -> None:
+    import ident.preprocess
+    from ident.model import load_robot
+    from ident.pipeline import predict_prepared
+    from ident.preprocess import preprocess
+    from ident.result import parameter_vector, read_result, settings_of
+    from ident.session import read_session
+
+    rpath = produced["out"] / "result.json"
+    result = read_result(rpath)
+    robot = load_robot(joints=result["robot"]["joints"])
+    whole = preprocess(read_session(produced["val"], robot), settings_of(result, rpath),
+                       chunk=10**9)
+    pred = predict_prepared(robot, parameter_vector(result, "ols"), whole)
+    monkeypatch.setattr(ident.preprocess, "CHUNK", 300)  # many blocks, many writes
+    out = tmp_path / f"p{suffix}"
+    assert main(["predict", str(rpath), str(produced["val"]), "--method", "ols",
+                 "--out", str(out)]) == 0
+    frame = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
+    assert len(frame) == whole.samples
+    np.testing.assert_array_equal(frame["t"].to_numpy(), whole.t)
+    scale = np.abs(pred).max(axis=0)
+    got = frame[[f"tau{i}_pred" for i in range(1, 7)]].to_numpy()
+    assert np.max(np.abs(got - pred) / scale) < 1e-9
+    np.testing.assert_allclose(frame[[f"tau{i}" for i in range(1, 7)]].to_numpy(), whole.tau,
+                               rtol=1e-9, atol=1e-9 * np.abs(whole.tau).max())
