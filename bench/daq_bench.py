@@ -8,7 +8,14 @@ For each rate a :class:`drivers.sim.cell.SimCell` (six drives on a private
 holding the measured pose for ``--seconds``; a rate is *sustained* when no cycle was
 lost (no gap in the cycle counter, no invalid row). Jitter is the spread of the
 master's SYNC period (``CycleSample.t`` differences); CPU is ``time.process_time``
-of the whole process (master + simulator + journal) over wall time at 200 Hz.
+of the whole process (master + simulator + journal) over wall time; ``rec`` is the
+recorder alone (every thread but the simulated drives', from ``/proc`` per-thread
+CPU times): what the recorder would use on the cell PC, where the drives are real.
+``runq`` is how long the process's threads were ready to run but waited for a CPU
+(``/proc/self/task/*/schedstat``), per second of wall time: CPU taken by OTHER
+processes, which no code in here can win back; lost cycles on a loaded machine go
+with it. ``--nice -10`` (needs the privilege) shows the same run with a higher
+scheduling priority, as a cell PC would give its recorder.
 The bus load comes from frame lengths (:mod:`daq.busload`).
 """
 
@@ -17,8 +24,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import os
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -50,6 +59,35 @@ def print_bus_load(n: int, heartbeat_ms: float, rates: list[float]) -> None:
                   f"max {b.max_rate_hz:.0f} Hz; load {loads}")
 
 
+def thread_times() -> dict[int, tuple[float, float]]:
+    """``{native thread id: (CPU s, run-queue wait s)}`` of this process (Linux; else {})."""
+    out: dict[int, tuple[float, float]] = {}
+    for t in threading.enumerate():
+        tid = t.native_id
+        try:
+            with open(f"/proc/self/task/{tid}/schedstat") as fh:
+                cpu_ns, wait_ns = fh.read().split()[:2]
+        except (OSError, ValueError, TypeError):
+            continue
+        if tid is not None:
+            out[tid] = (int(cpu_ns) / 1e9, int(wait_ns) / 1e9)
+    return out
+
+
+def sim_thread_ids(sim: Any) -> set[int]:
+    """Native ids of the simulated drives' threads (receive thread + heartbeat producers)."""
+    ids: set[int] = set()
+    notifier = getattr(sim.network, "notifier", None)
+    for r in getattr(notifier, "_readers", []):
+        if isinstance(r, threading.Thread) and r.native_id is not None:
+            ids.add(r.native_id)
+    for d in sim.drives:
+        thread = getattr(d.heartbeat, "_thread", None)
+        if thread is not None and thread.native_id is not None:
+            ids.add(thread.native_id)
+    return ids
+
+
 def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[str, float]:
     """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures."""
     from daq.journal import JournalWriter
@@ -70,7 +108,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
     error = ""
     jpath = journal_dir / f"bench-{rate:g}.journal.arrows"
     with contextlib.ExitStack() as stack:
-        stack.enter_context(make_sim_cell(cfg, bus))
+        sim = stack.enter_context(make_sim_cell(cfg, bus))
         cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
                                              heartbeat_period_ms=cfg.heartbeat_period_ms))
         cell.connect()
@@ -88,6 +126,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
             if not bool(np.all(s.valid)):
                 invalid += 1
 
+        sim_ids = sim_thread_ids(sim)
+        tt0 = thread_times()
         cpu0, wall0, thr0 = time.process_time(), time.perf_counter(), time.thread_time()
         skipped = 0
         try:
@@ -97,6 +137,10 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
             error = f"{type(exc).__name__}: {exc}"
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         loop_cpu = time.thread_time() - thr0
+        tt1 = thread_times()
+    both = [(tid, tt1[tid], tt0[tid]) for tid in tt1 if tid in tt0]
+    sim_cpu = sum(a[0] - b[0] for tid, a, b in both if tid in sim_ids)
+    runq = sum(a[1] - b[1] for _, a, b in both)
     jpath.unlink(missing_ok=True)
     got = cycles[cycles >= 0]
     # lost: SYNC slots the master skipped (late by a whole period) or never reached
@@ -113,6 +157,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
         "max_us": float(np.max(dev) * 1e6),
         "cpu": cpu / wall if wall > 0 else float("nan"),
         "loop_cpu": loop_cpu / wall if wall > 0 else float("nan"),
+        "rec_cpu": (cpu - sim_cpu) / wall if wall > 0 and both and sim_ids else float("nan"),
+        "runq": runq / wall if wall > 0 and both else float("nan"),
         "error": error,  # type: ignore[dict-item]
     }
 
@@ -123,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rates", default="200,350,500,750,1000", help="comma-separated Hz")
     p.add_argument("--config", default=None, help="cell TOML (default fixtures/rh06)")
     p.add_argument("--bus-load-only", action="store_true")
+    p.add_argument("--nice", type=int, default=0,
+                   help="change the process's nice value by this first (negative: privileged)")
     args = p.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",")]
     logging.basicConfig(level=logging.ERROR)  # the cell's "quick-stopped" at each end
@@ -130,20 +178,31 @@ def main(argv: list[str] | None = None) -> int:
     print_bus_load(len(cfg.joints), cfg.heartbeat_period_ms, rates)
     if args.bus_load_only:
         return 0
+    if args.nice:
+        try:
+            print(f"\nnice value now {os.nice(args.nice)}")
+        except OSError as exc:
+            print(f"\ncannot change the nice value by {args.nice}: {exc.strerror}")
     print(f"\nsimulated cell, {len(cfg.joints)} drives, virtual bus, {args.seconds:g} s per rate")
-    print("CPU: whole process (master + simulated drives + journal) / wall time; loop: the "
-          "SYNC master thread alone (time.thread_time)")
+    print("CPU: whole process (master + simulated drives + journal) / wall time; rec: the "
+          "recorder alone (all but the simulated drives' threads); loop: the SYNC master "
+          "thread alone")
+    print("runq: s per s the process's threads waited for a CPU (taken by other processes); "
+          "load: 1-min load average before the run")
     print("lost: SYNC slots skipped; invalid: cycles where a TPDO missed its deadline "
           "(80 % of the period); jitter: |SYNC period - 1/rate|")
     print(f"{'rate Hz':>8} {'received':>9} {'lost':>6} {'invalid':>8} {'jit p50 us':>11} "
-          f"{'p99 us':>8} {'max us':>8} {'CPU':>6} {'loop':>5}")
+          f"{'p99 us':>8} {'max us':>8} {'CPU':>6} {'rec':>5} {'loop':>5} {'runq':>5} "
+          f"{'load':>5}")
     best = 0.0
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
+            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             r = run_rate(cfg, rate, args.seconds, Path(tmp))
             print(f"{rate:>8g} {r['received']:>9.0f} {r['lost']:>6.0f} {r['invalid']:>8.0f} "
                   f"{r['p50_us']:>11.0f} {r['p99_us']:>8.0f} {r['max_us']:>8.0f} "
-                  f"{100 * r['cpu']:>5.0f}% {100 * r['loop_cpu']:>4.0f}%"
+                  f"{100 * r['cpu']:>5.0f}% {100 * r['rec_cpu']:>4.0f}% "
+                  f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f}"
                   + (f"  ({r['error']})" if r["error"] else ""))
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
