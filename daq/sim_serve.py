@@ -64,8 +64,7 @@ def make_sim_cell(
     noise_nm = current_noise(true_params_path(cfg), names) * gain
     physics = RobotPhysics(cfg.robot_urdf, names, true, seed=seed, torque_noise_nm=noise_nm)
     faults = FaultPlan.parse(",".join(inject)) if inject else None
-    return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed,
-                   real_time=True)
+    return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
 
 
 def _check_loopback(host: str) -> None:

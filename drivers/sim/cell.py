@@ -7,10 +7,8 @@ physics by the SYNC period, writes the actual values into each drive and sends t
 drives' TPDOs. All of that runs in canopen's notifier thread under one lock; nothing
 in it blocks or sleeps.
 
-Time step per SYNC: 0x1006 (communication cycle period, µs) once the master wrote it,
-else 0x60C2 (interpolation time period), else the time between SYNC frames; with
-``real_time=True`` (recordings) the time between the SYNC frames' bus stamps comes
-first, see :meth:`SimCell._period`.
+SYNC period: 0x1006 (communication cycle period, µs) once the master wrote it, else
+0x60C2 (interpolation time period) once written, else the time between SYNC frames.
 """
 
 from __future__ import annotations
@@ -51,8 +49,6 @@ class SimCell:
     """
 
     MAX_MEASURED_DT_S: float = 0.1  #: a longer gap between SYNCs is a pause, not a period
-    #: a gap longer than this many configured periods is a pause too
-    MAX_PERIODS_PER_SYNC: float = 10.0
     MAX_LOGGED_ERRORS: int = 5  #: failing SYNCs logged with a traceback (then only counted)
     NOTIFIER_CYCLE_S: float = 0.05  #: receive-thread wake-up; bounds how long shutdown waits
 
@@ -67,10 +63,8 @@ class SimCell:
         q0: np.ndarray | None = None,
         seed: int = 0,
         truth_capacity: int = 100_000,
-        real_time: bool = False,
     ) -> None:
         self.joints = tuple(joints)
-        self.real_time = real_time
         n = len(self.joints)
         if n == 0:
             raise SimError("a simulated cell needs at least one joint")
@@ -185,41 +179,22 @@ class SimCell:
             self.network.unsubscribe(cob, self._on_sync)
         self._sync_subs.discard(cob)
 
-    def _configured_period(self) -> float | None:
+    def _period(self, timestamp: float) -> float:
         d0 = self.drives[0]
         store = d0.node.data_store
         if 0x1006 in store and 0x1006 in d0.od:
             us = d0._read(0x1006, 0)
             if us > 0:
-                return float(us * 1e-6)
+                return us * 1e-6
         if 0x60C2 in store and 0x60C2 in d0.od:
             value, exponent = d0._read(0x60C2, 1), d0._read(0x60C2, 2)
             if value > 0:
                 return float(value * 10.0**exponent)
-        return None
-
-    def _period(self, timestamp: float) -> float:
-        """Time the robot moved since the last SYNC (s).
-
-        Stepped (default): the configured period, so a test can send SYNCs as fast as it
-        likes and get exact, repeatable steps; the time between SYNC frames only when no
-        period was configured. Real time (``real_time=True``, for recordings): a real robot
-        moves in real time whatever the master's timing, so the time between the SYNC
-        frames' bus stamps comes first; a late or skipped SYNC then advances the physics by
-        what really passed and the master's clock in the session stays the robot's clock.
-        The configured period still serves the first SYNC and pauses.
-        """
-        configured = self._configured_period()
         last, self._last_sync_ts = self._last_sync_ts, timestamp
-        measured = 0.0 if last is None else timestamp - last
-        limit = self.MAX_MEASURED_DT_S
-        if configured is not None:
-            if not self.real_time:
-                return configured
-            limit = min(limit, self.MAX_PERIODS_PER_SYNC * configured)
-        if 0.0 < measured <= limit:
-            return measured
-        return configured if configured is not None else 0.0
+        if last is None:
+            return 0.0
+        dt = timestamp - last
+        return dt if 0.0 < dt <= self.MAX_MEASURED_DT_S else 0.0
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self._closed:
