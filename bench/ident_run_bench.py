@@ -7,11 +7,13 @@ Usage::
 Each session is simulated (pinocchio ``rnea`` plus rotor and friction terms, a
 fifth-order Fourier trajectory, 1 % torque noise), then ``ident run`` (OLS, WLS,
 WLS-GA with the paper's GA settings) runs in a fresh Python process that reports
-its own wall time and peak resident memory (``resource.getrusage`` max RSS), so
-one size cannot inherit another's peak. Targets: memory that does not grow with
-the session length (beyond the raw ``(N, n)`` session columns, about 105 bytes per
-sample for six joints: preprocessing and the regressor are streamed in blocks),
-10 minutes under 30 s.
+its own wall time and peak resident memory (``VmHWM`` of ``/proc/self/status``;
+not ``resource.getrusage``'s ``ru_maxrss``, into which Linux carries the forking
+parent's peak: this parent has just simulated the session, so the old figures grew
+with the session length by themselves). Targets: memory that does not grow with the
+session length (the file is validated, then preprocessed, regressed and accumulated
+block by block, one Parquet row group at a time: no ``(N, n)`` array of the session
+is held), 10 minutes under 30 s. The last line prints the spread of peak memory.
 """
 
 from __future__ import annotations
@@ -27,13 +29,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = """
-import json, resource, sys, time
+import json, sys, time
 t0 = time.perf_counter()
 from ident.cli import main
 code = main(sys.argv[1:])
 wall = time.perf_counter() - t0
-rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"code": code, "wall_s": wall, "max_rss_mb": rss_kb / 1024}))
+# VmHWM is this process's own high-water mark; ru_maxrss is not: Linux folds the
+# forking parent's peak (the bench, which just simulated the session) into it at exec
+hwm_kb = next(int(line.split()[1]) for line in open("/proc/self/status")
+              if line.startswith("VmHWM:"))
+print(json.dumps({"code": code, "wall_s": wall, "max_rss_mb": hwm_kb / 1024}))
 """
 
 
@@ -55,6 +60,7 @@ def main() -> int:
     args = ap.parse_args()
     print(f"ident run bench: {args.rate:g} Hz, OLS + WLS + WLS-GA (60 x 120), one process each")
     print(f"{'minutes':>7}  {'samples':>8}  {'wall s':>7}  {'peak RSS MB':>11}  {'gen s':>6}")
+    peaks: list[float] = []
     with tempfile.TemporaryDirectory(prefix="ident_bench_") as tmp:
         for minutes in args.minutes:
             session = Path(tmp) / f"s{minutes:g}.parquet"
@@ -71,6 +77,9 @@ def main() -> int:
             samples = round(minutes * 60 * args.rate)
             print(f"{minutes:7g}  {samples:8d}  {rep['wall_s']:7.2f}  {rep['max_rss_mb']:11.1f}"
                   f"  {gen:6.1f}")
+            peaks.append(float(rep["max_rss_mb"]))
+    if len(peaks) > 1:
+        print(f"peak RSS spread over the sizes: {max(peaks) - min(peaks):.1f} MB")
     return 0
 
 
