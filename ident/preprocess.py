@@ -14,6 +14,12 @@ Steps, per segment (a run of valid samples with no gap longer than
 
 The raw file is never altered. Every setting used, including the derived ones, is
 returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
+
+The input may be a :class:`ident.session.Session` in memory or a
+:class:`ident.session.SessionFile` streamed: the plan takes a few passes over the
+times only (exact median interval, segment bounds; the velocity spectrum for the
+default cutoff on at most :data:`SPECTRUM_POINTS` grid samples), then
+:meth:`PrepPlan.chunks` streams the samples once more through a sliding buffer.
 """
 
 from __future__ import annotations
@@ -352,6 +358,7 @@ class _Buffer:
 
     def __init__(self, source: SessionData, use_dq: bool) -> None:
         n = source.n
+        self._path = source.path
         self._it = iter(source.batches())
         self.lo = 0
         self.t = np.empty(0)
@@ -365,7 +372,8 @@ class _Buffer:
     def pull(self, keep_from: int) -> None:
         b = next(self._it, None)
         if b is None:
-            raise SessionError("the session ended before the samples its plan counted.")
+            raise SessionError(f"{self._path}: the file ended before the samples it held when "
+                               "it was checked (was it replaced meanwhile?).")
         assert b.q is not None and b.tau is not None
         cut = min(max(0, keep_from - self.lo), int(self.t.shape[0]))
         v = b.valid

@@ -8,6 +8,11 @@ given and writes it atomically (temporary file in the same folder, fsync,
 
 Only the columns ``ident`` needs are read (``t``, ``q{i}``, ``tau{i}``,
 optional ``dq{i}`` and ``valid``), so extra logger columns cost no memory.
+
+:func:`open_session` applies the same rules as a stream (one column of one row
+group in memory at a time) and returns a :class:`SessionFile` that reads the rows
+again in :class:`Batch` blocks, so a long session never needs whole arrays;
+:func:`read_session` builds the in-memory :class:`Session` from it for small callers.
 """
 
 from __future__ import annotations
