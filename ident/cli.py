@@ -200,7 +200,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from ident.pipeline import predict_prepared
     from ident.preprocess import plan_preprocess
     from ident.result import offset_vector, parameter_vector, read_result, settings_of
-    from ident.session import open_session
+    from ident.session_stream import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
     result = read_result(rpath)

@@ -31,7 +31,8 @@ from ident.errors import ConfigError, InputError
 from ident.params import I_FC, N_PARAMS, full_names
 from ident.preprocess import Prepared, plan_preprocess
 from ident.result import RESULT_FORMAT, parameter_list, write_result
-from ident.session import open_session, robot_for_session
+from ident.session import robot_for_session
+from ident.session_stream import open_session
 
 __all__ = [
     "CHUNK",

@@ -38,7 +38,8 @@ import numpy as np
 
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
-from ident.session import Session, SessionFile, min_samples
+from ident.session import Session, min_samples
+from ident.session_stream import SessionFile
 
 #: What preprocessing reads: a session in memory or a session file streamed.
 SessionData = Session | SessionFile

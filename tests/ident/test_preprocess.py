@@ -209,7 +209,7 @@ def test_streamed_median_is_numpys_median() -> None:
 def test_file_streamed_plan_equals_the_in_memory_one(tmp_path: Path, sim, robot, monkeypatch,
                                                      jitter) -> None:
     import ident.session
-    from ident.session import open_session
+    from ident.session_stream import open_session
 
     def cut(frame: pd.DataFrame) -> pd.DataFrame:  # a gap and invalid rows
         f = frame[(frame.t < 9.0) | (frame.t > 9.5)].reset_index(drop=True)

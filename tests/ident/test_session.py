@@ -284,7 +284,7 @@ def _small_groups(tmp: Path, frame: pd.DataFrame, meta: dict, rows: int = 97) ->
 
 
 def test_streamed_file_equals_the_whole_arrays(tmp_path: Path, good) -> None:
-    from ident.session import open_session
+    from ident.session_stream import open_session
 
     frame, meta = good
     frame = frame.copy()
