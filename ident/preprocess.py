@@ -18,7 +18,7 @@ returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
 The input may be a :class:`ident.session.Session` in memory or a
 :class:`ident.session.SessionFile` streamed: the plan takes a few passes over the
 times only (exact median interval, segment bounds; the velocity spectrum for the
-default cutoff on at most :data:`SPECTRUM_POINTS` grid samples), then
+default cutoff on at most :data:`ident.session_stats.SPECTRUM_POINTS` grid samples), then
 :meth:`PrepPlan.chunks` streams the samples once more through a sliding buffer.
 """
 
@@ -29,7 +29,7 @@ import json
 import logging
 import math
 import re
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -38,11 +38,14 @@ import numpy as np
 
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
-from ident.session import Session, min_samples
-from ident.session_stream import SessionFile
-
-#: What preprocessing reads: a session in memory or a session file streamed.
-SessionData = Session | SessionFile
+from ident.session import min_samples
+from ident.session_stats import (
+    SessionData,
+    segment_bounds,
+    valid_diffs,
+    velocity_bandwidth_hz,
+)
+from ident.session_stats import median as median_of
 
 __all__ = [
     "CHUNK",
@@ -86,71 +89,13 @@ class Prepared:
         return int(self.t.shape[0])
 
 
-def _valid_times(source: SessionData) -> Iterator[np.ndarray]:
-    """Times of the valid rows (s), block by block."""
-    for b in source.batches(data=False):
-        yield b.t[b.valid]
-
-
-def _valid_diffs(source: SessionData) -> Iterator[np.ndarray]:
-    """Intervals between consecutive valid samples (s), block by block."""
-    last: np.ndarray | None = None
-    for t in _valid_times(source):
-        if t.size == 0:
-            continue
-        yield np.diff(t) if last is None else np.diff(np.r_[last, t])
-        last = t[-1:]
-
-
-#: Candidates at most this many are selected in memory by :func:`_kth_smallest`.
-SELECT_CAP = 1 << 16
-
-
-def _kth_smallest(values: Callable[[], Iterator[np.ndarray]], k: int) -> float:
-    """The ``k``-th smallest (0-based) of positive finite floats streamed by ``values()``.
-
-    Exact, in a few passes with bounded memory: positive IEEE doubles sort like their
-    bit patterns, so 16-bit digits of the patterns are histogrammed from the top until
-    at most :data:`SELECT_CAP` candidates remain, which are then selected directly.
-    """
-    prefix, bits = 0, 0  # candidates: patterns whose top `bits` bits equal prefix
-
-    def candidates() -> Iterator[np.ndarray]:
-        for x in values():
-            keys = np.ascontiguousarray(x, dtype=np.float64).view(np.uint64)
-            yield keys if bits == 0 else keys[(keys >> np.uint64(64 - bits)) == prefix]
-
-    while True:
-        shift = np.uint64(64 - bits - 16)
-        hist = np.zeros(1 << 16, dtype=np.int64)
-        for keys in candidates():
-            digits = ((keys >> shift) & np.uint64(0xFFFF)).astype(np.intp)
-            hist += np.bincount(digits, minlength=1 << 16)
-        cum = np.cumsum(hist)
-        d = int(np.searchsorted(cum, k, side="right"))
-        k -= int(cum[d - 1]) if d else 0
-        prefix, bits = (prefix << 16) | d, bits + 16
-        if bits == 64:
-            return float(np.array([prefix], dtype=np.uint64).view(np.float64)[0])
-        if hist[d] <= SELECT_CAP:
-            pool = np.concatenate([np.zeros(0, np.uint64), *candidates()])
-            return float(np.partition(pool, k)[k : k + 1].view(np.float64)[0])
-
-
-def _median(values: Callable[[], Iterator[np.ndarray]], count: int) -> float:
-    """``np.median`` of ``count`` positive floats streamed by ``values()``, exactly."""
-    if count % 2:
-        return _kth_smallest(values, count // 2)
-    return (_kth_smallest(values, count // 2 - 1) + _kth_smallest(values, count // 2)) / 2.0
-
-
 def nominal_period(session: SessionData) -> float:
     """Nominal sample interval (s): the metadata's ``rate_hz`` when it agrees within 5 %
     with the median interval between consecutive valid samples, else that median."""
     count = session.valid_samples - 1
     if count < 1:
         raise SessionError(f"{session.path}: fewer than two valid samples.")
-    median = _median(lambda: _valid_diffs(session), count)
+    median = median_of(lambda: valid_diffs(session), count)
     rate = session.meta.get("rate_hz")
     if isinstance(rate, int | float) and rate > 0 and abs(1.0 / rate - median) < 0.05 * median:
         return 1.0 / float(rate)
@@ -214,72 +159,6 @@ def _bandwidth(traj: dict[str, Any]) -> float | None:
     return float(order) * f0
 
 
-#: The velocity spectrum for the default cutoff is estimated on at most this many
-#: samples of the uniform grid (every D-th grid sample of longer sessions).
-SPECTRUM_POINTS = 1 << 16
-
-
-def _grid_positions(source: SessionData, rate: float) -> tuple[float, int, int]:
-    """``(t0, L, D)``: the valid samples' uniform grid ``t0 + arange(L) / rate`` and the
-    decimation ``D`` that keeps it under :data:`SPECTRUM_POINTS` samples."""
-    t0 = t1 = math.nan
-    for t in _valid_times(source):
-        if t.size:
-            t0 = float(t[0]) if math.isnan(t0) else t0
-            t1 = float(t[-1])
-    length = int((t1 - t0) * rate) + 1
-    return t0, length, max(1, math.ceil(length / SPECTRUM_POINTS))
-
-
-def _spectral_bandwidth_hz(source: SessionData, rate: float, fraction: float) -> float:
-    """Frequency below which ``fraction`` of the velocity spectrum's energy lies (Hz).
-
-    Positions are interpolated linearly onto the uniform grid (every D-th sample of it,
-    :func:`_grid_positions`) while the session streams by; the spectrum is taken joint
-    by joint.
-    """
-    t0, length, dec = _grid_positions(source, rate)
-    grid = t0 + np.arange(0, length, dec) / rate
-    qs = np.empty((grid.size, source.n))
-    done = 0
-    last_t: np.ndarray | None = None
-    last_q: np.ndarray | None = None
-    for t, q in _valid_blocks(source):
-        if last_t is not None and last_q is not None:
-            t, q = np.r_[last_t, t], np.vstack([last_q, q])
-        stop = int(np.searchsorted(grid, t[-1], side="right"))
-        if stop > done:
-            for k in range(source.n):
-                qs[done:stop, k] = np.interp(grid[done:stop], t, q[:, k])
-            done = stop
-        last_t, last_q = t[-1:], q[-1:]
-    if done < grid.size and last_t is not None and last_q is not None:
-        for k in range(source.n):  # grid points past the last sample by rounding
-            qs[done:, k] = np.interp(grid[done:], last_t, last_q[:, k])
-    f = np.fft.rfftfreq(grid.size, dec / rate)
-    window = np.hanning(grid.size)
-    columns = []
-    for k in range(source.n):
-        x = qs[:, k] - qs[:, k].mean()
-        vel = np.abs(np.fft.rfft(x * window)) ** 2 * f**2
-        total = vel.sum()
-        if total > 0:
-            columns.append(vel / total)
-    if not columns:
-        return float(f[-1])
-    energy = np.column_stack(columns).mean(axis=1)
-    cum = np.cumsum(energy)
-    return float(f[min(int(np.searchsorted(cum, fraction)), len(f) - 1)])
-
-
-def _valid_blocks(source: SessionData) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """``(t, q)`` of the valid rows, block by block."""
-    for b in source.batches():
-        assert b.q is not None
-        if b.valid.any():
-            yield b.t[b.valid], b.q[b.valid]
-
-
 def resolve_settings(session: SessionData, settings: PreprocessSettings,
                      period: float | None = None) -> PreprocessSettings:
     """Settings with every derived value (rate, cutoff, trim) filled in for this session.
@@ -293,7 +172,7 @@ def resolve_settings(session: SessionData, settings: PreprocessSettings,
     if cutoff is None:
         band = trajectory_bandwidth_hz(session.meta, session.path.parent)
         if band is None:
-            band = _spectral_bandwidth_hz(session, rate, settings.energy_fraction)
+            band = velocity_bandwidth_hz(session, rate, settings.energy_fraction)
         cutoff = min(settings.bandwidth_factor * band, settings.max_cutoff_fraction * nyq)
     elif cutoff >= nyq:
         raise ConfigError(
@@ -304,10 +183,6 @@ def resolve_settings(session: SessionData, settings: PreprocessSettings,
     if trim is None:
         trim = settings.settle_cycles / cutoff + 2.0 / rate
     return replace(settings, rate_hz=float(rate), cutoff_hz=float(cutoff), trim_s=float(trim))
-
-
-def _uniform(t: np.ndarray, period: float, tol: float) -> bool:
-    return t.shape[0] < 2 or bool(np.all(np.abs(np.diff(t) - period) <= tol * period))
 
 
 def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -499,35 +374,6 @@ class PrepPlan:
                 )
 
 
-def _segment_bounds(
-    source: SessionData, nominal: float, max_gap_periods: float, period: float, tol: float
-) -> list[tuple[int, int, float, float, bool]]:
-    """``(start, stop, t_first, t_last, uniform intervals)`` of every segment (indices among
-    the valid samples), as :func:`segments_of` splits them, in one streamed pass."""
-    out: list[tuple[int, int, float, float, bool]] = []
-    start, t_first, uniform = 0, math.nan, True
-    base = 0  # valid-sample index of tt[0]
-    prev: np.ndarray | None = None
-    for t in _valid_times(source):
-        if t.size == 0:
-            continue
-        tt = t if prev is None else np.r_[prev, t]
-        if prev is None:
-            t_first = float(t[0])
-        d = np.diff(tt)  # d[j]: interval from sample base + j to base + j + 1
-        lo = 0
-        for j in np.flatnonzero(d > max_gap_periods * nominal).tolist():
-            uniform = uniform and bool(np.all(np.abs(d[lo:j] - period) <= tol * period))
-            out.append((start, base + j + 1, t_first, float(tt[j]), uniform))
-            start, t_first, uniform, lo = base + j + 1, float(tt[j + 1]), True, j + 1
-        uniform = uniform and bool(np.all(np.abs(d[lo:] - period) <= tol * period))
-        base += tt.shape[0] - 1
-        prev = tt[-1:]
-    if prev is not None:
-        out.append((start, base + 1, t_first, float(prev[0]), uniform))
-    return out
-
-
 def _padlen(sos: np.ndarray) -> int:
     return 3 * (2 * sos.shape[0] + 1)
 
@@ -558,7 +404,7 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
 
     padlen = _padlen(butter(s.filter_order, s.cutoff_hz, btype="low", fs=rate, output="sos"))
     n_trim = _n_trim(s)
-    segs = _segment_bounds(session, nominal, s.max_gap_periods, period, s.uniform_tolerance)
+    segs = segment_bounds(session, nominal, s.max_gap_periods, period, s.uniform_tolerance)
     n = session.n
     plan: list[_Segment] = []
     for k, (start, stop, t_first, t_last, uniform_dt) in enumerate(segs):

@@ -193,7 +193,7 @@ def test_blocks_equal_the_whole_segment_result(tmp_path: Path, sim, robot, jitte
 
 
 def test_streamed_median_is_numpys_median() -> None:
-    from ident.preprocess import _median
+    from ident.session_stats import median as _median
 
     rng = np.random.default_rng(3)
     cases = [rng.uniform(0.8e-3, 1.2e-3, 200_001),  # jitter: every interval distinct
