@@ -138,11 +138,22 @@ def _row_groups(
             valid[:] = vcol.to_numpy(zero_copy_only=False).astype(bool)
         in_phase = np.ones(size, dtype=bool)
         if lay.phase is not None:
-            in_phase[:] = np.asarray(read(rg, "phase").to_pylist(), dtype=object) == lay.phase
+            in_phase[:] = _equals(read(rg, "phase"), lay.phase)
         yield pos, size, t, valid, in_phase, column
         pos += size
     if pos != n_rows:
         raise SessionError(f"{p}: the file holds {pos} rows, its footer says {n_rows}.")
+
+
+def _equals(column: Any, value: str) -> np.ndarray:
+    """``column == value`` row by row (null and non-string entries are not equal)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if pa.types.is_string(column.type) or pa.types.is_large_string(column.type):
+        return np.asarray(pc.equal(column, value).fill_null(False).to_numpy(zero_copy_only=False),
+                          dtype=bool)
+    return np.asarray(np.asarray(column.to_pylist(), dtype=object) == value, dtype=bool)
 
 
 def _layout(
