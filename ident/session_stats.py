@@ -89,9 +89,19 @@ def kth_smallest(values: Callable[[], Iterator[np.ndarray]], k: int) -> float:
 
 def median(values: Callable[[], Iterator[np.ndarray]], count: int) -> float:
     """``np.median`` of ``count`` positive floats streamed by ``values()``, exactly."""
+    k = count // 2
     if count % 2:
-        return kth_smallest(values, count // 2)
-    return (kth_smallest(values, count // 2 - 1) + kth_smallest(values, count // 2)) / 2.0
+        return kth_smallest(values, k)
+    lo = kth_smallest(values, k - 1)
+    # the k-th is lo again if more than k values are <= lo, else the least value above it:
+    # one pass instead of a second selection
+    at_most, above = 0, math.inf
+    for x in values():
+        at_most += int(np.count_nonzero(x <= lo))
+        bigger = x[x > lo]
+        if bigger.size:
+            above = min(above, float(bigger.min()))
+    return (lo + (lo if at_most > k else above)) / 2.0
 
 
 #: The velocity spectrum for the default cutoff is estimated on at most this many

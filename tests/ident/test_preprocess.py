@@ -198,7 +198,8 @@ def test_streamed_median_is_numpys_median() -> None:
     rng = np.random.default_rng(3)
     cases = [rng.uniform(0.8e-3, 1.2e-3, 200_001),  # jitter: every interval distinct
              np.repeat([0.002, 0.002 + 1e-18, 0.0021], [70_000, 70_001, 3]),  # near-uniform
-             np.r_[np.full(5, 1e-3), 50.0], np.array([2e-3])]
+             np.r_[np.full(5, 1e-3), 50.0], np.array([2e-3]),
+             rng.permutation(np.arange(1, 11) * 1e-3)]  # even: the two middle ones differ
     for x in cases:
         def blocks(x: np.ndarray = x):
             return iter(np.array_split(x, 7))
