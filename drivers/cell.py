@@ -3,10 +3,11 @@
 :class:`DriveCell` opens the bus, boots and configures every drive in cyclic
 synchronous position mode (:meth:`DriveCell.start`) and runs the cycle
 (:meth:`DriveCell.run`): for cycle k it checks the setpoint with the
-:class:`~drivers.guard.SetpointGuard`, writes every RPDO (target + controlword 0x0F),
-sends SYNC and collects the TPDOs that arrive before the cycle's deadline into one
-:class:`CycleSample`. canopen's notifier thread only stores frames and sets events;
-``on_sample`` runs in the caller's thread. Any fault ends in a quick stop of every drive
+:class:`~drivers.guard.SetpointGuard`, writes every RPDO (target + controlword 0x0F) as
+soon as the previous cycle is done, sends SYNC at the cycle's time and collects the
+TPDOs that arrive before the cycle's deadline into one :class:`CycleSample`. canopen's
+notifier thread only stores frames and sets events; ``on_sample`` runs in the caller's
+thread. Any fault ends in a quick stop of every drive
 and the matching :class:`~drivers.errors.DriveError`, after the samples received so far
 were handed out.
 """
@@ -402,6 +403,11 @@ class DriveCell:
                 self.guard.check(q_cmd)
                 targets = [d.encoder.target_raw(float(q))
                            for d, q in zip(self.drives, q_cmd, strict=True)]
+                # RPDOs go out now, in the quiet part of the period: the drives apply them
+                # at the next SYNC either way (transmission type 1), the SYNC itself then
+                # leaves on time, and the drives answer it without first decoding six RPDOs
+                self._targets = targets
+                self._send_rpdos(Controlword.ENABLE_OPERATION)
                 now = time.perf_counter()
                 if now < next_t:
                     self._wake.wait(next_t - now)
@@ -410,8 +416,6 @@ class DriveCell:
                     skipped = int((now - next_t) // period)
                     lost += skipped
                     next_t += skipped * period
-                self._targets = targets
-                self._send_rpdos(Controlword.ENABLE_OPERATION)
                 with self._cycle:
                     self._got = [None] * n
                     self._n_got = 0

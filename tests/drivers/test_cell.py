@@ -38,12 +38,14 @@ class Sniffer(can.Listener):
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.frames: list[tuple[int, bytes]] = []
+        self.stamps: list[float] = []
         self._lock = threading.Lock()
         self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
 
     def on_message_received(self, msg: can.Message) -> None:
         with self._lock:
             self.frames.append((msg.arbitration_id, bytes(msg.data)))
+            self.stamps.append(msg.timestamp)
 
     def close(self) -> None:
         self.notifier.stop()
@@ -143,6 +145,28 @@ def _run_until_error(cell, error, n=100, **kw):
     with pytest.raises(error) as e:
         cell.run(kw.pop("setpoints", wave), n, kw.pop("on_sample", samples.append), RATE)
     return e.value, samples
+
+
+def test_rpdos_leave_in_the_quiet_part_of_the_period_before_the_sync(env):
+    """Bus order per cycle: SYNC k-1, its TPDOs, the RPDOs of cycle k, then SYNC k; the
+    RPDOs go out as soon as cycle k-1 is done, not just before SYNC k."""
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    n_syncs = sniffer.count(0x80)
+    cell.run(wave, 30, lambda s: None, RATE)
+    with sniffer._lock:
+        frames = list(zip(sniffer.frames, sniffer.stamps, strict=True))
+    syncs = [t for (i, _), t in frames if i == 0x80][n_syncs:n_syncs + 30]
+    assert len(syncs) == 30
+    gaps = []
+    for k in range(1, 30):
+        between = [(i, t) for (i, _), t in frames if syncs[k - 1] < t < syncs[k]]
+        ids = [i for i, _ in between]
+        tpdos = [ids.index(0x180 + j) for j in range(1, N + 1)]
+        rpdos = [ids.index(0x200 + j) for j in range(1, N + 1)]
+        assert max(tpdos) < min(rpdos)  # the answers to SYNC k-1 came first
+        gaps.append(syncs[k] - max(t for i, t in between if i == 0x200 + N))
+    assert np.median(gaps) > 0.5 / RATE  # RPDOs early in the period, SYNC at its time
 
 
 def test_run_freezes_gc_and_shortens_switch_interval_then_restores(env):
