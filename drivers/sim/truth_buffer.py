@@ -24,16 +24,18 @@ class TruthSample(NamedTuple):
 class TruthBuffer:
     """The last ``capacity`` samples of ``n`` joints (oldest dropped first); thread-safe.
 
-    Memory: ``capacity * (4 n + 2) * 8`` bytes, allocated once.
+    Memory: ``capacity * (4 n + 2) * 8`` bytes, allocated and written once here: ``np.zeros``
+    memory is only mapped, and the page faults (a 2 MB huge page zeroed each) would
+    otherwise fall on SYNCs; the first one alone took 6 ms measured.
     """
 
     def __init__(self, n: int, capacity: int = 100_000) -> None:
         if capacity < 1:
             raise ValueError("truth capacity must be at least 1")
         self.n, self.capacity = n, capacity
-        self._index = np.zeros(capacity, dtype=np.int64)
-        self._t = np.zeros(capacity)
-        self._x = np.zeros((4, capacity, n))  # q, dq, ddq, tau
+        self._index = np.full(capacity, 0, dtype=np.int64)  # full, not zeros: see above
+        self._t = np.full(capacity, 0.0)
+        self._x = np.full((4, capacity, n), 0.0)  # q, dq, ddq, tau
         self._count = 0  # samples ever appended
         self._lock = threading.Lock()
 
