@@ -91,10 +91,11 @@ def bench_ga(robot: RobotModel, lengths: list[int], repeat: int) -> list[dict[st
 
 
 def bench_ident_run_if_present() -> None:
-    """Run engineer B's ``bench/ident_run_bench.py::bench_ident_run`` when it exists."""
+    """Run ``bench/ident_run_bench.py`` (``ident run`` wall time and peak memory for 1, 5
+    and 10 minutes at 500 Hz) in this same run, so one command prints every figure."""
     path = Path(__file__).with_name("ident_run_bench.py")
     if not path.is_file():
-        print("ident run: bench/ident_run_bench.py not present (engineer B)")
+        print("ident run: bench/ident_run_bench.py not present")
         return
     spec = importlib.util.spec_from_file_location("ident_run_bench", path)
     if spec is None or spec.loader is None:
@@ -102,7 +103,7 @@ def bench_ident_run_if_present() -> None:
         return
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    mod.bench_ident_run()
+    mod.main()
 
 
 def main(argv: list[str] | None = None) -> int:
