@@ -163,12 +163,35 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
     }
 
 
+def bare_loop(rate: float, seconds: float) -> dict[str, float]:
+    """The machine's own floor: an empty loop on absolute deadlines (the master loop's
+    timing scheme, with no CAN, no simulator, no other thread), ``seconds`` at ``rate``.
+    Slots it misses, no master could keep on this machine."""
+    period = 1.0 / rate
+    n = max(1, int(seconds * rate))
+    pace = threading.Event()  # never set: only paces the loop, as DriveCell does
+    late = np.empty(n)
+    next_t = time.perf_counter() + period
+    for k in range(n):
+        now = time.perf_counter()
+        if now < next_t:
+            pace.wait(next_t - now)
+        late[k] = time.perf_counter() - next_t
+        next_t += period
+    return {"p50_us": float(np.percentile(late, 50)) * 1e6,
+            "p99_us": float(np.percentile(late, 99)) * 1e6,
+            "max_us": float(late.max()) * 1e6,
+            "missed": float(np.sum(late >= period))}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seconds", type=float, default=60.0, help="run length per rate (s)")
     p.add_argument("--rates", default="200,350,500,750,1000", help="comma-separated Hz")
     p.add_argument("--config", default=None, help="cell TOML (default fixtures/rh06)")
     p.add_argument("--bus-load-only", action="store_true")
+    p.add_argument("--no-baseline", action="store_true",
+                   help="skip the empty-loop baseline at each rate")
     p.add_argument("--nice", type=int, default=0,
                    help="change the process's nice value by this first (negative: privileged)")
     args = p.parse_args(argv)
@@ -183,6 +206,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\nnice value now {os.nice(args.nice)}")
         except OSError as exc:
             print(f"\ncannot change the nice value by {args.nice}: {exc.strerror}")
+    if not args.no_baseline:
+        print(f"\nbaseline: an empty Python loop on absolute deadlines, {args.seconds:g} s per "
+              "rate, nothing else in the process (missed: wake-ups a whole period late)")
+        print(f"{'rate Hz':>8} {'missed':>7} {'late p50 us':>12} {'p99 us':>8} {'max us':>8}")
+        for rate in rates:
+            b = bare_loop(rate, args.seconds)
+            print(f"{rate:>8g} {b['missed']:>7.0f} {b['p50_us']:>12.0f} {b['p99_us']:>8.0f} "
+                  f"{b['max_us']:>8.0f}")
     print(f"\nsimulated cell, {len(cfg.joints)} drives, virtual bus, {args.seconds:g} s per rate")
     print("CPU: whole process (master + simulated drives + journal) / wall time; rec: the "
           "recorder alone (all but the simulated drives' threads); loop: the SYNC master "
