@@ -5,25 +5,13 @@ cell is tested in test_record_sim.py."""
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from drivers import errors as de
 
-
-@dataclass
-class Sample:
-    cycle: int
-    t: float
-    q_cmd: np.ndarray
-    q: np.ndarray
-    enc: np.ndarray
-    cur: np.ndarray
-    tau: np.ndarray
-    status: np.ndarray
-    valid: np.ndarray
+from .helpers import FakeSample
 
 
 class FakeCell:
@@ -93,7 +81,7 @@ class FakeCell:
                 valid[1] = False
                 for a in (q, tau, cur, enc, status):
                     a[1] = np.nan
-            on_sample(Sample(k, k / rate_hz, q_cmd, q, enc, cur, tau, status, valid))
+            on_sample(FakeSample(k, k / rate_hz, q_cmd, q, enc, cur, tau, status, valid))
             if self.fault_at is not None and k == self.fault_at:
                 self.quick_stop_all()
                 raise self.fault

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
+import subprocess
+import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -172,30 +176,34 @@ def test_crash_in_our_own_code_stops_and_keeps_data(cell_dir: Path, tmp_path: Pa
     assert len(read_session_checked(out)) == 141
 
 
-def test_killed_recorder_leaves_a_recoverable_journal(cell_dir: Path, tmp_path: Path) -> None:
-    """SIGKILL in the middle of a recording (no cleanup at all) -> daq recover."""
-    import os
-    import subprocess
-    import sys
-    import time
-
+def _start_recorder(cell_dir: Path, out: Path, output: int) -> subprocess.Popen[bytes]:
+    """``daq record --sim`` of the short trajectory in a child process."""
     root = Path(__file__).resolve().parents[2]
-    out = tmp_path / "k.parquet"
-    j = journal_path(out)
-    proc = subprocess.Popen(
+    return subprocess.Popen(
         [sys.executable, "-m", "daq.cli", "record", "--traj", "short", "--config",
          str(cell_dir / "cell.toml"), "--sim", "--rate", str(RATE), "--out", str(out),
          "--no-progress"],
         cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=output, stderr=output,
     )
+
+
+def _wait_for_batches(proc: subprocess.Popen[bytes], journal: Path) -> None:
+    """Until a few batches are on disk (the header alone is ~2 kB), at most 30 s."""
+    deadline = time.monotonic() + 30
+    while not (journal.exists() and journal.stat().st_size > 150_000):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+
+
+def test_killed_recorder_leaves_a_recoverable_journal(cell_dir: Path, tmp_path: Path) -> None:
+    """SIGKILL in the middle of a recording (no cleanup at all) -> daq recover."""
+    out = tmp_path / "k.parquet"
+    j = journal_path(out)
+    proc = _start_recorder(cell_dir, out, subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 30
-        # wait until a few batches are on disk (the header alone is ~2 kB)
-        while not (j.exists() and j.stat().st_size > 150_000):
-            assert proc.poll() is None, "recorder ended before it was killed"
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        _wait_for_batches(proc, j)
     finally:
         proc.kill()
         proc.wait()
@@ -211,27 +219,11 @@ def test_killed_recorder_leaves_a_recoverable_journal(cell_dir: Path, tmp_path: 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_cli_signal_saves_session_and_exits_1(cell_dir: Path, tmp_path: Path, sig) -> None:
     """Ctrl-C / SIGTERM to a running ``daq record``: controlled stop, session kept, exit 1."""
-    import os
-    import subprocess
-    import sys
-    import time
-
-    root = Path(__file__).resolve().parents[2]
     out = tmp_path / "sig.parquet"
     j = journal_path(out)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "daq.cli", "record", "--traj", "short", "--config",
-         str(cell_dir / "cell.toml"), "--sim", "--rate", str(RATE), "--out", str(out),
-         "--no-progress"],
-        cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-    )
+    proc = _start_recorder(cell_dir, out, subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 30
-        while not (j.exists() and j.stat().st_size > 150_000):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        _wait_for_batches(proc, j)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=20)
     finally:
