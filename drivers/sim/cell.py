@@ -19,16 +19,17 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-import can
 import canopen
 import numpy as np
 
+from drivers.interfaces import open_bus
 from drivers.sim.drive import SimDrive
 from drivers.sim.errors import SimError
 from drivers.sim.faults import FaultPlan
 from drivers.sim.physics import Physics, PhysicsState, ServoPhysics
 from drivers.sim.truth_buffer import TruthBuffer, TruthSample
 from drivers.spec import BusSpec, JointSpec
+from ident.errors import DynidError
 
 __all__ = ["SimCell", "TruthBuffer", "TruthSample"]
 
@@ -87,10 +88,9 @@ class SimCell:
         self._t = 0.0
         self._closed = False
         self._sync_subs: set[int] = set()
-        opts = dict(bus.options)
-        try:
-            self._bus = can.Bus(interface=bus.interface, channel=bus.channel, **opts)
-        except (can.CanError, OSError, ValueError, ImportError) as exc:
+        try:  # through the registry: the same (lean) virtual bus the master opens
+            self._bus = open_bus(bus)
+        except DynidError as exc:
             raise SimError(
                 f"cannot open the simulated cell's bus {bus.interface}:{bus.channel}: {exc}"
             ) from exc
