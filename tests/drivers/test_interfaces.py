@@ -94,3 +94,46 @@ def test_vcan0_when_present():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_lean_virtual_bus_gives_each_receiver_its_own_copy_and_talks_to_plain_virtual() -> None:
+    import time
+
+    import can
+    from can.interfaces.virtual import VirtualBus
+
+    from drivers.interfaces.virtual import LeanVirtualBus
+
+    ch = "lean-copy"
+    with LeanVirtualBus(channel=ch) as tx, LeanVirtualBus(channel=ch) as a, \
+            VirtualBus(channel=ch) as b:
+        sent = can.Message(arbitration_id=0x181, data=b"\x01\x02\x03", is_extended_id=False)
+        t0 = time.time()
+        tx.send(sent)
+        ra, rb = a.recv(1.0), b.recv(1.0)
+        assert ra is not None and rb is not None and tx.recv(0.0) is None  # no own echo
+        for r in (ra, rb):
+            assert r.arbitration_id == 0x181 and bytes(r.data) == b"\x01\x02\x03"
+            assert r.is_rx and r.channel == ch and r.dlc == 3 and not r.is_extended_id
+            assert t0 <= r.timestamp <= time.time()
+        ra.data[0] = 0xFF
+        assert rb.data[0] == 0x01 and sent.data[0] == 0x01  # independent copies
+        b.send(can.Message(arbitration_id=0x701, data=b"\x05"))  # plain -> lean
+        got = a.recv(1.0)
+        assert got is not None and got.arbitration_id == 0x701
+
+
+def test_lean_virtual_bus_keeps_a_senders_stamp_only_when_asked_and_given() -> None:
+    import can
+
+    from drivers.interfaces.virtual import LeanVirtualBus
+
+    ch = "lean-stamp"
+    with LeanVirtualBus(channel=ch, preserve_timestamps=True) as tx, \
+            LeanVirtualBus(channel=ch) as plain_tx, LeanVirtualBus(channel=ch) as rx:
+        tx.send(can.Message(timestamp=123.25, arbitration_id=0x181, data=b"\x00"))
+        tx.send(can.Message(arbitration_id=0x182, data=b"\x00"))  # unstamped: send time
+        plain_tx.send(can.Message(timestamp=123.25, arbitration_id=0x183, data=b"\x00"))
+        stamps = {m.arbitration_id: m.timestamp for m in (rx.recv(1.0) for _ in range(3)) if m}
+        assert stamps[0x181] == 123.25
+        assert stamps[0x182] > 1e9 and stamps[0x183] > 1e9
