@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     print("runq: s per s the process's threads waited for a CPU (taken by other processes); "
           "load: 1-min load average before the run")
     print("lost: SYNC slots skipped; invalid: cycles where a TPDO missed its deadline "
-          "(80 % of the period); jitter: |SYNC period - 1/rate|")
+          "(no answer before the next SYNC); jitter: |SYNC period - 1/rate|")
     print(f"{'rate Hz':>8} {'received':>9} {'lost':>6} {'invalid':>8} {'jit p50 us':>11} "
           f"{'p99 us':>8} {'max us':>8} {'CPU':>6} {'rec':>5} {'loop':>5} {'runq':>5} "
           f"{'load':>5}")

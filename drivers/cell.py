@@ -3,13 +3,14 @@
 :class:`DriveCell` opens the bus, boots and configures every drive in cyclic
 synchronous position mode (:meth:`DriveCell.start`) and runs the cycle
 (:meth:`DriveCell.run`): for cycle k it checks the setpoint with the
-:class:`~drivers.guard.SetpointGuard`, writes every RPDO (target + controlword 0x0F) as
-soon as the previous cycle is done, sends SYNC at the cycle's time and collects the
-TPDOs that arrive before the cycle's deadline into one :class:`CycleSample`. canopen's
-notifier thread only stores frames and sets events; ``on_sample`` runs in the caller's
-thread. Any fault ends in a quick stop of every drive
-and the matching :class:`~drivers.errors.DriveError`, after the samples received so far
-were handed out.
+:class:`~drivers.guard.SetpointGuard`, writes every RPDO (target + controlword 0x0F)
+one cycle ahead, sends SYNC at the cycle's time and collects the TPDOs that answer it
+into one :class:`CycleSample`, handed out as soon as every drive answered; answers sent
+before the next SYNC still count when they arrive a little after it
+(:mod:`drivers.answers`, :attr:`DriveCell.EARLY_FRACTION`, :attr:`DriveCell.LATE_FRACTION`).
+canopen's notifier thread only stores frames and sets events; ``on_sample`` runs in the
+caller's thread. Any fault ends in a quick stop of every drive and the matching
+:class:`~drivers.errors.DriveError`, after the samples received so far were handed out.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import can
 import canopen
 import numpy as np
 
+from drivers.answers import AnswerBook, CycleAnswers
 from drivers.cia402 import (
     Cia402Drive,
     Controlword,
@@ -101,12 +103,18 @@ class DriveCell:
 
     HEARTBEAT_TIMEOUT_S: float = 0.2  #: a drive silent longer than this is lost
     STATE_TIMEOUT_S: float = 1.0  #: each CiA 402 transition must complete within this
-    TPDO_TIMEOUT_FRACTION: float = 0.8  #: of the cycle: a later TPDO is missing for the cycle
     BOOT_TIMEOUT_S: float = 0.5  #: wait for boot-up after NMT reset communication
     SDO_TIMEOUT_S: float = 0.3  #: SDO response timeout
-    #: A TPDO stamped earlier than its cycle's SYNC by less than this (s) answered an earlier
-    #: SYNC and is dropped; stamps further off are taken as not wall-clock (device clocks).
+    #: A TPDO stamped earlier than the newest SYNC by less than this (s) is attributed by
+    #: its stamp; stamps further off are taken as not wall-clock (device clocks) and fall
+    #: back to arrival order (see :mod:`drivers.answers`).
     STAMP_PLAUSIBLE_S: float = 10.0
+    #: of the period after SYNC: a cycle complete by then is handed out at once, before
+    #: the next setpoint is written; one that is not stays open for late answers
+    EARLY_FRACTION: float = 0.5
+    #: of the period after the NEXT SYNC: a late cycle's answers (stamped before that
+    #: SYNC) are waited for this long before the cycle is handed out with what it has
+    LATE_FRACTION: float = 0.5
     MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
@@ -154,15 +162,11 @@ class DriveCell:
         self._enabled = False
         self._closed = False
         self._lock = threading.Lock()
-        self._cycle = threading.Condition(self._lock)
         self._wake = threading.Event()
         self._fault: DriveError | None = None
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
-        self._accepting: int | None = None
-        self._sync_wall = 0.0  # wall-clock time just before the open cycle's SYNC was sent
-        self._got: list[TpdoValues | None] = []
-        self._n_got = 0
+        self._answers = AnswerBook(len(self.joints))
         self._sync_value = 0
         self._targets: list[int] = []
 
@@ -237,7 +241,8 @@ class DriveCell:
             )
         self.connect()
         assert self.network is not None and self._watchdog is not None
-        self._got = [None] * self.n
+        self._answers = AnswerBook(self.n)
+        self._answers.STAMP_PLAUSIBLE_S = self.STAMP_PLAUSIBLE_S
         try:
             for i, d in enumerate(self.drives):
                 d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
@@ -300,20 +305,7 @@ class DriveCell:
             self._set_fault(err)
 
     def _on_tpdo(self, index: int, values: TpdoValues, stamp: float) -> None:
-        with self._cycle:
-            if self._accepting is None:
-                return  # late: its cycle is closed
-            if (stamp < self._sync_wall
-                    and self._sync_wall - stamp < self.STAMP_PLAUSIBLE_S):
-                # On the bus before this cycle's SYNC: the late answer to an earlier SYNC,
-                # never this cycle's data. (A bus whose stamps are not wall-clock time is
-                # recognised by their distance from it, and falls back to arrival order.)
-                return
-            if self._got[index] is None:
-                self._n_got += 1
-            self._got[index] = values
-            if self._n_got == len(self._got):
-                self._cycle.notify_all()
+        self._answers.offer(index, values, stamp)
 
     # -------------------------------------------------------------------- sending
     def _send(self, can_id: int, data: bytes) -> None:
@@ -380,6 +372,16 @@ class DriveCell:
         with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC):
             return self._loop(setpoints, n_cycles, on_sample, period, progress)
 
+    def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
+        """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
+        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad."""
+        q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
+        self.guard.check(q_cmd)
+        self._targets = [d.encoder.target_raw(float(q))
+                         for d, q in zip(self.drives, q_cmd, strict=True)]
+        self._send_rpdos(Controlword.ENABLE_OPERATION)
+        return q_cmd
+
     def _loop(
         self,
         setpoints: Callable[[int], np.ndarray],
@@ -388,69 +390,101 @@ class DriveCell:
         period: float,
         progress: Callable[[int, int], None] | None,
     ) -> RunSummary:
+        # Cycle k: SYNC at its slot; the sample is handed out (and checked) as soon as
+        # every drive answered, normally a fraction of the period later; then setpoint
+        # k+1 is written. A cycle not complete by EARLY_FRACTION of the period stays
+        # open: setpoint k+1 still goes out in time, answers stamped before SYNC k+1 are
+        # waited for until LATE_FRACTION past it, and the cycle is handed out then. A
+        # drive, adapter or receive thread late by a fraction of the period on a loaded
+        # machine so costs no row, and the master holds no lock or GIL meanwhile.
         assert self._watchdog is not None
         n = self.n
+        book = self._answers
         jitter: list[float] = []
         lost = invalid = done = 0
         missing = np.zeros(n, dtype=int)
         prev_cmd = self.guard.last
-        t_first: float | None = None
+        t_first = 0.0
         next_t = time.perf_counter() + period
-        try:
-            for k in range(n_cycles):
+        handing_out = False  # an exception from in there must not hand out again
+
+        def hand_out(c: CycleAnswers) -> None:
+            nonlocal done, invalid, missing, prev_cmd, handing_out
+            got = book.close(c)
+            handing_out = True
+            q_cmd: np.ndarray = c.extra["q_cmd"]  # type: ignore[assignment]
+            t_sync: float = c.extra["t_sync"]  # type: ignore[assignment]
+            sample = self._sample(c.k, t_sync - t_first, q_cmd, got)
+            done += 1
+            invalid += not sample.valid
+            missing = np.where([g is None for g in got], missing + 1, 0)
+            on_sample(sample)
+            self._watchdog.check()  # type: ignore[union-attr]
+            self._check(sample, prev_cmd, missing)
+            prev_cmd = q_cmd
+            if progress is not None:
+                progress(c.k + 1, n_cycles)
+            handing_out = False
+
+        def flush(until: float) -> None:
+            """Hand out every open cycle, waiting for its answers until ``until``."""
+            for c in book.open_cycles():
+                book.wait(c, until - time.perf_counter())
+                hand_out(c)
+
+        def stop_if_pending() -> None:
+            """A fault or stop came in: first the open cycles (_check may find the fault
+            in their status words and raise it more precisely), then raise."""
+            with self._lock:
+                pending = self._fault is not None or self._stop_reason is not None
+            if pending:
+                flush(0.0)
                 self._raise_pending()
-                q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
-                self.guard.check(q_cmd)
-                targets = [d.encoder.target_raw(float(q))
-                           for d, q in zip(self.drives, q_cmd, strict=True)]
-                # RPDOs go out now, in the quiet part of the period: the drives apply them
-                # at the next SYNC either way (transmission type 1), the SYNC itself then
-                # leaves on time, and the drives answer it without first decoding six RPDOs
-                self._targets = targets
-                self._send_rpdos(Controlword.ENABLE_OPERATION)
+
+        try:
+            stop_if_pending()
+            q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
+            next_t = time.perf_counter() + period
+            for k in range(n_cycles):
                 now = time.perf_counter()
                 if now < next_t:
                     self._wake.wait(next_t - now)
-                    self._raise_pending()
                 elif now - next_t >= period:
                     skipped = int((now - next_t) // period)
                     lost += skipped
                     next_t += skipped * period
-                with self._cycle:
-                    self._got = [None] * n
-                    self._n_got = 0
-                    self._accepting = k
-                    self._sync_wall = time.time()
+                stop_if_pending()
+                cycle, late = book.open(k)
                 t_sync = time.perf_counter()
                 self._send_sync()
                 jitter.append(t_sync - next_t)
-                if t_first is None:
+                if k == 0:
                     t_first = t_sync
-                deadline = t_sync + self.TPDO_TIMEOUT_FRACTION * period
-                with self._cycle:
-                    self._cycle.wait_for(lambda: self._n_got == n,
-                                         timeout=max(0.0, deadline - time.perf_counter()))
-                    self._accepting = None
-                    got = list(self._got)
-                sample = self._sample(k, t_sync - t_first, q_cmd, got)
-                done += 1
-                invalid += not sample.valid
-                missing = np.where([g is None for g in got], missing + 1, 0)
-                on_sample(sample)
-                self._watchdog.check()
-                self._check(sample, prev_cmd, missing)
-                prev_cmd = q_cmd
-                if progress is not None:
-                    progress(k + 1, n_cycles)
+                cycle.extra.update(q_cmd=q_next, t_sync=t_sync)
+                q_next = None
+                if late is not None:
+                    book.wait(late, t_sync + self.LATE_FRACTION * period - time.perf_counter())
+                    hand_out(late)
+                if book.wait(cycle, t_sync + self.EARLY_FRACTION * period - time.perf_counter()):
+                    hand_out(cycle)
                 next_t += period
-        except KeyboardInterrupt as exc:
-            self.quick_stop_all()
-            raise StopRequested("stopped by Ctrl-C") from exc
-        except UnsafeSetpoint:
-            self.quick_stop_all(by_rpdo=False)  # the refused setpoint never reaches the bus
-            raise
-        except BaseException:
-            self.quick_stop_all()
+                if k + 1 < n_cycles:
+                    q_next = self._command(setpoints, k + 1)
+            # the last cycle: as if a next SYNC had gone out at its slot
+            flush(next_t + self.LATE_FRACTION * period)
+        except BaseException as exc:
+            # Ctrl-C or a stop outside the hand-out: the open cycles' answers are kept too
+            if isinstance(exc, KeyboardInterrupt | StopRequested) and not handing_out:
+                try:
+                    flush(next_t)
+                except Exception as late_exc:  # stopping anyway: the first cause is raised
+                    log.error("the last cycle could not be handed out: %s", late_exc)
+            book.close_all()
+            if isinstance(exc, KeyboardInterrupt):
+                self.quick_stop_all()
+                raise StopRequested("stopped by Ctrl-C") from exc
+            # a refused setpoint never reached the bus: stop by SDO, not by the RPDO stream
+            self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
             raise
         j = np.asarray(jitter) if jitter else np.zeros(1)
         return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),

@@ -14,6 +14,7 @@ SYNC period: 0x1006 (communication cycle period, µs) once the master wrote it, 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import threading
 from collections.abc import Sequence
@@ -51,6 +52,9 @@ class SimCell:
 
     MAX_MEASURED_DT_S: float = 0.1  #: a longer gap between SYNCs is a pause, not a period
     MAX_LOGGED_ERRORS: int = 5  #: failing SYNCs logged with a traceback (then only counted)
+    #: after a SYNC's stamp, when the first drive's answer is on the wire (s); the
+    #: answers carry that time as their stamp, each next one a frame later
+    ANSWER_LATENCY_S: float = 100e-6
     NOTIFIER_CYCLE_S: float = 0.05  #: receive-thread wake-up; bounds how long shutdown waits
 
     def __init__(
@@ -88,6 +92,10 @@ class SimCell:
         self._t = 0.0
         self._closed = False
         self._sync_subs: set[int] = set()
+        if bus.interface.strip().lower() == "virtual":  # keep the answers' wire times
+            bus = dataclasses.replace(bus, options={**bus.options, "preserve_timestamps": True})
+        # a frame's duration on the wire, 8 data bytes, no stuffing: spaces the answers
+        self._frame_s = (47 + 64) / float(bus.bitrate or 1_000_000)
         try:  # through the registry: the same (lean) virtual bus the master opens
             self._bus = open_bus(bus)
         except DynidError as exc:
@@ -221,6 +229,7 @@ class SimCell:
         for i, d in enumerate(drives):
             d.update(q[i], dq[i], tau[i])
         self.truth.append(k, self._t, st.q, st.dq, st.ddq, st.tau)
+        wire = timestamp + self.ANSWER_LATENCY_S  # a hardware drive answers in time
         for d in drives:
             d.on_sync()
-            d.send_tpdos()
+            wire += d.send_tpdos(wire, self._frame_s) * self._frame_s

@@ -22,10 +22,12 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
+import can
 import canopen
 from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
+from drivers.sim.errors import SimError
 from drivers.sim.heartbeat import HeartbeatProducer
 from drivers.sim.od import SimNode, load_od, seed_values
 from drivers.sim.pdo import PdoChannel, check_mapping, read_channels
@@ -277,8 +279,14 @@ class SimDrive:
             self._rebuild_pdos()
         self._sync_count += 1
 
-    def send_tpdos(self) -> int:
-        """Cell, on SYNC: send every due TPDO from the current mapping; returns frames sent."""
+    def send_tpdos(self, wire_time: float = 0.0, frame_s: float = 0.0) -> int:
+        """Cell, on SYNC: send every due TPDO from the current mapping; returns frames sent.
+
+        With ``wire_time`` (s, wall clock) the frames carry it as their time stamp, the
+        i-th one ``wire_time + i * frame_s``: when a hardware drive's answer would be on
+        the wire, however late this simulator's thread got to run (a bus that keeps
+        sender stamps passes it on; see :mod:`drivers.interfaces.virtual`).
+        """
         if self.node.nmt._state != NMT_OPERATIONAL:
             return 0
         if self._drop_cycles > 0:
@@ -301,10 +309,22 @@ class SimDrive:
             if self._corrupt > 0:
                 self._corrupt -= 1
                 data = data[:-1] if len(data) > 1 else data + b"\xff"
-            self._network.send_message(channel.cob_id, data)
+            if wire_time:
+                self._send_stamped(channel.cob_id, data, wire_time + sent * frame_s)
+            else:
+                self._network.send_message(channel.cob_id, data)
             sent += 1
         self.tpdo_sent += sent
         return sent
+
+    def _send_stamped(self, cob_id: int, data: bytes, stamp: float) -> None:
+        bus = self._network.bus
+        if bus is None:
+            raise SimError(f"simulated drive {self.node_id}: its network is not connected")
+        frame = can.Message(timestamp=stamp, arbitration_id=cob_id, data=data,
+                            is_extended_id=False)
+        with self._network.send_lock:
+            bus.send(frame)
 
     # ------------------------------------------------------------------ fault injection
     def fault(self, code: int = 0x1000) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 import threading
+import time
 
 import can
 import canopen
@@ -147,9 +148,10 @@ def _run_until_error(cell, error, n=100, **kw):
     return e.value, samples
 
 
-def test_rpdos_leave_in_the_quiet_part_of_the_period_before_the_sync(env):
-    """Bus order per cycle: SYNC k-1, its TPDOs, the RPDOs of cycle k, then SYNC k; the
-    RPDOs go out as soon as cycle k-1 is done, not just before SYNC k."""
+def test_each_period_carries_one_answer_and_one_setpoint_per_drive_early(env):
+    """Bus order per period: SYNC k-1, then its TPDOs and the RPDOs of cycle k (written
+    right after SYNC k-1, one cycle ahead), then SYNC k at its time; every period holds
+    exactly one TPDO and one RPDO per drive, and the RPDOs leave early in the period."""
     cell, sniffer, _ = env()
     cell.start(RATE)
     n_syncs = sniffer.count(0x80)
@@ -160,13 +162,42 @@ def test_rpdos_leave_in_the_quiet_part_of_the_period_before_the_sync(env):
     assert len(syncs) == 30
     gaps = []
     for k in range(1, 30):
-        between = [(i, t) for (i, _), t in frames if syncs[k - 1] < t < syncs[k]]
-        ids = [i for i, _ in between]
-        tpdos = [ids.index(0x180 + j) for j in range(1, N + 1)]
-        rpdos = [ids.index(0x200 + j) for j in range(1, N + 1)]
-        assert max(tpdos) < min(rpdos)  # the answers to SYNC k-1 came first
-        gaps.append(syncs[k] - max(t for i, t in between if i == 0x200 + N))
+        ids = [i for (i, _), t in frames if syncs[k - 1] < t < syncs[k]]
+        for j in range(1, N + 1):
+            assert ids.count(0x180 + j) == 1 and ids.count(0x200 + j) == 1, (k, j, ids)
+        last_rpdo = max(t for (i, _), t in frames
+                        if syncs[k - 1] < t < syncs[k] and 0x201 <= i <= 0x200 + N)
+        gaps.append(syncs[k] - last_rpdo)
     assert np.median(gaps) > 0.5 / RATE  # RPDOs early in the period, SYNC at its time
+
+
+def test_answers_processed_after_the_early_wait_still_count_for_their_cycle(env):
+    """The simulator's thread answers 0.8 periods after each SYNC (past EARLY_FRACTION),
+    but its frames are stamped in time: every cycle stays open, is handed out after the
+    next SYNC, and every row is valid and in order."""
+    cell, _, sim = env()
+    cell.start(RATE)
+    step = sim.physics.step
+
+    def slow_step(q_cmd, dt):
+        time.sleep(0.8 / RATE)  # the simulator thread stalls; the wire stamp does not
+        return step(q_cmd, dt)
+
+    sim.physics.step = slow_step
+    handed: list[tuple[int, float]] = []
+    syncs: list[float] = []
+    send_sync = cell._send_sync
+
+    def stamped_sync():
+        syncs.append(time.perf_counter())
+        send_sync()
+
+    cell._send_sync = stamped_sync
+    summary = cell.run(wave, 20, lambda s: handed.append((s.cycle, time.perf_counter())), RATE)
+    assert [k for k, _ in handed] == list(range(20))
+    assert summary.invalid_rows == 0 and summary.lost_cycles <= 1
+    # handed out after the next SYNC, not within the early wait
+    assert sum(t > syncs[k + 1] for k, t in handed[:-1]) >= 17
 
 
 def test_run_freezes_gc_and_shortens_switch_interval_then_restores(env):

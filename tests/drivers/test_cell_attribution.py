@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 
+from drivers.answers import AnswerBook
 from drivers.cell import DriveCell
 from drivers.guard import SetpointGuard
 from drivers.pdo import TpdoValues
@@ -12,39 +16,76 @@ from drivers.spec import BusSpec
 from .conftest import GSK_EDS, joint
 
 N = 2
-
-
-def _open_cycle(cell: DriveCell, k: int, sync_wall: float) -> None:
-    with cell._cycle:
-        cell._got = [None] * N
-        cell._n_got = 0
-        cell._accepting = k
-        cell._sync_wall = sync_wall
-
-
-def _cell() -> DriveCell:
-    guard = SetpointGuard(-np.ones(N), np.ones(N), np.ones(N), np.ones(N), 0.005)
-    return DriveCell(BusSpec("virtual", "attribution"), [joint(1), joint(2)], GSK_EDS,
-                     guard=guard)
+STALE, FRESH, LATE = TpdoValues(100, 5, 0x1237), TpdoValues(200, 6, 0x1237), TpdoValues(7, 8, 9)
 
 
 def test_tpdo_sent_before_this_cycles_sync_is_not_its_answer() -> None:
-    cell = _cell()
-    stale, fresh = TpdoValues(100, 5, 0x1237), TpdoValues(200, 6, 0x1237)
-    _open_cycle(cell, 7, sync_wall=1000.0)
-    cell._on_tpdo(0, stale, 999.998)  # answered SYNC 6, arrived late
-    assert cell._got[0] is None and cell._n_got == 0
-    cell._on_tpdo(0, fresh, 1000.0004)
-    cell._on_tpdo(1, fresh, 1000.0006)
-    assert cell._got == [fresh, fresh] and cell._n_got == N
+    book = AnswerBook(N)
+    c7, late = book.open(7, wall=1000.0)
+    assert late is None
+    book.offer(0, STALE, 999.998)  # answered SYNC 6 (handed out already), arrived late
+    assert c7.got == [None, None] and c7.n_got == 0
+    book.offer(0, FRESH, 1000.0004)
+    book.offer(1, FRESH, 1000.0006)
+    assert c7.got == [FRESH, FRESH] and c7.complete
+
+
+def test_answer_sent_before_the_next_sync_counts_for_its_own_cycle_when_it_arrives_after() -> None:
+    book = AnswerBook(N)
+    c7, _ = book.open(7, wall=1000.000)
+    book.offer(0, FRESH, 1000.0003)
+    c8, late = book.open(8, wall=1000.002)  # drive 1 of cycle 7 not in yet
+    assert late is c7 and book.open_cycles() == [c7, c8]
+    book.offer(1, LATE, 1000.0019)  # on the wire before SYNC 8, processed after it
+    book.offer(0, FRESH, 1000.0021)  # cycle 8's answers
+    book.offer(1, FRESH, 1000.0022)
+    assert c7.got == [FRESH, LATE] and c7.complete
+    assert c8.got == [FRESH, FRESH] and c8.complete
+    assert book.close(c7) == [FRESH, LATE] and book.open_cycles() == [c8]
+    book.offer(1, STALE, 1000.0019)  # cycle 7 is closed: dropped, not given to cycle 8
+    assert c8.got == [FRESH, FRESH]
 
 
 def test_closed_cycle_takes_nothing_and_foreign_clocks_fall_back_to_arrival() -> None:
-    cell = _cell()
-    values = TpdoValues(1, 2, 0x1237)
-    cell._on_tpdo(0, values, 1000.0)  # no cycle open
-    assert cell._n_got == 0
+    book = AnswerBook(N)
+    book.offer(0, FRESH, 1000.0)  # no cycle open: nothing to take it
+    c0, _ = book.open(0, wall=1.7e9)
+    book.close(c0)
+    book.offer(0, FRESH, 1.7e9 + 1e-4)  # its cycle was handed out: dropped
+    assert c0.got == [None, None]
     # an adapter whose stamps count from its own start (not wall-clock time)
-    _open_cycle(cell, 0, sync_wall=1.7e9)
-    cell._on_tpdo(0, values, 12.5)
-    assert cell._got[0] is values
+    c1, late = book.open(1, wall=1.7e9 + 0.002)
+    assert late is None
+    book.offer(0, FRESH, 12.5)
+    assert c1.got[0] is FRESH
+
+
+def test_wait_wakes_when_the_last_answer_arrives() -> None:
+    book = AnswerBook(N)
+    c, _ = book.open(0)
+    stamp = time.time() + 1e-4
+
+    def answer() -> None:
+        time.sleep(0.02)
+        book.offer(0, FRESH, stamp)
+        book.offer(1, FRESH, stamp)
+
+    t = threading.Thread(target=answer)
+    t0 = time.perf_counter()
+    t.start()
+    assert book.wait(c, 5.0) and time.perf_counter() - t0 < 2.0
+    t.join()
+    c2, _ = book.open(1)
+    assert not book.wait(c2, 0.01)
+
+
+def test_cell_passes_its_plausibility_window_to_the_book() -> None:
+    guard = SetpointGuard(-np.ones(N), np.ones(N), np.ones(N), np.ones(N), 0.005)
+    cell = DriveCell(BusSpec("virtual", "attribution"), [joint(1), joint(2)], GSK_EDS,
+                     guard=guard)
+    cell.STAMP_PLAUSIBLE_S = 0.5
+    cell._answers = AnswerBook(N)
+    cell._answers.STAMP_PLAUSIBLE_S = cell.STAMP_PLAUSIBLE_S
+    c, _ = cell._answers.open(3, wall=1000.0)
+    cell._on_tpdo(0, FRESH, 999.0)  # 1 s off: a foreign clock under a 0.5 s window
+    assert c.got[0] is FRESH

@@ -192,3 +192,29 @@ def test_sync_period_from_0x60c2_or_measured_from_the_frames(bus, master) -> Non
         node.sdo[0x1006].raw = 2500  # 0x1006 wins over 0x60C2
         master.sync(2, wait_ids=(0x181,))
         np.testing.assert_allclose(np.diff(cell.truth_arrays()["t"])[-2:], 0.0025, rtol=1e-12)
+
+
+def test_answers_carry_the_time_a_hardware_drive_would_put_them_on_the_wire(bus, master) -> None:
+    """Stamp of drive i's TPDO = SYNC stamp + ANSWER_LATENCY_S + i frame times, however
+    late the simulator's thread ran; other frames carry their send time."""
+    import can
+
+    with can.Bus(interface="virtual", channel=bus.channel) as spy, \
+            SimCell(bus, [joint(1), joint(2)], EDS) as cell:
+        for node_id in (1, 2):
+            master.node(node_id).nmt.state = "OPERATIONAL"
+        master.sync(3, wait_ids=(0x181, 0x182))
+        frames = []
+        while (m := spy.recv(0.05)) is not None:
+            frames.append(m)
+        frame_s = (47 + 64) / bus.bitrate
+        syncs = [m.timestamp for m in frames if m.arbitration_id == 0x80]
+        answered = 0
+        for s in syncs:
+            for i, cob in enumerate((0x181, 0x182)):
+                want = s + cell.ANSWER_LATENCY_S + i * frame_s
+                answered += any(m.arbitration_id == cob and m.timestamp == pytest.approx(
+                    want, abs=1e-9) for m in frames)
+        assert len(syncs) == 3 and answered == 6
+        beats = [m for m in frames if m.arbitration_id in (0x701, 0x702)]
+        assert all(m.timestamp > syncs[0] - 5.0 for m in beats)  # send time, not 0
