@@ -17,6 +17,11 @@ processes, which no code in here can win back; lost cycles on a loaded machine g
 with it. ``--nice -10`` (needs the privilege) shows the same run with a higher
 scheduling priority, as a cell PC would give its recorder.
 The bus load comes from frame lengths (:mod:`daq.busload`).
+During each run a separate process (``--probe``, at real-time priority when allowed)
+runs the empty loop and records when the machine as a whole stalled; the bench counts
+how many of the cell's lost or invalid cycles fall on such a stall. On a shared VM those
+stalls (the host throttling the guest, seen here in bursts about 100 ms apart) hit every
+process at once, and no code in a process can win those cycles back.
 """
 
 from __future__ import annotations
@@ -102,9 +107,11 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
     guard = SetpointGuard(-big, big, big, big * 1e3, 1.0 / rate)
     n_cycles = int(seconds * rate)
     ts = np.full(n_cycles, np.nan)
+    walls = np.full(n_cycles, np.nan)
     cycles = np.full(n_cycles, -1, np.int64)
     invalid = 0
     count = 0
+    valid_rows = np.ones(n_cycles, bool)
     error = ""
     jpath = journal_dir / f"bench-{rate:g}.journal.arrows"
     with contextlib.ExitStack() as stack:
@@ -121,10 +128,13 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
             journal.append(s)
             if count < n_cycles:
                 ts[count] = s.t
+                walls[count] = time.time()
                 cycles[count] = s.cycle
-            count += 1
             if not bool(np.all(s.valid)):
                 invalid += 1
+                if count < n_cycles:
+                    valid_rows[count] = False
+            count += 1
 
         sim_ids = sim_thread_ids(sim)
         tt0 = thread_times()
@@ -145,7 +155,11 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
     got = cycles[cycles >= 0]
     # lost: SYNC slots the master skipped (late by a whole period) or never reached
     lost = skipped + (n_cycles - count if count < n_cycles else 0)
-    period = np.diff(ts[np.isfinite(ts)])
+    ok = np.isfinite(ts)
+    # when each lost slot (a gap in the SYNC times) and each invalid row was handed out
+    gap_at = walls[1:][(np.diff(ts) > 1.5 / rate) & ok[1:] & ok[:-1]]
+    bad_at = walls[:count][~valid_rows[:count]] if count else np.zeros(0)
+    period = np.diff(ts[ok])
     dev = np.abs(period - 1.0 / rate) if period.size else np.array([np.nan])
     return {
         "rate": rate,
@@ -160,6 +174,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
         "rec_cpu": (cpu - sim_cpu) / wall if wall > 0 and both and sim_ids else float("nan"),
         "runq": runq / wall if wall > 0 and both else float("nan"),
         "error": error,  # type: ignore[dict-item]
+        "events": np.concatenate([gap_at, bad_at]),  # type: ignore[dict-item]
     }
 
 
@@ -184,7 +199,72 @@ def bare_loop(rate: float, seconds: float) -> dict[str, float]:
             "missed": float(np.sum(late >= period))}
 
 
+PROBE_WINDOW_S = 0.010  #: a lost/invalid cycle this close to a probe stall is the machine's
+
+
+def probe_main(rate: float, seconds: float) -> int:
+    """The stall probe (a child process): an empty loop on absolute deadlines at ``rate``,
+    at real-time priority when allowed, so it sees only what stalls the whole machine (the
+    hypervisor, the host), not this bench's own threads. Prints JSON: its priority, how
+    many slots it missed, and every wake-up late by half a period or more (wall s, late s).
+    """
+    import json
+
+    prio = "SCHED_FIFO 10"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (OSError, AttributeError):
+        prio = "normal"
+    period = 1.0 / rate
+    pace = threading.Event()
+    stalls: list[tuple[float, float]] = []
+    missed = 0
+    offset = time.time() - time.perf_counter()
+    next_t = time.perf_counter() + period
+    for _ in range(max(1, int(seconds * rate))):
+        now = time.perf_counter()
+        if now < next_t:
+            pace.wait(next_t - now)
+        late = time.perf_counter() - next_t
+        if late >= 0.5 * period:
+            stalls.append((next_t + offset, late))
+            missed += late >= period
+        next_t += period
+    print(json.dumps({"priority": prio, "missed": missed, "stalls": stalls}))
+    return 0
+
+
+def start_probe(rate: float, seconds: float) -> Any:
+    import subprocess
+
+    return subprocess.Popen([sys.executable, __file__, "--probe", str(rate), str(seconds)],
+                            stdout=subprocess.PIPE, text=True)
+
+
+def read_probe(proc: Any) -> dict[str, Any]:
+    import json
+
+    out, _ = proc.communicate(timeout=600)
+    try:
+        found: dict[str, Any] = json.loads(out)
+        return found
+    except ValueError:
+        return {"priority": "?", "missed": float("nan"), "stalls": []}
+
+
+def at_stalls(events: np.ndarray, stalls: list[tuple[float, float]]) -> int:
+    """How many ``events`` (wall s) lie within PROBE_WINDOW_S of a probe stall."""
+    if not len(events) or not stalls:
+        return 0
+    st = np.array([t for t, _ in stalls])
+    near = np.abs(events[:, None] - st[None, :]).min(axis=1) <= PROBE_WINDOW_S + 0.0
+    return int(near.sum())
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--probe"]:
+        return probe_main(float(argv[1]), float(argv[2]))
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seconds", type=float, default=60.0, help="run length per rate (s)")
     p.add_argument("--rates", default="200,350,500,750,1000", help="comma-separated Hz")
@@ -221,19 +301,27 @@ def main(argv: list[str] | None = None) -> int:
     print("runq: s per s the process's threads waited for a CPU (taken by other processes); "
           "load: 1-min load average before the run")
     print("lost: SYNC slots skipped; invalid: cycles where a TPDO missed its deadline "
-          "(no answer before the next SYNC); jitter: |SYNC period - 1/rate|")
+          "(an answer missing half a period after the next SYNC); jitter: |SYNC period - 1/rate|")
+    print("probe: slots a separate real-time process (an empty loop at the same rate) missed "
+          "during the same run, i.e. stalls of the whole machine; at stall: lost + invalid "
+          f"cycles within {PROBE_WINDOW_S * 1e3:g} ms of a probe wake-up late by half a period")
     print(f"{'rate Hz':>8} {'received':>9} {'lost':>6} {'invalid':>8} {'jit p50 us':>11} "
           f"{'p99 us':>8} {'max us':>8} {'CPU':>6} {'rec':>5} {'loop':>5} {'runq':>5} "
-          f"{'load':>5}")
+          f"{'load':>5} {'probe':>6} {'at stall':>8}")
     best = 0.0
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            probe = start_probe(rate, args.seconds + 3.0)  # covers set-up and the run
             r = run_rate(cfg, rate, args.seconds, Path(tmp))
+            pr = read_probe(probe)
+            r["probe"] = pr["missed"]
+            r["at_stall"] = at_stalls(r["events"], pr["stalls"])  # type: ignore[arg-type]
             print(f"{rate:>8g} {r['received']:>9.0f} {r['lost']:>6.0f} {r['invalid']:>8.0f} "
                   f"{r['p50_us']:>11.0f} {r['p99_us']:>8.0f} {r['max_us']:>8.0f} "
                   f"{100 * r['cpu']:>5.0f}% {100 * r['rec_cpu']:>4.0f}% "
-                  f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f}"
+                  f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f} "
+                  f"{r['probe']:>6.0f} {r['at_stall']:>8.0f}"
                   + (f"  ({r['error']})" if r["error"] else ""))
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
