@@ -33,17 +33,33 @@ RATE = 50.0
 N = 6
 
 
+MARKER_ID = 0x7FF  # no CANopen service uses it
+
+
 class Sniffer(can.Listener):
     """Every frame on the channel, as (arbitration id, data)."""
 
     def __init__(self, channel: str) -> None:
+        self.channel = channel
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.frames: list[tuple[int, bytes]] = []
         self.stamps: list[float] = []
         self._lock = threading.Lock()
+        self._marker = threading.Event()
         self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
 
+    def settle(self, timeout: float = 5.0) -> None:
+        """Return once every frame sent before the call is recorded: the sniffer's own
+        thread may lag behind the bus. A marker sent now queues up behind them."""
+        self._marker.clear()
+        with can.Bus(interface="virtual", channel=self.channel) as tx:
+            tx.send(can.Message(arbitration_id=MARKER_ID, data=b"", is_extended_id=False))
+        assert self._marker.wait(timeout), "the sniffer did not catch up"
+
     def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id == MARKER_ID:
+            self._marker.set()
+            return
         with self._lock:
             self.frames.append((msg.arbitration_id, bytes(msg.data)))
             self.stamps.append(msg.timestamp)
@@ -110,6 +126,7 @@ def env(channel, fast):
 
 
 def assert_all_quick_stopped(sniffer: Sniffer) -> None:
+    sniffer.settle()
     for node_id in range(1, N + 1):
         cws = sniffer.rpdo_controlwords(node_id) + sniffer.sdo_controlwords(node_id)
         assert 0x02 in cws, f"drive {node_id} got no quick stop"
@@ -137,6 +154,7 @@ def test_run_six_drives_valid_samples(env):
     assert np.all(samples[-1].status & 0x6F == 0x27)  # OPERATION ENABLED
     # encoder sign follows the joint direction
     assert np.sign(samples[-1].enc[0]) == -1 and np.sign(samples[-1].enc[1]) == 1
+    sniffer.settle()
     assert sniffer.count(0x80) >= 40
     assert len(sniffer.rpdo_controlwords(3)) == 40 and set(sniffer.rpdo_controlwords(3)) == {0x0F}
 
@@ -156,6 +174,7 @@ def test_each_period_carries_one_answer_and_one_setpoint_per_drive_early(env):
     cell.start(RATE)
     n_syncs = sniffer.count(0x80)
     cell.run(wave, 30, lambda s: None, RATE)
+    sniffer.settle()
     with sniffer._lock:
         frames = list(zip(sniffer.frames, sniffer.stamps, strict=True))
     syncs = [t for (i, _), t in frames if i == 0x80][n_syncs:n_syncs + 30]
@@ -308,6 +327,7 @@ def test_unsafe_setpoint_never_sent(env):
     jump = lambda k: np.full(N, 0.5)  # noqa: E731  0.5 rad in one 20 ms cycle: 25 rad/s
     err, samples = _run_until_error(cell, UnsafeSetpoint, setpoints=jump)
     assert samples == [] and "rad/s" in str(err)
+    sniffer.settle()
     assert [sniffer.count(0x200 + i) for i in range(1, N + 1)] == before == [0] * N
     for node_id in range(1, N + 1):  # stopped by SDO
         assert 0x02 in sniffer.sdo_controlwords(node_id)
@@ -382,6 +402,7 @@ def test_sync_counter_byte(fast, tmp_path):
             cell.start(RATE)
             cell.run(lambda k: np.zeros(2), 7, lambda s: None, RATE)
             assert sim.drive(1)._read(0x1019, 0) == 3
+        sniffer.settle()
         with sniffer._lock:
             syncs = [d for i, d in sniffer.frames if i == 0x80]
         assert syncs[:7] == [bytes([c]) for c in (1, 2, 3, 1, 2, 3, 1)]
@@ -441,6 +462,7 @@ def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env):
 
     _run_until_error(cell, StopRequested, setpoints=fast_wave, on_sample=on_sample)
     cell.shutdown()
+    sniffer.settle()
     with sniffer._lock:
         frames = list(sniffer.frames)
     disable_at = next(k for k, (i, d) in enumerate(frames)
