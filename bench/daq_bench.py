@@ -257,7 +257,7 @@ def at_stalls(events: np.ndarray, stalls: list[tuple[float, float]]) -> int:
     if not len(events) or not stalls:
         return 0
     st = np.array([t for t, _ in stalls])
-    near = np.abs(events[:, None] - st[None, :]).min(axis=1) <= PROBE_WINDOW_S + 0.0
+    near = np.abs(events[:, None] - st[None, :]).min(axis=1) <= PROBE_WINDOW_S
     return int(near.sum())
 
 

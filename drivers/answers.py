@@ -8,7 +8,7 @@ the frame's bus time stamp: on a real bus the stamp is when the frame was on the
 host gets round to it after the next SYNC. A frame stamped before the late cycle's
 SYNC (or before a cycle already handed out) answered an older SYNC and is dropped.
 
-Stamps far (:attr:`AnswerBook.STAMP_PLAUSIBLE_S`) from the wall clock come from an
+Stamps far (``stamp_plausible_s``) from the wall clock come from an
 adapter with its own clock; those frames fall back to arrival order (the current
 cycle). Drives are numbered 0..n-1 here, in the cell's joint order.
 """
@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+
+import numpy as np
 
 from drivers.pdo import TpdoValues
 
@@ -32,7 +34,8 @@ class CycleAnswers:
     wall: float  #: ``time.time()`` just before the cycle's SYNC was sent (s)
     got: list[TpdoValues | None]
     n_got: int = 0
-    extra: dict[str, object] = field(default_factory=dict)  #: the master's own bookkeeping
+    t_sync: float = 0.0  #: the master's ``time.perf_counter()`` when the SYNC left (s)
+    q_cmd: np.ndarray | None = None  #: the setpoint the drives applied at this SYNC, (n,) rad
 
     @property
     def complete(self) -> bool:
@@ -46,11 +49,10 @@ class AnswerBook:
     waits for and closes cycles.
     """
 
-    #: a stamp further than this (s) before the newest SYNC is taken as a foreign clock
-    STAMP_PLAUSIBLE_S: float = 10.0
-
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, stamp_plausible_s: float = 10.0) -> None:
         self.n = n
+        #: a stamp further than this (s) before the newest SYNC is taken as a foreign clock
+        self.stamp_plausible_s = stamp_plausible_s
         self._cond = threading.Condition()
         self._current: CycleAnswers | None = None
         self._late: CycleAnswers | None = None
@@ -75,7 +77,7 @@ class AnswerBook:
         """A TPDO of drive ``index`` with bus time stamp ``stamp`` (s) arrived."""
         with self._cond:
             newest = self._newest_wall
-            if stamp >= newest or newest - stamp >= self.STAMP_PLAUSIBLE_S:
+            if stamp >= newest or newest - stamp >= self.stamp_plausible_s:
                 target = self._current  # None: that cycle was handed out already
             elif self._late is not None and stamp >= self._late.wall:
                 target = self._late

@@ -166,7 +166,7 @@ class DriveCell:
         self._fault: DriveError | None = None
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
-        self._answers = AnswerBook(len(self.joints))
+        self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S)
         self._sync_value = 0
         self._targets: list[int] = []
 
@@ -241,8 +241,7 @@ class DriveCell:
             )
         self.connect()
         assert self.network is not None and self._watchdog is not None
-        self._answers = AnswerBook(self.n)
-        self._answers.STAMP_PLAUSIBLE_S = self.STAMP_PLAUSIBLE_S
+        self._answers = AnswerBook(self.n, self.STAMP_PLAUSIBLE_S)  # nothing left open
         try:
             for i, d in enumerate(self.drives):
                 d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
@@ -412,9 +411,9 @@ class DriveCell:
             nonlocal done, invalid, missing, prev_cmd, handing_out
             got = book.close(c)
             handing_out = True
-            q_cmd: np.ndarray = c.extra["q_cmd"]  # type: ignore[assignment]
-            t_sync: float = c.extra["t_sync"]  # type: ignore[assignment]
-            sample = self._sample(c.k, t_sync - t_first, q_cmd, got)
+            q_cmd = c.q_cmd
+            assert q_cmd is not None
+            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got)
             done += 1
             invalid += not sample.valid
             missing = np.where([g is None for g in got], missing + 1, 0)
@@ -460,7 +459,7 @@ class DriveCell:
                 jitter.append(t_sync - next_t)
                 if k == 0:
                     t_first = t_sync
-                cycle.extra.update(q_cmd=q_next, t_sync=t_sync)
+                cycle.q_cmd, cycle.t_sync = q_next, t_sync
                 q_next = None
                 if late is not None:
                     book.wait(late, t_sync + self.LATE_FRACTION * period - time.perf_counter())

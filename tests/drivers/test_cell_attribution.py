@@ -79,13 +79,12 @@ def test_wait_wakes_when_the_last_answer_arrives() -> None:
     assert not book.wait(c2, 0.01)
 
 
-def test_cell_passes_its_plausibility_window_to_the_book() -> None:
+def test_cell_passes_its_plausibility_window_to_the_book(monkeypatch) -> None:
+    monkeypatch.setattr(DriveCell, "STAMP_PLAUSIBLE_S", 0.5)
     guard = SetpointGuard(-np.ones(N), np.ones(N), np.ones(N), np.ones(N), 0.005)
     cell = DriveCell(BusSpec("virtual", "attribution"), [joint(1), joint(2)], GSK_EDS,
                      guard=guard)
-    cell.STAMP_PLAUSIBLE_S = 0.5
-    cell._answers = AnswerBook(N)
-    cell._answers.STAMP_PLAUSIBLE_S = cell.STAMP_PLAUSIBLE_S
     c, _ = cell._answers.open(3, wall=1000.0)
     cell._on_tpdo(0, FRESH, 999.0)  # 1 s off: a foreign clock under a 0.5 s window
-    assert c.got[0] is FRESH
+    cell._on_tpdo(1, FRESH, 999.99)  # 10 ms before the SYNC: an older answer, dropped
+    assert c.got == [FRESH, None]
