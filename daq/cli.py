@@ -63,9 +63,16 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 def _cmd_recover(args: argparse.Namespace) -> int:
     from daq.recover import recover
+    from daq.session_writer import session_stop_reason
 
     out, rows = recover(args.journal, args.out, force=args.force, keep_journal=args.keep_journal)
-    print(f"{out}: {rows} samples recovered.")
+    kept = "journal kept" if args.keep_journal else "journal removed"
+    reason = session_stop_reason(out)
+    if rows == 0:
+        print(f"{out}: the journal held its header but no sample (the recording stopped "
+              f"before its first cycle); wrote an empty session, stop reason {reason}; {kept}.")
+    else:
+        print(f"{out}: {rows} samples recovered, stop reason {reason}; {kept}.")
     return 0
 
 

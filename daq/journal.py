@@ -4,7 +4,16 @@ A journal is one Arrow IPC *stream* file (``<out>.journal.arrows``). Its schema
 message comes first and carries the JSON header under the schema metadata key
 ``dynid.journal`` (format :data:`JOURNAL_FORMAT`, joint names, rate, and the
 session metadata the recorder will write); then record batches of
-:attr:`JournalWriter.BATCH_SECONDS` of samples each follow. The file is flushed
+:attr:`JournalWriter.BATCH_SECONDS` of samples each follow.
+
+The journal is valid from its first byte on disk: the header (schema and one empty
+record batch: pyarrow's stream writer writes the schema only with the first batch)
+is written and fsynced under a temporary name, which is then linked to the journal's
+name, so a kill at any moment leaves either no journal or one ``daq recover`` reads.
+When the recording ends, :meth:`JournalWriter.close` appends an *end marker* before
+the session is written: an empty batch whose custom metadata ``dynid.journal.end``
+holds ``stop_reason``/``stop_detail`` (:attr:`JournalContents.end`), so a run that
+dies during the final write is recovered with the reason it really stopped for. The file is flushed
 and ``os.fsync``-ed at least every :attr:`JournalWriter.FSYNC_PERIOD_S`, so a
 crash, a kill or a power loss loses at most the last second; :func:`read_journal`
 reads every complete batch of a file cut anywhere.
@@ -26,6 +35,7 @@ wait in the writer's batch buffer, so a crash loses no more than before.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import logging
@@ -45,6 +55,7 @@ import pyarrow.ipc as ipc
 from daq.errors import JournalError, RecordingError
 
 __all__ = [
+    "END_KEY",
     "HEADER_KEY",
     "JOURNAL_FORMAT",
     "JournalContents",
@@ -61,6 +72,8 @@ log = logging.getLogger(__name__)
 
 JOURNAL_FORMAT = "dynid.journal/1"
 HEADER_KEY = b"dynid.journal"
+#: custom metadata key of the end marker batch (see the module docstring)
+END_KEY = "dynid.journal.end"
 JOURNAL_SUFFIX = ".journal.arrows"
 
 FLOAT_FIELDS = ("q_cmd", "q", "cur", "tau")
@@ -214,18 +227,38 @@ class JournalWriter:
         self.rows_written = 0
         self.batches_written = 0
         self.error: BaseException | None = None
-        # open, write the schema (header) and make it durable before any sample
-        self._fh = open(self.path, "xb")  # noqa: SIM115 - closed by the writer thread
-        # held until close: `daq recover` refuses a journal a live recorder still writes
-        with contextlib.suppress(OSError):
-            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        self._writer = ipc.new_stream(self._fh, self.schema)
-        self._sync()
+        self._end: dict[str, Any] | None = None
+        self._fh, self._writer = self._create()
         # convert an empty batch once now: pyarrow imports pyarrow.compute on its first
         # numpy conversion (~0.15 s holding the GIL), which must not happen mid-recording
         _Buffer(self.n_joints, 1).batch(self.schema)
         self._thread = threading.Thread(target=self._run, name="dynid-journal", daemon=True)
         self._thread.start()
+
+    def _create(self) -> tuple[Any, Any]:
+        """Header (schema + an empty batch) written and fsynced under a temporary name,
+        then linked to :attr:`path` (fails if it exists): never an empty journal."""
+        if self.path.exists():
+            raise FileExistsError(errno.EEXIST, "journal exists", str(self.path))
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        fh = open(tmp, "xb")  # noqa: SIM115 - closed by the writer thread
+        try:
+            # held until close: `daq recover` refuses a journal a live recorder still writes
+            with contextlib.suppress(OSError):
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            writer = ipc.new_stream(fh, self.schema)
+            writer.write_batch(pa.RecordBatch.from_pylist([], schema=self.schema))
+            fh.flush()
+            os.fsync(fh.fileno())
+            _link_exclusive(tmp, self.path)
+        except BaseException:
+            fh.close()
+            tmp.unlink(missing_ok=True)
+            raise
+        tmp.unlink(missing_ok=True)
+        _fsync_dir(self.path.parent)
+        self._last_sync = time.monotonic()
+        return fh, writer
 
     # -- producer side (SYNC loop) ------------------------------------------------------
 
@@ -250,12 +283,15 @@ class JournalWriter:
                 self._pending = []
                 self._queue.put(pending)
 
-    def close(self) -> None:
-        """Write what is queued, end the stream, fsync and close (idempotent)."""
+    def close(self, end: dict[str, Any] | None = None) -> None:
+        """Write what is queued, then the end marker ``end`` (``stop_reason``,
+        ``stop_detail``, ...; none when ``None``), end the stream, fsync and close.
+        Idempotent: only the first call writes."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
+            self._end = end
             if self._pending:
                 self._queue.put(self._pending)
                 self._pending = []
@@ -329,6 +365,9 @@ class JournalWriter:
                     if time.monotonic() - self._last_sync >= self.FSYNC_PERIOD_S:
                         self._sync()
             self._write(buf)
+            if self._end is not None:
+                self._writer.write_batch(pa.RecordBatch.from_pylist([], schema=self.schema),
+                                         custom_metadata={END_KEY: json.dumps(self._end)})
             self._writer.close()
             self._sync()
         except BaseException as exc:  # kept for the recorder; the journal keeps what it has
@@ -350,6 +389,9 @@ class JournalContents:
     header: dict[str, Any]
     table: pa.Table
     complete: bool  # no cut batch found (a stream cut between batches also reads as complete)
+    #: the end marker (``stop_reason``, ``stop_detail``, ...) of a recording that ended
+    #: before its session was written; ``None`` when the journal was cut before it
+    end: dict[str, Any] | None = None
 
     @property
     def n_joints(self) -> int:
@@ -401,9 +443,10 @@ def read_journal(path: str | os.PathLike[str]) -> JournalContents:
             raise JournalError(f"{path}: journal header is not '{JOURNAL_FORMAT}'.")
         batches: list[pa.RecordBatch] = []
         complete = False
+        end: dict[str, Any] | None = None
         while True:
             try:
-                batches.append(reader.read_next_batch())
+                batch, custom = reader.read_next_batch_with_custom_metadata()
             except StopIteration:
                 complete = True
                 break
@@ -411,5 +454,44 @@ def read_journal(path: str | os.PathLike[str]) -> JournalContents:
                 log.warning("journal %s: stops after %d complete batches (%s)",
                             path, len(batches), exc)
                 break
+            batches.append(batch)
+            if custom is not None and END_KEY.encode() in custom:
+                end = _end_marker(custom[END_KEY.encode()])
     table = pa.Table.from_batches(batches, schema=schema)
-    return JournalContents(path=path, header=header, table=table, complete=complete)
+    return JournalContents(path=path, header=header, table=table, complete=complete, end=end)
+
+
+def _end_marker(raw: bytes) -> dict[str, Any] | None:
+    try:
+        end = json.loads(raw)
+    except ValueError:
+        log.warning("journal end marker is not valid JSON; ignored")
+        return None
+    return end if isinstance(end, dict) else None
+
+
+def _link_exclusive(tmp: Path, path: Path) -> None:
+    """Give ``tmp`` the name ``path``; never replaces an existing ``path``."""
+    try:
+        os.link(tmp, path)
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EXDEV):
+            raise
+        # a file system without hard links: rename (checked above, racy only there)
+        if path.exists():
+            raise FileExistsError(errno.EEXIST, "journal exists", str(path)) from exc
+        os.rename(tmp, path)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a new name in ``folder`` durable (best effort: not every file system can)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

@@ -21,12 +21,14 @@ import numpy as np
 from daq.config import CellConfig
 from daq.errors import ConfigError, InputError
 from daq.journal import Phase, journal_path
+from daq.paths import check_record_paths
 
 __all__ = [
     "Plan",
     "RecordRequest",
     "build_stream",
     "cell_limits",
+    "check_existing_outputs",
     "prepare",
     "sim_rest_pose",
     "truth_path",
@@ -76,6 +78,19 @@ class Plan:
 
 
 # --------------------------------------------------------------------------- preparation
+
+
+def check_existing_outputs(out: Path, journal: Path, *, force: bool) -> None:
+    """Refuse an existing session (unless ``force``) and any existing journal (a journal
+    is a recording too: even ``force`` never destroys unrecovered samples)."""
+    from daq.journal import journal_in_use
+
+    if journal.exists():
+        if journal_in_use(journal):
+            raise InputError(f"{journal}: another recorder is writing this recording now.")
+        raise InputError(f"{journal}: an unrecovered journal exists; run 'daq recover' first.")
+    if not force and out.exists():
+        raise InputError(f"{out}: exists; refusing to overwrite a recording (use --force).")
 
 
 def _ddq_limits(cfg: CellConfig) -> np.ndarray:
@@ -129,17 +144,11 @@ def prepare(req: RecordRequest) -> Plan:
     out = Path(req.out)
     journal = journal_path(out)
     truth = truth_path(out) if req.sim else None
-    if not out.parent.is_dir():
-        raise InputError(f"{out}: the output folder does not exist.")
-    if not req.force:
-        for p in (out, journal):
-            if p.exists():
-                raise InputError(f"{p}: exists; refusing to overwrite a recording (use --force).")
-    elif journal.exists():
-        # a journal is a recording too: even --force never destroys unrecovered samples
-        raise InputError(f"{journal}: an unrecovered journal exists; run 'daq recover' first.")
-    robot, limits = cell_limits(cfg)
     traj_file = resolve_trajectory_path(req.traj, cfg.folder)
+    # every output against every input, folders and writability: before anything opens
+    check_record_paths(cfg, traj_file, out, journal, truth, req.candump)
+    check_existing_outputs(out, journal, force=req.force)
+    robot, limits = cell_limits(cfg)
     traj = load_trajectory(req.traj, cfg.folder)
     if traj.n_joints != len(cfg.joints):
         raise InputError(

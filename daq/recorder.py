@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from daq.errors import InputError, JournalError, RecordingError
+from daq.journal import Phase
 from daq.record_plan import (
     Plan,
     RecordRequest,
@@ -128,6 +129,9 @@ class RecordResult:
     n_cycles_planned: int = 0
     lost_cycles: int = 0
     invalid_rows: int = 0
+    #: phase of the last recorded cycle (``approach``, ``trajectory``, ``rest``); ``None``:
+    #: the recording stopped before its first cycle (the robot had not moved)
+    phase_at_stop: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -139,8 +143,15 @@ class RecordResult:
         if self.ok:
             return f"{self.out}: {self.rows} samples recorded."
         where = f"{self.out} ({self.rows} samples kept)" if self.rows else "no session written"
-        kept = f"; journal kept at {self.journal_kept}" if self.journal_kept else ""
-        return f"recording stopped ({self.stop_reason}): {self.stop_detail}; {where}{kept}."
+        kept = ""
+        if self.journal_kept:
+            kept = (f"; every sample is kept in the journal {self.journal_kept} "
+                    f"(run 'daq recover {self.journal_kept}')")
+        moving = ("before the robot moved" if self.phase_at_stop is None
+                  else f"during the {self.phase_at_stop}, all drives stopped")
+        detail = f": {self.stop_detail}" if self.stop_detail else ""
+        return (f"recording stopped ({self.stop_reason}) {moving}{detail}; "
+                f"{where}{kept}.")
 
 
 # --------------------------------------------------------------------------- recording
@@ -201,16 +212,22 @@ def _session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def _stop_on_signals(stop: Callable[[str], None]) -> Iterator[None]:
-    """SIGINT/SIGTERM -> ``stop(reason)`` (a controlled stop), main thread only."""
+def _shield_signals(first: Callable[[str], None], again: Callable[[str], None]) -> Iterator[None]:
+    """SIGINT/SIGTERM for the whole recording, stop and save included (main thread only):
+    the first one calls ``first(reason)`` (a controlled stop); every further one calls
+    ``again(reason)`` (an acknowledgement) and can interrupt nothing, so no
+    ``KeyboardInterrupt`` ever cuts the stop or the session write."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     names = {signal.SIGINT: "Ctrl-C (SIGINT)", signal.SIGTERM: "SIGTERM"}
     old: dict[signal.Signals, Any] = {}
+    seen = [0]
 
     def handler(signum: int, _frame: Any) -> None:
-        stop(names.get(signal.Signals(signum), f"signal {signum}"))
+        reason = names.get(signal.Signals(signum), f"signal {signum}")
+        seen[0] += 1
+        (first if seen[0] == 1 else again)(reason)
 
     for sig in names:
         old[sig] = signal.signal(sig, handler)
@@ -272,7 +289,11 @@ class Recording:
         self._last_cycle: int | None = None
         self._last_t = math.inf
         self.n_cycles = 0
+        self._samples = 0
+        self._last_phase: int | None = None
         self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
+        #: one line for the user while stopping (a further Ctrl-C); default: a warning
+        self.notify: Callable[[str], None] = log.warning
 
     # -- control ----------------------------------------------------------------------
 
@@ -306,12 +327,12 @@ class Recording:
         sim = make_sim_cell(req.config, bus, inject=req.inject, q0=q0, seed=req.sim_seed)
         self.sim = stack.enter_context(sim)
 
-    def _write_truth(self) -> None:
+    def _write_truth(self, res: RecordResult) -> None:
         """``<out>.truth.json``: the simulator's true parameters (result-contract order) and
         its per-SYNC truth (``sync_index``, ``t``, ``q``, ``tau_true`` (N, n)) as lists, and the
         standard deviation of the simulated torque measurement noise ``tau_noise_nm`` (n,)."""
         truth = self.plan.truth
-        if self.sim is None or truth is None:
+        if self.sim is None or truth is None or res.truth is None:
             return
         from drivers.sim.truth import CONTRACT_NAMES
 
@@ -332,17 +353,37 @@ class Recording:
         except Exception as exc:  # truth is a test aid: never lose the session over it
             log.warning("cannot read the simulator's truth: %s", exc)
         tmp = truth.with_name(f".{truth.name}.tmp")
-        tmp.write_text(json.dumps(data))
-        os.replace(tmp, truth)
+        try:
+            tmp.write_text(json.dumps(data))
+            os.replace(tmp, truth)
+        except OSError as exc:  # never a 0-byte truth file, never the session lost over it
+            tmp.unlink(missing_ok=True)
+            res.truth = None
+            res.stop_detail += f" (truth file not written: {exc.strerror or exc})"
+            log.warning("%s: truth file not written: %s", truth, exc)
+
+    def _acknowledge(self, reason: str) -> None:
+        """A further signal while stopping: say so, change nothing."""
+        self.notify(f"{reason}: already stopping, saving {self._samples} samples…")
 
     def run(self) -> RecordResult:
         """Record; never raises for a drive fault (the result says how it ended).
 
-        Raises :class:`InputError` for bad input found after the bus is up (an
-        approach beyond a limit): the drives are then stopped and nothing moved.
+        Raises :class:`daq.lock.CellLocked` when another recorder holds the bus or the
+        output (before anything is sent) and :class:`InputError` for bad input found
+        after the bus is up (an approach beyond a limit): the drives are then stopped,
+        nothing moved, and the header-only journal is removed. SIGINT/SIGTERM are a
+        controlled stop for the whole run; further ones are acknowledged
+        (:attr:`notify`) but cannot interrupt the stop or the save.
         """
+        with _shield_signals(self.request_stop, self._acknowledge):
+            return self._run()
+
+    def _run(self) -> RecordResult:
         from daq.journal import JournalWriter
         from daq.limits import check_setpoints, check_trajectory
+        from daq.lock import bus_lock_path, hold, output_lock_path
+        from daq.record_plan import check_existing_outputs
         from daq.traj.quintic import point_to_point
         from drivers.guard import SetpointGuard
 
@@ -355,9 +396,21 @@ class Recording:
         error: BaseException | None = None
         stop_reason = "completed"
         stop_detail = ""
-        journal: JournalWriter | None = None
         n = len(cfg.joints)
         with contextlib.ExitStack() as stack:
+            # one recorder per output and per bus channel, before any frame is sent
+            stack.enter_context(hold(output_lock_path(req.out), f"{req.out}"))
+            stack.enter_context(hold(bus_lock_path(bus),
+                                     f"bus {bus.interface}:{bus.channel}"))
+            check_existing_outputs(Path(req.out), plan.journal, force=req.force)
+            # the journal (header fsynced) exists before the bus opens: a kill from here
+            # on leaves a journal 'daq recover' reads
+            journal = JournalWriter(
+                plan.journal, n, cfg.rate_hz,
+                header={"session": _session_meta(plan, bus),
+                        "joint_names": list(cfg.joint_names)},
+            )
+            stack.callback(journal.close)
             try:
                 if req.sim:
                     self._start_sim(stack, bus)
@@ -390,13 +443,6 @@ class Recording:
                 q_cmd, phases = build_stream(approach, plan.trajectory, req.rest_s, cfg.rate_hz)
                 check_setpoints(q_cmd, dt, lim)
                 self.n_cycles = len(q_cmd)
-                journal = JournalWriter(
-                    plan.journal, n, cfg.rate_hz,
-                    header={"session": _session_meta(plan, bus),
-                            "joint_names": list(cfg.joint_names),
-                            "n_cycles_planned": self.n_cycles},
-                )
-                stack.callback(journal.close)
                 self.cell.start(cfg.rate_hz)
                 progress = _Progress(self.n_cycles, req.progress)
                 stack.callback(progress.close)
@@ -405,7 +451,10 @@ class Recording:
 
                 def on_sample(s: Any) -> None:
                     k = int(s.cycle)
-                    jw.append(s, int(phases[min(max(k, 0), last)]))
+                    phase = int(phases[min(max(k, 0), last)])
+                    jw.append(s, phase)
+                    self._samples += 1
+                    self._last_phase = phase
                     if self._last_cycle is not None and k > self._last_cycle + 1:
                         self._lost += k - self._last_cycle - 1
                     gap = (float(s.t) - self._last_t) * cfg.rate_hz
@@ -419,11 +468,12 @@ class Recording:
                     if self.on_cycle is not None:
                         self.on_cycle(s)
 
-                with _stop_on_signals(self.request_stop):
-                    self.cell.run(lambda k: q_cmd[k], self.n_cycles, on_sample, cfg.rate_hz)
+                self.cell.run(lambda k: q_cmd[k], self.n_cycles, on_sample, cfg.rate_hz)
             except InputError:
-                if journal is None:
-                    raise  # nothing recorded, nothing moved: bad input
+                if self._samples == 0:  # nothing recorded, nothing moved: bad input
+                    journal.close()
+                    plan.journal.unlink(missing_ok=True)
+                    raise
                 error = sys.exc_info()[1]
             except (Exception, KeyboardInterrupt) as exc:
                 error = exc
@@ -438,11 +488,16 @@ class Recording:
                 if stop_reason == "error":  # a bug: the traceback with -vv (the CLI
                     # prints one sentence; the session is kept either way)
                     log.info("recording crashed", exc_info=error)
-            # ExitStack closes: progress, journal (drained + fsync), cell, sim
+            # how the run ended, in the journal before the session is written: a kill
+            # during the final write still recovers with this reason
+            journal.close(end={"stop_reason": stop_reason, "stop_detail": stop_detail,
+                               "n_cycles_planned": self.n_cycles})
+            # ExitStack closes: progress, cell, sim, locks (the journal is closed)
         if error is not None and not isinstance(error, Exception):
             log.warning("recording interrupted: %s", stop_detail)
-        self._write_truth()
-        return self._finish(journal, stop_reason, stop_detail, error)
+        res = self._finish(journal, stop_reason, stop_detail, error)
+        self._write_truth(res)
+        return res
 
     def _finish(
         self, journal: Any, stop_reason: str, stop_detail: str, error: BaseException | None
@@ -452,21 +507,21 @@ class Recording:
         res = RecordResult(out=out, rows=0, stop_reason=stop_reason, stop_detail=stop_detail,
                            error=error, truth=plan.truth if self.sim is not None else None,
                            n_cycles_planned=self.n_cycles, lost_cycles=self._lost,
-                           invalid_rows=self._invalid)
-        if journal is None:
-            return res
+                           invalid_rows=self._invalid,
+                           phase_at_stop=None if self._last_phase is None
+                           else Phase(self._last_phase).name.lower())
         if journal.error is not None:
             res.stop_detail += f" (journal writer failed: {journal.error})"
+        if self._samples == 0 and journal.error is None:
+            plan.journal.unlink(missing_ok=True)  # the header alone: nothing was recorded
+            return res
         try:
             res.rows = session_from_journal(
                 plan.journal, out, stop_reason=stop_reason, stop_detail=stop_detail,
                 extra_meta={"n_cycles_planned": self.n_cycles},
             )
         except JournalError as exc:
-            if "no complete batch" in str(exc):
-                plan.journal.unlink(missing_ok=True)  # nothing was recorded
-            else:
-                res.journal_kept = plan.journal
+            res.journal_kept = plan.journal
             res.stop_detail += f" ({exc})"
             if res.stop_reason == "completed":
                 res.stop_reason = "error"
@@ -475,13 +530,24 @@ class Recording:
             res.stop_detail += f" (session not written: {exc})"
             if res.stop_reason == "completed":
                 res.stop_reason = "error"
+        except OSError as exc:  # a full disk, a lost mount: the journal keeps every sample
+            name = f"{exc.filename}: " if exc.filename else ""
+            res.journal_kept = plan.journal
+            res.stop_detail += f" (session not written: {name}{exc.strerror or exc})"
+            res.truth = None
+            if res.stop_reason == "completed":
+                res.stop_reason = "error"
         return res
 
 
-def record(req: RecordRequest) -> RecordResult:
-    """Prepare (bus-free checks) and run one recording. See the module docstring."""
+def record(req: RecordRequest, notify: Callable[[str], None] | None = None) -> RecordResult:
+    """Prepare (bus-free checks) and run one recording. See the module docstring.
+    ``notify``: where the one-line acknowledgements while stopping go."""
     plan = prepare(req)
-    return Recording(plan).run()
+    rec = Recording(plan)
+    if notify is not None:
+        rec.notify = notify
+    return rec.run()
 
 
 def raise_for(result: RecordResult) -> None:

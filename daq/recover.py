@@ -1,7 +1,10 @@
 """``daq recover``: a journal cut by a crash, a kill or a power loss -> a valid session.
 
-Everything up to the last complete record batch is kept; the session's
-``stop_reason`` is ``"recovered"``.
+Everything up to the last complete record batch is kept. The session's
+``stop_reason`` is the one in the journal's end marker when the recording ended
+before it was killed (a run that completed and died during the final write is
+``completed``), else ``"recovered"``. A journal holding only its header (killed
+before the first sample) becomes an empty session.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from pathlib import Path
 
 from daq.errors import JournalError
 from daq.journal import JOURNAL_SUFFIX, journal_in_use
+from daq.paths import check_recover_paths
 from daq.session_writer import session_from_journal
 
 __all__ = ["default_output", "recover"]
@@ -44,12 +48,13 @@ def recover(
             f"{journal}: a running recorder is still writing this journal; stop it first."
         )
     target = Path(out) if out is not None else default_output(journal)
+    check_recover_paths(journal, target)
     if target.exists() and not force:
         raise JournalError(f"{target}: output exists; refusing to overwrite it (use --force).")
     rows = session_from_journal(
         journal,
         target,
-        stop_reason="recovered",
+        stop_reason=None,
         stop_detail=f"recovered from {journal.name}",
         remove_journal=not keep_journal,
     )

@@ -28,6 +28,7 @@ import hashlib
 import importlib
 import json
 import logging
+import math
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
@@ -46,6 +47,7 @@ __all__ = [
     "frame_from_table",
     "robot_info",
     "session_from_journal",
+    "session_stop_reason",
     "skipped_slots",
     "utc_now",
     "write_session",
@@ -92,8 +94,8 @@ def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
     t_cycle = (cyc - cyc[0]) / float(rate_hz) if len(cyc) else np.zeros(0)
     t_master = table.column("t_master").to_numpy(zero_copy_only=False)[keep].astype(float)
     source = "master_clock"
-    if len(t_master) and np.all(np.isfinite(t_master)) and np.all(np.diff(t_master) > 0):
-        cols["t"] = t_master - t_master[0]
+    if not len(t_master) or (np.all(np.isfinite(t_master)) and np.all(np.diff(t_master) > 0)):
+        cols["t"] = t_master - t_master[0] if len(t_master) else t_master
     else:
         log.warning("master clock not strictly increasing; t from the SYNC counter")
         cols["t"] = t_cycle
@@ -163,6 +165,17 @@ def _writer() -> Callable[[Path, pd.DataFrame, dict[str, Any]], None]:
     return fn  # type: ignore[no-any-return,unused-ignore]
 
 
+def session_stop_reason(path: str | os.PathLike[str]) -> str:
+    """The ``stop_reason`` in a session file's metadata (``"unknown"`` when absent)."""
+    import pyarrow.parquet as pq
+
+    md = pq.read_schema(path).metadata or {}
+    try:
+        return str(json.loads(md[b"dynid"]).get("stop_reason") or "unknown")
+    except (KeyError, ValueError, AttributeError):
+        return "unknown"
+
+
 def write_session(path: str | os.PathLike[str], frame: pd.DataFrame, meta: dict[str, Any]) -> None:
     """Write one session file through ``ident.session.write_session``."""
     _writer()(Path(path), frame, meta)
@@ -172,28 +185,36 @@ def session_from_journal(
     journal: str | os.PathLike[str],
     out: str | os.PathLike[str],
     *,
-    stop_reason: str,
+    stop_reason: str | None,
     stop_detail: str = "",
     remove_journal: bool = True,
     extra_meta: dict[str, Any] | None = None,
 ) -> int:
-    """Turn a journal (complete or cut) into the session file ``out``; returns its rows.
+    """Turn a journal (complete, cut, or header only) into the session file ``out``;
+    returns its rows (0: an empty session, the recording stopped before its first sample).
 
     The session metadata is the journal header's ``session`` object plus ``format``,
-    ``created``, ``stop_reason``, ``stop_detail``, ``phases`` and ``t_source``. The
-    journal is deleted only after the Parquet file is in place (``remove_journal``).
-    Raises :class:`JournalError` when the journal holds no complete batch.
+    ``created``, ``stop_reason``, ``stop_detail``, ``phases`` and ``t_source``.
+    ``stop_reason=None`` (recovery): the reason in the journal's end marker when the
+    recording got that far (its detail then precedes ``stop_detail``), else
+    ``"recovered"``. The journal is deleted only after the Parquet file is in place
+    (``remove_journal``).
     """
     journal = Path(journal)
     out = Path(out)
     contents = read_journal(journal)
     header = contents.header
-    if contents.table.num_rows == 0:
-        raise JournalError(f"{journal}: the journal holds no complete batch of samples.")
     rate = float(header.get("rate_hz") or 0.0)
-    if rate <= 0:
+    if not (math.isfinite(rate) and rate > 0):
         raise JournalError(f"{journal}: journal header lacks a positive 'rate_hz'.")
+    end = contents.end or {}
+    if stop_reason is None:
+        stop_reason = str(end.get("stop_reason") or "recovered")
+        if end.get("stop_detail"):
+            stop_detail = f"{end['stop_detail']}; {stop_detail}" if stop_detail else str(
+                end["stop_detail"])
     frame = frame_from_table(contents.table, rate)
+    rows = len(frame)
     meta: dict[str, Any] = dict(header.get("session") or {})
     meta.update(
         {
@@ -205,16 +226,20 @@ def session_from_journal(
             "stop_detail": stop_detail,
             "phases": _phase_ranges(frame),
             "t_source": frame.attrs.get("t_source", "master_clock"),
-            "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - len(frame)),
+            "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - rows)
+            if rows else 0,
             "invalid_rows": int((~frame["valid"]).sum()),
             "skipped_sync_slots": skipped_slots(frame["t"].to_numpy(), rate),
         }
     )
     if "joints" not in meta:
         meta["joints"] = [{"name": n} for n in header.get("joint_names", [])]
+    for key in ("n_cycles_planned",):
+        if key in end and key not in meta:
+            meta[key] = end[key]
     if extra_meta:
         meta.update(extra_meta)
     write_session(out, frame, meta)
     if remove_journal:
         journal.unlink()
-    return len(frame)
+    return rows

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet
 import pytest
 
 from daq.errors import JournalError
@@ -77,8 +78,8 @@ def test_truncated_at_random_offsets(tmp_path: Path) -> None:
     _write(j, 1050)
     data = j.read_bytes()
     ends = _batch_ends(data)
-    assert len(ends) >= 12  # schema + 11 batches (+ end marker)
-    schema_end, batch_ends = ends[0], ends[1:12]
+    assert len(ends) >= 13  # schema + empty header batch + 11 batches (+ end marker)
+    schema_end, batch_ends = ends[1], ends[2:13]
     rng = np.random.default_rng(42)
     offsets = list(rng.integers(schema_end, len(data), size=25)) + batch_ends[:3] + [
         schema_end, len(data) - 1]
@@ -87,13 +88,11 @@ def test_truncated_at_random_offsets(tmp_path: Path) -> None:
         cut.write_bytes(data[:off])
         complete = sum(e <= off for e in batch_ends)
         expected = min(1050, 100 * complete)
-        if expected == 0:
-            with pytest.raises(JournalError, match="no complete batch"):
-                recover(cut)
-            assert cut.exists()  # nothing destroyed
-            continue
         out, rows = recover(cut)
         assert rows == expected, (off, complete)
+        if expected == 0:  # the header alone: an empty session
+            assert len(pa.parquet.read_table(out)) == 0
+            continue
         frame = read_session_checked(out)
         np.testing.assert_array_equal(frame["cycle"].to_numpy(), np.arange(expected))
 
@@ -238,14 +237,14 @@ def test_fsync_at_least_every_period(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(JournalWriter, "FSYNC_PERIOD_S", 0.1)
     j = tmp_path / "s.journal.arrows"
     w = JournalWriter(j, 6, RATE)
-    assert len(times) == 1  # the header is durable before any sample
+    assert len(times) == 2  # the header, then its name (the folder), durable before any sample
     t0 = time.monotonic()
     for k, s in enumerate(fake_samples(800)):
         while time.monotonic() < t0 + k / RATE:
             time.sleep(0.0005)
         w.append(s)
     w.close()
-    gaps = np.diff([t0, *times[1:]])
+    gaps = np.diff([t0, *times[2:]])
     assert len(times) >= 6
     assert gaps.max() < 0.1 + 0.25  # one period plus scheduling slack on a shared box
 
@@ -318,3 +317,52 @@ def test_idle_flushes_racing_hand_overs_keep_every_row_in_order(tmp_path: Path,
     q3 = t.column("q3").to_numpy(zero_copy_only=False)
     np.testing.assert_array_equal(q3, [s.q[2] for s in samples])
     assert t.column("enc2").null_count == 1500 // 7
+
+
+def test_header_is_on_disk_before_the_first_sample(tmp_path: Path) -> None:
+    """The journal's name appears only with a complete, fsynced header (schema + an empty
+    batch): a kill before the first sample leaves a journal ``daq recover`` reads."""
+    j = tmp_path / "h.parquet.journal.arrows"
+    w = JournalWriter(j, 6, RATE, header={"session": {"joints": [
+        {"name": f"joint{i}"} for i in range(1, 7)]}})
+    try:
+        data = j.read_bytes()  # the writer is still open, no sample appended
+        assert len(_batch_ends(data)) == 2  # schema + the empty batch
+        c = read_journal(j)
+        assert c.table.num_rows == 0 and c.header["rate_hz"] == RATE and c.end is None
+        assert [p.name for p in tmp_path.iterdir()] == [j.name]  # no temporary left
+    finally:
+        w.close()
+
+
+def test_header_only_journal_recovers_as_an_empty_session(tmp_path: Path) -> None:
+    j = tmp_path / "e.parquet.journal.arrows"
+    data_dir = tmp_path / "cut"
+    data_dir.mkdir()
+    w = JournalWriter(j, 6, RATE, header={"session": {"joints": [
+        {"name": f"joint{i}"} for i in range(1, 7)]}})
+    cut = data_dir / j.name
+    cut.write_bytes(j.read_bytes())  # as a kill -9 right after the journal appeared
+    w.close()
+    out, rows = recover(cut)
+    assert rows == 0 and not cut.exists()
+    assert len(pa.parquet.read_table(out)) == 0
+    assert session_meta(out)["stop_reason"] == "recovered"
+
+
+def test_end_marker_gives_the_recovered_stop_reason(tmp_path: Path) -> None:
+    """A run that completed and died during the final write recovers as completed."""
+    j = tmp_path / "c.parquet.journal.arrows"
+    samples = fake_samples(250)
+    w = JournalWriter(j, 6, RATE, header={"session": {"joints": [
+        {"name": f"joint{i}"} for i in range(1, 7)]}})
+    for s in samples:
+        w.append(s)
+    w.close(end={"stop_reason": "completed", "stop_detail": "", "n_cycles_planned": 250})
+    assert read_journal(j).end == {"stop_reason": "completed", "stop_detail": "",
+                                   "n_cycles_planned": 250}
+    out, rows = recover(j)
+    assert rows == 250
+    meta = session_meta(out)
+    assert meta["stop_reason"] == "completed" and meta["n_cycles_planned"] == 250
+    assert "recovered from" in meta["stop_detail"]

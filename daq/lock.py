@@ -1,0 +1,82 @@
+"""Cell locks: one recorder per bus channel and per output path.
+
+A lock is an exclusive ``fcntl.flock`` on a small file in :func:`lock_dir`; the
+kernel releases it when its holder exits, crashes or is killed, so a stale lock
+never blocks the next run. The bus lock is taken before the bus is opened, so a
+second recorder on the same channel is refused before it sends a single frame (its
+NMT reset would otherwise abort the first recording); the output lock keeps two
+recorders off one session, journal and truth file. The lock files themselves are
+left in place (removing a file someone may be waiting on is a race); they hold the
+holder's pid for the refusal sentence.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import hashlib
+import os
+import re
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from daq.errors import DaqError
+from drivers.spec import BusSpec
+
+__all__ = ["LOCK_DIR_ENV", "CellLocked", "bus_lock_path", "hold", "lock_dir",
+           "output_lock_path"]
+
+#: environment variable naming the folder of the lock files (default: a ``dynid-locks``
+#: folder in the system's temporary folder)
+LOCK_DIR_ENV = "DYNID_LOCK_DIR"
+
+
+class CellLocked(DaqError):
+    """Another live recorder holds the bus channel or the output (exit status 1)."""
+
+
+def lock_dir() -> Path:
+    d = Path(os.environ.get(LOCK_DIR_ENV) or Path(tempfile.gettempdir()) / "dynid-locks")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text)[:80]
+
+
+def bus_lock_path(bus: BusSpec) -> Path:
+    """The lock file of one bus channel (interface and channel name)."""
+    return lock_dir() / f"bus-{_safe(bus.interface)}-{_safe(str(bus.channel))}.lock"
+
+
+def output_lock_path(out: str | os.PathLike[str]) -> Path:
+    """The lock file of one output path (by its resolved path)."""
+    real = os.path.realpath(out)
+    digest = hashlib.sha256(real.encode()).hexdigest()[:20]
+    return lock_dir() / f"out-{_safe(Path(real).name)}-{digest}.lock"
+
+
+@contextlib.contextmanager
+def hold(path: Path, what: str) -> Iterator[None]:
+    """Hold the exclusive lock ``path`` for the ``with`` block, or raise
+    :class:`CellLocked` at once (never waits) naming ``what`` and the holder's pid."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            pid = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise CellLocked(
+                f"{what} is in use by another recorder (pid {pid}; lock {path}); "
+                "nothing was sent."
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
