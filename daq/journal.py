@@ -39,6 +39,7 @@ import errno
 import fcntl
 import json
 import logging
+import math
 import os
 import queue
 import threading
@@ -228,6 +229,7 @@ class JournalWriter:
         self.batches_written = 0
         self.error: BaseException | None = None
         self._end: dict[str, Any] | None = None
+        self._last_append = -math.inf
         self._fh, self._writer = self._create()
         # convert an empty batch once now: pyarrow imports pyarrow.compute on its first
         # numpy conversion (~0.15 s holding the GIL), which must not happen mid-recording
@@ -277,6 +279,7 @@ class JournalWriter:
             if self._closed:
                 raise JournalError(f"{self.path}: journal is closed; sample of cycle "
                                    f"{sample.cycle} not recorded.")
+            self._last_append = time.monotonic()
             pending = self._pending
             pending.append((sample, int(phase)))
             if len(pending) >= self.batch_rows:
@@ -354,6 +357,8 @@ class JournalWriter:
                     items = [self._queue.get(timeout=self.IDLE_FLUSH_S)]
                     idle = False
                 except queue.Empty:
+                    if time.monotonic() - self._last_append < self.IDLE_FLUSH_S:
+                        continue  # samples are arriving: their batch is not full yet
                     items, idle = self._take_idle(), True
                 for item in items:
                     if item is _STOP:

@@ -127,14 +127,12 @@ def prepare(req: RecordRequest) -> Plan:
     Raises an :class:`InputError` (``LimitViolation``, ``TrajectoryError``,
     ``ConfigError``, ``ModelError``) before anything is opened.
     """
+    from daq.bounds import check_record_numbers, check_recording_work
     from daq.limits import check_trajectory
     from daq.traj.io import load_trajectory, resolve_trajectory_path
 
     cfg = req.config
-    if req.periods < 1:
-        raise InputError(f"--periods must be at least 1, not {req.periods}.")
-    if not req.rest_s >= 0:
-        raise InputError(f"the closing rest must not be negative, not {req.rest_s} s.")
+    check_record_numbers(rate_hz=cfg.rate_hz, periods=req.periods, rest_s=req.rest_s)
     if req.inject:
         if not req.sim:
             raise InputError("--inject needs --sim: faults are injected into the simulated cell.")
@@ -155,6 +153,7 @@ def prepare(req: RecordRequest) -> Plan:
             f"{traj_file}: trajectory has {traj.n_joints} joints, the cell {len(cfg.joints)}."
         )
     kind = str(getattr(traj, "kind", "unknown"))
+    check_recording_work(traj.duration, req.periods, req.rest_s, cfg.rate_hz)
     traj = _repeat(traj, req.periods)
     report = check_trajectory(traj, limits, margin=cfg.margin, rate_hz=cfg.rate_hz)
     try:

@@ -77,7 +77,9 @@ def _cell(args: argparse.Namespace) -> _Cell:
     margin = cfg.margin if getattr(args, "margin", None) is None else float(args.margin)
     if not 0.0 <= margin < 1.0:
         raise ConfigError(f"--margin must be in [0, 1), got {margin}.")
-    return _Cell(robot, limits_for(robot, acc), margin, cfg.path, cfg.rate_hz)
+    cell = _Cell(robot, limits_for(robot, acc), margin, cfg.path, cfg.rate_hz)
+    args._cell = cell  # _out_path compares --out with the files read
+    return cell
 
 
 def _robot_info(robot: Any) -> dict[str, Any]:
@@ -99,10 +101,23 @@ def _provenance(args: argparse.Namespace, cell: _Cell, command: str) -> dict[str
     }
 
 
-def _out_path(args: argparse.Namespace) -> Path:
+def _out_path(args: argparse.Namespace, inputs: Sequence[tuple[str, Path]] = ()) -> Path:
+    """``--out``, refused when it is a folder, an input (the config, the URDF, a read
+    trajectory) or in a folder that takes no new file -- before any work is done."""
+    from ident.paths import check_folder_writable, check_outputs
+
     out = Path(args.out)
     if out.is_dir():
         raise TrajectoryError(f"{out}: --out is a folder, give a file name.")
+    ins = list(inputs)
+    cfg = getattr(args, "_cell", None)
+    if cfg is not None:
+        ins += [("cell configuration", cfg.config_path), ("URDF", Path(cfg.robot.urdf_path))]
+    folder = out.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent  # save_trajectory makes the missing folders
+    check_outputs({"output (--out)": out}, ins, writable=False)
+    check_folder_writable(folder)
     return out
 
 
@@ -110,9 +125,11 @@ def _out_path(args: argparse.Namespace) -> Path:
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
+    from daq.bounds import check_check_rate
     from daq.traj.design import DesignProblem, design_excitation
     from daq.traj.io import save_trajectory
 
+    check_check_rate(args.check_rate, what="--check-rate")
     cell = _cell(args)
     out = _out_path(args)
     problem = DesignProblem(
@@ -199,6 +216,7 @@ def _cmd_line(args: argparse.Namespace) -> int:
     from daq.traj.cartesian import IKSolver, LinePath, cartesian_trajectory
 
     cell = _cell(args)
+    _out_path(args)  # refused before the IK work
     seed = _seed_pose(args, cell.robot.n)
     start = IKSolver(cell.robot.model, cell.robot.tcp_frame).forward(seed).translation
     if (args.to is None) == (args.delta is None):
@@ -216,6 +234,7 @@ def _cmd_arc(args: argparse.Namespace) -> int:
     from daq.traj.cartesian import ArcPath, IKSolver, cartesian_trajectory
 
     cell = _cell(args)
+    _out_path(args)  # refused before the IK work
     seed = _seed_pose(args, cell.robot.n)
     start = IKSolver(cell.robot.model, cell.robot.tcp_frame).forward(seed).translation
     if args.via is not None and args.end is not None:
@@ -236,10 +255,13 @@ def _cmd_arc(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    from daq.bounds import check_check_rate
     from daq.traj.io import load_trajectory
 
+    check_check_rate(args.rate)
     cell = _cell(args)
     traj = load_trajectory(args.file, search_dir=cell.config_path.parent)
+    check_check_rate(args.rate, traj.duration)
     rep = check_trajectory(traj, cell.limits, margin=cell.margin, rate_hz=args.rate)
     print(f"{args.file}: {traj.kind}, {traj.n_joints} joints, {traj.duration:.2f} s")
     print(rep.table())
@@ -252,9 +274,11 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from daq.traj.io import load_trajectory
+    from daq.bounds import check_check_rate
+    from daq.traj.io import load_trajectory, resolve_trajectory_path
     from daq.traj.plot import plot_trajectory
 
+    check_check_rate(args.rate)
     robot = None
     search = None
     if not args.no_tool:
@@ -262,7 +286,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         robot = cell.robot
         search = cell.config_path.parent
     traj = load_trajectory(args.file, search_dir=search)
-    out = _out_path(args)
+    check_check_rate(args.rate, traj.duration)
+    out = _out_path(args, [("trajectory", resolve_trajectory_path(args.file, search))])
     plot_trajectory(traj, out, robot=robot, rate_hz=args.rate, title=str(args.file))
     print(f"{out}: written")
     return 0

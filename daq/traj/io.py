@@ -87,11 +87,19 @@ def resolve_trajectory_path(name_or_path: str | Path, search_dir: Path | None = 
 def load_trajectory(name_or_path: str | Path, search_dir: Path | None = None) -> Trajectory:
     """Load a trajectory by name (looked up in ``search_dir``, default ``fixtures/rh06``)
     or by path. Raises :class:`TrajectoryError` with one sentence naming the file."""
+    from daq.bounds import MAX_DURATION_S, MAX_TRAJ_FILE_BYTES, check_trajectory_tree
+
     path = resolve_trajectory_path(name_or_path, search_dir)
     try:
+        if path.is_file() and path.stat().st_size > MAX_TRAJ_FILE_BYTES:
+            raise TrajectoryError(
+                f"{path}: trajectory file is larger than {MAX_TRAJ_FILE_BYTES} bytes."
+            )
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError as exc:
         raise TrajectoryError(f"{path}: trajectory file not found.") from exc
+    except IsADirectoryError as exc:
+        raise TrajectoryError(f"{path}: is a folder, not a trajectory file.") from exc
     except OSError as exc:
         raise TrajectoryError(f"{path}: cannot read the trajectory file ({exc.strerror}).") from exc
     except UnicodeDecodeError as exc:
@@ -102,10 +110,20 @@ def load_trajectory(name_or_path: str | Path, search_dir: Path | None = None) ->
         raise TrajectoryError(
             f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})."
         ) from exc
+    except RecursionError:
+        raise TrajectoryError(f"{path}: JSON nested too deeply.") from None
     try:
-        return trajectory_from_dict(data)
+        check_trajectory_tree(data)
+        traj = trajectory_from_dict(data)
     except TrajectoryError as exc:
         raise TrajectoryError(f"{path}: {exc}") from exc
+    except RecursionError:
+        raise TrajectoryError(f"{path}: trajectory nested too deeply.") from None
+    if not (math.isfinite(traj.duration) and 0 <= traj.duration <= MAX_DURATION_S):
+        raise TrajectoryError(
+            f"{path}: the trajectory lasts {traj.duration:g} s; at most {MAX_DURATION_S:g} s."
+        )
+    return traj
 
 
 def read_extra(path: str | Path) -> dict[str, Any]:
