@@ -13,9 +13,10 @@ import importlib
 import logging
 import os
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from ident.errors import DynidError, InputError
 
@@ -53,7 +54,10 @@ def _cmd_record(args: argparse.Namespace) -> int:
         rest_s=args.rest,
         progress=not args.no_progress,
     )
-    result = record(req)
+    def notify(line: str) -> None:
+        print(f"daq record: {line}", file=sys.stderr, flush=True)
+
+    result = record(req, notify=notify)
     if result.ok:
         print(result.sentence())
         return 0
@@ -84,10 +88,19 @@ def _cmd_sim_serve(args: argparse.Namespace) -> int:
                  seed=args.seed, ready_file=args.ready_file)
 
 
+class _UsageError(InputError):
+    """A bad command line (argparse's complaint, as one sentence)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise _UsageError(f"{self.prog}: {message} (see --help).")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="daq", description="dynid data acquisition")
+    p = _Parser(prog="daq", description="dynid data acquisition")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
     def cell_flags(sp: argparse.ArgumentParser) -> None:
@@ -125,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     rc.set_defaults(func=_cmd_recover)
 
     sim = sub.add_parser("sim", help="simulated cell")
-    simsub = sim.add_subparsers(dest="sim_command", metavar="SIMCOMMAND")
+    simsub = sim.add_subparsers(dest="sim_command", metavar="SIMCOMMAND", parser_class=_Parser)
     simsub.required = True
     sv = simsub.add_parser("serve", help="serve a simulated cell over slcan on 127.0.0.1")
     cell_flags(sv)
@@ -163,11 +176,27 @@ def _one_sentence(exc: BaseException) -> str:
     return text
 
 
+def _quiet_thread_errors(args: Any) -> None:
+    """Background threads (python-can's notifier when the adapter is gone): one log line,
+    not a traceback beside the stop sentence; the recording reports the fault itself."""
+    logging.getLogger("daq").debug("thread %s: %s", getattr(args.thread, "name", "?"),
+                                   args.exc_value, exc_info=(args.exc_type, args.exc_value,
+                                                             args.exc_traceback))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    _setup_logging(args.verbose)
+    """Exit status: 0 done, 1 runtime failure, 2 bad input, 130 interrupted; every error is
+    one sentence on stderr (``DYNID_DEBUG=1``: the traceback)."""
     debug = bool(os.environ.get("DYNID_DEBUG"))
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as exc:
+        print(f"daq: {_one_sentence(exc)}", file=sys.stderr)
+        return 2
+    args.argv = list(sys.argv[1:] if argv is None else argv)
+    _setup_logging(args.verbose)
+    if not debug:
+        threading.excepthook = _quiet_thread_errors
     try:
         return int(args.func(args))
     except InputError as exc:
@@ -181,13 +210,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"daq: {_one_sentence(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("daq: interrupted (Ctrl-C); nothing was moving.", file=sys.stderr)
+        # a recording handles Ctrl-C itself (a controlled stop): this is before or after one
+        print("daq: interrupted (Ctrl-C) before any drive was moving.", file=sys.stderr)
         return 130
+    except (UnicodeError, RecursionError) as exc:
+        if debug:
+            raise
+        print(f"daq: bad input ({type(exc).__name__}: {_one_sentence(exc)}).", file=sys.stderr)
+        return 2
     except OSError as exc:
         if debug:
             raise
         name = f"{exc.filename}: " if exc.filename else ""
         print(f"daq: {name}{exc.strerror or exc}.", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug of ours: still one sentence, the traceback on request
+        if debug:
+            raise
+        print(f"daq: internal error ({type(exc).__name__}: {_one_sentence(exc)}); "
+              "DYNID_DEBUG=1 shows the traceback.", file=sys.stderr)
         return 1
 
 

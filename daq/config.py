@@ -293,6 +293,10 @@ def load_config(
         raise ConfigError(f"{file}: cannot read the configuration file ({exc}).") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: not valid TOML ({exc}).") from exc
+    except UnicodeDecodeError:
+        raise ConfigError(f"{file}: the configuration file is not UTF-8 text.") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{file}: is a folder, not a configuration file.") from None
     file = file.resolve()
     base = file.parent
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 import tempfile
@@ -60,6 +61,17 @@ PREP_FLAGS = {
 }
 
 
+def _finite(text: str) -> float:
+    """A float flag: finite, or argparse's one-sentence complaint."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
 def _validation_arg(text: str) -> tuple[str, str]:
     label, sep, path = text.partition("=")
     if not sep or not label or not path:
@@ -91,9 +103,9 @@ def _parser() -> argparse.ArgumentParser:
                      metavar="LABEL=FILE", help="validation session (repeatable)")
     run.add_argument("--methods", nargs="+", default=None,
                      help="methods to run (default: ols wls wls-ga)")
-    run.add_argument("--cutoff", type=float, help="low-pass cutoff in Hz (default: derived)")
+    run.add_argument("--cutoff", type=_finite, help="low-pass cutoff in Hz (default: derived)")
     run.add_argument("--filter-order", type=int, help="Butterworth order (default 4)")
-    run.add_argument("--trim", type=float, help="seconds trimmed at each segment edge")
+    run.add_argument("--trim", type=_finite, help="seconds trimmed at each segment edge")
     run.add_argument("--decimate", type=int, help="keep every K-th sample after filtering")
     run.add_argument("--use-drive-velocity", action="store_true", default=None,
                      help="take dq from the drive's dq columns instead of differentiating q")
@@ -101,9 +113,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--ga-population", type=int)
     run.add_argument("--ga-generations", type=int)
     run.add_argument("--ga-bits", type=int, help="gene length in bits")
-    run.add_argument("--ga-crossover", type=float, help="crossover probability")
-    run.add_argument("--ga-mutation", type=float, help="mutation probability")
-    run.add_argument("--ga-box", type=float,
+    run.add_argument("--ga-crossover", type=_finite, help="crossover probability")
+    run.add_argument("--ga-mutation", type=_finite, help="mutation probability")
+    run.add_argument("--ga-box", type=_finite,
                      help="search box half-width in WLS standard deviations")
     run.add_argument("--ga-fitness", choices=("weighted", "unweighted"))
     run.add_argument("--phase", help="use only rows whose 'phase' column has this value "
@@ -197,12 +209,24 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ident.model import load_robot
+    from ident.paths import check_folder_writable, check_outputs
     from ident.pipeline import predict_prepared
     from ident.preprocess import plan_preprocess
     from ident.result import offset_vector, parameter_vector, read_result, settings_of
     from ident.session_stream import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
+    out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
+    if out.suffix.lower() not in (".parquet", ".csv"):
+        raise ConfigError(f"{out}: the output must end in .parquet or .csv.")
+    inputs = [("result", rpath), ("session", spath)]
+    if args.robot:
+        inputs.append(("URDF", Path(args.robot)))
+    folder = out.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    check_outputs({"prediction (--out)": out}, inputs, writable=False)
+    check_folder_writable(folder)
     result = read_result(rpath)
     if "model" in result["methods"].get(args.method, {}):
         raise ResultError(
@@ -217,11 +241,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         log.warning("%s: the URDF differs from the one the result was identified with", urdf)
     session = open_session(spath, robot, phase=args.phase)
     plan = plan_preprocess(session, settings_of(result, rpath))
-    out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
-    if out.resolve() in {rpath.resolve(), spath.resolve()}:
-        raise ConfigError(f"{out}: the output would overwrite an input file.")
-    if out.suffix.lower() not in (".parquet", ".csv"):
-        raise ConfigError(f"{out}: the output must end in .parquet or .csv.")
+    if urdf and not args.robot:
+        check_outputs({"prediction (--out)": out}, [("URDF", Path(urdf))], writable=False)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     os.close(fd)
@@ -229,9 +250,15 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     try:  # block by block, as 'ident run' streams: memory does not grow with the session
         with _BlockWriter(Path(tmp), csv=out.suffix.lower() == ".csv") as writer:
             for block in plan.chunks():
-                pred = predict_prepared(robot, params, block) + offsets
+                with np.errstate(over="ignore", invalid="ignore"):
+                    pred = predict_prepared(robot, params, block) + offsets
+                    ss += np.sum((block.tau - pred) ** 2, axis=0)
+                if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(ss))):
+                    raise ResultError(
+                        f"{rpath}: the parameters of method {args.method!r} predict torques "
+                        "that overflow (not finite); nothing was written."
+                    )
                 writer.write(block.t, pred, block.tau)
-                ss += np.sum((block.tau - pred) ** 2, axis=0)
         os.chmod(tmp, 0o644)
         os.replace(tmp, out)
     except BaseException:
@@ -308,6 +335,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ident: interrupted.", file=sys.stderr)
         return 130
+    except (UnicodeError, RecursionError) as exc:
+        print(f"ident: bad input ({type(exc).__name__}: {_one_line(exc)}).", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        name = f"{exc.filename}: " if exc.filename else ""
+        print(f"ident: {name}{exc.strerror or _one_line(exc)}.", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug of ours: still one sentence
+        if os.environ.get("DYNID_DEBUG"):
+            raise
+        print(f"ident: internal error ({type(exc).__name__}: {_one_line(exc)}); "
+              "DYNID_DEBUG=1 shows the traceback.", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

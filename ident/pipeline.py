@@ -142,13 +142,20 @@ def _jsonable(v: Any) -> bool:
     return False
 
 
-def _check_outputs(out_dir: Path, inputs: Sequence[Path]) -> None:
+def _check_outputs(out_dir: Path, inputs: Sequence[tuple[str, Path]]) -> None:
+    """Before any identification work: the outputs are no input (symbolic and hard links
+    resolved), the folder is one, and it (or the nearest folder that exists, where it
+    will be made) takes a new file."""
+    from ident.paths import check_folder_writable, check_outputs
+
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"{out_dir}: the output folder is an existing file.")
-    resolved = {p.resolve() for p in inputs}
-    for name in ("result.json", "report.md"):
-        if (out_dir / name).resolve() in resolved:
-            raise ConfigError(f"{out_dir / name}: output would overwrite an input file.")
+    outputs = {"result file": out_dir / "result.json", "report": out_dir / "report.md"}
+    check_outputs(outputs, inputs, writable=False)
+    folder = out_dir
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    check_folder_writable(folder)
 
 
 def run(
@@ -192,7 +199,9 @@ def run(
     labels = [lab for lab, _ in validations]
     if len(set(labels)) != len(labels):
         raise ConfigError(f"validation labels must be unique, got {', '.join(labels)}.")
-    _check_outputs(out, [session_path, *(Path(p) for _, p in validations)])
+    _check_outputs(out, [("session", session_path),
+                         *((f"validation session {lab!r}", Path(p)) for lab, p in validations),
+                         *(() if robot_urdf is None else (("URDF", Path(robot_urdf)),))])
     if ga is None and "wls-ga" in methods:
         from ident.estimators import GASettings
 

@@ -28,7 +28,6 @@ import numpy as np
 
 from daq.errors import ConfigError, TrajectoryError
 from daq.limits import JointLimits, check_trajectory, limits_for
-from ident.errors import DynidError, InputError
 
 __all__ = ["main", "register"]
 
@@ -317,7 +316,8 @@ def _cartesian_opts(p: argparse.ArgumentParser) -> None:
 def register(subparsers: Any) -> None:
     """Add ``traj`` with its sub-commands to the ``daq`` argparse tree."""
     traj = subparsers.add_parser("traj", help="design, check, plot and make trajectories")
-    sub = traj.add_subparsers(dest="traj_command", metavar="COMMAND", required=True)
+    sub = traj.add_subparsers(dest="traj_command", metavar="COMMAND", required=True,
+                              parser_class=type(traj))
 
     d = sub.add_parser("design", help="optimal Fourier excitation (min cond of base regressor)")
     _common(d, "safety margin on every limit, fraction (0.1)", 0.1)
@@ -378,21 +378,12 @@ def register(subparsers: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone ``python -m daq.traj.cli ...`` (the same commands as ``daq traj ...``)."""
-    parser = argparse.ArgumentParser(prog="daq")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
+    """Stand-alone ``python -m daq.traj.cli ...`` (the same commands as ``daq traj ...``,
+    with ``daq.cli``'s exit statuses and one-sentence errors)."""
+    from daq.cli import main as daq_main
+
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(argv)
-    args.argv = argv
-    try:
-        return int(args.func(args))
-    except InputError as exc:
-        print(f"daq: {exc}", file=sys.stderr)
-        return 2
-    except DynidError as exc:
-        print(f"daq: {exc}", file=sys.stderr)
-        return 1
+    return daq_main(argv if argv[:1] == ["traj"] else ["traj", *argv])
 
 
 if __name__ == "__main__":
