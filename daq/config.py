@@ -46,6 +46,7 @@ from typing import Any
 
 from daq.errors import ConfigError
 from drivers.spec import BusSpec, JointSpec
+from dynid_fixtures import cell_dir
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -54,7 +55,7 @@ __all__ = [
     "load_config",
 ]
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "fixtures" / "rh06" / "cell.toml"
+DEFAULT_CONFIG = cell_dir() / "cell.toml"
 
 #: environment variable -> dotted configuration key
 ENV_VARS: dict[str, str] = {

@@ -31,12 +31,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio
 
+from dynid_fixtures import cell_dir
 from ident.errors import ModelError
 
 log = logging.getLogger(__name__)
 
-FIXTURES: Path = Path(__file__).resolve().parent.parent / "fixtures"
-DEFAULT_URDF: Path = FIXTURES / "rh06" / "rh06.urdf"
+DEFAULT_URDF: Path = cell_dir() / "rh06.urdf"
 
 #: Frame names preferred as the tool centre point, in order of preference.
 TCP_NAMES: tuple[str, ...] = ("tcp", "tool0", "flange")

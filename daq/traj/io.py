@@ -20,6 +20,7 @@ from daq.traj.base import FORMAT, Trajectory
 from daq.traj.fourier import FourierTrajectory
 from daq.traj.quintic import Concatenated, PointToPoint, Rest
 from daq.traj.sampled import SampledTrajectory
+from dynid_fixtures import cell_dir
 
 __all__ = [
     "DEFAULT_SEARCH_DIR",
@@ -33,7 +34,7 @@ __all__ = [
 SUFFIX = ".traj.json"
 FILE_MODE = 0o644
 """Permissions of a written trajectory file (a temporary file is created 0600)."""
-DEFAULT_SEARCH_DIR = Path(__file__).resolve().parents[2] / "fixtures" / "rh06"
+DEFAULT_SEARCH_DIR = cell_dir()
 
 
 def _sequence_from_dict(d: dict[str, Any]) -> Concatenated:

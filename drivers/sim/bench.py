@@ -19,7 +19,6 @@ import struct
 import time
 import tomllib
 import uuid
-from pathlib import Path
 
 import can
 import numpy as np
@@ -30,8 +29,9 @@ from drivers.sim.physics import RobotPhysics
 from drivers.sim.statemachine import CSP, DriveState
 from drivers.sim.truth import TrueParameters, build_model
 from drivers.spec import BusSpec, JointSpec
+from dynid_fixtures import cell_dir
 
-FIXTURE = Path(__file__).resolve().parents[2] / "fixtures" / "rh06"
+FIXTURE = cell_dir()
 _KEYS = ("name", "node_id", "gear_ratio", "kt_nm_per_a", "counts_per_rev", "efficiency",
          "direction", "offset_counts", "rated_torque_nm", "rated_current_a")  # fmt: skip
 

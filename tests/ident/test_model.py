@@ -10,14 +10,14 @@ import pinocchio as pin
 import pytest
 
 from ident.errors import InputError, ModelError
-from ident.model import DEFAULT_URDF, FIXTURES, load_robot
+from ident.model import DEFAULT_URDF, load_robot
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 ARM4 = DATA / "arm4_gripper.urdf"
 
 
 def test_default_is_rh06_fixture() -> None:
-    assert FIXTURES.is_dir()
+    assert DEFAULT_URDF.is_file()
     robot = load_robot()
     assert robot.urdf_path == DEFAULT_URDF.resolve()
     assert robot.name == "rh06"
