@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import ident
 from ident.errors import DynidError, InputError
 
 __all__ = ["build_parser", "main"]
@@ -79,6 +80,7 @@ def _cmd_sim_serve(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="daq", description="dynid data acquisition")
+    p.add_argument("--version", action="version", version=f"%(prog)s (dynid) {ident.__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+import ident
 from daq.errors import InputError, JournalError, RecordingError
 from daq.record_plan import (
     Plan,
@@ -72,7 +73,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-TOOL_VERSION = "0.1.0"
+TOOL_VERSION = ident.__version__
 
 STOP_REASONS = (
     "completed",

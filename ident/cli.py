@@ -33,6 +33,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 # with the session); jemalloc hands freed pages back and stays flat. Also before import.
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
+import ident  # noqa: E402
 from ident.errors import ConfigError, DynidError, InputError, ResultError  # noqa: E402
 
 __all__ = ["main"]
@@ -80,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     ap = _Parser(
         prog="ident", description="Identify a robot's dynamic parameters (OLS, WLS, WLS-GA)."
     )
+    ap.add_argument("--version", action="version", version=f"%(prog)s (dynid) {ident.__version__}")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = sub.add_parser("run", help="identify from a session and validate")
