@@ -103,6 +103,7 @@ def main() -> int:
                     first_batch = time.monotonic()
                 time.sleep(POLL_S)
             kill_t = time.monotonic()
+            exited = p.poll()  # ended on its own before the kill (None: killed)
             p.send_signal(signal.SIGKILL)
             p.wait()
             had_journal = j.exists()
@@ -135,6 +136,8 @@ def main() -> int:
             else:
                 want = "recovered"
             ok = lost <= 1.0 and reason == want
+            if exited not in (None, 0):  # it failed by itself: the bench measured nothing
+                ok, reason = False, f"exit {exited}"
             bad += not ok
             print(f"{i:>2} {moment:9.2f} {'yes' if had_journal else 'no':>7} {rows:>5} "
                   f"{expected:>8} {lost:6.2f} {reason:<12} {'ok' if ok else 'FAIL'}")

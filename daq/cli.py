@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+import ident
 from ident.errors import DynidError, InputError
 
 __all__ = ["build_parser", "main"]
@@ -99,6 +100,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="daq", description="dynid data acquisition")
+    p.add_argument("--version", action="version", version=f"%(prog)s (dynid) {ident.__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
