@@ -73,6 +73,23 @@ def _finite(text: str) -> float:
     return v
 
 
+def _lock_arg(text: str) -> tuple[str, float]:
+    """``--lock joint6=0.3``: a joint and its locked position (rad, or m)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"expected JOINT=POSITION, got {text!r}")
+    return name.strip(), _finite(value)
+
+
+def _locks(pairs: Sequence[tuple[str, float]] | None) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for name, value in pairs or ():
+        if name in out:
+            raise ConfigError(f"--lock names joint {name!r} twice.")
+        out[name] = value
+    return out
+
+
 def _validation_arg(text: str) -> tuple[str, str]:
     label, sep, path = text.partition("=")
     if not sep or not label or not path:
@@ -103,6 +120,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--config", help="TOML settings file with [preprocess] and [ga] tables")
     run.add_argument("--validate", action="append", default=[], type=_validation_arg,
                      metavar="LABEL=FILE", help="validation session (repeatable)")
+    run.add_argument("--lock", action="append", type=_lock_arg, metavar="JOINT=POS",
+                     help="lock a model joint the session does not record at POS (rad or m; "
+                     "repeatable); without it such a session is refused")
     run.add_argument("--methods", nargs="+", default=None,
                      help="methods to run (default: ols wls wls-ga)")
     run.add_argument("--cutoff", type=_finite, help="low-pass cutoff in Hz (default: derived)")
@@ -132,6 +152,9 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--robot", help="URDF (default: the one recorded in the result)")
     pr.add_argument("--out", help="predicted.parquet or .csv (default: next to the result)")
     pr.add_argument("--phase", help="use only rows whose 'phase' column has this value")
+    pr.add_argument("--lock", action="append", type=_lock_arg, metavar="JOINT=POS",
+                    help="locked joint (default: the values recorded in the result; a "
+                    "different value is refused)")
 
     sh = sub.add_parser("show", help="print the tables of a result")
     sh.add_argument("result", help="result.json")
@@ -188,6 +211,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         plots=not args.no_plots,
         phase=args.phase,
+        locked=_locks(args.lock),
     )
     if not args.quiet:
         from ident.report import tables
@@ -238,7 +262,16 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     params = parameter_vector(result, args.method, rpath)
     offsets = offset_vector(result, args.method, rpath)
     urdf = args.robot or result["robot"].get("urdf")
-    robot = load_robot(urdf, joints=result["robot"]["joints"])
+    locked = {str(n): float(v) for n, v in result["robot"].get("locked", [])}
+    for name, value in _locks(args.lock).items():
+        if name in locked and abs(locked[name] - value) > 1e-12:
+            raise ConfigError(
+                f"--lock {name}={value:g}: {rpath} was identified with {name} locked at "
+                f"{locked[name]:g}; predict with the same value."
+            )
+        if name not in locked:
+            raise ConfigError(f"--lock {name}: {rpath} was identified without locking {name}.")
+    robot = load_robot(urdf, joints=result["robot"]["joints"], locked_q=locked)
     if robot.urdf_sha256 != result["robot"].get("urdf_sha256", robot.urdf_sha256):
         log.warning("%s: the URDF differs from the one the result was identified with", urdf)
     session = open_session(spath, robot, phase=args.phase)

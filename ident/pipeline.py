@@ -17,7 +17,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -172,13 +172,17 @@ def run(
     chunk: int = CHUNK,
     base_seed: int = 0,
     phase: str | None = None,
+    locked: Mapping[str, float] | None = None,
 ) -> dict[str, Any]:
     """Identify the robot's base parameters from one session and validate them.
 
     Writes ``result.json`` (``dynid.result/1``), ``report.md`` and (unless ``plots`` is
     false) PNG figures into ``out_dir``, and returns the result object. ``phase``: use
     only the rows of that ``phase`` (e.g. ``trajectory`` in ``daq`` sessions) of the
-    session and of every validation set. Raises
+    session and of every validation set. ``locked``: position (rad, or m) of each model
+    joint the session does not record; a session naming fewer joints than the model is
+    refused unless every missing joint is locked here (recorded in the result's
+    ``robot.locked``, which ``ident predict`` reuses). Raises
     :class:`ident.errors.InputError` subclasses for bad files or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
     """
@@ -208,7 +212,7 @@ def run(
         ga = GASettings()
     t_start = time.perf_counter()
 
-    robot = robot_for_session(session_path, robot_urdf)
+    robot = robot_for_session(session_path, robot_urdf, locked=dict(locked or {}))
     session = open_session(session_path, robot, phase=phase)
     plan = plan_preprocess(session, settings)
     notes: list[str] = list(session.notes) + list(plan.notes)

@@ -209,11 +209,17 @@ def robot_for_session(
     path: str | os.PathLike[str],
     urdf: str | os.PathLike[str] | None = None,
     joints: Sequence[str] | None = None,
+    locked: Mapping[str, float] | None = None,
 ) -> RobotModel:
-    """Load the robot model that fits a session: the joints its metadata names, others locked.
+    """Load the robot model that fits a session: the joints its metadata names.
 
     ``joints`` overrides the metadata's names. Without either, the URDF's actuated
-    joints are used in model order.
+    joints are used in model order. ``locked``: position (rad, or m) of every model
+    joint the session does not name; given (even empty), a session naming fewer joints
+    than the model is refused unless each missing joint is locked here -- as
+    ``SESSION_FORMAT.md`` asks and ``ident run``/``predict`` do (``--lock``). ``None``
+    (a library convenience, e.g. :func:`read_session` without a model): the missing
+    joints are locked at 0 clipped into their limits.
     """
     from ident.model import load_robot
 
@@ -227,8 +233,23 @@ def robot_for_session(
                 f"robot model {full.name!r} has {full.n} ({', '.join(full.joint_names)})."
             )
         if not names or tuple(names) == tuple(full.joint_names):
+            if locked:
+                raise ModelError(
+                    f"--lock names {', '.join(sorted(locked))}, but the session records every "
+                    "joint of the model."
+                )
             return full
-        return load_robot(urdf_path, joints=list(names))
+        if locked is not None:
+            missing = [j for j in full.joint_names if j not in names and j not in locked]
+            if missing:
+                example = " ".join(f"--lock {j}=<rad>" for j in missing)
+                raise ModelError(
+                    f"the session names {len(names)} of the {full.n} joints of "
+                    f"{full.name!r}; {', '.join(missing)} not recorded: lock "
+                    f"{'it' if len(missing) == 1 else 'them'} explicitly with {example} "
+                    f"(Python: locked={{{', '.join(repr(j) + ': ...' for j in missing)}}})"
+                )
+        return load_robot(urdf_path, joints=list(names), locked_q=locked)
     except ModelError as exc:
         raise ModelError(f"{path}: the robot model does not fit this session: {exc}") from exc
 

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ident.errors import ModelError
 from ident.estimators import GASettings
 from ident.model import load_robot
 from ident.pipeline import run
@@ -116,8 +117,12 @@ def test_extra_urdf_joint_not_in_metadata_is_locked(tmp_path: Path) -> None:
     sim = simdata.sim_robot(urdf, joints=arm)  # gripper locked at 0, its mass on link6
     train, _ = simdata.write(tmp_path / "train.parquet", sim, 21, duration=30.0)
     val, vtraj = simdata.write(tmp_path / "val.parquet", sim, 22, duration=20.0)
+    with pytest.raises(ModelError, match=r"gripper not recorded: lock it explicitly with "
+                                         r"--lock gripper=<rad>"):
+        run(train, robot_urdf=urdf, out_dir=tmp_path / "out", methods=("ols",),
+            progress=False, plots=False)
     res = run(train, robot_urdf=urdf, out_dir=tmp_path / "out", validations=[("v", val)],
-              methods=("ols",), progress=False, plots=False)
+              methods=("ols",), progress=False, plots=False, locked={"gripper": 0.0})
     assert res["robot"]["joints"] == arm
     assert ["gripper", 0.0] in res["robot"]["locked"]
     rel = np.asarray(res["validation"][0]["rms"]["ols"]) / res["validation"][0]["torque_rms"]
@@ -138,8 +143,8 @@ def test_any_urdf_with_a_prismatic_joint_and_a_locked_finger(tmp_path: Path) -> 
     train, _ = simdata.write(tmp_path / "train.parquet", sim, 51, duration=30.0)
     val, vtraj = simdata.write(tmp_path / "val.parquet", sim, 52, duration=20.0)
     res = run(train, robot_urdf=urdf, out_dir=tmp_path / "out", validations=[("v", val)],
-              methods=("ols", "wls"), progress=False, plots=False)
-    assert res["robot"]["joints"] == arm and res["robot"]["locked"][0][0] == "finger"
+              methods=("ols", "wls"), progress=False, plots=False, locked={"finger": 0.0})
+    assert res["robot"]["joints"] == arm and res["robot"]["locked"] == [["finger", 0.0]]
     rel = np.asarray(res["validation"][0]["rms"]["wls"]) / res["validation"][0]["torque_rms"]
     assert np.all(rel < 0.01), rel
     assert np.all(_truth_error(res, "wls", sim, vtraj, urdf) < 0.01)
