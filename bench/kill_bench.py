@@ -8,13 +8,17 @@ A reference recording (a 2 s Fourier trajectory plus 0.5 s rest in a private cop
 RH06 cell) gives the wall time ``T`` from start-up to exit and the planned cycles. Then
 each of the ``--kills`` runs is killed at a moment spread evenly over ``[0.03 T, T]``,
 from start-up (before the journal exists) to the final session write. During each run the
-journal's size is polled every 2 ms: the first growth beyond the header marks the first
+journal's size is polled every 2 ms: its size when it first appears is the header (the
+journal appears with its whole header); the first growth beyond that marks the first
 batch (``BATCH_SECONDS`` after the first sample), which dates the first sample. The
 samples the recorder had produced at the kill are estimated as ``(kill - t_first) *
 rate`` (at most the planned cycles); *lost* is that estimate minus the rows recovered,
 in seconds. The expected stop reason: none (no journal, nothing moved) before the journal
 exists; ``recovered`` for a kill during the motion; ``completed`` once the run's end
 marker is in the journal (a kill during the final write) or the session is written.
+The last :data:`EVENT_KILLS` kills are placed by event instead of time: when the journal
+appears (header only), and when the session's temporary file appears (the final write
+under way, once at once and once 3 ms later).
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ sys.path.insert(0, str(ROOT))
 from daq.journal import JournalWriter, journal_path  # noqa: E402
 
 POLL_S = 0.002
+#: kills placed by event rather than by time (journal appears; final write under way)
+EVENT_KILLS = 3
 
 
 def _cell(d: Path, rate: float) -> Path:
@@ -78,7 +84,6 @@ def main() -> int:
         tmp = Path(tmp_s)
         cfg = _cell(tmp, rate)
         locks = tmp / "locks"
-        header_bytes = 4000  # the header (schema + empty batch) is ~3 kB; a batch adds ~10 kB
         ref_out = tmp / "ref.parquet"
         t0 = time.monotonic()
         proc = _start(cfg, ref_out, rate, locks)
@@ -91,18 +96,40 @@ def main() -> int:
         print(f"{'#':>2} {'kill at s':>9} {'journal':>7} {'rows':>5} {'expected':>8} "
               f"{'lost s':>6} {'stop reason':<12} {'verdict'}")
         bad = 0
-        for i in range(args.kills):
-            moment = total * (0.03 + 0.97 * i / max(1, args.kills - 1))
+        n_timed = max(1, args.kills - EVENT_KILLS)
+        plan: list[tuple[str, float]] = [
+            ("t", total * (0.03 + 0.97 * i / max(1, n_timed - 1))) for i in range(n_timed)]
+        # and moments found by event: the journal's first appearance (header only), the
+        # session's temporary file (the final write under way)
+        plan += [("journal", 0.0), ("final", 0.0), ("final", 0.003)][: args.kills - n_timed]
+        for i, (when, moment) in enumerate(plan):
             out = tmp / f"k{i}.parquet"
             j = journal_path(out)
             start = time.monotonic()
             p = _start(cfg, out, rate, locks)
             first_batch: float | None = None
-            while time.monotonic() - start < moment and p.poll() is None:
-                if first_batch is None and j.exists() and j.stat().st_size > header_bytes:
-                    first_batch = time.monotonic()
+            header_bytes: int | None = None  # the journal appears with its whole header
+            while p.poll() is None:
+                if when == "t" and time.monotonic() - start >= moment:
+                    break
+                if when == "journal" and j.exists():
+                    break
+                if when == "final" and any(".journal.arrows." not in f.name
+                                           for f in tmp.glob(f".{out.name}.*.tmp")):
+                    time.sleep(moment)
+                    break
+                if first_batch is None and j.exists():
+                    try:
+                        size = j.stat().st_size
+                    except FileNotFoundError:  # removed after the session was written
+                        break
+                    if header_bytes is None:
+                        header_bytes = size
+                    elif size > header_bytes:
+                        first_batch = time.monotonic()
                 time.sleep(POLL_S)
             kill_t = time.monotonic()
+            moment = kill_t - start
             exited = p.poll()  # ended on its own before the kill (None: killed)
             p.send_signal(signal.SIGKILL)
             p.wait()
@@ -139,8 +166,9 @@ def main() -> int:
             if exited not in (None, 0):  # it failed by itself: the bench measured nothing
                 ok, reason = False, f"exit {exited}"
             bad += not ok
+            label = "" if when == "t" else f" (at {when})"
             print(f"{i:>2} {moment:9.2f} {'yes' if had_journal else 'no':>7} {rows:>5} "
-                  f"{expected:>8} {lost:6.2f} {reason:<12} {'ok' if ok else 'FAIL'}")
+                  f"{expected:>8} {lost:6.2f} {reason:<12} {'ok' if ok else 'FAIL'}{label}")
         print(f"{args.kills - bad} of {args.kills} kills recoverable with <= 1 s lost and "
               "the right stop reason")
     return 1 if bad else 0

@@ -7,6 +7,7 @@ import errno
 import hashlib
 import os
 import signal
+import subprocess
 import threading
 from pathlib import Path
 
@@ -219,3 +220,31 @@ def test_disk_full_while_saving_keeps_the_journal_and_says_how_to_recover(
     _, rows = recover(j)
     assert rows == rec.n_cycles
     assert session_meta(out)["stop_reason"] == "completed"  # from the journal's end marker
+
+
+def test_two_ctrl_c_50_ms_apart_still_save_the_session(cell_dir: Path, tmp_path: Path) -> None:
+    """The issue's case: exit 130 'nothing was moving' and no session; now a controlled
+    stop, the second signal acknowledged, every sample saved."""
+    import time
+
+    from .test_record_sim import _start_recorder, _wait_for_batches
+
+    out = tmp_path / "twice.parquet"
+    proc = _start_recorder(cell_dir, out, subprocess.PIPE)
+    try:
+        _wait_for_batches(proc, journal_path(out))
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = err.decode()
+    assert proc.returncode == 1, text
+    assert "Traceback" not in text and "nothing was moving" not in text
+    assert "stop_requested" in text and "samples kept" in text and "all drives stopped" in text
+    assert session_meta(out)["stop_reason"] == "stop_requested"
+    assert len(read_session_checked(out)) >= 200
+    assert not journal_path(out).exists()
