@@ -197,8 +197,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     args.argv = list(sys.argv[1:] if argv is None else argv)
     _setup_logging(args.verbose)
+    old_hook = threading.excepthook
     if not debug:
         threading.excepthook = _quiet_thread_errors
+    try:
+        return _run(args, debug)
+    finally:
+        threading.excepthook = old_hook
+
+
+def _run(args: argparse.Namespace, debug: bool) -> int:
     try:
         return int(args.func(args))
     except InputError as exc:

@@ -248,3 +248,35 @@ def test_two_ctrl_c_50_ms_apart_still_save_the_session(cell_dir: Path, tmp_path:
     assert session_meta(out)["stop_reason"] == "stop_requested"
     assert len(read_session_checked(out)) >= 200
     assert not journal_path(out).exists()
+
+
+def test_a_background_thread_error_prints_no_traceback() -> None:
+    """python-can's notifier thread re-raises a bus error (the adapter gone): the CLI keeps
+    its traceback off stderr, beside the one stop sentence (in a child process: pytest
+    catches thread exceptions itself)."""
+    import sys
+    import textwrap
+
+    script = textwrap.dedent("""
+        import sys, threading, can
+        import daq.cli as cli
+
+        def record(_args):
+            def rx():
+                raise can.CanOperationError("adapter gone")
+            t = threading.Thread(target=rx, name="can.notifier")
+            t.start()
+            t.join()
+            print("daq record: recording stopped (bus_error).", file=sys.stderr)
+            return 1
+
+        cli._cmd_record = record
+        sys.exit(cli.main(["record", "--traj", "short", "--out", "x.parquet"]))
+    """)
+    root = Path(__file__).resolve().parents[2]
+    env = {k: v for k, v in os.environ.items() if k != "DYNID_DEBUG"}
+    proc = subprocess.run([sys.executable, "-c", script], cwd=root, capture_output=True,
+                          text=True, env={**env, "PYTHONPATH": str(root)}, timeout=60)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr and "adapter gone" not in proc.stderr
+    assert len([ln for ln in proc.stderr.splitlines() if ln.strip()]) == 1, proc.stderr
