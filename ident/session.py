@@ -239,7 +239,8 @@ def robot_for_session(
                     "joint of the model."
                 )
             return full
-        if locked is not None:
+        if locked is not None and set(names) <= set(full.joint_names):  # (unknown names:
+            # load_robot says which)
             missing = [j for j in full.joint_names if j not in names and j not in locked]
             if missing:
                 example = " ".join(f"--lock {j}=<rad>" for j in missing)
