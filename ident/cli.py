@@ -165,6 +165,8 @@ def _merge(
     cls: type, base: Any, sections: Sequence[dict[str, Any]], where: str
 ) -> Any:
     """``base`` with the fields in ``sections`` applied in order (later wins)."""
+    from ident.bounds import check_setting_types
+
     names = {f.name for f in fields(cls)}
     values: dict[str, Any] = {}
     for sec in sections:
@@ -172,9 +174,10 @@ def _merge(
             if k not in names:
                 raise ConfigError(f"{where}: unknown setting {k!r}.")
             values[k] = v
+    check_setting_types(cls, values, where)
     try:
         return replace(base, **values)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ConfigError(f"{where}: invalid settings ({exc}).") from exc
 
 
@@ -198,6 +201,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
         ga = _merge(GASettings, GASettings(),
                     [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
+        from ident.bounds import check_ga_work
+
+        check_ga_work(ga)
     session = Path(args.session)
     out = Path(args.out) if args.out else Path(f"ident_{session.stem}")
     result = run(

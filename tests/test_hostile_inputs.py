@@ -64,6 +64,9 @@ def world(tmp_path_factory) -> dict[str, Path]:
     wf["wf"] = 1e-9
     (d / "wf.traj.json").write_text(json.dumps(wf))
     (d / "folder").mkdir()
+    (d / "trim_inf.toml").write_text("[preprocess]\ntrim_s = inf\n")
+    (d / "ga_huge.toml").write_text("[ga]\ngenerations = 100000000\n")
+    (d / "pop_float.toml").write_text("[ga]\npopulation = 1e9\n")
     return {"d": d, "cell": cell / "cell.toml", "traj": cell / "short.traj.json",
             "journal": j, "session": train, "result": out / "result.json",
             "huge": d / "huge.json", "loop": d / "loop", "latin1": d / "latin1.toml",
@@ -131,6 +134,15 @@ def _cases() -> list[tuple[str, Callable[[dict[str, Path]], list[str]], str, int
                              "ols", "--out", str(w["session"])], "would overwrite", 2),
         ("ident", lambda w: ["predict", str(w["result"]), str(w["session"]), "--method",
                              "ols", "--out", "/proc/dynid-p.parquet"], "not writable", 2),
+        ("ident", lambda w: ["run", str(w["session"]), "--config", str(w["d"] / "trim_inf.toml"),
+                             "--out", str(w["d"] / "o")], "finite", 2),
+        ("ident", lambda w: ["run", str(w["session"]), "--config", str(w["d"] / "ga_huge.toml"),
+                             "--out", str(w["d"] / "o")], "evaluations", 2),
+        ("ident", lambda w: ["run", str(w["session"]), "--config",
+                             str(w["d"] / "pop_float.toml"), "--out", str(w["d"] / "o")],
+         "whole number", 2),
+        ("ident", lambda w: ["run", str(w["session"]), "--lock", "joint6", "--out",
+                             str(w["d"] / "o")], "--lock", 2),
         ("ident", lambda w: ["predict", str(w["huge"]), str(w["session"]), "--method", "ols",
                              "--out", str(w["d"] / "p.parquet")], "overflow", 2),
     ]
