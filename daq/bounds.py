@@ -16,10 +16,13 @@ from typing import Any
 from daq.errors import InputError, TrajectoryError
 
 __all__ = [
+    "MAX_BITRATE",
     "MAX_CHECK_RATE_HZ",
     "MAX_CHECK_SAMPLES",
+    "MAX_COUNTS",
     "MAX_DURATION_S",
     "MAX_FILE_RATE_HZ",
+    "MAX_HEARTBEAT_MS",
     "MAX_NESTING",
     "MAX_PARTS",
     "MAX_PERIODS",
@@ -27,8 +30,10 @@ __all__ = [
     "MAX_REST_S",
     "MAX_STREAM_CYCLES",
     "MAX_TRAJ_FILE_BYTES",
+    "MIN_BITRATE",
     "MIN_RATE_HZ",
     "check_check_rate",
+    "check_config_numbers",
     "check_number",
     "check_record_numbers",
     "check_recording_work",
@@ -81,6 +86,30 @@ def check_record_numbers(*, rate_hz: float, periods: int, rest_s: float) -> None
         raise InputError(f"--periods must be a whole number, not {periods!r}.")
     check_number(periods, "--periods", 1, MAX_PERIODS)
     check_number(rest_s, "the closing rest (--rest) in s", 0.0, MAX_REST_S)
+
+
+#: CAN bitrate, bit/s (classic CAN)
+MIN_BITRATE = 10_000
+MAX_BITRATE = 1_000_000
+#: heartbeat producer period and consumer timeout, ms
+MAX_HEARTBEAT_MS = 60_000
+#: encoder counts and offsets: CiA 402 positions are 32-bit
+MAX_COUNTS = 2**31 - 1
+
+
+def check_config_numbers(cfg: Any) -> None:
+    """The cell configuration's numbers that ``daq.config`` checks only for sign: bitrate,
+    heartbeat times, encoder counts and offsets (each names its key)."""
+    where = str(cfg.path)
+    check_number(cfg.bus.bitrate, f"{where}: bus.bitrate (bit/s)", MIN_BITRATE, MAX_BITRATE)
+    check_number(cfg.heartbeat_period_ms, f"{where}: cell.heartbeat_period_ms", 1,
+                 MAX_HEARTBEAT_MS)
+    check_number(cfg.heartbeat_timeout_ms, f"{where}: cell.heartbeat_timeout_ms", 1,
+                 MAX_HEARTBEAT_MS)
+    for i, j in enumerate(cfg.joints):
+        check_number(j.counts_per_rev, f"{where}: joints[{i}].counts_per_rev", 1, MAX_COUNTS)
+        check_number(j.offset_counts, f"{where}: joints[{i}].offset_counts", -MAX_COUNTS,
+                     MAX_COUNTS)
 
 
 def check_recording_work(duration_s: float, periods: int, rest_s: float,

@@ -127,12 +127,13 @@ def prepare(req: RecordRequest) -> Plan:
     Raises an :class:`InputError` (``LimitViolation``, ``TrajectoryError``,
     ``ConfigError``, ``ModelError``) before anything is opened.
     """
-    from daq.bounds import check_record_numbers, check_recording_work
+    from daq.bounds import check_config_numbers, check_record_numbers, check_recording_work
     from daq.limits import check_trajectory
     from daq.traj.io import load_trajectory, resolve_trajectory_path
 
     cfg = req.config
     check_record_numbers(rate_hz=cfg.rate_hz, periods=req.periods, rest_s=req.rest_s)
+    check_config_numbers(cfg)
     if req.inject:
         if not req.sim:
             raise InputError("--inject needs --sim: faults are injected into the simulated cell.")

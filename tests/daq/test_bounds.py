@@ -85,3 +85,19 @@ def test_traj_check_rate_must_be_positive_and_bounded(cell_dir: Path, capsys, ra
                  "--rate", rate])
     assert code == 2
     assert "--rate" in _one_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize(("old", "new", "key"), [
+    ("bitrate = 1000000", "bitrate = 1", "bus.bitrate"),
+    ("offset_counts = 0", "offset_counts = 100000000000000", "offset_counts"),
+])
+def test_config_numbers_bounded(cell_dir: Path, tmp_path: Path, capsys, old: str, new: str,
+                                key: str) -> None:
+    cfg = cell_dir / "cell.toml"
+    text = cfg.read_text()
+    assert old in text, old
+    cfg.write_text(text.replace(old, new, 1))
+    code = main(["record", "--traj", "short", "--config", str(cfg), "--out",
+                 str(tmp_path / "x.parquet"), "--sim", "--no-progress"])
+    assert code == 2
+    assert key in _one_line(capsys.readouterr().err)
