@@ -33,10 +33,9 @@ import json
 import logging
 import math
 import os
-import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,6 +54,7 @@ from daq.record_plan import (
     truth_path,
 )
 from daq.session_writer import SESSION_FORMAT, robot_info, session_from_journal, utc_now
+from daq.stop_signals import shield_signals
 from drivers.spec import BusSpec
 
 __all__ = [
@@ -212,33 +212,6 @@ def _session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
     }
 
 
-@contextlib.contextmanager
-def _shield_signals(first: Callable[[str], None], again: Callable[[str], None]) -> Iterator[None]:
-    """SIGINT/SIGTERM for the whole recording, stop and save included (main thread only):
-    the first one calls ``first(reason)`` (a controlled stop); every further one calls
-    ``again(reason)`` (an acknowledgement) and can interrupt nothing, so no
-    ``KeyboardInterrupt`` ever cuts the stop or the session write."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    names = {signal.SIGINT: "Ctrl-C (SIGINT)", signal.SIGTERM: "SIGTERM"}
-    old: dict[signal.Signals, Any] = {}
-    seen = [0]
-
-    def handler(signum: int, _frame: Any) -> None:
-        reason = names.get(signal.Signals(signum), f"signal {signum}")
-        seen[0] += 1
-        (first if seen[0] == 1 else again)(reason)
-
-    for sig in names:
-        old[sig] = signal.signal(sig, handler)
-    try:
-        yield
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-
-
 class _Progress:
     """tqdm on stderr: cycles done, elapsed/remaining, lost cycles."""
 
@@ -377,7 +350,7 @@ class Recording:
         controlled stop for the whole run; further ones are acknowledged
         (:attr:`notify`) but cannot interrupt the stop or the save.
         """
-        with _shield_signals(self.request_stop, self._acknowledge):
+        with shield_signals(self.request_stop, self._acknowledge):
             return self._run()
 
     def _run(self) -> RecordResult:
