@@ -33,7 +33,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 # with the session); jemalloc hands freed pages back and stays flat. Also before import.
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
-from ident.errors import ConfigError, DynidError, InputError, ResultError  # noqa: E402
+from ident.errors import ConfigError, DynidError, InputError  # noqa: E402
 
 __all__ = ["main"]
 
@@ -108,6 +108,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--ga-fitness", choices=("weighted", "unweighted"))
     run.add_argument("--phase", help="use only rows whose 'phase' column has this value "
                      "(daq sessions: trajectory)")
+    run.add_argument("--friction", metavar="SPEC",
+                     help="friction model: sign | threshold[=v0] | tanh[=v0] (v0 rad/s), plus "
+                     "any of offset, asymmetric, stribeck[=vs], comma-separated (default: sign)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bars, no tables")
 
@@ -161,6 +164,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
         flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
         ga = _merge(GASettings, GASettings(),
                     [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
+    from ident.friction import FrictionModel, parse_friction
+
+    friction = parse_friction(args.friction) if args.friction else FrictionModel()
+    if ga is None and friction.stribeck and friction.vs is None:
+        from ident.estimators import GASettings
+
+        ga_fields = {f.name for f in fields(GASettings)}
+        flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
+        ga = _merge(GASettings, GASettings(),
+                    [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
     session = Path(args.session)
     out = Path(args.out) if args.out else Path(f"ident_{session.stem}")
     result = run(
@@ -174,6 +187,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         plots=not args.no_plots,
         phase=args.phase,
+        friction=friction,
     )
     if not args.quiet:
         from ident.report import tables
@@ -196,21 +210,16 @@ def _cmd_show(args: argparse.Namespace) -> int:
 def _cmd_predict(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ident.design import extended_parameters, predict_full
     from ident.model import load_robot
-    from ident.pipeline import predict_prepared
     from ident.preprocess import plan_preprocess
-    from ident.result import offset_vector, parameter_vector, read_result, settings_of
+    from ident.result import read_result, settings_of
     from ident.session_stream import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
     result = read_result(rpath)
-    if "model" in result["methods"].get(args.method, {}):
-        raise ResultError(
-            f"{rpath}: method {args.method!r} uses the model "
-            f"{result['methods'][args.method]['model']!r}, which this version cannot predict."
-        )
-    params = parameter_vector(result, args.method, rpath)
-    offsets = offset_vector(result, args.method, rpath)
+    # the method's own friction model (result 'model' field), evaluated like 'ident run' did
+    friction, params, vs = extended_parameters(result, args.method, rpath)
     urdf = args.robot or result["robot"].get("urdf")
     robot = load_robot(urdf, joints=result["robot"]["joints"])
     if robot.urdf_sha256 != result["robot"].get("urdf_sha256", robot.urdf_sha256):
@@ -229,7 +238,9 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     try:  # block by block, as 'ident run' streams: memory does not grow with the session
         with _BlockWriter(Path(tmp), csv=out.suffix.lower() == ".csv") as writer:
             for block in plan.chunks():
-                pred = predict_prepared(robot, params, block) + offsets
+                pred = predict_full(robot, friction, params, vs, block.q, block.dq,
+                                    block.ddq, coulomb=block.coulomb,
+                                    coulomb_abs=block.coulomb_abs)
                 writer.write(block.t, pred, block.tau)
                 ss += np.sum((block.tau - pred) ** 2, axis=0)
         os.chmod(tmp, 0o644)

@@ -47,6 +47,9 @@ class PreprocessSettings:
       of differentiating q.
     - ``filter_coulomb``: low-pass the Coulomb regressor ``sign(dq)`` with the same filter
       as tau, so that the filtered torque's smoothed friction steps are modelled.
+    - ``coulomb_sign``, ``coulomb_v0``: the Coulomb sign function of the friction model
+      (:class:`ident.friction.FrictionModel`: ``sign``, ``threshold`` or ``tanh`` with
+      velocity scale ``coulomb_v0`` rad/s) that the Coulomb regressor is built with.
     - ``rate_hz``: rate of the uniform grid the data are resampled onto; default the
       median sample interval.
     - ``max_gap_periods``: a gap longer than this many nominal periods splits the data into
@@ -65,6 +68,8 @@ class PreprocessSettings:
     decimate: int = 1
     use_drive_velocity: bool = False
     filter_coulomb: bool = True
+    coulomb_sign: str = "sign"
+    coulomb_v0: float = 0.0
     rate_hz: float | None = None
     max_gap_periods: float = 3.5
     uniform_tolerance: float = 0.01
@@ -88,6 +93,12 @@ class PreprocessSettings:
             )
         if not self.bandwidth_factor > 0 or not self.settle_cycles >= 0:
             raise ConfigError("bandwidth factor must be positive and settle cycles not negative.")
+        if self.coulomb_sign not in ("sign", "threshold", "tanh"):
+            raise ConfigError(f"coulomb sign must be sign, threshold or tanh, got "
+                              f"{self.coulomb_sign!r}.")
+        if self.coulomb_sign != "sign" and not self.coulomb_v0 > 0:
+            raise ConfigError(f"the {self.coulomb_sign} Coulomb sign needs a positive v0, got "
+                              f"{self.coulomb_v0!r}.")
         if not self.max_gap_periods > 1:
             raise ConfigError(f"max gap must exceed one period, got {self.max_gap_periods!r}.")
 

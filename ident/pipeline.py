@@ -27,7 +27,9 @@ from tqdm import tqdm
 
 import ident
 from ident.config import PreprocessSettings
+from ident.design import Design, parameter_record
 from ident.errors import ConfigError, InputError
+from ident.friction import FrictionModel
 from ident.params import I_FC, N_PARAMS, full_names
 from ident.preprocess import Prepared, plan_preprocess
 from ident.result import RESULT_FORMAT, parameter_list, write_result
@@ -165,20 +167,27 @@ def run(
     chunk: int = CHUNK,
     base_seed: int = 0,
     phase: str | None = None,
+    friction: Any = None,
 ) -> dict[str, Any]:
     """Identify the robot's base parameters from one session and validate them.
 
     Writes ``result.json`` (``dynid.result/1``), ``report.md`` and (unless ``plots`` is
     false) PNG figures into ``out_dir``, and returns the result object. ``phase``: use
     only the rows of that ``phase`` (e.g. ``trajectory`` in ``daq`` sessions) of the
-    session and of every validation set. Raises
+    session and of every validation set. ``friction``: an
+    :class:`ident.friction.FrictionModel` (default: the paper's ``fc·sign(dq) + fv·dq``);
+    a Stribeck term with unknown ``vs`` costs a second pass over the session (the
+    GA stage of :mod:`ident.estimators.stribeck` picks ``vs`` in between). Raises
     :class:`ident.errors.InputError` subclasses for bad files or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
     """
     from ident.base import compute_base
-    from ident.lsq import LSQBuilder
 
-    settings = settings or PreprocessSettings()
+    friction = friction or FrictionModel()
+    # the Coulomb regressor is built by the preprocessing (parallel filtering) with the
+    # model's sign function, so predict and validation re-create it from the settings
+    settings = replace(settings or PreprocessSettings(), coulomb_sign=friction.sign,
+                       coulomb_v0=friction.v0)
     asked = [m.lower() for m in methods]
     unknown = [m for m in asked if m not in METHODS]
     methods = tuple(m for m in METHODS if m in asked)
@@ -223,14 +232,14 @@ def run(
     log.info("%s: %d samples after preprocessing (%s)", session_path.name, plan.samples,
              plan.info)
     base = compute_base(robot, seed=base_seed)
-    builder = LSQBuilder(robot.n, base.rank)
-    with tqdm(total=plan.samples, desc="regressor", unit="sample", file=sys.stderr,
-              disable=not progress) as bar:
-        for block in plan.chunks():  # preprocessed block by block: memory stays bounded
-            for rows, yb in base_blocks(robot, base, block, chunk=chunk):
-                builder.add(yb, block.tau[rows])
-                bar.update(rows.stop - rows.start)
-    lsq = builder.build()
+    vs_search: dict[str, Any] | None = None
+    if friction.stribeck and friction.vs is None:
+        vs, vs_search = _search_stribeck(robot, base, friction, plan, ga, chunk, progress)
+        design = Design(robot, base, friction, vs)
+    else:
+        design = Design(robot, base, friction,
+                        friction.stribeck_velocity(None, robot.n) if friction.stribeck else None)
+    lsq = _build_lsq(design, plan, chunk, progress)
     m_samples, prep_info, prep_settings = plan.samples, plan.info, plan.settings
     del plan, session  # only the normal-equation factors are needed from here on
     records: dict[str, Any] = {}
@@ -243,9 +252,14 @@ def run(
         betas[m] = beta
         train_rms = np.sqrt(np.asarray(lsq.residual_ss(beta), dtype=float) / m_samples)
         rec: dict[str, Any] = {
-            "parameters": parameter_list(robot.joint_names, base.to_full(beta)),
+            "parameters": (parameter_list(robot.joint_names, base.to_full(beta))
+                           if friction.is_default else
+                           parameter_record(robot.joint_names, friction, design.to_full(beta),
+                                            design.vs)),
             "base": [float(x) for x in beta],
         }
+        if not friction.is_default:
+            rec["model"] = _model_record(design, vs_search)
         if est.base_std is not None:
             rec["base_std"] = _finite_or_zero(est.base_std)
             rec["base_rel_std_pct"] = _finite_or_none(est.relative_std_pct())
@@ -255,7 +269,7 @@ def run(
             rec["base_std"] = _finite_or_zero(done["wls"].base_std)
             rec["base_std_source"] = "wls"
         else:
-            rec["base_std"] = [0.0] * base.rank
+            rec["base_std"] = [0.0] * design.width
             rec["base_std_source"] = "none (the method gives no standard deviation)"
         rec["train_rms"] = [float(x) for x in train_rms]
         rec["seconds"] = float(est.seconds)
@@ -269,8 +283,7 @@ def run(
     val_data: list[ValidationData] = []
     val_settings = replace(prep_settings, rate_hz=settings.rate_hz)
     for label, vpath in validations:
-        rec, data = _validate(robot, base, betas, label, Path(vpath), val_settings, chunk,
-                              phase)
+        rec, data = _validate(design, betas, label, Path(vpath), val_settings, chunk, phase)
         val_records.append(rec)
         val_data.append(data)
 
@@ -288,8 +301,8 @@ def run(
         "session": session_record,
         "preprocessing": {**prep_info, "phase": phase, "settings": prep_settings.to_dict()},
         "base": {
-            "rank": base.rank,
-            "names": list(base.names),
+            "rank": design.width,
+            "names": design.names,
             "independent": [fn[c] for c in base.independent],
             "condition_number": float(_condition_number(lsq)),
         },
@@ -310,6 +323,54 @@ def run(
     return result
 
 
+def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool) -> Any:
+    """One streaming pass: preprocessed blocks -> extended base regressor -> JointLSQ."""
+    from ident.lsq import LSQBuilder
+
+    builder = LSQBuilder(design.n, design.width)
+    with tqdm(total=plan.samples, desc="regressor", unit="sample", file=sys.stderr,
+              disable=not progress) as bar:
+        for block in plan.chunks():  # preprocessed block by block: memory stays bounded
+            for rows, yb in design.blocks(block, chunk=chunk):
+                builder.add(yb, block.tau[rows])
+                bar.update(rows.stop - rows.start)
+    return builder.build()
+
+
+def _search_stribeck(robot: Any, base: Any, friction: FrictionModel, plan: Any, ga: Any,
+                     chunk: int, progress: bool) -> tuple[np.ndarray, dict[str, Any]]:
+    """First pass without the Stribeck column, with the grid statistics; WLS; GA over vs."""
+    from ident.estimators import GASettings, wls
+    from ident.estimators.stribeck import StribeckStats, search_vs
+    from ident.lsq import LSQBuilder
+
+    design0 = Design(robot, base, replace(friction, stribeck=False))
+    builder = LSQBuilder(design0.n, design0.width)
+    stats = StribeckStats(friction, design0.n, design0.width)
+    with tqdm(total=plan.samples, desc="regressor (vs search)", unit="sample",
+              file=sys.stderr, disable=not progress) as bar:
+        for block in plan.chunks():
+            for rows, yb in design0.blocks(block, chunk=chunk):
+                builder.add(yb, block.tau[rows])
+                stats.add(yb, block.dq[rows], block.tau[rows])
+                bar.update(rows.stop - rows.start)
+    lsq0 = builder.build()
+    sigma = np.asarray(wls(lsq0).extra["sigma"], dtype=float)
+    vs, info = search_vs(lsq0, stats, sigma, ga or GASettings())
+    log.info("Stribeck velocities found by the GA stage: %s rad/s", np.round(vs, 5).tolist())
+    return vs, info
+
+
+def _model_record(design: Design, vs_search: dict[str, Any] | None) -> dict[str, Any]:
+    rec = design.friction.to_record()
+    if design.vs is not None:
+        rec["vs"] = [float(x) for x in design.vs]
+        rec["vs_source"] = "ga search" if vs_search is not None else "given"
+    if vs_search is not None:
+        rec["vs_search"] = {k: v for k, v in vs_search.items() if _jsonable(v)}
+    return rec
+
+
 def _condition_number(lsq: Any) -> float:
     """2-norm condition number of the stacked (unweighted) base regressor of all joints."""
     a, _ = lsq.stacked()
@@ -318,8 +379,7 @@ def _condition_number(lsq: Any) -> float:
 
 
 def _validate(
-    robot: Any,
-    base: Any,
+    design: Design,
     betas: dict[str, np.ndarray],
     label: str,
     path: Path,
@@ -327,6 +387,7 @@ def _validate(
     chunk: int,
     phase: str | None,
 ) -> tuple[dict[str, Any], ValidationData]:
+    robot = design.robot
     try:
         session = open_session(path, robot, phase=phase)
         plan = plan_preprocess(session, settings)
@@ -342,7 +403,7 @@ def _validate(
     pred_keep = {m: np.empty((keep.shape[0], n)) for m in betas}
     pos = 0
     for block in plan.chunks():
-        for rows, yb in base_blocks(robot, base, block, chunk=chunk):
+        for rows, yb in design.blocks(block, chunk=chunk):
             tau = block.tau[rows]
             start, stop = pos + rows.start, pos + rows.stop
             sel = (keep >= start) & (keep < stop)

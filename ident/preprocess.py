@@ -38,6 +38,7 @@ import numpy as np
 
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
+from ident.friction import coulomb_sign
 from ident.session import min_samples
 from ident.session_stats import (
     SessionData,
@@ -83,6 +84,8 @@ class Prepared:
     settings: PreprocessSettings
     info: dict[str, Any]
     notes: list[str] = field(default_factory=list)
+    #: ``|s(dq)|`` treated like ``coulomb`` (direction-dependent Coulomb levels need it).
+    coulomb_abs: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -191,7 +194,8 @@ def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.asarray(CubicSpline(t, x, axis=0)(grid))
 
 
-def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool) -> np.ndarray:
+def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool,
+             kind: str = "sign", v0: float = 0.0, absolute: bool = False) -> np.ndarray:
     """The Coulomb regressor ``sign(dq)`` on the grid, treated exactly like tau.
 
     When the samples were resampled, the measured torque's friction steps were seen
@@ -199,12 +203,16 @@ def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bo
     taken at ``ts`` too and resampled by the same spline (parallel resampling),
     otherwise a step smeared by the resampling would bias the estimate.
     """
+    def fn(v: np.ndarray) -> np.ndarray:
+        sg = coulomb_sign(v, kind, v0)
+        return np.abs(sg) if absolute else sg
+
     if not resampled:
-        return np.sign(dqf)
+        return fn(dqf)
     from scipy.interpolate import CubicSpline
 
     dq_at_samples = CubicSpline(grid, dqf, axis=0)(ts)
-    return _resample(ts, np.sign(dq_at_samples), grid)
+    return _resample(ts, fn(dq_at_samples), grid)
 
 
 #: Samples per preprocessed block (see :meth:`PrepPlan.chunks`).
@@ -340,7 +348,9 @@ class PrepPlan:
 
                 keep = slice(g0 - w0, g1 - w0, s.decimate)
                 size = len(range(g0, g1, s.decimate))
-                out = {key: np.empty((size, n)) for key in ("q", "dq", "ddq", "tau", "sgn")}
+                out = {key: np.empty((size, n))
+                       for key in ("q", "dq", "ddq", "tau", "sgn", "abs")}
+                kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
                     qf = sosfiltfilt(sos, on_grid(buf.q[raw, j]), padlen=padlen)
                     if s.use_drive_velocity:
@@ -350,15 +360,20 @@ class PrepPlan:
                         dqf = np.gradient(qf, period, edge_order=2)
                     ddqf = np.gradient(dqf, period, edge_order=2)
                     if s.filter_coulomb:
-                        sgn = sosfiltfilt(sos, _coulomb(grid, dqf, ts, resampled=not seg.uniform),
-                                          padlen=padlen)
+                        sgn, sgn_abs = (
+                            sosfiltfilt(sos, _coulomb(grid, dqf, ts, resampled=not seg.uniform,
+                                                      kind=kind, v0=v0, absolute=ab),
+                                        padlen=padlen)
+                            for ab in (False, True))
                     else:
-                        sgn = np.sign(dqf)
+                        sgn = coulomb_sign(dqf, kind, v0)
+                        sgn_abs = np.abs(sgn)
                     tauf = sosfiltfilt(sos, on_grid(buf.tau[raw, j]), padlen=padlen)
                     out["q"][:, j] = qf[keep]
                     out["dq"][:, j] = dqf[keep]
                     out["ddq"][:, j] = ddqf[keep]
                     out["sgn"][:, j] = sgn[keep]
+                    out["abs"][:, j] = sgn_abs[keep]
                     out["tau"][:, j] = tauf[keep]
                 yield Prepared(
                     t=grid[keep].copy(),
@@ -371,6 +386,7 @@ class PrepPlan:
                     settings=s,
                     info=self.info,
                     notes=self.notes,
+                    coulomb_abs=out["abs"],
                 )
 
 
@@ -450,9 +466,9 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
         "resample": "cubic spline onto a uniform grid" if resampled else "none (uniform samples)",
         "max_gap_periods": s.max_gap_periods,
         "coulomb_regressor": (
-            "sign(dq) low-pass filtered like tau (parallel filtering)"
+            f"{_sign_text(s)} low-pass filtered like tau (parallel filtering)"
             if s.filter_coulomb
-            else "sign(dq)"
+            else _sign_text(s)
         ),
         "segments": len(plan),
         "samples_used": used,
@@ -477,7 +493,8 @@ def preprocess(
     """
     plan = plan_preprocess(session, settings)
     n, used = session.n, plan.samples
-    arr = {key: np.empty((used, n)) for key in ("q", "dq", "ddq", "tau", "coulomb")}
+    arr = {key: np.empty((used, n)) for key in ("q", "dq", "ddq", "tau", "coulomb",
+                                                 "coulomb_abs")}
     t = np.empty(used)
     segment = np.empty(used, dtype=np.int64)
     pos = 0
@@ -499,7 +516,16 @@ def preprocess(
         settings=plan.settings,
         info=plan.info,
         notes=plan.notes,
+        coulomb_abs=arr["coulomb_abs"],
     )
+
+
+def _sign_text(s: PreprocessSettings) -> str:
+    if s.coulomb_sign == "tanh":
+        return f"tanh(dq/{s.coulomb_v0:g})"
+    if s.coulomb_sign == "threshold":
+        return f"sign(dq), 0 where |dq| < {s.coulomb_v0:g} rad/s"
+    return "sign(dq)"
 
 
 def _cutoff_source(

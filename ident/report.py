@@ -65,6 +65,16 @@ def _summary_rows(result: dict[str, Any]) -> list[list[Any]]:
     if "samples_used" in prep:
         rows.insert(2, ["samples used", f"{prep['samples_used']} in {prep.get('segments', 1)} "
                                         "segment(s)"])
+    for m, rec in result["methods"].items():
+        model = rec.get("model")
+        if isinstance(model, dict):
+            sign = model.get("coulomb_sign", {})
+            text = f"{model.get('friction')}, Coulomb sign {sign.get('kind')}"
+            if sign.get("kind") != "sign":
+                text += f" (v0 {sign.get('v0')} rad/s)"
+            if model.get("vs"):
+                text += ", vs " + " ".join(f"{v:.4g}" for v in model["vs"]) + " rad/s"
+            rows.append([f"friction ({m})", text])
     ga = result["methods"].get("wls-ga", {}).get("ga")
     if ga:
         rows.append(["GA", f"population {ga['population']}, gene bits {ga['gene_bits']}, "
