@@ -90,7 +90,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--validate", action="append", default=[], type=_validation_arg,
                      metavar="LABEL=FILE", help="validation session (repeatable)")
     run.add_argument("--methods", nargs="+", default=None,
-                     help="methods to run (default: ols wls wls-ga)")
+                     help="methods to run: ols wls wls-ga pc-wls (default: ols wls wls-ga)")
+    run.add_argument("--pc-bound", type=float, metavar="FRACTION",
+                     help="pc-wls: keep inertial parameters within this fraction of the URDF's")
     run.add_argument("--cutoff", type=float, help="low-pass cutoff in Hz (default: derived)")
     run.add_argument("--filter-order", type=int, help="Butterworth order (default 4)")
     run.add_argument("--trim", type=float, help="seconds trimmed at each segment edge")
@@ -188,6 +190,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
         phase=args.phase,
         friction=friction,
+        pc_bound=args.pc_bound,
     )
     if not args.quiet:
         from ident.report import tables

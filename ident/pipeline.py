@@ -50,8 +50,11 @@ log = logging.getLogger(__name__)
 
 #: Samples per regressor block (memory per block: CHUNK · n · 13n · 8 bytes).
 CHUNK = 2000
-#: Method keys in the result, in report order.
+#: Method keys in the result, in report order (the paper's three are the default).
 METHODS = ("ols", "wls", "wls-ga")
+#: Methods beyond the paper, run when asked for (``--methods pc-wls``).
+EXTRA_METHODS = ("pc-wls",)
+ALL_METHODS = METHODS + EXTRA_METHODS
 #: At most this many samples of each validation set are kept for the torque plots.
 PLOT_POINTS = 4000
 
@@ -107,15 +110,21 @@ def predict_prepared(robot: Any, parameters: np.ndarray, prep: Prepared, *,
     return out
 
 
-def _estimate(method: str, lsq: Any, done: dict[str, Any], ga: Any, progress: bool) -> Any:
+def _estimate(method: str, lsq: Any, done: dict[str, Any], ga: Any, progress: bool,
+              design: Any = None, pc_bound: float | None = None) -> Any:
     from ident.estimators import ols, wls, wls_ga
 
     if method == "ols":
         return ols(lsq)
     if method == "wls":
         return wls(lsq)
-    if "wls" not in done:  # the GA searches around the WLS estimate
+    if "wls" not in done:  # the GA searches around the WLS estimate; pc-wls takes its weights
         done["wls"] = wls(lsq)
+    if method == "pc-wls":
+        from ident.estimators.pcwls import pc_wls
+
+        return pc_wls(lsq, design, bound=pc_bound,
+                      sigma=np.asarray(done["wls"].extra["sigma"], dtype=float))
     return wls_ga(lsq, done["wls"], ga, progress=progress)
 
 
@@ -168,6 +177,7 @@ def run(
     base_seed: int = 0,
     phase: str | None = None,
     friction: Any = None,
+    pc_bound: float | None = None,
 ) -> dict[str, Any]:
     """Identify the robot's base parameters from one session and validate them.
 
@@ -189,12 +199,12 @@ def run(
     settings = replace(settings or PreprocessSettings(), coulomb_sign=friction.sign,
                        coulomb_v0=friction.v0)
     asked = [m.lower() for m in methods]
-    unknown = [m for m in asked if m not in METHODS]
-    methods = tuple(m for m in METHODS if m in asked)
+    unknown = [m for m in asked if m not in ALL_METHODS]
+    methods = tuple(m for m in ALL_METHODS if m in asked)
     if unknown or not methods:
         raise ConfigError(
             f"unknown method {unknown[0] if unknown else '(none)'!r}; choose from "
-            f"{', '.join(METHODS)}."
+            f"{', '.join(ALL_METHODS)}."
         )
     session_path = Path(session_path)
     out = Path(out_dir)
@@ -246,18 +256,21 @@ def run(
     betas: dict[str, np.ndarray] = {}
     done: dict[str, Any] = {}
     for m in methods:
-        est = _estimate(m, lsq, done, ga, progress)
+        est = _estimate(m, lsq, done, ga, progress, design, pc_bound)
         done[m] = est
         beta = np.asarray(est.base, dtype=float)
         betas[m] = beta
         train_rms = np.sqrt(np.asarray(lsq.residual_ss(beta), dtype=float) / m_samples)
+        full = est.extra.get("full_parameters") if est.extra else None
+        p_ext = np.asarray(full, dtype=float) if full is not None else design.to_full(beta)
         rec: dict[str, Any] = {
-            "parameters": (parameter_list(robot.joint_names, base.to_full(beta))
+            "parameters": (parameter_list(robot.joint_names, p_ext)
                            if friction.is_default else
-                           parameter_record(robot.joint_names, friction, design.to_full(beta),
-                                            design.vs)),
+                           parameter_record(robot.joint_names, friction, p_ext, design.vs)),
             "base": [float(x) for x in beta],
         }
+        rec.update(_consistency_record(design, beta, p_ext, robot.joint_names,
+                                       full is not None))
         if not friction.is_default:
             rec["model"] = _model_record(design, vs_search)
         if est.base_std is not None:
@@ -276,7 +289,8 @@ def run(
         if m == "wls-ga":
             rec["ga"] = _ga_record(est)
         else:
-            rec["extra"] = {k: v for k, v in dict(est.extra or {}).items() if _jsonable(v)}
+            rec["extra"] = {k: v for k, v in dict(est.extra or {}).items()
+                            if _jsonable(v) and k != "full_parameters"}
         records[m] = rec
 
     val_records: list[dict[str, Any]] = []
@@ -321,6 +335,24 @@ def run(
 
     write_report(out / "report.md", result, figures)
     return result
+
+
+def _consistency_record(design: Design, beta: np.ndarray, p_ext: np.ndarray,
+                        joints: Sequence[str], physical_full: bool) -> dict[str, Any]:
+    """``physically_consistent`` and ``inconsistent`` (contract), and, when some full vector
+    reproducing the base is consistent, that vector as ``physical_parameters``."""
+    from ident.consistency import check_base, check_full
+
+    if physical_full:  # the method's own full vector is the one to judge
+        bad = check_full(joints, design.friction, p_ext)
+        return {"physically_consistent": not bad, "inconsistent": bad}
+    ok, bad, phys = check_base(design, beta)
+    rec: dict[str, Any] = {"physically_consistent": ok, "inconsistent": bad}
+    if ok and phys is not None:
+        rec["physical_parameters"] = (
+            parameter_list(joints, phys) if design.friction.is_default
+            else parameter_record(joints, design.friction, phys, design.vs))
+    return rec
 
 
 def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool) -> Any:

@@ -109,6 +109,14 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
                 ["joint", *mi],
                 [[j, *(imp[m][k] for m in mi)] for k, j in enumerate(joints)],
             ))
+    out.append((
+        "Physical consistency",
+        ["method", "physically consistent", "inconsistent"],
+        [[m, _yes_no(rec.get("physically_consistent")),
+          "; ".join(f"{e.get('joint')}: {e.get('what')}" for e in rec.get("inconsistent", []))
+          or "-"]
+         for m, rec in result["methods"].items()],
+    ))
     base = result["base"]
     header = ["#", "base parameter"]
     for m in methods:
@@ -121,7 +129,7 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
             row.append(rec["base"][i])
             if m != "wls-ga":
                 rel = rec.get("base_rel_std_pct")
-                row.append(rel[i] if rel else None)
+                row.append(_flagged(rel[i]) if rel else None)
         rows.append(row)
     out.append((
         f"Base parameters (rank {base['rank']}, condition number {base['condition_number']:.4g})",
@@ -129,6 +137,21 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
         rows,
     ))
     return out
+
+
+#: A base parameter whose relative standard deviation exceeds this (%) is badly identified.
+BAD_REL_STD_PCT = 10.0
+
+
+def _flagged(rel: float | None) -> Any:
+    """``σ%`` cell: the number, or ``"<σ%> (poor)"`` above :data:`BAD_REL_STD_PCT`."""
+    if rel is None:
+        return None
+    return rel if rel <= BAD_REL_STD_PCT else f"{rel:.3g} (poor)"
+
+
+def _yes_no(v: Any) -> str:
+    return "-" if v is None else ("yes" if v else "no")
 
 
 def tables(result: dict[str, Any]) -> str:
