@@ -13,26 +13,29 @@ improvement over WLS, are the paper's Tables 2 and 3.
 from __future__ import annotations
 
 import logging
-import math
 import os
-import sys
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 import ident
+from ident.api import (
+    METHODS,
+    PLOT_POINTS,
+    ValidationData,
+    check_methods,
+    friction_settings,
+    identify_plan,
+)
 from ident.config import PreprocessSettings
-from ident.design import Design, parameter_record
 from ident.errors import ConfigError, InputError
 from ident.friction import FrictionModel
-from ident.params import I_FC, N_PARAMS, full_names
+from ident.params import I_FC, N_PARAMS
 from ident.preprocess import Prepared, plan_preprocess
-from ident.result import RESULT_FORMAT, parameter_list, write_result
+from ident.result import RESULT_FORMAT, write_result
 from ident.session import robot_for_session
 from ident.session_stream import open_session
 
@@ -50,24 +53,6 @@ log = logging.getLogger(__name__)
 
 #: Samples per regressor block (memory per block: CHUNK · n · 13n · 8 bytes).
 CHUNK = 2000
-#: Method keys in the result, in report order (the paper's three are the default).
-METHODS = ("ols", "wls", "wls-ga")
-#: Methods beyond the paper, run when asked for (``--methods pc-wls``).
-EXTRA_METHODS = ("pc-wls",)
-ALL_METHODS = METHODS + EXTRA_METHODS
-#: At most this many samples of each validation set are kept for the torque plots.
-PLOT_POINTS = 4000
-
-
-@dataclass
-class ValidationData:
-    """Measured and predicted torque of one validation set, thinned for plotting."""
-
-    label: str
-    path: Path
-    t: np.ndarray
-    measured: np.ndarray
-    predicted: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def base_blocks(
@@ -110,49 +95,6 @@ def predict_prepared(robot: Any, parameters: np.ndarray, prep: Prepared, *,
     return out
 
 
-def _estimate(method: str, lsq: Any, done: dict[str, Any], ga: Any, progress: bool,
-              design: Any = None, pc_bound: float | None = None) -> Any:
-    from ident.estimators import ols, wls, wls_ga
-
-    if method == "ols":
-        return ols(lsq)
-    if method == "wls":
-        return wls(lsq)
-    if "wls" not in done:  # the GA searches around the WLS estimate; pc-wls takes its weights
-        done["wls"] = wls(lsq)
-    if method == "pc-wls":
-        from ident.estimators.pcwls import pc_wls
-
-        return pc_wls(lsq, design, bound=pc_bound,
-                      sigma=np.asarray(done["wls"].extra["sigma"], dtype=float))
-    return wls_ga(lsq, done["wls"], ga, progress=progress)
-
-
-def _finite_or_zero(values: Any) -> list[float]:
-    return [float(x) if math.isfinite(x) else 0.0 for x in np.asarray(values, dtype=float)]
-
-
-def _finite_or_none(values: Any) -> list[float | None]:
-    return [float(x) if math.isfinite(x) else None for x in np.asarray(values, dtype=float)]
-
-
-def _ga_record(est: Any) -> dict[str, Any]:
-    extra = dict(getattr(est, "extra", {}) or {})
-    rec = {k: v for k, v in extra.items() if _jsonable(v)}
-    rec["best_fitness"] = [float(x) for x in extra.get("best_fitness", [])]
-    return rec
-
-
-def _jsonable(v: Any) -> bool:
-    if isinstance(v, bool | int | str) or v is None:
-        return True
-    if isinstance(v, float):
-        return math.isfinite(v)
-    if isinstance(v, list | tuple):
-        return all(_jsonable(x) for x in v)
-    return False
-
-
 def _check_outputs(out_dir: Path, inputs: Sequence[Path]) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"{out_dir}: the output folder is an existing file.")
@@ -191,31 +133,15 @@ def run(
     :class:`ident.errors.InputError` subclasses for bad files or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
     """
-    from ident.base import compute_base
-
     friction = friction or FrictionModel()
-    # the Coulomb regressor is built by the preprocessing (parallel filtering) with the
-    # model's sign function, so predict and validation re-create it from the settings
-    settings = replace(settings or PreprocessSettings(), coulomb_sign=friction.sign,
-                       coulomb_v0=friction.v0)
-    asked = [m.lower() for m in methods]
-    unknown = [m for m in asked if m not in ALL_METHODS]
-    methods = tuple(m for m in ALL_METHODS if m in asked)
-    if unknown or not methods:
-        raise ConfigError(
-            f"unknown method {unknown[0] if unknown else '(none)'!r}; choose from "
-            f"{', '.join(ALL_METHODS)}."
-        )
+    settings = friction_settings(settings, friction)
+    methods = check_methods(methods)
     session_path = Path(session_path)
     out = Path(out_dir)
     labels = [lab for lab, _ in validations]
     if len(set(labels)) != len(labels):
         raise ConfigError(f"validation labels must be unique, got {', '.join(labels)}.")
     _check_outputs(out, [session_path, *(Path(p) for _, p in validations)])
-    if ga is None and "wls-ga" in methods:
-        from ident.estimators import GASettings
-
-        ga = GASettings()
     t_start = time.perf_counter()
 
     robot = robot_for_session(session_path, robot_urdf)
@@ -241,67 +167,16 @@ def run(
         log.info("%s", note)
     log.info("%s: %d samples after preprocessing (%s)", session_path.name, plan.samples,
              plan.info)
-    base = compute_base(robot, seed=base_seed)
-    vs_search: dict[str, Any] | None = None
-    if friction.stribeck and friction.vs is None:
-        vs, vs_search = _search_stribeck(robot, base, friction, plan, ga, chunk, progress)
-        design = Design(robot, base, friction, vs)
-    else:
-        design = Design(robot, base, friction,
-                        friction.stribeck_velocity(None, robot.n) if friction.stribeck else None)
-    lsq = _build_lsq(design, plan, chunk, progress)
-    m_samples, prep_info, prep_settings = plan.samples, plan.info, plan.settings
-    del plan, session  # only the normal-equation factors are needed from here on
-    records: dict[str, Any] = {}
-    betas: dict[str, np.ndarray] = {}
-    done: dict[str, Any] = {}
-    for m in methods:
-        est = _estimate(m, lsq, done, ga, progress, design, pc_bound)
-        done[m] = est
-        beta = np.asarray(est.base, dtype=float)
-        betas[m] = beta
-        train_rms = np.sqrt(np.asarray(lsq.residual_ss(beta), dtype=float) / m_samples)
-        full = est.extra.get("full_parameters") if est.extra else None
-        p_ext = np.asarray(full, dtype=float) if full is not None else design.to_full(beta)
-        rec: dict[str, Any] = {
-            "parameters": (parameter_list(robot.joint_names, p_ext)
-                           if friction.is_default else
-                           parameter_record(robot.joint_names, friction, p_ext, design.vs)),
-            "base": [float(x) for x in beta],
-        }
-        rec.update(_consistency_record(design, beta, p_ext, robot.joint_names,
-                                       full is not None))
-        if not friction.is_default:
-            rec["model"] = _model_record(design, vs_search)
-        if est.base_std is not None:
-            rec["base_std"] = _finite_or_zero(est.base_std)
-            rec["base_rel_std_pct"] = _finite_or_none(est.relative_std_pct())
-            rec["base_std_source"] = m
-        elif "wls" in done and done["wls"].base_std is not None:
-            # the GA gives none; its search box is scaled by the WLS ones
-            rec["base_std"] = _finite_or_zero(done["wls"].base_std)
-            rec["base_std_source"] = "wls"
-        else:
-            rec["base_std"] = [0.0] * design.width
-            rec["base_std_source"] = "none (the method gives no standard deviation)"
-        rec["train_rms"] = [float(x) for x in train_rms]
-        rec["seconds"] = float(est.seconds)
-        if m == "wls-ga":
-            rec["ga"] = _ga_record(est)
-        else:
-            rec["extra"] = {k: v for k, v in dict(est.extra or {}).items()
-                            if _jsonable(v) and k != "full_parameters"}
-        records[m] = rec
-
-    val_records: list[dict[str, Any]] = []
-    val_data: list[ValidationData] = []
-    val_settings = replace(prep_settings, rate_hz=settings.rate_hz)
+    vals = []
     for label, vpath in validations:
-        rec, data = _validate(design, betas, label, Path(vpath), val_settings, chunk, phase)
-        val_records.append(rec)
-        val_data.append(data)
-
-    fn = full_names(robot.joint_names)
+        try:
+            vals.append((label, open_session(Path(vpath), robot, phase=phase)))
+        except InputError as exc:
+            raise type(exc)(f"validation set {label!r}: {exc}") from exc
+    ident_ = identify_plan(robot, plan, methods=methods, friction=friction, ga=ga,
+                           pc_bound=pc_bound, validations=vals, rate_hz=settings.rate_hz,
+                           chunk=chunk, base_seed=base_seed, progress=progress)
+    del plan, session
     result: dict[str, Any] = {
         "format": RESULT_FORMAT,
         "tool_version": ident.__version__,
@@ -313,15 +188,11 @@ def run(
             "locked": [list(x) for x in getattr(robot, "locked", ())],
         },
         "session": session_record,
-        "preprocessing": {**prep_info, "phase": phase, "settings": prep_settings.to_dict()},
-        "base": {
-            "rank": design.width,
-            "names": design.names,
-            "independent": [fn[c] for c in base.independent],
-            "condition_number": float(_condition_number(lsq)),
-        },
-        "methods": records,
-        "validation": val_records,
+        "preprocessing": {**ident_.preprocessing, "phase": phase,
+                          "settings": ident_.settings.to_dict()},
+        "base": ident_.base,
+        "methods": ident_.methods,
+        "validation": ident_.validation,
         "seconds_total": time.perf_counter() - t_start,
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -330,141 +201,10 @@ def run(
     if plots:
         from ident import plots as plotting
 
-        figures = plotting.write_all(out, result, val_data)
+        figures = plotting.write_all(out, result, ident_.val_data)
     from ident.report import write_report
 
     write_report(out / "report.md", result, figures)
     return result
 
 
-def _consistency_record(design: Design, beta: np.ndarray, p_ext: np.ndarray,
-                        joints: Sequence[str], physical_full: bool) -> dict[str, Any]:
-    """``physically_consistent`` and ``inconsistent`` (contract), and, when some full vector
-    reproducing the base is consistent, that vector as ``physical_parameters``."""
-    from ident.consistency import check_base, check_full
-
-    if physical_full:  # the method's own full vector is the one to judge
-        bad = check_full(joints, design.friction, p_ext)
-        return {"physically_consistent": not bad, "inconsistent": bad}
-    ok, bad, phys = check_base(design, beta)
-    rec: dict[str, Any] = {"physically_consistent": ok, "inconsistent": bad}
-    if ok and phys is not None:
-        rec["physical_parameters"] = (
-            parameter_list(joints, phys) if design.friction.is_default
-            else parameter_record(joints, design.friction, phys, design.vs))
-    return rec
-
-
-def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool) -> Any:
-    """One streaming pass: preprocessed blocks -> extended base regressor -> JointLSQ."""
-    from ident.lsq import LSQBuilder
-
-    builder = LSQBuilder(design.n, design.width)
-    with tqdm(total=plan.samples, desc="regressor", unit="sample", file=sys.stderr,
-              disable=not progress) as bar:
-        for block in plan.chunks():  # preprocessed block by block: memory stays bounded
-            for rows, yb in design.blocks(block, chunk=chunk):
-                builder.add(yb, block.tau[rows])
-                bar.update(rows.stop - rows.start)
-    return builder.build()
-
-
-def _search_stribeck(robot: Any, base: Any, friction: FrictionModel, plan: Any, ga: Any,
-                     chunk: int, progress: bool) -> tuple[np.ndarray, dict[str, Any]]:
-    """First pass without the Stribeck column, with the grid statistics; WLS; GA over vs."""
-    from ident.estimators import GASettings, wls
-    from ident.estimators.stribeck import StribeckStats, search_vs
-    from ident.lsq import LSQBuilder
-
-    design0 = Design(robot, base, replace(friction, stribeck=False))
-    builder = LSQBuilder(design0.n, design0.width)
-    stats = StribeckStats(friction, design0.n, design0.width)
-    with tqdm(total=plan.samples, desc="regressor (vs search)", unit="sample",
-              file=sys.stderr, disable=not progress) as bar:
-        for block in plan.chunks():
-            for rows, yb in design0.blocks(block, chunk=chunk):
-                builder.add(yb, block.tau[rows])
-                stats.add(yb, block.dq[rows], block.tau[rows])
-                bar.update(rows.stop - rows.start)
-    lsq0 = builder.build()
-    sigma = np.asarray(wls(lsq0).extra["sigma"], dtype=float)
-    vs, info = search_vs(lsq0, stats, sigma, ga or GASettings())
-    log.info("Stribeck velocities found by the GA stage: %s rad/s", np.round(vs, 5).tolist())
-    return vs, info
-
-
-def _model_record(design: Design, vs_search: dict[str, Any] | None) -> dict[str, Any]:
-    rec = design.friction.to_record()
-    if design.vs is not None:
-        rec["vs"] = [float(x) for x in design.vs]
-        rec["vs_source"] = "ga search" if vs_search is not None else "given"
-    if vs_search is not None:
-        rec["vs_search"] = {k: v for k, v in vs_search.items() if _jsonable(v)}
-    return rec
-
-
-def _condition_number(lsq: Any) -> float:
-    """2-norm condition number of the stacked (unweighted) base regressor of all joints."""
-    a, _ = lsq.stacked()
-    sv = np.linalg.svd(a, compute_uv=False)
-    return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
-
-
-def _validate(
-    design: Design,
-    betas: dict[str, np.ndarray],
-    label: str,
-    path: Path,
-    settings: PreprocessSettings,
-    chunk: int,
-    phase: str | None,
-) -> tuple[dict[str, Any], ValidationData]:
-    robot = design.robot
-    try:
-        session = open_session(path, robot, phase=phase)
-        plan = plan_preprocess(session, settings)
-    except InputError as exc:
-        raise type(exc)(f"validation set {label!r}: {exc}") from exc
-    n = robot.n
-    ss = {m: np.zeros(n) for m in betas}
-    tau_ss = np.zeros(n)
-    m_samples = plan.samples
-    step = max(1, math.ceil(m_samples / PLOT_POINTS))
-    keep = np.arange(0, m_samples, step)
-    data = ValidationData(label, path, np.empty(keep.shape[0]), np.empty((keep.shape[0], n)))
-    pred_keep = {m: np.empty((keep.shape[0], n)) for m in betas}
-    pos = 0
-    for block in plan.chunks():
-        for rows, yb in design.blocks(block, chunk=chunk):
-            tau = block.tau[rows]
-            start, stop = pos + rows.start, pos + rows.stop
-            sel = (keep >= start) & (keep < stop)
-            local = keep[sel] - pos
-            data.t[sel], data.measured[sel] = block.t[local], block.tau[local]
-            tau_ss += np.sum(tau**2, axis=0)
-            for m, beta in betas.items():
-                pred = yb @ beta
-                ss[m] += np.sum((tau - pred) ** 2, axis=0)
-                pred_keep[m][sel] = pred[keep[sel] - start]
-        pos += block.samples
-    data.predicted = pred_keep
-    rms = {m: np.sqrt(v / m_samples) for m, v in ss.items()}
-    imp: dict[str, list[float]] = {}
-    if "wls" in rms:
-        ref = rms["wls"]
-        for m, v in rms.items():
-            if m != "wls":
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    pct = np.where(ref > 0, (ref - v) / ref * 100.0, 0.0)
-                imp[m] = [float(x) for x in pct]
-    record = {
-        "session": str(path),
-        "label": label,
-        "sha256": session.sha256,
-        "samples": session.samples,
-        "rms": {m: [float(x) for x in v] for m, v in rms.items()},
-        "torque_rms": [float(x) for x in np.sqrt(tau_ss / m_samples)],
-        "improvement_vs_wls_pct": imp,
-        "preprocessing": plan.info,
-    }
-    return record, data

@@ -1,0 +1,511 @@
+"""The array API: identify a robot's dynamic parameters from numpy arrays.
+
+:func:`identify` takes stacked ``(N, n)`` arrays (times, positions, torques, optional
+drive velocities), preprocesses them exactly as ``ident run`` does a session file
+(:mod:`ident.preprocess`), builds the (friction-extended) base regressor, runs the
+asked methods and validates on further arrays; it returns an :class:`Identification`
+(settings, estimates per method, validation). :func:`identify_plan` is the shared
+core over a preprocessing plan; :func:`ident.pipeline.run` is the file wrapper that
+opens sessions, calls it and writes ``result.json``, the plots and the report.
+
+``Identification.result`` holds the very method and validation records
+``result.json`` carries, so a controller can go from arrays to
+:class:`ident.dynmodel.DynamicModel` without files (:meth:`Identification.model`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from ident.config import PreprocessSettings
+from ident.design import Design, parameter_record
+from ident.errors import ConfigError, InputError
+from ident.friction import FrictionModel
+from ident.params import full_names
+from ident.preprocess import plan_preprocess
+from ident.result import parameter_list
+
+__all__ = [
+    "ALL_METHODS",
+    "METHODS",
+    "PLOT_POINTS",
+    "Identification",
+    "ValidationData",
+    "identify",
+    "identify_plan",
+]
+
+log = logging.getLogger(__name__)
+
+#: Method keys in the result, in report order (the paper's three are the default).
+METHODS = ("ols", "wls", "wls-ga")
+#: Methods beyond the paper, run when asked for (``--methods pc-wls``).
+EXTRA_METHODS = ("pc-wls",)
+ALL_METHODS = METHODS + EXTRA_METHODS
+#: At most this many samples of each validation set are kept for the torque plots.
+PLOT_POINTS = 4000
+#: Samples per regressor block.
+CHUNK = 2000
+
+
+@dataclass(frozen=True)
+class Identification:
+    """What one identification produced.
+
+    Attributes:
+        robot: the :class:`ident.model.RobotModel`.
+        design: the (friction-extended) base regressor (:class:`ident.design.Design`).
+        settings: the resolved :class:`ident.config.PreprocessSettings`.
+        preprocessing: the preprocessing record (``result.json``'s ``preprocessing``).
+        base: the ``base`` record (rank, names, independent columns, condition number).
+        methods: per method key, the record ``result.json`` carries (parameters, base,
+            base_std, base_rel_std_pct, train_rms, consistency, model, ...).
+        validation: one record per validation set (RMS per joint and method).
+        samples: training samples used.
+        seconds: wall time of the identification (s).
+    """
+
+    robot: Any
+    design: Design
+    settings: PreprocessSettings
+    preprocessing: dict[str, Any]
+    base: dict[str, Any]
+    methods: dict[str, dict[str, Any]]
+    validation: list[dict[str, Any]]
+    samples: int
+    seconds: float
+    val_data: list[Any] = field(default_factory=list, repr=False)
+
+    def base_estimate(self, method: str) -> np.ndarray:
+        """``(width,)`` extended base parameters of ``method``."""
+        return np.asarray(self._method(method)["base"], dtype=float)
+
+    def parameters(self, method: str) -> np.ndarray:
+        """The method's extended full vector (13n contract parameters, then the extras)."""
+        from ident.design import extended_parameters
+
+        return extended_parameters(self._as_result(), method)[1]
+
+    def model(self, method: str) -> Any:
+        """The :class:`ident.dynmodel.DynamicModel` of ``method`` (feed-forward torque)."""
+        from ident.dynmodel import DynamicModel
+
+        return DynamicModel.from_result(self._as_result(), method, robot=self.robot)
+
+    def _method(self, method: str) -> dict[str, Any]:
+        if method not in self.methods:
+            raise ConfigError(f"method {method!r} was not run (ran {', '.join(self.methods)}).")
+        return self.methods[method]
+
+    def _as_result(self) -> dict[str, Any]:
+        return {"robot": {"joints": list(self.robot.joint_names),
+                          "urdf": str(self.robot.urdf_path)},
+                "methods": self.methods}
+
+
+def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
+    """The asked methods in report order; :class:`ConfigError` for an unknown one."""
+    asked = [m.lower() for m in methods]
+    unknown = [m for m in asked if m not in ALL_METHODS]
+    out = tuple(m for m in ALL_METHODS if m in asked)
+    if unknown or not out:
+        raise ConfigError(
+            f"unknown method {unknown[0] if unknown else '(none)'!r}; choose from "
+            f"{', '.join(ALL_METHODS)}."
+        )
+    return out
+
+
+def friction_settings(settings: PreprocessSettings | None, friction: FrictionModel
+                      ) -> PreprocessSettings:
+    """``settings`` with the friction model's Coulomb sign: the preprocessing builds the
+    Coulomb regressor (parallel filtering), and predictions re-create it from these."""
+    return replace(settings or PreprocessSettings(), coulomb_sign=friction.sign,
+                   coulomb_v0=friction.v0)
+
+
+def identify_plan(
+    robot: Any,
+    plan: Any,
+    *,
+    methods: Sequence[str] = METHODS,
+    friction: FrictionModel | None = None,
+    ga: Any = None,
+    pc_bound: float | None = None,
+    validations: Sequence[tuple[str, Any]] = (),
+    rate_hz: float | None = None,
+    chunk: int = CHUNK,
+    base_seed: int = 0,
+    progress: bool = False,
+) -> Identification:
+    """The core of :func:`identify` and ``ident run`` over a preprocessing ``plan``.
+
+    ``validations``: ``(label, session)`` pairs (:class:`ident.session.Session` or a
+    streamed :class:`ident.session_stream.SessionFile`), preprocessed with the plan's
+    resolved settings at ``rate_hz`` (``None``: each set's own rate).
+    """
+    from ident.base import compute_base
+
+    t0 = time.perf_counter()
+    methods = check_methods(methods)
+    friction = friction or FrictionModel()
+    if ga is None and ("wls-ga" in methods or (friction.stribeck and friction.vs is None)):
+        from ident.estimators import GASettings
+
+        ga = GASettings()
+    base = compute_base(robot, seed=base_seed)
+    vs_search: dict[str, Any] | None = None
+    if friction.stribeck and friction.vs is None:
+        vs, vs_search = _search_stribeck(robot, base, friction, plan, ga, chunk, progress)
+        design = Design(robot, base, friction, vs)
+    else:
+        design = Design(robot, base, friction,
+                        friction.stribeck_velocity(None, robot.n) if friction.stribeck else None)
+    lsq = _build_lsq(design, plan, chunk, progress)
+    m_samples, prep_info, prep_settings = plan.samples, plan.info, plan.settings
+    del plan  # only the normal-equation factors are needed from here on
+    records: dict[str, Any] = {}
+    betas: dict[str, np.ndarray] = {}
+    done: dict[str, Any] = {}
+    for m in methods:
+        est = _estimate(m, lsq, done, ga, progress, design, pc_bound)
+        done[m] = est
+        beta = np.asarray(est.base, dtype=float)
+        betas[m] = beta
+        train_rms = np.sqrt(np.asarray(lsq.residual_ss(beta), dtype=float) / m_samples)
+        full = est.extra.get("full_parameters") if est.extra else None
+        p_ext = np.asarray(full, dtype=float) if full is not None else design.to_full(beta)
+        rec: dict[str, Any] = {
+            "parameters": (parameter_list(robot.joint_names, p_ext)
+                           if friction.is_default else
+                           parameter_record(robot.joint_names, friction, p_ext, design.vs)),
+            "base": [float(x) for x in beta],
+        }
+        rec.update(_consistency_record(design, beta, p_ext, robot.joint_names,
+                                       full is not None))
+        if not friction.is_default:
+            rec["model"] = _model_record(design, vs_search)
+        if est.base_std is not None:
+            rec["base_std"] = _finite_or_zero(est.base_std)
+            rec["base_rel_std_pct"] = _finite_or_none(est.relative_std_pct())
+            rec["base_std_source"] = m
+        elif "wls" in done and done["wls"].base_std is not None:
+            # the GA gives none; its search box is scaled by the WLS ones
+            rec["base_std"] = _finite_or_zero(done["wls"].base_std)
+            rec["base_std_source"] = "wls"
+        else:
+            rec["base_std"] = [0.0] * design.width
+            rec["base_std_source"] = "none (the method gives no standard deviation)"
+        rec["train_rms"] = [float(x) for x in train_rms]
+        rec["seconds"] = float(est.seconds)
+        if m == "wls-ga":
+            rec["ga"] = _ga_record(est)
+        else:
+            rec["extra"] = {k: v for k, v in dict(est.extra or {}).items()
+                            if _jsonable(v) and k != "full_parameters"}
+        records[m] = rec
+
+    val_records: list[dict[str, Any]] = []
+    val_data: list[ValidationData] = []
+    val_settings = replace(prep_settings, rate_hz=rate_hz)
+    for label, vsession in validations:
+        rec, data = _validate(design, betas, label, vsession, val_settings, chunk)
+        val_records.append(rec)
+        val_data.append(data)
+
+    fn = full_names(robot.joint_names)
+    base_rec = {
+        "rank": design.width,
+        "names": design.names,
+        "independent": [fn[c] for c in base.independent],
+        "condition_number": float(_condition_number(lsq)),
+    }
+    return Identification(
+        robot=robot, design=design, settings=prep_settings, preprocessing=dict(prep_info),
+        base=base_rec, methods=records, validation=val_records, samples=m_samples,
+        seconds=time.perf_counter() - t0, val_data=val_data,
+    )
+
+
+def _array_session(robot: Any, t: Any, q: Any, tau: Any, dq: Any, valid: Any,
+                   rate_hz: float | None, name: str) -> Any:
+    """A :class:`ident.session.Session` over arrays (checked shapes, in robot joint order)."""
+    from ident.errors import SessionError
+    from ident.session import Session
+
+    n = robot.n
+    t = np.asarray(t, dtype=float)
+    arrs = {"q": np.asarray(q, dtype=float), "tau": np.asarray(tau, dtype=float)}
+    if dq is not None:
+        arrs["dq"] = np.asarray(dq, dtype=float)
+    if t.ndim != 1:
+        raise SessionError(f"{name}: t must have shape (N,), got {t.shape}.")
+    for key, a in arrs.items():
+        if a.shape != (t.shape[0], n):
+            raise SessionError(f"{name}: {key} must have shape ({t.shape[0]}, {n}) for joints "
+                               f"{list(robot.joint_names)}, got {a.shape}.")
+    ok = np.ones(t.shape[0], dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    if ok.shape != t.shape:
+        raise SessionError(f"{name}: valid must have shape {t.shape}, got {ok.shape}.")
+    if not np.all(np.diff(t) > 0):
+        raise SessionError(f"{name}: t must increase strictly.")
+    finite = np.isfinite(arrs["q"]).all(axis=1) & np.isfinite(arrs["tau"]).all(axis=1)
+    ok = ok & finite
+    h = hashlib.sha256()
+    for a in (t, arrs["q"], arrs["tau"]):
+        h.update(np.ascontiguousarray(a).tobytes())
+    meta: dict[str, Any] = {"format": "dynid.session/1", "source": "arrays"}
+    if rate_hz:
+        meta["rate_hz"] = float(rate_hz)
+    return Session(path=Path(name), sha256=h.hexdigest(), t=t, q=arrs["q"], tau=arrs["tau"],
+                   dq=arrs.get("dq"), valid=ok, joint_names=tuple(robot.joint_names),
+                   meta=meta)
+
+
+def identify(
+    robot: Any,
+    t: Any,
+    q: Any,
+    tau: Any,
+    *,
+    dq: Any = None,
+    valid: Any = None,
+    rate_hz: float | None = None,
+    settings: PreprocessSettings | None = None,
+    methods: Sequence[str] = ("ols", "wls"),
+    friction: FrictionModel | None = None,
+    ga: Any = None,
+    pc_bound: float | None = None,
+    validations: Mapping[str, tuple[Any, Any, Any]] | None = None,
+    base_seed: int = 0,
+) -> Identification:
+    """Identify from arrays: ``t (N,)`` s, ``q (N, n)`` rad, ``tau (N, n)`` N·m.
+
+    Args:
+        robot: an :class:`ident.model.RobotModel`, or a URDF path (all its movable joints).
+        dq: optional drive velocity ``(N, n)`` rad/s (used with
+            ``settings.use_drive_velocity``).
+        valid: optional ``(N,)`` bool mask; rows with non-finite q or tau are invalid too.
+        rate_hz: the nominal sample rate, if known (else the median interval's).
+        settings: preprocessing settings (default: derived from the data, as ``ident run``).
+        methods: any of ``ols, wls, wls-ga, pc-wls``.
+        friction: the :class:`ident.friction.FrictionModel` (default: the paper's).
+        validations: ``{label: (t, q, tau)}`` held-out arrays to validate on.
+
+    Raises :class:`ident.errors.InputError` for bad arrays or settings and
+    :class:`ident.errors.IdentificationError` when the data do not identify the model.
+    """
+    if not hasattr(robot, "joint_names"):
+        from ident.model import load_robot
+
+        robot = load_robot(robot)
+    friction = friction or FrictionModel()
+    session = _array_session(robot, t, q, tau, dq, valid, rate_hz, "<arrays>")
+    plan = plan_preprocess(session, friction_settings(settings, friction))
+    vals = [(label, _array_session(robot, *arrs, None, None, rate_hz, f"<{label}>"))
+            for label, arrs in (validations or {}).items()]
+    return identify_plan(robot, plan, methods=methods, friction=friction, ga=ga,
+                         pc_bound=pc_bound, validations=vals,
+                         rate_hz=settings.rate_hz if settings else None,
+                         base_seed=base_seed)
+
+
+@dataclass
+class ValidationData:
+    """Measured and predicted torque of one validation set, thinned for plotting."""
+
+    label: str
+    path: Path
+    t: np.ndarray
+    measured: np.ndarray
+    predicted: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+
+
+def _estimate(method: str, lsq: Any, done: dict[str, Any], ga: Any, progress: bool,
+              design: Any = None, pc_bound: float | None = None) -> Any:
+    from ident.estimators import ols, wls, wls_ga
+
+    if method == "ols":
+        return ols(lsq)
+    if method == "wls":
+        return wls(lsq)
+    if "wls" not in done:  # the GA searches around the WLS estimate; pc-wls takes its weights
+        done["wls"] = wls(lsq)
+    if method == "pc-wls":
+        from ident.estimators.pcwls import pc_wls
+
+        return pc_wls(lsq, design, bound=pc_bound,
+                      sigma=np.asarray(done["wls"].extra["sigma"], dtype=float))
+    return wls_ga(lsq, done["wls"], ga, progress=progress)
+
+
+def _finite_or_zero(values: Any) -> list[float]:
+    return [float(x) if math.isfinite(x) else 0.0 for x in np.asarray(values, dtype=float)]
+
+
+def _finite_or_none(values: Any) -> list[float | None]:
+    return [float(x) if math.isfinite(x) else None for x in np.asarray(values, dtype=float)]
+
+
+def _ga_record(est: Any) -> dict[str, Any]:
+    extra = dict(getattr(est, "extra", {}) or {})
+    rec = {k: v for k, v in extra.items() if _jsonable(v)}
+    rec["best_fitness"] = [float(x) for x in extra.get("best_fitness", [])]
+    return rec
+
+
+def _jsonable(v: Any) -> bool:
+    if isinstance(v, bool | int | str) or v is None:
+        return True
+    if isinstance(v, float):
+        return math.isfinite(v)
+    if isinstance(v, list | tuple):
+        return all(_jsonable(x) for x in v)
+    return False
+
+
+
+
+def _consistency_record(design: Design, beta: np.ndarray, p_ext: np.ndarray,
+                        joints: Sequence[str], physical_full: bool) -> dict[str, Any]:
+    """``physically_consistent`` and ``inconsistent`` (contract), and, when some full vector
+    reproducing the base is consistent, that vector as ``physical_parameters``."""
+    from ident.consistency import check_base, check_full
+
+    if physical_full:  # the method's own full vector is the one to judge
+        bad = check_full(joints, design.friction, p_ext)
+        return {"physically_consistent": not bad, "inconsistent": bad}
+    ok, bad, phys = check_base(design, beta)
+    rec: dict[str, Any] = {"physically_consistent": ok, "inconsistent": bad}
+    if ok and phys is not None:
+        rec["physical_parameters"] = (
+            parameter_list(joints, phys) if design.friction.is_default
+            else parameter_record(joints, design.friction, phys, design.vs))
+    return rec
+
+
+def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool) -> Any:
+    """One streaming pass: preprocessed blocks -> extended base regressor -> JointLSQ."""
+    from ident.lsq import LSQBuilder
+
+    builder = LSQBuilder(design.n, design.width)
+    with tqdm(total=plan.samples, desc="regressor", unit="sample", file=sys.stderr,
+              disable=not progress) as bar:
+        for block in plan.chunks():  # preprocessed block by block: memory stays bounded
+            for rows, yb in design.blocks(block, chunk=chunk):
+                builder.add(yb, block.tau[rows])
+                bar.update(rows.stop - rows.start)
+    return builder.build()
+
+
+def _search_stribeck(robot: Any, base: Any, friction: FrictionModel, plan: Any, ga: Any,
+                     chunk: int, progress: bool) -> tuple[np.ndarray, dict[str, Any]]:
+    """First pass without the Stribeck column, with the grid statistics; WLS; GA over vs."""
+    from ident.estimators import GASettings, wls
+    from ident.estimators.stribeck import StribeckStats, search_vs
+    from ident.lsq import LSQBuilder
+
+    design0 = Design(robot, base, replace(friction, stribeck=False))
+    builder = LSQBuilder(design0.n, design0.width)
+    stats = StribeckStats(friction, design0.n, design0.width)
+    with tqdm(total=plan.samples, desc="regressor (vs search)", unit="sample",
+              file=sys.stderr, disable=not progress) as bar:
+        for block in plan.chunks():
+            for rows, yb in design0.blocks(block, chunk=chunk):
+                builder.add(yb, block.tau[rows])
+                stats.add(yb, block.dq[rows], block.tau[rows])
+                bar.update(rows.stop - rows.start)
+    lsq0 = builder.build()
+    sigma = np.asarray(wls(lsq0).extra["sigma"], dtype=float)
+    vs, info = search_vs(lsq0, stats, sigma, ga or GASettings())
+    log.info("Stribeck velocities found by the GA stage: %s rad/s", np.round(vs, 5).tolist())
+    return vs, info
+
+
+def _model_record(design: Design, vs_search: dict[str, Any] | None) -> dict[str, Any]:
+    rec = design.friction.to_record()
+    if design.vs is not None:
+        rec["vs"] = [float(x) for x in design.vs]
+        rec["vs_source"] = "ga search" if vs_search is not None else "given"
+    if vs_search is not None:
+        rec["vs_search"] = {k: v for k, v in vs_search.items() if _jsonable(v)}
+    return rec
+
+
+def _condition_number(lsq: Any) -> float:
+    """2-norm condition number of the stacked (unweighted) base regressor of all joints."""
+    a, _ = lsq.stacked()
+    sv = np.linalg.svd(a, compute_uv=False)
+    return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+
+
+def _validate(
+    design: Design,
+    betas: dict[str, np.ndarray],
+    label: str,
+    session: Any,
+    settings: PreprocessSettings,
+    chunk: int,
+) -> tuple[dict[str, Any], ValidationData]:
+    robot = design.robot
+    path = session.path
+    try:
+        plan = plan_preprocess(session, settings)
+    except InputError as exc:
+        raise type(exc)(f"validation set {label!r}: {exc}") from exc
+    n = robot.n
+    ss = {m: np.zeros(n) for m in betas}
+    tau_ss = np.zeros(n)
+    m_samples = plan.samples
+    step = max(1, math.ceil(m_samples / PLOT_POINTS))
+    keep = np.arange(0, m_samples, step)
+    data = ValidationData(label, path, np.empty(keep.shape[0]), np.empty((keep.shape[0], n)))
+    pred_keep = {m: np.empty((keep.shape[0], n)) for m in betas}
+    pos = 0
+    for block in plan.chunks():
+        for rows, yb in design.blocks(block, chunk=chunk):
+            tau = block.tau[rows]
+            start, stop = pos + rows.start, pos + rows.stop
+            sel = (keep >= start) & (keep < stop)
+            local = keep[sel] - pos
+            data.t[sel], data.measured[sel] = block.t[local], block.tau[local]
+            tau_ss += np.sum(tau**2, axis=0)
+            for m, beta in betas.items():
+                pred = yb @ beta
+                ss[m] += np.sum((tau - pred) ** 2, axis=0)
+                pred_keep[m][sel] = pred[keep[sel] - start]
+        pos += block.samples
+    data.predicted = pred_keep
+    rms = {m: np.sqrt(v / m_samples) for m, v in ss.items()}
+    imp: dict[str, list[float]] = {}
+    if "wls" in rms:
+        ref = rms["wls"]
+        for m, v in rms.items():
+            if m != "wls":
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    pct = np.where(ref > 0, (ref - v) / ref * 100.0, 0.0)
+                imp[m] = [float(x) for x in pct]
+    record = {
+        "session": str(path),
+        "label": label,
+        "sha256": session.sha256,
+        "samples": session.samples,
+        "rms": {m: [float(x) for x in v] for m, v in rms.items()},
+        "torque_rms": [float(x) for x in np.sqrt(tau_ss / m_samples)],
+        "improvement_vs_wls_pct": imp,
+        "preprocessing": plan.info,
+    }
+    return record, data
