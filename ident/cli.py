@@ -1,4 +1,4 @@
-"""The ``ident`` command: ``ident run | predict | show``.
+"""The ``ident`` command: ``ident run | predict | show | export``.
 
 Every :class:`ident.errors.InputError` becomes one sentence on stderr and exit
 status 2, any other :class:`ident.errors.DynidError` one sentence and exit 1;
@@ -124,6 +124,12 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", help="predicted.parquet or .csv (default: next to the result)")
     pr.add_argument("--phase", help="use only rows whose 'phase' column has this value")
 
+    ex = sub.add_parser("export", help="write a method's identified inertials into the URDF")
+    ex.add_argument("result", help="result.json written by 'ident run'")
+    ex.add_argument("--urdf", required=True, metavar="OUT", help="URDF file to write")
+    ex.add_argument("--method", help="method (default: pc-wls, wls-ga, wls, ols: first present)")
+    ex.add_argument("--robot", help="source URDF (default: the one recorded in the result)")
+
     sh = sub.add_parser("show", help="print the tables of a result")
     sh.add_argument("result", help="result.json")
     return ap
@@ -199,6 +205,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"ident: note: {note}", file=sys.stderr)
         print(tables(result))
         print(f"wrote {out / 'result.json'} and {out / 'report.md'}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from ident.export import export_urdf
+
+    out = export_urdf(args.result, args.urdf, method=args.method, urdf=args.robot)
+    print(f"wrote {out}")
     return 0
 
 
@@ -310,7 +324,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ident: {_one_line(exc)}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.WARNING, format="ident: %(message)s")
-    commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show}
+    commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show,
+                "export": _cmd_export}
     try:
         return commands[args.command](args)
     except InputError as exc:
