@@ -51,7 +51,7 @@ log = logging.getLogger(__name__)
 #: Method keys in the result, in report order (the paper's three are the default).
 METHODS = ("ols", "wls", "wls-ga")
 #: Methods beyond the paper, run when asked for (``--methods pc-wls``).
-EXTRA_METHODS = ("pc-wls",)
+EXTRA_METHODS = ("pc-wls", "pc-wls-ga")
 ALL_METHODS = METHODS + EXTRA_METHODS
 #: At most this many samples of each validation set are kept for the torque plots.
 PLOT_POINTS = 4000
@@ -160,7 +160,8 @@ def identify_plan(
     t0 = time.perf_counter()
     methods = check_methods(methods)
     friction = friction or FrictionModel()
-    if ga is None and ("wls-ga" in methods or (friction.stribeck and friction.vs is None)):
+    if ga is None and ("wls-ga" in methods or "pc-wls-ga" in methods
+                       or (friction.stribeck and friction.vs is None)):
         from ident.estimators import GASettings
 
         ga = GASettings()
@@ -209,7 +210,7 @@ def identify_plan(
             rec["base_std_source"] = "none (the method gives no standard deviation)"
         rec["train_rms"] = [float(x) for x in train_rms]
         rec["seconds"] = float(est.seconds)
-        if m == "wls-ga":
+        if m in ("wls-ga", "pc-wls-ga"):
             rec["ga"] = _ga_record(est)
         else:
             rec["extra"] = {k: v for k, v in dict(est.extra or {}).items()
@@ -344,11 +345,17 @@ def _estimate(method: str, lsq: Any, done: dict[str, Any], ga: Any, progress: bo
         return wls(lsq)
     if "wls" not in done:  # the GA searches around the WLS estimate; pc-wls takes its weights
         done["wls"] = wls(lsq)
-    if method == "pc-wls":
+    if method in ("pc-wls", "pc-wls-ga") and "pc-wls" not in done:
         from ident.estimators.pcwls import pc_wls
 
-        return pc_wls(lsq, design, bound=pc_bound,
-                      sigma=np.asarray(done["wls"].extra["sigma"], dtype=float))
+        done["pc-wls"] = pc_wls(lsq, design, bound=pc_bound,
+                                sigma=np.asarray(done["wls"].extra["sigma"], dtype=float))
+    if method == "pc-wls":
+        return done["pc-wls"]
+    if method == "pc-wls-ga":  # the GA over full parameters, seeded by pc-wls
+        from ident.estimators.pcga import pc_wls_ga
+
+        return pc_wls_ga(lsq, design, done["pc-wls"], ga, progress=progress)
     return wls_ga(lsq, done["wls"], ga, progress=progress)
 
 
@@ -362,7 +369,7 @@ def _finite_or_none(values: Any) -> list[float | None]:
 
 def _ga_record(est: Any) -> dict[str, Any]:
     extra = dict(getattr(est, "extra", {}) or {})
-    rec = {k: v for k, v in extra.items() if _jsonable(v)}
+    rec = {k: v for k, v in extra.items() if _jsonable(v) and k != "full_parameters"}
     rec["best_fitness"] = [float(x) for x in extra.get("best_fitness", [])]
     return rec
 

@@ -90,7 +90,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--validate", action="append", default=[], type=_validation_arg,
                      metavar="LABEL=FILE", help="validation session (repeatable)")
     run.add_argument("--methods", nargs="+", default=None,
-                     help="methods to run: ols wls wls-ga pc-wls (default: ols wls wls-ga)")
+                     help="methods to run: ols wls wls-ga pc-wls pc-wls-ga "
+                     "(default: ols wls wls-ga)")
     run.add_argument("--pc-bound", type=float, metavar="FRACTION",
                      help="pc-wls: keep inertial parameters within this fraction of the URDF's")
     run.add_argument("--cutoff", type=float, help="low-pass cutoff in Hz (default: derived)")
@@ -165,7 +166,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                   "settings")
     methods = tuple(m.lower() for m in args.methods) if args.methods else METHODS
     ga = None
-    if "wls-ga" in methods:
+    if "wls-ga" in methods or "pc-wls-ga" in methods:
         from ident.estimators import GASettings
 
         ga_fields = {f.name for f in fields(GASettings)}

@@ -46,6 +46,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,16 +174,22 @@ def _fitness_fn(lsq: JointLSQ, seed: Estimate, kind: str):
 
 
 def wls_ga(
-    lsq: JointLSQ, seed: Estimate, settings: GASettings, *, progress: bool = False
+    lsq: JointLSQ, seed: Estimate, settings: GASettings, *, progress: bool = False,
+    fitness_fn: Callable[[np.ndarray], np.ndarray] | None = None, method: str = "wls-ga",
 ) -> Estimate:
-    """Genetic search around ``seed`` (normally the WLS estimate); see the module docstring."""
+    """Genetic search around ``seed`` (normally the WLS estimate); see the module docstring.
+
+    ``fitness_fn``: ``(P, r)`` candidates -> ``(P,)`` fitness, replacing Equation 7 (the
+    physically consistent variant searches full parameters with an infeasibility
+    penalty, :mod:`ident.estimators.pcga`); ``method`` names the estimate.
+    """
     t0 = time.perf_counter()
     s = settings
     rng = np.random.default_rng(s.seed)
     box = search_box(seed, s)
     r, nb, P = box.center.size, s.gene_bits, s.population
     L = r * nb
-    fitness = _fitness_fn(lsq, seed, s.fitness)
+    fitness = fitness_fn if fitness_fn is not None else _fitness_fn(lsq, seed, s.fitness)
 
     pop = rng.integers(0, 2, size=(P, L), dtype=np.uint8)
     pop[0] = encode(np.full(r, 1 << (nb - 1)), nb).reshape(L)
@@ -228,4 +235,4 @@ def wls_ga(
         "box_lower": box.lower.tolist(),
         "box_upper": box.upper.tolist(),
     }
-    return Estimate(method="wls-ga", base=beta, base_std=None, seconds=seconds, extra=extra)
+    return Estimate(method=method, base=beta, base_std=None, seconds=seconds, extra=extra)

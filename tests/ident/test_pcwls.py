@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -118,3 +119,56 @@ def test_pc_wls_stays_physical_where_wls_is_not_and_predicts_better(sessions) ->
 
     text = tables(res)
     assert "physically consistent" in text and "pseudo-inertia not PSD" in text
+
+
+def _eq7_norm(rec: dict) -> float:
+    return float(np.sqrt(np.sum(np.asarray(rec["train_rms"]) ** 2)))
+
+
+def test_pc_wls_ga_stays_consistent_and_no_worse_than_its_seed(sessions) -> None:
+    from ident.estimators import GASettings
+
+    ga = GASettings(population=24, generations=40, seed=3)
+    res = run(sessions["short"], out_dir=sessions["dir"] / "ga", methods=("pc-wls", "pc-wls-ga"),
+              ga=ga, progress=False, plots=False)
+    rec, seed = res["methods"]["pc-wls-ga"], res["methods"]["pc-wls"]
+    fit = rec["ga"]["best_fitness"]
+    assert all(b >= a for a, b in itertools.pairwise(fit))
+    assert rec["physically_consistent"], rec["inconsistent"]
+    assert _eq7_norm(rec) <= _eq7_norm(seed) * (1 + 1e-9)
+
+
+def test_penalised_fitness_ranks_an_infeasible_better_fit_below_a_feasible_one() -> None:
+    """Oracle: the truth (consistent) against the unconstrained LSQ fit of noisy data that
+    only an infeasible vector reaches: without the penalty the infeasible one would win."""
+    from ident.estimators import ols
+    from ident.estimators.pcga import penalised_fitness, violation
+    from ident.lsq import LSQBuilder
+
+    sim = simdata.sim_robot()
+    robot = load_robot()
+    base = compute_base(robot)
+    design = Design(robot, base, FrictionModel())
+    traj = simdata.fourier(sim, 1, fill=0.08)
+    t = np.arange(0, 6, 0.01)
+    q, dq, ddq = traj.sample(t)
+    tau = simdata.torque(sim, q, dq, ddq)
+    tau += np.random.default_rng(0).normal(size=tau.shape) * 0.05 * tau.std(axis=0)
+    from ident.regressor import regressor
+
+    builder = LSQBuilder(6, base.rank)
+    builder.add(base.reduce(regressor(robot, q, dq, ddq)), tau)
+    lsq = builder.build()
+    truth = model_parameters(robot, im=sim.im, fc=sim.fc, fv=sim.fv)
+    fit_ols = base.to_full(ols(lsq).base)  # zero where dependent: masses 0, not PSD
+    assert violation(truth, 6, FrictionModel())[0] == 0.0
+    assert violation(fit_ols, 6, FrictionModel())[0] > 0.0
+    bad = truth.copy()
+    bad[13 * 4 + 10] = -0.25  # joint5 Im: violation exactly 0.25
+    assert violation(bad, 6, FrictionModel())[0] == pytest.approx(0.25)
+    fitness, _ = penalised_fitness(lsq, design, base.from_full(truth))
+    cand = np.stack([truth, fit_ols])
+    res_ss = lsq.residual_ss(np.stack([base.from_full(truth), base.from_full(fit_ols)]))
+    assert res_ss[1].sum() < res_ss[0].sum()  # the infeasible one fits better...
+    f = fitness(cand)
+    assert f[0] > f[1]  # ...and still loses
