@@ -5,7 +5,9 @@ Run: ``.venv/bin/python bench/ident_bench.py [--samples 4000] [--repeat 3]``
 * regressor build time per sample against a bare loop of
   ``pinocchio.computeJointTorqueRegressor`` on the same states (target ratio ≤ 1.5);
 * WLS-GA with the paper's settings on the RH06 base, for two session lengths
-  (target ≤ 0.2 s, and independent of the length: the GA works on ``JointLSQ``).
+  (target ≤ 0.2 s, and independent of the length: the GA works on ``JointLSQ``);
+* pc-wls solve time on the RH06 (target < 5 s);
+* ``ident.identify`` wall time against the bare estimator chain it wraps.
 
 Engineer B's ``ident run`` timings live in ``bench/ident_run_bench.py``
 (``bench_ident_run()``); :func:`main` calls it when that file exists.
@@ -90,6 +92,72 @@ def bench_ga(robot: RobotModel, lengths: list[int], repeat: int) -> list[dict[st
     return rows
 
 
+def bench_pcwls(robot: RobotModel, n_samples: int, repeat: int) -> dict[str, float]:
+    """pc-wls (cvxpy + Clarabel, full 13n parameters, n LMIs) solve time on the robot."""
+    from ident.design import Design
+    from ident.estimators.pcwls import pc_wls
+    from ident.friction import FrictionModel
+
+    lsq = _session_lsq(robot, n_samples)
+    design = Design(robot, compute_base(robot), FrictionModel())
+    sigma = np.asarray(wls(lsq).extra["sigma"])
+    t = _best_of(lambda: pc_wls(lsq, design, sigma=sigma), repeat)
+    return {"samples": n_samples, "rank": lsq.r, "full": 13 * robot.n, "pcwls_s": t}
+
+
+def _trajectory_arrays(robot: RobotModel, seconds: float, rate: float):
+    """A smooth multi-sine motion inside the limits and its torque (arrays for identify)."""
+    from ident.regressor import predict
+
+    t = np.arange(round(seconds * rate)) / rate
+    rng = np.random.default_rng(1)
+    mid, half = (robot.q_min + robot.q_max) / 2, (robot.q_max - robot.q_min) / 2
+    w = 2 * np.pi * 0.1 * np.arange(1, 6)
+    amp = rng.normal(size=(5, robot.n)) / np.arange(1, 6)[:, None]
+    ph = np.outer(t, w)
+    raw = np.sin(ph) @ amp
+    scale = np.minimum(0.3 * np.minimum(half, np.pi) / np.abs(raw).max(axis=0),
+                       0.4 * robot.dq_max / np.abs(np.cos(ph) @ (amp * w[:, None])).max(axis=0))
+    a = amp * scale
+    q = mid + np.sin(ph) @ a
+    dq = np.cos(ph) @ (a * w[:, None])
+    ddq = -np.sin(ph) @ (a * w[:, None] ** 2)
+    p = model_parameters(robot, np.full(robot.n, 0.1), np.ones(robot.n), np.ones(robot.n))
+    tau = predict(robot, p, q, dq, ddq) + rng.normal(size=q.shape) * 0.05
+    return t, q, tau
+
+
+def bench_identify(robot: RobotModel, seconds: float, repeat: int) -> dict[str, float]:
+    """``ident.identify`` (ols, wls) against the bare chain it wraps: preprocess, base
+    regressor, LSQ, ols, wls, done by hand on the same arrays."""
+    import ident
+    from ident.api import _array_session
+    from ident.estimators import ols
+    from ident.pipeline import base_blocks
+    from ident.preprocess import preprocess
+
+    t, q, tau = _trajectory_arrays(robot, seconds, 200.0)
+    base = compute_base(robot)
+
+    def bare() -> None:
+        prep = preprocess(_array_session(robot, t, q, tau, None, None, 200.0, "<bench>"))
+        builder = LSQBuilder(robot.n, base.rank)
+        for rows, yb in base_blocks(robot, base, prep):
+            builder.add(yb, prep.tau[rows])
+        lsq = builder.build()
+        ols(lsq)
+        wls(lsq)
+
+    def api() -> None:
+        ident.identify(robot, t, q, tau, rate_hz=200.0, methods=("ols", "wls"))
+
+    t_bare, t_api = np.inf, np.inf
+    for _ in range(repeat):  # interleaved: the machine is shared
+        t_bare = min(t_bare, _best_of(bare, 1))
+        t_api = min(t_api, _best_of(api, 1))
+    return {"samples": t.size, "bare_s": t_bare, "api_s": t_api}
+
+
 def bench_ident_run_if_present() -> None:
     """Run ``bench/ident_run_bench.py`` (``ident run`` wall time and peak memory for 1, 5
     and 10 minutes at 500 Hz) in this same run, so one command prints every figure."""
@@ -121,6 +189,13 @@ def main(argv: list[str] | None = None) -> int:
     for g in bench_ga(robot, args.lengths, args.repeat):
         print(f"wls-ga ({robot.name}, rank {g['rank']}, session {g['samples']} samples, "
               f"paper settings): {g['ga_s']:.3f} s (target <= 0.2 s); wls {g['wls_s']*1e3:.1f} ms")
+    pc = bench_pcwls(robot, args.lengths[0], min(args.repeat, 3))
+    print(f"pc-wls ({robot.name}, {pc['full']} full parameters, rank {pc['rank']}, "
+          f"cvxpy/Clarabel): {pc['pcwls_s']:.3f} s (target < 5 s)")
+    ov = bench_identify(robot, 30.0, min(args.repeat, 3))
+    print(f"ident.identify (ols, wls; {ov['samples']} samples): {ov['api_s']:.3f} s against "
+          f"{ov['bare_s']:.3f} s for the bare chain; overhead {ov['api_s'] - ov['bare_s']:.3f} s "
+          "(the physical-consistency check of each method)")
     bench_ident_run_if_present()
     return 0
 
