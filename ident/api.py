@@ -34,6 +34,7 @@ from ident.errors import ConfigError, InputError
 from ident.friction import FrictionModel
 from ident.params import full_names
 from ident.preprocess import plan_preprocess
+from ident.report import BAD_REL_STD_PCT
 from ident.result import parameter_list
 
 __all__ = [
@@ -59,6 +60,7 @@ PLOT_POINTS = 4000
 CHUNK = 2000
 
 
+
 @dataclass(frozen=True)
 class Identification:
     """What one identification produced.
@@ -72,6 +74,7 @@ class Identification:
         methods: per method key, the record ``result.json`` carries (parameters, base,
             base_std, base_rel_std_pct, train_rms, consistency, model, ...).
         validation: one record per validation set (RMS per joint and method).
+        cross_validation: k-fold record (held-out RMS per method and joint), if asked.
         samples: training samples used.
         seconds: wall time of the identification (s).
     """
@@ -86,6 +89,7 @@ class Identification:
     samples: int
     seconds: float
     val_data: list[Any] = field(default_factory=list, repr=False)
+    cross_validation: dict[str, Any] | None = None
 
     def base_estimate(self, method: str) -> np.ndarray:
         """``(width,)`` extended base parameters of ``method``."""
@@ -148,8 +152,12 @@ def identify_plan(
     chunk: int = CHUNK,
     base_seed: int = 0,
     progress: bool = False,
+    cv_folds: int = 0,
 ) -> Identification:
     """The core of :func:`identify` and ``ident run`` over a preprocessing ``plan``.
+
+    ``cv_folds``: k >= 2 adds k-fold cross-validation over trajectory periods
+    (:mod:`ident.crossval`) of the LSQ methods asked (ols, wls, pc-wls; else wls).
 
     ``validations``: ``(label, session)`` pairs (:class:`ident.session.Session` or a
     streamed :class:`ident.session_stream.SessionFile`), preprocessed with the plan's
@@ -173,7 +181,8 @@ def identify_plan(
     else:
         design = Design(robot, base, friction,
                         friction.stribeck_velocity(None, robot.n) if friction.stribeck else None)
-    lsq = _build_lsq(design, plan, chunk, progress)
+    folds = _fold_builders(design, plan, cv_folds) if cv_folds else None
+    lsq = _build_lsq(design, plan, chunk, progress, folds)
     m_samples, prep_info, prep_settings = plan.samples, plan.info, plan.settings
     del plan  # only the normal-equation factors are needed from here on
     records: dict[str, Any] = {}
@@ -199,7 +208,10 @@ def identify_plan(
             rec["model"] = _model_record(design, vs_search)
         if est.base_std is not None:
             rec["base_std"] = _finite_or_zero(est.base_std)
-            rec["base_rel_std_pct"] = _finite_or_none(est.relative_std_pct())
+            rel = est.relative_std_pct()
+            rec["base_rel_std_pct"] = _finite_or_none(rel)
+            rec["base_poorly_identified"] = [
+                i for i, x in enumerate(np.asarray(rel, dtype=float)) if not x <= BAD_REL_STD_PCT]
             rec["base_std_source"] = m
         elif "wls" in done and done["wls"].base_std is not None:
             # the GA gives none; its search box is scaled by the WLS ones
@@ -225,6 +237,7 @@ def identify_plan(
         val_records.append(rec)
         val_data.append(data)
 
+    cv = _cross_validation(folds, design, methods, pc_bound) if folds is not None else None
     fn = full_names(robot.joint_names)
     base_rec = {
         "rank": design.width,
@@ -235,7 +248,7 @@ def identify_plan(
     return Identification(
         robot=robot, design=design, settings=prep_settings, preprocessing=dict(prep_info),
         base=base_rec, methods=records, validation=val_records, samples=m_samples,
-        seconds=time.perf_counter() - t0, val_data=val_data,
+        seconds=time.perf_counter() - t0, val_data=val_data, cross_validation=cv,
     )
 
 
@@ -290,6 +303,7 @@ def identify(
     pc_bound: float | None = None,
     validations: Mapping[str, tuple[Any, Any, Any]] | None = None,
     base_seed: int = 0,
+    cv_folds: int = 0,
 ) -> Identification:
     """Identify from arrays: ``t (N,)`` s, ``q (N, n)`` rad, ``tau (N, n)`` N·m.
 
@@ -303,6 +317,7 @@ def identify(
         methods: any of ``ols, wls, wls-ga, pc-wls``.
         friction: the :class:`ident.friction.FrictionModel` (default: the paper's).
         validations: ``{label: (t, q, tau)}`` held-out arrays to validate on.
+        cv_folds: k >= 2 for k-fold cross-validation (contiguous spans of the arrays).
 
     Raises :class:`ident.errors.InputError` for bad arrays or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
@@ -319,7 +334,7 @@ def identify(
     return identify_plan(robot, plan, methods=methods, friction=friction, ga=ga,
                          pc_bound=pc_bound, validations=vals,
                          rate_hz=settings.rate_hz if settings else None,
-                         base_seed=base_seed)
+                         base_seed=base_seed, cv_folds=cv_folds)
 
 
 @dataclass
@@ -404,8 +419,10 @@ def _consistency_record(design: Design, beta: np.ndarray, p_ext: np.ndarray,
     return rec
 
 
-def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool) -> Any:
-    """One streaming pass: preprocessed blocks -> extended base regressor -> JointLSQ."""
+def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool,
+               folds: Any = None) -> Any:
+    """One streaming pass: preprocessed blocks -> extended base regressor -> JointLSQ
+    (and, given :class:`ident.crossval.FoldBuilders`, each fold's own factors)."""
     from ident.lsq import LSQBuilder
 
     builder = LSQBuilder(design.n, design.width)
@@ -414,8 +431,38 @@ def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool) -> Any:
         for block in plan.chunks():  # preprocessed block by block: memory stays bounded
             for rows, yb in design.blocks(block, chunk=chunk):
                 builder.add(yb, block.tau[rows])
+                if folds is not None:
+                    folds.add(yb, block.tau[rows], block.t[rows])
                 bar.update(rows.stop - rows.start)
     return builder.build()
+
+
+def _fold_builders(design: Design, plan: Any, k: int) -> Any:
+    from ident.crossval import FoldBuilders, trajectory_period_s
+
+    if k < 2:
+        raise ConfigError(f"cross-validation needs at least 2 folds, got {k}.")
+    rate = float(plan.settings.rate_hz)
+    first, last = plan.segments[0], plan.segments[-1]
+    t_end = last.t0 + (last.n_grid - 1) / rate
+    return FoldBuilders(design.n, design.width, k, first.t0, t_end - first.t0,
+                        trajectory_period_s(plan.session.meta))
+
+
+def _cross_validation(folds: Any, design: Design, methods: Sequence[str],
+                      pc_bound: float | None) -> dict[str, Any]:
+    from ident.crossval import cross_validate
+    from ident.estimators import ols, wls
+
+    def pcwls(lsq: Any) -> np.ndarray:
+        from ident.estimators.pcwls import pc_wls
+
+        return np.asarray(pc_wls(lsq, design, bound=pc_bound).base)
+
+    table = {"ols": lambda lsq: ols(lsq).base, "wls": lambda lsq: wls(lsq).base,
+             "pc-wls": pcwls}
+    chosen = {m: fn for m, fn in table.items() if m in methods} or {"wls": table["wls"]}
+    return cross_validate(folds.build(), chosen, folds.split)
 
 
 def _search_stribeck(robot: Any, base: Any, friction: FrictionModel, plan: Any, ga: Any,

@@ -92,6 +92,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--methods", nargs="+", default=None,
                      help="methods to run: ols wls wls-ga pc-wls pc-wls-ga "
                      "(default: ols wls wls-ga)")
+    run.add_argument("--cv", type=int, metavar="K", default=0,
+                     help="K-fold cross-validation over trajectory periods (K >= 2)")
     run.add_argument("--pc-bound", type=float, metavar="FRACTION",
                      help="pc-wls: keep inertial parameters within this fraction of the URDF's")
     run.add_argument("--cutoff", type=float, help="low-pass cutoff in Hz (default: derived)")
@@ -198,6 +200,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         phase=args.phase,
         friction=friction,
         pc_bound=args.pc_bound,
+        cv_folds=args.cv,
     )
     if not args.quiet:
         from ident.report import tables

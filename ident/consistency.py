@@ -20,6 +20,7 @@ vector directly (the URDF export needs that).
 from __future__ import annotations
 
 import logging
+import warnings
 from typing import Any
 
 import numpy as np
@@ -148,7 +149,9 @@ def check_base(design: Any, x: np.ndarray, tol: float = TOL
     obj = cp.sum(t) + cp.sum(u) + 1e-9 / scale * cp.sum_squares(P - prior)
     prob = cp.Problem(cp.Minimize(obj), cons)
     try:
-        prob.solve(solver=cp.CLARABEL)
+        with warnings.catch_warnings():  # an inaccurate solve is recorded as status
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=cp.CLARABEL)
     except cp.error.SolverError as exc:
         log.warning("consistency check failed to solve (%s)", exc)
         return False, [{"joint": "-", "what": f"check failed ({exc})"}], None

@@ -120,6 +120,7 @@ def run(
     phase: str | None = None,
     friction: Any = None,
     pc_bound: float | None = None,
+    cv_folds: int = 0,
 ) -> dict[str, Any]:
     """Identify the robot's base parameters from one session and validate them.
 
@@ -129,7 +130,9 @@ def run(
     session and of every validation set. ``friction``: an
     :class:`ident.friction.FrictionModel` (default: the paper's ``fc·sign(dq) + fv·dq``);
     a Stribeck term with unknown ``vs`` costs a second pass over the session (the
-    GA stage of :mod:`ident.estimators.stribeck` picks ``vs`` in between). Raises
+    GA stage of :mod:`ident.estimators.stribeck` picks ``vs`` in between). ``cv_folds``:
+    k-fold cross-validation over trajectory periods (``cross_validation`` in the result).
+    Raises
     :class:`ident.errors.InputError` subclasses for bad files or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
     """
@@ -175,7 +178,8 @@ def run(
             raise type(exc)(f"validation set {label!r}: {exc}") from exc
     ident_ = identify_plan(robot, plan, methods=methods, friction=friction, ga=ga,
                            pc_bound=pc_bound, validations=vals, rate_hz=settings.rate_hz,
-                           chunk=chunk, base_seed=base_seed, progress=progress)
+                           chunk=chunk, base_seed=base_seed, progress=progress,
+                           cv_folds=cv_folds)
     del plan, session
     result: dict[str, Any] = {
         "format": RESULT_FORMAT,
@@ -193,6 +197,7 @@ def run(
         "base": ident_.base,
         "methods": ident_.methods,
         "validation": ident_.validation,
+        **({"cross_validation": ident_.cross_validation} if ident_.cross_validation else {}),
         "seconds_total": time.perf_counter() - t_start,
     }
     out.mkdir(parents=True, exist_ok=True)

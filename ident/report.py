@@ -109,6 +109,14 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
                 ["joint", *mi],
                 [[j, *(imp[m][k] for m in mi)] for k, j in enumerate(joints)],
             ))
+    cv = result.get("cross_validation")
+    if isinstance(cv, dict) and cv.get("rms"):
+        ms = list(cv["rms"])
+        out.append((
+            f"Cross-validation torque RMS (N·m), {cv['folds']} folds ({cv['split']})",
+            ["joint", *ms],
+            [[j, *(cv["rms"][m][k] for m in ms)] for k, j in enumerate(joints)],
+        ))
     out.append((
         "Physical consistency",
         ["method", "physically consistent", "inconsistent"],
@@ -139,7 +147,8 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
     return out
 
 
-#: A base parameter whose relative standard deviation exceeds this (%) is badly identified.
+#: A base parameter whose relative standard deviation exceeds this (%) is badly identified
+#: (flagged here and in each method's ``base_poorly_identified``).
 BAD_REL_STD_PCT = 10.0
 
 

@@ -23,6 +23,7 @@ reproduce it exactly.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -82,7 +83,9 @@ def pc_wls(lsq: JointLSQ, design: Any, *, bound: float | None = None,
             cons += [P[sl] >= prior[sl] - half, P[sl] <= prior[sl] + half]
     prob = cp.Problem(cp.Minimize(obj), cons)
     try:
-        prob.solve(solver=cp.CLARABEL, **SOLVER_TOL)
+        with warnings.catch_warnings():  # an inaccurate solve is recorded as status
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=cp.CLARABEL, **SOLVER_TOL)
     except cp.error.SolverError as exc:
         raise IdentificationError(f"pc-wls: the conic solver failed ({exc}).") from exc
     if P.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
