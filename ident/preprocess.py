@@ -12,8 +12,9 @@ Steps, per segment (a run of valid samples with no gap longer than
 4. trim ``trim_s`` from both ends of the segment (filter and difference edges);
 5. keep every ``decimate``-th sample.
 
-The raw file is never altered. Every setting used, including the derived ones, is
-returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
+The stages are the free functions of :mod:`ident.filters` (tested there against noise
+and known signals). The raw file is never altered. Every setting used, including the
+derived ones, is returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
 
 The input may be a :class:`ident.session.Session` in memory or a
 :class:`ident.session.SessionFile` streamed: the plan takes a few passes over the
@@ -36,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from ident import filters
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
 from ident.friction import coulomb_sign
@@ -189,9 +191,7 @@ def resolve_settings(session: SessionData, settings: PreprocessSettings,
 
 
 def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    from scipy.interpolate import CubicSpline
-
-    return np.asarray(CubicSpline(t, x, axis=0)(grid))
+    return filters.resample(t, x, grid)
 
 
 def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool,
@@ -293,12 +293,11 @@ class PrepPlan:
 
     def chunks(self, chunk: int | None = None) -> Iterator[Prepared]:
         """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`)."""
-        from scipy.signal import butter, sosfiltfilt
-
         s, session = self.settings, self.session
         assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
         period = 1.0 / s.rate_hz
-        sos = butter(s.filter_order, s.cutoff_hz, btype="low", fs=s.rate_hz, output="sos")
+        sos = filters.butterworth(s.filter_order, s.cutoff_hz, s.rate_hz)
+        lowpass, derivative = filters.lowpass, filters.differentiate
         padlen = _padlen(sos)
         n_trim = _n_trim(s)
         n = session.n
@@ -352,23 +351,23 @@ class PrepPlan:
                        for key in ("q", "dq", "ddq", "tau", "sgn", "abs")}
                 kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
-                    qf = sosfiltfilt(sos, on_grid(buf.q[raw, j]), padlen=padlen)
+                    qf = lowpass(on_grid(buf.q[raw, j]), sos, padlen=padlen)
                     if s.use_drive_velocity:
                         assert buf.dq is not None
-                        dqf = sosfiltfilt(sos, on_grid(buf.dq[raw, j]), padlen=padlen)
+                        dqf = lowpass(on_grid(buf.dq[raw, j]), sos, padlen=padlen)
                     else:
-                        dqf = np.gradient(qf, period, edge_order=2)
-                    ddqf = np.gradient(dqf, period, edge_order=2)
+                        dqf = derivative(qf, period)
+                    ddqf = derivative(dqf, period)
                     if s.filter_coulomb:
                         sgn, sgn_abs = (
-                            sosfiltfilt(sos, _coulomb(grid, dqf, ts, resampled=not seg.uniform,
-                                                      kind=kind, v0=v0, absolute=ab),
-                                        padlen=padlen)
+                            lowpass(_coulomb(grid, dqf, ts, resampled=not seg.uniform,
+                                             kind=kind, v0=v0, absolute=ab),
+                                    sos, padlen=padlen)
                             for ab in (False, True))
                     else:
                         sgn = coulomb_sign(dqf, kind, v0)
                         sgn_abs = np.abs(sgn)
-                    tauf = sosfiltfilt(sos, on_grid(buf.tau[raw, j]), padlen=padlen)
+                    tauf = lowpass(on_grid(buf.tau[raw, j]), sos, padlen=padlen)
                     out["q"][:, j] = qf[keep]
                     out["dq"][:, j] = dqf[keep]
                     out["ddq"][:, j] = ddqf[keep]
@@ -391,7 +390,7 @@ class PrepPlan:
 
 
 def _padlen(sos: np.ndarray) -> int:
-    return 3 * (2 * sos.shape[0] + 1)
+    return filters.padlen_of(sos)
 
 
 def _n_trim(s: PreprocessSettings) -> int:
@@ -416,9 +415,7 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
         raise ConfigError(
             f"{session.path}: drive velocity was asked for but the file has no dq columns."
         )
-    from scipy.signal import butter
-
-    padlen = _padlen(butter(s.filter_order, s.cutoff_hz, btype="low", fs=rate, output="sos"))
+    padlen = _padlen(filters.butterworth(s.filter_order, s.cutoff_hz, rate))
     n_trim = _n_trim(s)
     segs = segment_bounds(session, nominal, s.max_gap_periods, period, s.uniform_tolerance)
     n = session.n
