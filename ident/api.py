@@ -181,6 +181,9 @@ def identify_plan(
     else:
         design = Design(robot, base, friction,
                         friction.stribeck_velocity(None, robot.n) if friction.stribeck else None)
+    if design.vs is not None:  # the preprocessing builds (and filters) the Stribeck column
+        plan = replace(plan, settings=replace(plan.settings,
+                                              stribeck_vs=tuple(float(v) for v in design.vs)))
     folds = _fold_builders(design, plan, cv_folds) if cv_folds else None
     lsq = _build_lsq(design, plan, chunk, progress, folds)
     m_samples, prep_info, prep_settings = plan.samples, plan.info, plan.settings

@@ -261,7 +261,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
             for block in plan.chunks():
                 pred = predict_full(robot, friction, params, vs, block.q, block.dq,
                                     block.ddq, coulomb=block.coulomb,
-                                    coulomb_abs=block.coulomb_abs)
+                                    coulomb_abs=block.coulomb_abs,
+                                    stribeck=_stribeck_column(block, friction, vs))
                 writer.write(block.t, pred, block.tau)
                 ss += np.sum((block.tau - pred) ** 2, axis=0)
         os.chmod(tmp, 0o644)
@@ -273,6 +274,16 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     print(f"wrote {out} ({plan.samples} samples); RMS per joint (N·m): "
           + " ".join(f"{x:.4g}" for x in rms))
     return 0
+
+
+def _stribeck_column(block: Any, friction: Any, vs: Any) -> Any:
+    """The block's filtered Stribeck column when it was built for this method's ``vs``."""
+    import numpy as np
+
+    built = block.settings.stribeck_vs
+    if block.stribeck is None or vs is None or built is None or not friction.stribeck:
+        return None
+    return block.stribeck if np.allclose(built, vs, rtol=1e-12, atol=0) else None
 
 
 class _BlockWriter:

@@ -50,6 +50,9 @@ class PreprocessSettings:
     - ``coulomb_sign``, ``coulomb_v0``: the Coulomb sign function of the friction model
       (:class:`ident.friction.FrictionModel`: ``sign``, ``threshold`` or ``tanh`` with
       velocity scale ``coulomb_v0`` rad/s) that the Coulomb regressor is built with.
+    - ``stribeck_vs``: per-joint Stribeck velocities (rad/s) when the friction model has a
+      Stribeck term of known ``vs``: its column ``s(dq)·exp(-(dq/vs)²)`` is then built by
+      the preprocessing and filtered like tau (as the Coulomb one).
     - ``rate_hz``: rate of the uniform grid the data are resampled onto; default the
       median sample interval.
     - ``max_gap_periods``: a gap longer than this many nominal periods splits the data into
@@ -70,6 +73,7 @@ class PreprocessSettings:
     filter_coulomb: bool = True
     coulomb_sign: str = "sign"
     coulomb_v0: float = 0.0
+    stribeck_vs: tuple[float, ...] | None = None
     rate_hz: float | None = None
     max_gap_periods: float = 3.5
     uniform_tolerance: float = 0.01
@@ -99,6 +103,15 @@ class PreprocessSettings:
         if self.coulomb_sign != "sign" and not self.coulomb_v0 > 0:
             raise ConfigError(f"the {self.coulomb_sign} Coulomb sign needs a positive v0, got "
                               f"{self.coulomb_v0!r}.")
+        if self.stribeck_vs is not None:
+            try:
+                vs = tuple(float(v) for v in self.stribeck_vs)
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"stribeck_vs must be a list of velocities, got "
+                                  f"{self.stribeck_vs!r}.") from exc
+            if not vs or not all(v > 0 and v < float("inf") for v in vs):
+                raise ConfigError(f"stribeck_vs must be positive velocities, got {vs!r}.")
+            object.__setattr__(self, "stribeck_vs", vs)
         if not self.max_gap_periods > 1:
             raise ConfigError(f"max gap must exceed one period, got {self.max_gap_periods!r}.")
 

@@ -67,7 +67,7 @@ class Design:
 
     def columns(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
                 coulomb: np.ndarray | None, chunk: int = CHUNK, *,
-                coulomb_abs: np.ndarray | None = None,
+                coulomb_abs: np.ndarray | None = None, stribeck: np.ndarray | None = None,
                 ) -> Iterator[tuple[slice, np.ndarray, np.ndarray]]:
         """Yield ``(rows, Y, E)``: the full ``(N, n, 13n)`` regressor with this model's
         Coulomb column and the extras ``(N, n, n·k)`` (each joint's on its own row).
@@ -82,8 +82,9 @@ class Design:
         for rows, y in regressor_chunks(self.robot, q, dq, ddq, chunk=chunk):
             sg = None if coulomb is None else coulomb[rows]
             ab = None if coulomb_abs is None else coulomb_abs[rows]
+            st = None if stribeck is None else stribeck[rows]
             fc_col, extra = self.friction.coulomb_columns(dq[rows], self.vs, sign=sg,
-                                                          abs_sign=ab)
+                                                          abs_sign=ab, stribeck=st)
             y[:, rows_j, cols_fc] = fc_col
             e = np.zeros((y.shape[0], n, n * self.k))
             for j in range(n):
@@ -93,8 +94,19 @@ class Design:
     def blocks(self, prep: Any, chunk: int = CHUNK) -> Iterator[tuple[slice, np.ndarray]]:
         """Yield ``(rows, Phi)``: extended base regressor blocks ``(len(rows), n, width)``."""
         for rows, y, e in self.columns(prep.q, prep.dq, prep.ddq, prep.coulomb, chunk,
-                                       coulomb_abs=getattr(prep, "coulomb_abs", None)):
+                                       coulomb_abs=getattr(prep, "coulomb_abs", None),
+                                       stribeck=self._stribeck_of(prep)):
             yield rows, np.concatenate([self.base.reduce(y), e], axis=2)
+
+    def _stribeck_of(self, prep: Any) -> np.ndarray | None:
+        """The preprocessing's filtered Stribeck column, if built for this model's ``vs``."""
+        col = getattr(prep, "stribeck", None)
+        if col is None or not self.friction.stribeck or self.vs is None:
+            return None
+        built = getattr(prep.settings, "stribeck_vs", None)
+        if built is None or not np.allclose(np.asarray(built), self.vs, rtol=1e-12, atol=0):
+            return None
+        return np.asarray(col)
 
     def to_full(self, x: np.ndarray) -> np.ndarray:
         """Extended base ``(width,)`` -> extended full ``(13n + n·k,)`` reproducing it."""
@@ -193,12 +205,12 @@ def extended_parameters(result: Mapping[str, Any], method: str, path: Path | str
 def predict_full(robot: Any, friction: FrictionModel, p_ext: np.ndarray, vs: np.ndarray | None,
                  q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, *,
                  coulomb: np.ndarray | None = None, coulomb_abs: np.ndarray | None = None,
-                 chunk: int = CHUNK) -> np.ndarray:
+                 stribeck: np.ndarray | None = None, chunk: int = CHUNK) -> np.ndarray:
     """Joint torque ``(N, n)`` N·m of an extended full vector on ``(N, n)`` states.
 
     ``coulomb``, ``coulomb_abs``: the preprocessing's ``s(dq)`` and ``|s(dq)|`` columns
-    (``prep.coulomb``, ``prep.coulomb_abs``); ``None`` takes the model's ``s(dq)`` of the
-    states given (unfiltered use, e.g. feed-forward).
+    (``prep.coulomb``, ``prep.coulomb_abs``) and its Stribeck column (``prep.stribeck``);
+    ``None`` takes the model's terms of the states given (unfiltered, e.g. feed-forward).
     """
     design = Design(robot, _NoBase(N_PARAMS * robot.n), friction,
                     None if vs is None else np.asarray(vs, dtype=float))
@@ -206,7 +218,8 @@ def predict_full(robot: Any, friction: FrictionModel, p_ext: np.ndarray, vs: np.
     m = N_PARAMS * robot.n
     q, dq, ddq = (np.asarray(a, dtype=float) for a in (q, dq, ddq))
     out = np.empty(q.shape)
-    for rows, y, e in design.columns(q, dq, ddq, coulomb, chunk, coulomb_abs=coulomb_abs):
+    for rows, y, e in design.columns(q, dq, ddq, coulomb, chunk, coulomb_abs=coulomb_abs,
+                                     stribeck=stribeck):
         out[rows] = y @ p[:m] + e @ p[m:]
     return out
 

@@ -149,7 +149,7 @@ class FrictionModel:
 
     def coulomb_columns(
         self, dq: np.ndarray, vs: np.ndarray | None = None, *, sign: np.ndarray | None = None,
-        abs_sign: np.ndarray | None = None,
+        abs_sign: np.ndarray | None = None, stribeck: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(fc_col, extra)`` for ``dq (N, n)``: the contract ``fc`` column ``(N, n)`` and the
         linear extras ``(N, n, k)`` (:attr:`extra_linear` order) of each joint's own row.
@@ -157,7 +157,8 @@ class FrictionModel:
         ``vs``: ``(n,)`` Stribeck velocities (needed when :attr:`stribeck`); ``sign`` and
         ``abs_sign``: precomputed ``s(dq)`` and ``|s(dq)|`` (the preprocessing's
         parallel-filtered ``prep.coulomb`` and ``prep.coulomb_abs``); default from ``dq``.
-        The Stribeck column is always built from ``dq`` itself (not parallel filtered).
+        ``stribeck``: the preprocessing's (filtered) Stribeck column ``prep.stribeck``;
+        default ``s(dq)·exp(-(dq/vs)²)`` of ``dq`` itself.
         """
         dq = np.asarray(dq, dtype=float)
         raw = self.coulomb_sign(dq)
@@ -170,8 +171,11 @@ class FrictionModel:
         if self.asymmetric:
             cols.append(0.5 * (s - a))
         if self.stribeck:
-            v = self.stribeck_velocity(vs, dq.shape[1])
-            cols.append(raw * np.exp(-((dq / v) ** 2)))
+            if stribeck is not None:
+                cols.append(np.asarray(stribeck, dtype=float))
+            else:
+                v = self.stribeck_velocity(vs, dq.shape[1])
+                cols.append(raw * np.exp(-((dq / v) ** 2)))
         extra = np.stack(cols, axis=-1) if cols else np.zeros((*dq.shape, 0))
         return fc_col, extra
 

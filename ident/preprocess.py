@@ -88,6 +88,8 @@ class Prepared:
     notes: list[str] = field(default_factory=list)
     #: ``|s(dq)|`` treated like ``coulomb`` (direction-dependent Coulomb levels need it).
     coulomb_abs: np.ndarray | None = None
+    #: ``s(dq)·exp(-(dq/vs)²)`` treated like ``coulomb``, when ``settings.stribeck_vs``.
+    stribeck: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -195,7 +197,8 @@ def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 
 def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool,
-             kind: str = "sign", v0: float = 0.0, absolute: bool = False) -> np.ndarray:
+             kind: str = "sign", v0: float = 0.0, absolute: bool = False,
+             vs: float | None = None) -> np.ndarray:
     """The Coulomb regressor ``sign(dq)`` on the grid, treated exactly like tau.
 
     When the samples were resampled, the measured torque's friction steps were seen
@@ -205,6 +208,8 @@ def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bo
     """
     def fn(v: np.ndarray) -> np.ndarray:
         sg = coulomb_sign(v, kind, v0)
+        if vs is not None:  # the Stribeck column
+            return sg * np.exp(-((v / vs) ** 2))
         return np.abs(sg) if absolute else sg
 
     if not resampled:
@@ -348,7 +353,8 @@ class PrepPlan:
                 keep = slice(g0 - w0, g1 - w0, s.decimate)
                 size = len(range(g0, g1, s.decimate))
                 out = {key: np.empty((size, n))
-                       for key in ("q", "dq", "ddq", "tau", "sgn", "abs")}
+                       for key in ("q", "dq", "ddq", "tau", "sgn", "abs", "str")}
+                vs_all = s.stribeck_vs
                 kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
                     qf = lowpass(on_grid(buf.q[raw, j]), sos, padlen=padlen)
@@ -367,6 +373,11 @@ class PrepPlan:
                     else:
                         sgn = coulomb_sign(dqf, kind, v0)
                         sgn_abs = np.abs(sgn)
+                    if vs_all is not None:
+                        raw_str = _coulomb(grid, dqf, ts, resampled=not seg.uniform, kind=kind,
+                                           v0=v0, vs=vs_all[j])
+                        out["str"][:, j] = (lowpass(raw_str, sos, padlen=padlen)
+                                            if s.filter_coulomb else raw_str)[keep]
                     tauf = lowpass(on_grid(buf.tau[raw, j]), sos, padlen=padlen)
                     out["q"][:, j] = qf[keep]
                     out["dq"][:, j] = dqf[keep]
@@ -386,6 +397,7 @@ class PrepPlan:
                     info=self.info,
                     notes=self.notes,
                     coulomb_abs=out["abs"],
+                    stribeck=out["str"] if vs_all is not None else None,
                 )
 
 
@@ -490,8 +502,10 @@ def preprocess(
     """
     plan = plan_preprocess(session, settings)
     n, used = session.n, plan.samples
-    arr = {key: np.empty((used, n)) for key in ("q", "dq", "ddq", "tau", "coulomb",
-                                                 "coulomb_abs")}
+    keys = ["q", "dq", "ddq", "tau", "coulomb", "coulomb_abs"]
+    if plan.settings.stribeck_vs is not None:
+        keys.append("stribeck")
+    arr = {key: np.empty((used, n)) for key in keys}
     t = np.empty(used)
     segment = np.empty(used, dtype=np.int64)
     pos = 0
@@ -514,6 +528,7 @@ def preprocess(
         info=plan.info,
         notes=plan.notes,
         coulomb_abs=arr["coulomb_abs"],
+        stribeck=arr.get("stribeck"),
     )
 
 

@@ -111,8 +111,7 @@ def test_stribeck_velocity_found_by_the_ga_stage_within_10pct(stribeck_runs) -> 
     # joints whose Stribeck term is large against their torque: vs within 10 %
     for k in range(3):
         assert abs(got_vs[k] / VS - 1) < 0.10, (k, got_vs)
-        # fs comes out low (~0.63 FS): its column is not filtered in parallel with tau
-        assert 0.5 < got_fs[k] / FS[k] < 1.1, (k, got_fs)
+        assert abs(got_fs[k] / FS[k] - 1) < 0.10, (k, got_fs)
 
 
 def test_stribeck_model_only_explains_the_data_when_the_option_is_on(stribeck_runs) -> None:
