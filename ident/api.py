@@ -209,17 +209,18 @@ def identify_plan(
                                        full is not None))
         if not friction.is_default:
             rec["model"] = _model_record(design, vs_search)
-        if est.base_std is not None:
-            rec["base_std"] = _finite_or_zero(est.base_std)
-            rel = est.relative_std_pct()
+        std, source = est.base_std, m
+        if std is None and "wls" in done and done["wls"].base_std is not None:
+            # the GA and pc-wls give none: WLS's, the weights they use / the box they scale
+            std, source = done["wls"].base_std, "wls"
+        if std is not None:
+            rec["base_std"] = _finite_or_zero(std)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = np.where(beta == 0.0, np.inf, 100.0 * np.asarray(std) / np.abs(beta))
             rec["base_rel_std_pct"] = _finite_or_none(rel)
             rec["base_poorly_identified"] = [
                 i for i, x in enumerate(np.asarray(rel, dtype=float)) if not x <= BAD_REL_STD_PCT]
-            rec["base_std_source"] = m
-        elif "wls" in done and done["wls"].base_std is not None:
-            # the GA gives none; its search box is scaled by the WLS ones
-            rec["base_std"] = _finite_or_zero(done["wls"].base_std)
-            rec["base_std_source"] = "wls"
+            rec["base_std_source"] = source
         else:
             rec["base_std"] = [0.0] * design.width
             rec["base_std_source"] = "none (the method gives no standard deviation)"

@@ -13,7 +13,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["format_table", "tables", "write_report"]
+__all__ = ["BAD_REL_STD_PCT", "format_table", "tables", "write_report"]
+
+#: Methods whose standard deviations are WLS's (no σ% column of their own).
+GA_METHODS = ("wls-ga", "pc-wls-ga")
+#: A base parameter whose relative standard deviation exceeds this (%) is badly identified
+#: (flagged here and in each method's ``base_poorly_identified``).
+BAD_REL_STD_PCT = 10.0
 
 
 def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -128,14 +134,14 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
     base = result["base"]
     header = ["#", "base parameter"]
     for m in methods:
-        header += [m, f"{m} σ%"] if m != "wls-ga" else [m]
+        header += [m, f"{m} σ%"] if m not in GA_METHODS else [m]
     rows = []
     for i, name in enumerate(base["names"]):
         row: list[Any] = [i + 1, name if len(name) <= 60 else name[:57] + "..."]
         for m in methods:
             rec = result["methods"][m]
             row.append(rec["base"][i])
-            if m != "wls-ga":
+            if m not in GA_METHODS:
                 rel = rec.get("base_rel_std_pct")
                 row.append(_flagged(rel[i]) if rel else None)
         rows.append(row)
@@ -147,9 +153,6 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
     return out
 
 
-#: A base parameter whose relative standard deviation exceeds this (%) is badly identified
-#: (flagged here and in each method's ``base_poorly_identified``).
-BAD_REL_STD_PCT = 10.0
 
 
 def _flagged(rel: float | None) -> Any:

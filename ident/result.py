@@ -212,6 +212,7 @@ def validate_result(result: Any, path: Path | str = "result.json") -> None:
         _num_list(_need(rec, "train_rms", path, where), n, path, f"{where}.train_rms")
         if not _num(_need(rec, "seconds", path, where)):
             raise _fail(path, f"{where}.seconds", "is not a finite number")
+        _check_consistency_fields(rec, rank, path, where)
         if m == "wls-ga":
             ga = _need(rec, "ga", path, where)
             for key in GA_KEYS:
@@ -235,6 +236,26 @@ def validate_result(result: Any, path: Path | str = "result.json") -> None:
             raise _fail(path, f"{where}.improvement_vs_wls_pct", "is not an object")
         for m, values in imp.items():
             _num_list(values, n, path, f"{where}.improvement_vs_wls_pct.{m}")
+
+
+def _check_consistency_fields(rec: Mapping[str, Any], rank: int, path: Path | str,
+                              where: str) -> None:
+    """The contract's optional friction/consistency fields, when present, are well formed."""
+    pc = rec.get("physically_consistent")
+    if pc is not None and not isinstance(pc, bool):
+        raise _fail(path, f"{where}.physically_consistent", "is not true or false")
+    bad = rec.get("inconsistent")
+    if bad is not None and not (isinstance(bad, list) and all(
+            isinstance(e, Mapping) and isinstance(e.get("joint"), str)
+            and isinstance(e.get("what"), str) for e in bad)):
+        raise _fail(path, f"{where}.inconsistent", "is not a list of {joint, what} objects")
+    if pc is False and not bad:
+        raise _fail(path, f"{where}.inconsistent", "is empty for an inconsistent method")
+    rel = rec.get("base_rel_std_pct")
+    if rel is not None and not (isinstance(rel, list) and len(rel) == rank
+                                and all(v is None or _num(v) for v in rel)):
+        raise _fail(path, f"{where}.base_rel_std_pct",
+                    f"is not a list of {rank} finite numbers (or null)")
 
 
 def write_result(path: str | os.PathLike[str], result: Mapping[str, Any]) -> Path:

@@ -156,3 +156,36 @@ def test_broken_result_is_rejected(case: str, produced, tmp_path: Path, capsys) 
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1 and str(path) in err
     assert "Traceback" not in err
+
+
+def test_consistency_fields_are_checked_when_present() -> None:
+    from ident.result import validate_result
+
+    res = _minimal_result_for_consistency()
+    validate_result(res)
+    for field, value in (("physically_consistent", "yes"), ("inconsistent", [{"joint": 1}]),
+                         ("base_rel_std_pct", [1.0])):
+        bad = copy.deepcopy(res)
+        bad["methods"]["wls"][field] = value
+        with pytest.raises(ResultError, match=field):
+            validate_result(bad)
+    bad = copy.deepcopy(res)
+    bad["methods"]["wls"]["physically_consistent"] = False
+    with pytest.raises(ResultError, match="empty for an inconsistent"):
+        validate_result(bad)
+
+
+def _minimal_result_for_consistency() -> dict:
+    params = [{"joint": "j1", "name": nm, "value": 0.0} for nm in PARAM_NAMES]
+    return {
+        "format": "dynid.result/1", "robot": {"joints": ["j1"]},
+        "session": {"path": "s", "sha256": "x", "samples": 1, "duration_s": 1.0},
+        "preprocessing": {"filter": "butterworth", "order": 4, "cutoff_hz": 1.0,
+                          "zero_phase": True, "derivative": "d", "trim_s": 0.1, "decimate": 1},
+        "base": {"rank": 2, "names": ["a", "b"], "condition_number": 1.0},
+        "methods": {"wls": {"parameters": params, "base": [1.0, 2.0], "base_std": [0.1, 0.1],
+                            "base_rel_std_pct": [10.0, None], "train_rms": [0.1],
+                            "seconds": 0.1, "physically_consistent": True,
+                            "inconsistent": []}},
+        "validation": [],
+    }
