@@ -18,6 +18,7 @@ from __future__ import annotations
 from importlib import import_module
 from typing import Any
 
+#: The one version of the dynid distribution (pyproject.toml reads it from here).
 __version__ = "0.1.0"
 
 #: public name -> module that defines it
