@@ -64,3 +64,32 @@ def test_export_never_overwrites_its_inputs(results, capsys) -> None:
     before = src.read_bytes()
     assert main(["export", str(src), "--urdf", str(src)]) == 2
     assert src.read_bytes() == before
+
+
+def test_export_with_a_locked_joint_moves_its_link_into_the_identified_one(tmp_path) -> None:
+    """The gripper is locked (merged into link6 by pinocchio): its own inertial goes, the
+    identified link6 holds both, and the reduced exported model is the identified one."""
+    urdf = simdata.with_gripper(tmp_path)
+    joints = [f"joint{i}" for i in range(1, 7)]
+    sim = simdata.sim_robot(urdf, joints)
+    path, _ = simdata.write(tmp_path / "g.parquet", sim, 3, duration=30.0, noise=0.01)
+    run(path, robot_urdf=urdf, out_dir=tmp_path / "o", methods=("pc-wls",), progress=False,
+        plots=False)
+    out = tmp_path / "g_identified.urdf"
+    assert main(["export", str(tmp_path / "o" / "result.json"), "--urdf", str(out)]) == 0
+    import xml.etree.ElementTree as ET
+
+    links = {lk.get("name"): lk for lk in ET.parse(out).getroot().findall("link")}
+    assert links["gripper_link"].find("inertial") is None
+    assert links["link6"].find("inertial") is not None
+    full = pin.buildModelFromUrdf(str(out))
+    reduced = pin.buildReducedModel(full, [full.getJointId("gripper")], pin.neutral(full))
+    model = load(tmp_path / "o" / "result.json")
+    from ident.base import random_states
+
+    q, dq, ddq = random_states(model.robot, np.random.default_rng(2), 50)
+    data = reduced.createData()
+    rnea = np.array([pin.rnea(reduced, data, q[i], dq[i], ddq[i]) for i in range(50)])
+    p = model.parameters[: 13 * 6].reshape(6, 13)
+    tau = rnea + p[:, 10] * ddq + p[:, 11] * np.sign(dq) + p[:, 12] * dq
+    np.testing.assert_allclose(tau, model.tau(q, dq, ddq), rtol=0, atol=1e-9)
