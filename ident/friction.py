@@ -19,7 +19,9 @@ velocity ``vs``:
   (:mod:`ident.estimators.stribeck`).
 
 Standstill (``|dq| < v0`` with the threshold sign) is treated explicitly in training
-and prediction alike: every Coulomb-family column is 0 there.
+and prediction alike: every Coulomb-family column is 0 there. (So ``offset`` together
+with ``asymmetric`` is identifiable only from data with standstill: while a joint moves,
+``fc_pos·max(s,0) + fc_neg·min(s,0)`` with ``|s| = 1`` spans the offset's constant.)
 
 With the ``sign`` kind, ``s`` is the preprocessing's ``prep.coulomb`` (``sign(dq)``
 filtered in parallel with the torque when ``filter_coulomb``); the threshold and tanh
