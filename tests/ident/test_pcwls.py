@@ -172,3 +172,17 @@ def test_penalised_fitness_ranks_an_infeasible_better_fit_below_a_feasible_one()
     assert res_ss[1].sum() < res_ss[0].sum()  # the infeasible one fits better...
     f = fitness(cand)
     assert f[0] > f[1]  # ...and still loses
+
+
+def test_pc_bound_keeps_inertials_near_the_urdf(sessions) -> None:
+    res = run(sessions["short"], out_dir=sessions["dir"] / "bound", methods=("pc-wls",),
+              progress=False, plots=False, pc_bound=0.1)
+    robot = load_robot()
+    prior = model_parameters(robot).reshape(6, 13)[:, :10]
+    p = np.array([e["value"] for e in res["methods"]["pc-wls"]["parameters"]]).reshape(6, 13)
+    half = 0.1 * np.maximum(np.abs(prior), 1e-3)
+    assert np.all(np.abs(p[:, :10] - prior) <= half * (1 + 1e-6) + 1e-9)
+    free = run(sessions["short"], out_dir=sessions["dir"] / "free", methods=("pc-wls",),
+               progress=False, plots=False)
+    pf = np.array([e["value"] for e in free["methods"]["pc-wls"]["parameters"]]).reshape(6, 13)
+    assert np.any(np.abs(pf[:, :10] - prior) > half)  # without it, some move further
