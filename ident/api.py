@@ -30,12 +30,13 @@ from tqdm import tqdm
 
 from ident.config import PreprocessSettings
 from ident.design import Design, parameter_record
-from ident.errors import ConfigError, InputError
+from ident.errors import ConfigError
 from ident.friction import FrictionModel
 from ident.params import full_names
 from ident.preprocess import plan_preprocess
 from ident.report import BAD_REL_STD_PCT
 from ident.result import parameter_list
+from ident.validation import PLOT_POINTS, ValidationData, validate
 
 __all__ = [
     "ALL_METHODS",
@@ -54,8 +55,6 @@ METHODS = ("ols", "wls", "wls-ga")
 #: Methods beyond the paper, run when asked for (``--methods pc-wls``).
 EXTRA_METHODS = ("pc-wls", "pc-wls-ga")
 ALL_METHODS = METHODS + EXTRA_METHODS
-#: At most this many samples of each validation set are kept for the torque plots.
-PLOT_POINTS = 4000
 #: Samples per regressor block.
 CHUNK = 2000
 
@@ -237,7 +236,7 @@ def identify_plan(
     val_data: list[ValidationData] = []
     val_settings = replace(prep_settings, rate_hz=rate_hz)
     for label, vsession in validations:
-        rec, data = _validate(design, betas, label, vsession, val_settings, chunk)
+        rec, data = validate(design, betas, label, vsession, val_settings, chunk)
         val_records.append(rec)
         val_data.append(data)
 
@@ -339,17 +338,6 @@ def identify(
                          pc_bound=pc_bound, validations=vals,
                          rate_hz=settings.rate_hz if settings else None,
                          base_seed=base_seed, cv_folds=cv_folds)
-
-
-@dataclass
-class ValidationData:
-    """Measured and predicted torque of one validation set, thinned for plotting."""
-
-    label: str
-    path: Path
-    t: np.ndarray
-    measured: np.ndarray
-    predicted: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 
@@ -508,62 +496,3 @@ def _condition_number(lsq: Any) -> float:
     a, _ = lsq.stacked()
     sv = np.linalg.svd(a, compute_uv=False)
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
-
-
-def _validate(
-    design: Design,
-    betas: dict[str, np.ndarray],
-    label: str,
-    session: Any,
-    settings: PreprocessSettings,
-    chunk: int,
-) -> tuple[dict[str, Any], ValidationData]:
-    robot = design.robot
-    path = session.path
-    try:
-        plan = plan_preprocess(session, settings)
-    except InputError as exc:
-        raise type(exc)(f"validation set {label!r}: {exc}") from exc
-    n = robot.n
-    ss = {m: np.zeros(n) for m in betas}
-    tau_ss = np.zeros(n)
-    m_samples = plan.samples
-    step = max(1, math.ceil(m_samples / PLOT_POINTS))
-    keep = np.arange(0, m_samples, step)
-    data = ValidationData(label, path, np.empty(keep.shape[0]), np.empty((keep.shape[0], n)))
-    pred_keep = {m: np.empty((keep.shape[0], n)) for m in betas}
-    pos = 0
-    for block in plan.chunks():
-        for rows, yb in design.blocks(block, chunk=chunk):
-            tau = block.tau[rows]
-            start, stop = pos + rows.start, pos + rows.stop
-            sel = (keep >= start) & (keep < stop)
-            local = keep[sel] - pos
-            data.t[sel], data.measured[sel] = block.t[local], block.tau[local]
-            tau_ss += np.sum(tau**2, axis=0)
-            for m, beta in betas.items():
-                pred = yb @ beta
-                ss[m] += np.sum((tau - pred) ** 2, axis=0)
-                pred_keep[m][sel] = pred[keep[sel] - start]
-        pos += block.samples
-    data.predicted = pred_keep
-    rms = {m: np.sqrt(v / m_samples) for m, v in ss.items()}
-    imp: dict[str, list[float]] = {}
-    if "wls" in rms:
-        ref = rms["wls"]
-        for m, v in rms.items():
-            if m != "wls":
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    pct = np.where(ref > 0, (ref - v) / ref * 100.0, 0.0)
-                imp[m] = [float(x) for x in pct]
-    record = {
-        "session": str(path),
-        "label": label,
-        "sha256": session.sha256,
-        "samples": session.samples,
-        "rms": {m: [float(x) for x in v] for m, v in rms.items()},
-        "torque_rms": [float(x) for x in np.sqrt(tau_ss / m_samples)],
-        "improvement_vs_wls_pct": imp,
-        "preprocessing": plan.info,
-    }
-    return record, data
