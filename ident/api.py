@@ -190,6 +190,7 @@ def identify_plan(
     records: dict[str, Any] = {}
     betas: dict[str, np.ndarray] = {}
     done: dict[str, Any] = {}
+    checks: dict[str, Any] = {}
     for m in methods:
         est = _estimate(m, lsq, done, ga, progress, design, pc_bound)
         done[m] = est
@@ -205,7 +206,7 @@ def identify_plan(
             "base": [float(x) for x in beta],
         }
         rec.update(_consistency_record(design, beta, p_ext, robot.joint_names,
-                                       full is not None))
+                                       full is not None, checks))
         if not friction.is_default:
             rec["model"] = _model_record(design, vs_search)
         std, source = est.base_std, m
@@ -394,15 +395,19 @@ def _jsonable(v: Any) -> bool:
 
 
 def _consistency_record(design: Design, beta: np.ndarray, p_ext: np.ndarray,
-                        joints: Sequence[str], physical_full: bool) -> dict[str, Any]:
+                        joints: Sequence[str], physical_full: bool,
+                        checks: dict[str, Any]) -> dict[str, Any]:
     """``physically_consistent`` and ``inconsistent`` (contract), and, when some full vector
-    reproducing the base is consistent, that vector as ``physical_parameters``."""
-    from ident.consistency import check_base, check_full
+    reproducing the base is consistent, that vector as ``physical_parameters``.
+    ``checks`` caches the design's compiled :class:`ident.consistency.BaseCheck`."""
+    from ident.consistency import BaseCheck, check_full
 
     if physical_full:  # the method's own full vector is the one to judge
         bad = check_full(joints, design.friction, p_ext)
         return {"physically_consistent": not bad, "inconsistent": bad}
-    ok, bad, phys = check_base(design, beta)
+    if "check" not in checks:
+        checks["check"] = BaseCheck(design)
+    ok, bad, phys = checks["check"](beta)
     rec: dict[str, Any] = {"physically_consistent": ok, "inconsistent": bad}
     if ok and phys is not None:
         rec["physical_parameters"] = (

@@ -27,7 +27,7 @@ import numpy as np
 
 from ident.params import I_FC, I_FV, I_IM, N_INERTIAL, N_PARAMS
 
-__all__ = ["TOL", "check_base", "check_full", "lmi_constraints", "pseudo_inertia"]
+__all__ = ["TOL", "BaseCheck", "check_base", "check_full", "lmi_constraints", "pseudo_inertia"]
 
 log = logging.getLogger(__name__)
 
@@ -113,57 +113,79 @@ def _J(cp: Any, p: Any, j: int) -> Any:
 
 def check_base(design: Any, x: np.ndarray, tol: float = TOL
                ) -> tuple[bool, list[dict[str, Any]], np.ndarray | None]:
-    """Is the extended base solution ``x`` physically consistent?
+    """Is the extended base solution ``x`` physically consistent? (:class:`BaseCheck`)."""
+    return BaseCheck(design, tol)(x)
+
+
+class BaseCheck:
+    """The consistency program of one design, built once and solved for many bases.
 
     Solves ``min Σ t_j + Σ u`` over full vectors ``P`` reproducing ``x`` exactly
     (``beta_map @ P = x[:r]``) with ``J_j(P) + t_j·1 ⪰ 0`` and every non-negative term
-    ``+ u >= 0``. Returns ``(consistent, inconsistent, P_ext)``: the links / terms whose
-    slack stays above ``tol``, and the extended full vector found (consistent when the
-    list is empty).
+    ``+ u >= 0`` (plus a tiny pull of ``P`` towards the URDF, which picks one vector
+    among those with the same base). Calling it with ``x`` returns ``(consistent,
+    inconsistent, P_ext)``: the links / terms whose slack stays above ``tol``, and the
+    extended full vector found (consistent when the list is empty). ``x`` enters as a
+    cvxpy parameter, so the problem is compiled once per design.
     """
-    import cvxpy as cp
 
-    robot, base, fr = design.robot, design.base, design.friction
-    n, r = robot.n, base.rank
-    x = np.asarray(x, dtype=float)
-    xe_val = x[r:]
-    P = cp.Variable(N_PARAMS * n)
-    t = cp.Variable(n, nonneg=True)
-    terms = _friction_terms(fr)
-    u = cp.Variable((n, len(terms)), nonneg=True)
-    cons = [np.asarray(base.beta_map) @ P == x[:r]]
-    eye = np.eye(4)
-    k = len(fr.extra_linear)
-    for j in range(n):
-        cons.append(_J(cp, P, j) + t[j] * eye >> 0)
-        for c, (term, idx) in enumerate(terms):
-            if idx is not None:
-                cons.append(P[N_PARAMS * j + idx] + u[j, c] >= 0)
-            else:
-                cons.append(xe_val[k * j + fr.extra_linear.index(term)] + u[j, c] >= 0)
-    # a tiny pull towards the URDF's values picks one full vector among the many
-    from ident.params import model_parameters
+    def __init__(self, design: Any, tol: float = TOL) -> None:
+        import cvxpy as cp
 
-    prior = model_parameters(robot)
-    scale = max(1.0, float(np.abs(x[:r]).max()))
-    obj = cp.sum(t) + cp.sum(u) + 1e-9 / scale * cp.sum_squares(P - prior)
-    prob = cp.Problem(cp.Minimize(obj), cons)
-    try:
-        with warnings.catch_warnings():  # an inaccurate solve is recorded as status
-            warnings.simplefilter("ignore", UserWarning)
-            prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError as exc:
-        log.warning("consistency check failed to solve (%s)", exc)
-        return False, [{"joint": "-", "what": f"check failed ({exc})"}], None
-    if P.value is None or t.value is None or u.value is None:
-        return False, [{"joint": "-", "what": f"check failed ({prob.status})"}], None
-    tv, uv = np.asarray(t.value, dtype=float), np.asarray(u.value, dtype=float)
-    out: list[dict[str, Any]] = []
-    for j, name in enumerate(robot.joint_names):
-        if tv[j] > tol:
-            out.append({"joint": name, "what": "pseudo-inertia not PSD", "slack": float(tv[j])})
-        for c, (term, _) in enumerate(terms):
-            if uv[j, c] > tol:
-                out.append({"joint": name, "what": f"negative {term}", "slack": float(uv[j, c])})
-    p_ext = np.concatenate([np.asarray(P.value, dtype=float), xe_val])
-    return not out, out, p_ext
+        from ident.params import model_parameters
+
+        self.design, self.tol = design, tol
+        robot, base, fr = design.robot, design.base, design.friction
+        n, r = robot.n, base.rank
+        k = len(fr.extra_linear)
+        self._beta = cp.Parameter(r)
+        self._xe = cp.Parameter(n * k) if k else None
+        self._w = cp.Parameter(nonneg=True)
+        self._P = P = cp.Variable(N_PARAMS * n)
+        self._t = t = cp.Variable(n, nonneg=True)
+        self._terms = terms = _friction_terms(fr)
+        self._u = u = cp.Variable((n, len(terms)), nonneg=True)
+        cons = [np.asarray(base.beta_map) @ P == self._beta]
+        eye = np.eye(4)
+        for j in range(n):
+            cons.append(_J(cp, P, j) + t[j] * eye >> 0)
+            for c, (term, idx) in enumerate(terms):
+                if idx is not None:
+                    cons.append(P[N_PARAMS * j + idx] + u[j, c] >= 0)
+                elif self._xe is not None:
+                    cons.append(self._xe[k * j + fr.extra_linear.index(term)] + u[j, c] >= 0)
+        prior = model_parameters(robot)
+        obj = cp.sum(t) + cp.sum(u) + self._w * cp.sum_squares(P - prior)
+        self._prob = cp.Problem(cp.Minimize(obj), cons)
+
+    def __call__(self, x: np.ndarray) -> tuple[bool, list[dict[str, Any]], np.ndarray | None]:
+        import cvxpy as cp
+
+        robot, r = self.design.robot, self.design.base.rank
+        x = np.asarray(x, dtype=float)
+        self._beta.value = x[:r]
+        if self._xe is not None:
+            self._xe.value = x[r:]
+        self._w.value = 1e-9 / max(1.0, float(np.abs(x[:r]).max()))
+        try:
+            with warnings.catch_warnings():  # an inaccurate solve is recorded as status
+                warnings.simplefilter("ignore", UserWarning)
+                self._prob.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError as exc:
+            log.warning("consistency check failed to solve (%s)", exc)
+            return False, [{"joint": "-", "what": f"check failed ({exc})"}], None
+        P, t, u = self._P, self._t, self._u
+        if P.value is None or t.value is None or u.value is None:
+            return False, [{"joint": "-", "what": f"check failed ({self._prob.status})"}], None
+        tv, uv = np.asarray(t.value, dtype=float), np.asarray(u.value, dtype=float)
+        out: list[dict[str, Any]] = []
+        for j, name in enumerate(robot.joint_names):
+            if tv[j] > self.tol:
+                out.append({"joint": name, "what": "pseudo-inertia not PSD",
+                            "slack": float(tv[j])})
+            for c, (term, _) in enumerate(self._terms):
+                if uv[j, c] > self.tol:
+                    out.append({"joint": name, "what": f"negative {term}",
+                                "slack": float(uv[j, c])})
+        p_ext = np.concatenate([np.asarray(P.value, dtype=float), x[r:]])
+        return not out, out, p_ext
