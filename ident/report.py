@@ -13,7 +13,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["format_table", "tables", "write_report"]
+__all__ = ["BAD_REL_STD_PCT", "format_table", "tables", "write_report"]
+
+#: Methods whose standard deviations are WLS's (no σ% column of their own).
+GA_METHODS = ("wls-ga", "pc-wls-ga")
+#: A base parameter whose relative standard deviation exceeds this (%) is badly identified
+#: (flagged here and in each method's ``base_poorly_identified``).
+BAD_REL_STD_PCT = 10.0
 
 
 def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -65,6 +71,16 @@ def _summary_rows(result: dict[str, Any]) -> list[list[Any]]:
     if "samples_used" in prep:
         rows.insert(2, ["samples used", f"{prep['samples_used']} in {prep.get('segments', 1)} "
                                         "segment(s)"])
+    for m, rec in result["methods"].items():
+        model = rec.get("model")
+        if isinstance(model, dict):
+            sign = model.get("coulomb_sign", {})
+            text = f"{model.get('friction')}, Coulomb sign {sign.get('kind')}"
+            if sign.get("kind") != "sign":
+                text += f" (v0 {sign.get('v0')} rad/s)"
+            if model.get("vs"):
+                text += ", vs " + " ".join(f"{v:.4g}" for v in model["vs"]) + " rad/s"
+            rows.append([f"friction ({m})", text])
     ga = result["methods"].get("wls-ga", {}).get("ga")
     if ga:
         rows.append(["GA", f"population {ga['population']}, gene bits {ga['gene_bits']}, "
@@ -99,19 +115,35 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
                 ["joint", *mi],
                 [[j, *(imp[m][k] for m in mi)] for k, j in enumerate(joints)],
             ))
+    cv = result.get("cross_validation")
+    if isinstance(cv, dict) and cv.get("rms"):
+        ms = list(cv["rms"])
+        out.append((
+            f"Cross-validation torque RMS (N·m), {cv['folds']} folds ({cv['split']})",
+            ["joint", *ms],
+            [[j, *(cv["rms"][m][k] for m in ms)] for k, j in enumerate(joints)],
+        ))
+    out.append((
+        "Physical consistency",
+        ["method", "physically consistent", "inconsistent"],
+        [[m, _yes_no(rec.get("physically_consistent")),
+          "; ".join(f"{e.get('joint')}: {e.get('what')}" for e in rec.get("inconsistent", []))
+          or "-"]
+         for m, rec in result["methods"].items()],
+    ))
     base = result["base"]
     header = ["#", "base parameter"]
     for m in methods:
-        header += [m, f"{m} σ%"] if m != "wls-ga" else [m]
+        header += [m, f"{m} σ%"] if m not in GA_METHODS else [m]
     rows = []
     for i, name in enumerate(base["names"]):
         row: list[Any] = [i + 1, name if len(name) <= 60 else name[:57] + "..."]
         for m in methods:
             rec = result["methods"][m]
             row.append(rec["base"][i])
-            if m != "wls-ga":
+            if m not in GA_METHODS:
                 rel = rec.get("base_rel_std_pct")
-                row.append(rel[i] if rel else None)
+                row.append(_flagged(rel[i]) if rel else None)
         rows.append(row)
     out.append((
         f"Base parameters (rank {base['rank']}, condition number {base['condition_number']:.4g})",
@@ -119,6 +151,19 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
         rows,
     ))
     return out
+
+
+
+
+def _flagged(rel: float | None) -> Any:
+    """``σ%`` cell: the number, or ``"<σ%> (poor)"`` above :data:`BAD_REL_STD_PCT`."""
+    if rel is None:
+        return None
+    return rel if rel <= BAD_REL_STD_PCT else f"{rel:.3g} (poor)"
+
+
+def _yes_no(v: Any) -> str:
+    return "-" if v is None else ("yes" if v else "no")
 
 
 def tables(result: dict[str, Any]) -> str:
