@@ -53,6 +53,9 @@ class PreprocessSettings:
       segments that are never interpolated across.
     - ``uniform_tolerance``: sample intervals within this fraction of the period count as
       uniform (no resampling).
+    - ``repair_time_base``: check the stamps against a regular grid and replace them by it
+      where they scatter around it (:mod:`ident.session_scan`); ``False`` uses ``t`` as
+      recorded.
     """
 
     filter_order: int = 4
@@ -68,6 +71,7 @@ class PreprocessSettings:
     rate_hz: float | None = None
     max_gap_periods: float = 3.5
     uniform_tolerance: float = 0.01
+    repair_time_base: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.filter_order, int) or not 1 <= self.filter_order <= 12:

@@ -42,3 +42,7 @@ class ModelError(InputError):
 
 class IdentificationError(DynidError):
     """The identification cannot proceed (e.g. the data do not excite the base parameters)."""
+
+
+class TimeBaseError(SessionError):
+    """A session's time base is too broken to identify from (see :mod:`ident.session_scan`)."""

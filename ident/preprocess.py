@@ -1,5 +1,8 @@
 """Filtering, resampling, differentiation and trimming of a session.
 
+First the time base is checked and, where the stamps scatter around a regular grid,
+repaired (:mod:`ident.session_scan`; reported in ``info["time_base"]``).
+
 Steps, per segment (a run of valid samples with no gap longer than
 ``max_gap_periods`` nominal periods; segments are never interpolated across):
 
@@ -39,6 +42,7 @@ import numpy as np
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
 from ident.session import min_samples
+from ident.session_scan import scan_session
 from ident.session_stats import (
     SessionData,
     segment_bounds,
@@ -282,6 +286,7 @@ class PrepPlan:
     pad: int
     info: dict[str, Any]
     notes: list[str]
+    quality: dict[str, Any] = field(default_factory=dict)  # ident.session_scan figures
 
     def chunks(self, chunk: int | None = None) -> Iterator[Prepared]:
         """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`)."""
@@ -393,6 +398,11 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
     """
     given = settings or PreprocessSettings()
     nominal = nominal_period(session)
+    scan = scan_session(session, nominal, given.max_gap_periods, given.uniform_tolerance,
+                        repair=given.repair_time_base)
+    if scan.source is not session:  # stamps repaired: the grid's own median interval
+        session = scan.source
+        nominal = nominal_period(session)
     s = resolve_settings(session, given, nominal)
     assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
     rate, period = s.rate_hz, 1.0 / s.rate_hz
@@ -458,11 +468,12 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
         "samples_used": used,
         "valid_rows": session.valid_samples,
         "cutoff_source": _cutoff_source(session, given, s),
+        "time_base": scan.time_base,
     }
     for note in notes:
         log.info("%s", note)
     pad = max(math.ceil(PAD_CYCLES / s.cutoff_hz * rate), 4 * padlen, 64)
-    return PrepPlan(session, s, tuple(plan), used, pad, info, notes)
+    return PrepPlan(session, s, tuple(plan), used, pad, info, notes, scan.quality)
 
 
 def preprocess(
