@@ -30,6 +30,7 @@ from ident.config import PreprocessSettings
 from ident.errors import ConfigError, InputError
 from ident.params import I_FC, N_PARAMS, full_names
 from ident.preprocess import Prepared, plan_preprocess
+from ident.quality import assess, thresholds
 from ident.result import RESULT_FORMAT, parameter_list, write_result
 from ident.session import robot_for_session
 from ident.session_stream import open_session
@@ -220,6 +221,10 @@ def run(
         )
     for note in notes:
         log.info("%s", note)
+    quality = {**plan.quality, "thresholds": thresholds()}
+    warnings = assess(plan.quality, plan.info["time_base"], robot.joint_names)
+    for w in warnings:
+        log.warning("%s: %s", session_path.name, w)
     log.info("%s: %d samples after preprocessing (%s)", session_path.name, plan.samples,
              plan.info)
     base = compute_base(robot, seed=base_seed)
@@ -295,6 +300,9 @@ def run(
         },
         "methods": records,
         "validation": val_records,
+        "data_quality": quality,
+        "warnings": warnings + [f"validation set {v['label']!r}: {w}" for v in val_records
+                                for w in v["warnings"]],
         "seconds_total": time.perf_counter() - t_start,
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -373,5 +381,7 @@ def _validate(
         "torque_rms": [float(x) for x in np.sqrt(tau_ss / m_samples)],
         "improvement_vs_wls_pct": imp,
         "preprocessing": plan.info,
+        "data_quality": plan.quality,
+        "warnings": assess(plan.quality, plan.info["time_base"], robot.joint_names),
     }
     return record, data

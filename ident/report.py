@@ -73,11 +73,89 @@ def _summary_rows(result: dict[str, Any]) -> list[list[Any]]:
     return rows
 
 
+def _jitter(fig: dict[str, Any]) -> str:
+    return (f"p50 {fig['p50_s'] * 1e6:.4g} µs ({fig['p50_pct']:.3g} %), "
+            f"p99 {fig['p99_s'] * 1e6:.4g} µs ({fig['p99_pct']:.3g} %), "
+            f"max {fig['max_s'] * 1e6:.4g} µs ({fig['max_pct']:.3g} %) of the period")
+
+
+def _time_base_rows(tb: dict[str, Any]) -> list[list[Any]]:
+    """What was done to ``t`` (``preprocessing.time_base``), for the report."""
+    rows: list[list[Any]] = [
+        ["what was done", tb["statement"]],
+        ["method", f"{tb['method']} (slots from the {tb['slots_from']})"],
+        ["period", f"nominal {tb['period_s'] * 1e3:.6g} ms"
+                   + (f", fitted {tb['fitted_period_s'] * 1e3:.9g} ms"
+                      if tb.get("fitted_period_s") else "")],
+        ["segments", f"{tb['segments']} ("
+                     + ", ".join(f"{v} {k}" for k, v in tb["segment_decisions"].items())
+                     + f"), {tb['gaps']} gap(s) "
+                     f"split them (longest {tb['gap_periods_max']:g} periods), "
+                     f"{tb['lost_samples']} samples lost inside"],
+        ["repaired samples", tb["repaired_samples"]],
+        ["late stamps (> half a period)", tb["late_stamps"]],
+        ["jitter before", _jitter(tb["jitter_before"])],
+        ["jitter after", _jitter(tb["jitter_after"])],
+        ["motion check (stamps / grid)", tb["motion_check"]["stamps_over_grid"]],
+    ]
+    timing = tb.get("timing")
+    if isinstance(timing, dict):
+        for key, value in timing.items():
+            rows.append([f"timing block: {key}", str(value)])
+    else:
+        rows.append(["timing block", "none: t was taken as given"])
+    return rows
+
+
+def _dash(x: Any) -> Any:
+    return "-" if x is None else x
+
+
+def _quality_rows(result: dict[str, Any]) -> list[list[Any]]:
+    q = result["data_quality"]
+    th = q.get("thresholds", {})
+    joints = result["robot"]["joints"]
+    tb = result["preprocessing"].get("time_base", {})
+    rows: list[list[Any]] = [
+        ["invalid rows", f"{q['invalid_rows']} of {q['rows']}",
+         f"{100 * th.get('invalid_fraction', 0):g} % of rows"],
+        ["skipped SYNC slots (timing block)", q.get("skipped_sync_slots"),
+         f"{100 * th.get('lost_fraction', 0):g} % of rows"],
+        ["lost samples inside segments", q.get("lost_samples"),
+         f"{100 * th.get('lost_fraction', 0):g} % of rows"],
+        ["stale rows (column / timing block)",
+         f"{q.get('stale_rows')} ({q.get('stale_rows_valid')} valid) / "
+         f"{_dash(q.get('stale_rows_meta'))}", f"{100 * th.get('stale_fraction', 0):g} % of rows, "
+                                        "none valid"],
+        ["ambiguous answers (timing block)", q.get("ambiguous_answers_meta"),
+         f"{100 * th.get('stale_fraction', 0):g} % of rows with stale"],
+    ]
+    if tb:
+        rows.append(["stamp jitter p99 (before repair)",
+                     f"{tb['jitter_before']['p99_pct']:.3g} % of the period",
+                     f"{100 * th.get('jitter_p99_fraction_of_period', 0):g} %"])
+    rows.append(["clipped rows (column)", f"{q.get('clipped_rows')} "
+                 f"({q.get('clipped_rows_valid')} valid)",
+                 f"{100 * th.get('clipped_fraction', 0):g} % of valid rows"])
+    runs = q.get("torque_at_max_longest_run", [])
+    rows.append(["torque at its largest magnitude (longest run)",
+                 ", ".join(f"{j} {r}" for j, r in zip(joints, runs, strict=False)),
+                 f"{th.get('clip_run_samples', '-')} samples"])
+    rows.append(["standstill", f"{100 * q.get('standstill_fraction', 0):.3g} % of samples",
+                 f"{100 * th.get('standstill_fraction', 0):g} %"])
+    return rows
+
+
 def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[list[Any]]]]:
     joints = result["robot"]["joints"]
     methods = list(result["methods"])
     out: list[tuple[str, Sequence[str], list[list[Any]]]] = []
     out.append(("Run", ["item", "value"], _summary_rows(result)))
+    tb = result["preprocessing"].get("time_base")
+    if isinstance(tb, dict) and "statement" in tb:
+        out.append(("Time base", ["item", "value"], _time_base_rows(tb)))
+    if isinstance(result.get("data_quality"), dict):
+        out.append(("Data quality", ["item", "value", "warns above"], _quality_rows(result)))
     out.append((
         "Training torque RMS (N·m)",
         ["joint", *methods],
@@ -149,6 +227,11 @@ def write_report(path: Path, result: dict[str, Any], figures: Sequence[str] = ()
     ]
     for note in sess.get("notes", []):
         lines.append(f"> {note}")
+    warnings = result.get("warnings") or []
+    if warnings:
+        lines += ["", "## Warnings", ""]
+        lines += [f"- **warning**: {w}" for w in warnings]
+        lines.append("")
     for title, header, rows in _sections(result):
         lines += [f"## {title}", "", _md_table(header, rows), ""]
     if figures:
