@@ -151,11 +151,6 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
     methods = list(result["methods"])
     out: list[tuple[str, Sequence[str], list[list[Any]]]] = []
     out.append(("Run", ["item", "value"], _summary_rows(result)))
-    tb = result["preprocessing"].get("time_base")
-    if isinstance(tb, dict) and "statement" in tb:
-        out.append(("Time base", ["item", "value"], _time_base_rows(tb)))
-    if isinstance(result.get("data_quality"), dict):
-        out.append(("Data quality", ["item", "value", "warns above"], _quality_rows(result)))
     out.append((
         "Training torque RMS (N·m)",
         ["joint", *methods],
@@ -196,6 +191,11 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
         header,
         rows,
     ))
+    tb = result["preprocessing"].get("time_base")
+    if isinstance(tb, dict) and "statement" in tb:
+        out.append(("Time base", ["item", "value"], _time_base_rows(tb)))
+    if isinstance(result.get("data_quality"), dict):
+        out.append(("Data quality", ["item", "value", "warns above"], _quality_rows(result)))
     return out
 
 

@@ -27,9 +27,9 @@ Decision per segment (documented in the result's ``preprocessing.time_base``):
 - the time base is **too broken to identify from** (:class:`ident.errors.TimeBaseError`,
   exit 2) when the ``cycle`` column is not strictly increasing over the valid rows, or
   when, without a ``cycle`` column, more than :data:`BROKEN_FRACTION` of a segment's
-  stamps lie :data:`BROKEN_SCATTER` of a period or more off the fitted grid (so a
-  sample's slot cannot be told) and the stamps do not explain the motion better than
-  that grid.
+  stamps lie :data:`BROKEN_SCATTER` of a period or more off the fitted grid (or two
+  fall into one slot), so a sample's slot cannot be told, and the recorded motion does
+  not fit the stamps better than it fits regular samples in their order.
 
 :class:`Scan.source` is the session with the repaired times: the same object when
 nothing was repaired, else a copy whose :meth:`batches` give the grid times.
@@ -94,7 +94,7 @@ _N_BINS = 16 * _BINS_PER_DECADE
 @dataclass
 class _Segment:
     """One segment: valid-sample indices ``start..stop``, slot of its first sample ``k0``,
-    its block offsets (no cycle column) and medians, the fit and the pass-2 figures."""
+    its block medians, the fit and the pass-2 figures."""
 
     start: int
     k0: int
@@ -102,7 +102,7 @@ class _Segment:
     stop: int = 0
     lost: int = 0  # empty slots inside the segment
     collisions: int = 0  # samples given their predecessor's slot (no cycle column)
-    offsets: list[float] = field(default_factory=list)
+    last_offset: float | None = None  # offset of the last block's local grid (no cycle)
     k_mid: list[float] = field(default_factory=list)
     med: list[float] = field(default_factory=list)
     size: list[float] = field(default_factory=list)
@@ -113,6 +113,7 @@ class _Segment:
     late: int = 0  # r > LATE_FRACTION periods
     motion_stamps: float = 0.0
     motion_grid: float = 0.0
+    motion_order: float = 0.0  # times by sample order (every slot taken, none lost)
     decision: str = "as_given"
     last_k: int | None = None
 
@@ -281,9 +282,8 @@ class _Pass1:
     def _blocks(self, t: np.ndarray, k: np.ndarray | None) -> None:
         seg = self.segments[-1]
         if k is None:
-            prev = seg.offsets[-1] if seg.offsets else None
-            off = block_offsets(t, self.period, BLOCK, prev)
-            seg.offsets.extend(off.tolist())
+            off = block_offsets(t, self.period, BLOCK, seg.last_offset)
+            seg.last_offset = float(off[-1])
             k = grid_labels(t, off, self.period, BLOCK)
         if seg.last_k is None:
             seg.k0 = int(k[0])
@@ -318,11 +318,12 @@ class _Pass1:
 
 def _slots(seg: _Segment, vi: np.ndarray, t: np.ndarray, cyc: np.ndarray | None,
            period: float) -> np.ndarray:
-    """Slots ``k - k0`` (B,) of valid samples ``vi`` (valid indices) of segment ``seg``."""
+    """Slots ``k - k0`` (B,) of valid samples ``vi`` (valid indices) of segment ``seg``
+    (after pass 1: the cycle column, else the nearest slot of the fitted grid)."""
     if cyc is not None:
         return cyc.astype(np.int64) - seg.k0
-    off = np.asarray(seg.offsets)[(vi - seg.start) // BLOCK]
-    return np.rint((t - off) / period).astype(np.int64) - seg.k0
+    # the nearest slot of the fitted grid (pass 1's local grids gave the fit its labels)
+    return np.rint((t - seg.a) / seg.b).astype(np.int64)
 
 
 def _pieces(starts: np.ndarray, vi0: int, count: int) -> Iterator[tuple[int, int, int]]:
@@ -421,9 +422,11 @@ def _pass2(source: Session | SessionFile, names: tuple[str, ...], segs: list[_Se
             if si in carry:
                 pt, pg, pq = carry[si]
                 tt, g, qq = np.r_[pt, tt], np.r_[pg, g], np.vstack([pq, qq])
-            ms, mg = motion_residual(qq, tt, g)
+            order = np.arange(qq.shape[0], dtype=float)  # a grid by sample order
+            ms, mg, mo = motion_residual(qq, tt, g, order)
             seg.motion_stamps += ms
             seg.motion_grid += mg
+            seg.motion_order += mo
             speeds = c - a - (0 if si in carry else 1)  # ending at this piece's samples
             if speeds > 0:
                 qual.speed(np.diff(qq[-speeds - 1 :], axis=0)
@@ -440,10 +443,11 @@ def _decide(seg: _Segment, has_cycle: bool, period: float, tol: float) -> str:
         return "short"
     if seg.max_r <= tol * period:
         return "as_given"
-    grid_fits = seg.motion_grid <= seg.motion_stamps
     if not has_cycle and (seg.collisions or seg.off_grid > BROKEN_FRACTION * seg.n):
-        return "broken" if grid_fits else "stamps"
-    return "grid" if grid_fits else "stamps"
+        # slots unknown: the samples are regular (the motion fits their order at least as
+        # well as their stamps) but where the lost ones were cannot be told
+        return "broken" if seg.motion_order <= seg.motion_stamps else "stamps"
+    return "grid" if seg.motion_grid <= seg.motion_stamps else "stamps"
 
 
 @dataclass(frozen=True)
@@ -562,10 +566,11 @@ def scan_session(source: Session | SessionFile, period: float, max_gap_periods: 
         s = broken[0]
         raise TimeBaseError(
             f"{source.path}: the time base is too broken to identify from: without a cycle "
-            f"column, {100 * s.off_grid / s.n:.0f} % of the {s.n} stamps from t = "
-            f"{s.t_first:.6g} s lie {BROKEN_SCATTER:.0%} of a period or more off a regular "
-            f"{1 / period:.6g} Hz grid, so their slots cannot be told, and the recorded "
-            "motion does not fit the stamps better than that grid.")
+            f"column, {100 * (s.off_grid + s.collisions) / s.n:.0f} % of the {s.n} stamps "
+            f"from t = {s.t_first:.6g} s lie {BROKEN_SCATTER:.0%} of a period or more off a "
+            f"regular {1 / period:.6g} Hz grid or share a slot, so their slots cannot be "
+            "told, and the recorded "
+            "motion does not fit the stamps better than regular samples in their order.")
     regular = [s for s in segs if s.decision == "grid"]
     if regular and len(regular) < len(segs):
         after = _after_hist(source, names, segs, period)
