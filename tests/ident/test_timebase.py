@@ -313,3 +313,28 @@ def test_a_clean_session_warns_nothing(exact) -> None:
     res = exact["result"]
     assert res["warnings"] == [] and res["data_quality"]["standstill_fraction"] == 0.0
     assert res["data_quality"]["torque_at_max_longest_run"] == [1] * 6
+
+
+@pytest.mark.parametrize("physics", ["sync_clocked", "real_time"])
+def test_skipped_slots_follow_the_time_base_the_motion_fits(tmp_path: Path, sim, traj, exact,
+                                                            physics) -> None:
+    """A master 50 ms late every 2 s, its SYNC counter consecutive: stamps with steps.
+    Drives clocked by SYNC moved one period per cycle (the grid is true); drives on their
+    own clock moved on meanwhile (the stamps are true). The motion check tells them apart."""
+    k = np.arange(round(DURATION * RATE))
+    stamps = k * T + 0.050 * (k // 1000)
+    times = k * T if physics == "sync_clocked" else stamps
+    frame, _ = simdata.make_frame(sim, traj, times, noise=0.005, seed=5, index=k)
+    frame["t"] = stamps
+    frame["cycle"] = k
+    path = tmp_path / "skip.parquet"
+    write_session(path, frame, simdata.meta_for(sim, traj, RATE))
+    res = run(path, out_dir=tmp_path / "o", **KW)
+    tb = res["preprocessing"]["time_base"]
+    if physics == "sync_clocked":
+        assert tb["method"] == "grid" and tb["fitted_period_s"] == T
+        assert _z(res, exact["result"]).max() < 2.0
+        assert res["preprocessing"]["segments"] == 1
+    else:
+        assert tb["method"] == "stamps"
+        assert res["preprocessing"]["segments"] == 10  # split at every 50 ms hole
