@@ -180,6 +180,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         for note in result["session"].get("notes", []):
             print(f"ident: note: {note}", file=sys.stderr)
+        for warning in result.get("warnings", []):
+            print(f"ident: warning: {warning}", file=sys.stderr)
         print(tables(result))
         print(f"wrote {out / 'result.json'} and {out / 'report.md'}")
     return 0

@@ -223,8 +223,8 @@ def run(
         log.info("%s", note)
     quality = {**plan.quality, "thresholds": thresholds()}
     warnings = assess(plan.quality, plan.info["time_base"], robot.joint_names)
-    for w in warnings:
-        log.warning("%s: %s", session_path.name, w)
+    for w in warnings:  # in result.json and the report; the CLI prints them after the run
+        log.info("%s: warning: %s", session_path.name, w)
     log.info("%s: %d samples after preprocessing (%s)", session_path.name, plan.samples,
              plan.info)
     base = compute_base(robot, seed=base_seed)
