@@ -57,6 +57,7 @@ PREP_FLAGS = {
     "trim": "trim_s",
     "decimate": "decimate",
     "use_drive_velocity": "use_drive_velocity",
+    "repair_time_base": "repair_time_base",
 }
 
 
@@ -97,6 +98,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--decimate", type=int, help="keep every K-th sample after filtering")
     run.add_argument("--use-drive-velocity", action="store_true", default=None,
                      help="take dq from the drive's dq columns instead of differentiating q")
+    run.add_argument("--keep-stamps", dest="repair_time_base", action="store_false",
+                     default=None, help="use t as recorded: no time-base check and repair")
     run.add_argument("--seed", type=int, help="GA seed")
     run.add_argument("--ga-population", type=int)
     run.add_argument("--ga-generations", type=int)

@@ -338,3 +338,40 @@ def test_skipped_slots_follow_the_time_base_the_motion_fits(tmp_path: Path, sim,
     else:
         assert tb["method"] == "stamps"
         assert res["preprocessing"]["segments"] == 10  # split at every 50 ms hole
+
+
+def test_keep_stamps_flag_turns_the_repair_off(tmp_path: Path, sim, traj) -> None:
+    path = _stamped(tmp_path / "j.parquet", sim, traj, jitter=0.1)
+    for flags, method in (([], "grid"), (["--keep-stamps"], "off")):
+        out = tmp_path / f"o{len(flags)}"
+        assert main(["run", str(path), "--out", str(out), "--methods", "wls", "--quiet",
+                     "--no-plots", *flags]) == 0
+        res = json.loads((out / "result.json").read_text())
+        assert res["preprocessing"]["time_base"]["method"] == method
+        assert res["preprocessing"]["settings"]["repair_time_base"] is (not flags)
+
+
+def test_streamed_repair_equals_the_in_memory_one(tmp_path: Path, sim, traj,
+                                                  monkeypatch) -> None:
+    """Small row groups and batches: the file streamed through RetimedSessionFile gives
+    the arrays of the in-memory repaired session, bit for bit."""
+    import ident.session
+    from ident.session_stream import open_session
+
+    monkeypatch.setattr(ident.session, "ROW_GROUP_ROWS", 700)
+    monkeypatch.setattr(ident.session, "BATCH_ROWS", 300)
+    robot = load_robot()
+    for cycle in (False, True):
+        path = _stamped(tmp_path / f"s{cycle}.parquet", sim, traj, jitter=0.2, cycle=cycle,
+                        keep=lambda k: (k < 4000) | (k >= 4300))
+        import pandas as pd
+
+        frame = pd.read_parquet(path)
+        frame.loc[6000:6010, "valid"] = False
+        write_session(path, frame, simdata.meta_for(sim, traj, RATE))
+        mem = preprocess(read_session(path, robot), chunk=500)
+        streamed = preprocess(open_session(path, robot), chunk=500)
+        assert mem.info == streamed.info
+        assert mem.info["time_base"]["method"] == "grid" and mem.info["segments"] == 3
+        for key in ("t", "q", "dq", "ddq", "tau", "coulomb", "segment"):
+            np.testing.assert_array_equal(getattr(streamed, key), getattr(mem, key))
