@@ -8,7 +8,9 @@ sentence per figure beyond its threshold. ``ident run`` writes the figures to
 
 Thresholds (each warns when exceeded):
 
-- invalid rows (a drive did not answer): more than :data:`INVALID_FRACTION` of the rows;
+- invalid rows (``valid == false`` in the file: a drive did not answer): more than
+  :data:`INVALID_FRACTION` of the rows (rows outside the ``--phase`` asked for are not
+  invalid; ``used_rows`` counts the valid rows of that phase);
 - skipped SYNC slots (the ``timing`` block) or lost samples (gaps in ``cycle`` or on the
   fitted grid inside segments): more than :data:`LOST_FRACTION` of the rows;
 - stale or ambiguous answers: any stale row marked valid (the contract makes them
@@ -72,7 +74,7 @@ def assess(quality: dict[str, Any], time_base: dict[str, Any],
     """One warning sentence per figure of ``quality`` / ``time_base`` over its threshold."""
     out: list[str] = []
     rows = max(int(quality.get("rows", 0)), 1)
-    valid = max(int(quality.get("valid_rows", 0)), 1)
+    valid = max(int(quality.get("used_rows", 0)), 1)
     invalid = int(quality.get("invalid_rows", 0))
     if invalid > INVALID_FRACTION * rows:
         out.append(f"{invalid} of {rows} rows ({100 * invalid / rows:.1f} %) are invalid "

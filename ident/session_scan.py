@@ -144,7 +144,7 @@ class _Columns:
             cut = max(0, start - self._lo)
             for nm in self.names:
                 col = table.column(nm)
-                arr = np.asarray(col.fill_null(False if "cycle" not in nm else -1)
+                arr = np.asarray(col.fill_null(-1 if nm == "cycle" else nm == "valid")
                                  .to_numpy(zero_copy_only=False))
                 self._buf[nm] = np.concatenate([self._buf[nm][cut:], arr])
             self._lo += cut
@@ -156,7 +156,7 @@ def _extra_names(path: Any) -> tuple[str, ...]:
     import pyarrow.parquet as pq
 
     names = set(pq.ParquetFile(path).schema_arrow.names)
-    return tuple(nm for nm in ("cycle", "stale", "clipped") if nm in names)
+    return tuple(nm for nm in ("cycle", "stale", "clipped", "valid") if nm in names)
 
 
 def _walk(source: Session | SessionFile, names: tuple[str, ...], *, data: bool
@@ -342,7 +342,7 @@ class _Quality:
 
     def __init__(self, n: int) -> None:
         self.n = n
-        self.rows = self.valid = 0
+        self.rows = self.used = self.invalid = 0
         self.stale = self.stale_valid = self.clipped = self.clipped_valid = 0
         self.standstill = self.speed_samples = 0
         self.batch_max: list[np.ndarray] = []  # per batch: (n,) largest |tau|
@@ -351,7 +351,9 @@ class _Quality:
 
     def rows_of(self, b: Batch, extra: dict[str, np.ndarray]) -> None:
         self.rows += b.t.shape[0]
-        self.valid += int(np.count_nonzero(b.valid))
+        self.used += int(np.count_nonzero(b.valid))  # valid and in the phase asked for
+        self.invalid += (int(np.count_nonzero(~extra["valid"].astype(bool)))
+                         if "valid" in extra else 0)
         for name in ("stale", "clipped"):
             if name in extra:
                 flag = extra[name].astype(bool)
@@ -484,6 +486,7 @@ class RetimedSessionFile(SessionFile):
     def batches(self, *, data: bool = True) -> Iterator[Batch]:
         assert self.retime is not None
         cols = _Columns(self.path, tuple(nm for nm in self.retime.names if nm == "cycle"))
+        # (only the cycle column: the file's valid flags are in the batches already)
         vi = 0
         for b in super().batches(data=data):
             extra = cols.take(b.start, b.t.shape[0])
@@ -653,8 +656,8 @@ def _quality_info(qual: _Quality, segs: list[_Segment], meta: dict[str, Any],
     assert isinstance(timing, dict)
     return {
         "rows": qual.rows,
-        "valid_rows": qual.valid,
-        "invalid_rows": qual.rows - qual.valid,
+        "used_rows": qual.used,
+        "invalid_rows": qual.invalid,
         "skipped_sync_slots": timing.get("skipped_sync_slots"),
         "lost_samples": time_base["lost_samples"],
         "stale_rows_meta": timing.get("stale_rows"),

@@ -375,3 +375,18 @@ def test_streamed_repair_equals_the_in_memory_one(tmp_path: Path, sim, traj,
         assert mem.info["time_base"]["method"] == "grid" and mem.info["segments"] == 3
         for key in ("t", "q", "dq", "ddq", "tau", "coulomb", "segment"):
             np.testing.assert_array_equal(getattr(streamed, key), getattr(mem, key))
+
+
+def test_rows_outside_the_phase_are_not_counted_invalid(tmp_path: Path, sim, traj) -> None:
+    path = _stamped(tmp_path / "p.parquet", sim, traj, jitter=0.1, cycle=True)
+    import pandas as pd
+
+    frame = pd.read_parquet(path)
+    frame["phase"] = ["approach"] * 2000 + ["trajectory"] * (len(frame) - 2000)
+    frame.loc[5000:5004, "valid"] = False
+    write_session(path, frame, simdata.meta_for(sim, traj, RATE))
+    res = run(path, out_dir=tmp_path / "o", phase="trajectory", **KW)
+    dq = res["data_quality"]
+    assert dq["invalid_rows"] == 5 and dq["used_rows"] == len(frame) - 2005
+    assert not any("invalid" in w for w in res["warnings"])
+    assert res["preprocessing"]["time_base"]["method"] == "grid"
