@@ -204,6 +204,9 @@ def tables(result: dict[str, Any]) -> str:
     parts = []
     for title, header, rows in _sections(result):
         parts.append(f"{title}\n{format_table(header, rows)}")
+    warnings = result.get("warnings") or []
+    if warnings:
+        parts.append("Warnings\n" + "\n".join(f"- {w}" for w in warnings))
     return "\n\n".join(parts) + "\n"
 
 

@@ -390,3 +390,15 @@ def test_rows_outside_the_phase_are_not_counted_invalid(tmp_path: Path, sim, tra
     assert dq["invalid_rows"] == 5 and dq["used_rows"] == len(frame) - 2005
     assert not any("invalid" in w for w in res["warnings"])
     assert res["preprocessing"]["time_base"]["method"] == "grid"
+
+
+def test_show_prints_time_base_data_quality_and_warnings(tmp_path: Path, sim, traj,
+                                                         capsys) -> None:
+    path = _stamped(tmp_path / "w.parquet", sim, traj, jitter=0.2, cycle=True,
+                    stalls=(3000,))
+    res = run(path, out_dir=tmp_path / "o", **KW)
+    assert main(["show", str(tmp_path / "o" / "result.json")]) == 0
+    text = capsys.readouterr().out
+    assert "Time base" in text and "Data quality" in text and "jitter before" in text
+    assert text.rstrip().endswith(res["warnings"][-1])
+    assert any(w.startswith("stamp jitter p99 is 19.9 %") for w in res["warnings"])
