@@ -9,7 +9,8 @@ only a few numbers are kept):
    the session has it, else in ``t``), every sample's slot ``k`` on a regular grid
    (the cycle counter, else :func:`ident.timebase.grid_labels`), block medians of
    ``t - k·T`` for the robust per-segment fit ``t = a + b·k``
-   (:func:`ident.timebase.fit_grid`);
+   (:func:`ident.timebase.fit_grid`; its slope is held at the metadata's ``rate_hz``
+   when the fit strays further from it than any clock drifts);
 2. the data: stamp residuals against the fitted grid (p50 / p99 / max), the motion
    check of both time bases (:func:`ident.timebase.motion_residual`), and the
    data-quality counts (``stale`` and ``clipped`` columns, torque sitting at its
@@ -217,8 +218,10 @@ def _round(x: float, digits: int = 4) -> float:
 class _Pass1:
     """Segments, slots and block medians from the valid stamps (and cycles), in order."""
 
-    def __init__(self, period: float, max_gap: float, has_cycle: bool) -> None:
+    def __init__(self, period: float, max_gap: float, has_cycle: bool,
+                 declared: float | None) -> None:
         self.period, self.max_gap, self.has_cycle = period, max_gap, has_cycle
+        self.declared = declared
         self.segments: list[_Segment] = []
         self.gaps_periods: list[float] = []
         self._t = np.empty(0)  # pending samples of the current segment (< BLOCK)
@@ -312,7 +315,8 @@ class _Pass1:
         self._close(self._vi)
         for seg in self.segments:
             seg.a, seg.b = fit_grid(np.asarray(seg.k_mid), np.asarray(seg.med),
-                                    np.asarray(seg.size), self.period)
+                                    np.asarray(seg.size), self.period,
+                                    declared=self.declared)
         return self.segments
 
 
@@ -551,7 +555,10 @@ def scan_session(source: Session | SessionFile, period: float, max_gap_periods: 
     """
     names = _extra_names(source.path)
     has_cycle = "cycle" in names
-    p1 = _Pass1(period, max_gap_periods, has_cycle)
+    rate = source.meta.get("rate_hz")
+    declared = (1.0 / float(rate) if isinstance(rate, int | float) and rate > 0
+                and abs(1.0 / rate - period) < 0.05 * period else None)
+    p1 = _Pass1(period, max_gap_periods, has_cycle, declared)
     try:
         for b, extra, _ in _walk(source, tuple(nm for nm in names if nm == "cycle"),
                                  data=False):

@@ -39,8 +39,8 @@ __all__ = [
 #: Samples per block for the grid's phase (:func:`block_offsets`) and for the block
 #: medians the line is fitted through (:func:`fit_grid`).
 BLOCK = 64
-#: A fitted period further than this fraction from the nominal one is no clock's drift
-#: (crystals drift by tens of ppm): the grid's slope is then taken as nominal, and only
+#: A fitted period further than this fraction from the declared one is no clock's drift
+#: (crystals drift by tens of ppm): the grid's slope is then taken as declared, and only
 #: its offset is fitted (the stamps carry steps, e.g. slots a master skipped).
 MAX_DRIFT = 1e-3
 
@@ -106,16 +106,17 @@ def fit_blocks(k: np.ndarray, t: np.ndarray, period: float,
 
 
 def fit_grid(k_mid: np.ndarray, offset: np.ndarray, size: np.ndarray, period: float, *,
-             iterations: int = 20) -> tuple[float, float]:
+             declared: float | None = None, iterations: int = 20) -> tuple[float, float]:
     """Robust line ``t = a + b·k`` through block medians; returns ``(a, b)`` (s, s/slot).
 
     ``k_mid``, ``offset``, ``size`` from :func:`fit_blocks` (concatenated over the
     blocks of one segment). Iteratively reweighted least squares with Tukey's biweight
     (scale: 4.685 × 1.4826 × the median absolute residual, floored at 1e-4 of the
     period), weighted by block size, starting from the median offset with the nominal
-    slope; blocks hit by a stall get weight 0. When the fitted period is further than
-    :data:`MAX_DRIFT` from ``period``, the slope is taken as ``period`` and ``a`` is the
-    weighted median offset.
+    slope; blocks hit by a stall get weight 0. ``period``: the period the offsets were
+    taken against (s). ``declared``: the period the writer declared (its ``rate_hz``),
+    if any; when the fitted period is further than :data:`MAX_DRIFT` from it, the slope
+    is taken as ``declared`` and ``a`` is the weighted median offset against it.
     """
     k_mid = np.asarray(k_mid, dtype=float)
     y = np.asarray(offset, dtype=float)
@@ -142,8 +143,8 @@ def fit_grid(k_mid: np.ndarray, offset: np.ndarray, size: np.ndarray, period: fl
             if done:
                 break
         alpha -= beta * float(k_mid.mean())
-    if abs(beta) > MAX_DRIFT * period:
-        return _weighted_median(y, wsize), float(period)
+    if declared is not None and abs(period + beta - declared) > MAX_DRIFT * declared:
+        return _weighted_median(y - (declared - period) * k_mid, wsize), float(declared)
     return alpha, float(period + beta)
 
 

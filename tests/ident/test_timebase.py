@@ -106,8 +106,21 @@ def test_fit_grid_of_a_staircase_keeps_the_nominal_slope() -> None:
     """Skipped slots with a SYNC counter: steps, no drift; the slope stays nominal."""
     k = np.arange(10000)
     t = k * T + 0.05 * (k // 1000)  # 50 ms every 2 s
-    _, b = fit_grid(*fit_blocks(k, t, T), T)
+    _, b = fit_grid(*fit_blocks(k, t, T), T, declared=T)
     assert b == T
+    _, b = fit_grid(*fit_blocks(k, t, T), T)  # no declared rate: the fit is all there is
+    assert b == pytest.approx(T * 1.025, rel=2e-3)
+
+
+def test_an_estimated_period_off_by_more_than_drift_does_not_hold_the_slope() -> None:
+    """The median interval of jittered stamps may be off by a few 1e-3: only a declared
+    rate may hold the slope, an estimate must not."""
+    rng = np.random.default_rng(4)
+    k = np.arange(10000)
+    t = k * T + rng.uniform(-0.25, 0.25, k.size) * T
+    estimate = T * (1 + 3e-3)
+    _, b = fit_grid(*fit_blocks(k, t, estimate), estimate)
+    assert b == pytest.approx(T, rel=1e-5)
 
 
 def test_grid_labels_keep_lost_samples_as_gaps() -> None:
@@ -402,3 +415,19 @@ def test_show_prints_time_base_data_quality_and_warnings(tmp_path: Path, sim, tr
     assert "Time base" in text and "Data quality" in text and "jitter before" in text
     assert text.rstrip().endswith(res["warnings"][-1])
     assert any(w.startswith("stamp jitter p99 is 19.9 %") for w in res["warnings"])
+
+
+def test_no_declared_rate_the_period_comes_from_the_fit(tmp_path: Path, sim, traj,
+                                                        exact) -> None:
+    """Without rate_hz the nominal period is the median interval, off by ~1e-3 with
+    ±25 % jitter: the fitted slope, not that estimate, must set the grid."""
+    path = _stamped(tmp_path / "j.parquet", sim, traj, jitter=0.25)
+    import pandas as pd
+
+    frame = pd.read_parquet(path)
+    write_session(path, frame, simdata.meta_for(sim, traj))  # no rate_hz
+    res = run(path, out_dir=tmp_path / "o", **KW)
+    tb = res["preprocessing"]["time_base"]
+    assert tb["method"] == "grid" and tb["period_s"] != T
+    assert tb["fitted_period_s"] == pytest.approx(T, rel=1e-5)
+    assert _z(res, exact["result"]).max() < 2.0
