@@ -101,6 +101,7 @@ def assess(quality: dict[str, Any], time_base: dict[str, Any],
     p99 = _num(before.get("p99_pct")) / 100.0
     if p99 > JITTER_P99:
         what = {"grid": "replaced by the fitted grid", "mixed": "repaired in part",
+                "order": "replaced by the fitted grid in the samples' order",
                 "stamps": "kept: the motion fits them better than a grid",
                 "off": "used as recorded (repair off)"}.get(time_base.get("method", ""),
                                                              "used as recorded")

@@ -6,8 +6,9 @@ only a few numbers are kept):
 
 1. times (and the ``cycle`` column): segments split at real gaps (more than
    ``max_gap_periods`` periods between consecutive valid samples: in ``cycle`` when
-   the session has it, else in ``t``), every sample's slot ``k`` on a regular grid
-   (the cycle counter, else :func:`ident.timebase.grid_labels`), block medians of
+   the session has it, else in ``t`` unless a burst of stamps follows), every
+   sample's slot ``k`` on a regular grid (the cycle counter, else
+   :func:`ident.timebase.grid_labels`), block medians of
    ``t - k·T`` for the robust per-segment fit ``t = a + b·k``
    (:func:`ident.timebase.fit_grid`; its slope is held at the metadata's ``rate_hz``
    when the fit strays further from it than any clock drifts);
@@ -25,12 +26,18 @@ Decision per segment (documented in the result's ``preprocessing.time_base``):
 - otherwise the grid replaces the stamps when the recorded motion fits it at least as
   well as the stamps (:func:`ident.timebase.motion_residual`), else the stamps are
   kept (the samples were taken at their stamps, irregularly: preprocessing resamples);
+- without a ``cycle`` column, stamps too far off the grid to be placed one by one (see
+  below) whose motion fits regular samples in their order, spanning exactly as many
+  slots as there are samples (none lost), are given the grid time of their place in
+  order (``order``: a stalled logger's bursts);
 - the time base is **too broken to identify from** (:class:`ident.errors.TimeBaseError`,
   exit 2) when the ``cycle`` column is not strictly increasing over the valid rows, or
   when, without a ``cycle`` column, more than :data:`BROKEN_FRACTION` of a segment's
   stamps lie :data:`BROKEN_SCATTER` of a period or more off the fitted grid (or two
-  fall into one slot), so a sample's slot cannot be told, and the recorded motion does
-  not fit the stamps better than it fits regular samples in their order.
+  fall into one slot), so a sample's slot cannot be told, the recorded motion does not
+  fit the stamps better than it fits regular samples in their order, and samples were
+  lost (they do not span as many slots as there are samples), so their order does not
+  place them either.
 
 :class:`Scan.source` is the session with the repaired times: the same object when
 nothing was repaired, else a copy whose :meth:`batches` give the grid times.
@@ -115,6 +122,8 @@ class _Segment:
     motion_stamps: float = 0.0
     motion_grid: float = 0.0
     motion_order: float = 0.0  # times by sample order (every slot taken, none lost)
+    k_min: int = 2**62  # slots spanned on the fitted grid (pass 2)
+    k_max: int = -(2**62)
     decision: str = "as_given"
     last_k: int | None = None
 
@@ -256,6 +265,11 @@ class _Pass1:
         else:
             dt = t - np.r_[self._last_t, t[:-1]]
             cuts = np.flatnonzero(~(dt <= self.max_gap * self.period))  # nan: the first
+            # a hole followed by a burst (the next stamp less than half a period later) is
+            # a stalled logger catching up, not lost samples: no cut
+            nxt = np.minimum(cuts + 1, t.size - 1)
+            burst = (cuts + 1 < t.size) & (dt[nxt] < 0.5 * self.period) & np.isfinite(dt[cuts])
+            cuts = cuts[~burst]
             gaps = dt[cuts] / self.period
         lo = 0
         for j, c in enumerate([*cuts.tolist(), t.size]):
@@ -326,6 +340,8 @@ def _slots(seg: _Segment, vi: np.ndarray, t: np.ndarray, cyc: np.ndarray | None,
     (after pass 1: the cycle column, else the nearest slot of the fitted grid)."""
     if cyc is not None:
         return cyc.astype(np.int64) - seg.k0
+    if seg.decision == "order":  # no sample lost: the place in order is the slot
+        return (vi - seg.start).astype(np.int64)
     # the nearest slot of the fitted grid (pass 1's local grids gave the fit its labels)
     return np.rint((t - seg.a) / seg.b).astype(np.int64)
 
@@ -419,6 +435,8 @@ def _pass2(source: Session | SessionFile, names: tuple[str, ...], segs: list[_Se
             kk = _slots(seg, vi0 + np.arange(a, c), tt, None if cyc is None else cyc[a:c],
                         period)
             g = seg.a + seg.b * kk
+            seg.k_min = min(seg.k_min, int(kk.min()))
+            seg.k_max = max(seg.k_max, int(kk.max()))
             r = tt - g
             hist += _hist(r / period)
             ar = np.abs(r)
@@ -443,16 +461,21 @@ def _pass2(source: Session | SessionFile, names: tuple[str, ...], segs: list[_Se
 
 
 def _decide(seg: _Segment, has_cycle: bool, period: float, tol: float) -> str:
-    """``as_given`` (exact enough), ``grid`` (repaired), ``stamps`` (kept: the motion
-    fits them better), ``broken`` or ``short`` (too few samples to fit)."""
+    """``as_given`` (exact enough), ``grid`` (repaired), ``order`` (repaired by the
+    samples' order), ``stamps`` (kept: the motion fits them better), ``broken`` or
+    ``short`` (too few samples to fit)."""
     if seg.n < 2 * BLOCK:
         return "short"
     if seg.max_r <= tol * period:
         return "as_given"
     if not has_cycle and (seg.collisions or seg.off_grid > BROKEN_FRACTION * seg.n):
-        # slots unknown: the samples are regular (the motion fits their order at least as
-        # well as their stamps) but where the lost ones were cannot be told
-        return "broken" if seg.motion_order <= seg.motion_stamps else "stamps"
+        # slots unknown stamp by stamp; the samples are regular if the motion fits their
+        # order at least as well as their stamps: then, if they span exactly as many
+        # slots as there are samples, none was lost and each one's place in order is its
+        # slot; else where the lost ones were cannot be told
+        if seg.motion_order > seg.motion_stamps:
+            return "stamps"
+        return "order" if seg.k_max - seg.k_min + 1 == seg.n else "broken"
     return "grid" if seg.motion_grid <= seg.motion_stamps else "stamps"
 
 
@@ -472,7 +495,7 @@ class _Retime:
         cyc = extra["cycle"][v] if "cycle" in extra else None
         for si, a, c in _pieces(self.starts, vi0, tv.shape[0]):
             seg = self.segs[si]
-            if seg.decision != "grid":
+            if seg.decision not in _REPAIRED:
                 continue
             kk = _slots(seg, vi0 + np.arange(a, c), tv[a:c],
                         None if cyc is None else cyc[a:c], self.period)
@@ -523,7 +546,7 @@ def _after_hist(source: Session | SessionFile, names: tuple[str, ...], segs: lis
         cyc = extra["cycle"][b.valid] if "cycle" in extra else None
         for si, a, c in _pieces(starts, vi0, t.shape[0]):
             seg = segs[si]
-            if seg.decision == "grid":
+            if seg.decision in _REPAIRED:
                 hist[0] += c - a
                 continue
             kk = _slots(seg, vi0 + np.arange(a, c), t[a:c], None if cyc is None else cyc[a:c],
@@ -532,11 +555,17 @@ def _after_hist(source: Session | SessionFile, names: tuple[str, ...], segs: lis
     return hist
 
 
+#: Decisions that replace the stamps by grid times.
+_REPAIRED = ("grid", "order")
+
 _STATEMENTS = {
     "as_given": "the stamps lie on a regular grid (within {tol:.0%} of a period) and are used "
                 "exactly as recorded",
     "grid": "the stamps scatter around a regular grid that the recorded motion fits better; "
             "every sample was given its time on the grid fitted {how}",
+    "order": "the stamps could not be placed slot by slot (stalls or bursts) but no "
+             "sample was lost: every sample was given the time of its place in order on "
+             "the regular grid fitted to the stamps",
     "stamps": "the stamps are not on a regular grid but the recorded motion fits them better "
               "than a grid: they are used as recorded (irregular samples are resampled)",
     "mixed": "segments differ (see 'segment_decisions'): {parts}",
@@ -579,9 +608,9 @@ def scan_session(source: Session | SessionFile, period: float, max_gap_periods: 
             f"column, {100 * (s.off_grid + s.collisions) / s.n:.0f} % of the {s.n} stamps "
             f"from t = {s.t_first:.6g} s lie {BROKEN_SCATTER:.0%} of a period or more off a "
             f"regular {1 / period:.6g} Hz grid or share a slot, so their slots cannot be "
-            "told, and the recorded "
-            "motion does not fit the stamps better than regular samples in their order.")
-    regular = [s for s in segs if s.decision == "grid"]
+            "told, the recorded motion does not fit the stamps better than regular samples "
+            "in their order, and samples were lost, so their order does not place them.")
+    regular = [s for s in segs if s.decision in _REPAIRED]
     if regular and len(regular) < len(segs):
         after = _after_hist(source, names, segs, period)
     elif regular:
@@ -589,7 +618,7 @@ def scan_session(source: Session | SessionFile, period: float, max_gap_periods: 
         after[0] = hist.sum()
     else:
         after = hist
-    after_max = max((s.max_r for s in segs if s.decision != "grid"), default=0.0)
+    after_max = max((s.max_r for s in segs if s.decision not in _REPAIRED), default=0.0)
     retime = _Retime(tuple(segs), np.array([s.start for s in segs], dtype=np.int64), period,
                      names)
     used = _retimed(source, retime) if regular else source
@@ -622,7 +651,7 @@ def _time_base_info(source: Session | SessionFile, segs: list[_Segment], gaps: l
                   "(timing block)")
     else:
         t_note = "the session has no 'timing' block: t was taken as given"
-    fitted = [s.b for s in segs if s.decision == "grid"]
+    fitted = [s.b for s in segs if s.decision in _REPAIRED]
     return {
         "method": method,
         "statement": f"{t_note}; {statement}.",
@@ -634,7 +663,7 @@ def _time_base_info(source: Session | SessionFile, segs: list[_Segment], gaps: l
         "gaps": len(gaps),
         "gap_periods_max": _round(max(gaps)) if gaps else 0.0,
         "lost_samples": int(sum(s.lost for s in segs)),
-        "repaired_samples": int(sum(s.n for s in segs if s.decision == "grid")),
+        "repaired_samples": int(sum(s.n for s in segs if s.decision in _REPAIRED)),
         "late_stamps": int(sum(s.late for s in segs)),
         "off_grid_stamps": int(sum(s.off_grid for s in segs)),
         "jitter_before": _figures(hist, max_r, period),

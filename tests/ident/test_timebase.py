@@ -213,6 +213,20 @@ def test_stalls_with_a_cycle_column_are_repaired(tmp_path: Path, sim, traj, exac
     assert fixed["preprocessing"]["segments"] == 1  # the bursts are no gaps
 
 
+def test_stalls_without_a_cycle_column_are_put_back_in_order(tmp_path: Path, sim, traj,
+                                                             exact) -> None:
+    """A stalled host logger: 50 ms without stamps, then the queued samples stamped in a
+    burst, nothing lost. No slot can be told stamp by stamp, but the order can."""
+    stalls = tuple(range(1000, 10000, 1000))
+    path = _stamped(tmp_path / "stall.parquet", sim, traj, jitter=0.05, stalls=stalls)
+    fixed = run(path, out_dir=tmp_path / "fixed", **KW)
+    raw = run(path, out_dir=tmp_path / "raw", settings=OFF, **KW)
+    tb = fixed["preprocessing"]["time_base"]
+    assert tb["method"] == "order" and tb["repaired_samples"] == DURATION * RATE
+    assert _z(fixed, exact["result"]).max() < 2.0
+    assert _z(raw, exact["result"]).max() > 10.0
+
+
 @pytest.mark.parametrize("cycle", [False, True], ids=["stamps", "cycle"])
 def test_real_gaps_stay_gaps_and_split_segments(tmp_path: Path, sim, traj, cycle) -> None:
     lost = np.random.default_rng(9).random(round(DURATION * RATE)) < 0.01
@@ -255,9 +269,15 @@ def test_a_cycle_column_that_goes_back_is_refused(tmp_path: Path, sim, traj) -> 
 
 def test_stamps_too_far_off_any_grid_are_refused_with_one_sentence(tmp_path: Path, sim,
                                                                    traj, capsys) -> None:
-    """Regular samples stamped on arrival with delays up to 1.5 periods and no cycle
-    column: no sample's slot can be told, and the stamps do not fit the motion."""
-    path = _stamped(tmp_path / "broken.parquet", sim, traj, delay=1.5)
+    """Regular samples stamped on arrival with delays up to 1.5 periods, 1 % of them
+    lost, and no cycle column: no sample's slot can be told, the stamps do not fit the
+    motion, and the order does not place the samples either."""
+    lost = np.random.default_rng(9).random(round(DURATION * RATE)) < 0.01
+
+    def keep(k: np.ndarray) -> np.ndarray:
+        return ~lost[k] | (k == 0)
+
+    path = _stamped(tmp_path / "broken.parquet", sim, traj, delay=1.5, keep=keep)
     with pytest.raises(TimeBaseError) as info:
         run(path, out_dir=tmp_path / "o", **KW)
     assert isinstance(info.value, InputError)
@@ -268,10 +288,13 @@ def test_stamps_too_far_off_any_grid_are_refused_with_one_sentence(tmp_path: Pat
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "too broken" in err[0], err
     assert not (tmp_path / "o2" / "result.json").exists()
-    # the same arrivals with the cycle counter are repairable
-    ok = _stamped(tmp_path / "ok.parquet", sim, traj, delay=1.5, cycle=True)
-    res = run(ok, out_dir=tmp_path / "o3", **KW)
-    assert res["preprocessing"]["time_base"]["method"] == "grid"
+    # the same arrivals with the cycle counter are repairable, and so are they without
+    # it when no sample was lost (their order places them)
+    for name, kw, method in (("cyc", {"cycle": True, "keep": keep}, "grid"),
+                             ("none_lost", {}, "order")):
+        ok = _stamped(tmp_path / f"{name}.parquet", sim, traj, delay=1.5, **kw)
+        res = run(ok, out_dir=tmp_path / f"o_{name}", **KW)
+        assert res["preprocessing"]["time_base"]["method"] == method
 
 
 # --- report and result fields ------------------------------------------------------
