@@ -19,9 +19,9 @@ Thresholds (each warns when exceeded):
   :data:`JITTER_P99` of a period, or any stamp later than half a period (a stall);
 - clipped torque: rows flagged ``clipped`` over :data:`CLIPPED_FRACTION` of the valid
   rows, or a joint whose torque sits at its largest magnitude for
-  :data:`ident.session_scan.CLIP_RUN` consecutive samples or more (flat top);
+  :data:`CLIP_RUN` consecutive samples or more (flat top);
 - standstill: more than :data:`STANDSTILL_FRACTION` of the samples with every joint
-  slower than :data:`ident.session_scan.STANDSTILL` (rad/s): they excite nothing but
+  slower than :data:`STANDSTILL` (rad/s): they excite nothing but
   gravity and friction's sign.
 """
 
@@ -30,19 +30,33 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from ident.session_scan import CLIP_RUN, STANDSTILL
+import numpy as np
+
+from ident.session import Batch
+from ident.timebase_figures import Segment, rounded
 
 __all__ = [
     "CLIPPED_FRACTION",
+    "CLIP_RUN",
     "INVALID_FRACTION",
     "JITTER_P99",
     "LOST_FRACTION",
     "STALE_FRACTION",
+    "STANDSTILL",
     "STANDSTILL_FRACTION",
+    "QualityCounts",
     "assess",
+    "quality_figures",
     "thresholds",
 ]
 
+#: Joint speed (rad/s or m/s) below which a joint is at rest; a sample is at standstill
+#: when every joint is.
+STANDSTILL = 0.01
+#: Torque at a joint's largest magnitude for this many consecutive samples is clipped.
+CLIP_RUN = 10
+#: Relative tolerance of "at the largest magnitude".
+CLIP_TOL = 1e-9
 INVALID_FRACTION = 0.01
 LOST_FRACTION = 0.001
 STALE_FRACTION = 0.01
@@ -126,3 +140,85 @@ def assess(quality: dict[str, Any], time_base: dict[str, Any],
                    f"slower than {STANDSTILL:g} rad/s; threshold "
                    f"{100 * STANDSTILL_FRACTION:g} %).")
     return out
+
+
+class QualityCounts:
+    """Data-quality counts over a session, batch by batch (the scan's pass 2)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.rows = self.used = self.invalid = 0
+        self.stale = self.stale_valid = self.clipped = self.clipped_valid = 0
+        self.standstill = self.speed_samples = 0
+        self.batch_max: list[np.ndarray] = []  # per batch: (n,) largest |tau|
+        self.batch_at: list[np.ndarray] = []  # (n,) samples within CLIP_TOL of it
+        self.batch_run: list[np.ndarray] = []  # (n,) longest run of those
+
+    def rows_of(self, b: Batch, extra: dict[str, np.ndarray]) -> None:
+        self.rows += b.t.shape[0]
+        self.used += int(np.count_nonzero(b.valid))  # valid and in the phase asked for
+        self.invalid += (int(np.count_nonzero(~extra["valid"].astype(bool)))
+                         if "valid" in extra else 0)
+        for name in ("stale", "clipped"):
+            if name in extra:
+                flag = extra[name].astype(bool)
+                setattr(self, name, getattr(self, name) + int(flag.sum()))
+                setattr(self, f"{name}_valid", getattr(self, f"{name}_valid")
+                        + int((flag & b.valid).sum()))
+
+    def torque(self, tau: np.ndarray) -> None:
+        if tau.shape[0] == 0:
+            return
+        mag = np.abs(tau)
+        m = mag.max(axis=0)
+        at = mag >= m * (1.0 - CLIP_TOL)
+        self.batch_max.append(m)
+        self.batch_at.append(at.sum(axis=0))
+        self.batch_run.append(np.array([_longest_run(at[:, j]) for j in range(self.n)]))
+
+    def speed(self, dq: np.ndarray) -> None:
+        self.speed_samples += dq.shape[0]
+        self.standstill += int(np.count_nonzero(np.all(np.abs(dq) < STANDSTILL, axis=1)))
+
+    def clip_figures(self) -> tuple[list[int], list[int]]:
+        """Per joint: samples at its largest |tau|, longest run of them."""
+        if not self.batch_max:
+            return [0] * self.n, [0] * self.n
+        mx = np.vstack(self.batch_max)
+        top = mx.max(axis=0)
+        near = mx >= top * (1.0 - CLIP_TOL)
+        at = np.where(near, np.vstack(self.batch_at), 0).sum(axis=0)
+        run = np.where(near, np.vstack(self.batch_run), 0).max(axis=0)
+        return [int(x) for x in at], [int(x) for x in run]
+
+
+def _longest_run(x: np.ndarray) -> int:
+    if not x.any():
+        return 0
+    d = np.diff(np.r_[0, x.astype(np.int8), 0])
+    return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max())
+
+
+def quality_figures(qual: QualityCounts, segs: list[Segment], meta: dict[str, Any],
+                  time_base: dict[str, Any]) -> dict[str, Any]:
+    """The result's ``data_quality`` figures (without the thresholds)."""
+    at, run = qual.clip_figures()
+    timing = meta.get("timing") if isinstance(meta.get("timing"), dict) else {}
+    assert isinstance(timing, dict)
+    return {
+        "rows": qual.rows,
+        "used_rows": qual.used,
+        "invalid_rows": qual.invalid,
+        "skipped_sync_slots": timing.get("skipped_sync_slots"),
+        "lost_samples": time_base["lost_samples"],
+        "stale_rows_meta": timing.get("stale_rows"),
+        "ambiguous_answers_meta": timing.get("ambiguous_answers"),
+        "stale_rows": qual.stale,
+        "stale_rows_valid": qual.stale_valid,
+        "clipped_rows": qual.clipped,
+        "clipped_rows_valid": qual.clipped_valid,
+        "torque_at_max_samples": at,
+        "torque_at_max_longest_run": run,
+        "standstill_fraction": rounded(qual.standstill / qual.speed_samples
+                                      if qual.speed_samples else 0.0, 3),
+    }

@@ -49,12 +49,13 @@ import dataclasses
 import logging
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ident.errors import TimeBaseError
+from ident.quality import QualityCounts, quality_figures
 from ident.session import Batch, Session
 from ident.session_stream import SessionFile
 from ident.timebase import (
@@ -65,13 +66,19 @@ from ident.timebase import (
     grid_labels,
     motion_residual,
 )
+from ident.timebase_figures import (
+    N_BINS,
+    REPAIRED,
+    Segment,
+    residual_hist,
+    time_base_info,
+)
 
 __all__ = [
     "BROKEN_FRACTION",
     "BROKEN_SCATTER",
-    "CLIP_RUN",
     "LATE_FRACTION",
-    "STANDSTILL",
+    "RetimedSessionFile",
     "Scan",
     "scan_session",
 ]
@@ -86,51 +93,6 @@ BROKEN_SCATTER = 0.45
 BROKEN_FRACTION = 0.01
 #: Stamps more than this fraction of a period after their slot count as late.
 LATE_FRACTION = 0.5
-#: Joint speed (rad/s or m/s) below which a joint is at rest; a sample is at standstill
-#: when every joint is.
-STANDSTILL = 0.01
-#: Torque at a joint's largest magnitude for this many consecutive samples is clipped.
-CLIP_RUN = 10
-#: Relative tolerance of "at the largest magnitude".
-CLIP_TOL = 1e-9
-#: Histogram of |residual| / period: log bins, this many per decade, from 1e-12.
-_BINS_PER_DECADE = 200
-_LOG_MIN = -12.0
-_N_BINS = 16 * _BINS_PER_DECADE
-
-
-@dataclass
-class _Segment:
-    """One segment: valid-sample indices ``start..stop``, slot of its first sample ``k0``,
-    its block medians, the fit and the pass-2 figures."""
-
-    start: int
-    k0: int
-    t_first: float
-    stop: int = 0
-    lost: int = 0  # empty slots inside the segment
-    collisions: int = 0  # samples given their predecessor's slot (no cycle column)
-    last_offset: float | None = None  # offset of the last block's local grid (no cycle)
-    k_mid: list[float] = field(default_factory=list)
-    med: list[float] = field(default_factory=list)
-    size: list[float] = field(default_factory=list)
-    a: float = 0.0
-    b: float = 0.0
-    max_r: float = 0.0
-    off_grid: int = 0  # |r| >= BROKEN_SCATTER periods
-    late: int = 0  # r > LATE_FRACTION periods
-    motion_stamps: float = 0.0
-    motion_grid: float = 0.0
-    motion_order: float = 0.0  # times by sample order (every slot taken, none lost)
-    k_min: int = 2**62  # slots spanned on the fitted grid (pass 2)
-    k_max: int = -(2**62)
-    decision: str = "as_given"
-    last_k: int | None = None
-
-    @property
-    def n(self) -> int:
-        return self.stop - self.start
-
 
 class _Columns:
     """Optional extra columns of the session file, read row group by row group and handed
@@ -190,40 +152,6 @@ class Scan:
     quality: dict[str, Any]
 
 
-def _hist(r_over_t: np.ndarray) -> np.ndarray:
-    x = np.abs(r_over_t)
-    with np.errstate(divide="ignore"):
-        b = np.floor((np.log10(np.maximum(x, 1e-300)) - _LOG_MIN) * _BINS_PER_DECADE)
-    b = np.clip(b, -1, _N_BINS - 1).astype(np.int64) + 1  # bin 0: below 1e-12
-    return np.bincount(b, minlength=_N_BINS + 1)
-
-
-def _quantile(hist: np.ndarray, p: float) -> float:
-    """Upper edge of the bin holding the ``p`` quantile (fraction of a period)."""
-    total = int(hist.sum())
-    if total == 0:
-        return 0.0
-    j = int(np.searchsorted(np.cumsum(hist), math.ceil(p * total)))
-    if j == 0:
-        return 0.0
-    return float(10.0 ** (_LOG_MIN + j / _BINS_PER_DECADE))
-
-
-def _figures(hist: np.ndarray, max_r: float, period: float) -> dict[str, Any]:
-    p50, p99 = _quantile(hist, 0.5), _quantile(hist, 0.99)
-    return {
-        "p50_s": _round(p50 * period), "p99_s": _round(p99 * period), "max_s": _round(max_r),
-        "p50_pct": _round(100 * p50), "p99_pct": _round(100 * p99),
-        "max_pct": _round(100 * max_r / period),
-    }
-
-
-def _round(x: float, digits: int = 4) -> float:
-    if x == 0 or not math.isfinite(x):
-        return float(x) if math.isfinite(x) else 0.0
-    return float(f"{x:.{digits}g}")
-
-
 class _Pass1:
     """Segments, slots and block medians from the valid stamps (and cycles), in order."""
 
@@ -231,7 +159,7 @@ class _Pass1:
                  declared: float | None) -> None:
         self.period, self.max_gap, self.has_cycle = period, max_gap, has_cycle
         self.declared = declared
-        self.segments: list[_Segment] = []
+        self.segments: list[Segment] = []
         self.gaps_periods: list[float] = []
         self._t = np.empty(0)  # pending samples of the current segment (< BLOCK)
         self._k = np.empty(0, dtype=np.int64)
@@ -279,7 +207,7 @@ class _Pass1:
                 self._close(self._vi + c)
                 if self.segments and math.isfinite(gaps[j]):
                     self.gaps_periods.append(float(gaps[j]))
-                self.segments.append(_Segment(self._vi + c, 0, float(t[c])))
+                self.segments.append(Segment(self._vi + c, 0, float(t[c])))
             lo = c
         self._vi += t.size
         self._last_t = float(t[-1])
@@ -324,7 +252,7 @@ class _Pass1:
         self._k = np.empty(0, dtype=np.int64)
         self.segments[-1].stop = stop
 
-    def finish(self) -> list[_Segment]:
+    def finish(self) -> list[Segment]:
         """Close the last segment and fit every segment's grid."""
         self._close(self._vi)
         for seg in self.segments:
@@ -334,7 +262,7 @@ class _Pass1:
         return self.segments
 
 
-def _slots(seg: _Segment, vi: np.ndarray, t: np.ndarray, cyc: np.ndarray | None,
+def _slots(seg: Segment, vi: np.ndarray, t: np.ndarray, cyc: np.ndarray | None,
            period: float) -> np.ndarray:
     """Slots ``k - k0`` (B,) of valid samples ``vi`` (valid indices) of segment ``seg``
     (after pass 1: the cycle column, else the nearest slot of the fitted grid)."""
@@ -357,70 +285,13 @@ def _pieces(starts: np.ndarray, vi0: int, count: int) -> Iterator[tuple[int, int
         yield int(seg_of[a]), int(a), int(b)
 
 
-class _Quality:
-    """Data-quality counts over the valid samples, batch by batch (pass 2)."""
-
-    def __init__(self, n: int) -> None:
-        self.n = n
-        self.rows = self.used = self.invalid = 0
-        self.stale = self.stale_valid = self.clipped = self.clipped_valid = 0
-        self.standstill = self.speed_samples = 0
-        self.batch_max: list[np.ndarray] = []  # per batch: (n,) largest |tau|
-        self.batch_at: list[np.ndarray] = []  # (n,) samples within CLIP_TOL of it
-        self.batch_run: list[np.ndarray] = []  # (n,) longest run of those
-
-    def rows_of(self, b: Batch, extra: dict[str, np.ndarray]) -> None:
-        self.rows += b.t.shape[0]
-        self.used += int(np.count_nonzero(b.valid))  # valid and in the phase asked for
-        self.invalid += (int(np.count_nonzero(~extra["valid"].astype(bool)))
-                         if "valid" in extra else 0)
-        for name in ("stale", "clipped"):
-            if name in extra:
-                flag = extra[name].astype(bool)
-                setattr(self, name, getattr(self, name) + int(flag.sum()))
-                setattr(self, f"{name}_valid", getattr(self, f"{name}_valid")
-                        + int((flag & b.valid).sum()))
-
-    def torque(self, tau: np.ndarray) -> None:
-        if tau.shape[0] == 0:
-            return
-        mag = np.abs(tau)
-        m = mag.max(axis=0)
-        at = mag >= m * (1.0 - CLIP_TOL)
-        self.batch_max.append(m)
-        self.batch_at.append(at.sum(axis=0))
-        self.batch_run.append(np.array([_longest_run(at[:, j]) for j in range(self.n)]))
-
-    def speed(self, dq: np.ndarray) -> None:
-        self.speed_samples += dq.shape[0]
-        self.standstill += int(np.count_nonzero(np.all(np.abs(dq) < STANDSTILL, axis=1)))
-
-    def clip_figures(self) -> tuple[list[int], list[int]]:
-        """Per joint: samples at its largest |tau|, longest run of them."""
-        if not self.batch_max:
-            return [0] * self.n, [0] * self.n
-        mx = np.vstack(self.batch_max)
-        top = mx.max(axis=0)
-        near = mx >= top * (1.0 - CLIP_TOL)
-        at = np.where(near, np.vstack(self.batch_at), 0).sum(axis=0)
-        run = np.where(near, np.vstack(self.batch_run), 0).max(axis=0)
-        return [int(x) for x in at], [int(x) for x in run]
-
-
-def _longest_run(x: np.ndarray) -> int:
-    if not x.any():
-        return 0
-    d = np.diff(np.r_[0, x.astype(np.int8), 0])
-    return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max())
-
-
-def _pass2(source: Session | SessionFile, names: tuple[str, ...], segs: list[_Segment],
-           period: float) -> tuple[np.ndarray, float, _Quality]:
+def _pass2(source: Session | SessionFile, names: tuple[str, ...], segs: list[Segment],
+           period: float) -> tuple[np.ndarray, float, QualityCounts]:
     """Residual histogram and max over all valid samples, per-segment figures, quality."""
     starts = np.array([s.start for s in segs], dtype=np.int64)
-    hist = np.zeros(_N_BINS + 1, dtype=np.int64)
+    hist = np.zeros(N_BINS + 1, dtype=np.int64)
     max_r = 0.0
-    qual = _Quality(source.n)
+    qual = QualityCounts(source.n)
     carry: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for b, extra, vi0 in _walk(source, names, data=True):
         qual.rows_of(b, extra)
@@ -438,7 +309,7 @@ def _pass2(source: Session | SessionFile, names: tuple[str, ...], segs: list[_Se
             seg.k_min = min(seg.k_min, int(kk.min()))
             seg.k_max = max(seg.k_max, int(kk.max()))
             r = tt - g
-            hist += _hist(r / period)
+            hist += residual_hist(r / period)
             ar = np.abs(r)
             seg.max_r = max(seg.max_r, float(ar.max()))
             seg.off_grid += int(np.count_nonzero(ar >= BROKEN_SCATTER * period))
@@ -460,7 +331,7 @@ def _pass2(source: Session | SessionFile, names: tuple[str, ...], segs: list[_Se
     return hist, max_r, qual
 
 
-def _decide(seg: _Segment, has_cycle: bool, period: float, tol: float) -> str:
+def _decide(seg: Segment, has_cycle: bool, period: float, tol: float) -> str:
     """``as_given`` (exact enough), ``grid`` (repaired), ``order`` (repaired by the
     samples' order), ``stamps`` (kept: the motion fits them better), ``broken`` or
     ``short`` (too few samples to fit)."""
@@ -483,7 +354,7 @@ def _decide(seg: _Segment, has_cycle: bool, period: float, tol: float) -> str:
 class _Retime:
     """Which segments get their grid times, and how to compute them for a batch."""
 
-    segs: tuple[_Segment, ...]
+    segs: tuple[Segment, ...]
     starts: np.ndarray
     period: float
     names: tuple[str, ...]
@@ -495,7 +366,7 @@ class _Retime:
         cyc = extra["cycle"][v] if "cycle" in extra else None
         for si, a, c in _pieces(self.starts, vi0, tv.shape[0]):
             seg = self.segs[si]
-            if seg.decision not in _REPAIRED:
+            if seg.decision not in REPAIRED:
                 continue
             kk = _slots(seg, vi0 + np.arange(a, c), tv[a:c],
                         None if cyc is None else cyc[a:c], self.period)
@@ -536,41 +407,23 @@ def _retimed(source: Session | SessionFile, retime: _Retime) -> Session | Sessio
     return dataclasses.replace(source, t=t)
 
 
-def _after_hist(source: Session | SessionFile, names: tuple[str, ...], segs: list[_Segment],
+def _afterresidual_hist(source: Session | SessionFile, names: tuple[str, ...], segs: list[Segment],
                 period: float) -> np.ndarray:
     """Residual histogram of the times used: 0 in repaired segments (pass 3)."""
     starts = np.array([s.start for s in segs], dtype=np.int64)
-    hist = np.zeros(_N_BINS + 1, dtype=np.int64)
+    hist = np.zeros(N_BINS + 1, dtype=np.int64)
     for b, extra, vi0 in _walk(source, names, data=False):
         t = b.t[b.valid]
         cyc = extra["cycle"][b.valid] if "cycle" in extra else None
         for si, a, c in _pieces(starts, vi0, t.shape[0]):
             seg = segs[si]
-            if seg.decision in _REPAIRED:
+            if seg.decision in REPAIRED:
                 hist[0] += c - a
                 continue
             kk = _slots(seg, vi0 + np.arange(a, c), t[a:c], None if cyc is None else cyc[a:c],
                         period)
-            hist += _hist((t[a:c] - seg.a - seg.b * kk) / period)
+            hist += residual_hist((t[a:c] - seg.a - seg.b * kk) / period)
     return hist
-
-
-#: Decisions that replace the stamps by grid times.
-_REPAIRED = ("grid", "order")
-
-_STATEMENTS = {
-    "as_given": "the stamps lie on a regular grid (within {tol:.0%} of a period) and are used "
-                "exactly as recorded",
-    "grid": "the stamps scatter around a regular grid that the recorded motion fits better; "
-            "every sample was given its time on the grid fitted {how}",
-    "order": "the stamps could not be placed slot by slot (stalls or bursts) but no "
-             "sample was lost: every sample was given the time of its place in order on "
-             "the regular grid fitted to the stamps",
-    "stamps": "the stamps are not on a regular grid but the recorded motion fits them better "
-              "than a grid: they are used as recorded (irregular samples are resampled)",
-    "mixed": "segments differ (see 'segment_decisions'): {parts}",
-    "off": "the time base was not checked (repair_time_base = false); t is used as recorded",
-}
 
 
 def scan_session(source: Session | SessionFile, period: float, max_gap_periods: float,
@@ -610,100 +463,20 @@ def scan_session(source: Session | SessionFile, period: float, max_gap_periods: 
             f"regular {1 / period:.6g} Hz grid or share a slot, so their slots cannot be "
             "told, the recorded motion does not fit the stamps better than regular samples "
             "in their order, and samples were lost, so their order does not place them.")
-    regular = [s for s in segs if s.decision in _REPAIRED]
+    regular = [s for s in segs if s.decision in REPAIRED]
     if regular and len(regular) < len(segs):
-        after = _after_hist(source, names, segs, period)
+        after = _afterresidual_hist(source, names, segs, period)
     elif regular:
         after = np.zeros_like(hist)
         after[0] = hist.sum()
     else:
         after = hist
-    after_max = max((s.max_r for s in segs if s.decision not in _REPAIRED), default=0.0)
+    after_max = max((s.max_r for s in segs if s.decision not in REPAIRED), default=0.0)
     retime = _Retime(tuple(segs), np.array([s.start for s in segs], dtype=np.int64), period,
                      names)
     used = _retimed(source, retime) if regular else source
-    time_base = _time_base_info(source, segs, p1.gaps_periods, has_cycle, period,
+    time_base = time_base_info(source, segs, p1.gaps_periods, has_cycle, period,
                                 uniform_tolerance, hist, max_r, after, after_max)
     for line in (time_base["statement"],):
         log.info("%s: %s", source.path.name, line)
-    return Scan(used, time_base, _quality_info(qual, segs, source.meta, time_base))
-
-
-def _method(segs: list[_Segment]) -> str:
-    kinds = {s.decision for s in segs if s.decision != "short"} or {"as_given"}
-    return kinds.pop() if len(kinds) == 1 else "mixed"
-
-
-def _time_base_info(source: Session | SessionFile, segs: list[_Segment], gaps: list[float],
-                    has_cycle: bool, period: float, tol: float, hist: np.ndarray,
-                    max_r: float, after: np.ndarray, after_max: float) -> dict[str, Any]:
-    method = _method(segs)
-    how = ("to the cycle counter (t = t0 + cycle·T per segment)" if has_cycle
-           else "by the nearest slot of the local grid (t = t0 + k·T per segment)")
-    counts: dict[str, int] = {}
-    for s in segs:
-        counts[s.decision] = counts.get(s.decision, 0) + 1
-    parts = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
-    statement = _STATEMENTS[method].format(tol=tol, how=how, parts=parts)
-    timing = source.meta.get("timing")
-    if isinstance(timing, dict):
-        t_note = (f"t was obtained by the writer as {timing.get('t_source', 'unknown')!r} "
-                  "(timing block)")
-    else:
-        t_note = "the session has no 'timing' block: t was taken as given"
-    fitted = [s.b for s in segs if s.decision in _REPAIRED]
-    return {
-        "method": method,
-        "statement": f"{t_note}; {statement}.",
-        "slots_from": "cycle column" if has_cycle else "stamps (nearest grid slot)",
-        "period_s": period,
-        "fitted_period_s": (float(np.median(fitted)) if fitted else None),
-        "segments": len(segs),
-        "segment_decisions": counts,
-        "gaps": len(gaps),
-        "gap_periods_max": _round(max(gaps)) if gaps else 0.0,
-        "lost_samples": int(sum(s.lost for s in segs)),
-        "repaired_samples": int(sum(s.n for s in segs if s.decision in _REPAIRED)),
-        "late_stamps": int(sum(s.late for s in segs)),
-        "off_grid_stamps": int(sum(s.off_grid for s in segs)),
-        "jitter_before": _figures(hist, max_r, period),
-        "jitter_after": _figures(after, after_max, period),
-        "motion_check": {
-            "stamps_over_grid": _round(_ratio(sum(s.motion_stamps for s in segs),
-                                              sum(s.motion_grid for s in segs)), 3),
-            "meaning": "sum of squared neighbour-interpolation residuals of q with the "
-                       "stamps over that with the fitted grid (> 1: the grid fits the "
-                       "motion better)",
-        },
-        "timing": timing if isinstance(timing, dict) else None,
-    }
-
-
-def _ratio(a: float, b: float) -> float:
-    if b > 0:
-        return a / b
-    return 1.0 if a == 0 else math.inf
-
-
-def _quality_info(qual: _Quality, segs: list[_Segment], meta: dict[str, Any],
-                  time_base: dict[str, Any]) -> dict[str, Any]:
-    at, run = qual.clip_figures()
-    timing = meta.get("timing") if isinstance(meta.get("timing"), dict) else {}
-    assert isinstance(timing, dict)
-    return {
-        "rows": qual.rows,
-        "used_rows": qual.used,
-        "invalid_rows": qual.invalid,
-        "skipped_sync_slots": timing.get("skipped_sync_slots"),
-        "lost_samples": time_base["lost_samples"],
-        "stale_rows_meta": timing.get("stale_rows"),
-        "ambiguous_answers_meta": timing.get("ambiguous_answers"),
-        "stale_rows": qual.stale,
-        "stale_rows_valid": qual.stale_valid,
-        "clipped_rows": qual.clipped,
-        "clipped_rows_valid": qual.clipped_valid,
-        "torque_at_max_samples": at,
-        "torque_at_max_longest_run": run,
-        "standstill_fraction": _round(qual.standstill / qual.speed_samples
-                                      if qual.speed_samples else 0.0, 3),
-    }
+    return Scan(used, time_base, quality_figures(qual, segs, source.meta, time_base))
