@@ -57,6 +57,7 @@ import numpy as np
 from ident.errors import TimeBaseError
 from ident.quality import QualityCounts, quality_figures
 from ident.session import Batch, Session
+from ident.session_stats import valid_diffs
 from ident.session_stream import SessionFile
 from ident.timebase import (
     BLOCK,
@@ -426,6 +427,22 @@ def _afterresidual_hist(source: Session | SessionFile, names: tuple[str, ...], s
     return hist
 
 
+def _mean_interval(source: Session | SessionFile, period: float) -> float:
+    """Mean of the intervals between consecutive valid stamps within half a period of
+    ``period`` (s): lost samples (whole periods) left out, symmetric jitter cancels.
+
+    Sharper than the median interval, which lost samples bias (2 % lost, ±30 % jitter:
+    +0.7 %), and the local grids of :func:`ident.timebase.block_offsets` need the
+    period to a few 1e-3.
+    """
+    total, count = 0.0, 0
+    for d in valid_diffs(source):
+        near = d[np.abs(d - period) < 0.5 * period]
+        total += float(near.sum())
+        count += near.size
+    return total / count if count else period
+
+
 def scan_session(source: Session | SessionFile, period: float, max_gap_periods: float,
                  uniform_tolerance: float, *, repair: bool = True) -> Scan:
     """Check (and with ``repair`` repair) the time base; gather the data-quality counts.
@@ -440,6 +457,8 @@ def scan_session(source: Session | SessionFile, period: float, max_gap_periods: 
     rate = source.meta.get("rate_hz")
     declared = (1.0 / float(rate) if isinstance(rate, int | float) and rate > 0
                 and abs(1.0 / rate - period) < 0.05 * period else None)
+    if declared is None:
+        period = _mean_interval(source, period)
     p1 = _Pass1(period, max_gap_periods, has_cycle, declared)
     try:
         for b, extra, _ in _walk(source, tuple(nm for nm in names if nm == "cycle"),

@@ -454,3 +454,24 @@ def test_no_declared_rate_the_period_comes_from_the_fit(tmp_path: Path, sim, tra
     assert tb["method"] == "grid" and tb["period_s"] != T
     assert tb["fitted_period_s"] == pytest.approx(T, rel=1e-5)
     assert _z(res, exact["result"]).max() < 2.0
+
+
+def test_without_rate_lost_samples_do_not_bias_the_period(tmp_path: Path, sim, traj) -> None:
+    """±30 % jitter, 2 % lost, no rate_hz: the median interval is 0.7 % long (the lost
+    samples' double intervals), too far for the local grids; the scan's own period
+    leaves the lost ones out."""
+    lost = np.random.default_rng(5 + 2).random(round(DURATION * RATE)) < 0.02
+
+    def keep(k: np.ndarray) -> np.ndarray:
+        return ~lost[k] | (k == 0)
+
+    path = _stamped(tmp_path / "j.parquet", sim, traj, jitter=0.3, keep=keep, seed=8)
+    import pandas as pd
+
+    write_session(path, pd.read_parquet(path), simdata.meta_for(sim, traj))  # no rate_hz
+    s = read_session(path, load_robot())
+    assert nominal_period(s) > T * 1.004
+    scan = scan_session(s, nominal_period(s), 3.5, 0.01)
+    assert scan.time_base["method"] == "grid"
+    slots = np.flatnonzero(keep(np.arange(round(DURATION * RATE))))
+    assert scan.time_base["lost_samples"] == slots[-1] - slots[0] + 1 - slots.size
