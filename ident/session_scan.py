@@ -126,9 +126,15 @@ class _Columns:
 
 
 def _extra_names(path: Any) -> tuple[str, ...]:
+    """The optional columns the scan reads that the file has; none for a session built
+    from arrays (its ``path`` names no file)."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    names = set(pq.ParquetFile(path).schema_arrow.names)
+    try:
+        names = set(pq.ParquetFile(path).schema_arrow.names)
+    except (OSError, ValueError, pa.ArrowException):
+        return ()
     return tuple(nm for nm in ("cycle", "stale", "clipped", "valid") if nm in names)
 
 

@@ -475,3 +475,24 @@ def test_without_rate_lost_samples_do_not_bias_the_period(tmp_path: Path, sim, t
     assert scan.time_base["method"] == "grid"
     slots = np.flatnonzero(keep(np.arange(round(DURATION * RATE))))
     assert scan.time_base["lost_samples"] == slots[-1] - slots[0] + 1 - slots.size
+
+
+def test_a_session_built_from_arrays_is_scanned_too(sim, traj) -> None:
+    """No file behind it (an array API's Session): no extra columns, the stamps alone."""
+    import dataclasses
+
+    from ident.session import Session
+
+    k = np.arange(5000)
+    frame, _ = simdata.make_frame(sim, traj, k * T, index=k)
+    rng = np.random.default_rng(1)
+    t = k * T + rng.uniform(-0.2, 0.2, k.size) * T
+    q = frame[[f"q{i}" for i in range(1, 7)]].to_numpy()
+    tau = frame[[f"tau{i}" for i in range(1, 7)]].to_numpy()
+    s = Session(path=Path("<arrays>"), sha256="", t=t, q=q, tau=tau, dq=None,
+                valid=np.ones(k.size, dtype=bool), joint_names=tuple(sim.joint_names),
+                meta={"format": "dynid.session/1", "rate_hz": RATE})
+    scan = scan_session(s, T, 3.5, 0.01)
+    assert scan.time_base["method"] == "grid" and scan.time_base["slots_from"].startswith("st")
+    assert isinstance(scan.source, Session) and dataclasses.is_dataclass(scan.source)
+    assert np.ptp(scan.source.t - k * T) < 0.02 * T
