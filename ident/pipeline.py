@@ -302,7 +302,7 @@ def run(
         "validation": val_records,
         "data_quality": quality,
         "warnings": warnings + [f"validation set {v['label']!r}: {w}" for v in val_records
-                                for w in v["warnings"]],
+                                for w in v.get("warnings", [])],
         "seconds_total": time.perf_counter() - t_start,
     }
     out.mkdir(parents=True, exist_ok=True)
