@@ -496,3 +496,15 @@ def test_a_session_built_from_arrays_is_scanned_too(sim, traj) -> None:
     assert scan.time_base["method"] == "grid" and scan.time_base["slots_from"].startswith("st")
     assert isinstance(scan.source, Session) and dataclasses.is_dataclass(scan.source)
     assert np.ptp(scan.source.t - k * T) < 0.02 * T
+
+
+def test_validation_sets_are_repaired_and_warn_under_their_label(tmp_path: Path, sim, traj,
+                                                                 exact) -> None:
+    val = _stamped(tmp_path / "val.parquet", sim, simdata.fourier(sim, 13), jitter=0.2,
+                   cycle=True)
+    res = run(exact["path"], out_dir=tmp_path / "o", validations=[("v", val)], **KW)
+    rec = res["validation"][0]
+    assert rec["preprocessing"]["time_base"]["method"] == "grid"
+    assert any(w.startswith("validation set 'v': stamp jitter p99") for w in res["warnings"])
+    rel = np.asarray(rec["rms"]["wls"]) / np.asarray(rec["torque_rms"])
+    assert np.all(rel < 0.01), rel
