@@ -1,4 +1,4 @@
-"""The ``ident`` command: ``ident run | predict | show``.
+"""The ``ident`` command: ``ident run | predict | show | export``.
 
 Every :class:`ident.errors.InputError` becomes one sentence on stderr and exit
 status 2, any other :class:`ident.errors.DynidError` one sentence and exit 1;
@@ -34,7 +34,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
 import ident  # noqa: E402
-from ident.errors import ConfigError, DynidError, InputError, ResultError  # noqa: E402
+from ident.errors import ConfigError, DynidError, InputError  # noqa: E402
 
 __all__ = ["main"]
 
@@ -93,7 +93,12 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--validate", action="append", default=[], type=_validation_arg,
                      metavar="LABEL=FILE", help="validation session (repeatable)")
     run.add_argument("--methods", nargs="+", default=None,
-                     help="methods to run (default: ols wls wls-ga)")
+                     help="methods to run: ols wls wls-ga pc-wls pc-wls-ga "
+                     "(default: ols wls wls-ga)")
+    run.add_argument("--cv", type=int, metavar="K", default=0,
+                     help="K-fold cross-validation over trajectory periods (K >= 2)")
+    run.add_argument("--pc-bound", type=float, metavar="FRACTION",
+                     help="pc-wls: keep inertial parameters within this fraction of the URDF's")
     run.add_argument("--cutoff", type=float, help="low-pass cutoff in Hz (default: derived)")
     run.add_argument("--filter-order", type=int, help="Butterworth order (default 4)")
     run.add_argument("--trim", type=float, help="seconds trimmed at each segment edge")
@@ -113,6 +118,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--ga-fitness", choices=("weighted", "unweighted"))
     run.add_argument("--phase", help="use only rows whose 'phase' column has this value "
                      "(daq sessions: trajectory)")
+    run.add_argument("--friction", metavar="SPEC",
+                     help="friction model: sign | threshold[=v0] | tanh[=v0] (v0 rad/s), plus "
+                     "any of offset, asymmetric, stribeck[=vs], comma-separated (default: sign)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bars, no tables")
 
@@ -123,6 +131,12 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--robot", help="URDF (default: the one recorded in the result)")
     pr.add_argument("--out", help="predicted.parquet or .csv (default: next to the result)")
     pr.add_argument("--phase", help="use only rows whose 'phase' column has this value")
+
+    ex = sub.add_parser("export", help="write a method's identified inertials into the URDF")
+    ex.add_argument("result", help="result.json written by 'ident run'")
+    ex.add_argument("--urdf", required=True, metavar="OUT", help="URDF file to write")
+    ex.add_argument("--method", help="method (default: pc-wls, wls-ga, wls, ols: first present)")
+    ex.add_argument("--robot", help="source URDF (default: the one recorded in the result)")
 
     sh = sub.add_parser("show", help="print the tables of a result")
     sh.add_argument("result", help="result.json")
@@ -159,7 +173,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
                   "settings")
     methods = tuple(m.lower() for m in args.methods) if args.methods else METHODS
     ga = None
-    if "wls-ga" in methods:
+    if "wls-ga" in methods or "pc-wls-ga" in methods:
+        from ident.estimators import GASettings
+
+        ga_fields = {f.name for f in fields(GASettings)}
+        flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
+        ga = _merge(GASettings, GASettings(),
+                    [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
+    from ident.friction import FrictionModel, parse_friction
+
+    friction = parse_friction(args.friction) if args.friction else FrictionModel()
+    if ga is None and friction.stribeck and friction.vs is None:
         from ident.estimators import GASettings
 
         ga_fields = {f.name for f in fields(GASettings)}
@@ -179,6 +203,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         plots=not args.no_plots,
         phase=args.phase,
+        friction=friction,
+        pc_bound=args.pc_bound,
+        cv_folds=args.cv,
     )
     if not args.quiet:
         from ident.report import tables
@@ -189,6 +216,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"ident: warning: {warning}", file=sys.stderr)
         print(tables(result))
         print(f"wrote {out / 'result.json'} and {out / 'report.md'}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from ident.export import export_urdf
+
+    out = export_urdf(args.result, args.urdf, method=args.method, urdf=args.robot)
+    print(f"wrote {out}")
     return 0
 
 
@@ -203,21 +238,16 @@ def _cmd_show(args: argparse.Namespace) -> int:
 def _cmd_predict(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ident.design import extended_parameters, predict_full
     from ident.model import load_robot
-    from ident.pipeline import predict_prepared
     from ident.preprocess import plan_preprocess
-    from ident.result import offset_vector, parameter_vector, read_result, settings_of
+    from ident.result import read_result, settings_of
     from ident.session_stream import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
     result = read_result(rpath)
-    if "model" in result["methods"].get(args.method, {}):
-        raise ResultError(
-            f"{rpath}: method {args.method!r} uses the model "
-            f"{result['methods'][args.method]['model']!r}, which this version cannot predict."
-        )
-    params = parameter_vector(result, args.method, rpath)
-    offsets = offset_vector(result, args.method, rpath)
+    # the method's own friction model (result 'model' field), evaluated like 'ident run' did
+    friction, params, vs = extended_parameters(result, args.method, rpath)
     urdf = args.robot or result["robot"].get("urdf")
     robot = load_robot(urdf, joints=result["robot"]["joints"])
     if robot.urdf_sha256 != result["robot"].get("urdf_sha256", robot.urdf_sha256):
@@ -236,7 +266,10 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     try:  # block by block, as 'ident run' streams: memory does not grow with the session
         with _BlockWriter(Path(tmp), csv=out.suffix.lower() == ".csv") as writer:
             for block in plan.chunks():
-                pred = predict_prepared(robot, params, block) + offsets
+                pred = predict_full(robot, friction, params, vs, block.q, block.dq,
+                                    block.ddq, coulomb=block.coulomb,
+                                    coulomb_abs=block.coulomb_abs,
+                                    stribeck=_stribeck_column(block, friction, vs))
                 writer.write(block.t, pred, block.tau)
                 ss += np.sum((block.tau - pred) ** 2, axis=0)
         os.chmod(tmp, 0o644)
@@ -248,6 +281,16 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     print(f"wrote {out} ({plan.samples} samples); RMS per joint (N·m): "
           + " ".join(f"{x:.4g}" for x in rms))
     return 0
+
+
+def _stribeck_column(block: Any, friction: Any, vs: Any) -> Any:
+    """The block's filtered Stribeck column when it was built for this method's ``vs``."""
+    import numpy as np
+
+    built = block.settings.stribeck_vs
+    if block.stribeck is None or vs is None or built is None or not friction.stribeck:
+        return None
+    return block.stribeck if np.allclose(built, vs, rtol=1e-12, atol=0) else None
 
 
 class _BlockWriter:
@@ -303,7 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ident: {_one_line(exc)}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.WARNING, format="ident: %(message)s")
-    commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show}
+    commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show,
+                "export": _cmd_export}
     try:
         return commands[args.command](args)
     except InputError as exc:

@@ -15,8 +15,9 @@ Steps, per segment (a run of valid samples with no gap longer than
 4. trim ``trim_s`` from both ends of the segment (filter and difference edges);
 5. keep every ``decimate``-th sample.
 
-The raw file is never altered. Every setting used, including the derived ones, is
-returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
+The stages are the free functions of :mod:`ident.filters` (tested there against noise
+and known signals). The raw file is never altered. Every setting used, including the
+derived ones, is returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
 
 The input may be a :class:`ident.session.Session` in memory or a
 :class:`ident.session.SessionFile` streamed: the plan takes a few passes over the
@@ -39,8 +40,10 @@ from typing import Any
 
 import numpy as np
 
+from ident import filters
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
+from ident.friction import coulomb_sign
 from ident.session import min_samples
 from ident.session_scan import scan_session
 from ident.session_stats import (
@@ -87,6 +90,10 @@ class Prepared:
     settings: PreprocessSettings
     info: dict[str, Any]
     notes: list[str] = field(default_factory=list)
+    #: ``|s(dq)|`` treated like ``coulomb`` (direction-dependent Coulomb levels need it).
+    coulomb_abs: np.ndarray | None = None
+    #: ``s(dq)·exp(-(dq/vs)²)`` treated like ``coulomb``, when ``settings.stribeck_vs``.
+    stribeck: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -190,12 +197,12 @@ def resolve_settings(session: SessionData, settings: PreprocessSettings,
 
 
 def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    from scipy.interpolate import CubicSpline
-
-    return np.asarray(CubicSpline(t, x, axis=0)(grid))
+    return filters.resample(t, x, grid)
 
 
-def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool) -> np.ndarray:
+def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool,
+             kind: str = "sign", v0: float = 0.0, absolute: bool = False,
+             vs: float | None = None) -> np.ndarray:
     """The Coulomb regressor ``sign(dq)`` on the grid, treated exactly like tau.
 
     When the samples were resampled, the measured torque's friction steps were seen
@@ -203,12 +210,18 @@ def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bo
     taken at ``ts`` too and resampled by the same spline (parallel resampling),
     otherwise a step smeared by the resampling would bias the estimate.
     """
+    def fn(v: np.ndarray) -> np.ndarray:
+        sg = coulomb_sign(v, kind, v0)
+        if vs is not None:  # the Stribeck column
+            return sg * np.exp(-((v / vs) ** 2))
+        return np.abs(sg) if absolute else sg
+
     if not resampled:
-        return np.sign(dqf)
+        return fn(dqf)
     from scipy.interpolate import CubicSpline
 
     dq_at_samples = CubicSpline(grid, dqf, axis=0)(ts)
-    return _resample(ts, np.sign(dq_at_samples), grid)
+    return _resample(ts, fn(dq_at_samples), grid)
 
 
 #: Samples per preprocessed block (see :meth:`PrepPlan.chunks`).
@@ -290,12 +303,11 @@ class PrepPlan:
 
     def chunks(self, chunk: int | None = None) -> Iterator[Prepared]:
         """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`)."""
-        from scipy.signal import butter, sosfiltfilt
-
         s, session = self.settings, self.session
         assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
         period = 1.0 / s.rate_hz
-        sos = butter(s.filter_order, s.cutoff_hz, btype="low", fs=s.rate_hz, output="sos")
+        sos = filters.butterworth(s.filter_order, s.cutoff_hz, s.rate_hz)
+        lowpass, derivative = filters.lowpass, filters.differentiate
         padlen = _padlen(sos)
         n_trim = _n_trim(s)
         n = session.n
@@ -345,25 +357,38 @@ class PrepPlan:
 
                 keep = slice(g0 - w0, g1 - w0, s.decimate)
                 size = len(range(g0, g1, s.decimate))
-                out = {key: np.empty((size, n)) for key in ("q", "dq", "ddq", "tau", "sgn")}
+                out = {key: np.empty((size, n))
+                       for key in ("q", "dq", "ddq", "tau", "sgn", "abs", "str")}
+                vs_all = s.stribeck_vs
+                kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
-                    qf = sosfiltfilt(sos, on_grid(buf.q[raw, j]), padlen=padlen)
+                    qf = lowpass(on_grid(buf.q[raw, j]), sos, padlen=padlen)
                     if s.use_drive_velocity:
                         assert buf.dq is not None
-                        dqf = sosfiltfilt(sos, on_grid(buf.dq[raw, j]), padlen=padlen)
+                        dqf = lowpass(on_grid(buf.dq[raw, j]), sos, padlen=padlen)
                     else:
-                        dqf = np.gradient(qf, period, edge_order=2)
-                    ddqf = np.gradient(dqf, period, edge_order=2)
+                        dqf = derivative(qf, period)
+                    ddqf = derivative(dqf, period)
                     if s.filter_coulomb:
-                        sgn = sosfiltfilt(sos, _coulomb(grid, dqf, ts, resampled=not seg.uniform),
-                                          padlen=padlen)
+                        sgn, sgn_abs = (
+                            lowpass(_coulomb(grid, dqf, ts, resampled=not seg.uniform,
+                                             kind=kind, v0=v0, absolute=ab),
+                                    sos, padlen=padlen)
+                            for ab in (False, True))
                     else:
-                        sgn = np.sign(dqf)
-                    tauf = sosfiltfilt(sos, on_grid(buf.tau[raw, j]), padlen=padlen)
+                        sgn = coulomb_sign(dqf, kind, v0)
+                        sgn_abs = np.abs(sgn)
+                    if vs_all is not None:
+                        raw_str = _coulomb(grid, dqf, ts, resampled=not seg.uniform, kind=kind,
+                                           v0=v0, vs=vs_all[j])
+                        out["str"][:, j] = (lowpass(raw_str, sos, padlen=padlen)
+                                            if s.filter_coulomb else raw_str)[keep]
+                    tauf = lowpass(on_grid(buf.tau[raw, j]), sos, padlen=padlen)
                     out["q"][:, j] = qf[keep]
                     out["dq"][:, j] = dqf[keep]
                     out["ddq"][:, j] = ddqf[keep]
                     out["sgn"][:, j] = sgn[keep]
+                    out["abs"][:, j] = sgn_abs[keep]
                     out["tau"][:, j] = tauf[keep]
                 yield Prepared(
                     t=grid[keep].copy(),
@@ -376,11 +401,13 @@ class PrepPlan:
                     settings=s,
                     info=self.info,
                     notes=self.notes,
+                    coulomb_abs=out["abs"],
+                    stribeck=out["str"] if vs_all is not None else None,
                 )
 
 
 def _padlen(sos: np.ndarray) -> int:
-    return 3 * (2 * sos.shape[0] + 1)
+    return filters.padlen_of(sos)
 
 
 def _n_trim(s: PreprocessSettings) -> int:
@@ -410,9 +437,7 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
         raise ConfigError(
             f"{session.path}: drive velocity was asked for but the file has no dq columns."
         )
-    from scipy.signal import butter
-
-    padlen = _padlen(butter(s.filter_order, s.cutoff_hz, btype="low", fs=rate, output="sos"))
+    padlen = _padlen(filters.butterworth(s.filter_order, s.cutoff_hz, rate))
     n_trim = _n_trim(s)
     segs = segment_bounds(session, nominal, s.max_gap_periods, period, s.uniform_tolerance)
     n = session.n
@@ -460,9 +485,9 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
         "resample": "cubic spline onto a uniform grid" if resampled else "none (uniform samples)",
         "max_gap_periods": s.max_gap_periods,
         "coulomb_regressor": (
-            "sign(dq) low-pass filtered like tau (parallel filtering)"
+            f"{_sign_text(s)} low-pass filtered like tau (parallel filtering)"
             if s.filter_coulomb
-            else "sign(dq)"
+            else _sign_text(s)
         ),
         "segments": len(plan),
         "samples_used": used,
@@ -488,7 +513,10 @@ def preprocess(
     """
     plan = plan_preprocess(session, settings)
     n, used = session.n, plan.samples
-    arr = {key: np.empty((used, n)) for key in ("q", "dq", "ddq", "tau", "coulomb")}
+    keys = ["q", "dq", "ddq", "tau", "coulomb", "coulomb_abs"]
+    if plan.settings.stribeck_vs is not None:
+        keys.append("stribeck")
+    arr = {key: np.empty((used, n)) for key in keys}
     t = np.empty(used)
     segment = np.empty(used, dtype=np.int64)
     pos = 0
@@ -510,7 +538,17 @@ def preprocess(
         settings=plan.settings,
         info=plan.info,
         notes=plan.notes,
+        coulomb_abs=arr["coulomb_abs"],
+        stribeck=arr.get("stribeck"),
     )
+
+
+def _sign_text(s: PreprocessSettings) -> str:
+    if s.coulomb_sign == "tanh":
+        return f"tanh(dq/{s.coulomb_v0:g})"
+    if s.coulomb_sign == "threshold":
+        return f"sign(dq), 0 where |dq| < {s.coulomb_v0:g} rad/s"
+    return "sign(dq)"
 
 
 def _cutoff_source(
