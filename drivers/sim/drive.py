@@ -19,6 +19,7 @@ import logging
 import math
 import random
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -38,6 +39,7 @@ from drivers.sim.statemachine import (
     on_standstill,
     statusword,
 )
+from drivers.sim.supervision import ConnectionWatch
 from drivers.spec import JointSpec
 
 __all__ = ["NMT_OPERATIONAL", "NMT_PRE_OPERATIONAL", "NMT_STOPPED", "SimDrive", "load_od"]
@@ -47,7 +49,12 @@ logger = logging.getLogger(__name__)
 NMT_STOPPED, NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 4, 5, 127
 ABORT_UNSUPPORTED_ACCESS = 0x06010000
 ABORT_VALUE_RANGE = 0x06090030
+ABORT_PARAMETER_INCOMPATIBLE = 0x06040043
+ABORT_DEVICE_STATE = 0x08000022
 EMCY_PDO_LENGTH = 0x8210  #: PDO not processed due to length error
+EMCY_HEARTBEAT = 0x8130  #: life guard or heartbeat error
+EMCY_RPDO_TIMEOUT = 0x8250  #: RPDO timeout
+ABORT_OPTION_DEFAULT = 1  #: CiA 402 default of 0x6007 (fault) when the dictionary has none
 FE_WINDOW_OFF = 0xFFFFFFFF
 _POWERED = frozenset(
     (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE)
@@ -139,6 +146,11 @@ class SimDrive:
         self._seeds = seed_values(od, spec, node_id, self._counts_per_rad)
         self._restore(range(0x0000, 0x10000))
         self.heartbeat = HeartbeatProducer(network, node_id, lambda: self.node.nmt._state)
+        #: (wall time, "heartbeat" | "rpdo", producer id or COB-ID, state it was in): every
+        #: lost-master event, in order
+        self.connection_events: list[tuple[float, str, int, str]] = []
+        self.watch = ConnectionWatch(network, str(node_id), self._on_connection_lost)
+        self._refresh_consumers()
         self._refresh_cache()
         self._mode = self._read(0x6060, 0) if 0x6060 in od else 0  # the EDS default
         network.add_node(self.node)
@@ -168,6 +180,7 @@ class SimDrive:
             return
         self._closed = True
         self.heartbeat.close()
+        self.watch.close()
         for timer in list(self._timers):
             timer.cancel()
         with self._lock:
@@ -399,6 +412,7 @@ class SimDrive:
         with self._lock:
             if cmd == 129:  # reset node: application and communication parameters
                 self._restore(range(0x0000, 0x10000))
+                self._refresh_consumers()
                 self._state = DriveState.NOT_READY_TO_SWITCH_ON
                 self._error_code, self._error_register = 0, 0
                 self._mode = self._read(0x6060, 0) if 0x6060 in self.od else 0
@@ -406,15 +420,19 @@ class SimDrive:
                 self.boot()
             elif cmd == 130:  # reset communication
                 self._restore(range(0x1000, 0x2000))
+                self._refresh_consumers()
                 self._refresh_cache()
                 self.boot()
             elif cmd == 1:
                 self._rebuild_pdos()
                 self._sync_count = 0
+            if cmd != 1:
+                self.watch.stop_rpdo_monitoring()
 
     def _on_rpdo(self, channel: PdoChannel, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.node.nmt._state != NMT_OPERATIONAL:
             return
+        self.watch.rpdo_received(channel.cob_id)
         if len(data) < channel.size:
             self.node.emcy.send(EMCY_PDO_LENGTH, self._error_register | 0x10)
             return
@@ -447,15 +465,19 @@ class SimDrive:
             self._mode = mode
         elif index == 0x1017:
             self.heartbeat.set_period(int(od.decode_raw(data)) / 1000.0)
+        elif index == 0x1016 and subindex > 0:
+            self._check_consumer_write(subindex, int(od.decode_raw(data)))
+        elif index == 0x1019 and 0x1006 in self.od and self._read(0x1006, 0) != 0:
+            raise SdoAbortedError(ABORT_DEVICE_STATE)  # CiA 301: only while 0x1006 is 0
         elif 0x1600 <= index < 0x1800 or 0x1A00 <= index < 0x1C00:
             self._check_mapping_write(index, subindex, int(od.decode_raw(data)))
         elif (0x1400 <= index < 0x1600 or 0x1800 <= index < 0x1A00) and subindex == 1:
             old = self._read(index, 1)
             new = int(od.decode_raw(data))
-            if not old & 1 << 31 and not new & 1 << 31 and (old ^ new) & 0x1FFFFFFF:
-                raise SdoAbortedError(
-                    ABORT_VALUE_RANGE
-                )  # CiA 301: change a COB-ID only while invalid
+            if not old & 1 << 31 and (old ^ new) & 0x1FFFFFFF:
+                # CiA 301: the COB-ID of a valid PDO cannot change, not even in the write
+                # that sets bit 31: first make it invalid, then change it
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
 
     def _check_mapping_write(self, index: int, subindex: int, value: int) -> None:
         comm = index - 0x200
@@ -469,7 +491,58 @@ class SimDrive:
         else:
             check_mapping(self.od, [value] if value else [])
 
+    def _check_consumer_write(self, subindex: int, value: int) -> None:
+        """CiA 301: two 0x1016 entries may not watch the same producer (time > 0 both)."""
+        producer, ms = (value >> 16) & 0xFF, value & 0xFFFF
+        if not producer or not ms:
+            return
+        for s in getattr(self.od[0x1016], "subindices", {}):
+            if s and s != subindex:
+                other = self._read(0x1016, s)
+                if (other >> 16) & 0xFF == producer and other & 0xFFFF:
+                    raise SdoAbortedError(ABORT_PARAMETER_INCOMPATIBLE)
+
+    def _refresh_consumers(self) -> None:
+        entries: dict[int, float] = {}
+        if 0x1016 in self.od:
+            for s in getattr(self.od[0x1016], "subindices", {}):
+                if s:
+                    value = self._read(0x1016, s)
+                    if (value >> 16) & 0xFF and value & 0xFFFF:
+                        entries[(value >> 16) & 0xFF] = (value & 0xFFFF) / 1000.0
+        self.watch.set_consumers(entries)
+
+    def _on_connection_lost(self, kind: str, ident: int) -> None:
+        """The master went silent (heartbeat) or its setpoints stopped (RPDO deadline):
+        EMCY 0x8130 / 0x8250, then the 0x6007 reaction if OPERATION ENABLED (CiA 402)."""
+        with self._lock:
+            if self._closed:
+                return
+            if kind == "rpdo" and self.node.nmt._state != NMT_OPERATIONAL:
+                return
+            state = self._state
+            self.connection_events.append((time.time(), kind, ident, state.name))
+            code = EMCY_HEARTBEAT if kind == "heartbeat" else EMCY_RPDO_TIMEOUT
+            self._error_register |= 0x11  # generic + communication
+            self.node.emcy.send(code, self._error_register)
+            if state != DriveState.OPERATION_ENABLED:
+                return
+            option = self._read(0x6007, 0) if 0x6007 in self.od else ABORT_OPTION_DEFAULT
+            logger.info("node %d: lost the master (%s %d), abort option %d", self.node_id, kind,
+                        ident, option)
+            if option == 1:
+                self._error_code = code
+                self._ramp_v, self._hold_q = self._dq, self._q
+                self._state = (DriveState.FAULT_REACTION_ACTIVE if self._dq != 0.0
+                               else DriveState.FAULT)
+            elif option == 2:
+                self._enter(DriveState.SWITCH_ON_DISABLED)
+            elif option == 3 or option < 0:  # vendor specific: this simulation quick-stops
+                self._enter(DriveState.QUICK_STOP_ACTIVE)
+
     def _after_write(self, index: int, subindex: int) -> None:
+        if index == 0x1016:
+            self._refresh_consumers()
         if 0x1400 <= index < 0x1C00:
             self._pdo_dirty = True
         elif index == 0x1005 and self._on_sync_cobid is not None:
@@ -536,11 +609,15 @@ class SimDrive:
             if ch.valid
         ]
         self._last_sent.clear()
+        deadlines: dict[int, float] = {}
         for ch in read_channels(self.od, self._read, 0x1400, 0x1600):
             if ch.valid:
                 cb = functools.partial(self._on_rpdo, ch)
                 self._network.subscribe(ch.cob_id, cb)
                 self._rpdo_subs.append((ch.cob_id, cb))
+                if ch.event_timer_ms > 0:
+                    deadlines[ch.cob_id] = ch.event_timer_ms / 1000.0
+        self.watch.set_rpdo_deadlines(deadlines)
 
     def _unsubscribe_rpdos(self) -> None:
         for cob, cb in self._rpdo_subs:
