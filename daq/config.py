@@ -6,7 +6,15 @@ File layout (see ``fixtures/rh06/cell.toml``)::
     [bus]    interface, channel, bitrate, [bus.options] (passed to python-can)
     [cell]   rate_hz, eds, heartbeat_period_ms, heartbeat_timeout_ms, margin,
              approach_speed
+    [supervision] master_node_id, master_heartbeat_ms, consumer_time_ms,
+             abort_connection_option, quick_stop_option, rpdo_timeout_ms,
+             allow_unwatched, emcy_stop_mask (all optional; see
+             :class:`drivers.supervision.SupervisionSpec`)
     [[joints]] one table per drive, in joint order (see :data:`_JOINT_KEYS`)
+
+``rate_hz`` must fit on the bus: above :func:`daq.busload.bus_load`'s ``max_rate_hz`` for
+the configured bitrate (worst-case bit stuffing) it is refused, except on the ``virtual``
+interface, whose bitrate is nominal.
 
 Relative paths resolve against the folder of the configuration file.
 
@@ -40,12 +48,15 @@ import math
 import os
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from daq.busload import bus_load
 from daq.errors import ConfigError
+from drivers.errors import ConfigurationError
 from drivers.spec import BusSpec, JointSpec
+from drivers.supervision import SupervisionSpec
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -92,6 +103,7 @@ class CellConfig:
     margin: float
     approach_speed: float
     joints: tuple[JointSpec, ...]
+    supervision: SupervisionSpec = field(default_factory=SupervisionSpec)
 
     @property
     def folder(self) -> Path:
@@ -207,7 +219,17 @@ class _Reader:
                 raise self.fail(k, "is unknown (allowed: " + ", ".join(allowed) + ")")
 
 
-_TOP_KEYS = ("robot", "bus", "cell", "joints")
+_TOP_KEYS = ("robot", "bus", "cell", "supervision", "joints")
+_SUPERVISION_KEYS = (
+    "master_node_id",
+    "master_heartbeat_ms",
+    "consumer_time_ms",
+    "abort_connection_option",
+    "quick_stop_option",
+    "rpdo_timeout_ms",
+    "allow_unwatched",
+    "emcy_stop_mask",
+)
 _ROBOT_KEYS = ("urdf",)
 _BUS_KEYS = ("interface", "channel", "bitrate", "options")
 _CELL_KEYS = (
@@ -233,6 +255,12 @@ _JOINT_KEYS = (
     "following_error_rad",
     "torque_source",
     "eds",
+    "quick_stop_decel_deg_s2",
+    "vendor_id",
+    "product_code",
+    "revision_number",
+    "serial_number",
+    "dcf",
 )
 
 
@@ -364,6 +392,12 @@ def load_config(
         if direction not in (1, -1):
             raise j.fail("direction", f"must be +1 or -1, not {direction}")
         ddq_deg = j.optional_number("ddq_max_deg_s2", positive=True)
+        qs_deg = j.optional_number("quick_stop_decel_deg_s2", positive=True)
+        ident = {k: j.integer(k, minimum=0) if j.has(k) else None
+                 for k in ("vendor_id", "product_code", "revision_number", "serial_number")}
+        for k, v in ident.items():
+            if v is not None and v > 0xFFFFFFFF:
+                raise j.fail(k, f"must fit in 32 bits (0x1018), not {v}")
         src = j.string("torque_source", "auto")
         if src not in _TORQUE_SOURCES:
             raise j.fail("torque_source", f"must be one of {', '.join(_TORQUE_SOURCES)}")
@@ -383,8 +417,38 @@ def load_config(
                 following_error_rad=j.number("following_error_rad", 0.05, positive=True),
                 torque_source=src,  # type: ignore[arg-type]
                 eds=j.path("eds", base) if j.has("eds") else None,
+                quick_stop_decel=None if qs_deg is None else math.radians(qs_deg),
+                dcf=j.path("dcf", base) if j.has("dcf") else None,
+                **ident,
             )
         )
+
+    sup_r = _Reader(file, "supervision", _table(top, "supervision"))
+    sup_r.unknown(_SUPERVISION_KEYS)
+    allow = sup_r.raw("allow_unwatched") if sup_r.has("allow_unwatched") else False
+    if not isinstance(allow, bool):
+        raise sup_r.fail("allow_unwatched", f"must be true or false, not {allow!r}")
+    defaults = SupervisionSpec()
+    try:
+        supervision = SupervisionSpec(
+            **{k: sup_r.integer(k, getattr(defaults, k), minimum=-0x8000)
+               for k in _SUPERVISION_KEYS if k != "allow_unwatched"},
+            allow_unwatched=allow,
+        )
+    except ConfigurationError as exc:
+        raise ConfigError(f"{file}: [supervision]: {exc}.") from exc
+    if supervision.master_node_id in seen_ids:
+        raise sup_r.fail("master_node_id", f"is also the node id of joint "
+                         f"{seen_ids[supervision.master_node_id]!r}")
+
+    if bus.interface != "virtual":
+        load = bus_load(len(joints), rate_hz, bus.bitrate, heartbeat_period_ms=hb_period)
+        if rate_hz > load.max_rate_hz:
+            raise cell.fail(
+                "rate_hz",
+                f"is {rate_hz:g} Hz, but {len(joints)} drives at {bus.bitrate} bit/s carry at "
+                f"most {load.max_rate_hz:.0f} Hz (SYNC + one RPDO and one TPDO per drive, "
+                "worst-case bit stuffing)")
 
     return CellConfig(
         path=file,
@@ -397,4 +461,5 @@ def load_config(
         margin=margin,
         approach_speed=approach,
         joints=tuple(joints),
+        supervision=supervision,
     )

@@ -18,7 +18,8 @@ Order of work (nothing reaches a bus before step 3):
    the session is safely written.
 
 Stop reasons: ``completed``, ``heartbeat_lost``, ``emergency``, ``drive_fault``,
-``following_error``, ``bus_error``, ``stop_requested`` (Ctrl-C, SIGTERM or
+``following_error``, ``bus_off``, ``bus_error_passive``, ``bus_error``,
+``stop_requested`` (Ctrl-C, SIGTERM or
 :meth:`Recording.request_stop`), ``unsafe_setpoint``, ``drive_error``, ``error`` (a
 crash in our own code), ``interrupted`` (a KeyboardInterrupt that escaped the cell),
 ``journal_failed`` (the disk stopped taking samples: the motion is stopped rather than
@@ -80,6 +81,8 @@ STOP_REASONS = (
     "emergency",
     "drive_fault",
     "following_error",
+    "bus_off",
+    "bus_error_passive",
     "bus_error",
     "stop_requested",
     "unsafe_setpoint",
@@ -101,6 +104,8 @@ def stop_reason_for(exc: BaseException) -> str:
         (de.EmergencyReceived, "emergency"),
         (de.DriveFaulted, "drive_fault"),
         (de.FollowingError, "following_error"),
+        (de.BusOff, "bus_off"),
+        (de.BusErrorPassive, "bus_error_passive"),
         (de.BusError, "bus_error"),
         (de.StopRequested, "stop_requested"),
         (de.UnsafeSetpoint, "unsafe_setpoint"),
@@ -195,6 +200,7 @@ def _session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
         "source": "daq",
         "config": str(cfg.path),
         "margin": cfg.margin,
+        "supervision": _jsonable(cfg.supervision),
         "simulated": plan.request.sim,
         "inject": list(plan.request.inject),
     }
@@ -375,6 +381,7 @@ class Recording:
                         guard=guard,
                         heartbeat_period_ms=cfg.heartbeat_period_ms,
                         candump=req.candump,
+                        supervision=cfg.supervision,
                     )
                 )
                 # the cell's own timeout is a class attribute: the config's wins
@@ -444,6 +451,11 @@ class Recording:
         self._write_truth()
         return self._finish(journal, stop_reason, stop_detail, error)
 
+    def _drive_warnings(self) -> list[dict[str, Any]]:
+        """What the cell kept as warnings (EMCY warnings, supervision it lacks), JSON-ready."""
+        kept = getattr(self.cell, "warnings", None) or []
+        return [_jsonable(dict(w)) for w in kept]
+
     def _finish(
         self, journal: Any, stop_reason: str, stop_detail: str, error: BaseException | None
     ) -> RecordResult:
@@ -460,7 +472,8 @@ class Recording:
         try:
             res.rows = session_from_journal(
                 plan.journal, out, stop_reason=stop_reason, stop_detail=stop_detail,
-                extra_meta={"n_cycles_planned": self.n_cycles},
+                extra_meta={"n_cycles_planned": self.n_cycles,
+                            "drive_warnings": self._drive_warnings()},
             )
         except JournalError as exc:
             if "no complete batch" in str(exc):

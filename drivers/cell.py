@@ -26,23 +26,25 @@ from pathlib import Path
 from types import TracebackType
 
 import can
-import canopen
 import numpy as np
 
 from drivers.answers import AnswerBook, CycleAnswers
+from drivers.bushealth import BusHealth, silent_bus_message
 from drivers.cia402 import (
     Cia402Drive,
     Controlword,
     State,
     state_from_statusword,
 )
-from drivers.emcy import explain
+from drivers.emcy import decode
 from drivers.errors import (
     BusError,
+    BusSilent,
     ConfigurationError,
     DriveError,
     DriveFaulted,
     EmergencyReceived,
+    SdoError,
     StopRequested,
     UnsafeSetpoint,
 )
@@ -53,8 +55,21 @@ from drivers.interfaces.candump import CandumpListener, LoggedNetwork
 from drivers.pdo import TpdoValues
 from drivers.realtime import realtime_interpreter
 from drivers.spec import BusSpec, JointSpec
+from drivers.supervision import (
+    EmcyClass,
+    EmcyPolicy,
+    MasterHeartbeat,
+    SupervisionSpec,
+    configure_supervision,
+    decode_register,
+    stop_settled,
+)
 
 __all__ = ["CycleSample", "DriveCell", "RunSummary"]
+
+
+def ids_of(joints: Sequence[JointSpec]) -> list[int]:
+    return [j.node_id for j in joints]
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +114,11 @@ class DriveCell:
     :param candump: record every frame to this ``.log`` / ``.blf`` / ``.asc`` file.
     :param sync_counter: 0: SYNC without data; 2..240: CiA 301 counter byte with this
         overflow value (written to 0x1019 of every drive).
+    :param supervision: the master heartbeat, what the drives do when it stops, the quick
+        stop, the EMCY policy (:mod:`drivers.supervision`; default :class:`SupervisionSpec`).
+
+    Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
+    :attr:`warnings`, one dict each, for the session's metadata.
     """
 
     HEARTBEAT_TIMEOUT_S: float = 0.2  #: a drive silent longer than this is lost
@@ -135,6 +155,7 @@ class DriveCell:
         heartbeat_period_ms: int = 50,
         candump: Path | None = None,
         sync_counter: int = 0,
+        supervision: SupervisionSpec | None = None,
     ) -> None:
         self.bus_spec = bus
         self.joints = tuple(joints)
@@ -149,6 +170,16 @@ class DriveCell:
             )
         if sync_counter and not 2 <= sync_counter <= 240:
             raise ConfigurationError(f"SYNC counter overflow must be 2..240, got {sync_counter}")
+        self.supervision = supervision if supervision is not None else SupervisionSpec()
+        if self.supervision.master_node_id in ids:
+            raise ConfigurationError(
+                f"the master's heartbeat node id {self.supervision.master_node_id} is also a "
+                "drive's node id")
+        self.emcy_policy = EmcyPolicy(self.supervision.emcy_stop_mask)
+        #: warnings kept for the session: {"node_id", "kind", "text", ...}
+        self.warnings: list[dict[str, object]] = []
+        self._master_hb: MasterHeartbeat | None = None
+        self._health: BusHealth | None = None
         self.eds = Path(eds)
         self.guard = guard
         self.heartbeat_period_ms = int(heartbeat_period_ms)
@@ -169,6 +200,7 @@ class DriveCell:
         self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S)
         self._sync_value = 0
         self._targets: list[int] = []
+        self._ramps_done = False
 
     # ------------------------------------------------------------------ life cycle
     def __enter__(self) -> DriveCell:
@@ -201,6 +233,10 @@ class DriveCell:
                 bus.shutdown()
                 raise
         network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
+        spec = self.bus_spec
+        self._health = BusHealth(bus, self._set_fault,
+                                 f"the CAN bus ({spec.interface} {spec.channel!r})")
+        network.listeners.append(self._health)  # type: ignore[arg-type]
         if self._candump is not None:
             network.candump = self._candump
             network.listeners.append(self._candump)  # type: ignore[arg-type]
@@ -211,19 +247,37 @@ class DriveCell:
                 network, j, j.eds if j.eds is not None else self.eds,
                 state_timeout_s=self.STATE_TIMEOUT_S, sdo_timeout_s=self.SDO_TIMEOUT_S,
             )
-            drive.node.emcy.add_callback(partial(self._on_emcy, j.node_id))
+            # our own EMCY decoding: canopen's drops frames shorter than 8 bytes
+            network.unsubscribe(0x80 + j.node_id, drive.node.emcy.on_emcy)
+            network.subscribe(0x80 + j.node_id, partial(self._on_emcy_frame, j.node_id))
             self.drives.append(drive)
         self._watchdog = HeartbeatWatchdog(
             [d.node for d in self.drives], self._set_fault, self.HEARTBEAT_TIMEOUT_S
         )
         self._watchdog.clear_bootup()
+        self._health.mark()
+        t0 = time.perf_counter()
         for d in self.drives:
             d.node.nmt.send_command(0x82)  # reset communication
         silent = self._watchdog.wait_bootup(self.BOOT_TIMEOUT_S)
+        unanswered: list[int] = []
         for d in self.drives:
             if d.node_id in silent:  # no boot-up (heartbeat off?): it must answer SDO at least
                 log.info("drive %d sent no boot-up; probing it by SDO", d.node_id)
-                d.sdo_read(0x1000)
+                try:
+                    d.sdo_read(0x1000)
+                except SdoError as exc:
+                    if exc.abort_code is not None:
+                        raise
+                    unanswered.append(d.node_id)
+        if unanswered:
+            heard = self._health.heard()
+            raise BusSilent(
+                silent_bus_message(self.bus_spec, unanswered, ids_of(self.joints), heard,
+                                   time.perf_counter() - t0),
+                node_id=unanswered[0] if len(unanswered) == 1 else None,
+                heard=heard.describe())
+        self._raise_pending()  # bus-off / error-passive seen while booting
 
     def start(self, rate_hz: float) -> None:
         """Configure every drive for CSP at ``rate_hz`` and enable operation.
@@ -242,15 +296,23 @@ class DriveCell:
         self.connect()
         assert self.network is not None and self._watchdog is not None
         self._answers = AnswerBook(self.n, self.STAMP_PLAUSIBLE_S)  # nothing left open
+        self._ramps_done = False
         try:
             for i, d in enumerate(self.drives):
                 d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
+                for text in configure_supervision(
+                        d, self.supervision, period,
+                        quick_stop_decel_rad_s2=d.joint.quick_stop_decel or d.joint.ddq_max):
+                    self._keep_warning(d.node_id, "supervision", text)
                 d.tpdo_listener = partial(self._on_tpdo, i)
             for d in self.drives:
                 d.node.nmt.state = "OPERATIONAL"
             self._watchdog.arm()
             with self._lock:
                 self._fault, self._emcy = None, {}
+            self._master_hb = MasterHeartbeat(
+                self._send, self.supervision.master_node_id,
+                self.supervision.master_heartbeat_ms / 1000.0)
             q0 = np.zeros(self.n)
             self._targets = []
             for i, d in enumerate(self.drives):
@@ -288,15 +350,31 @@ class DriveCell:
                 self._fault = error
         self._wake.set()
 
-    def _on_emcy(self, node_id: int, entry: canopen.emcy.EmcyError) -> None:
-        if entry.code & 0xFF00 == 0:  # error reset
+    def _keep_warning(self, node_id: int, kind: str, text: str, **extra: object) -> None:
+        with self._lock:
+            self.warnings.append({"node_id": node_id, "kind": kind, "text": text,
+                                  "time": time.time(), **extra})
+
+    def _on_emcy_frame(self, node_id: int, can_id: int, data: bytearray, stamp: float) -> None:
+        """Notifier thread: any EMCY of 0..8 bytes (short ones zero-padded), classed by
+        :attr:`emcy_policy`: warnings are logged and kept, errors stop an enabled cell."""
+        frame = decode(bytes(data))
+        cls = self.emcy_policy.classify(frame)
+        if cls == EmcyClass.RESET:
             return
-        text = explain(entry.code)
+        bits = decode_register(frame.register)
+        text = frame.explanation
+        sentence = (f"drive {node_id} sent EMCY 0x{frame.code:04X} ({text}), error register "
+                    f"0x{frame.register:02X} ({', '.join(bits) or 'no error bits'})")
+        if cls == EmcyClass.WARNING:
+            log.warning("%s: a warning, the run goes on", sentence)
+            self._keep_warning(node_id, "emcy", sentence, code=frame.code,
+                               register=frame.register, register_bits=list(bits),
+                               data=frame.data.hex())
+            return
         err = EmergencyReceived(
-            f"drive {node_id} sent EMCY 0x{entry.code:04X} ({text}), error register "
-            f"0x{entry.register:02X}",
-            node_id=node_id, code=entry.code, register=entry.register,
-            data=bytes(entry.data), explanation=text,
+            sentence, node_id=node_id, code=frame.code, register=frame.register,
+            data=frame.data, explanation=text,
         )
         with self._lock:
             self._emcy.setdefault(node_id, err)
@@ -456,6 +534,8 @@ class DriveCell:
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
                 self._send_sync()
+                self._master_hb.tick(t_sync)  # type: ignore[union-attr]
+                self._health.poll(t_sync)  # type: ignore[union-attr]
                 jitter.append(t_sync - next_t)
                 if k == 0:
                     t_first = t_sync
@@ -471,6 +551,10 @@ class DriveCell:
                     q_next = self._command(setpoints, k + 1)
             # the last cycle: as if a next SYNC had gone out at its slot
             flush(next_t + self.LATE_FRACTION * period)
+            # the loop ends, and with it the master heartbeat: stop the drives now, in order,
+            # before their consumer heartbeat runs out
+            self.quick_stop_all(fault=False)
+            self._let_ramps_finish()
         except BaseException as exc:
             # Ctrl-C or a stop outside the hand-out: the open cycles' answers are kept too
             if isinstance(exc, KeyboardInterrupt | StopRequested) and not handing_out:
@@ -594,26 +678,36 @@ class DriveCell:
             self._stop_candump()
 
     def _let_ramps_finish(self) -> None:
-        """Keep SYNC going until no drive reports QUICK STOP ACTIVE (its ramp is done), at
-        most :attr:`QUICK_STOP_TIMEOUT_S`: disabling voltage earlier would cut the ramp."""
-        if self._rate_hz is None:
+        """Keep SYNC, the quick-stop RPDOs and the master heartbeat going until every drive's
+        stop is done by its own word (:func:`drivers.supervision.stop_settled`: left QUICK
+        STOP ACTIVE, or "target reached" in it), at most :attr:`QUICK_STOP_TIMEOUT_S`:
+        disabling voltage earlier would cut the ramp."""
+        if self._rate_hz is None or self._ramps_done:
             return
         period = 1.0 / self._rate_hz
         pace = threading.Event()  # never set: only paces the SYNC frames
-        deadline = time.perf_counter() + self.QUICK_STOP_TIMEOUT_S
+        t0 = time.perf_counter()
+        deadline = t0 + self.QUICK_STOP_TIMEOUT_S
+        rpdo = all(d.layout is not None for d in self.drives) and bool(self._targets)
         while time.perf_counter() < deadline:
-            words = [d.statusword for d in self.drives]
-            if not any(w is not None and state_from_statusword(w) == State.QUICK_STOP_ACTIVE
-                       for w in words):
+            if all(stop_settled(d.statusword) for d in self.drives):
+                self._ramps_done = True
+                log.info("every drive stopped after %.3f s", time.perf_counter() - t0)
                 return
             try:
+                if rpdo:
+                    self._send_rpdos(Controlword.QUICK_STOP)
                 self._send_sync()
+                if self._master_hb is not None:
+                    self._master_hb.tick()
             except DriveError as exc:
                 log.error("cannot pace the quick stop with SYNC: %s", exc)
                 return
             pace.wait(period)
-        log.warning("drives still in QUICK STOP ACTIVE after %g s; disabling them anyway",
-                    self.QUICK_STOP_TIMEOUT_S)
+        self._ramps_done = True
+        stuck = [d.node_id for d in self.drives if not stop_settled(d.statusword)]
+        log.warning("drives %s did not report their stop done after %g s; disabling them "
+                    "anyway", stuck, self.QUICK_STOP_TIMEOUT_S)
 
     def _stop_candump(self) -> None:
         if self._candump is not None:

@@ -280,6 +280,15 @@ class Cia402Drive:
             cob = self.sdo_read(0x1005)
             if cob != 0x80:
                 self.sdo_write(0x1005, None, 0x80)
+        if sync_counter:  # CiA 301: 0x1019 only while 0x1006 is 0, so before the period
+            if not self.has(0x1019):
+                raise ConfigurationError(
+                    f"{self.eds_name}: drive {nid} has no 0x1019 synchronous counter overflow",
+                    node_id=nid,
+                )
+            if self.writable(0x1006) and self.sdo_read(0x1006) != 0:
+                self.sdo_write(0x1006, None, 0)
+            self.sdo_write(0x1019, None, sync_counter)
         if self.writable(0x1006):
             self.sdo_write(0x1006, None, round(period_s * 1e6))
         if self.writable(0x60C2, 1) and self.writable(0x60C2, 2):
@@ -289,13 +298,6 @@ class Cia402Drive:
         if self.writable(0x6065):
             window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad)
             self.sdo_write(0x6065, None, min(window, 0xFFFFFFFE))
-        if sync_counter:
-            if not self.has(0x1019):
-                raise ConfigurationError(
-                    f"{self.eds_name}: drive {nid} has no 0x1019 synchronous counter overflow",
-                    node_id=nid,
-                )
-            self.sdo_write(0x1019, None, sync_counter)
         rated_current = self.sdo_read(0x6075) if self.has(0x6075) else None
         rated_torque = self.sdo_read(0x6076) if self.has(0x6076) else None
         self.joint = reconcile_rated(self.joint, rated_current, rated_torque)

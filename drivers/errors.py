@@ -11,12 +11,16 @@ from ident.errors import DynidError, InputError
 
 __all__ = [
     "BusError",
+    "BusErrorPassive",
+    "BusOff",
+    "BusSilent",
     "ConfigurationError",
     "DriveError",
     "DriveFaulted",
     "EmergencyReceived",
     "FollowingError",
     "HeartbeatLost",
+    "IdentityMismatch",
     "SdoError",
     "StateTransitionTimeout",
     "StopRequested",
@@ -39,6 +43,35 @@ class DriveError(DynidError):
 
 class BusError(DriveError):
     """The CAN bus cannot be opened, or a frame cannot be sent on it."""
+
+
+class BusOff(BusError):
+    """The CAN controller went bus-off (too many transmit errors): nothing is sent any more.
+
+    ``source`` says how it was seen: ``"error frame"`` or ``"bus state"``.
+    """
+
+    def __init__(self, message: str, *, node_id: int | None = None, source: str = "") -> None:
+        super().__init__(message, node_id=node_id)
+        self.source = source
+
+
+class BusErrorPassive(BusError):
+    """The CAN controller is error-passive: its error counters passed 127 (wiring, bitrate,
+    termination), so frames are being lost or repeated."""
+
+    def __init__(self, message: str, *, node_id: int | None = None, source: str = "") -> None:
+        super().__init__(message, node_id=node_id)
+        self.source = source
+
+
+class BusSilent(BusError):
+    """A drive (or every drive) did not answer at start-up; ``heard`` names what the bus
+    carried meanwhile (node ids heard, frame and error-frame counts)."""
+
+    def __init__(self, message: str, *, node_id: int | None = None, heard: str = "") -> None:
+        super().__init__(message, node_id=node_id)
+        self.heard = heard
 
 
 class SdoError(DriveError):
@@ -141,6 +174,11 @@ class UnsafeSetpoint(DriveError):
 
 class ConfigurationError(DriveError, InputError):
     """A drive lacks a needed object, an EDS is invalid, or rated values disagree with config."""
+
+
+class IdentityMismatch(ConfigurationError):
+    """A drive's identity (0x1000 / 0x1018) differs from what the configuration, its DCF
+    or its EDS expects: a swapped node id or the wrong EDS. Refused before enabling."""
 
 
 class StopRequested(DriveError):

@@ -252,6 +252,12 @@ def _sdo_error(node_id: int, what: str, exc: Exception) -> SdoError:
 
 def _configure_map(pdo_map: canopen.pdo.PdoMap, cob_id: int, entries: tuple[MapEntry, ...],
                    rtr_allowed: bool) -> None:
+    # CiA 301: a valid PDO's COB-ID cannot change, not even in the write that sets bit 31
+    # (canopen's save() does both at once): make it invalid first, in a write of its own
+    sub = pdo_map.com_record[1]
+    old = int(sub.raw)
+    if not old & PDO_NOT_VALID and (old ^ cob_id) & 0x1FFFFFFF:
+        sub.raw = old | PDO_NOT_VALID
     pdo_map.clear()
     for e in entries:
         pdo_map.add_variable(e.index, e.subindex, e.bits)

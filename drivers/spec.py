@@ -49,3 +49,10 @@ class JointSpec:
     following_error_rad: float = 0.05
     torque_source: TorqueSource = "auto"
     eds: Path | None = None  # per-drive object dictionary; None: the cell's default
+    quick_stop_decel: float | None = None  # rad/s^2 joint side, 0x6085; None: ddq_max
+    #: expected identity (0x1018 sub 1..4); None: not checked (the DCF's or EDS's may be)
+    vendor_id: int | None = None
+    product_code: int | None = None
+    revision_number: int | None = None
+    serial_number: int | None = None
+    dcf: Path | None = None  # commissioning file: its ParameterValues are downloaded at start

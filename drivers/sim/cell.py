@@ -154,6 +154,14 @@ class SimCell:
         except Exception as exc:  # closing anyway: keep the cause in the log only
             logger.debug("simulated cell bus did not close cleanly: %s", exc)
 
+    def send_error_frame(self, kind: str) -> None:
+        """Put an error frame on the bus as a SocketCAN controller reports one to its
+        socket (``"bus_off"`` or ``"error_passive"``; :func:`drivers.bushealth.error_frame`)."""
+        from drivers.bushealth import error_frame
+
+        with self.network.send_lock:
+            self._bus.send(error_frame(kind))
+
     def drive(self, node_id: int) -> SimDrive:
         """The drive with CANopen ``node_id``."""
         for d in self.drives:

@@ -14,6 +14,9 @@ SYNC whose 1-based count equals ``at_cycle``. Kinds and their parameters:
 ``following_error`` the joint stops following (holds, or drifts at ``drift``
                     rad/s); statusword bit 13 once beyond 0x6065
 ``corrupt_frame``   the next ``count`` TPDO frames (default 1) are one byte short
+``bus_off``         the master's controller reports bus-off (an error frame in
+                    the SocketCAN layout; ``node`` names the drive blamed)
+``error_passive``   the master's controller reports error-passive (likewise)
 =================  ==========================================================
 
 On the command line a fault is ``kind:node=N:at=K[:param=value...]``, several joined
@@ -46,6 +49,8 @@ FAULT_KINDS: dict[str, dict[str, float]] = {
     "sdo_late": {"delay_ms": 500},
     "following_error": {"drift": 0.0},
     "corrupt_frame": {"count": 1},
+    "bus_off": {},
+    "error_passive": {},
 }
 
 
@@ -98,6 +103,8 @@ class Fault:
             drive.freeze(float(p["drift"]))
         elif self.kind == "corrupt_frame":
             drive.corrupt_tpdos(int(p["count"]))
+        elif self.kind in ("bus_off", "error_passive"):
+            cell.send_error_frame(self.kind)
 
 
 class FaultPlan:

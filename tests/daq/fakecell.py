@@ -19,7 +19,8 @@ class FakeCell:
     ``drop`` cycles have drive 2 silent; ``crash_at`` makes positions NaN (our code must cope)."""
 
     def __init__(self, bus, joints, eds, *, guard, heartbeat_period_ms, candump=None,
-                 q0=None, fault_at=None, fault=None, drop=(), on_run=None) -> None:
+                 supervision=None, q0=None, fault_at=None, fault=None, drop=(),
+                 on_run=None) -> None:
         self.n = len(joints)
         self.guard = guard
         self.q = np.zeros(self.n) if q0 is None else np.array(q0, float)

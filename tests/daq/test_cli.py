@@ -139,5 +139,6 @@ def test_no_drives_on_the_bus_exit_1_one_sentence(cell_dir: Path, tmp_path: Path
                  "--out", str(out), "--no-progress"])
     assert code == 1
     line = _one_line(capsys.readouterr().err)
-    assert "drive 1" in line and "no session written" in line
+    assert "no drive answered" in line and "no session written" in line
+    assert "1000000 bit/s" in line and "carried nothing" in line and "termination" in line
     assert not out.exists() and not Path(str(out) + ".journal.arrows").exists()

@@ -108,6 +108,8 @@ def test_record_sim_cli_matches_truth(cell_dir: Path, tmp_path: Path, capsys) ->
         ("emcy:node=3:at=150", "emergency"),
         ("fault:node=1:at=150", "drive_fault"),
         ("following_error:node=4:at=150:drift=2.0", "following_error"),
+        ("bus_off:node=1:at=150", "bus_off"),
+        ("error_passive:node=1:at=150", "bus_error_passive"),
     ],
 )
 def test_injected_fault_ends_with_data_kept(cell_dir: Path, tmp_path: Path, fault: str,

@@ -23,6 +23,7 @@ from drivers.errors import (
 )
 from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec, JointSpec
+from drivers.supervision import SupervisionSpec
 
 from .conftest import GSK_EDS, joint
 
@@ -156,7 +157,9 @@ def test_run_six_drives_valid_samples(env):
     assert np.sign(samples[-1].enc[0]) == -1 and np.sign(samples[-1].enc[1]) == 1
     sniffer.settle()
     assert sniffer.count(0x80) >= 40
-    assert len(sniffer.rpdo_controlwords(3)) == 40 and set(sniffer.rpdo_controlwords(3)) == {0x0F}
+    # 40 setpoints, then the run ends in an orderly quick stop (its heartbeat ends with it)
+    cws = sniffer.rpdo_controlwords(3)
+    assert cws[:40] == [0x0F] * 40 and cws[40:] and set(cws[40:]) == {0x02}
 
 
 def _run_until_error(cell, error, n=100, **kw):
@@ -451,8 +454,9 @@ def test_drive_leaving_operation_enabled_stops_the_cell(env):
     assert_all_quick_stopped(sniffer)
 
 
-def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env):
-    cell, sniffer, _ = env()
+@pytest.mark.parametrize("option", [2, 6])
+def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env, option):
+    cell, sniffer, _ = env(supervision=SupervisionSpec(quick_stop_option=option))
     cell.start(RATE)
     fast_wave = lambda k: 0.5 * (1.0 - np.cos(4.0 * k / RATE)) * np.ones(N)  # noqa: E731
 
@@ -467,10 +471,13 @@ def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env):
         frames = list(sniffer.frames)
     disable_at = next(k for k, (i, d) in enumerate(frames)
                       if i == 0x601 and d[1:3] == b"\x40\x60" and d[4:6] == b"\x00\x00")
-    tpdo_states = [struct.unpack_from("<H", d, 6)[0] & 0x6F for i, d in frames[:disable_at]
-                   if i == 0x181 and len(d) == 8]
-    assert 0x07 in tpdo_states  # QUICK STOP ACTIVE was reported ...
-    assert tpdo_states[-1] & 0x4F == 0x40  # ... and SWITCH ON DISABLED before the disable
+    words = [struct.unpack_from("<H", d, 6)[0] for i, d in frames[:disable_at]
+             if i == 0x181 and len(d) == 8]
+    assert 0x07 in [w & 0x6F for w in words]  # QUICK STOP ACTIVE was reported ...
+    if option == 2:  # ... and SWITCH ON DISABLED before the disable
+        assert words[-1] & 0x4F == 0x40
+    else:  # ... or, staying in QUICK STOP ACTIVE, "target reached" (bit 10)
+        assert words[-1] & 0x6F == 0x07 and words[-1] & 0x400
 
 
 def test_positions_before_start_match_the_simulated_pose(channel, fast):

@@ -91,6 +91,7 @@ def test_mixed_cell_runs_with_simulated_third_party_drives(channel, monkeypatch)
     from drivers.cell import DriveCell
     from drivers.guard import SetpointGuard
     from drivers.spec import BusSpec
+    from drivers.supervision import SupervisionSpec
 
     from .conftest import GSK_EDS
 
@@ -101,8 +102,17 @@ def test_mixed_cell_runs_with_simulated_third_party_drives(channel, monkeypatch)
     bus = BusSpec("virtual", channel)
     g = SetpointGuard(-np.ones(3), np.ones(3), np.ones(3), np.full(3, 20.0), 0.02)
     samples = []
-    with sim_cell.SimCell(bus, js, GSK_EDS), DriveCell(bus, js, GSK_EDS, guard=g) as cell:
+    # e35 has neither 0x1016 nor an RPDO event timer: it cannot watch the master, which is
+    # refused unless accepted, and then named in the cell's warnings
+    with sim_cell.SimCell(bus, js, GSK_EDS), DriveCell(bus, js, GSK_EDS, guard=g) as cell, \
+            pytest.raises(ConfigurationError, match="drive 2 cannot notice a lost master"):
         cell.start(50.0)
+    with sim_cell.SimCell(bus, js, GSK_EDS), DriveCell(
+            bus, js, GSK_EDS, guard=g,
+            supervision=SupervisionSpec(allow_unwatched=True)) as cell:
+        cell.start(50.0)
+        assert [w["node_id"] for w in cell.warnings
+                if "cannot notice" in str(w["text"])] == [2]
         assert cell.torque_sources() == ("current", "current", "none")
         cell.run(lambda k: 0.1 * (1 - np.cos(2 * k / 50)) * np.ones(3), 20, samples.append, 50.0)
     assert all(s.valid for s in samples)
