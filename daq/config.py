@@ -447,7 +447,7 @@ def load_config(
             raise cell.fail(
                 "rate_hz",
                 f"is {rate_hz:g} Hz, but {len(joints)} drives at {bus.bitrate} bit/s carry at "
-                f"most {load.max_rate_hz:.0f} Hz (SYNC + one RPDO and one TPDO per drive, "
+                f"most {math.floor(load.max_rate_hz)} Hz (SYNC + one RPDO and one TPDO per drive, "
                 "worst-case bit stuffing)")
 
     return CellConfig(

@@ -135,3 +135,44 @@ def test_path_override_relative_to_working_folder(cfg_dir: Path, tmp_path: Path,
     assert c.robot_urdf == (other / "robot.urdf").resolve()
     with pytest.raises(ConfigError, match=re.escape("'robot.urdf'")):
         load_config(cfg_dir / "cell.toml", env={}, overrides={"robot.urdf": "missing.urdf"})
+
+
+@pytest.mark.parametrize(("bitrate", "limit"), [(1_000_000, 638), (500_000, 316)])
+def test_rate_above_what_the_bus_carries_is_refused(cfg_dir: Path, bitrate: int,
+                                                    limit: int) -> None:
+    # daq/busload.py: six drives carry at most ~638 Hz at 1 Mbit/s, ~316 Hz at 500 kbit/s
+    over = {"bus.interface": "socketcan", "bus.bitrate": bitrate}
+    load_config(cfg_dir / "cell.toml", env={}, overrides={**over, "cell.rate_hz": limit - 1})
+    with pytest.raises(ConfigError) as e:
+        load_config(cfg_dir / "cell.toml", env={}, overrides={**over, "cell.rate_hz": limit + 2})
+    text = str(e.value)
+    assert "'cell.rate_hz'" in text and f"{bitrate} bit/s" in text
+    assert text.endswith(".") and ". " not in text  # one sentence
+    assert f"at most {limit} Hz" in text
+    # the virtual bus's bitrate is nominal: nothing to refuse there
+    load_config(cfg_dir / "cell.toml", env={}, overrides={"cell.rate_hz": 1000})
+
+
+def test_supervision_table_and_joint_identity(cfg_dir: Path) -> None:
+    _edit(cfg_dir / "cell.toml", "consumer_time_ms = 100", "consumer_time_ms = 150")
+    _edit(cfg_dir / "cell.toml", "following_error_rad = 0.05",
+          "following_error_rad = 0.05\nquick_stop_decel_deg_s2 = 90.0\nproduct_code = 0x150100")
+    c = load_config(cfg_dir / "cell.toml", env={})
+    assert c.supervision.consumer_time_ms == 150 and c.supervision.quick_stop_option == 6
+    assert c.joints[0].quick_stop_decel == pytest.approx(math.pi / 2)
+    assert c.joints[0].product_code == 0x150100 and c.joints[1].product_code is None
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "what"),
+    [
+        ("consumer_time_ms = 100", "consumer_time_ms = 10", "consumer heartbeat time"),
+        ("master_node_id = 127", "master_node_id = 3", "master_node_id"),
+        ("quick_stop_option = 6", "quick_stop_option = 12", "0x605A"),
+        ("quick_stop_option = 6", "quick_stop_optoin = 6", "is unknown"),
+    ],
+)
+def test_bad_supervision_one_sentence(cfg_dir: Path, old: str, new: str, what: str) -> None:
+    _edit(cfg_dir / "cell.toml", old, new)
+    with pytest.raises(ConfigError, match=what):
+        load_config(cfg_dir / "cell.toml", env={})

@@ -240,3 +240,22 @@ def test_cli_signal_saves_session_and_exits_1(cell_dir: Path, tmp_path: Path, si
     assert meta["stop_reason"] == "stop_requested"
     assert len(read_session_checked(out)) >= 200
     assert not j.exists()
+
+
+def test_emcy_warning_kept_in_the_session_and_recording_completes(cell_dir: Path,
+                                                                  tmp_path: Path) -> None:
+    out = tmp_path / "w.parquet"
+    rec = _recording(cell_dir, out)
+
+    def on_cycle(s) -> None:
+        if s.cycle == 50:  # temperature warning: error register without the generic bit
+            rec.sim.drive(3).send_emcy(0x4210, register=0x08)
+
+    rec.on_cycle = on_cycle
+    res = rec.run()
+    assert res.stop_reason == "completed", res.sentence()
+    meta = session_meta(out)
+    warnings = [w for w in meta["drive_warnings"] if w["kind"] == "emcy"]
+    assert len(warnings) == 1 and warnings[0]["node_id"] == 3
+    assert warnings[0]["code"] == 0x4210 and warnings[0]["register_bits"] == ["temperature"]
+    assert meta["supervision"]["quick_stop_option"] == 6
