@@ -41,7 +41,8 @@ def test_parse_fault_strings() -> None:
     assert plan[1].params["delay_ms"] == 20.5 and plan[0].params["p"] == 0.0
     assert parse_faults("") == []
     assert set(FAULT_KINDS) == {"heartbeat_stop", "emcy", "drop_tpdo", "fault", "sdo_late",
-                                "following_error", "corrupt_frame"}  # fmt: skip
+                                "following_error", "corrupt_frame", "bus_off",
+                                "error_passive"}  # fmt: skip
 
 
 @pytest.mark.parametrize(
