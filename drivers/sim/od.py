@@ -70,8 +70,16 @@ def seed_values(
     Commissioning from the JointSpec (0x6075 rated current in mA, 0x6076 rated torque
     in mN·m, 0x6065 following error window = ``following_error_rad`` in counts), then
     seeds for entries the EDS leaves without a default: the node id as serial number,
-    ``"simN"`` for strings, 0 for every other number.
+    ``"simN"`` for strings, 0 for every other number. Vendor id, product code and revision
+    (0x1018 sub 1..3) come from the EDS's [DeviceInfo] when it gives them (a device
+    reports what its EDS declares, whatever placeholder its 0x1018 defaults hold). Identity
+    objects have no made-up value: an EDS that
+    gives 0x1000 no default, or 0x1018 sub 1..3 neither a default nor a [DeviceInfo]
+    number, is refused (the simulation would otherwise report a "drive" that is not one).
     """
+    info = od.device_information
+    identity = {(0x1018, 1): info.vendor_number, (0x1018, 2): info.product_number,
+                (0x1018, 3): info.revision_number}
 
     def milli(x: float | None) -> int | None:
         return None if x is None else round(x * 1000)
@@ -86,9 +94,17 @@ def seed_values(
     for var in variables(od):
         key = (var.index, var.subindex)
         value = commission.get(key)
+        if key in identity and identity[key] is not None:
+            value = identity[key]  # a device reports what its [DeviceInfo] declares
         if value is None and var.value is None and var.default is None:
             if key == (0x1018, 4):
                 value = node_id
+            elif key == (0x1000, 0) or (key in identity and identity[key] is None):
+                raise ConfigurationError(
+                    f"the EDS of simulated drive {node_id} gives 0x{key[0]:04X}:{key[1]} "
+                    f"({var.name}) no default value, and a simulated drive must not make up "
+                    "its identity: give it a DefaultValue (or [DeviceInfo] number).",
+                    node_id=node_id)
             elif var.data_type in _STRINGS:
                 seeds[key] = f"sim{node_id}".encode()
                 continue
