@@ -1,4 +1,4 @@
-"""The ``daq`` command: ``record``, ``recover``, ``sim serve`` and ``traj``.
+"""The ``daq`` command: ``record``, ``recover``, ``sim serve``, ``traj`` and ``bus``.
 
 Exit status: 0 done; 1 a recording that stopped early (fault, Ctrl-C; the data are
 kept) or any other dynid error; 2 bad input (file, flag, config, a trajectory beyond
@@ -134,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
         traj_cli = None
     if traj_cli is not None and hasattr(traj_cli, "register"):
         traj_cli.register(sub)
+    from daq import bus_cli
+
+    bus_cli.register(sub)
     return p
 
 

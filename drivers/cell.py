@@ -36,6 +36,7 @@ from drivers.cia402 import (
     State,
     state_from_statusword,
 )
+from drivers.commissioning import commission, prepare_drive
 from drivers.emcy import decode
 from drivers.errors import (
     BusError,
@@ -298,6 +299,10 @@ class DriveCell:
         self._answers = AnswerBook(self.n, self.STAMP_PLAUSIBLE_S)  # nothing left open
         self._ramps_done = False
         try:
+            # every identity checked before anything is written, then each DCF downloaded
+            plans = [prepare_drive(d) for d in self.drives]
+            for d, plan in zip(self.drives, plans, strict=True):
+                commission(d, plan)
             for i, d in enumerate(self.drives):
                 d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
                 for text in configure_supervision(

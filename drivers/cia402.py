@@ -240,8 +240,8 @@ class Cia402Drive:
         with self._sdo_errors("reading", index, subindex):
             return int(self._var(index, subindex).raw)
 
-    def sdo_write(self, index: int, subindex: int | None, value: int) -> None:
-        """Download one object's raw value."""
+    def sdo_write(self, index: int, subindex: int | None, value: int | str) -> None:
+        """Download one object's raw value (a string for the string types)."""
         with self._sdo_errors(f"writing {value} to", index, subindex):
             self._var(index, subindex).raw = value
 

@@ -1,0 +1,123 @@
+"""``daq bus scan`` and ``daq bus commission``: the first commands on a new cell.
+
+``scan`` lists the nodes that answer on the configured bus (NMT state, 0x1000, 0x1018
+identity, 0x1017 heartbeat) and what differs from the cell configuration and the EDS/DCF
+files (:mod:`drivers.scan`); exit status 0 when everything matches, 1 when something
+differs or a configured node is silent. ``commission --dry-run`` lists, per drive, what
+start-up will check (0x1018) and download from its DCF, in order, without a bus
+(:mod:`drivers.commissioning`; ``daq record`` does the download at every start).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import os
+from typing import Any
+
+__all__ = ["register"]
+
+_channels = itertools.count()
+
+
+def _config(args: argparse.Namespace) -> Any:
+    from daq.config import load_config
+
+    return load_config(args.config, os.environ, {
+        "bus.interface": args.interface, "bus.channel": args.channel,
+        "bus.bitrate": args.bitrate,
+    })
+
+
+def _hex(value: int | None, width: int = 8) -> str:
+    return "?" if value is None else f"0x{value:0{width}X}"
+
+
+def _cmd_scan(args: argparse.Namespace) -> int:
+    from drivers.scan import scan
+    from drivers.spec import BusSpec
+
+    cfg = _config(args)
+    bus = cfg.bus
+    with contextlib.ExitStack() as stack:
+        if args.sim:
+            from drivers.sim.cell import SimCell
+
+            bus = BusSpec("virtual", f"dynid-scan-{os.getpid()}-{next(_channels)}",
+                          cfg.bus.bitrate)
+            stack.enter_context(SimCell(bus, cfg.joints, cfg.eds))
+        report = scan(bus, cfg.joints, cfg.eds_for, listen_s=args.listen)
+    print(f"{bus.interface} {bus.channel!r} at {bus.bitrate} bit/s: "
+          f"{sum(n.answered for n in report.nodes)} nodes answered in {report.listened_s:.1f} s "
+          f"(heard {report.heard.describe()})")
+    print(f"{'node':>4}  {'joint':<10} {'NMT':<16} {'0x1000':<10} {'vendor':<10} "
+          f"{'product':<10} {'revision':<10} {'serial':<10} {'hb ms':>5}  status")
+    for n in report.nodes:
+        ident = n.identity
+        nmt = n.nmt_state or ("no heartbeat" if n.answered else "-")
+        hb = "?" if n.heartbeat_ms is None else str(n.heartbeat_ms)
+        status = "ok" if n.ok else "; ".join(n.differences)
+        print(f"{n.node_id:>4}  {n.joint or '-':<10} {nmt:<16} {_hex(n.device_type):<10} "
+              f"{_hex(ident.get(1)):<10} {_hex(ident.get(2)):<10} {_hex(ident.get(3)):<10} "
+              f"{_hex(ident.get(4)):<10} {hb:>5}  {status}")
+    return 0 if report.ok else 1
+
+
+def _cmd_commission(args: argparse.Namespace) -> int:
+    from drivers.commissioning import (
+        IDENTITY_FIELDS,
+        download_plan,
+        expected_identity,
+        format_plan,
+        read_dcf,
+    )
+    from drivers.errors import ConfigurationError
+
+    if not args.dry_run:
+        raise ConfigurationError(
+            "daq bus commission only lists (--dry-run): the download itself happens at the "
+            "start of every daq record")
+    import canopen
+
+    cfg = _config(args)
+    for j in cfg.joints:
+        dcf = read_dcf(j.dcf, j.node_id) if j.dcf is not None else []
+        try:
+            od = canopen.import_od(str(cfg.eds_for(j)), j.node_id)
+        except Exception as exc:
+            od = None
+            print(f"drive {j.node_id}: its EDS cannot be read ({exc})")
+        expected = expected_identity(j, dcf, od)
+        checks = ", ".join(f"{IDENTITY_FIELDS[s][1]} 0x{v:08X} ({src})"
+                           for s, (v, src) in sorted(expected.items())) or "nothing"
+        print(f"drive {j.node_id} ({j.name}): identity checked: {checks}")
+        if j.dcf is None:
+            print(f"drive {j.node_id}: no DCF configured, nothing to download")
+            continue
+        for line in format_plan(j.node_id, j.dcf, download_plan(dcf)):
+            print(line)
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add ``bus`` with ``scan`` and ``commission`` to the ``daq`` argparse tree."""
+    bus = subparsers.add_parser("bus", help="what is on the CAN bus; commissioning listing")
+    sub = bus.add_subparsers(dest="bus_command", metavar="COMMAND", required=True)
+
+    def flags(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--config", help="cell TOML (default $DYNID_CONFIG or fixtures/rh06)")
+        sp.add_argument("--interface", help="bus interface (overrides env and file)")
+        sp.add_argument("--channel", help="bus channel (overrides env and file)")
+        sp.add_argument("--bitrate", type=int, help="bus bitrate, bit/s")
+
+    s = sub.add_parser("scan", help="list the nodes that answer and what differs from the config")
+    flags(s)
+    s.add_argument("--sim", action="store_true", help="scan an in-process simulated cell")
+    s.add_argument("--listen", type=float, default=0.3, help="listen this long for answers, s")
+    s.set_defaults(func=_cmd_scan)
+
+    c = sub.add_parser("commission", help="list what start-up checks and downloads (DCF)")
+    flags(c)
+    c.add_argument("--dry-run", action="store_true", help="list only (required)")
+    c.set_defaults(func=_cmd_commission)
