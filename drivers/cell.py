@@ -305,9 +305,12 @@ class DriveCell:
                 commission(d, plan)
             for i, d in enumerate(self.drives):
                 d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
+                for text in d.notes:
+                    self._keep_warning(d.node_id, "units", text)
                 for text in configure_supervision(
                         d, self.supervision, period,
-                        quick_stop_decel_rad_s2=d.joint.quick_stop_decel or d.joint.ddq_max):
+                        quick_stop_decel_rad_s2=d.joint.quick_stop_decel or d.joint.ddq_max,
+                        counts_per_unit=d.units.counts_per_unit):
                     self._keep_warning(d.node_id, "supervision", text)
                 d.tpdo_listener = partial(self._on_tpdo, i)
             for d in self.drives:

@@ -41,6 +41,7 @@ from drivers.torque import (
     reconcile_rated,
     torque_raw_to_torque,
 )
+from drivers.units import DriveUnits, read_units
 
 __all__ = [
     "Cia402Drive",
@@ -142,6 +143,8 @@ class Cia402Drive:
     STATE_TIMEOUT_S: float = 1.0  #: each CiA 402 transition must complete within this
     STATUS_WAIT_S: float = 0.02  #: wait for a TPDO statusword before asking by SDO again
     SDO_TIMEOUT_S: float = 0.3  #: SDO response timeout (canopen's default)
+    #: following error time out (0x6066) in cycles: beyond the window this long = an error
+    FOLLOWING_ERROR_TIME_CYCLES: int = 2
 
     def __init__(
         self,
@@ -173,6 +176,8 @@ class Cia402Drive:
             joint.counts_per_rev, joint.gear_ratio, joint.direction, joint.offset_counts
         )
         self.layout: PdoLayout | None = None
+        self.units = DriveUnits(None, None, None)  #: factor group, read by configure()
+        self.notes: list[str] = []  #: what configure() changed beyond the usual
         self._cond = threading.Condition()
         self._statusword: int | None = None
         self._status_seq = 0
@@ -295,9 +300,14 @@ class Cia402Drive:
             value, index = interpolation_period(period_s)
             self.sdo_write(0x60C2, 1, value)
             self.sdo_write(0x60C2, 2, index)
-        if self.writable(0x6065):
-            window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad)
+        self.units = read_units(self, self.notes)
+        if self.writable(0x6065):  # in position units (drivers.units)
+            window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad
+                               / self.units.counts_per_unit)
             self.sdo_write(0x6065, None, min(window, 0xFFFFFFFE))
+        if self.writable(0x6066):  # ms the error may last before the drive reports it
+            self.sdo_write(0x6066, None, max(1, math.ceil(
+                self.FOLLOWING_ERROR_TIME_CYCLES * period_s * 1e3)))
         rated_current = self.sdo_read(0x6075) if self.has(0x6075) else None
         rated_torque = self.sdo_read(0x6076) if self.has(0x6076) else None
         self.joint = reconcile_rated(self.joint, rated_current, rated_torque)

@@ -27,7 +27,10 @@ def test_e35_configured_with_current_and_its_rated_values(master, channel, fast)
     # e35 reports 3000 mA / 310 mN·m; several of its objects have no default (seeded by the peer)
     peer = LocalDrive(channel, 5, E35)
     try:
-        drive = Cia402Drive(master, joint(5, rated_current_a=3.0, rated_torque_nm=0.31), E35)
+        # its factor group: 0x608F = 2000 increments per revolution, feed 1/1 (set to 2000/1
+        # so that a position unit is an increment)
+        drive = Cia402Drive(master, joint(5, rated_current_a=3.0, rated_torque_nm=0.31,
+                                          counts_per_rev=2000), E35)
         layout = drive.configure(0.005, 50)
         assert layout.torque_source == "current"
         # its EDS fixes TPDO1 COB-ID at 0x1A0 (node 32); we use the predefined set for node 5
@@ -37,6 +40,9 @@ def test_e35_configured_with_current_and_its_rated_values(master, channel, fast)
         assert [peer.raw(0x1600, s) for s in range(1, peer.raw(0x1600, 0) + 1)] == [
             0x607A0020, 0x60400010]
         assert peer.raw(0x6060) == 8
+        assert (peer.raw(0x6092, 1), peer.raw(0x6092, 2)) == (2000, 1)
+        assert drive.units.counts_per_unit == 1.0 and "0x6092" in drive.notes[0]
+        assert peer.raw(0x6066) == 10  # 2 cycles of 5 ms
         drive.enable_operation()
         assert drive.state() == State.OPERATION_ENABLED
     finally:
@@ -46,7 +52,7 @@ def test_e35_configured_with_current_and_its_rated_values(master, channel, fast)
 def test_e35_rated_mismatch_refused(master, channel, fast):
     peer = LocalDrive(channel, 5, E35)
     try:
-        drive = Cia402Drive(master, joint(5), E35)  # config says 7.5 A, drive says 3 A
+        drive = Cia402Drive(master, joint(5, counts_per_rev=2000), E35)  # 7.5 A vs its 3 A
         with pytest.raises(ConfigurationError, match="0x6075"):
             drive.configure(0.005, 50)
     finally:
@@ -97,7 +103,7 @@ def test_mixed_cell_runs_with_simulated_third_party_drives(channel, monkeypatch)
 
     monkeypatch.setattr(canopen.Network, "NOTIFIER_CYCLE", 0.05)
     js = [joint(1),
-          joint(2, rated_current_a=3.0, rated_torque_nm=0.31, counts_per_rev=4096, eds=E35),
+          joint(2, rated_current_a=3.0, rated_torque_nm=0.31, counts_per_rev=2000, eds=E35),
           joint(3, rated_current_a=None, rated_torque_nm=None, counts_per_rev=4096, eds=ROS2)]
     bus = BusSpec("virtual", channel)
     g = SetpointGuard(-np.ones(3), np.ones(3), np.ones(3), np.full(3, 20.0), 0.02)
