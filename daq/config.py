@@ -57,6 +57,7 @@ from daq.errors import ConfigError
 from drivers.errors import ConfigurationError
 from drivers.spec import BusSpec, JointSpec
 from drivers.supervision import SupervisionSpec
+from dynid_fixtures import cell_dir
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -65,7 +66,7 @@ __all__ = [
     "load_config",
 ]
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "fixtures" / "rh06" / "cell.toml"
+DEFAULT_CONFIG = cell_dir() / "cell.toml"
 
 #: environment variable -> dotted configuration key
 ENV_VARS: dict[str, str] = {
