@@ -106,6 +106,8 @@ class SimDrive:
         self._error_code = 0
         self._error_register = 0
         self._following_error = False
+        self._fe_for = 0.0  # s beyond the following error window so far
+        self._dt = 0.0  # the last SYNC period
         self._q = 0.0
         self._dq = 0.0
         self._hold_q = 0.0
@@ -246,6 +248,7 @@ class SimDrive:
 
     def setpoint(self, dt: float) -> float:
         """Cell, on SYNC: the joint position (rad) the servo tracks during the next ``dt`` s."""
+        self._dt = dt
         st = self._state
         if st == DriveState.OPERATION_ENABLED:
             if self._frozen:
@@ -279,9 +282,13 @@ class SimDrive:
             self._torque_pm = _int16(1000.0 * tau_motor / self._rated_torque_nm)
         if st == DriveState.OPERATION_ENABLED and self._mode == CSP:
             err = abs(self._target_counts - self._pos_counts)
-            self._following_error = self._fe_window != FE_WINDOW_OFF and err > self._fe_window
+            beyond = self._fe_window != FE_WINDOW_OFF and err > self._fe_window
+            # CiA 402: reported once beyond the window for longer than 0x6066 (ms)
+            self._fe_for = self._fe_for + self._dt if beyond else 0.0
+            self._following_error = beyond and self._fe_for * 1000.0 > self._fe_timeout_ms
         else:
             self._following_error = False
+            self._fe_for = 0.0
         stopping = (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE)
         if st in stopping and self._ramp_v == 0.0:
             self._state = on_standstill(st, self._qs_option)
@@ -547,7 +554,7 @@ class SimDrive:
             self._pdo_dirty = True
         elif index == 0x1005 and self._on_sync_cobid is not None:
             self._on_sync_cobid()
-        if index in (0x6065, 0x6075, 0x6076, 0x605A, 0x6085):
+        if index in (0x6065, 0x6066, 0x6075, 0x6076, 0x605A, 0x6085):
             self._refresh_cache()
 
     # ------------------------------------------------------------------ helpers
@@ -583,6 +590,7 @@ class SimDrive:
     def _refresh_cache(self) -> None:
         spec, od = self.spec, self.od
         self._fe_window = self._read(0x6065, 0) if 0x6065 in od else FE_WINDOW_OFF
+        self._fe_timeout_ms = self._read(0x6066, 0) if 0x6066 in od else 0
         self._qs_option = self._read(0x605A, 0) if 0x605A in od else 2
         self._rated_current_a = self._read(0x6075, 0) / 1000.0 if 0x6075 in od else 0.0
         self._rated_torque_nm = self._read(0x6076, 0) / 1000.0 if 0x6076 in od else 0.0

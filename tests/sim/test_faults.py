@@ -166,3 +166,24 @@ def test_random_plan_is_seeded_and_valid() -> None:
     assert all(
         f.kind in FAULT_KINDS and f.node_id in (1, 2, 3) and 1 <= f.at_cycle <= 500 for f in a
     )
+
+
+def test_following_error_reported_only_after_its_time_out(bus, master) -> None:
+    """CiA 402 0x6066: beyond the window for longer than the time out, not at once."""
+    cell, nodes = _cell(bus, master, "following_error:node=1:at=5")
+    with cell:
+        nodes[0].sdo[0x1006].raw = 10_000  # 10 ms per SYNC
+        nodes[0].sdo[0x6065].raw = 5000
+        nodes[0].sdo[0x6066].raw = 100  # ms: ten SYNC periods
+        drive = cell.drive(1)
+        beyond, bits = [], []
+        for k in range(1, 61):
+            target = drive.counts_from_q(0.002 * k)
+            master.send(0x201, struct.pack("<iH", target, 0x0F))
+            master.sync(1, wait_ids=PACE)
+            master.log.wait(lambda k=k: len(master.log.of(0x181)) >= k, 0.5)
+            pos, _, sw = struct.unpack("<ihH", master.log.of(0x181)[-1][1])
+            beyond.append(abs(drive.target_counts - pos) > 5000)
+            bits.append(bool(sw & 1 << 13))
+        first_beyond, first_bit = beyond.index(True), bits.index(True)
+        assert 10 <= first_bit - first_beyond <= 11, (first_beyond, first_bit)
