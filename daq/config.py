@@ -5,7 +5,7 @@ File layout (see ``fixtures/rh06/cell.toml``)::
     [robot]  urdf = "rh06.urdf"
     [bus]    interface, channel, bitrate, [bus.options] (passed to python-can)
     [cell]   rate_hz, eds, heartbeat_period_ms, heartbeat_timeout_ms, margin,
-             approach_speed
+             approach_speed, rt_priority (0: no SCHED_FIFO)
     [supervision] master_node_id, master_heartbeat_ms, consumer_time_ms,
              abort_connection_option, quick_stop_option, rpdo_timeout_ms,
              allow_unwatched, emcy_stop_mask (all optional; see
@@ -105,6 +105,7 @@ class CellConfig:
     approach_speed: float
     joints: tuple[JointSpec, ...]
     supervision: SupervisionSpec = field(default_factory=SupervisionSpec)
+    rt_priority: int = 0  # SCHED_FIFO priority of the SYNC loop (0: unchanged)
 
     @property
     def folder(self) -> Path:
@@ -240,6 +241,7 @@ _CELL_KEYS = (
     "heartbeat_timeout_ms",
     "margin",
     "approach_speed",
+    "rt_priority",
 )
 _JOINT_KEYS = (
     "name",
@@ -367,6 +369,9 @@ def load_config(
     if margin >= 0.5:
         raise cell.fail("margin", f"must be below 0.5, not {margin}")
     approach = cell.number("approach_speed", 0.1, positive=True, at_most=1.0)
+    rt_priority = cell.integer("rt_priority", 0, minimum=0)
+    if rt_priority > 99:
+        raise cell.fail("rt_priority", f"must be 0..99 (SCHED_FIFO), not {rt_priority}")
 
     raw_joints = data.get("joints")
     if not isinstance(raw_joints, list) or not raw_joints:
@@ -463,4 +468,5 @@ def load_config(
         approach_speed=approach,
         joints=tuple(joints),
         supervision=supervision,
+        rt_priority=rt_priority,
     )

@@ -55,6 +55,7 @@ from drivers.interfaces import open_bus
 from drivers.interfaces.candump import CandumpListener, LoggedNetwork
 from drivers.pdo import TpdoValues
 from drivers.realtime import realtime_interpreter
+from drivers.rtprio import check_permitted, fifo_priority
 from drivers.spec import BusSpec, JointSpec
 from drivers.supervision import (
     EmcyClass,
@@ -145,6 +146,9 @@ class DriveCell:
     #: freeze and disable the garbage collector while :meth:`run` runs (a full collection
     #: pauses every thread for tens of ms); see :mod:`drivers.realtime`.
     FREEZE_GC: bool = True
+    #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
+    #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
+    RT_PRIORITY: int = 0
 
     def __init__(
         self,
@@ -294,6 +298,7 @@ class DriveCell:
                 f"the setpoint guard checks steps of {self.guard.dt:g} s but the cell would "
                 f"run at {period:g} s"
             )
+        check_permitted(self.RT_PRIORITY)
         self.connect()
         assert self.network is not None and self._watchdog is not None
         self._answers = AnswerBook(self.n, self.STAMP_PLAUSIBLE_S)  # nothing left open
@@ -454,8 +459,14 @@ class DriveCell:
                 f"run() at {rate_hz:g} Hz but the drives were configured for {self._rate_hz:g} Hz"
             )
         period = 1.0 / rate_hz
-        with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC):
+        with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC), \
+                fifo_priority(self.RT_PRIORITY, self._receive_threads()):
             return self._loop(setpoints, n_cycles, on_sample, period, progress)
+
+    def _receive_threads(self) -> list[threading.Thread]:
+        notifier = getattr(self.network, "notifier", None)
+        readers = getattr(notifier, "_readers", [])  # python-can keeps them there
+        return [t for t in readers if isinstance(t, threading.Thread)]
 
     def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
         """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives

@@ -1,0 +1,87 @@
+"""Optional real-time scheduling (SCHED_FIFO) for the SYNC loop and the receive threads.
+
+``rt_priority`` 0 (the default) changes nothing. 1..99 puts the calling thread (the cycle
+loop) and the given threads (python-can's receive thread) under SCHED_FIFO at that
+priority for the body of :func:`fifo_priority`, and restores their policies on exit.
+Where the system does not permit it (no ``CAP_SYS_NICE``, no rtprio limit, not Linux),
+:func:`check_permitted` says so in one sentence, before any drive is enabled.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+from drivers.errors import ConfigurationError
+
+__all__ = ["check_permitted", "fifo_priority"]
+
+log = logging.getLogger(__name__)
+
+_HOW = ("give the process CAP_SYS_NICE (setcap cap_sys_nice+ep on the Python binary) or an "
+        "rtprio limit (/etc/security/limits.conf), or set cell.rt_priority = 0")
+
+
+def _range_check(priority: int) -> None:
+    if not hasattr(os, "sched_setscheduler"):
+        raise ConfigurationError(
+            "rt_priority needs Linux scheduling (os.sched_setscheduler), which this system "
+            "lacks; set cell.rt_priority = 0")
+    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not lo <= priority <= hi:
+        raise ConfigurationError(f"rt_priority must be {lo}..{hi} (SCHED_FIFO), not {priority}")
+
+
+def _set(tids: Sequence[int], priority: int) -> list[tuple[int, int, int]]:
+    """Apply SCHED_FIFO; returns what to restore. On failure, restores and raises."""
+    saved: list[tuple[int, int, int]] = []
+    try:
+        for tid in tids:
+            saved.append((tid, os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority))
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError as exc:
+        _restore(saved)
+        raise ConfigurationError(
+            f"SCHED_FIFO priority {priority} is not permitted for this process: {_HOW}"
+        ) from exc
+    except OSError as exc:
+        _restore(saved)
+        raise ConfigurationError(f"cannot set SCHED_FIFO priority {priority}: {exc}") from exc
+    return saved
+
+
+def _restore(saved: Sequence[tuple[int, int, int]]) -> None:
+    for tid, policy, prio in reversed(saved):
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(prio))
+        except OSError as exc:  # the thread may have ended
+            log.debug("cannot restore the scheduling of thread %d: %s", tid, exc)
+
+
+def check_permitted(priority: int) -> None:
+    """Raise :class:`ConfigurationError` (one sentence) unless SCHED_FIFO at ``priority`` can
+    be set; changes nothing. 0: nothing to check."""
+    if priority == 0:
+        return
+    _range_check(priority)
+    _restore(_set([threading.get_native_id()], priority))
+
+
+@contextmanager
+def fifo_priority(priority: int, threads: Sequence[threading.Thread] = ()) -> Iterator[None]:
+    """SCHED_FIFO at ``priority`` for the calling thread and ``threads`` during the body."""
+    if priority == 0:
+        yield
+        return
+    _range_check(priority)
+    tids = [threading.get_native_id()] + [t.native_id for t in threads
+                                          if t.native_id is not None and t.is_alive()]
+    saved = _set(tids, priority)
+    log.info("SCHED_FIFO priority %d for threads %s", priority, tids)
+    try:
+        yield
+    finally:
+        _restore(saved)

@@ -1,0 +1,82 @@
+"""rt_priority: SCHED_FIFO for the loop and receive threads, refused in one sentence where
+it is not permitted (the scheduler calls are faked: no test changes real priorities)."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import pytest
+
+from drivers import rtprio
+from drivers.cell import DriveCell
+from drivers.errors import ConfigurationError
+from drivers.spec import BusSpec
+
+from .conftest import GSK_EDS
+from .test_cell import RATE, guard, joints, wave
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="not Linux")
+sim_cell = pytest.importorskip("drivers.sim.cell")
+
+
+class FakeScheduler:
+    def __init__(self, permitted: bool) -> None:
+        self.permitted = permitted
+        self.policy: dict[int, tuple[int, int]] = {}
+        self.calls: list[tuple[int, int, int]] = []
+
+    def install(self, monkeypatch) -> None:
+        monkeypatch.setattr(os, "sched_getscheduler",
+                            lambda tid: self.policy.get(tid, (os.SCHED_OTHER, 0))[0])
+        monkeypatch.setattr(os, "sched_getparam", lambda tid: os.sched_param(
+            self.policy.get(tid, (os.SCHED_OTHER, 0))[1]))
+        monkeypatch.setattr(os, "sched_setscheduler", self.set)
+
+    def set(self, tid, policy, param) -> None:
+        if policy == os.SCHED_FIFO and not self.permitted:
+            raise PermissionError(1, "Operation not permitted")
+        self.calls.append((tid, policy, param.sched_priority))
+        self.policy[tid] = (policy, param.sched_priority)
+
+
+def test_not_permitted_is_one_sentence(monkeypatch):
+    FakeScheduler(permitted=False).install(monkeypatch)
+    with pytest.raises(ConfigurationError,
+                       match=r"not permitted .* CAP_SYS_NICE .* cell\.rt_priority = 0"):
+        rtprio.check_permitted(50)
+    rtprio.check_permitted(0)  # nothing asked, nothing checked
+    with pytest.raises(ConfigurationError, match=r"must be 1\.\.99"):
+        rtprio.check_permitted(120)
+
+
+def test_start_refuses_before_enabling(channel, monkeypatch):
+    FakeScheduler(permitted=False).install(monkeypatch)
+    monkeypatch.setattr(DriveCell, "RT_PRIORITY", 40)
+    bus = BusSpec("virtual", channel)
+    with sim_cell.SimCell(bus, joints(), GSK_EDS) as sim, \
+            DriveCell(bus, joints(), GSK_EDS, guard=guard()) as cell:
+        with pytest.raises(ConfigurationError, match="SCHED_FIFO priority 40 is not permitted"):
+            cell.start(RATE)
+        assert all(d.state.name != "OPERATION_ENABLED" for d in sim.drives)
+
+
+def test_loop_and_receive_thread_run_fifo_and_are_restored(channel, monkeypatch):
+    fake = FakeScheduler(permitted=True)
+    fake.install(monkeypatch)
+    monkeypatch.setattr(DriveCell, "RT_PRIORITY", 30)
+    bus = BusSpec("virtual", channel)
+    seen = {}
+    with sim_cell.SimCell(bus, joints(), GSK_EDS), \
+            DriveCell(bus, joints(), GSK_EDS, guard=guard()) as cell:
+        cell.start(RATE)
+        receivers = [t.native_id for t in cell._receive_threads()]
+
+        def on_sample(s):
+            seen.setdefault("loop", fake.policy.get(threading.get_native_id()))
+
+        cell.run(wave, 5, on_sample, RATE)
+    me = threading.get_native_id()
+    assert receivers and seen["loop"] == (os.SCHED_FIFO, 30)
+    assert {tid for tid, pol, _ in fake.calls if pol == os.SCHED_FIFO} >= {me, *receivers}
+    assert fake.policy[me] == (os.SCHED_OTHER, 0)  # restored after the run
