@@ -64,6 +64,7 @@ from drivers.supervision import (
     SupervisionSpec,
     configure_supervision,
     decode_register,
+    release_consumer,
     stop_settled,
 )
 
@@ -184,6 +185,7 @@ class DriveCell:
         #: warnings kept for the session: {"node_id", "kind", "text", ...}
         self.warnings: list[dict[str, object]] = []
         self._master_hb: MasterHeartbeat | None = None
+        self._consumer_subs: dict[int, int] = {}  # node id -> 0x1016 sub-index written
         self._health: BusHealth | None = None
         self.eds = Path(eds)
         self.guard = guard
@@ -315,7 +317,7 @@ class DriveCell:
                 for text in configure_supervision(
                         d, self.supervision, period,
                         quick_stop_decel_rad_s2=d.joint.quick_stop_decel or d.joint.ddq_max,
-                        counts_per_unit=d.units.counts_per_unit):
+                        counts_per_unit=d.units.counts_per_unit, consumer=self._consumer_subs):
                     self._keep_warning(d.node_id, "supervision", text)
                 d.tpdo_listener = partial(self._on_tpdo, i)
             for d in self.drives:
@@ -680,7 +682,12 @@ class DriveCell:
                 self._let_ramps_finish()
                 for d in self.drives:
                     try:
+                        if self._master_hb is not None:  # still here until released
+                            self._master_hb.tick()
                         d.disable()
+                        sub = self._consumer_subs.pop(d.node_id, None)
+                        if sub is not None:  # leaving on purpose: no heartbeat error
+                            release_consumer(d, sub)
                         d.node.nmt.state = "PRE-OPERATIONAL"
                     except (DriveError, can.CanError, OSError) as exc:
                         log.warning("drive %d: disabling failed: %s", d.node_id, exc)

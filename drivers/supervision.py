@@ -45,6 +45,7 @@ __all__ = [
     "SupervisionSpec",
     "configure_supervision",
     "decode_register",
+    "release_consumer",
     "rpdo_deadline_ms",
     "stop_settled",
 ]
@@ -235,6 +236,7 @@ def configure_supervision(
     rpdo_comm_index: int = 0x1400,
     quick_stop_decel_rad_s2: float | None = None,
     counts_per_unit: float = 1.0,
+    consumer: dict[int, int] | None = None,
 ) -> list[str]:
     """Write the drive's side of the supervision (PRE-OPERATIONAL, after its PDO layout).
 
@@ -242,7 +244,8 @@ def configure_supervision(
     converted to the drive's acceleration units with its encoder and ``counts_per_unit``
     (encoder increments per position unit of its factor group).
 
-    Returns the warnings (one sentence each) for what the drive cannot do.
+    Returns the warnings (one sentence each) for what the drive cannot do. The 0x1016
+    sub-index written is put in ``consumer[node_id]`` (for :func:`release_consumer`).
 
     :raises ConfigurationError: the drive can notice a lost master neither by heartbeat
         (0x1016) nor by RPDO deadline (event timer), and ``spec.allow_unwatched`` is False.
@@ -255,6 +258,8 @@ def configure_supervision(
                                  for s in getattr(drive.od[0x1016], "subindices", {}) if s):
         sub = _consumer_subindex(drive, spec.master_node_id)
         drive.sdo_write(0x1016, sub, (spec.master_node_id << 16) | spec.consumer_time_ms)
+        if consumer is not None:
+            consumer[nid] = sub
         watched.append(f"consumer heartbeat {spec.consumer_time_ms} ms (0x1016:{sub})")
     if drive.writable(rpdo_comm_index, 5):
         deadline = rpdo_deadline_ms(spec, period_s)
@@ -296,3 +301,10 @@ def configure_supervision(
     log.info("drive %d watches the master by %s; quick stop option %d", nid,
              " and ".join(watched) or "nothing", spec.quick_stop_option)
     return warnings
+
+
+def release_consumer(drive: Cia402Drive, subindex: int) -> None:
+    """Switch the drive's consumer heartbeat entry off (time 0) before the master goes
+    silent on purpose, so an orderly end leaves no heartbeat error in the drive."""
+    value = drive.sdo_read(0x1016, subindex)
+    drive.sdo_write(0x1016, subindex, value & 0xFFFF0000)

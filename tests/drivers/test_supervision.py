@@ -267,3 +267,14 @@ def test_unwatched_drive_allowed_with_a_warning(env, tmp_path):
     cell.start(RATE)
     texts = [w["text"] for w in cell.warnings if w["kind"] == "supervision"]
     assert len(texts) == N and all("cannot notice a lost master" in t for t in texts)
+
+
+def test_orderly_end_leaves_no_heartbeat_error_in_the_drives(env):
+    cell, _, sim = env(supervision=SupervisionSpec(consumer_time_ms=100))
+    cell.start(RATE)
+    cell.run(wave, 10, lambda s: None, RATE)
+    assert all(d._read(0x1016, 1) & 0xFFFF == 100 for d in sim.drives)
+    cell.shutdown()
+    time.sleep(0.3)  # three consumer times: a forgotten consumer would have fired by now
+    assert [d.connection_events for d in sim.drives] == [[]] * N
+    assert all(d._read(0x1016, 1) == MASTER << 16 for d in sim.drives)
