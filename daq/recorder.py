@@ -18,7 +18,7 @@ Order of work (nothing reaches a bus before step 3):
    the session is safely written.
 
 Stop reasons: ``completed``, ``heartbeat_lost``, ``emergency``, ``drive_fault``,
-``following_error``, ``bus_off``, ``bus_error_passive``, ``bus_error``,
+``following_error``, ``master_stalled``, ``bus_off``, ``bus_error_passive``, ``bus_error``,
 ``stop_requested`` (Ctrl-C, SIGTERM or
 :meth:`Recording.request_stop`), ``unsafe_setpoint``, ``drive_error``, ``error`` (a
 crash in our own code), ``interrupted`` (a KeyboardInterrupt that escaped the cell),
@@ -82,6 +82,7 @@ STOP_REASONS = (
     "emergency",
     "drive_fault",
     "following_error",
+    "master_stalled",
     "bus_off",
     "bus_error_passive",
     "bus_error",
@@ -105,6 +106,7 @@ def stop_reason_for(exc: BaseException) -> str:
         (de.EmergencyReceived, "emergency"),
         (de.DriveFaulted, "drive_fault"),
         (de.FollowingError, "following_error"),
+        (de.MasterStalled, "master_stalled"),
         (de.BusOff, "bus_off"),
         (de.BusErrorPassive, "bus_error_passive"),
         (de.BusError, "bus_error"),

@@ -45,6 +45,7 @@ from drivers.errors import (
     DriveError,
     DriveFaulted,
     EmergencyReceived,
+    MasterStalled,
     SdoError,
     StopRequested,
     UnsafeSetpoint,
@@ -65,6 +66,7 @@ from drivers.supervision import (
     configure_supervision,
     decode_register,
     release_consumer,
+    rpdo_deadline_ms,
     stop_settled,
 )
 
@@ -150,6 +152,9 @@ class DriveCell:
     #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
     #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
     RT_PRIORITY: int = 0
+    #: the loop stops with MasterStalled once its heartbeat or setpoints were silent for
+    #: this fraction of what the drives were told to tolerate (0x1016 / RPDO event timer)
+    STALL_FRACTION: float = 0.8
 
     def __init__(
         self,
@@ -186,6 +191,8 @@ class DriveCell:
         self.warnings: list[dict[str, object]] = []
         self._master_hb: MasterHeartbeat | None = None
         self._consumer_subs: dict[int, int] = {}  # node id -> 0x1016 sub-index written
+        self._rpdo_deadline_s: float | None = None  # RPDO event timer written, s
+        self._last_rpdo_t: float | None = None  # perf_counter of the last RPDOs sent
         self._health: BusHealth | None = None
         self.eds = Path(eds)
         self.guard = guard
@@ -328,6 +335,10 @@ class DriveCell:
             self._master_hb = MasterHeartbeat(
                 self._send, self.supervision.master_node_id,
                 self.supervision.master_heartbeat_ms / 1000.0)
+            self._rpdo_deadline_s = (rpdo_deadline_ms(self.supervision, period) / 1e3
+                                     if any(d.writable(0x1400, 5) for d in self.drives)
+                                     else None)
+            self._last_rpdo_t = None
             q0 = np.zeros(self.n)
             self._targets = []
             for i, d in enumerate(self.drives):
@@ -418,6 +429,7 @@ class DriveCell:
         for d, target in zip(self.drives, self._targets, strict=True):
             assert d.layout is not None
             self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword))
+        self._last_rpdo_t = time.perf_counter()
 
     # ---------------------------------------------------------------------- cycle
     def request_stop(self, reason: str) -> None:
@@ -470,9 +482,31 @@ class DriveCell:
         readers = getattr(notifier, "_readers", [])  # python-can keeps them there
         return [t for t in readers if isinstance(t, threading.Thread)]
 
+    def _check_alive(self) -> None:
+        """:raises MasterStalled: this loop was silent longer than the drives tolerate: they
+        stopped on their own and must not be sent "enable operation" again."""
+        now = time.perf_counter()
+        hb = self._master_hb
+        checks = []
+        if hb is not None and self._consumer_subs:
+            checks.append((hb.silent_for(now), self.supervision.consumer_time_ms / 1e3,
+                           "heartbeat"))
+        if self._rpdo_deadline_s is not None and self._last_rpdo_t is not None:
+            checks.append((now - self._last_rpdo_t, self._rpdo_deadline_s, "setpoints"))
+        for silent, limit, what in checks:
+            if silent > self.STALL_FRACTION * limit:
+                raise MasterStalled(
+                    f"the master's {what} stopped for {silent * 1000:.0f} ms, close to or past "
+                    f"what the drives tolerate ({limit * 1000:.0f} ms): they stop on their "
+                    "own, so the run is not resumed", silent_s=silent)
+
     def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
         """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
-        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad."""
+        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad.
+
+        :raises MasterStalled: see :meth:`_check_alive`.
+        """
+        self._check_alive()
         q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
         self.guard.check(q_cmd)
         self._targets = [d.encoder.target_raw(float(q))
@@ -517,6 +551,7 @@ class DriveCell:
             invalid += not sample.valid
             missing = np.where([g is None for g in got], missing + 1, 0)
             on_sample(sample)
+            self._check_alive()  # a hook that blocked past the drives' patience ends it
             self._watchdog.check()  # type: ignore[union-attr]
             self._check(sample, prev_cmd, missing)
             prev_cmd = q_cmd

@@ -21,6 +21,7 @@ __all__ = [
     "FollowingError",
     "HeartbeatLost",
     "IdentityMismatch",
+    "MasterStalled",
     "SdoError",
     "StateTransitionTimeout",
     "StopRequested",
@@ -72,6 +73,18 @@ class BusSilent(BusError):
     def __init__(self, message: str, *, node_id: int | None = None, heard: str = "") -> None:
         super().__init__(message, node_id=node_id)
         self.heard = heard
+
+
+class MasterStalled(DriveError):
+    """The master's own loop was silent longer than the drives tolerate (their consumer
+    heartbeat time or RPDO deadline): they have stopped on their own, and the master must
+    not resume (an enable-operation command would take a drive out of QUICK STOP ACTIVE
+    toward a setpoint it no longer is near)."""
+
+    def __init__(self, message: str, *, node_id: int | None = None,
+                 silent_s: float = 0.0) -> None:
+        super().__init__(message, node_id=node_id)
+        self.silent_s = silent_s
 
 
 class SdoError(DriveError):

@@ -96,14 +96,17 @@ class SupervisionSpec:
     0x1016 (must exceed the period; twice it or more is the usual choice).
     ``abort_connection_option``: 0x6007 (:data:`ABORT_OPTIONS`). ``quick_stop_option``: 0x605A
     (:data:`QUICK_STOP_OPTIONS`). ``rpdo_timeout_ms``: RPDO event timer (0: derived from the
-    cycle period, :func:`rpdo_deadline_ms`). ``allow_unwatched``: bring up a drive that can
-    notice a lost master neither by heartbeat nor by RPDO deadline (with a warning) instead of
-    refusing it. ``emcy_stop_mask``: error-register bits that make an EMCY an error.
+    consumer time and the cycle period, :func:`rpdo_deadline_ms`). ``allow_unwatched``:
+    bring up a drive that can notice a lost master neither by heartbeat nor by RPDO
+    deadline (with a warning) instead of refusing it. ``emcy_stop_mask``: error-register
+    bits that make an EMCY an error.
     """
 
     master_node_id: int = 127
     master_heartbeat_ms: int = 20
-    consumer_time_ms: int = 100
+    #: 250 ms: long enough for a loaded cell PC's worst stall (a stall beyond it stops
+    #: every drive), short enough that a hung master leaves the arm held only briefly
+    consumer_time_ms: int = 250
     abort_connection_option: int = 3
     quick_stop_option: int = 6
     rpdo_timeout_ms: int = 0
@@ -137,17 +140,17 @@ class SupervisionSpec:
                 f"the EMCY stop mask is an 8-bit error-register mask, not {self.emcy_stop_mask}")
 
 
-#: RPDO deadline derived from the cycle period: this many periods ...
+#: RPDO deadline derived from the cycle period: at least this many periods
 RPDO_TIMEOUT_CYCLES = 10
-#: ... but never less than this (ms): a loaded cell PC can stall a few cycles
-RPDO_TIMEOUT_MIN_MS = 50
 
 
 def rpdo_deadline_ms(spec: SupervisionSpec, period_s: float) -> int:
-    """The RPDO event timer (ms) to write: the spec's, else max(10 periods, 50 ms)."""
+    """The RPDO event timer (ms) to write: the spec's, else the consumer heartbeat time (the
+    same patience either way), at least 10 cycle periods."""
     if spec.rpdo_timeout_ms:
         return spec.rpdo_timeout_ms
-    return min(0xFFFF, max(RPDO_TIMEOUT_MIN_MS, math.ceil(RPDO_TIMEOUT_CYCLES * period_s * 1e3)))
+    cycles = math.ceil(RPDO_TIMEOUT_CYCLES * period_s * 1e3)
+    return min(0xFFFF, max(spec.consumer_time_ms, cycles))
 
 
 class MasterHeartbeat:
@@ -163,7 +166,14 @@ class MasterHeartbeat:
         self.cob_id = 0x700 + node_id
         self.period_s = float(period_s)
         self._due: float | None = None
+        self.last_sent: float | None = None  #: perf_counter time of the last frame
         self.sent = 0  #: heartbeat frames sent
+
+    def silent_for(self, now: float | None = None) -> float:
+        """Seconds since the last heartbeat (0 before the first: nobody watches yet)."""
+        if self.last_sent is None:
+            return 0.0
+        return (time.perf_counter() if now is None else now) - self.last_sent
 
     def tick(self, now: float | None = None) -> bool:
         """Send the heartbeat if it is due (the first call sends at once); True if sent."""
@@ -172,6 +182,7 @@ class MasterHeartbeat:
             return False
         self._send(self.cob_id, bytes([NMT_OPERATIONAL]))
         self.sent += 1
+        self.last_sent = t
         due = t if self._due is None else self._due
         self._due = due + self.period_s if due + self.period_s > t else t + self.period_s
         return True

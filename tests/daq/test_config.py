@@ -154,7 +154,7 @@ def test_rate_above_what_the_bus_carries_is_refused(cfg_dir: Path, bitrate: int,
 
 
 def test_supervision_table_and_joint_identity(cfg_dir: Path) -> None:
-    _edit(cfg_dir / "cell.toml", "consumer_time_ms = 100", "consumer_time_ms = 150")
+    _edit(cfg_dir / "cell.toml", "consumer_time_ms = 250", "consumer_time_ms = 150")
     _edit(cfg_dir / "cell.toml", "following_error_rad = 0.05",
           "following_error_rad = 0.05\nquick_stop_decel_deg_s2 = 90.0\nproduct_code = 0x150100")
     c = load_config(cfg_dir / "cell.toml", env={})
@@ -166,7 +166,7 @@ def test_supervision_table_and_joint_identity(cfg_dir: Path) -> None:
 @pytest.mark.parametrize(
     ("old", "new", "what"),
     [
-        ("consumer_time_ms = 100", "consumer_time_ms = 10", "consumer heartbeat time"),
+        ("consumer_time_ms = 250", "consumer_time_ms = 10", "consumer heartbeat time"),
         ("master_node_id = 127", "master_node_id = 3", "master_node_id"),
         ("quick_stop_option = 6", "quick_stop_option = 12", "0x605A"),
         ("quick_stop_option = 6", "quick_stop_optoin = 6", "is unknown"),

@@ -15,7 +15,7 @@ import pytest
 
 from drivers.cell import DriveCell
 from drivers.emcy import EmcyFrame
-from drivers.errors import ConfigurationError, DriveError, EmergencyReceived
+from drivers.errors import ConfigurationError, DriveError, EmergencyReceived, MasterStalled
 from drivers.spec import BusSpec
 from drivers.supervision import (
     EmcyClass,
@@ -91,8 +91,8 @@ def test_spec_checks_its_times():
         SupervisionSpec(master_heartbeat_ms=100, consumer_time_ms=100)
     with pytest.raises(ConfigurationError, match="0x605A"):
         SupervisionSpec(quick_stop_option=9)
-    assert rpdo_deadline_ms(SupervisionSpec(), 0.005) == 50
-    assert rpdo_deadline_ms(SupervisionSpec(), 0.02) == 200
+    assert rpdo_deadline_ms(SupervisionSpec(), 0.005) == 250  # the consumer time
+    assert rpdo_deadline_ms(SupervisionSpec(consumer_time_ms=100), 0.05) == 500  # 10 periods
     assert rpdo_deadline_ms(SupervisionSpec(rpdo_timeout_ms=30), 0.02) == 30
 
 
@@ -173,11 +173,17 @@ def test_a_master_that_stops_makes_every_drive_quick_stop_within_its_consumer_ti
             assert consumer_s * 0.9 <= t_event - last_beat <= consumer_s + 0.05, (
                 d.node_id, t_event - last_beat)
             assert d.state.name == "QUICK_STOP_ACTIVE"
+        sniffer.settle()
+        n_before = len(sniffer.rpdo_controlwords(1))
     finally:
         hang.set()
         thread.join(10.0)
-    # the master, back, finds its drives stopped and stops too
-    assert errors and isinstance(errors[0], DriveError)
+    # the master, back, knows it was gone too long: it stops and sends no "enable operation"
+    # (option 6 would take a drive from QUICK STOP ACTIVE back to a stale setpoint)
+    assert errors and isinstance(errors[0], MasterStalled), errors
+    sniffer.settle()
+    assert set(sniffer.rpdo_controlwords(1)[n_before:]) <= {0x02}
+    assert all(d.state.name == "QUICK_STOP_ACTIVE" for d in sim.drives)
 
 
 def test_shutdown_with_option_6_takes_the_ramp_time_not_two_seconds(env, caplog):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.cell import DriveCell
-from drivers.errors import ConfigurationError, DriveError
+from drivers.errors import ConfigurationError, MasterStalled
 from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec
 
@@ -69,9 +69,9 @@ def test_epos4_and_ipos_like_drives_come_up_and_run(env, tmp_path):
     assert np.all(np.abs(last.q - last.q_cmd) < 0.05) and np.all(last.q > 0.005)
     # EPOS4: watched by heartbeat (no RPDO event timer); iPOS: by its RPDO deadline
     for nid in (1, 2):
-        assert sim.drive(nid)._read(0x1016, 1) == (127 << 16) | 100
+        assert sim.drive(nid)._read(0x1016, 1) == (127 << 16) | 250
     for nid in (3, 4):
-        assert sim.drive(nid)._read(0x1400, 5) == 200  # 10 periods at 50 Hz
+        assert sim.drive(nid)._read(0x1400, 5) == 250  # the consumer time, > 10 periods
         assert sim.drive(nid)._read(0x6092, 1) == 2000  # a position unit is an increment
     assert not [w for w in cell.warnings if "cannot notice" in str(w["text"])]
 
@@ -107,12 +107,14 @@ def test_ipos_like_drives_quick_stop_on_their_rpdo_deadline_when_the_master_hang
             assert d.connection_events, d.node_id
             t, kind, cob, state = d.connection_events[0]
             assert (kind, cob, state) == ("rpdo", 0x200 + d.node_id, "OPERATION_ENABLED")
-            assert t - t_hang <= 0.2 + 0.05 + 1 / RATE
+            assert t - t_hang <= 0.25 + 0.05 + 1 / RATE
             assert d.state.name == "QUICK_STOP_ACTIVE"
     finally:
         hang.set()
         thread.join(10.0)
-    assert errors and isinstance(errors[0], DriveError)
+    # no heartbeat consumer here: it is the stopped setpoint stream the master owns up to
+    assert errors and isinstance(errors[0], MasterStalled) and "setpoints" in str(errors[0])
+    assert all(d.state.name == "QUICK_STOP_ACTIVE" for d in sim.drives)
 
 
 def test_ipos_without_csp_refused(env, tmp_path):
