@@ -158,6 +158,7 @@ class BusHealth(can.Listener):
         self._texts: list[str] = []
         self._reported: set[str] = set()
         self._next_poll = 0.0
+        self._counting = True
         self.error_frames_total = 0  #: error frames seen since construction
 
     # ------------------------------------------------------------------ listener side
@@ -181,6 +182,8 @@ class BusHealth(can.Listener):
                     source="error frame"))
             else:
                 log.debug("error frame on %s: %s", self.where, frame.text)
+            return
+        if not self._counting:  # the cycle's frames: nothing to count, keep the thread lean
             return
         node = _node_of(int(msg.arbitration_id))
         with self._lock:
@@ -217,8 +220,13 @@ class BusHealth(can.Listener):
                 f"{self.where} is error-passive (adapter bus state PASSIVE): frames are being "
                 "lost; check wiring, termination and the bitrate", source="bus state"))
 
+    def stop_counting(self) -> None:
+        """Stop counting data frames (error frames are still watched)."""
+        self._counting = False
+
     def mark(self) -> None:
         """Start counting what is heard afresh."""
+        self._counting = True
         with self._lock:
             self._nodes.clear()
             self._frames = self._errors = 0

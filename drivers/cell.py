@@ -291,6 +291,7 @@ class DriveCell:
                                    time.perf_counter() - t0),
                 node_id=unanswered[0] if len(unanswered) == 1 else None,
                 heard=heard.describe())
+        self._health.stop_counting()
         self._raise_pending()  # bus-off / error-passive seen while booting
 
     def start(self, rate_hz: float) -> None:

@@ -89,8 +89,12 @@ class ConnectionWatch:
             timeout = self._timeout.get(key)
             if timeout is None:
                 return
+            was = self._due.get(key)
             self._due[key] = time.monotonic() + timeout
-            self._cond.notify_all()
+            if was is None:  # newly active: the thread may wait for nothing or later
+                self._cond.notify_all()
+            # else the deadline only moved later: the thread, woken at the old one, waits
+            # again (no wake-up per frame: six drives at 500 Hz would be 3000 a second)
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         self._heard(("heartbeat", can_id - 0x700))
