@@ -256,7 +256,8 @@ class SimDrive:
             elif self._mode == CSP:
                 self._hold_q = self.q_from_counts(self._target_counts)
         elif st in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE):
-            v, dv = self._ramp_v, self._decel * dt
+            decel = self._qs_decel if st == DriveState.QUICK_STOP_ACTIVE else self._decel
+            v, dv = self._ramp_v, decel * dt
             nv = v - dv if v > dv else (v + dv if v < -dv else 0.0)
             self._hold_q += 0.5 * (v + nv) * dt
             self._ramp_v = nv
@@ -554,7 +555,7 @@ class SimDrive:
             self._pdo_dirty = True
         elif index == 0x1005 and self._on_sync_cobid is not None:
             self._on_sync_cobid()
-        if index in (0x6065, 0x6066, 0x6075, 0x6076, 0x605A, 0x6085):
+        if index in (0x6065, 0x6066, 0x6075, 0x6076, 0x605A, 0x6084, 0x6085):
             self._refresh_cache()
 
     # ------------------------------------------------------------------ helpers
@@ -597,7 +598,12 @@ class SimDrive:
         decel = self._read(0x6085, 0) / self._counts_per_rad if 0x6085 in od else 0.0
         if decel <= 0.0:
             decel = spec.ddq_max or DEFAULT_QUICK_STOP_DECEL
-        self._decel = decel
+        self._decel = decel  # quick-stop ramp 0x6085 (also the fault reaction's)
+        # CiA 402 0x605A: options 1 and 5 stop on the slow-down ramp (profile deceleration
+        # 0x6084), 2 and 6 on the quick-stop ramp; 3/4/7/8 (current / voltage limit) are
+        # simulated with the quick-stop ramp too, having no torque limit to brake at
+        slow = self._read(0x6084, 0) / self._counts_per_rad if 0x6084 in od else 0.0
+        self._qs_decel = slow if self._qs_option in (1, 5) and slow > 0.0 else decel
 
     def _restore(self, indices: range) -> None:
         for index in [i for i in self.node.data_store if i in indices]:

@@ -284,3 +284,30 @@ def test_orderly_end_leaves_no_heartbeat_error_in_the_drives(env):
     time.sleep(0.3)  # three consumer times: a forgotten consumer would have fired by now
     assert [d.connection_events for d in sim.drives] == [[]] * N
     assert all(d._read(0x1016, 1) == MASTER << 16 for d in sim.drives)
+
+
+def test_option_5_stops_on_the_slow_down_ramp_0x6084(env, tmp_path, caplog):
+    eds = tmp_path / "with6084.eds"
+    eds.write_text(GSK_EDS.read_text() + "\n[6084]\nParameterName=Profile deceleration\n"
+                   "ObjectType=0x7\nDataType=0x0007\nAccessType=rw\nDefaultValue=0\n")
+    slow, quick = 2.0, 8.0  # rad/s^2 joint side
+    js = [joint(i, quick_stop_decel=quick) for i in range(1, N + 1)]
+    cell, _, sim = env(js, eds=eds, supervision=SupervisionSpec(quick_stop_option=5))
+    cell.start(RATE)
+    for d, j in zip(sim.drives, js, strict=True):
+        d.node.sdo[0x6084].raw = round(slow * j.gear_ratio * j.counts_per_rev / (2 * np.pi))
+    fast = lambda k: 0.5 * (1.0 - np.cos(4.0 * k / RATE)) * np.ones(N)  # noqa: E731
+    speed = {}
+
+    def on_sample(s):
+        if s.cycle == 12:
+            speed["v"] = max(abs(d._dq) for d in sim.drives)
+            cell.request_stop("test")
+
+    with pytest.raises(DriveError):
+        cell.run(fast, 100, on_sample, RATE)
+    t0 = time.perf_counter()
+    cell.shutdown()
+    took = time.perf_counter() - t0
+    ramp = speed["v"] / slow
+    assert 0.8 * ramp <= took <= ramp + 0.5, (took, ramp, speed["v"] / quick)
