@@ -1,4 +1,4 @@
-"""``daq bus scan`` and ``daq bus commission``: the first commands on a new cell.
+"""``daq bus scan``, ``commission`` and ``lss``: the first commands on a new cell.
 
 ``scan`` lists the nodes that answer on the configured bus (NMT state, 0x1000, 0x1018
 identity, 0x1017 heartbeat) and what differs from the cell configuration and the EDS/DCF
@@ -6,6 +6,8 @@ files (:mod:`drivers.scan`); exit status 0 when everything matches, 1 when somet
 differs or a configured node is silent. ``commission --dry-run`` lists, per drive, what
 start-up will check (0x1018) and download from its DCF, in order, without a bus
 (:mod:`drivers.commissioning`; ``daq record`` does the download at every start).
+``lss`` inquires the identity of a single fresh drive, or, given a drive's identity, sets
+its node id and bit rate (:mod:`drivers.lss`).
 """
 
 from __future__ import annotations
@@ -100,6 +102,31 @@ def _cmd_commission(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_lss(args: argparse.Namespace) -> int:
+    from drivers.lss import LssIdentity, configure, inquire
+
+    cfg = _config(args)
+    if args.node_id is None:
+        ident = inquire(cfg.bus)
+        print(f"LSS slave: vendor 0x{ident.vendor_id:08X}, product 0x{ident.product_code:08X}, "
+              f"revision 0x{ident.revision_number:08X}, serial 0x{ident.serial_number:08X}, "
+              f"node id {ident.node_id}")
+        return 0
+    parts = (args.vendor, args.product, args.revision, args.serial)
+    if any(p is None for p in parts):
+        from drivers.errors import ConfigurationError
+
+        raise ConfigurationError(
+            "--node-id needs the drive's full identity: --vendor, --product, --revision and "
+            "--serial (daq bus lss without --node-id inquires it from a single fresh drive)")
+    ident = LssIdentity(*(int(str(p), 0) for p in parts))
+    configure(cfg.bus, ident, args.node_id, bitrate=args.set_bitrate)
+    print(f"node id {args.node_id}" + ("" if args.set_bitrate is None
+                                       else f" and {args.set_bitrate} bit/s")
+          + " stored; they take effect at the drive's next power-on")
+    return 0
+
+
 def register(subparsers: Any) -> None:
     """Add ``bus`` with ``scan`` and ``commission`` to the ``daq`` argparse tree."""
     bus = subparsers.add_parser("bus", help="what is on the CAN bus; commissioning listing")
@@ -121,3 +148,11 @@ def register(subparsers: Any) -> None:
     flags(c)
     c.add_argument("--dry-run", action="store_true", help="list only (required)")
     c.set_defaults(func=_cmd_commission)
+
+    lss = sub.add_parser("lss", help="LSS: inquire a fresh drive, or set its node id/bit rate")
+    flags(lss)
+    lss.add_argument("--node-id", type=int, help="node id to give the drive (else: inquire)")
+    lss.add_argument("--set-bitrate", type=int, help="bit rate to give it, bit/s")
+    for name in ("vendor", "product", "revision", "serial"):
+        lss.add_argument(f"--{name}", help=f"its 0x1018 {name} (e.g. 0xFB)")
+    lss.set_defaults(func=_cmd_lss)

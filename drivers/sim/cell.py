@@ -118,6 +118,7 @@ class SimCell:
                         lock=self.lock,
                         on_sync_cobid=self._resubscribe_sync,
                         seed=seed,
+                        bitrate=bus.bitrate,
                     )
                 )
             q_start = np.zeros(n) if q0 is None else np.asarray(q0, float).reshape(n)

@@ -30,6 +30,7 @@ from canopen.sdo import SdoAbortedError
 
 from drivers.sim.errors import SimError
 from drivers.sim.heartbeat import HeartbeatProducer
+from drivers.sim.lss import LssSlave
 from drivers.sim.od import SimNode, load_od, seed_values
 from drivers.sim.pdo import PdoChannel, check_mapping, read_channels
 from drivers.sim.statemachine import (
@@ -82,6 +83,7 @@ class SimDrive:
         lock: threading.RLock | None = None,
         on_sync_cobid: Callable[[], None] | None = None,
         seed: int = 0,
+        bitrate: int = 1_000_000,
     ) -> None:
         self.spec = spec
         self.node_id = node_id
@@ -153,6 +155,9 @@ class SimDrive:
         self.connection_events: list[tuple[float, str, int, str]] = []
         self.watch = ConnectionWatch(network, str(node_id), self._on_connection_lost)
         self._refresh_consumers()
+        #: CiA 305 LSS slave, where the EDS declares LSS_Supported (else None)
+        self.lss = (LssSlave(network, node_id, bitrate, self._identity)
+                    if od.device_information.LSS_supported else None)
         self._refresh_cache()
         self._mode = self._read(0x6060, 0) if 0x6060 in od else 0  # the EDS default
         network.add_node(self.node)
@@ -183,6 +188,8 @@ class SimDrive:
         self._closed = True
         self.heartbeat.close()
         self.watch.close()
+        if self.lss is not None:
+            self.lss.close()
         for timer in list(self._timers):
             timer.cancel()
         with self._lock:
@@ -498,6 +505,11 @@ class SimDrive:
             raise SdoAbortedError(ABORT_UNSUPPORTED_ACCESS)  # entries only while sub 0 == 0
         else:
             check_mapping(self.od, [value] if value else [])
+
+    def _identity(self) -> tuple[int, int, int, int]:
+        get = [self._read(0x1018, s) if self.od.get_variable(0x1018, s) is not None else 0
+               for s in (1, 2, 3, 4)]
+        return get[0], get[1], get[2], get[3]
 
     def _check_consumer_write(self, subindex: int, value: int) -> None:
         """CiA 301: two 0x1016 entries may not watch the same producer (time > 0 both)."""

@@ -49,3 +49,26 @@ def test_commission_dry_run_lists_the_plan(cell_dir: Path, capsys) -> None:
     assert "drive 1: no DCF configured" in out
     assert "drive 2 (joint2): identity checked: vendor id 0x00000D1D (its EDS)" in out
     assert main(["bus", "commission", "--config", str(cfg)]) == 2  # listing only
+
+
+def test_lss_inquire_and_set_from_the_command_line(cell_dir: Path, capsys) -> None:
+    import tomllib
+
+    from drivers.sim.cell import SimCell
+    from drivers.spec import BusSpec
+    from tests.drivers.conftest import joint
+    from tests.drivers.vendor_dicts import epos4_like, export
+
+    channel = tomllib.loads((cell_dir / "cell.toml").read_text())["bus"]["channel"]
+    eds = export(epos4_like(4), cell_dir / "epos4.eds")
+    cfg = str(cell_dir / "cell.toml")
+    with SimCell(BusSpec("virtual", channel), [joint(4, eds=eds)], eds) as sim:
+        assert main(["bus", "lss", "--config", cfg]) == 0
+        assert "vendor 0x000000FB" in capsys.readouterr().out
+        assert main(["bus", "lss", "--config", cfg, "--node-id", "12", "--vendor", "0xFB",
+                     "--product", "0x65000000", "--revision", "0x01000000",
+                     "--serial", "4"]) == 0
+        assert "node id 12 stored" in capsys.readouterr().out
+        assert sim.drives[0].lss is not None and sim.drives[0].lss.stored_node_id == 12
+        assert main(["bus", "lss", "--config", cfg, "--node-id", "12"]) == 2
+        assert "full identity" in capsys.readouterr().err
