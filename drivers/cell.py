@@ -45,7 +45,6 @@ from drivers.errors import (
     DriveError,
     DriveFaulted,
     EmergencyReceived,
-    MasterStalled,
     SdoError,
     StopRequested,
     UnsafeSetpoint,
@@ -61,12 +60,12 @@ from drivers.spec import BusSpec, JointSpec
 from drivers.supervision import (
     EmcyClass,
     EmcyPolicy,
-    MasterHeartbeat,
+    MasterWatch,
     SupervisionSpec,
     configure_supervision,
     decode_register,
+    describe_emcy,
     release_consumer,
-    rpdo_deadline_ms,
     stop_settled,
 )
 
@@ -152,9 +151,6 @@ class DriveCell:
     #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
     #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
     RT_PRIORITY: int = 0
-    #: the loop stops with MasterStalled once its heartbeat or setpoints were silent for
-    #: this fraction of what the drives were told to tolerate (0x1016 / RPDO event timer)
-    STALL_FRACTION: float = 0.8
 
     def __init__(
         self,
@@ -189,10 +185,8 @@ class DriveCell:
         self.emcy_policy = EmcyPolicy(self.supervision.emcy_stop_mask)
         #: warnings kept for the session: {"node_id", "kind", "text", ...}
         self.warnings: list[dict[str, object]] = []
-        self._master_hb: MasterHeartbeat | None = None
+        self._master: MasterWatch | None = None  # drivers.supervision
         self._consumer_subs: dict[int, int] = {}  # node id -> 0x1016 sub-index written
-        self._rpdo_deadline_s: float | None = None  # RPDO event timer written, s
-        self._last_rpdo_t: float | None = None  # perf_counter of the last RPDOs sent
         self._health: BusHealth | None = None
         self.eds = Path(eds)
         self.guard = guard
@@ -333,13 +327,10 @@ class DriveCell:
             self._watchdog.arm()
             with self._lock:
                 self._fault, self._emcy = None, {}
-            self._master_hb = MasterHeartbeat(
-                self._send, self.supervision.master_node_id,
-                self.supervision.master_heartbeat_ms / 1000.0)
-            self._rpdo_deadline_s = (rpdo_deadline_ms(self.supervision, period) / 1e3
-                                     if any(d.writable(0x1400, 5) for d in self.drives)
-                                     else None)
-            self._last_rpdo_t = None
+            self._master = MasterWatch(
+                self._send, self.supervision, period,
+                heartbeat_watched=bool(self._consumer_subs),
+                rpdo_watched=any(d.writable(0x1400, 5) for d in self.drives))
             q0 = np.zeros(self.n)
             self._targets = []
             for i, d in enumerate(self.drives):
@@ -389,19 +380,17 @@ class DriveCell:
         cls = self.emcy_policy.classify(frame)
         if cls == EmcyClass.RESET:
             return
-        bits = decode_register(frame.register)
-        text = frame.explanation
-        sentence = (f"drive {node_id} sent EMCY 0x{frame.code:04X} ({text}), error register "
-                    f"0x{frame.register:02X} ({', '.join(bits) or 'no error bits'})")
+        sentence = describe_emcy(node_id, frame)
         if cls == EmcyClass.WARNING:
             log.warning("%s: a warning, the run goes on", sentence)
             self._keep_warning(node_id, "emcy", sentence, code=frame.code,
-                               register=frame.register, register_bits=list(bits),
+                               register=frame.register,
+                               register_bits=list(decode_register(frame.register)),
                                data=frame.data.hex())
             return
         err = EmergencyReceived(
             sentence, node_id=node_id, code=frame.code, register=frame.register,
-            data=frame.data, explanation=text,
+            data=frame.data, explanation=frame.explanation,
         )
         with self._lock:
             self._emcy.setdefault(node_id, err)
@@ -430,7 +419,8 @@ class DriveCell:
         for d, target in zip(self.drives, self._targets, strict=True):
             assert d.layout is not None
             self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword))
-        self._last_rpdo_t = time.perf_counter()
+        if self._master is not None:
+            self._master.rpdos_sent()
 
     # ---------------------------------------------------------------------- cycle
     def request_stop(self, reason: str) -> None:
@@ -484,22 +474,9 @@ class DriveCell:
         return [t for t in readers if isinstance(t, threading.Thread)]
 
     def _check_alive(self) -> None:
-        """:raises MasterStalled: this loop was silent longer than the drives tolerate: they
-        stopped on their own and must not be sent "enable operation" again."""
-        now = time.perf_counter()
-        hb = self._master_hb
-        checks = []
-        if hb is not None and self._consumer_subs:
-            checks.append((hb.silent_for(now), self.supervision.consumer_time_ms / 1e3,
-                           "heartbeat"))
-        if self._rpdo_deadline_s is not None and self._last_rpdo_t is not None:
-            checks.append((now - self._last_rpdo_t, self._rpdo_deadline_s, "setpoints"))
-        for silent, limit, what in checks:
-            if silent > self.STALL_FRACTION * limit:
-                raise MasterStalled(
-                    f"the master's {what} stopped for {silent * 1000:.0f} ms, close to or past "
-                    f"what the drives tolerate ({limit * 1000:.0f} ms): they stop on their "
-                    "own, so the run is not resumed", silent_s=silent)
+        """:raises MasterStalled: see :meth:`drivers.supervision.MasterWatch.check`."""
+        if self._master is not None:
+            self._master.check()
 
     def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
         """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
@@ -591,7 +568,7 @@ class DriveCell:
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
                 self._send_sync()
-                self._master_hb.tick(t_sync)  # type: ignore[union-attr]
+                self._master.tick(t_sync)  # type: ignore[union-attr]
                 self._health.poll(t_sync)  # type: ignore[union-attr]
                 jitter.append(t_sync - next_t)
                 if k == 0:
@@ -718,8 +695,8 @@ class DriveCell:
                 self._let_ramps_finish()
                 for d in self.drives:
                     try:
-                        if self._master_hb is not None:  # still here until released
-                            self._master_hb.tick()
+                        if self._master is not None:  # still here until released
+                            self._master.tick()
                         d.disable()
                         sub = self._consumer_subs.pop(d.node_id, None)
                         if sub is not None:  # leaving on purpose: no heartbeat error
@@ -760,8 +737,8 @@ class DriveCell:
                 if rpdo:
                     self._send_rpdos(Controlword.QUICK_STOP)
                 self._send_sync()
-                if self._master_hb is not None:
-                    self._master_hb.tick()
+                if self._master is not None:
+                    self._master.tick()
             except DriveError as exc:
                 log.error("cannot pace the quick stop with SYNC: %s", exc)
                 return

@@ -2,7 +2,8 @@
 
 The master's side of CiA 301 life supervision and the CiA 402 stop behaviour, in one place:
 
-- :class:`MasterHeartbeat` is the master's heartbeat producer. :class:`drivers.cell.DriveCell`
+- :class:`MasterHeartbeat` is the master's heartbeat producer (inside :class:`MasterWatch`,
+  which also knows when a stalled master must not resume). :class:`drivers.cell.DriveCell`
   calls :meth:`MasterHeartbeat.tick` from its cycle loop (and from its stop ramp), never from
   a thread of its own: when the loop stops (a hang, a crash, a kill) the heartbeat stops, and
   every drive's consumer heartbeat (0x1016) runs out.
@@ -30,7 +31,7 @@ from enum import IntEnum
 from typing import TYPE_CHECKING
 
 from drivers.emcy import EmcyFrame
-from drivers.errors import ConfigurationError
+from drivers.errors import ConfigurationError, MasterStalled
 
 if TYPE_CHECKING:
     from drivers.cia402 import Cia402Drive
@@ -42,9 +43,11 @@ __all__ = [
     "EmcyClass",
     "EmcyPolicy",
     "MasterHeartbeat",
+    "MasterWatch",
     "SupervisionSpec",
     "configure_supervision",
     "decode_register",
+    "describe_emcy",
     "release_consumer",
     "rpdo_deadline_ms",
     "stop_settled",
@@ -186,6 +189,59 @@ class MasterHeartbeat:
         due = t if self._due is None else self._due
         self._due = due + self.period_s if due + self.period_s > t else t + self.period_s
         return True
+
+
+class MasterWatch:
+    """The master's side as its drives see it: its heartbeat (ticked by the cycle loop) and
+    when it last sent setpoints, and whether it was silent long enough that the drives stop
+    on their own (:meth:`check`).
+
+    :param heartbeat_watched: some drive got a consumer heartbeat entry (0x1016).
+    :param rpdo_watched: some drive got an RPDO event timer.
+    """
+
+    #: :meth:`check` raises once a silence reached this fraction of the drives' patience
+    STALL_FRACTION: float = 0.8
+
+    def __init__(self, send: Callable[[int, bytes], None], spec: SupervisionSpec,
+                 period_s: float, *, heartbeat_watched: bool, rpdo_watched: bool) -> None:
+        self.heartbeat = MasterHeartbeat(send, spec.master_node_id,
+                                         spec.master_heartbeat_ms / 1000.0)
+        self._consumer_s = spec.consumer_time_ms / 1000.0 if heartbeat_watched else None
+        self._rpdo_s = rpdo_deadline_ms(spec, period_s) / 1000.0 if rpdo_watched else None
+        self._last_rpdo: float | None = None
+
+    def tick(self, now: float | None = None) -> bool:
+        return self.heartbeat.tick(now)
+
+    def rpdos_sent(self, now: float | None = None) -> None:
+        self._last_rpdo = time.perf_counter() if now is None else now
+
+    def check(self, now: float | None = None) -> None:
+        """:raises MasterStalled: the heartbeat or the setpoints stopped for
+        :attr:`STALL_FRACTION` of what the drives were told to tolerate: they stop (or
+        stopped) on their own, and must not be sent "enable operation" again (with quick
+        stop options 5..8 that would take them out of QUICK STOP ACTIVE toward a stale
+        setpoint)."""
+        t = time.perf_counter() if now is None else now
+        checks = []
+        if self._consumer_s is not None:
+            checks.append((self.heartbeat.silent_for(t), self._consumer_s, "heartbeat"))
+        if self._rpdo_s is not None and self._last_rpdo is not None:
+            checks.append((t - self._last_rpdo, self._rpdo_s, "setpoints"))
+        for silent, limit, what in checks:
+            if silent > self.STALL_FRACTION * limit:
+                raise MasterStalled(
+                    f"the master's {what} stopped for {silent * 1000:.0f} ms, close to or past "
+                    f"what the drives tolerate ({limit * 1000:.0f} ms): they stop on their "
+                    "own, so the run is not resumed", silent_s=silent)
+
+
+def describe_emcy(node_id: int, frame: EmcyFrame) -> str:
+    """One sentence for an EMCY: code and meaning, error register and its bits."""
+    bits = decode_register(frame.register)
+    return (f"drive {node_id} sent EMCY 0x{frame.code:04X} ({frame.explanation}), error "
+            f"register 0x{frame.register:02X} ({', '.join(bits) or 'no error bits'})")
 
 
 class EmcyClass(IntEnum):

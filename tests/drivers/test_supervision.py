@@ -21,6 +21,7 @@ from drivers.supervision import (
     EmcyClass,
     EmcyPolicy,
     MasterHeartbeat,
+    MasterWatch,
     SupervisionSpec,
     decode_register,
     rpdo_deadline_ms,
@@ -311,3 +312,22 @@ def test_option_5_stops_on_the_slow_down_ramp_0x6084(env, tmp_path, caplog):
     took = time.perf_counter() - t0
     ramp = speed["v"] / slow
     assert 0.8 * ramp <= took <= ramp + 0.5, (took, ramp, speed["v"] / quick)
+
+
+def test_master_watch_knows_when_it_must_not_resume():
+    spec = SupervisionSpec(consumer_time_ms=100, rpdo_timeout_ms=50)
+    w = MasterWatch(lambda i, d: None, spec, 0.005, heartbeat_watched=True, rpdo_watched=True)
+    w.check(0.0)  # nothing sent yet: nobody watches
+    w.tick(0.0)
+    w.rpdos_sent(0.0)
+    w.check(0.039)
+    with pytest.raises(MasterStalled, match="setpoints stopped for 41 ms"):
+        w.check(0.041)  # 80 % of the 50 ms RPDO deadline
+    w.rpdos_sent(0.07)
+    with pytest.raises(MasterStalled, match="heartbeat stopped for 81 ms"):
+        w.check(0.081)
+    only_hb = MasterWatch(lambda i, d: None, spec, 0.005, heartbeat_watched=True,
+                          rpdo_watched=False)
+    only_hb.tick(0.0)
+    only_hb.rpdos_sent(0.0)
+    only_hb.check(0.079)  # the RPDO deadline was never written: only the heartbeat counts
