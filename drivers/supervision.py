@@ -8,7 +8,8 @@ The master's side of CiA 301 life supervision and the CiA 402 stop behaviour, in
   a thread of its own: when the loop stops (a hang, a crash, a kill) the heartbeat stops, and
   every drive's consumer heartbeat (0x1016) runs out.
 - :func:`configure_supervision` writes, where the drive's dictionary has them, the consumer
-  heartbeat time (0x1016), the abort connection option code (0x6007), a non-zero RPDO event
+  heartbeat time (0x1016), the error behaviour (0x1029:1 = 0, to PRE-OPERATIONAL on a
+  communication error), the abort connection option code (0x6007), a non-zero RPDO event
   timer (0x14xx sub 5: the drive's own deadline on the setpoint stream), the quick-stop option
   code (0x605A) and the quick-stop deceleration (0x6085, in the drive's units). A drive that
   can watch the master neither by heartbeat nor by RPDO deadline is refused (or, with
@@ -58,6 +59,9 @@ log = logging.getLogger(__name__)
 NMT_OPERATIONAL = 0x05
 SW_TARGET_REACHED = 1 << 10
 
+#: CiA 301 0x1029:1 written where the drive has it: on a communication error (heartbeat
+#: consumer event), change from OPERATIONAL to PRE-OPERATIONAL
+COMMUNICATION_ERROR_BEHAVIOUR = 0
 #: CiA 402 0x6007 abort connection option codes (negative values are vendor specific)
 ABORT_OPTIONS = {0: "no action", 1: "fault", 2: "disable voltage", 3: "quick stop"}
 #: CiA 402 0x605A quick stop option codes
@@ -341,6 +345,9 @@ def configure_supervision(
             raise ConfigurationError(
                 text + "; set supervision.allow_unwatched = true to accept that", node_id=nid)
         warnings.append(text)
+    if drive.writable(0x1029, 1):  # communication error: leave OPERATIONAL, so a master
+        # that comes back after a stall finds its PDOs refused (CiA 301 0x1029:1 = 0)
+        drive.sdo_write(0x1029, 1, COMMUNICATION_ERROR_BEHAVIOUR)
     if drive.writable(0x6007):
         drive.sdo_write(0x6007, None, spec.abort_connection_option)
     elif watched:

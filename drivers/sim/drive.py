@@ -545,6 +545,14 @@ class SimDrive:
             code = EMCY_HEARTBEAT if kind == "heartbeat" else EMCY_RPDO_TIMEOUT
             self._error_register |= 0x11  # generic + communication
             self.node.emcy.send(code, self._error_register)
+            if kind == "heartbeat" and self.od.get_variable(0x1029, 1) is not None:
+                # CiA 301 0x1029:1, communication error: 0 to PRE-OPERATIONAL (from
+                # OPERATIONAL), 1 no change, 2 STOPPED
+                behaviour = self._read(0x1029, 1)
+                if behaviour == 0 and self.node.nmt._state == NMT_OPERATIONAL:
+                    self.node.nmt._state = NMT_PRE_OPERATIONAL
+                elif behaviour == 2:
+                    self.node.nmt._state = NMT_STOPPED
             if state != DriveState.OPERATION_ENABLED:
                 return
             option = self._read(0x6007, 0) if 0x6007 in self.od else ABORT_OPTION_DEFAULT

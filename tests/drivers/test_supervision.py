@@ -16,6 +16,7 @@ import pytest
 from drivers.cell import DriveCell
 from drivers.emcy import EmcyFrame
 from drivers.errors import ConfigurationError, DriveError, EmergencyReceived, MasterStalled
+from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec
 from drivers.supervision import (
     EmcyClass,
@@ -29,7 +30,8 @@ from drivers.supervision import (
 )
 
 from .conftest import GSK_EDS, joint
-from .test_cell import RATE, N, Sniffer, guard, joints, wave
+from .test_cell import RATE, N, Sniffer, joints, wave
+from .test_cell import guard as default_guard
 
 sim_cell = pytest.importorskip("drivers.sim.cell")
 MASTER = 127
@@ -43,11 +45,12 @@ def env(channel, monkeypatch):
     bus = BusSpec("virtual", channel)
     made = []
 
-    def make(js=None, eds=GSK_EDS, **kw):
+    def make(js=None, eds=GSK_EDS, guard=None, **kw):
         js = joints() if js is None else js
         sim = sim_cell.SimCell(bus, js, eds)
         sniffer = Sniffer(channel)
-        cell = DriveCell(bus, js, eds, guard=guard(), **kw)
+        cell = DriveCell(bus, js, eds, guard=guard if guard is not None else default_guard(),
+                         **kw)
         made.append((cell, sniffer, sim))
         return cell, sniffer, sim
 
@@ -99,7 +102,7 @@ def test_spec_checks_its_times():
 
 def test_master_node_id_must_not_be_a_drive(env):
     with pytest.raises(ConfigurationError, match="also a drive"):
-        DriveCell(BusSpec("virtual", "x"), joints(), GSK_EDS, guard=guard(),
+        DriveCell(BusSpec("virtual", "x"), joints(), GSK_EDS, guard=default_guard(),
                   supervision=SupervisionSpec(master_node_id=3))
 
 
@@ -331,3 +334,48 @@ def test_master_watch_knows_when_it_must_not_resume():
     only_hb.tick(0.0)
     only_hb.rpdos_sent(0.0)
     only_hb.check(0.079)  # the RPDO deadline was never written: only the heartbeat counts
+
+
+ROS2 = Path("/work/shared/third_party/eds/ros2_cia402_slave.eds")
+
+
+@pytest.mark.skipif(not ROS2.exists(), reason="third-party EDS not present")
+def test_error_behaviour_0x1029_takes_a_drive_out_of_operational(env):
+    """ros2's EDS has 0x1016 and 0x1029 but no 0x6007: the drive leaves NMT OPERATIONAL
+    when the master goes silent (0x1029:1 = 0) and reacts by its default (fault)."""
+    js = [joint(1, rated_current_a=None, rated_torque_nm=None, counts_per_rev=4096, eds=ROS2)]
+    g = SetpointGuard(-np.ones(1), np.ones(1), np.ones(1), np.full(1, 20.0), 1 / RATE)
+    cell, _, sim = env(js, eds=ROS2, guard=g)
+    cell.start(RATE)
+    d = sim.drives[0]
+    assert d._read(0x1029, 1) == 0 and d._read(0x1016, 1) >> 16 == MASTER
+    assert any("0x6007" in str(w["text"]) for w in cell.warnings)
+    hang, hung = threading.Event(), threading.Event()
+
+    def on_sample(s):
+        if s.cycle == 5:
+            hung.set()
+            hang.wait(5.0)
+
+    errors: list[BaseException] = []
+
+    def master() -> None:
+        try:
+            cell.run(lambda k: np.zeros(1), 50, on_sample, RATE)
+        except BaseException as exc:
+            errors.append(exc)
+
+    thread = threading.Thread(target=master)
+    thread.start()
+    try:
+        assert hung.wait(5.0)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and not d.connection_events:
+            time.sleep(0.01)
+        assert d.connection_events and d.connection_events[0][1] == "heartbeat"
+        assert d.nmt_state == 127  # PRE-OPERATIONAL
+        assert d.state.name in ("FAULT", "FAULT_REACTION_ACTIVE")
+    finally:
+        hang.set()
+        thread.join(10.0)
+    assert errors and isinstance(errors[0], MasterStalled)
