@@ -13,7 +13,9 @@ Columns (``i`` = 1..n): ``cycle`` (int64, SYNC counter), ``t_master`` (float64, 
 the master's clock as the drive cell reports it), ``phase`` (int8, :class:`Phase`),
 ``valid`` (bool), ``q_cmd{i}``, ``q{i}``, ``cur{i}``, ``tau{i}`` (float64, SI, NaN
 when missing), ``enc{i}`` (int64, null when missing), ``status{i}`` (uint16, null
-when missing).
+when missing); then ``t_latch`` (float64, s, the drives' own latch time, NaN when the
+cell has none) and the row flags ``stale`` and ``clipped`` (bool; False for samples
+that lack them).
 
 Writing happens on a daemon thread: :meth:`JournalWriter.append` never touches the disk,
 so the SYNC loop never waits for it. It collects the cycles of one record batch in a list
@@ -64,6 +66,9 @@ HEADER_KEY = b"dynid.journal"
 JOURNAL_SUFFIX = ".journal.arrows"
 
 FLOAT_FIELDS = ("q_cmd", "q", "cur", "tau")
+#: per-row extras after the joint columns: float (NaN when a sample lacks it), bool flags
+ROW_FLOATS = ("t_latch",)
+ROW_FLAGS = ("stale", "clipped")
 
 
 class Phase(IntEnum):
@@ -106,6 +111,8 @@ def journal_schema(n_joints: int, header: dict[str, Any]) -> pa.Schema:
         fields += [pa.field(f"{name}{i}", pa.float64()) for name in FLOAT_FIELDS]
         fields.append(pa.field(f"enc{i}", pa.int64()))
         fields.append(pa.field(f"status{i}", pa.uint16()))
+    fields += [pa.field(name, pa.float64()) for name in ROW_FLOATS]
+    fields += [pa.field(name, pa.bool_(), nullable=False) for name in ROW_FLAGS]
     head = dict(header)
     head.setdefault("format", JOURNAL_FORMAT)
     head["n_joints"] = n_joints
@@ -126,6 +133,8 @@ class _Buffer:
         self.f = {name: np.zeros((rows, n), np.float64) for name in FLOAT_FIELDS}
         self.enc = np.zeros((rows, n), np.float64)
         self.status = np.zeros((rows, n), np.float64)
+        self.extra = {name: np.zeros(rows, np.float64) for name in ROW_FLOATS}
+        self.flags = {name: np.zeros(rows, np.bool_) for name in ROW_FLAGS}
 
     def add(self, items: list[tuple[SampleLike, int]]) -> None:
         """Append ``(sample, phase)`` rows; at most ``rows - k`` of them."""
@@ -143,6 +152,10 @@ class _Buffer:
                             for s in samples]
         for name in FLOAT_FIELDS:
             self.f[name][rows] = [getattr(s, name) for s in samples]
+        for name in ROW_FLOATS:
+            self.extra[name][rows] = [float(getattr(s, name, np.nan)) for s in samples]
+        for name in ROW_FLAGS:
+            self.flags[name][rows] = [bool(getattr(s, name, False)) for s in samples]
         # a drive that did not answer: its enc/status are "last known" in the sample;
         # the session holds null there (SESSION_FORMAT: NaN in the columns it lacks)
         missing = ~np.isfinite(self.f["q"][rows])
@@ -171,6 +184,8 @@ class _Buffer:
             st = self.status[:k, i]
             bad = ~np.isfinite(st)
             cols.append(pa.array(np.where(bad, 0, st).astype(np.uint16), mask=bad))
+        cols += [pa.array(self.extra[name][:k].copy()) for name in ROW_FLOATS]
+        cols += [pa.array(self.flags[name][:k].copy()) for name in ROW_FLAGS]
         self.k = 0
         return pa.RecordBatch.from_arrays(cols, schema=schema)
 

@@ -270,6 +270,7 @@ class Recording:
         self._lost = 0
         self._invalid = 0
         self._last_cycle: int | None = None
+        self._torque_chains: list[dict[str, Any]] = []
         self._last_t = math.inf
         self.n_cycles = 0
         self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
@@ -382,6 +383,12 @@ class Recording:
                 if self._stop_reason is not None:
                     self.cell.request_stop(self._stop_reason)
                 self.cell.connect()
+                if req.inject:
+                    from drivers.sim.faults import MasterStall
+
+                    stall = MasterStall.parse(",".join(req.inject))
+                    if stall:
+                        self.cell.master_stall = stall
                 q_now = np.asarray(self.cell.positions(), dtype=float)
                 approach = point_to_point(q_now, plan.trajectory.start_pose, lim,
                                           cfg.approach_speed)
@@ -394,10 +401,13 @@ class Recording:
                     plan.journal, n, cfg.rate_hz,
                     header={"session": _session_meta(plan, bus),
                             "joint_names": list(cfg.joint_names),
-                            "n_cycles_planned": self.n_cycles},
+                            "n_cycles_planned": self.n_cycles,
+                            "t_source": str(getattr(self.cell, "t_source", "master_clock"))},
                 )
                 stack.callback(journal.close)
                 self.cell.start(cfg.rate_hz)
+                chains = getattr(self.cell, "torque_chains", None)
+                self._torque_chains = list(chains()) if chains is not None else []
                 progress = _Progress(self.n_cycles, req.progress)
                 stack.callback(progress.close)
                 last = len(phases) - 1
@@ -457,10 +467,16 @@ class Recording:
             return res
         if journal.error is not None:
             res.stop_detail += f" (journal writer failed: {journal.error})"
+        extra: dict[str, Any] = {"n_cycles_planned": self.n_cycles}
+        if self._torque_chains:  # what start() found in the drives joins each joint's entry
+            joints = _session_meta(plan, plan.request.config.bus)["joints"]
+            for entry, chain in zip(joints, self._torque_chains, strict=False):
+                entry.update(_jsonable(chain))
+            extra["joints"] = joints
         try:
             res.rows = session_from_journal(
                 plan.journal, out, stop_reason=stop_reason, stop_detail=stop_detail,
-                extra_meta={"n_cycles_planned": self.n_cycles},
+                extra_meta=extra,
             )
         except JournalError as exc:
             if "no complete batch" in str(exc):

@@ -2,13 +2,18 @@
 
 Decisions (documented in the session's metadata too):
 
-* ``t`` is the master's monotonic clock at each cycle's SYNC, 0 at the first sample,
-  as SESSION_FORMAT.md asks (``meta["t_source"] = "master_clock"``); a SYNC slot the
-  master skipped shows as a gap in ``t``. The SYNC-counter time
-  ``(cycle - cycle_0) / rate_hz`` is kept in the extra column ``t_cycle`` (the exact
-  time base of the simulated cell, whose physics steps one period per SYNC). Should
-  the master clock ever not be strictly increasing (a journal from a broken clock),
-  ``t`` falls back to ``t_cycle`` and ``t_source`` says ``"sync_counter"``.
+* ``t`` is the instant the drives latched the sample, 0 at the first sample, as
+  SESSION_FORMAT.md asks. Where the cell has a latch clock (a drive sending its 0x1013
+  time stamp, journal header ``t_source = "drive_latch"``) ``t`` is that clock; a row
+  whose latch time is missing gets it interpolated over the cycle counter (and, at the
+  ends, extrapolated by the period). Otherwise ``t`` is the master's monotonic clock at
+  each cycle's SYNC (``"master_clock"``); a SYNC slot the master skipped shows as a gap
+  in ``t``. The master's clock is kept in the extra column ``t_master``, the
+  SYNC-counter time ``(cycle - cycle_0) / rate_hz`` in ``t_cycle``. Should the chosen
+  clock not be strictly increasing (a journal from a broken clock), ``t`` falls back to
+  ``t_cycle`` and ``t_source`` says ``"sync_counter"``. ``meta["timing"]`` is the
+  contract's timing block (skipped SYNC slots from ``t_master``, stamp jitter of ``t``
+  against ``k * period``, stale rows, ...).
 * every recorded cycle goes into the session, the slow approach to the start pose
   and the closing rest included; the extra column ``phase`` (``approach``,
   ``trajectory``, ``rest``) tells them apart and ``meta["phases"]`` gives the first
@@ -47,6 +52,7 @@ __all__ = [
     "robot_info",
     "session_from_journal",
     "skipped_slots",
+    "timing_block",
     "utc_now",
     "write_session",
 ]
@@ -72,11 +78,30 @@ def robot_info(urdf: str | os.PathLike[str]) -> dict[str, str]:
     return {"name": name, "urdf": urdf.name, "urdf_sha256": hashlib.sha256(data).hexdigest()}
 
 
-def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
+def _fill_latch(latch: np.ndarray, cycle: np.ndarray, rate_hz: float) -> np.ndarray | None:
+    """Latch times (N,) s with NaN where missing -> all filled, over the cycle counter
+    (interpolated inside, one period per cycle beyond the ends); None when none is known."""
+    ok = np.isfinite(latch)
+    if not ok.any():
+        return None
+    if ok.all():
+        return latch
+    c, known = cycle[ok].astype(float), latch[ok]
+    out = np.interp(cycle.astype(float), c, known)
+    before, after = cycle < c[0], cycle > c[-1]
+    out[before] = known[0] - (c[0] - cycle[before]) / rate_hz
+    out[after] = known[-1] + (cycle[after] - c[-1]) / rate_hz
+    return out
+
+
+def frame_from_table(table: pa.Table, rate_hz: float, *, latch_clock: bool = True
+                     ) -> pd.DataFrame:
     """Journal rows (any order, maybe repeated) -> session columns, sorted by cycle.
 
     Returns a DataFrame with ``t, q{i}, tau{i}, q_cmd{i}, enc{i}, cur{i}, status{i},
-    cycle, valid, phase, t_cycle``; ``frame.attrs["t_source"]`` says where ``t`` came from.
+    cycle, valid, phase, t_cycle, t_master, stale, clipped``; ``frame.attrs["t_source"]``
+    says where ``t`` came from. ``latch_clock``: take ``t`` from the journal's ``t_latch``
+    where it has one (see the module docstring).
     """
     names = set(table.column_names)
     n = 0
@@ -91,13 +116,18 @@ def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
     cols: dict[str, Any] = {}
     t_cycle = (cyc - cyc[0]) / float(rate_hz) if len(cyc) else np.zeros(0)
     t_master = table.column("t_master").to_numpy(zero_copy_only=False)[keep].astype(float)
-    source = "master_clock"
-    if len(t_master) and np.all(np.isfinite(t_master)) and np.all(np.diff(t_master) > 0):
-        cols["t"] = t_master - t_master[0]
-    else:
-        log.warning("master clock not strictly increasing; t from the SYNC counter")
-        cols["t"] = t_cycle
-        source = "sync_counter"
+    if len(t_master):
+        t_master = t_master - t_master[0]
+    t, source = t_master, "master_clock"
+    if latch_clock and "t_latch" in names:
+        latch = table.column("t_latch").to_numpy(zero_copy_only=False)[keep].astype(float)
+        filled = _fill_latch(latch, cyc, float(rate_hz))
+        if filled is not None:
+            t, source = filled - filled[0], "drive_latch"
+    if not (len(t) and np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+        log.warning("%s not strictly increasing; t from the SYNC counter", source)
+        t, source = t_cycle, "sync_counter"
+    cols["t"] = t
     for base in _SESSION_COLUMNS:
         for i in range(1, n + 1):
             col = table.column(f"{base}{i}").take(pa.array(keep))
@@ -112,6 +142,14 @@ def frame_from_table(table: pa.Table, rate_hz: float) -> pd.DataFrame:
     phases = table.column("phase").to_numpy(zero_copy_only=False)[keep]
     cols["phase"] = [Phase(int(p)).name.lower() for p in phases]
     cols["t_cycle"] = t_cycle
+    cols["t_master"] = t_master
+    for flag in ("stale", "clipped"):
+        if flag in names:
+            cols[flag] = table.column(flag).to_numpy(zero_copy_only=False)[keep].astype(bool)
+        else:
+            cols[flag] = np.zeros(len(cyc), dtype=bool)
+    # never a stale sample in a valid row (SESSION_FORMAT: stale rows are also invalid)
+    cols["valid"] = cols["valid"] & ~cols["stale"]
     frame = pd.DataFrame(cols)
     frame.attrs["t_source"] = source
     return frame
@@ -125,6 +163,28 @@ def skipped_slots(t: np.ndarray, rate_hz: float) -> int:
     gaps = np.diff(np.asarray(t, dtype=float)) * float(rate_hz)
     late = gaps > 1.5
     return int(np.sum(np.round(gaps[late]) - 1))
+
+
+def timing_block(frame: pd.DataFrame, rate_hz: float) -> dict[str, Any]:
+    """SESSION_FORMAT's ``timing`` object for a session frame (:func:`frame_from_table`).
+
+    ``stamp_jitter_s``: p50 / p99 / max of ``|t - k * period|`` with ``k`` the cycle
+    counter from the first row; ``skipped_sync_slots`` from the master's clock.
+    """
+    period = 1.0 / float(rate_hz)
+    t = frame["t"].to_numpy(dtype=float)
+    k = (frame["cycle"].to_numpy() - frame["cycle"].iloc[0]).astype(float)
+    dev = np.abs(t - k * period) if len(t) else np.zeros(1)
+    master = frame["t_master"].to_numpy(dtype=float) if "t_master" in frame else t
+    return {
+        "t_source": frame.attrs.get("t_source", "master_clock"),
+        "period_s": period,
+        "skipped_sync_slots": skipped_slots(master, rate_hz),
+        "stamp_jitter_s": {"p50": float(np.percentile(dev, 50)),
+                           "p99": float(np.percentile(dev, 99)), "max": float(dev.max())},
+        "stale_rows": int(frame["stale"].sum()) if "stale" in frame else 0,
+        "clipped_rows": int(frame["clipped"].sum()) if "clipped" in frame else 0,
+    }
 
 
 def _phase_ranges(frame: pd.DataFrame) -> dict[str, list[int]]:
@@ -193,7 +253,8 @@ def session_from_journal(
     rate = float(header.get("rate_hz") or 0.0)
     if rate <= 0:
         raise JournalError(f"{journal}: journal header lacks a positive 'rate_hz'.")
-    frame = frame_from_table(contents.table, rate)
+    frame = frame_from_table(contents.table, rate,
+                             latch_clock=header.get("t_source") == "drive_latch")
     meta: dict[str, Any] = dict(header.get("session") or {})
     meta.update(
         {
@@ -207,13 +268,17 @@ def session_from_journal(
             "t_source": frame.attrs.get("t_source", "master_clock"),
             "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - len(frame)),
             "invalid_rows": int((~frame["valid"]).sum()),
-            "skipped_sync_slots": skipped_slots(frame["t"].to_numpy(), rate),
+            "skipped_sync_slots": skipped_slots(frame["t_master"].to_numpy(), rate),
         }
     )
+    timing = timing_block(frame, rate)
     if "joints" not in meta:
         meta["joints"] = [{"name": n} for n in header.get("joint_names", [])]
     if extra_meta:
-        meta.update(extra_meta)
+        extra = dict(extra_meta)
+        timing.update(extra.pop("timing", None) or {})  # the recorder's counts join ours
+        meta.update(extra)
+    meta["timing"] = timing
     write_session(out, frame, meta)
     if remove_journal:
         journal.unlink()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +33,7 @@ class CycleAnswers:
 
     k: int
     wall: float  #: ``time.time()`` just before the cycle's SYNC was sent (s)
-    got: list[TpdoValues | None]
+    got: list[Any]  #: TpdoValues per drive (and a latch time, where the cell has one)
     n_got: int = 0
     t_sync: float = 0.0  #: the master's ``time.perf_counter()`` when the SYNC left (s)
     q_cmd: np.ndarray | None = None  #: the setpoint the drives applied at this SYNC, (n,) rad
@@ -73,8 +74,9 @@ class AnswerBook:
             self._newest_wall = new.wall
             return new, late
 
-    def offer(self, index: int, values: TpdoValues, stamp: float) -> None:
-        """A TPDO of drive ``index`` with bus time stamp ``stamp`` (s) arrived."""
+    def offer(self, index: int, values: TpdoValues | int, stamp: float) -> None:
+        """A TPDO of slot ``index`` (a drive, or the cell's latch time) with bus time
+        stamp ``stamp`` (s) arrived."""
         with self._cond:
             newest = self._newest_wall
             if stamp >= newest or newest - stamp >= self.stamp_plausible_s:
@@ -96,7 +98,7 @@ class AnswerBook:
         with self._cond:
             return self._cond.wait_for(lambda: cycle.complete, timeout=max(0.0, timeout_s))
 
-    def close(self, cycle: CycleAnswers) -> list[TpdoValues | None]:
+    def close(self, cycle: CycleAnswers) -> list[Any]:
         """Stop taking answers for ``cycle``; its answers, ``None`` where a drive missed."""
         with self._cond:
             if self._current is cycle:

@@ -50,7 +50,7 @@ from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
 from drivers.interfaces import open_bus
 from drivers.interfaces.candump import CandumpListener, LoggedNetwork
-from drivers.pdo import TpdoValues
+from drivers.pdo import TpdoValues, has_latch_time
 from drivers.realtime import realtime_interpreter
 from drivers.spec import BusSpec, JointSpec
 
@@ -74,6 +74,9 @@ class CycleSample:
     tau: np.ndarray  # (n,) N·m from the torque model, NaN where missing
     status: np.ndarray  # (n,) uint16 statusword (last known where missing)
     valid: bool  # every drive answered in this cycle
+    #: s, the reference drive's own clock (0x1013) when it latched this sample, relative to
+    #: run()'s first latch; NaN when the cell has no latch clock or its TPDO2 is missing
+    t_latch: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,12 @@ class DriveCell:
         self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S)
         self._sync_value = 0
         self._targets: list[int] = []
+        self._latch_drive: int | None = None  # index of the drive that sends 0x1013
+        self._latch_raw: int | None = None  # last latch time seen (µs, wrapping)
+        self._latch_acc = 0  # unwrapped latch time (µs)
+        #: master-stall fault (tests, ``--inject master_stall``): seconds the SYNC loop
+        #: sleeps before cycle k (0-based), or None for none
+        self.master_stall: Callable[[int], float] | None = None
 
     # ------------------------------------------------------------------ life cycle
     def __enter__(self) -> DriveCell:
@@ -225,6 +234,15 @@ class DriveCell:
                 log.info("drive %d sent no boot-up; probing it by SDO", d.node_id)
                 d.sdo_read(0x1000)
 
+    @property
+    def t_source(self) -> str:
+        """Where :attr:`CycleSample.t_latch` comes from (SESSION_FORMAT ``timing.t_source``):
+        ``"drive_latch"`` when a drive can send its 0x1013 latch time (known after
+        :meth:`connect`), else ``"master_clock"`` (only :attr:`CycleSample.t`)."""
+        if any(has_latch_time(d.od) for d in self.drives):
+            return "drive_latch"
+        return "master_clock"
+
     def start(self, rate_hz: float) -> None:
         """Configure every drive for CSP at ``rate_hz`` and enable operation.
 
@@ -241,11 +259,20 @@ class DriveCell:
             )
         self.connect()
         assert self.network is not None and self._watchdog is not None
-        self._answers = AnswerBook(self.n, self.STAMP_PLAUSIBLE_S)  # nothing left open
+        # the cell's clock: the first drive that can send its latch time sends it (TPDO2);
+        # one drive only, as every extra frame per SYNC costs bus time
+        self._latch_drive = next(
+            (i for i, d in enumerate(self.drives) if has_latch_time(d.od)), None)
+        self._latch_raw = None
+        extra = 0 if self._latch_drive is None else 1
+        self._answers = AnswerBook(self.n + extra, self.STAMP_PLAUSIBLE_S)  # nothing open
         try:
             for i, d in enumerate(self.drives):
-                d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
+                d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter,
+                            latch_time=i == self._latch_drive)
                 d.tpdo_listener = partial(self._on_tpdo, i)
+                if i == self._latch_drive:
+                    d.latch_listener = self._on_latch
             for d in self.drives:
                 d.node.nmt.state = "OPERATIONAL"
             self._watchdog.arm()
@@ -277,6 +304,11 @@ class DriveCell:
             q[i] = d.encoder.to_joint(counts)
         return q
 
+    def torque_chains(self) -> list[dict[str, object]]:
+        """Per drive, after :meth:`start`: its torque model and where each value came from
+        (:meth:`Cia402Drive.torque_chain`)."""
+        return [d.torque_chain() for d in self.drives]
+
     def torque_sources(self) -> tuple[str, ...]:
         """Per drive: ``"current"`` | ``"torque"`` | ``"none"`` (after :meth:`start`)."""
         return tuple(d.layout.torque_source if d.layout else "none" for d in self.drives)
@@ -305,6 +337,19 @@ class DriveCell:
 
     def _on_tpdo(self, index: int, values: TpdoValues, stamp: float) -> None:
         self._answers.offer(index, values, stamp)
+
+    def _on_latch(self, us: int, stamp: float) -> None:
+        self._answers.offer(self.n, us, stamp)  # the book's extra slot after the drives
+
+    def _unwrap_latch(self, raw: int) -> int:
+        """Latch time ``raw`` (µs, 32-bit wrapping) -> unwrapped µs (cycles in order)."""
+        if self._latch_raw is None:
+            self._latch_acc = raw
+        else:
+            delta = (raw - self._latch_raw) & 0xFFFFFFFF
+            self._latch_acc += delta - (1 << 32) if delta >= 1 << 31 else delta
+        self._latch_raw = raw
+        return self._latch_acc
 
     # -------------------------------------------------------------------- sending
     def _send(self, can_id: int, data: bytes) -> None:
@@ -404,16 +449,27 @@ class DriveCell:
         missing = np.zeros(n, dtype=int)
         prev_cmd = self.guard.last
         t_first = 0.0
+        latch_first: int | None = None
         next_t = time.perf_counter() + period
         handing_out = False  # an exception from in there must not hand out again
+        stall = self.master_stall
 
         def hand_out(c: CycleAnswers) -> None:
             nonlocal done, invalid, missing, prev_cmd, handing_out
+            nonlocal latch_first
             got = book.close(c)
             handing_out = True
             q_cmd = c.q_cmd
             assert q_cmd is not None
-            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got)
+            t_latch = math.nan
+            if self._latch_drive is not None:
+                raw = got.pop()
+                if raw is not None:
+                    us = self._unwrap_latch(int(raw))
+                    if latch_first is None:
+                        latch_first = us
+                    t_latch = (us - latch_first) * 1e-6
+            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got, t_latch)
             done += 1
             invalid += not sample.valid
             missing = np.where([g is None for g in got], missing + 1, 0)
@@ -445,6 +501,8 @@ class DriveCell:
             q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
             next_t = time.perf_counter() + period
             for k in range(n_cycles):
+                if stall is not None and (pause := stall(k)) > 0:
+                    time.sleep(pause)  # the injected fault: the master is late
                 now = time.perf_counter()
                 if now < next_t:
                     self._wake.wait(next_t - now)
@@ -489,8 +547,8 @@ class DriveCell:
         return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),
                           float(np.abs(j).max()))
 
-    def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None]
-                ) -> CycleSample:
+    def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None],
+                t_latch: float = math.nan) -> CycleSample:
         n = self.n
         q = np.full(n, np.nan)
         enc = np.zeros(n, dtype=np.int64)
@@ -507,7 +565,8 @@ class DriveCell:
             a.setflags(write=False)
         qc = q_cmd.copy()
         qc.setflags(write=False)
-        return CycleSample(k, t, qc, q, enc, cur, tau, status, all(v is not None for v in got))
+        return CycleSample(k, t, qc, q, enc, cur, tau, status, all(v is not None for v in got),
+                           t_latch)
 
     def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
         """After a sample was handed out: FAULT, pending faults, following error."""

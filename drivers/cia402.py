@@ -173,6 +173,8 @@ class Cia402Drive:
             joint.counts_per_rev, joint.gear_ratio, joint.direction, joint.offset_counts
         )
         self.layout: PdoLayout | None = None
+        #: where configure() found the rated values: "config", "drive:0x6075" / "drive:0x6076"
+        self.rated_from: dict[str, str | None] = {}
         self._cond = threading.Condition()
         self._statusword: int | None = None
         self._status_seq = 0
@@ -180,6 +182,8 @@ class Cia402Drive:
         #: called from canopen's notifier thread with (values, frame timestamp): the bus's own
         #: time stamp of the frame (wall-clock seconds, as python-can gives it); must not block
         self.tpdo_listener: Callable[[TpdoValues, float], None] | None = None
+        #: like :attr:`tpdo_listener`, with the drive's 0x1013 latch time (µs) from TPDO2
+        self.latch_listener: Callable[[int, float], None] | None = None
 
     # ----------------------------------------------------------------- SDO access
     @property
@@ -247,11 +251,13 @@ class Cia402Drive:
 
     # ------------------------------------------------------------ configuration
     def configure(
-        self, period_s: float, heartbeat_period_ms: int, *, sync_counter: int = 0
+        self, period_s: float, heartbeat_period_ms: int, *, sync_counter: int = 0,
+        latch_time: bool = False,
     ) -> PdoLayout:
         """PRE-OPERATIONAL, then CSP mode, heartbeat, cycle period, rated values, PDO mapping.
 
         ``sync_counter`` > 0 is written to 0x1019 (SYNC counter overflow; the drive must have it).
+        ``latch_time``: the drive also sends its 0x1013 latch time in TPDO2 (where it can).
 
         :raises ConfigurationError: not a CiA 402 drive, no CSP, a needed object missing,
             rated values disagree with the configuration by more than 5 %.
@@ -298,8 +304,22 @@ class Cia402Drive:
             self.sdo_write(0x1019, None, sync_counter)
         rated_current = self.sdo_read(0x6075) if self.has(0x6075) else None
         rated_torque = self.sdo_read(0x6076) if self.has(0x6076) else None
+        configured = self.joint
         self.joint = reconcile_rated(self.joint, rated_current, rated_torque)
-        layout = choose_layout(self.od, nid, self.joint.torque_source, source=self.eds_name)
+        self.rated_from = {
+            "rated_current_a": "config" if configured.rated_current_a is not None
+            else ("drive:0x6075" if self.joint.rated_current_a is not None else None),
+            "rated_torque_nm": "config" if configured.rated_torque_nm is not None
+            else ("drive:0x6076" if self.joint.rated_torque_nm is not None else None),
+        }
+        layout = choose_layout(self.od, nid, self.joint.torque_source, source=self.eds_name,
+                               latch_time=latch_time)
+        if layout.torque_source == "current" and not self.joint.kt_nm_per_a > 0:
+            raise ConfigurationError(
+                f"drive {nid} ({self.joint.name}): the current path needs a torque constant "
+                f"kt_nm_per_a > 0 in the configuration, got {self.joint.kt_nm_per_a!r}",
+                node_id=nid,
+            )
         if layout.torque_source == "current" and self.joint.rated_current_a is None:
             raise ConfigurationError(
                 f"drive {nid}: 0x6078 current actual needs the motor rated current, but neither "
@@ -314,10 +334,37 @@ class Cia402Drive:
             )
         apply_layout(self.node, layout)
         self.node.network.subscribe(layout.tpdo_cob_id, self._on_tpdo)
+        if layout.latch is not None:
+            self.node.network.subscribe(layout.latch_cob_id, self._on_latch)
         self.layout = layout
         log.info("drive %d configured: CSP, %s, torque source %s", nid,
                  [hex(e.index) for e in layout.tpdo], layout.torque_source)
         return layout
+
+    def torque_chain(self) -> dict[str, object]:
+        """The joint's torque model after :meth:`configure` (SESSION_FORMAT ``joints[*]``):
+        ``torque_source``, the scale in use (``kt_nm_per_a`` on the current path,
+        ``rated_torque_nm`` on the torque path), ``rated_current_a``, ``gear_ratio``,
+        ``efficiency`` and ``values_from`` (``"config"`` or ``{"drive": "0x6075"}``)."""
+        j = self.joint
+        source = self.layout.torque_source if self.layout is not None else "none"
+        out: dict[str, object] = {"torque_source": source, "gear_ratio": j.gear_ratio,
+                                  "efficiency": j.efficiency}
+        origin: dict[str, object] = {"gear_ratio": "config", "efficiency": "config"}
+        keys = ["rated_current_a"]
+        if source == "current":
+            out["kt_nm_per_a"], origin["kt_nm_per_a"] = j.kt_nm_per_a, "config"
+        else:
+            keys.append("rated_torque_nm")
+        for key in keys:
+            value, where = getattr(j, key), self.rated_from.get(key)
+            if value is None or where is None:
+                continue
+            out[key] = value
+            origin[key] = ({"drive": where.split(":", 1)[1]} if where.startswith("drive:")
+                           else "config")
+        out["values_from"] = origin
+        return out
 
     def set_mode(self, mode: OpMode) -> None:
         """Write 0x6060 and wait until 0x6061 shows it (raises StateTransitionTimeout)."""
@@ -359,6 +406,20 @@ class Cia402Drive:
         listener = self.tpdo_listener
         if listener is not None:
             listener(values, timestamp)
+
+    def _on_latch(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """canopen notifier thread: TPDO2, the drive's latch time. Never blocks."""
+        layout = self.layout
+        listener = self.latch_listener
+        if layout is None or layout.latch is None or listener is None:
+            return
+        try:
+            us = layout.decode_latch(data)
+        except Exception:  # a malformed frame must not stop the notifier
+            log.warning("drive %d: TPDO2 of %d bytes is not a latch time", self.node_id,
+                        len(data))
+            return
+        listener(us, timestamp)
 
     @property
     def last_tpdo(self) -> TpdoValues | None:

@@ -5,6 +5,9 @@ TPDO1 (drive -> master, transmission type 1: on every SYNC):
     + 0x6078 current actual value (16) -- or 0x6077 torque actual value where 0x6078 is
       missing, or nothing (``torque_source == "none"``, position only)
     + 0x6041 statusword (16)
+TPDO2 (only with ``latch_time`` and where the drive has a PDO-mappable 0x1013):
+    0x1013 high resolution time stamp (32 bit, µs of the drive's own clock at the SYNC
+    that latched the TPDO1 values); one drive of a cell sends it as the cell's clock
 RPDO1 (master -> drive, transmission type 1: applied at the next SYNC):
     0x607A target position (32) + 0x6040 controlword (16)
 
@@ -34,6 +37,7 @@ __all__ = [
     "TpdoValues",
     "apply_layout",
     "choose_layout",
+    "has_latch_time",
 ]
 
 log = logging.getLogger(__name__)
@@ -46,6 +50,7 @@ TORQUE_ACTUAL = 0x6077
 STATUSWORD = 0x6041
 TARGET_POSITION = 0x607A
 CONTROLWORD = 0x6040
+HIGH_RES_TIME_STAMP = 0x1013
 
 PDO_NOT_VALID = 1 << 31
 SYNCHRONOUS = 1  # transmission type: every SYNC
@@ -83,10 +88,22 @@ class PdoLayout:
     torque_source: ActualSource
     tpdo: tuple[MapEntry, ...]
     rpdo: tuple[MapEntry, ...]
+    latch: MapEntry | None = None  #: 0x1013 in TPDO2, or None (no latch time sent)
 
     @property
     def tpdo_cob_id(self) -> int:
         return 0x180 + self.node_id
+
+    @property
+    def latch_cob_id(self) -> int:
+        """COB-ID of TPDO2 (the latch time), predefined connection set."""
+        return 0x280 + self.node_id
+
+    def decode_latch(self, data: bytes | bytearray) -> int:
+        """Unpack a TPDO2 payload: the 0x1013 latch time in µs (wraps at 2**32)."""
+        if self.latch is None:
+            raise ValueError(f"drive {self.node_id} sends no latch time")
+        return int(struct.unpack("<" + self.latch.fmt, bytes(data))[0])
 
     @property
     def rpdo_cob_id(self) -> int:
@@ -160,11 +177,14 @@ def choose_layout(
     torque_source: str = "auto",
     *,
     source: str = "EDS",
+    latch_time: bool = False,
 ) -> PdoLayout:
     """The TPDO1/RPDO1 layout for a drive described by ``od``.
 
     :param torque_source: ``"auto"`` (0x6078, else 0x6077, else none), ``"current"`` or
         ``"torque"`` (the object must exist).
+    :param latch_time: also map 0x1013 into TPDO2 where the drive has both
+        (:func:`has_latch_time`); silently not where it has not.
     :param source: names the EDS in error messages.
     :raises ConfigurationError: a needed object or PDO is missing.
     """
@@ -235,7 +255,16 @@ def choose_layout(
             )
         if sum(e.bits for e in entries) > 64:
             raise ConfigurationError(f"{source}: drive {node_id} {name} exceeds 8 bytes")
-    return PdoLayout(node_id=node_id, torque_source=chosen, tpdo=tpdo, rpdo=rpdo)
+    latch = _entry(od, HIGH_RES_TIME_STAMP, source) if latch_time and has_latch_time(od) else None
+    return PdoLayout(node_id=node_id, torque_source=chosen, tpdo=tpdo, rpdo=rpdo, latch=latch)
+
+
+def has_latch_time(od: canopen.ObjectDictionary) -> bool:
+    """Whether the drive can send its latch time: a PDO-mappable 32-bit 0x1013 and a TPDO2
+    (0x1801 / 0x1A01 with at least one mapping entry)."""
+    var = _variable(od, HIGH_RES_TIME_STAMP)
+    return (var is not None and bool(var.pdo_mappable) and len(var) == 32
+            and 0x1801 in od and _slots(od, 0x1A01) >= 1)
 
 
 def _sdo_error(node_id: int, what: str, exc: Exception) -> SdoError:
@@ -276,13 +305,20 @@ def apply_layout(node: canopen.RemoteNode, layout: PdoLayout) -> None:
         _configure_map(node.tpdo[1], layout.tpdo_cob_id, layout.tpdo, rtr_allowed=False)
     except (SdoAbortedError, SdoCommunicationError) as exc:
         raise _sdo_error(nid, "the TPDO1 mapping", exc) from exc
+    if layout.latch is not None:
+        try:
+            _configure_map(node.tpdo[2], layout.latch_cob_id, (layout.latch,),
+                           rtr_allowed=False)
+        except (SdoAbortedError, SdoCommunicationError) as exc:
+            raise _sdo_error(nid, "the TPDO2 (latch time) mapping", exc) from exc
     try:
         _configure_map(node.rpdo[1], layout.rpdo_cob_id, layout.rpdo, rtr_allowed=True)
     except (SdoAbortedError, SdoCommunicationError) as exc:
         raise _sdo_error(nid, "the RPDO1 mapping", exc) from exc
     for pdo_base in (node.tpdo, node.rpdo):
         for number, pdo_map in (pdo_base.map or {}).items():
-            if number == 1:
+            if number == 1 or (number == 2 and pdo_base is node.tpdo
+                                and layout.latch is not None):
                 continue
             _disable(nid, pdo_map)
 

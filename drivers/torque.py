@@ -86,9 +86,12 @@ def reconcile_rated(
     :raises ConfigurationError: a value present on both sides differs by more than
         :data:`RATED_TOLERANCE`.
     :returns: ``spec`` with ``rated_current_a`` / ``rated_torque_nm`` set wherever known.
+
+    A drive reading 0 (many EDS defaults, e.g. maxon EPOS4's 0x6076) knows no value: it is
+    taken as missing, never as a scale of 0 that would turn every reading into 0 N·m.
     """
-    cur = None if rated_current_ma is None else rated_current_ma / 1000.0
-    tor = None if rated_torque_mnm is None else rated_torque_mnm / 1000.0
+    cur = None if not rated_current_ma else rated_current_ma / 1000.0
+    tor = None if not rated_torque_mnm else rated_torque_mnm / 1000.0
     rc = _check("0x6075", spec.rated_current_a, cur, spec, "rated current", "A")
     rt = _check("0x6076", spec.rated_torque_nm, tor, spec, "rated torque", "N·m")
     return replace(spec, rated_current_a=rc, rated_torque_nm=rt)

@@ -230,6 +230,8 @@ class SimCell:
             d.update(q[i], dq[i], tau[i])
         self.truth.append(k, self._t, st.q, st.dq, st.ddq, st.tau)
         wire = timestamp + self.ANSWER_LATENCY_S  # a hardware drive answers in time
+        latch_us = round(self._t * 1e6) & 0xFFFFFFFF  # the drives' clock: SYNC-slaved
         for d in drives:
+            d.latch_us = latch_us
             d.on_sync()
             wire += d.send_tpdos(wire, self._frame_s) * self._frame_s

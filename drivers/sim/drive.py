@@ -118,6 +118,9 @@ class SimDrive:
         self._sync_count = 0
         self._last_sent: dict[int, bytes] = {}
         self.tpdo_sent = 0  #: TPDO frames sent so far
+        #: 0x1013 high resolution time stamp (µs, wraps at 2**32): the drive's own clock at
+        #: the last SYNC, when it latched the actual values its TPDOs carry (set by the cell)
+        self.latch_us = 0
         self._dynamic: dict[tuple[int, int], Callable[[], int]] = {
             (0x6041, 0): lambda: self.statusword,
             (0x6061, 0): lambda: self._mode,
@@ -127,6 +130,7 @@ class SimDrive:
             (0x6078, 0): lambda: self._current_pm,
             (0x603F, 0): lambda: self._error_code,
             (0x1001, 0): lambda: self._error_register,
+            (0x1013, 0): lambda: self.latch_us,
         }
         self._closed = False
         self.node = SimNode(node_id, od, self._after_write)

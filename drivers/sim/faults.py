@@ -14,10 +14,14 @@ SYNC whose 1-based count equals ``at_cycle``. Kinds and their parameters:
 ``following_error`` the joint stops following (holds, or drifts at ``drift``
                     rad/s); statusword bit 13 once beyond 0x6065
 ``corrupt_frame``   the next ``count`` TPDO frames (default 1) are one byte short
+``master_stall``    the MASTER's SYNC loop sleeps ``ms`` (default 50) before its
+                    cycle ``at`` (1-based, of the run) and then every ``every``
+                    cycles (0: once); takes no ``node`` (see :class:`MasterStall`)
 =================  ==========================================================
 
 On the command line a fault is ``kind:node=N:at=K[:param=value...]``, several joined
-by commas: ``heartbeat_stop:node=2:at=100,emcy:node=1:at=50:code=0x2310``.
+by commas: ``heartbeat_stop:node=2:at=100,emcy:node=1:at=50:code=0x2310``; a master
+fault has no node: ``master_stall:at=400:every=400:ms=50``.
 """
 
 from __future__ import annotations
@@ -33,7 +37,16 @@ from drivers.sim.errors import FaultSpecError
 if TYPE_CHECKING:
     from drivers.sim.cell import SimCell
 
-__all__ = ["FAULT_KINDS", "Fault", "FaultPlan", "parse_fault", "parse_faults", "random_plan"]
+__all__ = [
+    "FAULT_KINDS",
+    "MASTER_KINDS",
+    "Fault",
+    "FaultPlan",
+    "MasterStall",
+    "parse_fault",
+    "parse_faults",
+    "random_plan",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -46,7 +59,10 @@ FAULT_KINDS: dict[str, dict[str, float]] = {
     "sdo_late": {"delay_ms": 500},
     "following_error": {"drift": 0.0},
     "corrupt_frame": {"count": 1},
+    "master_stall": {"ms": 50.0, "every": 0},
 }
+#: kinds that act on the SYNC master (drivers.cell.DriveCell), not on a simulated drive
+MASTER_KINDS = frozenset({"master_stall"})
 
 
 @dataclass(frozen=True)
@@ -61,7 +77,10 @@ class Fault:
     def __init__(self, kind: str, node_id: int, at_cycle: int, **params: float) -> None:
         if kind not in FAULT_KINDS:
             raise FaultSpecError(f"unknown fault kind {kind!r} (known: {', '.join(FAULT_KINDS)}).")
-        if not 1 <= int(node_id) <= 127:
+        if kind in MASTER_KINDS:
+            if int(node_id) != 0:
+                raise FaultSpecError(f"fault {kind} acts on the master and takes no node.")
+        elif not 1 <= int(node_id) <= 127:
             raise FaultSpecError(f"fault {kind}: node must be 1..127, got {node_id}.")
         if int(at_cycle) < 1:
             raise FaultSpecError(f"fault {kind}: at must be a SYNC count >= 1, got {at_cycle}.")
@@ -69,6 +88,9 @@ class Fault:
         if unknown:
             raise FaultSpecError(f"fault {kind} takes no parameter {unknown[0]!r}.")
         merged = {**FAULT_KINDS[kind], **params}
+        if kind == "master_stall" and not (merged["ms"] >= 0 and merged["every"] >= 0
+                                           and merged["every"] == int(merged["every"])):
+            raise FaultSpecError(f"fault {kind}: ms must be >= 0 and every a count >= 0.")
         object.__setattr__(self, "kind", kind)
         object.__setattr__(self, "node_id", int(node_id))
         object.__setattr__(self, "at_cycle", int(at_cycle))
@@ -76,7 +98,8 @@ class Fault:
 
     def __str__(self) -> str:
         extra = "".join(f":{k}={v:g}" for k, v in self.params.items())
-        return f"{self.kind}:node={self.node_id}:at={self.at_cycle}{extra}"
+        node = "" if self.kind in MASTER_KINDS else f":node={self.node_id}"
+        return f"{self.kind}{node}:at={self.at_cycle}{extra}"
 
     def apply(self, cell: SimCell) -> None:
         """Make it happen now on ``cell`` (called with the cell's lock held)."""
@@ -106,6 +129,8 @@ class FaultPlan:
     def __init__(self, faults: Iterable[Fault] = ()) -> None:
         self._by_cycle: dict[int, list[Fault]] = {}
         for f in faults:
+            if f.kind in MASTER_KINDS:  # the master's, not the drives': MasterStall
+                continue
             self._by_cycle.setdefault(f.at_cycle, []).append(f)
         self.fired: list[Fault] = []
 
@@ -153,6 +178,10 @@ def parse_fault(spec: str) -> Fault:
         if not sep or not key or not value:
             raise FaultSpecError(f"fault {spec!r}: {part!r} is not key=value.")
         values[key.strip()] = _number(key, value.strip(), spec)
+    if kind in MASTER_KINDS:
+        if "node" in values:
+            raise FaultSpecError(f"fault {spec!r}: {kind} acts on the master and takes no node.")
+        values["node"] = 0.0
     if "node" not in values or "at" not in values:
         raise FaultSpecError(f"fault {spec!r} needs node=N and at=K.")
     node, at = values.pop("node"), values.pop("at")
@@ -167,10 +196,37 @@ def parse_faults(text: str) -> list[Fault]:
     return [parse_fault(s) for s in text.split(",") if s.strip()]
 
 
+class MasterStall:
+    """The ``master_stall`` faults of a plan as ``DriveCell.master_stall``: called with
+    the run's 0-based cycle ``k``, returns how long (s) the SYNC loop sleeps first."""
+
+    def __init__(self, faults: Iterable[Fault]) -> None:
+        self._stalls = [(f.at_cycle, int(f.params["every"]), float(f.params["ms"]) / 1000.0)
+                        for f in faults if f.kind == "master_stall"]
+        self.fired = 0  #: stalls slept so far
+
+    def __bool__(self) -> bool:
+        return bool(self._stalls)
+
+    @classmethod
+    def parse(cls, text: str) -> MasterStall:
+        return cls(parse_faults(text))
+
+    def __call__(self, k: int) -> float:
+        count = k + 1  # 1-based, like ``at`` of every fault
+        total = 0.0
+        for at, every, seconds in self._stalls:
+            if count == at or (every > 0 and count > at and (count - at) % every == 0):
+                total += seconds
+        if total > 0:
+            self.fired += 1
+        return total
+
+
 def random_plan(node_ids: list[int], n_cycles: int, count: int, seed: int = 0) -> FaultPlan:
     """A seeded plan of ``count`` random faults over the first ``n_cycles`` SYNCs (soak tests)."""
     rng = random.Random(seed)
-    kinds = sorted(FAULT_KINDS)
+    kinds = sorted(set(FAULT_KINDS) - MASTER_KINDS)
     return FaultPlan(
         Fault(rng.choice(kinds), rng.choice(node_ids), rng.randint(1, max(1, n_cycles)))
         for _ in range(count)

@@ -10,7 +10,14 @@ import pytest
 
 from drivers.sim.cell import SimCell
 from drivers.sim.errors import FaultSpecError
-from drivers.sim.faults import FAULT_KINDS, Fault, FaultPlan, parse_fault, parse_faults
+from drivers.sim.faults import (
+    FAULT_KINDS,
+    Fault,
+    FaultPlan,
+    MasterStall,
+    parse_fault,
+    parse_faults,
+)
 from drivers.sim.statemachine import DriveState, state_from_statusword
 from tests.sim.conftest import joint
 from tests.sim.helpers import EDS, enable
@@ -41,7 +48,23 @@ def test_parse_fault_strings() -> None:
     assert plan[1].params["delay_ms"] == 20.5 and plan[0].params["p"] == 0.0
     assert parse_faults("") == []
     assert set(FAULT_KINDS) == {"heartbeat_stop", "emcy", "drop_tpdo", "fault", "sdo_late",
-                                "following_error", "corrupt_frame"}  # fmt: skip
+                                "following_error", "corrupt_frame", "master_stall"}  # fmt: skip
+
+
+def test_master_stall_parses_without_node_and_fires_at_its_cycles() -> None:
+    f = parse_fault("master_stall:at=400:every=400:ms=50")
+    assert (f.kind, f.at_cycle, f.params["ms"], f.params["every"]) == ("master_stall", 400, 50, 400)
+    assert parse_fault(str(f)) == f  # round trip, no node
+    stall = MasterStall.parse("master_stall:at=3:every=4:ms=20,emcy:node=1:at=2")
+    slept = [stall(k) for k in range(12)]  # k: the run's 0-based cycle, at/every 1-based
+    assert slept == [0, 0, 0.02, 0, 0, 0, 0.02, 0, 0, 0, 0.02, 0]
+    assert stall.fired == 3
+    assert not MasterStall.parse("emcy:node=1:at=2")
+    assert FaultPlan.parse("master_stall:at=3").faults == []  # never fired on a drive
+    for bad in ("master_stall:node=1:at=3", "master_stall:at=3:ms=-1",
+                "master_stall:at=3:every=1.5"):
+        with pytest.raises(FaultSpecError):
+            parse_fault(bad)
 
 
 @pytest.mark.parametrize(
