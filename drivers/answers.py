@@ -2,29 +2,63 @@
 
 The SYNC master keeps at most two cycles open: the *current* one (its SYNC was the last
 sent) and a *late* one (the cycle before, whose answers were not all in when the
-current SYNC left). A TPDO belongs to the newest open cycle whose SYNC went out before
-the frame's bus time stamp: on a real bus the stamp is when the frame was on the wire
-(or reached the adapter), so an answer the drive sent in time still counts when this
-host gets round to it after the next SYNC. A frame stamped before the late cycle's
-SYNC (or before a cycle already handed out) answered an older SYNC and is dropped.
+current SYNC left). How a frame is filed depends on what its time stamp is
+(:class:`StampMode`, chosen by the cell from the bus backend):
 
-Stamps far (``stamp_plausible_s``) from the wall clock come from an
-adapter with its own clock; those frames fall back to arrival order (the current
-cycle). Drives are numbered 0..n-1 here, in the cell's joint order.
+``HOST``: the stamp is the frame's wire time in the host's wall clock (the simulated
+drives on the ``virtual`` bus, SocketCAN without echo). A TPDO belongs to the newest
+cycle whose SYNC went out (``time.time()`` just before the send) before the stamp; an
+answer the drive sent in time still counts when this host gets round to it after the
+next SYNC. A frame stamped before the late cycle's SYNC, or for a cycle already handed
+out, answered an older SYNC and is dropped. Stamps far (``stamp_plausible_s``) from the
+wall clock come from an adapter with its own clock; those frames fall back to arrival
+order (the current cycle).
+
+``BUS``: the adapter stamps frames with its own clock (offset, drift) and echoes the
+master's own frames (``receive_own_messages``). Each SYNC's echo (:meth:`AnswerBook.echo`)
+gives the cycle its stamp in that clock, and TPDOs are filed against those stamps by
+the same rule, so no host clock is ever compared with the adapter's. The pairs (host
+send time, echo stamp) give the adapter clock's offset and drift
+(:meth:`AnswerBook.adapter_clock`).
+
+``ARRIVAL``: the stamp is only when the host read the frame (slcan). What the protocol
+guarantees instead: a drive sends at most one TPDO per channel per SYNC, in order, and
+no answer is later than ``max_latency_s`` after its SYNC (after that the cycle is
+handed out without it anyway). A frame of drive i is filed to the only cycle it can
+answer: later than the last cycle it answered, its SYNC sent before the frame arrived,
+and at most ``max_latency_s`` before. When two cycles qualify (the answer to the older
+one is still owed when the newer SYNC left), the answer is *ambiguous*: it is used in
+neither, both are marked stale for drive i (their rows become invalid and ``stale``),
+and the older is taken as answered (a second frame before the next SYNC is then
+unambiguously the newer cycle's, which lifts its mark). Never a stale sample in a
+valid row.
+
+Drives are numbered 0..n-1 here, in the cell's joint order; the cell may add slots
+(its latch clock) after them.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
+from enum import IntEnum
 from typing import Any
 
 import numpy as np
 
 from drivers.pdo import TpdoValues
 
-__all__ = ["AnswerBook", "CycleAnswers"]
+__all__ = ["AnswerBook", "CycleAnswers", "StampMode"]
+
+
+class StampMode(IntEnum):
+    """What a received frame's time stamp is (see the module docstring)."""
+
+    HOST = 0  #: wire time in the host's wall clock
+    BUS = 1  #: the adapter's own clock; the master's SYNCs come back as echoes
+    ARRIVAL = 2  #: when the host read the frame (serial-line adapters)
 
 
 @dataclass(eq=False)
@@ -34,30 +68,54 @@ class CycleAnswers:
     k: int
     wall: float  #: ``time.time()`` just before the cycle's SYNC was sent (s)
     got: list[Any]  #: TpdoValues per drive (and a latch time, where the cell has one)
-    n_got: int = 0
+    n_got: int = 0  #: slots answered or marked stale
     t_sync: float = 0.0  #: the master's ``time.perf_counter()`` when the SYNC left (s)
     q_cmd: np.ndarray | None = None  #: the setpoint the drives applied at this SYNC, (n,) rad
+    bus_t: float | None = None  #: the SYNC's echo stamp, adapter clock (s; BUS mode)
+    stale: list[bool] = field(default_factory=list)  #: per slot: an ambiguous answer
+    closed: bool = False
 
     @property
     def complete(self) -> bool:
         return self.n_got == len(self.got)
 
+    @property
+    def any_stale(self) -> bool:
+        return any(self.stale)
+
 
 class AnswerBook:
     """The open cycles and the TPDOs that answer them (thread-safe; see module docstring).
 
-    :meth:`offer` runs in the bus receive thread and never blocks; the master opens,
-    waits for and closes cycles.
+    :meth:`offer` and :meth:`echo` run in the bus receive thread and never block; the
+    master opens, waits for and closes cycles.
+
+    :param n: answer slots per cycle (drives, then any extra frame per SYNC).
+    :param stamp_plausible_s: HOST mode: a stamp further than this (s) from the newest
+        SYNC is taken as a foreign clock (arrival order).
+    :param mode: what frame stamps are (:class:`StampMode`).
+    :param max_latency_s: ARRIVAL mode: no answer arrives later than this after its SYNC.
     """
 
-    def __init__(self, n: int, stamp_plausible_s: float = 10.0) -> None:
+    HISTORY = 8  #: cycles remembered (closed ones too), for ARRIVAL and BUS filing
+
+    def __init__(self, n: int, stamp_plausible_s: float = 10.0,
+                 mode: StampMode = StampMode.HOST, max_latency_s: float = 0.0) -> None:
         self.n = n
         #: a stamp further than this (s) before the newest SYNC is taken as a foreign clock
         self.stamp_plausible_s = stamp_plausible_s
+        self.mode = StampMode(mode)
+        self.max_latency_s = float(max_latency_s)
         self._cond = threading.Condition()
         self._current: CycleAnswers | None = None
         self._late: CycleAnswers | None = None
         self._newest_wall = -float("inf")
+        self._history: deque[CycleAnswers] = deque(maxlen=self.HISTORY)
+        self._through = [-(1 << 62)] * n  # ARRIVAL: newest cycle each slot answered
+        self._echo_wait: deque[CycleAnswers] = deque()  # BUS: SYNCs whose echo is due
+        self._pairs: list[tuple[float, float]] = []  # BUS: (wall at send, echo stamp)
+        self.ambiguous = 0  #: answers that could belong to two cycles (used in neither)
+        self.dropped = 0  #: answers to a cycle already handed out, or to no known cycle
 
     def open(self, k: int, wall: float | None = None) -> tuple[CycleAnswers, CycleAnswers | None]:
         """Open cycle ``k`` (call just before sending its SYNC; ``wall`` defaults to now).
@@ -68,29 +126,104 @@ class AnswerBook:
         """
         with self._cond:
             late = self._current
+            if self._late is not None:
+                self._late.closed = True
             self._late = late
-            new = CycleAnswers(k, time.time() if wall is None else wall, [None] * self.n)
+            new = CycleAnswers(k, time.time() if wall is None else wall, [None] * self.n,
+                               stale=[False] * self.n)
             self._current = new
             self._newest_wall = new.wall
+            self._history.append(new)
+            if self.mode == StampMode.BUS:
+                self._echo_wait.append(new)
             return new, late
+
+    def echo(self, stamp: float) -> None:
+        """BUS mode: the bus echoed a SYNC with ``stamp`` (adapter clock): the oldest sent
+        SYNC still without one is it (the bus keeps the order)."""
+        with self._cond:
+            if not self._echo_wait:
+                return  # a SYNC outside the cycle (quick stop pacing)
+            c = self._echo_wait.popleft()
+            c.bus_t = stamp
+            self._pairs.append((c.wall, stamp))
+
+    def adapter_clock(self) -> dict[str, float] | None:
+        """BUS mode: the adapter clock against the host's, from the SYNC echoes of this
+        book: ``{"offset_s": stamp - host at the first SYNC, "drift_ppm": ...,
+        "residual_s": rms of the linear fit}``; None with fewer than 10 echoes."""
+        with self._cond:
+            pairs = np.array(self._pairs, dtype=float)
+        if len(pairs) < 10:
+            return None
+        host, bus = pairs[:, 0] - pairs[0, 0], pairs[:, 1] - pairs[0, 1]
+        slope, icpt = np.polyfit(host, bus, 1)
+        resid = bus - (slope * host + icpt)
+        return {"offset_s": float(pairs[0, 1] - pairs[0, 0] + icpt),
+                "drift_ppm": float((slope - 1.0) * 1e6),
+                "residual_s": float(np.sqrt(np.mean(resid**2)))}
 
     def offer(self, index: int, values: TpdoValues | int, stamp: float) -> None:
         """A TPDO of slot ``index`` (a drive, or the cell's latch time) with bus time
         stamp ``stamp`` (s) arrived."""
         with self._cond:
-            newest = self._newest_wall
-            if stamp >= newest or newest - stamp >= self.stamp_plausible_s:
-                target = self._current  # None: that cycle was handed out already
-            elif self._late is not None and stamp >= self._late.wall:
-                target = self._late
-            else:
-                return  # the answer to an older SYNC
-            if target is None:
+            if self.mode == StampMode.ARRIVAL:
+                self._offer_arrival(index, values, stamp)
                 return
-            if target.got[index] is None:
-                target.n_got += 1
-            target.got[index] = values  # a repeated answer: the newest wins
-            if target.complete:
+            target = self._by_stamp(stamp)
+            if target is None or target.closed:
+                self.dropped += 1
+                return  # the answer to an older SYNC, or to one handed out already
+            self._file(target, index, values)
+
+    def _by_stamp(self, stamp: float) -> CycleAnswers | None:
+        """HOST / BUS: the newest remembered cycle whose SYNC went out before ``stamp``."""
+        if self.mode == StampMode.BUS:
+            for c in reversed(self._history):
+                if c.bus_t is not None and stamp >= c.bus_t:
+                    return c
+            return None
+        newest = self._newest_wall
+        if stamp >= newest or newest - stamp >= self.stamp_plausible_s:
+            return self._current
+        if self._late is not None and stamp >= self._late.wall:
+            return self._late
+        return None
+
+    def _file(self, target: CycleAnswers, index: int, values: Any) -> None:
+        if target.got[index] is None and not target.stale[index]:
+            target.n_got += 1
+        target.stale[index] = False
+        target.got[index] = values  # a repeated answer: the newest wins
+        if target.complete:
+            self._cond.notify_all()
+
+    def _offer_arrival(self, index: int, values: Any, stamp: float) -> None:
+        through = self._through[index]
+        cands = [c for c in self._history
+                 if c.k > through and c.wall <= stamp <= c.wall + self.max_latency_s]
+        if not cands:
+            self.dropped += 1
+            return
+        if len(cands) == 1:
+            c = cands[0]
+            self._through[index] = c.k
+            if c.closed:
+                self.dropped += 1
+                return  # the late answer of a cycle handed out without it
+            self._file(c, index, values)
+            return
+        self.ambiguous += 1
+        self._through[index] = cands[0].k  # in order: taken as the older one's answer
+        for c in cands:
+            if c.closed or c.stale[index]:
+                continue
+            if c.got[index] is not None:
+                c.got[index] = None
+            else:
+                c.n_got += 1
+            c.stale[index] = True
+            if c.complete:
                 self._cond.notify_all()
 
     def wait(self, cycle: CycleAnswers, timeout_s: float) -> bool:
@@ -99,17 +232,21 @@ class AnswerBook:
             return self._cond.wait_for(lambda: cycle.complete, timeout=max(0.0, timeout_s))
 
     def close(self, cycle: CycleAnswers) -> list[Any]:
-        """Stop taking answers for ``cycle``; its answers, ``None`` where a drive missed."""
+        """Stop taking answers for ``cycle``; its answers, ``None`` where a drive missed
+        (or its answer was ambiguous: ``cycle.stale``)."""
         with self._cond:
+            cycle.closed = True
             if self._current is cycle:
                 self._current = None
             if self._late is cycle:
                 self._late = None
-            return list(cycle.got)
+            return [None if st else v for v, st in zip(cycle.got, cycle.stale, strict=True)]
 
     def close_all(self) -> None:
         """Take no more answers for any cycle (the run ended)."""
         with self._cond:
+            for c in self._history:
+                c.closed = True
             self._current = self._late = None
 
     def open_cycles(self) -> list[CycleAnswers]:

@@ -15,6 +15,7 @@ caller's thread. Any fault ends in a quick stop of every drive and the matching
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -29,7 +30,7 @@ import can
 import canopen
 import numpy as np
 
-from drivers.answers import AnswerBook, CycleAnswers
+from drivers.answers import AnswerBook, CycleAnswers, StampMode
 from drivers.cia402 import (
     Cia402Drive,
     Controlword,
@@ -48,7 +49,7 @@ from drivers.errors import (
 )
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
-from drivers.interfaces import open_bus
+from drivers.interfaces import backend_class, open_bus
 from drivers.interfaces.candump import CandumpListener, LoggedNetwork
 from drivers.pdo import TpdoValues, has_latch_time
 from drivers.realtime import realtime_interpreter
@@ -77,6 +78,12 @@ class CycleSample:
     #: s, the reference drive's own clock (0x1013) when it latched this sample, relative to
     #: run()'s first latch; NaN when the cell has no latch clock or its TPDO2 is missing
     t_latch: float = math.nan
+    #: s, this cycle's SYNC stamp on the bus (its own echo, adapter clock), relative to
+    #: run()'s first; NaN without echoes
+    t_bus: float = math.nan
+    #: an answer of this cycle could also belong to the next or previous SYNC (arrival
+    #: stamps): it is not used, and the sample is not valid
+    stale: bool = False
 
 
 @dataclass(frozen=True)
@@ -112,6 +119,10 @@ class DriveCell:
     #: its stamp; stamps further off are taken as not wall-clock (device clocks) and fall
     #: back to arrival order (see :mod:`drivers.answers`).
     STAMP_PLAUSIBLE_S: float = 10.0
+    #: ARRIVAL stamps (slcan): no answer arrives later than this many periods after its
+    #: SYNC; an answer later than that would be filed to a newer cycle. Generous: after a
+    #: lost answer, frames stay ambiguous (rows invalid) until it has expired
+    ARRIVAL_LATENCY_PERIODS: float = 3.0
     #: of the period after SYNC: a cycle complete by then is handed out at once, before
     #: the next setpoint is written; one that is not stays open for late answers
     EARLY_FRACTION: float = 0.5
@@ -169,7 +180,8 @@ class DriveCell:
         self._fault: DriveError | None = None
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
-        self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S)
+        self._stamp_mode = self._mode_of(bus)
+        self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S, self._stamp_mode)
         self._sync_value = 0
         self._targets: list[int] = []
         self._latch_drive: int | None = None  # index of the drive that sends 0x1013
@@ -191,6 +203,35 @@ class DriveCell:
     ) -> None:
         self.shutdown()
 
+    @staticmethod
+    def _mode_of(bus: BusSpec) -> StampMode:
+        """How TPDOs are filed on this bus: by the SYNC's own echo where the backend
+        gives one, by arrival rules where stamps are arrival times, else by host time."""
+        try:
+            cls = backend_class(bus.interface)
+        except ConfigurationError:
+            return StampMode.HOST  # connect() will say what is wrong with the name
+        if cls.STAMPS == "arrival":
+            return StampMode.ARRIVAL
+        if cls.OWN_ECHO and bus.options.get("receive_own_messages", True):
+            return StampMode.BUS
+        return StampMode.HOST
+
+    @property
+    def stamp_mode(self) -> StampMode:
+        """How this cell files TPDOs to SYNC cycles (:class:`drivers.answers.StampMode`)."""
+        return self._stamp_mode
+
+    @property
+    def ambiguous_answers(self) -> int:
+        """Answers of the last run that could belong to two cycles (used in neither)."""
+        return self._answers.ambiguous
+
+    def adapter_clock(self) -> dict[str, float] | None:
+        """The adapter clock's offset and drift against the host's, from the SYNC echoes
+        of the last run (:meth:`AnswerBook.adapter_clock`); None without echoes."""
+        return self._answers.adapter_clock()
+
     @property
     def n(self) -> int:
         return len(self.joints)
@@ -201,7 +242,11 @@ class DriveCell:
             return
         if self._closed:
             raise DriveError("this drive cell was shut down; create a new one")
-        bus = open_bus(self.bus_spec)
+        spec = self.bus_spec
+        if self._stamp_mode == StampMode.BUS:  # the SYNC's own stamp comes back as an echo
+            spec = dataclasses.replace(spec, options={**spec.options,
+                                                      "receive_own_messages": True})
+        bus = open_bus(spec)
         network = LoggedNetwork(bus)
         if self.candump_path is not None:
             try:
@@ -211,10 +256,13 @@ class DriveCell:
                 raise
         network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
         if self._candump is not None:
+            self._candump.skip_echoes = self._stamp_mode == StampMode.BUS
             network.candump = self._candump
             network.listeners.append(self._candump)  # type: ignore[arg-type]
         network.connect()
         self.network = network
+        if self._stamp_mode == StampMode.BUS:
+            network.subscribe(SYNC_COB_ID, self._on_sync_echo)
         for j in self.joints:
             drive = Cia402Drive(
                 network, j, j.eds if j.eds is not None else self.eds,
@@ -265,7 +313,9 @@ class DriveCell:
             (i for i, d in enumerate(self.drives) if has_latch_time(d.od)), None)
         self._latch_raw = None
         extra = 0 if self._latch_drive is None else 1
-        self._answers = AnswerBook(self.n + extra, self.STAMP_PLAUSIBLE_S)  # nothing open
+        self._answers = AnswerBook(  # nothing left open
+            self.n + extra, self.STAMP_PLAUSIBLE_S, self._stamp_mode,
+            max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period)
         try:
             for i, d in enumerate(self.drives):
                 d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter,
@@ -337,6 +387,9 @@ class DriveCell:
 
     def _on_tpdo(self, index: int, values: TpdoValues, stamp: float) -> None:
         self._answers.offer(index, values, stamp)
+
+    def _on_sync_echo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._answers.echo(timestamp)  # only this master sends SYNC on this bus
 
     def _on_latch(self, us: int, stamp: float) -> None:
         self._answers.offer(self.n, us, stamp)  # the book's extra slot after the drives
@@ -449,6 +502,7 @@ class DriveCell:
         missing = np.zeros(n, dtype=int)
         prev_cmd = self.guard.last
         t_first = 0.0
+        bus_first: float | None = None
         latch_first: int | None = None
         next_t = time.perf_counter() + period
         handing_out = False  # an exception from in there must not hand out again
@@ -456,7 +510,7 @@ class DriveCell:
 
         def hand_out(c: CycleAnswers) -> None:
             nonlocal done, invalid, missing, prev_cmd, handing_out
-            nonlocal latch_first
+            nonlocal latch_first, bus_first
             got = book.close(c)
             handing_out = True
             q_cmd = c.q_cmd
@@ -469,7 +523,13 @@ class DriveCell:
                     if latch_first is None:
                         latch_first = us
                     t_latch = (us - latch_first) * 1e-6
-            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got, t_latch)
+            t_bus = math.nan
+            if c.bus_t is not None:
+                if bus_first is None:
+                    bus_first = c.bus_t
+                t_bus = c.bus_t - bus_first
+            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got, t_latch, t_bus,
+                                  c.any_stale)
             done += 1
             invalid += not sample.valid
             missing = np.where([g is None for g in got], missing + 1, 0)
@@ -548,7 +608,8 @@ class DriveCell:
                           float(np.abs(j).max()))
 
     def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None],
-                t_latch: float = math.nan) -> CycleSample:
+                t_latch: float = math.nan, t_bus: float = math.nan,
+                stale: bool = False) -> CycleSample:
         n = self.n
         q = np.full(n, np.nan)
         enc = np.zeros(n, dtype=np.int64)
@@ -565,8 +626,8 @@ class DriveCell:
             a.setflags(write=False)
         qc = q_cmd.copy()
         qc.setflags(write=False)
-        return CycleSample(k, t, qc, q, enc, cur, tau, status, all(v is not None for v in got),
-                           t_latch)
+        valid = all(v is not None for v in got) and not stale
+        return CycleSample(k, t, qc, q, enc, cur, tau, status, valid, t_latch, t_bus, stale)
 
     def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
         """After a sample was handed out: FAULT, pending faults, following error."""

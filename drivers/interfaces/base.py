@@ -27,6 +27,12 @@ class BusBackend(ABC):
     """
 
     name: ClassVar[str] = ""
+    #: what its frames' time stamps are: "host" (wire time, host wall clock), "adapter"
+    #: (the adapter's own clock) or "arrival" (when the host read the frame)
+    STAMPS: ClassVar[str] = "host"
+    #: it can hand the master's own frames back, stamped like received ones
+    #: (python-can's ``receive_own_messages``): the SYNC's own stamp on the bus
+    OWN_ECHO: ClassVar[bool] = False
 
     def __init__(self, spec: BusSpec) -> None:
         self.spec = spec

@@ -46,6 +46,14 @@ class CandumpListener(can.Listener):
         self.frames = 0
 
     def on_message_received(self, msg: can.Message) -> None:
+        if not msg.is_rx and msg.timestamp and self.skip_echoes:
+            return  # the bus's echo of a frame log_sent() recorded already
+        self._write(msg)
+
+    #: the bus echoes the master's frames (``receive_own_messages``); set by the cell
+    skip_echoes = False
+
+    def _write(self, msg: can.Message) -> None:
         with self._lock:
             if self._writer is not None:
                 self._writer.on_message_received(msg)
@@ -62,7 +70,7 @@ class CandumpListener(can.Listener):
             is_rx=False,
             channel=self.channel,
         )
-        self.on_message_received(msg)
+        self._write(msg)
 
     def stop(self) -> None:
         with self._lock:

@@ -10,6 +10,8 @@ from drivers.interfaces.base import BusBackend
 
 class KvaserBackend(BusBackend):
     name = "kvaser"
+    STAMPS = "adapter"
+    OWN_ECHO = True
 
     def _open(self) -> can.BusABC:
         return KvaserBus(channel=int(self.spec.channel), **self._kwargs(bitrate=self.spec.bitrate))

@@ -10,6 +10,8 @@ from drivers.interfaces.base import BusBackend
 
 class PcanBackend(BusBackend):
     name = "pcan"
+    STAMPS = "adapter"
+    OWN_ECHO = True
 
     def _open(self) -> can.BusABC:
         return PcanBus(channel=self.spec.channel, **self._kwargs(bitrate=self.spec.bitrate))

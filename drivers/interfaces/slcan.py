@@ -43,6 +43,8 @@ def _tcp_nodelay(bus: can.BusABC) -> None:
 
 class SlcanBackend(BusBackend):
     name = "slcan"
+    STAMPS = "arrival"
+    OWN_ECHO = False
 
     def _open(self) -> can.BusABC:
         rates = slcanBus._BITRATES

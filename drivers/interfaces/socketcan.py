@@ -10,6 +10,8 @@ from drivers.interfaces.base import BusBackend
 
 class SocketcanBackend(BusBackend):
     name = "socketcan"
+    STAMPS = "host"
+    OWN_ECHO = True
 
     def _open(self) -> can.BusABC:
         return SocketcanBus(channel=self.spec.channel, **self._kwargs())
