@@ -14,7 +14,8 @@ the master's clock as the drive cell reports it), ``phase`` (int8, :class:`Phase
 ``valid`` (bool), ``q_cmd{i}``, ``q{i}``, ``cur{i}``, ``tau{i}`` (float64, SI, NaN
 when missing), ``enc{i}`` (int64, null when missing), ``status{i}`` (uint16, null
 when missing); then ``t_latch`` (float64, s, the drives' own latch time, NaN when the
-cell has none) and the row flags ``stale`` and ``clipped`` (bool; False for samples
+cell has none), ``t_bus`` (float64, s, the SYNC's echo stamp, NaN without
+echoes) and the row flags ``stale`` and ``clipped`` (bool; False for samples
 that lack them).
 
 Writing happens on a daemon thread: :meth:`JournalWriter.append` never touches the disk,
@@ -67,7 +68,7 @@ JOURNAL_SUFFIX = ".journal.arrows"
 
 FLOAT_FIELDS = ("q_cmd", "q", "cur", "tau")
 #: per-row extras after the joint columns: float (NaN when a sample lacks it), bool flags
-ROW_FLOATS = ("t_latch",)
+ROW_FLOATS = ("t_latch", "t_bus")
 ROW_FLAGS = ("stale", "clipped")
 
 

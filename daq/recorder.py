@@ -468,6 +468,17 @@ class Recording:
         if journal.error is not None:
             res.stop_detail += f" (journal writer failed: {journal.error})"
         extra: dict[str, Any] = {"n_cycles_planned": self.n_cycles}
+        timing: dict[str, Any] = {}
+        if self.cell is not None:
+            ambiguous = getattr(self.cell, "ambiguous_answers", None)
+            if isinstance(ambiguous, int):
+                timing["ambiguous_answers"] = ambiguous
+            clock_of = getattr(self.cell, "adapter_clock", None)
+            clock = clock_of() if callable(clock_of) else None
+            if clock:
+                timing["adapter_clock"] = _jsonable(clock)
+        if timing:
+            extra["timing"] = timing
         if self._torque_chains:  # what start() found in the drives joins each joint's entry
             joints = _session_meta(plan, plan.request.config.bus)["joints"]
             for entry, chain in zip(joints, self._torque_chains, strict=False):

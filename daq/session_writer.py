@@ -3,17 +3,19 @@
 Decisions (documented in the session's metadata too):
 
 * ``t`` is the instant the drives latched the sample, 0 at the first sample, as
-  SESSION_FORMAT.md asks. Where the cell has a latch clock (a drive sending its 0x1013
-  time stamp, journal header ``t_source = "drive_latch"``) ``t`` is that clock; a row
-  whose latch time is missing gets it interpolated over the cycle counter (and, at the
-  ends, extrapolated by the period). Otherwise ``t`` is the master's monotonic clock at
-  each cycle's SYNC (``"master_clock"``); a SYNC slot the master skipped shows as a gap
-  in ``t``. The master's clock is kept in the extra column ``t_master``, the
-  SYNC-counter time ``(cycle - cycle_0) / rate_hz`` in ``t_cycle``. Should the chosen
-  clock not be strictly increasing (a journal from a broken clock), ``t`` falls back to
-  ``t_cycle`` and ``t_source`` says ``"sync_counter"``. ``meta["timing"]`` is the
-  contract's timing block (skipped SYNC slots from ``t_master``, stamp jitter of ``t``
-  against ``k * period``, stale rows, ...).
+  SESSION_FORMAT.md asks, from the best clock the journal has: the drives' own latch
+  time (a drive sending its 0x1013 time stamp, journal header ``t_source =
+  "drive_latch"``); else the SYNC's echo stamp on the bus (the adapter's clock,
+  ``"bus_sync_stamp"``); else the master's monotonic clock at each cycle's SYNC
+  (``"master_clock"``), where a SYNC slot the master skipped shows as a gap in ``t``.
+  A row whose latch or echo time is missing gets it interpolated over the cycle
+  counter (and, at the ends, extrapolated by the period). The master's clock is kept
+  in the extra column ``t_master``, the SYNC-counter time ``(cycle - cycle_0) /
+  rate_hz`` in ``t_cycle``. Should the chosen clock not be strictly increasing (a
+  journal from a broken clock), ``t`` falls back to ``t_cycle`` and ``t_source`` says
+  ``"sync_counter"``. ``meta["timing"]`` is the contract's timing block (skipped SYNC
+  slots from ``t_master``, stamp jitter of ``t`` against ``k * period``, stale rows,
+  and from the recorder ambiguous answers and the adapter clock).
 * every recorded cycle goes into the session, the slow approach to the start pose
   and the closing rest included; the extra column ``phase`` (``approach``,
   ``trajectory``, ``rest``) tells them apart and ``meta["phases"]`` gives the first
@@ -119,6 +121,11 @@ def frame_from_table(table: pa.Table, rate_hz: float, *, latch_clock: bool = Tru
     if len(t_master):
         t_master = t_master - t_master[0]
     t, source = t_master, "master_clock"
+    if "t_bus" in names:  # the SYNC's own stamp on the bus (adapter clock) beats the host's
+        bus = table.column("t_bus").to_numpy(zero_copy_only=False)[keep].astype(float)
+        filled = _fill_latch(bus, cyc, float(rate_hz))
+        if filled is not None and np.isfinite(bus).mean() > 0.5:
+            t, source = filled - filled[0], "bus_sync_stamp"
     if latch_clock and "t_latch" in names:
         latch = table.column("t_latch").to_numpy(zero_copy_only=False)[keep].astype(float)
         filled = _fill_latch(latch, cyc, float(rate_hz))

@@ -63,6 +63,11 @@ def test_master_stall_changes_neither_t_nor_the_identified_parameters(
     assert timing["t_source"] == "drive_latch"
     assert timing["skipped_sync_slots"] >= 3 * 9  # every stall skipped ~10 slots
     assert timing["stamp_jitter_s"]["max"] < 1e-6  # t sits on the drives' SYNC grid
+    assert timing["ambiguous_answers"] == 0 and timing["stale_rows"] == 0
+    chain = meta["joints"][0]
+    assert chain["torque_source"] == "current" and chain["kt_nm_per_a"] > 0
+    assert chain["values_from"]["kt_nm_per_a"] == "config"
+    assert {"rated_current_a", "gear_ratio", "efficiency"} <= set(chain["values_from"])
     frame = pq.read_table(stalled).to_pandas()
     assert np.max(np.diff(frame["t_master"])) > 0.05  # the master really was late
     a = _wls(quiet, tmp_path / "r_quiet", cell_dir)
@@ -74,3 +79,47 @@ def test_master_stall_changes_neither_t_nor_the_identified_parameters(
     assert worst < 1.0, worst  # within their standard deviations
     ratio = np.array(b["train_rms"]) / np.array(a["train_rms"])
     assert np.all(ratio < 1.2), ratio
+
+
+def _table(cycles, t_master, **extra):
+    import pyarrow as pa
+
+    m = len(cycles)
+    cols = {"cycle": pa.array(cycles, pa.int64()), "t_master": pa.array(t_master),
+            "phase": pa.array([1] * m, pa.int8()), "valid": pa.array([True] * m)}
+    for name in ("q_cmd1", "q1", "cur1", "tau1"):
+        cols[name] = pa.array(np.zeros(m))
+    cols["enc1"] = pa.array([0] * m, pa.int64())
+    cols["status1"] = pa.array([0x27] * m, pa.uint16())
+    cols.update({k: pa.array(v) for k, v in extra.items()})
+    return pa.table(cols)
+
+
+def test_session_t_comes_from_the_best_clock_and_timing_says_which() -> None:
+    from daq.session_writer import frame_from_table, timing_block
+
+    period = 1 / RATE
+    cycles = np.arange(6)
+    master = np.array([0.0, 0.005, 0.060, 0.065, 0.070, 0.075])  # a 50 ms stall
+    latch = cycles * period
+    latch[[0, 3]] = np.nan  # two TPDO2s missing: filled over the cycle counter
+    stale = np.array([False, False, True, False, False, False])
+    frame = frame_from_table(_table(cycles, master, t_latch=latch, stale=stale), RATE)
+    assert frame.attrs["t_source"] == "drive_latch"
+    np.testing.assert_allclose(frame["t"], cycles * period, atol=1e-12)
+    np.testing.assert_allclose(frame["t_master"], master)
+    assert list(frame["valid"]) == [True, True, False, True, True, True]  # stale: invalid
+    tb = timing_block(frame, RATE)
+    assert tb["t_source"] == "drive_latch" and tb["period_s"] == period
+    assert tb["skipped_sync_slots"] == 10 and tb["stale_rows"] == 1
+    assert tb["stamp_jitter_s"]["max"] < 1e-12
+    # the bus's SYNC echo stamps, no latch clock: t from the echoes
+    bus = cycles * period * (1 + 3e-4)
+    frame = frame_from_table(_table(cycles, master, t_bus=bus, t_latch=np.full(6, np.nan)),
+                             RATE)
+    assert frame.attrs["t_source"] == "bus_sync_stamp"
+    np.testing.assert_allclose(frame["t"], bus)
+    # neither: the master's clock, its stall in the jitter figures
+    frame = frame_from_table(_table(cycles, master), RATE)
+    assert frame.attrs["t_source"] == "master_clock"
+    assert timing_block(frame, RATE)["stamp_jitter_s"]["max"] == pytest.approx(0.05)
