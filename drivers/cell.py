@@ -45,6 +45,7 @@ from drivers.errors import (
     DriveFaulted,
     EmergencyReceived,
     StopRequested,
+    TorqueClipped,
     UnsafeSetpoint,
 )
 from drivers.guard import SetpointGuard
@@ -84,6 +85,8 @@ class CycleSample:
     #: an answer of this cycle could also belong to the next or previous SYNC (arrival
     #: stamps): it is not used, and the sample is not valid
     stale: bool = False
+    #: a drive's current / torque reading sat at its clipping limit in this cycle
+    clipped: bool = False
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,9 @@ class DriveCell:
     #: SYNC) are waited for this long before the cycle is handed out with what it has
     LATE_FRACTION: float = 0.5
     MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
+    #: consecutive cycles a drive's current / torque may sit at its clipping limit before
+    #: the run stops with TorqueClipped (each such row is flagged ``clipped`` anyway)
+    MAX_CLIPPED_CYCLES: int = 20
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
     #: GIL switch interval (s) while :meth:`run` runs (None: the interpreter's, 5 ms): a
@@ -500,6 +506,7 @@ class DriveCell:
         jitter: list[float] = []
         lost = invalid = done = 0
         missing = np.zeros(n, dtype=int)
+        clipping = np.zeros(n, dtype=int)
         prev_cmd = self.guard.last
         t_first = 0.0
         bus_first: float | None = None
@@ -509,7 +516,7 @@ class DriveCell:
         stall = self.master_stall
 
         def hand_out(c: CycleAnswers) -> None:
-            nonlocal done, invalid, missing, prev_cmd, handing_out
+            nonlocal done, invalid, missing, clipping, prev_cmd, handing_out
             nonlocal latch_first, bus_first
             got = book.close(c)
             handing_out = True
@@ -533,9 +540,15 @@ class DriveCell:
             done += 1
             invalid += not sample.valid
             missing = np.where([g is None for g in got], missing + 1, 0)
+            clipping = np.where([g is not None and d.clipped(g)
+                                 for d, g in zip(self.drives, got, strict=True)],
+                                clipping + 1, 0)
+            if clipping.any():
+                sample = dataclasses.replace(sample, clipped=True)
             on_sample(sample)
             self._watchdog.check()  # type: ignore[union-attr]
             self._check(sample, prev_cmd, missing)
+            self._check_clipping(clipping)
             prev_cmd = q_cmd
             if progress is not None:
                 progress(c.k + 1, n_cycles)
@@ -660,6 +673,16 @@ class DriveCell:
             err = d.following_error(float(s.q[i]), float(s.q_cmd[i]), prev, int(s.status[i]))
             if err is not None:
                 raise err
+
+    def _check_clipping(self, clipping: np.ndarray) -> None:
+        for i, d in enumerate(self.drives):
+            if clipping[i] > self.MAX_CLIPPED_CYCLES:
+                what = "torque" if d.layout and d.layout.torque_source == "torque" else "current"
+                raise TorqueClipped(
+                    f"drive {d.node_id} ({d.joint.name}): its {what} reading sat at the "
+                    f"clipping limit ({d.clip_raw / 10:g} % of rated) for {clipping[i]} "
+                    "cycles; the torques would be false",
+                    node_id=d.node_id, cycles=int(clipping[i]))
 
     # ----------------------------------------------------------------- stopping
     def quick_stop_all(self, *, by_rpdo: bool = True, fault: bool = True) -> None:

@@ -175,6 +175,8 @@ class Cia402Drive:
         self.layout: PdoLayout | None = None
         #: where configure() found the rated values: "config", "drive:0x6075" / "drive:0x6076"
         self.rated_from: dict[str, str | None] = {}
+        #: |0x6078 / 0x6077 reading| (thousandths) at which the drive clips it (configure())
+        self.clip_raw = 32767
         self._cond = threading.Condition()
         self._statusword: int | None = None
         self._status_seq = 0
@@ -332,6 +334,7 @@ class Cia402Drive:
                 "the drive (0x6076) nor the configuration gives it",
                 node_id=nid,
             )
+        self.clip_raw = self._clip_limit(layout.torque_source)
         apply_layout(self.node, layout)
         self.node.network.subscribe(layout.tpdo_cob_id, self._on_tpdo)
         if layout.latch is not None:
@@ -365,6 +368,28 @@ class Cia402Drive:
                            else "config")
         out["values_from"] = origin
         return out
+
+    def _clip_limit(self, source: str) -> int:
+        """|raw| at which the reading of ``source`` clips (thousandths of rated): the
+        drive's max current 0x6073 / max torque 0x6072 where set, else INTEGER16's end.
+        On the current path without 0x6073, 0x6072 converted through Kt and the rated
+        values."""
+        j = self.joint
+        limit = 32767
+        max_torque = self.sdo_read(0x6072) if self.has(0x6072) else 0
+        if source == "torque" and max_torque > 0:
+            limit = max_torque
+        elif source == "current":
+            max_current = self.sdo_read(0x6073) if self.has(0x6073) else 0
+            if max_current > 0:
+                limit = max_current
+            elif max_torque > 0 and j.rated_torque_nm and j.rated_current_a:
+                limit = round(max_torque * j.rated_torque_nm / (j.kt_nm_per_a * j.rated_current_a))
+        return int(min(limit, 32767))
+
+    def clipped(self, values: TpdoValues) -> bool:
+        """Whether this TPDO's current / torque reading sits at the clipping limit."""
+        return values.actual is not None and abs(values.actual) >= self.clip_raw - 1
 
     def set_mode(self, mode: OpMode) -> None:
         """Write 0x6060 and wait until 0x6061 shows it (raises StateTransitionTimeout)."""

@@ -114,6 +114,15 @@ class FollowingError(DriveError):
         self.error_rad = error_rad
 
 
+class TorqueClipped(DriveError):
+    """A drive's current or torque reading sat at its clipping limit (0x6072 / 0x6073 or
+    the INTEGER16 range) for a stretch of cycles: the torques would be false."""
+
+    def __init__(self, message: str, *, node_id: int | None = None, cycles: int = 0) -> None:
+        super().__init__(message, node_id=node_id)
+        self.cycles = cycles
+
+
 class StateTransitionTimeout(DriveError):
     """A CiA 402 state (or operation mode) was not reached in time.
 

@@ -263,6 +263,8 @@ class SimDrive:
         st = self._state
         powered = st in _POWERED
         tau_motor = tau / (spec.direction * spec.gear_ratio * spec.efficiency) if powered else 0.0
+        if self._max_torque_nm > 0.0:  # the drive limits its torque (0x6072): readings clip
+            tau_motor = max(-self._max_torque_nm, min(self._max_torque_nm, tau_motor))
         if self._rated_current_a > 0.0:
             amps = tau_motor / spec.kt_nm_per_a
             self._current_pm = _int16(1000.0 * amps / self._rated_current_a)
@@ -478,7 +480,7 @@ class SimDrive:
             self._pdo_dirty = True
         elif index == 0x1005 and self._on_sync_cobid is not None:
             self._on_sync_cobid()
-        if index in (0x6065, 0x6075, 0x6076, 0x605A, 0x6085):
+        if index in (0x6065, 0x6072, 0x6075, 0x6076, 0x605A, 0x6085):
             self._refresh_cache()
 
     # ------------------------------------------------------------------ helpers
@@ -517,6 +519,8 @@ class SimDrive:
         self._qs_option = self._read(0x605A, 0) if 0x605A in od else 2
         self._rated_current_a = self._read(0x6075, 0) / 1000.0 if 0x6075 in od else 0.0
         self._rated_torque_nm = self._read(0x6076, 0) / 1000.0 if 0x6076 in od else 0.0
+        max_pm = self._read(0x6072, 0) if 0x6072 in od else 0
+        self._max_torque_nm = max_pm / 1000.0 * self._rated_torque_nm
         decel = self._read(0x6085, 0) / self._counts_per_rad if 0x6085 in od else 0.0
         if decel <= 0.0:
             decel = spec.ddq_max or DEFAULT_QUICK_STOP_DECEL

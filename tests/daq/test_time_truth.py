@@ -123,3 +123,30 @@ def test_session_t_comes_from_the_best_clock_and_timing_says_which() -> None:
     frame = frame_from_table(_table(cycles, master), RATE)
     assert frame.attrs["t_source"] == "master_clock"
     assert timing_block(frame, RATE)["stamp_jitter_s"]["max"] == pytest.approx(0.05)
+
+
+def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
+        cell_dir: Path, tmp_path: Path) -> None:
+    """Max torque 0x6072 = 30 % of rated: joint 2 holding the arm against gravity needs
+    about 43 %, so the drive limits its torque and the current reading sits at the limit."""
+    from drivers.cell import DriveCell
+
+    eds = cell_dir / "gsk_150sjtrg.eds"
+    text = eds.read_text()
+    head, sep, rest = text.partition("[6072]\n")
+    body, blank, tail = rest.partition("\n\n")
+    body = "\n".join("DefaultValue=300" if ln.startswith("DefaultValue=") else ln
+                     for ln in body.split("\n"))
+    eds.write_text(head + sep + body + blank + tail)
+    out = tmp_path / "clipped.parquet"
+    cfg = load_config(cell_dir / "cell.toml", env={}, overrides={"cell.rate_hz": RATE})
+    req = RecordRequest(config=cfg, traj="short", out=out, sim=True, rest_s=0.2)
+    res = Recording(prepare(req)).run()
+    assert res.stop_reason == "drive_error", res.stop_detail
+    assert "clipping limit" in res.stop_detail and "joint2" in res.stop_detail
+    frame = pq.read_table(out).to_pandas()
+    assert len(frame) <= DriveCell.MAX_CLIPPED_CYCLES + 5  # refused within the stretch
+    assert frame["clipped"].sum() >= DriveCell.MAX_CLIPPED_CYCLES
+    assert np.allclose(np.abs(frame["cur2"][frame["clipped"]]), 0.301 * 7.5, atol=0.01)
+    meta = json.loads(pq.read_schema(out).metadata[b"dynid"])
+    assert meta["timing"]["clipped_rows"] == int(frame["clipped"].sum())

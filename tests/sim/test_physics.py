@@ -145,6 +145,7 @@ def test_current_on_the_bus_is_tau_over_dir_n_eta_kt_within_quantisation(bus, ma
         nodes = [master.node(s.node_id) for s in specs]
         for node in nodes:
             node.sdo[0x1006].raw = 4000
+            node.sdo[0x6072].raw = 32767  # this fast motion is far beyond 0x6072's default
             enable(node)
             node.nmt.state = "OPERATIONAL"
         ids = tuple(0x180 + s.node_id for s in specs)
