@@ -17,6 +17,12 @@ processes, which no code in here can win back; lost cycles on a loaded machine g
 with it. ``--nice -10`` (needs the privilege) shows the same run with a higher
 scheduling priority, as a cell PC would give its recorder.
 The bus load comes from frame lengths (:mod:`daq.busload`).
+``stale`` / ``ambig``: rows whose answer could belong to two SYNCs (invalid and flagged)
+and the answers that could (used in neither); zero on a bus that stamps wire times.
+Beside the in-process runs, ``--slcan-rates`` (default 200 Hz) runs the same over slcan on
+loopback: ``daq sim serve`` in a child process (started and always stopped here), the
+master through python-can's slcan client on ``socket://127.0.0.1:PORT``, whose frames are
+stamped on arrival (the answer book's ARRIVAL rules).
 During each run a separate process (``--probe``, at real-time priority when allowed)
 runs the empty loop and records when the machine as a whole stalled; the bench counts
 how many of the cell's lost or invalid cycles fall on such a stall. On a shared VM those
@@ -93,8 +99,10 @@ def sim_thread_ids(sim: Any) -> set[int]:
     return ids
 
 
-def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[str, float]:
-    """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures."""
+def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
+             slcan_url: str | None = None) -> dict[str, float]:
+    """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures.
+    ``slcan_url``: the drives are behind that slcan bridge (no simulator in here)."""
     from daq.journal import JournalWriter
     from daq.sim_serve import make_sim_cell
     from drivers.cell import DriveCell
@@ -103,6 +111,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
 
     n = len(cfg.joints)
     bus = BusSpec(interface="virtual", channel=f"dynid-bench-{rate:g}", bitrate=cfg.bus.bitrate)
+    if slcan_url is not None:
+        bus = BusSpec(interface="slcan", channel=slcan_url, bitrate=cfg.bus.bitrate)
     big = np.full(n, 1e3)
     guard = SetpointGuard(-big, big, big, big * 1e3, 1.0 / rate)
     n_cycles = int(seconds * rate)
@@ -110,12 +120,14 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
     walls = np.full(n_cycles, np.nan)
     cycles = np.full(n_cycles, -1, np.int64)
     invalid = 0
+    stale = 0
+    ambiguous = 0
     count = 0
     valid_rows = np.ones(n_cycles, bool)
     error = ""
     jpath = journal_dir / f"bench-{rate:g}.journal.arrows"
     with contextlib.ExitStack() as stack:
-        sim = stack.enter_context(make_sim_cell(cfg, bus))
+        sim = None if slcan_url else stack.enter_context(make_sim_cell(cfg, bus))
         cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
                                              heartbeat_period_ms=cfg.heartbeat_period_ms))
         cell.connect()
@@ -124,8 +136,9 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
         cell.start(rate)
 
         def on_sample(s: Any) -> None:
-            nonlocal invalid, count
+            nonlocal invalid, count, stale
             journal.append(s)
+            stale += bool(getattr(s, "stale", False))
             if count < n_cycles:
                 ts[count] = s.t
                 walls[count] = time.time()
@@ -136,7 +149,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
                     valid_rows[count] = False
             count += 1
 
-        sim_ids = sim_thread_ids(sim)
+        sim_ids = sim_thread_ids(sim) if sim is not None else set()
         tt0 = thread_times()
         cpu0, wall0, thr0 = time.process_time(), time.perf_counter(), time.thread_time()
         skipped = 0
@@ -145,6 +158,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
             skipped = summary.lost_cycles
         except Exception as exc:  # a bench reports, it does not stop
             error = f"{type(exc).__name__}: {exc}"
+        ambiguous = int(getattr(cell, "ambiguous_answers", 0))
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         loop_cpu = time.thread_time() - thr0
         tt1 = thread_times()
@@ -166,12 +180,15 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path) -> dict[s
         "received": float(len(got)),
         "lost": float(lost),
         "invalid": float(invalid),
+        "stale": float(stale),
+        "ambiguous": float(ambiguous),
         "p50_us": float(np.percentile(dev, 50) * 1e6),
         "p99_us": float(np.percentile(dev, 99) * 1e6),
         "max_us": float(np.max(dev) * 1e6),
         "cpu": cpu / wall if wall > 0 else float("nan"),
         "loop_cpu": loop_cpu / wall if wall > 0 else float("nan"),
-        "rec_cpu": (cpu - sim_cpu) / wall if wall > 0 and both and sim_ids else float("nan"),
+        "rec_cpu": ((cpu - sim_cpu) / wall if wall > 0 and both and (sim_ids or slcan_url)
+                    else float("nan")),
         "runq": runq / wall if wall > 0 and both else float("nan"),
         "error": error,  # type: ignore[dict-item]
         "events": np.concatenate([gap_at, bad_at]),  # type: ignore[dict-item]
@@ -261,6 +278,45 @@ def at_stalls(events: np.ndarray, stalls: list[tuple[float, float]]) -> int:
     return int(near.sum())
 
 
+@contextlib.contextmanager
+def slcan_server(config: str | None, rate: float, tmp: Path) -> Any:
+    """``daq sim serve`` in a child process; yields its ``socket://`` URL; always stopped
+    (SIGTERM, then kill, by its pid)."""
+    import subprocess
+
+    ready = tmp / f"serve-{rate:g}.port"
+    cmd = [str(Path(sys.executable).parent / "daq"), "sim", "serve", "--rate", f"{rate:g}",
+           "--ready-file", str(ready)]
+    if config:
+        cmd += ["--config", config]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30.0
+        pace = threading.Event()
+        while not ready.exists():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise SystemExit(f"daq sim serve did not start (exit {proc.poll()})")
+            pace.wait(0.05)
+        yield f"socket://127.0.0.1:{int(ready.read_text())}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def print_row(label: str, rate: float, r: dict[str, Any], load: float) -> None:
+    print(f"{label:>7} {rate:>6g} {r['received']:>9.0f} {r['lost']:>6.0f} {r['invalid']:>8.0f} "
+          f"{r['stale']:>6.0f} {r['ambiguous']:>6.0f} "
+          f"{r['p50_us']:>11.0f} {r['p99_us']:>8.0f} {r['max_us']:>8.0f} "
+          f"{100 * r['cpu']:>5.0f}% {100 * r['rec_cpu']:>4.0f}% "
+          f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f} "
+          f"{r.get('probe', float('nan')):>6.0f} {r.get('at_stall', float('nan')):>8.0f}"
+          + (f"  ({r['error']})" if r["error"] else ""))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--probe"]:
@@ -272,6 +328,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bus-load-only", action="store_true")
     p.add_argument("--no-baseline", action="store_true",
                    help="skip the empty-loop baseline at each rate")
+    p.add_argument("--slcan-rates", default="200",
+                   help="comma-separated Hz to run over slcan on loopback too ('' for none)")
     p.add_argument("--nice", type=int, default=0,
                    help="change the process's nice value by this first (negative: privileged)")
     args = p.parse_args(argv)
@@ -305,7 +363,10 @@ def main(argv: list[str] | None = None) -> int:
     print("probe: slots a separate real-time process (an empty loop at the same rate) missed "
           "during the same run, i.e. stalls of the whole machine; at stall: lost + invalid "
           f"cycles within {PROBE_WINDOW_S * 1e3:g} ms of a probe wake-up late by half a period")
-    print(f"{'rate Hz':>8} {'received':>9} {'lost':>6} {'invalid':>8} {'jit p50 us':>11} "
+    print("stale: invalid rows holding an answer that could belong to two SYNCs; ambig: "
+          "such answers (used in neither)")
+    print(f"{'bus':>7} {'Hz':>6} {'received':>9} {'lost':>6} {'invalid':>8} {'stale':>6} "
+          f"{'ambig':>6} {'jit p50 us':>11} "
           f"{'p99 us':>8} {'max us':>8} {'CPU':>6} {'rec':>5} {'loop':>5} {'runq':>5} "
           f"{'load':>5} {'probe':>6} {'at stall':>8}")
     best = 0.0
@@ -317,14 +378,19 @@ def main(argv: list[str] | None = None) -> int:
             pr = read_probe(probe)
             r["probe"] = pr["missed"]
             r["at_stall"] = at_stalls(r["events"], pr["stalls"])  # type: ignore[arg-type]
-            print(f"{rate:>8g} {r['received']:>9.0f} {r['lost']:>6.0f} {r['invalid']:>8.0f} "
-                  f"{r['p50_us']:>11.0f} {r['p99_us']:>8.0f} {r['max_us']:>8.0f} "
-                  f"{100 * r['cpu']:>5.0f}% {100 * r['rec_cpu']:>4.0f}% "
-                  f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f} "
-                  f"{r['probe']:>6.0f} {r['at_stall']:>8.0f}"
-                  + (f"  ({r['error']})" if r["error"] else ""))
+            print_row("virtual", rate, r, load)
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
+        slcan_rates = [float(x) for x in args.slcan_rates.split(",") if x.strip()]
+        for rate in slcan_rates:
+            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            with slcan_server(args.config, rate, Path(tmp)) as url:
+                probe = start_probe(rate, args.seconds + 3.0)
+                r = run_rate(cfg, rate, args.seconds, Path(tmp), slcan_url=url)
+                pr = read_probe(probe)
+            r["probe"] = pr["missed"]
+            r["at_stall"] = at_stalls(r["events"], pr["stalls"])  # type: ignore[arg-type]
+            print_row("slcan", rate, r, load)
     print(f"\nhighest rate with zero lost cycles for {args.seconds:g} s: "
           f"{best:g} Hz" if best else "\nno rate was sustained without lost cycles")
     return 0
