@@ -98,6 +98,8 @@ class AnswerBook:
     """
 
     HISTORY = 8  #: cycles remembered (closed ones too), for ARRIVAL and BUS filing
+    FIT_AFTER = 10  #: BUS: echoes before the clock fit picks among pending SYNCs
+    MAX_PAIRS = 4096  #: BUS: (host, echo) pairs kept for the fit (thinned beyond)
 
     def __init__(self, n: int, stamp_plausible_s: float = 10.0,
                  mode: StampMode = StampMode.HOST, max_latency_s: float = 0.0) -> None:
@@ -145,8 +147,25 @@ class AnswerBook:
             if not self._echo_wait:
                 return  # a SYNC outside the cycle (quick stop pacing)
             c = self._echo_wait.popleft()
+            if len(self._pairs) >= self.FIT_AFTER and self._echo_wait:
+                # several SYNCs still without echo (a slow receive thread, or an echo
+                # lost): the one the adapter clock fit predicts; older ones keep none
+                slope, icpt, h0, b0 = self._fit()
+                cands = [c, *self._echo_wait]
+                best = min(cands, key=lambda x: abs(b0 + icpt + slope * (x.wall - h0) - stamp))
+                while c is not best:
+                    c = self._echo_wait.popleft()
             c.bus_t = stamp
             self._pairs.append((c.wall, stamp))
+            if len(self._pairs) > self.MAX_PAIRS:
+                del self._pairs[1:self.MAX_PAIRS // 2:2]  # thin the middle, keep the first
+
+    def _fit(self) -> tuple[float, float, float, float]:
+        """(slope, intercept, host0, bus0) of echo stamp against host send time."""
+        pairs = np.array(self._pairs, dtype=float)
+        h0, b0 = float(pairs[0, 0]), float(pairs[0, 1])
+        slope, icpt = np.polyfit(pairs[:, 0] - h0, pairs[:, 1] - b0, 1)
+        return float(slope), float(icpt), h0, b0
 
     def adapter_clock(self) -> dict[str, float] | None:
         """BUS mode: the adapter clock against the host's, from the SYNC echoes of this

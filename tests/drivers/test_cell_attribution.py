@@ -88,3 +88,48 @@ def test_cell_passes_its_plausibility_window_to_the_book(monkeypatch) -> None:
     cell._on_tpdo(0, FRESH, 999.0)  # 1 s off: a foreign clock under a 0.5 s window
     cell._on_tpdo(1, FRESH, 999.99)  # 10 ms before the SYNC: an older answer, dropped
     assert c.got == [FRESH, None]
+
+
+def test_bus_mode_files_by_the_sync_echo_in_the_adapters_clock() -> None:
+    from drivers.answers import StampMode
+
+    book = AnswerBook(N, mode=StampMode.BUS)
+    offset = -1.7e9 + 3.0  # the adapter's clock: its own epoch
+    period = 0.002
+    for k in range(12):  # echoes arrive in order: FIFO, and the clock fit learns
+        _, late = book.open(k, wall=1000.0 + k * period)
+        if late is not None:
+            book.close(late)
+        book.echo(offset + 1000.0 + k * period + 1e-5)
+    c12, late = book.open(12, wall=1000.0 + 12 * period)
+    book.close(late)
+    c13, late = book.open(13, wall=1000.0 + 13 * period)  # SYNC 12's echo was lost
+    assert late is c12
+    book.echo(offset + 1000.0 + 13 * period + 1e-5)  # SYNC 13's echo: not given to 12
+    assert c12.bus_t is None and c13.bus_t is not None
+    book.offer(0, FRESH, offset + 1000.0 + 13 * period + 3e-4)  # cycle 13's answer
+    assert c13.got[0] is FRESH and c12.got[0] is None
+    clock = book.adapter_clock()
+    assert clock is not None and abs(clock["offset_s"] - (offset + 1e-5)) < 1e-6
+    assert abs(clock["drift_ppm"]) < 1.0
+
+
+def test_arrival_mode_uses_an_answer_that_could_belong_to_two_cycles_in_neither() -> None:
+    from drivers.answers import StampMode
+
+    book = AnswerBook(N, mode=StampMode.ARRIVAL, max_latency_s=0.006)
+    c0, _ = book.open(0, wall=1000.000)
+    book.offer(0, FRESH, 1000.0005)  # drive 0 answered SYNC 0 in time
+    c1, late = book.open(1, wall=1000.002)  # drive 1 still owes SYNC 0's answer
+    assert late is c0
+    book.offer(0, FRESH, 1000.0025)  # drive 0 owes nothing older: SYNC 1's, surely
+    book.offer(1, LATE, 1000.0026)  # SYNC 0's late answer, or SYNC 1's? cannot tell
+    assert book.ambiguous == 1
+    assert c0.stale[1] and c1.stale[1] and c0.complete
+    assert book.close(c0) == [FRESH, None]  # the stale slot is never handed out
+    book.offer(1, FRESH, 1000.0031)  # a second frame before SYNC 2: SYNC 1's, surely
+    assert not c1.stale[1] and c1.got == [FRESH, FRESH]
+    c2, late = book.open(2, wall=1000.004)
+    book.close(late)
+    book.offer(0, FRESH, 1000.0045)
+    assert c2.got[0] is FRESH and book.ambiguous == 1
