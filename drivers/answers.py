@@ -22,16 +22,20 @@ send time, echo stamp) give the adapter clock's offset and drift
 (:meth:`AnswerBook.adapter_clock`).
 
 ``ARRIVAL``: the stamp is only when the host read the frame (slcan). What the protocol
-guarantees instead: a drive sends at most one TPDO per channel per SYNC, in order, and
-no answer is later than ``max_latency_s`` after its SYNC (after that the cycle is
-handed out without it anyway). A frame of drive i is filed to the only cycle it can
-answer: later than the last cycle it answered, its SYNC sent before the frame arrived,
-and at most ``max_latency_s`` before. When two cycles qualify (the answer to the older
-one is still owed when the newer SYNC left), the answer is *ambiguous*: it is used in
-neither, both are marked stale for drive i (their rows become invalid and ``stale``),
-and the older is taken as answered (a second frame before the next SYNC is then
-unambiguously the newer cycle's, which lifts its mark). Never a stale sample in a
-valid row.
+guarantees instead: every drive sends at most one TPDO per channel per SYNC, all answer
+at once, so the answers to one SYNC reach the wire as one *group* in arbitration order
+(lowest COB-ID first, ``rank``) before the next SYNC, and a serial adapter hands them
+on in that order; and no answer is later than ``max_latency_s`` after its SYNC (after
+that its cycle was handed out anyway). A frame whose rank is not above the last one's
+starts a new group (a drive that missed a SYNC does not shift the others). A group
+answers the next cycle after the previous group's whose SYNC went out before its first
+frame arrived and at most ``max_latency_s`` before. When two cycles qualify (the
+previous group's answers and this one both arrived after a later SYNC left: a whole
+SYNC's answers may have been lost), the group is *ambiguous*: its answers are used in
+neither cycle, both are marked stale for those drives (their rows become invalid and
+``stale``), the older is taken as answered, and the count goes to ``ambiguous``. Once
+the host reads a group before the next SYNC, the groups are tied to cycles again.
+Never a stale sample in a valid row.
 
 Drives are numbered 0..n-1 here, in the cell's joint order; the cell may add slots
 (its latch clock) after them.
@@ -95,6 +99,8 @@ class AnswerBook:
         SYNC is taken as a foreign clock (arrival order).
     :param mode: what frame stamps are (:class:`StampMode`).
     :param max_latency_s: ARRIVAL mode: no answer arrives later than this after its SYNC.
+    :param rank: ARRIVAL mode: each slot's place in a SYNC's answers on the wire (its
+        COB-ID); default the slot order.
     """
 
     HISTORY = 8  #: cycles remembered (closed ones too), for ARRIVAL and BUS filing
@@ -102,7 +108,8 @@ class AnswerBook:
     MAX_PAIRS = 4096  #: BUS: (host, echo) pairs kept for the fit (thinned beyond)
 
     def __init__(self, n: int, stamp_plausible_s: float = 10.0,
-                 mode: StampMode = StampMode.HOST, max_latency_s: float = 0.0) -> None:
+                 mode: StampMode = StampMode.HOST, max_latency_s: float = 0.0,
+                 rank: list[int] | None = None) -> None:
         self.n = n
         #: a stamp further than this (s) before the newest SYNC is taken as a foreign clock
         self.stamp_plausible_s = stamp_plausible_s
@@ -113,7 +120,14 @@ class AnswerBook:
         self._late: CycleAnswers | None = None
         self._newest_wall = -float("inf")
         self._history: deque[CycleAnswers] = deque(maxlen=self.HISTORY)
-        self._through = [-(1 << 62)] * n  # ARRIVAL: newest cycle each slot answered
+        self._rank = list(range(n)) if rank is None else list(rank)
+        if len(self._rank) != n:
+            raise ValueError(f"{len(self._rank)} ranks for {n} answer slots")
+        # ARRIVAL: the current group of answers: its cycle (oldest candidate), candidates
+        # and the last rank seen in it
+        self._group_k: int | None = None
+        self._group: list[CycleAnswers] = []
+        self._group_rank = 1 << 62
         self._echo_wait: deque[CycleAnswers] = deque()  # BUS: SYNCs whose echo is due
         self._pairs: list[tuple[float, float]] = []  # BUS: (wall at send, echo stamp)
         self.ambiguous = 0  #: answers that could belong to two cycles (used in neither)
@@ -218,23 +232,27 @@ class AnswerBook:
             self._cond.notify_all()
 
     def _offer_arrival(self, index: int, values: Any, stamp: float) -> None:
-        through = self._through[index]
-        cands = [c for c in self._history
-                 if c.k > through and c.wall <= stamp <= c.wall + self.max_latency_s]
+        rank = self._rank[index]
+        if rank <= self._group_rank:  # a new group: the answers to a later SYNC
+            base = -(1 << 62) if self._group_k is None else self._group_k
+            self._group = [c for c in self._history
+                           if c.k > base and c.wall <= stamp <= c.wall + self.max_latency_s]
+            if self._group:
+                self._group_k = self._group[0].k  # in order: the oldest that fits
+        self._group_rank = rank
+        cands = self._group
         if not cands:
-            self.dropped += 1
+            self.dropped += 1  # answers a SYNC older than the latency allows
             return
         if len(cands) == 1:
             c = cands[0]
-            self._through[index] = c.k
             if c.closed:
                 self.dropped += 1
                 return  # the late answer of a cycle handed out without it
             self._file(c, index, values)
             return
         self.ambiguous += 1
-        self._through[index] = cands[0].k  # in order: taken as the older one's answer
-        for c in cands:
+        for c in cands:  # could belong to any of them: used in none
             if c.closed or c.stale[index]:
                 continue
             if c.got[index] is not None:

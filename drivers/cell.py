@@ -319,9 +319,12 @@ class DriveCell:
             (i for i, d in enumerate(self.drives) if has_latch_time(d.od)), None)
         self._latch_raw = None
         extra = 0 if self._latch_drive is None else 1
+        rank = [0x180 + d.node_id for d in self.drives]  # the answers' order on the wire
+        if self._latch_drive is not None:
+            rank.append(0x280 + self.drives[self._latch_drive].node_id)
         self._answers = AnswerBook(  # nothing left open
             self.n + extra, self.STAMP_PLAUSIBLE_S, self._stamp_mode,
-            max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period)
+            max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period, rank=rank)
         try:
             for i, d in enumerate(self.drives):
                 d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter,

@@ -231,7 +231,13 @@ class SimCell:
         self.truth.append(k, self._t, st.q, st.dq, st.ddq, st.tau)
         wire = timestamp + self.ANSWER_LATENCY_S  # a hardware drive answers in time
         latch_us = round(self._t * 1e6) & 0xFFFFFFFF  # the drives' clock: SYNC-slaved
+        frames: list[tuple[int, bytes]] = []
         for d in drives:
             d.latch_us = latch_us
             d.on_sync()
-            wire += d.send_tpdos(wire, self._frame_s) * self._frame_s
+            d.send_tpdos(out=frames)
+        # every drive answers at once; arbitration puts the lowest COB-ID on the wire first
+        frames.sort(key=lambda f: f[0])
+        for cob_id, data in frames:
+            drives[0].send_stamped(cob_id, data, wire)
+            wire += self._frame_s

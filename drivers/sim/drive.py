@@ -285,7 +285,8 @@ class SimDrive:
             self._rebuild_pdos()
         self._sync_count += 1
 
-    def send_tpdos(self, wire_time: float = 0.0, frame_s: float = 0.0) -> int:
+    def send_tpdos(self, wire_time: float = 0.0, frame_s: float = 0.0,
+                   out: list[tuple[int, bytes]] | None = None) -> int:
         """Cell, on SYNC: send every due TPDO from the current mapping; returns frames sent.
 
         With ``wire_time`` (s, wall clock) the frames carry it as their time stamp, the
@@ -315,13 +316,19 @@ class SimDrive:
             if self._corrupt > 0:
                 self._corrupt -= 1
                 data = data[:-1] if len(data) > 1 else data + b"\xff"
-            if wire_time:
+            if out is not None:  # the cell puts them on the wire (in arbitration order)
+                out.append((channel.cob_id, bytes(data)))
+            elif wire_time:
                 self._send_stamped(channel.cob_id, data, wire_time + sent * frame_s)
             else:
                 self._network.send_message(channel.cob_id, data)
             sent += 1
         self.tpdo_sent += sent
         return sent
+
+    def send_stamped(self, cob_id: int, data: bytes, stamp: float) -> None:
+        """Send one frame carrying ``stamp`` (s) as its time stamp (see :meth:`send_tpdos`)."""
+        self._send_stamped(cob_id, data, stamp)
 
     def _send_stamped(self, cob_id: int, data: bytes, stamp: float) -> None:
         bus = self._network.bus

@@ -106,15 +106,37 @@ def fast(monkeypatch):
     monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 1.0)
 
 
+#: the master's bus in the cell tests: python-can's virtual bus (wire-time stamps), an
+#: adapter stamping on arrival a little late, one with its own drifting clock and echoes
+#: (tests/drivers/stampbus.py); the simulated drives are on plain ``virtual`` always
+MASTER_BUSES = {
+    "virtual": ("virtual", {}),
+    "arrival": ("test_arrival", {"delay_min_s": 0.05 / RATE, "delay_max_s": 0.3 / RATE,
+                                 "seed": 1}),
+    "skew": ("test_skew", {"offset_s": -0.25, "drift_ppm": 300.0}),
+}
+
+
+@pytest.fixture(params=sorted(MASTER_BUSES))
+def master_bus(request, channel, monkeypatch) -> BusSpec:
+    from drivers import interfaces
+
+    from . import stampbus
+
+    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    name, options = MASTER_BUSES[request.param]
+    return BusSpec(name, channel, options=options)
+
+
 @pytest.fixture
-def env(channel, fast):
+def env(channel, fast, master_bus):
     bus = BusSpec("virtual", channel)
     made = []
 
     def make(faults=(), **kw):
         sim = sim_cell.SimCell(bus, joints(), GSK_EDS, faults=sim_faults.FaultPlan(list(faults)))
         sniffer = Sniffer(channel)
-        cell = DriveCell(bus, joints(), GSK_EDS, guard=guard(), **kw)
+        cell = DriveCell(master_bus, joints(), GSK_EDS, guard=guard(), **kw)
         made.append((cell, sniffer, sim))
         return cell, sniffer, sim
 
@@ -190,10 +212,13 @@ def test_each_period_carries_one_answer_and_one_setpoint_per_drive_early(env):
     assert np.median(gaps) > 0.5 / RATE  # RPDOs early in the period, SYNC at its time
 
 
-def test_answers_processed_after_the_early_wait_still_count_for_their_cycle(env):
+def test_answers_processed_after_the_early_wait_still_count_for_their_cycle(env, master_bus):
     """The simulator's thread answers 0.8 periods after each SYNC (past EARLY_FRACTION),
     but its frames are stamped in time: every cycle stays open, is handed out after the
     next SYNC, and every row is valid and in order."""
+    if master_bus.interface == "test_arrival":
+        pytest.skip("stamped on arrival, answers read after the next SYNC are ambiguous by "
+                    "design (test_cell_stamps.py and test_cell_attribution.py cover that)")
     cell, _, sim = env()
     cell.start(RATE)
     step = sim.physics.step

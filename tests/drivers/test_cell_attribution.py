@@ -114,22 +114,41 @@ def test_bus_mode_files_by_the_sync_echo_in_the_adapters_clock() -> None:
     assert abs(clock["drift_ppm"]) < 1.0
 
 
-def test_arrival_mode_uses_an_answer_that_could_belong_to_two_cycles_in_neither() -> None:
+def test_arrival_mode_files_groups_of_answers_and_uses_an_ambiguous_one_in_neither() -> None:
     from drivers.answers import StampMode
 
     book = AnswerBook(N, mode=StampMode.ARRIVAL, max_latency_s=0.006)
     c0, _ = book.open(0, wall=1000.000)
-    book.offer(0, FRESH, 1000.0005)  # drive 0 answered SYNC 0 in time
-    c1, late = book.open(1, wall=1000.002)  # drive 1 still owes SYNC 0's answer
+    book.offer(0, FRESH, 1000.0005)  # SYNC 0's answers, in arbitration order
+    c1, late = book.open(1, wall=1000.002)
     assert late is c0
-    book.offer(0, FRESH, 1000.0025)  # drive 0 owes nothing older: SYNC 1's, surely
-    book.offer(1, LATE, 1000.0026)  # SYNC 0's late answer, or SYNC 1's? cannot tell
-    assert book.ambiguous == 1
-    assert c0.stale[1] and c1.stale[1] and c0.complete
-    assert book.close(c0) == [FRESH, None]  # the stale slot is never handed out
-    book.offer(1, FRESH, 1000.0031)  # a second frame before SYNC 2: SYNC 1's, surely
-    assert not c1.stale[1] and c1.got == [FRESH, FRESH]
+    book.offer(1, LATE, 1000.0021)  # drive 1's, read after SYNC 1 left: still group 0
+    assert c0.got == [FRESH, LATE] and c0.complete and book.ambiguous == 0
+    book.close(c0)
+    book.offer(0, FRESH, 1000.0025)  # a new group (rank not above): SYNC 1's
+    assert c1.got[0] is FRESH  # drive 1 missed SYNC 1: nothing shifts
     c2, late = book.open(2, wall=1000.004)
     book.close(late)
-    book.offer(0, FRESH, 1000.0045)
-    assert c2.got[0] is FRESH and book.ambiguous == 1
+    c3, _ = book.open(3, wall=1000.006)
+    # SYNC 2's answers read only after SYNC 3 left: SYNC 2's, or SYNC 3's if every
+    # answer to SYNC 2 was lost? cannot tell
+    book.offer(0, STALE, 1000.0062)
+    book.offer(1, STALE, 1000.0063)
+    assert book.ambiguous == 2
+    assert c2.stale == [True, True] and c3.stale == [True, True] and c2.complete
+    assert book.close(c2) == [None, None]  # never handed out as valid
+    c4, late = book.open(4, wall=1000.008)
+    assert late is c3
+    book.offer(0, FRESH, 1000.0081)  # read before SYNC 5: SYNC 3's (the group after 2's)?
+    # no: groups after the ambiguous one count from its oldest candidate (SYNC 2), so
+    # this group is SYNC 3's or SYNC 4's: still ambiguous until the host catches up
+    assert book.ambiguous == 3
+    book.close(c3)
+    book.offer(0, FRESH, 1000.0095)  # SYNC 4's, read before SYNC 5: tied again
+    book.offer(1, FRESH, 1000.0096)
+    assert c4.got == [FRESH, FRESH] and not any(c4.stale)  # so the group before was 3's
+    c5, late = book.open(5, wall=1000.010)
+    book.close(late)
+    book.offer(0, FRESH, 1000.0101)  # the next group: SYNC 5's
+    book.offer(1, FRESH, 1000.0102)
+    assert c5.got == [FRESH, FRESH] and not any(c5.stale) and book.ambiguous == 3
