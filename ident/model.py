@@ -27,16 +27,17 @@ import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio
 
+from dynid_fixtures import cell_dir
 from ident.errors import ModelError
 
 log = logging.getLogger(__name__)
 
-FIXTURES: Path = Path(__file__).resolve().parent.parent / "fixtures"
-DEFAULT_URDF: Path = FIXTURES / "rh06" / "rh06.urdf"
+DEFAULT_URDF: Path = cell_dir() / "rh06.urdf"
 
 #: Frame names preferred as the tool centre point, in order of preference.
 TCP_NAMES: tuple[str, ...] = ("tcp", "tool0", "flange")
@@ -231,3 +232,11 @@ def load_robot(
         tcp_frame=_tcp_frame(model),
         locked=tuple(used),
     )
+
+
+def load(path: str | Path, method: str | None = None, *, urdf: str | Path | None = None) -> Any:
+    """The identified :class:`ident.dynmodel.DynamicModel` of a ``result.json``
+    (see :func:`ident.dynmodel.load`)."""
+    from ident.dynmodel import load as _load
+
+    return _load(path, method, urdf=urdf)
