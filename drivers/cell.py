@@ -15,6 +15,7 @@ caller's thread. Any fault ends in a quick stop of every drive and the matching
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -28,7 +29,7 @@ from types import TracebackType
 import can
 import numpy as np
 
-from drivers.answers import AnswerBook, CycleAnswers
+from drivers.answers import AnswerBook, CycleAnswers, StampMode
 from drivers.bushealth import BusHealth, silent_bus_message
 from drivers.cia402 import (
     Cia402Drive,
@@ -47,13 +48,14 @@ from drivers.errors import (
     EmergencyReceived,
     SdoError,
     StopRequested,
+    TorqueClipped,
     UnsafeSetpoint,
 )
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
-from drivers.interfaces import open_bus
+from drivers.interfaces import backend_class, open_bus
 from drivers.interfaces.candump import CandumpListener, LoggedNetwork
-from drivers.pdo import TpdoValues
+from drivers.pdo import TpdoValues, has_latch_time
 from drivers.realtime import realtime_interpreter
 from drivers.rtprio import check_permitted, fifo_priority
 from drivers.spec import BusSpec, JointSpec
@@ -93,6 +95,17 @@ class CycleSample:
     tau: np.ndarray  # (n,) N·m from the torque model, NaN where missing
     status: np.ndarray  # (n,) uint16 statusword (last known where missing)
     valid: bool  # every drive answered in this cycle
+    #: s, the reference drive's own clock (0x1013) when it latched this sample, relative to
+    #: run()'s first latch; NaN when the cell has no latch clock or its TPDO2 is missing
+    t_latch: float = math.nan
+    #: s, this cycle's SYNC stamp on the bus (its own echo, adapter clock), relative to
+    #: run()'s first; NaN without echoes
+    t_bus: float = math.nan
+    #: an answer of this cycle could also belong to the next or previous SYNC (arrival
+    #: stamps): it is not used, and the sample is not valid
+    stale: bool = False
+    #: a drive's current / torque reading sat at its clipping limit in this cycle
+    clipped: bool = False
 
 
 @dataclass(frozen=True)
@@ -133,6 +146,10 @@ class DriveCell:
     #: its stamp; stamps further off are taken as not wall-clock (device clocks) and fall
     #: back to arrival order (see :mod:`drivers.answers`).
     STAMP_PLAUSIBLE_S: float = 10.0
+    #: ARRIVAL stamps (slcan): no answer arrives later than this many periods after its
+    #: SYNC; an answer later than that would be filed to a newer cycle. Generous: after a
+    #: lost answer, frames stay ambiguous (rows invalid) until it has expired
+    ARRIVAL_LATENCY_PERIODS: float = 3.0
     #: of the period after SYNC: a cycle complete by then is handed out at once, before
     #: the next setpoint is written; one that is not stays open for late answers
     EARLY_FRACTION: float = 0.5
@@ -140,6 +157,9 @@ class DriveCell:
     #: SYNC) are waited for this long before the cycle is handed out with what it has
     LATE_FRACTION: float = 0.5
     MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
+    #: consecutive cycles a drive's current / torque may sit at its clipping limit before
+    #: the run stops with TorqueClipped (each such row is flagged ``clipped`` anyway)
+    MAX_CLIPPED_CYCLES: int = 20
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
     #: GIL switch interval (s) while :meth:`run` runs (None: the interpreter's, 5 ms): a
@@ -205,10 +225,17 @@ class DriveCell:
         self._fault: DriveError | None = None
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
-        self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S)
+        self._stamp_mode = self._mode_of(bus)
+        self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S, self._stamp_mode)
         self._sync_value = 0
         self._targets: list[int] = []
         self._ramps_done = False
+        self._latch_drive: int | None = None  # index of the drive that sends 0x1013
+        self._latch_raw: int | None = None  # last latch time seen (µs, wrapping)
+        self._latch_acc = 0  # unwrapped latch time (µs)
+        #: master-stall fault (tests, ``--inject master_stall``): seconds the SYNC loop
+        #: sleeps before cycle k (0-based), or None for none
+        self.master_stall: Callable[[int], float] | None = None
 
     # ------------------------------------------------------------------ life cycle
     def __enter__(self) -> DriveCell:
@@ -222,6 +249,35 @@ class DriveCell:
     ) -> None:
         self.shutdown()
 
+    @staticmethod
+    def _mode_of(bus: BusSpec) -> StampMode:
+        """How TPDOs are filed on this bus: by the SYNC's own echo where the backend
+        gives one, by arrival rules where stamps are arrival times, else by host time."""
+        try:
+            cls = backend_class(bus.interface)
+        except ConfigurationError:
+            return StampMode.HOST  # connect() will say what is wrong with the name
+        if cls.STAMPS == "arrival":
+            return StampMode.ARRIVAL
+        if cls.OWN_ECHO and bus.options.get("receive_own_messages", True):
+            return StampMode.BUS
+        return StampMode.HOST
+
+    @property
+    def stamp_mode(self) -> StampMode:
+        """How this cell files TPDOs to SYNC cycles (:class:`drivers.answers.StampMode`)."""
+        return self._stamp_mode
+
+    @property
+    def ambiguous_answers(self) -> int:
+        """Answers of the last run that could belong to two cycles (used in neither)."""
+        return self._answers.ambiguous
+
+    def adapter_clock(self) -> dict[str, float] | None:
+        """The adapter clock's offset and drift against the host's, from the SYNC echoes
+        of the last run (:meth:`AnswerBook.adapter_clock`); None without echoes."""
+        return self._answers.adapter_clock()
+
     @property
     def n(self) -> int:
         return len(self.joints)
@@ -232,7 +288,11 @@ class DriveCell:
             return
         if self._closed:
             raise DriveError("this drive cell was shut down; create a new one")
-        bus = open_bus(self.bus_spec)
+        spec = self.bus_spec
+        if self._stamp_mode == StampMode.BUS:  # the SYNC's own stamp comes back as an echo
+            spec = dataclasses.replace(spec, options={**spec.options,
+                                                      "receive_own_messages": True})
+        bus = open_bus(spec)
         network = LoggedNetwork(bus)
         if self.candump_path is not None:
             try:
@@ -246,10 +306,13 @@ class DriveCell:
                                  f"the CAN bus ({spec.interface} {spec.channel!r})")
         network.listeners.append(self._health)  # type: ignore[arg-type]
         if self._candump is not None:
+            self._candump.skip_echoes = self._stamp_mode == StampMode.BUS
             network.candump = self._candump
             network.listeners.append(self._candump)  # type: ignore[arg-type]
         network.connect()
         self.network = network
+        if self._stamp_mode == StampMode.BUS:
+            network.subscribe(SYNC_COB_ID, self._on_sync_echo)
         for j in self.joints:
             drive = Cia402Drive(
                 network, j, j.eds if j.eds is not None else self.eds,
@@ -288,6 +351,15 @@ class DriveCell:
         self._health.stop_counting()
         self._raise_pending()  # bus-off / error-passive seen while booting
 
+    @property
+    def t_source(self) -> str:
+        """Where :attr:`CycleSample.t_latch` comes from (SESSION_FORMAT ``timing.t_source``):
+        ``"drive_latch"`` when a drive can send its 0x1013 latch time (known after
+        :meth:`connect`), else ``"master_clock"`` (only :attr:`CycleSample.t`)."""
+        if any(has_latch_time(d.od) for d in self.drives):
+            return "drive_latch"
+        return "master_clock"
+
     def start(self, rate_hz: float) -> None:
         """Configure every drive for CSP at ``rate_hz`` and enable operation.
 
@@ -305,7 +377,18 @@ class DriveCell:
         check_permitted(self.RT_PRIORITY)
         self.connect()
         assert self.network is not None and self._watchdog is not None
-        self._answers = AnswerBook(self.n, self.STAMP_PLAUSIBLE_S)  # nothing left open
+        # the cell's clock: the first drive that can send its latch time sends it (TPDO2);
+        # one drive only, as every extra frame per SYNC costs bus time
+        self._latch_drive = next(
+            (i for i, d in enumerate(self.drives) if has_latch_time(d.od)), None)
+        self._latch_raw = None
+        extra = 0 if self._latch_drive is None else 1
+        rank = [0x180 + d.node_id for d in self.drives]  # the answers' order on the wire
+        if self._latch_drive is not None:
+            rank.append(0x280 + self.drives[self._latch_drive].node_id)
+        self._answers = AnswerBook(  # nothing left open
+            self.n + extra, self.STAMP_PLAUSIBLE_S, self._stamp_mode,
+            max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period, rank=rank)
         self._ramps_done = False
         try:
             # every identity checked before anything is written, then each DCF downloaded
@@ -313,7 +396,8 @@ class DriveCell:
             for d, plan in zip(self.drives, plans, strict=True):
                 commission(d, plan)
             for i, d in enumerate(self.drives):
-                d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
+                d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter,
+                            latch_time=i == self._latch_drive)
                 for text in d.notes:
                     self._keep_warning(d.node_id, "units", text)
                 for text in configure_supervision(
@@ -322,6 +406,8 @@ class DriveCell:
                         counts_per_unit=d.units.counts_per_unit, consumer=self._consumer_subs):
                     self._keep_warning(d.node_id, "supervision", text)
                 d.tpdo_listener = partial(self._on_tpdo, i)
+                if i == self._latch_drive:
+                    d.latch_listener = self._on_latch
             for d in self.drives:
                 d.node.nmt.state = "OPERATIONAL"
             self._watchdog.arm()
@@ -356,6 +442,11 @@ class DriveCell:
             counts = d.encoder.update(tp.position if tp is not None else d.sdo_read(0x6064))
             q[i] = d.encoder.to_joint(counts)
         return q
+
+    def torque_chains(self) -> list[dict[str, object]]:
+        """Per drive, after :meth:`start`: its torque model and where each value came from
+        (:meth:`Cia402Drive.torque_chain`)."""
+        return [d.torque_chain() for d in self.drives]
 
     def torque_sources(self) -> tuple[str, ...]:
         """Per drive: ``"current"`` | ``"torque"`` | ``"none"`` (after :meth:`start`)."""
@@ -399,6 +490,22 @@ class DriveCell:
 
     def _on_tpdo(self, index: int, values: TpdoValues, stamp: float) -> None:
         self._answers.offer(index, values, stamp)
+
+    def _on_sync_echo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._answers.echo(timestamp)  # only this master sends SYNC on this bus
+
+    def _on_latch(self, us: int, stamp: float) -> None:
+        self._answers.offer(self.n, us, stamp)  # the book's extra slot after the drives
+
+    def _unwrap_latch(self, raw: int) -> int:
+        """Latch time ``raw`` (µs, 32-bit wrapping) -> unwrapped µs (cycles in order)."""
+        if self._latch_raw is None:
+            self._latch_acc = raw
+        else:
+            delta = (raw - self._latch_raw) & 0xFFFFFFFF
+            self._latch_acc += delta - (1 << 32) if delta >= 1 << 31 else delta
+        self._latch_raw = raw
+        return self._latch_acc
 
     # -------------------------------------------------------------------- sending
     def _send(self, can_id: int, data: bytes) -> None:
@@ -513,25 +620,50 @@ class DriveCell:
         jitter: list[float] = []
         lost = invalid = done = 0
         missing = np.zeros(n, dtype=int)
+        clipping = np.zeros(n, dtype=int)
         prev_cmd = self.guard.last
         t_first = 0.0
+        bus_first: float | None = None
+        latch_first: int | None = None
         next_t = time.perf_counter() + period
         handing_out = False  # an exception from in there must not hand out again
+        stall = self.master_stall
 
         def hand_out(c: CycleAnswers) -> None:
-            nonlocal done, invalid, missing, prev_cmd, handing_out
+            nonlocal done, invalid, missing, clipping, prev_cmd, handing_out
+            nonlocal latch_first, bus_first
             got = book.close(c)
             handing_out = True
             q_cmd = c.q_cmd
             assert q_cmd is not None
-            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got)
+            t_latch = math.nan
+            if self._latch_drive is not None:
+                raw = got.pop()
+                if raw is not None:
+                    us = self._unwrap_latch(int(raw))
+                    if latch_first is None:
+                        latch_first = us
+                    t_latch = (us - latch_first) * 1e-6
+            t_bus = math.nan
+            if c.bus_t is not None:
+                if bus_first is None:
+                    bus_first = c.bus_t
+                t_bus = c.bus_t - bus_first
+            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got, t_latch, t_bus,
+                                  c.any_stale)
             done += 1
             invalid += not sample.valid
             missing = np.where([g is None for g in got], missing + 1, 0)
+            clipping = np.where([g is not None and d.clipped(g)
+                                 for d, g in zip(self.drives, got, strict=True)],
+                                clipping + 1, 0)
+            if clipping.any():
+                sample = dataclasses.replace(sample, clipped=True)
             on_sample(sample)
             self._check_alive()  # a hook that blocked past the drives' patience ends it
             self._watchdog.check()  # type: ignore[union-attr]
             self._check(sample, prev_cmd, missing)
+            self._check_clipping(clipping)
             prev_cmd = q_cmd
             if progress is not None:
                 progress(c.k + 1, n_cycles)
@@ -557,6 +689,8 @@ class DriveCell:
             q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
             next_t = time.perf_counter() + period
             for k in range(n_cycles):
+                if stall is not None and (pause := stall(k)) > 0:
+                    time.sleep(pause)  # the injected fault: the master is late
                 now = time.perf_counter()
                 if now < next_t:
                     self._wake.wait(next_t - now)
@@ -607,8 +741,9 @@ class DriveCell:
         return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),
                           float(np.abs(j).max()))
 
-    def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None]
-                ) -> CycleSample:
+    def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None],
+                t_latch: float = math.nan, t_bus: float = math.nan,
+                stale: bool = False) -> CycleSample:
         n = self.n
         q = np.full(n, np.nan)
         enc = np.zeros(n, dtype=np.int64)
@@ -625,7 +760,8 @@ class DriveCell:
             a.setflags(write=False)
         qc = q_cmd.copy()
         qc.setflags(write=False)
-        return CycleSample(k, t, qc, q, enc, cur, tau, status, all(v is not None for v in got))
+        valid = all(v is not None for v in got) and not stale
+        return CycleSample(k, t, qc, q, enc, cur, tau, status, valid, t_latch, t_bus, stale)
 
     def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
         """After a sample was handed out: FAULT, pending faults, following error."""
@@ -658,6 +794,16 @@ class DriveCell:
             err = d.following_error(float(s.q[i]), float(s.q_cmd[i]), prev, int(s.status[i]))
             if err is not None:
                 raise err
+
+    def _check_clipping(self, clipping: np.ndarray) -> None:
+        for i, d in enumerate(self.drives):
+            if clipping[i] > self.MAX_CLIPPED_CYCLES:
+                what = "torque" if d.layout and d.layout.torque_source == "torque" else "current"
+                raise TorqueClipped(
+                    f"drive {d.node_id} ({d.joint.name}): its {what} reading sat at the "
+                    f"clipping limit ({d.clip_raw / 10:g} % of rated) for {clipping[i]} "
+                    "cycles; the torques would be false",
+                    node_id=d.node_id, cycles=int(clipping[i]))
 
     # ----------------------------------------------------------------- stopping
     def quick_stop_all(self, *, by_rpdo: bool = True, fault: bool = True) -> None:

@@ -129,6 +129,9 @@ class SimDrive:
         self._sync_count = 0
         self._last_sent: dict[int, bytes] = {}
         self.tpdo_sent = 0  #: TPDO frames sent so far
+        #: 0x1013 high resolution time stamp (µs, wraps at 2**32): the drive's own clock at
+        #: the last SYNC, when it latched the actual values its TPDOs carry (set by the cell)
+        self.latch_us = 0
         self._dynamic: dict[tuple[int, int], Callable[[], int]] = {
             (0x6041, 0): lambda: self.statusword,
             (0x6061, 0): lambda: self._mode,
@@ -138,6 +141,7 @@ class SimDrive:
             (0x6078, 0): lambda: self._current_pm,
             (0x603F, 0): lambda: self._error_code,
             (0x1001, 0): lambda: self._error_register,
+            (0x1013, 0): lambda: self.latch_us,
         }
         self._closed = False
         self.node = SimNode(node_id, od, self._after_write)
@@ -283,6 +287,8 @@ class SimDrive:
         st = self._state
         powered = st in _POWERED
         tau_motor = tau / (spec.direction * spec.gear_ratio * spec.efficiency) if powered else 0.0
+        if self._max_torque_nm > 0.0:  # the drive limits its torque (0x6072): readings clip
+            tau_motor = max(-self._max_torque_nm, min(self._max_torque_nm, tau_motor))
         if self._rated_current_a > 0.0:
             amps = tau_motor / spec.kt_nm_per_a
             self._current_pm = _int16(1000.0 * amps / self._rated_current_a)
@@ -307,7 +313,8 @@ class SimDrive:
             self._rebuild_pdos()
         self._sync_count += 1
 
-    def send_tpdos(self, wire_time: float = 0.0, frame_s: float = 0.0) -> int:
+    def send_tpdos(self, wire_time: float = 0.0, frame_s: float = 0.0,
+                   out: list[tuple[int, bytes]] | None = None) -> int:
         """Cell, on SYNC: send every due TPDO from the current mapping; returns frames sent.
 
         With ``wire_time`` (s, wall clock) the frames carry it as their time stamp, the
@@ -337,13 +344,19 @@ class SimDrive:
             if self._corrupt > 0:
                 self._corrupt -= 1
                 data = data[:-1] if len(data) > 1 else data + b"\xff"
-            if wire_time:
+            if out is not None:  # the cell puts them on the wire (in arbitration order)
+                out.append((channel.cob_id, bytes(data)))
+            elif wire_time:
                 self._send_stamped(channel.cob_id, data, wire_time + sent * frame_s)
             else:
                 self._network.send_message(channel.cob_id, data)
             sent += 1
         self.tpdo_sent += sent
         return sent
+
+    def send_stamped(self, cob_id: int, data: bytes, stamp: float) -> None:
+        """Send one frame carrying ``stamp`` (s) as its time stamp (see :meth:`send_tpdos`)."""
+        self._send_stamped(cob_id, data, stamp)
 
     def _send_stamped(self, cob_id: int, data: bytes, stamp: float) -> None:
         bus = self._network.bus
@@ -575,7 +588,7 @@ class SimDrive:
             self._pdo_dirty = True
         elif index == 0x1005 and self._on_sync_cobid is not None:
             self._on_sync_cobid()
-        if index in (0x6065, 0x6066, 0x6075, 0x6076, 0x605A, 0x6084, 0x6085):
+        if index in (0x6065, 0x6066, 0x6072, 0x6075, 0x6076, 0x605A, 0x6084, 0x6085):
             self._refresh_cache()
 
     # ------------------------------------------------------------------ helpers
@@ -615,6 +628,8 @@ class SimDrive:
         self._qs_option = self._read(0x605A, 0) if 0x605A in od else 2
         self._rated_current_a = self._read(0x6075, 0) / 1000.0 if 0x6075 in od else 0.0
         self._rated_torque_nm = self._read(0x6076, 0) / 1000.0 if 0x6076 in od else 0.0
+        max_pm = self._read(0x6072, 0) if 0x6072 in od else 0
+        self._max_torque_nm = max_pm / 1000.0 * self._rated_torque_nm
         decel = self._read(0x6085, 0) / self._counts_per_rad if 0x6085 in od else 0.0
         if decel <= 0.0:
             decel = spec.ddq_max or DEFAULT_QUICK_STOP_DECEL
