@@ -18,7 +18,8 @@ Order of work (nothing reaches a bus before step 3):
    the session is safely written.
 
 Stop reasons: ``completed``, ``heartbeat_lost``, ``emergency``, ``drive_fault``,
-``following_error``, ``bus_error``, ``stop_requested`` (Ctrl-C, SIGTERM or
+``following_error``, ``master_stalled``, ``bus_off``, ``bus_error_passive``, ``bus_error``,
+``stop_requested`` (Ctrl-C, SIGTERM or
 :meth:`Recording.request_stop`), ``unsafe_setpoint``, ``drive_error``, ``error`` (a
 crash in our own code), ``interrupted`` (a KeyboardInterrupt that escaped the cell),
 ``journal_failed`` (the disk stopped taking samples: the motion is stopped rather than
@@ -81,6 +82,9 @@ STOP_REASONS = (
     "emergency",
     "drive_fault",
     "following_error",
+    "master_stalled",
+    "bus_off",
+    "bus_error_passive",
     "bus_error",
     "stop_requested",
     "unsafe_setpoint",
@@ -102,6 +106,9 @@ def stop_reason_for(exc: BaseException) -> str:
         (de.EmergencyReceived, "emergency"),
         (de.DriveFaulted, "drive_fault"),
         (de.FollowingError, "following_error"),
+        (de.MasterStalled, "master_stalled"),
+        (de.BusOff, "bus_off"),
+        (de.BusErrorPassive, "bus_error_passive"),
         (de.BusError, "bus_error"),
         (de.StopRequested, "stop_requested"),
         (de.UnsafeSetpoint, "unsafe_setpoint"),
@@ -196,6 +203,7 @@ def _session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
         "source": "daq",
         "config": str(cfg.path),
         "margin": cfg.margin,
+        "supervision": _jsonable(cfg.supervision),
         "simulated": plan.request.sim,
         "inject": list(plan.request.inject),
     }
@@ -271,6 +279,7 @@ class Recording:
         self._lost = 0
         self._invalid = 0
         self._last_cycle: int | None = None
+        self._torque_chains: list[dict[str, Any]] = []
         self._last_t = math.inf
         self.n_cycles = 0
         self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
@@ -376,13 +385,21 @@ class Recording:
                         guard=guard,
                         heartbeat_period_ms=cfg.heartbeat_period_ms,
                         candump=req.candump,
+                        supervision=cfg.supervision,
                     )
                 )
                 # the cell's own timeout is a class attribute: the config's wins
                 self.cell.HEARTBEAT_TIMEOUT_S = cfg.heartbeat_timeout_ms / 1000.0
+                self.cell.RT_PRIORITY = cfg.rt_priority
                 if self._stop_reason is not None:
                     self.cell.request_stop(self._stop_reason)
                 self.cell.connect()
+                if req.inject:
+                    from drivers.sim.faults import MasterStall
+
+                    stall = MasterStall.parse(",".join(req.inject))
+                    if stall:
+                        self.cell.master_stall = stall
                 q_now = np.asarray(self.cell.positions(), dtype=float)
                 approach = point_to_point(q_now, plan.trajectory.start_pose, lim,
                                           cfg.approach_speed)
@@ -395,10 +412,13 @@ class Recording:
                     plan.journal, n, cfg.rate_hz,
                     header={"session": _session_meta(plan, bus),
                             "joint_names": list(cfg.joint_names),
-                            "n_cycles_planned": self.n_cycles},
+                            "n_cycles_planned": self.n_cycles,
+                            "t_source": str(getattr(self.cell, "t_source", "master_clock"))},
                 )
                 stack.callback(journal.close)
                 self.cell.start(cfg.rate_hz)
+                chains = getattr(self.cell, "torque_chains", None)
+                self._torque_chains = list(chains()) if chains is not None else []
                 progress = _Progress(self.n_cycles, req.progress)
                 stack.callback(progress.close)
                 last = len(phases) - 1
@@ -445,6 +465,11 @@ class Recording:
         self._write_truth()
         return self._finish(journal, stop_reason, stop_detail, error)
 
+    def _drive_warnings(self) -> list[dict[str, Any]]:
+        """What the cell kept as warnings (EMCY warnings, supervision it lacks), JSON-ready."""
+        kept = getattr(self.cell, "warnings", None) or []
+        return [_jsonable(dict(w)) for w in kept]
+
     def _finish(
         self, journal: Any, stop_reason: str, stop_detail: str, error: BaseException | None
     ) -> RecordResult:
@@ -458,10 +483,28 @@ class Recording:
             return res
         if journal.error is not None:
             res.stop_detail += f" (journal writer failed: {journal.error})"
+        extra: dict[str, Any] = {"n_cycles_planned": self.n_cycles,
+                                 "drive_warnings": self._drive_warnings()}
+        timing: dict[str, Any] = {}
+        if self.cell is not None:
+            ambiguous = getattr(self.cell, "ambiguous_answers", None)
+            if isinstance(ambiguous, int):
+                timing["ambiguous_answers"] = ambiguous
+            clock_of = getattr(self.cell, "adapter_clock", None)
+            clock = clock_of() if callable(clock_of) else None
+            if clock:
+                timing["adapter_clock"] = _jsonable(clock)
+        if timing:
+            extra["timing"] = timing
+        if self._torque_chains:  # what start() found in the drives joins each joint's entry
+            joints = _session_meta(plan, plan.request.config.bus)["joints"]
+            for entry, chain in zip(joints, self._torque_chains, strict=False):
+                entry.update(_jsonable(chain))
+            extra["joints"] = joints
         try:
             res.rows = session_from_journal(
                 plan.journal, out, stop_reason=stop_reason, stop_detail=stop_detail,
-                extra_meta={"n_cycles_planned": self.n_cycles},
+                extra_meta=extra,
             )
         except JournalError as exc:
             if "no complete batch" in str(exc):

@@ -15,6 +15,7 @@ caller's thread. Any fault ends in a quick stop of every drive and the matching
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -26,35 +27,55 @@ from pathlib import Path
 from types import TracebackType
 
 import can
-import canopen
 import numpy as np
 
-from drivers.answers import AnswerBook, CycleAnswers
+from drivers.answers import AnswerBook, CycleAnswers, StampMode
+from drivers.bushealth import BusHealth, silent_bus_message
 from drivers.cia402 import (
     Cia402Drive,
     Controlword,
     State,
     state_from_statusword,
 )
-from drivers.emcy import explain
+from drivers.commissioning import commission, prepare_drive
+from drivers.emcy import decode
 from drivers.errors import (
     BusError,
+    BusSilent,
     ConfigurationError,
     DriveError,
     DriveFaulted,
     EmergencyReceived,
+    SdoError,
     StopRequested,
+    TorqueClipped,
     UnsafeSetpoint,
 )
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
-from drivers.interfaces import open_bus
+from drivers.interfaces import backend_class, open_bus
 from drivers.interfaces.candump import CandumpListener, LoggedNetwork
-from drivers.pdo import TpdoValues
+from drivers.pdo import TpdoValues, has_latch_time
 from drivers.realtime import realtime_interpreter
+from drivers.rtprio import check_permitted, fifo_priority
 from drivers.spec import BusSpec, JointSpec
+from drivers.supervision import (
+    EmcyClass,
+    EmcyPolicy,
+    MasterWatch,
+    SupervisionSpec,
+    configure_supervision,
+    decode_register,
+    describe_emcy,
+    release_consumer,
+    stop_settled,
+)
 
 __all__ = ["CycleSample", "DriveCell", "RunSummary"]
+
+
+def ids_of(joints: Sequence[JointSpec]) -> list[int]:
+    return [j.node_id for j in joints]
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +95,17 @@ class CycleSample:
     tau: np.ndarray  # (n,) N·m from the torque model, NaN where missing
     status: np.ndarray  # (n,) uint16 statusword (last known where missing)
     valid: bool  # every drive answered in this cycle
+    #: s, the reference drive's own clock (0x1013) when it latched this sample, relative to
+    #: run()'s first latch; NaN when the cell has no latch clock or its TPDO2 is missing
+    t_latch: float = math.nan
+    #: s, this cycle's SYNC stamp on the bus (its own echo, adapter clock), relative to
+    #: run()'s first; NaN without echoes
+    t_bus: float = math.nan
+    #: an answer of this cycle could also belong to the next or previous SYNC (arrival
+    #: stamps): it is not used, and the sample is not valid
+    stale: bool = False
+    #: a drive's current / torque reading sat at its clipping limit in this cycle
+    clipped: bool = False
 
 
 @dataclass(frozen=True)
@@ -99,6 +131,11 @@ class DriveCell:
     :param candump: record every frame to this ``.log`` / ``.blf`` / ``.asc`` file.
     :param sync_counter: 0: SYNC without data; 2..240: CiA 301 counter byte with this
         overflow value (written to 0x1019 of every drive).
+    :param supervision: the master heartbeat, what the drives do when it stops, the quick
+        stop, the EMCY policy (:mod:`drivers.supervision`; default :class:`SupervisionSpec`).
+
+    Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
+    :attr:`warnings`, one dict each, for the session's metadata.
     """
 
     HEARTBEAT_TIMEOUT_S: float = 0.2  #: a drive silent longer than this is lost
@@ -109,6 +146,10 @@ class DriveCell:
     #: its stamp; stamps further off are taken as not wall-clock (device clocks) and fall
     #: back to arrival order (see :mod:`drivers.answers`).
     STAMP_PLAUSIBLE_S: float = 10.0
+    #: ARRIVAL stamps (slcan): no answer arrives later than this many periods after its
+    #: SYNC; an answer later than that would be filed to a newer cycle. Generous: after a
+    #: lost answer, frames stay ambiguous (rows invalid) until it has expired
+    ARRIVAL_LATENCY_PERIODS: float = 3.0
     #: of the period after SYNC: a cycle complete by then is handed out at once, before
     #: the next setpoint is written; one that is not stays open for late answers
     EARLY_FRACTION: float = 0.5
@@ -116,6 +157,9 @@ class DriveCell:
     #: SYNC) are waited for this long before the cycle is handed out with what it has
     LATE_FRACTION: float = 0.5
     MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
+    #: consecutive cycles a drive's current / torque may sit at its clipping limit before
+    #: the run stops with TorqueClipped (each such row is flagged ``clipped`` anyway)
+    MAX_CLIPPED_CYCLES: int = 20
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
     #: GIL switch interval (s) while :meth:`run` runs (None: the interpreter's, 5 ms): a
@@ -124,6 +168,9 @@ class DriveCell:
     #: freeze and disable the garbage collector while :meth:`run` runs (a full collection
     #: pauses every thread for tens of ms); see :mod:`drivers.realtime`.
     FREEZE_GC: bool = True
+    #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
+    #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
+    RT_PRIORITY: int = 0
 
     def __init__(
         self,
@@ -135,6 +182,7 @@ class DriveCell:
         heartbeat_period_ms: int = 50,
         candump: Path | None = None,
         sync_counter: int = 0,
+        supervision: SupervisionSpec | None = None,
     ) -> None:
         self.bus_spec = bus
         self.joints = tuple(joints)
@@ -149,6 +197,17 @@ class DriveCell:
             )
         if sync_counter and not 2 <= sync_counter <= 240:
             raise ConfigurationError(f"SYNC counter overflow must be 2..240, got {sync_counter}")
+        self.supervision = supervision if supervision is not None else SupervisionSpec()
+        if self.supervision.master_node_id in ids:
+            raise ConfigurationError(
+                f"the master's heartbeat node id {self.supervision.master_node_id} is also a "
+                "drive's node id")
+        self.emcy_policy = EmcyPolicy(self.supervision.emcy_stop_mask)
+        #: warnings kept for the session: {"node_id", "kind", "text", ...}
+        self.warnings: list[dict[str, object]] = []
+        self._master: MasterWatch | None = None  # drivers.supervision
+        self._consumer_subs: dict[int, int] = {}  # node id -> 0x1016 sub-index written
+        self._health: BusHealth | None = None
         self.eds = Path(eds)
         self.guard = guard
         self.heartbeat_period_ms = int(heartbeat_period_ms)
@@ -166,9 +225,17 @@ class DriveCell:
         self._fault: DriveError | None = None
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
-        self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S)
+        self._stamp_mode = self._mode_of(bus)
+        self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S, self._stamp_mode)
         self._sync_value = 0
         self._targets: list[int] = []
+        self._ramps_done = False
+        self._latch_drive: int | None = None  # index of the drive that sends 0x1013
+        self._latch_raw: int | None = None  # last latch time seen (µs, wrapping)
+        self._latch_acc = 0  # unwrapped latch time (µs)
+        #: master-stall fault (tests, ``--inject master_stall``): seconds the SYNC loop
+        #: sleeps before cycle k (0-based), or None for none
+        self.master_stall: Callable[[int], float] | None = None
 
     # ------------------------------------------------------------------ life cycle
     def __enter__(self) -> DriveCell:
@@ -182,6 +249,35 @@ class DriveCell:
     ) -> None:
         self.shutdown()
 
+    @staticmethod
+    def _mode_of(bus: BusSpec) -> StampMode:
+        """How TPDOs are filed on this bus: by the SYNC's own echo where the backend
+        gives one, by arrival rules where stamps are arrival times, else by host time."""
+        try:
+            cls = backend_class(bus.interface)
+        except ConfigurationError:
+            return StampMode.HOST  # connect() will say what is wrong with the name
+        if cls.STAMPS == "arrival":
+            return StampMode.ARRIVAL
+        if cls.OWN_ECHO and bus.options.get("receive_own_messages", True):
+            return StampMode.BUS
+        return StampMode.HOST
+
+    @property
+    def stamp_mode(self) -> StampMode:
+        """How this cell files TPDOs to SYNC cycles (:class:`drivers.answers.StampMode`)."""
+        return self._stamp_mode
+
+    @property
+    def ambiguous_answers(self) -> int:
+        """Answers of the last run that could belong to two cycles (used in neither)."""
+        return self._answers.ambiguous
+
+    def adapter_clock(self) -> dict[str, float] | None:
+        """The adapter clock's offset and drift against the host's, from the SYNC echoes
+        of the last run (:meth:`AnswerBook.adapter_clock`); None without echoes."""
+        return self._answers.adapter_clock()
+
     @property
     def n(self) -> int:
         return len(self.joints)
@@ -192,7 +288,11 @@ class DriveCell:
             return
         if self._closed:
             raise DriveError("this drive cell was shut down; create a new one")
-        bus = open_bus(self.bus_spec)
+        spec = self.bus_spec
+        if self._stamp_mode == StampMode.BUS:  # the SYNC's own stamp comes back as an echo
+            spec = dataclasses.replace(spec, options={**spec.options,
+                                                      "receive_own_messages": True})
+        bus = open_bus(spec)
         network = LoggedNetwork(bus)
         if self.candump_path is not None:
             try:
@@ -201,29 +301,64 @@ class DriveCell:
                 bus.shutdown()
                 raise
         network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
+        spec = self.bus_spec
+        self._health = BusHealth(bus, self._set_fault,
+                                 f"the CAN bus ({spec.interface} {spec.channel!r})")
+        network.listeners.append(self._health)  # type: ignore[arg-type]
         if self._candump is not None:
+            self._candump.skip_echoes = self._stamp_mode == StampMode.BUS
             network.candump = self._candump
             network.listeners.append(self._candump)  # type: ignore[arg-type]
         network.connect()
         self.network = network
+        if self._stamp_mode == StampMode.BUS:
+            network.subscribe(SYNC_COB_ID, self._on_sync_echo)
         for j in self.joints:
             drive = Cia402Drive(
                 network, j, j.eds if j.eds is not None else self.eds,
                 state_timeout_s=self.STATE_TIMEOUT_S, sdo_timeout_s=self.SDO_TIMEOUT_S,
             )
-            drive.node.emcy.add_callback(partial(self._on_emcy, j.node_id))
+            # our own EMCY decoding: canopen's drops frames shorter than 8 bytes
+            network.unsubscribe(0x80 + j.node_id, drive.node.emcy.on_emcy)
+            network.subscribe(0x80 + j.node_id, partial(self._on_emcy_frame, j.node_id))
             self.drives.append(drive)
         self._watchdog = HeartbeatWatchdog(
             [d.node for d in self.drives], self._set_fault, self.HEARTBEAT_TIMEOUT_S
         )
         self._watchdog.clear_bootup()
+        self._health.mark()
+        t0 = time.perf_counter()
         for d in self.drives:
             d.node.nmt.send_command(0x82)  # reset communication
         silent = self._watchdog.wait_bootup(self.BOOT_TIMEOUT_S)
+        unanswered: list[int] = []
         for d in self.drives:
             if d.node_id in silent:  # no boot-up (heartbeat off?): it must answer SDO at least
                 log.info("drive %d sent no boot-up; probing it by SDO", d.node_id)
-                d.sdo_read(0x1000)
+                try:
+                    d.sdo_read(0x1000)
+                except SdoError as exc:
+                    if exc.abort_code is not None:
+                        raise
+                    unanswered.append(d.node_id)
+        if unanswered:
+            heard = self._health.heard()
+            raise BusSilent(
+                silent_bus_message(self.bus_spec, unanswered, ids_of(self.joints), heard,
+                                   time.perf_counter() - t0),
+                node_id=unanswered[0] if len(unanswered) == 1 else None,
+                heard=heard.describe())
+        self._health.stop_counting()
+        self._raise_pending()  # bus-off / error-passive seen while booting
+
+    @property
+    def t_source(self) -> str:
+        """Where :attr:`CycleSample.t_latch` comes from (SESSION_FORMAT ``timing.t_source``):
+        ``"drive_latch"`` when a drive can send its 0x1013 latch time (known after
+        :meth:`connect`), else ``"master_clock"`` (only :attr:`CycleSample.t`)."""
+        if any(has_latch_time(d.od) for d in self.drives):
+            return "drive_latch"
+        return "master_clock"
 
     def start(self, rate_hz: float) -> None:
         """Configure every drive for CSP at ``rate_hz`` and enable operation.
@@ -239,18 +374,49 @@ class DriveCell:
                 f"the setpoint guard checks steps of {self.guard.dt:g} s but the cell would "
                 f"run at {period:g} s"
             )
+        check_permitted(self.RT_PRIORITY)
         self.connect()
         assert self.network is not None and self._watchdog is not None
-        self._answers = AnswerBook(self.n, self.STAMP_PLAUSIBLE_S)  # nothing left open
+        # the cell's clock: the first drive that can send its latch time sends it (TPDO2);
+        # one drive only, as every extra frame per SYNC costs bus time
+        self._latch_drive = next(
+            (i for i, d in enumerate(self.drives) if has_latch_time(d.od)), None)
+        self._latch_raw = None
+        extra = 0 if self._latch_drive is None else 1
+        rank = [0x180 + d.node_id for d in self.drives]  # the answers' order on the wire
+        if self._latch_drive is not None:
+            rank.append(0x280 + self.drives[self._latch_drive].node_id)
+        self._answers = AnswerBook(  # nothing left open
+            self.n + extra, self.STAMP_PLAUSIBLE_S, self._stamp_mode,
+            max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period, rank=rank)
+        self._ramps_done = False
         try:
+            # every identity checked before anything is written, then each DCF downloaded
+            plans = [prepare_drive(d) for d in self.drives]
+            for d, plan in zip(self.drives, plans, strict=True):
+                commission(d, plan)
             for i, d in enumerate(self.drives):
-                d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter)
+                d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter,
+                            latch_time=i == self._latch_drive)
+                for text in d.notes:
+                    self._keep_warning(d.node_id, "units", text)
+                for text in configure_supervision(
+                        d, self.supervision, period,
+                        quick_stop_decel_rad_s2=d.joint.quick_stop_decel or d.joint.ddq_max,
+                        counts_per_unit=d.units.counts_per_unit, consumer=self._consumer_subs):
+                    self._keep_warning(d.node_id, "supervision", text)
                 d.tpdo_listener = partial(self._on_tpdo, i)
+                if i == self._latch_drive:
+                    d.latch_listener = self._on_latch
             for d in self.drives:
                 d.node.nmt.state = "OPERATIONAL"
             self._watchdog.arm()
             with self._lock:
                 self._fault, self._emcy = None, {}
+            self._master = MasterWatch(
+                self._send, self.supervision, period,
+                heartbeat_watched=bool(self._consumer_subs),
+                rpdo_watched=any(d.writable(0x1400, 5) for d in self.drives))
             q0 = np.zeros(self.n)
             self._targets = []
             for i, d in enumerate(self.drives):
@@ -277,6 +443,11 @@ class DriveCell:
             q[i] = d.encoder.to_joint(counts)
         return q
 
+    def torque_chains(self) -> list[dict[str, object]]:
+        """Per drive, after :meth:`start`: its torque model and where each value came from
+        (:meth:`Cia402Drive.torque_chain`)."""
+        return [d.torque_chain() for d in self.drives]
+
     def torque_sources(self) -> tuple[str, ...]:
         """Per drive: ``"current"`` | ``"torque"`` | ``"none"`` (after :meth:`start`)."""
         return tuple(d.layout.torque_source if d.layout else "none" for d in self.drives)
@@ -288,15 +459,29 @@ class DriveCell:
                 self._fault = error
         self._wake.set()
 
-    def _on_emcy(self, node_id: int, entry: canopen.emcy.EmcyError) -> None:
-        if entry.code & 0xFF00 == 0:  # error reset
+    def _keep_warning(self, node_id: int, kind: str, text: str, **extra: object) -> None:
+        with self._lock:
+            self.warnings.append({"node_id": node_id, "kind": kind, "text": text,
+                                  "time": time.time(), **extra})
+
+    def _on_emcy_frame(self, node_id: int, can_id: int, data: bytearray, stamp: float) -> None:
+        """Notifier thread: any EMCY of 0..8 bytes (short ones zero-padded), classed by
+        :attr:`emcy_policy`: warnings are logged and kept, errors stop an enabled cell."""
+        frame = decode(bytes(data))
+        cls = self.emcy_policy.classify(frame)
+        if cls == EmcyClass.RESET:
             return
-        text = explain(entry.code)
+        sentence = describe_emcy(node_id, frame)
+        if cls == EmcyClass.WARNING:
+            log.warning("%s: a warning, the run goes on", sentence)
+            self._keep_warning(node_id, "emcy", sentence, code=frame.code,
+                               register=frame.register,
+                               register_bits=list(decode_register(frame.register)),
+                               data=frame.data.hex())
+            return
         err = EmergencyReceived(
-            f"drive {node_id} sent EMCY 0x{entry.code:04X} ({text}), error register "
-            f"0x{entry.register:02X}",
-            node_id=node_id, code=entry.code, register=entry.register,
-            data=bytes(entry.data), explanation=text,
+            sentence, node_id=node_id, code=frame.code, register=frame.register,
+            data=frame.data, explanation=frame.explanation,
         )
         with self._lock:
             self._emcy.setdefault(node_id, err)
@@ -305,6 +490,22 @@ class DriveCell:
 
     def _on_tpdo(self, index: int, values: TpdoValues, stamp: float) -> None:
         self._answers.offer(index, values, stamp)
+
+    def _on_sync_echo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._answers.echo(timestamp)  # only this master sends SYNC on this bus
+
+    def _on_latch(self, us: int, stamp: float) -> None:
+        self._answers.offer(self.n, us, stamp)  # the book's extra slot after the drives
+
+    def _unwrap_latch(self, raw: int) -> int:
+        """Latch time ``raw`` (µs, 32-bit wrapping) -> unwrapped µs (cycles in order)."""
+        if self._latch_raw is None:
+            self._latch_acc = raw
+        else:
+            delta = (raw - self._latch_raw) & 0xFFFFFFFF
+            self._latch_acc += delta - (1 << 32) if delta >= 1 << 31 else delta
+        self._latch_raw = raw
+        return self._latch_acc
 
     # -------------------------------------------------------------------- sending
     def _send(self, can_id: int, data: bytes) -> None:
@@ -325,6 +526,8 @@ class DriveCell:
         for d, target in zip(self.drives, self._targets, strict=True):
             assert d.layout is not None
             self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword))
+        if self._master is not None:
+            self._master.rpdos_sent()
 
     # ---------------------------------------------------------------------- cycle
     def request_stop(self, reason: str) -> None:
@@ -368,12 +571,27 @@ class DriveCell:
                 f"run() at {rate_hz:g} Hz but the drives were configured for {self._rate_hz:g} Hz"
             )
         period = 1.0 / rate_hz
-        with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC):
+        with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC), \
+                fifo_priority(self.RT_PRIORITY, self._receive_threads()):
             return self._loop(setpoints, n_cycles, on_sample, period, progress)
+
+    def _receive_threads(self) -> list[threading.Thread]:
+        notifier = getattr(self.network, "notifier", None)
+        readers = getattr(notifier, "_readers", [])  # python-can keeps them there
+        return [t for t in readers if isinstance(t, threading.Thread)]
+
+    def _check_alive(self) -> None:
+        """:raises MasterStalled: see :meth:`drivers.supervision.MasterWatch.check`."""
+        if self._master is not None:
+            self._master.check()
 
     def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
         """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
-        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad."""
+        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad.
+
+        :raises MasterStalled: see :meth:`_check_alive`.
+        """
+        self._check_alive()
         q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
         self.guard.check(q_cmd)
         self._targets = [d.encoder.target_raw(float(q))
@@ -402,24 +620,50 @@ class DriveCell:
         jitter: list[float] = []
         lost = invalid = done = 0
         missing = np.zeros(n, dtype=int)
+        clipping = np.zeros(n, dtype=int)
         prev_cmd = self.guard.last
         t_first = 0.0
+        bus_first: float | None = None
+        latch_first: int | None = None
         next_t = time.perf_counter() + period
         handing_out = False  # an exception from in there must not hand out again
+        stall = self.master_stall
 
         def hand_out(c: CycleAnswers) -> None:
-            nonlocal done, invalid, missing, prev_cmd, handing_out
+            nonlocal done, invalid, missing, clipping, prev_cmd, handing_out
+            nonlocal latch_first, bus_first
             got = book.close(c)
             handing_out = True
             q_cmd = c.q_cmd
             assert q_cmd is not None
-            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got)
+            t_latch = math.nan
+            if self._latch_drive is not None:
+                raw = got.pop()
+                if raw is not None:
+                    us = self._unwrap_latch(int(raw))
+                    if latch_first is None:
+                        latch_first = us
+                    t_latch = (us - latch_first) * 1e-6
+            t_bus = math.nan
+            if c.bus_t is not None:
+                if bus_first is None:
+                    bus_first = c.bus_t
+                t_bus = c.bus_t - bus_first
+            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got, t_latch, t_bus,
+                                  c.any_stale)
             done += 1
             invalid += not sample.valid
             missing = np.where([g is None for g in got], missing + 1, 0)
+            clipping = np.where([g is not None and d.clipped(g)
+                                 for d, g in zip(self.drives, got, strict=True)],
+                                clipping + 1, 0)
+            if clipping.any():
+                sample = dataclasses.replace(sample, clipped=True)
             on_sample(sample)
+            self._check_alive()  # a hook that blocked past the drives' patience ends it
             self._watchdog.check()  # type: ignore[union-attr]
             self._check(sample, prev_cmd, missing)
+            self._check_clipping(clipping)
             prev_cmd = q_cmd
             if progress is not None:
                 progress(c.k + 1, n_cycles)
@@ -445,6 +689,8 @@ class DriveCell:
             q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
             next_t = time.perf_counter() + period
             for k in range(n_cycles):
+                if stall is not None and (pause := stall(k)) > 0:
+                    time.sleep(pause)  # the injected fault: the master is late
                 now = time.perf_counter()
                 if now < next_t:
                     self._wake.wait(next_t - now)
@@ -456,6 +702,8 @@ class DriveCell:
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
                 self._send_sync()
+                self._master.tick(t_sync)  # type: ignore[union-attr]
+                self._health.poll(t_sync)  # type: ignore[union-attr]
                 jitter.append(t_sync - next_t)
                 if k == 0:
                     t_first = t_sync
@@ -471,6 +719,10 @@ class DriveCell:
                     q_next = self._command(setpoints, k + 1)
             # the last cycle: as if a next SYNC had gone out at its slot
             flush(next_t + self.LATE_FRACTION * period)
+            # the loop ends, and with it the master heartbeat: stop the drives now, in order,
+            # before their consumer heartbeat runs out
+            self.quick_stop_all(fault=False)
+            self._let_ramps_finish()
         except BaseException as exc:
             # Ctrl-C or a stop outside the hand-out: the open cycles' answers are kept too
             if isinstance(exc, KeyboardInterrupt | StopRequested) and not handing_out:
@@ -489,8 +741,9 @@ class DriveCell:
         return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),
                           float(np.abs(j).max()))
 
-    def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None]
-                ) -> CycleSample:
+    def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None],
+                t_latch: float = math.nan, t_bus: float = math.nan,
+                stale: bool = False) -> CycleSample:
         n = self.n
         q = np.full(n, np.nan)
         enc = np.zeros(n, dtype=np.int64)
@@ -507,7 +760,8 @@ class DriveCell:
             a.setflags(write=False)
         qc = q_cmd.copy()
         qc.setflags(write=False)
-        return CycleSample(k, t, qc, q, enc, cur, tau, status, all(v is not None for v in got))
+        valid = all(v is not None for v in got) and not stale
+        return CycleSample(k, t, qc, q, enc, cur, tau, status, valid, t_latch, t_bus, stale)
 
     def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
         """After a sample was handed out: FAULT, pending faults, following error."""
@@ -540,6 +794,16 @@ class DriveCell:
             err = d.following_error(float(s.q[i]), float(s.q_cmd[i]), prev, int(s.status[i]))
             if err is not None:
                 raise err
+
+    def _check_clipping(self, clipping: np.ndarray) -> None:
+        for i, d in enumerate(self.drives):
+            if clipping[i] > self.MAX_CLIPPED_CYCLES:
+                what = "torque" if d.layout and d.layout.torque_source == "torque" else "current"
+                raise TorqueClipped(
+                    f"drive {d.node_id} ({d.joint.name}): its {what} reading sat at the "
+                    f"clipping limit ({d.clip_raw / 10:g} % of rated) for {clipping[i]} "
+                    "cycles; the torques would be false",
+                    node_id=d.node_id, cycles=int(clipping[i]))
 
     # ----------------------------------------------------------------- stopping
     def quick_stop_all(self, *, by_rpdo: bool = True, fault: bool = True) -> None:
@@ -577,7 +841,12 @@ class DriveCell:
                 self._let_ramps_finish()
                 for d in self.drives:
                     try:
+                        if self._master is not None:  # still here until released
+                            self._master.tick()
                         d.disable()
+                        sub = self._consumer_subs.pop(d.node_id, None)
+                        if sub is not None:  # leaving on purpose: no heartbeat error
+                            release_consumer(d, sub)
                         d.node.nmt.state = "PRE-OPERATIONAL"
                     except (DriveError, can.CanError, OSError) as exc:
                         log.warning("drive %d: disabling failed: %s", d.node_id, exc)
@@ -594,26 +863,36 @@ class DriveCell:
             self._stop_candump()
 
     def _let_ramps_finish(self) -> None:
-        """Keep SYNC going until no drive reports QUICK STOP ACTIVE (its ramp is done), at
-        most :attr:`QUICK_STOP_TIMEOUT_S`: disabling voltage earlier would cut the ramp."""
-        if self._rate_hz is None:
+        """Keep SYNC, the quick-stop RPDOs and the master heartbeat going until every drive's
+        stop is done by its own word (:func:`drivers.supervision.stop_settled`: left QUICK
+        STOP ACTIVE, or "target reached" in it), at most :attr:`QUICK_STOP_TIMEOUT_S`:
+        disabling voltage earlier would cut the ramp."""
+        if self._rate_hz is None or self._ramps_done:
             return
         period = 1.0 / self._rate_hz
         pace = threading.Event()  # never set: only paces the SYNC frames
-        deadline = time.perf_counter() + self.QUICK_STOP_TIMEOUT_S
+        t0 = time.perf_counter()
+        deadline = t0 + self.QUICK_STOP_TIMEOUT_S
+        rpdo = all(d.layout is not None for d in self.drives) and bool(self._targets)
         while time.perf_counter() < deadline:
-            words = [d.statusword for d in self.drives]
-            if not any(w is not None and state_from_statusword(w) == State.QUICK_STOP_ACTIVE
-                       for w in words):
+            if all(stop_settled(d.statusword) for d in self.drives):
+                self._ramps_done = True
+                log.info("every drive stopped after %.3f s", time.perf_counter() - t0)
                 return
             try:
+                if rpdo:
+                    self._send_rpdos(Controlword.QUICK_STOP)
                 self._send_sync()
+                if self._master is not None:
+                    self._master.tick()
             except DriveError as exc:
                 log.error("cannot pace the quick stop with SYNC: %s", exc)
                 return
             pace.wait(period)
-        log.warning("drives still in QUICK STOP ACTIVE after %g s; disabling them anyway",
-                    self.QUICK_STOP_TIMEOUT_S)
+        self._ramps_done = True
+        stuck = [d.node_id for d in self.drives if not stop_settled(d.statusword)]
+        log.warning("drives %s did not report their stop done after %g s; disabling them "
+                    "anyway", stuck, self.QUICK_STOP_TIMEOUT_S)
 
     def _stop_candump(self) -> None:
         if self._candump is not None:

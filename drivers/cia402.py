@@ -41,6 +41,7 @@ from drivers.torque import (
     reconcile_rated,
     torque_raw_to_torque,
 )
+from drivers.units import DriveUnits, read_units
 
 __all__ = [
     "Cia402Drive",
@@ -142,6 +143,8 @@ class Cia402Drive:
     STATE_TIMEOUT_S: float = 1.0  #: each CiA 402 transition must complete within this
     STATUS_WAIT_S: float = 0.02  #: wait for a TPDO statusword before asking by SDO again
     SDO_TIMEOUT_S: float = 0.3  #: SDO response timeout (canopen's default)
+    #: following error time out (0x6066) in cycles: beyond the window this long = an error
+    FOLLOWING_ERROR_TIME_CYCLES: int = 2
 
     def __init__(
         self,
@@ -173,6 +176,12 @@ class Cia402Drive:
             joint.counts_per_rev, joint.gear_ratio, joint.direction, joint.offset_counts
         )
         self.layout: PdoLayout | None = None
+        self.units = DriveUnits(None, None, None)  #: factor group, read by configure()
+        self.notes: list[str] = []  #: what configure() changed beyond the usual
+        #: where configure() found the rated values: "config", "drive:0x6075" / "drive:0x6076"
+        self.rated_from: dict[str, str | None] = {}
+        #: |0x6078 / 0x6077 reading| (thousandths) at which the drive clips it (configure())
+        self.clip_raw = 32767
         self._cond = threading.Condition()
         self._statusword: int | None = None
         self._status_seq = 0
@@ -180,6 +189,8 @@ class Cia402Drive:
         #: called from canopen's notifier thread with (values, frame timestamp): the bus's own
         #: time stamp of the frame (wall-clock seconds, as python-can gives it); must not block
         self.tpdo_listener: Callable[[TpdoValues, float], None] | None = None
+        #: like :attr:`tpdo_listener`, with the drive's 0x1013 latch time (µs) from TPDO2
+        self.latch_listener: Callable[[int, float], None] | None = None
 
     # ----------------------------------------------------------------- SDO access
     @property
@@ -240,18 +251,20 @@ class Cia402Drive:
         with self._sdo_errors("reading", index, subindex):
             return int(self._var(index, subindex).raw)
 
-    def sdo_write(self, index: int, subindex: int | None, value: int) -> None:
-        """Download one object's raw value."""
+    def sdo_write(self, index: int, subindex: int | None, value: int | str) -> None:
+        """Download one object's raw value (a string for the string types)."""
         with self._sdo_errors(f"writing {value} to", index, subindex):
             self._var(index, subindex).raw = value
 
     # ------------------------------------------------------------ configuration
     def configure(
-        self, period_s: float, heartbeat_period_ms: int, *, sync_counter: int = 0
+        self, period_s: float, heartbeat_period_ms: int, *, sync_counter: int = 0,
+        latch_time: bool = False,
     ) -> PdoLayout:
         """PRE-OPERATIONAL, then CSP mode, heartbeat, cycle period, rated values, PDO mapping.
 
         ``sync_counter`` > 0 is written to 0x1019 (SYNC counter overflow; the drive must have it).
+        ``latch_time``: the drive also sends its 0x1013 latch time in TPDO2 (where it can).
 
         :raises ConfigurationError: not a CiA 402 drive, no CSP, a needed object missing,
             rated values disagree with the configuration by more than 5 %.
@@ -280,26 +293,47 @@ class Cia402Drive:
             cob = self.sdo_read(0x1005)
             if cob != 0x80:
                 self.sdo_write(0x1005, None, 0x80)
+        if sync_counter:  # CiA 301: 0x1019 only while 0x1006 is 0, so before the period
+            if not self.has(0x1019):
+                raise ConfigurationError(
+                    f"{self.eds_name}: drive {nid} has no 0x1019 synchronous counter overflow",
+                    node_id=nid,
+                )
+            if self.writable(0x1006) and self.sdo_read(0x1006) != 0:
+                self.sdo_write(0x1006, None, 0)
+            self.sdo_write(0x1019, None, sync_counter)
         if self.writable(0x1006):
             self.sdo_write(0x1006, None, round(period_s * 1e6))
         if self.writable(0x60C2, 1) and self.writable(0x60C2, 2):
             value, index = interpolation_period(period_s)
             self.sdo_write(0x60C2, 1, value)
             self.sdo_write(0x60C2, 2, index)
-        if self.writable(0x6065):
-            window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad)
+        self.units = read_units(self, self.notes)
+        if self.writable(0x6065):  # in position units (drivers.units)
+            window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad
+                               / self.units.counts_per_unit)
             self.sdo_write(0x6065, None, min(window, 0xFFFFFFFE))
-        if sync_counter:
-            if not self.has(0x1019):
-                raise ConfigurationError(
-                    f"{self.eds_name}: drive {nid} has no 0x1019 synchronous counter overflow",
-                    node_id=nid,
-                )
-            self.sdo_write(0x1019, None, sync_counter)
+        if self.writable(0x6066):  # ms the error may last before the drive reports it
+            self.sdo_write(0x6066, None, max(1, math.ceil(
+                self.FOLLOWING_ERROR_TIME_CYCLES * period_s * 1e3)))
         rated_current = self.sdo_read(0x6075) if self.has(0x6075) else None
         rated_torque = self.sdo_read(0x6076) if self.has(0x6076) else None
+        configured = self.joint
         self.joint = reconcile_rated(self.joint, rated_current, rated_torque)
-        layout = choose_layout(self.od, nid, self.joint.torque_source, source=self.eds_name)
+        self.rated_from = {
+            "rated_current_a": "config" if configured.rated_current_a is not None
+            else ("drive:0x6075" if self.joint.rated_current_a is not None else None),
+            "rated_torque_nm": "config" if configured.rated_torque_nm is not None
+            else ("drive:0x6076" if self.joint.rated_torque_nm is not None else None),
+        }
+        layout = choose_layout(self.od, nid, self.joint.torque_source, source=self.eds_name,
+                               latch_time=latch_time)
+        if layout.torque_source == "current" and not self.joint.kt_nm_per_a > 0:
+            raise ConfigurationError(
+                f"drive {nid} ({self.joint.name}): the current path needs a torque constant "
+                f"kt_nm_per_a > 0 in the configuration, got {self.joint.kt_nm_per_a!r}",
+                node_id=nid,
+            )
         if layout.torque_source == "current" and self.joint.rated_current_a is None:
             raise ConfigurationError(
                 f"drive {nid}: 0x6078 current actual needs the motor rated current, but neither "
@@ -312,12 +346,62 @@ class Cia402Drive:
                 "the drive (0x6076) nor the configuration gives it",
                 node_id=nid,
             )
+        self.clip_raw = self._clip_limit(layout.torque_source)
         apply_layout(self.node, layout)
         self.node.network.subscribe(layout.tpdo_cob_id, self._on_tpdo)
+        if layout.latch is not None:
+            self.node.network.subscribe(layout.latch_cob_id, self._on_latch)
         self.layout = layout
         log.info("drive %d configured: CSP, %s, torque source %s", nid,
                  [hex(e.index) for e in layout.tpdo], layout.torque_source)
         return layout
+
+    def torque_chain(self) -> dict[str, object]:
+        """The joint's torque model after :meth:`configure` (SESSION_FORMAT ``joints[*]``):
+        ``torque_source``, the scale in use (``kt_nm_per_a`` on the current path,
+        ``rated_torque_nm`` on the torque path), ``rated_current_a``, ``gear_ratio``,
+        ``efficiency`` and ``values_from`` (``"config"`` or ``{"drive": "0x6075"}``)."""
+        j = self.joint
+        source = self.layout.torque_source if self.layout is not None else "none"
+        out: dict[str, object] = {"torque_source": source, "gear_ratio": j.gear_ratio,
+                                  "efficiency": j.efficiency}
+        origin: dict[str, object] = {"gear_ratio": "config", "efficiency": "config"}
+        keys = ["rated_current_a"]
+        if source == "current":
+            out["kt_nm_per_a"], origin["kt_nm_per_a"] = j.kt_nm_per_a, "config"
+        else:
+            keys.append("rated_torque_nm")
+        for key in keys:
+            value, where = getattr(j, key), self.rated_from.get(key)
+            if value is None or where is None:
+                continue
+            out[key] = value
+            origin[key] = ({"drive": where.split(":", 1)[1]} if where.startswith("drive:")
+                           else "config")
+        out["values_from"] = origin
+        return out
+
+    def _clip_limit(self, source: str) -> int:
+        """|raw| at which the reading of ``source`` clips (thousandths of rated): the
+        drive's max current 0x6073 / max torque 0x6072 where set, else INTEGER16's end.
+        On the current path without 0x6073, 0x6072 converted through Kt and the rated
+        values."""
+        j = self.joint
+        limit = 32767
+        max_torque = self.sdo_read(0x6072) if self.has(0x6072) else 0
+        if source == "torque" and max_torque > 0:
+            limit = max_torque
+        elif source == "current":
+            max_current = self.sdo_read(0x6073) if self.has(0x6073) else 0
+            if max_current > 0:
+                limit = max_current
+            elif max_torque > 0 and j.rated_torque_nm and j.rated_current_a:
+                limit = round(max_torque * j.rated_torque_nm / (j.kt_nm_per_a * j.rated_current_a))
+        return int(min(limit, 32767))
+
+    def clipped(self, values: TpdoValues) -> bool:
+        """Whether this TPDO's current / torque reading sits at the clipping limit."""
+        return values.actual is not None and abs(values.actual) >= self.clip_raw - 1
 
     def set_mode(self, mode: OpMode) -> None:
         """Write 0x6060 and wait until 0x6061 shows it (raises StateTransitionTimeout)."""
@@ -359,6 +443,20 @@ class Cia402Drive:
         listener = self.tpdo_listener
         if listener is not None:
             listener(values, timestamp)
+
+    def _on_latch(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """canopen notifier thread: TPDO2, the drive's latch time. Never blocks."""
+        layout = self.layout
+        listener = self.latch_listener
+        if layout is None or layout.latch is None or listener is None:
+            return
+        try:
+            us = layout.decode_latch(data)
+        except Exception:  # a malformed frame must not stop the notifier
+            log.warning("drive %d: TPDO2 of %d bytes is not a latch time", self.node_id,
+                        len(data))
+            return
+        listener(us, timestamp)
 
     @property
     def last_tpdo(self) -> TpdoValues | None:

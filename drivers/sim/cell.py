@@ -118,6 +118,7 @@ class SimCell:
                         lock=self.lock,
                         on_sync_cobid=self._resubscribe_sync,
                         seed=seed,
+                        bitrate=bus.bitrate,
                     )
                 )
             q_start = np.zeros(n) if q0 is None else np.asarray(q0, float).reshape(n)
@@ -153,6 +154,14 @@ class SimCell:
             self.network.disconnect()
         except Exception as exc:  # closing anyway: keep the cause in the log only
             logger.debug("simulated cell bus did not close cleanly: %s", exc)
+
+    def send_error_frame(self, kind: str) -> None:
+        """Put an error frame on the bus as a SocketCAN controller reports one to its
+        socket (``"bus_off"`` or ``"error_passive"``; :func:`drivers.bushealth.error_frame`)."""
+        from drivers.bushealth import error_frame
+
+        with self.network.send_lock:
+            self._bus.send(error_frame(kind))
 
     def drive(self, node_id: int) -> SimDrive:
         """The drive with CANopen ``node_id``."""
@@ -230,6 +239,14 @@ class SimCell:
             d.update(q[i], dq[i], tau[i])
         self.truth.append(k, self._t, st.q, st.dq, st.ddq, st.tau)
         wire = timestamp + self.ANSWER_LATENCY_S  # a hardware drive answers in time
+        latch_us = round(self._t * 1e6) & 0xFFFFFFFF  # the drives' clock: SYNC-slaved
+        frames: list[tuple[int, bytes]] = []
         for d in drives:
+            d.latch_us = latch_us
             d.on_sync()
-            wire += d.send_tpdos(wire, self._frame_s) * self._frame_s
+            d.send_tpdos(out=frames)
+        # every drive answers at once; arbitration puts the lowest COB-ID on the wire first
+        frames.sort(key=lambda f: f[0])
+        for cob_id, data in frames:
+            drives[0].send_stamped(cob_id, data, wire)
+            wire += self._frame_s

@@ -19,6 +19,7 @@ import logging
 import math
 import random
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -29,6 +30,7 @@ from canopen.sdo import SdoAbortedError
 
 from drivers.sim.errors import SimError
 from drivers.sim.heartbeat import HeartbeatProducer
+from drivers.sim.lss import LssSlave
 from drivers.sim.od import SimNode, load_od, seed_values
 from drivers.sim.pdo import PdoChannel, check_mapping, read_channels
 from drivers.sim.statemachine import (
@@ -38,6 +40,7 @@ from drivers.sim.statemachine import (
     on_standstill,
     statusword,
 )
+from drivers.sim.supervision import ConnectionWatch
 from drivers.spec import JointSpec
 
 __all__ = ["NMT_OPERATIONAL", "NMT_PRE_OPERATIONAL", "NMT_STOPPED", "SimDrive", "load_od"]
@@ -47,7 +50,12 @@ logger = logging.getLogger(__name__)
 NMT_STOPPED, NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 4, 5, 127
 ABORT_UNSUPPORTED_ACCESS = 0x06010000
 ABORT_VALUE_RANGE = 0x06090030
+ABORT_PARAMETER_INCOMPATIBLE = 0x06040043
+ABORT_DEVICE_STATE = 0x08000022
 EMCY_PDO_LENGTH = 0x8210  #: PDO not processed due to length error
+EMCY_HEARTBEAT = 0x8130  #: life guard or heartbeat error
+EMCY_RPDO_TIMEOUT = 0x8250  #: RPDO timeout
+ABORT_OPTION_DEFAULT = 1  #: CiA 402 default of 0x6007 (fault) when the dictionary has none
 FE_WINDOW_OFF = 0xFFFFFFFF
 _POWERED = frozenset(
     (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE)
@@ -75,6 +83,7 @@ class SimDrive:
         lock: threading.RLock | None = None,
         on_sync_cobid: Callable[[], None] | None = None,
         seed: int = 0,
+        bitrate: int = 1_000_000,
     ) -> None:
         self.spec = spec
         self.node_id = node_id
@@ -99,6 +108,8 @@ class SimDrive:
         self._error_code = 0
         self._error_register = 0
         self._following_error = False
+        self._fe_for = 0.0  # s beyond the following error window so far
+        self._dt = 0.0  # the last SYNC period
         self._q = 0.0
         self._dq = 0.0
         self._hold_q = 0.0
@@ -118,6 +129,9 @@ class SimDrive:
         self._sync_count = 0
         self._last_sent: dict[int, bytes] = {}
         self.tpdo_sent = 0  #: TPDO frames sent so far
+        #: 0x1013 high resolution time stamp (µs, wraps at 2**32): the drive's own clock at
+        #: the last SYNC, when it latched the actual values its TPDOs carry (set by the cell)
+        self.latch_us = 0
         self._dynamic: dict[tuple[int, int], Callable[[], int]] = {
             (0x6041, 0): lambda: self.statusword,
             (0x6061, 0): lambda: self._mode,
@@ -127,6 +141,7 @@ class SimDrive:
             (0x6078, 0): lambda: self._current_pm,
             (0x603F, 0): lambda: self._error_code,
             (0x1001, 0): lambda: self._error_register,
+            (0x1013, 0): lambda: self.latch_us,
         }
         self._closed = False
         self.node = SimNode(node_id, od, self._after_write)
@@ -139,6 +154,14 @@ class SimDrive:
         self._seeds = seed_values(od, spec, node_id, self._counts_per_rad)
         self._restore(range(0x0000, 0x10000))
         self.heartbeat = HeartbeatProducer(network, node_id, lambda: self.node.nmt._state)
+        #: (wall time, "heartbeat" | "rpdo", producer id or COB-ID, state it was in): every
+        #: lost-master event, in order
+        self.connection_events: list[tuple[float, str, int, str]] = []
+        self.watch = ConnectionWatch(network, str(node_id), self._on_connection_lost)
+        self._refresh_consumers()
+        #: CiA 305 LSS slave, where the EDS declares LSS_Supported (else None)
+        self.lss = (LssSlave(network, node_id, bitrate, self._identity)
+                    if od.device_information.LSS_supported else None)
         self._refresh_cache()
         self._mode = self._read(0x6060, 0) if 0x6060 in od else 0  # the EDS default
         network.add_node(self.node)
@@ -168,6 +191,9 @@ class SimDrive:
             return
         self._closed = True
         self.heartbeat.close()
+        self.watch.close()
+        if self.lss is not None:
+            self.lss.close()
         for timer in list(self._timers):
             timer.cancel()
         with self._lock:
@@ -233,6 +259,7 @@ class SimDrive:
 
     def setpoint(self, dt: float) -> float:
         """Cell, on SYNC: the joint position (rad) the servo tracks during the next ``dt`` s."""
+        self._dt = dt
         st = self._state
         if st == DriveState.OPERATION_ENABLED:
             if self._frozen:
@@ -240,7 +267,8 @@ class SimDrive:
             elif self._mode == CSP:
                 self._hold_q = self.q_from_counts(self._target_counts)
         elif st in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE):
-            v, dv = self._ramp_v, self._decel * dt
+            decel = self._qs_decel if st == DriveState.QUICK_STOP_ACTIVE else self._decel
+            v, dv = self._ramp_v, decel * dt
             nv = v - dv if v > dv else (v + dv if v < -dv else 0.0)
             self._hold_q += 0.5 * (v + nv) * dt
             self._ramp_v = nv
@@ -259,6 +287,8 @@ class SimDrive:
         st = self._state
         powered = st in _POWERED
         tau_motor = tau / (spec.direction * spec.gear_ratio * spec.efficiency) if powered else 0.0
+        if self._max_torque_nm > 0.0:  # the drive limits its torque (0x6072): readings clip
+            tau_motor = max(-self._max_torque_nm, min(self._max_torque_nm, tau_motor))
         if self._rated_current_a > 0.0:
             amps = tau_motor / spec.kt_nm_per_a
             self._current_pm = _int16(1000.0 * amps / self._rated_current_a)
@@ -266,9 +296,13 @@ class SimDrive:
             self._torque_pm = _int16(1000.0 * tau_motor / self._rated_torque_nm)
         if st == DriveState.OPERATION_ENABLED and self._mode == CSP:
             err = abs(self._target_counts - self._pos_counts)
-            self._following_error = self._fe_window != FE_WINDOW_OFF and err > self._fe_window
+            beyond = self._fe_window != FE_WINDOW_OFF and err > self._fe_window
+            # CiA 402: reported once beyond the window for longer than 0x6066 (ms)
+            self._fe_for = self._fe_for + self._dt if beyond else 0.0
+            self._following_error = beyond and self._fe_for * 1000.0 > self._fe_timeout_ms
         else:
             self._following_error = False
+            self._fe_for = 0.0
         stopping = (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE)
         if st in stopping and self._ramp_v == 0.0:
             self._state = on_standstill(st, self._qs_option)
@@ -279,7 +313,8 @@ class SimDrive:
             self._rebuild_pdos()
         self._sync_count += 1
 
-    def send_tpdos(self, wire_time: float = 0.0, frame_s: float = 0.0) -> int:
+    def send_tpdos(self, wire_time: float = 0.0, frame_s: float = 0.0,
+                   out: list[tuple[int, bytes]] | None = None) -> int:
         """Cell, on SYNC: send every due TPDO from the current mapping; returns frames sent.
 
         With ``wire_time`` (s, wall clock) the frames carry it as their time stamp, the
@@ -309,13 +344,19 @@ class SimDrive:
             if self._corrupt > 0:
                 self._corrupt -= 1
                 data = data[:-1] if len(data) > 1 else data + b"\xff"
-            if wire_time:
+            if out is not None:  # the cell puts them on the wire (in arbitration order)
+                out.append((channel.cob_id, bytes(data)))
+            elif wire_time:
                 self._send_stamped(channel.cob_id, data, wire_time + sent * frame_s)
             else:
                 self._network.send_message(channel.cob_id, data)
             sent += 1
         self.tpdo_sent += sent
         return sent
+
+    def send_stamped(self, cob_id: int, data: bytes, stamp: float) -> None:
+        """Send one frame carrying ``stamp`` (s) as its time stamp (see :meth:`send_tpdos`)."""
+        self._send_stamped(cob_id, data, stamp)
 
     def _send_stamped(self, cob_id: int, data: bytes, stamp: float) -> None:
         bus = self._network.bus
@@ -399,6 +440,7 @@ class SimDrive:
         with self._lock:
             if cmd == 129:  # reset node: application and communication parameters
                 self._restore(range(0x0000, 0x10000))
+                self._refresh_consumers()
                 self._state = DriveState.NOT_READY_TO_SWITCH_ON
                 self._error_code, self._error_register = 0, 0
                 self._mode = self._read(0x6060, 0) if 0x6060 in self.od else 0
@@ -406,15 +448,19 @@ class SimDrive:
                 self.boot()
             elif cmd == 130:  # reset communication
                 self._restore(range(0x1000, 0x2000))
+                self._refresh_consumers()
                 self._refresh_cache()
                 self.boot()
             elif cmd == 1:
                 self._rebuild_pdos()
                 self._sync_count = 0
+            if cmd != 1:
+                self.watch.stop_rpdo_monitoring()
 
     def _on_rpdo(self, channel: PdoChannel, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.node.nmt._state != NMT_OPERATIONAL:
             return
+        self.watch.rpdo_received(channel.cob_id)
         if len(data) < channel.size:
             self.node.emcy.send(EMCY_PDO_LENGTH, self._error_register | 0x10)
             return
@@ -447,15 +493,19 @@ class SimDrive:
             self._mode = mode
         elif index == 0x1017:
             self.heartbeat.set_period(int(od.decode_raw(data)) / 1000.0)
+        elif index == 0x1016 and subindex > 0:
+            self._check_consumer_write(subindex, int(od.decode_raw(data)))
+        elif index == 0x1019 and 0x1006 in self.od and self._read(0x1006, 0) != 0:
+            raise SdoAbortedError(ABORT_DEVICE_STATE)  # CiA 301: only while 0x1006 is 0
         elif 0x1600 <= index < 0x1800 or 0x1A00 <= index < 0x1C00:
             self._check_mapping_write(index, subindex, int(od.decode_raw(data)))
         elif (0x1400 <= index < 0x1600 or 0x1800 <= index < 0x1A00) and subindex == 1:
             old = self._read(index, 1)
             new = int(od.decode_raw(data))
-            if not old & 1 << 31 and not new & 1 << 31 and (old ^ new) & 0x1FFFFFFF:
-                raise SdoAbortedError(
-                    ABORT_VALUE_RANGE
-                )  # CiA 301: change a COB-ID only while invalid
+            if not old & 1 << 31 and (old ^ new) & 0x1FFFFFFF:
+                # CiA 301: the COB-ID of a valid PDO cannot change, not even in the write
+                # that sets bit 31: first make it invalid, then change it
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
 
     def _check_mapping_write(self, index: int, subindex: int, value: int) -> None:
         comm = index - 0x200
@@ -469,12 +519,76 @@ class SimDrive:
         else:
             check_mapping(self.od, [value] if value else [])
 
+    def _identity(self) -> tuple[int, int, int, int]:
+        get = [self._read(0x1018, s) if self.od.get_variable(0x1018, s) is not None else 0
+               for s in (1, 2, 3, 4)]
+        return get[0], get[1], get[2], get[3]
+
+    def _check_consumer_write(self, subindex: int, value: int) -> None:
+        """CiA 301: two 0x1016 entries may not watch the same producer (time > 0 both)."""
+        producer, ms = (value >> 16) & 0xFF, value & 0xFFFF
+        if not producer or not ms:
+            return
+        for s in getattr(self.od[0x1016], "subindices", {}):
+            if s and s != subindex:
+                other = self._read(0x1016, s)
+                if (other >> 16) & 0xFF == producer and other & 0xFFFF:
+                    raise SdoAbortedError(ABORT_PARAMETER_INCOMPATIBLE)
+
+    def _refresh_consumers(self) -> None:
+        entries: dict[int, float] = {}
+        if 0x1016 in self.od:
+            for s in getattr(self.od[0x1016], "subindices", {}):
+                if s:
+                    value = self._read(0x1016, s)
+                    if (value >> 16) & 0xFF and value & 0xFFFF:
+                        entries[(value >> 16) & 0xFF] = (value & 0xFFFF) / 1000.0
+        self.watch.set_consumers(entries)
+
+    def _on_connection_lost(self, kind: str, ident: int) -> None:
+        """The master went silent (heartbeat) or its setpoints stopped (RPDO deadline):
+        EMCY 0x8130 / 0x8250, then the 0x6007 reaction if OPERATION ENABLED (CiA 402)."""
+        with self._lock:
+            if self._closed:
+                return
+            if kind == "rpdo" and self.node.nmt._state != NMT_OPERATIONAL:
+                return
+            state = self._state
+            self.connection_events.append((time.time(), kind, ident, state.name))
+            code = EMCY_HEARTBEAT if kind == "heartbeat" else EMCY_RPDO_TIMEOUT
+            self._error_register |= 0x11  # generic + communication
+            self.node.emcy.send(code, self._error_register)
+            if kind == "heartbeat" and self.od.get_variable(0x1029, 1) is not None:
+                # CiA 301 0x1029:1, communication error: 0 to PRE-OPERATIONAL (from
+                # OPERATIONAL), 1 no change, 2 STOPPED
+                behaviour = self._read(0x1029, 1)
+                if behaviour == 0 and self.node.nmt._state == NMT_OPERATIONAL:
+                    self.node.nmt._state = NMT_PRE_OPERATIONAL
+                elif behaviour == 2:
+                    self.node.nmt._state = NMT_STOPPED
+            if state != DriveState.OPERATION_ENABLED:
+                return
+            option = self._read(0x6007, 0) if 0x6007 in self.od else ABORT_OPTION_DEFAULT
+            logger.info("node %d: lost the master (%s %d), abort option %d", self.node_id, kind,
+                        ident, option)
+            if option == 1:
+                self._error_code = code
+                self._ramp_v, self._hold_q = self._dq, self._q
+                self._state = (DriveState.FAULT_REACTION_ACTIVE if self._dq != 0.0
+                               else DriveState.FAULT)
+            elif option == 2:
+                self._enter(DriveState.SWITCH_ON_DISABLED)
+            elif option == 3 or option < 0:  # vendor specific: this simulation quick-stops
+                self._enter(DriveState.QUICK_STOP_ACTIVE)
+
     def _after_write(self, index: int, subindex: int) -> None:
+        if index == 0x1016:
+            self._refresh_consumers()
         if 0x1400 <= index < 0x1C00:
             self._pdo_dirty = True
         elif index == 0x1005 and self._on_sync_cobid is not None:
             self._on_sync_cobid()
-        if index in (0x6065, 0x6075, 0x6076, 0x605A, 0x6085):
+        if index in (0x6065, 0x6066, 0x6072, 0x6075, 0x6076, 0x605A, 0x6084, 0x6085):
             self._refresh_cache()
 
     # ------------------------------------------------------------------ helpers
@@ -510,13 +624,21 @@ class SimDrive:
     def _refresh_cache(self) -> None:
         spec, od = self.spec, self.od
         self._fe_window = self._read(0x6065, 0) if 0x6065 in od else FE_WINDOW_OFF
+        self._fe_timeout_ms = self._read(0x6066, 0) if 0x6066 in od else 0
         self._qs_option = self._read(0x605A, 0) if 0x605A in od else 2
         self._rated_current_a = self._read(0x6075, 0) / 1000.0 if 0x6075 in od else 0.0
         self._rated_torque_nm = self._read(0x6076, 0) / 1000.0 if 0x6076 in od else 0.0
+        max_pm = self._read(0x6072, 0) if 0x6072 in od else 0
+        self._max_torque_nm = max_pm / 1000.0 * self._rated_torque_nm
         decel = self._read(0x6085, 0) / self._counts_per_rad if 0x6085 in od else 0.0
         if decel <= 0.0:
             decel = spec.ddq_max or DEFAULT_QUICK_STOP_DECEL
-        self._decel = decel
+        self._decel = decel  # quick-stop ramp 0x6085 (also the fault reaction's)
+        # CiA 402 0x605A: options 1 and 5 stop on the slow-down ramp (profile deceleration
+        # 0x6084), 2 and 6 on the quick-stop ramp; 3/4/7/8 (current / voltage limit) are
+        # simulated with the quick-stop ramp too, having no torque limit to brake at
+        slow = self._read(0x6084, 0) / self._counts_per_rad if 0x6084 in od else 0.0
+        self._qs_decel = slow if self._qs_option in (1, 5) and slow > 0.0 else decel
 
     def _restore(self, indices: range) -> None:
         for index in [i for i in self.node.data_store if i in indices]:
@@ -536,11 +658,15 @@ class SimDrive:
             if ch.valid
         ]
         self._last_sent.clear()
+        deadlines: dict[int, float] = {}
         for ch in read_channels(self.od, self._read, 0x1400, 0x1600):
             if ch.valid:
                 cb = functools.partial(self._on_rpdo, ch)
                 self._network.subscribe(ch.cob_id, cb)
                 self._rpdo_subs.append((ch.cob_id, cb))
+                if ch.event_timer_ms > 0:
+                    deadlines[ch.cob_id] = ch.event_timer_ms / 1000.0
+        self.watch.set_rpdo_deadlines(deadlines)
 
     def _unsubscribe_rpdos(self) -> None:
         for cob, cb in self._rpdo_subs:

@@ -23,6 +23,7 @@ from drivers.errors import (
 )
 from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec, JointSpec
+from drivers.supervision import SupervisionSpec
 
 from .conftest import GSK_EDS, joint
 
@@ -106,15 +107,37 @@ def fast(monkeypatch):
     monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 1.0)
 
 
+#: the master's bus in the cell tests: python-can's virtual bus (wire-time stamps), an
+#: adapter stamping on arrival a little late, one with its own drifting clock and echoes
+#: (tests/drivers/stampbus.py); the simulated drives are on plain ``virtual`` always
+MASTER_BUSES = {
+    "virtual": ("virtual", {}),
+    "arrival": ("test_arrival", {"delay_min_s": 0.05 / RATE, "delay_max_s": 0.3 / RATE,
+                                 "seed": 1}),
+    "skew": ("test_skew", {"offset_s": -0.25, "drift_ppm": 300.0}),
+}
+
+
+@pytest.fixture(params=sorted(MASTER_BUSES))
+def master_bus(request, channel, monkeypatch) -> BusSpec:
+    from drivers import interfaces
+
+    from . import stampbus
+
+    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    name, options = MASTER_BUSES[request.param]
+    return BusSpec(name, channel, options=options)
+
+
 @pytest.fixture
-def env(channel, fast):
+def env(channel, fast, master_bus):
     bus = BusSpec("virtual", channel)
     made = []
 
     def make(faults=(), **kw):
         sim = sim_cell.SimCell(bus, joints(), GSK_EDS, faults=sim_faults.FaultPlan(list(faults)))
         sniffer = Sniffer(channel)
-        cell = DriveCell(bus, joints(), GSK_EDS, guard=guard(), **kw)
+        cell = DriveCell(master_bus, joints(), GSK_EDS, guard=guard(), **kw)
         made.append((cell, sniffer, sim))
         return cell, sniffer, sim
 
@@ -156,7 +179,9 @@ def test_run_six_drives_valid_samples(env):
     assert np.sign(samples[-1].enc[0]) == -1 and np.sign(samples[-1].enc[1]) == 1
     sniffer.settle()
     assert sniffer.count(0x80) >= 40
-    assert len(sniffer.rpdo_controlwords(3)) == 40 and set(sniffer.rpdo_controlwords(3)) == {0x0F}
+    # 40 setpoints, then the run ends in an orderly quick stop (its heartbeat ends with it)
+    cws = sniffer.rpdo_controlwords(3)
+    assert cws[:40] == [0x0F] * 40 and cws[40:] and set(cws[40:]) == {0x02}
 
 
 def _run_until_error(cell, error, n=100, **kw):
@@ -190,10 +215,13 @@ def test_each_period_carries_one_answer_and_one_setpoint_per_drive_early(env):
     assert np.median(gaps) > 0.5 / RATE  # RPDOs early in the period, SYNC at its time
 
 
-def test_answers_processed_after_the_early_wait_still_count_for_their_cycle(env):
+def test_answers_processed_after_the_early_wait_still_count_for_their_cycle(env, master_bus):
     """The simulator's thread answers 0.8 periods after each SYNC (past EARLY_FRACTION),
     but its frames are stamped in time: every cycle stays open, is handed out after the
     next SYNC, and every row is valid and in order."""
+    if master_bus.interface == "test_arrival":
+        pytest.skip("stamped on arrival, answers read after the next SYNC are ambiguous by "
+                    "design (test_cell_stamps.py and test_cell_attribution.py cover that)")
     cell, _, sim = env()
     cell.start(RATE)
     step = sim.physics.step
@@ -451,8 +479,9 @@ def test_drive_leaving_operation_enabled_stops_the_cell(env):
     assert_all_quick_stopped(sniffer)
 
 
-def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env):
-    cell, sniffer, _ = env()
+@pytest.mark.parametrize("option", [2, 6])
+def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env, option):
+    cell, sniffer, _ = env(supervision=SupervisionSpec(quick_stop_option=option))
     cell.start(RATE)
     fast_wave = lambda k: 0.5 * (1.0 - np.cos(4.0 * k / RATE)) * np.ones(N)  # noqa: E731
 
@@ -467,10 +496,13 @@ def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env):
         frames = list(sniffer.frames)
     disable_at = next(k for k, (i, d) in enumerate(frames)
                       if i == 0x601 and d[1:3] == b"\x40\x60" and d[4:6] == b"\x00\x00")
-    tpdo_states = [struct.unpack_from("<H", d, 6)[0] & 0x6F for i, d in frames[:disable_at]
-                   if i == 0x181 and len(d) == 8]
-    assert 0x07 in tpdo_states  # QUICK STOP ACTIVE was reported ...
-    assert tpdo_states[-1] & 0x4F == 0x40  # ... and SWITCH ON DISABLED before the disable
+    words = [struct.unpack_from("<H", d, 6)[0] for i, d in frames[:disable_at]
+             if i == 0x181 and len(d) == 8]
+    assert 0x07 in [w & 0x6F for w in words]  # QUICK STOP ACTIVE was reported ...
+    if option == 2:  # ... and SWITCH ON DISABLED before the disable
+        assert words[-1] & 0x4F == 0x40
+    else:  # ... or, staying in QUICK STOP ACTIVE, "target reached" (bit 10)
+        assert words[-1] & 0x6F == 0x07 and words[-1] & 0x400
 
 
 def test_positions_before_start_match_the_simulated_pose(channel, fast):
