@@ -22,7 +22,10 @@ Columns (``i`` = 1..n): ``cycle`` (int64, SYNC counter), ``t_master`` (float64, 
 the master's clock as the drive cell reports it), ``phase`` (int8, :class:`Phase`),
 ``valid`` (bool), ``q_cmd{i}``, ``q{i}``, ``cur{i}``, ``tau{i}`` (float64, SI, NaN
 when missing), ``enc{i}`` (int64, null when missing), ``status{i}`` (uint16, null
-when missing).
+when missing); then ``t_latch`` (float64, s, the drives' own latch time, NaN when the
+cell has none), ``t_bus`` (float64, s, the SYNC's echo stamp, NaN without
+echoes) and the row flags ``stale`` and ``clipped`` (bool; False for samples
+that lack them).
 
 Writing happens on a daemon thread: :meth:`JournalWriter.append` never touches the disk,
 so the SYNC loop never waits for it. It collects the cycles of one record batch in a list
@@ -59,6 +62,7 @@ __all__ = [
     "END_KEY",
     "HEADER_KEY",
     "JOURNAL_FORMAT",
+    "START_KEY",
     "JournalContents",
     "JournalWriter",
     "Phase",
@@ -75,9 +79,15 @@ JOURNAL_FORMAT = "dynid.journal/1"
 HEADER_KEY = b"dynid.journal"
 #: custom metadata key of the end marker batch (see the module docstring)
 END_KEY = "dynid.journal.end"
+#: custom metadata key of the start marker: what the recorder learnt after the header was
+#: written (the drives' time source, the planned cycles), before the first SYNC
+START_KEY = "dynid.journal.start"
 JOURNAL_SUFFIX = ".journal.arrows"
 
 FLOAT_FIELDS = ("q_cmd", "q", "cur", "tau")
+#: per-row extras after the joint columns: float (NaN when a sample lacks it), bool flags
+ROW_FLOATS = ("t_latch", "t_bus")
+ROW_FLAGS = ("stale", "clipped")
 
 
 class Phase(IntEnum):
@@ -120,6 +130,8 @@ def journal_schema(n_joints: int, header: dict[str, Any]) -> pa.Schema:
         fields += [pa.field(f"{name}{i}", pa.float64()) for name in FLOAT_FIELDS]
         fields.append(pa.field(f"enc{i}", pa.int64()))
         fields.append(pa.field(f"status{i}", pa.uint16()))
+    fields += [pa.field(name, pa.float64()) for name in ROW_FLOATS]
+    fields += [pa.field(name, pa.bool_(), nullable=False) for name in ROW_FLAGS]
     head = dict(header)
     head.setdefault("format", JOURNAL_FORMAT)
     head["n_joints"] = n_joints
@@ -140,6 +152,8 @@ class _Buffer:
         self.f = {name: np.zeros((rows, n), np.float64) for name in FLOAT_FIELDS}
         self.enc = np.zeros((rows, n), np.float64)
         self.status = np.zeros((rows, n), np.float64)
+        self.extra = {name: np.zeros(rows, np.float64) for name in ROW_FLOATS}
+        self.flags = {name: np.zeros(rows, np.bool_) for name in ROW_FLAGS}
 
     def add(self, items: list[tuple[SampleLike, int]]) -> None:
         """Append ``(sample, phase)`` rows; at most ``rows - k`` of them."""
@@ -157,6 +171,10 @@ class _Buffer:
                             for s in samples]
         for name in FLOAT_FIELDS:
             self.f[name][rows] = [getattr(s, name) for s in samples]
+        for name in ROW_FLOATS:
+            self.extra[name][rows] = [float(getattr(s, name, np.nan)) for s in samples]
+        for name in ROW_FLAGS:
+            self.flags[name][rows] = [bool(getattr(s, name, False)) for s in samples]
         # a drive that did not answer: its enc/status are "last known" in the sample;
         # the session holds null there (SESSION_FORMAT: NaN in the columns it lacks)
         missing = ~np.isfinite(self.f["q"][rows])
@@ -185,11 +203,21 @@ class _Buffer:
             st = self.status[:k, i]
             bad = ~np.isfinite(st)
             cols.append(pa.array(np.where(bad, 0, st).astype(np.uint16), mask=bad))
+        cols += [pa.array(self.extra[name][:k].copy()) for name in ROW_FLOATS]
+        cols += [pa.array(self.flags[name][:k].copy()) for name in ROW_FLAGS]
         self.k = 0
         return pa.RecordBatch.from_arrays(cols, schema=schema)
 
 
 _STOP = object()
+
+
+@dataclass(frozen=True)
+class _Marker:
+    """An empty record batch whose custom metadata ``key`` holds ``info`` as JSON."""
+
+    key: str
+    info: dict[str, Any]
 
 
 class JournalWriter:
@@ -286,6 +314,17 @@ class JournalWriter:
                 self._pending = []
                 self._queue.put(pending)
 
+    def mark_start(self, info: dict[str, Any]) -> None:
+        """Queue the start marker (an empty batch carrying ``info`` as JSON) behind what is
+        already queued; :attr:`JournalContents.start` reads it back."""
+        with self._lock:
+            if self._closed:
+                raise JournalError(f"{self.path}: journal is closed; start marker not written.")
+            if self._pending:
+                self._queue.put(self._pending)
+                self._pending = []
+            self._queue.put(_Marker(START_KEY, dict(info)))
+
     def close(self, end: dict[str, Any] | None = None) -> None:
         """Write what is queued, then the end marker ``end`` (``stop_reason``,
         ``stop_detail``, ...; none when ``None``), end the stream, fsync and close.
@@ -364,6 +403,14 @@ class JournalWriter:
                     if item is _STOP:
                         stop = True
                         break
+                    if isinstance(item, _Marker):
+                        if buf.k:
+                            self._write(buf)  # the rows before it stay before it
+                        self._writer.write_batch(
+                            pa.RecordBatch.from_pylist([], schema=self.schema),
+                            custom_metadata={item.key: json.dumps(item.info)})
+                        self._fh.flush()
+                        continue
                     self._add(buf, item)
                 if idle:
                     self._write(buf)
@@ -397,6 +444,8 @@ class JournalContents:
     #: the end marker (``stop_reason``, ``stop_detail``, ...) of a recording that ended
     #: before its session was written; ``None`` when the journal was cut before it
     end: dict[str, Any] | None = None
+    #: the start marker (``t_source``, ``n_cycles_planned``), written before the first SYNC
+    start: dict[str, Any] | None = None
 
     @property
     def n_joints(self) -> int:
@@ -449,6 +498,7 @@ def read_journal(path: str | os.PathLike[str]) -> JournalContents:
         batches: list[pa.RecordBatch] = []
         complete = False
         end: dict[str, Any] | None = None
+        start: dict[str, Any] | None = None
         while True:
             try:
                 batch, custom = reader.read_next_batch_with_custom_metadata()
@@ -462,17 +512,21 @@ def read_journal(path: str | os.PathLike[str]) -> JournalContents:
             batches.append(batch)
             if custom is not None and END_KEY.encode() in custom:
                 end = _end_marker(custom[END_KEY.encode()])
+            if custom is not None and START_KEY.encode() in custom:
+                start = _end_marker(custom[START_KEY.encode()])
     table = pa.Table.from_batches(batches, schema=schema)
-    return JournalContents(path=path, header=header, table=table, complete=complete, end=end)
+    return JournalContents(path=path, header=header, table=table, complete=complete, end=end,
+                           start=start)
 
 
 def _end_marker(raw: bytes) -> dict[str, Any] | None:
+    """A marker's JSON object (``None``, with a warning, when it is not one)."""
     try:
-        end = json.loads(raw)
+        marker = json.loads(raw)
     except ValueError:
-        log.warning("journal end marker is not valid JSON; ignored")
+        log.warning("journal marker is not valid JSON; ignored")
         return None
-    return end if isinstance(end, dict) else None
+    return marker if isinstance(marker, dict) else None
 
 
 def _link_exclusive(tmp: Path, path: Path) -> None:

@@ -19,6 +19,7 @@ from ident.config import PreprocessSettings
 from ident.design import Design
 from ident.errors import InputError
 from ident.preprocess import plan_preprocess
+from ident.quality import assess
 
 __all__ = ["PLOT_POINTS", "ValidationData", "validate"]
 
@@ -95,5 +96,7 @@ def validate(
         "torque_rms": [float(x) for x in np.sqrt(tau_ss / m_samples)],
         "improvement_vs_wls_pct": imp,
         "preprocessing": plan.info,
+        "data_quality": plan.quality,
+        "warnings": assess(plan.quality, plan.info["time_base"], robot.joint_names),
     }
     return record, data

@@ -366,3 +366,30 @@ def test_end_marker_gives_the_recovered_stop_reason(tmp_path: Path) -> None:
     meta = session_meta(out)
     assert meta["stop_reason"] == "completed" and meta["n_cycles_planned"] == 250
     assert "recovered from" in meta["stop_detail"]
+
+
+def test_start_marker_survives_a_kill(tmp_path: Path) -> None:
+    """What the recorder learns after the header (the drives' time source) is in the
+    journal before the first sample, so a killed run's recovery knows it too."""
+    import time as _time
+
+    j = tmp_path / "m.parquet.journal.arrows"
+    w = JournalWriter(j, 6, RATE, header={"session": {"joints": [
+        {"name": f"joint{i}"} for i in range(1, 7)]}})
+    try:
+        w.mark_start({"t_source": "drive_latch", "n_cycles_planned": 400})
+        for s in fake_samples(150):
+            w.append(s)
+        deadline = _time.monotonic() + 5
+        while read_journal(j).table.num_rows < 100 and _time.monotonic() < deadline:
+            _time.sleep(0.01)
+        cut = tmp_path / "cut.parquet.journal.arrows"
+        cut.write_bytes(j.read_bytes())  # as a kill -9 mid-run: no end marker
+    finally:
+        w.close()
+    c = read_journal(cut)
+    assert c.start == {"t_source": "drive_latch", "n_cycles_planned": 400} and c.end is None
+    assert c.table.num_rows >= 100
+    out, rows = recover(cut)
+    assert rows == c.table.num_rows
+    assert session_meta(out)["n_cycles_planned"] == 400

@@ -88,3 +88,67 @@ def test_cell_passes_its_plausibility_window_to_the_book(monkeypatch) -> None:
     cell._on_tpdo(0, FRESH, 999.0)  # 1 s off: a foreign clock under a 0.5 s window
     cell._on_tpdo(1, FRESH, 999.99)  # 10 ms before the SYNC: an older answer, dropped
     assert c.got == [FRESH, None]
+
+
+def test_bus_mode_files_by_the_sync_echo_in_the_adapters_clock() -> None:
+    from drivers.answers import StampMode
+
+    book = AnswerBook(N, mode=StampMode.BUS)
+    offset = -1.7e9 + 3.0  # the adapter's clock: its own epoch
+    period = 0.002
+    for k in range(12):  # echoes arrive in order: FIFO, and the clock fit learns
+        _, late = book.open(k, wall=1000.0 + k * period)
+        if late is not None:
+            book.close(late)
+        book.echo(offset + 1000.0 + k * period + 1e-5)
+    c12, late = book.open(12, wall=1000.0 + 12 * period)
+    book.close(late)
+    c13, late = book.open(13, wall=1000.0 + 13 * period)  # SYNC 12's echo was lost
+    assert late is c12
+    book.echo(offset + 1000.0 + 13 * period + 1e-5)  # SYNC 13's echo: not given to 12
+    assert c12.bus_t is None and c13.bus_t is not None
+    book.offer(0, FRESH, offset + 1000.0 + 13 * period + 3e-4)  # cycle 13's answer
+    assert c13.got[0] is FRESH and c12.got[0] is None
+    clock = book.adapter_clock()
+    assert clock is not None and abs(clock["offset_s"] - (offset + 1e-5)) < 1e-6
+    assert abs(clock["drift_ppm"]) < 1.0
+
+
+def test_arrival_mode_files_groups_of_answers_and_uses_an_ambiguous_one_in_neither() -> None:
+    from drivers.answers import StampMode
+
+    book = AnswerBook(N, mode=StampMode.ARRIVAL, max_latency_s=0.006)
+    c0, _ = book.open(0, wall=1000.000)
+    book.offer(0, FRESH, 1000.0005)  # SYNC 0's answers, in arbitration order
+    c1, late = book.open(1, wall=1000.002)
+    assert late is c0
+    book.offer(1, LATE, 1000.0021)  # drive 1's, read after SYNC 1 left: still group 0
+    assert c0.got == [FRESH, LATE] and c0.complete and book.ambiguous == 0
+    book.close(c0)
+    book.offer(0, FRESH, 1000.0025)  # a new group (rank not above): SYNC 1's
+    assert c1.got[0] is FRESH  # drive 1 missed SYNC 1: nothing shifts
+    c2, late = book.open(2, wall=1000.004)
+    book.close(late)
+    c3, _ = book.open(3, wall=1000.006)
+    # SYNC 2's answers read only after SYNC 3 left: SYNC 2's, or SYNC 3's if every
+    # answer to SYNC 2 was lost? cannot tell
+    book.offer(0, STALE, 1000.0062)
+    book.offer(1, STALE, 1000.0063)
+    assert book.ambiguous == 2
+    assert c2.stale == [True, True] and c3.stale == [True, True] and c2.complete
+    assert book.close(c2) == [None, None]  # never handed out as valid
+    c4, late = book.open(4, wall=1000.008)
+    assert late is c3
+    book.offer(0, FRESH, 1000.0081)  # read before SYNC 5: SYNC 3's (the group after 2's)?
+    # no: groups after the ambiguous one count from its oldest candidate (SYNC 2), so
+    # this group is SYNC 3's or SYNC 4's: still ambiguous until the host catches up
+    assert book.ambiguous == 3
+    book.close(c3)
+    book.offer(0, FRESH, 1000.0095)  # SYNC 4's, read before SYNC 5: tied again
+    book.offer(1, FRESH, 1000.0096)
+    assert c4.got == [FRESH, FRESH] and not any(c4.stale)  # so the group before was 3's
+    c5, late = book.open(5, wall=1000.010)
+    book.close(late)
+    book.offer(0, FRESH, 1000.0101)  # the next group: SYNC 5's
+    book.offer(1, FRESH, 1000.0102)
+    assert c5.got == [FRESH, FRESH] and not any(c5.stale) and book.ambiguous == 3
