@@ -163,6 +163,10 @@ def test_a_cell_of_mixed_third_party_drives_enables_and_answers(bus, master) -> 
             assert cell.drive(node_id).state == DriveState.OPERATION_ENABLED, path.name
             assert node.sdo[0x6061].raw == 8
             node.tpdo.read()
+            # CiA 301: a valid PDO's COB-ID cannot change, not even in the write that
+            # sets bit 31 (canopen's save() does both at once): make it invalid first
+            node.tpdo[1].enabled = False
+            node.tpdo[1].save()
             node.tpdo[1].clear()
             node.tpdo[1].add_variable(0x6064)
             node.tpdo[1].add_variable(0x6041)
