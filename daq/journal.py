@@ -57,6 +57,7 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 
 from daq.errors import JournalError, RecordingError
+from ident.atomic import fsync_dir as _fsync_dir
 
 __all__ = [
     "END_KEY",
@@ -542,15 +543,3 @@ def _link_exclusive(tmp: Path, path: Path) -> None:
         os.rename(tmp, path)
 
 
-def _fsync_dir(folder: Path) -> None:
-    """Make a new name in ``folder`` durable (best effort: not every file system can)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)

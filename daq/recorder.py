@@ -57,6 +57,7 @@ from daq.record_plan import (
 from daq.session_writer import SESSION_FORMAT, robot_info, session_from_journal, utc_now
 from daq.stop_signals import shield_signals
 from drivers.spec import BusSpec
+from ident.atomic import write_text_atomic
 
 __all__ = [
     "STOP_REASONS",
@@ -335,12 +336,9 @@ class Recording:
                                                                  "tau_true")}
         except Exception as exc:  # truth is a test aid: never lose the session over it
             log.warning("cannot read the simulator's truth: %s", exc)
-        tmp = truth.with_name(f".{truth.name}.tmp")
         try:
-            tmp.write_text(json.dumps(data))
-            os.replace(tmp, truth)
+            write_text_atomic(truth, json.dumps(data))
         except OSError as exc:  # never a 0-byte truth file, never the session lost over it
-            tmp.unlink(missing_ok=True)
             res.truth = None
             res.stop_detail += f" (truth file not written: {exc.strerror or exc})"
             log.warning("%s: truth file not written: %s", truth, exc)

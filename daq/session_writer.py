@@ -32,13 +32,11 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
-import importlib
 import json
 import logging
 import math
 import os
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +46,7 @@ import pyarrow as pa
 
 from daq.errors import JournalError
 from daq.journal import Phase, read_journal
+from ident.session import write_session as _ident_write_session
 
 __all__ = [
     "SESSION_FORMAT",
@@ -204,35 +203,6 @@ def _phase_ranges(frame: pd.DataFrame) -> dict[str, list[int]]:
     return out
 
 
-def _fallback_write_session(path: Path, frame: pd.DataFrame, meta: dict[str, Any]) -> None:
-    """Atomic Parquet write used only while ``ident.session.write_session`` is absent."""
-    import pyarrow.parquet as pq
-
-    table = pa.Table.from_pandas(frame, preserve_index=False)
-    md = dict(table.schema.metadata or {})
-    md[b"dynid"] = json.dumps(meta).encode()
-    table = table.replace_schema_metadata(md)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        pq.write_table(table, tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def _writer() -> Callable[[Path, pd.DataFrame, dict[str, Any]], None]:
-    try:
-        mod = importlib.import_module("ident.session")
-        fn = mod.write_session
-    except (ImportError, AttributeError):
-        log.warning("ident.session.write_session not available; using daq's fallback writer")
-        return _fallback_write_session
-    return fn  # type: ignore[no-any-return,unused-ignore]
-
-
 def session_stop_reason(path: str | os.PathLike[str]) -> str:
     """The ``stop_reason`` in a session file's metadata (``"unknown"`` when absent)."""
     import pyarrow.parquet as pq
@@ -246,7 +216,7 @@ def session_stop_reason(path: str | os.PathLike[str]) -> str:
 
 def write_session(path: str | os.PathLike[str], frame: pd.DataFrame, meta: dict[str, Any]) -> None:
     """Write one session file through ``ident.session.write_session``."""
-    _writer()(Path(path), frame, meta)
+    _ident_write_session(Path(path), frame, meta)
 
 
 def session_from_journal(

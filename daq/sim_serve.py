@@ -24,6 +24,7 @@ import numpy as np
 from daq.config import CellConfig
 from daq.errors import ConfigError, InputError
 from drivers.spec import BusSpec
+from ident.atomic import write_text_atomic
 
 __all__ = ["make_sim_cell", "serve", "true_params_path"]
 
@@ -112,10 +113,7 @@ def serve(
             actual = int(getattr(bridge, "port", port))
             log.warning("simulated cell serving slcan on socket://%s:%d", host, actual)
             if ready_file is not None:
-                rf = Path(ready_file)
-                tmp = rf.with_name(f".{rf.name}.tmp")
-                tmp.write_text(f"{actual}\n")
-                os.replace(tmp, rf)
+                write_text_atomic(ready_file, f"{actual}\n")
             stop.wait()
     finally:
         for sig, h in old.items():

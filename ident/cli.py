@@ -16,7 +16,6 @@ import logging
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from dataclasses import fields, replace
 from pathlib import Path
@@ -35,6 +34,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
 import ident  # noqa: E402
+from ident.atomic import write_atomic  # noqa: E402
 from ident.errors import ConfigError, DynidError, InputError, ResultError  # noqa: E402
 
 __all__ = ["main"]
@@ -321,29 +321,26 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     if urdf and not args.robot:
         check_outputs({"prediction (--out)": out}, [("URDF", Path(urdf))], writable=False)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    os.close(fd)
     ss = np.zeros(robot.n)
-    try:  # block by block, as 'ident run' streams: memory does not grow with the session
-        with _BlockWriter(Path(tmp), csv=out.suffix.lower() == ".csv") as writer:
+
+    def write_blocks(tmp: Path) -> None:
+        # block by block, as 'ident run' streams: memory does not grow with the session
+        with _BlockWriter(tmp, csv=out.suffix.lower() == ".csv") as writer:
             for block in plan.chunks():
                 with np.errstate(over="ignore", invalid="ignore"):
                     pred = predict_full(robot, friction, params, vs, block.q, block.dq,
                                         block.ddq, coulomb=block.coulomb,
                                         coulomb_abs=block.coulomb_abs,
                                         stribeck=_stribeck_column(block, friction, vs))
-                    ss += np.sum((block.tau - pred) ** 2, axis=0)
+                    ss[:] += np.sum((block.tau - pred) ** 2, axis=0)
                 if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(ss))):
                     raise ResultError(
                         f"{rpath}: the parameters of method {args.method!r} predict torques "
                         "that overflow (not finite); nothing was written."
                     )
                 writer.write(block.t, pred, block.tau)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    write_atomic(out, write_blocks)
     rms = np.sqrt(ss / plan.samples)
     print(f"wrote {out} ({plan.samples} samples); RMS per joint (N·m): "
           + " ".join(f"{x:.4g}" for x in rms))

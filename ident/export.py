@@ -20,7 +20,6 @@ with :class:`ident.errors.ResultError` (exit status 2).
 from __future__ import annotations
 
 import os
-import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ident.atomic import write_atomic
 from ident.errors import ModelError, ResultError
 from ident.params import I_FC, I_FV, N_PARAMS
 
@@ -149,16 +149,8 @@ def export_urdf(result_path: str | os.PathLike[str], out: str | os.PathLike[str]
         dyn.set("friction", _fmt(p_ext[N_PARAMS * k + I_FC]))
     root.insert(0, ET.Comment(f" inertials identified by dynid ({method}, {rpath.name}) "))
     out_p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out_p.name}.", suffix=".tmp", dir=out_p.parent)
-    os.close(fd)
-    try:
-        tree.write(tmp, encoding="utf-8", xml_declaration=True)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out_p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out_p
+    return write_atomic(out_p, lambda tmp: tree.write(tmp, encoding="utf-8",
+                                                      xml_declaration=True))
 
 
 def _body_of(link: str, parent_of: Mapping[str, Any], identified: Mapping[str, int]

@@ -7,11 +7,11 @@ aligned plain text (``ident show`` prints them); :func:`write_report` writes
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from ident.atomic import write_text_atomic
 
 __all__ = ["BAD_REL_STD_PCT", "format_table", "tables", "write_report"]
 
@@ -286,13 +286,4 @@ def write_report(path: Path, result: dict[str, Any], figures: Sequence[str] = ()
         lines += ["## Figures", ""]
         lines += [f"![{name}]({name})" for name in figures]
         lines.append("")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write("\n".join(lines))
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text_atomic(path, "\n".join(lines))

@@ -12,13 +12,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ident.atomic import write_text_atomic
 from ident.errors import ResultError
 from ident.params import PARAM_NAMES
 
@@ -266,18 +266,7 @@ def write_result(path: str | os.PathLike[str], result: Mapping[str, Any]) -> Pat
         text = json.dumps(result, indent=2, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise ResultError(f"{p}: the result cannot be written as JSON ({exc}).") from exc
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+    return write_text_atomic(p, text + "\n")
 
 
 def read_result(path: str | os.PathLike[str]) -> dict[str, Any]:

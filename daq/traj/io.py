@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ from daq.traj.fourier import FourierTrajectory
 from daq.traj.quintic import Concatenated, PointToPoint, Rest
 from daq.traj.sampled import SampledTrajectory
 from dynid_fixtures import cell_dir
+from ident.atomic import write_text_atomic
 
 __all__ = [
     "DEFAULT_SEARCH_DIR",
@@ -32,8 +31,6 @@ __all__ = [
 ]
 
 SUFFIX = ".traj.json"
-FILE_MODE = 0o644
-"""Permissions of a written trajectory file (a temporary file is created 0600)."""
 DEFAULT_SEARCH_DIR = cell_dir()
 
 
@@ -163,14 +160,4 @@ def save_trajectory(
     _check_finite(data)
     text = json.dumps(data, indent=1, allow_nan=False) + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text)  # ident.atomic.FILE_MODE, rw-r--r--
