@@ -14,14 +14,24 @@ from the names, never from positions.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
 from ident.errors import ModelError
 
-if TYPE_CHECKING:
-    from ident.model import RobotModel
+
+class RobotLike(Protocol):
+    """What the functions here need of an :class:`ident.model.RobotModel` (a protocol,
+    so this low-level module does not import the model module, which imports it)."""
+
+    @property
+    def n(self) -> int: ...
+    @property
+    def urdf_path(self) -> Path: ...
+    @property
+    def model(self) -> Any: ...
 
 PARAM_NAMES: tuple[str, ...] = (
     "m", "mx", "my", "mz", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz", "Im", "fc", "fv",
@@ -63,7 +73,7 @@ def full_names(joint_names: Iterable[str]) -> list[str]:
 
 
 def _per_joint(
-    robot: RobotModel, value: np.ndarray | Iterable[float] | None, what: str
+    robot: RobotLike, value: np.ndarray | Iterable[float] | None, what: str
 ) -> np.ndarray:
     if value is None:
         return np.zeros(robot.n)
@@ -77,7 +87,7 @@ def _per_joint(
 
 
 def model_parameters(
-    robot: RobotModel,
+    robot: RobotLike,
     im: np.ndarray | Iterable[float] | None = None,
     fc: np.ndarray | Iterable[float] | None = None,
     fv: np.ndarray | Iterable[float] | None = None,
@@ -96,7 +106,7 @@ def model_parameters(
     return out.reshape(-1)
 
 
-def split_parameters(robot: RobotModel, parameters: np.ndarray) -> np.ndarray:
+def split_parameters(robot: RobotLike, parameters: np.ndarray) -> np.ndarray:
     """``(13n,)`` -> ``(n, 13)`` view, checking the length against the robot."""
     p = np.asarray(parameters, dtype=float)
     if p.shape != (N_PARAMS * robot.n,):

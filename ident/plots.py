@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from ident.pipeline import ValidationData
+    from ident.validation import ValidationData
 
 __all__ = ["ga_fitness", "rms_bars", "validation_torques", "write_all"]
 

@@ -18,10 +18,8 @@ in-memory :class:`Session` from it for small callers.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
-import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -30,8 +28,23 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ident import session_rules as _rules
 from ident.atomic import write_atomic
-from ident.errors import ModelError, SessionError
+from ident.errors import SessionError
+from ident.session_rules import (
+    LIMIT_TOLERANCE_M,
+    LIMIT_TOLERANCE_RAD,
+    META_KEY,
+    SESSION_FORMAT,
+    Batch,
+    check_meta,
+    first_bad_row,
+    min_samples,
+    read_meta,
+    robot_for_session,
+    session_joint_names,
+    sha256_file,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -55,30 +68,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-SESSION_FORMAT = "dynid.session/1"
-META_KEY = b"dynid"
-
-#: Positions may leave the model's limits by this much (rad, 2°) before a file is rejected:
-#: encoders overshoot a little at a limit, degrees or a wrong offset overshoot by far more.
-LIMIT_TOLERANCE_RAD = math.radians(2.0)
-#: The same for prismatic joints (m).
-LIMIT_TOLERANCE_M = 0.005
 #: Rows per Parquet row group written by :func:`write_session` (readers decode one
 #: row group at a time, so this bounds their memory).
 ROW_GROUP_ROWS = 16384
-#: Rows per :class:`Batch` that readers hand on (a row group is split into these).
-BATCH_ROWS = 8192
-
-
-def min_samples(n_joints: int) -> int:
-    """Fewest valid samples a session must hold to identify the base parameters.
-
-    Each sample gives ``n`` equations and there are at most ``13·n`` base parameters,
-    so ``13·n / n`` samples are the algebraic minimum; we ask for as many samples as
-    there are full parameters (``13·n``) and never fewer than 100 so that filtering
-    and differentiation have data to work on.
-    """
-    return max(13 * n_joints, 100)
 
 
 @dataclass(frozen=True)
@@ -129,168 +121,12 @@ class Session:
 
     def batches(self, *, data: bool = True) -> Iterator[Batch]:
         """The rows in blocks of :data:`BATCH_ROWS` rows (views), as a file streams them."""
-        for a in range(0, self.samples, BATCH_ROWS):
-            s = slice(a, a + BATCH_ROWS)
+        rows = _rules.BATCH_ROWS
+        for a in range(0, self.samples, rows):
+            s = slice(a, a + rows)
             yield Batch(a, self.t[s], self.valid[s], self.q[s] if data else None,
                         self.tau[s] if data else None,
                         self.dq[s] if data and self.dq is not None else None)
-
-
-def sha256_file(path: Path) -> str:
-    """SHA-256 of a file's bytes, read in 1 MiB blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _parquet_file(path: Path) -> Any:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    if not path.is_file():
-        raise SessionError(f"{path}: no such session file.")
-    try:
-        return pq.ParquetFile(path)
-    except (pa.ArrowException, OSError, ValueError) as exc:
-        raise SessionError(f"{path}: not a Parquet file ({exc}).") from exc
-
-
-def _meta_from_schema(path: Path, schema: Any) -> dict[str, Any] | None:
-    raw = (schema.metadata or {}).get(META_KEY)
-    if raw is None:
-        return None
-    try:
-        meta = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SessionError(
-            f"{path}: the 'dynid' metadata is not valid JSON ({exc.__class__.__name__}: {exc})."
-        ) from exc
-    _check_meta(path, meta)
-    return dict(meta)
-
-
-def _check_meta(path: Path | str, meta: Any) -> None:
-    if not isinstance(meta, dict):
-        raise SessionError(f"{path}: the 'dynid' metadata is not a JSON object.")
-    fmt = meta.get("format")
-    if fmt != SESSION_FORMAT:
-        raise SessionError(
-            f"{path}: the 'dynid' metadata has format {fmt!r}, expected {SESSION_FORMAT!r}."
-        )
-    joints = meta.get("joints")
-    if not isinstance(joints, list) or not joints:
-        raise SessionError(f"{path}: the 'dynid' metadata has no 'joints' list.")
-    names = []
-    for k, j in enumerate(joints):
-        if not isinstance(j, dict) or not isinstance(j.get("name"), str) or not j["name"]:
-            raise SessionError(f"{path}: the 'dynid' metadata joints[{k}] has no 'name' string.")
-        names.append(j["name"])
-    if len(set(names)) != len(names):
-        raise SessionError(f"{path}: the 'dynid' metadata names a joint twice ({names}).")
-
-
-def read_meta(path: str | os.PathLike[str]) -> dict[str, Any] | None:
-    """The ``dynid`` metadata of a session (validated), or ``None`` when the file has none."""
-    p = Path(path)
-    return _meta_from_schema(p, _parquet_file(p).schema_arrow)
-
-
-def session_joint_names(path: str | os.PathLike[str]) -> tuple[str, ...] | None:
-    """Joint names the session's metadata declares, in column order, or ``None``."""
-    meta = read_meta(path)
-    if meta is None:
-        return None
-    return tuple(j["name"] for j in meta["joints"])
-
-
-def robot_for_session(
-    path: str | os.PathLike[str],
-    urdf: str | os.PathLike[str] | None = None,
-    joints: Sequence[str] | None = None,
-    locked: Mapping[str, float] | None = None,
-) -> RobotModel:
-    """Load the robot model that fits a session: the joints its metadata names.
-
-    ``joints`` overrides the metadata's names. Without either, the URDF's actuated
-    joints are used in model order. ``locked``: position (rad, or m) of every model
-    joint the session does not name; given (even empty), a session naming fewer joints
-    than the model is refused unless each missing joint is locked here -- as
-    ``SESSION_FORMAT.md`` asks and ``ident run``/``predict`` do (``--lock``). ``None``
-    (a library convenience, e.g. :func:`read_session` without a model): the missing
-    joints are locked at 0 clipped into their limits.
-    """
-    from ident.model import load_robot
-
-    names = tuple(joints) if joints is not None else session_joint_names(path)
-    urdf_path = None if urdf is None else Path(urdf)
-    try:
-        full = load_robot(urdf_path)
-        if names and len(names) > full.n:
-            raise SessionError(
-                f"{path}: the session has {len(names)} joints ({', '.join(names)}) but the "
-                f"robot model {full.name!r} has {full.n} ({', '.join(full.joint_names)})."
-            )
-        if not names or tuple(names) == tuple(full.joint_names):
-            if locked:
-                raise ModelError(
-                    f"--lock names {', '.join(sorted(locked))}, but the session records every "
-                    "joint of the model."
-                )
-            return full
-        if locked is not None and set(names) <= set(full.joint_names):  # (unknown names:
-            # load_robot says which)
-            missing = [j for j in full.joint_names if j not in names and j not in locked]
-            if missing:
-                example = " ".join(f"--lock {j}=<rad>" for j in missing)
-                raise ModelError(
-                    f"the session names {len(names)} of the {full.n} joints of "
-                    f"{full.name!r}; {', '.join(missing)} not recorded: lock "
-                    f"{'it' if len(missing) == 1 else 'them'} explicitly with {example} "
-                    f"(Python: locked={{{', '.join(repr(j) + ': ...' for j in missing)}}})"
-                )
-        return load_robot(urdf_path, joints=list(names), locked_q=locked)
-    except ModelError as exc:
-        raise ModelError(f"{path}: the robot model does not fit this session: {exc}") from exc
-
-
-def _prismatic(robot: RobotModel) -> list[bool]:
-    """Per identified joint: is it prismatic (metres) rather than revolute (radians)?"""
-    model = getattr(robot, "model", None)
-    if model is None:
-        return [False] * len(robot.joint_names)
-    kinds = [model.joints[i].shortname() for i in range(1, model.njoints)]
-    return ["Prismatic" in kd or kd.startswith("JointModelP") for kd in kinds]
-
-
-def _column_kind(path: Path, schema: Any, name: str) -> None:
-    import pyarrow as pa
-
-    typ = schema.field(name).type
-    if pa.types.is_boolean(typ) or not (pa.types.is_floating(typ) or pa.types.is_integer(typ)):
-        raise SessionError(f"{path}: column {name} is {typ}, not numeric.")
-
-
-def _first_bad_row(bad: np.ndarray) -> int:
-    return int(np.flatnonzero(bad)[0])
-
-
-@dataclass(frozen=True)
-class Batch:
-    """Consecutive rows of a session, in the robot model's joint order.
-
-    ``start``: file row of the first row; ``t`` (B,) s; ``valid`` (B,) bool (``phase``
-    applied); ``q``, ``tau`` (B, n) rad and N·m and ``dq`` (B, n) rad/s, each ``None``
-    when only times were asked for (``dq`` also when the file has none).
-    """
-
-    start: int
-    t: np.ndarray
-    valid: np.ndarray
-    q: np.ndarray | None
-    tau: np.ndarray | None
-    dq: np.ndarray | None
 
 
 def read_session(
@@ -362,16 +198,16 @@ def _check_frame(path: Path, frame: pd.DataFrame, n: int) -> None:
         valid = np.ones(len(frame), dtype=bool)
     t = frame["t"].to_numpy(dtype=float)
     if not np.all(np.isfinite(t)):
-        raise SessionError(f"{path}: column t to write row {_first_bad_row(~np.isfinite(t))} "
+        raise SessionError(f"{path}: column t to write row {first_bad_row(~np.isfinite(t))} "
                            "is not finite.")
     if len(t) > 1 and np.any(np.diff(t) <= 0):
-        row = _first_bad_row(np.diff(t) <= 0) + 1
+        row = first_bad_row(np.diff(t) <= 0) + 1
         raise SessionError(f"{path}: column t to write is not strictly increasing at row {row}.")
     for c in required[1:]:
         bad = valid & ~np.isfinite(frame[c].to_numpy(dtype=float))
         if np.any(bad):
             raise SessionError(
-                f"{path}: column {c} to write row {_first_bad_row(bad)} is not finite "
+                f"{path}: column {c} to write row {first_bad_row(bad)} is not finite "
                 "in a valid row."
             )
 
@@ -394,7 +230,7 @@ def write_session(
     p = Path(path)
     meta_d = dict(meta)
     meta_d.setdefault("format", SESSION_FORMAT)
-    _check_meta(p, meta_d)
+    check_meta(p, meta_d)
     n = len(meta_d["joints"])
     _check_frame(p, frame, n)
     try:

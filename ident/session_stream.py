@@ -22,18 +22,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ident import session as _session
+from ident import session_rules as _rules
 from ident.errors import SessionError
-from ident.session import (
+from ident.session_rules import (
     LIMIT_TOLERANCE_M,
     LIMIT_TOLERANCE_RAD,
     Batch,
-    _column_kind,
-    _first_bad_row,
-    _meta_from_schema,
-    _parquet_file,
-    _prismatic,
+    check_column_kind,
+    first_bad_row,
+    meta_from_schema,
     min_samples,
+    parquet_file,
+    prismatic_joints,
     robot_for_session,
     sha256_file,
 )
@@ -83,13 +83,13 @@ class SessionFile:
         return len(self.joint_names)
 
     def batches(self, *, data: bool = True) -> Iterator[Batch]:
-        """The file's rows in blocks of at most :data:`ident.session.BATCH_ROWS` rows
+        """The file's rows in blocks of at most :data:`ident.session_rules.BATCH_ROWS` rows
         (``data=False``: times and validity only), one row group and column decoded at
         a time."""
         lay = self.layout
         n = self.n
         for start, size, t, valid, in_phase, col in _row_groups(
-            self.path, _parquet_file(self.path), lay
+            self.path, parquet_file(self.path), lay
         ):
             use = valid & in_phase
             arrs: list[np.ndarray | None] = [None, None, None]
@@ -100,7 +100,7 @@ class SessionFile:
                         for k, name in enumerate(names):
                             a[:, k] = col(name)
                         arrs[slot] = a
-            rows = _session.BATCH_ROWS
+            rows = _rules.BATCH_ROWS
             for a0 in range(0, size, rows):
                 r = slice(a0, a0 + rows)
                 q, tau, dq = (None if x is None else x[r] for x in arrs)
@@ -204,12 +204,12 @@ def _layout(
         if name not in columns:
             raise SessionError(f"{p}: required column {name} is missing.")
     for name in required:
-        _column_kind(p, schema, name)
+        check_column_kind(p, schema, name)
     dq_cols = [f"dq{i}" for i in range(1, n + 1)]
     has_dq = all(c in columns for c in dq_cols)
     if has_dq:
         for name in dq_cols:
-            _column_kind(p, schema, name)
+            check_column_kind(p, schema, name)
     elif any(c in columns for c in dq_cols):
         notes.append(f"{p.name}: only some dq columns are present; drive velocity is ignored.")
     has_valid = "valid" in columns
@@ -251,14 +251,14 @@ class _Scan:
         if self.rows == 0:
             self.t_first = float(t[0])
         if self.bad_t is None and not np.all(np.isfinite(t)):
-            row = _first_bad_row(~np.isfinite(t))
+            row = first_bad_row(~np.isfinite(t))
             self.bad_t = (start + row, float(t[row]))
         if self.bad_order is None:
             prev = np.r_[self.t_last, t[:-1]] if self.rows else t[:-1]
             cur = t if self.rows else t[1:]
             bad = cur - prev <= 0
             if np.any(bad):
-                i = _first_bad_row(bad)
+                i = first_bad_row(bad)
                 row = start + i + (0 if self.rows else 1)
                 self.bad_order = (row, float(prev[i]), float(cur[i]))
         self.t_last = float(t[-1])
@@ -271,7 +271,7 @@ class _Scan:
         if name not in self.bad_col:
             bad = valid & ~np.isfinite(x)
             if np.any(bad):
-                row = _first_bad_row(bad)
+                row = first_bad_row(bad)
                 self.bad_col[name] = (start + row, float(x[row]))
 
     def add_position(self, start: int, k: int, x: np.ndarray, use: np.ndarray) -> None:
@@ -283,7 +283,7 @@ class _Scan:
             bad = use & (((x < lo - tol) if np.isfinite(lo) else False)
                          | ((x > hi + tol) if np.isfinite(hi) else False))
         if np.any(bad):
-            row = _first_bad_row(bad)
+            row = first_bad_row(bad)
             self.bad_lim[k] = (start + row, float(x[row]))
 
 
@@ -302,15 +302,15 @@ def open_session(
     rows again.
     """
     p = Path(path)
-    pf = _parquet_file(p)
-    meta = _meta_from_schema(p, pf.schema_arrow)
+    pf = parquet_file(p)
+    meta = meta_from_schema(p, pf.schema_arrow)
     notes: list[str] = []
     if robot is None:
         robot = robot_for_session(p, joints=joints)
     model_names = tuple(robot.joint_names)
     lay = _layout(p, pf, meta, robot, joints, phase, notes)
     n = len(model_names)
-    prismatic = _prismatic(robot)
+    prismatic = prismatic_joints(robot)
     q_min = np.asarray(robot.q_min, dtype=float)
     q_max = np.asarray(robot.q_max, dtype=float)
     tol = np.array([LIMIT_TOLERANCE_M if pr else LIMIT_TOLERANCE_RAD for pr in prismatic])

@@ -210,6 +210,7 @@ def test_streamed_median_is_numpys_median() -> None:
 def test_file_streamed_plan_equals_the_in_memory_one(tmp_path: Path, sim, robot, monkeypatch,
                                                      jitter) -> None:
     import ident.session
+    import ident.session_rules
     from ident.session_stream import open_session
 
     def cut(frame: pd.DataFrame) -> pd.DataFrame:  # a gap and invalid rows
@@ -218,7 +219,7 @@ def test_file_streamed_plan_equals_the_in_memory_one(tmp_path: Path, sim, robot,
         return f
 
     monkeypatch.setattr(ident.session, "ROW_GROUP_ROWS", 700)  # many row groups
-    monkeypatch.setattr(ident.session, "BATCH_ROWS", 300)
+    monkeypatch.setattr(ident.session_rules, "BATCH_ROWS", 300)
     s, _ = _session(tmp_path, sim, robot, jitter=jitter, drop=0.01 if jitter else 0.0,
                     frame_fn=cut, with_dq=True, meta_traj=False)
     src = open_session(s.path, robot)

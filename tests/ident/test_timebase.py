@@ -392,10 +392,11 @@ def test_streamed_repair_equals_the_in_memory_one(tmp_path: Path, sim, traj,
     """Small row groups and batches: the file streamed through RetimedSessionFile gives
     the arrays of the in-memory repaired session, bit for bit."""
     import ident.session
+    import ident.session_rules
     from ident.session_stream import open_session
 
     monkeypatch.setattr(ident.session, "ROW_GROUP_ROWS", 700)
-    monkeypatch.setattr(ident.session, "BATCH_ROWS", 300)
+    monkeypatch.setattr(ident.session_rules, "BATCH_ROWS", 300)
     robot = load_robot()
     for cycle in (False, True):
         path = _stamped(tmp_path / f"s{cycle}.parquet", sim, traj, jitter=0.2, cycle=cycle,
