@@ -9,10 +9,12 @@ contract. :func:`parameter_vector` turns a method's ``parameters`` list into the
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
 from collections.abc import Mapping, Sequence
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -30,19 +32,19 @@ __all__ = [
     "parameter_list",
     "parameter_vector",
     "read_result",
+    "result_schema",
     "settings_of",
     "validate_result",
     "write_result",
 ]
 
 RESULT_FORMAT = "dynid.result/1"
-#: Fields every ``preprocessing`` object carries (the contract's example).
+#: Fields every ``preprocessing`` object carries (the contract's example; the schema's
+#: ``preprocessing.required``, which a test keeps equal).
 PREPROCESSING_KEYS = ("filter", "order", "cutoff_hz", "zero_phase", "derivative", "trim_s",
                       "decimate")  # fmt: skip
 #: Per-joint parameters a method may add beyond the 13 (contract: ``fo``, a constant offset).
 OPTIONAL_PARAMS = ("fo",)
-GA_KEYS = ("population", "gene_bits", "crossover", "mutation", "generations", "seed",
-           "best_fitness")  # fmt: skip
 
 
 def _fail(path: Path | str, where: str, what: str) -> ResultError:
@@ -51,12 +53,6 @@ def _fail(path: Path | str, where: str, what: str) -> ResultError:
 
 def _num(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _need(obj: Mapping[str, Any], key: str, path: Path | str, where: str) -> Any:
-    if not isinstance(obj, Mapping) or key not in obj:
-        raise _fail(path, f"{where}.{key}" if where else key, "is missing")
-    return obj[key]
 
 
 def _num_list(x: Any, length: int | None, path: Path | str, where: str) -> list[float]:
@@ -158,83 +154,118 @@ def settings_of(result: Mapping[str, Any], path: Path | str = "result.json") -> 
         raise ResultError(f"{path}: preprocessing settings are invalid ({exc}).") from exc
 
 
+#: The JSON Schema of ``dynid.result/1``, shipped in the package (``docs/result.schema.json``
+#: in the source tree, beside ``RESULT_FORMAT.md``).
+SCHEMA_RESOURCE = "result.schema.json"
+
+_TYPE_WORDS = {"object": "an object", "array": "a list", "string": "a string",
+               "integer": "an integer", "number": "a number", "boolean": "true or false",
+               "null": "null"}  # fmt: skip
+
+
+def result_schema() -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of a result file, as shipped with the package."""
+    return dict(_validator().schema)
+
+
+@functools.lru_cache(maxsize=1)
+def _validator() -> Any:
+    import jsonschema
+
+    text = resources.files("ident").joinpath(SCHEMA_RESOURCE).read_text(encoding="utf-8")
+    schema = json.loads(text)
+    base = jsonschema.Draft202012Validator
+    base.check_schema(schema)
+    # JSON Schema's integer includes 1.0; a count in a result file is a JSON integer
+    checker = base.TYPE_CHECKER.redefine(
+        "integer", lambda _c, x: isinstance(x, int) and not isinstance(x, bool)
+    )
+    return jsonschema.validators.extend(base, type_checker=checker)(schema)
+
+
+def _field(path: Sequence[Any]) -> str:
+    """``methods.wls.train_rms`` / ``validation[0].rms.ols`` for a JSON path."""
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _schema_sentence(path: Path | str, err: Any) -> ResultError:
+    """One sentence for a jsonschema error: the file, the offending field, what is wrong."""
+    where = _field(list(err.absolute_path))
+    kind, expected = err.validator, err.validator_value
+    if kind == "required":
+        missing = next((k for k in expected if k not in err.instance), expected[0])
+        return _fail(path, f"{where}.{missing}" if where else missing, "is missing")
+    where = where or "the result"
+    if kind == "type":
+        kinds = [expected] if isinstance(expected, str) else list(expected)
+        wanted = " or ".join(_TYPE_WORDS.get(k, k) for k in kinds)
+        value = err.instance
+        if isinstance(value, str | int | float | bool) or value is None:  # say what it is
+            shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+            return _fail(path, where, f"is {shown}, not {wanted}")
+        return _fail(path, where, f"is not {wanted}")
+    if kind in ("minItems", "minProperties"):
+        return _fail(path, where, "is empty")
+    if kind == "minimum":
+        return _fail(path, where, f"is below {expected}")
+    if kind == "const":
+        return _fail(path, where, f"is {err.instance!r}, expected {expected!r}")
+    return _fail(path, where, f"does not follow the schema ({err.message})")
+
+
 def validate_result(result: Any, path: Path | str = "result.json") -> None:
-    """Check a result object against ``dynid.result/1``; raise :class:`ResultError` if not."""
+    """Check a result object against ``dynid.result/1``; raise :class:`ResultError` if not.
+
+    The structure (required fields, types) is checked against the shipped JSON Schema
+    (:func:`result_schema`); then what a schema cannot express: list lengths matching the
+    joint count and base rank, finite numbers, every parameter of every joint present
+    once, lower-case method names, an inconsistent method naming what is inconsistent.
+    """
+    import jsonschema
+
     if not isinstance(result, Mapping):
         raise ResultError(f"{path}: the result is not a JSON object.")
     fmt = result.get("format")
     if fmt != RESULT_FORMAT:
         raise ResultError(f"{path}: format is {fmt!r}, expected {RESULT_FORMAT!r}.")
-    robot = _need(result, "robot", path, "")
-    joints = _need(robot, "joints", path, "robot")
-    if not isinstance(joints, list) or not joints or not all(isinstance(j, str) for j in joints):
-        raise _fail(path, "robot.joints", "is not a non-empty list of joint names")
-    n = len(joints)
-    session = _need(result, "session", path, "")
-    for key in ("path", "sha256"):
-        if not isinstance(_need(session, key, path, "session"), str):
-            raise _fail(path, f"session.{key}", "is not a string")
-    if not isinstance(_need(session, "samples", path, "session"), int):
-        raise _fail(path, "session.samples", "is not an integer")
-    if not _num(_need(session, "duration_s", path, "session")):
+    err = jsonschema.exceptions.best_match(_validator().iter_errors(result))
+    if err is not None:
+        raise _schema_sentence(path, err)
+    n = len(result["robot"]["joints"])
+    if not _num(result["session"]["duration_s"]):
         raise _fail(path, "session.duration_s", "is not a finite number")
-    prep = _need(result, "preprocessing", path, "")
-    for key in PREPROCESSING_KEYS:
-        _need(prep, key, path, "preprocessing")
-    base = _need(result, "base", path, "")
-    rank = _need(base, "rank", path, "base")
-    if not isinstance(rank, int) or rank < 1:
-        raise _fail(path, "base.rank", "is not a positive integer")
-    names = _need(base, "names", path, "base")
-    if not isinstance(names, list) or len(names) != rank:
+    base = result["base"]
+    rank = base["rank"]
+    if len(base["names"]) != rank:
         raise _fail(path, "base.names", f"is not a list of {rank} names")
-    if not _num(_need(base, "condition_number", path, "base")):
+    if not _num(base["condition_number"]):
         raise _fail(path, "base.condition_number", "is not a finite number")
-    methods = _need(result, "methods", path, "")
-    if not isinstance(methods, Mapping) or not methods:
-        raise _fail(path, "methods", "is not a non-empty object")
-    for m, rec in methods.items():
+    for m, rec in result["methods"].items():
         where = f"methods.{m}"
         if m != m.lower():
             raise _fail(path, where, "is not a lower-case method name")
-        params = _need(rec, "parameters", path, where)
-        if not isinstance(params, list):
-            raise _fail(path, f"{where}.parameters", "is not a list")
-        for k, e in enumerate(params):
-            if not (isinstance(e, Mapping) and isinstance(e.get("joint"), str)
-                    and isinstance(e.get("name"), str) and _num(e.get("value"))):
+        for k, e in enumerate(rec["parameters"]):
+            if not _num(e["value"]):
                 raise _fail(path, f"{where}.parameters[{k}]",
                             "is not a {joint, name, value} object with a finite value")
         if "model" not in rec:
             parameter_vector(result, m, path)
-        _num_list(_need(rec, "base", path, where), rank, path, f"{where}.base")
-        _num_list(_need(rec, "base_std", path, where), rank, path, f"{where}.base_std")
-        _num_list(_need(rec, "train_rms", path, where), n, path, f"{where}.train_rms")
-        if not _num(_need(rec, "seconds", path, where)):
+        _num_list(rec["base"], rank, path, f"{where}.base")
+        _num_list(rec["base_std"], rank, path, f"{where}.base_std")
+        _num_list(rec["train_rms"], n, path, f"{where}.train_rms")
+        if not _num(rec["seconds"]):
             raise _fail(path, f"{where}.seconds", "is not a finite number")
         _check_consistency_fields(rec, rank, path, where)
         if m == "wls-ga":
-            ga = _need(rec, "ga", path, where)
-            for key in GA_KEYS:
-                _need(ga, key, path, f"{where}.ga")
-            _num_list(ga["best_fitness"], None, path, f"{where}.ga.best_fitness")
-    validation = _need(result, "validation", path, "")
-    if not isinstance(validation, list):
-        raise _fail(path, "validation", "is not a list")
-    for k, v in enumerate(validation):
+            _num_list(rec["ga"]["best_fitness"], None, path, f"{where}.ga.best_fitness")
+    for k, v in enumerate(result["validation"]):
         where = f"validation[{k}]"
-        for key in ("session", "label"):
-            if not isinstance(_need(v, key, path, where), str):
-                raise _fail(path, f"{where}.{key}", "is not a string")
-        rms = _need(v, "rms", path, where)
-        if not isinstance(rms, Mapping):
-            raise _fail(path, f"{where}.rms", "is not an object")
-        for m, values in rms.items():
+        for m, values in v["rms"].items():
             _num_list(values, n, path, f"{where}.rms.{m}")
-        imp = _need(v, "improvement_vs_wls_pct", path, where)
-        if not isinstance(imp, Mapping):
-            raise _fail(path, f"{where}.improvement_vs_wls_pct", "is not an object")
-        for m, values in imp.items():
+        for m, values in v["improvement_vs_wls_pct"].items():
             _num_list(values, n, path, f"{where}.improvement_vs_wls_pct.{m}")
 
 
