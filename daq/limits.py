@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from daq.errors import LimitViolation, TrajectoryError
+from ident.tables import format_table
 
 if TYPE_CHECKING:
     from daq.traj.base import Trajectory
@@ -179,21 +180,19 @@ class LimitReport:
 
     def table(self) -> str:
         """Plain-text table: one row per joint, peaks in degrees and margins in percent."""
-        head = (
-            f"{'joint':<10}{'q min°':>9}{'q max°':>9}{'pos %':>8}"
-            f"{'|dq|°/s':>10}{'vel %':>8}{'|ddq|°/s²':>11}{'acc %':>8}"
-        )
-        lines = [head]
+        header = ["joint", "q min°", "q max°", "pos %", "|dq|°/s", "vel %", "|ddq|°/s²",
+                  "acc %"]
         have_range = self.q_lowest.size == len(self.names)
+        rows = []
         for j, name in enumerate(self.names):
             lo = float(np.degrees(self.q_lowest[j])) if have_range else float("nan")
             hi = float(np.degrees(self.q_highest[j])) if have_range else float("nan")
-            lines.append(
-                f"{name:<10}{lo:>9.1f}{hi:>9.1f}{100 * self.position_margin[j]:>8.1f}"
-                f"{np.degrees(self.peak_velocity[j]):>10.1f}{100 * self.velocity_margin[j]:>8.1f}"
-                f"{np.degrees(self.peak_acceleration[j]):>11.1f}"
-                f"{100 * self.acceleration_margin[j]:>8.1f}"
-            )
+            rows.append([name, lo, hi, 100 * float(self.position_margin[j]),
+                         float(np.degrees(self.peak_velocity[j])),
+                         100 * float(self.velocity_margin[j]),
+                         float(np.degrees(self.peak_acceleration[j])),
+                         100 * float(self.acceleration_margin[j])])
+        lines = [format_table(header, rows, float_format="{:.1f}")]
         name, quantity, margin = self.worst()
         verdict = "OK" if self.ok else "VIOLATED"
         lines.append(

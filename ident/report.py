@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ident.atomic import write_text_atomic
+from ident.tables import format_table
 
 __all__ = ["BAD_REL_STD_PCT", "format_table", "tables", "write_report"]
 
@@ -20,41 +21,6 @@ GA_METHODS = ("wls-ga", "pc-wls-ga")
 #: A base parameter whose relative standard deviation exceeds this (%) is badly identified
 #: (flagged here and in each method's ``base_poorly_identified``).
 BAD_REL_STD_PCT = 10.0
-
-
-def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """Columns padded to their widest cell; numbers right-aligned, text left-aligned."""
-
-    def cell(x: Any) -> str:
-        if x is None:
-            return "-"
-        if isinstance(x, float):
-            return f"{x:.4g}" if abs(x) < 1e5 else f"{x:.3e}"
-        return str(x)
-
-    body = [[cell(x) for x in r] for r in rows]
-    widths = [max(len(h), *(len(r[i]) for r in body)) if body else len(h)
-              for i, h in enumerate(header)]
-    numeric = [all(isinstance(r[i], int | float) or r[i] is None for r in rows) and bool(rows)
-               for i in range(len(header))]
-
-    def line(cells: Sequence[str]) -> str:
-        out = [c.rjust(w) if num else c.ljust(w)
-               for c, w, num in zip(cells, widths, numeric, strict=True)]
-        return "  ".join(out).rstrip()
-
-    return "\n".join([line(header), line(["-" * w for w in widths]), *(line(r) for r in body)])
-
-
-def _md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    def cell(x: Any) -> str:
-        if x is None:
-            return "-"
-        return f"{x:.4g}" if isinstance(x, float) else str(x).replace("|", "\\|")
-
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(cell(x) for x in r) + " |" for r in rows]
-    return "\n".join(lines)
 
 
 def _summary_rows(result: dict[str, Any]) -> list[list[Any]]:
@@ -281,7 +247,7 @@ def write_report(path: Path, result: dict[str, Any], figures: Sequence[str] = ()
         lines += [f"- **warning**: {w}" for w in warnings]
         lines.append("")
     for title, header, rows in _sections(result):
-        lines += [f"## {title}", "", _md_table(header, rows), ""]
+        lines += [f"## {title}", "", format_table(header, rows, markdown=True), ""]
     if figures:
         lines += ["## Figures", ""]
         lines += [f"![{name}]({name})" for name in figures]
