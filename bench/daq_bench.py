@@ -130,6 +130,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         sim = None if slcan_url else stack.enter_context(make_sim_cell(cfg, bus))
         cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
                                              heartbeat_period_ms=cfg.heartbeat_period_ms))
+        cell.RT_PRIORITY = cfg.rt_priority  # as the recorder sets it (0: unchanged)
         cell.connect()
         q0 = np.asarray(cell.positions(), float)
         journal = stack.enter_context(JournalWriter(jpath, n, rate))
@@ -332,10 +333,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma-separated Hz to run over slcan on loopback too ('' for none)")
     p.add_argument("--nice", type=int, default=0,
                    help="change the process's nice value by this first (negative: privileged)")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
+                   help="SCHED_FIFO priority of the SYNC loop, as cell.rt_priority on a cell PC "
+                        "(default: the config's)")
     args = p.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",")]
     logging.basicConfig(level=logging.ERROR)  # the cell's "quick-stopped" at each end
-    cfg = load_config(args.config, env={})
+    cfg = load_config(args.config, env={}, overrides={"cell.rt_priority": args.rt_priority})
     print_bus_load(len(cfg.joints), cfg.heartbeat_period_ms, rates)
     if args.bus_load_only:
         return 0
