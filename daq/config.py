@@ -19,7 +19,12 @@ interface, whose bitrate is nominal.
 Relative paths resolve against the folder of the configuration file.
 
 Precedence: ``overrides`` (command-line flags), then the environment, then the
-file. Environment variables (all optional):
+file, then (for ``bus.interface``, ``bus.channel`` and ``bus.bitrate`` only) python-can's
+own configuration: ``can.rc``, ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` /
+``CAN_CONFIG``, ``~/.canrc`` and the other files of :func:`can.util.load_config` (read
+from ``os.environ``, not ``env``). ``bus.interface`` is any name python-can has (its
+plugins too) or dynid adds (:func:`drivers.interfaces.names`). Environment variables
+(all optional):
 
 =============================  ===============================
 ``DYNID_CONFIG``               path of the configuration file
@@ -55,6 +60,7 @@ from typing import Any
 from daq.busload import bus_load
 from daq.errors import ConfigError
 from drivers.errors import ConfigurationError
+from drivers.interfaces import check_name, python_can_config
 from drivers.spec import BusSpec, JointSpec
 from drivers.supervision import SupervisionSpec
 from dynid_fixtures import cell_dir
@@ -82,7 +88,6 @@ ENV_VARS: dict[str, str] = {
     "DYNID_URDF": "robot.urdf",
 }
 
-_INTERFACES = ("socketcan", "pcan", "kvaser", "slcan", "virtual")
 _TORQUE_SOURCES = ("auto", "current", "torque")
 
 
@@ -294,6 +299,39 @@ def _apply(data: dict[str, Any], file: Path, key: str, value: Any, origin: str) 
     tab[name] = value
 
 
+def _bus_spec(r: _Reader) -> BusSpec:
+    """The ``[bus]`` table (flags and ``DYNID_*`` already in it); what it lacks of
+    interface, channel and bitrate comes from python-can's own configuration
+    (:func:`drivers.interfaces.python_can_config`), the bitrate else 1 Mbit/s."""
+    given: dict[str, Any] = {}
+    if not all(r.has(k) for k in ("interface", "channel", "bitrate")):
+        try:
+            found = python_can_config()
+        except ConfigurationError as exc:
+            if not r.has("interface"):
+                raise ConfigError(f"{r.file}: key 'bus.interface' is missing and {exc}.") from exc
+            found = {}
+        given = {k: found[k] for k in ("interface", "channel", "bitrate")
+                 if found.get(k) not in (None, "")}
+        if "channel" in given:
+            given["channel"] = str(given["channel"])  # python-can casts "0" to 0
+    bus_r = _Reader(r.file, "bus", {**given, **r.table})
+    for key in ("interface", "channel"):
+        if not bus_r.has(key):
+            raise bus_r.fail(key, "is missing (not in the file, the environment, the flags "
+                                  "nor python-can's configuration)")
+    try:
+        interface = check_name(bus_r.string("interface"))
+    except ConfigurationError as exc:
+        raise bus_r.fail("interface", f"is wrong: {exc}") from exc
+    return BusSpec(
+        interface=interface,
+        channel=bus_r.string("channel"),
+        bitrate=bus_r.integer("bitrate", 1_000_000, minimum=1),
+        options=dict(_table(bus_r, "options")),
+    )
+
+
 def _resolve_path(path: str | os.PathLike[str] | None, env: Mapping[str, str]) -> Path:
     if path is not None:
         return Path(path)
@@ -343,16 +381,7 @@ def load_config(
 
     bus_r = _Reader(file, "bus", _table(top, "bus"))
     bus_r.unknown(_BUS_KEYS)
-    interface = bus_r.string("interface")
-    if interface not in _INTERFACES:
-        raise bus_r.fail("interface", f"must be one of {', '.join(_INTERFACES)}, not {interface!r}")
-    options = _table(bus_r, "options")
-    bus = BusSpec(
-        interface=interface,
-        channel=bus_r.string("channel"),
-        bitrate=bus_r.integer("bitrate", 1_000_000, minimum=1),
-        options=dict(options),
-    )
+    bus = _bus_spec(bus_r)
 
     cell = _Reader(file, "cell", _table(top, "cell"))
     cell.unknown(_CELL_KEYS)

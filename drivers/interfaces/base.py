@@ -1,4 +1,5 @@
-"""The one small abstract class every CAN bus backend implements."""
+"""The one small abstract class every CAN bus backend implements, and the one that opens
+any python-can interface through python-can's own factory, :func:`can.Bus`."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import can
 from drivers.errors import BusError, ConfigurationError
 from drivers.spec import BusSpec
 
-__all__ = ["BusBackend"]
+__all__ = ["BusBackend", "PythonCanBackend"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,12 @@ class BusBackend(ABC):
             self.bus = self._open()
         except (ValueError, TypeError) as exc:
             raise ConfigurationError(f"cannot open CAN {where}: bad setting ({exc})") from exc
+        except can.CanInitializationError as exc:
+            if isinstance(exc.__cause__, (ValueError, TypeError)):  # python-can's error_check
+                raise ConfigurationError(
+                    f"cannot open CAN {where}: bad setting ({exc.__cause__})"
+                ) from exc
+            raise BusError(f"cannot open CAN {where}: {exc}") from exc
         except (can.CanError, OSError, ImportError, AttributeError) as exc:
             raise BusError(f"cannot open CAN {where}: {exc}") from exc
         log.info("opened CAN %s at %d bit/s", where, self.spec.bitrate)
@@ -80,3 +87,22 @@ class BusBackend(ABC):
         tb: TracebackType | None,
     ) -> None:
         self.shutdown()
+
+
+class PythonCanBackend(BusBackend):
+    """Any interface in python-can's registry, opened with
+    ``can.Bus(interface=name, channel=..., bitrate=..., **options)``.
+
+    :func:`drivers.interfaces.backend_class` makes one subclass per interface name, with
+    :attr:`STAMPS` and :attr:`OWN_ECHO` from :data:`drivers.interfaces.TRAITS`. python-can
+    fills settings the spec lacks from its own configuration (``can.rc``, ``CAN_*``
+    environment variables, ``~/.canrc``) and ignores ones an interface does not use
+    (socketcan's bit rate is set with ``ip link``).
+    """
+
+    def _open(self) -> can.BusABC:
+        return can.Bus(
+            interface=self.name,
+            channel=self.spec.channel,
+            **self._kwargs(bitrate=self.spec.bitrate),
+        )

@@ -14,12 +14,12 @@ so that most TPDOs miss their deadline on loopback.
 from __future__ import annotations
 
 import logging
+import os
 import socket
+from typing import Any
 
 import can
-from can.interfaces.slcan import slcanBus
 
-from drivers.errors import ConfigurationError
 from drivers.interfaces.base import BusBackend
 
 log = logging.getLogger(__name__)
@@ -30,15 +30,23 @@ def _is_socket_url(channel: str) -> bool:
 
 
 def _tcp_nodelay(bus: can.BusABC) -> None:
-    """Turn Nagle off on the TCP socket under pyserial's ``socket://`` handler."""
-    sock = getattr(getattr(bus, "serialPortOrig", None), "_socket", None)
-    if isinstance(sock, socket.socket) and sock.family in (socket.AF_INET, socket.AF_INET6):
-        try:
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        except OSError as exc:
-            log.warning("cannot set TCP_NODELAY on the slcan socket: %s", exc)
-    else:
-        log.warning("slcan over %s: no TCP socket found to turn Nagle off", bus.channel_info)
+    """Turn Nagle off on the TCP connection under pyserial's ``socket://`` handler.
+
+    Through public ways only: the slcan bus's ``serialPortOrig`` and pyserial's
+    ``fileno()``; the option is set on a duplicate of the descriptor (socket options
+    belong to the connection, not to one descriptor of it), which is closed again.
+    """
+    port = getattr(bus, "serialPortOrig", None)
+    try:
+        fd = port.fileno() if port is not None else -1
+        with socket.socket(fileno=os.dup(fd)) as sock:
+            if sock.family in (socket.AF_INET, socket.AF_INET6):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                return
+    except (OSError, ValueError, AttributeError) as exc:
+        log.warning("slcan over %s: cannot turn Nagle off (%s)", bus.channel_info, exc)
+        return
+    log.warning("slcan over %s: not a TCP connection; Nagle left on", bus.channel_info)
 
 
 class SlcanBackend(BusBackend):
@@ -47,17 +55,13 @@ class SlcanBackend(BusBackend):
     OWN_ECHO = False
 
     def _open(self) -> can.BusABC:
-        rates = slcanBus._BITRATES
-        if "timing" not in self.spec.options and self.spec.bitrate not in rates:
-            raise ConfigurationError(
-                f"slcan cannot run at {self.spec.bitrate} bit/s; choose one of "
-                f"{', '.join(str(r) for r in sorted(rates))}"
-            )
         tcp = _is_socket_url(self.spec.channel)
-        defaults: dict[str, object] = {"bitrate": self.spec.bitrate}
+        defaults: dict[str, Any] = {"bitrate": self.spec.bitrate}
         if tcp:
             defaults["sleep_after_open"] = 0.0
-        bus = slcanBus(channel=self.spec.channel, **self._kwargs(**defaults))
+        # python-can refuses a bit rate slcan cannot run at (ValueError, raised as
+        # CanInitializationError from it: BusBackend.open makes it a ConfigurationError)
+        bus = can.Bus(interface="slcan", channel=self.spec.channel, **self._kwargs(**defaults))
         if tcp:
             _tcp_nodelay(bus)
         return bus

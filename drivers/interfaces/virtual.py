@@ -13,6 +13,10 @@ With ``preserve_timestamps=True`` a frame sent with a time stamp keeps it and a 
 without one (``timestamp == 0``, as canopen sends them) gets the send time; python-can's
 bus would pass the 0 on. The simulated drives use this to stamp their answers with the
 time they would have been on the wire (:class:`drivers.sim.cell.SimCell`).
+
+:meth:`~LeanVirtualBus.send` relies on ``VirtualBus`` internals python-can offers no public
+way to (``_check_if_open``, ``channel``, ``queue``, ``channel_id``, ``preserve_timestamps``,
+``receive_own_messages``); ``tests/drivers/test_interfaces.py`` fails loudly when they move.
 """
 
 from __future__ import annotations
