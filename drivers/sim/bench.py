@@ -142,8 +142,9 @@ def bench_slcan_rtt(n_cycles: int) -> np.ndarray:
 
         thread = threading.Thread(target=echo, daemon=True)
         thread.start()
-        client = can.Bus(interface="slcan", channel=bridge.url, bitrate=1_000_000,
-                         sleep_after_open=0)
+        from can.interfaces.slcan import slcanBus
+
+        client = slcanBus(channel=bridge.url, bitrate=1_000_000, sleep_after_open=0)
         try:
             client.get_version(1.0)  # the bridge has opened the channel
             out = np.zeros(n_cycles)
