@@ -65,9 +65,7 @@ TRAITS: dict[str, tuple[str, bool]] = {
     "socketcan": ("host", True),  # kernel stamps; receive_own_messages via the socket
     "pcan": ("adapter", True),
     "kvaser": ("adapter", True),
-    "serial": ("arrival", False),  # serial-line adapters stamp frames when read
-    "robotell": ("arrival", False),
-    "seeedstudio": ("arrival", False),
+    "robotell": ("arrival", False),  # stamps a frame with time.time() when read
 }
 
 

@@ -65,6 +65,11 @@ class BusBackend(ABC):
             raise BusError(f"cannot open CAN {where}: {exc}") from exc
         except (can.CanError, OSError, ImportError, AttributeError) as exc:
             raise BusError(f"cannot open CAN {where}: {exc}") from exc
+        except Exception as exc:  # an interface's own code (a plugin's too) is foreign code:
+            # python-can 4.6's kvaser raises NameError without its CANlib, for one
+            raise BusError(
+                f"cannot open CAN {where}: the interface failed ({type(exc).__name__}: {exc})"
+            ) from exc
         log.info("opened CAN %s at %d bit/s", where, self.spec.bitrate)
         return self.bus
 

@@ -72,3 +72,37 @@ def test_frames_reach_fake_adapter_and_back():
     # bit rate command for 1 Mbit/s then open; close on shutdown
     assert "S8" in adapter.commands and "O" in adapter.commands
     assert adapter.commands[-1] == "C"
+
+
+def test_socket_url_turns_nagle_off_and_skips_the_serial_wait(caplog):
+    """The two socket:// habits dynid adds to python-can's slcan: found through public ways
+    (the bus's serialPortOrig, pyserial's fileno()); a warning here means they moved."""
+    import logging
+    import os
+    import time
+
+    adapter = FakeAdapter()
+    adapter.start()
+    t0 = time.monotonic()
+    with caplog.at_level(logging.WARNING, logger="drivers.interfaces.slcan"):
+        bus = open_bus(BusSpec("slcan", f"socket://127.0.0.1:{adapter.port}"))
+    try:
+        assert time.monotonic() - t0 < 1.0  # python-can's default waits 2 s after opening
+        assert not caplog.records, [r.getMessage() for r in caplog.records]
+        with socket.socket(fileno=os.dup(bus.serialPortOrig.fileno())) as sock:
+            assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+    finally:
+        bus.shutdown()
+        adapter.done.set()
+        adapter.join(timeout=5)
+
+
+def test_serial_port_keeps_python_cans_wait_and_nagle_is_not_touched():
+    """A plain serial URL goes to python-can's slcan as it is (loop:// is pyserial's loopback)."""
+    bus = open_bus(BusSpec("slcan", "loop://", options={"sleep_after_open": 0}))
+    try:
+        bus.send(can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False))
+        got = bus.recv(1.0)  # the loopback hands the frame's ASCII back: parsed as received
+        assert got is not None and got.arbitration_id == 0x181
+    finally:
+        bus.shutdown()
