@@ -257,3 +257,20 @@ def test_virtual_bus_internals_the_lean_bus_relies_on_are_still_there():
     lean.shutdown()
     with pytest.raises(can.CanOperationError):
         lean.send(can.Message(arbitration_id=1))
+
+
+def test_notifier_reader_threads_the_cell_raises_to_fifo_are_still_where_it_looks():
+    """DriveCell._receive_threads (and bench/daq_bench.py) find python-can's receive
+    threads in ``Notifier._readers``: no public way exists; this fails loudly (instead of
+    the SYNC loop silently running without SCHED_FIFO receivers) when they move."""
+    import threading
+
+    bus = open_bus(BusSpec("virtual", "t-notifier"))
+    notifier = can.Notifier(bus, [])
+    try:
+        readers = getattr(notifier, "_readers", None)
+        assert readers is not None, "can.Notifier._readers moved"
+        assert [t for t in readers if isinstance(t, threading.Thread)], readers
+    finally:
+        notifier.stop()
+        bus.shutdown()
