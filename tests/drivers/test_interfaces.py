@@ -274,3 +274,30 @@ def test_notifier_reader_threads_the_cell_raises_to_fifo_are_still_where_it_look
     finally:
         notifier.stop()
         bus.shutdown()
+
+
+def test_python_can_backend_hands_spec_and_options_to_can_bus(monkeypatch):
+    """What the removed pcan/kvaser/socketcan modules did (channel, bitrate, options such
+    as receive_own_messages for the SYNC's echo) now reaches can.Bus; the cell picks BUS
+    stamp mode for the echoing ones."""
+    from can.interfaces.virtual import VirtualBus
+
+    from drivers.answers import StampMode
+    from drivers.cell import DriveCell
+
+    seen: dict[str, object] = {}
+
+    def fake_bus(**kw):
+        seen.update(kw)
+        return VirtualBus(channel="t-fake")
+
+    monkeypatch.setattr(can, "Bus", fake_bus)
+    spec = BusSpec("PCAN", "PCAN_USBBUS1", 500_000, {"receive_own_messages": True})
+    with make_backend(spec) as bus:
+        assert isinstance(bus, can.BusABC)
+    assert seen == {"interface": "pcan", "channel": "PCAN_USBBUS1", "bitrate": 500_000,
+                    "receive_own_messages": True}
+    assert DriveCell._mode_of(BusSpec("pcan", "x")) == StampMode.BUS
+    assert DriveCell._mode_of(BusSpec("socketcan", "x")) == StampMode.BUS
+    assert DriveCell._mode_of(BusSpec("slcan", "x")) == StampMode.ARRIVAL
+    assert DriveCell._mode_of(BusSpec("gs_usb", "x")) == StampMode.HOST
