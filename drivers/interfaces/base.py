@@ -60,7 +60,7 @@ class BusBackend(ABC):
         except can.CanInitializationError as exc:
             if isinstance(exc.__cause__, (ValueError, TypeError)):  # python-can's error_check
                 raise ConfigurationError(
-                    f"cannot open CAN {where}: bad setting ({exc.__cause__})"
+                    f"cannot open CAN {where}: bad setting ({str(exc.__cause__).rstrip('.')})"
                 ) from exc
             raise BusError(f"cannot open CAN {where}: {exc}") from exc
         except (can.CanError, OSError, ImportError, AttributeError) as exc:
