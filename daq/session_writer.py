@@ -35,6 +35,7 @@ import hashlib
 import importlib
 import json
 import logging
+import math
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
@@ -53,6 +54,7 @@ __all__ = [
     "frame_from_table",
     "robot_info",
     "session_from_journal",
+    "session_stop_reason",
     "skipped_slots",
     "timing_block",
     "utc_now",
@@ -121,17 +123,17 @@ def frame_from_table(table: pa.Table, rate_hz: float, *, latch_clock: bool = Tru
     if len(t_master):
         t_master = t_master - t_master[0]
     t, source = t_master, "master_clock"
-    if "t_bus" in names:  # the SYNC's own stamp on the bus (adapter clock) beats the host's
+    if "t_bus" in names and len(cyc):  # the SYNC's own stamp on the bus (adapter clock)
         bus = table.column("t_bus").to_numpy(zero_copy_only=False)[keep].astype(float)
         filled = _fill_latch(bus, cyc, float(rate_hz))
         if filled is not None and np.isfinite(bus).mean() > 0.5:
             t, source = filled - filled[0], "bus_sync_stamp"
-    if latch_clock and "t_latch" in names:
+    if latch_clock and "t_latch" in names and len(cyc):
         latch = table.column("t_latch").to_numpy(zero_copy_only=False)[keep].astype(float)
         filled = _fill_latch(latch, cyc, float(rate_hz))
         if filled is not None:
             t, source = filled - filled[0], "drive_latch"
-    if not (len(t) and np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+    if len(t) and not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
         log.warning("%s not strictly increasing; t from the SYNC counter", source)
         t, source = t_cycle, "sync_counter"
     cols["t"] = t
@@ -180,7 +182,8 @@ def timing_block(frame: pd.DataFrame, rate_hz: float) -> dict[str, Any]:
     """
     period = 1.0 / float(rate_hz)
     t = frame["t"].to_numpy(dtype=float)
-    k = (frame["cycle"].to_numpy() - frame["cycle"].iloc[0]).astype(float)
+    cyc = frame["cycle"].to_numpy()
+    k = (cyc - cyc[0]).astype(float) if len(cyc) else np.zeros(0)  # (an empty session)
     dev = np.abs(t - k * period) if len(t) else np.zeros(1)
     master = frame["t_master"].to_numpy(dtype=float) if "t_master" in frame else t
     return {
@@ -230,6 +233,17 @@ def _writer() -> Callable[[Path, pd.DataFrame, dict[str, Any]], None]:
     return fn  # type: ignore[no-any-return,unused-ignore]
 
 
+def session_stop_reason(path: str | os.PathLike[str]) -> str:
+    """The ``stop_reason`` in a session file's metadata (``"unknown"`` when absent)."""
+    import pyarrow.parquet as pq
+
+    md = pq.read_schema(path).metadata or {}
+    try:
+        return str(json.loads(md[b"dynid"]).get("stop_reason") or "unknown")
+    except (KeyError, ValueError, AttributeError):
+        return "unknown"
+
+
 def write_session(path: str | os.PathLike[str], frame: pd.DataFrame, meta: dict[str, Any]) -> None:
     """Write one session file through ``ident.session.write_session``."""
     _writer()(Path(path), frame, meta)
@@ -239,29 +253,38 @@ def session_from_journal(
     journal: str | os.PathLike[str],
     out: str | os.PathLike[str],
     *,
-    stop_reason: str,
+    stop_reason: str | None,
     stop_detail: str = "",
     remove_journal: bool = True,
     extra_meta: dict[str, Any] | None = None,
 ) -> int:
-    """Turn a journal (complete or cut) into the session file ``out``; returns its rows.
+    """Turn a journal (complete, cut, or header only) into the session file ``out``;
+    returns its rows (0: an empty session, the recording stopped before its first sample).
 
     The session metadata is the journal header's ``session`` object plus ``format``,
-    ``created``, ``stop_reason``, ``stop_detail``, ``phases`` and ``t_source``. The
-    journal is deleted only after the Parquet file is in place (``remove_journal``).
-    Raises :class:`JournalError` when the journal holds no complete batch.
+    ``created``, ``stop_reason``, ``stop_detail``, ``phases`` and ``t_source``.
+    ``stop_reason=None`` (recovery): the reason in the journal's end marker when the
+    recording got that far (its detail then precedes ``stop_detail``), else
+    ``"recovered"``. The journal is deleted only after the Parquet file is in place
+    (``remove_journal``).
     """
     journal = Path(journal)
     out = Path(out)
     contents = read_journal(journal)
     header = contents.header
-    if contents.table.num_rows == 0:
-        raise JournalError(f"{journal}: the journal holds no complete batch of samples.")
     rate = float(header.get("rate_hz") or 0.0)
-    if rate <= 0:
+    if not (math.isfinite(rate) and rate > 0):
         raise JournalError(f"{journal}: journal header lacks a positive 'rate_hz'.")
-    frame = frame_from_table(contents.table, rate,
-                             latch_clock=header.get("t_source") == "drive_latch")
+    end = contents.end or {}
+    if stop_reason is None:
+        stop_reason = str(end.get("stop_reason") or "recovered")
+        if end.get("stop_detail"):
+            stop_detail = f"{end['stop_detail']}; {stop_detail}" if stop_detail else str(
+                end["stop_detail"])
+    start = contents.start or {}
+    t_source = header.get("t_source") or start.get("t_source")
+    frame = frame_from_table(contents.table, rate, latch_clock=t_source == "drive_latch")
+    rows = len(frame)
     meta: dict[str, Any] = dict(header.get("session") or {})
     meta.update(
         {
@@ -273,7 +296,8 @@ def session_from_journal(
             "stop_detail": stop_detail,
             "phases": _phase_ranges(frame),
             "t_source": frame.attrs.get("t_source", "master_clock"),
-            "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - len(frame)),
+            "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - rows)
+            if rows else 0,
             "invalid_rows": int((~frame["valid"]).sum()),
             "skipped_sync_slots": skipped_slots(frame["t_master"].to_numpy(), rate),
         }
@@ -281,6 +305,10 @@ def session_from_journal(
     timing = timing_block(frame, rate)
     if "joints" not in meta:
         meta["joints"] = [{"name": n} for n in header.get("joint_names", [])]
+    for key in ("n_cycles_planned",):
+        for marker in (end, start):
+            if key in marker and key not in meta:
+                meta[key] = marker[key]
     if extra_meta:
         extra = dict(extra_meta)
         timing.update(extra.pop("timing", None) or {})  # the recorder's counts join ours
@@ -289,4 +317,4 @@ def session_from_journal(
     write_session(out, frame, meta)
     if remove_journal:
         journal.unlink()
-    return len(frame)
+    return rows

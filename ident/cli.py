@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 import tempfile
@@ -34,7 +35,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
 
 import ident  # noqa: E402
-from ident.errors import ConfigError, DynidError, InputError  # noqa: E402
+from ident.errors import ConfigError, DynidError, InputError, ResultError  # noqa: E402
 
 __all__ = ["main"]
 
@@ -60,6 +61,34 @@ PREP_FLAGS = {
     "use_drive_velocity": "use_drive_velocity",
     "repair_time_base": "repair_time_base",
 }
+
+
+def _finite(text: str) -> float:
+    """A float flag: finite, or argparse's one-sentence complaint."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _lock_arg(text: str) -> tuple[str, float]:
+    """``--lock joint6=0.3``: a joint and its locked position (rad, or m)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"expected JOINT=POSITION, got {text!r}")
+    return name.strip(), _finite(value)
+
+
+def _locks(pairs: Sequence[tuple[str, float]] | None) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for name, value in pairs or ():
+        if name in out:
+            raise ConfigError(f"--lock names joint {name!r} twice.")
+        out[name] = value
+    return out
 
 
 def _validation_arg(text: str) -> tuple[str, str]:
@@ -92,16 +121,19 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--config", help="TOML settings file with [preprocess] and [ga] tables")
     run.add_argument("--validate", action="append", default=[], type=_validation_arg,
                      metavar="LABEL=FILE", help="validation session (repeatable)")
+    run.add_argument("--lock", action="append", type=_lock_arg, metavar="JOINT=POS",
+                     help="lock a model joint the session does not record at POS (rad or m; "
+                     "repeatable); without it such a session is refused")
     run.add_argument("--methods", nargs="+", default=None,
                      help="methods to run: ols wls wls-ga pc-wls pc-wls-ga "
                      "(default: ols wls wls-ga)")
     run.add_argument("--cv", type=int, metavar="K", default=0,
                      help="K-fold cross-validation over trajectory periods (K >= 2)")
-    run.add_argument("--pc-bound", type=float, metavar="FRACTION",
+    run.add_argument("--pc-bound", type=_finite, metavar="FRACTION",
                      help="pc-wls: keep inertial parameters within this fraction of the URDF's")
-    run.add_argument("--cutoff", type=float, help="low-pass cutoff in Hz (default: derived)")
+    run.add_argument("--cutoff", type=_finite, help="low-pass cutoff in Hz (default: derived)")
     run.add_argument("--filter-order", type=int, help="Butterworth order (default 4)")
-    run.add_argument("--trim", type=float, help="seconds trimmed at each segment edge")
+    run.add_argument("--trim", type=_finite, help="seconds trimmed at each segment edge")
     run.add_argument("--decimate", type=int, help="keep every K-th sample after filtering")
     run.add_argument("--use-drive-velocity", action="store_true", default=None,
                      help="take dq from the drive's dq columns instead of differentiating q")
@@ -111,9 +143,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--ga-population", type=int)
     run.add_argument("--ga-generations", type=int)
     run.add_argument("--ga-bits", type=int, help="gene length in bits")
-    run.add_argument("--ga-crossover", type=float, help="crossover probability")
-    run.add_argument("--ga-mutation", type=float, help="mutation probability")
-    run.add_argument("--ga-box", type=float,
+    run.add_argument("--ga-crossover", type=_finite, help="crossover probability")
+    run.add_argument("--ga-mutation", type=_finite, help="mutation probability")
+    run.add_argument("--ga-box", type=_finite,
                      help="search box half-width in WLS standard deviations")
     run.add_argument("--ga-fitness", choices=("weighted", "unweighted"))
     run.add_argument("--phase", help="use only rows whose 'phase' column has this value "
@@ -131,6 +163,9 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("--robot", help="URDF (default: the one recorded in the result)")
     pr.add_argument("--out", help="predicted.parquet or .csv (default: next to the result)")
     pr.add_argument("--phase", help="use only rows whose 'phase' column has this value")
+    pr.add_argument("--lock", action="append", type=_lock_arg, metavar="JOINT=POS",
+                    help="locked joint (default: the values recorded in the result; a "
+                    "different value is refused)")
 
     ex = sub.add_parser("export", help="write a method's identified inertials into the URDF")
     ex.add_argument("result", help="result.json written by 'ident run'")
@@ -147,6 +182,8 @@ def _merge(
     cls: type, base: Any, sections: Sequence[dict[str, Any]], where: str
 ) -> Any:
     """``base`` with the fields in ``sections`` applied in order (later wins)."""
+    from ident.bounds import check_setting_types
+
     names = {f.name for f in fields(cls)}
     values: dict[str, Any] = {}
     for sec in sections:
@@ -154,9 +191,10 @@ def _merge(
             if k not in names:
                 raise ConfigError(f"{where}: unknown setting {k!r}.")
             values[k] = v
+    check_setting_types(cls, values, where)
     try:
         return replace(base, **values)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ConfigError(f"{where}: invalid settings ({exc}).") from exc
 
 
@@ -190,6 +228,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
         ga = _merge(GASettings, GASettings(),
                     [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
+    if ga is not None:
+        from ident.bounds import check_ga_work
+
+        check_ga_work(ga)
     session = Path(args.session)
     out = Path(args.out) if args.out else Path(f"ident_{session.stem}")
     result = run(
@@ -206,6 +248,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         friction=friction,
         pc_bound=args.pc_bound,
         cv_folds=args.cv,
+        locked=_locks(args.lock),
     )
     if not args.quiet:
         from ident.report import tables
@@ -240,25 +283,43 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
     from ident.design import extended_parameters, predict_full
     from ident.model import load_robot
+    from ident.paths import check_folder_writable, check_outputs
     from ident.preprocess import plan_preprocess
     from ident.result import read_result, settings_of
     from ident.session_stream import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
+    out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
+    if out.suffix.lower() not in (".parquet", ".csv"):
+        raise ConfigError(f"{out}: the output must end in .parquet or .csv.")
+    inputs = [("result", rpath), ("session", spath)]
+    if args.robot:
+        inputs.append(("URDF", Path(args.robot)))
+    folder = out.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    check_outputs({"prediction (--out)": out}, inputs, writable=False)
+    check_folder_writable(folder)
     result = read_result(rpath)
     # the method's own friction model (result 'model' field), evaluated like 'ident run' did
     friction, params, vs = extended_parameters(result, args.method, rpath)
     urdf = args.robot or result["robot"].get("urdf")
-    robot = load_robot(urdf, joints=result["robot"]["joints"])
+    locked = {str(n): float(v) for n, v in result["robot"].get("locked", [])}
+    for name, value in _locks(args.lock).items():
+        if name in locked and abs(locked[name] - value) > 1e-12:
+            raise ConfigError(
+                f"--lock {name}={value:g}: {rpath} was identified with {name} locked at "
+                f"{locked[name]:g}; predict with the same value."
+            )
+        if name not in locked:
+            raise ConfigError(f"--lock {name}: {rpath} was identified without locking {name}.")
+    robot = load_robot(urdf, joints=result["robot"]["joints"], locked_q=locked)
     if robot.urdf_sha256 != result["robot"].get("urdf_sha256", robot.urdf_sha256):
         log.warning("%s: the URDF differs from the one the result was identified with", urdf)
     session = open_session(spath, robot, phase=args.phase)
     plan = plan_preprocess(session, settings_of(result, rpath))
-    out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
-    if out.resolve() in {rpath.resolve(), spath.resolve()}:
-        raise ConfigError(f"{out}: the output would overwrite an input file.")
-    if out.suffix.lower() not in (".parquet", ".csv"):
-        raise ConfigError(f"{out}: the output must end in .parquet or .csv.")
+    if urdf and not args.robot:
+        check_outputs({"prediction (--out)": out}, [("URDF", Path(urdf))], writable=False)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     os.close(fd)
@@ -266,12 +327,18 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     try:  # block by block, as 'ident run' streams: memory does not grow with the session
         with _BlockWriter(Path(tmp), csv=out.suffix.lower() == ".csv") as writer:
             for block in plan.chunks():
-                pred = predict_full(robot, friction, params, vs, block.q, block.dq,
-                                    block.ddq, coulomb=block.coulomb,
-                                    coulomb_abs=block.coulomb_abs,
-                                    stribeck=_stribeck_column(block, friction, vs))
+                with np.errstate(over="ignore", invalid="ignore"):
+                    pred = predict_full(robot, friction, params, vs, block.q, block.dq,
+                                        block.ddq, coulomb=block.coulomb,
+                                        coulomb_abs=block.coulomb_abs,
+                                        stribeck=_stribeck_column(block, friction, vs))
+                    ss += np.sum((block.tau - pred) ** 2, axis=0)
+                if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(ss))):
+                    raise ResultError(
+                        f"{rpath}: the parameters of method {args.method!r} predict torques "
+                        "that overflow (not finite); nothing was written."
+                    )
                 writer.write(block.t, pred, block.tau)
-                ss += np.sum((block.tau - pred) ** 2, axis=0)
         os.chmod(tmp, 0o644)
         os.replace(tmp, out)
     except BaseException:
@@ -359,6 +426,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ident: interrupted.", file=sys.stderr)
         return 130
+    except (UnicodeError, RecursionError) as exc:
+        print(f"ident: bad input ({type(exc).__name__}: {_one_line(exc)}).", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        name = f"{exc.filename}: " if exc.filename else ""
+        print(f"ident: {name}{exc.strerror or _one_line(exc)}.", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug of ours: still one sentence
+        if os.environ.get("DYNID_DEBUG"):
+            raise
+        print(f"ident: internal error ({type(exc).__name__}: {_one_line(exc)}); "
+              "DYNID_DEBUG=1 shows the traceback.", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
