@@ -5,9 +5,10 @@ velocity ``dq_j`` (rad/s), all terms linear in their parameters except the Strib
 velocity ``vs``:
 
 * the Coulomb *sign* ``s(dq)``: ``"sign"`` (``sign(dq)``, ``sign(0) = 0``; the
-  paper's model), ``"threshold"`` (``sign(dq)`` where ``|dq| >= v0``, exactly 0 below:
-  a joint whose filtered velocity only dithers around zero is at standstill and
-  carries no Coulomb torque) or ``"tanh"`` (``tanh(dq / v0)``, a smooth sign);
+  paper's model), ``"threshold"`` (``sign(dq)``, exactly 0 at standstill: a joint whose
+  filtered velocity only dithers around zero, ``|dq| < v0``, while its recorded position
+  has held for :data:`HOLD_WINDOW_S`, carries no Coulomb torque) or ``"tanh"``
+  (``tanh(dq / v0)``, a smooth sign);
 * Coulomb ``fc·s(dq)``, or, direction dependent (``asymmetric``),
   ``fc_pos·max(s, 0) + fc_neg·min(s, 0)`` (both levels positive for a passive joint;
   the contract's ``fc`` is then 0);
@@ -18,8 +19,14 @@ velocity ``vs``:
   linear; ``vs`` is either given or found by the GA stage
   (:mod:`ident.estimators.stribeck`).
 
-Standstill (``|dq| < v0`` with the threshold sign) is treated explicitly in training
-and prediction alike: every Coulomb-family column is 0 there. (So ``offset`` together
+Standstill (threshold sign) is treated explicitly in training and prediction alike:
+every Coulomb-family column is 0 there. Slow is not standstill: a joint creeping below
+``v0`` (the ends of a quintic approach: ``dq ~ t²``) still moves, and its Coulomb torque
+is the full ``fc`` (friction acts on the true velocity, whatever its size; the
+simulator's ``fc·sign(dq)`` does so too). So standstill needs the position itself to
+hold, and is told on the recorded (unfiltered) position, trailing: from
+:data:`HOLD_WINDOW_S` after the last change until the next one. The feed-forward model
+(:mod:`ident.dynmodel`, no position history) takes ``|dq| < v0`` alone. (So ``offset`` together
 with ``asymmetric`` is identifiable only from data with standstill: while a joint moves,
 ``fc_pos·max(s,0) + fc_neg·min(s,0)`` with ``|s| = 1`` spans the offset's constant.)
 
@@ -44,24 +51,67 @@ import numpy as np
 
 from ident.errors import ConfigError
 
-__all__ = ["SIGN_KINDS", "FrictionModel", "coulomb_sign", "parse_friction"]
+__all__ = ["SIGN_KINDS", "FrictionModel", "coulomb_sign", "parse_friction", "position_held"]
 
 #: Coulomb sign functions.
 SIGN_KINDS = ("sign", "threshold", "tanh")
 #: Default velocity scale of the threshold and tanh signs (rad/s): above the dither of a
-#: filtered velocity at standstill (~1e-4 rad/s on the simulated cell), far below the
-#: velocities of a moving joint (on the main job, 0.002 already cost Fourier accuracy).
+#: filtered velocity at standstill (well below 1e-4 rad/s on the simulated cell, more
+#: with a dithering encoder). With the threshold sign, rows slower than this are at
+#: standstill only where the position has also held (see :func:`position_held`).
 DEFAULT_V0 = 0.001
 
 
-def coulomb_sign(dq: np.ndarray, kind: str = "sign", v0: float = 0.0) -> np.ndarray:
+#: A joint counts as standing still (threshold sign) only once its recorded position has
+#: held, unchanged, for this long (s): slower than ``v0`` is not standstill while the
+#: position still moves (the creeping end of a quintic approach spends ~0.6 s below
+#: 1e-3 rad/s on the main job and carries its full Coulomb torque all the while; at its
+#: slowest the encoder count there changes only every ~0.1 s, so 0.1 s called some of it
+#: standstill; 0.2 s and 0.3 s did not, and 0.3 s also matched ``sign`` on the arc set).
+HOLD_WINDOW_S = 0.3
+#: Position changes up to this (rad) over :data:`HOLD_WINDOW_S` count as holding (spline
+#: round-off of a constant position; far below any encoder's count).
+HOLD_TOL_RAD = 1e-9
+
+
+def position_held(t: np.ndarray, q: np.ndarray, window_s: float = HOLD_WINDOW_S,
+                  tol: float = HOLD_TOL_RAD) -> np.ndarray:
+    """``(N,)`` bool: the position ``q (N,)`` (rad, at sorted times ``t (N,)`` s) has stayed
+    within ``tol`` over the trailing ``window_s`` up to each sample (and the window is
+    covered by samples). Trailing, so a joint is at standstill from ``window_s`` after its
+    last move until its first new one, as a controller could tell on line."""
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float)
+    n = t.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    # runs of (within tol) equal consecutive positions: held since the run's first sample
+    moved = np.concatenate([[True], np.abs(np.diff(q)) > tol])
+    start = np.maximum.accumulate(np.where(moved, np.arange(n), 0))
+    # a run's drift may add up beyond tol: bound it by the run's own range
+    held = t - t[start] >= window_s
+    if tol > 0 and np.any(held):
+        q0 = q[start]
+        held &= np.abs(q - q0) <= tol
+    return np.asarray(held)
+
+
+def coulomb_sign(dq: np.ndarray, kind: str = "sign", v0: float = 0.0,
+                 held: np.ndarray | None = None) -> np.ndarray:
     """The Coulomb sign ``s(dq)`` elementwise: ``sign`` (``sign(0) = 0``), ``threshold``
-    (``sign(dq)``, 0 where ``|dq| < v0``) or ``tanh`` (``tanh(dq / v0)``); dq in rad/s."""
+    (``sign(dq)``, 0 at standstill: where ``|dq| < v0`` and, when ``held`` is given, the
+    position has held (:func:`position_held`, same shape as ``dq``)) or ``tanh``
+    (``tanh(dq / v0)``); dq in rad/s."""
     dq = np.asarray(dq, dtype=float)
     if kind == "tanh":
         return np.tanh(dq / v0)
     s = np.sign(dq)
-    return np.where(np.abs(dq) >= v0, s, 0.0) if kind == "threshold" else s
+    if kind != "threshold":
+        return s
+    still = np.abs(dq) < v0
+    if held is not None:
+        still &= np.asarray(held, dtype=bool)
+    return np.where(still, 0.0, s)
 
 
 @dataclass(frozen=True)
@@ -203,7 +253,8 @@ class FrictionModel:
             "friction": self.name,
             "coulomb_sign": {"kind": self.sign, "v0": self.v0},
             "extra": list(self.extra),
-            "standstill": (f"|dq| < {self.v0:g} rad/s: every Coulomb-family term is 0"
+            "standstill": (f"|dq| < {self.v0:g} rad/s where the recorded position has "
+                           f"held for {HOLD_WINDOW_S:g} s: every Coulomb-family term is 0"
                            if self.sign == "threshold" else
                            "none (smooth sign)" if self.sign == "tanh" else "dq == 0"),
             "coulomb_regressor": ("s = the preprocessing's sign(dq) (filtered like tau when "

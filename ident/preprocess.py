@@ -43,7 +43,7 @@ import numpy as np
 from ident import filters
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
-from ident.friction import coulomb_sign
+from ident.friction import HOLD_WINDOW_S, coulomb_sign, position_held
 from ident.session import min_samples
 from ident.session_scan import scan_session
 from ident.session_stats import (
@@ -202,16 +202,18 @@ def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool,
              kind: str = "sign", v0: float = 0.0, absolute: bool = False,
-             vs: float | None = None) -> np.ndarray:
+             vs: float | None = None, held: np.ndarray | None = None) -> np.ndarray:
     """The Coulomb regressor ``sign(dq)`` on the grid, treated exactly like tau.
 
     When the samples were resampled, the measured torque's friction steps were seen
     at the true sample times ``ts`` and then spline-resampled; so ``sign(dq)`` is
     taken at ``ts`` too and resampled by the same spline (parallel resampling),
     otherwise a step smeared by the resampling would bias the estimate.
+    ``held``: where the recorded position has held (:func:`ident.friction.position_held`)
+    at ``ts``; the threshold sign is 0 only there.
     """
     def fn(v: np.ndarray) -> np.ndarray:
-        sg = coulomb_sign(v, kind, v0)
+        sg = coulomb_sign(v, kind, v0, held)
         if vs is not None:  # the Stribeck column
             return sg * np.exp(-((v / vs) ** 2))
         return np.abs(sg) if absolute else sg
@@ -362,6 +364,8 @@ class PrepPlan:
                 vs_all = s.stribeck_vs
                 kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
+                    held = (position_held(ts, buf.q[raw, j]) if kind == "threshold"
+                            else None)  # at the raw samples: has the position held?
                     qf = lowpass(on_grid(buf.q[raw, j]), sos, padlen=padlen)
                     if s.use_drive_velocity:
                         assert buf.dq is not None
@@ -372,15 +376,17 @@ class PrepPlan:
                     if s.filter_coulomb:
                         sgn, sgn_abs = (
                             lowpass(_coulomb(grid, dqf, ts, resampled=not seg.uniform,
-                                             kind=kind, v0=v0, absolute=ab),
+                                             kind=kind, v0=v0, absolute=ab, held=held),
                                     sos, padlen=padlen)
                             for ab in (False, True))
                     else:
-                        sgn = coulomb_sign(dqf, kind, v0)
+                        held_g = (None if held is None or seg.uniform
+                                  else position_held(grid, on_grid(buf.q[raw, j])))
+                        sgn = coulomb_sign(dqf, kind, v0, held if seg.uniform else held_g)
                         sgn_abs = np.abs(sgn)
                     if vs_all is not None:
                         raw_str = _coulomb(grid, dqf, ts, resampled=not seg.uniform, kind=kind,
-                                           v0=v0, vs=vs_all[j])
+                                           v0=v0, vs=vs_all[j], held=held)
                         out["str"][:, j] = (lowpass(raw_str, sos, padlen=padlen)
                                             if s.filter_coulomb else raw_str)[keep]
                     tauf = lowpass(on_grid(buf.tau[raw, j]), sos, padlen=padlen)
@@ -497,7 +503,9 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
     }
     for note in notes:
         log.info("%s", note)
-    pad = max(math.ceil(PAD_CYCLES / s.cutoff_hz * rate), 4 * padlen, 64)
+    # the hold test of the threshold sign looks back HOLD_WINDOW_S: inside the pad too
+    pad = max(math.ceil(PAD_CYCLES / s.cutoff_hz * rate), 4 * padlen, 64,
+              math.ceil(HOLD_WINDOW_S * rate) + 2)
     return PrepPlan(session, s, tuple(plan), used, pad, info, notes, scan.quality)
 
 
@@ -547,7 +555,8 @@ def _sign_text(s: PreprocessSettings) -> str:
     if s.coulomb_sign == "tanh":
         return f"tanh(dq/{s.coulomb_v0:g})"
     if s.coulomb_sign == "threshold":
-        return f"sign(dq), 0 where |dq| < {s.coulomb_v0:g} rad/s"
+        return (f"sign(dq), 0 at standstill: |dq| < {s.coulomb_v0:g} rad/s where the "
+                f"recorded position has held for {HOLD_WINDOW_S:g} s")
     return "sign(dq)"
 
 

@@ -12,7 +12,13 @@ from ident.cli import main
 from ident.design import extended_parameters
 from ident.errors import ConfigError
 from ident.estimators import GASettings
-from ident.friction import FrictionModel, parse_friction
+from ident.friction import (
+    HOLD_WINDOW_S,
+    FrictionModel,
+    coulomb_sign,
+    parse_friction,
+    position_held,
+)
 from ident.pipeline import run
 from ident.session import write_session
 from tests.ident import simdata
@@ -29,6 +35,22 @@ def test_sign_kinds_and_standstill() -> None:
     th = FrictionModel(sign="tanh", v0=0.01)
     np.testing.assert_allclose(th.coulomb_sign(dq)[:, 0], np.tanh(dq[:, 0] / 0.01))
     np.testing.assert_array_equal(FrictionModel().coulomb_sign(dq)[:, 0], [-1, -1, 0, 1, 1])
+
+
+def test_standstill_needs_the_position_to_hold() -> None:
+    """Trailing hold: a creeping position (one count every 0.05 s) is never held; a still
+    one is held from HOLD_WINDOW_S after its last change on, and only there is the
+    threshold sign 0."""
+    rate = 200.0
+    t = np.arange(400) / rate
+    q = np.where(t < 1.0, np.floor(t / 0.05) * 1e-4, 0.002)  # creep, then hold from t=1
+    held = position_held(t, q)
+    assert not held[t < 1.0 + HOLD_WINDOW_S - 1e-9].any()
+    assert held[t >= 1.0 + HOLD_WINDOW_S - 1e-9].all()
+    dq = np.full(t.size, 1e-4)  # below v0 everywhere
+    s = coulomb_sign(dq, "threshold", 0.001, held)
+    np.testing.assert_array_equal(s, np.where(held, 0.0, 1.0))
+    np.testing.assert_array_equal(coulomb_sign(dq, "threshold", 0.001), 0.0)  # no history
 
 
 def test_columns_of_the_asymmetric_offset_stribeck_model() -> None:
@@ -152,3 +174,60 @@ def test_standstill_aware_sign_stops_the_coulomb_dither_at_rest(tmp_path) -> Non
                   methods=("wls",), progress=False, plots=False, friction=fr)
         rms[name] = np.asarray(res["validation"][0]["rms"]["wls"])
     assert rms["threshold"][0] < 0.7 * rms["sign"][0], rms
+
+
+def _approach_session(path: Path, sim: simdata.SimRobot, seed: int) -> Path:
+    """The README main job's shape: at rest, a slow quintic approach to the start pose,
+    the Fourier excitation (from rest), at rest again; quantised q, noisy torque.
+
+    The approach's ends creep (``dq ~ t²``): for about a second each joint moves slower than
+    1e-3 rad/s, and carries its full Coulomb torque ``fc·sign(dq)`` all the while."""
+    rate = 200.0
+    base = simdata.fourier(sim, seed)
+    a = base.a.copy()
+    a[0] -= a.sum(axis=0)  # dq(0) = 0: the excitation starts (and ends) at rest
+    traj = simdata.Fourier(base.w, base.q0, a, base.b)
+    q_start = traj.sample(np.zeros(1))[0][0]
+    q_from = q_start - np.deg2rad([10.0, -5.0, 8.0, -10.0, 5.0, 12.0])
+    rest, approach, excite = 1.5, 15.0, 20.0
+    t = np.arange(round((2 * rest + approach + excite) * rate)) / rate
+    q, dq, ddq = (np.zeros((t.size, sim.n)) for _ in range(3))
+    x = np.clip((t - rest) / approach, 0.0, 1.0)[:, None]
+    d = q_start - q_from
+    q[:] = q_from + d * (10 * x**3 - 15 * x**4 + 6 * x**5)
+    moving = ((t > rest) & (t < rest + approach))[:, None]
+    dq[:] = np.where(moving, d * (30 * x**2 - 60 * x**3 + 30 * x**4) / approach, 0.0)
+    ddq[:] = np.where(moving, d * (60 * x - 180 * x**2 + 120 * x**3) / approach**2, 0.0)
+    on = (t >= rest + approach) & (t < rest + approach + excite)
+    q[on], dq[on], ddq[on] = traj.sample(t[on] - rest - approach)
+    after = t >= rest + approach + excite
+    q[after] = traj.sample(np.array([excite]))[0][0]
+    dq[after] = ddq[after] = 0.0
+    tau = simdata.torque(sim, q, dq, ddq)  # sign(0) = 0: no friction at rest
+    rng = np.random.default_rng(seed)
+    tau += 0.01 * np.std(tau, axis=0) * rng.standard_normal(tau.shape)
+    quantum = 2 * np.pi / 2**17
+    q = np.round(q / quantum) * quantum
+    cols: dict[str, np.ndarray] = {"t": t}
+    cols.update({f"q{i + 1}": q[:, i] for i in range(sim.n)})
+    cols.update({f"tau{i + 1}": tau[:, i] for i in range(sim.n)})
+    cols["valid"] = np.ones(t.size, dtype=bool)
+    import pandas as pd
+
+    write_session(path, pd.DataFrame(cols), simdata.meta_for(sim, traj, rate))
+    return path
+
+
+def test_standstill_aware_sign_fits_a_slow_approach_as_well_as_sign(tmp_path) -> None:
+    """A joint creeping slower than v0 is still moving: only a joint whose position has held
+    is at standstill. (Zeroing the Coulomb column wherever |dq| < v0 left the creeping ends
+    of the approach unexplained: training RMS several times sign's on the big joints.)"""
+    sim = simdata.sim_robot()
+    train = _approach_session(tmp_path / "approach.parquet", sim, 6)
+    rms = {}
+    for name, fr in (("sign", FrictionModel()),
+                     ("threshold", FrictionModel(sign="threshold", v0=0.001))):
+        res = run(train, out_dir=tmp_path / name, methods=("wls",), progress=False,
+                  plots=False, friction=fr)
+        rms[name] = np.asarray(res["methods"]["wls"]["train_rms"])
+    assert np.all(rms["threshold"] <= 1.03 * rms["sign"]), rms
