@@ -40,6 +40,11 @@ __all__ = ["main"]
 
 log = logging.getLogger("ident")
 
+#: ``ident run``'s friction model without --friction: the standstill-aware Coulomb sign
+#: (v0 = ident.friction.DEFAULT_V0). On the README main job it matched ``sign`` on the
+#: training and Fourier sets on every joint and cut joint 1's line RMS from 2.36 to
+#: 0.53 N·m; ``--friction sign`` gives the paper's model.
+DEFAULT_FRICTION = "threshold"
 #: --ga-* flag -> GASettings field
 GA_FLAGS = {
     "seed": "seed",
@@ -120,7 +125,8 @@ def _parser() -> argparse.ArgumentParser:
                      "(daq sessions: trajectory)")
     run.add_argument("--friction", metavar="SPEC",
                      help="friction model: sign | threshold[=v0] | tanh[=v0] (v0 rad/s), plus "
-                     "any of offset, asymmetric, stribeck[=vs], comma-separated (default: sign)")
+                     "any of offset, asymmetric, stribeck[=vs], comma-separated (default: "
+                     f"{DEFAULT_FRICTION}: sign(dq), 0 where the joint stands still)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     run.add_argument("--quiet", action="store_true", help="no progress bars, no tables")
 
@@ -180,9 +186,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
         ga = _merge(GASettings, GASettings(),
                     [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
-    from ident.friction import FrictionModel, parse_friction
+    from ident.friction import parse_friction
 
-    friction = parse_friction(args.friction) if args.friction else FrictionModel()
+    friction = parse_friction(args.friction or DEFAULT_FRICTION)
     if ga is None and friction.stribeck and friction.vs is None:
         from ident.estimators import GASettings
 

@@ -38,6 +38,12 @@ def _one_error_line(capsys) -> str:
     return lines[0]
 
 
+def test_run_defaults_to_the_standstill_aware_coulomb_sign(produced) -> None:
+    model = produced["result"]["methods"]["wls"]["model"]
+    assert model["coulomb_sign"]["kind"] == "threshold" and model["extra"] == []
+    assert "held" in model["standstill"]
+
+
 def test_run_writes_result_report_and_plots(produced) -> None:
     out = produced["out"]
     res = produced["result"]
@@ -166,14 +172,18 @@ def test_output_folder_that_is_a_file_exit_2(produced, tmp_path: Path, capsys) -
 
 
 def test_predict_applies_constant_offsets_fo(produced, tmp_path: Path) -> None:
+    """The contract's optional ``fo`` of a result without a ``model`` object (the 13 and
+    sign(dq); ``ident run`` itself now names its standstill-aware model)."""
     res = json.loads(json.dumps(produced["result"]))
+    res["methods"]["wls"].pop("model")
+    plain = tmp_path / "plain.json"
+    plain.write_text(json.dumps(res))
     res["methods"]["wls"]["parameters"].append({"joint": "joint2", "name": "fo", "value": 1.5})
     with_fo = tmp_path / "result.json"
     with_fo.write_text(json.dumps(res))
     args = [str(produced["val"]), "--method", "wls"]
     assert main(["predict", str(with_fo), *args, "--out", str(tmp_path / "a.parquet")]) == 0
-    assert main(["predict", str(produced["out"] / "result.json"), *args,
-                 "--out", str(tmp_path / "b.parquet")]) == 0
+    assert main(["predict", str(plain), *args, "--out", str(tmp_path / "b.parquet")]) == 0
     a, b = pd.read_parquet(tmp_path / "a.parquet"), pd.read_parquet(tmp_path / "b.parquet")
     np.testing.assert_allclose(a["tau2_pred"] - b["tau2_pred"], 1.5)
     np.testing.assert_allclose(a["tau1_pred"], b["tau1_pred"])
