@@ -75,11 +75,15 @@ HOLD_TOL_RAD = 1e-9
 
 
 def position_held(t: np.ndarray, q: np.ndarray, window_s: float = HOLD_WINDOW_S,
-                  tol: float = HOLD_TOL_RAD) -> np.ndarray:
+                  tol: float = HOLD_TOL_RAD, *, held_before: bool = False) -> np.ndarray:
     """``(N,)`` bool: the position ``q (N,)`` (rad, at sorted times ``t (N,)`` s) has stayed
     within ``tol`` over the trailing ``window_s`` up to each sample (and the window is
     covered by samples). Trailing, so a joint is at standstill from ``window_s`` after its
-    last move until its first new one, as a controller could tell on line."""
+    last move until its first new one, as a controller could tell on line.
+
+    ``held_before``: the samples start at the beginning of a recording (or segment), where
+    a joint whose position has not changed yet has been at rest: held from the first sample.
+    """
     t = np.asarray(t, dtype=float)
     q = np.asarray(q, dtype=float)
     n = t.shape[0]
@@ -90,6 +94,8 @@ def position_held(t: np.ndarray, q: np.ndarray, window_s: float = HOLD_WINDOW_S,
     start = np.maximum.accumulate(np.where(moved, np.arange(n), 0))
     # a run's drift may add up beyond tol: bound it by the run's own range
     held = t - t[start] >= window_s
+    if held_before:
+        held |= start == 0
     if tol > 0 and np.any(held):
         q0 = q[start]
         held &= np.abs(q - q0) <= tol

@@ -364,8 +364,8 @@ class PrepPlan:
                 vs_all = s.stribeck_vs
                 kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
-                    held = (position_held(ts, buf.q[raw, j]) if kind == "threshold"
-                            else None)  # at the raw samples: has the position held?
+                    held = (position_held(ts, buf.q[raw, j], held_before=a == seg.start)
+                            if kind == "threshold" else None)  # at the raw samples
                     qf = lowpass(on_grid(buf.q[raw, j]), sos, padlen=padlen)
                     if s.use_drive_velocity:
                         assert buf.dq is not None
@@ -381,7 +381,8 @@ class PrepPlan:
                             for ab in (False, True))
                     else:
                         held_g = (None if held is None or seg.uniform
-                                  else position_held(grid, on_grid(buf.q[raw, j])))
+                                  else position_held(grid, on_grid(buf.q[raw, j]),
+                                                     held_before=a == seg.start))
                         sgn = coulomb_sign(dqf, kind, v0, held if seg.uniform else held_g)
                         sgn_abs = np.abs(sgn)
                     if vs_all is not None:

@@ -19,6 +19,7 @@ from ident.friction import (
     parse_friction,
     position_held,
 )
+from ident.model import load_robot
 from ident.pipeline import run
 from ident.session import write_session
 from tests.ident import simdata
@@ -231,3 +232,21 @@ def test_standstill_aware_sign_fits_a_slow_approach_as_well_as_sign(tmp_path) ->
                   plots=False, friction=fr)
         rms[name] = np.asarray(res["methods"]["wls"]["train_rms"])
     assert np.all(rms["threshold"] <= 1.03 * rms["sign"]), rms
+
+
+def test_threshold_columns_do_not_depend_on_the_block_size(tmp_path) -> None:
+    """The hold test looks back 0.3 s; a recording that starts at rest is held from its
+    first sample, so blocks give the whole-session columns (sign(dq) of round-off does
+    not: that is why the standstill needs the position)."""
+    from ident.api import friction_settings
+    from ident.preprocess import preprocess
+    from ident.session import read_session
+
+    sim = simdata.sim_robot()
+    path = _approach_session(tmp_path / "approach.parquet", sim, 6)
+    session = read_session(path, load_robot())
+    settings = friction_settings(None, FrictionModel(sign="threshold", v0=0.001))
+    whole, blocks = preprocess(session, settings), preprocess(session, settings, chunk=300)
+    np.testing.assert_allclose(blocks.coulomb, whole.coulomb, atol=1e-6)
+    at_rest = whole.t < 1.1  # the first rest, after the trim and before the filter sees the move
+    assert at_rest.any() and np.all(np.abs(whole.coulomb[at_rest]) < 1e-3)
