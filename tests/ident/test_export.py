@@ -74,7 +74,7 @@ def test_export_with_a_locked_joint_moves_its_link_into_the_identified_one(tmp_p
     sim = simdata.sim_robot(urdf, joints)
     path, _ = simdata.write(tmp_path / "g.parquet", sim, 3, duration=30.0, noise=0.01)
     run(path, robot_urdf=urdf, out_dir=tmp_path / "o", methods=("pc-wls",), progress=False,
-        plots=False)
+        plots=False, locked={"gripper": 0.0})  # explicit: the session has no gripper
     out = tmp_path / "g_identified.urdf"
     assert main(["export", str(tmp_path / "o" / "result.json"), "--urdf", str(out)]) == 0
     import xml.etree.ElementTree as ET
