@@ -18,7 +18,8 @@ interface, whose bitrate is nominal.
 
 Relative paths resolve against the folder of the configuration file.
 
-Precedence: ``overrides`` (command-line flags), then the environment, then the
+Precedence (the one settings layer, :mod:`ident.settings`): ``overrides`` (command-line
+flags), then the environment, then the
 file, then (for ``bus.interface``, ``bus.channel`` and ``bus.bitrate`` only) python-can's
 own configuration: ``can.rc``, ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` /
 ``CAN_CONFIG``, ``~/.canrc`` and the other files of :func:`can.util.load_config` (read
@@ -51,7 +52,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +64,8 @@ from drivers.interfaces import check_name, python_can_config
 from drivers.spec import BusSpec, JointSpec
 from drivers.supervision import SupervisionSpec
 from dynid_fixtures import cell_dir
+from ident.settings import overrides as settings_overrides
+from ident.settings import read_toml
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -353,28 +355,12 @@ def load_config(
     """
     env = os.environ if env is None else env
     file = _resolve_path(path, env).expanduser()
-    try:
-        with open(file, "rb") as fh:
-            data: dict[str, Any] = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{file}: configuration file does not exist.") from None
-    except OSError as exc:
-        raise ConfigError(f"{file}: cannot read the configuration file ({exc}).") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{file}: not valid TOML ({exc}).") from exc
-    except UnicodeDecodeError:
-        raise ConfigError(f"{file}: the configuration file is not UTF-8 text.") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{file}: is a folder, not a configuration file.") from None
+    data = read_toml(file, "configuration file", ConfigError)
     file = file.resolve()
     base = file.parent
 
-    for var, key in ENV_VARS.items():
-        if env.get(var):
-            _apply(data, file, key, env[var], f"environment variable {var}")
-    for key, value in (overrides or {}).items():
-        if value is not None:
-            _apply(data, file, key, value, "the command line")
+    for o in settings_overrides(ENV_VARS, env, overrides, error=ConfigError):
+        _apply(data, file, o.key, o.value, o.origin)
 
     top = _Reader(file, "", data)
     top.unknown(_TOP_KEYS)

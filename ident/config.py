@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ident.errors import ConfigError
+from ident.settings import nested, overrides, read_toml
 
 __all__ = [
+    "ENV_TYPES",
     "ENV_VARS",
     "PreprocessSettings",
     "env_overrides",
@@ -123,30 +124,27 @@ class PreprocessSettings:
         return dataclasses.asdict(self)
 
 
-#: environment variable -> (section, field, type)
-ENV_VARS: dict[str, tuple[str, str, type]] = {
-    "DYNID_CUTOFF_HZ": ("preprocess", "cutoff_hz", float),
-    "DYNID_FILTER_ORDER": ("preprocess", "filter_order", int),
-    "DYNID_TRIM_S": ("preprocess", "trim_s", float),
-    "DYNID_DECIMATE": ("preprocess", "decimate", int),
-    "DYNID_SEED": ("ga", "seed", int),
+#: environment variable -> dotted settings key (:mod:`ident.settings`)
+ENV_VARS: dict[str, str] = {
+    "DYNID_CUTOFF_HZ": "preprocess.cutoff_hz",
+    "DYNID_FILTER_ORDER": "preprocess.filter_order",
+    "DYNID_TRIM_S": "preprocess.trim_s",
+    "DYNID_DECIMATE": "preprocess.decimate",
+    "DYNID_SEED": "ga.seed",
+}
+#: how each environment value is read
+ENV_TYPES: dict[str, type] = {
+    "preprocess.cutoff_hz": float,
+    "preprocess.filter_order": int,
+    "preprocess.trim_s": float,
+    "preprocess.decimate": int,
+    "ga.seed": int,
 }
 
 
 def env_overrides(environ: Mapping[str, str] | None = None) -> dict[str, dict[str, Any]]:
     """Settings given by environment variables, as ``{section: {field: value}}``."""
-    env = os.environ if environ is None else environ
-    out: dict[str, dict[str, Any]] = {}
-    for var, (section, name, typ) in ENV_VARS.items():
-        if var in env and env[var] != "":
-            try:
-                value = typ(env[var])
-            except ValueError as exc:
-                raise ConfigError(
-                    f"environment variable {var}={env[var]!r} is not a {typ.__name__}."
-                ) from exc
-            out.setdefault(section, {})[name] = value
-    return out
+    return nested(overrides(ENV_VARS, environ, parse=ENV_TYPES))
 
 
 def _fields_of(cls: type) -> set[str]:
@@ -158,13 +156,7 @@ def load_config(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
     from ident.estimators import GASettings
 
     p = Path(path)
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the settings file ({exc.strerror}).") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc}).") from exc
+    data = read_toml(p, "settings file")
     allowed = {"preprocess": _fields_of(PreprocessSettings), "ga": _fields_of(GASettings)}
     out: dict[str, dict[str, Any]] = {}
     for section, table in data.items():
