@@ -47,6 +47,7 @@ import pyarrow as pa
 from daq.errors import JournalError
 from daq.journal import Phase, read_journal
 from ident.session import write_session as _ident_write_session
+from ident.session_rules import SESSION_FORMAT  # the one spelling of the format name
 
 __all__ = [
     "SESSION_FORMAT",
@@ -62,7 +63,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-SESSION_FORMAT = "dynid.session/1"
 _SESSION_COLUMNS = ("q", "tau", "q_cmd", "enc", "cur", "status")
 
 
