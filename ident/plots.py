@@ -17,14 +17,24 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ident.atomic import write_atomic
+
 if TYPE_CHECKING:
     from ident.validation import ValidationData
 
-__all__ = ["ga_fitness", "rms_bars", "validation_torques", "write_all"]
+__all__ = ["ga_fitness", "rms_bars", "save_figure", "validation_torques", "write_all"]
 
 log = logging.getLogger(__name__)
 
 _COLORS = {"ols": "tab:orange", "wls": "tab:green", "wls-ga": "tab:red"}
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int) -> Path:
+    """``fig.savefig`` through :func:`ident.atomic.write_atomic` (never half a picture on
+    disk), in the format the file name's suffix says (matplotlib's default without one)."""
+    p = Path(path)
+    fmt = p.suffix.lstrip(".").lower() or None
+    return write_atomic(p, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
 
 
 def _pyplot() -> Any:
@@ -65,7 +75,7 @@ def validation_torques(
     axes[0][0].legend(loc="upper right", fontsize=7)
     fig.suptitle(f"Validation '{data.label}': measured vs predicted joint torque")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -87,7 +97,7 @@ def rms_bars(path: Path, record: dict[str, Any], joints: Sequence[str]) -> Path:
     ax.legend()
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -102,7 +112,7 @@ def ga_fitness(path: Path, best_fitness: Sequence[float]) -> Path:
     ax.set_title("WLS-GA: best fitness per generation")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from daq.traj.base import Trajectory
+from ident.plots import save_figure
 
 __all__ = ["plot_trajectory"]
 
@@ -65,6 +66,6 @@ def plot_trajectory(
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90)
+    save_figure(fig, out, dpi=90)
     plt.close(fig)
     return out

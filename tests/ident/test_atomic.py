@@ -147,3 +147,30 @@ def test_no_other_atomic_write_in_the_product() -> None:
                     offenders.append(f"{f.relative_to(root)}: {needle}")
     # ident.paths probes a folder's writability with mkstemp (no file is written there)
     assert offenders == ["ident/paths.py: mkstemp("]
+
+
+def test_figures_are_written_atomically_in_their_suffix_format(tmp_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    from ident.plots import save_figure
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    png = save_figure(fig, tmp_path / "v.png", dpi=30)
+    svg = save_figure(fig, tmp_path / "v.svg", dpi=30)
+    plt.close(fig)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert b"<svg" in svg.read_bytes()[:400]
+    assert stat.S_IMODE(png.stat().st_mode) == FILE_MODE and _leftovers(tmp_path) == []
+
+    class Dying:
+        def savefig(self, tmp: Path, **_kw: object) -> None:
+            Path(tmp).write_bytes(b"\x89PNG half")
+            raise Boom("renderer died")
+
+    with pytest.raises(Boom):
+        save_figure(Dying(), png, dpi=30)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and _leftovers(tmp_path) == []
