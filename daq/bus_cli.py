@@ -129,30 +129,45 @@ def _cmd_lss(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     """Add ``bus`` with ``scan`` and ``commission`` to the ``daq`` argparse tree."""
-    bus = subparsers.add_parser("bus", help="what is on the CAN bus; commissioning listing")
+    bus = subparsers.add_parser("bus", help="what is on the CAN bus; commissioning listing",
+                                description="What is on the CAN bus: scan, the "
+                                "commissioning listing, LSS.")
     sub = bus.add_subparsers(dest="bus_command", metavar="COMMAND", required=True)
 
     def flags(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--config", help="cell TOML (default $DYNID_CONFIG or fixtures/rh06)")
-        sp.add_argument("--interface", help="bus interface (overrides env and file)")
-        sp.add_argument("--channel", help="bus channel (overrides env and file)")
-        sp.add_argument("--bitrate", type=int, help="bus bitrate, bit/s")
+        sp.add_argument("--config", metavar="TOML",
+                        help="cell TOML (default $DYNID_CONFIG or the RH06 fixture)")
+        sp.add_argument("--interface", metavar="NAME",
+                        help="bus interface (overrides env and file)")
+        sp.add_argument("--channel", metavar="CHANNEL",
+                        help="bus channel (overrides env and file)")
+        sp.add_argument("--bitrate", type=int, metavar="BIT/S", help="bus bitrate, bit/s")
 
-    s = sub.add_parser("scan", help="list the nodes that answer and what differs from the config")
+    s = sub.add_parser("scan", help="list the nodes that answer and what differs from the config",
+                       description="List the CANopen nodes that answer on the bus (identity, "
+                       "heartbeat) and what differs from the cell configuration.")
     flags(s)
     s.add_argument("--sim", action="store_true", help="scan an in-process simulated cell")
-    s.add_argument("--listen", type=float, default=0.3, help="listen this long for answers, s")
+    s.add_argument("--listen", type=float, default=0.3, metavar="S",
+                   help="listen this long for answers, s (0.3)")
     s.set_defaults(func=_cmd_scan)
 
-    c = sub.add_parser("commission", help="list what start-up checks and downloads (DCF)")
+    c = sub.add_parser("commission", help="list what start-up checks and downloads (DCF)",
+                       description="List what the start-up checks on every drive and the "
+                       "objects it downloads (the DCF); nothing is written to a drive.")
     flags(c)
     c.add_argument("--dry-run", action="store_true", help="list only (required)")
     c.set_defaults(func=_cmd_commission)
 
-    lss = sub.add_parser("lss", help="LSS: inquire a fresh drive, or set its node id/bit rate")
+    lss = sub.add_parser("lss", help="LSS: inquire a fresh drive, or set its node id/bit rate",
+                         description="LSS (CiA 305): inquire a single fresh drive's identity "
+                         "and node id, or give the drive with a given identity a node id "
+                         "and bit rate and store them.")
     flags(lss)
-    lss.add_argument("--node-id", type=int, help="node id to give the drive (else: inquire)")
-    lss.add_argument("--set-bitrate", type=int, help="bit rate to give it, bit/s")
+    lss.add_argument("--node-id", type=int, metavar="ID",
+                     help="node id to give the drive (else: inquire)")
+    lss.add_argument("--set-bitrate", type=int, metavar="BIT/S",
+                     help="bit rate to give it, bit/s")
     for name in ("vendor", "product", "revision", "serial"):
-        lss.add_argument(f"--{name}", help=f"its 0x1018 {name} (e.g. 0xFB)")
+        lss.add_argument(f"--{name}", metavar="HEX", help=f"its 0x1018 {name} (e.g. 0xFB)")
     lss.set_defaults(func=_cmd_lss)

@@ -1,9 +1,9 @@
 """The ``daq`` command: ``record``, ``recover``, ``sim serve``, ``traj`` and ``bus``.
 
-Exit status: 0 done; 1 a recording that stopped early (fault, Ctrl-C; the data are
-kept) or any other dynid error; 2 bad input (file, flag, config, a trajectory beyond
-a limit); 130 Ctrl-C outside a recording. Errors are one sentence on stderr, never a
-traceback (``DYNID_DEBUG=1`` shows it).
+Exit status (:mod:`ident.clikit`, shared with ``ident``): 0 done; 1 a recording that
+stopped early (fault, Ctrl-C; the data are kept) or any other dynid error; 2 bad input
+(file, flag, config, a trajectory beyond a limit); 130 Ctrl-C outside a recording.
+Errors are one sentence on stderr, never a traceback (``DYNID_DEBUG=1`` shows it).
 """
 
 from __future__ import annotations
@@ -16,10 +16,9 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-import ident
-from ident.errors import DynidError, InputError
+from ident import clikit
 
 __all__ = ["build_parser", "main"]
 
@@ -53,17 +52,39 @@ def _cmd_record(args: argparse.Namespace) -> int:
         inject=tuple(args.inject or ()),
         force=args.force,
         rest_s=args.rest,
-        progress=not args.no_progress,
+        progress=not (args.no_progress or args.quiet),
     )
     def notify(line: str) -> None:
         print(f"daq record: {line}", file=sys.stderr, flush=True)
 
     result = record(req, notify=notify)
+    if args.json:
+        clikit.emit_json(record_summary(result))
     if result.ok:
-        print(result.sentence())
-        return 0
+        if not args.json:
+            print(result.sentence())
+        return clikit.EXIT_OK
     print(f"daq record: {result.sentence()}", file=sys.stderr)
-    return 1
+    return clikit.EXIT_FAILURE
+
+
+def record_summary(result: Any) -> dict[str, Any]:
+    """``daq record --json``: the figures of the closing sentence (and the rest of the
+    :class:`daq.recorder.RecordResult`) as one JSON object."""
+    return {
+        "ok": result.ok,
+        "out": str(result.out),
+        "samples": result.rows,
+        "stop_reason": result.stop_reason,
+        "stop_detail": result.stop_detail,
+        "phase_at_stop": result.phase_at_stop,
+        "cycles_planned": result.n_cycles_planned,
+        "lost_cycles": result.lost_cycles,
+        "invalid_rows": result.invalid_rows,
+        "journal_kept": None if result.journal_kept is None else str(result.journal_kept),
+        "truth": None if result.truth is None else str(result.truth),
+        "sentence": result.sentence(),
+    }
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:
@@ -89,28 +110,22 @@ def _cmd_sim_serve(args: argparse.Namespace) -> int:
                  seed=args.seed, ready_file=args.ready_file)
 
 
-class _UsageError(InputError):
-    """A bad command line (argparse's complaint, as one sentence)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise _UsageError(f"{self.prog}: {message} (see --help).")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="daq", description="dynid data acquisition")
-    p.add_argument("--version", action="version", version=f"%(prog)s (dynid) {ident.__version__}")
-    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    p = clikit.Parser(prog="daq", description="dynid data acquisition: trajectories, "
+                      "recording from CiA 402 drives, recovery, the simulated cell, the bus")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=clikit.Parser)
     sub.required = True
 
     def cell_flags(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--config", help="cell TOML (default $DYNID_CONFIG or fixtures/rh06)")
-        sp.add_argument("--interface", help="bus interface (overrides env and file)")
-        sp.add_argument("--channel", help="bus channel (overrides env and file)")
-        sp.add_argument("--bitrate", type=int, help="bus bitrate, bit/s")
-        sp.add_argument("--rate", type=float, help="SYNC rate, Hz")
+        sp.add_argument("--config", metavar="TOML",
+                        help="cell TOML (default $DYNID_CONFIG or the RH06 fixture)")
+        sp.add_argument("--interface", metavar="NAME",
+                        help="bus interface (overrides env and file)")
+        sp.add_argument("--channel", metavar="CHANNEL",
+                        help="bus channel (overrides env and file)")
+        sp.add_argument("--bitrate", type=int, metavar="BIT/S", help="bus bitrate, bit/s")
+        sp.add_argument("--rate", type=float, metavar="HZ",
+                        help="SYNC rate (one sample per SYNC), Hz")
         sp.add_argument("--inject", action="append", metavar="FAULT",
                         help="simulated fault, e.g. heartbeat_stop:node=2:at=100 (repeatable)")
 
@@ -119,35 +134,61 @@ def build_parser() -> argparse.ArgumentParser:
     env_help = "environment (flags win, the file loses): " + ", ".join(
         f"{var} ({key})" for var, key in ENV_VARS.items()
     ) + ", DYNID_CONFIG (config file)"
-    r = sub.add_parser("record", help="drive a trajectory and record a session",
-                       epilog=env_help)
-    r.add_argument("--traj", required=True, help="trajectory name (in the config's folder) or file")
+    r = sub.add_parser(
+        "record", help="drive a trajectory and record a session", epilog=env_help,
+        description="Check a trajectory against the joint position, velocity and "
+        "acceleration limits, bring the drives up, approach its start slowly, run it and "
+        "record a session (dynid.session/1 Parquet); any fault or Ctrl-C quick-stops every "
+        "drive and keeps every sample recorded until then.")
+    r.add_argument("--traj", required=True, metavar="NAME|FILE",
+                   help="trajectory name (in the config's folder) or file")
     cell_flags(r)
     r.add_argument("--sim", action="store_true", help="record from an in-process simulated cell")
-    r.add_argument("--periods", type=int, default=1, help="repeat the trajectory N times")
-    r.add_argument("--candump", help="also log every frame (.log, .asc or .blf)")
-    r.add_argument("--out", required=True, help="session file to write (.parquet)")
+    r.add_argument("--periods", type=int, default=1, metavar="N",
+                   help="repeat the trajectory N times (1)")
+    r.add_argument("--candump", metavar="FILE",
+                   help="also log every frame (.log, .asc or .blf)")
+    r.add_argument("--out", required=True, metavar="FILE",
+                   help="session file to write (.parquet)")
     r.add_argument("--force", action="store_true", help="replace an existing --out")
-    r.add_argument("--rest", type=float, default=0.5, help="rest after the trajectory, s")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--rest", type=float, default=0.5, metavar="S",
+                   help="rest after the trajectory, s (0.5)")
+    r.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (-q implies it)")
+    r.add_argument("--json", action="store_true",
+                   help="print the summary (samples, stop reason, lost cycles, ...) as JSON "
+                   "on stdout")
     r.set_defaults(func=_cmd_record)
 
-    rc = sub.add_parser("recover", help="turn a cut journal into a session")
+    rc = sub.add_parser(
+        "recover", help="turn a cut journal into a session",
+        description="Turn the journal of a crashed or killed recording into a session, "
+        "with every sample the journal holds.")
     rc.add_argument("journal", help="the <out>.journal.arrows file")
-    rc.add_argument("--out", help="session to write (default: the journal's name without suffix)")
+    rc.add_argument("--out", metavar="FILE",
+                    help="session to write (default: the journal's name without suffix)")
     rc.add_argument("--force", action="store_true", help="replace an existing --out")
     rc.add_argument("--keep-journal", action="store_true", help="do not delete the journal")
     rc.set_defaults(func=_cmd_recover)
 
-    sim = sub.add_parser("sim", help="simulated cell")
-    simsub = sim.add_subparsers(dest="sim_command", metavar="SIMCOMMAND", parser_class=_Parser)
+    sim = sub.add_parser("sim", help="simulated cell",
+                         description="The simulated cell (six CiA 402 drives) as a service.")
+    simsub = sim.add_subparsers(dest="sim_command", metavar="SIMCOMMAND",
+                                parser_class=clikit.Parser)
     simsub.required = True
-    sv = simsub.add_parser("serve", help="serve a simulated cell over slcan on 127.0.0.1")
+    sv = simsub.add_parser(
+        "serve", help="serve a simulated cell over slcan on 127.0.0.1",
+        description="Serve the simulated cell behind an slcan adapter on "
+        "socket://127.0.0.1:PORT, so that a recording can run against it over TCP.")
     cell_flags(sv)
-    sv.add_argument("--host", default="127.0.0.1", help="loopback address only")
-    sv.add_argument("--port", type=int, default=0, help="TCP port (0: any free port)")
-    sv.add_argument("--seed", type=int, default=0)
-    sv.add_argument("--ready-file", help="write the port number here once listening")
+    sv.add_argument("--host", default="127.0.0.1", metavar="ADDR",
+                    help="loopback address only (127.0.0.1)")
+    sv.add_argument("--port", type=int, default=0, metavar="PORT",
+                    help="TCP port (0: any free port)")
+    sv.add_argument("--seed", type=int, default=0, metavar="N",
+                    help="random seed of the simulated drives (0)")
+    sv.add_argument("--ready-file", metavar="FILE",
+                    help="write the port number here once listening")
     sv.set_defaults(func=_cmd_sim_serve)
 
     try:
@@ -159,26 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     from daq import bus_cli
 
     bus_cli.register(sub)
-    return p
-
-
-#: loggers kept quiet by default: their messages repeat what the final sentence says
-#: (SDO aborts while stopping, "all drives quick-stopped" at every end); -v shows them
-_CHATTY = ("canopen", "can", "drivers")
-
-
-def _setup_logging(verbose: int) -> None:
-    """Default: our warnings only; ``-v``: everyone's warnings; ``-vv``: info."""
-    level = logging.INFO if verbose >= 2 else logging.WARNING
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
-    if verbose == 0:
-        for name in _CHATTY:
-            logging.getLogger(name).setLevel(logging.CRITICAL)
-
-
-def _one_sentence(exc: BaseException) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    return text
+    return clikit.add_common_flags(p)
 
 
 def _quiet_thread_errors(args: Any) -> None:
@@ -190,59 +212,24 @@ def _quiet_thread_errors(args: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Exit status: 0 done, 1 runtime failure, 2 bad input, 130 interrupted; every error is
-    one sentence on stderr (``DYNID_DEBUG=1``: the traceback)."""
-    debug = bool(os.environ.get("DYNID_DEBUG"))
-    try:
-        args = build_parser().parse_args(argv)
-    except _UsageError as exc:
-        print(f"daq: {_one_sentence(exc)}", file=sys.stderr)
-        return 2
-    args.argv = list(sys.argv[1:] if argv is None else argv)
-    _setup_logging(args.verbose)
-    old_hook = threading.excepthook
-    if not debug:
-        threading.excepthook = _quiet_thread_errors
-    try:
-        return _run(args, debug)
-    finally:
-        threading.excepthook = old_hook
+    """Exit status: 0 done, 1 runtime failure, 2 bad input, 130 interrupted
+    (:func:`ident.clikit.entry`); every error is one sentence on stderr
+    (``DYNID_DEBUG=1``: the traceback)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
 
+    def run(args: argparse.Namespace) -> int:
+        args.argv = argv
+        old_hook = threading.excepthook
+        if not os.environ.get("DYNID_DEBUG"):
+            threading.excepthook = _quiet_thread_errors
+        try:
+            return int(args.func(args))
+        finally:
+            threading.excepthook = old_hook
 
-def _run(args: argparse.Namespace, debug: bool) -> int:
-    try:
-        return int(args.func(args))
-    except InputError as exc:
-        if debug:
-            raise
-        print(f"daq: {_one_sentence(exc)}", file=sys.stderr)
-        return 2
-    except DynidError as exc:
-        if debug:
-            raise
-        print(f"daq: {_one_sentence(exc)}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        # a recording handles Ctrl-C itself (a controlled stop): this is before or after one
-        print("daq: interrupted (Ctrl-C) before any drive was moving.", file=sys.stderr)
-        return 130
-    except (UnicodeError, RecursionError) as exc:
-        if debug:
-            raise
-        print(f"daq: bad input ({type(exc).__name__}: {_one_sentence(exc)}).", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        if debug:
-            raise
-        name = f"{exc.filename}: " if exc.filename else ""
-        print(f"daq: {name}{exc.strerror or exc}.", file=sys.stderr)
-        return 1
-    except Exception as exc:  # a bug of ours: still one sentence, the traceback on request
-        if debug:
-            raise
-        print(f"daq: internal error ({type(exc).__name__}: {_one_sentence(exc)}); "
-              "DYNID_DEBUG=1 shows the traceback.", file=sys.stderr)
-        return 1
+    # a recording handles Ctrl-C itself (a controlled stop): this is before or after one
+    return clikit.entry("daq", build_parser, argv, run,
+                        interrupted="interrupted (Ctrl-C) before any drive was moving.")
 
 
 if __name__ == "__main__":  # pragma: no cover

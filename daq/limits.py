@@ -177,6 +177,34 @@ class LimitReport:
         msg = f"{name} {self._describe(quantity, j)}{when}{extra}."
         raise LimitViolation(msg)
 
+    def rows(self) -> list[dict[str, Any]]:
+        """The figures of :meth:`table`, one dict per joint: range visited and peaks in
+        degrees (per second, per second squared), margins in percent (NaN: no range)."""
+        have_range = self.q_lowest.size == len(self.names)
+        out = []
+        for j, name in enumerate(self.names):
+            out.append({
+                "joint": name,
+                "q_min_deg": float(np.degrees(self.q_lowest[j])) if have_range else float("nan"),
+                "q_max_deg": float(np.degrees(self.q_highest[j])) if have_range else float("nan"),
+                "position_margin_pct": float(100 * self.position_margin[j]),
+                "peak_velocity_deg_s": float(np.degrees(self.peak_velocity[j])),
+                "velocity_margin_pct": float(100 * self.velocity_margin[j]),
+                "peak_acceleration_deg_s2": float(np.degrees(self.peak_acceleration[j])),
+                "acceleration_margin_pct": float(100 * self.acceleration_margin[j]),
+            })
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """:meth:`rows` and the verdict line of :meth:`table` as one dict (``--json``)."""
+        name, quantity, margin = self.worst()
+        return {
+            "joints": self.rows(),
+            "worst": {"joint": name, "quantity": quantity, "margin_pct": 100 * margin},
+            "required_margin_pct": 100 * self.required,
+            "ok": self.ok,
+        }
+
     def table(self) -> str:
         """Plain-text table: one row per joint, peaks in degrees and margins in percent."""
         head = (
@@ -184,15 +212,12 @@ class LimitReport:
             f"{'|dq|°/s':>10}{'vel %':>8}{'|ddq|°/s²':>11}{'acc %':>8}"
         )
         lines = [head]
-        have_range = self.q_lowest.size == len(self.names)
-        for j, name in enumerate(self.names):
-            lo = float(np.degrees(self.q_lowest[j])) if have_range else float("nan")
-            hi = float(np.degrees(self.q_highest[j])) if have_range else float("nan")
+        for r in self.rows():
             lines.append(
-                f"{name:<10}{lo:>9.1f}{hi:>9.1f}{100 * self.position_margin[j]:>8.1f}"
-                f"{np.degrees(self.peak_velocity[j]):>10.1f}{100 * self.velocity_margin[j]:>8.1f}"
-                f"{np.degrees(self.peak_acceleration[j]):>11.1f}"
-                f"{100 * self.acceleration_margin[j]:>8.1f}"
+                f"{r['joint']:<10}{r['q_min_deg']:>9.1f}{r['q_max_deg']:>9.1f}"
+                f"{r['position_margin_pct']:>8.1f}{r['peak_velocity_deg_s']:>10.1f}"
+                f"{r['velocity_margin_pct']:>8.1f}{r['peak_acceleration_deg_s2']:>11.1f}"
+                f"{r['acceleration_margin_pct']:>8.1f}"
             )
         name, quantity, margin = self.worst()
         verdict = "OK" if self.ok else "VIOLATED"

@@ -20,22 +20,10 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-# The per-chunk factorisations are small (a few thousand rows x tens of columns): BLAS
-# threads do not speed them up, and OpenBLAS's default (one thread per core it detects,
-# which may be far more than this process may use) slowed 'ident run' 50-fold on a
-# shared 2-core cell PC. So one thread, unless the user chose otherwise. This must run
-# before numpy is imported, which is why it sits here at the top of the entry point.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-# pyarrow's default allocator (mimalloc) let the resident set grow row group after row
-# group while a long session streamed by (+16 MB over 10 min at 500 Hz, so memory grew
-# with the session); jemalloc hands freed pages back and stays flat. Also before import.
-os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "jemalloc")
-
-import ident  # noqa: E402
-from ident.errors import ConfigError, DynidError, InputError, ResultError  # noqa: E402
+from ident import clikit
+from ident.errors import ConfigError, ResultError
 
 __all__ = ["main"]
 
@@ -98,84 +86,140 @@ def _validation_arg(text: str) -> tuple[str, str]:
     return label, path
 
 
-class _UsageError(ConfigError):
-    """A bad command line (argparse's complaint, as one sentence)."""
+class _MethodsAction(argparse.Action):
+    """``--methods``: comma-separated (``--methods ols,wls``, repeatable), or today's
+    space-separated words (``--methods ols wls``); :func:`_session_from_methods` gives
+    back a session file the words swallowed (``--methods ols wls S.parquet``)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        words = [w.strip().lower() for v in values for w in str(v).split(",")]
+        if not all(words):
+            raise argparse.ArgumentError(self, f"empty method name in {' '.join(values)!r}")
+        setattr(namespace, self.dest, [*(getattr(namespace, self.dest, None) or []), *words])
+        namespace.methods_last_word = str(values[-1])
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise _UsageError(f"{self.prog}: {message} (see --help).")
+def _session_from_methods(args: argparse.Namespace) -> None:
+    """The session argument ``--methods`` swallowed when it came before it: the last
+    word when it names no method (argparse's ``nargs='+'`` takes every word up to the
+    next flag)."""
+    from ident.api import ALL_METHODS
+
+    last = getattr(args, "methods_last_word", None)
+    if (args.session is None and last is not None and "," not in last
+            and len(args.methods) > 1 and args.methods[-1] not in ALL_METHODS):
+        args.methods.pop()
+        args.session = last
+    if args.session is None:
+        raise clikit.UsageError(
+            "ident run: the following arguments are required: session (see --help)."
+        )
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = _Parser(
+    ap = clikit.Parser(
         prog="ident", description="Identify a robot's dynamic parameters (OLS, WLS, WLS-GA)."
     )
-    ap.add_argument("--version", action="version", version=f"%(prog)s (dynid) {ident.__version__}")
-    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                            parser_class=clikit.Parser)
 
-    run = sub.add_parser("run", help="identify from a session and validate")
-    run.add_argument("session", help="session file (dynid.session/1 Parquet)")
-    run.add_argument("--robot", help="URDF of the robot (default: the RH06 fixture)")
-    run.add_argument("--out", help="output folder (default: ident_<session name>)")
-    run.add_argument("--config", help="TOML settings file with [preprocess] and [ga] tables")
+    run = sub.add_parser(
+        "run", help="identify from a session and validate",
+        description="Identify the dynamic parameters from a session (time-base check and "
+        "repair, filter, regressor, base parameters, the chosen estimators), validate on "
+        "other sessions, and write result.json, report.md and plots into --out.")
+    run.add_argument("session", nargs="?", help="session file (dynid.session/1 Parquet)")
+    run.add_argument("--robot", metavar="URDF", help="URDF of the robot (default: the RH06 "
+                     "fixture)")
+    run.add_argument("--out", metavar="DIR",
+                     help="output folder (default: ident_<session name>)")
+    run.add_argument("--config", metavar="TOML",
+                     help="TOML settings file with [preprocess] and [ga] tables")
     run.add_argument("--validate", action="append", default=[], type=_validation_arg,
                      metavar="LABEL=FILE", help="validation session (repeatable)")
     run.add_argument("--lock", action="append", type=_lock_arg, metavar="JOINT=POS",
                      help="lock a model joint the session does not record at POS (rad or m; "
                      "repeatable); without it such a session is refused")
-    run.add_argument("--methods", nargs="+", default=None,
-                     help="methods to run: ols wls wls-ga pc-wls pc-wls-ga "
-                     "(default: ols wls wls-ga)")
+    run.add_argument("--methods", nargs="+", action=_MethodsAction, default=None,
+                     metavar="METHOD[,METHOD]",
+                     help="methods to run, comma-separated or space-separated: ols wls "
+                     "wls-ga pc-wls pc-wls-ga (default: ols,wls,wls-ga)")
     run.add_argument("--cv", type=int, metavar="K", default=0,
                      help="K-fold cross-validation over trajectory periods (K >= 2)")
     run.add_argument("--pc-bound", type=_finite, metavar="FRACTION",
                      help="pc-wls: keep inertial parameters within this fraction of the URDF's")
-    run.add_argument("--cutoff", type=_finite, help="low-pass cutoff in Hz (default: derived)")
-    run.add_argument("--filter-order", type=int, help="Butterworth order (default 4)")
-    run.add_argument("--trim", type=_finite, help="seconds trimmed at each segment edge")
-    run.add_argument("--decimate", type=int, help="keep every K-th sample after filtering")
+    run.add_argument("--cutoff", type=_finite, metavar="HZ",
+                     help="low-pass cutoff, Hz (default: derived from the trajectory)")
+    run.add_argument("--filter-order", type=int, metavar="N",
+                     help="Butterworth order (default 4)")
+    run.add_argument("--trim", type=_finite, metavar="S",
+                     help="seconds trimmed at each segment edge")
+    run.add_argument("--decimate", type=int, metavar="K",
+                     help="keep every K-th sample after filtering")
     run.add_argument("--use-drive-velocity", action="store_true", default=None,
                      help="take dq from the drive's dq columns instead of differentiating q")
     run.add_argument("--keep-stamps", dest="repair_time_base", action="store_false",
                      default=None, help="use t as recorded: no time-base check and repair")
-    run.add_argument("--seed", type=int, help="GA seed")
-    run.add_argument("--ga-population", type=int)
-    run.add_argument("--ga-generations", type=int)
-    run.add_argument("--ga-bits", type=int, help="gene length in bits")
-    run.add_argument("--ga-crossover", type=_finite, help="crossover probability")
-    run.add_argument("--ga-mutation", type=_finite, help="mutation probability")
-    run.add_argument("--ga-box", type=_finite,
-                     help="search box half-width in WLS standard deviations")
-    run.add_argument("--ga-fitness", choices=("weighted", "unweighted"))
-    run.add_argument("--phase", help="use only rows whose 'phase' column has this value "
+    run.add_argument("--seed", type=int, metavar="N", help="GA random seed")
+    run.add_argument("--ga-population", type=int, metavar="N", help="GA population size")
+    run.add_argument("--ga-generations", type=int, metavar="N", help="GA generations")
+    run.add_argument("--ga-bits", type=int, metavar="N", help="GA gene length, bits")
+    run.add_argument("--ga-crossover", type=_finite, metavar="P",
+                     help="GA crossover probability (0..1)")
+    run.add_argument("--ga-mutation", type=_finite, metavar="P",
+                     help="GA mutation probability (0..1)")
+    run.add_argument("--ga-box", type=_finite, metavar="SIGMAS",
+                     help="GA search box half-width, in WLS standard deviations")
+    run.add_argument("--ga-fitness", choices=("weighted", "unweighted"),
+                     help="GA fitness: weighted or unweighted residual norm")
+    run.add_argument("--phase", metavar="PHASE",
+                     help="use only rows whose 'phase' column has this value "
                      "(daq sessions: trajectory)")
     run.add_argument("--friction", metavar="SPEC",
                      help="friction model: sign | threshold[=v0] | tanh[=v0] (v0 rad/s), plus "
                      "any of offset, asymmetric, stribeck[=vs], comma-separated (default: sign)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    run.add_argument("--quiet", action="store_true", help="no progress bars, no tables")
 
-    pr = sub.add_parser("predict", help="predict joint torques of a session from a result")
+    pr = sub.add_parser(
+        "predict", help="predict joint torques of a session from a result",
+        description="Predict the joint torques of a session with a method's identified "
+        "parameters (and its own friction model); write them beside the measured torques "
+        "and print the RMS error per joint.")
     pr.add_argument("result", help="result.json written by 'ident run'")
     pr.add_argument("session", help="session file")
-    pr.add_argument("--method", default="wls-ga", help="method whose parameters to use")
-    pr.add_argument("--robot", help="URDF (default: the one recorded in the result)")
-    pr.add_argument("--out", help="predicted.parquet or .csv (default: next to the result)")
-    pr.add_argument("--phase", help="use only rows whose 'phase' column has this value")
+    pr.add_argument("--method", default="wls-ga", metavar="METHOD",
+                    help="method whose parameters to use (default: wls-ga)")
+    pr.add_argument("--robot", metavar="URDF",
+                    help="URDF (default: the one recorded in the result)")
+    pr.add_argument("--out", metavar="FILE",
+                    help="predicted.parquet or .csv (default: next to the result)")
+    pr.add_argument("--phase", metavar="PHASE",
+                    help="use only rows whose 'phase' column has this value")
     pr.add_argument("--lock", action="append", type=_lock_arg, metavar="JOINT=POS",
-                    help="locked joint (default: the values recorded in the result; a "
-                    "different value is refused)")
+                    help="locked joint, rad or m (default: the values recorded in the result; "
+                    "a different value is refused)")
 
-    ex = sub.add_parser("export", help="write a method's identified inertials into the URDF")
+    ex = sub.add_parser(
+        "export", help="write a method's identified inertials into the URDF",
+        description="Write a method's identified inertial parameters into a copy of the "
+        "robot's URDF (refused for a physically inconsistent solution).")
     ex.add_argument("result", help="result.json written by 'ident run'")
     ex.add_argument("--urdf", required=True, metavar="OUT", help="URDF file to write")
-    ex.add_argument("--method", help="method (default: pc-wls, wls-ga, wls, ols: first present)")
-    ex.add_argument("--robot", help="source URDF (default: the one recorded in the result)")
+    ex.add_argument("--method", metavar="METHOD",
+                    help="method (default: pc-wls, wls-ga, wls, ols: first present)")
+    ex.add_argument("--robot", metavar="URDF",
+                    help="source URDF (default: the one recorded in the result)")
 
-    sh = sub.add_parser("show", help="print the tables of a result")
+    sh = sub.add_parser(
+        "show", help="print the tables of a result",
+        description="Print the tables of a result.json again (as 'ident run' does), or "
+        "with --json the same tables as JSON on stdout.")
     sh.add_argument("result", help="result.json")
-    return ap
+    sh.add_argument("--json", action="store_true",
+                    help="the tables as JSON on stdout: {\"tables\": [{title, header, rows}], "
+                    "\"warnings\": [...]}")
+    return clikit.add_common_flags(ap)
 
 
 def _merge(
@@ -202,14 +246,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from ident.config import PreprocessSettings, env_overrides, load_config
     from ident.pipeline import METHODS, run
 
+    _session_from_methods(args)
     file_cfg = load_config(args.config) if args.config else {}
     env_cfg = env_overrides()
     given = {a: v for a, v in vars(args).items() if v is not None}
+    quiet = bool(args.quiet)
     flags_prep = {f: given[a] for a, f in PREP_FLAGS.items() if a in given}
     prep = _merge(PreprocessSettings, PreprocessSettings(),
                   [file_cfg.get("preprocess", {}), env_cfg.get("preprocess", {}), flags_prep],
                   "settings")
-    methods = tuple(m.lower() for m in args.methods) if args.methods else METHODS
+    methods = tuple(args.methods) if args.methods else METHODS
     ga = None
     if "wls-ga" in methods or "pc-wls-ga" in methods:
         from ident.estimators import GASettings
@@ -242,7 +288,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         validations=args.validate,
         methods=methods,
         ga=ga,
-        progress=not args.quiet,
+        progress=not quiet,
         plots=not args.no_plots,
         phase=args.phase,
         friction=friction,
@@ -250,7 +296,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         cv_folds=args.cv,
         locked=_locks(args.lock),
     )
-    if not args.quiet:
+    if not quiet:
         from ident.report import tables
 
         for note in result["session"].get("notes", []):
@@ -271,10 +317,14 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from ident.report import tables
+    from ident.report import table_data, tables
     from ident.result import read_result
 
-    print(tables(read_result(args.result)), end="")
+    result = read_result(args.result)
+    if args.json:
+        clikit.emit_json(table_data(result))
+    else:
+        print(tables(result), end="")
     return 0
 
 
@@ -401,44 +451,16 @@ class _BlockWriter:
             self._text.close()
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or exc.__class__.__name__
+def _run_command(args: argparse.Namespace) -> int:
+    commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show,
+                "export": _cmd_export}
+    return commands[args.command](args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status (0 ok, 1 identification/other error, 2 bad input)."""
-    try:
-        args = _parser().parse_args(argv)
-    except _UsageError as exc:
-        print(f"ident: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=logging.WARNING, format="ident: %(message)s")
-    commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show,
-                "export": _cmd_export}
-    try:
-        return commands[args.command](args)
-    except InputError as exc:
-        print(f"ident: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    except DynidError as exc:
-        print(f"ident: {_one_line(exc)}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("ident: interrupted.", file=sys.stderr)
-        return 130
-    except (UnicodeError, RecursionError) as exc:
-        print(f"ident: bad input ({type(exc).__name__}: {_one_line(exc)}).", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        name = f"{exc.filename}: " if exc.filename else ""
-        print(f"ident: {name}{exc.strerror or _one_line(exc)}.", file=sys.stderr)
-        return 1
-    except Exception as exc:  # a bug of ours: still one sentence
-        if os.environ.get("DYNID_DEBUG"):
-            raise
-        print(f"ident: internal error ({type(exc).__name__}: {_one_line(exc)}); "
-              "DYNID_DEBUG=1 shows the traceback.", file=sys.stderr)
-        return 1
+    """Entry point; returns the exit status (:mod:`ident.clikit`: 0 ok, 1 identification or
+    other runtime error, 2 bad input, 130 interrupted)."""
+    return clikit.entry("ident", _parser, argv, _run_command, interrupted="interrupted.")
 
 
 if __name__ == "__main__":

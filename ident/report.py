@@ -244,6 +244,17 @@ def _yes_no(v: Any) -> str:
     return "-" if v is None else ("yes" if v else "no")
 
 
+def table_data(result: dict[str, Any]) -> dict[str, Any]:
+    """The tables of :func:`tables` as data (``ident show --json``): ``{"tables":
+    [{"title", "header", "rows"}], "warnings": [...]}``, the cells as the tables hold them
+    before formatting (numbers as numbers, ``None`` for an empty cell)."""
+    return {
+        "tables": [{"title": title, "header": list(header), "rows": [list(r) for r in rows]}
+                   for title, header, rows in _sections(result)],
+        "warnings": list(result.get("warnings") or []),
+    }
+
+
 def tables(result: dict[str, Any]) -> str:
     """Every table of a result as aligned plain text."""
     parts = []

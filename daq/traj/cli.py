@@ -28,6 +28,7 @@ import numpy as np
 
 from daq.errors import ConfigError, TrajectoryError
 from daq.limits import JointLimits, check_trajectory, limits_for
+from ident.clikit import add_deprecated_alias, spelling
 
 __all__ = ["main", "register"]
 
@@ -168,7 +169,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
             "screen": args.screen,
             "floor_m": None if args.no_floor else args.floor,
             "keep_out_radius_m": None if args.no_keep_out else args.keep_out,
-            "sample_rate_hz": cell.rate_hz if args.rate is None else args.rate,
+            "sample_rate_hz": cell.rate_hz if args.sample_rate is None else args.sample_rate,
             "check_rate_hz": args.check_rate,
             "n_obj": args.n_obj,
             "n_con": args.n_con,
@@ -257,13 +258,21 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from daq.bounds import check_check_rate
     from daq.traj.io import load_trajectory
 
-    check_check_rate(args.rate)
+    what = spelling(args, "check_rate", "--check-rate")
+    check_check_rate(args.check_rate, what=what)
     cell = _cell(args)
     traj = load_trajectory(args.file, search_dir=cell.config_path.parent)
-    check_check_rate(args.rate, traj.duration)
-    rep = check_trajectory(traj, cell.limits, margin=cell.margin, rate_hz=args.rate)
-    print(f"{args.file}: {traj.kind}, {traj.n_joints} joints, {traj.duration:.2f} s")
-    print(rep.table())
+    check_check_rate(args.check_rate, traj.duration, what=what)
+    rep = check_trajectory(traj, cell.limits, margin=cell.margin, rate_hz=args.check_rate)
+    if args.json:
+        from ident.clikit import emit_json
+
+        emit_json({"file": str(args.file), "kind": traj.kind, "n_joints": traj.n_joints,
+                   "duration_s": float(traj.duration), "check_rate_hz": args.check_rate,
+                   **rep.summary()})
+    else:
+        print(f"{args.file}: {traj.kind}, {traj.n_joints} joints, {traj.duration:.2f} s")
+        print(rep.table())
     if not rep.ok:
         try:
             rep.raise_if_violated()
@@ -277,7 +286,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from daq.traj.io import load_trajectory, resolve_trajectory_path
     from daq.traj.plot import plot_trajectory
 
-    check_check_rate(args.rate)
+    what = spelling(args, "plot_rate", "--plot-rate")
+    check_check_rate(args.plot_rate, what=what)
     robot = None
     search = None
     if not args.no_tool:
@@ -285,9 +295,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         robot = cell.robot
         search = cell.config_path.parent
     traj = load_trajectory(args.file, search_dir=search)
-    check_check_rate(args.rate, traj.duration)
+    check_check_rate(args.plot_rate, traj.duration, what=what)
     out = _out_path(args, [("trajectory", resolve_trajectory_path(args.file, search))])
-    plot_trajectory(traj, out, robot=robot, rate_hz=args.rate, title=str(args.file))
+    plot_trajectory(traj, out, robot=robot, rate_hz=args.plot_rate, title=str(args.file))
     print(f"{out}: written")
     return 0
 
@@ -298,81 +308,121 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _common(
     p: argparse.ArgumentParser, margin_help: str, margin_default: float | None = None
 ) -> None:
-    p.add_argument("--config", help="cell TOML (default: $DYNID_CONFIG, else the RH06 fixture)")
-    p.add_argument("--robot", help="URDF file (default: the config's [robot] urdf)")
-    p.add_argument("--ddq-max", help="acceleration limits, deg/s², comma-separated per joint")
-    p.add_argument("--margin", type=float, default=margin_default, help=margin_help)
+    p.add_argument("--config", metavar="TOML",
+                   help="cell TOML (default: $DYNID_CONFIG, else the RH06 fixture)")
+    p.add_argument("--robot", metavar="URDF",
+                   help="URDF file (default: the config's [robot] urdf)")
+    p.add_argument("--ddq-max", metavar="DEG/S2,...",
+                   help="acceleration limits, deg/s², comma-separated per joint")
+    p.add_argument("--margin", type=float, default=margin_default, metavar="FRACTION",
+                   help=margin_help)
 
 
 def _cartesian_opts(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed-deg", required=True, help="start joint pose, degrees, comma-separated")
-    p.add_argument("--speed", type=float, default=0.1, help="peak tool speed, m/s (0.1)")
-    p.add_argument("--accel", type=float, default=0.5, help="peak tool acceleration, m/s² (0.5)")
-    p.add_argument("--legs", type=int, default=1, help="traversals: 2 = there and back (1)")
-    p.add_argument("--knot-rate", type=float, default=100.0, help="IK knots per second (100)")
-    p.add_argument("--out", required=True, help="output .traj.json")
+    p.add_argument("--seed-deg", required=True, metavar="DEG,...",
+                   help="start joint pose, degrees, comma-separated")
+    p.add_argument("--speed", type=float, default=0.1, metavar="M/S",
+                   help="peak tool speed, m/s (0.1)")
+    p.add_argument("--accel", type=float, default=0.5, metavar="M/S2",
+                   help="peak tool acceleration, m/s² (0.5)")
+    p.add_argument("--legs", type=int, default=1, metavar="N",
+                   help="traversals: 2 = there and back (1)")
+    p.add_argument("--knot-rate", type=float, default=100.0, metavar="HZ",
+                   help="IK knots per second, Hz (100)")
+    p.add_argument("--out", required=True, metavar="FILE", help="output .traj.json")
 
 
 def register(subparsers: Any) -> None:
     """Add ``traj`` with its sub-commands to the ``daq`` argparse tree."""
-    traj = subparsers.add_parser("traj", help="design, check, plot and make trajectories")
+    traj = subparsers.add_parser("traj", help="design, check, plot and make trajectories",
+                                 description="Design, check, plot and make trajectories "
+                                 "(.traj.json files).")
     sub = traj.add_subparsers(dest="traj_command", metavar="COMMAND", required=True,
                               parser_class=type(traj))
 
-    d = sub.add_parser("design", help="optimal Fourier excitation (min cond of base regressor)")
+    d = sub.add_parser(
+        "design", help="optimal Fourier excitation (min cond of base regressor)",
+        description="Optimise a Fourier excitation trajectory: minimum condition number (or "
+        "maximum log det) of the base regressor, within the position, velocity, "
+        "acceleration and workspace limits.")
     _common(d, "safety margin on every limit, fraction (0.1)", 0.1)
-    d.add_argument("--order", type=int, default=5, help="harmonics per joint (5)")
-    d.add_argument("--freq", type=float, default=0.05, help="base frequency, Hz (0.05: 20 s)")
-    d.add_argument("--criterion", choices=("cond", "logdet"), default="cond")
-    d.add_argument("--floor", type=float, default=0.30, help="lowest tool point z, m (0.30)")
+    d.add_argument("--order", type=int, default=5, metavar="N", help="harmonics per joint (5)")
+    d.add_argument("--freq", type=float, default=0.05, metavar="HZ",
+                   help="base frequency, Hz (0.05: 20 s)")
+    d.add_argument("--criterion", choices=("cond", "logdet"), default="cond",
+                   help="minimise the condition number or maximise log det (cond)")
+    d.add_argument("--floor", type=float, default=0.30, metavar="M",
+                   help="lowest tool point z, m (0.30)")
     d.add_argument("--no-floor", action="store_true", help="no floor constraint")
-    d.add_argument("--keep-out", type=float, default=0.30,
+    d.add_argument("--keep-out", type=float, default=0.30, metavar="M",
                    help="tool stays this far from the base z axis, m (0.30)")
     d.add_argument("--no-keep-out", action="store_true", help="no keep-out cylinder")
-    d.add_argument("--starts", type=int, default=4, help="random starts (4)")
-    d.add_argument("--seed", type=int, default=0, help="random seed (0)")
-    d.add_argument("--screen", type=int, default=10,
+    d.add_argument("--starts", type=int, default=4, metavar="N", help="random starts (4)")
+    d.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (0)")
+    d.add_argument("--screen", type=int, default=10, metavar="N",
                    help="draw SCREEN x STARTS random starts, optimise the best STARTS (10)")
-    d.add_argument("--maxiter", type=int, default=100, help="SLSQP iterations per start (100)")
-    d.add_argument("--periods", type=int, default=1, help="periods written to the file (1)")
-    d.add_argument("--rate", type=float,
+    d.add_argument("--maxiter", type=int, default=100, metavar="N",
+                   help="SLSQP iterations per start (100)")
+    d.add_argument("--periods", type=int, default=1, metavar="N",
+                   help="periods written to the file (1)")
+    d.add_argument("--sample-rate", type=float, metavar="HZ",
                    help="recording sample rate written to the file, Hz (the config's rate_hz)")
-    d.add_argument("--check-rate", type=float, default=1000.0,
+    d.add_argument("--check-rate", type=float, default=1000.0, metavar="HZ",
                    help="rate of the dense limit and floor check, Hz (1000)")
-    d.add_argument("--n-obj", type=int, default=80, help="regressor samples per period (80)")
-    d.add_argument("--n-con", type=int, default=120, help="constraint samples per period (120)")
-    d.add_argument("--n-ws", type=int, default=400, help="workspace samples per period (400)")
-    d.add_argument("--out", required=True, help="output .traj.json")
+    d.add_argument("--n-obj", type=int, default=80, metavar="N",
+                   help="regressor samples per period (80)")
+    d.add_argument("--n-con", type=int, default=120, metavar="N",
+                   help="constraint samples per period (120)")
+    d.add_argument("--n-ws", type=int, default=400, metavar="N",
+                   help="workspace samples per period (400)")
+    d.add_argument("--out", required=True, metavar="FILE", help="output .traj.json")
     d.set_defaults(func=_cmd_design)
 
-    ln = sub.add_parser("line", help="straight tool line from the seed pose (IK)")
+    ln = sub.add_parser(
+        "line", help="straight tool line from the seed pose (IK)",
+        description="A straight tool line from the seed pose, timed smoothly and converted "
+        "to joints by inverse kinematics, checked against the limits.")
     _common(ln, "safety margin, fraction (default: the config's)")
     _cartesian_opts(ln)
-    ln.add_argument("--to", help="end point X,Y,Z, m, base frame")
-    ln.add_argument("--delta", help="end point relative to the start DX,DY,DZ, m")
+    ln.add_argument("--to", metavar="X,Y,Z", help="end point, m, base frame")
+    ln.add_argument("--delta", metavar="DX,DY,DZ", help="end point relative to the start, m")
     ln.set_defaults(func=_cmd_line)
 
-    ar = sub.add_parser("arc", help="circular tool arc from the seed pose (IK)")
+    ar = sub.add_parser(
+        "arc", help="circular tool arc from the seed pose (IK)",
+        description="A circular tool arc from the seed pose (through --via to --end, or "
+        "about --centre and --normal by --angle), converted to joints by inverse kinematics.")
     _common(ar, "safety margin, fraction (default: the config's)")
     _cartesian_opts(ar)
-    ar.add_argument("--via", help="a point on the arc X,Y,Z, m")
-    ar.add_argument("--end", help="end point X,Y,Z, m")
-    ar.add_argument("--centre", help="centre X,Y,Z, m (with --normal, --angle)")
-    ar.add_argument("--normal", default="0,0,1", help="arc axis (0,0,1)")
-    ar.add_argument("--angle", type=float, help="swept angle, degrees (right hand on --normal)")
+    ar.add_argument("--via", metavar="X,Y,Z", help="a point on the arc, m")
+    ar.add_argument("--end", metavar="X,Y,Z", help="end point, m")
+    ar.add_argument("--centre", metavar="X,Y,Z", help="centre, m (with --normal, --angle)")
+    ar.add_argument("--normal", default="0,0,1", metavar="X,Y,Z", help="arc axis (0,0,1)")
+    ar.add_argument("--angle", type=float, metavar="DEG",
+                    help="swept angle, degrees (right hand on --normal)")
     ar.set_defaults(func=_cmd_arc)
 
-    c = sub.add_parser("check", help="check a trajectory file against the cell's limits")
+    c = sub.add_parser(
+        "check", help="check a trajectory file against the cell's limits",
+        description="Check a trajectory against the cell's joint position, velocity and "
+        "acceleration limits: the worst margin per joint (exit status 2 on a violation).")
     _common(c, "required margin, fraction (default: the config's)")
     c.add_argument("file", help="trajectory name (in the config's folder) or file")
-    c.add_argument("--rate", type=float, default=1000.0, help="check rate, Hz (1000)")
+    c.add_argument("--check-rate", type=float, default=1000.0, metavar="HZ",
+                   help="rate of the dense check, Hz (1000)")
+    add_deprecated_alias(c, "--rate", "--check-rate", type=float)
+    c.add_argument("--json", action="store_true",
+                   help="the table as JSON on stdout (margins in percent, peaks in degrees)")
     c.set_defaults(func=_cmd_check)
 
-    p = sub.add_parser("plot", help="plot q, dq, ddq and the tool path to a PNG")
+    p = sub.add_parser("plot", help="plot q, dq, ddq and the tool path to a PNG",
+                       description="Plot q, dq, ddq per joint and the tool path to a PNG.")
     _common(p, argparse.SUPPRESS)
     p.add_argument("file", help="trajectory name or file")
-    p.add_argument("--out", required=True, help="output PNG")
-    p.add_argument("--rate", type=float, default=100.0, help="plot sample rate, Hz (100)")
+    p.add_argument("--out", required=True, metavar="FILE", help="output PNG")
+    p.add_argument("--plot-rate", type=float, default=100.0, metavar="HZ",
+                   help="plot sample rate, Hz (100)")
+    add_deprecated_alias(p, "--rate", "--plot-rate", type=float)
     p.add_argument("--no-tool", action="store_true", help="skip the tool path (no robot needed)")
     p.set_defaults(func=_cmd_plot)
 

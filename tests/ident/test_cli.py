@@ -242,3 +242,49 @@ def test_predict_streams_blocks_equal_to_the_whole_session(produced, suffix: str
     assert np.max(np.abs(got - pred) / scale) < 1e-9
     np.testing.assert_allclose(frame[[f"tau{i}" for i in range(1, 7)]].to_numpy(), whole.tau,
                                rtol=1e-9, atol=1e-9 * np.abs(whole.tau).max())
+
+
+def test_show_json_carries_the_tables_figures(produced, capsys) -> None:
+    """``ident show --json``: the tables as data; the figures equal result.json's and the
+    text table's (printed with four significant digits)."""
+    path = str(produced["out"] / "result.json")
+    assert main(["show", path]) == 0
+    text = capsys.readouterr().out
+    assert main(["show", path, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    res = produced["result"]
+    by_title = {t["title"]: t for t in data["tables"]}
+    assert [t["title"] for t in data["tables"]] == [
+        blk.splitlines()[0] for blk in text.split("\n\n") if blk.strip()
+        and not blk.startswith("Warnings")]
+    train = by_title["Training torque RMS (N·m)"]
+    methods = list(res["methods"])
+    assert train["header"] == ["joint", *methods]
+    text_rows = {ln.split()[0]: ln.split()[1:] for ln in
+                 text.split("\n\n")[1].splitlines()[2:] if ln.strip()}
+    for k, row in enumerate(train["rows"]):
+        assert row[0] == res["robot"]["joints"][k]
+        for m, value in zip(methods, row[1:], strict=True):
+            assert value == res["methods"][m]["train_rms"][k]
+        assert text_rows[row[0]] == [f"{v:.4g}" for v in row[1:]]
+    base = next(t for t in data["tables"] if t["title"].startswith("Base parameters"))
+    assert [r[2] for r in base["rows"]] == res["methods"]["ols"]["base"]
+    assert data["warnings"] == (res.get("warnings") or [])
+
+
+@pytest.mark.parametrize("spelling", [["--methods", "ols,wls"], ["--methods", "ols", "wls"],
+                                      ["--methods", "ols", "--methods", "WLS"]])
+def test_methods_spellings_and_the_session_is_not_swallowed(produced, tmp_path: Path,
+                                                            spelling: list[str]) -> None:
+    """Comma-separated, space-separated or repeated; before the session too."""
+    out = tmp_path / "o"
+    code = main(["run", *spelling, str(produced["train"]), "--out", str(out), "--no-plots",
+                 "--quiet"])
+    assert code == 0
+    assert list(json.loads((out / "result.json").read_text())["methods"]) == ["ols", "wls"]
+
+
+def test_methods_then_no_session_is_a_usage_error(capsys) -> None:
+    assert main(["run", "--methods", "ols", "wls"]) == 2
+    line = _one_error_line(capsys)
+    assert line.startswith("ident run: ") and "session" in line and "see --help" in line
