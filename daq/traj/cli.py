@@ -147,7 +147,8 @@ def _cmd_design(args: argparse.Namespace) -> int:
     )
 
     def progress(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
+        if not getattr(args, "quiet", False):  # -q hides progress, as everywhere
+            print(msg, file=sys.stderr, flush=True)
 
     res = design_excitation(
         problem,

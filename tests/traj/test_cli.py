@@ -102,6 +102,19 @@ def test_design_command_small(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert np.abs(traj.sample(np.array([0.0]))[1]).max() < 1e-9
 
 
+def test_design_sample_rate_and_quiet(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--sample-rate`` (not ``--rate``, which is the SYNC rate elsewhere) is written to
+    the file; ``-q`` hides the progress lines the design prints on stderr."""
+    out = tmp_path / "d.traj.json"
+    argv = ["traj", "design", "--starts", "1", "--maxiter", "3", "--n-obj", "20", "--n-con",
+            "30", "--check-rate", "100", "--out", str(out), "--sample-rate", "250"]
+    code, _, err = _run(argv, capsys)
+    assert code == 0 and err.strip(), err  # progress lines
+    assert json.loads(out.read_text())["sample_rate_hz"] == 250.0
+    code, _, err = _run([*argv, "-q"], capsys)
+    assert code == 0 and err == "", err
+
+
 def test_plot_writes_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "p.png"
     code, _, err = _run(["traj", "plot", str(FIXTURES / "line.traj.json"), "--out", str(out),
