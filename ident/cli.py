@@ -129,7 +129,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Identify the dynamic parameters from a session (time-base check and "
         "repair, filter, regressor, base parameters, the chosen estimators), validate on "
         "other sessions, and write result.json, report.md and plots into --out.")
-    run.add_argument("session", nargs="?", help="session file (dynid.session/1 Parquet)")
+    # nargs="?" only so that a session --methods swallowed can be given back (required)
+    run.add_argument("session", nargs="?", help="session file (dynid.session/1 Parquet; "
+                     "required)")
     run.add_argument("--robot", metavar="URDF", help="URDF of the robot (default: the RH06 "
                      "fixture)")
     run.add_argument("--out", metavar="DIR",
