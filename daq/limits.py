@@ -178,20 +178,41 @@ class LimitReport:
         msg = f"{name} {self._describe(quantity, j)}{when}{extra}."
         raise LimitViolation(msg)
 
+    def rows(self) -> list[dict[str, Any]]:
+        """The figures of :meth:`table`, one dict per joint: range visited and peaks in
+        degrees (per second, per second squared), margins in percent (NaN: no range)."""
+        have_range = self.q_lowest.size == len(self.names)
+        out = []
+        for j, name in enumerate(self.names):
+            out.append({
+                "joint": name,
+                "q_min_deg": float(np.degrees(self.q_lowest[j])) if have_range else float("nan"),
+                "q_max_deg": float(np.degrees(self.q_highest[j])) if have_range else float("nan"),
+                "position_margin_pct": float(100 * self.position_margin[j]),
+                "peak_velocity_deg_s": float(np.degrees(self.peak_velocity[j])),
+                "velocity_margin_pct": float(100 * self.velocity_margin[j]),
+                "peak_acceleration_deg_s2": float(np.degrees(self.peak_acceleration[j])),
+                "acceleration_margin_pct": float(100 * self.acceleration_margin[j]),
+            })
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """:meth:`rows` and the verdict line of :meth:`table` as one dict (``--json``)."""
+        name, quantity, margin = self.worst()
+        return {
+            "joints": self.rows(),
+            "worst": {"joint": name, "quantity": quantity, "margin_pct": 100 * margin},
+            "required_margin_pct": 100 * self.required,
+            "ok": self.ok,
+        }
+
     def table(self) -> str:
         """Plain-text table: one row per joint, peaks in degrees and margins in percent."""
         header = ["joint", "q min°", "q max°", "pos %", "|dq|°/s", "vel %", "|ddq|°/s²",
                   "acc %"]
-        have_range = self.q_lowest.size == len(self.names)
-        rows = []
-        for j, name in enumerate(self.names):
-            lo = float(np.degrees(self.q_lowest[j])) if have_range else float("nan")
-            hi = float(np.degrees(self.q_highest[j])) if have_range else float("nan")
-            rows.append([name, lo, hi, 100 * float(self.position_margin[j]),
-                         float(np.degrees(self.peak_velocity[j])),
-                         100 * float(self.velocity_margin[j]),
-                         float(np.degrees(self.peak_acceleration[j])),
-                         100 * float(self.acceleration_margin[j])])
+        keys = ["joint", "q_min_deg", "q_max_deg", "position_margin_pct", "peak_velocity_deg_s",
+                "velocity_margin_pct", "peak_acceleration_deg_s2", "acceleration_margin_pct"]
+        rows = [[r[k] for k in keys] for r in self.rows()]
         lines = [format_table(header, rows, float_format="{:.1f}")]
         name, quantity, margin = self.worst()
         verdict = "OK" if self.ok else "VIOLATED"
