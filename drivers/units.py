@@ -22,16 +22,33 @@ through :attr:`DriveUnits.counts_per_unit` all the same.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from drivers.errors import ConfigurationError
+from drivers.spec import JointSpec
 
-if TYPE_CHECKING:
-    from drivers.cia402 import Cia402Drive
-
-__all__ = ["DriveUnits", "read_units"]
+__all__ = ["DriveUnits", "UnitsDrive", "read_units"]
 
 REL_TOL = 1e-9
+
+
+class UnitsDrive(Protocol):
+    """What :func:`read_units` needs of a drive (:class:`drivers.cia402.Cia402Drive` has it;
+    a protocol, so this module does not import the drive's)."""
+
+    @property
+    def node_id(self) -> int: ...
+
+    @property
+    def joint(self) -> JointSpec: ...
+
+    def has(self, index: int, subindex: int | None = None) -> bool: ...
+
+    def writable(self, index: int, subindex: int | None = None) -> bool: ...
+
+    def sdo_read(self, index: int, subindex: int | None = None) -> int: ...
+
+    def sdo_write(self, index: int, subindex: int | None, value: int | str) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -62,7 +79,7 @@ class DriveUnits:
         return ", ".join(parts) or "no factor group"
 
 
-def _ratio(drive: Cia402Drive, index: int) -> tuple[int, int] | None:
+def _ratio(drive: UnitsDrive, index: int) -> tuple[int, int] | None:
     if not (drive.has(index, 1) and drive.has(index, 2)):
         return None
     num, den = drive.sdo_read(index, 1), drive.sdo_read(index, 2)
@@ -75,7 +92,7 @@ def _ratio(drive: Cia402Drive, index: int) -> tuple[int, int] | None:
     return num, den
 
 
-def read_units(drive: Cia402Drive, notes: list[str] | None = None) -> DriveUnits:
+def read_units(drive: UnitsDrive, notes: list[str] | None = None) -> DriveUnits:
     """Read and check the factor group (see module docstring); ``notes`` gets a sentence
     for every value changed.
 

@@ -33,18 +33,17 @@ import logging
 import random
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from drivers.sim.errors import FaultSpecError
-
-if TYPE_CHECKING:
-    from drivers.sim.cell import SimCell
 
 __all__ = [
     "FAULT_KINDS",
     "MASTER_KINDS",
     "Fault",
     "FaultPlan",
+    "FaultTarget",
+    "FaultableDrive",
     "MasterStall",
     "parse_fault",
     "parse_faults",
@@ -68,6 +67,42 @@ FAULT_KINDS: dict[str, dict[str, float]] = {
 }
 #: kinds that act on the SYNC master (drivers.cell.DriveCell), not on a simulated drive
 MASTER_KINDS = frozenset({"master_stall"})
+
+
+class _Producer(Protocol):
+    def suspend(self) -> None: ...
+
+
+class FaultableDrive(Protocol):
+    """What a fault does to one simulated drive (:class:`drivers.sim.drive.SimDrive` has it)."""
+
+    @property
+    def heartbeat(self) -> _Producer: ...
+
+    def send_emcy(self, code: int) -> None: ...
+
+    def drop_tpdos(self, cycles: int = 0, probability: float = 0.0) -> None: ...
+
+    def fault(self, code: int = 0x1000) -> None: ...
+
+    def set_sdo_delay(self, seconds: float) -> None: ...
+
+    def freeze(self, drift_rad_s: float = 0.0) -> None: ...
+
+    def corrupt_tpdos(self, count: int = 1) -> None: ...
+
+
+class FaultTarget(Protocol):
+    """What faults act on (:class:`drivers.sim.cell.SimCell` implements it), so that this
+    module needs nothing of the cell's."""
+
+    def drive(self, node_id: int) -> FaultableDrive:
+        """The drive with this node id; :raises KeyError: none."""
+        ...
+
+    def send_error_frame(self, kind: str) -> None:
+        """Put a bus error frame of ``kind`` (``bus_off`` | ``error_passive``) on the bus."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -106,7 +141,7 @@ class Fault:
         node = "" if self.kind in MASTER_KINDS else f":node={self.node_id}"
         return f"{self.kind}{node}:at={self.at_cycle}{extra}"
 
-    def apply(self, cell: SimCell) -> None:
+    def apply(self, cell: FaultTarget) -> None:
         """Make it happen now on ``cell`` (called with the cell's lock held)."""
         drive = cell.drive(self.node_id)
         p = self.params
@@ -145,7 +180,7 @@ class FaultPlan:
     def faults(self) -> list[Fault]:
         return [f for c in sorted(self._by_cycle) for f in self._by_cycle[c]]
 
-    def fire(self, cycle: int, cell: SimCell) -> None:
+    def fire(self, cycle: int, cell: FaultTarget) -> None:
         """Apply every fault due at ``cycle``."""
         due = self._by_cycle.pop(cycle, None)
         if not due:
