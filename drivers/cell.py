@@ -1,16 +1,17 @@
-"""The n CiA 402 drives of one robot on one CAN bus, and the SYNC master loop.
+"""The n CiA 402 drives of one robot on one CAN bus: :class:`DriveCell`.
 
-:class:`DriveCell` opens the bus, boots and configures every drive in cyclic
-synchronous position mode (:meth:`DriveCell.start`) and runs the cycle
-(:meth:`DriveCell.run`): for cycle k it checks the setpoint with the
-:class:`~drivers.guard.SetpointGuard`, writes every RPDO (target + controlword 0x0F)
-one cycle ahead, sends SYNC at the cycle's time and collects the TPDOs that answer it
-into one :class:`CycleSample`, handed out as soon as every drive answered; answers sent
-before the next SYNC still count when they arrive a little after it
-(:mod:`drivers.answers`, :attr:`DriveCell.EARLY_FRACTION`, :attr:`DriveCell.LATE_FRACTION`).
-canopen's notifier thread only stores frames and sets events; ``on_sample`` runs in the
-caller's thread. Any fault ends in a quick stop of every drive and the matching
-:class:`~drivers.errors.DriveError`, after the samples received so far were handed out.
+:class:`DriveCell` opens the bus, boots and configures every drive in cyclic synchronous
+position mode (:meth:`DriveCell.connect`, :meth:`DriveCell.start`; the steps are in
+:mod:`drivers.bringup`), runs the SYNC master loop (:meth:`DriveCell.run`, from
+:class:`drivers.sync_loop.SyncMaster`), takes the notifier side's frames (EMCY, TPDOs, SYNC
+echoes) and stops every drive on a fault and at the end (:meth:`DriveCell.quick_stop_all`,
+:meth:`DriveCell.shutdown`; :mod:`drivers.stopping`).
+
+Where the rest is: the samples, :mod:`drivers.cycle_sample` (:class:`CycleSample`,
+:class:`RunSummary`, both importable from here too); which SYNC a TPDO answers,
+:mod:`drivers.answers`; the checks of each sample, :mod:`drivers.cycle_checks`; the master's
+heartbeat and the drives' side of supervision, :mod:`drivers.supervision`; error frames and
+bus state, :mod:`drivers.bushealth`; identity and DCF, :mod:`drivers.commissioning`.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from types import TracebackType
@@ -29,98 +29,47 @@ from types import TracebackType
 import can
 import numpy as np
 
-from drivers.answers import AnswerBook, CycleAnswers, StampMode
-from drivers.bushealth import BusHealth, silent_bus_message
-from drivers.cia402 import (
-    Cia402Drive,
-    Controlword,
-    State,
-    state_from_statusword,
+from drivers.answers import AnswerBook, StampMode
+from drivers.bringup import (
+    answer_rank,
+    commission_drives,
+    latch_drive_of,
+    stamp_mode_of,
+    wait_for_boot,
 )
-from drivers.commissioning import commission, prepare_drive
+from drivers.bushealth import BusHealth
+from drivers.cia402 import Cia402Drive, Controlword
+from drivers.cycle_sample import CycleSample, LatchClock, RunSummary
 from drivers.emcy import decode
 from drivers.errors import (
-    BusError,
-    BusSilent,
     ConfigurationError,
     DriveError,
-    DriveFaulted,
     EmergencyReceived,
-    SdoError,
-    StopRequested,
-    TorqueClipped,
-    UnsafeSetpoint,
 )
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
-from drivers.interfaces import backend_class, open_bus
+from drivers.interfaces import open_bus
 from drivers.interfaces.candump import CandumpListener, LoggedNetwork
 from drivers.pdo import TpdoValues, has_latch_time
-from drivers.realtime import realtime_interpreter
-from drivers.rtprio import check_permitted, fifo_priority
+from drivers.rtprio import check_permitted
 from drivers.spec import BusSpec, JointSpec
+from drivers.stopping import disable_drives, pace_stop_ramps, quick_stop_drives
 from drivers.supervision import (
     EmcyClass,
     EmcyPolicy,
     MasterWatch,
     SupervisionSpec,
-    configure_supervision,
     decode_register,
     describe_emcy,
-    release_consumer,
-    stop_settled,
 )
+from drivers.sync_loop import SYNC_COB_ID, SyncMaster
 
-__all__ = ["CycleSample", "DriveCell", "RunSummary"]
-
-
-def ids_of(joints: Sequence[JointSpec]) -> list[int]:
-    return [j.node_id for j in joints]
+__all__ = ["SYNC_COB_ID", "CycleSample", "DriveCell", "RunSummary"]
 
 log = logging.getLogger(__name__)
 
-SYNC_COB_ID = 0x80
 
-
-@dataclass(frozen=True)
-class CycleSample:
-    """What the master knows after SYNC cycle ``cycle`` (shapes (n,), SI, joint side)."""
-
-    cycle: int  # SYNC cycle counter (0 at the first cycle of run())
-    t: float  # s, master monotonic clock at this cycle's SYNC, relative to run()'s first SYNC
-    q_cmd: np.ndarray  # (n,) rad commanded for this cycle
-    q: np.ndarray  # (n,) rad, NaN where the drive's TPDO is missing
-    enc: np.ndarray  # (n,) int64 unwrapped motor counts (last known where missing)
-    cur: np.ndarray  # (n,) A, NaN where missing or not measured
-    tau: np.ndarray  # (n,) N·m from the torque model, NaN where missing
-    status: np.ndarray  # (n,) uint16 statusword (last known where missing)
-    valid: bool  # every drive answered in this cycle
-    #: s, the reference drive's own clock (0x1013) when it latched this sample, relative to
-    #: run()'s first latch; NaN when the cell has no latch clock or its TPDO2 is missing
-    t_latch: float = math.nan
-    #: s, this cycle's SYNC stamp on the bus (its own echo, adapter clock), relative to
-    #: run()'s first; NaN without echoes
-    t_bus: float = math.nan
-    #: an answer of this cycle could also belong to the next or previous SYNC (arrival
-    #: stamps): it is not used, and the sample is not valid
-    stale: bool = False
-    #: a drive's current / torque reading sat at its clipping limit in this cycle
-    clipped: bool = False
-
-
-@dataclass(frozen=True)
-class RunSummary:
-    """Statistics of one :meth:`DriveCell.run` (jitter: actual minus scheduled SYNC time, s)."""
-
-    cycles: int
-    lost_cycles: int  # SYNC slots skipped because the loop was late by a whole period
-    invalid_rows: int  # samples with valid=False
-    sync_jitter_mean_s: float
-    sync_jitter_std_s: float
-    sync_jitter_max_s: float
-
-
-class DriveCell:
+class DriveCell(SyncMaster):
     """The drives of one robot (see module docstring). A context manager.
 
     :param bus: the CAN interface.
@@ -135,7 +84,10 @@ class DriveCell:
         stop, the EMCY policy (:mod:`drivers.supervision`; default :class:`SupervisionSpec`).
 
     Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
-    :attr:`warnings`, one dict each, for the session's metadata.
+    :attr:`warnings`, one dict each, for the session's metadata. The loop's own settings
+    (:attr:`EARLY_FRACTION`, :attr:`LATE_FRACTION`, :attr:`MAX_MISSING_CYCLES`,
+    :attr:`MAX_CLIPPED_CYCLES`, :attr:`SWITCH_INTERVAL_S`, :attr:`FREEZE_GC`,
+    :attr:`RT_PRIORITY`) are class attributes of :class:`drivers.sync_loop.SyncMaster`.
     """
 
     HEARTBEAT_TIMEOUT_S: float = 0.2  #: a drive silent longer than this is lost
@@ -150,27 +102,8 @@ class DriveCell:
     #: SYNC; an answer later than that would be filed to a newer cycle. Generous: after a
     #: lost answer, frames stay ambiguous (rows invalid) until it has expired
     ARRIVAL_LATENCY_PERIODS: float = 3.0
-    #: of the period after SYNC: a cycle complete by then is handed out at once, before
-    #: the next setpoint is written; one that is not stays open for late answers
-    EARLY_FRACTION: float = 0.5
-    #: of the period after the NEXT SYNC: a late cycle's answers (stamped before that
-    #: SYNC) are waited for this long before the cycle is handed out with what it has
-    LATE_FRACTION: float = 0.5
-    MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
-    #: consecutive cycles a drive's current / torque may sit at its clipping limit before
-    #: the run stops with TorqueClipped (each such row is flagged ``clipped`` anyway)
-    MAX_CLIPPED_CYCLES: int = 20
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
-    #: GIL switch interval (s) while :meth:`run` runs (None: the interpreter's, 5 ms): a
-    #: thread woken by a TPDO or the cycle timer then waits at most this long for the GIL.
-    SWITCH_INTERVAL_S: float | None = 0.001
-    #: freeze and disable the garbage collector while :meth:`run` runs (a full collection
-    #: pauses every thread for tens of ms); see :mod:`drivers.realtime`.
-    FREEZE_GC: bool = True
-    #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
-    #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
-    RT_PRIORITY: int = 0
 
     def __init__(
         self,
@@ -225,14 +158,13 @@ class DriveCell:
         self._fault: DriveError | None = None
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
-        self._stamp_mode = self._mode_of(bus)
+        self._stamp_mode = stamp_mode_of(bus)
         self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S, self._stamp_mode)
         self._sync_value = 0
         self._targets: list[int] = []
         self._ramps_done = False
         self._latch_drive: int | None = None  # index of the drive that sends 0x1013
-        self._latch_raw: int | None = None  # last latch time seen (µs, wrapping)
-        self._latch_acc = 0  # unwrapped latch time (µs)
+        self._latch_clock = LatchClock()  # its latch time, unwrapped
         #: master-stall fault (tests, ``--inject master_stall``): seconds the SYNC loop
         #: sleeps before cycle k (0-based), or None for none
         self.master_stall: Callable[[int], float] | None = None
@@ -248,20 +180,6 @@ class DriveCell:
         tb: TracebackType | None,
     ) -> None:
         self.shutdown()
-
-    @staticmethod
-    def _mode_of(bus: BusSpec) -> StampMode:
-        """How TPDOs are filed on this bus: by the SYNC's own echo where the backend
-        gives one, by arrival rules where stamps are arrival times, else by host time."""
-        try:
-            cls = backend_class(bus.interface)
-        except ConfigurationError:
-            return StampMode.HOST  # connect() will say what is wrong with the name
-        if cls.STAMPS == "arrival":
-            return StampMode.ARRIVAL
-        if cls.OWN_ECHO and bus.options.get("receive_own_messages", True):
-            return StampMode.BUS
-        return StampMode.HOST
 
     @property
     def stamp_mode(self) -> StampMode:
@@ -325,30 +243,8 @@ class DriveCell:
         self._watchdog = HeartbeatWatchdog(
             [d.node for d in self.drives], self._set_fault, self.HEARTBEAT_TIMEOUT_S
         )
-        self._watchdog.clear_bootup()
-        self._health.mark()
-        t0 = time.perf_counter()
-        for d in self.drives:
-            d.node.nmt.send_command(0x82)  # reset communication
-        silent = self._watchdog.wait_bootup(self.BOOT_TIMEOUT_S)
-        unanswered: list[int] = []
-        for d in self.drives:
-            if d.node_id in silent:  # no boot-up (heartbeat off?): it must answer SDO at least
-                log.info("drive %d sent no boot-up; probing it by SDO", d.node_id)
-                try:
-                    d.sdo_read(0x1000)
-                except SdoError as exc:
-                    if exc.abort_code is not None:
-                        raise
-                    unanswered.append(d.node_id)
-        if unanswered:
-            heard = self._health.heard()
-            raise BusSilent(
-                silent_bus_message(self.bus_spec, unanswered, ids_of(self.joints), heard,
-                                   time.perf_counter() - t0),
-                node_id=unanswered[0] if len(unanswered) == 1 else None,
-                heard=heard.describe())
-        self._health.stop_counting()
+        wait_for_boot(self.drives, self._watchdog, self._health, self.bus_spec,
+                      self.BOOT_TIMEOUT_S)
         self._raise_pending()  # bus-off / error-passive seen while booting
 
     @property
@@ -377,34 +273,22 @@ class DriveCell:
         check_permitted(self.RT_PRIORITY)
         self.connect()
         assert self.network is not None and self._watchdog is not None
-        # the cell's clock: the first drive that can send its latch time sends it (TPDO2);
-        # one drive only, as every extra frame per SYNC costs bus time
-        self._latch_drive = next(
-            (i for i, d in enumerate(self.drives) if has_latch_time(d.od)), None)
-        self._latch_raw = None
+        # the cell's clock: the first drive that can send its latch time sends it (TPDO2)
+        self._latch_drive = latch_drive_of(self.drives)
+        self._latch_clock = LatchClock()
         extra = 0 if self._latch_drive is None else 1
-        rank = [0x180 + d.node_id for d in self.drives]  # the answers' order on the wire
-        if self._latch_drive is not None:
-            rank.append(0x280 + self.drives[self._latch_drive].node_id)
         self._answers = AnswerBook(  # nothing left open
             self.n + extra, self.STAMP_PLAUSIBLE_S, self._stamp_mode,
-            max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period, rank=rank)
+            max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period,
+            rank=answer_rank(self.drives, self._latch_drive))
         self._ramps_done = False
         try:
-            # every identity checked before anything is written, then each DCF downloaded
-            plans = [prepare_drive(d) for d in self.drives]
-            for d, plan in zip(self.drives, plans, strict=True):
-                commission(d, plan)
-            for i, d in enumerate(self.drives):
-                d.configure(period, self.heartbeat_period_ms, sync_counter=self.sync_counter,
-                            latch_time=i == self._latch_drive)
-                for text in d.notes:
-                    self._keep_warning(d.node_id, "units", text)
-                for text in configure_supervision(
-                        d, self.supervision, period,
-                        quick_stop_decel_rad_s2=d.joint.quick_stop_decel or d.joint.ddq_max,
-                        counts_per_unit=d.units.counts_per_unit, consumer=self._consumer_subs):
-                    self._keep_warning(d.node_id, "supervision", text)
+            commission_drives(
+                self.drives, period, heartbeat_period_ms=self.heartbeat_period_ms,
+                sync_counter=self.sync_counter, latch_drive=self._latch_drive,
+                supervision=self.supervision, consumer_subs=self._consumer_subs,
+                keep_warning=self._keep_warning)
+            for i, d in enumerate(self.drives):  # PRE-OPERATIONAL still: no TPDO yet
                 d.tpdo_listener = partial(self._on_tpdo, i)
                 if i == self._latch_drive:
                     d.latch_listener = self._on_latch
@@ -497,337 +381,25 @@ class DriveCell:
     def _on_latch(self, us: int, stamp: float) -> None:
         self._answers.offer(self.n, us, stamp)  # the book's extra slot after the drives
 
-    def _unwrap_latch(self, raw: int) -> int:
-        """Latch time ``raw`` (µs, 32-bit wrapping) -> unwrapped µs (cycles in order)."""
-        if self._latch_raw is None:
-            self._latch_acc = raw
-        else:
-            delta = (raw - self._latch_raw) & 0xFFFFFFFF
-            self._latch_acc += delta - (1 << 32) if delta >= 1 << 31 else delta
-        self._latch_raw = raw
-        return self._latch_acc
-
-    # -------------------------------------------------------------------- sending
-    def _send(self, can_id: int, data: bytes) -> None:
-        assert self.network is not None
-        try:
-            self.network.send_message(can_id, data)
-        except (can.CanError, OSError) as exc:
-            raise BusError(f"cannot send frame 0x{can_id:03X} on the CAN bus: {exc}") from exc
-
-    def _send_sync(self) -> None:
-        if self.sync_counter:
-            self._sync_value = self._sync_value % self.sync_counter + 1
-            self._send(SYNC_COB_ID, bytes([self._sync_value]))
-        else:
-            self._send(SYNC_COB_ID, b"")
-
-    def _send_rpdos(self, controlword: int) -> None:
-        for d, target in zip(self.drives, self._targets, strict=True):
-            assert d.layout is not None
-            self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword))
-        if self._master is not None:
-            self._master.rpdos_sent()
-
-    # ---------------------------------------------------------------------- cycle
-    def request_stop(self, reason: str) -> None:
-        """Thread-safe: make :meth:`run` stop at the next cycle with :class:`StopRequested`."""
-        with self._lock:
-            if self._stop_reason is None:
-                self._stop_reason = reason
-        self._wake.set()
-
-    def _raise_pending(self) -> None:
-        with self._lock:
-            fault, reason = self._fault, self._stop_reason
-        if fault is not None:
-            raise fault
-        if reason is not None:
-            raise StopRequested(f"stop requested: {reason}")
-
-    def run(
-        self,
-        setpoints: Callable[[int], np.ndarray],
-        n_cycles: int,
-        on_sample: Callable[[CycleSample], None],
-        rate_hz: float,
-        progress: Callable[[int, int], None] | None = None,
-    ) -> RunSummary:
-        """The SYNC master loop over ``n_cycles`` cycles (see module docstring).
-
-        :raises UnsafeSetpoint: the guard refused ``setpoints(k)`` (it was not sent).
-        :raises DriveError: heartbeat lost, EMCY, FAULT, following error, bus error;
-            :class:`StopRequested` on Ctrl-C or :meth:`request_stop`. Every drive is
-            quick-stopped first.
-
-        While it runs, the process's garbage collector is frozen and disabled and the GIL
-        switch interval is :attr:`SWITCH_INTERVAL_S` (:attr:`FREEZE_GC`,
-        :mod:`drivers.realtime`); both are restored when it returns or raises.
-        """
-        if self._rate_hz is None or not self._enabled:
-            raise DriveError("the drive cell is not started (call start() first)")
-        if abs(rate_hz - self._rate_hz) > 1e-9 * self._rate_hz:
-            raise ConfigurationError(
-                f"run() at {rate_hz:g} Hz but the drives were configured for {self._rate_hz:g} Hz"
-            )
-        period = 1.0 / rate_hz
-        with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC), \
-                fifo_priority(self.RT_PRIORITY, self._receive_threads()):
-            return self._loop(setpoints, n_cycles, on_sample, period, progress)
-
-    def _receive_threads(self) -> list[threading.Thread]:
-        notifier = getattr(self.network, "notifier", None)
-        readers = getattr(notifier, "_readers", [])  # python-can keeps them there
-        return [t for t in readers if isinstance(t, threading.Thread)]
-
-    def _check_alive(self) -> None:
-        """:raises MasterStalled: see :meth:`drivers.supervision.MasterWatch.check`."""
-        if self._master is not None:
-            self._master.check()
-
-    def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
-        """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
-        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad.
-
-        :raises MasterStalled: see :meth:`_check_alive`.
-        """
-        self._check_alive()
-        q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
-        self.guard.check(q_cmd)
-        self._targets = [d.encoder.target_raw(float(q))
-                         for d, q in zip(self.drives, q_cmd, strict=True)]
-        self._send_rpdos(Controlword.ENABLE_OPERATION)
-        return q_cmd
-
-    def _loop(
-        self,
-        setpoints: Callable[[int], np.ndarray],
-        n_cycles: int,
-        on_sample: Callable[[CycleSample], None],
-        period: float,
-        progress: Callable[[int, int], None] | None,
-    ) -> RunSummary:
-        # Cycle k: SYNC at its slot; the sample is handed out (and checked) as soon as
-        # every drive answered, normally a fraction of the period later; then setpoint
-        # k+1 is written. A cycle not complete by EARLY_FRACTION of the period stays
-        # open: setpoint k+1 still goes out in time, answers stamped before SYNC k+1 are
-        # waited for until LATE_FRACTION past it, and the cycle is handed out then. A
-        # drive, adapter or receive thread late by a fraction of the period on a loaded
-        # machine so costs no row, and the master holds no lock or GIL meanwhile.
-        assert self._watchdog is not None
-        n = self.n
-        book = self._answers
-        jitter: list[float] = []
-        lost = invalid = done = 0
-        missing = np.zeros(n, dtype=int)
-        clipping = np.zeros(n, dtype=int)
-        prev_cmd = self.guard.last
-        t_first = 0.0
-        bus_first: float | None = None
-        latch_first: int | None = None
-        next_t = time.perf_counter() + period
-        handing_out = False  # an exception from in there must not hand out again
-        stall = self.master_stall
-
-        def hand_out(c: CycleAnswers) -> None:
-            nonlocal done, invalid, missing, clipping, prev_cmd, handing_out
-            nonlocal latch_first, bus_first
-            got = book.close(c)
-            handing_out = True
-            q_cmd = c.q_cmd
-            assert q_cmd is not None
-            t_latch = math.nan
-            if self._latch_drive is not None:
-                raw = got.pop()
-                if raw is not None:
-                    us = self._unwrap_latch(int(raw))
-                    if latch_first is None:
-                        latch_first = us
-                    t_latch = (us - latch_first) * 1e-6
-            t_bus = math.nan
-            if c.bus_t is not None:
-                if bus_first is None:
-                    bus_first = c.bus_t
-                t_bus = c.bus_t - bus_first
-            sample = self._sample(c.k, c.t_sync - t_first, q_cmd, got, t_latch, t_bus,
-                                  c.any_stale)
-            done += 1
-            invalid += not sample.valid
-            missing = np.where([g is None for g in got], missing + 1, 0)
-            clipping = np.where([g is not None and d.clipped(g)
-                                 for d, g in zip(self.drives, got, strict=True)],
-                                clipping + 1, 0)
-            if clipping.any():
-                sample = dataclasses.replace(sample, clipped=True)
-            on_sample(sample)
-            self._check_alive()  # a hook that blocked past the drives' patience ends it
-            self._watchdog.check()  # type: ignore[union-attr]
-            self._check(sample, prev_cmd, missing)
-            self._check_clipping(clipping)
-            prev_cmd = q_cmd
-            if progress is not None:
-                progress(c.k + 1, n_cycles)
-            handing_out = False
-
-        def flush(until: float) -> None:
-            """Hand out every open cycle, waiting for its answers until ``until``."""
-            for c in book.open_cycles():
-                book.wait(c, until - time.perf_counter())
-                hand_out(c)
-
-        def stop_if_pending() -> None:
-            """A fault or stop came in: first the open cycles (_check may find the fault
-            in their status words and raise it more precisely), then raise."""
-            with self._lock:
-                pending = self._fault is not None or self._stop_reason is not None
-            if pending:
-                flush(0.0)
-                self._raise_pending()
-
-        try:
-            stop_if_pending()
-            q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
-            next_t = time.perf_counter() + period
-            for k in range(n_cycles):
-                if stall is not None and (pause := stall(k)) > 0:
-                    time.sleep(pause)  # the injected fault: the master is late
-                now = time.perf_counter()
-                if now < next_t:
-                    self._wake.wait(next_t - now)
-                elif now - next_t >= period:
-                    skipped = int((now - next_t) // period)
-                    lost += skipped
-                    next_t += skipped * period
-                stop_if_pending()
-                cycle, late = book.open(k)
-                t_sync = time.perf_counter()
-                self._send_sync()
-                self._master.tick(t_sync)  # type: ignore[union-attr]
-                self._health.poll(t_sync)  # type: ignore[union-attr]
-                jitter.append(t_sync - next_t)
-                if k == 0:
-                    t_first = t_sync
-                cycle.q_cmd, cycle.t_sync = q_next, t_sync
-                q_next = None
-                if late is not None:
-                    book.wait(late, t_sync + self.LATE_FRACTION * period - time.perf_counter())
-                    hand_out(late)
-                if book.wait(cycle, t_sync + self.EARLY_FRACTION * period - time.perf_counter()):
-                    hand_out(cycle)
-                next_t += period
-                if k + 1 < n_cycles:
-                    q_next = self._command(setpoints, k + 1)
-            # the last cycle: as if a next SYNC had gone out at its slot
-            flush(next_t + self.LATE_FRACTION * period)
-            # the loop ends, and with it the master heartbeat: stop the drives now, in order,
-            # before their consumer heartbeat runs out
-            self.quick_stop_all(fault=False)
-            self._let_ramps_finish()
-        except BaseException as exc:
-            # Ctrl-C or a stop outside the hand-out: the open cycles' answers are kept too
-            if isinstance(exc, KeyboardInterrupt | StopRequested) and not handing_out:
-                try:
-                    flush(next_t)
-                except Exception as late_exc:  # stopping anyway: the first cause is raised
-                    log.error("the last cycle could not be handed out: %s", late_exc)
-            book.close_all()
-            if isinstance(exc, KeyboardInterrupt):
-                self.quick_stop_all()
-                raise StopRequested("stopped by Ctrl-C") from exc
-            # a refused setpoint never reached the bus: stop by SDO, not by the RPDO stream
-            self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
-            raise
-        j = np.asarray(jitter) if jitter else np.zeros(1)
-        return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),
-                          float(np.abs(j).max()))
-
-    def _sample(self, k: int, t: float, q_cmd: np.ndarray, got: list[TpdoValues | None],
-                t_latch: float = math.nan, t_bus: float = math.nan,
-                stale: bool = False) -> CycleSample:
-        n = self.n
-        q = np.full(n, np.nan)
-        enc = np.zeros(n, dtype=np.int64)
-        cur = np.full(n, np.nan)
-        tau = np.full(n, np.nan)
-        status = np.zeros(n, dtype=np.uint16)
-        for i, (d, v) in enumerate(zip(self.drives, got, strict=True)):
-            if v is None:
-                enc[i], status[i] = d.encoder.last or 0, d.statusword or 0
-            else:
-                enc[i], q[i], cur[i], tau[i] = d.convert(v)
-                status[i] = v.statusword
-        for a in (q, enc, cur, tau, status):
-            a.setflags(write=False)
-        qc = q_cmd.copy()
-        qc.setflags(write=False)
-        valid = all(v is not None for v in got) and not stale
-        return CycleSample(k, t, qc, q, enc, cur, tau, status, valid, t_latch, t_bus, stale)
-
-    def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
-        """After a sample was handed out: FAULT, pending faults, following error."""
-        for i, d in enumerate(self.drives):
-            if np.isnan(s.q[i]):
-                continue
-            state = state_from_statusword(int(s.status[i]))
-            if state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
-                with self._lock:
-                    emcy = self._emcy.get(d.node_id)
-                why = f" after EMCY 0x{emcy.code:04X} ({emcy.explanation})" if emcy else ""
-                raise DriveFaulted(
-                    f"drive {d.node_id} ({d.joint.name}) is in {state.name}{why}",
-                    node_id=d.node_id, statusword=int(s.status[i]),
-                ) from emcy
-        self._raise_pending()
-        for i, d in enumerate(self.drives):
-            state = state_from_statusword(int(s.status[i]))
-            if not np.isnan(s.q[i]) and state != State.OPERATION_ENABLED:
-                raise DriveError(f"drive {d.node_id} ({d.joint.name}) left OPERATION_ENABLED "
-                                 f"(statusword 0x{int(s.status[i]):04X}: {state.name})",
-                                 node_id=d.node_id)
-        for i, d in enumerate(self.drives):
-            if np.isnan(s.q[i]):
-                if missing[i] >= self.MAX_MISSING_CYCLES:
-                    raise DriveError(f"drive {d.node_id} ({d.joint.name}) sent no TPDO for "
-                                     f"{missing[i]} cycles", node_id=d.node_id)
-                continue
-            prev = None if prev_cmd is None else float(prev_cmd[i])
-            err = d.following_error(float(s.q[i]), float(s.q_cmd[i]), prev, int(s.status[i]))
-            if err is not None:
-                raise err
-
-    def _check_clipping(self, clipping: np.ndarray) -> None:
-        for i, d in enumerate(self.drives):
-            if clipping[i] > self.MAX_CLIPPED_CYCLES:
-                what = "torque" if d.layout and d.layout.torque_source == "torque" else "current"
-                raise TorqueClipped(
-                    f"drive {d.node_id} ({d.joint.name}): its {what} reading sat at the "
-                    f"clipping limit ({d.clip_raw / 10:g} % of rated) for {clipping[i]} "
-                    "cycles; the torques would be false",
-                    node_id=d.node_id, cycles=int(clipping[i]))
-
     # ----------------------------------------------------------------- stopping
     def quick_stop_all(self, *, by_rpdo: bool = True, fault: bool = True) -> None:
         """Quick stop EVERY drive: RPDO with controlword 0x02 (last target kept) + SYNC, then
         0x6040 = 0x02 by SDO (``by_rpdo=False``: SDO only). ``fault=False`` is the orderly
         stop at the end of a run (logged at INFO, not as a warning).
 
-        Never raises; failures are logged (a lost drive cannot be reached anyway).
+        Never raises; failures are logged (a lost drive cannot be reached anyway;
+        :func:`drivers.stopping.quick_stop_drives`).
         """
         if self.network is None or not self._enabled:
             return
         self._enabled = False
-        try:
-            if by_rpdo and all(d.layout is not None for d in self.drives) and self._targets:
-                self._send_rpdos(Controlword.QUICK_STOP)
-                self._send_sync()
-        except DriveError as exc:
-            log.error("quick stop by RPDO failed: %s", exc)
-        for d in self.drives:
-            try:
-                d.quick_stop()
-            except DriveError as exc:
-                log.error("quick stop of drive %d by SDO failed: %s", d.node_id, exc)
-        log.log(logging.WARNING if fault else logging.INFO, "all drives quick-stopped")
+        rpdo = by_rpdo and all(d.layout is not None for d in self.drives) and self._targets
+        quick_stop_drives(self.drives, self._stop_frames if rpdo else None, fault=fault)
+
+    def _stop_frames(self) -> None:
+        """Quick-stop RPDOs (the last targets kept) and a SYNC that applies them."""
+        self._send_rpdos(Controlword.QUICK_STOP)
+        self._send_sync()
 
     def shutdown(self) -> None:
         """Idempotent: quick stop if enabled, disable voltage, NMT pre-operational, close."""
@@ -839,17 +411,8 @@ class DriveCell:
             if network is not None:
                 self.quick_stop_all(fault=False)
                 self._let_ramps_finish()
-                for d in self.drives:
-                    try:
-                        if self._master is not None:  # still here until released
-                            self._master.tick()
-                        d.disable()
-                        sub = self._consumer_subs.pop(d.node_id, None)
-                        if sub is not None:  # leaving on purpose: no heartbeat error
-                            release_consumer(d, sub)
-                        d.node.nmt.state = "PRE-OPERATIONAL"
-                    except (DriveError, can.CanError, OSError) as exc:
-                        log.warning("drive %d: disabling failed: %s", d.node_id, exc)
+                disable_drives(self.drives, None if self._master is None else self._master.tick,
+                               self._consumer_subs)
         finally:
             if self._watchdog is not None:
                 self._watchdog.close()
@@ -864,35 +427,21 @@ class DriveCell:
 
     def _let_ramps_finish(self) -> None:
         """Keep SYNC, the quick-stop RPDOs and the master heartbeat going until every drive's
-        stop is done by its own word (:func:`drivers.supervision.stop_settled`: left QUICK
-        STOP ACTIVE, or "target reached" in it), at most :attr:`QUICK_STOP_TIMEOUT_S`:
-        disabling voltage earlier would cut the ramp."""
+        stop is done by its own word (:func:`drivers.stopping.pace_stop_ramps`), at most
+        :attr:`QUICK_STOP_TIMEOUT_S`: disabling voltage earlier would cut the ramp."""
         if self._rate_hz is None or self._ramps_done:
             return
-        period = 1.0 / self._rate_hz
-        pace = threading.Event()  # never set: only paces the SYNC frames
-        t0 = time.perf_counter()
-        deadline = t0 + self.QUICK_STOP_TIMEOUT_S
         rpdo = all(d.layout is not None for d in self.drives) and bool(self._targets)
-        while time.perf_counter() < deadline:
-            if all(stop_settled(d.statusword) for d in self.drives):
-                self._ramps_done = True
-                log.info("every drive stopped after %.3f s", time.perf_counter() - t0)
-                return
-            try:
-                if rpdo:
-                    self._send_rpdos(Controlword.QUICK_STOP)
-                self._send_sync()
-                if self._master is not None:
-                    self._master.tick()
-            except DriveError as exc:
-                log.error("cannot pace the quick stop with SYNC: %s", exc)
-                return
-            pace.wait(period)
-        self._ramps_done = True
-        stuck = [d.node_id for d in self.drives if not stop_settled(d.statusword)]
-        log.warning("drives %s did not report their stop done after %g s; disabling them "
-                    "anyway", stuck, self.QUICK_STOP_TIMEOUT_S)
+
+        def pace() -> None:
+            if rpdo:
+                self._send_rpdos(Controlword.QUICK_STOP)
+            self._send_sync()
+            if self._master is not None:
+                self._master.tick()
+
+        self._ramps_done = pace_stop_ramps(self.drives, 1.0 / self._rate_hz,
+                                           self.QUICK_STOP_TIMEOUT_S, pace)
 
     def _stop_candump(self) -> None:
         if self._candump is not None:

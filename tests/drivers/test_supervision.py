@@ -207,7 +207,7 @@ def test_shutdown_with_option_6_takes_the_ramp_time_not_two_seconds(env, caplog)
         cell.run(fast, 100, on_sample, RATE)
     ramp = speed["v"] / decel
     assert ramp > 0.2
-    caplog.set_level(logging.INFO, "drivers.cell")
+    caplog.set_level(logging.INFO, "drivers.stopping")
     t0 = time.perf_counter()
     cell.shutdown()
     took = time.perf_counter() - t0

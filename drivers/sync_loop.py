@@ -1,0 +1,354 @@
+"""The SYNC master loop of :class:`drivers.cell.DriveCell`: :class:`SyncMaster`.
+
+For cycle k: the setpoint is checked by the :class:`~drivers.guard.SetpointGuard` and written
+to every RPDO (target + controlword 0x0F) one cycle ahead, SYNC goes out at the cycle's slot
+(and with it the master heartbeat, :class:`drivers.supervision.MasterWatch`), and the TPDOs
+that answer it, filed by :class:`drivers.answers.AnswerBook`, become one
+:class:`~drivers.cycle_sample.CycleSample` (:func:`drivers.cycle_sample.assemble_sample`),
+handed out as soon as every drive answered; answers sent before the next SYNC still count
+when they arrive a little after it (:attr:`SyncMaster.EARLY_FRACTION`,
+:attr:`SyncMaster.LATE_FRACTION`). Each sample handed out is checked
+(:mod:`drivers.cycle_checks`); any fault ends in a quick stop of every drive
+(:mod:`drivers.stopping`) and the matching :class:`~drivers.errors.DriveError`, after the
+samples received so far were handed out. canopen's notifier thread only stores frames and
+sets events; ``on_sample`` runs in the caller's thread.
+
+:class:`SyncMaster` is a base class of :class:`drivers.cell.DriveCell` and works on its
+state (declared below for the type checker); it is not used on its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import can
+import numpy as np
+
+from drivers.answers import AnswerBook, CycleAnswers
+from drivers.bushealth import BusHealth
+from drivers.cia402 import Cia402Drive, Controlword
+from drivers.cycle_checks import check_clipping, check_sample
+from drivers.cycle_sample import CycleSample, LatchClock, RunSummary, assemble_sample
+from drivers.errors import (
+    BusError,
+    ConfigurationError,
+    DriveError,
+    EmergencyReceived,
+    StopRequested,
+    UnsafeSetpoint,
+)
+from drivers.guard import SetpointGuard
+from drivers.heartbeat import HeartbeatWatchdog
+from drivers.interfaces.candump import LoggedNetwork
+from drivers.realtime import realtime_interpreter
+from drivers.rtprio import fifo_priority
+from drivers.supervision import MasterWatch
+
+__all__ = ["SYNC_COB_ID", "SyncMaster"]
+
+log = logging.getLogger(__name__)
+
+SYNC_COB_ID = 0x80
+
+
+class SyncMaster:
+    """The cycle loop, the frames it sends, and how a run is stopped from outside
+    (:meth:`request_stop`); see the module docstring."""
+
+    #: of the period after SYNC: a cycle complete by then is handed out at once, before
+    #: the next setpoint is written; one that is not stays open for late answers
+    EARLY_FRACTION: float = 0.5
+    #: of the period after the NEXT SYNC: a late cycle's answers (stamped before that
+    #: SYNC) are waited for this long before the cycle is handed out with what it has
+    LATE_FRACTION: float = 0.5
+    MAX_MISSING_CYCLES: int = 10  #: consecutive cycles without a drive's TPDO before stopping
+    #: consecutive cycles a drive's current / torque may sit at its clipping limit before
+    #: the run stops with TorqueClipped (each such row is flagged ``clipped`` anyway)
+    MAX_CLIPPED_CYCLES: int = 20
+    #: GIL switch interval (s) while :meth:`run` runs (None: the interpreter's, 5 ms): a
+    #: thread woken by a TPDO or the cycle timer then waits at most this long for the GIL.
+    SWITCH_INTERVAL_S: float | None = 0.001
+    #: freeze and disable the garbage collector while :meth:`run` runs (a full collection
+    #: pauses every thread for tens of ms); see :mod:`drivers.realtime`.
+    FREEZE_GC: bool = True
+    #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
+    #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
+    RT_PRIORITY: int = 0
+
+    if TYPE_CHECKING:  # DriveCell's state and methods the loop works with
+        drives: list[Cia402Drive]
+        guard: SetpointGuard
+        network: LoggedNetwork | None
+        sync_counter: int
+        master_stall: Callable[[int], float] | None
+        _answers: AnswerBook
+        _watchdog: HeartbeatWatchdog | None
+        _master: MasterWatch | None
+        _health: BusHealth | None
+        _latch_drive: int | None
+        _latch_clock: LatchClock
+        _lock: threading.Lock
+        _wake: threading.Event
+        _fault: DriveError | None
+        _stop_reason: str | None
+        _emcy: dict[int, EmergencyReceived]
+        _rate_hz: float | None
+        _enabled: bool
+        _targets: list[int]
+        _sync_value: int
+
+        @property
+        def n(self) -> int: ...
+
+        def quick_stop_all(self, *, by_rpdo: bool = True, fault: bool = True) -> None: ...
+
+        def _let_ramps_finish(self) -> None: ...
+
+    # -------------------------------------------------------------------- sending
+    def _send(self, can_id: int, data: bytes) -> None:
+        assert self.network is not None
+        try:
+            self.network.send_message(can_id, data)
+        except (can.CanError, OSError) as exc:
+            raise BusError(f"cannot send frame 0x{can_id:03X} on the CAN bus: {exc}") from exc
+
+    def _send_sync(self) -> None:
+        if self.sync_counter:
+            self._sync_value = self._sync_value % self.sync_counter + 1
+            self._send(SYNC_COB_ID, bytes([self._sync_value]))
+        else:
+            self._send(SYNC_COB_ID, b"")
+
+    def _send_rpdos(self, controlword: int) -> None:
+        for d, target in zip(self.drives, self._targets, strict=True):
+            assert d.layout is not None
+            self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword))
+        if self._master is not None:
+            self._master.rpdos_sent()
+
+    # ---------------------------------------------------------------------- cycle
+    def request_stop(self, reason: str) -> None:
+        """Thread-safe: make :meth:`run` stop at the next cycle with :class:`StopRequested`."""
+        with self._lock:
+            if self._stop_reason is None:
+                self._stop_reason = reason
+        self._wake.set()
+
+    def _raise_pending(self) -> None:
+        with self._lock:
+            fault, reason = self._fault, self._stop_reason
+        if fault is not None:
+            raise fault
+        if reason is not None:
+            raise StopRequested(f"stop requested: {reason}")
+
+    def run(
+        self,
+        setpoints: Callable[[int], np.ndarray],
+        n_cycles: int,
+        on_sample: Callable[[CycleSample], None],
+        rate_hz: float,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> RunSummary:
+        """The SYNC master loop over ``n_cycles`` cycles (see module docstring).
+
+        :raises UnsafeSetpoint: the guard refused ``setpoints(k)`` (it was not sent).
+        :raises DriveError: heartbeat lost, EMCY, FAULT, following error, bus error;
+            :class:`StopRequested` on Ctrl-C or :meth:`request_stop`. Every drive is
+            quick-stopped first.
+
+        While it runs, the process's garbage collector is frozen and disabled and the GIL
+        switch interval is :attr:`SWITCH_INTERVAL_S` (:attr:`FREEZE_GC`,
+        :mod:`drivers.realtime`); both are restored when it returns or raises.
+        """
+        if self._rate_hz is None or not self._enabled:
+            raise DriveError("the drive cell is not started (call start() first)")
+        if abs(rate_hz - self._rate_hz) > 1e-9 * self._rate_hz:
+            raise ConfigurationError(
+                f"run() at {rate_hz:g} Hz but the drives were configured for {self._rate_hz:g} Hz"
+            )
+        period = 1.0 / rate_hz
+        with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC), \
+                fifo_priority(self.RT_PRIORITY, self._receive_threads()):
+            return self._loop(setpoints, n_cycles, on_sample, period, progress)
+
+    def _receive_threads(self) -> list[threading.Thread]:
+        notifier = getattr(self.network, "notifier", None)
+        readers = getattr(notifier, "_readers", [])  # python-can keeps them there
+        return [t for t in readers if isinstance(t, threading.Thread)]
+
+    def _check_alive(self) -> None:
+        """:raises MasterStalled: see :meth:`drivers.supervision.MasterWatch.check`."""
+        if self._master is not None:
+            self._master.check()
+
+    def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
+        """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
+        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad.
+
+        :raises MasterStalled: see :meth:`_check_alive`.
+        """
+        self._check_alive()
+        q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
+        self.guard.check(q_cmd)
+        self._targets = [d.encoder.target_raw(float(q))
+                         for d, q in zip(self.drives, q_cmd, strict=True)]
+        self._send_rpdos(Controlword.ENABLE_OPERATION)
+        return q_cmd
+
+    def _loop(
+        self,
+        setpoints: Callable[[int], np.ndarray],
+        n_cycles: int,
+        on_sample: Callable[[CycleSample], None],
+        period: float,
+        progress: Callable[[int, int], None] | None,
+    ) -> RunSummary:
+        # Cycle k: SYNC at its slot; the sample is handed out (and checked) as soon as
+        # every drive answered, normally a fraction of the period later; then setpoint
+        # k+1 is written. A cycle not complete by EARLY_FRACTION of the period stays
+        # open: setpoint k+1 still goes out in time, answers stamped before SYNC k+1 are
+        # waited for until LATE_FRACTION past it, and the cycle is handed out then. A
+        # drive, adapter or receive thread late by a fraction of the period on a loaded
+        # machine so costs no row, and the master holds no lock or GIL meanwhile.
+        assert self._watchdog is not None
+        n = self.n
+        book = self._answers
+        jitter: list[float] = []
+        lost = invalid = done = 0
+        missing = np.zeros(n, dtype=int)
+        clipping = np.zeros(n, dtype=int)
+        prev_cmd = self.guard.last
+        t_first = 0.0
+        bus_first: float | None = None
+        latch_first: int | None = None
+        next_t = time.perf_counter() + period
+        handing_out = False  # an exception from in there must not hand out again
+        stall = self.master_stall
+
+        def hand_out(c: CycleAnswers) -> None:
+            nonlocal done, invalid, missing, clipping, prev_cmd, handing_out
+            nonlocal latch_first, bus_first
+            got = book.close(c)
+            handing_out = True
+            q_cmd = c.q_cmd
+            assert q_cmd is not None
+            t_latch = math.nan
+            if self._latch_drive is not None:
+                raw = got.pop()
+                if raw is not None:
+                    us = self._latch_clock.unwrap(int(raw))
+                    if latch_first is None:
+                        latch_first = us
+                    t_latch = (us - latch_first) * 1e-6
+            t_bus = math.nan
+            if c.bus_t is not None:
+                if bus_first is None:
+                    bus_first = c.bus_t
+                t_bus = c.bus_t - bus_first
+            sample = assemble_sample(self.drives, c.k, c.t_sync - t_first, q_cmd, got, t_latch,
+                                     t_bus, c.any_stale)
+            done += 1
+            invalid += not sample.valid
+            missing = np.where([g is None for g in got], missing + 1, 0)
+            clipping = np.where([g is not None and d.clipped(g)
+                                 for d, g in zip(self.drives, got, strict=True)],
+                                clipping + 1, 0)
+            if clipping.any():
+                sample = dataclasses.replace(sample, clipped=True)
+            on_sample(sample)
+            self._check_alive()  # a hook that blocked past the drives' patience ends it
+            self._watchdog.check()  # type: ignore[union-attr]
+            self._check(sample, prev_cmd, missing)
+            check_clipping(self.drives, clipping, self.MAX_CLIPPED_CYCLES)
+            prev_cmd = q_cmd
+            if progress is not None:
+                progress(c.k + 1, n_cycles)
+            handing_out = False
+
+        def flush(until: float) -> None:
+            """Hand out every open cycle, waiting for its answers until ``until``."""
+            for c in book.open_cycles():
+                book.wait(c, until - time.perf_counter())
+                hand_out(c)
+
+        def stop_if_pending() -> None:
+            """A fault or stop came in: first the open cycles (_check may find the fault
+            in their status words and raise it more precisely), then raise."""
+            with self._lock:
+                pending = self._fault is not None or self._stop_reason is not None
+            if pending:
+                flush(0.0)
+                self._raise_pending()
+
+        try:
+            stop_if_pending()
+            q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
+            next_t = time.perf_counter() + period
+            for k in range(n_cycles):
+                if stall is not None and (pause := stall(k)) > 0:
+                    time.sleep(pause)  # the injected fault: the master is late
+                now = time.perf_counter()
+                if now < next_t:
+                    self._wake.wait(next_t - now)
+                elif now - next_t >= period:
+                    skipped = int((now - next_t) // period)
+                    lost += skipped
+                    next_t += skipped * period
+                stop_if_pending()
+                cycle, late = book.open(k)
+                t_sync = time.perf_counter()
+                self._send_sync()
+                self._master.tick(t_sync)  # type: ignore[union-attr]
+                self._health.poll(t_sync)  # type: ignore[union-attr]
+                jitter.append(t_sync - next_t)
+                if k == 0:
+                    t_first = t_sync
+                cycle.q_cmd, cycle.t_sync = q_next, t_sync
+                q_next = None
+                if late is not None:
+                    book.wait(late, t_sync + self.LATE_FRACTION * period - time.perf_counter())
+                    hand_out(late)
+                if book.wait(cycle, t_sync + self.EARLY_FRACTION * period - time.perf_counter()):
+                    hand_out(cycle)
+                next_t += period
+                if k + 1 < n_cycles:
+                    q_next = self._command(setpoints, k + 1)
+            # the last cycle: as if a next SYNC had gone out at its slot
+            flush(next_t + self.LATE_FRACTION * period)
+            # the loop ends, and with it the master heartbeat: stop the drives now, in order,
+            # before their consumer heartbeat runs out
+            self.quick_stop_all(fault=False)
+            self._let_ramps_finish()
+        except BaseException as exc:
+            # Ctrl-C or a stop outside the hand-out: the open cycles' answers are kept too
+            if isinstance(exc, KeyboardInterrupt | StopRequested) and not handing_out:
+                try:
+                    flush(next_t)
+                except Exception as late_exc:  # stopping anyway: the first cause is raised
+                    log.error("the last cycle could not be handed out: %s", late_exc)
+            book.close_all()
+            if isinstance(exc, KeyboardInterrupt):
+                self.quick_stop_all()
+                raise StopRequested("stopped by Ctrl-C") from exc
+            # a refused setpoint never reached the bus: stop by SDO, not by the RPDO stream
+            self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
+            raise
+        j = np.asarray(jitter) if jitter else np.zeros(1)
+        return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),
+                          float(np.abs(j).max()))
+
+    def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
+        """After a sample was handed out: :func:`drivers.cycle_checks.check_sample`."""
+        check_sample(self.drives, s, prev_cmd, missing, max_missing=self.MAX_MISSING_CYCLES,
+                     emcy_of=self._emcy_of, raise_pending=self._raise_pending)
+
+    def _emcy_of(self, node_id: int) -> EmergencyReceived | None:
+        with self._lock:
+            return self._emcy.get(node_id)
