@@ -17,7 +17,6 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
-from enum import IntEnum
 from pathlib import Path
 
 import can
@@ -25,20 +24,27 @@ import canopen
 from canopen.objectdictionary import ODArray, ODRecord
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
+from drivers.cia402_states import (
+    Controlword,
+    OpMode,
+    State,
+    state_from_statusword,
+)
 from drivers.encoder import EncoderUnwrapper
 from drivers.errors import (
     BusError,
     ConfigurationError,
-    FollowingError,
     SdoError,
     StateTransitionTimeout,
 )
 from drivers.pdo import PdoLayout, TpdoValues, apply_layout, choose_layout
 from drivers.spec import JointSpec
 from drivers.torque import (
+    clip_limit,
     current_raw_to_amps,
     current_to_torque,
     reconcile_rated,
+    torque_chain,
     torque_raw_to_torque,
 )
 from drivers.units import DriveUnits, read_units
@@ -53,66 +59,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-class State(IntEnum):
-    """CiA 402 power drive system states."""
-
-    NOT_READY = 0
-    SWITCH_ON_DISABLED = 1
-    READY_TO_SWITCH_ON = 2
-    SWITCHED_ON = 3
-    OPERATION_ENABLED = 4
-    QUICK_STOP_ACTIVE = 5
-    FAULT_REACTION_ACTIVE = 6
-    FAULT = 7
-
-
-class OpMode(IntEnum):
-    """Modes of operation (0x6060 / 0x6061)."""
-
-    PROFILE_POSITION = 1
-    VELOCITY = 2
-    PROFILE_VELOCITY = 3
-    PROFILE_TORQUE = 4
-    HOMING = 6
-    INTERPOLATED_POSITION = 7
-    CSP = 8
-    CSV = 9
-    CST = 10
-
-
-class Controlword(IntEnum):
-    """Device control commands (0x6040)."""
-
-    DISABLE_VOLTAGE = 0x00
-    QUICK_STOP = 0x02
-    SHUTDOWN = 0x06
-    SWITCH_ON = 0x07  # also "disable operation"
-    ENABLE_OPERATION = 0x0F
-    FAULT_RESET = 0x80
-
-
-SW_FOLLOWING_ERROR = 1 << 13  #: statusword bit 13 in CSP: following error
-
-
-def state_from_statusword(sw: int) -> State:
-    """Decode the CiA 402 state from statusword bits 0-3, 5, 6."""
-    if sw & 0x4F == 0x00:
-        return State.NOT_READY
-    if sw & 0x4F == 0x40:
-        return State.SWITCH_ON_DISABLED
-    if sw & 0x4F == 0x0F:
-        return State.FAULT_REACTION_ACTIVE
-    if sw & 0x4F == 0x08:
-        return State.FAULT
-    low = sw & 0x6F
-    return {
-        0x21: State.READY_TO_SWITCH_ON,
-        0x23: State.SWITCHED_ON,
-        0x27: State.OPERATION_ENABLED,
-        0x07: State.QUICK_STOP_ACTIVE,
-    }.get(low, State.NOT_READY)
 
 
 def interpolation_period(period_s: float) -> tuple[int, int]:
@@ -357,47 +303,17 @@ class Cia402Drive:
         return layout
 
     def torque_chain(self) -> dict[str, object]:
-        """The joint's torque model after :meth:`configure` (SESSION_FORMAT ``joints[*]``):
-        ``torque_source``, the scale in use (``kt_nm_per_a`` on the current path,
-        ``rated_torque_nm`` on the torque path), ``rated_current_a``, ``gear_ratio``,
-        ``efficiency`` and ``values_from`` (``"config"`` or ``{"drive": "0x6075"}``)."""
-        j = self.joint
+        """The joint's torque model after :meth:`configure` (SESSION_FORMAT ``joints[*]``;
+        :func:`drivers.torque.torque_chain`)."""
         source = self.layout.torque_source if self.layout is not None else "none"
-        out: dict[str, object] = {"torque_source": source, "gear_ratio": j.gear_ratio,
-                                  "efficiency": j.efficiency}
-        origin: dict[str, object] = {"gear_ratio": "config", "efficiency": "config"}
-        keys = ["rated_current_a"]
-        if source == "current":
-            out["kt_nm_per_a"], origin["kt_nm_per_a"] = j.kt_nm_per_a, "config"
-        else:
-            keys.append("rated_torque_nm")
-        for key in keys:
-            value, where = getattr(j, key), self.rated_from.get(key)
-            if value is None or where is None:
-                continue
-            out[key] = value
-            origin[key] = ({"drive": where.split(":", 1)[1]} if where.startswith("drive:")
-                           else "config")
-        out["values_from"] = origin
-        return out
+        return torque_chain(self.joint, source, self.rated_from)
 
     def _clip_limit(self, source: str) -> int:
-        """|raw| at which the reading of ``source`` clips (thousandths of rated): the
-        drive's max current 0x6073 / max torque 0x6072 where set, else INTEGER16's end.
-        On the current path without 0x6073, 0x6072 converted through Kt and the rated
-        values."""
-        j = self.joint
-        limit = 32767
+        """|raw| at which the reading of ``source`` clips (:func:`drivers.torque.clip_limit`)."""
         max_torque = self.sdo_read(0x6072) if self.has(0x6072) else 0
-        if source == "torque" and max_torque > 0:
-            limit = max_torque
-        elif source == "current":
-            max_current = self.sdo_read(0x6073) if self.has(0x6073) else 0
-            if max_current > 0:
-                limit = max_current
-            elif max_torque > 0 and j.rated_torque_nm and j.rated_current_a:
-                limit = round(max_torque * j.rated_torque_nm / (j.kt_nm_per_a * j.rated_current_a))
-        return int(min(limit, 32767))
+        max_current = (self.sdo_read(0x6073) if source == "current" and self.has(0x6073)
+                       else 0)
+        return clip_limit(self.joint, source, max_torque, max_current)
 
     def clipped(self, values: TpdoValues) -> bool:
         """Whether this TPDO's current / torque reading sits at the clipping limit."""
@@ -477,32 +393,6 @@ class Cia402Drive:
         elif values.actual is not None and source == "torque":
             tau = float(torque_raw_to_torque(values.actual, self.joint))
         return counts, q, cur, tau
-
-    def following_error(
-        self, q: float, q_cmd: float, q_cmd_prev: float | None, statusword: int
-    ) -> FollowingError | None:
-        """The following error of one cycle, if any (rad, joint side).
-
-        ``|q - q_cmd|`` is taken against the nearer of this and the previous cycle's command
-        (drives differ in whether they sample before or after applying the new target);
-        statusword bit 13 (CSP following error) counts too.
-        """
-        err = abs(q - q_cmd)
-        if q_cmd_prev is not None:
-            err = min(err, abs(q - q_cmd_prev))
-        name, nid = self.joint.name, self.node_id
-        if err > self.joint.following_error_rad:
-            return FollowingError(
-                f"joint {name} (drive {nid}) is {err:.4g} rad from its setpoint, beyond "
-                f"{self.joint.following_error_rad:g} rad",
-                node_id=nid, error_rad=err,
-            )
-        if statusword & SW_FOLLOWING_ERROR:
-            return FollowingError(
-                f"drive {nid} ({name}) reports a following error (statusword bit 13)",
-                node_id=nid, error_rad=err,
-            )
-        return None
 
     def hold_position(self) -> tuple[int, float]:
         """Read 0x6064 and write it to 0x607A (no jump on enable): (raw counts, q rad)."""

@@ -2,8 +2,9 @@
 
 :func:`check_sample`: a drive in FAULT (named with the EMCY that came before, if any), a
 fault or stop reported meanwhile by the notifier side, a drive that left OPERATION ENABLED,
-one silent for too many cycles, a following error. :func:`check_clipping`: a current /
-torque reading at its clipping limit for too many cycles in a row. Each raises the
+one silent for too many cycles, a following error (:func:`following_error`).
+:func:`check_clipping`: a current / torque reading at its clipping limit for too many
+cycles in a row. Each raises the
 matching :class:`~drivers.errors.DriveError`; the loop (:mod:`drivers.sync_loop`) then
 stops every drive (:mod:`drivers.stopping`).
 """
@@ -14,11 +15,19 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from drivers.cia402 import Cia402Drive, State, state_from_statusword
+from drivers.cia402 import Cia402Drive
+from drivers.cia402_states import SW_FOLLOWING_ERROR, State, state_from_statusword
 from drivers.cycle_sample import CycleSample
-from drivers.errors import DriveError, DriveFaulted, EmergencyReceived, TorqueClipped
+from drivers.errors import (
+    DriveError,
+    DriveFaulted,
+    EmergencyReceived,
+    FollowingError,
+    TorqueClipped,
+)
+from drivers.spec import JointSpec
 
-__all__ = ["check_clipping", "check_sample"]
+__all__ = ["check_clipping", "check_sample", "following_error"]
 
 
 def check_sample(
@@ -63,9 +72,37 @@ def check_sample(
                                  f"{missing[i]} cycles", node_id=d.node_id)
             continue
         prev = None if prev_cmd is None else float(prev_cmd[i])
-        err = d.following_error(float(s.q[i]), float(s.q_cmd[i]), prev, int(s.status[i]))
+        err = following_error(d.joint, float(s.q[i]), float(s.q_cmd[i]), prev,
+                              int(s.status[i]))
         if err is not None:
             raise err
+
+
+def following_error(
+    joint: JointSpec, q: float, q_cmd: float, q_cmd_prev: float | None, statusword: int
+) -> FollowingError | None:
+    """The following error of one cycle of ``joint``'s drive, if any (rad, joint side).
+
+    ``|q - q_cmd|`` is taken against the nearer of this and the previous cycle's command
+    (drives differ in whether they sample before or after applying the new target);
+    statusword bit 13 (CSP following error) counts too.
+    """
+    err = abs(q - q_cmd)
+    if q_cmd_prev is not None:
+        err = min(err, abs(q - q_cmd_prev))
+    name, nid = joint.name, joint.node_id
+    if err > joint.following_error_rad:
+        return FollowingError(
+            f"joint {name} (drive {nid}) is {err:.4g} rad from its setpoint, beyond "
+            f"{joint.following_error_rad:g} rad",
+            node_id=nid, error_rad=err,
+        )
+    if statusword & SW_FOLLOWING_ERROR:
+        return FollowingError(
+            f"drive {nid} ({name}) reports a following error (statusword bit 13)",
+            node_id=nid, error_rad=err,
+        )
+    return None
 
 
 def check_clipping(drives: Sequence[Cia402Drive], clipping: np.ndarray,

@@ -23,9 +23,11 @@ from drivers.spec import JointSpec
 
 __all__ = [
     "RATED_TOLERANCE",
+    "clip_limit",
     "current_raw_to_amps",
     "current_to_torque",
     "reconcile_rated",
+    "torque_chain",
     "torque_raw_to_torque",
 ]
 
@@ -95,3 +97,52 @@ def reconcile_rated(
     rc = _check("0x6075", spec.rated_current_a, cur, spec, "rated current", "A")
     rt = _check("0x6076", spec.rated_torque_nm, tor, spec, "rated torque", "N·m")
     return replace(spec, rated_current_a=rc, rated_torque_nm=rt)
+
+
+#: INTEGER16's end: a reading of 0x6077 / 0x6078 cannot go beyond it
+RAW_LIMIT = 32767
+
+
+def clip_limit(joint: JointSpec, source: str, max_torque: int = 0, max_current: int = 0) -> int:
+    """|raw| at which the reading of ``source`` (``"current"`` | ``"torque"``) clips, in
+    thousandths of rated: the drive's max current 0x6073 (``max_current``) / max torque
+    0x6072 (``max_torque``) where set (> 0), else INTEGER16's end. On the current path
+    without 0x6073, 0x6072 converted through Kt and the rated values of ``joint``."""
+    j = joint
+    limit = RAW_LIMIT
+    if source == "torque" and max_torque > 0:
+        limit = max_torque
+    elif source == "current":
+        if max_current > 0:
+            limit = max_current
+        elif max_torque > 0 and j.rated_torque_nm and j.rated_current_a:
+            limit = round(max_torque * j.rated_torque_nm / (j.kt_nm_per_a * j.rated_current_a))
+    return int(min(limit, RAW_LIMIT))
+
+
+def torque_chain(joint: JointSpec, source: str,
+                 rated_from: dict[str, str | None]) -> dict[str, object]:
+    """A joint's torque model (SESSION_FORMAT ``joints[*]``): ``torque_source``, the scale in
+    use (``kt_nm_per_a`` on the current path, ``rated_torque_nm`` on the torque path),
+    ``rated_current_a``, ``gear_ratio``, ``efficiency`` and ``values_from`` (``"config"`` or
+    ``{"drive": "0x6075"}``). ``rated_from``: per rated value, ``"config"``,
+    ``"drive:0x6075"`` / ``"drive:0x6076"`` or None (as
+    :attr:`drivers.cia402.Cia402Drive.rated_from`)."""
+    j = joint
+    out: dict[str, object] = {"torque_source": source, "gear_ratio": j.gear_ratio,
+                              "efficiency": j.efficiency}
+    origin: dict[str, object] = {"gear_ratio": "config", "efficiency": "config"}
+    keys = ["rated_current_a"]
+    if source == "current":
+        out["kt_nm_per_a"], origin["kt_nm_per_a"] = j.kt_nm_per_a, "config"
+    else:
+        keys.append("rated_torque_nm")
+    for key in keys:
+        value, where = getattr(j, key), rated_from.get(key)
+        if value is None or where is None:
+            continue
+        out[key] = value
+        origin[key] = ({"drive": where.split(":", 1)[1]} if where.startswith("drive:")
+                       else "config")
+    out["values_from"] = origin
+    return out
