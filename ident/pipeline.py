@@ -35,6 +35,7 @@ from ident.errors import ConfigError, InputError
 from ident.friction import FrictionModel
 from ident.params import I_FC, N_PARAMS
 from ident.preprocess import Prepared, plan_preprocess
+from ident.quality import assess, thresholds
 from ident.result import RESULT_FORMAT, write_result
 from ident.session import robot_for_session
 from ident.session_stream import open_session
@@ -168,6 +169,10 @@ def run(
         )
     for note in notes:
         log.info("%s", note)
+    quality = {**plan.quality, "thresholds": thresholds()}
+    warnings = assess(plan.quality, plan.info["time_base"], robot.joint_names)
+    for w in warnings:  # in result.json and the report; the CLI prints them after the run
+        log.info("%s: warning: %s", session_path.name, w)
     log.info("%s: %d samples after preprocessing (%s)", session_path.name, plan.samples,
              plan.info)
     vals = []
@@ -198,6 +203,9 @@ def run(
         "methods": ident_.methods,
         "validation": ident_.validation,
         **({"cross_validation": ident_.cross_validation} if ident_.cross_validation else {}),
+        "data_quality": quality,
+        "warnings": warnings + [f"validation set {v['label']!r}: {w}"
+                                for v in ident_.validation for w in v.get("warnings", [])],
         "seconds_total": time.perf_counter() - t_start,
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -211,5 +219,3 @@ def run(
 
     write_report(out / "report.md", result, figures)
     return result
-
-
