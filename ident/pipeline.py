@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -96,13 +96,20 @@ def predict_prepared(robot: Any, parameters: np.ndarray, prep: Prepared, *,
     return out
 
 
-def _check_outputs(out_dir: Path, inputs: Sequence[Path]) -> None:
+def _check_outputs(out_dir: Path, inputs: Sequence[tuple[str, Path]]) -> None:
+    """Before any identification work: the outputs are no input (symbolic and hard links
+    resolved), the folder is one, and it (or the nearest folder that exists, where it
+    will be made) takes a new file."""
+    from ident.paths import check_folder_writable, check_outputs
+
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"{out_dir}: the output folder is an existing file.")
-    resolved = {p.resolve() for p in inputs}
-    for name in ("result.json", "report.md"):
-        if (out_dir / name).resolve() in resolved:
-            raise ConfigError(f"{out_dir / name}: output would overwrite an input file.")
+    outputs = {"result file": out_dir / "result.json", "report": out_dir / "report.md"}
+    check_outputs(outputs, inputs, writable=False)
+    folder = out_dir
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    check_folder_writable(folder)
 
 
 def run(
@@ -122,6 +129,7 @@ def run(
     friction: Any = None,
     pc_bound: float | None = None,
     cv_folds: int = 0,
+    locked: Mapping[str, float] | None = None,
 ) -> dict[str, Any]:
     """Identify the robot's base parameters from one session and validate them.
 
@@ -133,7 +141,10 @@ def run(
     a Stribeck term with unknown ``vs`` costs a second pass over the session (the
     GA stage of :mod:`ident.estimators.stribeck` picks ``vs`` in between). ``cv_folds``:
     k-fold cross-validation over trajectory periods (``cross_validation`` in the result).
-    Raises
+    ``locked``: position (rad, or m) of each model joint the session does not record; a
+    session naming fewer joints than the model is refused unless every missing joint is
+    locked here (recorded in the result's ``robot.locked``, which ``ident predict``
+    reuses). Raises
     :class:`ident.errors.InputError` subclasses for bad files or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
     """
@@ -145,10 +156,12 @@ def run(
     labels = [lab for lab, _ in validations]
     if len(set(labels)) != len(labels):
         raise ConfigError(f"validation labels must be unique, got {', '.join(labels)}.")
-    _check_outputs(out, [session_path, *(Path(p) for _, p in validations)])
+    _check_outputs(out, [("session", session_path),
+                         *((f"validation session {lab!r}", Path(p)) for lab, p in validations),
+                         *(() if robot_urdf is None else (("URDF", Path(robot_urdf)),))])
     t_start = time.perf_counter()
 
-    robot = robot_for_session(session_path, robot_urdf)
+    robot = robot_for_session(session_path, robot_urdf, locked=dict(locked or {}))
     session = open_session(session_path, robot, phase=phase)
     plan = plan_preprocess(session, settings)
     notes: list[str] = list(session.notes) + list(plan.notes)
