@@ -181,6 +181,9 @@ class DriveCell(SyncMaster):
     ) -> None:
         self.shutdown()
 
+    #: how TPDOs are filed on a bus (:func:`drivers.bringup.stamp_mode_of`)
+    _mode_of = staticmethod(stamp_mode_of)
+
     @property
     def stamp_mode(self) -> StampMode:
         """How this cell files TPDOs to SYNC cycles (:class:`drivers.answers.StampMode`)."""
