@@ -21,14 +21,10 @@ PACKAGES = ("drivers", "ident", "daq")
 #: cycles still there, each with the issue item that removes it; whoever cuts one removes
 #: its entry (the test fails on an entry that is no longer a cycle, so none lingers)
 KNOWN_CYCLES: dict[frozenset[str], str] = {
-    frozenset({"ident.pipeline", "ident.plots"}):
-        "issue 12, 'three import cycles': the validation data type moves to the result module",
-    frozenset({"ident.session", "ident.session_stream"}):
-        "issue 12, 'three import cycles': the session rules in one module both readers import",
-    frozenset({"ident.design", "ident.dynmodel", "ident.model", "ident.params",
-               "ident.regressor", "ident.result"}):
-        "not in issue 12's list, found by this test: ident.model.load imports ident.dynmodel "
-        "lazily, and ident.params imports ident.model for its types",
+    frozenset({"ident.design", "ident.dynmodel", "ident.model", "ident.regressor"}):
+        "not in issue 12's list, found by this test: ident.model.load (public API: README, "
+        "ARCHITECTURE) imports ident.dynmodel lazily, which needs ident.model.load_robot; "
+        "design and regressor join through dynmodel -> design -> regressor -> model",
 }
 
 
