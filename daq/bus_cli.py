@@ -127,6 +127,18 @@ def _cmd_lss(args: argparse.Namespace) -> int:
     return 0
 
 
+def bus_flags(sp: argparse.ArgumentParser) -> None:
+    """The flags that say which cell and bus a subcommand talks to (``daq record``,
+    ``daq sim serve``, ``daq bus ...``): one definition for all of them."""
+    sp.add_argument("--config", metavar="TOML",
+                    help="cell TOML (default $DYNID_CONFIG or the RH06 fixture)")
+    sp.add_argument("--interface", metavar="NAME",
+                    help="bus interface (overrides env and file)")
+    sp.add_argument("--channel", metavar="CHANNEL",
+                    help="bus channel (overrides env and file)")
+    sp.add_argument("--bitrate", type=int, metavar="BIT/S", help="bus bitrate, bit/s")
+
+
 def register(subparsers: Any) -> None:
     """Add ``bus`` with ``scan`` and ``commission`` to the ``daq`` argparse tree."""
     bus = subparsers.add_parser("bus", help="what is on the CAN bus; commissioning listing",
@@ -134,19 +146,10 @@ def register(subparsers: Any) -> None:
                                 "commissioning listing, LSS.")
     sub = bus.add_subparsers(dest="bus_command", metavar="COMMAND", required=True)
 
-    def flags(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--config", metavar="TOML",
-                        help="cell TOML (default $DYNID_CONFIG or the RH06 fixture)")
-        sp.add_argument("--interface", metavar="NAME",
-                        help="bus interface (overrides env and file)")
-        sp.add_argument("--channel", metavar="CHANNEL",
-                        help="bus channel (overrides env and file)")
-        sp.add_argument("--bitrate", type=int, metavar="BIT/S", help="bus bitrate, bit/s")
-
     s = sub.add_parser("scan", help="list the nodes that answer and what differs from the config",
                        description="List the CANopen nodes that answer on the bus (identity, "
                        "heartbeat) and what differs from the cell configuration.")
-    flags(s)
+    bus_flags(s)
     s.add_argument("--sim", action="store_true", help="scan an in-process simulated cell")
     s.add_argument("--listen", type=float, default=0.3, metavar="S",
                    help="listen this long for answers, s (0.3)")
@@ -155,7 +158,7 @@ def register(subparsers: Any) -> None:
     c = sub.add_parser("commission", help="list what start-up checks and downloads (DCF)",
                        description="List what the start-up checks on every drive and the "
                        "objects it downloads (the DCF); nothing is written to a drive.")
-    flags(c)
+    bus_flags(c)
     c.add_argument("--dry-run", action="store_true", help="list only (required)")
     c.set_defaults(func=_cmd_commission)
 
@@ -163,7 +166,7 @@ def register(subparsers: Any) -> None:
                          description="LSS (CiA 305): inquire a single fresh drive's identity "
                          "and node id, or give the drive with a given identity a node id "
                          "and bit rate and store them.")
-    flags(lss)
+    bus_flags(lss)
     lss.add_argument("--node-id", type=int, metavar="ID",
                      help="node id to give the drive (else: inquire)")
     lss.add_argument("--set-bitrate", type=int, metavar="BIT/S",

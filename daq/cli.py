@@ -116,14 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=clikit.Parser)
     sub.required = True
 
+    from daq.bus_cli import bus_flags
+
     def cell_flags(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--config", metavar="TOML",
-                        help="cell TOML (default $DYNID_CONFIG or the RH06 fixture)")
-        sp.add_argument("--interface", metavar="NAME",
-                        help="bus interface (overrides env and file)")
-        sp.add_argument("--channel", metavar="CHANNEL",
-                        help="bus channel (overrides env and file)")
-        sp.add_argument("--bitrate", type=int, metavar="BIT/S", help="bus bitrate, bit/s")
+        bus_flags(sp)
         sp.add_argument("--rate", type=float, metavar="HZ",
                         help="SYNC rate (one sample per SYNC), Hz")
         sp.add_argument("--inject", action="append", metavar="FAULT",
