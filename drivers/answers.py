@@ -54,8 +54,41 @@ import numpy as np
 
 from drivers.pdo import TpdoValues
 
-__all__ = ["AnswerBook", "CycleAnswers", "StampMode"]
+__all__ = ["AnswerBook", "CycleAnswers", "StampMode", "clock_fit"]
 
+
+
+#: Pairs further than this many median absolute deviations from the clock line are
+#: dropped from the fit (a master thread descheduled between reading its clock and
+#: sending the SYNC puts one pair milliseconds off the line).
+CLOCK_FIT_MADS = 4.0
+#: Floor of that spread (s): an adapter clock with sub-microsecond scatter keeps every pair.
+CLOCK_FIT_FLOOR_S = 20e-6
+
+
+def clock_fit(host: np.ndarray, bus: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """Robust line ``bus ≈ slope·host + icpt`` of adapter stamps against host times.
+
+    ``host``, ``bus``: ``(m,)`` seconds, relative to their first pair. A plain least-squares
+    line lets one pair that a scheduling stall put milliseconds off move the slope by
+    hundreds of ppm over a short run; so pairs beyond :data:`CLOCK_FIT_MADS` median absolute
+    deviations (at least :data:`CLOCK_FIT_FLOOR_S`) of the residuals are dropped and the
+    line refitted, a few times. Returns ``(slope, icpt, residuals of the kept pairs)``.
+    """
+    keep = np.ones(len(host), bool)
+    slope, icpt = np.polyfit(host, bus, 1)
+    for _ in range(4):
+        resid = bus - (slope * host + icpt)
+        centre = np.median(resid[keep])
+        spread = max(CLOCK_FIT_MADS * float(np.median(np.abs(resid[keep] - centre))),
+                     CLOCK_FIT_FLOOR_S)
+        new = np.abs(resid - centre) <= spread
+        if new.sum() < max(3, len(host) // 2) or np.array_equal(new, keep):
+            break
+        keep = new
+        slope, icpt = np.polyfit(host[keep], bus[keep], 1)
+    resid = bus[keep] - (slope * host[keep] + icpt)
+    return float(slope), float(icpt), resid
 
 class StampMode(IntEnum):
     """What a received frame's time stamp is (see the module docstring)."""
@@ -178,8 +211,8 @@ class AnswerBook:
         """(slope, intercept, host0, bus0) of echo stamp against host send time."""
         pairs = np.array(self._pairs, dtype=float)
         h0, b0 = float(pairs[0, 0]), float(pairs[0, 1])
-        slope, icpt = np.polyfit(pairs[:, 0] - h0, pairs[:, 1] - b0, 1)
-        return float(slope), float(icpt), h0, b0
+        slope, icpt, _ = clock_fit(pairs[:, 0] - h0, pairs[:, 1] - b0)
+        return slope, icpt, h0, b0
 
     def adapter_clock(self) -> dict[str, float] | None:
         """BUS mode: the adapter clock against the host's, from the SYNC echoes of this
@@ -190,8 +223,7 @@ class AnswerBook:
         if len(pairs) < 10:
             return None
         host, bus = pairs[:, 0] - pairs[0, 0], pairs[:, 1] - pairs[0, 1]
-        slope, icpt = np.polyfit(host, bus, 1)
-        resid = bus - (slope * host + icpt)
+        slope, icpt, resid = clock_fit(host, bus)
         return {"offset_s": float(pairs[0, 1] - pairs[0, 0] + icpt),
                 "drift_ppm": float((slope - 1.0) * 1e6),
                 "residual_s": float(np.sqrt(np.mean(resid**2)))}

@@ -112,3 +112,23 @@ def test_no_stale_sample_in_a_valid_row(stamped) -> None:
         assert clock["offset_s"] == pytest.approx(offset, abs=0.01)
         t_bus = np.array([s.t_bus for s in samples])
         assert t_bus[0] == 0.0 and np.all(np.diff(t_bus) > 0)
+
+
+def test_adapter_clock_fit_ignores_a_stalled_pair() -> None:
+    """One SYNC whose host send time a scheduling stall put 5 ms off the line must not
+    move the fitted drift (a plain least-squares line moved it by ~600 ppm here)."""
+    from drivers.answers import clock_fit
+
+    rng = np.random.default_rng(3)
+    host = np.arange(150) / 200.0  # 0.75 s of SYNCs at 200 Hz
+    bus = 0.25 + (1 + DRIFT_PPM * 1e-6) * host + rng.normal(0.0, 2e-6, host.size)
+    bus[140] += 5e-3  # the stalled pair, near the end where it weighs most
+    plain = (np.polyfit(host, bus, 1)[0] - 1.0) * 1e6
+    assert abs(plain - DRIFT_PPM) > 100.0  # the case this fit exists for
+    slope, icpt, resid = clock_fit(host, bus)
+    assert (slope - 1.0) * 1e6 == pytest.approx(DRIFT_PPM, abs=5.0)
+    assert icpt == pytest.approx(0.25, abs=1e-5)
+    assert resid.size == host.size - 1 and np.sqrt(np.mean(resid**2)) < 1e-5
+    # exact pairs keep every point
+    slope, _, resid = clock_fit(host, 0.25 + (1 + DRIFT_PPM * 1e-6) * host)
+    assert resid.size == host.size and (slope - 1.0) * 1e6 == pytest.approx(DRIFT_PPM)
