@@ -5,7 +5,6 @@ frames are classed by their error register."""
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from drivers.supervision import (
 )
 
 from .conftest import GSK_EDS, joint
+from .hung import hung_master
 from .test_cell import RATE, N, Sniffer, joints, wave
 from .test_cell import guard as default_guard
 
@@ -143,25 +143,7 @@ def test_a_master_that_stops_makes_every_drive_quick_stop_within_its_consumer_ti
         master_heartbeat_ms=20, consumer_time_ms=int(consumer_s * 1000),
         abort_connection_option=3, quick_stop_option=6))
     cell.start(RATE)
-    hang, hung = threading.Event(), threading.Event()
-
-    def on_sample(s):
-        if s.cycle == 20:
-            hung.set()
-            hang.wait(10.0)
-
-    errors: list[BaseException] = []
-
-    def master():
-        try:
-            cell.run(wave, 200, on_sample, RATE)
-        except BaseException as exc:
-            errors.append(exc)
-
-    thread = threading.Thread(target=master)
-    thread.start()
-    try:
-        assert hung.wait(5.0)
+    with hung_master(cell, wave, 200, 20, RATE, hang_s=10.0) as errors:
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and not all(d.connection_events for d in sim.drives):
             time.sleep(0.01)
@@ -179,9 +161,6 @@ def test_a_master_that_stops_makes_every_drive_quick_stop_within_its_consumer_ti
             assert d.state.name == "QUICK_STOP_ACTIVE"
         sniffer.settle()
         n_before = len(sniffer.rpdo_controlwords(1))
-    finally:
-        hang.set()
-        thread.join(10.0)
     # the master, back, knows it was gone too long: it stops and sends no "enable operation"
     # (option 6 would take a drive from QUICK STOP ACTIVE back to a stale setpoint)
     assert errors and isinstance(errors[0], MasterStalled), errors
@@ -350,32 +329,11 @@ def test_error_behaviour_0x1029_takes_a_drive_out_of_operational(env):
     d = sim.drives[0]
     assert d._read(0x1029, 1) == 0 and d._read(0x1016, 1) >> 16 == MASTER
     assert any("0x6007" in str(w["text"]) for w in cell.warnings)
-    hang, hung = threading.Event(), threading.Event()
-
-    def on_sample(s):
-        if s.cycle == 5:
-            hung.set()
-            hang.wait(5.0)
-
-    errors: list[BaseException] = []
-
-    def master() -> None:
-        try:
-            cell.run(lambda k: np.zeros(1), 50, on_sample, RATE)
-        except BaseException as exc:
-            errors.append(exc)
-
-    thread = threading.Thread(target=master)
-    thread.start()
-    try:
-        assert hung.wait(5.0)
+    with hung_master(cell, lambda k: np.zeros(1), 50, 5, RATE, hang_s=5.0) as errors:
         deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline and not d.connection_events:
             time.sleep(0.01)
         assert d.connection_events and d.connection_events[0][1] == "heartbeat"
         assert d.nmt_state == 127  # PRE-OPERATIONAL
         assert d.state.name in ("FAULT", "FAULT_REACTION_ACTIVE")
-    finally:
-        hang.set()
-        thread.join(10.0)
     assert errors and isinstance(errors[0], MasterStalled)

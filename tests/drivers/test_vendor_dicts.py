@@ -4,7 +4,6 @@ what they cannot do."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -16,6 +15,7 @@ from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec
 
 from .conftest import joint
+from .hung import hung_master
 from .vendor_dicts import epos4_like, export, ipos_like
 
 sim_cell = pytest.importorskip("drivers.sim.cell")
@@ -80,25 +80,7 @@ def test_ipos_like_drives_quick_stop_on_their_rpdo_deadline_when_the_master_hang
     js = _joints(tmp_path)[2:]
     cell, sim = env(js)
     cell.start(RATE)
-    hang, hung = threading.Event(), threading.Event()
-
-    def on_sample(s):
-        if s.cycle == 10:
-            hung.set()
-            hang.wait(10.0)
-
-    errors: list[BaseException] = []
-
-    def master() -> None:
-        try:
-            cell.run(lambda k: np.zeros(2), 100, on_sample, RATE)
-        except BaseException as exc:
-            errors.append(exc)
-
-    thread = threading.Thread(target=master)
-    thread.start()
-    try:
-        assert hung.wait(5.0)
+    with hung_master(cell, lambda k: np.zeros(2), 100, 10, RATE, hang_s=10.0) as errors:
         t_hang = time.time()
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and not all(d.connection_events for d in sim.drives):
@@ -109,9 +91,6 @@ def test_ipos_like_drives_quick_stop_on_their_rpdo_deadline_when_the_master_hang
             assert (kind, cob, state) == ("rpdo", 0x200 + d.node_id, "OPERATION_ENABLED")
             assert t - t_hang <= 0.25 + 0.05 + 1 / RATE
             assert d.state.name == "QUICK_STOP_ACTIVE"
-    finally:
-        hang.set()
-        thread.join(10.0)
     # no heartbeat consumer here: it is the stopped setpoint stream the master owns up to
     assert errors and isinstance(errors[0], MasterStalled) and "setpoints" in str(errors[0])
     assert all(d.state.name == "QUICK_STOP_ACTIVE" for d in sim.drives)
