@@ -107,7 +107,7 @@ def _cmd_sim_serve(args: argparse.Namespace) -> int:
 
     cfg = _load_config(args)
     return serve(cfg, host=args.host, port=args.port, inject=tuple(args.inject or ()),
-                 seed=args.seed, ready_file=args.ready_file)
+                 seed=args.seed, ready_file=args.ready_file, link=args.link)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -173,14 +173,18 @@ def build_parser() -> argparse.ArgumentParser:
                                 parser_class=clikit.Parser)
     simsub.required = True
     sv = simsub.add_parser(
-        "serve", help="serve a simulated cell over slcan on 127.0.0.1",
+        "serve", help="serve a simulated cell over slcan (or a simlink) on 127.0.0.1",
         description="Serve the simulated cell behind an slcan adapter on "
-        "socket://127.0.0.1:PORT, so that a recording can run against it over TCP.")
+        "socket://127.0.0.1:PORT, so that a recording can run against it over TCP; with "
+        "--link, as the listening end of a simlink on UDP 127.0.0.1:PORT (bus interface "
+        "'simlink', channel '127.0.0.1:PORT'), whose frames carry their wire times.")
     cell_flags(sv)
     sv.add_argument("--host", default="127.0.0.1", metavar="ADDR",
                     help="loopback address only (127.0.0.1)")
     sv.add_argument("--port", type=int, default=0, metavar="PORT",
-                    help="TCP port (0: any free port)")
+                    help="TCP (UDP with --link) port (0: any free port)")
+    sv.add_argument("--link", action="store_true",
+                    help="serve a simlink (UDP, wire-time stamps) instead of slcan")
     sv.add_argument("--seed", type=int, default=0, metavar="N",
                     help="random seed of the simulated drives (0)")
     sv.add_argument("--ready-file", metavar="FILE",

@@ -1,15 +1,25 @@
-"""``daq sim serve``: a simulated cell behind an slcan-over-TCP bridge on loopback.
+"""``daq sim serve``: a simulated cell in its own process, reached over loopback.
 
-The process runs a :class:`drivers.sim.cell.SimCell` on a private ``virtual``
-channel and a :class:`drivers.sim.slcan_bridge.SlcanBridge` that speaks the slcan
-ASCII protocol on ``127.0.0.1:PORT``. A recorder configured with
-``interface = "slcan"``, ``channel = "socket://127.0.0.1:PORT"`` then talks to it
-exactly as to a USB-CAN adapter on the cell PC. Only loopback addresses are
-accepted; the server stops on SIGINT/SIGTERM.
+Two transports:
+
+``slcan`` (default): the process runs a :class:`drivers.sim.cell.SimCell` on a private
+``virtual`` channel and a :class:`drivers.sim.slcan_bridge.SlcanBridge` that speaks the
+slcan ASCII protocol on TCP ``127.0.0.1:PORT``. A recorder configured with
+``interface = "slcan"``, ``channel = "socket://127.0.0.1:PORT"`` then talks to it exactly
+as to a USB-CAN adapter on the cell PC, arrival stamps and all.
+
+``link`` (``--link``): the cell's bus is the listening end of a
+:mod:`drivers.interfaces.simlink` on UDP ``127.0.0.1:PORT``; a recorder configured with
+``interface = "simlink"``, ``channel = "127.0.0.1:PORT"`` gets the drives' answers with
+their wire times, as from an adapter that stamps on the wire, while the drives run on
+their own CPU time, as hardware drives do.
+
+Only loopback addresses are accepted; the server stops on SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import logging
 import os
@@ -86,11 +96,13 @@ def serve(
     seed: int = 0,
     ready_file: str | os.PathLike[str] | None = None,
     stop: threading.Event | None = None,
+    link: bool = False,
 ) -> int:
     """Serve until SIGINT/SIGTERM (or ``stop`` is set); returns the exit status (0).
 
+    ``link``: serve over a simlink (UDP) instead of slcan (TCP); see the module docstring.
     ``ready_file``: the listening port is written there (atomically) once the
-    bridge accepts connections, so a parent process can wait for it.
+    bridge accepts connections (the link listens), so a parent process can wait for it.
     """
     _check_loopback(host)
     if not 0 <= port <= 65535:
@@ -103,15 +115,23 @@ def serve(
     stop = stop or threading.Event()
     channel = f"dynid-serve-{os.getpid()}"
     bus = BusSpec(interface="virtual", channel=channel, bitrate=cfg.bus.bitrate)
+    if link:
+        bus = BusSpec(interface="simlink", channel=f"{host}:{port}", bitrate=cfg.bus.bitrate,
+                      options={"listen": True})
     old: dict[signal.Signals, Any] = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             old[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
-        with make_sim_cell(cfg, bus, inject=inject, q0=q0, seed=seed), \
-                SlcanBridge(host, port, channel) as bridge:
-            actual = int(getattr(bridge, "port", port))
-            log.warning("simulated cell serving slcan on socket://%s:%d", host, actual)
+        with contextlib.ExitStack() as stack:
+            sim = stack.enter_context(make_sim_cell(cfg, bus, inject=inject, q0=q0, seed=seed))
+            if link:
+                actual = int(sim.bus_port)
+                log.warning("simulated cell serving a simlink on %s:%d", host, actual)
+            else:
+                bridge = stack.enter_context(SlcanBridge(host, port, channel))
+                actual = int(getattr(bridge, "port", port))
+                log.warning("simulated cell serving slcan on socket://%s:%d", host, actual)
             if ready_file is not None:
                 write_text_atomic(ready_file, f"{actual}\n")
             stop.wait()

@@ -8,6 +8,8 @@ module only then. dynid keeps its own code only for what python-can lacks:
 
 * ``virtual``: :class:`~drivers.interfaces.virtual.LeanVirtualBus` (cheaper per-receiver
   copy, sender stamps kept on request), on python-can's virtual channels;
+* ``simlink``: the link to a simulated cell in another process (``daq sim serve --link``),
+  :mod:`drivers.interfaces.simlink`;
 * ``slcan``: python-can's slcan bus, with the ``socket://host:port`` habits turned off
   (:mod:`drivers.interfaces.slcan`);
 * :data:`REFUSED`: python-can's multicast emulation, refused in one sentence;
@@ -48,6 +50,7 @@ __all__ = [
 
 #: dynid's own backends, consulted before python-can's registry: name -> (module, class)
 BACKENDS: dict[str, tuple[str, str]] = {
+    "simlink": ("drivers.interfaces.simlink", "SimLinkBackend"),
     "slcan": ("drivers.interfaces.slcan", "SlcanBackend"),
     "virtual": ("drivers.interfaces.virtual", "VirtualBackend"),
 }

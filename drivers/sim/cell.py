@@ -155,6 +155,13 @@ class SimCell:
         except Exception as exc:  # closing anyway: keep the cause in the log only
             logger.debug("simulated cell bus did not close cleanly: %s", exc)
 
+    @property
+    def bus_port(self) -> int | None:
+        """The port the cell's bus listens on, where it is a listening link (``simlink``
+        with ``listen``: :mod:`drivers.interfaces.simlink`); else None."""
+        port = getattr(self._bus, "port", None)
+        return int(port) if isinstance(port, int) else None
+
     def send_error_frame(self, kind: str) -> None:
         """Put an error frame on the bus as a SocketCAN controller reports one to its
         socket (``"bus_off"`` or ``"error_passive"``; :func:`drivers.bushealth.error_frame`)."""
