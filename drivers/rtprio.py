@@ -3,6 +3,16 @@
 ``rt_priority`` 0 (the default) changes nothing. 1..99 puts the calling thread (the cycle
 loop) and the given threads (python-can's receive thread) under SCHED_FIFO at that
 priority for the body of :func:`fifo_priority`, and restores their policies on exit.
+
+Every other Python thread of the process (the journal writer, the heartbeat watchdog, an
+in-process simulator's threads) goes to SCHED_FIFO one priority lower for the same time.
+They all take the interpreter lock, and the lock knows no priorities: a thread under the
+normal policy that holds it when another process preempts it keeps the real-time loop
+waiting until the kernel gives that thread its CPU back, several milliseconds on a busy
+machine (measured with ``bench/daq_bench.py``: such cycles were most of the recorder's own
+losses at 500 Hz). Under SCHED_FIFO no normal process preempts them; one lower, they
+never delay the loop while it is runnable itself. Threads started during the body inherit
+their creator's policy (Linux).
 Where the system does not permit it (no ``CAP_SYS_NICE``, no rtprio limit, not Linux),
 :func:`check_permitted` says so in one sentence, before any drive is enabled.
 """
@@ -40,8 +50,13 @@ def _set(tids: Sequence[int], priority: int) -> list[tuple[int, int, int]]:
     saved: list[tuple[int, int, int]] = []
     try:
         for tid in tids:
-            saved.append((tid, os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority))
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            try:
+                saved.append((tid, os.sched_getscheduler(tid),
+                              os.sched_getparam(tid).sched_priority))
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:  # the thread ended meanwhile: nothing to schedule
+                if saved and saved[-1][0] == tid:
+                    saved.pop()
     except PermissionError as exc:
         _restore(saved)
         raise ConfigurationError(
@@ -70,17 +85,31 @@ def check_permitted(priority: int) -> None:
     _restore(_set([threading.get_native_id()], priority))
 
 
+def _native_ids(threads: Sequence[threading.Thread]) -> list[int]:
+    return [t.native_id for t in threads if t.native_id is not None and t.is_alive()]
+
+
 @contextmanager
-def fifo_priority(priority: int, threads: Sequence[threading.Thread] = ()) -> Iterator[None]:
-    """SCHED_FIFO at ``priority`` for the calling thread and ``threads`` during the body."""
+def fifo_priority(priority: int, threads: Sequence[threading.Thread] = (),
+                  *, others: bool = True) -> Iterator[None]:
+    """SCHED_FIFO at ``priority`` for the calling thread and ``threads`` during the body;
+    with ``others``, every other live Python thread of the process at ``priority - 1``
+    (at least 1; see the module docstring)."""
     if priority == 0:
         yield
         return
     _range_check(priority)
-    tids = [threading.get_native_id()] + [t.native_id for t in threads
-                                          if t.native_id is not None and t.is_alive()]
+    tids = [threading.get_native_id(), *_native_ids(threads)]
+    rest = [tid for tid in _native_ids(threading.enumerate()) if tid not in tids] \
+        if others else []
+    lower = max(priority - 1, os.sched_get_priority_min(os.SCHED_FIFO))
     saved = _set(tids, priority)
-    log.info("SCHED_FIFO priority %d for threads %s", priority, tids)
+    try:
+        saved += _set(rest, lower)
+    except ConfigurationError:
+        _restore(saved)
+        raise
+    log.info("SCHED_FIFO priority %d for threads %s, %d for %s", priority, tids, lower, rest)
     try:
         yield
     finally:

@@ -80,3 +80,48 @@ def test_loop_and_receive_thread_run_fifo_and_are_restored(channel, monkeypatch)
     assert receivers and seen["loop"] == (os.SCHED_FIFO, 30)
     assert {tid for tid, pol, _ in fake.calls if pol == os.SCHED_FIFO} >= {me, *receivers}
     assert fake.policy[me] == (os.SCHED_OTHER, 0)  # restored after the run
+
+
+def test_every_other_thread_runs_one_below_and_is_restored(monkeypatch):
+    """The interpreter lock knows no priorities: a thread under the normal policy holding it
+    while another process runs would keep the real-time loop waiting, so every other
+    Python thread goes one priority below the loop for the body, and back after."""
+    fake = FakeScheduler(permitted=True)
+    fake.install(monkeypatch)
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait, name="helper")
+    helper.start()
+    try:
+        receiver = threading.Thread(target=stop.wait, name="receiver")
+        receiver.start()
+        me = threading.get_native_id()
+        with rtprio.fifo_priority(30, [receiver]):
+            inside = dict(fake.policy)
+        assert inside[me] == inside[receiver.native_id] == (os.SCHED_FIFO, 30)
+        assert inside[helper.native_id] == (os.SCHED_FIFO, 29)
+        assert all(fake.policy[t] == (os.SCHED_OTHER, 0)
+                   for t in (me, receiver.native_id, helper.native_id))
+        with rtprio.fifo_priority(30, [receiver], others=False):
+            assert fake.policy[helper.native_id] == (os.SCHED_OTHER, 0)
+            assert fake.policy[receiver.native_id] == (os.SCHED_FIFO, 30)
+    finally:
+        stop.set()
+        helper.join()
+        receiver.join()
+
+
+def test_a_thread_that_ended_meanwhile_is_skipped(monkeypatch):
+    fake = FakeScheduler(permitted=True)
+    fake.install(monkeypatch)
+    real_set = fake.set
+
+    def set_or_gone(tid, policy, param):
+        if tid == 424242:
+            raise ProcessLookupError(3, "No such process")
+        real_set(tid, policy, param)
+
+    monkeypatch.setattr(os, "sched_setscheduler", set_or_gone)
+    ghost = type("Ghost", (), {"native_id": 424242, "is_alive": lambda self: True})()
+    with rtprio.fifo_priority(10, [ghost]):  # type: ignore[list-item]
+        assert fake.policy[threading.get_native_id()] == (os.SCHED_FIFO, 10)
+    assert 424242 not in fake.policy
