@@ -57,6 +57,9 @@ class RunSummary:
     sync_jitter_mean_s: float
     sync_jitter_std_s: float
     sync_jitter_max_s: float
+    #: the cycles k whose SYNC came right after skipped slots (one entry per skip, however
+    #: many slots it skipped): where in the run the loop was late by a whole period
+    skipped_before: tuple[int, ...] = ()
 
 
 def assemble_sample(drives: Sequence[Cia402Drive], k: int, t: float, q_cmd: np.ndarray,

@@ -221,6 +221,7 @@ class SyncMaster:
         n = self.n
         book = self._answers
         jitter: list[float] = []
+        skips: list[int] = []
         lost = invalid = done = 0
         missing = np.zeros(n, dtype=int)
         clipping = np.zeros(n, dtype=int)
@@ -300,6 +301,7 @@ class SyncMaster:
                 elif now - next_t >= period:
                     skipped = int((now - next_t) // period)
                     lost += skipped
+                    skips.append(k)
                     next_t += skipped * period
                 stop_if_pending()
                 cycle, late = book.open(k)
@@ -342,7 +344,7 @@ class SyncMaster:
             raise
         j = np.asarray(jitter) if jitter else np.zeros(1)
         return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),
-                          float(np.abs(j).max()))
+                          float(np.abs(j).max()), tuple(skips))
 
     def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
         """After a sample was handed out: :func:`drivers.cycle_checks.check_sample`."""
