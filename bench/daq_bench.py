@@ -19,15 +19,27 @@ scheduling priority, as a cell PC would give its recorder.
 The bus load comes from frame lengths (:mod:`daq.busload`).
 ``stale`` / ``ambig``: rows whose answer could belong to two SYNCs (invalid and flagged)
 and the answers that could (used in neither); zero on a bus that stamps wire times.
-Beside the in-process runs, ``--slcan-rates`` (default 200 Hz) runs the same over slcan on
-loopback: ``daq sim serve`` in a child process (started and always stopped here), the
-master through python-can's slcan client on ``socket://127.0.0.1:PORT``, whose frames are
-stamped on arrival (the answer book's ARRIVAL rules).
-During each run a separate process (``--probe``, at real-time priority when allowed)
-runs the empty loop and records when the machine as a whole stalled; the bench counts
-how many of the cell's lost or invalid cycles fall on such a stall. On a shared VM those
-stalls (the host throttling the guest, seen here in bursts about 100 ms apart) hit every
-process at once, and no code in a process can win those cycles back.
+``--link-rates`` (default 200 and 500 Hz) runs the same cell in its own process: ``daq sim
+serve --link`` in a child process (started and always stopped here), the master on a
+:mod:`drivers.interfaces.simlink` to it, whose frames carry their wire times as the virtual
+bus's do. Those ``link`` rows are the recorder alone, as on the cell PC where the drives are
+hardware with their own processors: every figure in them (lost, invalid, CPU) is the
+recorder's own; in the in-process rows the simulated drives share its CPU and interpreter
+lock, so part of what is lost there is the simulator's.
+``--slcan-rates`` (default 200 Hz) runs the same over slcan on loopback: ``daq sim serve``
+in a child process, the master through python-can's slcan client on
+``socket://127.0.0.1:PORT``, whose frames are stamped on arrival (the answer book's
+ARRIVAL rules).
+During each run one probe process per CPU (pinned to it, at a real-time priority above
+the recorder's when allowed: :data:`PROBE_PRIORITY`) runs the empty loop and records when
+that CPU stalled; the bench counts how many of the cell's lost or invalid cycles fall
+within :data:`PROBE_WINDOW_S` of such a stall (``at stall``) and how many do not
+(``own``). On a shared VM those stalls (the host descheduling a virtual CPU, seen here in
+bursts about 100 ms apart, on each CPU separately about half of the time) hit whatever
+runs on that CPU, and no code in a process can win those cycles back. One probe per CPU,
+because a probe sees only the stalls of the CPU it runs on; above the recorder's
+priority, because a probe the recorder could preempt would take the recorder's own
+delays for stalls of the machine.
 """
 
 from __future__ import annotations
@@ -100,9 +112,10 @@ def sim_thread_ids(sim: Any) -> set[int]:
 
 
 def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
-             slcan_url: str | None = None) -> dict[str, float]:
+             slcan_url: str | None = None, link: str | None = None) -> dict[str, float]:
     """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures.
-    ``slcan_url``: the drives are behind that slcan bridge (no simulator in here)."""
+    ``slcan_url``: the drives are behind that slcan bridge; ``link``: at the other end of
+    that simlink channel (either way no simulator in here)."""
     from daq.journal import JournalWriter
     from daq.sim_serve import make_sim_cell
     from drivers.cell import DriveCell
@@ -113,6 +126,9 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     bus = BusSpec(interface="virtual", channel=f"dynid-bench-{rate:g}", bitrate=cfg.bus.bitrate)
     if slcan_url is not None:
         bus = BusSpec(interface="slcan", channel=slcan_url, bitrate=cfg.bus.bitrate)
+    if link is not None:
+        bus = BusSpec(interface="simlink", channel=link, bitrate=cfg.bus.bitrate)
+    remote = slcan_url is not None or link is not None
     big = np.full(n, 1e3)
     guard = SetpointGuard(-big, big, big, big * 1e3, 1.0 / rate)
     n_cycles = int(seconds * rate)
@@ -127,7 +143,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     error = ""
     jpath = journal_dir / f"bench-{rate:g}.journal.arrows"
     with contextlib.ExitStack() as stack:
-        sim = None if slcan_url else stack.enter_context(make_sim_cell(cfg, bus))
+        sim = None if remote else stack.enter_context(make_sim_cell(cfg, bus))
         cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
                                              heartbeat_period_ms=cfg.heartbeat_period_ms))
         cell.RT_PRIORITY = cfg.rt_priority  # as the recorder sets it (0: unchanged)
@@ -154,12 +170,15 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         tt0 = thread_times()
         cpu0, wall0, thr0 = time.process_time(), time.perf_counter(), time.thread_time()
         skipped = 0
+        skipped_before: tuple[int, ...] = ()
         try:
             summary = cell.run(lambda k: q0, n_cycles, on_sample, rate)
-            skipped = summary.lost_cycles
+            skipped, skipped_before = summary.lost_cycles, summary.skipped_before
         except Exception as exc:  # a bench reports, it does not stop
             error = f"{type(exc).__name__}: {exc}"
         ambiguous = int(getattr(cell, "ambiguous_answers", 0))
+        # the simulator's late answers, where its drives are behind a simlink
+        late_sends = list(getattr(getattr(cell.network, "bus", None), "late_sends", ()))
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         loop_cpu = time.thread_time() - thr0
         tt1 = thread_times()
@@ -171,9 +190,22 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     # lost: SYNC slots the master skipped (late by a whole period) or never reached
     lost = skipped + (n_cycles - count if count < n_cycles else 0)
     ok = np.isfinite(ts)
-    # when each lost slot (a gap in the SYNC times) and each invalid row was handed out
-    gap_at = walls[1:][(np.diff(ts) > 1.5 / rate) & ok[1:] & ok[:-1]]
+    # when each skip and each invalid row was handed out: a skip at the hand-out of the
+    # cycle right after it, once per slot it skipped (from the gap in the SYNC times)
+    at_cycle = {int(c): i for i, c in enumerate(cycles[:count])}
+    skip_rows = [at_cycle[k] for k in skipped_before if k in at_cycle and at_cycle[k] > 0]
+    slots = [max(1, round((ts[i] - ts[i - 1]) * rate) - 1) for i in skip_rows]
+    skip_at = np.repeat(np.array([walls[i] for i in skip_rows]), slots)
     bad_at = walls[:count][~valid_rows[:count]] if count else np.zeros(0)
+    # an invalid row whose answer the simulator sent a period or more after the wire
+    # time it claims (stamped within the 2.5 periods before the row was handed out) is the
+    # simulator's loss, not the recorder's
+    late = np.array([stamp for stamp, by, _ in late_sends if by >= 1.0 / rate])
+    if late.size and bad_at.size:
+        lag = bad_at[:, None] - late[None, :]
+        by_sim = ((lag >= 0) & (lag <= 2.5 / rate)).any(axis=1)
+    else:
+        by_sim = np.zeros(bad_at.size, bool)
     period = np.diff(ts[ok])
     dev = np.abs(period - 1.0 / rate) if period.size else np.array([np.nan])
     return {
@@ -188,11 +220,12 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         "max_us": float(np.max(dev) * 1e6),
         "cpu": cpu / wall if wall > 0 else float("nan"),
         "loop_cpu": loop_cpu / wall if wall > 0 else float("nan"),
-        "rec_cpu": ((cpu - sim_cpu) / wall if wall > 0 and both and (sim_ids or slcan_url)
+        "rec_cpu": ((cpu - sim_cpu) / wall if wall > 0 and both and (sim_ids or remote)
                     else float("nan")),
         "runq": runq / wall if wall > 0 and both else float("nan"),
         "error": error,  # type: ignore[dict-item]
-        "events": np.concatenate([gap_at, bad_at]),  # type: ignore[dict-item]
+        "events": np.concatenate([skip_at, bad_at[~by_sim]]),  # type: ignore[dict-item]
+        "sim": float(by_sim.sum()),
     }
 
 
@@ -218,19 +251,25 @@ def bare_loop(rate: float, seconds: float) -> dict[str, float]:
 
 
 PROBE_WINDOW_S = 0.010  #: a lost/invalid cycle this close to a probe stall is the machine's
+#: SCHED_FIFO priority of the probes: above any ``cell.rt_priority`` a bench run uses, so
+#: the recorder never delays a probe (a probe wakes for microseconds per period)
+PROBE_PRIORITY = 90
 
 
-def probe_main(rate: float, seconds: float) -> int:
+def probe_main(rate: float, seconds: float, cpu: int | None = None) -> int:
     """The stall probe (a child process): an empty loop on absolute deadlines at ``rate``,
-    at real-time priority when allowed, so it sees only what stalls the whole machine (the
-    hypervisor, the host), not this bench's own threads. Prints JSON: its priority, how
-    many slots it missed, and every wake-up late by half a period or more (wall s, late s).
+    pinned to ``cpu`` and at real-time priority :data:`PROBE_PRIORITY` when allowed, so it
+    sees only what stalls that CPU (the hypervisor, the host), not this bench's own
+    threads. Prints JSON: its CPU and priority, how many slots it missed, and every wake-up
+    late by half a period or more (wall s, late s).
     """
     import json
 
-    prio = "SCHED_FIFO 10"
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cpu})
+    prio = f"SCHED_FIFO {PROBE_PRIORITY}"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PROBE_PRIORITY))
     except (OSError, AttributeError):
         prio = "normal"
     period = 1.0 / rate
@@ -248,49 +287,82 @@ def probe_main(rate: float, seconds: float) -> int:
             stalls.append((next_t + offset, late))
             missed += late >= period
         next_t += period
-    print(json.dumps({"priority": prio, "missed": missed, "stalls": stalls}))
+    print(json.dumps({"cpu": cpu, "priority": prio, "missed": missed, "stalls": stalls}))
     return 0
 
 
-def start_probe(rate: float, seconds: float) -> Any:
+def cpus() -> list[int | None]:
+    """The CPUs this process may run on (one probe each); [None] where unknown."""
+    if hasattr(os, "sched_getaffinity"):
+        return [*sorted(os.sched_getaffinity(0))]
+    return [None]
+
+
+def start_probe(rate: float, seconds: float) -> list[Any]:
+    """One probe process per CPU (:func:`probe_main`)."""
     import subprocess
 
-    return subprocess.Popen([sys.executable, __file__, "--probe", str(rate), str(seconds)],
-                            stdout=subprocess.PIPE, text=True)
+    return [subprocess.Popen([sys.executable, __file__, "--probe", str(rate), str(seconds),
+                              "" if c is None else str(c)],
+                             stdout=subprocess.PIPE, text=True) for c in cpus()]
 
 
-def read_probe(proc: Any) -> dict[str, Any]:
+def read_probe(procs: list[Any]) -> dict[str, Any]:
+    """The probes' results merged: ``missed`` per CPU (a list), every stall of any CPU."""
     import json
 
-    out, _ = proc.communicate(timeout=600)
-    try:
-        found: dict[str, Any] = json.loads(out)
-        return found
-    except ValueError:
-        return {"priority": "?", "missed": float("nan"), "stalls": []}
+    missed: list[float] = []
+    stalls: list[tuple[float, float]] = []
+    prio = "?"
+    for proc in procs:
+        out, _ = proc.communicate(timeout=600)
+        try:
+            found: dict[str, Any] = json.loads(out)
+        except ValueError:
+            missed.append(float("nan"))
+            continue
+        missed.append(float(found["missed"]))
+        stalls.extend((float(t), float(late)) for t, late in found["stalls"])
+        prio = str(found["priority"])
+    return {"priority": prio, "missed": missed, "stalls": sorted(stalls)}
 
 
 def at_stalls(events: np.ndarray, stalls: list[tuple[float, float]]) -> int:
-    """How many ``events`` (wall s) lie within PROBE_WINDOW_S of a probe stall."""
+    """How many ``events`` (wall s) lie within PROBE_WINDOW_S of a probe stall: of the time
+    from the probe's deadline to its late wake-up (a stall is an interval; a cycle it cost
+    is handed out after it ended)."""
     if not len(events) or not stalls:
         return 0
-    st = np.array([t for t, _ in stalls])
-    near = np.abs(events[:, None] - st[None, :]).min(axis=1) <= PROBE_WINDOW_S
+    start = np.array([t for t, _ in stalls])
+    end = start + np.array([late for _, late in stalls])
+    ev = np.asarray(events)[:, None]
+    gap = np.maximum(start[None, :] - ev, ev - end[None, :])  # <= 0 inside the stall
+    near = gap.min(axis=1) <= PROBE_WINDOW_S
     return int(near.sum())
 
 
 @contextlib.contextmanager
-def slcan_server(config: str | None, rate: float, tmp: Path) -> Any:
-    """``daq sim serve`` in a child process; yields its ``socket://`` URL; always stopped
-    (SIGTERM, then kill, by its pid)."""
+def sim_server(config: str | None, rate: float, tmp: Path, link: bool = False,
+               rt_priority: int = 0) -> Any:
+    """``daq sim serve`` (``--link``) in a child process; yields its slcan ``socket://``
+    URL (its simlink channel); always stopped (SIGTERM, then kill, by its pid).
+    ``rt_priority``: the child and every thread it starts under SCHED_FIFO at that
+    priority (0: unchanged), as hardware drives are never preempted by the PC's processes."""
     import subprocess
 
-    ready = tmp / f"serve-{rate:g}.port"
+    def realtime() -> None:  # in the child, before exec: its threads inherit the policy
+        if rt_priority:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+
+    ready = tmp / f"serve-{rate:g}-{int(link)}.port"
     cmd = [str(Path(sys.executable).parent / "daq"), "sim", "serve", "--rate", f"{rate:g}",
            "--ready-file", str(ready)]
     if config:
         cmd += ["--config", config]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    if link:
+        cmd += ["--link"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            preexec_fn=realtime if rt_priority else None)
     try:
         deadline = time.monotonic() + 30.0
         pace = threading.Event()
@@ -298,7 +370,8 @@ def slcan_server(config: str | None, rate: float, tmp: Path) -> Any:
             if proc.poll() is not None or time.monotonic() > deadline:
                 raise SystemExit(f"daq sim serve did not start (exit {proc.poll()})")
             pace.wait(0.05)
-        yield f"socket://127.0.0.1:{int(ready.read_text())}"
+        port = int(ready.read_text())
+        yield f"127.0.0.1:{port}" if link else f"socket://127.0.0.1:{port}"
     finally:
         proc.terminate()
         try:
@@ -309,19 +382,35 @@ def slcan_server(config: str | None, rate: float, tmp: Path) -> Any:
 
 
 def print_row(label: str, rate: float, r: dict[str, Any], load: float) -> None:
+    probe = "/".join(f"{m:.0f}" for m in r.get("probe", [])) or "-"
     print(f"{label:>7} {rate:>6g} {r['received']:>9.0f} {r['lost']:>6.0f} {r['invalid']:>8.0f} "
           f"{r['stale']:>6.0f} {r['ambiguous']:>6.0f} "
           f"{r['p50_us']:>11.0f} {r['p99_us']:>8.0f} {r['max_us']:>8.0f} "
           f"{100 * r['cpu']:>5.0f}% {100 * r['rec_cpu']:>4.0f}% "
           f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f} "
-          f"{r.get('probe', float('nan')):>6.0f} {r.get('at_stall', float('nan')):>8.0f}"
+          f"{probe:>9} {r.get('sim', float('nan')):>5.0f} {r.get('at_stall', float('nan')):>8.0f} "
+          f"{r.get('own', float('nan')):>5.0f}"
           + (f"  ({r['error']})" if r["error"] else ""))
+
+
+def probed_run(cfg: Any, rate: float, seconds: float, tmp: Path, **where: str) -> dict[str, Any]:
+    """:func:`run_rate` with the probes running beside it; adds ``probe`` (missed slots per
+    CPU), ``at_stall`` and ``own`` (skipped slots + invalid rows not the simulator's, near /
+    not near a probe stall)."""
+    probes = start_probe(rate, seconds + 3.0)  # covers set-up and the run
+    r: dict[str, Any] = run_rate(cfg, rate, seconds, tmp, **where)
+    pr = read_probe(probes)
+    r["probe"] = pr["missed"]
+    r["at_stall"] = at_stalls(r["events"], pr["stalls"])
+    r["own"] = len(r["events"]) - r["at_stall"]  # skipped slots and the recorder's invalid rows
+    return r
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--probe"]:
-        return probe_main(float(argv[1]), float(argv[2]))
+        cpu = int(argv[3]) if len(argv) > 3 and argv[3] else None
+        return probe_main(float(argv[1]), float(argv[2]), cpu)
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seconds", type=float, default=60.0, help="run length per rate (s)")
     p.add_argument("--rates", default="200,350,500,750,1000", help="comma-separated Hz")
@@ -329,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bus-load-only", action="store_true")
     p.add_argument("--no-baseline", action="store_true",
                    help="skip the empty-loop baseline at each rate")
+    p.add_argument("--link-rates", default="200,500",
+                   help="comma-separated Hz to run with the simulated cell in its own process "
+                        "('' for none)")
     p.add_argument("--slcan-rates", default="200",
                    help="comma-separated Hz to run over slcan on loopback too ('' for none)")
     p.add_argument("--nice", type=int, default=0,
@@ -336,8 +428,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the SYNC loop, as cell.rt_priority on a cell PC "
                         "(default: the config's)")
+    p.add_argument("--sim-rt-priority", type=int, default=None, metavar="PRIO",
+                   help="SCHED_FIFO priority of the simulated cell's process (link, slcan; "
+                        "default: 5 below the recorder's where it has one, else unchanged)")
     args = p.parse_args(argv)
-    rates = [float(r) for r in args.rates.split(",")]
+    rates = [float(r) for r in args.rates.split(",") if r.strip()]
     logging.basicConfig(level=logging.ERROR)  # the cell's "quick-stopped" at each end
     cfg = load_config(args.config, env={}, overrides={"cell.rt_priority": args.rt_priority})
     print_bus_load(len(cfg.joints), cfg.heartbeat_period_ms, rates)
@@ -356,7 +451,9 @@ def main(argv: list[str] | None = None) -> int:
             b = bare_loop(rate, args.seconds)
             print(f"{rate:>8g} {b['missed']:>7.0f} {b['p50_us']:>12.0f} {b['p99_us']:>8.0f} "
                   f"{b['max_us']:>8.0f}")
-    print(f"\nsimulated cell, {len(cfg.joints)} drives, virtual bus, {args.seconds:g} s per rate")
+    print(f"\nsimulated cell, {len(cfg.joints)} drives, {args.seconds:g} s per rate; bus "
+          "'virtual': the drives in this process; 'link': in their own process (daq sim serve "
+          "--link), the recorder alone in this one; 'slcan': in their own process behind slcan")
     print("CPU: whole process (master + simulated drives + journal) / wall time; rec: the "
           "recorder alone (all but the simulated drives' threads); loop: the SYNC master "
           "thread alone")
@@ -364,37 +461,39 @@ def main(argv: list[str] | None = None) -> int:
           "load: 1-min load average before the run")
     print("lost: SYNC slots skipped; invalid: cycles where a TPDO missed its deadline "
           "(an answer missing half a period after the next SYNC); jitter: |SYNC period - 1/rate|")
-    print("probe: slots a separate real-time process (an empty loop at the same rate) missed "
-          "during the same run, i.e. stalls of the whole machine; at stall: lost + invalid "
-          f"cycles within {PROBE_WINDOW_S * 1e3:g} ms of a probe wake-up late by half a period")
+    print("probe: slots missed by one probe per CPU (an empty loop at the same rate, pinned, at "
+          "real-time priority above the recorder's), i.e. stalls of that CPU; sim: invalid rows "
+          "whose answer the simulator (link only) sent a period or more after its stamp; at "
+          "stall: the other skips + invalid rows within "
+          f"{PROBE_WINDOW_S * 1e3:g} ms of a probe wake-up late by half a period; own: the rest, "
+          "the recorder's own losses")
     print("stale: invalid rows holding an answer that could belong to two SYNCs; ambig: "
           "such answers (used in neither)")
     print(f"{'bus':>7} {'Hz':>6} {'received':>9} {'lost':>6} {'invalid':>8} {'stale':>6} "
           f"{'ambig':>6} {'jit p50 us':>11} "
           f"{'p99 us':>8} {'max us':>8} {'CPU':>6} {'rec':>5} {'loop':>5} {'runq':>5} "
-          f"{'load':>5} {'probe':>6} {'at stall':>8}")
+          f"{'load':>5} {'probe':>9} {'sim':>5} {'at stall':>8} {'own':>5}")
+    sim_prio = args.sim_rt_priority
+    if sim_prio is None:
+        sim_prio = max(cfg.rt_priority - 5, 1) if cfg.rt_priority else 0
+    if sim_prio:
+        print(f"simulated cell processes (link, slcan) at SCHED_FIFO {sim_prio}")
     best = 0.0
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-            probe = start_probe(rate, args.seconds + 3.0)  # covers set-up and the run
-            r = run_rate(cfg, rate, args.seconds, Path(tmp))
-            pr = read_probe(probe)
-            r["probe"] = pr["missed"]
-            r["at_stall"] = at_stalls(r["events"], pr["stalls"])  # type: ignore[arg-type]
+            r = probed_run(cfg, rate, args.seconds, Path(tmp))
             print_row("virtual", rate, r, load)
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
-        slcan_rates = [float(x) for x in args.slcan_rates.split(",") if x.strip()]
-        for rate in slcan_rates:
-            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-            with slcan_server(args.config, rate, Path(tmp)) as url:
-                probe = start_probe(rate, args.seconds + 3.0)
-                r = run_rate(cfg, rate, args.seconds, Path(tmp), slcan_url=url)
-                pr = read_probe(probe)
-            r["probe"] = pr["missed"]
-            r["at_stall"] = at_stalls(r["events"], pr["stalls"])  # type: ignore[arg-type]
-            print_row("slcan", rate, r, load)
+        for label, key, rates_s in (("link", "link", args.link_rates),
+                                    ("slcan", "slcan_url", args.slcan_rates)):
+            for rate in [float(x) for x in rates_s.split(",") if x.strip()]:
+                load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+                with sim_server(args.config, rate, Path(tmp), link=label == "link",
+                                rt_priority=sim_prio) as where:
+                    r = probed_run(cfg, rate, args.seconds, Path(tmp), **{key: where})
+                print_row(label, rate, r, load)
     print(f"\nhighest rate with zero lost cycles for {args.seconds:g} s: "
           f"{best:g} Hz" if best else "\nno rate was sustained without lost cycles")
     return 0
