@@ -355,6 +355,7 @@ def sim_server(config: str | None, rate: float, tmp: Path, link: bool = False,
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
 
     ready = tmp / f"serve-{rate:g}-{int(link)}.port"
+    ready.unlink(missing_ok=True)  # a server started before wrote the same name
     cmd = [str(Path(sys.executable).parent / "daq"), "sim", "serve", "--rate", f"{rate:g}",
            "--ready-file", str(ready)]
     if config:
