@@ -65,16 +65,16 @@ from daq.config import load_config  # noqa: E402
 
 
 def print_bus_load(n: int, heartbeat_ms: float, rates: list[float]) -> None:
-    print("bus load of the PDO layout: per cycle 1 SYNC + n RPDO (6 B) + n TPDO (8 B), "
-          f"plus heartbeats every {heartbeat_ms:g} ms; n = {n}")
+    print("bus load of the PDO layout: per cycle 1 SYNC + n RPDO (6 B) + n TPDO (8 B) + the "
+          f"latch frame (4 B), plus heartbeats every {heartbeat_ms:g} ms; n = {n}")
     for stuffing in (True, False):
         tag = "worst-case bit stuffing" if stuffing else "no stuffing (nominal)"
         for bitrate in (500_000, 1_000_000):
-            b = bus_load(n, 200.0, bitrate, heartbeat_period_ms=heartbeat_ms,
+            b = bus_load(n, 200.0, bitrate, heartbeat_period_ms=heartbeat_ms, latch_bytes=4,
                          worst_case_stuffing=stuffing)
             parts = []
             for r in rates:
-                at = bus_load(n, r, bitrate, heartbeat_period_ms=heartbeat_ms,
+                at = bus_load(n, r, bitrate, heartbeat_period_ms=heartbeat_ms, latch_bytes=4,
                               worst_case_stuffing=stuffing)
                 parts.append(f"{r:g} Hz {100 * at.load:.0f} %")
             loads = ", ".join(parts)

@@ -6,9 +6,12 @@ stuffing applies to the ``34 + 8 * dlc`` bits from SOF to the end of the CRC; in
 worst case one stuff bit follows every four bits after the first, i.e.
 ``floor((34 + 8 * dlc - 1) / 4)`` extra bits.
 
-Per SYNC cycle the layout is 1 SYNC (dlc 0) + n RPDO (6 bytes: target position +
-controlword) + n TPDO (8 bytes: position + current + statusword); every drive also
-sends a 1-byte heartbeat each ``heartbeat_period_ms``.
+Per SYNC cycle the layout is 1 SYNC (dlc 0, or 1 with the SYNC counter 0x1019) + n RPDO
+(6 bytes: target position + controlword) + n TPDO (8 bytes: position + current +
+statusword) + the latch frame: one drive's TPDO2 with its 0x1013 clock (4 bytes), where
+the cell has one (``drivers.cell``: the sample's time). Every drive also sends a 1-byte
+heartbeat each ``heartbeat_period_ms``, and the master its own each
+``master_heartbeat_ms`` (``[supervision]``).
 """
 
 from __future__ import annotations
@@ -56,17 +59,27 @@ def bus_load(
     *,
     rpdo_bytes: int = 6,
     tpdo_bytes: int = 8,
+    latch_bytes: int = 0,
+    sync_counter: bool = False,
     heartbeat_period_ms: float = 50.0,
+    master_heartbeat_ms: float = 0.0,
     worst_case_stuffing: bool = True,
 ) -> BusLoad:
-    """Bus load of the recording layout (see the module docstring)."""
-    per_cycle = frame_bits(0, worst_case_stuffing=worst_case_stuffing) + n * (
-        frame_bits(rpdo_bytes, worst_case_stuffing=worst_case_stuffing)
-        + frame_bits(tpdo_bytes, worst_case_stuffing=worst_case_stuffing)
+    """Bus load of the recording layout (see the module docstring). ``latch_bytes``: the
+    latch frame's data bytes (0: no latch frame); ``master_heartbeat_ms`` 0: the master
+    sends no heartbeat."""
+    stuff = worst_case_stuffing
+    per_cycle = frame_bits(1 if sync_counter else 0, worst_case_stuffing=stuff) + n * (
+        frame_bits(rpdo_bytes, worst_case_stuffing=stuff)
+        + frame_bits(tpdo_bytes, worst_case_stuffing=stuff)
     )
+    if latch_bytes:
+        per_cycle += frame_bits(latch_bytes, worst_case_stuffing=stuff)
     hb = 0.0
+    hb_frame = frame_bits(1, worst_case_stuffing=stuff)
     if heartbeat_period_ms > 0:
-        hb_frame = frame_bits(1, worst_case_stuffing=worst_case_stuffing)
         hb = n * hb_frame * 1000.0 / heartbeat_period_ms
+    if master_heartbeat_ms > 0:
+        hb += hb_frame * 1000.0 / master_heartbeat_ms
     return BusLoad(n=n, rate_hz=rate_hz, bitrate=bitrate, bits_per_cycle=per_cycle,
                    heartbeat_bits_per_s=hb)

@@ -467,13 +467,16 @@ def load_config(
                          f"{seen_ids[supervision.master_node_id]!r}")
 
     if bus.interface != "virtual":
-        load = bus_load(len(joints), rate_hz, bus.bitrate, heartbeat_period_ms=hb_period)
+        # the latch frame is counted whether or not a drive turns out to have 0x1013: a
+        # bus limit is checked against the layout's worst case
+        load = bus_load(len(joints), rate_hz, bus.bitrate, heartbeat_period_ms=hb_period,
+                        latch_bytes=4, master_heartbeat_ms=supervision.master_heartbeat_ms)
         if rate_hz > load.max_rate_hz:
             raise cell.fail(
                 "rate_hz",
                 f"is {rate_hz:g} Hz, but {len(joints)} drives at {bus.bitrate} bit/s carry at "
-                f"most {math.floor(load.max_rate_hz)} Hz (SYNC + one RPDO and one TPDO per drive, "
-                "worst-case bit stuffing)")
+                f"most {math.floor(load.max_rate_hz)} Hz (SYNC, one RPDO and one TPDO per drive "
+                "and the latch frame, heartbeats, worst-case bit stuffing)")
 
     return CellConfig(
         path=file,

@@ -26,3 +26,13 @@ def test_layout_load_six_drives() -> None:
     assert half.max_rate_hz < b.max_rate_hz / 2
     nominal = bus_load(6, 200.0, 1_000_000, worst_case_stuffing=False)
     assert 760 < nominal.max_rate_hz < 780
+
+
+def test_latch_frame_counter_and_master_heartbeat_count() -> None:
+    base = bus_load(6, 200.0, 1_000_000, heartbeat_period_ms=50)
+    cell = bus_load(6, 200.0, 1_000_000, heartbeat_period_ms=50, latch_bytes=4,
+                    sync_counter=True, master_heartbeat_ms=20)
+    # a 4-byte TPDO (47 + 32 + 16 stuff bits) and the counter byte in the SYNC (8 + 2)
+    assert cell.bits_per_cycle == base.bits_per_cycle + 95 + 10
+    assert cell.heartbeat_bits_per_s == pytest.approx(base.heartbeat_bits_per_s + 65 * 50)
+    assert 590 < cell.max_rate_hz < base.max_rate_hz

@@ -137,10 +137,11 @@ def test_path_override_relative_to_working_folder(cfg_dir: Path, tmp_path: Path,
         load_config(cfg_dir / "cell.toml", env={}, overrides={"robot.urdf": "missing.urdf"})
 
 
-@pytest.mark.parametrize(("bitrate", "limit"), [(1_000_000, 638), (500_000, 316)])
+@pytest.mark.parametrize(("bitrate", "limit"), [(1_000_000, 599), (500_000, 296)])
 def test_rate_above_what_the_bus_carries_is_refused(cfg_dir: Path, bitrate: int,
                                                     limit: int) -> None:
-    # daq/busload.py: six drives carry at most ~638 Hz at 1 Mbit/s, ~316 Hz at 500 kbit/s
+    # daq/busload.py: six drives, the latch frame and the master's heartbeat carry at most
+    # ~599 Hz at 1 Mbit/s, ~296 Hz at 500 kbit/s (638 / 316 without the latch frame)
     over = {"bus.interface": "socketcan", "bus.bitrate": bitrate}
     load_config(cfg_dir / "cell.toml", env={}, overrides={**over, "cell.rate_hz": limit - 1})
     with pytest.raises(ConfigError) as e:
