@@ -12,7 +12,7 @@ waiting until the kernel gives that thread its CPU back, several milliseconds on
 machine (measured with ``bench/daq_bench.py``: such cycles were most of the recorder's own
 losses at 500 Hz). Under SCHED_FIFO no normal process preempts them; one lower, they
 never delay the loop while it is runnable itself. Threads started during the body inherit
-their creator's policy (Linux).
+their creator's policy (Linux); at the end they get the loop thread's original one.
 Where the system does not permit it (no ``CAP_SYS_NICE``, no rtprio limit, not Linux),
 :func:`check_permitted` says so in one sentence, before any drive is enabled.
 """
@@ -76,6 +76,13 @@ def _restore(saved: Sequence[tuple[int, int, int]]) -> None:
             log.debug("cannot restore the scheduling of thread %d: %s", tid, exc)
 
 
+def _is_fifo(tid: int) -> bool:
+    try:
+        return os.sched_getscheduler(tid) == os.SCHED_FIFO
+    except OSError:
+        return False
+
+
 def check_permitted(priority: int) -> None:
     """Raise :class:`ConfigurationError` (one sentence) unless SCHED_FIFO at ``priority`` can
     be set; changes nothing. 0: nothing to check."""
@@ -110,7 +117,13 @@ def fifo_priority(priority: int, threads: Sequence[threading.Thread] = (),
         _restore(saved)
         raise
     log.info("SCHED_FIFO priority %d for threads %s, %d for %s", priority, tids, lower, rest)
+    known = {tid for tid, _, _ in saved}
     try:
         yield
     finally:
         _restore(saved)
+        # threads started during the body inherited their creator's policy (a receive
+        # thread restarted by the loop): they get the loop thread's own back
+        _, policy, prio = saved[0]
+        born = [t for t in _native_ids(threading.enumerate()) if t not in known]
+        _restore([(tid, policy, prio) for tid in born if _is_fifo(tid)])

@@ -10,8 +10,11 @@ when they arrive a little after it (:attr:`SyncMaster.EARLY_FRACTION`,
 :attr:`SyncMaster.LATE_FRACTION`). Each sample handed out is checked
 (:mod:`drivers.cycle_checks`); any fault ends in a quick stop of every drive
 (:mod:`drivers.stopping`) and the matching :class:`~drivers.errors.DriveError`, after the
-samples received so far were handed out. canopen's notifier thread only stores frames and
-sets events; ``on_sample`` runs in the caller's thread.
+samples received so far were handed out. During the cycles the loop thread itself reads
+the bus whenever it waits (:mod:`drivers.loop_receive`, :attr:`SyncMaster.RECEIVE_IN_LOOP`):
+no receive thread competes with it for the interpreter lock; canopen's notifier thread
+reads it again for the controlled stop at the end. ``on_sample`` runs in the caller's
+thread.
 
 :class:`SyncMaster` is a base class of :class:`drivers.cell.DriveCell` and works on its
 state (declared below for the type checker); it is not used on its own.
@@ -46,6 +49,7 @@ from drivers.errors import (
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
 from drivers.interfaces.candump import LoggedNetwork
+from drivers.loop_receive import LoopReceiver
 from drivers.realtime import realtime_interpreter
 from drivers.rtprio import fifo_priority
 from drivers.supervision import MasterWatch
@@ -80,6 +84,9 @@ class SyncMaster:
     #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
     #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
     RT_PRIORITY: int = 0
+    #: the loop thread reads the bus itself during the cycles instead of canopen's notifier
+    #: thread (:mod:`drivers.loop_receive`: no interpreter-lock hand-offs on every frame sent)
+    RECEIVE_IN_LOOP: bool = True
 
     if TYPE_CHECKING:  # DriveCell's state and methods the loop works with
         drives: list[Cia402Drive]
@@ -232,6 +239,20 @@ class SyncMaster:
         next_t = time.perf_counter() + period
         handing_out = False  # an exception from in there must not hand out again
         stall = self.master_stall
+        rx = LoopReceiver(self.network, self._wake) if self.RECEIVE_IN_LOOP else None
+
+        def wait_until(until: float) -> None:
+            """Until the next slot (or a stop / fault from another thread)."""
+            if rx is not None and rx.active:
+                rx.wait(until)
+            else:
+                self._wake.wait(max(0.0, until - time.perf_counter()))
+
+        def wait_for(c: CycleAnswers, until: float) -> bool:
+            """Until every drive answered cycle ``c`` (True) or ``until``."""
+            if rx is not None and rx.active:
+                return rx.wait(until, lambda: c.complete)
+            return book.wait(c, until - time.perf_counter())
 
         def hand_out(c: CycleAnswers) -> None:
             nonlocal done, invalid, missing, clipping, prev_cmd, handing_out
@@ -276,7 +297,7 @@ class SyncMaster:
         def flush(until: float) -> None:
             """Hand out every open cycle, waiting for its answers until ``until``."""
             for c in book.open_cycles():
-                book.wait(c, until - time.perf_counter())
+                wait_for(c, until)
                 hand_out(c)
 
         def stop_if_pending() -> None:
@@ -289,6 +310,8 @@ class SyncMaster:
                 self._raise_pending()
 
         try:
+            if rx is not None:
+                rx.__enter__()
             stop_if_pending()
             q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
             next_t = time.perf_counter() + period
@@ -297,7 +320,7 @@ class SyncMaster:
                     time.sleep(pause)  # the injected fault: the master is late
                 now = time.perf_counter()
                 if now < next_t:
-                    self._wake.wait(next_t - now)
+                    wait_until(next_t)
                 elif now - next_t >= period:
                     skipped = int((now - next_t) // period)
                     lost += skipped
@@ -315,15 +338,17 @@ class SyncMaster:
                 cycle.q_cmd, cycle.t_sync = q_next, t_sync
                 q_next = None
                 if late is not None:
-                    book.wait(late, t_sync + self.LATE_FRACTION * period - time.perf_counter())
+                    wait_for(late, t_sync + self.LATE_FRACTION * period)
                     hand_out(late)
-                if book.wait(cycle, t_sync + self.EARLY_FRACTION * period - time.perf_counter()):
+                if wait_for(cycle, t_sync + self.EARLY_FRACTION * period):
                     hand_out(cycle)
                 next_t += period
                 if k + 1 < n_cycles:
                     q_next = self._command(setpoints, k + 1)
             # the last cycle: as if a next SYNC had gone out at its slot
             flush(next_t + self.LATE_FRACTION * period)
+            if rx is not None:
+                rx.resume()  # the controlled stop waits on statuswords and SDO answers
             # the loop ends, and with it the master heartbeat: stop the drives now, in order,
             # before their consumer heartbeat runs out
             self.quick_stop_all(fault=False)
@@ -335,6 +360,8 @@ class SyncMaster:
                     flush(next_t)
                 except Exception as late_exc:  # stopping anyway: the first cause is raised
                     log.error("the last cycle could not be handed out: %s", late_exc)
+            if rx is not None:
+                rx.resume()
             book.close_all()
             if isinstance(exc, KeyboardInterrupt):
                 self.quick_stop_all()

@@ -125,3 +125,21 @@ def test_a_thread_that_ended_meanwhile_is_skipped(monkeypatch):
     with rtprio.fifo_priority(10, [ghost]):  # type: ignore[list-item]
         assert fake.policy[threading.get_native_id()] == (os.SCHED_FIFO, 10)
     assert 424242 not in fake.policy
+
+
+def test_a_thread_started_in_the_body_gets_the_original_policy_back(monkeypatch):
+    """A receive thread the loop restarts inherits SCHED_FIFO from it (Linux); when the
+    body ends it must not stay real-time."""
+    fake = FakeScheduler(permitted=True)
+    fake.install(monkeypatch)
+    stop = threading.Event()
+    with rtprio.fifo_priority(30):
+        born = threading.Thread(target=stop.wait, name="born")
+        born.start()
+        fake.policy[born.native_id] = (os.SCHED_FIFO, 30)  # inherited from its creator
+    try:
+        assert fake.policy[born.native_id] == (os.SCHED_OTHER, 0)
+        assert fake.policy[threading.get_native_id()] == (os.SCHED_OTHER, 0)
+    finally:
+        stop.set()
+        born.join()
