@@ -1,10 +1,9 @@
-"""The recording journal: every SYNC cycle on disk as soon as it arrives.
+"""The recording journal's writer: every SYNC cycle on disk as soon as it arrives.
 
-A journal is one Arrow IPC *stream* file (``<out>.journal.arrows``). Its schema
-message comes first and carries the JSON header under the schema metadata key
-``dynid.journal`` (format :data:`JOURNAL_FORMAT`, joint names, rate, and the
-session metadata the recorder will write); then record batches of
-:attr:`JournalWriter.BATCH_SECONDS` of samples each follow.
+The format (one Arrow IPC stream file ``<out>.journal.arrows``, its header, columns and
+markers) is :mod:`daq.journal_format`; reading a journal, also a cut one, is
+:mod:`daq.journal_read`. This module re-exports both, so ``from daq.journal import X``
+works for every journal name.
 
 The journal is valid from its first byte on disk: the header (schema and one empty
 record batch: pyarrow's stream writer writes the schema only with the first batch)
@@ -17,15 +16,6 @@ dies during the final write is recovered with the reason it really stopped for. 
 and ``os.fsync``-ed at least every :attr:`JournalWriter.FSYNC_PERIOD_S`, so a
 crash, a kill or a power loss loses at most the last second; :func:`read_journal`
 reads every complete batch of a file cut anywhere.
-
-Columns (``i`` = 1..n): ``cycle`` (int64, SYNC counter), ``t_master`` (float64, s,
-the master's clock as the drive cell reports it), ``phase`` (int8, :class:`Phase`),
-``valid`` (bool), ``q_cmd{i}``, ``q{i}``, ``cur{i}``, ``tau{i}`` (float64, SI, NaN
-when missing), ``enc{i}`` (int64, null when missing), ``status{i}`` (uint16, null
-when missing); then ``t_latch`` (float64, s, the drives' own latch time, NaN when the
-cell has none), ``t_bus`` (float64, s, the SYNC's echo stamp, NaN without
-echoes) and the row flags ``stale`` and ``clipped`` (bool; False for samples
-that lack them).
 
 Writing happens on a daemon thread: :meth:`JournalWriter.append` never touches the disk,
 so the SYNC loop never waits for it. It collects the cycles of one record batch in a list
@@ -48,7 +38,6 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
-from enum import IntEnum
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -57,12 +46,27 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 
 from daq.errors import JournalError, RecordingError
+from daq.journal_format import (
+    END_KEY,
+    FLOAT_FIELDS,
+    HEADER_KEY,
+    JOURNAL_FORMAT,
+    JOURNAL_SUFFIX,
+    ROW_FLAGS,
+    ROW_FLOATS,
+    START_KEY,
+    Phase,
+    journal_path,
+    journal_schema,
+)
+from daq.journal_read import JournalContents, journal_in_use, read_journal
 from ident.atomic import fsync_dir as _fsync_dir
 
 __all__ = [
     "END_KEY",
     "HEADER_KEY",
     "JOURNAL_FORMAT",
+    "JOURNAL_SUFFIX",
     "START_KEY",
     "JournalContents",
     "JournalWriter",
@@ -75,28 +79,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-JOURNAL_FORMAT = "dynid.journal/1"
-HEADER_KEY = b"dynid.journal"
-#: custom metadata key of the end marker batch (see the module docstring)
-END_KEY = "dynid.journal.end"
-#: custom metadata key of the start marker: what the recorder learnt after the header was
-#: written (the drives' time source, the planned cycles), before the first SYNC
-START_KEY = "dynid.journal.start"
-JOURNAL_SUFFIX = ".journal.arrows"
-
-FLOAT_FIELDS = ("q_cmd", "q", "cur", "tau")
-#: per-row extras after the joint columns: float (NaN when a sample lacks it), bool flags
-ROW_FLOATS = ("t_latch", "t_bus")
-ROW_FLAGS = ("stale", "clipped")
-
-
-class Phase(IntEnum):
-    """Which part of the setpoint stream a cycle belongs to."""
-
-    APPROACH = 0
-    TRAJECTORY = 1
-    REST = 2
 
 
 class SampleLike(Protocol):
@@ -112,31 +94,6 @@ class SampleLike(Protocol):
     status: Any
     valid: Any
 
-
-def journal_path(out: str | os.PathLike[str]) -> Path:
-    """``session.parquet`` -> ``session.parquet.journal.arrows`` (same folder)."""
-    out = Path(out)
-    return out.with_name(out.name + JOURNAL_SUFFIX)
-
-
-def journal_schema(n_joints: int, header: dict[str, Any]) -> pa.Schema:
-    """Schema of a journal of ``n_joints`` joints, carrying ``header`` as JSON."""
-    fields: list[pa.Field] = [
-        pa.field("cycle", pa.int64(), nullable=False),
-        pa.field("t_master", pa.float64()),
-        pa.field("phase", pa.int8(), nullable=False),
-        pa.field("valid", pa.bool_(), nullable=False),
-    ]
-    for i in range(1, n_joints + 1):
-        fields += [pa.field(f"{name}{i}", pa.float64()) for name in FLOAT_FIELDS]
-        fields.append(pa.field(f"enc{i}", pa.int64()))
-        fields.append(pa.field(f"status{i}", pa.uint16()))
-    fields += [pa.field(name, pa.float64()) for name in ROW_FLOATS]
-    fields += [pa.field(name, pa.bool_(), nullable=False) for name in ROW_FLAGS]
-    head = dict(header)
-    head.setdefault("format", JOURNAL_FORMAT)
-    head["n_joints"] = n_joints
-    return pa.schema(fields, metadata={HEADER_KEY: json.dumps(head).encode()})
 
 
 class _Buffer:
@@ -430,104 +387,6 @@ class JournalWriter:
             with contextlib.suppress(OSError):
                 self._fh.close()
 
-
-# ----------------------------------------------------------------------------- reading
-
-
-@dataclass(frozen=True)
-class JournalContents:
-    """What :func:`read_journal` found: the header, the rows of every complete batch."""
-
-    path: Path
-    header: dict[str, Any]
-    table: pa.Table
-    complete: bool  # no cut batch found (a stream cut between batches also reads as complete)
-    #: the end marker (``stop_reason``, ``stop_detail``, ...) of a recording that ended
-    #: before its session was written; ``None`` when the journal was cut before it
-    end: dict[str, Any] | None = None
-    #: the start marker (``t_source``, ``n_cycles_planned``), written before the first SYNC
-    start: dict[str, Any] | None = None
-
-    @property
-    def n_joints(self) -> int:
-        return int(self.header["n_joints"])
-
-
-def journal_in_use(path: str | os.PathLike[str]) -> bool:
-    """True when a live :class:`JournalWriter` (any process) still holds ``path``."""
-    try:
-        with open(path, "rb") as fh:
-            try:
-                fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
-            except BlockingIOError:
-                return True
-            except OSError:  # a file system without locks: cannot tell
-                return False
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
-    except OSError:
-        return False
-    return False
-
-
-def read_journal(path: str | os.PathLike[str]) -> JournalContents:
-    """Read a journal, keeping every complete record batch of a file cut anywhere.
-
-    Raises :class:`JournalError` when not even the schema/header can be read.
-    """
-    path = Path(path)
-    try:
-        fh = open(path, "rb")  # noqa: SIM115
-    except OSError as exc:
-        raise JournalError(f"{path}: cannot open the journal ({exc.strerror}).") from exc
-    with fh:
-        try:
-            reader = ipc.open_stream(fh)
-            schema = reader.schema
-        except (pa.ArrowException, OSError, EOFError, ValueError) as exc:
-            raise JournalError(
-                f"{path}: not a dynid journal or cut before its header was complete."
-            ) from exc
-        meta = schema.metadata or {}
-        if HEADER_KEY not in meta:
-            raise JournalError(f"{path}: Arrow stream without a '{HEADER_KEY.decode()}' header.")
-        try:
-            header = json.loads(meta[HEADER_KEY])
-        except ValueError as exc:
-            raise JournalError(f"{path}: journal header is not valid JSON.") from exc
-        if not isinstance(header, dict) or header.get("format") != JOURNAL_FORMAT:
-            raise JournalError(f"{path}: journal header is not '{JOURNAL_FORMAT}'.")
-        batches: list[pa.RecordBatch] = []
-        complete = False
-        end: dict[str, Any] | None = None
-        start: dict[str, Any] | None = None
-        while True:
-            try:
-                batch, custom = reader.read_next_batch_with_custom_metadata()
-            except StopIteration:
-                complete = True
-                break
-            except (pa.ArrowException, OSError, EOFError, ValueError) as exc:
-                log.warning("journal %s: stops after %d complete batches (%s)",
-                            path, len(batches), exc)
-                break
-            batches.append(batch)
-            if custom is not None and END_KEY.encode() in custom:
-                end = _end_marker(custom[END_KEY.encode()])
-            if custom is not None and START_KEY.encode() in custom:
-                start = _end_marker(custom[START_KEY.encode()])
-    table = pa.Table.from_batches(batches, schema=schema)
-    return JournalContents(path=path, header=header, table=table, complete=complete, end=end,
-                           start=start)
-
-
-def _end_marker(raw: bytes) -> dict[str, Any] | None:
-    """A marker's JSON object (``None``, with a warning, when it is not one)."""
-    try:
-        marker = json.loads(raw)
-    except ValueError:
-        log.warning("journal marker is not valid JSON; ignored")
-        return None
-    return marker if isinstance(marker, dict) else None
 
 
 def _link_exclusive(tmp: Path, path: Path) -> None:
