@@ -16,7 +16,9 @@ Steps, per segment (a run of valid samples with no gap longer than
 5. keep every ``decimate``-th sample.
 
 The stages are the free functions of :mod:`ident.filters` (tested there against noise
-and known signals). The raw file is never altered. Every setting used, including the
+and known signals); the derived settings (nominal period, cutoff from the trajectory's
+bandwidth, trim) are :mod:`ident.cutoff`, the friction columns built on the grid
+:mod:`ident.friction_columns`. The raw file is never altered. Every setting used, including the
 derived ones, is returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
 
 The input may be a :class:`ident.session.Session` in memory or a
@@ -29,30 +31,23 @@ default cutoff on at most :data:`ident.session_stats.SPECTRUM_POINTS` grid sampl
 from __future__ import annotations
 
 import itertools
-import json
 import logging
 import math
-import re
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
-from pathlib import Path
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ident import filters
 from ident.config import PreprocessSettings
+from ident.cutoff import cutoff_source, nominal_period, resolve_settings, trajectory_bandwidth_hz
 from ident.errors import ConfigError, SessionError
 from ident.friction import HOLD_WINDOW_S, coulomb_sign, position_held
+from ident.friction_columns import coulomb_column, sign_text
 from ident.session import min_samples
 from ident.session_scan import scan_session
-from ident.session_stats import (
-    SessionData,
-    segment_bounds,
-    valid_diffs,
-    velocity_bandwidth_hz,
-)
-from ident.session_stats import median as median_of
+from ident.session_stats import SessionData, segment_bounds
 
 __all__ = [
     "CHUNK",
@@ -100,19 +95,6 @@ class Prepared:
         return int(self.t.shape[0])
 
 
-def nominal_period(session: SessionData) -> float:
-    """Nominal sample interval (s): the metadata's ``rate_hz`` when it agrees within 5 %
-    with the median interval between consecutive valid samples, else that median."""
-    count = session.valid_samples - 1
-    if count < 1:
-        raise SessionError(f"{session.path}: fewer than two valid samples.")
-    median = median_of(lambda: valid_diffs(session), count)
-    rate = session.meta.get("rate_hz")
-    if isinstance(rate, int | float) and rate > 0 and abs(1.0 / rate - median) < 0.05 * median:
-        return 1.0 / float(rate)
-    return median
-
-
 def segments_of(t: np.ndarray, period: float, max_gap_periods: float) -> list[slice]:
     """Split sorted times at gaps longer than ``max_gap_periods`` periods."""
     if t.shape[0] == 0:
@@ -122,108 +104,8 @@ def segments_of(t: np.ndarray, period: float, max_gap_periods: float) -> list[sl
     return [slice(a, b) for a, b in itertools.pairwise(bounds) if b > a]
 
 
-_ORDER_KEYS = ("order", "harmonics", "n_harmonics")
-_HZ_KEYS = ("base_frequency_hz", "base_hz", "f0_hz", "fundamental_hz", "freq_hz")
-_RAD_KEYS = ("base_frequency_rad_s", "wf", "omega_f", "base_omega")
-
-
-def _trajectory_file(traj: dict[str, Any], folder: Path | None) -> dict[str, Any]:
-    """The trajectory file the metadata names, if it lies in ``folder`` and is JSON."""
-    name = traj.get("file")
-    if folder is None or not isinstance(name, str) or not name:
-        return {}
-    path = folder / Path(name).name
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
-
-
-def trajectory_bandwidth_hz(meta: dict[str, Any], folder: Path | None = None) -> float | None:
-    """Highest harmonic of the session's trajectory (order × base frequency, Hz), if known.
-
-    Read from the metadata's ``trajectory`` object, or from the trajectory file it
-    names when that file lies in ``folder`` (the session's folder).
-    """
-    traj = meta.get("trajectory")
-    if not isinstance(traj, dict):
-        return None
-    for source in (traj, {**_trajectory_file(traj, folder), **traj}):
-        band = _bandwidth(source)
-        if band is not None:
-            return band
-    return None
-
-
-def _bandwidth(traj: dict[str, Any]) -> float | None:
-    order = next((traj[k] for k in _ORDER_KEYS if isinstance(traj.get(k), int | float)), None)
-    if order is None and isinstance(traj.get("kind"), str):
-        m = re.fullmatch(r"fourier(\d+)", traj["kind"])
-        order = int(m.group(1)) if m else None
-    f0 = next((float(traj[k]) for k in _HZ_KEYS if isinstance(traj.get(k), int | float)), None)
-    if f0 is None:
-        w = next((float(traj[k]) for k in _RAD_KEYS if isinstance(traj.get(k), int | float)), None)
-        f0 = w / (2 * math.pi) if w is not None else None
-    if order is None or f0 is None or not (order > 0 and f0 > 0):
-        return None
-    return float(order) * f0
-
-
-def resolve_settings(session: SessionData, settings: PreprocessSettings,
-                     period: float | None = None) -> PreprocessSettings:
-    """Settings with every derived value (rate, cutoff, trim) filled in for this session.
-
-    ``period``: the session's :func:`nominal_period` when already known.
-    """
-    period = nominal_period(session) if period is None else period
-    rate = settings.rate_hz or 1.0 / period
-    nyq = rate / 2.0 / settings.decimate
-    cutoff = settings.cutoff_hz
-    if cutoff is None:
-        band = trajectory_bandwidth_hz(session.meta, session.path.parent)
-        if band is None:
-            band = velocity_bandwidth_hz(session, rate, settings.energy_fraction)
-        cutoff = min(settings.bandwidth_factor * band, settings.max_cutoff_fraction * nyq)
-    elif cutoff >= nyq:
-        raise ConfigError(
-            f"cutoff {cutoff:g} Hz is not below the Nyquist rate {nyq:g} Hz of "
-            f"{session.path.name} (sampled at {rate:g} Hz, decimated by {settings.decimate})."
-        )
-    trim = settings.trim_s
-    if trim is None:
-        trim = settings.settle_cycles / cutoff + 2.0 / rate
-    return replace(settings, rate_hz=float(rate), cutoff_hz=float(cutoff), trim_s=float(trim))
-
-
 def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return filters.resample(t, x, grid)
-
-
-def _coulomb(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool,
-             kind: str = "sign", v0: float = 0.0, absolute: bool = False,
-             vs: float | None = None, held: np.ndarray | None = None) -> np.ndarray:
-    """The Coulomb regressor ``sign(dq)`` on the grid, treated exactly like tau.
-
-    When the samples were resampled, the measured torque's friction steps were seen
-    at the true sample times ``ts`` and then spline-resampled; so ``sign(dq)`` is
-    taken at ``ts`` too and resampled by the same spline (parallel resampling),
-    otherwise a step smeared by the resampling would bias the estimate.
-    ``held``: where the recorded position has held (:func:`ident.friction.position_held`)
-    at ``ts``; the threshold sign is 0 only there.
-    """
-    def fn(v: np.ndarray) -> np.ndarray:
-        sg = coulomb_sign(v, kind, v0, held)
-        if vs is not None:  # the Stribeck column
-            return sg * np.exp(-((v / vs) ** 2))
-        return np.abs(sg) if absolute else sg
-
-    if not resampled:
-        return fn(dqf)
-    from scipy.interpolate import CubicSpline
-
-    dq_at_samples = CubicSpline(grid, dqf, axis=0)(ts)
-    return _resample(ts, fn(dq_at_samples), grid)
 
 
 #: Samples per preprocessed block (see :meth:`PrepPlan.chunks`).
@@ -375,8 +257,8 @@ class PrepPlan:
                     ddqf = derivative(dqf, period)
                     if s.filter_coulomb:
                         sgn, sgn_abs = (
-                            lowpass(_coulomb(grid, dqf, ts, resampled=not seg.uniform,
-                                             kind=kind, v0=v0, absolute=ab, held=held),
+                            lowpass(coulomb_column(grid, dqf, ts, resampled=not seg.uniform,
+                                                   kind=kind, v0=v0, absolute=ab, held=held),
                                     sos, padlen=padlen)
                             for ab in (False, True))
                     else:
@@ -386,8 +268,8 @@ class PrepPlan:
                         sgn = coulomb_sign(dqf, kind, v0, held if seg.uniform else held_g)
                         sgn_abs = np.abs(sgn)
                     if vs_all is not None:
-                        raw_str = _coulomb(grid, dqf, ts, resampled=not seg.uniform, kind=kind,
-                                           v0=v0, vs=vs_all[j], held=held)
+                        raw_str = coulomb_column(grid, dqf, ts, resampled=not seg.uniform,
+                                                 kind=kind, v0=v0, vs=vs_all[j], held=held)
                         out["str"][:, j] = (lowpass(raw_str, sos, padlen=padlen)
                                             if s.filter_coulomb else raw_str)[keep]
                     tauf = lowpass(on_grid(buf.tau[raw, j]), sos, padlen=padlen)
@@ -492,14 +374,14 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
         "resample": "cubic spline onto a uniform grid" if resampled else "none (uniform samples)",
         "max_gap_periods": s.max_gap_periods,
         "coulomb_regressor": (
-            f"{_sign_text(s)} low-pass filtered like tau (parallel filtering)"
+            f"{sign_text(s)} low-pass filtered like tau (parallel filtering)"
             if s.filter_coulomb
-            else _sign_text(s)
+            else sign_text(s)
         ),
         "segments": len(plan),
         "samples_used": used,
         "valid_rows": session.valid_samples,
-        "cutoff_source": _cutoff_source(session, given, s),
+        "cutoff_source": cutoff_source(session, given, s),
         "time_base": scan.time_base,
     }
     for note in notes:
@@ -549,30 +431,4 @@ def preprocess(
         notes=plan.notes,
         coulomb_abs=arr["coulomb_abs"],
         stribeck=arr.get("stribeck"),
-    )
-
-
-def _sign_text(s: PreprocessSettings) -> str:
-    if s.coulomb_sign == "tanh":
-        return f"tanh(dq/{s.coulomb_v0:g})"
-    if s.coulomb_sign == "threshold":
-        return (f"sign(dq), 0 at standstill: |dq| < {s.coulomb_v0:g} rad/s where the "
-                f"recorded position has held for {HOLD_WINDOW_S:g} s")
-    return "sign(dq)"
-
-
-def _cutoff_source(
-    session: SessionData, settings: PreprocessSettings, used: PreprocessSettings
-) -> str:
-    if settings.cutoff_hz is not None:
-        return "given"
-    assert used.rate_hz is not None and used.cutoff_hz is not None
-    cap = settings.max_cutoff_fraction * used.rate_hz / 2.0 / settings.decimate
-    if math.isclose(used.cutoff_hz, cap):
-        return f"capped at {settings.max_cutoff_fraction:.0%} of the (decimated) Nyquist rate"
-    if trajectory_bandwidth_hz(session.meta, session.path.parent) is not None:
-        return f"{settings.bandwidth_factor:g} x trajectory order x base frequency (metadata)"
-    return (
-        f"{settings.bandwidth_factor:g} x frequency holding {settings.energy_fraction:.0%} "
-        "of the velocity spectrum"
     )
