@@ -45,6 +45,15 @@ class CycleSample:
     stale: bool = False
     #: a drive's current / torque reading sat at its clipping limit in this cycle
     clipped: bool = False
+    #: index of the setpoint in force at this SYNC (the lowest over the drives) where it
+    #: is not ``cycle``: with the SYNC produced by the bus a late master leaves setpoints
+    #: held for several SYNCs (:mod:`drivers.sync_echo_loop`); None: it is ``cycle``
+    setpoint: int | None = None
+
+    @property
+    def setpoint_index(self) -> int:
+        """Index of the setpoint in force at this SYNC (``setpoint``, else ``cycle``)."""
+        return self.cycle if self.setpoint is None else self.setpoint
 
 
 @dataclass(frozen=True)
@@ -57,6 +66,10 @@ class RunSummary:
     sync_jitter_mean_s: float
     sync_jitter_std_s: float
     sync_jitter_max_s: float
+    #: SYNCs at which some drive held the previous setpoint because the master had not
+    #: written the next one in time (SYNC produced by the bus only; the loop-produced SYNC
+    #: waits for its setpoint instead)
+    held_setpoints: int = 0
 
 
 def assemble_sample(drives: Sequence[Cia402Drive], k: int, t: float, q_cmd: np.ndarray,

@@ -19,9 +19,7 @@ state (declared below for the type checker); it is not used on its own.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -30,11 +28,12 @@ from typing import TYPE_CHECKING
 import can
 import numpy as np
 
-from drivers.answers import AnswerBook, CycleAnswers
+from drivers.answers import AnswerBook
 from drivers.bushealth import BusHealth
 from drivers.cia402 import Cia402Drive, Controlword
 from drivers.cycle_checks import check_clipping, check_sample
-from drivers.cycle_sample import CycleSample, LatchClock, RunSummary, assemble_sample
+from drivers.cycle_handout import HandOut
+from drivers.cycle_sample import CycleSample, LatchClock, RunSummary
 from drivers.errors import (
     BusError,
     ConfigurationError,
@@ -218,59 +217,13 @@ class SyncMaster:
         # drive, adapter or receive thread late by a fraction of the period on a loaded
         # machine so costs no row, and the master holds no lock or GIL meanwhile.
         assert self._watchdog is not None
-        n = self.n
         book = self._answers
         jitter: list[float] = []
-        lost = invalid = done = 0
-        missing = np.zeros(n, dtype=int)
-        clipping = np.zeros(n, dtype=int)
-        prev_cmd = self.guard.last
-        t_first = 0.0
-        bus_first: float | None = None
-        latch_first: int | None = None
+        lost = 0
         next_t = time.perf_counter() + period
-        handing_out = False  # an exception from in there must not hand out again
         stall = self.master_stall
-
-        def hand_out(c: CycleAnswers) -> None:
-            nonlocal done, invalid, missing, clipping, prev_cmd, handing_out
-            nonlocal latch_first, bus_first
-            got = book.close(c)
-            handing_out = True
-            q_cmd = c.q_cmd
-            assert q_cmd is not None
-            t_latch = math.nan
-            if self._latch_drive is not None:
-                raw = got.pop()
-                if raw is not None:
-                    us = self._latch_clock.unwrap(int(raw))
-                    if latch_first is None:
-                        latch_first = us
-                    t_latch = (us - latch_first) * 1e-6
-            t_bus = math.nan
-            if c.bus_t is not None:
-                if bus_first is None:
-                    bus_first = c.bus_t
-                t_bus = c.bus_t - bus_first
-            sample = assemble_sample(self.drives, c.k, c.t_sync - t_first, q_cmd, got, t_latch,
-                                     t_bus, c.any_stale)
-            done += 1
-            invalid += not sample.valid
-            missing = np.where([g is None for g in got], missing + 1, 0)
-            clipping = np.where([g is not None and d.clipped(g)
-                                 for d, g in zip(self.drives, got, strict=True)],
-                                clipping + 1, 0)
-            if clipping.any():
-                sample = dataclasses.replace(sample, clipped=True)
-            on_sample(sample)
-            self._check_alive()  # a hook that blocked past the drives' patience ends it
-            self._watchdog.check()  # type: ignore[union-attr]
-            self._check(sample, prev_cmd, missing)
-            check_clipping(self.drives, clipping, self.MAX_CLIPPED_CYCLES)
-            prev_cmd = q_cmd
-            if progress is not None:
-                progress(c.k + 1, n_cycles)
-            handing_out = False
+        hand_out = HandOut(book, self.drives, self._latch_drive, self._latch_clock, on_sample,
+                           self._check_handed_out, self.guard.last, progress, n_cycles)
 
         def flush(until: float) -> None:
             """Hand out every open cycle, waiting for its answers until ``until``."""
@@ -309,7 +262,7 @@ class SyncMaster:
                 self._health.poll(t_sync)  # type: ignore[union-attr]
                 jitter.append(t_sync - next_t)
                 if k == 0:
-                    t_first = t_sync
+                    hand_out.t_first = t_sync
                 cycle.q_cmd, cycle.t_sync = q_next, t_sync
                 q_next = None
                 if late is not None:
@@ -328,7 +281,7 @@ class SyncMaster:
             self._let_ramps_finish()
         except BaseException as exc:
             # Ctrl-C or a stop outside the hand-out: the open cycles' answers are kept too
-            if isinstance(exc, KeyboardInterrupt | StopRequested) and not handing_out:
+            if isinstance(exc, KeyboardInterrupt | StopRequested) and not hand_out.active:
                 try:
                     flush(next_t)
                 except Exception as late_exc:  # stopping anyway: the first cause is raised
@@ -341,8 +294,16 @@ class SyncMaster:
             self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
             raise
         j = np.asarray(jitter) if jitter else np.zeros(1)
-        return RunSummary(done, lost, invalid, float(j.mean()), float(j.std()),
-                          float(np.abs(j).max()))
+        return RunSummary(hand_out.done, lost, hand_out.invalid, float(j.mean()),
+                          float(j.std()), float(np.abs(j).max()))
+
+    def _check_handed_out(self, sample: CycleSample, prev_cmd: np.ndarray | None,
+                          missing: np.ndarray, clipping: np.ndarray) -> None:
+        """Every check of a sample just handed out (:data:`drivers.cycle_handout.SampleCheck`)."""
+        self._check_alive()  # a hook that blocked past the drives' patience ends it
+        self._watchdog.check()  # type: ignore[union-attr]
+        self._check(sample, prev_cmd, missing)
+        check_clipping(self.drives, clipping, self.MAX_CLIPPED_CYCLES)
 
     def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
         """After a sample was handed out: :func:`drivers.cycle_checks.check_sample`."""
