@@ -33,6 +33,7 @@ from drivers.supervision import SupervisionSpec, configure_supervision
 __all__ = [
     "answer_rank",
     "commission_drives",
+    "echo_capable",
     "latch_drive_of",
     "stamp_mode_of",
     "wait_for_boot",
@@ -43,18 +44,29 @@ log = logging.getLogger(__name__)
 NMT_RESET_COMMUNICATION = 0x82
 
 
-def stamp_mode_of(bus: BusSpec) -> StampMode:
+def stamp_mode_of(bus: BusSpec, *, echo: bool = False) -> StampMode:
     """How TPDOs are filed on this bus: by the SYNC's own echo where the backend
-    gives one, by arrival rules where stamps are arrival times, else by host time."""
+    gives one (where it echoes only on request, :attr:`BusBackend.ECHO_BY_DEFAULT` false,
+    only with ``echo``: the SYNC comes from the bus, :mod:`drivers.sync_producer`), by
+    arrival rules where stamps are arrival times, else by host time. The bus option
+    ``receive_own_messages`` given explicitly wins."""
     try:
         cls = backend_class(bus.interface)
     except ConfigurationError:
         return StampMode.HOST  # connect() will say what is wrong with the name
     if cls.STAMPS == "arrival":
         return StampMode.ARRIVAL
-    if cls.OWN_ECHO and bus.options.get("receive_own_messages", True):
+    if cls.OWN_ECHO and bus.options.get("receive_own_messages", cls.ECHO_BY_DEFAULT or echo):
         return StampMode.BUS
     return StampMode.HOST
+
+
+def echo_capable(bus: BusSpec) -> bool:
+    """The bus's backend can hand the master's own frames back (``OWN_ECHO``)."""
+    try:
+        return backend_class(bus.interface).OWN_ECHO
+    except ConfigurationError:
+        return False
 
 
 def wait_for_boot(drives: Sequence[Cia402Drive], watchdog: HeartbeatWatchdog,

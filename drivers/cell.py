@@ -33,6 +33,7 @@ from drivers.answers import AnswerBook, StampMode
 from drivers.bringup import (
     answer_rank,
     commission_drives,
+    echo_capable,
     latch_drive_of,
     stamp_mode_of,
     wait_for_boot,
@@ -63,6 +64,7 @@ from drivers.supervision import (
     describe_emcy,
 )
 from drivers.sync_loop import SYNC_COB_ID, SyncMaster
+from drivers.sync_producer import SyncProducer, check_echo
 
 __all__ = ["SYNC_COB_ID", "CycleSample", "DriveCell", "RunSummary"]
 
@@ -82,6 +84,9 @@ class DriveCell(SyncMaster):
         overflow value (written to 0x1019 of every drive).
     :param supervision: the master heartbeat, what the drives do when it stops, the quick
         stop, the EMCY policy (:mod:`drivers.supervision`; default :class:`SupervisionSpec`).
+    :param sync_producer: ``"loop"`` (default: :meth:`run` sends each SYNC) or ``"bus"`` (the
+        bus's periodic sender does, :meth:`run` follows the echoes; refused with
+        :class:`ConfigurationError` on a bus that does not echo; :mod:`drivers.sync_echo_loop`).
 
     Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
     :attr:`warnings`, one dict each, for the session's metadata. The loop's own settings
@@ -116,6 +121,7 @@ class DriveCell(SyncMaster):
         candump: Path | None = None,
         sync_counter: int = 0,
         supervision: SupervisionSpec | None = None,
+        sync_producer: str | SyncProducer = SyncProducer.LOOP,
     ) -> None:
         self.bus_spec = bus
         self.joints = tuple(joints)
@@ -158,7 +164,12 @@ class DriveCell(SyncMaster):
         self._fault: DriveError | None = None
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
-        self._stamp_mode = stamp_mode_of(bus)
+        #: who sends the SYNC frames (:mod:`drivers.sync_producer`)
+        self.sync_producer = SyncProducer.parse(sync_producer)
+        echo = self.sync_producer == SyncProducer.BUS
+        self._stamp_mode = stamp_mode_of(bus, echo=echo)
+        if echo:  # before any frame: the loop could not follow the SYNCs
+            check_echo(self.sync_producer, self._stamp_mode, bus, echo_capable(bus))
         self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S, self._stamp_mode)
         self._sync_value = 0
         self._targets: list[int] = []
@@ -411,6 +422,7 @@ class DriveCell(SyncMaster):
         self._closed = True
         network = self.network
         try:
+            self._stop_periodic_sync()  # a loop still hung in a hook: no SYNC from the bus
             if network is not None:
                 self.quick_stop_all(fault=False)
                 self._let_ramps_finish()

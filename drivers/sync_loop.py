@@ -2,7 +2,9 @@
 
 For cycle k: the setpoint is checked by the :class:`~drivers.guard.SetpointGuard` and written
 to every RPDO (target + controlword 0x0F) one cycle ahead, SYNC goes out at the cycle's slot
-(and with it the master heartbeat, :class:`drivers.supervision.MasterWatch`), and the TPDOs
+(and with it the master heartbeat, :class:`drivers.supervision.MasterWatch`; with
+``sync_producer = "bus"`` the bus sends the SYNC and the loop follows its echoes instead,
+:mod:`drivers.sync_echo_loop`), and the TPDOs
 that answer it, filed by :class:`drivers.answers.AnswerBook`, become one
 :class:`~drivers.cycle_sample.CycleSample` (:func:`drivers.cycle_sample.assemble_sample`),
 handed out as soon as every drive answered; answers sent before the next SYNC still count
@@ -48,15 +50,15 @@ from drivers.interfaces.candump import LoggedNetwork
 from drivers.realtime import realtime_interpreter
 from drivers.rtprio import fifo_priority
 from drivers.supervision import MasterWatch
+from drivers.sync_echo_loop import EchoLockedLoop
+from drivers.sync_producer import SYNC_COB_ID, SyncProducer
 
 __all__ = ["SYNC_COB_ID", "SyncMaster"]
 
 log = logging.getLogger(__name__)
 
-SYNC_COB_ID = 0x80
 
-
-class SyncMaster:
+class SyncMaster(EchoLockedLoop):
     """The cycle loop, the frames it sends, and how a run is stopped from outside
     (:meth:`request_stop`); see the module docstring."""
 
@@ -85,6 +87,7 @@ class SyncMaster:
         guard: SetpointGuard
         network: LoggedNetwork | None
         sync_counter: int
+        sync_producer: SyncProducer
         master_stall: Callable[[int], float] | None
         _answers: AnswerBook
         _watchdog: HeartbeatWatchdog | None
@@ -175,6 +178,8 @@ class SyncMaster:
         period = 1.0 / rate_hz
         with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC), \
                 fifo_priority(self.RT_PRIORITY, self._receive_threads()):
+            if self.sync_producer == SyncProducer.BUS:  # drivers.sync_echo_loop
+                return self._echo_loop(setpoints, n_cycles, on_sample, period, progress)
             return self._loop(setpoints, n_cycles, on_sample, period, progress)
 
     def _receive_threads(self) -> list[threading.Thread]:

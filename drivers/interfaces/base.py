@@ -34,6 +34,9 @@ class BusBackend(ABC):
     #: it can hand the master's own frames back, stamped like received ones
     #: (python-can's ``receive_own_messages``): the SYNC's own stamp on the bus
     OWN_ECHO: ClassVar[bool] = False
+    #: the cell asks for that echo unless told otherwise; False: only when it needs it
+    #: (a SYNC produced by the bus, :mod:`drivers.sync_producer`) or the bus options ask
+    ECHO_BY_DEFAULT: ClassVar[bool] = True
 
     def __init__(self, spec: BusSpec) -> None:
         self.spec = spec

@@ -9,6 +9,13 @@ bytearray) was half of all CPU time the SYNC master and the simulated drives spe
 cycle at 500 Hz (profiled: 13 frames per cycle, each copied once). It shares python-can's
 channel registry, so it talks to plain ``VirtualBus`` instances on the same channel.
 
+Each :meth:`~LeanVirtualBus.send` hands the frame to every receiver under one lock of the
+sending bus, so frames sent from two threads of one master (a setpoint from the loop, a SYNC
+from python-can's periodic sender) reach every receiver, the sender's own echo included
+(``receive_own_messages``), in one order, as on one wire. The backend echoes on request only
+(:attr:`VirtualBackend.ECHO_BY_DEFAULT` false): the simulated cell's answers are filed by
+host time unless the SYNC comes from the bus.
+
 With ``preserve_timestamps=True`` a frame sent with a time stamp keeps it and a frame
 without one (``timestamp == 0``, as canopen sends them) gets the send time; python-can's
 bus would pass the 0 on. The simulated drives use this to stamp their answers with the
@@ -22,7 +29,9 @@ way to (``_check_if_open``, ``channel``, ``queue``, ``channel_id``, ``preserve_t
 from __future__ import annotations
 
 import queue
+import threading
 import time
+from typing import Any, ClassVar
 
 import can
 from can.exceptions import CanOperationError
@@ -36,8 +45,16 @@ __all__ = ["LeanVirtualBus", "VirtualBackend"]
 class LeanVirtualBus(VirtualBus):
     """A :class:`VirtualBus` whose :meth:`send` copies frames without ``deepcopy``."""
 
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._wire = threading.Lock()  # one order for every receiver
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
+        with self._wire:
+            self._fan_out(msg, timeout)
+
+    def _fan_out(self, msg: can.Message, timeout: float | None) -> None:
         stamp = msg.timestamp if self.preserve_timestamps and msg.timestamp else time.time()
         data = bytes(msg.data)
         full = False
@@ -69,6 +86,8 @@ class LeanVirtualBus(VirtualBus):
 
 class VirtualBackend(BusBackend):
     name = "virtual"
+    OWN_ECHO: ClassVar[bool] = True  # python-can's receive_own_messages
+    ECHO_BY_DEFAULT: ClassVar[bool] = False
 
     def _open(self) -> can.BusABC:
         # the bit rate means nothing on a virtual channel

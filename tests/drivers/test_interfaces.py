@@ -201,7 +201,7 @@ def test_an_interface_python_can_has_but_dynid_never_named_opens_through_can_bus
 
 @pytest.mark.parametrize(("name", "stamps", "echo"), [
     ("socketcan", "host", True), ("pcan", "adapter", True), ("kvaser", "adapter", True),
-    ("slcan", "arrival", False), ("virtual", "host", False), ("robotell", "arrival", False),
+    ("slcan", "arrival", False), ("virtual", "host", True), ("robotell", "arrival", False),
 ])
 def test_stamp_traits_kept_for_the_cells_answer_filing(name, stamps, echo):
     """What the removed pass-throughs knew (echoes for the SYNC's own stamp) is kept."""

@@ -1,0 +1,350 @@
+"""SYNC produced by the bus (python-can's periodic sender), the loop locked to its echo
+(drivers.sync_echo_loop), against the simulated cell on the virtual bus."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from drivers.cell import CycleSample, DriveCell
+from drivers.echo_book import EchoBook
+from drivers.errors import ConfigurationError, EmergencyReceived, MasterStalled, StopRequested
+from drivers.guard import SetpointGuard
+from drivers.spec import BusSpec
+from drivers.supervision import SupervisionSpec
+from drivers.sync_producer import PeriodicSync, SyncProducer, sync_frames
+
+from .conftest import GSK_EDS
+from .hung import hung_master
+from .test_cell import (  # noqa: F401  (fast: a fixture)
+    RATE,
+    Sniffer,
+    assert_all_quick_stopped,
+    fast,
+    guard,
+    joints,
+    wave,
+)
+
+sim_cell = pytest.importorskip("drivers.sim.cell")
+sim_faults = pytest.importorskip("drivers.sim.faults")
+
+SYNC = 0x80
+PERIOD = 1.0 / RATE
+
+pytestmark = pytest.mark.usefixtures("fast")  # test_cell's shorter cell timeouts
+
+#: master buses that echo: python-can's virtual bus (echo on request), and an adapter with
+#: its own drifting clock (tests/drivers/stampbus.py)
+ECHO_BUSES = {
+    "virtual": ("virtual", {}),
+    "skew": ("test_skew", {"offset_s": -0.25, "drift_ppm": 300.0}),
+}
+
+
+@pytest.fixture(params=sorted(ECHO_BUSES))
+def echo_bus(request, channel, monkeypatch) -> BusSpec:
+    from drivers import interfaces
+
+    from . import stampbus
+
+    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    name, options = ECHO_BUSES[request.param]
+    return BusSpec(name, channel, options=options)
+
+
+@pytest.fixture
+def env(channel, echo_bus):
+    made = []
+
+    def make(faults=(), js=None, eds=GSK_EDS, **kw):
+        js = joints() if js is None else js
+        sim = sim_cell.SimCell(BusSpec("virtual", channel), js, eds,
+                               faults=sim_faults.FaultPlan(list(faults)))
+        sniffer = Sniffer(channel)
+        g = kw.pop("guard", None) or guard()
+        cell = DriveCell(echo_bus, js, eds, guard=g, sync_producer="bus", **kw)
+        made.append((cell, sniffer, sim))
+        return cell, sniffer, sim
+
+    yield make
+    for cell, sniffer, sim in made:
+        cell.shutdown()
+        sniffer.close()
+        sim.shutdown()
+
+
+def syncs(sniffer: Sniffer) -> list[tuple[bytes, float]]:
+    sniffer.settle()
+    with sniffer._lock:
+        return [(d, t) for (i, d), t in zip(sniffer.frames, sniffer.stamps, strict=True)
+                if i == SYNC]
+
+
+def assert_sync_silent(sniffer: Sniffer, periods: float = 5.0) -> None:
+    """No SYNC on the bus for ``periods`` periods, and no periodic sender thread alive."""
+    before = len(syncs(sniffer))
+    time.sleep(periods * PERIOD)
+    assert len(syncs(sniffer)) == before, "SYNC frames after the stop"
+    assert not [t for t in threading.enumerate() if t.name.startswith("Cyclic send task")]
+
+
+def assert_rows_follow_setpoints(samples: list[CycleSample]) -> None:
+    """One row per SYNC (cycle without gaps); each row's q_cmd is a setpoint of the stream,
+    whose index never goes back nor jumps."""
+    assert [s.cycle for s in samples] == list(range(len(samples)))
+    idx = np.array([s.setpoint_index for s in samples])
+    assert idx[0] == 0 and np.all(np.diff(idx) >= 0) and np.all(np.diff(idx) <= 1)
+    for s in samples:
+        np.testing.assert_allclose(s.q_cmd, wave(s.setpoint_index), atol=1e-12)
+
+
+def test_bus_produced_sync_records_valid_rows_at_the_sender_period(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    samples: list[CycleSample] = []
+    progress: list[int] = []
+    summary = cell.run(wave, 40, samples.append, RATE, progress=lambda k, n: progress.append(k))
+    assert_rows_follow_setpoints(samples)
+    assert samples[-1].setpoint_index == 39 and progress[-1] == 40
+    assert summary.cycles == len(samples) == 40 + summary.held_setpoints
+    assert summary.lost_cycles == 0
+    # every drive answers every cycle; one late cycle is tolerated on this shared 2-CPU box
+    assert summary.invalid_rows == sum(not s.valid for s in samples) <= 1
+    t_latch = np.array([s.t_latch for s in samples])
+    np.testing.assert_allclose(np.diff(t_latch), PERIOD, atol=1e-6)  # one row per SYNC
+    stamps = np.array([t for _, t in syncs(sniffer)])
+    assert np.median(np.diff(stamps[:len(samples)])) == pytest.approx(PERIOD, rel=0.05)
+    q = np.stack([s.q for s in samples if s.valid])
+    q_cmd = np.stack([s.q_cmd for s in samples if s.valid])
+    assert np.max(np.abs(q - q_cmd)) < 0.05 and q[-1, 0] > 0.01  # it moved, and followed
+    # the run ends in an orderly quick stop, then the bus sends no SYNC of its own
+    assert_all_quick_stopped(sniffer)
+    cws = sniffer.rpdo_controlwords(3)
+    assert cws[:40] == [0x0F] * 40 and set(cws[40:]) == {0x02}
+    assert_sync_silent(sniffer)
+
+
+def test_sync_counter_sequence_from_the_sender(env, tmp_path):
+    eds = tmp_path / "with_1019.eds"
+    eds.write_text(GSK_EDS.read_text() + (
+        "\n[1019]\nParameterName=Synchronous counter overflow value\nObjectType=0x7\n"
+        "DataType=0x0005\nAccessType=rw\nDefaultValue=0\nPDOMapping=0\n"))
+    js = joints()[:2]
+    g = SetpointGuard(-np.full(2, 3.0), np.full(2, 3.0), np.full(2, 2.0), np.full(2, 20.0),
+                      PERIOD)
+    cell, sniffer, sim = env(js=js, eds=eds, guard=g, sync_counter=3)
+    cell.start(RATE)
+    cell.run(lambda k: np.zeros(2), 10, lambda s: None, RATE)
+    assert sim.drive(1)._read(0x1019, 0) == 3
+    data = [d for d, _ in syncs(sniffer)]
+    assert len(data) >= 10
+    # the sender's frames 1..3, cycled; the stop's own SYNCs go on counting from there
+    assert data == [bytes([i % 3 + 1]) for i in range(len(data))]
+
+
+def test_master_stall_holds_the_setpoint_and_never_jumps(env):
+    """A 100 ms stall (5 SYNC periods): the SYNCs go on, the rows meanwhile carry the held
+    setpoint, and the trajectory resumes where it was."""
+    cell, sniffer, _ = env()
+    cell.master_stall = sim_faults.MasterStall.parse("master_stall:at=15:every=0:ms=100")
+    cell.start(RATE)
+    samples: list[CycleSample] = []
+    summary = cell.run(wave, 40, samples.append, RATE)  # no UnsafeSetpoint, no FollowingError
+    assert_rows_follow_setpoints(samples)
+    assert samples[-1].setpoint_index == 39
+    assert summary.held_setpoints >= 4 and summary.cycles == 40 + summary.held_setpoints
+    idx = np.array([s.setpoint_index for s in samples])
+    held = np.flatnonzero(np.diff(idx) == 0) + 1
+    assert len(held) == summary.held_setpoints
+    # the SYNC slots kept coming while the master slept: one stretch of held rows
+    assert np.max(np.diff(np.r_[0, np.flatnonzero(np.diff(held) > 1) + 1, len(held)])) >= 4
+    t_latch = np.array([s.t_latch for s in samples])
+    np.testing.assert_allclose(np.diff(t_latch), PERIOD, atol=1e-6)
+    assert_sync_silent(sniffer)
+
+
+def test_emcy_stops_the_periodic_sync_and_every_drive(env):
+    cell, sniffer, _ = env([sim_faults.Fault("emcy", node_id=3, at_cycle=8, code=0x3210)])
+    cell.start(RATE)
+    samples: list[CycleSample] = []
+    with pytest.raises(EmergencyReceived):
+        cell.run(wave, 100, samples.append, RATE)
+    assert len(samples) >= 6
+    assert_all_quick_stopped(sniffer)
+    assert_sync_silent(sniffer)
+
+
+def test_ctrl_c_stops_the_periodic_sync(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+
+    def setpoints(k):
+        if k == 4:
+            raise KeyboardInterrupt
+        return wave(k)
+
+    samples: list[CycleSample] = []
+    with pytest.raises(StopRequested) as e:
+        cell.run(setpoints, 100, samples.append, RATE)
+    assert isinstance(e.value.__cause__, KeyboardInterrupt) and len(samples) >= 4
+    assert_all_quick_stopped(sniffer)
+    assert_sync_silent(sniffer)
+
+
+def test_hung_loop_drives_quick_stop_by_consumer_heartbeat_while_sync_goes_on(env):
+    consumer_s = 0.1
+    cell, sniffer, sim = env(supervision=SupervisionSpec(
+        master_heartbeat_ms=20, consumer_time_ms=int(consumer_s * 1000),
+        abort_connection_option=3, quick_stop_option=6))
+    cell.start(RATE)
+    with hung_master(cell, wave, 200, 20, RATE, hang_s=10.0) as errors:
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not all(d.connection_events for d in sim.drives):
+            time.sleep(0.01)
+        for d in sim.drives:
+            assert d.connection_events, f"drive {d.node_id} never noticed the master was gone"
+            _, kind, _, _ = d.connection_events[0]
+            assert kind == "heartbeat" and d.state.name == "QUICK_STOP_ACTIVE"
+        before = len(syncs(sniffer))
+        time.sleep(5 * PERIOD)
+        assert len(syncs(sniffer)) >= before + 2  # the bus's SYNC went on meanwhile
+    assert errors and isinstance(errors[0], MasterStalled), errors
+    assert_sync_silent(sniffer)
+
+
+def test_shutdown_stops_the_periodic_sync_of_a_hung_loop(env):
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    with hung_master(cell, wave, 200, 10, RATE, hang_s=10.0):
+        before = len(syncs(sniffer))
+        time.sleep(4 * PERIOD)
+        assert len(syncs(sniffer)) > before
+        cell.shutdown()
+        cell.shutdown()  # idempotent
+        assert not [t for t in threading.enumerate() if t.name.startswith("Cyclic send task")]
+        after = len(syncs(sniffer))
+        time.sleep(5 * PERIOD)
+        assert len(syncs(sniffer)) == after
+
+
+@pytest.mark.parametrize("interface, options", [
+    ("test_arrival", {}),  # an adapter that cannot echo the master's frames
+    ("virtual", {"receive_own_messages": False}),  # echo switched off
+])
+def test_a_bus_without_the_echo_is_refused_before_any_frame(channel, monkeypatch, interface,
+                                                           options):
+    from drivers import interfaces
+
+    from . import stampbus
+
+    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    sniffer = Sniffer(channel)
+    try:
+        with pytest.raises(ConfigurationError, match="sync_producer 'bus' needs the echo"):
+            DriveCell(BusSpec(interface, channel, options=options), joints(), GSK_EDS,
+                      guard=guard(), sync_producer="bus")
+        sniffer.settle()
+        assert sniffer.frames == []
+    finally:
+        sniffer.close()
+
+
+def test_sync_producer_names():
+    assert SyncProducer.parse("BUS") is SyncProducer.BUS and SyncProducer.BUS.label == "bus"
+    with pytest.raises(ConfigurationError, match="'loop' or 'bus'"):
+        SyncProducer.parse("kernel")
+    assert [bytes(m.data) for m in sync_frames(3)] == [b"\x01", b"\x02", b"\x03"]
+    assert [bytes(m.data) for m in sync_frames(0)] == [b""]
+
+
+def test_periodic_sync_stop_is_idempotent_and_final(channel):
+    sniffer = Sniffer(channel)
+    bus = can.Bus(interface="virtual", channel=channel)
+    sender = PeriodicSync()
+    try:
+        sender.start(bus, sync_frames(0), PERIOD)
+        time.sleep(3 * PERIOD)
+        sender.stop()
+        sender.stop()
+        n = len(syncs(sniffer))
+        assert n >= 2 and not sender.running
+        time.sleep(3 * PERIOD)
+        assert len(syncs(sniffer)) == n
+    finally:
+        sender.stop()
+        bus.shutdown()
+        sniffer.close()
+
+
+def test_echo_book_reads_the_setpoint_in_force_off_the_wire_order():
+    book = EchoBook(3, 2)
+    book.echo(1.0)  # not armed: no cycle
+    assert book.next_echo(0.0) is None
+    book.arm()
+    book.expect(0)
+    book.rpdo_echo(0, 0x201, bytearray(), 0.9)
+    book.rpdo_echo(1, 0x202, bytearray(), 0.9)
+    book.echo(1.0)
+    book.expect(1)
+    book.rpdo_echo(0, 0x201, bytearray(), 1.01)  # drive 2's RPDO leaves after the SYNC
+    book.echo(1.02)
+    book.rpdo_echo(1, 0x202, bytearray(), 1.03)
+    book.echo(1.04)
+    got = [book.next_echo(0.0) for _ in range(3)]
+    assert [(c.k, c.applied, c.bus_t) for c in got] == [
+        (0, (0, 0), 1.0), (1, (1, 0), 1.02), (2, (1, 1), 1.04)]
+    book.offer(0, "a", 1.021)  # filed by the echo stamps
+    assert got[1].got[0] == "a" and got[0].got[0] is None
+    book.disarm()
+    book.echo(1.06)
+    assert book.next_echo(0.0) is None and book.echoes == 3
+
+
+def test_virtual_echoes_only_when_the_bus_produces_sync():
+    """python-can's virtual bus can echo; the simulated cell's answers stay filed by host
+    time unless the SYNC comes from the bus (or the options ask for the echo)."""
+    from drivers.answers import StampMode
+    from drivers.bringup import stamp_mode_of
+
+    plain = BusSpec("virtual", "x")
+    assert stamp_mode_of(plain) == StampMode.HOST
+    assert stamp_mode_of(plain, echo=True) == StampMode.BUS
+    asked = BusSpec("virtual", "x", options={"receive_own_messages": True})
+    assert stamp_mode_of(asked) == StampMode.BUS
+    assert stamp_mode_of(BusSpec("socketcan", "can0")) == StampMode.BUS  # echo by default
+
+
+def test_one_wire_order_for_frames_sent_from_two_threads(channel):
+    """Every receiver, the sender's own echo included, sees the frames of two sending
+    threads in one order (LeanVirtualBus sends under one lock), as on one wire."""
+    from drivers.interfaces import open_bus
+
+    tx = open_bus(BusSpec("virtual", channel, options={"receive_own_messages": True}))
+    rx = can.Bus(interface="virtual", channel=channel)
+    try:
+        def blast(can_id: int) -> None:
+            for _ in range(2000):
+                tx.send(can.Message(arbitration_id=can_id, is_extended_id=False))
+
+        threads = [threading.Thread(target=blast, args=(i,)) for i in (0x80, 0x201)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+
+        def order(bus: can.BusABC) -> list[int]:
+            got = []
+            while (m := bus.recv(0.0)) is not None:
+                got.append(m.arbitration_id)
+            return got
+
+        own, other = order(tx), order(rx)
+        assert len(own) == 4000 and own == other
+    finally:
+        tx.shutdown()
+        rx.shutdown()
