@@ -29,6 +29,7 @@ def _config_overrides(args: argparse.Namespace) -> dict[str, Any]:
         "bus.channel": getattr(args, "channel", None),
         "bus.bitrate": getattr(args, "bitrate", None),
         "cell.rate_hz": getattr(args, "rate", None),
+        "cell.sync_producer": getattr(args, "sync_producer", None),
     }
 
 
@@ -144,6 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="repeat the trajectory N times (1)")
     r.add_argument("--candump", metavar="FILE",
                    help="also log every frame (.log, .asc or .blf)")
+    r.add_argument("--sync-producer", choices=("loop", "bus"),
+                   help="who sends the SYNC: the master's loop (default) or the bus's "
+                   "periodic sender, the loop following its echo (cell.sync_producer)")
     r.add_argument("--out", required=True, metavar="FILE",
                    help="session file to write (.parquet)")
     r.add_argument("--force", action="store_true", help="replace an existing --out")

@@ -5,7 +5,10 @@ File layout (see ``fixtures/rh06/cell.toml``)::
     [robot]  urdf = "rh06.urdf"
     [bus]    interface, channel, bitrate, [bus.options] (passed to python-can)
     [cell]   rate_hz, eds, heartbeat_period_ms, heartbeat_timeout_ms, margin,
-             approach_speed, rt_priority (0: no SCHED_FIFO)
+             approach_speed, rt_priority (0: no SCHED_FIFO),
+             sync_producer ("loop": the SYNC loop sends each SYNC, the default; "bus":
+             python-can's periodic sender does, the loop follows the echoes, see
+             :mod:`drivers.sync_producer`)
     [supervision] master_node_id, master_heartbeat_ms, consumer_time_ms,
              abort_connection_option, quick_stop_option, rpdo_timeout_ms,
              allow_unwatched, emcy_stop_mask (all optional; see
@@ -38,6 +41,7 @@ plugins too) or dynid adds (:func:`drivers.interfaces.names`). Environment varia
 ``DYNID_HEARTBEAT_PERIOD_MS``  ``cell.heartbeat_period_ms``
 ``DYNID_HEARTBEAT_TIMEOUT_MS`` ``cell.heartbeat_timeout_ms``
 ``DYNID_EDS``                  ``cell.eds``
+``DYNID_SYNC_PRODUCER``        ``cell.sync_producer`` (``loop`` | ``bus``)
 ``DYNID_URDF``                 ``robot.urdf``
 =============================  ===============================
 
@@ -63,6 +67,7 @@ from drivers.errors import ConfigurationError
 from drivers.interfaces import check_name, python_can_config
 from drivers.spec import BusSpec, JointSpec
 from drivers.supervision import SupervisionSpec
+from drivers.sync_producer import SyncProducer
 from dynid_fixtures import cell_dir
 from ident.settings import overrides as settings_overrides
 from ident.settings import read_toml
@@ -87,6 +92,7 @@ ENV_VARS: dict[str, str] = {
     "DYNID_HEARTBEAT_PERIOD_MS": "cell.heartbeat_period_ms",
     "DYNID_HEARTBEAT_TIMEOUT_MS": "cell.heartbeat_timeout_ms",
     "DYNID_EDS": "cell.eds",
+    "DYNID_SYNC_PRODUCER": "cell.sync_producer",
     "DYNID_URDF": "robot.urdf",
 }
 
@@ -113,6 +119,8 @@ class CellConfig:
     joints: tuple[JointSpec, ...]
     supervision: SupervisionSpec = field(default_factory=SupervisionSpec)
     rt_priority: int = 0  # SCHED_FIFO priority of the SYNC loop (0: unchanged)
+    #: who sends the SYNC: "loop" or "bus" (:class:`drivers.sync_producer.SyncProducer`)
+    sync_producer: str = "loop"
 
     @property
     def folder(self) -> Path:
@@ -249,6 +257,7 @@ _CELL_KEYS = (
     "margin",
     "approach_speed",
     "rt_priority",
+    "sync_producer",
 )
 _JOINT_KEYS = (
     "name",
@@ -391,6 +400,11 @@ def load_config(
     rt_priority = cell.integer("rt_priority", 0, minimum=0)
     if rt_priority > 99:
         raise cell.fail("rt_priority", f"must be 0..99 (SCHED_FIFO), not {rt_priority}")
+    producer = cell.string("sync_producer", "loop")
+    try:
+        producer = SyncProducer.parse(producer).label
+    except ConfigurationError:
+        raise cell.fail("sync_producer", f"must be 'loop' or 'bus', not {producer!r}") from None
 
     raw_joints = data.get("joints")
     if not isinstance(raw_joints, list) or not raw_joints:
@@ -488,4 +502,5 @@ def load_config(
         joints=tuple(joints),
         supervision=supervision,
         rt_priority=rt_priority,
+        sync_producer=producer,
     )

@@ -401,6 +401,10 @@ class Recording:
                     from drivers.cell import DriveCell
 
                     factory = DriveCell
+                # the SYNC from the bus (drivers.sync_echo_loop): asked only when set, so
+                # cell factories without it keep working
+                producer: dict[str, Any] = ({} if cfg.sync_producer == "loop"
+                            else {"sync_producer": cfg.sync_producer})
                 self.cell = stack.enter_context(
                     factory(
                         bus,
@@ -410,6 +414,7 @@ class Recording:
                         heartbeat_period_ms=cfg.heartbeat_period_ms,
                         candump=req.candump,
                         supervision=cfg.supervision,
+                        **producer,
                     )
                 )
                 # the cell's own timeout is a class attribute: the config's wins
@@ -444,17 +449,23 @@ class Recording:
                 stack.callback(progress.close)
                 last = len(phases) - 1
                 jw = journal
+                # a loop that sends the SYNC skips slots when late; the bus's sender keeps
+                # them all (each is a row, cycle = SYNC count), late ones are only late
+                slots_skippable = cfg.sync_producer == "loop"
 
                 def on_sample(s: Any) -> None:
                     k = int(s.cycle)
-                    phase = int(phases[min(max(k, 0), last)])
+                    # rows are SYNCs, the phases belong to setpoints: with the SYNC from the
+                    # bus a late master's held setpoints make the two differ
+                    sp = int(getattr(s, "setpoint_index", k))
+                    phase = int(phases[min(max(sp, 0), last)])
                     jw.append(s, phase)
                     self._samples += 1
                     self._last_phase = phase
                     if self._last_cycle is not None and k > self._last_cycle + 1:
                         self._lost += k - self._last_cycle - 1
                     gap = (float(s.t) - self._last_t) * cfg.rate_hz
-                    if gap > 1.5:  # the master skipped SYNC slots (late by whole periods)
+                    if gap > 1.5 and slots_skippable:  # the master skipped SYNC slots
                         self._lost += round(gap) - 1
                     self._last_cycle, self._last_t = k, float(s.t)
                     if not bool(np.all(s.valid)):
@@ -523,6 +534,10 @@ class Recording:
             ambiguous = getattr(self.cell, "ambiguous_answers", None)
             if isinstance(ambiguous, int):
                 timing["ambiguous_answers"] = ambiguous
+            producer = getattr(self.cell, "sync_producer", None)
+            if producer is not None and int(producer) != 0:  # the SYNC came from the bus
+                timing["sync_producer"] = "bus"
+                timing["held_setpoints"] = int(getattr(self.cell, "held_setpoints", 0))
             clock_of = getattr(self.cell, "adapter_clock", None)
             clock = clock_of() if callable(clock_of) else None
             if clock:

@@ -239,6 +239,8 @@ class DriveCell(SyncMaster):
         network.listeners.append(self._health)  # type: ignore[arg-type]
         if self._candump is not None:
             self._candump.skip_echoes = self._stamp_mode == StampMode.BUS
+            if self.sync_producer == SyncProducer.BUS:  # its SYNCs pass no send of ours
+                self._candump.echoed_ids = frozenset({SYNC_COB_ID})
             network.candump = self._candump
             network.listeners.append(self._candump)  # type: ignore[arg-type]
         network.connect()

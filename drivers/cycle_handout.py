@@ -64,6 +64,10 @@ class HandOut:
         self.missing = np.zeros(n, dtype=int)
         self.clipping = np.zeros(n, dtype=int)
         self.t_first = 0.0  #: the loop's clock at the run's first SYNC (s); set by the loop
+        #: the sample's ``t`` is the SYNC's echo stamp (relative to the first) instead of the
+        #: loop's clock: with the SYNC from the bus, the slots the sender kept, not when the
+        #: receive thread got round to their echoes
+        self.t_from_bus = False
         #: inside a hand-out: an exception from in there must not hand out again
         self.active = False
         self._bus_first: float | None = None
@@ -90,11 +94,14 @@ class HandOut:
             if self._bus_first is None:
                 self._bus_first = c.bus_t
             t_bus = c.bus_t - self._bus_first
-        sample = assemble_sample(self.drives, c.k, c.t_sync - self.t_first, q_cmd, got,
-                                 t_latch, t_bus, c.any_stale)
+        t = t_bus if self.t_from_bus and c.bus_t is not None else c.t_sync - self.t_first
+        sample = assemble_sample(self.drives, c.k, t, q_cmd, got, t_latch, t_bus, c.any_stale)
         self.done += 1
         self.invalid += not sample.valid
-        self.missing = np.where([g is None for g in got], self.missing + 1, 0)
+        # a stale slot (an answer that could belong to two cycles) is no silent drive
+        self.missing = np.where([g is None and not st for g, st in zip(got, c.stale,
+                                                                       strict=False)],
+                                self.missing + 1, 0)
         self.clipping = np.where([g is not None and d.clipped(g)
                                   for d, g in zip(self.drives, got, strict=True)],
                                  self.clipping + 1, 0)

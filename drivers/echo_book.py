@@ -14,6 +14,13 @@ before writing it (:meth:`EchoBook.expect`), each drive's RPDO echo
 echo records, per drive, the setpoint in force (:attr:`EchoCycle.applied`; -1: the hold
 target from :meth:`drivers.cell.DriveCell.start`). A setpoint written after a SYNC left is
 not in force at that SYNC, whatever the host's clocks say.
+
+SYNCs close together: python-can's thread-based sender catches up after a late wake-up
+with SYNCs back to back, so a drive's answer to one SYNC can carry a stamp after the next.
+For a SYNC whose echo came less than ``close_s`` after the one before, an answer filed to
+it by stamp while that drive's slot of the cycle before is still empty could answer either:
+it is used in neither (both slots ``stale``, the rows invalid, counted in ``ambiguous``),
+never a sample in the wrong row.
 """
 
 from __future__ import annotations
@@ -35,6 +42,8 @@ class EchoCycle(CycleAnswers):
 
     #: per drive, the index of the setpoint in force at this SYNC (-1: the hold target)
     applied: tuple[int, ...] = ()
+    #: the cycle before, where this SYNC followed it closer than ``close_s``
+    close_to: EchoCycle | None = None
 
 
 class EchoBook(AnswerBook):
@@ -47,8 +56,12 @@ class EchoBook(AnswerBook):
 
     HISTORY = 2048  #: cycles remembered: a late master's backlog stays filed
 
-    def __init__(self, n: int, n_drives: int, stamp_plausible_s: float = 10.0) -> None:
+    def __init__(self, n: int, n_drives: int, stamp_plausible_s: float = 10.0,
+                 close_s: float = 0.0) -> None:
         super().__init__(n, stamp_plausible_s, StampMode.BUS)
+        #: a SYNC echoed less than this (s, echo stamps) after the one before is "close"
+        self.close_s = float(close_s)
+        self._last: EchoCycle | None = None
         self._armed = False
         self._expected: list[deque[int]] = [deque() for _ in range(n_drives)]
         self._applied = [-1] * n_drives
@@ -86,8 +99,13 @@ class EchoBook(AnswerBook):
         with self._cond:
             if not self._armed:
                 return
+            last = self._last
+            close = (last if last is not None and last.bus_t is not None
+                     and stamp - last.bus_t < self.close_s else None)
             c = EchoCycle(self.echoes, wall, [None] * self.n, stale=[False] * self.n,
-                          t_sync=perf, bus_t=stamp, applied=tuple(self._applied))
+                          t_sync=perf, bus_t=stamp, applied=tuple(self._applied),
+                          close_to=close)
+            self._last = c
             self.echoes += 1
             self._history.append(c)
             self._newest_wall = wall
@@ -96,6 +114,27 @@ class EchoBook(AnswerBook):
             if len(self._pairs) > self.MAX_PAIRS:
                 del self._pairs[1:self.MAX_PAIRS // 2:2]  # thin the middle, keep the first
             self._cond.notify_all()
+
+    def offer(self, index: int, values: object, stamp: float) -> None:
+        """A TPDO of slot ``index`` stamped ``stamp``: filed by stamp, except where a close
+        SYNC makes it ambiguous (see the module docstring)."""
+        with self._cond:
+            target = self._by_stamp(stamp)
+            if target is None or target.closed or target.stale[index]:
+                self.dropped += 1  # an older SYNC's, one handed out, or after an ambiguous one
+                return
+            before = target.close_to if isinstance(target, EchoCycle) else None
+            if before is not None and before.got[index] is None:
+                self.ambiguous += 1
+                for c in (before, target):
+                    if c.closed or c.stale[index]:
+                        continue
+                    c.n_got += 1
+                    c.stale[index] = True
+                    if c.complete:
+                        self._cond.notify_all()
+                return
+            self._file(target, index, values)
 
     def settle(self, quiet_s: float, limit_s: float) -> int:
         """Wait until no SYNC echo came for ``quiet_s`` (at most ``limit_s``), so the echoes

@@ -70,6 +70,10 @@ class EchoLockedLoop:
     #: SYNCs a written setpoint may stay off the wire (its RPDO echoes missing) before the
     #: run stops with :class:`BusError`
     MAX_UNECHOED_SETPOINT_SYNCS: int = 10
+    #: of the period: a SYNC echoed sooner than this after the one before (a thread-based
+    #: sender catching up) makes answers that could belong to either ambiguous
+    #: (:mod:`drivers.echo_book`)
+    CLOSE_SYNC_FRACTION: float = 0.5
 
     if TYPE_CHECKING:  # the cell's state and the loop's methods used here
         drives: list[Cia402Drive]
@@ -107,6 +111,8 @@ class EchoLockedLoop:
                               missing: np.ndarray, clipping: np.ndarray) -> None: ...
 
     _periodic_sync: PeriodicSync | None = None
+    #: SYNCs of the current / last run at which some drive held its previous setpoint
+    held_setpoints: int = 0
 
     def _stop_periodic_sync(self) -> None:
         """Idempotent, any thread: no SYNC from the bus's sender once this returns; the
@@ -131,7 +137,8 @@ class EchoLockedLoop:
     ) -> RunSummary:
         assert self._watchdog is not None and self.network is not None
         network = self.network
-        book = EchoBook(self._answers.n, self.n, self.STAMP_PLAUSIBLE_S)
+        book = EchoBook(self._answers.n, self.n, self.STAMP_PLAUSIBLE_S,
+                        close_s=self.CLOSE_SYNC_FRACTION * period)
         self._answers = book  # the cell's TPDO and SYNC-echo handlers file into it now
         first = self.guard.last
         hold = (np.full(self.n, np.nan) if first is None
@@ -140,6 +147,8 @@ class EchoLockedLoop:
         hand_out = HandOut(book, self.drives, self._latch_drive, self._latch_clock, on_sample,
                            self._check_handed_out, hold if first is not None else None,
                            progress, n_cycles)
+        hand_out.t_from_bus = True
+        self.held_setpoints = 0
         subs: list[tuple[int, Callable[..., None]]] = []
         for j, d in enumerate(self.drives):
             assert d.layout is not None
@@ -203,6 +212,7 @@ class EchoLockedLoop:
                 if c.k == 0:
                     hand_out.t_first = c.t_sync
                 self._count_held(c, prev_applied, state)
+                self.held_setpoints = state["held"]
                 prev_applied = c.applied
                 for late in list(open_):
                     book.wait(late, c.t_sync + self.LATE_FRACTION * period - time.perf_counter())

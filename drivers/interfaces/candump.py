@@ -46,12 +46,16 @@ class CandumpListener(can.Listener):
         self.frames = 0
 
     def on_message_received(self, msg: can.Message) -> None:
-        if not msg.is_rx and msg.timestamp and self.skip_echoes:
+        if (not msg.is_rx and msg.timestamp and self.skip_echoes
+                and msg.arbitration_id not in self.echoed_ids):
             return  # the bus's echo of a frame log_sent() recorded already
         self._write(msg)
 
     #: the bus echoes the master's frames (``receive_own_messages``); set by the cell
     skip_echoes = False
+    #: frames of these ids are logged from their echoes, not when sent (the SYNC, when the
+    #: bus's periodic sender puts it on the wire: it never passes the network's send)
+    echoed_ids: frozenset[int] = frozenset()
 
     def _write(self, msg: can.Message) -> None:
         with self._lock:
@@ -89,5 +93,5 @@ class LoggedNetwork(canopen.Network):
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         super().send_message(can_id, data, remote)
-        if self.candump is not None:
+        if self.candump is not None and can_id not in self.candump.echoed_ids:
             self.candump.log_sent(can_id, bytes(data), remote)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -93,14 +94,40 @@ def assert_sync_silent(sniffer: Sniffer, periods: float = 5.0) -> None:
     assert not [t for t in threading.enumerate() if t.name.startswith("Cyclic send task")]
 
 
-def assert_rows_follow_setpoints(samples: list[CycleSample]) -> None:
-    """One row per SYNC (cycle without gaps); each row's q_cmd is a setpoint of the stream,
-    whose index never goes back nor jumps."""
+def setpoints_in_force(samples: list[CycleSample], n: int) -> np.ndarray:
+    """(rows, drives): which setpoint ``wave(i)`` each drive had at each row's SYNC, checked:
+    one row per SYNC (cycle without gaps), every q_cmd exactly a setpoint of the stream,
+    per drive never back nor a jump, the drives at most one setpoint apart, the row's
+    setpoint index the lowest, from all at 0 to all at the last."""
     assert [s.cycle for s in samples] == list(range(len(samples)))
-    idx = np.array([s.setpoint_index for s in samples])
-    assert idx[0] == 0 and np.all(np.diff(idx) >= 0) and np.all(np.diff(idx) <= 1)
-    for s in samples:
-        np.testing.assert_allclose(s.q_cmd, wave(s.setpoint_index), atol=1e-12)
+    table = np.stack([wave(i) for i in range(n)])
+    q_cmd = np.stack([s.q_cmd for s in samples])
+    idx = np.abs(q_cmd[:, None, :] - table[None, :, :]).argmin(axis=1)
+    np.testing.assert_allclose(q_cmd, np.take_along_axis(table, idx, 0), atol=1e-12)
+    steps = np.diff(idx, axis=0)
+    assert np.all(steps >= 0) and np.all(steps <= 1)
+    assert np.all(idx.max(axis=1) - idx.min(axis=1) <= 1)
+    assert [s.setpoint_index for s in samples] == idx.min(axis=1).tolist()
+    assert np.all(idx[0] == 0) and np.all(idx[-1] == n - 1)
+    return idx
+
+
+def assert_one_row_per_sync(samples: list[CycleSample]) -> None:
+    """Row k holds what the drives latched at the run's SYNC k: their clock (SYNC-slaved in
+    the simulator) reads k periods; a row without it is an invalid one, and rare."""
+    t_latch = np.array([s.t_latch for s in samples])
+    k = np.array([s.cycle for s in samples])
+    has = np.isfinite(t_latch)
+    np.testing.assert_allclose(t_latch[has], k[has] * PERIOD, atol=1e-6)
+    assert all(not s.valid for s, h in zip(samples, has, strict=True) if not h)
+    # python-can's thread-based sender, late on this shared 2-CPU box, catches up with
+    # SYNCs back to back, whose answers are used in no row (drivers.echo_book)
+    assert has.sum() >= 0.9 * len(samples)
+
+
+def held_rows(idx: np.ndarray) -> int:
+    """Rows at which some drive still had the setpoint of the row before."""
+    return int(np.any(np.diff(idx, axis=0) == 0, axis=1).sum())
 
 
 def test_bus_produced_sync_records_valid_rows_at_the_sender_period(env):
@@ -109,14 +136,15 @@ def test_bus_produced_sync_records_valid_rows_at_the_sender_period(env):
     samples: list[CycleSample] = []
     progress: list[int] = []
     summary = cell.run(wave, 40, samples.append, RATE, progress=lambda k, n: progress.append(k))
-    assert_rows_follow_setpoints(samples)
-    assert samples[-1].setpoint_index == 39 and progress[-1] == 40
-    assert summary.cycles == len(samples) == 40 + summary.held_setpoints
+    idx = setpoints_in_force(samples, 40)
+    assert progress[-1] == 40
+    assert summary.cycles == len(samples) and summary.held_setpoints == held_rows(idx)
     assert summary.lost_cycles == 0
     # every drive answers every cycle; one late cycle is tolerated on this shared 2-CPU box
     assert summary.invalid_rows == sum(not s.valid for s in samples) <= 1
-    t_latch = np.array([s.t_latch for s in samples])
-    np.testing.assert_allclose(np.diff(t_latch), PERIOD, atol=1e-6)  # one row per SYNC
+    assert_one_row_per_sync(samples)
+    # the master's clock of a row is its SYNC's own echo stamp (the sender's slot)
+    assert [s.t for s in samples] == [s.t_bus for s in samples] and samples[0].t == 0.0
     stamps = np.array([t for _, t in syncs(sniffer)])
     assert np.median(np.diff(stamps[:len(samples)])) == pytest.approx(PERIOD, rel=0.05)
     q = np.stack([s.q for s in samples if s.valid])
@@ -155,16 +183,18 @@ def test_master_stall_holds_the_setpoint_and_never_jumps(env):
     cell.start(RATE)
     samples: list[CycleSample] = []
     summary = cell.run(wave, 40, samples.append, RATE)  # no UnsafeSetpoint, no FollowingError
-    assert_rows_follow_setpoints(samples)
-    assert samples[-1].setpoint_index == 39
-    assert summary.held_setpoints >= 4 and summary.cycles == 40 + summary.held_setpoints
-    idx = np.array([s.setpoint_index for s in samples])
-    held = np.flatnonzero(np.diff(idx) == 0) + 1
-    assert len(held) == summary.held_setpoints
-    # the SYNC slots kept coming while the master slept: one stretch of held rows
-    assert np.max(np.diff(np.r_[0, np.flatnonzero(np.diff(held) > 1) + 1, len(held)])) >= 4
-    t_latch = np.array([s.t_latch for s in samples])
-    np.testing.assert_allclose(np.diff(t_latch), PERIOD, atol=1e-6)
+    idx = setpoints_in_force(samples, 40)
+    assert summary.held_setpoints == held_rows(idx) == cell.held_setpoints
+    assert summary.cycles == len(samples) >= 40 + 4
+    # the SYNC slots kept coming while the master slept: 5 rows in a row (a new setpoint,
+    # then 4 held) with every drive at one setpoint
+    rows = [tuple(r) for r in idx]
+    longest = run = 1
+    for a, b in itertools.pairwise(rows):
+        run = run + 1 if a == b else 1
+        longest = max(longest, run)
+    assert longest >= 1 + 4, rows
+    assert_one_row_per_sync(samples)
     assert_sync_silent(sniffer)
 
 
@@ -305,6 +335,28 @@ def test_echo_book_reads_the_setpoint_in_force_off_the_wire_order():
     assert book.next_echo(0.0) is None and book.echoes == 3
 
 
+def test_answers_after_sync_close_together_are_used_in_neither_row():
+    """A thread-based sender catching up puts two SYNCs back to back: an answer stamped
+    after the second while its drive's slot of the first is empty could answer either."""
+    book = EchoBook(2, 2, close_s=0.01)
+    book.arm()
+    book.echo(1.000)
+    book.offer(0, "a0", 1.001)  # drive 0 answered SYNC 0 in time
+    book.echo(1.0005)  # SYNC 1, 0.5 ms after SYNC 0: close
+    book.offer(1, "b?", 1.0006)  # drive 1: its answer to SYNC 0 or to SYNC 1?
+    book.offer(0, "a1", 1.0007)  # drive 0 had answered SYNC 0: this is SYNC 1's
+    book.offer(1, "b1", 1.0008)  # after an ambiguous one: not used either
+    c0, c1 = book.next_echo(0.0), book.next_echo(0.0)
+    assert c0 is not None and c1 is not None and c1.close_to is c0
+    assert book.close(c0) == ["a0", None] and c0.stale == [False, True] and c0.complete
+    assert book.close(c1) == ["a1", None] and c1.stale == [False, True] and c1.complete
+    assert book.ambiguous == 1
+    book.echo(1.020)  # a SYNC a period later is not close: filed by stamp alone
+    book.offer(1, "b2", 1.021)
+    c2 = book.next_echo(0.0)
+    assert c2 is not None and c2.close_to is None and c2.got == [None, "b2"]
+
+
 def test_virtual_echoes_only_when_the_bus_produces_sync():
     """python-can's virtual bus can echo; the simulated cell's answers stay filed by host
     time unless the SYNC comes from the bus (or the options ask for the echo)."""
@@ -348,3 +400,52 @@ def test_one_wire_order_for_frames_sent_from_two_threads(channel):
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+class _FakeDrive:
+    """Just what a hand-out asks of a drive."""
+
+    class _Enc:
+        last = 0
+
+    encoder = _Enc()
+    statusword = 0x27
+
+    def convert(self, v):
+        return 0, float(v.position), 0.0, 0.0
+
+    def clipped(self, v):
+        return False
+
+
+def test_a_stale_answer_is_no_silent_drive():
+    """An answer used in no row (it could belong to two SYNCs) still shows the drive is
+    alive: only slots without any answer count toward MAX_MISSING_CYCLES."""
+    from drivers.cycle_handout import HandOut
+    from drivers.cycle_sample import LatchClock
+
+    book = EchoBook(2, 2, close_s=0.01)
+    seen: list[CycleSample] = []
+    missing: list[list[int]] = []
+    hand = HandOut(book, [_FakeDrive(), _FakeDrive()], None, LatchClock(), seen.append,
+                   lambda s, p, m, c: missing.append(m.tolist()), None)
+    from types import SimpleNamespace
+
+    def tp(q: float) -> SimpleNamespace:
+        return SimpleNamespace(position=q, statusword=0x27)
+
+    book.arm()
+    book.echo(1.0)
+    book.offer(0, tp(0.1), 1.001)
+    book.echo(1.0005)  # close: drive 1's next answer is ambiguous
+    book.offer(1, tp(0.2), 1.0006)
+    book.offer(0, tp(0.3), 1.0007)
+    book.echo(1.02)
+    book.offer(0, tp(0.4), 1.021)  # drive 1 silent
+    for _ in range(3):
+        c = book.next_echo(0.0)
+        assert c is not None
+        c.q_cmd = np.zeros(2)
+        hand(c)
+    assert [s.valid for s in seen] == [False, False, False]
+    assert missing == [[0, 0], [0, 0], [0, 1]]
