@@ -66,6 +66,9 @@ class RunSummary:
     sync_jitter_mean_s: float
     sync_jitter_std_s: float
     sync_jitter_max_s: float
+    #: the cycles k whose SYNC came right after skipped slots (one entry per skip, however
+    #: many slots it skipped): where in the run the loop was late by a whole period
+    skipped_before: tuple[int, ...] = ()
     #: SYNCs at which some drive held the previous setpoint because the master had not
     #: written the next one in time (SYNC produced by the bus only; the loop-produced SYNC
     #: waits for its setpoint instead)

@@ -224,6 +224,7 @@ class SyncMaster(EchoLockedLoop):
         assert self._watchdog is not None
         book = self._answers
         jitter: list[float] = []
+        skips: list[int] = []
         lost = 0
         next_t = time.perf_counter() + period
         stall = self.master_stall
@@ -258,6 +259,7 @@ class SyncMaster(EchoLockedLoop):
                 elif now - next_t >= period:
                     skipped = int((now - next_t) // period)
                     lost += skipped
+                    skips.append(k)
                     next_t += skipped * period
                 stop_if_pending()
                 cycle, late = book.open(k)
@@ -300,7 +302,7 @@ class SyncMaster(EchoLockedLoop):
             raise
         j = np.asarray(jitter) if jitter else np.zeros(1)
         return RunSummary(hand_out.done, lost, hand_out.invalid, float(j.mean()),
-                          float(j.std()), float(np.abs(j).max()))
+                          float(j.std()), float(np.abs(j).max()), tuple(skips))
 
     def _check_handed_out(self, sample: CycleSample, prev_cmd: np.ndarray | None,
                           missing: np.ndarray, clipping: np.ndarray) -> None:
