@@ -100,9 +100,11 @@ def sim_thread_ids(sim: Any) -> set[int]:
 
 
 def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
-             slcan_url: str | None = None) -> dict[str, float]:
+             slcan_url: str | None = None, sync_producer: str = "loop") -> dict[str, float]:
     """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures.
-    ``slcan_url``: the drives are behind that slcan bridge (no simulator in here)."""
+    ``slcan_url``: the drives are behind that slcan bridge (no simulator in here).
+    ``sync_producer``: who sends the SYNC (``"bus"``: python-can's periodic sender, the loop
+    following its echo; ``held``: SYNCs at which a drive held the previous setpoint)."""
     from daq.journal import JournalWriter
     from daq.sim_serve import make_sim_cell
     from drivers.cell import DriveCell
@@ -129,7 +131,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     with contextlib.ExitStack() as stack:
         sim = None if slcan_url else stack.enter_context(make_sim_cell(cfg, bus))
         cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
-                                             heartbeat_period_ms=cfg.heartbeat_period_ms))
+                                             heartbeat_period_ms=cfg.heartbeat_period_ms,
+                                             sync_producer=sync_producer))
         cell.RT_PRIORITY = cfg.rt_priority  # as the recorder sets it (0: unchanged)
         cell.connect()
         q0 = np.asarray(cell.positions(), float)
@@ -160,6 +163,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         except Exception as exc:  # a bench reports, it does not stop
             error = f"{type(exc).__name__}: {exc}"
         ambiguous = int(getattr(cell, "ambiguous_answers", 0))
+        held = int(getattr(cell, "held_setpoints", 0))
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         loop_cpu = time.thread_time() - thr0
         tt1 = thread_times()
@@ -183,6 +187,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         "invalid": float(invalid),
         "stale": float(stale),
         "ambiguous": float(ambiguous),
+        "held": float(held),
+        "producer": sync_producer,  # type: ignore[dict-item]
         "p50_us": float(np.percentile(dev, 50) * 1e6),
         "p99_us": float(np.percentile(dev, 99) * 1e6),
         "max_us": float(np.max(dev) * 1e6),
@@ -315,6 +321,7 @@ def print_row(label: str, rate: float, r: dict[str, Any], load: float) -> None:
           f"{100 * r['cpu']:>5.0f}% {100 * r['rec_cpu']:>4.0f}% "
           f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f} "
           f"{r.get('probe', float('nan')):>6.0f} {r.get('at_stall', float('nan')):>8.0f}"
+          + (f"  held {r['held']:.0f}" if r.get("producer") == "bus" else "")
           + (f"  ({r['error']})" if r["error"] else ""))
 
 
@@ -333,6 +340,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma-separated Hz to run over slcan on loopback too ('' for none)")
     p.add_argument("--nice", type=int, default=0,
                    help="change the process's nice value by this first (negative: privileged)")
+    p.add_argument("--sync-producer", choices=("loop", "bus"), default="loop",
+                   help="who sends the SYNC: the master's loop (default) or python-can's "
+                        "periodic sender, the loop locked to its echo (virtual runs only: "
+                        "slcan cannot echo)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the SYNC loop, as cell.rt_priority on a cell PC "
                         "(default: the config's)")
@@ -356,7 +367,10 @@ def main(argv: list[str] | None = None) -> int:
             b = bare_loop(rate, args.seconds)
             print(f"{rate:>8g} {b['missed']:>7.0f} {b['p50_us']:>12.0f} {b['p99_us']:>8.0f} "
                   f"{b['max_us']:>8.0f}")
-    print(f"\nsimulated cell, {len(cfg.joints)} drives, virtual bus, {args.seconds:g} s per rate")
+    print(f"\nsimulated cell, {len(cfg.joints)} drives, virtual bus, {args.seconds:g} s per rate, "
+          f"SYNC produced by the {args.sync_producer}"
+          + (" (python-can's periodic sender; held: SYNCs at which a drive held the previous "
+             "setpoint)" if args.sync_producer == "bus" else ""))
     print("CPU: whole process (master + simulated drives + journal) / wall time; rec: the "
           "recorder alone (all but the simulated drives' threads); loop: the SYNC master "
           "thread alone")
@@ -378,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
         for rate in rates:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             probe = start_probe(rate, args.seconds + 3.0)  # covers set-up and the run
-            r = run_rate(cfg, rate, args.seconds, Path(tmp))
+            r = run_rate(cfg, rate, args.seconds, Path(tmp), sync_producer=args.sync_producer)
             pr = read_probe(probe)
             r["probe"] = pr["missed"]
             r["at_stall"] = at_stalls(r["events"], pr["stalls"])  # type: ignore[arg-type]
@@ -386,6 +400,8 @@ def main(argv: list[str] | None = None) -> int:
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
         slcan_rates = [float(x) for x in args.slcan_rates.split(",") if x.strip()]
+        if args.sync_producer == "bus":
+            slcan_rates = []  # slcan cannot echo the master's frames: refused
         for rate in slcan_rates:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             with slcan_server(args.config, rate, Path(tmp)) as url:

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
+from collections.abc import Callable
 from enum import IntEnum
 
 import can
@@ -95,11 +97,16 @@ class PeriodicSync:
 
     #: how long :meth:`stop` waits for a thread-based sender to finish its last frame (s)
     JOIN_TIMEOUT_S: float = 1.0
+    #: of the period: python-can's thread-based sender catches up after a late wake-up
+    #: with its missed SYNCs back to back (measured here at 500 Hz: gaps of 12 µs, whose
+    #: answers no stamp can tell apart); it is held to at least this gap instead
+    MIN_GAP_FRACTION: float = 0.5
 
     def __init__(self) -> None:
         self._task: can.broadcastmanager.CyclicSendTaskABC | None = None
         self._lock = threading.Lock()
         self.period_s = 0.0  #: the period it was started with (s)
+        self._release = threading.Event()
 
     def start(self, bus: can.BusABC, frames: list[can.Message], period_s: float) -> None:
         """Start sending ``frames`` cyclically, one every ``period_s``, first at once.
@@ -115,8 +122,29 @@ class PeriodicSync:
                 raise BusError(f"the bus cannot send the SYNC periodically: {exc}") from exc
             self._task = task
             self.period_s = float(period_s)
+            self._release = threading.Event()
+            if isinstance(task, can.broadcastmanager.ThreadBasedCyclicSendTask):
+                task.modifier_callback = self._pacer(self.MIN_GAP_FRACTION * period_s)
+                log.warning(
+                    "the SYNC comes from python-can's sender thread on this bus (%s), which "
+                    "waits for the interpreter lock like the SYNC loop would; "
+                    "sync_producer 'bus' is meant for SocketCAN (the kernel's broadcast "
+                    "manager)", type(bus).__name__)
         log.info("SYNC produced by the bus every %.3f ms (%s, %d frame(s))", period_s * 1e3,
                  type(task).__name__, len(frames))
+
+    def _pacer(self, gap_s: float) -> Callable[[can.Message], None]:
+        """python-can's ``modifier_callback``, called by its thread before each frame: waits
+        until ``gap_s`` after the one before (released at once by :meth:`stop`)."""
+        last: list[float] = []
+        release = self._release
+
+        def pace(msg: can.Message) -> None:
+            if last and (wait := last[0] + gap_s - time.perf_counter()) > 0:
+                release.wait(wait)
+            last[:] = [time.perf_counter()]
+
+        return pace
 
     @property
     def running(self) -> bool:
@@ -131,6 +159,7 @@ class PeriodicSync:
             return
         try:
             task.stop()
+            self._release.set()
         except (can.CanError, OSError, ValueError) as exc:
             log.error("stopping the periodic SYNC failed: %s", exc)
         thread = getattr(task, "thread", None)  # ThreadBasedCyclicSendTask's sender
