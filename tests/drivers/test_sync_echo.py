@@ -13,7 +13,13 @@ import pytest
 
 from drivers.cell import CycleSample, DriveCell
 from drivers.echo_book import EchoBook
-from drivers.errors import ConfigurationError, EmergencyReceived, MasterStalled, StopRequested
+from drivers.errors import (
+    ConfigurationError,
+    EmergencyReceived,
+    MasterStalled,
+    StopRequested,
+    UnsafeSetpoint,
+)
 from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec
 from drivers.supervision import SupervisionSpec
@@ -23,6 +29,7 @@ from .conftest import GSK_EDS
 from .hung import hung_master
 from .test_cell import (  # noqa: F401  (fast: a fixture)
     RATE,
+    N,
     Sniffer,
     assert_all_quick_stopped,
     fast,
@@ -225,6 +232,35 @@ def test_ctrl_c_stops_the_periodic_sync(env):
     assert isinstance(e.value.__cause__, KeyboardInterrupt) and len(samples) >= 4
     assert_all_quick_stopped(sniffer)
     assert_sync_silent(sniffer)
+
+
+class HookFailed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("how", ["hook_raises", "request_stop", "unsafe_setpoint"])
+def test_every_other_way_out_stops_the_periodic_sync(env, how):
+    """An exception in the sample hook, a stop requested from another thread, a setpoint
+    the guard refuses: each ends with every drive quick-stopped and no SYNC after."""
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    setpoints, error = wave, {"hook_raises": HookFailed, "request_stop": StopRequested,
+                              "unsafe_setpoint": UnsafeSetpoint}[how]
+
+    def on_sample(s: CycleSample) -> None:
+        if s.cycle == 6 and how == "hook_raises":
+            raise HookFailed("the hook broke")
+        if s.cycle == 6 and how == "request_stop":
+            threading.Thread(target=cell.request_stop, args=("operator",)).start()
+
+    if how == "unsafe_setpoint":
+        setpoints = lambda k: wave(k) if k < 8 else np.full(N, 0.5)  # noqa: E731  a jump
+    with pytest.raises(error):
+        cell.run(setpoints, 100, on_sample, RATE)
+    assert_all_quick_stopped(sniffer)
+    assert_sync_silent(sniffer)
+    if how == "unsafe_setpoint":  # the refused setpoint never reached the bus
+        assert sniffer.rpdo_controlwords(1).count(0x0F) == 8
 
 
 def test_hung_loop_drives_quick_stop_by_consumer_heartbeat_while_sync_goes_on(env):
