@@ -118,11 +118,12 @@ class EchoLockedLoop:
         """Idempotent, any thread: no SYNC from the bus's sender once this returns; the
         master's own SYNC counter goes on from the last value the sender used."""
         sender = self._periodic_sync
-        if sender is None or not sender.running:
+        if sender is None:
             return
-        sender.stop()
+        was_running = sender.running
+        sender.stop()  # a second caller waits here until the first one's stop is over
         book = self._answers
-        if self.sync_counter and isinstance(book, EchoBook):
+        if was_running and self.sync_counter and isinstance(book, EchoBook):
             period = sender.period_s
             echoes = book.settle(1.5 * period, 5.0 * period)  # the last ones' echoes too
             self._sync_value = echoes % self.sync_counter  # the next one follows the last

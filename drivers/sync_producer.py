@@ -153,19 +153,19 @@ class PeriodicSync:
     def stop(self) -> None:
         """Stop the sender; when this returns, it sends no more SYNC. Never raises (a
         failure is logged: the cell is stopping anyway)."""
-        with self._lock:
+        with self._lock:  # held to the end: a second caller returns only once it is over
             task, self._task = self._task, None
-        if task is None:
-            return
-        try:
-            task.stop()
-            self._release.set()
-        except (can.CanError, OSError, ValueError) as exc:
-            log.error("stopping the periodic SYNC failed: %s", exc)
-        thread = getattr(task, "thread", None)  # ThreadBasedCyclicSendTask's sender
-        if isinstance(thread, threading.Thread) and thread is not threading.current_thread():
-            thread.join(self.JOIN_TIMEOUT_S)
-            if thread.is_alive():
-                log.error("the periodic SYNC sender did not stop within %.1f s",
-                          self.JOIN_TIMEOUT_S)
+            if task is None:
+                return
+            try:
+                task.stop()
+                self._release.set()
+            except (can.CanError, OSError, ValueError) as exc:
+                log.error("stopping the periodic SYNC failed: %s", exc)
+            thread = getattr(task, "thread", None)  # ThreadBasedCyclicSendTask's sender
+            if isinstance(thread, threading.Thread) and thread is not threading.current_thread():
+                thread.join(self.JOIN_TIMEOUT_S)
+                if thread.is_alive():
+                    log.error("the periodic SYNC sender did not stop within %.1f s",
+                              self.JOIN_TIMEOUT_S)
         log.info("periodic SYNC stopped")

@@ -516,3 +516,27 @@ def test_periodic_sync_on_the_virtual_bus_is_paced(channel):
     finally:
         sender.stop()
         bus.shutdown()
+
+
+def test_a_second_stop_returns_only_once_the_sender_is_gone(channel):
+    """shutdown() from another thread while the loop stops the sender itself: whichever
+    returns second still returns only once the sender thread has ended."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    sender = PeriodicSync()
+    try:
+        sender.start(bus, sync_frames(0), 0.3)  # its thread sleeps most of the time
+        task = sender._task
+        assert isinstance(task, can.broadcastmanager.ThreadBasedCyclicSendTask)
+        thread = task.thread
+        assert thread is not None
+        first = threading.Thread(target=sender.stop)
+        first.start()
+        deadline = time.monotonic() + 2.0
+        while sender.running and time.monotonic() < deadline:
+            time.sleep(0.001)  # until the first stop has begun
+        sender.stop()
+        assert not thread.is_alive()
+        first.join()
+    finally:
+        sender.stop()
+        bus.shutdown()
