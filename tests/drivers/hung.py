@@ -35,7 +35,7 @@ def hung_master(cell: Any, setpoints: Callable[[int], Any], n_cycles: int, at_cy
     thread = threading.Thread(target=master)
     thread.start()
     try:
-        assert hung.wait(5.0), "the master never reached the cycle it hangs at"
+        assert hung.wait(5.0), f"the master never reached the cycle it hangs at: {errors!r}"
         yield errors
     finally:
         hang.set()

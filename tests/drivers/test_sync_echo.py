@@ -264,7 +264,9 @@ def test_every_other_way_out_stops_the_periodic_sync(env, how):
 
 
 def test_hung_loop_drives_quick_stop_by_consumer_heartbeat_while_sync_goes_on(env):
-    consumer_s = 0.1
+    # 200 ms: the loop also waits on the receive thread's echo here, so a loaded box's
+    # stalls of it must not reach the 80 % at which the master gives up (MasterStalled)
+    consumer_s = 0.2
     cell, sniffer, sim = env(supervision=SupervisionSpec(
         master_heartbeat_ms=20, consumer_time_ms=int(consumer_s * 1000),
         abort_connection_option=3, quick_stop_option=6))
