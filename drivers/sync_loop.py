@@ -4,7 +4,7 @@ For cycle k: the setpoint is checked by the :class:`~drivers.guard.SetpointGuard
 to every RPDO (target + controlword 0x0F) one cycle ahead, SYNC goes out at the cycle's slot
 (and with it the master heartbeat, :class:`drivers.supervision.MasterWatch`; with
 ``sync_producer = "bus"`` the bus sends the SYNC and the loop follows its echoes instead,
-:mod:`drivers.sync_echo_loop`), and the TPDOs
+:mod:`drivers.sync_echo_loop`, which leaves the bus to canopen's notifier thread), and the TPDOs
 that answer it, filed by :class:`drivers.answers.AnswerBook`, become one
 :class:`~drivers.cycle_sample.CycleSample` (:func:`drivers.cycle_sample.assemble_sample`),
 handed out as soon as every drive answered; answers sent before the next SYNC still count
@@ -12,8 +12,11 @@ when they arrive a little after it (:attr:`SyncMaster.EARLY_FRACTION`,
 :attr:`SyncMaster.LATE_FRACTION`). Each sample handed out is checked
 (:mod:`drivers.cycle_checks`); any fault ends in a quick stop of every drive
 (:mod:`drivers.stopping`) and the matching :class:`~drivers.errors.DriveError`, after the
-samples received so far were handed out. canopen's notifier thread only stores frames and
-sets events; ``on_sample`` runs in the caller's thread.
+samples received so far were handed out. During the cycles the loop thread itself reads
+the bus whenever it waits (:mod:`drivers.loop_receive`, :attr:`SyncMaster.RECEIVE_IN_LOOP`):
+no receive thread competes with it for the interpreter lock; canopen's notifier thread
+reads it again for the controlled stop at the end. ``on_sample`` runs in the caller's
+thread.
 
 :class:`SyncMaster` is a base class of :class:`drivers.cell.DriveCell` and works on its
 state (declared below for the type checker); it is not used on its own.
@@ -30,7 +33,7 @@ from typing import TYPE_CHECKING
 import can
 import numpy as np
 
-from drivers.answers import AnswerBook
+from drivers.answers import AnswerBook, CycleAnswers
 from drivers.bushealth import BusHealth
 from drivers.cia402 import Cia402Drive, Controlword
 from drivers.cycle_checks import check_clipping, check_sample
@@ -47,6 +50,7 @@ from drivers.errors import (
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
 from drivers.interfaces.candump import LoggedNetwork
+from drivers.loop_receive import LoopReceiver
 from drivers.realtime import realtime_interpreter
 from drivers.rtprio import fifo_priority
 from drivers.supervision import MasterWatch
@@ -56,7 +60,6 @@ from drivers.sync_producer import SYNC_COB_ID, SyncProducer
 __all__ = ["SYNC_COB_ID", "SyncMaster"]
 
 log = logging.getLogger(__name__)
-
 
 class SyncMaster(EchoLockedLoop):
     """The cycle loop, the frames it sends, and how a run is stopped from outside
@@ -81,6 +84,9 @@ class SyncMaster(EchoLockedLoop):
     #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
     #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
     RT_PRIORITY: int = 0
+    #: the loop thread reads the bus itself during the cycles instead of canopen's notifier
+    #: thread (:mod:`drivers.loop_receive`: no interpreter-lock hand-offs on every frame sent)
+    RECEIVE_IN_LOOP: bool = True
 
     if TYPE_CHECKING:  # DriveCell's state and methods the loop works with
         drives: list[Cia402Drive]
@@ -228,13 +234,28 @@ class SyncMaster(EchoLockedLoop):
         lost = 0
         next_t = time.perf_counter() + period
         stall = self.master_stall
+        rx = LoopReceiver(self.network, self._wake) if self.RECEIVE_IN_LOOP else None
+
+        def wait_until(until: float) -> None:
+            """Until the next slot (or a stop / fault from another thread)."""
+            if rx is not None and rx.active:
+                rx.wait(until)
+            else:
+                self._wake.wait(max(0.0, until - time.perf_counter()))
+
+        def wait_for(c: CycleAnswers, until: float) -> bool:
+            """Until every drive answered cycle ``c`` (True) or ``until``."""
+            if rx is not None and rx.active:
+                return rx.wait(until, lambda: c.complete)
+            return book.wait(c, until - time.perf_counter())
+
         hand_out = HandOut(book, self.drives, self._latch_drive, self._latch_clock, on_sample,
                            self._check_handed_out, self.guard.last, progress, n_cycles)
 
         def flush(until: float) -> None:
             """Hand out every open cycle, waiting for its answers until ``until``."""
             for c in book.open_cycles():
-                book.wait(c, until - time.perf_counter())
+                wait_for(c, until)
                 hand_out(c)
 
         def stop_if_pending() -> None:
@@ -247,6 +268,8 @@ class SyncMaster(EchoLockedLoop):
                 self._raise_pending()
 
         try:
+            if rx is not None:
+                rx.__enter__()
             stop_if_pending()
             q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
             next_t = time.perf_counter() + period
@@ -255,7 +278,7 @@ class SyncMaster(EchoLockedLoop):
                     time.sleep(pause)  # the injected fault: the master is late
                 now = time.perf_counter()
                 if now < next_t:
-                    self._wake.wait(next_t - now)
+                    wait_until(next_t)
                 elif now - next_t >= period:
                     skipped = int((now - next_t) // period)
                     lost += skipped
@@ -273,15 +296,17 @@ class SyncMaster(EchoLockedLoop):
                 cycle.q_cmd, cycle.t_sync = q_next, t_sync
                 q_next = None
                 if late is not None:
-                    book.wait(late, t_sync + self.LATE_FRACTION * period - time.perf_counter())
+                    wait_for(late, t_sync + self.LATE_FRACTION * period)
                     hand_out(late)
-                if book.wait(cycle, t_sync + self.EARLY_FRACTION * period - time.perf_counter()):
+                if wait_for(cycle, t_sync + self.EARLY_FRACTION * period):
                     hand_out(cycle)
                 next_t += period
                 if k + 1 < n_cycles:
                     q_next = self._command(setpoints, k + 1)
             # the last cycle: as if a next SYNC had gone out at its slot
             flush(next_t + self.LATE_FRACTION * period)
+            if rx is not None:
+                rx.resume()  # the controlled stop waits on statuswords and SDO answers
             # the loop ends, and with it the master heartbeat: stop the drives now, in order,
             # before their consumer heartbeat runs out
             self.quick_stop_all(fault=False)
@@ -293,6 +318,8 @@ class SyncMaster(EchoLockedLoop):
                     flush(next_t)
                 except Exception as late_exc:  # stopping anyway: the first cause is raised
                     log.error("the last cycle could not be handed out: %s", late_exc)
+            if rx is not None:
+                rx.resume()
             book.close_all()
             if isinstance(exc, KeyboardInterrupt):
                 self.quick_stop_all()
