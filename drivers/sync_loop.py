@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 import can
 import numpy as np
 
-from drivers.answers import AnswerBook, CycleAnswers
+from drivers.answers import AnswerBook, CycleAnswers, StampMode
 from drivers.bushealth import BusHealth
 from drivers.cia402 import Cia402Drive, Controlword
 from drivers.cycle_checks import check_clipping, check_sample
@@ -85,7 +85,9 @@ class SyncMaster(EchoLockedLoop):
     #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
     RT_PRIORITY: int = 0
     #: the loop thread reads the bus itself during the cycles instead of canopen's notifier
-    #: thread (:mod:`drivers.loop_receive`: no interpreter-lock hand-offs on every frame sent)
+    #: thread (:mod:`drivers.loop_receive`: no interpreter-lock hand-offs on every frame sent).
+    #: Not on a bus whose stamps are arrival times (slcan): there a frame's stamp is when it
+    #: was read, and only a thread that always waits on the bus reads it on arrival
     RECEIVE_IN_LOOP: bool = True
 
     if TYPE_CHECKING:  # DriveCell's state and methods the loop works with
@@ -96,6 +98,7 @@ class SyncMaster(EchoLockedLoop):
         sync_producer: SyncProducer
         master_stall: Callable[[int], float] | None
         _answers: AnswerBook
+        _stamp_mode: StampMode
         _watchdog: HeartbeatWatchdog | None
         _master: MasterWatch | None
         _health: BusHealth | None
@@ -234,7 +237,8 @@ class SyncMaster(EchoLockedLoop):
         lost = 0
         next_t = time.perf_counter() + period
         stall = self.master_stall
-        rx = LoopReceiver(self.network, self._wake) if self.RECEIVE_IN_LOOP else None
+        rx = (LoopReceiver(self.network, self._wake)
+              if self.RECEIVE_IN_LOOP and self._stamp_mode != StampMode.ARRIVAL else None)
 
         def wait_until(until: float) -> None:
             """Until the next slot (or a stop / fault from another thread)."""

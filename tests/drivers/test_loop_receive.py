@@ -129,3 +129,31 @@ def test_wake_from_another_thread_ends_a_wait_early(channel):
         if net.notifier is not None:
             net.notifier.stop()
         bus.shutdown()
+
+
+def test_on_an_arrival_stamping_bus_the_notifier_keeps_reading(channel, monkeypatch):
+    """slcan-like stamps are when a frame was read: only a thread always waiting on the bus
+    reads it on arrival, so there the notifier reads through the run."""
+    from drivers import interfaces
+
+    from . import stampbus
+
+    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    sim_bus = BusSpec("virtual", channel)
+    master_bus = BusSpec("test_arrival", channel,
+                         options={"delay_min_s": 0.05 / RATE, "delay_max_s": 0.2 / RATE, "seed": 1})
+    with sim_cell.SimCell(sim_bus, joints(), GSK_EDS), \
+            DriveCell(master_bus, joints(), GSK_EDS, guard=guard()) as cell:
+        cell.connect()
+        seen = Seen()
+        cell.network.notifier.add_listener(seen)  # type: ignore[union-attr]
+        cell.start(RATE)
+        during: set[int] = set()
+
+        def on_sample(s) -> None:
+            if s.cycle >= 2:
+                during.update(seen.threads)
+            seen.threads.clear()
+
+        cell.run(wave, 20, on_sample, RATE)
+    assert during and threading.get_native_id() not in during
