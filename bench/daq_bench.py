@@ -112,10 +112,13 @@ def sim_thread_ids(sim: Any) -> set[int]:
 
 
 def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
-             slcan_url: str | None = None, link: str | None = None) -> dict[str, float]:
+             slcan_url: str | None = None, link: str | None = None,
+             sync_producer: str = "loop") -> dict[str, float]:
     """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures.
     ``slcan_url``: the drives are behind that slcan bridge; ``link``: at the other end of
-    that simlink channel (either way no simulator in here)."""
+    that simlink channel (either way no simulator in here). ``sync_producer``: who sends
+    the SYNC (``"bus"``: python-can's periodic sender, the loop following its echo;
+    ``held``: SYNCs at which a drive held the previous setpoint)."""
     from daq.journal import JournalWriter
     from daq.sim_serve import make_sim_cell
     from drivers.cell import DriveCell
@@ -145,7 +148,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     with contextlib.ExitStack() as stack:
         sim = None if remote else stack.enter_context(make_sim_cell(cfg, bus))
         cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
-                                             heartbeat_period_ms=cfg.heartbeat_period_ms))
+                                             heartbeat_period_ms=cfg.heartbeat_period_ms,
+                                             sync_producer=sync_producer))
         cell.RT_PRIORITY = cfg.rt_priority  # as the recorder sets it (0: unchanged)
         cell.connect()
         q0 = np.asarray(cell.positions(), float)
@@ -178,6 +182,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
             error = f"{type(exc).__name__}: {exc}"
         ambiguous = int(getattr(cell, "ambiguous_answers", 0))
         # the simulator's late answers, where its drives are behind a simlink
+        held = int(getattr(cell, "held_setpoints", 0))
         late_sends = list(getattr(getattr(cell.network, "bus", None), "late_sends", ()))
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         loop_cpu = time.thread_time() - thr0
@@ -215,6 +220,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         "invalid": float(invalid),
         "stale": float(stale),
         "ambiguous": float(ambiguous),
+        "held": float(held),
+        "producer": sync_producer,
         "p50_us": float(np.percentile(dev, 50) * 1e6),
         "p99_us": float(np.percentile(dev, 99) * 1e6),
         "max_us": float(np.max(dev) * 1e6),
@@ -391,6 +398,7 @@ def print_row(label: str, rate: float, r: dict[str, Any], load: float) -> None:
           f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f} "
           f"{probe:>9} {r.get('sim', float('nan')):>5.0f} {r.get('at_stall', float('nan')):>8.0f} "
           f"{r.get('own', float('nan')):>5.0f}"
+          + (f"  held {r['held']:.0f}" if r.get("producer") == "bus" else "")
           + (f"  ({r['error']})" if r["error"] else ""))
 
 
@@ -426,6 +434,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma-separated Hz to run over slcan on loopback too ('' for none)")
     p.add_argument("--nice", type=int, default=0,
                    help="change the process's nice value by this first (negative: privileged)")
+    p.add_argument("--sync-producer", choices=("loop", "bus"), default="loop",
+                   help="who sends the SYNC: the master's loop (default) or python-can's "
+                        "periodic sender, the loop locked to its echo (virtual rows only: "
+                        "slcan and simlink cannot echo)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the SYNC loop, as cell.rt_priority on a cell PC "
                         "(default: the config's)")
@@ -452,7 +464,10 @@ def main(argv: list[str] | None = None) -> int:
             b = bare_loop(rate, args.seconds)
             print(f"{rate:>8g} {b['missed']:>7.0f} {b['p50_us']:>12.0f} {b['p99_us']:>8.0f} "
                   f"{b['max_us']:>8.0f}")
-    print(f"\nsimulated cell, {len(cfg.joints)} drives, {args.seconds:g} s per rate; bus "
+    print(f"\nSYNC produced by the {args.sync_producer}"
+          + (" (python-can's periodic sender; held: SYNCs at which a drive held the previous "
+             "setpoint)" if args.sync_producer == "bus" else ""))
+    print(f"simulated cell, {len(cfg.joints)} drives, {args.seconds:g} s per rate; bus "
           "'virtual': the drives in this process; 'link': in their own process (daq sim serve "
           "--link), the recorder alone in this one; 'slcan': in their own process behind slcan")
     print("CPU: whole process (master + simulated drives + journal) / wall time; rec: the "
@@ -483,12 +498,14 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-            r = probed_run(cfg, rate, args.seconds, Path(tmp))
+            r = probed_run(cfg, rate, args.seconds, Path(tmp), sync_producer=args.sync_producer)
             print_row("virtual", rate, r, load)
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
         for label, key, rates_s in (("link", "link", args.link_rates),
                                     ("slcan", "slcan_url", args.slcan_rates)):
+            if args.sync_producer == "bus":
+                break  # slcan and simlink cannot echo the master's frames: refused
             for rate in [float(x) for x in rates_s.split(",") if x.strip()]:
                 load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
                 with sim_server(args.config, rate, Path(tmp), link=label == "link",
