@@ -29,9 +29,10 @@ on in that order; and no answer is later than ``max_latency_s`` after its SYNC (
 that its cycle was handed out anyway). A frame whose rank is not above the last one's
 starts a new group (a drive that missed a SYNC does not shift the others). A group
 answers the next cycle after the previous group's whose SYNC went out before its first
-frame arrived and at most ``max_latency_s`` before. When two cycles qualify (the
-previous group's answers and this one both arrived after a later SYNC left: a whole
-SYNC's answers may have been lost), the group is *ambiguous*: its answers are used in
+frame arrived and at most ``max_latency_s`` before, or longer before if no answer
+reached it yet (the host may not have read the port for longer than that). When two
+cycles qualify (the previous group's answers and this one both arrived after a later SYNC
+left: a whole SYNC's answers may have been lost), the group is *ambiguous*: its answers are used in
 neither cycle, both are marked stale for those drives (their rows become invalid and
 ``stale``), the older is taken as answered, and the count goes to ``ambiguous``. Once
 the host reads a group before the next SYNC, the groups are tied to cycles again.
@@ -267,8 +268,13 @@ class AnswerBook:
         rank = self._rank[index]
         if rank <= self._group_rank:  # a new group: the answers to a later SYNC
             base = -(1 << 62) if self._group_k is None else self._group_k
+            # a SYNC after the last group's that no answer reached yet, however long ago:
+            # this group may be its answers, read only now (a host that did not read the
+            # port for longer than the latency), so it is a candidate too
             self._group = [c for c in self._history
-                           if c.k > base and c.wall <= stamp <= c.wall + self.max_latency_s]
+                           if c.k > base and c.wall <= stamp
+                           and (stamp <= c.wall + self.max_latency_s
+                                or all(g is None for g in c.got))]
             if self._group:
                 self._group_k = self._group[0].k  # in order: the oldest that fits
         self._group_rank = rank

@@ -152,3 +152,34 @@ def test_arrival_mode_files_groups_of_answers_and_uses_an_ambiguous_one_in_neith
     book.offer(0, FRESH, 1000.0101)  # the next group: SYNC 5's
     book.offer(1, FRESH, 1000.0102)
     assert c5.got == [FRESH, FRESH] and not any(c5.stale) and book.ambiguous == 3
+
+
+def test_arrival_groups_read_after_a_host_stall_longer_than_the_latency() -> None:
+    """The host does not read the port for 7 ms: SYNC 1, 2 and 3's answers come in one
+    burst after SYNC 3 left, SYNC 1's and 2's past their latency window. Filed by latency
+    alone, SYNC 1's answers would be SYNC 3's: a stale sample in a valid row. SYNC 1 and 2
+    had no answer yet, so each group could be theirs: used in none until the groups are
+    tied to cycles again (SYNC 3's, the only one left)."""
+    from drivers.answers import StampMode
+
+    book = AnswerBook(N, mode=StampMode.ARRIVAL, max_latency_s=0.005)
+    c0, _ = book.open(0, wall=1000.000)
+    book.offer(0, FRESH, 1000.0005)
+    book.offer(1, FRESH, 1000.0006)
+    assert c0.complete
+    book.close(c0)
+    c1, _ = book.open(1, wall=1000.002)
+    c2, late = book.open(2, wall=1000.004)
+    book.close(late)  # SYNC 1 handed out without answers
+    c3, late = book.open(3, wall=1000.006)
+    book.close(late)  # SYNC 2 too
+    for t, values in ((1000.0090, STALE), (1000.0092, STALE)):  # SYNC 1's, then 2's
+        book.offer(0, values, t)
+        book.offer(1, values, t + 0.00005)
+    assert book.ambiguous == 4 and c3.stale == [True, True]
+    assert c1.got == c2.got == [None, None]  # handed out before: nothing reaches them late
+    book.offer(0, FRESH, 1000.0094)  # SYNC 3's: only SYNC 3 is left after 2
+    book.offer(1, FRESH, 1000.0095)
+    assert c3.got == [FRESH, FRESH] and not any(c3.stale) and book.ambiguous == 4
+    # had SYNC 3's own answers been lost, its row would hold no stale sample either
+    assert all(v is None or v is FRESH for v in book.close(c3))
