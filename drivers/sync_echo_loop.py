@@ -35,14 +35,14 @@ import threading
 import time
 from collections.abc import Callable
 from functools import partial
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
 from drivers.cycle_handout import HandOut
 from drivers.cycle_sample import CycleSample, RunSummary
 from drivers.echo_book import EchoBook, EchoCycle
-from drivers.errors import BusError, DriveError, StopRequested, UnsafeSetpoint
+from drivers.errors import BusError, DriveError, StopRequested
 from drivers.sync_producer import PeriodicSync, SyncProducer, sync_frames
 
 if TYPE_CHECKING:
@@ -104,6 +104,10 @@ class EchoLockedLoop:
         def _let_ramps_finish(self) -> None: ...
 
         def _raise_pending(self) -> None: ...
+
+        def _pending(self) -> bool: ...
+
+        def _stop_all_and_raise(self, exc: BaseException) -> NoReturn: ...
 
         def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray: ...
 
@@ -176,9 +180,7 @@ class EchoLockedLoop:
                 hand(c)
 
         def stop_if_pending() -> None:
-            with self._lock:
-                pending = self._fault is not None or self._stop_reason is not None
-            if pending:
+            if self._pending():
                 flush(0.0)
                 self._raise_pending()
 
@@ -247,11 +249,7 @@ class EchoLockedLoop:
                 except Exception as late_exc:  # stopping anyway: the first cause is raised
                     log.error("the last cycle could not be handed out: %s", late_exc)
             book.disarm()
-            if isinstance(exc, KeyboardInterrupt):
-                self.quick_stop_all()
-                raise StopRequested("stopped by Ctrl-C") from exc
-            self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
-            raise
+            self._stop_all_and_raise(exc)
         finally:
             self._stop_periodic_sync()
             book.disarm()

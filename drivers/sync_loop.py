@@ -28,7 +28,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 import can
 import numpy as np
@@ -159,6 +159,21 @@ class SyncMaster(EchoLockedLoop):
         if reason is not None:
             raise StopRequested(f"stop requested: {reason}")
 
+    def _pending(self) -> bool:
+        """A fault or a stop request came in (from any thread)."""
+        with self._lock:
+            return self._fault is not None or self._stop_reason is not None
+
+    def _stop_all_and_raise(self, exc: BaseException) -> NoReturn:
+        """The end of every run that did not complete: every drive quick-stopped, then
+        ``exc`` raised (Ctrl-C as :class:`StopRequested`). A refused setpoint never reached
+        the bus: the stop then goes by SDO, not by the RPDO stream."""
+        if isinstance(exc, KeyboardInterrupt):
+            self.quick_stop_all()
+            raise StopRequested("stopped by Ctrl-C") from exc
+        self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
+        raise exc
+
     def run(
         self,
         setpoints: Callable[[int], np.ndarray],
@@ -265,9 +280,7 @@ class SyncMaster(EchoLockedLoop):
         def stop_if_pending() -> None:
             """A fault or stop came in: first the open cycles (_check may find the fault
             in their status words and raise it more precisely), then raise."""
-            with self._lock:
-                pending = self._fault is not None or self._stop_reason is not None
-            if pending:
+            if self._pending():
                 flush(0.0)
                 self._raise_pending()
 
@@ -325,12 +338,7 @@ class SyncMaster(EchoLockedLoop):
             if rx is not None:
                 rx.resume()
             book.close_all()
-            if isinstance(exc, KeyboardInterrupt):
-                self.quick_stop_all()
-                raise StopRequested("stopped by Ctrl-C") from exc
-            # a refused setpoint never reached the bus: stop by SDO, not by the RPDO stream
-            self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
-            raise
+            self._stop_all_and_raise(exc)
         j = np.asarray(jitter) if jitter else np.zeros(1)
         return RunSummary(hand_out.done, lost, hand_out.invalid, float(j.mean()),
                           float(j.std()), float(np.abs(j).max()), tuple(skips))
