@@ -36,6 +36,13 @@ BACKENDS = {
 }
 
 
+def register(monkeypatch: Any) -> None:
+    """Add :data:`BACKENDS` to :data:`drivers.interfaces.BACKENDS` for one test."""
+    from drivers import interfaces
+
+    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **BACKENDS})
+
+
 class ArrivalBus(LeanVirtualBus):
     """Frames delivered late and stamped on arrival (see module docstring)."""
 

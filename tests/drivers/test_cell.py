@@ -120,11 +120,9 @@ MASTER_BUSES = {
 
 @pytest.fixture(params=sorted(MASTER_BUSES))
 def master_bus(request, channel, monkeypatch) -> BusSpec:
-    from drivers import interfaces
-
     from . import stampbus
 
-    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    stampbus.register(monkeypatch)
     name, options = MASTER_BUSES[request.param]
     return BusSpec(name, channel, options=options)
 

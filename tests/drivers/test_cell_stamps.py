@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers import interfaces
 from drivers.answers import StampMode
 from drivers.cell import CycleSample, DriveCell
 from drivers.spec import BusSpec
@@ -46,7 +45,7 @@ def moving(k: int) -> np.ndarray:
 def stamped(request, channel, monkeypatch):
     """(cell, sim, case): simulated drives on plain ``virtual``, the master on the
     backend under test, same channel."""
-    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    stampbus.register(monkeypatch)
     monkeypatch.setattr(DriveCell, "HEARTBEAT_TIMEOUT_S", 0.5)
     monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 1.0)
     case = request.param

@@ -34,24 +34,33 @@ class Seen(can.Listener):
         self.stopped = True
 
 
+def run_watched(cell: DriveCell) -> tuple[Seen, list, set[int]]:
+    """Connect, start and run ``cell`` 20 cycles with a :class:`Seen` on its notifier;
+    returns it, the rows, and the threads that read the frames of cycles 2.. (the notifier
+    may have read the first answers before it stopped)."""
+    cell.connect()
+    seen = Seen()
+    cell.network.notifier.add_listener(seen)  # type: ignore[union-attr]
+    cell.start(RATE)
+    rows: list = []
+    during: set[int] = set()
+
+    def on_sample(s) -> None:
+        rows.append(s)
+        if s.cycle >= 2:
+            during.update(seen.threads)
+        seen.threads.clear()
+
+    cell.run(wave, 20, on_sample, RATE)
+    return seen, rows, during
+
+
 def test_frames_reach_the_listeners_in_the_loop_thread_during_the_run(channel):
     bus = BusSpec("virtual", channel)
     with sim_cell.SimCell(bus, joints(), GSK_EDS), \
             DriveCell(bus, joints(), GSK_EDS, guard=guard()) as cell:
-        cell.connect()
-        seen = Seen()
-        cell.network.notifier.add_listener(seen)  # type: ignore[union-attr]
-        cell.start(RATE)
-        during: set[int] = set()
+        seen, rows, during = run_watched(cell)
         loop_thread = threading.get_native_id()
-
-        def on_sample(s) -> None:
-            if s.cycle >= 2:  # the notifier may have read the first answers before it stopped
-                during.update(seen.threads)
-            seen.threads.clear()
-
-        rows = []
-        cell.run(wave, 20, lambda s: (rows.append(s), on_sample(s)), RATE)
         assert len(rows) == 20 and all(r.valid for r in rows)
         # every frame of the cycles (TPDOs, heartbeats) was read by the loop thread
         assert during == {loop_thread}
@@ -134,26 +143,13 @@ def test_wake_from_another_thread_ends_a_wait_early(channel):
 def test_on_an_arrival_stamping_bus_the_notifier_keeps_reading(channel, monkeypatch):
     """slcan-like stamps are when a frame was read: only a thread always waiting on the bus
     reads it on arrival, so there the notifier reads through the run."""
-    from drivers import interfaces
-
     from . import stampbus
 
-    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    stampbus.register(monkeypatch)
     sim_bus = BusSpec("virtual", channel)
     master_bus = BusSpec("test_arrival", channel,
                          options={"delay_min_s": 0.05 / RATE, "delay_max_s": 0.2 / RATE, "seed": 1})
     with sim_cell.SimCell(sim_bus, joints(), GSK_EDS), \
             DriveCell(master_bus, joints(), GSK_EDS, guard=guard()) as cell:
-        cell.connect()
-        seen = Seen()
-        cell.network.notifier.add_listener(seen)  # type: ignore[union-attr]
-        cell.start(RATE)
-        during: set[int] = set()
-
-        def on_sample(s) -> None:
-            if s.cycle >= 2:
-                during.update(seen.threads)
-            seen.threads.clear()
-
-        cell.run(wave, 20, on_sample, RATE)
+        _, _, during = run_watched(cell)
     assert during and threading.get_native_id() not in during

@@ -56,11 +56,9 @@ ECHO_BUSES = {
 
 @pytest.fixture(params=sorted(ECHO_BUSES))
 def echo_bus(request, channel, monkeypatch) -> BusSpec:
-    from drivers import interfaces
-
     from . import stampbus
 
-    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    stampbus.register(monkeypatch)
     name, options = ECHO_BUSES[request.param]
     return BusSpec(name, channel, options=options)
 
@@ -307,11 +305,9 @@ def test_shutdown_stops_the_periodic_sync_of_a_hung_loop(env):
 ])
 def test_a_bus_without_the_echo_is_refused_before_any_frame(channel, monkeypatch, interface,
                                                            options):
-    from drivers import interfaces
-
     from . import stampbus
 
-    monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **stampbus.BACKENDS})
+    stampbus.register(monkeypatch)
     sniffer = Sniffer(channel)
     try:
         with pytest.raises(ConfigurationError, match="sync_producer 'bus' needs the echo"):
