@@ -5,7 +5,8 @@ File layout (see ``fixtures/rh06/cell.toml``)::
     [robot]  urdf = "rh06.urdf"
     [bus]    interface, channel, bitrate, [bus.options] (passed to python-can)
     [cell]   rate_hz, eds, heartbeat_period_ms, heartbeat_timeout_ms, margin,
-             approach_speed, rt_priority (0: no SCHED_FIFO),
+             approach_speed, rt_priority (0: no SCHED_FIFO), cpu_latency_us (absent: no
+             CPU latency request, :mod:`drivers.cpu_latency`),
              sync_producer ("loop": the SYNC loop sends each SYNC, the default; "bus":
              python-can's periodic sender does, the loop follows the echoes, see
              :mod:`drivers.sync_producer`)
@@ -119,6 +120,8 @@ class CellConfig:
     joints: tuple[JointSpec, ...]
     supervision: SupervisionSpec = field(default_factory=SupervisionSpec)
     rt_priority: int = 0  # SCHED_FIFO priority of the SYNC loop (0: unchanged)
+    #: the most a CPU may take to wake while the SYNC loop runs, us (None: no request)
+    cpu_latency_us: int | None = None
     #: who sends the SYNC: "loop" or "bus" (:class:`drivers.sync_producer.SyncProducer`)
     sync_producer: str = "loop"
 
@@ -257,6 +260,7 @@ _CELL_KEYS = (
     "margin",
     "approach_speed",
     "rt_priority",
+    "cpu_latency_us",
     "sync_producer",
 )
 _JOINT_KEYS = (
@@ -400,6 +404,8 @@ def load_config(
     rt_priority = cell.integer("rt_priority", 0, minimum=0)
     if rt_priority > 99:
         raise cell.fail("rt_priority", f"must be 0..99 (SCHED_FIFO), not {rt_priority}")
+    cpu_latency_us = cell.integer("cpu_latency_us", minimum=0) if cell.has("cpu_latency_us") \
+        else None
     producer = cell.string("sync_producer", "loop")
     try:
         producer = SyncProducer.parse(producer).label
@@ -505,5 +511,6 @@ def load_config(
         joints=tuple(joints),
         supervision=supervision,
         rt_priority=rt_priority,
+        cpu_latency_us=cpu_latency_us,
         sync_producer=producer,
     )

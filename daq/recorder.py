@@ -420,6 +420,7 @@ class Recording:
                 # the cell's own timeout is a class attribute: the config's wins
                 self.cell.HEARTBEAT_TIMEOUT_S = cfg.heartbeat_timeout_ms / 1000.0
                 self.cell.RT_PRIORITY = cfg.rt_priority
+                self.cell.CPU_LATENCY_US = cfg.cpu_latency_us
                 if self._stop_reason is not None:
                     self.cell.request_stop(self._stop_reason)
                 self.cell.connect()

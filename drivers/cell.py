@@ -40,6 +40,7 @@ from drivers.bringup import (
 )
 from drivers.bushealth import BusHealth
 from drivers.cia402 import Cia402Drive, Controlword
+from drivers.cpu_latency import check_permitted as check_latency_permitted
 from drivers.cycle_sample import CycleSample, LatchClock, RunSummary
 from drivers.emcy import decode
 from drivers.errors import (
@@ -92,7 +93,8 @@ class DriveCell(SyncMaster):
     :attr:`warnings`, one dict each, for the session's metadata. The loop's own settings
     (:attr:`EARLY_FRACTION`, :attr:`LATE_FRACTION`, :attr:`MAX_MISSING_CYCLES`,
     :attr:`MAX_CLIPPED_CYCLES`, :attr:`SWITCH_INTERVAL_S`, :attr:`FREEZE_GC`,
-    :attr:`RT_PRIORITY`) are class attributes of :class:`drivers.sync_loop.SyncMaster`.
+    :attr:`RT_PRIORITY`, :attr:`CPU_LATENCY_US`) are class attributes of
+    :class:`drivers.sync_loop.SyncMaster`.
     """
 
     HEARTBEAT_TIMEOUT_S: float = 0.2  #: a drive silent longer than this is lost
@@ -287,6 +289,7 @@ class DriveCell(SyncMaster):
                 f"run at {period:g} s"
             )
         check_permitted(self.RT_PRIORITY)
+        check_latency_permitted(self.CPU_LATENCY_US)
         self.connect()
         assert self.network is not None and self._watchdog is not None
         # the cell's clock: the first drive that can send its latch time sends it (TPDO2)

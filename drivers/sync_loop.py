@@ -36,6 +36,7 @@ import numpy as np
 from drivers.answers import AnswerBook, CycleAnswers, StampMode
 from drivers.bushealth import BusHealth
 from drivers.cia402 import Cia402Drive, Controlword
+from drivers.cpu_latency import cpu_latency
 from drivers.cycle_checks import check_clipping, check_sample
 from drivers.cycle_handout import HandOut
 from drivers.cycle_sample import CycleSample, LatchClock, RunSummary
@@ -84,6 +85,9 @@ class SyncMaster(EchoLockedLoop):
     #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
     #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
     RT_PRIORITY: int = 0
+    #: the most any CPU may take to wake while :meth:`run` runs (us; None: no request;
+    #: :mod:`drivers.cpu_latency`); checked by :meth:`start` before enabling
+    CPU_LATENCY_US: int | None = None
     #: the loop thread reads the bus itself during the cycles instead of canopen's notifier
     #: thread (:mod:`drivers.loop_receive`: no interpreter-lock hand-offs on every frame sent).
     #: Not on a bus whose stamps are arrival times (slcan): there a frame's stamp is when it
@@ -191,7 +195,9 @@ class SyncMaster(EchoLockedLoop):
 
         While it runs, the process's garbage collector is frozen and disabled and the GIL
         switch interval is :attr:`SWITCH_INTERVAL_S` (:attr:`FREEZE_GC`,
-        :mod:`drivers.realtime`); both are restored when it returns or raises.
+        :mod:`drivers.realtime`), the threads are under SCHED_FIFO (:attr:`RT_PRIORITY`) and
+        the CPUs kept awake (:attr:`CPU_LATENCY_US`); all is restored when it returns or
+        raises.
         """
         if self._rate_hz is None or not self._enabled:
             raise DriveError("the drive cell is not started (call start() first)")
@@ -201,6 +207,7 @@ class SyncMaster(EchoLockedLoop):
             )
         period = 1.0 / rate_hz
         with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC), \
+                cpu_latency(self.CPU_LATENCY_US), \
                 fifo_priority(self.RT_PRIORITY, self._receive_threads()):
             if self.sync_producer == SyncProducer.BUS:  # drivers.sync_echo_loop
                 return self._echo_loop(setpoints, n_cycles, on_sample, period, progress)

@@ -177,3 +177,15 @@ def test_bad_supervision_one_sentence(cfg_dir: Path, old: str, new: str, what: s
     _edit(cfg_dir / "cell.toml", old, new)
     with pytest.raises(ConfigError, match=what):
         load_config(cfg_dir / "cell.toml", env={})
+
+
+def test_cpu_latency_request_absent_zero_flag_and_bad(cfg_dir: Path) -> None:
+    path = cfg_dir / "cell.toml"
+    assert load_config(path, env={}).cpu_latency_us is None  # absent: nothing requested
+    assert load_config(path, env={}, overrides={"cell.cpu_latency_us": 0}).cpu_latency_us == 0
+    _edit(path, "[cell]\n", "[cell]\ncpu_latency_us = 10\n")
+    assert load_config(path, env={}).cpu_latency_us == 10
+    assert load_config(path, env={}, overrides={"cell.cpu_latency_us": None}).cpu_latency_us == 10
+    _edit(path, "cpu_latency_us = 10", "cpu_latency_us = -5")
+    with pytest.raises(ConfigError, match=r"'cell.cpu_latency_us' must be at least 0"):
+        load_config(path, env={})

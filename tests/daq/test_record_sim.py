@@ -259,3 +259,31 @@ def test_emcy_warning_kept_in_the_session_and_recording_completes(cell_dir: Path
     assert len(warnings) == 1 and warnings[0]["node_id"] == 3
     assert warnings[0]["code"] == 0x4210 and warnings[0]["register_bits"] == ["temperature"]
     assert meta["supervision"]["quick_stop_option"] == 6
+
+
+def test_cpu_latency_request_held_while_recording(cell_dir: Path, tmp_path: Path,
+                                                  monkeypatch, capsys) -> None:
+    """``[cell] cpu_latency_us``: the recorder holds the request during the cycles only;
+    one it cannot make is refused in one sentence (exit 2) before any motion."""
+    import struct
+
+    from drivers import cpu_latency
+
+    toml = cell_dir / "cell.toml"
+    toml.write_text(toml.read_text().replace("[cell]\n", "[cell]\ncpu_latency_us = 0\n", 1))
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(struct.pack("=i", 2_000_000_000))
+    monkeypatch.setattr(cpu_latency, "DEVICE", dev)
+    writes: list[bytes] = []
+    real_write = os.write
+    monkeypatch.setattr(os, "write", lambda fd, b: writes.append(bytes(b)) or real_write(fd, b))
+    out = tmp_path / "lat.parquet"
+    res = _recording(cell_dir, out).run()
+    assert res.ok, res.sentence()
+    assert struct.pack("=i", 0) in writes and dev.read_bytes()[:4] == struct.pack("=i", 0)
+    monkeypatch.setattr(cpu_latency, "DEVICE", tmp_path / "absent")
+    code = main(["record", "--traj", "short", "--config", str(toml), "--sim", "--rate",
+                 str(RATE), "--out", str(tmp_path / "refused.parquet"), "--no-progress"])
+    assert code == 2 and not (tmp_path / "refused.parquet").exists()
+    err = capsys.readouterr().err
+    assert "cannot request a CPU latency of 0 us" in err and "Traceback" not in err
