@@ -30,16 +30,23 @@ lock, so part of what is lost there is the simulator's.
 in a child process, the master through python-can's slcan client on
 ``socket://127.0.0.1:PORT``, whose frames are stamped on arrival (the answer book's
 ARRIVAL rules).
-During each run one probe process per CPU (pinned to it, at a real-time priority above
-the recorder's when allowed: :data:`PROBE_PRIORITY`) runs the empty loop and records when
-that CPU stalled; the bench counts how many of the cell's lost or invalid cycles fall
-within :data:`PROBE_WINDOW_S` of such a stall (``at stall``) and how many do not
+During each run one probe process per CPU (:mod:`stall_probe`; pinned to it, at a
+real-time priority above the recorder's when allowed: ``PROBE_PRIORITY``) runs the empty
+loop and records when that CPU stalled; the bench counts how many of the cell's lost or
+invalid cycles fall within :data:`PROBE_WINDOW_S` of such a stall (``at stall``) and how many do not
 (``own``). On a shared VM those stalls (the host descheduling a virtual CPU, seen here in
 bursts about 100 ms apart, on each CPU separately about half of the time) hit whatever
 runs on that CPU, and no code in a process can win those cycles back. One probe per CPU,
 because a probe sees only the stalls of the CPU it runs on; above the recorder's
 priority, because a probe the recorder could preempt would take the recorder's own
-delays for stalls of the machine.
+delays for stalls of the machine. A late wake-up is not the only way a CPU is taken
+away: a vCPU the host runs in short slices (or slows) makes every piece of work take
+several times longer without making any wake-up late. So at each wake-up a probe also
+times a fixed piece of work (``stall_probe.probe_work``); the losses not near a stall but within
+:data:`PROBE_WINDOW_S` of a piece of work ``PROBE_SLOW_FACTOR`` times slower than
+usual are counted apart (``at slow``), and ``own`` is what is near neither.
+``--cpu-latency-us 0`` runs the recorder as ``cell.cpu_latency_us = 0`` does
+(:mod:`drivers.cpu_latency`: idle CPUs poll instead of sleeping while the cycles run).
 """
 
 from __future__ import annotations
@@ -62,6 +69,15 @@ sys.path.insert(0, str(ROOT))
 
 from daq.busload import bus_load  # noqa: E402
 from daq.config import load_config  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from stall_probe import (  # noqa: E402
+    PROBE_SLOW_FACTOR,
+    PROBE_WINDOW_S,
+    near_stalls,
+    read_probe,
+    start_probe,
+)
 
 
 def print_bus_load(n: int, heartbeat_ms: float, rates: list[float]) -> None:
@@ -150,7 +166,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
                                              heartbeat_period_ms=cfg.heartbeat_period_ms,
                                              sync_producer=sync_producer))
-        cell.RT_PRIORITY = cfg.rt_priority  # as the recorder sets it (0: unchanged)
+        cell.RT_PRIORITY = cfg.rt_priority  # as the recorder sets them
+        cell.CPU_LATENCY_US = cfg.cpu_latency_us
         cell.connect()
         q0 = np.asarray(cell.positions(), float)
         journal = stack.enter_context(JournalWriter(jpath, n, rate))
@@ -257,97 +274,6 @@ def bare_loop(rate: float, seconds: float) -> dict[str, float]:
             "missed": float(np.sum(late >= period))}
 
 
-PROBE_WINDOW_S = 0.010  #: a lost/invalid cycle this close to a probe stall is the machine's
-#: SCHED_FIFO priority of the probes: above any ``cell.rt_priority`` a bench run uses, so
-#: the recorder never delays a probe (a probe wakes for microseconds per period)
-PROBE_PRIORITY = 90
-
-
-def probe_main(rate: float, seconds: float, cpu: int | None = None) -> int:
-    """The stall probe (a child process): an empty loop on absolute deadlines at ``rate``,
-    pinned to ``cpu`` and at real-time priority :data:`PROBE_PRIORITY` when allowed, so it
-    sees only what stalls that CPU (the hypervisor, the host), not this bench's own
-    threads. Prints JSON: its CPU and priority, how many slots it missed, and every wake-up
-    late by half a period or more (wall s, late s).
-    """
-    import json
-
-    if cpu is not None and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {cpu})
-    prio = f"SCHED_FIFO {PROBE_PRIORITY}"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PROBE_PRIORITY))
-    except (OSError, AttributeError):
-        prio = "normal"
-    period = 1.0 / rate
-    pace = threading.Event()
-    stalls: list[tuple[float, float]] = []
-    missed = 0
-    offset = time.time() - time.perf_counter()
-    next_t = time.perf_counter() + period
-    for _ in range(max(1, int(seconds * rate))):
-        now = time.perf_counter()
-        if now < next_t:
-            pace.wait(next_t - now)
-        late = time.perf_counter() - next_t
-        if late >= 0.5 * period:
-            stalls.append((next_t + offset, late))
-            missed += late >= period
-        next_t += period
-    print(json.dumps({"cpu": cpu, "priority": prio, "missed": missed, "stalls": stalls}))
-    return 0
-
-
-def cpus() -> list[int | None]:
-    """The CPUs this process may run on (one probe each); [None] where unknown."""
-    if hasattr(os, "sched_getaffinity"):
-        return [*sorted(os.sched_getaffinity(0))]
-    return [None]
-
-
-def start_probe(rate: float, seconds: float) -> list[Any]:
-    """One probe process per CPU (:func:`probe_main`)."""
-    import subprocess
-
-    return [subprocess.Popen([sys.executable, __file__, "--probe", str(rate), str(seconds),
-                              "" if c is None else str(c)],
-                             stdout=subprocess.PIPE, text=True) for c in cpus()]
-
-
-def read_probe(procs: list[Any]) -> dict[str, Any]:
-    """The probes' results merged: ``missed`` per CPU (a list), every stall of any CPU."""
-    import json
-
-    missed: list[float] = []
-    stalls: list[tuple[float, float]] = []
-    prio = "?"
-    for proc in procs:
-        out, _ = proc.communicate(timeout=600)
-        try:
-            found: dict[str, Any] = json.loads(out)
-        except ValueError:
-            missed.append(float("nan"))
-            continue
-        missed.append(float(found["missed"]))
-        stalls.extend((float(t), float(late)) for t, late in found["stalls"])
-        prio = str(found["priority"])
-    return {"priority": prio, "missed": missed, "stalls": sorted(stalls)}
-
-
-def at_stalls(events: np.ndarray, stalls: list[tuple[float, float]]) -> int:
-    """How many ``events`` (wall s) lie within PROBE_WINDOW_S of a probe stall: of the time
-    from the probe's deadline to its late wake-up (a stall is an interval; a cycle it cost
-    is handed out after it ended)."""
-    if not len(events) or not stalls:
-        return 0
-    start = np.array([t for t, _ in stalls])
-    end = start + np.array([late for _, late in stalls])
-    ev = np.asarray(events)[:, None]
-    gap = np.maximum(start[None, :] - ev, ev - end[None, :])  # <= 0 inside the stall
-    near = gap.min(axis=1) <= PROBE_WINDOW_S
-    return int(near.sum())
-
-
 @contextlib.contextmanager
 def sim_server(config: str | None, rate: float, tmp: Path, link: bool = False,
                rt_priority: int = 0) -> Any:
@@ -397,29 +323,30 @@ def print_row(label: str, rate: float, r: dict[str, Any], load: float) -> None:
           f"{100 * r['cpu']:>5.0f}% {100 * r['rec_cpu']:>4.0f}% "
           f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f} "
           f"{probe:>9} {r.get('sim', float('nan')):>5.0f} {r.get('at_stall', float('nan')):>8.0f} "
-          f"{r.get('own', float('nan')):>5.0f}"
+          f"{r.get('at_slow', float('nan')):>7.0f} {r.get('own', float('nan')):>5.0f}"
           + (f"  held {r['held']:.0f}" if r.get("producer") == "bus" else "")
           + (f"  ({r['error']})" if r["error"] else ""))
 
 
 def probed_run(cfg: Any, rate: float, seconds: float, tmp: Path, **where: str) -> dict[str, Any]:
     """:func:`run_rate` with the probes running beside it; adds ``probe`` (missed slots per
-    CPU), ``at_stall`` and ``own`` (skipped slots + invalid rows not the simulator's, near /
-    not near a probe stall)."""
+    CPU) and sorts the skipped slots and invalid rows not the simulator's: ``at_stall``
+    (near a probe's late wake-up), ``at_slow`` (the others near a probe's slow work) and
+    ``own`` (near neither)."""
     probes = start_probe(rate, seconds + 3.0)  # covers set-up and the run
     r: dict[str, Any] = run_rate(cfg, rate, seconds, tmp, **where)
     pr = read_probe(probes)
     r["probe"] = pr["missed"]
-    r["at_stall"] = at_stalls(r["events"], pr["stalls"])
-    r["own"] = len(r["events"]) - r["at_stall"]  # skipped slots and the recorder's invalid rows
+    events = np.asarray(r["events"])
+    stalled = near_stalls(events, pr["stalls"])
+    slowed = near_stalls(events, pr["slow"]) & ~stalled
+    r["at_stall"], r["at_slow"] = int(stalled.sum()), int(slowed.sum())
+    r["own"] = len(events) - r["at_stall"] - r["at_slow"]
     return r
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["--probe"]:
-        cpu = int(argv[3]) if len(argv) > 3 and argv[3] else None
-        return probe_main(float(argv[1]), float(argv[2]), cpu)
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seconds", type=float, default=60.0, help="run length per rate (s)")
     p.add_argument("--rates", default="200,350,500,750,1000", help="comma-separated Hz")
@@ -441,13 +368,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the SYNC loop, as cell.rt_priority on a cell PC "
                         "(default: the config's)")
+    p.add_argument("--cpu-latency-us", type=int, default=None, metavar="US",
+                   help="the most a CPU may take to wake during a run, as cell.cpu_latency_us "
+                        "(0: CPUs poll instead of sleeping; default: the config's)")
     p.add_argument("--sim-rt-priority", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the simulated cell's process (link, slcan; "
                         "default: 5 below the recorder's where it has one, else unchanged)")
     args = p.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
     logging.basicConfig(level=logging.ERROR)  # the cell's "quick-stopped" at each end
-    cfg = load_config(args.config, env={}, overrides={"cell.rt_priority": args.rt_priority})
+    cfg = load_config(args.config, env={}, overrides={"cell.rt_priority": args.rt_priority,
+                                                      "cell.cpu_latency_us": args.cpu_latency_us})
     print_bus_load(len(cfg.joints), cfg.heartbeat_period_ms, rates)
     if args.bus_load_only:
         return 0
@@ -481,19 +412,23 @@ def main(argv: list[str] | None = None) -> int:
           "real-time priority above the recorder's), i.e. stalls of that CPU; sim: invalid rows "
           "whose answer the simulator (link only) sent a period or more after its stamp; at "
           "stall: the other skips + invalid rows within "
-          f"{PROBE_WINDOW_S * 1e3:g} ms of a probe wake-up late by half a period; own: the rest, "
-          "the recorder's own losses")
+          f"{PROBE_WINDOW_S * 1e3:g} ms of a probe wake-up late by half a period; at slow: the "
+          f"others within {PROBE_WINDOW_S * 1e3:g} ms of a probe's fixed work taking "
+          f"{PROBE_SLOW_FACTOR:g}x its median (a CPU slowed, not stopped); own: the rest, the "
+          "recorder's own losses")
     print("stale: invalid rows holding an answer that could belong to two SYNCs; ambig: "
           "such answers (used in neither)")
     print(f"{'bus':>7} {'Hz':>6} {'received':>9} {'lost':>6} {'invalid':>8} {'stale':>6} "
           f"{'ambig':>6} {'jit p50 us':>11} "
           f"{'p99 us':>8} {'max us':>8} {'CPU':>6} {'rec':>5} {'loop':>5} {'runq':>5} "
-          f"{'load':>5} {'probe':>9} {'sim':>5} {'at stall':>8} {'own':>5}")
+          f"{'load':>5} {'probe':>9} {'sim':>5} {'at stall':>8} {'at slow':>7} {'own':>5}")
     sim_prio = args.sim_rt_priority
     if sim_prio is None:
         sim_prio = max(cfg.rt_priority - 5, 1) if cfg.rt_priority else 0
     if sim_prio:
         print(f"simulated cell processes (link, slcan) at SCHED_FIFO {sim_prio}")
+    print("CPU latency request during each run: "
+          + ("none" if cfg.cpu_latency_us is None else f"{cfg.cpu_latency_us} us"))
     best = 0.0
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
