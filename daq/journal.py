@@ -23,6 +23,14 @@ and hands the full list to the writer, which therefore wakes once per batch (eve
 :attr:`JournalWriter.BATCH_SECONDS`), not once per cycle, and never competes with the
 cycle for the GIL in between; a cycle waits in that list exactly as long as it used to
 wait in the writer's batch buffer, so a crash loses no more than before.
+
+Turning a batch into Arrow columns is some 0.5 ms of Python per 0.1 s at 500 Hz and six
+joints (1-2 ms on a loaded machine), all of it holding the interpreter lock. Done in one
+piece, it kept the SYNC loop waiting for the lock (``perf sched``: the loop asleep for
+0.4-0.6 ms in the middle of sending a setpoint, every 0.1 s, until the writer let go).
+So the writer converts a column group at a time and lets go of the lock between groups
+(:attr:`JournalWriter.YIELD_S`): a waiting loop takes it there, and waits at most for
+one group's conversion.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -113,8 +122,10 @@ class _Buffer:
         self.extra = {name: np.zeros(rows, np.float64) for name in ROW_FLOATS}
         self.flags = {name: np.zeros(rows, np.bool_) for name in ROW_FLAGS}
 
-    def add(self, items: list[tuple[SampleLike, int]]) -> None:
-        """Append ``(sample, phase)`` rows; at most ``rows - k`` of them."""
+    def add(self, items: list[tuple[SampleLike, int]],
+            pause: Callable[[], None] = lambda: None) -> None:
+        """Append ``(sample, phase)`` rows; at most ``rows - k`` of them. ``pause()`` is
+        called between column groups (the writer lets go of the interpreter lock there)."""
         k, m = self.k, len(items)
         if k + m > self.rows:
             raise ValueError(f"{m} rows do not fit a batch buffer holding {k} of {self.rows}")
@@ -127,8 +138,10 @@ class _Buffer:
         self.phase[rows] = [int(p) for _, p in items]
         self.valid[rows] = [v if isinstance(v := s.valid, bool) else bool(np.all(v))
                             for s in samples]
+        pause()
         for name in FLOAT_FIELDS:
             self.f[name][rows] = [getattr(s, name) for s in samples]
+            pause()
         for name in ROW_FLOATS:
             self.extra[name][rows] = [float(getattr(s, name, np.nan)) for s in samples]
         for name in ROW_FLAGS:
@@ -144,7 +157,10 @@ class _Buffer:
         status[missing] = np.nan
         self.k = k + m
 
-    def batch(self, schema: pa.Schema) -> pa.RecordBatch:
+    def batch(self, schema: pa.Schema,
+              pause: Callable[[], None] = lambda: None) -> pa.RecordBatch:
+        """The rows added so far as one record batch (the buffer is empty after it);
+        ``pause()`` is called after each joint's columns."""
         k = self.k
         cols: list[pa.Array] = [
             pa.array(self.cycle[:k].copy()),
@@ -161,6 +177,7 @@ class _Buffer:
             st = self.status[:k, i]
             bad = ~np.isfinite(st)
             cols.append(pa.array(np.where(bad, 0, st).astype(np.uint16), mask=bad))
+            pause()
         cols += [pa.array(self.extra[name][:k].copy()) for name in ROW_FLOATS]
         cols += [pa.array(self.flags[name][:k].copy()) for name in ROW_FLAGS]
         self.k = 0
@@ -194,6 +211,10 @@ class JournalWriter:
     FSYNC_PERIOD_S = 1.0
     #: a partial batch is written when no sample arrived for this long (s)
     IDLE_FLUSH_S = 0.2
+    #: the writer's pause between column groups of a batch (s): the interpreter lock is
+    #: free meanwhile, long enough for a waiting thread on another CPU to wake and take it
+    #: (None: no pauses)
+    YIELD_S: float | None = 20e-6
 
     def __init__(
         self,
@@ -311,11 +332,16 @@ class JournalWriter:
         os.fsync(self._fh.fileno())
         self._last_sync = time.monotonic()
 
+    def _pause(self) -> None:
+        """Let go of the interpreter lock for :attr:`YIELD_S` (see the module docstring)."""
+        if self.YIELD_S is not None:
+            time.sleep(self.YIELD_S)
+
     def _write(self, buf: _Buffer) -> None:
         if buf.k == 0:
             return
         rows = buf.k
-        self._writer.write_batch(buf.batch(self.schema))
+        self._writer.write_batch(buf.batch(self.schema, self._pause))
         self.rows_written += rows
         self.batches_written += 1
         self._fh.flush()
@@ -340,7 +366,7 @@ class JournalWriter:
         start = 0
         while start < len(rows):
             take = min(len(rows) - start, buf.rows - buf.k)
-            buf.add(rows[start:start + take])
+            buf.add(rows[start:start + take], self._pause)
             start += take
             if buf.k >= buf.rows:
                 self._write(buf)

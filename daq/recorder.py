@@ -37,15 +37,14 @@ import os
 import sys
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-import ident
-from daq.errors import InputError, JournalError, RecordingError
+from daq.errors import InputError, JournalError
 from daq.journal import Phase
+from daq.record_meta import jsonable, session_meta
 from daq.record_plan import (
     Plan,
     RecordRequest,
@@ -54,7 +53,8 @@ from daq.record_plan import (
     sim_rest_pose,
     truth_path,
 )
-from daq.session_writer import SESSION_FORMAT, robot_info, session_from_journal, utc_now
+from daq.record_result import STOP_REASONS, RecordResult, raise_for, stop_reason_for
+from daq.session_writer import session_from_journal
 from daq.stop_signals import shield_signals
 from drivers.spec import BusSpec
 from ident.atomic import write_text_atomic
@@ -76,149 +76,11 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-TOOL_VERSION = ident.__version__
-
-STOP_REASONS = (
-    "completed",
-    "heartbeat_lost",
-    "emergency",
-    "drive_fault",
-    "following_error",
-    "master_stalled",
-    "bus_off",
-    "bus_error_passive",
-    "bus_error",
-    "stop_requested",
-    "unsafe_setpoint",
-    "drive_error",
-    "error",
-    "interrupted",
-    "journal_failed",
-)
 
 _sim_channels = itertools.count()
 
 
-def stop_reason_for(exc: BaseException) -> str:
-    """The session's ``stop_reason`` for an exception that ended a recording."""
-    from drivers import errors as de
-
-    table: list[tuple[type[BaseException], str]] = [
-        (de.HeartbeatLost, "heartbeat_lost"),
-        (de.EmergencyReceived, "emergency"),
-        (de.DriveFaulted, "drive_fault"),
-        (de.FollowingError, "following_error"),
-        (de.MasterStalled, "master_stalled"),
-        (de.BusOff, "bus_off"),
-        (de.BusErrorPassive, "bus_error_passive"),
-        (de.BusError, "bus_error"),
-        (de.StopRequested, "stop_requested"),
-        (de.UnsafeSetpoint, "unsafe_setpoint"),
-        (de.DriveError, "drive_error"),
-        (KeyboardInterrupt, "interrupted"),
-        (RecordingError, "journal_failed"),
-    ]
-    for cls, name in table:
-        if isinstance(exc, cls):
-            return name
-    return "error"
-
-
-@dataclass
-class RecordResult:
-    """How a recording ended. ``rows``: samples in the session (0: none written)."""
-
-    out: Path
-    rows: int
-    stop_reason: str
-    stop_detail: str
-    error: BaseException | None = None
-    truth: Path | None = None
-    journal_kept: Path | None = None
-    n_cycles_planned: int = 0
-    lost_cycles: int = 0
-    invalid_rows: int = 0
-    #: phase of the last recorded cycle (``approach``, ``trajectory``, ``rest``); ``None``:
-    #: the recording stopped before its first cycle (the robot had not moved)
-    phase_at_stop: str | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return self.stop_reason == "completed" and self.rows > 0
-
-    def sentence(self) -> str:
-        """One sentence for stderr."""
-        if self.ok:
-            return f"{self.out}: {self.rows} samples recorded."
-        where = f"{self.out} ({self.rows} samples kept)" if self.rows else "no session written"
-        kept = ""
-        if self.journal_kept:
-            kept = (f"; every sample is kept in the journal {self.journal_kept} "
-                    f"(run 'daq recover {self.journal_kept}')")
-        moving = ("before the robot moved" if self.phase_at_stop is None
-                  else f"during the {self.phase_at_stop}, all drives stopped")
-        detail = f": {self.stop_detail}" if self.stop_detail else ""
-        return (f"recording stopped ({self.stop_reason}) {moving}{detail}; "
-                f"{where}{kept}.")
-
-
 # --------------------------------------------------------------------------- recording
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, Path):
-        return str(x)
-    if hasattr(x, "__dataclass_fields__"):
-        return {k: _jsonable(getattr(x, k)) for k in x.__dataclass_fields__}
-    return x
-
-
-def _session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
-    cfg = plan.request.config
-    traj = plan.trajectory
-    return {
-        "format": SESSION_FORMAT,
-        "created": utc_now(),
-        "tool_version": TOOL_VERSION,
-        "robot": robot_info(cfg.robot_urdf),
-        "joints": [
-            {
-                "name": j.name,
-                "node_id": j.node_id,
-                "gear_ratio": j.gear_ratio,
-                "kt_nm_per_a": j.kt_nm_per_a,
-                "efficiency": j.efficiency,
-                "counts_per_rev": j.counts_per_rev,
-                "direction": j.direction,
-                "offset_counts": j.offset_counts,
-            }
-            for j in cfg.joints
-        ],
-        "rate_hz": cfg.rate_hz,
-        "trajectory": {
-            "kind": plan.traj_kind,
-            "name": plan.request.traj,
-            "file": plan.traj_file.name,
-            "periods": plan.request.periods,
-            "duration_s": float(traj.duration),
-        },
-        "bus": {"interface": bus.interface, "channel": bus.channel, "bitrate": bus.bitrate},
-        "source": "daq",
-        "config": str(cfg.path),
-        "margin": cfg.margin,
-        "supervision": _jsonable(cfg.supervision),
-        "simulated": plan.request.sim,
-        "inject": list(plan.request.inject),
-    }
 
 
 class _Progress:
@@ -327,12 +189,12 @@ class Recording:
             "joint_names": list(self.plan.request.config.joint_names),
         }
         try:
-            data["joints"] = _jsonable(self.sim.true_parameters())
+            data["joints"] = jsonable(self.sim.true_parameters())
             noise = getattr(self.sim.physics, "torque_noise_nm", None)
             if noise is not None:
-                data["tau_noise_nm"] = _jsonable(noise)
+                data["tau_noise_nm"] = jsonable(noise)
             arrays = self.sim.truth_arrays()
-            data["samples"] = {k: _jsonable(arrays[k]) for k in ("sync_index", "t", "q",
+            data["samples"] = {k: jsonable(arrays[k]) for k in ("sync_index", "t", "q",
                                                                  "tau_true")}
         except Exception as exc:  # truth is a test aid: never lose the session over it
             log.warning("cannot read the simulator's truth: %s", exc)
@@ -388,7 +250,7 @@ class Recording:
             # on leaves a journal 'daq recover' reads
             journal = JournalWriter(
                 plan.journal, n, cfg.rate_hz,
-                header={"session": _session_meta(plan, bus),
+                header={"session": session_meta(plan, bus),
                         "joint_names": list(cfg.joint_names)},
             )
             stack.callback(journal.close)
@@ -510,7 +372,7 @@ class Recording:
     def _drive_warnings(self) -> list[dict[str, Any]]:
         """What the cell kept as warnings (EMCY warnings, supervision it lacks), JSON-ready."""
         kept = getattr(self.cell, "warnings", None) or []
-        return [_jsonable(dict(w)) for w in kept]
+        return [jsonable(dict(w)) for w in kept]
 
     def _finish(
         self, journal: Any, stop_reason: str, stop_detail: str, error: BaseException | None
@@ -542,13 +404,13 @@ class Recording:
             clock_of = getattr(self.cell, "adapter_clock", None)
             clock = clock_of() if callable(clock_of) else None
             if clock:
-                timing["adapter_clock"] = _jsonable(clock)
+                timing["adapter_clock"] = jsonable(clock)
         if timing:
             extra["timing"] = timing
         if self._torque_chains:  # what start() found in the drives joins each joint's entry
-            joints = _session_meta(plan, plan.request.config.bus)["joints"]
+            joints = session_meta(plan, plan.request.config.bus)["joints"]
             for entry, chain in zip(joints, self._torque_chains, strict=False):
-                entry.update(_jsonable(chain))
+                entry.update(jsonable(chain))
             extra["joints"] = joints
         try:
             res.rows = session_from_journal(
@@ -583,14 +445,3 @@ def record(req: RecordRequest, notify: Callable[[str], None] | None = None) -> R
     if notify is not None:
         rec.notify = notify
     return rec.run()
-
-
-def raise_for(result: RecordResult) -> None:
-    """Raise :class:`RecordingError` (cause kept) unless the recording completed."""
-    if result.ok:
-        return
-    err = RecordingError(result.sentence())
-    if result.error is not None:
-        raise err from result.error
-    raise err
-

@@ -282,9 +282,9 @@ def test_writer_wakes_once_per_batch_not_per_cycle(tmp_path: Path, monkeypatch) 
     sizes: list[int] = []
     real = jmod._Buffer.add
 
-    def counting(self, items) -> None:
+    def counting(self, items, pause=lambda: None) -> None:
         sizes.append(len(items))
-        real(self, items)
+        real(self, items, pause)
 
     monkeypatch.setattr(jmod._Buffer, "add", counting)
     j = tmp_path / "w.journal.arrows"
@@ -298,6 +298,47 @@ def test_writer_wakes_once_per_batch_not_per_cycle(tmp_path: Path, monkeypatch) 
     assert sizes == [100, 100, 100, 50]  # close writes them
     np.testing.assert_array_equal(read_journal(j).table.column("cycle").to_numpy(),
                                   np.arange(350))
+
+
+def test_writer_lets_go_of_the_interpreter_lock_between_column_groups(tmp_path: Path,
+                                                                     monkeypatch) -> None:
+    """Converting a batch is hundreds of microseconds of Python holding the interpreter
+    lock: the writer pauses (time.sleep, which frees the lock) between column groups, so a
+    SYNC loop waiting for the lock waits at most for one group, not for a whole batch."""
+    import daq.journal as jmod
+
+    calls: list[str] = []
+    real_add, real_batch = jmod._Buffer.add, jmod._Buffer.batch
+
+    def add(self, items, pause=lambda: None) -> None:
+        calls.append("add")
+        real_add(self, items, lambda: (calls.append("pause"), pause()))
+
+    def batch(self, schema, pause=lambda: None):
+        calls.append("batch")
+        return real_batch(self, schema, lambda: (calls.append("pause"), pause()))
+
+    slept: list[float] = []
+    real_sleep = time.sleep
+    monkeypatch.setattr(jmod._Buffer, "add", add)
+    monkeypatch.setattr(jmod._Buffer, "batch", batch)
+    monkeypatch.setattr(jmod.time, "sleep", lambda s: (slept.append(s), real_sleep(s)))
+    with JournalWriter(tmp_path / "y.journal.arrows", 6, RATE) as w:  # 100-row batches
+        for s in fake_samples(100):
+            w.append(s)
+    runs = "".join("P" if c == "pause" else c[0] for c in calls)
+    # one pause before the joint columns and one after each float field (4) while adding,
+    # one after each of the 6 joints' columns while converting
+    assert "aPPPPP" in runs and "b" + "P" * 6 in runs, runs
+    pause_s = JournalWriter.YIELD_S
+    assert pause_s and slept.count(pause_s) >= 11
+    monkeypatch.setattr(JournalWriter, "YIELD_S", None)  # None: the pauses sleep no more
+    slept.clear()
+    with JournalWriter(tmp_path / "z.journal.arrows", 6, RATE) as w:
+        for s in fake_samples(100):
+            w.append(s)
+    assert pause_s not in slept
+    assert read_journal(tmp_path / "z.journal.arrows").table.num_rows == 100
 
 
 def test_idle_flushes_racing_hand_overs_keep_every_row_in_order(tmp_path: Path,
