@@ -27,7 +27,7 @@ from drivers.errors import (
 )
 from drivers.spec import JointSpec
 
-__all__ = ["check_clipping", "check_sample", "following_error"]
+__all__ = ["check_clipping", "check_sample", "drive_faulted", "following_error"]
 
 
 def check_sample(
@@ -50,14 +50,9 @@ def check_sample(
     for i, d in enumerate(drives):
         if np.isnan(s.q[i]):
             continue
-        state = state_from_statusword(int(s.status[i]))
-        if state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
-            emcy = emcy_of(d.node_id)
-            why = f" after EMCY 0x{emcy.code:04X} ({emcy.explanation})" if emcy else ""
-            raise DriveFaulted(
-                f"drive {d.node_id} ({d.joint.name}) is in {state.name}{why}",
-                node_id=d.node_id, statusword=int(s.status[i]),
-            ) from emcy
+        fault = drive_faulted(d, int(s.status[i]), emcy_of(d.node_id))
+        if fault is not None:
+            raise fault from fault.__cause__
     raise_pending()
     for i, d in enumerate(drives):
         state = state_from_statusword(int(s.status[i]))
@@ -76,6 +71,20 @@ def check_sample(
                               int(s.status[i]))
         if err is not None:
             raise err
+
+
+def drive_faulted(d: Cia402Drive, statusword: int,
+                  emcy: EmergencyReceived | None) -> DriveFaulted | None:
+    """The :class:`DriveFaulted` for drive ``d`` if ``statusword`` shows FAULT (or FAULT
+    REACTION ACTIVE), naming the EMCY ``emcy`` it sent before (then its ``__cause__``)."""
+    state = state_from_statusword(statusword)
+    if state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+        return None
+    why = f" after EMCY 0x{emcy.code:04X} ({emcy.explanation})" if emcy else ""
+    err = DriveFaulted(f"drive {d.node_id} ({d.joint.name}) is in {state.name}{why}",
+                       node_id=d.node_id, statusword=statusword)
+    err.__cause__ = emcy
+    return err
 
 
 def following_error(

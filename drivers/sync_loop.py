@@ -37,13 +37,14 @@ from drivers.answers import AnswerBook, CycleAnswers, StampMode
 from drivers.bushealth import BusHealth
 from drivers.cia402 import Cia402Drive, Controlword
 from drivers.cpu_latency import cpu_latency
-from drivers.cycle_checks import check_clipping, check_sample
+from drivers.cycle_checks import check_clipping, check_sample, drive_faulted
 from drivers.cycle_handout import HandOut
 from drivers.cycle_sample import CycleSample, LatchClock, RunSummary
 from drivers.errors import (
     BusError,
     ConfigurationError,
     DriveError,
+    DriveFaulted,
     EmergencyReceived,
     StopRequested,
     UnsafeSetpoint,
@@ -176,7 +177,31 @@ class SyncMaster(EchoLockedLoop):
             self.quick_stop_all()
             raise StopRequested("stopped by Ctrl-C") from exc
         self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
+        if isinstance(exc, EmergencyReceived):
+            fault = self._fault_behind(exc)
+            if fault is not None:
+                raise fault from exc
         raise exc
+
+    def _fault_behind(self, emcy: EmergencyReceived) -> DriveFaulted | None:
+        """After the stop: the FAULT the drive that sent ``emcy`` went to, if it did.
+
+        A drive that faults sends its EMCY first and shows FAULT in the statusword of the
+        next TPDO; which of the two ends the run would otherwise depend on how the frames
+        fell on the cycles (both are handled the moment they are filed). So the drive's
+        statusword is read once by SDO, after every drive was told to stop: a drive in
+        FAULT makes the run end as :class:`DriveFaulted` naming the EMCY, as when the
+        TPDO came first."""
+        drive = next((d for d in self.drives if d.node_id == emcy.node_id), None)
+        if drive is None:
+            return None
+        try:
+            statusword = drive.read_statusword()
+        except DriveError as exc:  # SdoError, a lost drive: the EMCY stays the reason
+            log.warning("drive %s: statusword not readable after its EMCY: %s",
+                        emcy.node_id, exc)
+            return None
+        return drive_faulted(drive, statusword, emcy)
 
     def run(
         self,

@@ -311,6 +311,20 @@ def test_fault_state_quick_stops_all(env):
     assert_all_quick_stopped(sniffer)
 
 
+def test_fault_whose_tpdo_never_came_is_still_a_drive_fault(env):
+    """A faulting drive sends its EMCY first and shows FAULT in its next TPDO; when that
+    TPDO is lost (or late), the EMCY alone ended the run: the stop reads the statusword
+    by SDO and names the FAULT, the EMCY as its cause, whatever the frames' timing."""
+    cell, sniffer, _ = env([sim_faults.Fault("drop_tpdo", node_id=1, at_cycle=10, cycles=50),
+                            sim_faults.Fault("fault", node_id=1, at_cycle=10, code=0x2310)])
+    cell.start(RATE)
+    err, samples = _run_until_error(cell, DriveFaulted)
+    assert err.node_id == 1 and "FAULT" in str(err) and "after EMCY 0x2310" in str(err)
+    assert isinstance(err.__cause__, EmergencyReceived) and err.__cause__.code == 0x2310
+    assert not any(s.status[0] & 0x08 for s in samples if s.valid)  # no TPDO showed FAULT
+    assert_all_quick_stopped(sniffer)
+
+
 def test_following_error_quick_stops_all(env):
     cell, sniffer, _ = env([sim_faults.Fault("following_error", node_id=4, at_cycle=3)])
     cell.start(RATE)
