@@ -401,6 +401,9 @@ class Recording:
             if producer is not None and int(producer) != 0:  # the SYNC came from the bus
                 timing["sync_producer"] = "bus"
                 timing["held_setpoints"] = int(getattr(self.cell, "held_setpoints", 0))
+            # the real-time settings the cycles ran under (docs/CELL_PC.md section 5)
+            timing["rt_priority"] = int(getattr(self.cell, "RT_PRIORITY", 0))
+            timing["cpu_latency_us"] = getattr(self.cell, "CPU_LATENCY_US", None)
             clock_of = getattr(self.cell, "adapter_clock", None)
             clock = clock_of() if callable(clock_of) else None
             if clock:

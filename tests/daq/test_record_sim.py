@@ -75,6 +75,8 @@ def test_record_sim_cli_matches_truth(cell_dir: Path, tmp_path: Path, capsys) ->
     meta = session_meta(out)
     assert meta["stop_reason"] == "completed" and meta["simulated"] is True
     assert meta["rate_hz"] == RATE
+    # no real-time settings in the fixture's cell: the session says so
+    assert (meta["timing"]["rt_priority"], meta["timing"]["cpu_latency_us"]) == (0, None)
     # a loaded 2-core test machine may miss a TPDO deadline now and then
     assert meta["invalid_rows"] + meta["lost_cycles"] < 0.05 * len(frame)
     assert set(meta["phases"]) == {"approach", "trajectory", "rest"}
@@ -281,6 +283,8 @@ def test_cpu_latency_request_held_while_recording(cell_dir: Path, tmp_path: Path
     res = _recording(cell_dir, out).run()
     assert res.ok, res.sentence()
     assert struct.pack("=i", 0) in writes and dev.read_bytes()[:4] == struct.pack("=i", 0)
+    timing = session_meta(out)["timing"]  # the session says what it was recorded under
+    assert (timing["cpu_latency_us"], timing["rt_priority"]) == (0, 0)
     monkeypatch.setattr(cpu_latency, "DEVICE", tmp_path / "absent")
     code = main(["record", "--traj", "short", "--config", str(toml), "--sim", "--rate",
                  str(RATE), "--out", str(tmp_path / "refused.parquet"), "--no-progress"])
