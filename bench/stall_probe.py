@@ -140,11 +140,6 @@ def near_stalls(events: np.ndarray, stalls: list[tuple[float, float]]) -> np.nda
     return np.asarray(gap.min(axis=1) <= PROBE_WINDOW_S)
 
 
-def at_stalls(events: np.ndarray, stalls: list[tuple[float, float]]) -> int:
-    """How many ``events`` lie within PROBE_WINDOW_S of a probe stall (:func:`near_stalls`)."""
-    return int(near_stalls(events, stalls).sum())
-
-
 if __name__ == "__main__":
     _cpu = int(sys.argv[3]) if len(sys.argv) > 3 and sys.argv[3] else None
     sys.exit(probe_main(float(sys.argv[1]), float(sys.argv[2]), _cpu))
