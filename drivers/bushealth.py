@@ -7,7 +7,9 @@ byte 1), which python-can's socketcan backend hands over and the simulator imita
 adapters that set no class bits are counted as plain error frames. :meth:`BusHealth.poll`
 reads python-can's ``bus.state`` (``ERROR`` is bus-off, ``PASSIVE`` error-passive) at most
 every :attr:`BusHealth.POLL_S`. Bus-off and error-passive are reported once each, through
-``on_fault``, as :class:`~drivers.errors.BusOff` / :class:`~drivers.errors.BusErrorPassive`.
+``on_fault``, as :class:`~drivers.errors.BusOff` / :class:`~drivers.errors.BusErrorPassive`;
+a failure of the thread reading the bus (:meth:`BusHealth.on_error`) as a
+:class:`~drivers.errors.BusError`.
 
 It also counts what it heard by node id (:meth:`BusHealth.heard`), so a start-up where a
 drive stays silent can say what the bus did carry (:func:`silent_bus_message`).
@@ -190,6 +192,15 @@ class BusHealth(can.Listener):
             self._frames += 1
             if node is not None:
                 self._nodes[node] += 1
+
+    def on_error(self, exc: Exception) -> None:
+        """The thread reading the bus got ``exc`` (the adapter went away, the bus was
+        closed): reported once through ``on_fault`` as a :class:`BusError` caused by it,
+        so the cell stops now rather than when a heartbeat runs out. python-can's notifier
+        then ends its thread quietly (a handled error) instead of dying with a traceback."""
+        err = BusError(f"reading {self.where} failed: {exc}")
+        err.__cause__ = exc
+        self._report("read_failed", err)
 
     def _report(self, key: str, error: BusError) -> None:
         with self._lock:

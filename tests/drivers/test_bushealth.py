@@ -3,13 +3,15 @@ what the bus carried, at which bitrate, and what to check."""
 
 from __future__ import annotations
 
+import threading
+
 import can
 import numpy as np
 import pytest
 
 from drivers.bushealth import BusHealth, Heard, decode_error_frame, error_frame
 from drivers.cell import DriveCell
-from drivers.errors import BusErrorPassive, BusOff, BusSilent
+from drivers.errors import BusError, BusErrorPassive, BusOff, BusSilent
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS, joint
@@ -51,6 +53,28 @@ def test_listener_reports_each_once_and_counts_nodes():
 class _StateBus:
     def __init__(self, state):
         self.state = state
+
+
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
+def test_a_failed_read_is_one_bus_error_and_ends_the_reader_quietly():
+    faults = []
+    health = BusHealth(None, faults.append, "the CAN bus (virtual 'x')")
+    gone = can.CanOperationError("Cannot operate on a closed bus")
+    health.on_error(gone)
+    health.on_error(can.CanOperationError("again"))  # reported once
+    assert len(faults) == 1 and type(faults[0]) is BusError
+    assert "reading the CAN bus (virtual 'x') failed" in str(faults[0])
+    assert faults[0].__cause__ is gone
+    # python-can's notifier: a listener that takes the error ends the thread quietly
+    bus = can.Bus(interface="virtual", channel="health-read-fails")
+    seen = []
+    reported = threading.Event()
+    health = BusHealth(bus, lambda e: (seen.append(e), reported.set()))
+    notifier = can.Notifier(bus, [health], timeout=0.01)
+    bus.shutdown()
+    assert reported.wait(5.0)
+    notifier.stop()
+    assert len(seen) == 1 and isinstance(seen[0].__cause__, can.CanError)
 
 
 def test_poll_reads_the_bus_state():

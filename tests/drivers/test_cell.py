@@ -421,7 +421,11 @@ def test_shutdown_idempotent_and_disables(env):
     assert 0x00 in sniffer.sdo_controlwords(1)
 
 
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
 def test_bus_error_during_run(env):
+    """The adapter goes away: the run ends in a BusError caused by python-can's error,
+    and the notifier thread that found the bus closed ends without a traceback (the
+    cell's bus-health listener takes the error)."""
     from drivers.errors import BusError
 
     cell, _, _ = env()

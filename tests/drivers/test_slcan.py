@@ -28,7 +28,7 @@ class FakeAdapter(threading.Thread):
             while not self.done.is_set():
                 try:
                     chunk = conn.recv(256)
-                except TimeoutError:
+                except (TimeoutError, ConnectionError):  # the client closed: done
                     break
                 if not chunk:
                     break
@@ -39,10 +39,14 @@ class FakeAdapter(threading.Thread):
                     if text.startswith("t"):
                         self.frames.append(text)
                         can_id = int(text[1:4], 16) + 1
-                        conn.sendall(f"t{can_id:03X}{text[4:]}\r".encode())
+                        reply = f"t{can_id:03X}{text[4:]}\r".encode()
                     else:
                         self.commands.append(text)
-                        conn.sendall(b"\r")
+                        reply = b"\r"
+                    try:
+                        conn.sendall(reply)
+                    except ConnectionError:  # the client closed before the answer
+                        return
         finally:
             conn.close()
             self.server.close()
