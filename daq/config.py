@@ -63,6 +63,7 @@ from pathlib import Path
 from typing import Any
 
 from daq.busload import bus_load
+from daq.config_reader import TableReader
 from daq.errors import ConfigError
 from drivers.errors import ConfigurationError
 from drivers.interfaces import check_name, python_can_config
@@ -139,106 +140,6 @@ class CellConfig:
         return joint.eds if joint.eds is not None else self.eds
 
 
-# --------------------------------------------------------------------------- value checks
-
-
-class _Reader:
-    """Typed access to one TOML table, raising ConfigError that names file and key."""
-
-    def __init__(self, file: Path, prefix: str, table: Mapping[str, Any]) -> None:
-        self.file = file
-        self.prefix = prefix
-        self.table = table
-
-    def key(self, name: str) -> str:
-        return f"{self.prefix}.{name}" if self.prefix else name
-
-    def fail(self, name: str, what: str) -> ConfigError:
-        return ConfigError(f"{self.file}: key '{self.key(name)}' {what}.")
-
-    def has(self, name: str) -> bool:
-        return name in self.table
-
-    def raw(self, name: str) -> Any:
-        if name not in self.table:
-            raise self.fail(name, "is missing")
-        return self.table[name]
-
-    def string(self, name: str, default: str | None = None) -> str:
-        if name not in self.table and default is not None:
-            return default
-        v = self.raw(name)
-        if not isinstance(v, str) or not v:
-            raise self.fail(name, f"must be a non-empty string, not {v!r}")
-        return v
-
-    def integer(self, name: str, default: int | None = None, *, minimum: int | None = None) -> int:
-        if name not in self.table and default is not None:
-            v: Any = default
-        else:
-            v = self.raw(name)
-        if isinstance(v, str):
-            try:
-                v = int(v.strip())
-            except ValueError:
-                raise self.fail(name, f"must be an integer, not {v!r}") from None
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.fail(name, f"must be an integer, not {v!r}")
-        if minimum is not None and v < minimum:
-            raise self.fail(name, f"must be at least {minimum}, not {v}")
-        return v
-
-    def number(
-        self,
-        name: str,
-        default: float | None = None,
-        *,
-        positive: bool = False,
-        nonneg: bool = False,
-        at_most: float | None = None,
-    ) -> float:
-        if name not in self.table and default is not None:
-            v: Any = default
-        else:
-            v = self.raw(name)
-        if isinstance(v, str):
-            try:
-                v = float(v.strip())
-            except ValueError:
-                raise self.fail(name, f"must be a number, not {v!r}") from None
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(name, f"must be a number, not {v!r}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise self.fail(name, f"must be finite, not {v}")
-        if positive and v <= 0:
-            raise self.fail(name, f"must be positive, not {v}")
-        if nonneg and v < 0:
-            raise self.fail(name, f"must not be negative, not {v}")
-        if at_most is not None and v > at_most:
-            raise self.fail(name, f"must be at most {at_most}, not {v}")
-        return v
-
-    def optional_number(self, name: str, *, positive: bool = False) -> float | None:
-        if name not in self.table:
-            return None
-        return self.number(name, positive=positive)
-
-    def path(self, name: str, base: Path, default: str | None = None) -> Path:
-        s = self.string(name, default)
-        p = Path(s).expanduser()
-        if not p.is_absolute():
-            p = base / p
-        if not p.is_file():
-            raise self.fail(name, f"names a file that does not exist ({p})")
-        return p.resolve()
-
-    def unknown(self, allowed: tuple[str, ...]) -> None:
-        for k in self.table:
-            if k not in allowed:
-                raise self.fail(k, "is unknown (allowed: " + ", ".join(allowed) + ")")
-
-
 _TOP_KEYS = ("robot", "bus", "cell", "supervision", "joints")
 _SUPERVISION_KEYS = (
     "master_node_id",
@@ -287,7 +188,7 @@ _JOINT_KEYS = (
 )
 
 
-def _table(r: _Reader, name: str) -> Mapping[str, Any]:
+def _table(r: TableReader, name: str) -> Mapping[str, Any]:
     v = r.table.get(name, {})
     if not isinstance(v, Mapping):
         raise r.fail(name, "must be a table")
@@ -314,7 +215,7 @@ def _apply(data: dict[str, Any], file: Path, key: str, value: Any, origin: str) 
     tab[name] = value
 
 
-def _bus_spec(r: _Reader) -> BusSpec:
+def _bus_spec(r: TableReader) -> BusSpec:
     """The ``[bus]`` table (flags and ``DYNID_*`` already in it); what it lacks of
     interface, channel and bitrate comes from python-can's own configuration
     (:func:`drivers.interfaces.python_can_config`), the bitrate else 1 Mbit/s."""
@@ -330,7 +231,7 @@ def _bus_spec(r: _Reader) -> BusSpec:
                  if found.get(k) not in (None, "")}
         if "channel" in given:
             given["channel"] = str(given["channel"])  # python-can casts "0" to 0
-    bus_r = _Reader(r.file, "bus", {**given, **r.table})
+    bus_r = TableReader(r.file, "bus", {**given, **r.table})
     for key in ("interface", "channel"):
         if not bus_r.has(key):
             raise bus_r.fail(key, "is missing (not in the file, the environment, the flags "
@@ -375,18 +276,18 @@ def load_config(
     for o in settings_overrides(ENV_VARS, env, overrides, error=ConfigError):
         _apply(data, file, o.key, o.value, o.origin)
 
-    top = _Reader(file, "", data)
+    top = TableReader(file, "", data)
     top.unknown(_TOP_KEYS)
 
-    robot = _Reader(file, "robot", _table(top, "robot"))
+    robot = TableReader(file, "robot", _table(top, "robot"))
     robot.unknown(_ROBOT_KEYS)
     urdf = robot.path("urdf", base)
 
-    bus_r = _Reader(file, "bus", _table(top, "bus"))
+    bus_r = TableReader(file, "bus", _table(top, "bus"))
     bus_r.unknown(_BUS_KEYS)
     bus = _bus_spec(bus_r)
 
-    cell = _Reader(file, "cell", _table(top, "cell"))
+    cell = TableReader(file, "cell", _table(top, "cell"))
     cell.unknown(_CELL_KEYS)
     rate_hz = cell.number("rate_hz", positive=True)
     eds = cell.path("eds", base)
@@ -421,7 +322,7 @@ def load_config(
     for i, tab in enumerate(raw_joints):
         if not isinstance(tab, Mapping):
             raise ConfigError(f"{file}: key 'joints[{i}]' must be a table.")
-        j = _Reader(file, f"joints[{i}]", tab)
+        j = TableReader(file, f"joints[{i}]", tab)
         j.unknown(_JOINT_KEYS)
         name = j.string("name")
         if name in seen_names:
@@ -468,7 +369,7 @@ def load_config(
             )
         )
 
-    sup_r = _Reader(file, "supervision", _table(top, "supervision"))
+    sup_r = TableReader(file, "supervision", _table(top, "supervision"))
     sup_r.unknown(_SUPERVISION_KEYS)
     allow = sup_r.raw("allow_unwatched") if sup_r.has("allow_unwatched") else False
     if not isinstance(allow, bool):
