@@ -7,7 +7,7 @@ the dotted key (``cell.rate_hz``), which ``daq`` prints and exits 2 on.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -46,18 +46,23 @@ class TableReader:
             raise self.fail(name, f"must be a non-empty string, not {v!r}")
         return v
 
-    def integer(self, name: str, default: int | None = None, *, minimum: int | None = None) -> int:
-        if name not in self.table and default is not None:
-            v: Any = default
-        else:
-            v = self.raw(name)
+    def _value(self, name: str, default: Any, parse: Callable[[str], Any],
+               kinds: type | tuple[type, ...], what: str) -> Any:
+        """The value of ``name`` (``default`` when absent, unless None): a string (from the
+        environment or a flag) parsed with ``parse``, anything else one of ``kinds``
+        (never a bool); else one sentence saying it must be ``what``."""
+        v = default if name not in self.table and default is not None else self.raw(name)
         if isinstance(v, str):
             try:
-                v = int(v.strip())
+                v = parse(v.strip())
             except ValueError:
-                raise self.fail(name, f"must be an integer, not {v!r}") from None
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.fail(name, f"must be an integer, not {v!r}")
+                raise self.fail(name, f"must be {what}, not {v!r}") from None
+        if isinstance(v, bool) or not isinstance(v, kinds):
+            raise self.fail(name, f"must be {what}, not {v!r}")
+        return v
+
+    def integer(self, name: str, default: int | None = None, *, minimum: int | None = None) -> int:
+        v: int = self._value(name, default, int, int, "an integer")
         if minimum is not None and v < minimum:
             raise self.fail(name, f"must be at least {minimum}, not {v}")
         return v
@@ -71,18 +76,7 @@ class TableReader:
         nonneg: bool = False,
         at_most: float | None = None,
     ) -> float:
-        if name not in self.table and default is not None:
-            v: Any = default
-        else:
-            v = self.raw(name)
-        if isinstance(v, str):
-            try:
-                v = float(v.strip())
-            except ValueError:
-                raise self.fail(name, f"must be a number, not {v!r}") from None
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(name, f"must be a number, not {v!r}")
-        v = float(v)
+        v = float(self._value(name, default, float, (int, float), "a number"))
         if not math.isfinite(v):
             raise self.fail(name, f"must be finite, not {v}")
         if positive and v <= 0:
