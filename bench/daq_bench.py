@@ -249,6 +249,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         "runq": runq / wall if wall > 0 and both else float("nan"),
         "error": error,  # type: ignore[dict-item]
         "events": np.concatenate([skip_at, bad_at[~by_sim]]),  # type: ignore[dict-item]
+        "skip_events": float(len(skip_at)),  # the first ones of "events"
         "sim": float(by_sim.sum()),
     }
 
@@ -324,6 +325,7 @@ def print_row(label: str, rate: float, r: dict[str, Any], load: float) -> None:
           f"{100 * r['loop_cpu']:>4.0f}% {r['runq']:>5.2f} {load:>5.2f} "
           f"{probe:>9} {r.get('sim', float('nan')):>5.0f} {r.get('at_stall', float('nan')):>8.0f} "
           f"{r.get('at_slow', float('nan')):>7.0f} {r.get('own', float('nan')):>5.0f}"
+          + (f" ({r['own_skips']} skipped)" if r.get("own") else "")
           + (f"  held {r['held']:.0f}" if r.get("producer") == "bus" else "")
           + (f"  ({r['error']})" if r["error"] else ""))
 
@@ -342,6 +344,8 @@ def probed_run(cfg: Any, rate: float, seconds: float, tmp: Path, **where: str) -
     slowed = near_stalls(events, pr["slow"]) & ~stalled
     r["at_stall"], r["at_slow"] = int(stalled.sum()), int(slowed.sum())
     r["own"] = len(events) - r["at_stall"] - r["at_slow"]
+    own = ~stalled & ~slowed
+    r["own_skips"] = int(own[:int(r["skip_events"])].sum())  # the rest: invalid rows
     return r
 
 
@@ -415,7 +419,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{PROBE_WINDOW_S * 1e3:g} ms of a probe wake-up late by half a period; at slow: the "
           f"others within {PROBE_WINDOW_S * 1e3:g} ms of a probe's fixed work taking "
           f"{PROBE_SLOW_FACTOR:g}x its median (a CPU slowed, not stopped); own: the rest, the "
-          "recorder's own losses")
+          "recorder's own losses (how many of them skipped slots; the rest invalid rows)")
     print("stale: invalid rows holding an answer that could belong to two SYNCs; ambig: "
           "such answers (used in neither)")
     print(f"{'bus':>7} {'Hz':>6} {'received':>9} {'lost':>6} {'invalid':>8} {'stale':>6} "
