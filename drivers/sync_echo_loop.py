@@ -42,7 +42,7 @@ import numpy as np
 from drivers.cycle_handout import HandOut
 from drivers.cycle_sample import CycleSample, RunSummary
 from drivers.echo_book import EchoBook, EchoCycle
-from drivers.errors import BusError, DriveError, StopRequested
+from drivers.errors import BusError, DriveError
 from drivers.sync_producer import PeriodicSync, SyncProducer, sync_frames
 
 if TYPE_CHECKING:
@@ -108,6 +108,12 @@ class EchoLockedLoop:
         def _pending(self) -> bool: ...
 
         def _stop_all_and_raise(self, exc: BaseException) -> NoReturn: ...
+
+        def _stop_if_pending(self, flush: Callable[[float], None]) -> None: ...
+
+        @staticmethod
+        def _keep_open_cycles(exc: BaseException, hand_out: HandOut,
+                              flush: Callable[[float], None], until: float) -> None: ...
 
         def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray: ...
 
@@ -179,11 +185,6 @@ class EchoLockedLoop:
                 book.wait(c, until - time.perf_counter())
                 hand(c)
 
-        def stop_if_pending() -> None:
-            if self._pending():
-                flush(0.0)
-                self._raise_pending()
-
         def write(i: int) -> None:
             book.expect(i)
             values[i] = self._command(setpoints, i)
@@ -192,7 +193,7 @@ class EchoLockedLoop:
                 del values[old]
 
         try:
-            stop_if_pending()
+            self._stop_if_pending(flush)
             if n_cycles > 0:
                 write(0)
                 book.arm()
@@ -207,7 +208,7 @@ class EchoLockedLoop:
                     raise BusError(f"no SYNC echo for {timeout * 1e3:.0f} ms: the bus's "
                                    "periodic SYNC stopped or its echo is lost")
                 k = c.k + 1
-                stop_if_pending()
+                self._stop_if_pending(flush)
                 self._master.tick()  # type: ignore[union-attr]
                 self._health.poll(c.t_sync)  # type: ignore[union-attr]
                 assert c.bus_t is not None
@@ -243,11 +244,7 @@ class EchoLockedLoop:
             self._let_ramps_finish()
         except BaseException as exc:
             self._stop_periodic_sync()  # first: the drives get no SYNC but the stop's own
-            if isinstance(exc, KeyboardInterrupt | StopRequested) and not hand_out.active:
-                try:
-                    flush(time.perf_counter() + period)
-                except Exception as late_exc:  # stopping anyway: the first cause is raised
-                    log.error("the last cycle could not be handed out: %s", late_exc)
+            self._keep_open_cycles(exc, hand_out, flush, time.perf_counter() + period)
             book.disarm()
             self._stop_all_and_raise(exc)
         finally:

@@ -169,6 +169,25 @@ class SyncMaster(EchoLockedLoop):
         with self._lock:
             return self._fault is not None or self._stop_reason is not None
 
+    def _stop_if_pending(self, flush: Callable[[float], None]) -> None:
+        """A fault or stop came in (from any thread): first the open cycles are handed out
+        (``flush(0.0)``: their checks may find the fault in the status words and raise it
+        more precisely), then it is raised."""
+        if self._pending():
+            flush(0.0)
+            self._raise_pending()
+
+    @staticmethod
+    def _keep_open_cycles(exc: BaseException, hand_out: HandOut,
+                          flush: Callable[[float], None], until: float) -> None:
+        """Ctrl-C or a stop outside the hand-out ended a loop: the open cycles' answers are
+        kept too (``flush(until)``); a failure there is logged, ``exc`` stays the cause."""
+        if isinstance(exc, KeyboardInterrupt | StopRequested) and not hand_out.active:
+            try:
+                flush(until)
+            except Exception as late_exc:  # stopping anyway: the first cause is raised
+                log.error("the last cycle could not be handed out: %s", late_exc)
+
     def _stop_all_and_raise(self, exc: BaseException) -> NoReturn:
         """The end of every run that did not complete: every drive quick-stopped, then
         ``exc`` raised (Ctrl-C as :class:`StopRequested`). A refused setpoint never reached
@@ -309,17 +328,10 @@ class SyncMaster(EchoLockedLoop):
                 wait_for(c, until)
                 hand_out(c)
 
-        def stop_if_pending() -> None:
-            """A fault or stop came in: first the open cycles (_check may find the fault
-            in their status words and raise it more precisely), then raise."""
-            if self._pending():
-                flush(0.0)
-                self._raise_pending()
-
         try:
             if rx is not None:
                 rx.__enter__()
-            stop_if_pending()
+            self._stop_if_pending(flush)
             q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
             next_t = time.perf_counter() + period
             for k in range(n_cycles):
@@ -333,7 +345,7 @@ class SyncMaster(EchoLockedLoop):
                     lost += skipped
                     skips.append(k)
                     next_t += skipped * period
-                stop_if_pending()
+                self._stop_if_pending(flush)
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
                 self._send_sync()
@@ -361,12 +373,7 @@ class SyncMaster(EchoLockedLoop):
             self.quick_stop_all(fault=False)
             self._let_ramps_finish()
         except BaseException as exc:
-            # Ctrl-C or a stop outside the hand-out: the open cycles' answers are kept too
-            if isinstance(exc, KeyboardInterrupt | StopRequested) and not hand_out.active:
-                try:
-                    flush(next_t)
-                except Exception as late_exc:  # stopping anyway: the first cause is raised
-                    log.error("the last cycle could not be handed out: %s", late_exc)
+            self._keep_open_cycles(exc, hand_out, flush, next_t)
             if rx is not None:
                 rx.resume()
             book.close_all()
