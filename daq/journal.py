@@ -28,9 +28,12 @@ Turning a batch into Arrow columns is some 0.5 ms of Python per 0.1 s at 500 Hz 
 joints (1-2 ms on a loaded machine), all of it holding the interpreter lock. Done in one
 piece, it kept the SYNC loop waiting for the lock (``perf sched``: the loop asleep for
 0.4-0.6 ms in the middle of sending a setpoint, every 0.1 s, until the writer let go).
-So the writer converts a column group at a time and lets go of the lock between groups
+So while a SYNC loop runs (:func:`drivers.realtime.realtime_active`) the writer converts
+a column group at a time and lets go of the lock between groups
 (:attr:`JournalWriter.YIELD_S`): a waiting loop takes it there, and waits at most for
-one group's conversion.
+one group's conversion. Outside a run it does not pause: each pause costs it a switch
+interval (5 ms by default) whenever another thread computes, which let a busy producer
+outrun it.
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ from daq.journal_format import (
     journal_schema,
 )
 from daq.journal_read import JournalContents, journal_in_use, read_journal
+from drivers.realtime import realtime_active
 from ident.atomic import fsync_dir as _fsync_dir
 
 __all__ = [
@@ -211,9 +215,9 @@ class JournalWriter:
     FSYNC_PERIOD_S = 1.0
     #: a partial batch is written when no sample arrived for this long (s)
     IDLE_FLUSH_S = 0.2
-    #: the writer's pause between column groups of a batch (s): the interpreter lock is
-    #: free meanwhile, long enough for a waiting thread on another CPU to wake and take it
-    #: (None: no pauses)
+    #: the writer's pause between column groups of a batch while a SYNC loop runs (s): the
+    #: interpreter lock is free meanwhile, long enough for a waiting thread on another CPU
+    #: to wake and take it (None: no pauses)
     YIELD_S: float | None = 20e-6
 
     def __init__(
@@ -333,8 +337,9 @@ class JournalWriter:
         self._last_sync = time.monotonic()
 
     def _pause(self) -> None:
-        """Let go of the interpreter lock for :attr:`YIELD_S` (see the module docstring)."""
-        if self.YIELD_S is not None:
+        """While a SYNC loop runs, let go of the interpreter lock for :attr:`YIELD_S` (see
+        the module docstring)."""
+        if self.YIELD_S is not None and realtime_active():
             time.sleep(self.YIELD_S)
 
     def _write(self, buf: _Buffer) -> None:

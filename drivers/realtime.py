@@ -29,11 +29,17 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["realtime_interpreter"]
+__all__ = ["realtime_active", "realtime_interpreter"]
 
 _lock = threading.Lock()
 _users = 0
 _saved: tuple[float, bool, bool] | None = None  # switch interval, gc enabled, we froze
+
+
+def realtime_active() -> bool:
+    """A :func:`realtime_interpreter` body is running (a SYNC loop's cycles, somewhere in
+    this process)."""
+    return _users > 0
 
 
 @contextmanager

@@ -323,7 +323,10 @@ def test_writer_lets_go_of_the_interpreter_lock_between_column_groups(tmp_path: 
     monkeypatch.setattr(jmod._Buffer, "add", add)
     monkeypatch.setattr(jmod._Buffer, "batch", batch)
     monkeypatch.setattr(jmod.time, "sleep", lambda s: (slept.append(s), real_sleep(s)))
-    with JournalWriter(tmp_path / "y.journal.arrows", 6, RATE) as w:  # 100-row batches
+    from drivers.realtime import realtime_interpreter
+
+    with realtime_interpreter(None, False), \
+            JournalWriter(tmp_path / "y.journal.arrows", 6, RATE) as w:  # a run's batches
         for s in fake_samples(100):
             w.append(s)
     runs = "".join("P" if c == "pause" else c[0] for c in calls)
@@ -332,9 +335,16 @@ def test_writer_lets_go_of_the_interpreter_lock_between_column_groups(tmp_path: 
     assert "aPPPPP" in runs and "b" + "P" * 6 in runs, runs
     pause_s = JournalWriter.YIELD_S
     assert pause_s and slept.count(pause_s) >= 11
+    slept.clear()  # outside a run nobody waits for the lock: the pauses sleep not
+    with JournalWriter(tmp_path / "x.journal.arrows", 6, RATE) as w:
+        for s in fake_samples(100):
+            w.append(s)
+    assert pause_s not in slept and "aPPPPP" in "".join(
+        "P" if c == "pause" else c[0] for c in calls)
     monkeypatch.setattr(JournalWriter, "YIELD_S", None)  # None: the pauses sleep no more
     slept.clear()
-    with JournalWriter(tmp_path / "z.journal.arrows", 6, RATE) as w:
+    with realtime_interpreter(None, False), \
+            JournalWriter(tmp_path / "z.journal.arrows", 6, RATE) as w:
         for s in fake_samples(100):
             w.append(s)
     assert pause_s not in slept
