@@ -9,7 +9,10 @@ that answer it, filed by :class:`drivers.answers.AnswerBook`, become one
 :class:`~drivers.cycle_sample.CycleSample` (:func:`drivers.cycle_sample.assemble_sample`),
 handed out as soon as every drive answered; answers sent before the next SYNC still count
 when they arrive a little after it (:attr:`SyncMaster.EARLY_FRACTION`,
-:attr:`SyncMaster.LATE_FRACTION`). Each sample handed out is checked
+:attr:`SyncMaster.LATE_FRACTION`), both counted from when the SYNC's send returned: a
+send held up (the interpreter lock, a slowed CPU) leaves the SYNC late, and the next one,
+due at once then, must not go out before its answers are in, or they would be on the wire
+after it and be filed to it. Each sample handed out is checked
 (:mod:`drivers.cycle_checks`); any fault ends in a quick stop of every drive
 (:mod:`drivers.stopping`) and the matching :class:`~drivers.errors.DriveError`, after the
 samples received so far were handed out. During the cycles the loop thread itself reads
@@ -295,7 +298,9 @@ class SyncMaster(EchoLockedLoop):
         # open: setpoint k+1 still goes out in time, answers stamped before SYNC k+1 are
         # waited for until LATE_FRACTION past it, and the cycle is handed out then. A
         # drive, adapter or receive thread late by a fraction of the period on a loaded
-        # machine so costs no row, and the master holds no lock or GIL meanwhile.
+        # machine so costs no row, and the master holds no lock or GIL meanwhile. Both
+        # waits count from when the SYNC's send returned: after a send held up, the next
+        # SYNC is due at once, and must not go out into the answers to this one.
         assert self._watchdog is not None
         book = self._answers
         jitter: list[float] = []
@@ -349,6 +354,7 @@ class SyncMaster(EchoLockedLoop):
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
                 self._send_sync()
+                t_sent = time.perf_counter()
                 self._master.tick(t_sync)  # type: ignore[union-attr]
                 self._health.poll(t_sync)  # type: ignore[union-attr]
                 jitter.append(t_sync - next_t)
@@ -356,10 +362,11 @@ class SyncMaster(EchoLockedLoop):
                     hand_out.t_first = t_sync
                 cycle.q_cmd, cycle.t_sync = q_next, t_sync
                 q_next = None
+                # the answers are due after the SYNC left (a send can be held up too)
                 if late is not None:
-                    wait_for(late, t_sync + self.LATE_FRACTION * period)
+                    wait_for(late, t_sent + self.LATE_FRACTION * period)
                     hand_out(late)
-                if wait_for(cycle, t_sync + self.EARLY_FRACTION * period):
+                if wait_for(cycle, t_sent + self.EARLY_FRACTION * period):
                     hand_out(cycle)
                 next_t += period
                 if k + 1 < n_cycles:

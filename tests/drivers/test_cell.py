@@ -250,6 +250,34 @@ def test_answers_processed_after_the_early_wait_still_count_for_their_cycle(env,
     assert sum(t > syncs[k + 1] for k, t in handed[:-1]) >= 17
 
 
+def test_a_sync_whose_send_was_held_up_is_not_followed_by_the_next_before_its_answers(env):
+    """The loop is held up 1.6 periods between opening cycle 5 and sending its SYNC (the
+    interpreter lock, a slowed CPU): SYNC 6, already due when SYNC 5 leaves, waits for the
+    answers to SYNC 5 instead of going out at once. Otherwise those answers would be on the
+    wire after SYNC 6, be filed to cycle 6, and leave row 5 without them."""
+    cell, sniffer, _ = env()
+    cell.start(RATE)
+    send_sync = cell._send_sync
+    sent = 0
+
+    def held_up_sync():
+        nonlocal sent
+        sent += 1
+        if sent == 6:  # cycle 5's
+            time.sleep(1.6 / RATE)
+        send_sync()
+
+    cell._send_sync = held_up_sync
+    samples: list[CycleSample] = []
+    cell.run(wave, 10, samples.append, RATE)
+    assert [s.cycle for s in samples] == list(range(10))
+    assert samples[5].valid and samples[6].valid
+    sniffer.settle()
+    syncs = [i for i, (cob, _) in enumerate(sniffer.frames) if cob == 0x80]
+    between = {cob for cob, _ in sniffer.frames[syncs[5]:syncs[6]]}
+    assert {0x180 + n for n in range(1, N + 1)} <= between  # every answer before SYNC 6
+
+
 def test_run_freezes_gc_and_shortens_switch_interval_then_restores(env):
     import gc
     import sys
