@@ -129,7 +129,7 @@ def sim_thread_ids(sim: Any) -> set[int]:
 
 def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
              slcan_url: str | None = None, link: str | None = None,
-             sync_producer: str = "loop") -> dict[str, float]:
+             sync_producer: str = "loop") -> dict[str, Any]:
     """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures.
     ``slcan_url``: the drives are behind that slcan bridge; ``link``: at the other end of
     that simlink channel (either way no simulator in here). ``sync_producer``: who sends
@@ -159,6 +159,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     ambiguous = 0
     count = 0
     valid_rows = np.ones(n_cycles, bool)
+    missing_of: dict[int, list[int]] = {}  # row -> the joints it has no answer of (invalid)
     error = ""
     jpath = journal_dir / f"bench-{rate:g}.journal.arrows"
     with contextlib.ExitStack() as stack:
@@ -185,6 +186,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
                 invalid += 1
                 if count < n_cycles:
                     valid_rows[count] = False
+                    missing_of[count] = [int(j) for j in np.flatnonzero(~s.valid)]
             count += 1
 
         sim_ids = sim_thread_ids(sim) if sim is not None else set()
@@ -201,6 +203,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         # the simulator's late answers, where its drives are behind a simlink
         held = int(getattr(cell, "held_setpoints", 0))
         late_sends = list(getattr(getattr(cell.network, "bus", None), "late_sends", ()))
+        tpdo_of = [d.layout.tpdo_cob_id if d.layout is not None else -1 for d in cell.drives]
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         loop_cpu = time.thread_time() - thr0
         tt1 = thread_times()
@@ -218,16 +221,13 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     skip_rows = [at_cycle[k] for k in skipped_before if k in at_cycle and at_cycle[k] > 0]
     slots = [max(1, round((ts[i] - ts[i - 1]) * rate) - 1) for i in skip_rows]
     skip_at = np.repeat(np.array([walls[i] for i in skip_rows]), slots)
-    bad_at = walls[:count][~valid_rows[:count]] if count else np.zeros(0)
-    # an invalid row whose answer the simulator sent a period or more after the wire
-    # time it claims (stamped within the 2.5 periods before the row was handed out) is the
-    # simulator's loss, not the recorder's
-    late = np.array([stamp for stamp, by, _ in late_sends if by >= 1.0 / rate])
-    if late.size and bad_at.size:
-        lag = bad_at[:, None] - late[None, :]
-        by_sim = ((lag >= 0) & (lag <= 2.5 / rate)).any(axis=1)
-    else:
-        by_sim = np.zeros(bad_at.size, bool)
+    bad_rows = [int(i) for i in np.flatnonzero(~valid_rows[:count])]
+    # an invalid row lacking a joint whose answer the simulator sent a period or more
+    # after the wire time it claims, stamped within PROBE_WINDOW_S before the row was
+    # handed out, is the simulator's loss, not the recorder's (a hardware drive answers
+    # in time)
+    mine = [i for i in bad_rows
+            if not sim_was_late(walls[i], missing_of[i], tpdo_of, late_sends, rate)]
     period = np.diff(ts[ok])
     dev = np.abs(period - 1.0 / rate) if period.size else np.array([np.nan])
     return {
@@ -247,11 +247,29 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         "rec_cpu": ((cpu - sim_cpu) / wall if wall > 0 and both and (sim_ids or remote)
                     else float("nan")),
         "runq": runq / wall if wall > 0 and both else float("nan"),
-        "error": error,  # type: ignore[dict-item]
-        "events": np.concatenate([skip_at, bad_at[~by_sim]]),  # type: ignore[dict-item]
+        "error": error,
+        "events": np.concatenate([skip_at, walls[mine]]),
+        # what each event was, for --explain (same order)
+        "event_what": ([f"skip before cycle {cycles[i]}"
+                        for i, k in zip(skip_rows, slots, strict=True) for _ in range(k)]
+                       + [f"invalid row, cycle {cycles[i]}, no answer of joint "
+                          + ",".join(f"{j + 1} (0x{tpdo_of[j]:03X})" for j in missing_of[i])
+                          for i in mine]),
+        "late_sends": late_sends,
         "skip_events": float(len(skip_at)),  # the first ones of "events"
-        "sim": float(by_sim.sum()),
+        "sim": float(len(bad_rows) - len(mine)),
     }
+
+
+def sim_was_late(handed_out: float, joints: list[int], tpdo_of: list[int],
+                 late_sends: list[tuple[float, float, int]], rate: float) -> bool:
+    """Did the simulator send the answer of one of ``joints`` (their TPDO COB-IDs
+    ``tpdo_of``) a period or more after the wire time it claims, stamped within
+    PROBE_WINDOW_S before ``handed_out`` (wall s)? ``late_sends``: the simlink's
+    ``(stamp, send time - stamp, COB-ID)``."""
+    cobs = {tpdo_of[j] for j in joints}
+    return any(cob in cobs and by >= 1.0 / rate and 0.0 <= handed_out - stamp <= PROBE_WINDOW_S
+               for stamp, by, cob in late_sends)
 
 
 def bare_loop(rate: float, seconds: float) -> dict[str, float]:
@@ -277,11 +295,12 @@ def bare_loop(rate: float, seconds: float) -> dict[str, float]:
 
 @contextlib.contextmanager
 def sim_server(config: str | None, rate: float, tmp: Path, link: bool = False,
-               rt_priority: int = 0) -> Any:
+               rt_priority: int = 0, log_path: Path | None = None) -> Any:
     """``daq sim serve`` (``--link``) in a child process; yields its slcan ``socket://``
     URL (its simlink channel); always stopped (SIGTERM, then kill, by its pid).
     ``rt_priority``: the child and every thread it starts under SCHED_FIFO at that
-    priority (0: unchanged), as hardware drives are never preempted by the PC's processes."""
+    priority (0: unchanged), as hardware drives are never preempted by the PC's processes.
+    ``log_path``: the child's log (its standard error) is appended there (else dropped)."""
     import subprocess
 
     def realtime() -> None:  # in the child, before exec: its threads inherit the policy
@@ -296,8 +315,13 @@ def sim_server(config: str | None, rate: float, tmp: Path, link: bool = False,
         cmd += ["--config", config]
     if link:
         cmd += ["--link"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            preexec_fn=realtime if rt_priority else None)
+    err: Any = subprocess.DEVNULL if log_path is None else log_path.open("ab")
+    try:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err,
+                                preexec_fn=realtime if rt_priority else None)
+    finally:
+        if log_path is not None:
+            err.close()  # the child has its own copy
     try:
         deadline = time.monotonic() + 30.0
         pace = threading.Event()
@@ -316,7 +340,8 @@ def sim_server(config: str | None, rate: float, tmp: Path, link: bool = False,
             proc.wait()
 
 
-def print_row(label: str, rate: float, r: dict[str, Any], load: float) -> None:
+def print_row(label: str, rate: float, r: dict[str, Any], load: float,
+              explain: bool = False) -> None:
     probe = "/".join(f"{m:.0f}" for m in r.get("probe", [])) or "-"
     print(f"{label:>7} {rate:>6g} {r['received']:>9.0f} {r['lost']:>6.0f} {r['invalid']:>8.0f} "
           f"{r['stale']:>6.0f} {r['ambiguous']:>6.0f} "
@@ -328,6 +353,8 @@ def print_row(label: str, rate: float, r: dict[str, Any], load: float) -> None:
           + (f" ({r['own_skips']} skipped)" if r.get("own") else "")
           + (f"  held {r['held']:.0f}" if r.get("producer") == "bus" else "")
           + (f"  ({r['error']})" if r["error"] else ""))
+    for line in r.get("explain", []) if explain else []:
+        print(f"        own loss: {line}")
 
 
 def probed_run(cfg: Any, rate: float, seconds: float, tmp: Path, **where: str) -> dict[str, Any]:
@@ -346,7 +373,24 @@ def probed_run(cfg: Any, rate: float, seconds: float, tmp: Path, **where: str) -
     r["own"] = len(events) - r["at_stall"] - r["at_slow"]
     own = ~stalled & ~slowed
     r["own_skips"] = int(own[:int(r["skip_events"])].sum())  # the rest: invalid rows
+    r["explain"] = [explain(float(e), str(what), pr, r["late_sends"])
+                    for e, what, mine in zip(events, r["event_what"], own, strict=True) if mine]
     return r
+
+
+def explain(at: float, what: str, probe: dict[str, Any],
+            late_sends: list[tuple[float, float, int]]) -> str:
+    """One own loss (handed out at wall time ``at``) and the nearest machine evidence:
+    the probes' nearest stall and slow work, the simulator's nearest late send."""
+    def nearest(items: list[tuple[float, float]]) -> str:
+        if not items:
+            return "none"
+        t, v = min(items, key=lambda x: abs(x[0] - at))
+        return f"{1e3 * (t - at):+.1f} ms ({1e3 * v:.2f} ms)"
+    sends = [(stamp, by) for stamp, by, _ in late_sends]
+    clock = time.strftime("%H:%M:%S", time.localtime(at)) + f"{at % 1:.3f}"[1:]
+    return (f"{what} at {clock}: nearest probe stall {nearest(probe['stalls'])}, slow work "
+            f"{nearest(probe['slow'])}, simulator late send {nearest(sends)}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -375,6 +419,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu-latency-us", type=int, default=None, metavar="US",
                    help="the most a CPU may take to wake during a run, as cell.cpu_latency_us "
                         "(0: CPUs poll instead of sleeping; default: the config's)")
+    p.add_argument("--explain", action="store_true",
+                   help="after each row, one line per own loss with the nearest probe stall, "
+                        "slow work and simulator late send")
+    p.add_argument("--sim-log", default=None, metavar="DIR",
+                   help="append the simulated cell processes' logs (link, slcan) to files "
+                        "in DIR (default: dropped)")
     p.add_argument("--sim-rt-priority", type=int, default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of the simulated cell's process (link, slcan; "
                         "default: 5 below the recorder's where it has one, else unchanged)")
@@ -414,7 +464,8 @@ def main(argv: list[str] | None = None) -> int:
           "(an answer missing half a period after the next SYNC); jitter: |SYNC period - 1/rate|")
     print("probe: slots missed by one probe per CPU (an empty loop at the same rate, pinned, at "
           "real-time priority above the recorder's), i.e. stalls of that CPU; sim: invalid rows "
-          "whose answer the simulator (link only) sent a period or more after its stamp; at "
+          "lacking a joint whose answer the simulator (link only) sent a period or more after "
+          f"its stamp, stamped within {PROBE_WINDOW_S * 1e3:g} ms before the row; at "
           "stall: the other skips + invalid rows within "
           f"{PROBE_WINDOW_S * 1e3:g} ms of a probe wake-up late by half a period; at slow: the "
           f"others within {PROBE_WINDOW_S * 1e3:g} ms of a probe's fixed work taking "
@@ -438,7 +489,7 @@ def main(argv: list[str] | None = None) -> int:
         for rate in rates:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             r = probed_run(cfg, rate, args.seconds, Path(tmp), sync_producer=args.sync_producer)
-            print_row("virtual", rate, r, load)
+            print_row("virtual", rate, r, load, args.explain)
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
         for label, key, rates_s in (("link", "link", args.link_rates),
@@ -447,10 +498,12 @@ def main(argv: list[str] | None = None) -> int:
                 break  # slcan and simlink cannot echo the master's frames: refused
             for rate in [float(x) for x in rates_s.split(",") if x.strip()]:
                 load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+                log_to = (None if args.sim_log is None
+                          else Path(args.sim_log) / f"serve-{label}-{rate:g}.log")
                 with sim_server(args.config, rate, Path(tmp), link=label == "link",
-                                rt_priority=sim_prio) as where:
+                                rt_priority=sim_prio, log_path=log_to) as where:
                     r = probed_run(cfg, rate, args.seconds, Path(tmp), **{key: where})
-                print_row(label, rate, r, load)
+                print_row(label, rate, r, load, args.explain)
     print(f"\nhighest rate with zero lost cycles for {args.seconds:g} s: "
           f"{best:g} Hz" if best else "\nno rate was sustained without lost cycles")
     return 0
