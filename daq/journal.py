@@ -34,6 +34,15 @@ a column group at a time and lets go of the lock between groups
 one group's conversion. Outside a run it does not pause: each pause costs it a switch
 interval (5 ms by default) whenever another thread computes, which let a busy producer
 outrun it.
+
+Even so, a writer woken by a full batch (handed over in the middle of a cycle) took the
+lock at each of the loop's system calls while it sent the next setpoint: at 500 Hz on a
+slowed CPU the loop lost whole slots, every 0.1 s (``bench/daq_bench.py --explain``). So
+where the loop offers its waits for the next slot (:data:`drivers.realtime.quiet_windows`)
+the writer converts a group only while the loop waits, with :attr:`JournalWriter.QUIET_MIN_S`
+or more of the wait left; a batch that found no such wait for
+:attr:`JournalWriter.QUIET_MAX_WAIT_S` is converted with the pauses alone, so the writer
+never falls behind a loop that has no time to spare.
 """
 
 from __future__ import annotations
@@ -72,7 +81,7 @@ from daq.journal_format import (
     journal_schema,
 )
 from daq.journal_read import JournalContents, journal_in_use, read_journal
-from drivers.realtime import realtime_active
+from drivers.realtime import quiet_windows, realtime_active
 from ident.atomic import fsync_dir as _fsync_dir
 
 __all__ = [
@@ -219,6 +228,10 @@ class JournalWriter:
     #: interpreter lock is free meanwhile, long enough for a waiting thread on another CPU
     #: to wake and take it (None: no pauses)
     YIELD_S: float | None = 20e-6
+    #: a column group is converted in a wait of the loop with at least this much left (s)
+    QUIET_MIN_S: float = 0.3e-3
+    #: how long a batch waits for such waits before it goes on with the pauses alone (s)
+    QUIET_MAX_WAIT_S: float = 0.05
 
     def __init__(
         self,
@@ -241,6 +254,7 @@ class JournalWriter:
         self.error: BaseException | None = None
         self._end: dict[str, Any] | None = None
         self._last_append = -math.inf
+        self._quiet_deadline = -math.inf  # until when this batch waits for the loop's waits
         self._fh, self._writer = self._create()
         # convert an empty batch once now: pyarrow imports pyarrow.compute on its first
         # numpy conversion (~0.15 s holding the GIL), which must not happen mid-recording
@@ -337,10 +351,14 @@ class JournalWriter:
         self._last_sync = time.monotonic()
 
     def _pause(self) -> None:
-        """While a SYNC loop runs, let go of the interpreter lock for :attr:`YIELD_S` (see
-        the module docstring)."""
-        if self.YIELD_S is not None and realtime_active():
-            time.sleep(self.YIELD_S)
+        """While a SYNC loop runs, wait for one of its waits (:attr:`QUIET_MIN_S` left),
+        else let go of the interpreter lock for :attr:`YIELD_S` (see the module docstring)."""
+        if self.YIELD_S is None or not realtime_active():
+            return
+        left = self._quiet_deadline - time.perf_counter()
+        if left > 0.0 and quiet_windows.wait(self.QUIET_MIN_S, left):
+            return  # the loop is waiting: the lock is free, and stays so for a group
+        time.sleep(self.YIELD_S)
 
     def _write(self, buf: _Buffer) -> None:
         if buf.k == 0:
@@ -368,6 +386,8 @@ class JournalWriter:
         return out
 
     def _add(self, buf: _Buffer, rows: list[tuple[SampleLike, int]]) -> None:
+        self._quiet_deadline = time.perf_counter() + self.QUIET_MAX_WAIT_S
+        self._pause()  # not a single column before the loop waits
         start = 0
         while start < len(rows):
             take = min(len(rows) - start, buf.rows - buf.k)

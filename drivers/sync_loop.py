@@ -56,7 +56,7 @@ from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
 from drivers.interfaces.candump import LoggedNetwork
 from drivers.loop_receive import LoopReceiver
-from drivers.realtime import realtime_interpreter
+from drivers.realtime import quiet_windows, realtime_interpreter
 from drivers.rtprio import fifo_priority
 from drivers.supervision import MasterWatch
 from drivers.sync_echo_loop import EchoLockedLoop
@@ -258,7 +258,8 @@ class SyncMaster(EchoLockedLoop):
                 fifo_priority(self.RT_PRIORITY, self._receive_threads()):
             if self.sync_producer == SyncProducer.BUS:  # drivers.sync_echo_loop
                 return self._echo_loop(setpoints, n_cycles, on_sample, period, progress)
-            return self._loop(setpoints, n_cycles, on_sample, period, progress)
+            with quiet_windows.offers():  # its waits for the next slot: drivers.realtime
+                return self._loop(setpoints, n_cycles, on_sample, period, progress)
 
     def _receive_threads(self) -> list[threading.Thread]:
         notifier = getattr(self.network, "notifier", None)
@@ -312,11 +313,16 @@ class SyncMaster(EchoLockedLoop):
               if self.RECEIVE_IN_LOOP and self._stamp_mode != StampMode.ARRIVAL else None)
 
         def wait_until(until: float) -> None:
-            """Until the next slot (or a stop / fault from another thread)."""
-            if rx is not None and rx.active:
-                rx.wait(until)
-            else:
-                self._wake.wait(max(0.0, until - time.perf_counter()))
+            """Until the next slot (or a stop / fault from another thread); the wait is
+            offered to the background threads (:data:`drivers.realtime.quiet_windows`)."""
+            quiet_windows.open(until)
+            try:
+                if rx is not None and rx.active:
+                    rx.wait(until)
+                else:
+                    self._wake.wait(max(0.0, until - time.perf_counter()))
+            finally:
+                quiet_windows.close()
 
         def wait_for(c: CycleAnswers, until: float) -> bool:
             """Until every drive answered cycle ``c`` (True) or ``until``."""

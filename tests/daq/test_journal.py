@@ -351,6 +351,37 @@ def test_writer_lets_go_of_the_interpreter_lock_between_column_groups(tmp_path: 
     assert read_journal(tmp_path / "z.journal.arrows").table.num_rows == 100
 
 
+def test_writer_converts_while_the_loop_waits_for_its_next_slot(tmp_path: Path,
+                                                                monkeypatch) -> None:
+    """Where the SYNC loop offers its waits (drivers.realtime.quiet_windows), a full batch
+    is not converted before the loop waits; one that finds no wait for QUIET_MAX_WAIT_S
+    is converted anyway (a loop with no time to spare does not starve the writer)."""
+    from drivers.realtime import quiet_windows, realtime_interpreter
+
+    monkeypatch.setattr(JournalWriter, "QUIET_MAX_WAIT_S", 30.0)
+
+    def written_within(w: JournalWriter, rows: int, seconds: float) -> bool:
+        deadline = time.monotonic() + seconds
+        while w.rows_written < rows and time.monotonic() < deadline:
+            time.sleep(0.005)
+        return w.rows_written >= rows
+
+    with realtime_interpreter(None, False), quiet_windows.offers(), \
+            JournalWriter(tmp_path / "q.journal.arrows", 6, RATE) as w:
+        samples = fake_samples(200)
+        for s in samples[:100]:  # one full batch, handed to the writer
+            w.append(s)
+        assert not written_within(w, 100, 0.2)  # the loop never waited: nothing converted
+        quiet_windows.open(time.perf_counter() + 30.0)  # the loop waits for its slot
+        assert written_within(w, 100, 10.0)
+        quiet_windows.close()
+        monkeypatch.setattr(JournalWriter, "QUIET_MAX_WAIT_S", 0.01)
+        for s in samples[100:]:  # no wait comes: converted all the same
+            w.append(s)
+        assert written_within(w, 200, 10.0)
+    assert read_journal(tmp_path / "q.journal.arrows").table.num_rows == 200
+
+
 def test_idle_flushes_racing_hand_overs_keep_every_row_in_order(tmp_path: Path,
                                                                  monkeypatch) -> None:
     monkeypatch.setattr(JournalWriter, "IDLE_FLUSH_S", 0.001)

@@ -278,6 +278,45 @@ def test_a_sync_whose_send_was_held_up_is_not_followed_by_the_next_before_its_an
     assert {0x180 + n for n in range(1, N + 1)} <= between  # every answer before SYNC 6
 
 
+def test_the_loop_offers_its_waits_for_the_next_slot_to_background_threads(env):
+    """drivers.realtime.quiet_windows: during run() each wait for the next slot is open
+    to a background thread (the journal writer converts there), and only a wait: a thread
+    woken by one finds the loop's next SYNC still ahead of it."""
+    from drivers.realtime import quiet_windows
+
+    cell, _, _ = env()
+    cell.start(RATE)
+    syncs: list[float] = []
+    send_sync = cell._send_sync
+
+    def stamped_sync():
+        send_sync()
+        syncs.append(time.perf_counter())
+
+    cell._send_sync = stamped_sync
+    woken: list[float] = []
+    done = threading.Event()
+
+    def background() -> None:
+        while not done.is_set():
+            if quiet_windows.wait(0.2 / RATE, 0.05):
+                woken.append(time.perf_counter())
+                time.sleep(0.5 / RATE)  # the rest of this wait: the next one is another
+
+    worker = threading.Thread(target=background)
+    worker.start()
+    try:
+        cell.run(wave, 20, lambda s: None, RATE)
+    finally:
+        done.set()
+        worker.join(5.0)
+    assert len(woken) >= 10
+    # each window lay between two SYNCs, at least 0.2 periods before the next
+    nxt = np.searchsorted(syncs, woken)
+    assert np.all(nxt < len(syncs)) and np.all(np.asarray(syncs)[nxt] - woken > 0.1 / RATE)
+    assert not quiet_windows.wait(0.0, 0.0)  # the run ended: no loop offers its waits
+
+
 def test_run_freezes_gc_and_shortens_switch_interval_then_restores(env):
     import gc
     import sys

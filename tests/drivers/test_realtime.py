@@ -67,3 +67,37 @@ def test_nested_users_restore_at_the_last_exit():
             assert sys.getswitchinterval() == pytest.approx(0.0007)  # the first one's
         assert not gc.isenabled() and sys.getswitchinterval() == pytest.approx(0.0007)
     assert gc.isenabled() and sys.getswitchinterval() == before
+
+
+def test_quiet_windows_wait_only_for_a_loop_that_offers_them():
+    import threading
+    import time
+
+    from drivers.realtime import QuietWindows
+
+    q = QuietWindows()
+    t0 = time.perf_counter()
+    assert not q.wait(0.0, 5.0)  # no loop offers its waits: at once
+    assert time.perf_counter() - t0 < 1.0
+    with q.offers():
+        assert not q.wait(0.0, 0.02)  # offered, none open: after max_s
+        q.open(time.perf_counter() + 0.0001)
+        assert not q.wait(0.05, 0.02)  # open, but not with min_s left
+        q.open(time.perf_counter() + 10.0)
+        assert q.wait(0.05, 0.0)
+        q.close()
+        assert not q.wait(0.0, 0.0)
+        got: list[bool] = []
+        waiter = threading.Thread(target=lambda: got.append(q.wait(0.001, 5.0)))
+        waiter.start()
+        time.sleep(0.02)
+        assert got == []  # still waiting for a window
+        q.open(time.perf_counter() + 1.0)  # wakes it
+        waiter.join(2.0)
+        assert got == [True]
+        q.close()
+        waiter = threading.Thread(target=lambda: got.append(q.wait(0.001, 5.0)))
+        waiter.start()
+        time.sleep(0.02)
+    waiter.join(2.0)  # the loop ended: nothing to wait for
+    assert got == [True, False]
