@@ -47,6 +47,11 @@ times a fixed piece of work (``stall_probe.probe_work``); the losses not near a 
 usual are counted apart (``at slow``), and ``own`` is what is near neither.
 ``--cpu-latency-us 0`` runs the recorder as ``cell.cpu_latency_us = 0`` does
 (:mod:`drivers.cpu_latency`: idle CPUs poll instead of sleeping while the cycles run).
+In the ``link`` rows an invalid row is the simulator's (``sim``) when it lacks a joint
+whose answer the simulated cell sent a period or more after the wire time it claims,
+stamped within :data:`PROBE_WINDOW_S` before the row. ``--explain`` prints each own loss
+with the nearest probe stall, slow work and simulator late send; ``--sim-log DIR`` keeps
+the simulated cell's log.
 """
 
 from __future__ import annotations
