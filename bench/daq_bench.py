@@ -4,7 +4,7 @@ Run: ``.venv/bin/python bench/daq_bench.py [--seconds 60] [--rates 200,350,500,7
 (``--seconds 5`` for a quick look). Prints; asserts nothing.
 
 For each rate a :class:`drivers.sim.cell.SimCell` (six drives on a private
-``virtual`` channel, in this process) is driven by :class:`drivers.cell.DriveCell`
+``virtual`` channel, in this process) is driven by :class:`drivers.cell.drive_cell.DriveCell`
 holding the measured pose for ``--seconds``; a rate is *sustained* when no cycle was
 lost (no gap in the cycle counter, no invalid row). Jitter is the spread of the
 master's SYNC period (``CycleSample.t`` differences); CPU is ``time.process_time``
@@ -21,7 +21,7 @@ The bus load comes from frame lengths (:mod:`daq.busload`).
 and the answers that could (used in neither); zero on a bus that stamps wire times.
 ``--link-rates`` (default 200 and 500 Hz) runs the same cell in its own process: ``daq sim
 serve --link`` in a child process (started and always stopped here), the master on a
-:mod:`drivers.interfaces.simlink` to it, whose frames carry their wire times as the virtual
+:mod:`drivers.bus.simlink` to it, whose frames carry their wire times as the virtual
 bus's do. Those ``link`` rows are the recorder alone, as on the cell PC where the drives are
 hardware with their own processors: every figure in them (lost, invalid, CPU) is the
 recorder's own; in the in-process rows the simulated drives share its CPU and interpreter
@@ -46,7 +46,7 @@ times a fixed piece of work (``stall_probe.probe_work``); the losses not near a 
 :data:`PROBE_WINDOW_S` of a piece of work ``PROBE_SLOW_FACTOR`` times slower than
 usual are counted apart (``at slow``), and ``own`` is what is near neither.
 ``--cpu-latency-us 0`` runs the recorder as ``cell.cpu_latency_us = 0`` does
-(:mod:`drivers.cpu_latency`: idle CPUs poll instead of sleeping while the cycles run).
+(:mod:`drivers.realtime.cpu_latency`: idle CPUs poll instead of sleeping while the cycles run).
 In the ``link`` rows an invalid row is the simulator's (``sim``) when it lacks a joint
 whose answer the simulated cell sent a period or more after the wire time it claims,
 stamped within :data:`PROBE_WINDOW_S` before the row. ``--explain`` prints each own loss
@@ -142,8 +142,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     ``held``: SYNCs at which a drive held the previous setpoint)."""
     from daq.journal import JournalWriter
     from daq.sim_serve import make_sim_cell
-    from drivers.cell import DriveCell
-    from drivers.guard import SetpointGuard
+    from drivers.cell.drive_cell import DriveCell
+    from drivers.cycle.guard import SetpointGuard
     from drivers.spec import BusSpec
 
     n = len(cfg.joints)

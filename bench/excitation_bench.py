@@ -19,8 +19,8 @@ import numpy as np
 from daq.config import load_config
 from daq.limits import limits_for
 from daq.traj.design import DesignProblem, design_excitation
-from ident.base import compute_base
-from ident.model import load_robot
+from ident.model.base import compute_base
+from ident.model.robot import load_robot
 
 
 def main() -> None:

@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio
 
-from ident.base import compute_base, random_states
 from ident.estimators import GASettings, wls, wls_ga
-from ident.lsq import LSQBuilder
-from ident.model import RobotModel, load_robot
-from ident.params import model_parameters
-from ident.regressor import regressor, regressor_chunks
+from ident.estimators.lsq import LSQBuilder
+from ident.model.base import compute_base, random_states
+from ident.model.params import model_parameters
+from ident.model.regressor import regressor, regressor_chunks
+from ident.model.robot import RobotModel, load_robot
 
 
 def _best_of(fn, repeat: int) -> float:
@@ -41,7 +41,7 @@ def _best_of(fn, repeat: int) -> float:
 
 
 def bench_regressor(robot: RobotModel, n_samples: int, repeat: int) -> dict[str, float]:
-    """Per-sample time of :func:`ident.regressor.regressor` vs the bare pinocchio loop."""
+    """Per-sample time of :func:`ident.model.regressor.regressor` vs the bare pinocchio loop."""
     rng = np.random.default_rng(0)
     q, dq, ddq = random_states(robot, rng, n_samples)
     model = robot.model
@@ -94,9 +94,9 @@ def bench_ga(robot: RobotModel, lengths: list[int], repeat: int) -> list[dict[st
 
 def bench_pcwls(robot: RobotModel, n_samples: int, repeat: int) -> dict[str, float]:
     """pc-wls (cvxpy + Clarabel, full 13n parameters, n LMIs) solve time on the robot."""
-    from ident.design import Design
     from ident.estimators.pcwls import pc_wls
-    from ident.friction import FrictionModel
+    from ident.model.design import Design
+    from ident.model.friction import FrictionModel
 
     lsq = _session_lsq(robot, n_samples)
     design = Design(robot, compute_base(robot), FrictionModel())
@@ -107,7 +107,7 @@ def bench_pcwls(robot: RobotModel, n_samples: int, repeat: int) -> dict[str, flo
 
 def _trajectory_arrays(robot: RobotModel, seconds: float, rate: float):
     """A smooth multi-sine motion inside the limits and its torque (arrays for identify)."""
-    from ident.regressor import predict
+    from ident.model.regressor import predict
 
     t = np.arange(round(seconds * rate)) / rate
     rng = np.random.default_rng(1)
@@ -134,7 +134,7 @@ def bench_identify(robot: RobotModel, seconds: float, repeat: int) -> dict[str, 
     from ident.api import _array_session
     from ident.estimators import ols
     from ident.pipeline import base_blocks
-    from ident.preprocess import preprocess
+    from ident.prep.preprocess import preprocess
 
     t, q, tau = _trajectory_arrays(robot, seconds, 200.0)
     base = compute_base(robot)
@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     robot = load_robot()
     r = bench_regressor(robot, args.samples, args.repeat)
     print(f"regressor ({robot.name}, n={robot.n}, {r['samples']} samples): "
-          f"bare pinocchio loop {r['bare_us']:.1f} us/sample, ident.regressor "
+          f"bare pinocchio loop {r['bare_us']:.1f} us/sample, ident.model.regressor "
           f"{r['ours_us']:.1f} us/sample, ratio {r['ratio']:.2f} (target <= 1.5)")
     for g in bench_ga(robot, args.lengths, args.repeat):
         print(f"wls-ga ({robot.name}, rank {g['rank']}, session {g['samples']} samples, "

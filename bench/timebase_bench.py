@@ -4,8 +4,8 @@ Run: ``.venv/bin/python bench/timebase_bench.py [--samples 100000] [--repeat 3]`
 
 Writes a 500 Hz six-joint session of ``--samples`` rows (±15 % stamp jitter around
 the grid), with and without a ``cycle`` column, streams it with
-:func:`ident.session_stream.open_session` and times
-:func:`ident.session_scan.scan_session` (its three passes) and one streamed pass of the
+:func:`ident.session.stream.open_session` and times
+:func:`ident.session.scan.scan_session` (its three passes) and one streamed pass of the
 repaired times (what every later preprocessing pass pays on top), per 100k samples.
 """
 
@@ -23,11 +23,11 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ident.model import load_robot  # noqa: E402
-from ident.preprocess import nominal_period  # noqa: E402
-from ident.session import write_session  # noqa: E402
-from ident.session_scan import scan_session  # noqa: E402
-from ident.session_stream import open_session  # noqa: E402
+from ident.model.robot import load_robot  # noqa: E402
+from ident.prep.preprocess import nominal_period  # noqa: E402
+from ident.session.files import write_session  # noqa: E402
+from ident.session.scan import scan_session  # noqa: E402
+from ident.session.stream import open_session  # noqa: E402
 
 RATE = 500.0
 

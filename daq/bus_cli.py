@@ -2,12 +2,12 @@
 
 ``scan`` lists the nodes that answer on the configured bus (NMT state, 0x1000, 0x1018
 identity, 0x1017 heartbeat) and what differs from the cell configuration and the EDS/DCF
-files (:mod:`drivers.scan`); exit status 0 when everything matches, 1 when something
+files (:mod:`drivers.cell.scan`); exit status 0 when everything matches, 1 when something
 differs or a configured node is silent. ``commission --dry-run`` lists, per drive, what
 start-up will check (0x1018) and download from its DCF, in order, without a bus
-(:mod:`drivers.commissioning`; ``daq record`` does the download at every start).
+(:mod:`drivers.drive.commissioning`; ``daq record`` does the download at every start).
 ``lss`` inquires the identity of a single fresh drive, or, given a drive's identity, sets
-its node id and bit rate (:mod:`drivers.lss`).
+its node id and bit rate (:mod:`drivers.drive.lss`).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def _hex(value: int | None, width: int = 8) -> str:
 
 
 def _cmd_scan(args: argparse.Namespace) -> int:
-    from drivers.scan import scan
+    from drivers.cell.scan import scan
     from drivers.spec import BusSpec
 
     cfg = _config(args)
@@ -67,7 +67,7 @@ def _cmd_scan(args: argparse.Namespace) -> int:
 
 
 def _cmd_commission(args: argparse.Namespace) -> int:
-    from drivers.commissioning import (
+    from drivers.drive.commissioning import (
         IDENTITY_FIELDS,
         download_plan,
         expected_identity,
@@ -103,7 +103,7 @@ def _cmd_commission(args: argparse.Namespace) -> int:
 
 
 def _cmd_lss(args: argparse.Namespace) -> int:
-    from drivers.lss import LssIdentity, configure, inquire
+    from drivers.drive.lss import LssIdentity, configure, inquire
 
     cfg = _config(args)
     if args.node_id is None:

@@ -9,7 +9,7 @@ worst case one stuff bit follows every four bits after the first, i.e.
 Per SYNC cycle the layout is 1 SYNC (dlc 0, or 1 with the SYNC counter 0x1019) + n RPDO
 (6 bytes: target position + controlword) + n TPDO (8 bytes: position + current +
 statusword) + the latch frame: one drive's TPDO2 with its 0x1013 clock (4 bytes), where
-the cell has one (``drivers.cell``: the sample's time). Every drive also sends a 1-byte
+the cell has one (``drivers.cell.drive_cell``: the sample's time). Every drive also sends a 1-byte
 heartbeat each ``heartbeat_period_ms``, and the master its own each
 ``master_heartbeat_ms`` (``[supervision]``).
 """

@@ -1,6 +1,6 @@
 """The ``daq`` command: ``record``, ``recover``, ``sim serve``, ``traj`` and ``bus``.
 
-Exit status (:mod:`ident.clikit`, shared with ``ident``): 0 done; 1 a recording that
+Exit status (:mod:`ident.kit.clikit`, shared with ``ident``): 0 done; 1 a recording that
 stopped early (fault, Ctrl-C; the data are kept) or any other dynid error; 2 bad input
 (file, flag, config, a trajectory beyond a limit); 130 Ctrl-C outside a recording.
 Errors are one sentence on stderr, never a traceback (``DYNID_DEBUG=1`` shows it).
@@ -9,7 +9,6 @@ Errors are one sentence on stderr, never a traceback (``DYNID_DEBUG=1`` shows it
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import os
 import sys
@@ -18,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ident import clikit
+from ident.kit import clikit
 
 __all__ = ["build_parser", "main"]
 
@@ -195,14 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write the port number here once listening")
     sv.set_defaults(func=_cmd_sim_serve)
 
-    try:
-        traj_cli = importlib.import_module("daq.traj.cli")
-    except ImportError:
-        traj_cli = None
-    if traj_cli is not None and hasattr(traj_cli, "register"):
-        traj_cli.register(sub)
     from daq import bus_cli
+    from daq.traj import cli as traj_cli
 
+    traj_cli.register(sub)
     bus_cli.register(sub)
     return clikit.add_common_flags(p)
 
@@ -217,7 +212,7 @@ def _quiet_thread_errors(args: Any) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Exit status: 0 done, 1 runtime failure, 2 bad input, 130 interrupted
-    (:func:`ident.clikit.entry`); every error is one sentence on stderr
+    (:func:`ident.kit.clikit.entry`); every error is one sentence on stderr
     (``DYNID_DEBUG=1``: the traceback)."""
     argv = list(sys.argv[1:] if argv is None else argv)
 

@@ -6,14 +6,14 @@ File layout (see ``fixtures/rh06/cell.toml``)::
     [bus]    interface, channel, bitrate, [bus.options] (passed to python-can)
     [cell]   rate_hz, eds, heartbeat_period_ms, heartbeat_timeout_ms, margin,
              approach_speed, rt_priority (0: no SCHED_FIFO), cpu_latency_us (absent: no
-             CPU latency request, :mod:`drivers.cpu_latency`),
+             CPU latency request, :mod:`drivers.realtime.cpu_latency`),
              sync_producer ("loop": the SYNC loop sends each SYNC, the default; "bus":
              python-can's periodic sender does, the loop follows the echoes, see
-             :mod:`drivers.sync_producer`)
+             :mod:`drivers.cycle.producer`)
     [supervision] master_node_id, master_heartbeat_ms, consumer_time_ms,
              abort_connection_option, quick_stop_option, rpdo_timeout_ms,
              allow_unwatched, emcy_stop_mask (all optional; see
-             :class:`drivers.supervision.SupervisionSpec`)
+             :class:`drivers.cell.supervision.SupervisionSpec`)
     [[joints]] one table per drive, in joint order (see :data:`_JOINT_KEYS`)
 
 ``rate_hz`` must fit on the bus: above :func:`daq.busload.bus_load`'s ``max_rate_hz`` for
@@ -22,13 +22,13 @@ interface, whose bitrate is nominal.
 
 Relative paths resolve against the folder of the configuration file.
 
-Precedence (the one settings layer, :mod:`ident.settings`): ``overrides`` (command-line
+Precedence (the one settings layer, :mod:`ident.kit.settings`): ``overrides`` (command-line
 flags), then the environment, then the
 file, then (for ``bus.interface``, ``bus.channel`` and ``bus.bitrate`` only) python-can's
 own configuration: ``can.rc``, ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` /
 ``CAN_CONFIG``, ``~/.canrc`` and the other files of :func:`can.util.load_config` (read
 from ``os.environ``, not ``env``). ``bus.interface`` is any name python-can has (its
-plugins too) or dynid adds (:func:`drivers.interfaces.names`). Environment variables
+plugins too) or dynid adds (:func:`drivers.bus.names`). Environment variables
 (all optional):
 
 =============================  ===============================
@@ -65,14 +65,14 @@ from typing import Any
 from daq.busload import bus_load
 from daq.config_reader import TableReader
 from daq.errors import ConfigError
+from drivers.bus import check_name, python_can_config
+from drivers.cell.supervision import SupervisionSpec
+from drivers.cycle.producer import SyncProducer
 from drivers.errors import ConfigurationError
-from drivers.interfaces import check_name, python_can_config
 from drivers.spec import BusSpec, JointSpec
-from drivers.supervision import SupervisionSpec
-from drivers.sync_producer import SyncProducer
 from dynid_fixtures import cell_dir
-from ident.settings import overrides as settings_overrides
-from ident.settings import read_toml
+from ident.kit.settings import overrides as settings_overrides
+from ident.kit.settings import read_toml
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -123,7 +123,7 @@ class CellConfig:
     rt_priority: int = 0  # SCHED_FIFO priority of the SYNC loop (0: unchanged)
     #: the most a CPU may take to wake while the SYNC loop runs, us (None: no request)
     cpu_latency_us: int | None = None
-    #: who sends the SYNC: "loop" or "bus" (:class:`drivers.sync_producer.SyncProducer`)
+    #: who sends the SYNC: "loop" or "bus" (:class:`drivers.cycle.producer.SyncProducer`)
     sync_producer: str = "loop"
 
     @property
@@ -218,7 +218,7 @@ def _apply(data: dict[str, Any], file: Path, key: str, value: Any, origin: str) 
 def _bus_spec(r: TableReader) -> BusSpec:
     """The ``[bus]`` table (flags and ``DYNID_*`` already in it); what it lacks of
     interface, channel and bitrate comes from python-can's own configuration
-    (:func:`drivers.interfaces.python_can_config`), the bitrate else 1 Mbit/s."""
+    (:func:`drivers.bus.python_can_config`), the bitrate else 1 Mbit/s."""
     given: dict[str, Any] = {}
     if not all(r.has(k) for k in ("interface", "channel", "bitrate")):
         try:

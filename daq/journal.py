@@ -28,7 +28,7 @@ Turning a batch into Arrow columns is some 0.5 ms of Python per 0.1 s at 500 Hz 
 joints (1-2 ms on a loaded machine), all of it holding the interpreter lock. Done in one
 piece, it kept the SYNC loop waiting for the lock (``perf sched``: the loop asleep for
 0.4-0.6 ms in the middle of sending a setpoint, every 0.1 s, until the writer let go).
-So while a SYNC loop runs (:func:`drivers.realtime.realtime_active`) the writer converts
+So while a SYNC loop runs (:func:`drivers.realtime.interpreter.realtime_active`) the writer converts
 a column group at a time and lets go of the lock between groups
 (:attr:`JournalWriter.YIELD_S`): a waiting loop takes it there, and waits at most for
 one group's conversion. Outside a run it does not pause: each pause costs it a switch
@@ -38,7 +38,8 @@ outrun it.
 Even so, a writer woken by a full batch (handed over in the middle of a cycle) took the
 lock at each of the loop's system calls while it sent the next setpoint: at 500 Hz on a
 slowed CPU the loop lost whole slots, every 0.1 s (``bench/daq_bench.py --explain``). So
-where the loop offers its waits for the next slot (:data:`drivers.realtime.quiet_windows`)
+where the loop offers its waits for the next slot
+(:data:`drivers.realtime.interpreter.quiet_windows`)
 the writer converts a group only while the loop waits, with :attr:`JournalWriter.QUIET_MIN_S`
 or more of the wait left; a batch that found no such wait for
 :attr:`JournalWriter.QUIET_MAX_WAIT_S` is converted with the pauses alone, so the writer
@@ -81,8 +82,8 @@ from daq.journal_format import (
     journal_schema,
 )
 from daq.journal_read import JournalContents, journal_in_use, read_journal
-from drivers.realtime import quiet_windows, realtime_active
-from ident.atomic import fsync_dir as _fsync_dir
+from drivers.realtime.interpreter import quiet_windows, realtime_active
+from ident.kit.atomic import fsync_dir as _fsync_dir
 
 __all__ = [
     "END_KEY",
@@ -104,7 +105,8 @@ log = logging.getLogger(__name__)
 
 
 class SampleLike(Protocol):
-    """What the journal needs of one cycle (``drivers.cell.CycleSample``); arrays (n,)."""
+    """What the journal needs of one cycle (``drivers.cell.drive_cell.CycleSample``); arrays
+    (n,)."""
 
     cycle: int
     t: float

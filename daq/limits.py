@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from daq.errors import LimitViolation, TrajectoryError
-from ident.tables import format_table
+from ident.kit.tables import format_table
 
 if TYPE_CHECKING:
     from daq.traj.base import Trajectory
@@ -102,7 +102,8 @@ class JointLimits:
 
 
 def limits_for(robot: Any, ddq_max: Sequence[float] | np.ndarray) -> JointLimits:
-    """Limits of ``robot`` (an ``ident.model.RobotModel``): positions and velocities from its URDF,
+    """Limits of ``robot`` (an ``ident.model.robot.RobotModel``): positions and velocities from its
+    URDF,
     accelerations ``ddq_max`` (n,) rad/s^2 given (a URDF has none)."""
     acc = np.asarray(ddq_max, dtype=float).reshape(-1)
     if acc.shape != (robot.n,):

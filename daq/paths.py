@@ -2,7 +2,7 @@
 
 :func:`check_record_paths` names every input of ``daq record`` (trajectory, cell
 config, URDF, EDS files) and every output (session, journal, simulator truth, candump
-log) and hands them to :func:`ident.paths.check_outputs`, which refuses an output that
+log) and hands them to :func:`ident.kit.paths.check_outputs`, which refuses an output that
 is an input, an existing folder, a link loop, or lies in a folder that takes no new
 file. :func:`check_recover_paths` does the same for ``daq recover`` (its output may
 never be the journal it reads: the journal is deleted after the session is written).
@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from daq.errors import JournalError
-from ident.paths import check_outputs, resolve, same_file
+from ident.kit.paths import check_outputs, resolve, same_file
 
 __all__ = ["check_record_paths", "check_recover_paths", "record_inputs"]
 
@@ -35,7 +35,7 @@ def check_record_paths(
     cfg: Any, traj_file: Path, out: Path, journal: Path, truth: Path | None,
     candump: Path | None,
 ) -> None:
-    """Refuse (:class:`ident.paths.PathRefused`) outputs of ``daq record`` that would
+    """Refuse (:class:`ident.kit.paths.PathRefused`) outputs of ``daq record`` that would
     destroy an input or cannot be written, before the bus is opened."""
     check_outputs(
         {"session (--out)": out, "journal": journal, "truth file": truth,

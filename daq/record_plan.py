@@ -68,7 +68,7 @@ class Plan:
     """Checked, bus-free part of a recording."""
 
     request: RecordRequest
-    robot: Any  # ident.model.RobotModel
+    robot: Any  # ident.model.robot.RobotModel
     limits: Any  # daq.limits.JointLimits (hard limits, no margin)
     trajectory: Any  # daq.traj.base.Trajectory, repeated `periods` times
     traj_file: Path
@@ -115,7 +115,7 @@ def cell_limits(cfg: CellConfig) -> tuple[Any, Any]:
     """``(robot, limits)``: the config's URDF reduced to its joints, and the hard joint
     limits (positions and velocities from the URDF, accelerations from the config)."""
     from daq.limits import limits_for
-    from ident.model import load_robot
+    from ident.model.robot import load_robot
 
     robot = load_robot(cfg.robot_urdf, joints=list(cfg.joint_names))
     return robot, limits_for(robot, _ddq_limits(cfg))

@@ -10,7 +10,7 @@ Order of work (nothing reaches a bus before step 3):
 3. :func:`record` brings the drives up, reads the pose, plans a slow quintic move to
    the trajectory's start (``approach_speed`` of the velocity limits), checks it, and
    runs *approach + trajectory + rest* as one setpoint stream in
-   :meth:`drivers.cell.DriveCell.run` (whose :class:`drivers.guard.SetpointGuard`
+   :meth:`drivers.cell.drive_cell.DriveCell.run` (whose :class:`drivers.cycle.guard.SetpointGuard`
    checks every setpoint once more).
 4. every cycle goes to the journal (:mod:`daq.journal`) as it arrives; at the end, and
    after any fault, the journal becomes the session (:mod:`daq.session_writer`) with
@@ -57,7 +57,7 @@ from daq.record_result import STOP_REASONS, RecordResult, raise_for, stop_reason
 from daq.session_writer import session_from_journal
 from daq.stop_signals import shield_signals
 from drivers.spec import BusSpec
-from ident.atomic import write_text_atomic
+from ident.kit.atomic import write_text_atomic
 
 __all__ = [
     "STOP_REASONS",
@@ -123,7 +123,7 @@ class Recording:
     def __init__(self, plan: Plan, cell_factory: Callable[..., Any] | None = None) -> None:
         self.plan = plan
         #: builds the drive cell: ``factory(bus, joints, eds, *, guard, heartbeat_period_ms,
-        #: candump)``; default :class:`drivers.cell.DriveCell`
+        #: candump)``; default :class:`drivers.cell.drive_cell.DriveCell`
         self.cell_factory = cell_factory
         self.cell: Any = None
         self.sim: Any = None
@@ -228,7 +228,7 @@ class Recording:
         from daq.lock import bus_lock_path, hold, output_lock_path
         from daq.record_plan import check_existing_outputs
         from daq.traj.quintic import point_to_point
-        from drivers.guard import SetpointGuard
+        from drivers.cycle.guard import SetpointGuard
 
         plan = self.plan
         req = plan.request
@@ -260,10 +260,10 @@ class Recording:
                 guard = SetpointGuard(lim.q_min, lim.q_max, lim.dq_max, lim.ddq_max, dt)
                 factory = self.cell_factory
                 if factory is None:
-                    from drivers.cell import DriveCell
+                    from drivers.cell.drive_cell import DriveCell
 
                     factory = DriveCell
-                # the SYNC from the bus (drivers.sync_echo_loop): asked only when set, so
+                # the SYNC from the bus (drivers.cycle.echo_loop): asked only when set, so
                 # cell factories without it keep working
                 producer: dict[str, Any] = ({} if cfg.sync_producer == "loop"
                             else {"sync_producer": cfg.sync_producer})

@@ -24,7 +24,7 @@ Decisions (documented in the session's metadata too):
 * rows where a drive did not answer have ``valid = false`` and NaN (null for
   ``enc``/``status``) in that drive's columns.
 
-The Parquet file is written by ``ident.session.write_session`` (atomic, validated
+The Parquet file is written by ``ident.session.files.write_session`` (atomic, validated
 against the contract). The journal is removed only after that succeeded.
 """
 
@@ -46,8 +46,8 @@ import pyarrow as pa
 
 from daq.errors import JournalError
 from daq.journal import Phase, read_journal
-from ident.session import write_session as _ident_write_session
-from ident.session_rules import SESSION_FORMAT  # the one spelling of the format name
+from ident.session.files import write_session as _ident_write_session
+from ident.session.rules import SESSION_FORMAT  # the one spelling of the format name
 
 __all__ = [
     "SESSION_FORMAT",
@@ -215,7 +215,7 @@ def session_stop_reason(path: str | os.PathLike[str]) -> str:
 
 
 def write_session(path: str | os.PathLike[str], frame: pd.DataFrame, meta: dict[str, Any]) -> None:
-    """Write one session file through ``ident.session.write_session``."""
+    """Write one session file through ``ident.session.files.write_session``."""
     _ident_write_session(Path(path), frame, meta)
 
 

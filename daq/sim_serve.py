@@ -9,7 +9,7 @@ slcan ASCII protocol on TCP ``127.0.0.1:PORT``. A recorder configured with
 as to a USB-CAN adapter on the cell PC, arrival stamps and all.
 
 ``link`` (``--link``): the cell's bus is the listening end of a
-:mod:`drivers.interfaces.simlink` on UDP ``127.0.0.1:PORT``; a recorder configured with
+:mod:`drivers.bus.simlink` on UDP ``127.0.0.1:PORT``; a recorder configured with
 ``interface = "simlink"``, ``channel = "127.0.0.1:PORT"`` gets the drives' answers with
 their wire times, as from an adapter that stamps on the wire, while the drives run on
 their own CPU time, as hardware drives do.
@@ -34,7 +34,7 @@ import numpy as np
 from daq.config import CellConfig
 from daq.errors import ConfigError, InputError
 from drivers.spec import BusSpec
-from ident.atomic import write_text_atomic
+from ident.kit.atomic import write_text_atomic
 
 __all__ = ["make_sim_cell", "serve", "true_params_path"]
 

@@ -122,7 +122,7 @@ class HeartbeatLost(DriveError):
 class EmergencyReceived(DriveError):
     """A drive sent an EMCY frame (CiA 301 error code, error register, vendor bytes).
 
-    ``explanation`` comes from :mod:`drivers.emcy` (the CiA 301/402 code table).
+    ``explanation`` comes from :mod:`drivers.drive.emcy` (the CiA 301/402 code table).
     """
 
     def __init__(
@@ -204,4 +204,5 @@ class IdentityMismatch(ConfigurationError):
 
 
 class StopRequested(DriveError):
-    """The run was stopped on request (Ctrl-C or :meth:`drivers.cell.DriveCell.request_stop`)."""
+    """The run was stopped on request (Ctrl-C or
+    :meth:`drivers.cell.drive_cell.DriveCell.request_stop`)."""

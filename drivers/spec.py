@@ -16,7 +16,7 @@ TorqueSource = Literal["auto", "current", "torque"]
 
 @dataclass(frozen=True)
 class BusSpec:
-    """Which CAN interface to open: a name from ``drivers.interfaces`` plus its settings."""
+    """Which CAN interface to open: a name from ``drivers.bus`` plus its settings."""
 
     interface: str = "virtual"
     channel: str = "dynid"

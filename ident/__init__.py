@@ -9,43 +9,32 @@ numerics on first use only.
     import ident
     robot = ident.load_robot("robot.urdf")
     res = ident.identify(robot, t, q, tau, methods=("wls", "pc-wls"))
-    model = res.model("pc-wls")            # or ident.model.load("result.json")
+    model = res.model("pc-wls")            # or ident.load_model("result.json")
     tau_ff = model.tau(q, dq, ddq)         # (N, n) N·m
 """
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from ident.kit.lazy import lazy_exports
 
 #: The one version of the dynid distribution (pyproject.toml reads it from here).
 __version__ = "0.1.0"
 
-#: public name -> module that defines it
+#: public name -> module that defines it ("module:attr" where the name differs)
 _LAZY = {
     "identify": "ident.api",
     "Identification": "ident.api",
-    "DynamicModel": "ident.dynmodel",
-    "load_model": "ident.dynmodel",
-    "FrictionModel": "ident.friction",
-    "RobotModel": "ident.model",
-    "load_robot": "ident.model",
+    "DynamicModel": "ident.model.dynamic",
+    "load_model": "ident.model.dynamic:load",
+    "FrictionModel": "ident.model.friction",
+    "RobotModel": "ident.model.robot",
+    "load_robot": "ident.model.robot",
     "PreprocessSettings": "ident.config",
     "GASettings": "ident.estimators",
+    "model": "ident.model",
+    "session": "ident.session",
 }
 
 __all__ = ["__version__", *_LAZY]
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ident' has no attribute {name!r}")
-    attr = "load" if name == "load_model" else name
-    value = getattr(import_module(module), attr)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)

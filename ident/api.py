@@ -2,7 +2,7 @@
 
 :func:`identify` takes stacked ``(N, n)`` arrays (times, positions, torques, optional
 drive velocities), preprocesses them exactly as ``ident run`` does a session file
-(:mod:`ident.preprocess`), builds the (friction-extended) base regressor, runs the
+(:mod:`ident.prep.preprocess`), builds the (friction-extended) base regressor, runs the
 asked methods and validates on further arrays; it returns an :class:`Identification`
 (settings, estimates per method, validation). :func:`identify_plan` is the shared
 core over a preprocessing plan; :func:`ident.pipeline.run` is the file wrapper that
@@ -10,7 +10,7 @@ opens sessions, calls it and writes ``result.json``, the plots and the report.
 
 ``Identification.result`` holds the very method and validation records
 ``result.json`` carries, so a controller can go from arrays to
-:class:`ident.dynmodel.DynamicModel` without files (:meth:`Identification.model`).
+:class:`ident.model.dynamic.DynamicModel` without files (:meth:`Identification.model`).
 """
 
 from __future__ import annotations
@@ -29,12 +29,12 @@ import numpy as np
 from tqdm import tqdm
 
 from ident.config import PreprocessSettings
-from ident.design import Design, parameter_record
 from ident.errors import ConfigError
-from ident.friction import FrictionModel
-from ident.params import full_names
-from ident.preprocess import plan_preprocess
-from ident.report import BAD_REL_STD_PCT
+from ident.model.design import Design, parameter_record
+from ident.model.friction import FrictionModel
+from ident.model.params import full_names
+from ident.prep.preprocess import plan_preprocess
+from ident.report.markdown import BAD_REL_STD_PCT
 from ident.result import parameter_list
 from ident.validation import PLOT_POINTS, ValidationData, validate
 
@@ -65,8 +65,8 @@ class Identification:
     """What one identification produced.
 
     Attributes:
-        robot: the :class:`ident.model.RobotModel`.
-        design: the (friction-extended) base regressor (:class:`ident.design.Design`).
+        robot: the :class:`ident.model.robot.RobotModel`.
+        design: the (friction-extended) base regressor (:class:`ident.model.design.Design`).
         settings: the resolved :class:`ident.config.PreprocessSettings`.
         preprocessing: the preprocessing record (``result.json``'s ``preprocessing``).
         base: the ``base`` record (rank, names, independent columns, condition number).
@@ -96,13 +96,13 @@ class Identification:
 
     def parameters(self, method: str) -> np.ndarray:
         """The method's extended full vector (13n contract parameters, then the extras)."""
-        from ident.design import extended_parameters
+        from ident.model.design import extended_parameters
 
         return extended_parameters(self._as_result(), method)[1]
 
     def model(self, method: str) -> Any:
-        """The :class:`ident.dynmodel.DynamicModel` of ``method`` (feed-forward torque)."""
-        from ident.dynmodel import DynamicModel
+        """The :class:`ident.model.dynamic.DynamicModel` of ``method`` (feed-forward torque)."""
+        from ident.model.dynamic import DynamicModel
 
         return DynamicModel.from_result(self._as_result(), method, robot=self.robot)
 
@@ -156,13 +156,13 @@ def identify_plan(
     """The core of :func:`identify` and ``ident run`` over a preprocessing ``plan``.
 
     ``cv_folds``: k >= 2 adds k-fold cross-validation over trajectory periods
-    (:mod:`ident.crossval`) of the LSQ methods asked (ols, wls, pc-wls; else wls).
+    (:mod:`ident.estimators.crossval`) of the LSQ methods asked (ols, wls, pc-wls; else wls).
 
-    ``validations``: ``(label, session)`` pairs (:class:`ident.session.Session` or a
-    streamed :class:`ident.session_stream.SessionFile`), preprocessed with the plan's
+    ``validations``: ``(label, session)`` pairs (:class:`ident.session.files.Session` or a
+    streamed :class:`ident.session.stream.SessionFile`), preprocessed with the plan's
     resolved settings at ``rate_hz`` (``None``: each set's own rate).
     """
-    from ident.base import compute_base
+    from ident.model.base import compute_base
 
     t0 = time.perf_counter()
     methods = check_methods(methods)
@@ -258,9 +258,9 @@ def identify_plan(
 
 def _array_session(robot: Any, t: Any, q: Any, tau: Any, dq: Any, valid: Any,
                    rate_hz: float | None, name: str) -> Any:
-    """A :class:`ident.session.Session` over arrays (checked shapes, in robot joint order)."""
+    """A :class:`ident.session.files.Session` over arrays (checked shapes, in robot joint order)."""
     from ident.errors import SessionError
-    from ident.session import Session
+    from ident.session.files import Session
 
     n = robot.n
     t = np.asarray(t, dtype=float)
@@ -312,14 +312,14 @@ def identify(
     """Identify from arrays: ``t (N,)`` s, ``q (N, n)`` rad, ``tau (N, n)`` N·m.
 
     Args:
-        robot: an :class:`ident.model.RobotModel`, or a URDF path (all its movable joints).
+        robot: an :class:`ident.model.robot.RobotModel`, or a URDF path (all its movable joints).
         dq: optional drive velocity ``(N, n)`` rad/s (used with
             ``settings.use_drive_velocity``).
         valid: optional ``(N,)`` bool mask; rows with non-finite q or tau are invalid too.
         rate_hz: the nominal sample rate, if known (else the median interval's).
         settings: preprocessing settings (default: derived from the data, as ``ident run``).
         methods: any of ``ols, wls, wls-ga, pc-wls``.
-        friction: the :class:`ident.friction.FrictionModel` (default: the paper's).
+        friction: the :class:`ident.model.friction.FrictionModel` (default: the paper's).
         validations: ``{label: (t, q, tau)}`` held-out arrays to validate on.
         cv_folds: k >= 2 for k-fold cross-validation (contiguous spans of the arrays).
 
@@ -327,7 +327,7 @@ def identify(
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
     """
     if not hasattr(robot, "joint_names"):
-        from ident.model import load_robot
+        from ident.model.robot import load_robot
 
         robot = load_robot(robot)
     friction = friction or FrictionModel()
@@ -399,8 +399,8 @@ def _consistency_record(design: Design, beta: np.ndarray, p_ext: np.ndarray,
                         checks: dict[str, Any]) -> dict[str, Any]:
     """``physically_consistent`` and ``inconsistent`` (contract), and, when some full vector
     reproducing the base is consistent, that vector as ``physical_parameters``.
-    ``checks`` caches the design's compiled :class:`ident.consistency.BaseCheck`."""
-    from ident.consistency import BaseCheck, check_full
+    ``checks`` caches the design's compiled :class:`ident.model.consistency.BaseCheck`."""
+    from ident.model.consistency import BaseCheck, check_full
 
     if physical_full:  # the method's own full vector is the one to judge
         bad = check_full(joints, design.friction, p_ext)
@@ -419,8 +419,8 @@ def _consistency_record(design: Design, beta: np.ndarray, p_ext: np.ndarray,
 def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool,
                folds: Any = None) -> Any:
     """One streaming pass: preprocessed blocks -> extended base regressor -> JointLSQ
-    (and, given :class:`ident.crossval.FoldBuilders`, each fold's own factors)."""
-    from ident.lsq import LSQBuilder
+    (and, given :class:`ident.estimators.crossval.FoldBuilders`, each fold's own factors)."""
+    from ident.estimators.lsq import LSQBuilder
 
     builder = LSQBuilder(design.n, design.width)
     with tqdm(total=plan.samples, desc="regressor", unit="sample", file=sys.stderr,
@@ -435,7 +435,7 @@ def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool,
 
 
 def _fold_builders(design: Design, plan: Any, k: int) -> Any:
-    from ident.crossval import FoldBuilders, trajectory_period_s
+    from ident.estimators.crossval import FoldBuilders, trajectory_period_s
 
     if k < 2:
         raise ConfigError(f"cross-validation needs at least 2 folds, got {k}.")
@@ -448,8 +448,8 @@ def _fold_builders(design: Design, plan: Any, k: int) -> Any:
 
 def _cross_validation(folds: Any, design: Design, methods: Sequence[str],
                       pc_bound: float | None) -> dict[str, Any]:
-    from ident.crossval import cross_validate
     from ident.estimators import ols, wls
+    from ident.estimators.crossval import cross_validate
 
     def pcwls(lsq: Any) -> np.ndarray:
         from ident.estimators.pcwls import pc_wls
@@ -466,8 +466,8 @@ def _search_stribeck(robot: Any, base: Any, friction: FrictionModel, plan: Any, 
                      chunk: int, progress: bool) -> tuple[np.ndarray, dict[str, Any]]:
     """First pass without the Stribeck column, with the grid statistics; WLS; GA over vs."""
     from ident.estimators import GASettings, wls
+    from ident.estimators.lsq import LSQBuilder
     from ident.estimators.stribeck import StribeckStats, search_vs
-    from ident.lsq import LSQBuilder
 
     design0 = Design(robot, base, replace(friction, stribeck=False))
     builder = LSQBuilder(design0.n, design0.width)

@@ -20,16 +20,16 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from ident import clikit
-from ident.atomic import write_atomic
 from ident.errors import ConfigError, ResultError
+from ident.kit import clikit
+from ident.kit.atomic import write_atomic
 
 __all__ = ["main"]
 
 log = logging.getLogger("ident")
 
 #: ``ident run``'s friction model without --friction: the standstill-aware Coulomb sign
-#: (v0 = ident.friction.DEFAULT_V0). On the README main job it matched ``sign`` on the
+#: (v0 = ident.model.friction.DEFAULT_V0). On the README main job it matched ``sign`` on the
 #: training and Fourier sets on every joint and cut joint 1's line RMS from 2.36 to
 #: 0.53 N·m; ``--friction sign`` gives the paper's model.
 DEFAULT_FRICTION = "threshold"
@@ -271,7 +271,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
         ga = _merge(GASettings, GASettings(),
                     [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
-    from ident.friction import parse_friction
+    from ident.model.friction import parse_friction
 
     friction = parse_friction(args.friction or DEFAULT_FRICTION)
     if ga is None and friction.stribeck and friction.vs is None:
@@ -304,7 +304,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         locked=_locks(args.lock),
     )
     if not quiet:
-        from ident.report import tables
+        from ident.report.markdown import tables
 
         for note in result["session"].get("notes", []):
             print(f"ident: note: {note}", file=sys.stderr)
@@ -316,7 +316,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from ident.export import export_urdf
+    from ident.model.export import export_urdf
 
     out = export_urdf(args.result, args.urdf, method=args.method, urdf=args.robot)
     print(f"wrote {out}")
@@ -324,7 +324,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from ident.report import table_data, tables
+    from ident.report.markdown import table_data, tables
     from ident.result import read_result
 
     result = read_result(args.result)
@@ -338,12 +338,12 @@ def _cmd_show(args: argparse.Namespace) -> int:
 def _cmd_predict(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ident.design import extended_parameters, predict_full
-    from ident.model import load_robot
-    from ident.paths import check_folder_writable, check_outputs
-    from ident.preprocess import plan_preprocess
+    from ident.kit.paths import check_folder_writable, check_outputs
+    from ident.model.design import extended_parameters, predict_full
+    from ident.model.robot import load_robot
+    from ident.prep.preprocess import plan_preprocess
     from ident.result import read_result, settings_of
-    from ident.session_stream import open_session
+    from ident.session.stream import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
     out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
@@ -462,7 +462,7 @@ def _run_command(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status (:mod:`ident.clikit`: 0 ok, 1 identification or
+    """Entry point; returns the exit status (:mod:`ident.kit.clikit`: 0 ok, 1 identification or
     other runtime error, 2 bad input, 130 interrupted)."""
     return clikit.entry("ident", _parser, argv, _run_command, interrupted="interrupted.")
 

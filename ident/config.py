@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ident.errors import ConfigError
-from ident.settings import nested, overrides, read_toml
+from ident.kit.settings import nested, overrides, read_toml
 
 __all__ = [
     "ENV_TYPES",
@@ -33,7 +33,7 @@ __all__ = [
 class PreprocessSettings:
     """How a session is filtered, differentiated and trimmed before identification.
 
-    ``None`` means "derive from the data" (:func:`ident.preprocess.resolve_settings`
+    ``None`` means "derive from the data" (:func:`ident.prep.preprocess.resolve_settings`
     fills every ``None`` in, and the resolved values are what the result records).
 
     - ``filter_order``: Butterworth order (zero-phase, so the effective order is twice that).
@@ -49,7 +49,7 @@ class PreprocessSettings:
     - ``filter_coulomb``: low-pass the Coulomb regressor ``sign(dq)`` with the same filter
       as tau, so that the filtered torque's smoothed friction steps are modelled.
     - ``coulomb_sign``, ``coulomb_v0``: the Coulomb sign function of the friction model
-      (:class:`ident.friction.FrictionModel`: ``sign``, ``threshold`` or ``tanh`` with
+      (:class:`ident.model.friction.FrictionModel`: ``sign``, ``threshold`` or ``tanh`` with
       velocity scale ``coulomb_v0`` rad/s) that the Coulomb regressor is built with.
     - ``stribeck_vs``: per-joint Stribeck velocities (rad/s) when the friction model has a
       Stribeck term of known ``vs``: its column ``s(dq)·exp(-(dq/vs)²)`` is then built by
@@ -61,7 +61,7 @@ class PreprocessSettings:
     - ``uniform_tolerance``: sample intervals within this fraction of the period count as
       uniform (no resampling).
     - ``repair_time_base``: check the stamps against a regular grid and replace them by it
-      where they scatter around it (:mod:`ident.session_scan`); ``False`` uses ``t`` as
+      where they scatter around it (:mod:`ident.session.scan`); ``False`` uses ``t`` as
       recorded.
     """
 
@@ -124,7 +124,7 @@ class PreprocessSettings:
         return dataclasses.asdict(self)
 
 
-#: environment variable -> dotted settings key (:mod:`ident.settings`)
+#: environment variable -> dotted settings key (:mod:`ident.kit.settings`)
 ENV_VARS: dict[str, str] = {
     "DYNID_CUTOFF_HZ": "preprocess.cutoff_hz",
     "DYNID_FILTER_ORDER": "preprocess.filter_order",

@@ -45,4 +45,4 @@ class IdentificationError(DynidError):
 
 
 class TimeBaseError(SessionError):
-    """A session's time base is too broken to identify from (see :mod:`ident.session_scan`)."""
+    """A session's time base is too broken to identify from (see :mod:`ident.session.scan`)."""

@@ -1,10 +1,10 @@
 """``ident run``: session -> preprocessing -> base regressor -> OLS / WLS / WLS-GA -> result.
 
 The regressor is built in chunks of :data:`CHUNK` samples, reduced to the base
-columns and streamed into :class:`ident.lsq.LSQBuilder`, so memory does not grow
+columns and streamed into :class:`ident.estimators.lsq.LSQBuilder`, so memory does not grow
 with the session's length: the session is preprocessed block by block
-(:meth:`ident.preprocess.PrepPlan.chunks`) straight from the file
-(:func:`ident.session.open_session`): no ``(N, n)`` column of the session is held whole.
+(:meth:`ident.prep.preprocess.PrepPlan.chunks`) straight from the file
+(:func:`ident.session.files.open_session`): no ``(N, n)`` column of the session is held whole.
 Validation sessions are read with the same robot model and preprocessed with the
 same (resolved) settings; their torque RMS per joint and method, and the
 improvement over WLS, are the paper's Tables 2 and 3.
@@ -32,13 +32,13 @@ from ident.api import (
 )
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, InputError
-from ident.friction import FrictionModel
-from ident.params import I_FC, N_PARAMS
-from ident.preprocess import Prepared, plan_preprocess
-from ident.quality import assess, thresholds
+from ident.model.friction import FrictionModel
+from ident.model.params import I_FC, N_PARAMS
+from ident.prep.preprocess import Prepared, plan_preprocess
 from ident.result import RESULT_FORMAT, write_result
-from ident.session import robot_for_session
-from ident.session_stream import open_session
+from ident.session.files import robot_for_session
+from ident.session.quality import assess, thresholds
+from ident.session.stream import open_session
 
 __all__ = [
     "CHUNK",
@@ -64,7 +64,7 @@ def base_blocks(
     The Coulomb columns take ``prep.coulomb`` (``sign(dq)``, filtered like tau when the
     settings say so) so the model matches the filtered torque.
     """
-    from ident.regressor import regressor_chunks
+    from ident.model.regressor import regressor_chunks
 
     n = robot.n
     rows_j = np.arange(n)
@@ -83,7 +83,7 @@ def predict_prepared(robot: Any, parameters: np.ndarray, prep: Prepared, *,
     Uses the same Coulomb regressor as the identification (``prep.coulomb``), so the
     prediction is comparable with the filtered measured torque ``prep.tau``.
     """
-    from ident.regressor import regressor_chunks
+    from ident.model.regressor import regressor_chunks
 
     p = np.asarray(parameters, dtype=float)
     n = robot.n
@@ -100,7 +100,7 @@ def _check_outputs(out_dir: Path, inputs: Sequence[tuple[str, Path]]) -> None:
     """Before any identification work: the outputs are no input (symbolic and hard links
     resolved), the folder is one, and it (or the nearest folder that exists, where it
     will be made) takes a new file."""
-    from ident.paths import check_folder_writable, check_outputs
+    from ident.kit.paths import check_folder_writable, check_outputs
 
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"{out_dir}: the output folder is an existing file.")
@@ -137,7 +137,7 @@ def run(
     false) PNG figures into ``out_dir``, and returns the result object. ``phase``: use
     only the rows of that ``phase`` (e.g. ``trajectory`` in ``daq`` sessions) of the
     session and of every validation set. ``friction``: an
-    :class:`ident.friction.FrictionModel` (default: the paper's ``fc·sign(dq) + fv·dq``);
+    :class:`ident.model.friction.FrictionModel` (default: the paper's ``fc·sign(dq) + fv·dq``);
     a Stribeck term with unknown ``vs`` costs a second pass over the session (the
     GA stage of :mod:`ident.estimators.stribeck` picks ``vs`` in between). ``cv_folds``:
     k-fold cross-validation over trajectory periods (``cross_validation`` in the result).
@@ -225,10 +225,9 @@ def run(
     write_result(out / "result.json", result)
     figures: list[str] = []
     if plots:
-        from ident import plots as plotting
-
+        from ident.report import plots as plotting
         figures = plotting.write_all(out, result, ident_.val_data)
-    from ident.report import write_report
+    from ident.report.markdown import write_report
 
     write_report(out / "report.md", result, figures)
     return result

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from ident.atomic import write_text_atomic
 from ident.errors import ResultError
-from ident.params import PARAM_NAMES
+from ident.kit.atomic import write_text_atomic
+from ident.model.params import PARAM_NAMES
 
 __all__ = [
     "OPTIONAL_PARAMS",

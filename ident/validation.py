@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 
 from ident.config import PreprocessSettings
-from ident.design import Design
 from ident.errors import InputError
-from ident.preprocess import plan_preprocess
-from ident.quality import assess
+from ident.model.design import Design
+from ident.prep.preprocess import plan_preprocess
+from ident.session.quality import assess
 
 __all__ = ["PLOT_POINTS", "ValidationData", "validate"]
 

@@ -1,4 +1,4 @@
-"""The one CLI kit (``ident.clikit``) both commands use: help everywhere, -v/-q with the
+"""The one CLI kit (``ident.kit.clikit``) both commands use: help everywhere, -v/-q with the
 same meaning, usage errors printed once, one exit mapping, the BLAS/Arrow environment
 set by the entry point before numpy is imported, the --rate spellings."""
 
@@ -19,10 +19,10 @@ import pytest
 
 from daq.cli import build_parser as daq_parser
 from daq.cli import main as daq_main
-from ident import clikit
 from ident.cli import _parser as ident_parser
 from ident.cli import main as ident_main
 from ident.errors import ConfigError, DynidError
+from ident.kit import clikit
 
 ROOT = Path(__file__).resolve().parents[1]
 

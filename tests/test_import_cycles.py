@@ -20,12 +20,7 @@ PACKAGES = ("drivers", "ident", "daq")
 
 #: cycles still there, each with the issue item that removes it; whoever cuts one removes
 #: its entry (the test fails on an entry that is no longer a cycle, so none lingers)
-KNOWN_CYCLES: dict[frozenset[str], str] = {
-    frozenset({"ident.design", "ident.dynmodel", "ident.model", "ident.regressor"}):
-        "not in issue 12's list, found by this test: ident.model.load (public API: README, "
-        "ARCHITECTURE) imports ident.dynmodel lazily, which needs ident.model.load_robot; "
-        "design and regressor join through dynmodel -> design -> regressor -> model",
-}
+KNOWN_CYCLES: dict[frozenset[str], str] = {}
 
 
 def _module_name(path: Path) -> str:

@@ -9,7 +9,7 @@ from pathlib import Path
 import dynid_fixtures
 from daq.config import DEFAULT_CONFIG
 from daq.traj.io import DEFAULT_SEARCH_DIR
-from ident.model import DEFAULT_URDF
+from ident.model.robot import DEFAULT_URDF
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -28,9 +28,9 @@ import numpy as np
 
 from daq.errors import ConfigError, TrajectoryError
 from daq.limits import JointLimits, check_trajectory, limits_for
-from ident.clikit import add_deprecated_alias, spelling
+from ident.kit.clikit import add_deprecated_alias, spelling
 
-__all__ = ["main", "register"]
+__all__ = ["register"]
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ def _floats(text: str, what: str, count: int | None = None) -> np.ndarray:
 def _cell(args: argparse.Namespace) -> _Cell:
     """Robot, limits (without margin) and the margin to apply, from flags, env and file."""
     from daq.config import load_config
-    from ident.model import load_robot
+    from ident.model.robot import load_robot
 
     robot_flag = getattr(args, "robot", None)
     # a path given on the command line is relative to the working folder, not the config's
@@ -104,7 +104,7 @@ def _provenance(args: argparse.Namespace, cell: _Cell, command: str) -> dict[str
 def _out_path(args: argparse.Namespace, inputs: Sequence[tuple[str, Path]] = ()) -> Path:
     """``--out``, refused when it is a folder, an input (the config, the URDF, a read
     trajectory) or in a folder that takes no new file -- before any work is done."""
-    from ident.paths import check_folder_writable, check_outputs
+    from ident.kit.paths import check_folder_writable, check_outputs
 
     out = Path(args.out)
     if out.is_dir():
@@ -266,7 +266,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     check_check_rate(args.check_rate, traj.duration, what=what)
     rep = check_trajectory(traj, cell.limits, margin=cell.margin, rate_hz=args.check_rate)
     if args.json:
-        from ident.clikit import emit_json
+        from ident.kit.clikit import emit_json
 
         emit_json({"file": str(args.file), "kind": traj.kind, "n_joints": traj.n_joints,
                    "duration_s": float(traj.duration), "check_rate_hz": args.check_rate,
@@ -427,15 +427,3 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-tool", action="store_true", help="skip the tool path (no robot needed)")
     p.set_defaults(func=_cmd_plot)
 
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone ``python -m daq.traj.cli ...`` (the same commands as ``daq traj ...``,
-    with ``daq.cli``'s exit statuses and one-sentence errors)."""
-    from daq.cli import main as daq_main
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return daq_main(argv if argv[:1] == ["traj"] else ["traj", *argv])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

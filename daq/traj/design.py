@@ -83,8 +83,8 @@ def _criteria(w: np.ndarray) -> Criterion:
 class DesignProblem:
     """Everything fixed during one design: robot, limits with margin, grids, bases.
 
-    ``robot``: an ``ident.model.RobotModel``; ``reduce``: maps ``(..., 13n)`` regressor
-    columns to the ``r`` base columns (default ``ident.base.compute_base(robot).reduce``).
+    ``robot``: an ``ident.model.robot.RobotModel``; ``reduce``: maps ``(..., 13n)`` regressor
+    columns to the ``r`` base columns (default ``ident.model.base.compute_base(robot).reduce``).
     ``floor``: lowest tool point z in m, base frame (default :data:`DEFAULT_FLOOR`, 0.30 m
     above the base origin, i.e. the mounting plane of the RH06: keeps the torch clear of
     the floor and a low fixture table); ``None`` for no floor. ``freq_hz``: base
@@ -119,10 +119,10 @@ class DesignProblem:
             raise TrajectoryError(f"{limits.n} joint limits for the {robot.n} joints of the robot.")
         if n_obj < 2 or n_con < 4 or n_ws < 4:
             raise TrajectoryError("the design needs n_obj >= 2, n_con >= 4, n_ws >= 4 samples.")
-        from ident.regressor import regressor
+        from ident.model.regressor import regressor
 
         if reduce is None:
-            from ident.base import compute_base
+            from ident.model.base import compute_base
 
             reduce = compute_base(robot).reduce
         self.robot = robot

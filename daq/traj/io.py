@@ -19,7 +19,7 @@ from daq.traj.fourier import FourierTrajectory
 from daq.traj.quintic import Concatenated, PointToPoint, Rest
 from daq.traj.sampled import SampledTrajectory
 from dynid_fixtures import cell_dir
-from ident.atomic import write_text_atomic
+from ident.kit.atomic import write_text_atomic
 
 __all__ = [
     "DEFAULT_SEARCH_DIR",
@@ -160,4 +160,4 @@ def save_trajectory(
     _check_finite(data)
     text = json.dumps(data, indent=1, allow_nan=False) + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(path, text)  # ident.atomic.FILE_MODE, rw-r--r--
+    write_text_atomic(path, text)  # ident.kit.atomic.FILE_MODE, rw-r--r--

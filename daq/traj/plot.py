@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from daq.traj.base import Trajectory
-from ident.plots import save_figure
+from ident.report.plots import save_figure
 
 __all__ = ["plot_trajectory"]
 

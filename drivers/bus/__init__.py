@@ -3,15 +3,15 @@
 Every interface python-can knows (:data:`can.interfaces.VALID_INTERFACES`: its built-in
 ones and the plugins installed under its ``can.interface`` entry point) is opened through
 ``can.Bus(interface=name, channel=..., bitrate=..., **options)`` by
-:class:`~drivers.interfaces.base.PythonCanBackend`; python-can imports the interface's
+:class:`~drivers.bus.base.PythonCanBackend`; python-can imports the interface's
 module only then. dynid keeps its own code only for what python-can lacks:
 
-* ``virtual``: :class:`~drivers.interfaces.virtual.LeanVirtualBus` (cheaper per-receiver
+* ``virtual``: :class:`~drivers.bus.virtual.LeanVirtualBus` (cheaper per-receiver
   copy, sender stamps kept on request), on python-can's virtual channels;
 * ``simlink``: the link to a simulated cell in another process (``daq sim serve --link``),
-  :mod:`drivers.interfaces.simlink`;
+  :mod:`drivers.bus.simlink`;
 * ``slcan``: python-can's slcan bus, with the ``socket://host:port`` habits turned off
-  (:mod:`drivers.interfaces.slcan`);
+  (:mod:`drivers.bus.slcan`);
 * :data:`REFUSED`: python-can's multicast emulation, refused in one sentence;
 * :data:`TRAITS`: what a known interface's time stamps are and whether it echoes the
   master's frames (:attr:`BusBackend.STAMPS`, :attr:`BusBackend.OWN_ECHO`).
@@ -34,7 +34,7 @@ from drivers.errors import ConfigurationError
 from drivers.spec import BusSpec
 
 if TYPE_CHECKING:
-    from drivers.interfaces.base import BusBackend
+    from drivers.bus.base import BusBackend
 
 __all__ = [
     "BACKENDS",
@@ -50,9 +50,9 @@ __all__ = [
 
 #: dynid's own backends, consulted before python-can's registry: name -> (module, class)
 BACKENDS: dict[str, tuple[str, str]] = {
-    "simlink": ("drivers.interfaces.simlink", "SimLinkBackend"),
-    "slcan": ("drivers.interfaces.slcan", "SlcanBackend"),
-    "virtual": ("drivers.interfaces.virtual", "VirtualBackend"),
+    "simlink": ("drivers.bus.simlink", "SimLinkBackend"),
+    "slcan": ("drivers.bus.slcan", "SlcanBackend"),
+    "virtual": ("drivers.bus.virtual", "VirtualBackend"),
 }
 
 #: python-can interfaces refused on purpose, with the reason.
@@ -63,7 +63,7 @@ REFUSED: dict[str, str] = {
 
 #: python-can interface -> (STAMPS, OWN_ECHO) where known (read from python-can's
 #: sources); any other interface is taken as "host" stamps without echoes, which every
-#: bus can serve (``drivers.answers.StampMode.HOST``).
+#: bus can serve (``drivers.cycle.answers.StampMode.HOST``).
 TRAITS: dict[str, tuple[str, bool]] = {
     "socketcan": ("host", True),  # kernel stamps; receive_own_messages via the socket
     "pcan": ("adapter", True),
@@ -108,7 +108,7 @@ def backend_class(name: str) -> type[BusBackend]:
 
 @functools.cache
 def _python_can_backend(key: str) -> type[BusBackend]:
-    from drivers.interfaces.base import PythonCanBackend
+    from drivers.bus.base import PythonCanBackend
 
     stamps, echo = TRAITS.get(key, ("host", False))
     attrs = {"name": key, "STAMPS": stamps, "OWN_ECHO": echo}

@@ -35,7 +35,7 @@ class BusBackend(ABC):
     #: (python-can's ``receive_own_messages``): the SYNC's own stamp on the bus
     OWN_ECHO: ClassVar[bool] = False
     #: the cell asks for that echo unless told otherwise; False: only when it needs it
-    #: (a SYNC produced by the bus, :mod:`drivers.sync_producer`) or the bus options ask
+    #: (a SYNC produced by the bus, :mod:`drivers.cycle.producer`) or the bus options ask
     ECHO_BY_DEFAULT: ClassVar[bool] = True
 
     def __init__(self, spec: BusSpec) -> None:
@@ -101,8 +101,8 @@ class PythonCanBackend(BusBackend):
     """Any interface in python-can's registry, opened with
     ``can.Bus(interface=name, channel=..., bitrate=..., **options)``.
 
-    :func:`drivers.interfaces.backend_class` makes one subclass per interface name, with
-    :attr:`STAMPS` and :attr:`OWN_ECHO` from :data:`drivers.interfaces.TRAITS`. python-can
+    :func:`drivers.bus.backend_class` makes one subclass per interface name, with
+    :attr:`STAMPS` and :attr:`OWN_ECHO` from :data:`drivers.bus.TRAITS`. python-can
     fills settings the spec lacks from its own configuration (``can.rc``, ``CAN_*``
     environment variables, ``~/.canrc``) and ignores ones an interface does not use
     (socketcan's bit rate is set with ``ip link``).

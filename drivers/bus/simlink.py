@@ -16,7 +16,7 @@ host's wall clock (``time.time()``, the same clock in every process of the host)
 sent with a non-zero ``timestamp`` keeps it (the simulated drives stamp their answers with
 the time a hardware drive's would be on the wire), one sent with 0 (as canopen sends
 them) gets the send time. So its stamps are ``"host"`` stamps, as the in-process virtual
-bus's (:class:`drivers.answers.StampMode.HOST`). No echo of the sender's own frames.
+bus's (:class:`drivers.cycle.answers.StampMode.HOST`). No echo of the sender's own frames.
 
 Each frame also carries when its sender really sent it. A simulated drive whose process
 was late sends an answer after the wire time it claims; the receiving end keeps the frames
@@ -43,7 +43,7 @@ from typing import Any
 
 import can
 
-from drivers.interfaces.base import BusBackend
+from drivers.bus.base import BusBackend
 
 __all__ = ["FRAME", "SimLinkBackend", "SimLinkBus", "parse_channel"]
 

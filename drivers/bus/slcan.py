@@ -20,7 +20,7 @@ from typing import Any
 
 import can
 
-from drivers.interfaces.base import BusBackend
+from drivers.bus.base import BusBackend
 
 log = logging.getLogger(__name__)
 

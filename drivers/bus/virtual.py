@@ -37,7 +37,7 @@ import can
 from can.exceptions import CanOperationError
 from can.interfaces.virtual import VirtualBus
 
-from drivers.interfaces.base import BusBackend
+from drivers.bus.base import BusBackend
 
 __all__ = ["LeanVirtualBus", "VirtualBackend"]
 

@@ -1,16 +1,17 @@
-"""Bringing a cell's drives up: the steps :class:`drivers.cell.DriveCell` takes before its
+"""Bringing a cell's drives up: the steps :class:`drivers.cell.drive_cell.DriveCell` takes before
+its
 SYNC loop runs.
 
 - :func:`stamp_mode_of`: how TPDOs will be filed to SYNC cycles on this bus
-  (:class:`drivers.answers.StampMode`), from the backend's kind of stamps.
+  (:class:`drivers.cycle.answers.StampMode`), from the backend's kind of stamps.
 - :func:`wait_for_boot`: NMT reset communication, the boot-ups, an SDO probe of a drive that
   sent none, and :class:`~drivers.errors.BusSilent` saying what the bus did carry
-  (:mod:`drivers.bushealth`) when a drive answers neither.
+  (:mod:`drivers.bus.health`) when a drive answers neither.
 - :func:`latch_drive_of`, :func:`answer_rank`: which drive sends its latch time (0x1013,
-  TPDO2) and the order the answers come on the wire (:mod:`drivers.answers`).
-- :func:`commission_drives`: identity checks and DCF downloads (:mod:`drivers.commissioning`),
+  TPDO2) and the order the answers come on the wire (:mod:`drivers.cycle.answers`).
+- :func:`commission_drives`: identity checks and DCF downloads (:mod:`drivers.drive.commissioning`),
   then per drive CSP, PDO layout, factor group (:meth:`Cia402Drive.configure`) and the
-  supervision (:func:`drivers.supervision.configure_supervision`).
+  supervision (:func:`drivers.cell.supervision.configure_supervision`).
 """
 
 from __future__ import annotations
@@ -19,16 +20,16 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 
-from drivers.answers import StampMode
-from drivers.bushealth import BusHealth, silent_bus_message
-from drivers.cia402 import Cia402Drive
-from drivers.commissioning import commission, prepare_drive
+from drivers.bus import backend_class
+from drivers.bus.health import BusHealth, silent_bus_message
+from drivers.cell.heartbeat import HeartbeatWatchdog
+from drivers.cell.supervision import SupervisionSpec, configure_supervision
+from drivers.cycle.answers import StampMode
+from drivers.drive.cia402 import Cia402Drive
+from drivers.drive.commissioning import commission, prepare_drive
+from drivers.drive.pdo import has_latch_time
 from drivers.errors import BusSilent, ConfigurationError, SdoError
-from drivers.heartbeat import HeartbeatWatchdog
-from drivers.interfaces import backend_class
-from drivers.pdo import has_latch_time
 from drivers.spec import BusSpec
-from drivers.supervision import SupervisionSpec, configure_supervision
 
 __all__ = [
     "answer_rank",
@@ -47,7 +48,7 @@ NMT_RESET_COMMUNICATION = 0x82
 def stamp_mode_of(bus: BusSpec, *, echo: bool = False) -> StampMode:
     """How TPDOs are filed on this bus: by the SYNC's own echo where the backend
     gives one (where it echoes only on request, :attr:`BusBackend.ECHO_BY_DEFAULT` false,
-    only with ``echo``: the SYNC comes from the bus, :mod:`drivers.sync_producer`), by
+    only with ``echo``: the SYNC comes from the bus, :mod:`drivers.cycle.producer`), by
     arrival rules where stamps are arrival times, else by host time. The bus option
     ``receive_own_messages`` given explicitly wins."""
     try:

@@ -2,16 +2,16 @@
 
 :class:`DriveCell` opens the bus, boots and configures every drive in cyclic synchronous
 position mode (:meth:`DriveCell.connect`, :meth:`DriveCell.start`; the steps are in
-:mod:`drivers.bringup`), runs the SYNC master loop (:meth:`DriveCell.run`, from
-:class:`drivers.sync_loop.SyncMaster`), takes the notifier side's frames (EMCY, TPDOs, SYNC
+:mod:`drivers.cell.bringup`), runs the SYNC master loop (:meth:`DriveCell.run`, from
+:class:`drivers.cycle.loop.SyncMaster`), takes the notifier side's frames (EMCY, TPDOs, SYNC
 echoes) and stops every drive on a fault and at the end (:meth:`DriveCell.quick_stop_all`,
-:meth:`DriveCell.shutdown`; :mod:`drivers.stopping`).
+:meth:`DriveCell.shutdown`; :mod:`drivers.cell.stopping`).
 
-Where the rest is: the samples, :mod:`drivers.cycle_sample` (:class:`CycleSample`,
+Where the rest is: the samples, :mod:`drivers.cycle.sample` (:class:`CycleSample`,
 :class:`RunSummary`, both importable from here too); which SYNC a TPDO answers,
-:mod:`drivers.answers`; the checks of each sample, :mod:`drivers.cycle_checks`; the master's
-heartbeat and the drives' side of supervision, :mod:`drivers.supervision`; error frames and
-bus state, :mod:`drivers.bushealth`; identity and DCF, :mod:`drivers.commissioning`.
+:mod:`drivers.cycle.answers`; the checks of each sample, :mod:`drivers.cycle.checks`; the master's
+heartbeat and the drives' side of supervision, :mod:`drivers.cell.supervision`; error frames and
+bus state, :mod:`drivers.bus.health`; identity and DCF, :mod:`drivers.drive.commissioning`.
 """
 
 from __future__ import annotations
@@ -29,8 +29,10 @@ from types import TracebackType
 import can
 import numpy as np
 
-from drivers.answers import AnswerBook, StampMode
-from drivers.bringup import (
+from drivers.bus import open_bus
+from drivers.bus.candump import CandumpListener, LoggedNetwork
+from drivers.bus.health import BusHealth
+from drivers.cell.bringup import (
     answer_rank,
     commission_drives,
     echo_capable,
@@ -38,25 +40,9 @@ from drivers.bringup import (
     stamp_mode_of,
     wait_for_boot,
 )
-from drivers.bushealth import BusHealth
-from drivers.cia402 import Cia402Drive, Controlword
-from drivers.cpu_latency import check_permitted as check_latency_permitted
-from drivers.cycle_sample import CycleSample, LatchClock, RunSummary
-from drivers.emcy import decode
-from drivers.errors import (
-    ConfigurationError,
-    DriveError,
-    EmergencyReceived,
-)
-from drivers.guard import SetpointGuard
-from drivers.heartbeat import HeartbeatWatchdog
-from drivers.interfaces import open_bus
-from drivers.interfaces.candump import CandumpListener, LoggedNetwork
-from drivers.pdo import TpdoValues, has_latch_time
-from drivers.rtprio import check_permitted
-from drivers.spec import BusSpec, JointSpec
-from drivers.stopping import disable_drives, pace_stop_ramps, quick_stop_drives
-from drivers.supervision import (
+from drivers.cell.heartbeat import HeartbeatWatchdog
+from drivers.cell.stopping import disable_drives, pace_stop_ramps, quick_stop_drives
+from drivers.cell.supervision import (
     EmcyClass,
     EmcyPolicy,
     MasterWatch,
@@ -64,8 +50,22 @@ from drivers.supervision import (
     decode_register,
     describe_emcy,
 )
-from drivers.sync_loop import SYNC_COB_ID, SyncMaster
-from drivers.sync_producer import SyncProducer, check_echo
+from drivers.cycle.answers import AnswerBook, StampMode
+from drivers.cycle.guard import SetpointGuard
+from drivers.cycle.loop import SYNC_COB_ID, SyncMaster
+from drivers.cycle.producer import SyncProducer, check_echo
+from drivers.cycle.sample import CycleSample, LatchClock, RunSummary
+from drivers.drive.cia402 import Cia402Drive, Controlword
+from drivers.drive.emcy import decode
+from drivers.drive.pdo import TpdoValues, has_latch_time
+from drivers.errors import (
+    ConfigurationError,
+    DriveError,
+    EmergencyReceived,
+)
+from drivers.realtime.cpu_latency import check_permitted as check_latency_permitted
+from drivers.realtime.rtprio import check_permitted
+from drivers.spec import BusSpec, JointSpec
 
 __all__ = ["SYNC_COB_ID", "CycleSample", "DriveCell", "RunSummary"]
 
@@ -84,17 +84,17 @@ class DriveCell(SyncMaster):
     :param sync_counter: 0: SYNC without data; 2..240: CiA 301 counter byte with this
         overflow value (written to 0x1019 of every drive).
     :param supervision: the master heartbeat, what the drives do when it stops, the quick
-        stop, the EMCY policy (:mod:`drivers.supervision`; default :class:`SupervisionSpec`).
+        stop, the EMCY policy (:mod:`drivers.cell.supervision`; default :class:`SupervisionSpec`).
     :param sync_producer: ``"loop"`` (default: :meth:`run` sends each SYNC) or ``"bus"`` (the
         bus's periodic sender does, :meth:`run` follows the echoes; refused with
-        :class:`ConfigurationError` on a bus that does not echo; :mod:`drivers.sync_echo_loop`).
+        :class:`ConfigurationError` on a bus that does not echo; :mod:`drivers.cycle.echo_loop`).
 
     Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
     :attr:`warnings`, one dict each, for the session's metadata. The loop's own settings
     (:attr:`EARLY_FRACTION`, :attr:`LATE_FRACTION`, :attr:`MAX_MISSING_CYCLES`,
     :attr:`MAX_CLIPPED_CYCLES`, :attr:`SWITCH_INTERVAL_S`, :attr:`FREEZE_GC`,
     :attr:`RT_PRIORITY`, :attr:`CPU_LATENCY_US`) are class attributes of
-    :class:`drivers.sync_loop.SyncMaster`.
+    :class:`drivers.cycle.loop.SyncMaster`.
     """
 
     HEARTBEAT_TIMEOUT_S: float = 0.2  #: a drive silent longer than this is lost
@@ -103,7 +103,7 @@ class DriveCell(SyncMaster):
     SDO_TIMEOUT_S: float = 0.3  #: SDO response timeout
     #: A TPDO stamped earlier than the newest SYNC by less than this (s) is attributed by
     #: its stamp; stamps further off are taken as not wall-clock (device clocks) and fall
-    #: back to arrival order (see :mod:`drivers.answers`).
+    #: back to arrival order (see :mod:`drivers.cycle.answers`).
     STAMP_PLAUSIBLE_S: float = 10.0
     #: ARRIVAL stamps (slcan): no answer arrives later than this many periods after its
     #: SYNC; an answer later than that would be filed to a newer cycle. Generous: after a
@@ -146,7 +146,7 @@ class DriveCell(SyncMaster):
         self.emcy_policy = EmcyPolicy(self.supervision.emcy_stop_mask)
         #: warnings kept for the session: {"node_id", "kind", "text", ...}
         self.warnings: list[dict[str, object]] = []
-        self._master: MasterWatch | None = None  # drivers.supervision
+        self._master: MasterWatch | None = None  # drivers.cell.supervision
         self._consumer_subs: dict[int, int] = {}  # node id -> 0x1016 sub-index written
         self._health: BusHealth | None = None
         self.eds = Path(eds)
@@ -166,7 +166,7 @@ class DriveCell(SyncMaster):
         self._fault: DriveError | None = None
         self._emcy: dict[int, EmergencyReceived] = {}
         self._stop_reason: str | None = None
-        #: who sends the SYNC frames (:mod:`drivers.sync_producer`)
+        #: who sends the SYNC frames (:mod:`drivers.cycle.producer`)
         self.sync_producer = SyncProducer.parse(sync_producer)
         echo = self.sync_producer == SyncProducer.BUS
         self._stamp_mode = stamp_mode_of(bus, echo=echo)
@@ -194,12 +194,12 @@ class DriveCell(SyncMaster):
     ) -> None:
         self.shutdown()
 
-    #: how TPDOs are filed on a bus (:func:`drivers.bringup.stamp_mode_of`)
+    #: how TPDOs are filed on a bus (:func:`drivers.cell.bringup.stamp_mode_of`)
     _mode_of = staticmethod(stamp_mode_of)
 
     @property
     def stamp_mode(self) -> StampMode:
-        """How this cell files TPDOs to SYNC cycles (:class:`drivers.answers.StampMode`)."""
+        """How this cell files TPDOs to SYNC cycles (:class:`drivers.cycle.answers.StampMode`)."""
         return self._stamp_mode
 
     @property
@@ -407,7 +407,7 @@ class DriveCell(SyncMaster):
         stop at the end of a run (logged at INFO, not as a warning).
 
         Never raises; failures are logged (a lost drive cannot be reached anyway;
-        :func:`drivers.stopping.quick_stop_drives`).
+        :func:`drivers.cell.stopping.quick_stop_drives`).
         """
         if self.network is None or not self._enabled:
             return
@@ -447,7 +447,7 @@ class DriveCell(SyncMaster):
 
     def _let_ramps_finish(self) -> None:
         """Keep SYNC, the quick-stop RPDOs and the master heartbeat going until every drive's
-        stop is done by its own word (:func:`drivers.stopping.pace_stop_ramps`), at most
+        stop is done by its own word (:func:`drivers.cell.stopping.pace_stop_ramps`), at most
         :attr:`QUICK_STOP_TIMEOUT_S`: disabling voltage earlier would cut the ramp."""
         if self._rate_hz is None or self._ramps_done:
             return

@@ -7,7 +7,7 @@ others stay silent), then reads from each node that answered: 0x1000 device type
 identity (vendor, product, revision, serial) and 0x1017 heartbeat period. Each node is
 matched against the configuration: a configured node that did not answer, a node that is
 not configured, a device type other than its EDS's, an identity other than the one the
-configuration, its DCF or its EDS expects (:func:`drivers.commissioning.expected_identity`).
+configuration, its DCF or its EDS expects (:func:`drivers.drive.commissioning.expected_identity`).
 Nothing is written to any node.
 """
 
@@ -25,10 +25,15 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from drivers.bushealth import BusHealth, Heard
-from drivers.commissioning import IDENTITY_FIELDS, expected_identity, identity_differences, read_dcf
+from drivers.bus import open_bus
+from drivers.bus.health import BusHealth, Heard
+from drivers.drive.commissioning import (
+    IDENTITY_FIELDS,
+    expected_identity,
+    identity_differences,
+    read_dcf,
+)
 from drivers.errors import BusError, ConfigurationError, DriveError
-from drivers.interfaces import open_bus
 from drivers.spec import BusSpec, JointSpec
 
 __all__ = ["NodeReport", "ScanReport", "scan"]

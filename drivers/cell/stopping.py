@@ -2,11 +2,12 @@
 
 :func:`quick_stop_drives` quick-stops EVERY drive (by RPDO + SYNC where it can, then by SDO);
 :func:`pace_stop_ramps` keeps SYNC, the quick-stop RPDOs and the master heartbeat going until
-each drive says its stop is done (:func:`drivers.supervision.stop_settled`), so that
+each drive says its stop is done (:func:`drivers.cell.supervision.stop_settled`), so that
 disabling voltage does not cut the ramp; :func:`disable_drives` then disables each drive,
 switches off its consumer heartbeat entry (an orderly end leaves no heartbeat error) and
 sends it to PRE-OPERATIONAL. None of them raises: a lost drive cannot be reached anyway,
-failures are logged. :class:`drivers.cell.DriveCell` calls them from ``quick_stop_all`` and
+failures are logged. :class:`drivers.cell.drive_cell.DriveCell` calls them from ``quick_stop_all``
+and
 ``shutdown``.
 """
 
@@ -19,9 +20,9 @@ from collections.abc import Callable, Sequence
 
 import can
 
-from drivers.cia402 import Cia402Drive
+from drivers.cell.supervision import release_consumer, stop_settled
+from drivers.drive.cia402 import Cia402Drive
 from drivers.errors import DriveError
-from drivers.supervision import release_consumer, stop_settled
 
 __all__ = ["disable_drives", "pace_stop_ramps", "quick_stop_drives"]
 

@@ -3,7 +3,8 @@
 The master's side of CiA 301 life supervision and the CiA 402 stop behaviour, in one place:
 
 - :class:`MasterHeartbeat` is the master's heartbeat producer (inside :class:`MasterWatch`,
-  which also knows when a stalled master must not resume). :class:`drivers.cell.DriveCell`
+  which also knows when a stalled master must not resume).
+  :class:`drivers.cell.drive_cell.DriveCell`
   calls :meth:`MasterHeartbeat.tick` from its cycle loop (and from its stop ramp), never from
   a thread of its own: when the loop stops (a hang, a crash, a kill) the heartbeat stops, and
   every drive's consumer heartbeat (0x1016) runs out.
@@ -31,11 +32,11 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import TYPE_CHECKING
 
-from drivers.emcy import EmcyFrame
+from drivers.drive.emcy import EmcyFrame
 from drivers.errors import ConfigurationError, MasterStalled
 
 if TYPE_CHECKING:
-    from drivers.cia402 import Cia402Drive
+    from drivers.drive.cia402 import Cia402Drive
 
 __all__ = [
     "ABORT_OPTIONS",

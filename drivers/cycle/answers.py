@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.pdo import TpdoValues
+from drivers.drive.pdo import TpdoValues
 
 __all__ = ["AnswerBook", "CycleAnswers", "StampMode", "clock_fit"]
 

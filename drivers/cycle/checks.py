@@ -5,8 +5,8 @@ fault or stop reported meanwhile by the notifier side, a drive that left OPERATI
 one silent for too many cycles, a following error (:func:`following_error`).
 :func:`check_clipping`: a current / torque reading at its clipping limit for too many
 cycles in a row. Each raises the
-matching :class:`~drivers.errors.DriveError`; the loop (:mod:`drivers.sync_loop`) then
-stops every drive (:mod:`drivers.stopping`).
+matching :class:`~drivers.errors.DriveError`; the loop (:mod:`drivers.cycle.loop`) then
+stops every drive (:mod:`drivers.cell.stopping`).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from drivers.cia402 import Cia402Drive
-from drivers.cia402_states import SW_FOLLOWING_ERROR, State, state_from_statusword
-from drivers.cycle_sample import CycleSample
+from drivers.cycle.sample import CycleSample
+from drivers.drive.cia402 import Cia402Drive
+from drivers.drive.states import SW_FOLLOWING_ERROR, State, state_from_statusword
 from drivers.errors import (
     DriveError,
     DriveFaulted,

@@ -2,7 +2,8 @@
 
 The master does not send the SYNC, so it learns of one only from its echo: every SYNC
 echo (:meth:`EchoBook.echo`, the bus receive thread) opens the next cycle, numbered by the
-SYNC count, stamped with the echo's stamp (``BUS`` filing of :class:`~drivers.answers.AnswerBook`:
+SYNC count, stamped with the echo's stamp (``BUS`` filing of
+:class:`~drivers.cycle.answers.AnswerBook`:
 TPDOs go to the newest cycle whose echo stamp is not later than theirs) and queued for the
 master (:meth:`EchoBook.next_echo`). Cycles stay open until the master hands them out, however
 many SYNCs a late master lets pass meanwhile (:attr:`EchoBook.HISTORY` at most).
@@ -12,7 +13,8 @@ master's RPDOs as well, in wire order with the SYNCs: the master announces each 
 before writing it (:meth:`EchoBook.expect`), each drive's RPDO echo
 (:meth:`EchoBook.rpdo_echo`) moves that drive to the next announced setpoint, and every SYNC
 echo records, per drive, the setpoint in force (:attr:`EchoCycle.applied`; -1: the hold
-target from :meth:`drivers.cell.DriveCell.start`). A setpoint written after a SYNC left is
+target from :meth:`drivers.cell.drive_cell.DriveCell.start`). A setpoint written after a SYNC left
+is
 not in force at that SYNC, whatever the host's clocks say.
 
 SYNCs close together: python-can's thread-based sender catches up after a late wake-up
@@ -30,7 +32,7 @@ from collections import deque
 from dataclasses import dataclass
 from functools import partial
 
-from drivers.answers import AnswerBook, CycleAnswers, StampMode
+from drivers.cycle.answers import AnswerBook, CycleAnswers, StampMode
 
 __all__ = ["EchoBook", "EchoCycle"]
 

@@ -1,12 +1,12 @@
 """The cycle loop when the bus produces the SYNC: :class:`EchoLockedLoop`.
 
-With ``sync_producer = "bus"`` (:mod:`drivers.sync_producer`) python-can's periodic sender
+With ``sync_producer = "bus"`` (:mod:`drivers.cycle.producer`) python-can's periodic sender
 puts every SYNC on the wire at its slot (on SocketCAN the kernel's broadcast manager, free
 of the GIL), and this loop is locked to the SYNC echoes instead of sleeping to a deadline
-(:mod:`drivers.echo_book`). On each echo (cycle ``k`` = SYNC count from 0): the master
+(:mod:`drivers.cycle.echo_book`). On each echo (cycle ``k`` = SYNC count from 0): the master
 heartbeat is ticked, the previous cycle is handed out once its answers are in (at most
-:attr:`~drivers.sync_loop.SyncMaster.LATE_FRACTION` of a period after this SYNC), this cycle
-is handed out if complete by :attr:`~drivers.sync_loop.SyncMaster.EARLY_FRACTION`, then the
+:attr:`~drivers.cycle.loop.SyncMaster.LATE_FRACTION` of a period after this SYNC), this cycle
+is handed out if complete by :attr:`~drivers.cycle.loop.SyncMaster.EARLY_FRACTION`, then the
 next setpoint is checked by the guard and written.
 
 A late master (a stall, a blocked hook): the SYNCs keep their slots and the drives hold the
@@ -17,13 +17,14 @@ indexed separately: setpoint ``i + 1`` is written only after a SYNC at which eve
 setpoint ``i``, so the drives never see two steps in one period (the guard checked steps one
 period apart) and the trajectory is never skipped to catch up; it ends that much later. A
 SYNC at which some drive held its previous setpoint is counted in
-:attr:`~drivers.cycle_sample.RunSummary.held_setpoints` (and logged, once per stretch);
-:attr:`~drivers.cycle_sample.CycleSample.setpoint` says which setpoint a row belongs to.
+:attr:`~drivers.cycle.sample.RunSummary.held_setpoints` (and logged, once per stretch);
+:attr:`~drivers.cycle.sample.CycleSample.setpoint` says which setpoint a row belongs to.
 
 Safety: the periodic sender is stopped on every way out of the loop (normal end, fault,
 Ctrl-C, an exception in a hook) before the drives are quick-stopped (the quick-stop ramp is
-paced by the master's own SYNCs, :mod:`drivers.stopping`), and by
-:meth:`drivers.cell.DriveCell.shutdown`. The master heartbeat still comes from this loop: a
+paced by the master's own SYNCs, :mod:`drivers.cell.stopping`), and by
+:meth:`drivers.cell.drive_cell.DriveCell.shutdown`. The master heartbeat still comes from this
+loop: a
 hung loop stops it and the drives' consumer heartbeat stops them although SYNC goes on; the
 drives' RPDO event timer catches missing setpoints the same way.
 """
@@ -39,21 +40,21 @@ from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
-from drivers.cycle_handout import HandOut
-from drivers.cycle_sample import CycleSample, RunSummary
-from drivers.echo_book import EchoBook, EchoCycle
+from drivers.cycle.echo_book import EchoBook, EchoCycle
+from drivers.cycle.handout import HandOut
+from drivers.cycle.producer import PeriodicSync, SyncProducer, sync_frames
+from drivers.cycle.sample import CycleSample, RunSummary
 from drivers.errors import BusError, DriveError
-from drivers.sync_producer import PeriodicSync, SyncProducer, sync_frames
 
 if TYPE_CHECKING:
-    from drivers.answers import AnswerBook
-    from drivers.bushealth import BusHealth
-    from drivers.cia402 import Cia402Drive
-    from drivers.cycle_sample import LatchClock
-    from drivers.guard import SetpointGuard
-    from drivers.heartbeat import HeartbeatWatchdog
-    from drivers.interfaces.candump import LoggedNetwork
-    from drivers.supervision import MasterWatch
+    from drivers.bus.candump import LoggedNetwork
+    from drivers.bus.health import BusHealth
+    from drivers.cell.heartbeat import HeartbeatWatchdog
+    from drivers.cell.supervision import MasterWatch
+    from drivers.cycle.answers import AnswerBook
+    from drivers.cycle.guard import SetpointGuard
+    from drivers.cycle.sample import LatchClock
+    from drivers.drive.cia402 import Cia402Drive
 
 __all__ = ["EchoLockedLoop"]
 
@@ -62,7 +63,7 @@ log = logging.getLogger(__name__)
 
 class EchoLockedLoop:
     """The echo-locked loop (see module docstring); a base class of
-    :class:`drivers.sync_loop.SyncMaster`, working on the cell's state."""
+    :class:`drivers.cycle.loop.SyncMaster`, working on the cell's state."""
 
     #: periods without a SYNC echo before the run stops with :class:`BusError` (the
     #: periodic sender died or the bus stopped echoing); at least 0.1 s
@@ -72,7 +73,7 @@ class EchoLockedLoop:
     MAX_UNECHOED_SETPOINT_SYNCS: int = 10
     #: of the period: a SYNC echoed sooner than this after the one before (a thread-based
     #: sender catching up) makes answers that could belong to either ambiguous
-    #: (:mod:`drivers.echo_book`)
+    #: (:mod:`drivers.cycle.echo_book`)
     CLOSE_SYNC_FRACTION: float = 0.5
 
     if TYPE_CHECKING:  # the cell's state and the loop's methods used here

@@ -1,12 +1,12 @@
-"""Handing one closed SYNC cycle out as a :class:`~drivers.cycle_sample.CycleSample`:
-:class:`HandOut`, shared by both SYNC loops (:class:`drivers.sync_loop.SyncMaster`, the
-master sending SYNC itself, and :class:`drivers.sync_echo_loop.EchoLockedLoop`, the loop
+"""Handing one closed SYNC cycle out as a :class:`~drivers.cycle.sample.CycleSample`:
+:class:`HandOut`, shared by both SYNC loops (:class:`drivers.cycle.loop.SyncMaster`, the
+master sending SYNC itself, and :class:`drivers.cycle.echo_loop.EchoLockedLoop`, the loop
 locked to the echo of a SYNC the bus produces).
 
-A hand-out closes the cycle in its :class:`~drivers.answers.AnswerBook`, assembles the
+A hand-out closes the cycle in its :class:`~drivers.cycle.answers.AnswerBook`, assembles the
 sample (latch time unwrapped, bus stamp relative to the first), keeps the per-drive counts
 of consecutive missing and clipped answers, calls ``on_sample`` in the loop's thread, and
-then runs the loop's checks on it (:mod:`drivers.cycle_checks`), which raise to end the run.
+then runs the loop's checks on it (:mod:`drivers.cycle.checks`), which raise to end the run.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from drivers.answers import AnswerBook, CycleAnswers
-from drivers.cia402 import Cia402Drive
-from drivers.cycle_sample import CycleSample, LatchClock, assemble_sample
+from drivers.cycle.answers import AnswerBook, CycleAnswers
+from drivers.cycle.sample import CycleSample, LatchClock, assemble_sample
+from drivers.drive.cia402 import Cia402Drive
 
 __all__ = ["HandOut", "SampleCheck"]
 

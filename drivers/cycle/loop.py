@@ -1,27 +1,27 @@
-"""The SYNC master loop of :class:`drivers.cell.DriveCell`: :class:`SyncMaster`.
+"""The SYNC master loop of :class:`drivers.cell.drive_cell.DriveCell`: :class:`SyncMaster`.
 
-For cycle k: the setpoint is checked by the :class:`~drivers.guard.SetpointGuard` and written
+For cycle k: the setpoint is checked by the :class:`~drivers.cycle.guard.SetpointGuard` and written
 to every RPDO (target + controlword 0x0F) one cycle ahead, SYNC goes out at the cycle's slot
-(and with it the master heartbeat, :class:`drivers.supervision.MasterWatch`; with
+(and with it the master heartbeat, :class:`drivers.cell.supervision.MasterWatch`; with
 ``sync_producer = "bus"`` the bus sends the SYNC and the loop follows its echoes instead,
-:mod:`drivers.sync_echo_loop`, which leaves the bus to canopen's notifier thread), and the TPDOs
-that answer it, filed by :class:`drivers.answers.AnswerBook`, become one
-:class:`~drivers.cycle_sample.CycleSample` (:func:`drivers.cycle_sample.assemble_sample`),
+:mod:`drivers.cycle.echo_loop`, which leaves the bus to canopen's notifier thread), and the TPDOs
+that answer it, filed by :class:`drivers.cycle.answers.AnswerBook`, become one
+:class:`~drivers.cycle.sample.CycleSample` (:func:`drivers.cycle.sample.assemble_sample`),
 handed out as soon as every drive answered; answers sent before the next SYNC still count
 when they arrive a little after it (:attr:`SyncMaster.EARLY_FRACTION`,
 :attr:`SyncMaster.LATE_FRACTION`), both counted from when the SYNC's send returned: a
 send held up (the interpreter lock, a slowed CPU) leaves the SYNC late, and the next one,
 due at once then, must not go out before its answers are in, or they would be on the wire
 after it and be filed to it. Each sample handed out is checked
-(:mod:`drivers.cycle_checks`); any fault ends in a quick stop of every drive
-(:mod:`drivers.stopping`) and the matching :class:`~drivers.errors.DriveError`, after the
+(:mod:`drivers.cycle.checks`); any fault ends in a quick stop of every drive
+(:mod:`drivers.cell.stopping`) and the matching :class:`~drivers.errors.DriveError`, after the
 samples received so far were handed out. During the cycles the loop thread itself reads
-the bus whenever it waits (:mod:`drivers.loop_receive`, :attr:`SyncMaster.RECEIVE_IN_LOOP`):
+the bus whenever it waits (:mod:`drivers.cycle.receive`, :attr:`SyncMaster.RECEIVE_IN_LOOP`):
 no receive thread competes with it for the interpreter lock; canopen's notifier thread
 reads it again for the controlled stop at the end. ``on_sample`` runs in the caller's
 thread.
 
-:class:`SyncMaster` is a base class of :class:`drivers.cell.DriveCell` and works on its
+:class:`SyncMaster` is a base class of :class:`drivers.cell.drive_cell.DriveCell` and works on its
 state (declared below for the type checker); it is not used on its own.
 """
 
@@ -36,13 +36,19 @@ from typing import TYPE_CHECKING, NoReturn
 import can
 import numpy as np
 
-from drivers.answers import AnswerBook, CycleAnswers, StampMode
-from drivers.bushealth import BusHealth
-from drivers.cia402 import Cia402Drive, Controlword
-from drivers.cpu_latency import cpu_latency
-from drivers.cycle_checks import check_clipping, check_sample, drive_faulted
-from drivers.cycle_handout import HandOut
-from drivers.cycle_sample import CycleSample, LatchClock, RunSummary
+from drivers.bus.candump import LoggedNetwork
+from drivers.bus.health import BusHealth
+from drivers.cell.heartbeat import HeartbeatWatchdog
+from drivers.cell.supervision import MasterWatch
+from drivers.cycle.answers import AnswerBook, CycleAnswers, StampMode
+from drivers.cycle.checks import check_clipping, check_sample, drive_faulted
+from drivers.cycle.echo_loop import EchoLockedLoop
+from drivers.cycle.guard import SetpointGuard
+from drivers.cycle.handout import HandOut
+from drivers.cycle.producer import SYNC_COB_ID, SyncProducer
+from drivers.cycle.receive import LoopReceiver
+from drivers.cycle.sample import CycleSample, LatchClock, RunSummary
+from drivers.drive.cia402 import Cia402Drive, Controlword
 from drivers.errors import (
     BusError,
     ConfigurationError,
@@ -52,15 +58,9 @@ from drivers.errors import (
     StopRequested,
     UnsafeSetpoint,
 )
-from drivers.guard import SetpointGuard
-from drivers.heartbeat import HeartbeatWatchdog
-from drivers.interfaces.candump import LoggedNetwork
-from drivers.loop_receive import LoopReceiver
-from drivers.realtime import quiet_windows, realtime_interpreter
-from drivers.rtprio import fifo_priority
-from drivers.supervision import MasterWatch
-from drivers.sync_echo_loop import EchoLockedLoop
-from drivers.sync_producer import SYNC_COB_ID, SyncProducer
+from drivers.realtime.cpu_latency import cpu_latency
+from drivers.realtime.interpreter import quiet_windows, realtime_interpreter
+from drivers.realtime.rtprio import fifo_priority
 
 __all__ = ["SYNC_COB_ID", "SyncMaster"]
 
@@ -84,16 +84,16 @@ class SyncMaster(EchoLockedLoop):
     #: thread woken by a TPDO or the cycle timer then waits at most this long for the GIL.
     SWITCH_INTERVAL_S: float | None = 0.001
     #: freeze and disable the garbage collector while :meth:`run` runs (a full collection
-    #: pauses every thread for tens of ms); see :mod:`drivers.realtime`.
+    #: pauses every thread for tens of ms); see :mod:`drivers.realtime.interpreter`.
     FREEZE_GC: bool = True
     #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
-    #: unchanged; :mod:`drivers.rtprio`); checked by :meth:`start` before enabling
+    #: unchanged; :mod:`drivers.realtime.rtprio`); checked by :meth:`start` before enabling
     RT_PRIORITY: int = 0
     #: the most any CPU may take to wake while :meth:`run` runs (us; None: no request;
-    #: :mod:`drivers.cpu_latency`); checked by :meth:`start` before enabling
+    #: :mod:`drivers.realtime.cpu_latency`); checked by :meth:`start` before enabling
     CPU_LATENCY_US: int | None = None
     #: the loop thread reads the bus itself during the cycles instead of canopen's notifier
-    #: thread (:mod:`drivers.loop_receive`: no interpreter-lock hand-offs on every frame sent).
+    #: thread (:mod:`drivers.cycle.receive`: no interpreter-lock hand-offs on every frame sent).
     #: Not on a bus whose stamps are arrival times (slcan): there a frame's stamp is when it
     #: was read, and only a thread that always waits on the bus reads it on arrival
     RECEIVE_IN_LOOP: bool = True
@@ -242,7 +242,8 @@ class SyncMaster(EchoLockedLoop):
 
         While it runs, the process's garbage collector is frozen and disabled and the GIL
         switch interval is :attr:`SWITCH_INTERVAL_S` (:attr:`FREEZE_GC`,
-        :mod:`drivers.realtime`), the threads are under SCHED_FIFO (:attr:`RT_PRIORITY`) and
+        :mod:`drivers.realtime.interpreter`), the threads are under SCHED_FIFO
+        (:attr:`RT_PRIORITY`) and
         the CPUs kept awake (:attr:`CPU_LATENCY_US`); all is restored when it returns or
         raises.
         """
@@ -256,9 +257,10 @@ class SyncMaster(EchoLockedLoop):
         with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC), \
                 cpu_latency(self.CPU_LATENCY_US), \
                 fifo_priority(self.RT_PRIORITY, self._receive_threads()):
-            if self.sync_producer == SyncProducer.BUS:  # drivers.sync_echo_loop
+            if self.sync_producer == SyncProducer.BUS:  # drivers.cycle.echo_loop
                 return self._echo_loop(setpoints, n_cycles, on_sample, period, progress)
-            with quiet_windows.offers():  # its waits for the next slot: drivers.realtime
+            # its waits for the next slot: drivers.realtime.interpreter
+            with quiet_windows.offers():
                 return self._loop(setpoints, n_cycles, on_sample, period, progress)
 
     def _receive_threads(self) -> list[threading.Thread]:
@@ -267,7 +269,7 @@ class SyncMaster(EchoLockedLoop):
         return [t for t in readers if isinstance(t, threading.Thread)]
 
     def _check_alive(self) -> None:
-        """:raises MasterStalled: see :meth:`drivers.supervision.MasterWatch.check`."""
+        """:raises MasterStalled: see :meth:`drivers.cell.supervision.MasterWatch.check`."""
         if self._master is not None:
             self._master.check()
 
@@ -314,7 +316,8 @@ class SyncMaster(EchoLockedLoop):
 
         def wait_until(until: float) -> None:
             """Until the next slot (or a stop / fault from another thread); the wait is
-            offered to the background threads (:data:`drivers.realtime.quiet_windows`)."""
+            offered to the background threads
+            (:data:`drivers.realtime.interpreter.quiet_windows`)."""
             quiet_windows.open(until)
             try:
                 if rx is not None and rx.active:
@@ -397,14 +400,14 @@ class SyncMaster(EchoLockedLoop):
 
     def _check_handed_out(self, sample: CycleSample, prev_cmd: np.ndarray | None,
                           missing: np.ndarray, clipping: np.ndarray) -> None:
-        """Every check of a sample just handed out (:data:`drivers.cycle_handout.SampleCheck`)."""
+        """Every check of a sample just handed out (:data:`drivers.cycle.handout.SampleCheck`)."""
         self._check_alive()  # a hook that blocked past the drives' patience ends it
         self._watchdog.check()  # type: ignore[union-attr]
         self._check(sample, prev_cmd, missing)
         check_clipping(self.drives, clipping, self.MAX_CLIPPED_CYCLES)
 
     def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
-        """After a sample was handed out: :func:`drivers.cycle_checks.check_sample`."""
+        """After a sample was handed out: :func:`drivers.cycle.checks.check_sample`."""
         check_sample(self.drives, s, prev_cmd, missing, max_missing=self.MAX_MISSING_CYCLES,
                      emcy_of=self._emcy_of, raise_pending=self._raise_pending)
 

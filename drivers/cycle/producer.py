@@ -2,11 +2,11 @@
 sender of them, :class:`PeriodicSync`.
 
 ``LOOP`` (the default): the master's Python loop sends each SYNC at its slot
-(:class:`drivers.sync_loop.SyncMaster`). ``BUS``: the SYNC comes from python-can's
+(:class:`drivers.cycle.loop.SyncMaster`). ``BUS``: the SYNC comes from python-can's
 :meth:`can.BusABC.send_periodic` (on SocketCAN the kernel's broadcast manager, free of the
 GIL and of the loop's scheduling; elsewhere python-can's ``ThreadBasedCyclicSendTask``),
-and the loop is locked to each SYNC's echo (:mod:`drivers.sync_echo_loop`), so the bus
-must hand the master's own frames back (:attr:`drivers.interfaces.base.BusBackend.OWN_ECHO`,
+and the loop is locked to each SYNC's echo (:mod:`drivers.cycle.echo_loop`), so the bus
+must hand the master's own frames back (:attr:`drivers.bus.base.BusBackend.OWN_ECHO`,
 :func:`check_echo`). With a SYNC counter (0x1019 overflow ``N``) the sender is given the
 sequence of the N frames with counter bytes 1..N, which it cycles.
 """
@@ -21,7 +21,7 @@ from enum import IntEnum
 
 import can
 
-from drivers.answers import StampMode
+from drivers.cycle.answers import StampMode
 from drivers.errors import BusError, ConfigurationError
 from drivers.spec import BusSpec
 
@@ -60,7 +60,7 @@ class SyncProducer(IntEnum):
 def check_echo(producer: SyncProducer, mode: StampMode, bus: BusSpec, own_echo: bool) -> None:
     """Refuse a bus-produced SYNC on a bus whose echoes the cell will not get.
 
-    ``mode``: how the cell files TPDOs on this bus (:func:`drivers.bringup.stamp_mode_of`,
+    ``mode``: how the cell files TPDOs on this bus (:func:`drivers.cell.bringup.stamp_mode_of`,
     which asks for the echo when the bus produces SYNC); ``own_echo``: the backend can echo.
 
     :raises ConfigurationError: the loop could not see the SYNCs (one sentence).

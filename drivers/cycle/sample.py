@@ -1,10 +1,10 @@
 """What one SYNC cycle gives the master: :class:`CycleSample`, and how it is assembled.
 
-:func:`assemble_sample` turns the TPDO answers the :class:`~drivers.answers.AnswerBook`
+:func:`assemble_sample` turns the TPDO answers the :class:`~drivers.cycle.answers.AnswerBook`
 filed to one cycle into a :class:`CycleSample` (joint side, SI; NaN where a drive did not
 answer, its last known counts and statusword kept); :class:`LatchClock` unwraps the
 reference drive's 32-bit latch time (0x1013, µs); :class:`RunSummary` holds the statistics
-of one :meth:`drivers.cell.DriveCell.run`.
+of one :meth:`drivers.cell.drive_cell.DriveCell.run`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.cia402 import Cia402Drive
-from drivers.pdo import TpdoValues
+from drivers.drive.cia402 import Cia402Drive
+from drivers.drive.pdo import TpdoValues
 
 __all__ = ["CycleSample", "LatchClock", "RunSummary", "assemble_sample"]
 
@@ -47,7 +47,7 @@ class CycleSample:
     clipped: bool = False
     #: index of the setpoint in force at this SYNC (the lowest over the drives) where it
     #: is not ``cycle``: with the SYNC produced by the bus a late master leaves setpoints
-    #: held for several SYNCs (:mod:`drivers.sync_echo_loop`); None: it is ``cycle``
+    #: held for several SYNCs (:mod:`drivers.cycle.echo_loop`); None: it is ``cycle``
     setpoint: int | None = None
 
     @property

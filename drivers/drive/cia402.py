@@ -24,22 +24,15 @@ import canopen
 from canopen.objectdictionary import ODArray, ODRecord
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from drivers.cia402_states import (
+from drivers.drive.encoder import EncoderUnwrapper
+from drivers.drive.pdo import PdoLayout, TpdoValues, apply_layout, choose_layout
+from drivers.drive.states import (
     Controlword,
     OpMode,
     State,
     state_from_statusword,
 )
-from drivers.encoder import EncoderUnwrapper
-from drivers.errors import (
-    BusError,
-    ConfigurationError,
-    SdoError,
-    StateTransitionTimeout,
-)
-from drivers.pdo import PdoLayout, TpdoValues, apply_layout, choose_layout
-from drivers.spec import JointSpec
-from drivers.torque import (
+from drivers.drive.torque import (
     clip_limit,
     current_raw_to_amps,
     current_to_torque,
@@ -47,7 +40,14 @@ from drivers.torque import (
     torque_chain,
     torque_raw_to_torque,
 )
-from drivers.units import DriveUnits, read_units
+from drivers.drive.units import DriveUnits, read_units
+from drivers.errors import (
+    BusError,
+    ConfigurationError,
+    SdoError,
+    StateTransitionTimeout,
+)
+from drivers.spec import JointSpec
 
 __all__ = [
     "Cia402Drive",
@@ -255,7 +255,7 @@ class Cia402Drive:
             self.sdo_write(0x60C2, 1, value)
             self.sdo_write(0x60C2, 2, index)
         self.units = read_units(self, self.notes)
-        if self.writable(0x6065):  # in position units (drivers.units)
+        if self.writable(0x6065):  # in position units (drivers.drive.units)
             window = math.ceil(self.joint.following_error_rad * self.encoder.counts_per_rad
                                / self.units.counts_per_unit)
             self.sdo_write(0x6065, None, min(window, 0xFFFFFFFE))
@@ -304,12 +304,13 @@ class Cia402Drive:
 
     def torque_chain(self) -> dict[str, object]:
         """The joint's torque model after :meth:`configure` (SESSION_FORMAT ``joints[*]``;
-        :func:`drivers.torque.torque_chain`)."""
+        :func:`drivers.drive.torque.torque_chain`)."""
         source = self.layout.torque_source if self.layout is not None else "none"
         return torque_chain(self.joint, source, self.rated_from)
 
     def _clip_limit(self, source: str) -> int:
-        """|raw| at which the reading of ``source`` clips (:func:`drivers.torque.clip_limit`)."""
+        """|raw| at which the reading of ``source`` clips
+        (:func:`drivers.drive.torque.clip_limit`)."""
         max_torque = self.sdo_read(0x6072) if self.has(0x6072) else 0
         max_current = (self.sdo_read(0x6073) if source == "current" and self.has(0x6073)
                        else 0)

@@ -28,7 +28,7 @@ from drivers.errors import ConfigurationError, IdentityMismatch
 from drivers.spec import JointSpec
 
 if TYPE_CHECKING:
-    from drivers.cia402 import Cia402Drive
+    from drivers.drive.cia402 import Cia402Drive
 
 __all__ = [
     "IDENTITY_FIELDS",

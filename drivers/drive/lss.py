@@ -19,8 +19,8 @@ import can
 import canopen
 from canopen.lss import LssError, LssMaster
 
+from drivers.bus import open_bus
 from drivers.errors import BusError, ConfigurationError, DriveError
-from drivers.interfaces import open_bus
 from drivers.spec import BusSpec
 
 __all__ = ["BIT_TIMING_INDEX", "LssIdentity", "configure", "inquire"]

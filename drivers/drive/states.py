@@ -1,8 +1,8 @@
 """The CiA 402 power state machine's vocabulary: states, modes of operation,
 controlwords, and the state a statusword shows (:func:`state_from_statusword`).
 
-Shared by the master's drive (:mod:`drivers.cia402`, which re-exports these names) and
-what checks its samples (:mod:`drivers.cycle_checks`).
+Shared by the master's drive (:mod:`drivers.drive.cia402`, which re-exports these names) and
+what checks its samples (:mod:`drivers.cycle.checks`).
 """
 
 from __future__ import annotations

@@ -127,7 +127,7 @@ def torque_chain(joint: JointSpec, source: str,
     ``rated_current_a``, ``gear_ratio``, ``efficiency`` and ``values_from`` (``"config"`` or
     ``{"drive": "0x6075"}``). ``rated_from``: per rated value, ``"config"``,
     ``"drive:0x6075"`` / ``"drive:0x6076"`` or None (as
-    :attr:`drivers.cia402.Cia402Drive.rated_from`)."""
+    :attr:`drivers.drive.cia402.Cia402Drive.rated_from`)."""
     j = joint
     out: dict[str, object] = {"torque_source": source, "gear_ratio": j.gear_ratio,
                               "efficiency": j.efficiency}

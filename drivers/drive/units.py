@@ -33,7 +33,7 @@ REL_TOL = 1e-9
 
 
 class UnitsDrive(Protocol):
-    """What :func:`read_units` needs of a drive (:class:`drivers.cia402.Cia402Drive` has it;
+    """What :func:`read_units` needs of a drive (:class:`drivers.drive.cia402.Cia402Drive` has it;
     a protocol, so this module does not import the drive's)."""
 
     @property

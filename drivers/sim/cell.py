@@ -23,7 +23,7 @@ from pathlib import Path
 import canopen
 import numpy as np
 
-from drivers.interfaces import open_bus
+from drivers.bus import open_bus
 from drivers.sim.drive import SimDrive
 from drivers.sim.errors import SimError
 from drivers.sim.faults import FaultPlan
@@ -158,14 +158,14 @@ class SimCell:
     @property
     def bus_port(self) -> int | None:
         """The port the cell's bus listens on, where it is a listening link (``simlink``
-        with ``listen``: :mod:`drivers.interfaces.simlink`); else None."""
+        with ``listen``: :mod:`drivers.bus.simlink`); else None."""
         port = getattr(self._bus, "port", None)
         return int(port) if isinstance(port, int) else None
 
     def send_error_frame(self, kind: str) -> None:
         """Put an error frame on the bus as a SocketCAN controller reports one to its
-        socket (``"bus_off"`` or ``"error_passive"``; :func:`drivers.bushealth.error_frame`)."""
-        from drivers.bushealth import error_frame
+        socket (``"bus_off"`` or ``"error_passive"``; :func:`drivers.bus.health.error_frame`)."""
+        from drivers.bus.health import error_frame
 
         with self.network.send_lock:
             self._bus.send(error_frame(kind))

@@ -49,7 +49,7 @@ class PdoSide(MotionSide):
         With ``wire_time`` (s, wall clock) the frames carry it as their time stamp, the
         i-th one ``wire_time + i * frame_s``: when a hardware drive's answer would be on
         the wire, however late this simulator's thread got to run (a bus that keeps
-        sender stamps passes it on; see :mod:`drivers.interfaces.virtual`).
+        sender stamps passes it on; see :mod:`drivers.bus.virtual`).
         """
         if self.node.nmt._state != NMT_OPERATIONAL:
             return 0

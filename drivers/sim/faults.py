@@ -65,7 +65,7 @@ FAULT_KINDS: dict[str, dict[str, float]] = {
     "error_passive": {},
     "master_stall": {"ms": 50.0, "every": 0},
 }
-#: kinds that act on the SYNC master (drivers.cell.DriveCell), not on a simulated drive
+#: kinds that act on the SYNC master (drivers.cell.drive_cell.DriveCell), not on a simulated drive
 MASTER_KINDS = frozenset({"master_stall"})
 
 

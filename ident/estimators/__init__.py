@@ -1,4 +1,4 @@
-"""Base-parameter estimators over :class:`ident.lsq.JointLSQ`: OLS, WLS, WLS-GA."""
+"""Base-parameter estimators over :class:`ident.estimators.lsq.JointLSQ`: OLS, WLS, WLS-GA."""
 
 from ident.estimators.common import Estimate
 from ident.estimators.ga import GASettings, wls_ga

@@ -10,7 +10,7 @@ import numpy as np
 import scipy.linalg
 
 from ident.errors import IdentificationError
-from ident.lsq import JointLSQ
+from ident.estimators.lsq import JointLSQ
 
 #: Largest condition number of the stacked (weighted) base regressor accepted.
 MAX_COND = 1e12

@@ -3,7 +3,7 @@
 The training samples are dealt into ``k`` folds by time: with a periodic excitation
 (the session metadata's trajectory base frequency) period ``p`` of the trajectory
 goes to fold ``p mod k``, so every fold holds whole periods; otherwise the session is
-cut into ``k`` contiguous spans. One :class:`ident.lsq.LSQBuilder` per fold collects
+cut into ``k`` contiguous spans. One :class:`ident.estimators.lsq.LSQBuilder` per fold collects
 the fold's factors in the same streaming pass that builds the training problem;
 fold ``i``'s estimate is then computed from the merged factors of the other folds
 (:func:`merge`) and judged on fold ``i``'s own (``||y - Phi b||² = ||z - R b||² + rss0``),
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from ident.lsq import JointLSQ, LSQBuilder
+from ident.estimators.lsq import JointLSQ, LSQBuilder
 
 __all__ = ["FoldBuilders", "cross_validate", "merge", "trajectory_period_s"]
 

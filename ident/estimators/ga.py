@@ -54,7 +54,7 @@ from tqdm import tqdm
 
 from ident.errors import ConfigError
 from ident.estimators.common import Estimate
-from ident.lsq import JointLSQ
+from ident.estimators.lsq import JointLSQ
 
 FITNESS_KINDS = ("unweighted", "weighted")
 

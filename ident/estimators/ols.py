@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from ident.estimators.common import Estimate, dof, solve_stacked, train_rms
-from ident.lsq import JointLSQ
+from ident.estimators.lsq import JointLSQ
 
 
 def ols(lsq: JointLSQ) -> Estimate:

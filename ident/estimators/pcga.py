@@ -13,7 +13,7 @@ negative part of the smallest pseudo-inertia eigenvalue, plus the negative parts
 ``Im``, ``fc`` (``fc_pos``, ``fc_neg``) and ``fv``. ``mu`` (:data:`MU` times the seed's
 ``1 + ||eps||``, per unit of violation) makes any visibly infeasible candidate lose
 against the seed, so with elitism the result is never worse than PC-WLS on Equation 7
-and stays consistent (up to :data:`ident.consistency.TOL`).
+and stays consistent (up to :data:`ident.model.consistency.TOL`).
 
 The search box: ``box`` times ``max(rel_floor·|P_i|, abs_floor)``, from the GA settings
 (:data:`REL_FLOOR` replaces the settings' floor when that is smaller: full parameters
@@ -29,7 +29,7 @@ import numpy as np
 
 from ident.estimators.common import Estimate
 from ident.estimators.ga import GASettings, wls_ga
-from ident.lsq import JointLSQ
+from ident.estimators.lsq import JointLSQ
 
 __all__ = ["MU", "REL_FLOOR", "pc_wls_ga", "penalised_fitness", "violation"]
 
@@ -41,8 +41,8 @@ REL_FLOOR = 0.05
 
 def violation(p_ext: np.ndarray, n: int, friction: Any) -> np.ndarray:
     """Infeasibility ``(P,)`` of candidates ``(P, 13n + n·k)`` (0: consistent)."""
-    from ident.consistency import _friction_terms, pseudo_inertia
-    from ident.params import N_INERTIAL, N_PARAMS
+    from ident.model.consistency import _friction_terms, pseudo_inertia
+    from ident.model.params import N_INERTIAL, N_PARAMS
 
     p = np.atleast_2d(np.asarray(p_ext, dtype=float))
     p13 = p[:, : N_PARAMS * n].reshape(-1, n, N_PARAMS)
@@ -61,7 +61,7 @@ def violation(p_ext: np.ndarray, n: int, friction: Any) -> np.ndarray:
 
 
 def _to_base(design: Any, p: np.ndarray) -> np.ndarray:
-    from ident.params import N_PARAMS
+    from ident.model.params import N_PARAMS
 
     m13 = N_PARAMS * design.n
     bmap = np.asarray(design.base.beta_map)

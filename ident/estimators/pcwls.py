@@ -1,7 +1,7 @@
 """PC-WLS: weighted least squares over the FULL parameters, constrained to be physical.
 
 The data only determine the base parameters ``beta = beta_map @ P``, but the
-consistency conditions (:mod:`ident.consistency`: every link's pseudo-inertia PSD,
+consistency conditions (:mod:`ident.model.consistency`: every link's pseudo-inertia PSD,
 ``Im, fc, fv >= 0``) are on the full 13·n vector ``P``. So PC-WLS solves
 
     min_P  Σ_j w_j² ||z_j - R_j·[beta_map·P; e]||²  +  λ·||Nᵀ(P - P_urdf)||²
@@ -9,7 +9,7 @@ consistency conditions (:mod:`ident.consistency`: every link's pseudo-inertia PS
            |P_i - P_urdf,i| <= bound·max(|P_urdf,i|, floor) on the inertial ones
 
 with the WLS weights ``w_j = 1/sigma_j`` of :func:`ident.estimators.wls`, ``(R_j, z_j)``
-the streamed :class:`ident.lsq.JointLSQ` of the extended base regressor (so the fit
+the streamed :class:`ident.estimators.lsq.JointLSQ` of the extended base regressor (so the fit
 term equals the weighted torque residual up to a constant), ``e`` the friction
 extras, ``N`` a basis of the null space of ``beta_map`` and a tiny ``λ`` (:data:`REG`,
 the fit being scaled to unit norm) that only picks one full vector among those with
@@ -30,8 +30,8 @@ import numpy as np
 
 from ident.errors import IdentificationError
 from ident.estimators.common import Estimate, train_rms
+from ident.estimators.lsq import JointLSQ
 from ident.estimators.wls import joint_sigma
-from ident.lsq import JointLSQ
 
 __all__ = ["REG", "pc_wls"]
 
@@ -48,9 +48,9 @@ def pc_wls(lsq: JointLSQ, design: Any, *, bound: float | None = None,
     around the URDF's inertial values (e.g. 0.5 for ±50 %)."""
     import cvxpy as cp
 
-    from ident.consistency import lmi_constraints
     from ident.estimators.common import solve_stacked
-    from ident.params import N_INERTIAL, N_PARAMS, model_parameters
+    from ident.model.consistency import lmi_constraints
+    from ident.model.params import N_INERTIAL, N_PARAMS, model_parameters
 
     t0 = time.perf_counter()
     robot, base, fr = design.robot, design.base, design.friction

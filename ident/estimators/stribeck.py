@@ -2,8 +2,8 @@
 
 The Stribeck column of joint ``j``, ``s(dq_j)·exp(-(dq_j/vs_j)²)``, is nonlinear in
 ``vs_j`` only. For a log-spaced grid of ``G = 2^bits`` candidate velocities
-(:meth:`ident.friction.FrictionModel.vs_grid`) :class:`StribeckStats` accumulates, in
-the same streaming pass that builds the :class:`ident.lsq.JointLSQ` of every other
+(:meth:`ident.model.friction.FrictionModel.vs_grid`) :class:`StribeckStats` accumulates, in
+the same streaming pass that builds the :class:`ident.estimators.lsq.JointLSQ` of every other
 column ``Phi_j``, the cross products each candidate needs: ``Phi_j^T f_jg`` ``(p,)``,
 ``f_jg^T f_jg`` and ``f_jg^T y_j``. A candidate ``vs`` vector (one grid index per joint)
 is then scored without touching the data again: the weighted normal equations of
@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from ident.estimators.ga import GASettings, encode
-from ident.friction import FrictionModel
-from ident.lsq import JointLSQ
+from ident.estimators.lsq import JointLSQ
+from ident.model.friction import FrictionModel
 
 __all__ = ["VS_BITS", "StribeckStats", "search_vs"]
 

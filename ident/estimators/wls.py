@@ -21,7 +21,7 @@ import numpy as np
 
 from ident.errors import IdentificationError
 from ident.estimators.common import Estimate, dof, solve_stacked, train_rms
-from ident.lsq import JointLSQ
+from ident.estimators.lsq import JointLSQ
 
 #: Relative floor of a joint's sigma (see the module docstring).
 SIGMA_FLOOR = 1e-9

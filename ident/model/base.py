@@ -35,9 +35,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from ident.model import RobotModel
-from ident.params import N_PARAMS, PARAM_NAMES, full_names
-from ident.regressor import regressor
+from ident.model.params import N_PARAMS, PARAM_NAMES, full_names
+from ident.model.regressor import regressor
+from ident.model.robot import RobotModel
 
 log = logging.getLogger(__name__)
 

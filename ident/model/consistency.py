@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ident.params import I_FC, I_FV, I_IM, N_INERTIAL, N_PARAMS
+from ident.model.params import I_FC, I_FV, I_IM, N_INERTIAL, N_PARAMS
 
 __all__ = ["TOL", "BaseCheck", "check_base", "check_full", "lmi_constraints", "pseudo_inertia"]
 
@@ -132,7 +132,7 @@ class BaseCheck:
     def __init__(self, design: Any, tol: float = TOL) -> None:
         import cvxpy as cp
 
-        from ident.params import model_parameters
+        from ident.model.params import model_parameters
 
         self.design, self.tol = design, tol
         robot, base, fr = design.robot, design.base, design.friction

@@ -1,18 +1,18 @@
 """The identification's design matrix: base regressor columns plus the friction model's extras.
 
-For a :class:`ident.friction.FrictionModel` with ``k`` linear extras per joint
-(:attr:`~ident.friction.FrictionModel.extra_linear`), the *extended* parameter
+For a :class:`ident.model.friction.FrictionModel` with ``k`` linear extras per joint
+(:attr:`~ident.model.friction.FrictionModel.extra_linear`), the *extended* parameter
 vectors are
 
 * full: ``(13n + n·k,)``: the contract's 13 per joint (``fc`` holds ``fc_pos`` for an
   asymmetric model), then the extras, joint-major;
-* base: ``(r + n·k,)``: the ``r`` base parameters of :class:`ident.base.BaseParameters`,
+* base: ``(r + n·k,)``: the ``r`` base parameters of :class:`ident.model.base.BaseParameters`,
   then the same extras (every friction extra lies on its own joint's row only and is
   identifiable by itself).
 
 :meth:`Design.blocks` yields the extended base regressor ``(N, n, r + n·k)`` of
 preprocessed blocks; ``Phi @ x`` is the joint torque. :func:`predict_full` evaluates
-a full extended vector on states (the feed-forward model of :mod:`ident.dynmodel`).
+a full extended vector on states (the feed-forward model of :mod:`ident.model.dynamic`).
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from ident.errors import ConfigError, ResultError
-from ident.friction import FrictionModel
-from ident.params import I_FC, N_PARAMS, PARAM_NAMES
+from ident.model.friction import FrictionModel
+from ident.model.params import I_FC, N_PARAMS, PARAM_NAMES
 
 __all__ = ["Design", "extended_parameters", "parameter_record", "predict_full"]
 
@@ -74,7 +74,7 @@ class Design:
 
         ``coulomb`` / ``coulomb_abs``: ``s(dq)`` and ``|s(dq)|`` as the preprocessing
         built them (``None``: from ``dq``, unfiltered)."""
-        from ident.regressor import regressor_chunks
+        from ident.model.regressor import regressor_chunks
 
         n = self.n
         rows_j = np.arange(n)

@@ -2,14 +2,15 @@
 
 :class:`DynamicModel` holds one method's extended full parameter vector (the 13 per
 joint in the contract order, then the friction extras of its
-:class:`ident.friction.FrictionModel`) and evaluates
+:class:`ident.model.friction.FrictionModel`) and evaluates
 
     tau = rnea(q, dq, ddq) + Im·ddq + friction(dq)
 
-through :func:`ident.design.predict_full`, *unfiltered*: the Coulomb sign is the
+through :func:`ident.model.design.predict_full`, *unfiltered*: the Coulomb sign is the
 model's own ``s(dq)`` of the velocities given (no parallel filtering, which only
 matters when comparing with low-pass filtered measurements). The same model is what
-``ident predict`` evaluates. Load one with :func:`load` (``ident.model.load``).
+``ident predict`` evaluates. Load one with :func:`load` (``ident.model.load``,
+``ident.load_model``).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from ident.errors import ResultError
-from ident.friction import FrictionModel
+from ident.model.friction import FrictionModel
 
 __all__ = ["PREFERRED", "DynamicModel", "load"]
 
@@ -36,7 +37,7 @@ class DynamicModel:
     """One method's identified dynamics (immutable; a work space is made per call).
 
     Attributes:
-        robot: the :class:`ident.model.RobotModel` (URDF reduced to the joints).
+        robot: the :class:`ident.model.robot.RobotModel` (URDF reduced to the joints).
         friction: the friction model the method was identified with.
         parameters: ``(13n + n·k,)`` extended full vector (contract order, then extras).
         vs: ``(n,)`` Stribeck velocities (rad/s), or ``None``.
@@ -58,7 +59,7 @@ class DynamicModel:
     def tau(self, q: Any, dq: Any, ddq: Any) -> np.ndarray:
         """Joint torque (N·m) ``(N, n)`` of stacked ``(N, n)`` states (rad, rad/s, rad/s²);
         a single ``(n,)`` state gives ``(n,)``."""
-        from ident.design import predict_full
+        from ident.model.design import predict_full
 
         q, dq, ddq = (np.asarray(a, dtype=float) for a in (q, dq, ddq))
         single = q.ndim == 1
@@ -71,7 +72,7 @@ class DynamicModel:
     def from_result(cls, result: Mapping[str, Any], method: str | None = None, *,
                     robot: Any = None, path: Path | str = "result.json") -> DynamicModel:
         """The model of ``method`` (default: the first of :data:`PREFERRED` present)."""
-        from ident.design import extended_parameters
+        from ident.model.design import extended_parameters
 
         methods = result.get("methods", {})
         if method is None:
@@ -80,7 +81,7 @@ class DynamicModel:
                 raise ResultError(f"{path}: no method to load (it has {', '.join(methods)}).")
         friction, p_ext, vs = extended_parameters(result, method, path)
         if robot is None:
-            from ident.model import load_robot
+            from ident.model.robot import load_robot
 
             robot = load_robot(result["robot"].get("urdf"), joints=result["robot"]["joints"])
         if tuple(robot.joint_names) != tuple(result["robot"]["joints"]):
@@ -102,7 +103,7 @@ def load(path: str | os.PathLike[str], method: str | None = None, *,
     result = read_result(path)
     robot = None
     if urdf is not None:
-        from ident.model import load_robot
+        from ident.model.robot import load_robot
 
         robot = load_robot(Path(urdf), joints=result["robot"]["joints"])
     return DynamicModel.from_result(result, method, robot=robot, path=Path(path))

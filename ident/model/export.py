@@ -9,7 +9,7 @@ rigid-body torques to rounding. Links that pinocchio merged into an identified l
 (children over fixed or locked joints) lose their own ``<inertial>``, since the
 identified one already holds them. Joints get ``<dynamics damping="fv" friction="fc"/>``
 (informative: URDF has no rotor inertia, offset or Stribeck term; evaluate those from
-``result.json`` with :class:`ident.dynmodel.DynamicModel`).
+``result.json`` with :class:`ident.model.dynamic.DynamicModel`).
 
 The parameters written are the method's ``parameters`` when its full vector is itself
 consistent (pc-wls), else its ``physical_parameters`` (a consistent full vector with
@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from ident.atomic import write_atomic
 from ident.errors import ModelError, ResultError
-from ident.params import I_FC, I_FV, N_PARAMS
+from ident.kit.atomic import write_atomic
+from ident.model.params import I_FC, I_FV, N_PARAMS
 
 __all__ = ["export_urdf", "inertial_of"]
 
@@ -46,8 +46,8 @@ def inertial_of(p10: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
 
 
 def _physical_vector(result: Mapping[str, Any], method: str, path: Path) -> np.ndarray:
-    from ident.consistency import check_full
-    from ident.design import extended_parameters
+    from ident.model.consistency import check_full
+    from ident.model.design import extended_parameters
 
     rec = result["methods"][method]
     if rec.get("physically_consistent") is False:
@@ -80,10 +80,10 @@ def export_urdf(result_path: str | os.PathLike[str], out: str | os.PathLike[str]
                 method: str | None = None, urdf: str | os.PathLike[str] | None = None) -> Path:
     """Write ``out``: the robot's URDF with ``method``'s identified inertials (see module doc).
 
-    ``method``: default the first of :data:`ident.dynmodel.PREFERRED` present;
+    ``method``: default the first of :data:`ident.model.dynamic.PREFERRED` present;
     ``urdf``: the source URDF (default the one the result names).
     """
-    from ident.dynmodel import PREFERRED
+    from ident.model.dynamic import PREFERRED
     from ident.result import read_result
 
     rpath = Path(result_path)

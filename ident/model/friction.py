@@ -26,7 +26,7 @@ is the full ``fc`` (friction acts on the true velocity, whatever its size; the
 simulator's ``fc·sign(dq)`` does so too). So standstill needs the position itself to
 hold, and is told on the recorded (unfiltered) position, trailing: from
 :data:`HOLD_WINDOW_S` after the last change until the next one. The feed-forward model
-(:mod:`ident.dynmodel`, no position history) takes ``|dq| < v0`` alone. (So ``offset`` together
+(:mod:`ident.model.dynamic`, no position history) takes ``|dq| < v0`` alone. (So ``offset`` together
 with ``asymmetric`` is identifiable only from data with standstill: while a joint moves,
 ``fc_pos·max(s,0) + fc_neg·min(s,0)`` with ``|s| = 1`` spans the offset's constant.)
 
@@ -35,7 +35,7 @@ filtered in parallel with the torque when ``filter_coulomb``); the threshold and
 kinds build ``s`` from the filtered ``dq`` itself, which the result's ``model`` object
 records (``coulomb_regressor``).
 
-Column layout of the extended regressor (see :mod:`ident.design`): the 13·n
+Column layout of the extended regressor (see :mod:`ident.model.design`): the 13·n
 contract columns, then per joint the linear extras of :attr:`FrictionModel.extra_linear`
 (joint-major). ``vs`` is not a column; it is reported beside them.
 """

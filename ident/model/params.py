@@ -23,7 +23,7 @@ from ident.errors import ModelError
 
 
 class RobotLike(Protocol):
-    """What the functions here need of an :class:`ident.model.RobotModel` (a protocol,
+    """What the functions here need of an :class:`ident.model.robot.RobotModel` (a protocol,
     so this low-level module does not import the model module, which imports it)."""
 
     @property

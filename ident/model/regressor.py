@@ -1,7 +1,7 @@
 """The joint torque regressor ``tau = Y(q, dq, ddq) · P`` in the contract's parameter order.
 
 For a robot with ``n`` identified joints, ``Y`` has shape ``(N, n, 13n)``: sample,
-joint (row), parameter (column, :func:`ident.params.full_names` order). The
+joint (row), parameter (column, :func:`ident.model.params.full_names` order). The
 first 10 columns of each joint come from ``pinocchio.computeJointTorqueRegressor``
 (reordered once, by name, with a precomputed index array); the last three are on
 joint ``j``'s own row only:
@@ -25,8 +25,16 @@ import pinocchio
 from tqdm import tqdm
 
 from ident.errors import ModelError
-from ident.model import RobotModel
-from ident.params import I_FC, I_FV, I_IM, N_INERTIAL, N_PARAMS, PIN_OF_CONTRACT, split_parameters
+from ident.model.params import (
+    I_FC,
+    I_FV,
+    I_IM,
+    N_INERTIAL,
+    N_PARAMS,
+    PIN_OF_CONTRACT,
+    split_parameters,
+)
+from ident.model.robot import RobotModel
 
 #: Default number of samples per block in :func:`regressor_chunks`.
 CHUNK = 4096
@@ -39,7 +47,7 @@ def column_maps(n: int) -> tuple[np.ndarray, np.ndarray]:
 
     ``Ypin`` is pinocchio's ``(n, 10n)`` regressor, ``Y`` the ``(n, 13n)`` contract one.
     (The regressor itself applies the same map as one ``np.take`` of
-    :data:`ident.params.PIN_OF_CONTRACT` over a ``(..., n, 10)`` view, which is faster.)
+    :data:`ident.model.params.PIN_OF_CONTRACT` over a ``(..., n, 10)`` view, which is faster.)
     """
     j = np.repeat(np.arange(n), N_INERTIAL)
     k = np.tile(np.arange(N_INERTIAL), n)
@@ -117,7 +125,7 @@ def regressor_chunks(
     """Yield ``(rows, Y)`` blocks of at most ``chunk`` samples (bounded memory).
 
     ``q, dq, ddq``: ``(N, n)``; each ``Y`` is ``(len(rows), n, 13n)``. Use this to
-    feed :class:`ident.lsq.LSQBuilder` without holding the whole regressor.
+    feed :class:`ident.estimators.lsq.LSQBuilder` without holding the whole regressor.
     """
     q, dq, ddq = _check_states(robot, q, dq, ddq)
     if chunk < 1:

@@ -27,7 +27,6 @@ import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pinocchio
@@ -233,10 +232,3 @@ def load_robot(
         locked=tuple(used),
     )
 
-
-def load(path: str | Path, method: str | None = None, *, urdf: str | Path | None = None) -> Any:
-    """The identified :class:`ident.dynmodel.DynamicModel` of a ``result.json``
-    (see :func:`ident.dynmodel.load`)."""
-    from ident.dynmodel import load as _load
-
-    return _load(path, method, urdf=urdf)

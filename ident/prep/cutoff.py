@@ -5,7 +5,7 @@ median interval), :func:`trajectory_bandwidth_hz` (the trajectory's highest harm
 from the metadata or the trajectory file it names), :func:`resolve_settings` (every
 derived value of :class:`ident.config.PreprocessSettings` filled in: rate, low-pass
 cutoff, trim) and :func:`cutoff_source` (the result's sentence saying where the cutoff
-came from). :mod:`ident.preprocess` uses them and re-exports the public ones.
+came from). :mod:`ident.prep.preprocess` uses them and re-exports the public ones.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from typing import Any
 
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError, SessionError
-from ident.session_stats import SessionData, valid_diffs, velocity_bandwidth_hz
-from ident.session_stats import median as median_of
+from ident.session.stats import SessionData, valid_diffs, velocity_bandwidth_hz
+from ident.session.stats import median as median_of
 
 __all__ = ["cutoff_source", "nominal_period", "resolve_settings", "trajectory_bandwidth_hz"]
 

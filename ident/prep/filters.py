@@ -11,7 +11,7 @@
   grid (error ``O(h⁴)`` for smooth signals).
 
 All work along ``axis`` (default 0, the sample axis of stacked ``(N, n)`` arrays).
-:mod:`ident.preprocess` calls them through this module, so what is tested here is what
+:mod:`ident.prep.preprocess` calls them through this module, so what is tested here is what
 the identification uses.
 """
 

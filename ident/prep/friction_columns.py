@@ -4,16 +4,16 @@
 Stribeck column ``s(dq)·exp(-(dq/vs)²)``) on the uniform grid, treated exactly like
 tau (taken at the true sample times and resampled by the same spline when the samples
 were resampled); :func:`sign_text` describes the sign function used in the result's
-``preprocessing.coulomb_regressor``. Used by :mod:`ident.preprocess`.
+``preprocessing.coulomb_regressor``. Used by :mod:`ident.prep.preprocess`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ident import filters
 from ident.config import PreprocessSettings
-from ident.friction import HOLD_WINDOW_S, coulomb_sign
+from ident.model.friction import HOLD_WINDOW_S, coulomb_sign
+from ident.prep import filters
 
 __all__ = ["coulomb_column", "sign_text"]
 
@@ -27,7 +27,7 @@ def coulomb_column(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampl
     at the true sample times ``ts`` and then spline-resampled; so ``sign(dq)`` is
     taken at ``ts`` too and resampled by the same spline (parallel resampling),
     otherwise a step smeared by the resampling would bias the estimate.
-    ``held``: where the recorded position has held (:func:`ident.friction.position_held`)
+    ``held``: where the recorded position has held (:func:`ident.model.friction.position_held`)
     at ``ts``; the threshold sign is 0 only there.
     """
     def fn(v: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Filtering, resampling, differentiation and trimming of a session.
 
 First the time base is checked and, where the stamps scatter around a regular grid,
-repaired (:mod:`ident.session_scan`; reported in ``info["time_base"]``).
+repaired (:mod:`ident.session.scan`; reported in ``info["time_base"]``).
 
 Steps, per segment (a run of valid samples with no gap longer than
 ``max_gap_periods`` nominal periods; segments are never interpolated across):
@@ -15,16 +15,16 @@ Steps, per segment (a run of valid samples with no gap longer than
 4. trim ``trim_s`` from both ends of the segment (filter and difference edges);
 5. keep every ``decimate``-th sample.
 
-The stages are the free functions of :mod:`ident.filters` (tested there against noise
+The stages are the free functions of :mod:`ident.prep.filters` (tested there against noise
 and known signals); the derived settings (nominal period, cutoff from the trajectory's
-bandwidth, trim) are :mod:`ident.cutoff`, the friction columns built on the grid
-:mod:`ident.friction_columns`. The raw file is never altered. Every setting used, including the
+bandwidth, trim) are :mod:`ident.prep.cutoff`, the friction columns built on the grid
+:mod:`ident.prep.friction_columns`. The raw file is never altered. Every setting used, including the
 derived ones, is returned in :attr:`Prepared.info` for the result's ``preprocessing`` object.
 
-The input may be a :class:`ident.session.Session` in memory or a
-:class:`ident.session.SessionFile` streamed: the plan takes a few passes over the
+The input may be a :class:`ident.session.files.Session` in memory or a
+:class:`ident.session.files.SessionFile` streamed: the plan takes a few passes over the
 times only (exact median interval, segment bounds; the velocity spectrum for the
-default cutoff on at most :data:`ident.session_stats.SPECTRUM_POINTS` grid samples), then
+default cutoff on at most :data:`ident.session.stats.SPECTRUM_POINTS` grid samples), then
 :meth:`PrepPlan.chunks` streams the samples once more through a sliding buffer.
 """
 
@@ -39,15 +39,20 @@ from typing import Any
 
 import numpy as np
 
-from ident import filters
 from ident.config import PreprocessSettings
-from ident.cutoff import cutoff_source, nominal_period, resolve_settings, trajectory_bandwidth_hz
 from ident.errors import ConfigError, SessionError
-from ident.friction import HOLD_WINDOW_S, coulomb_sign, position_held
-from ident.friction_columns import coulomb_column, sign_text
-from ident.session import min_samples
-from ident.session_scan import scan_session
-from ident.session_stats import SessionData, segment_bounds
+from ident.model.friction import HOLD_WINDOW_S, coulomb_sign, position_held
+from ident.prep import filters
+from ident.prep.cutoff import (
+    cutoff_source,
+    nominal_period,
+    resolve_settings,
+    trajectory_bandwidth_hz,
+)
+from ident.prep.friction_columns import coulomb_column, sign_text
+from ident.session.files import min_samples
+from ident.session.scan import scan_session
+from ident.session.stats import SessionData, segment_bounds
 
 __all__ = [
     "CHUNK",
@@ -183,7 +188,7 @@ class PrepPlan:
     pad: int
     info: dict[str, Any]
     notes: list[str]
-    quality: dict[str, Any] = field(default_factory=dict)  # ident.session_scan figures
+    quality: dict[str, Any] = field(default_factory=dict)  # ident.session.scan figures
 
     def chunks(self, chunk: int | None = None) -> Iterator[Prepared]:
         """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`)."""
@@ -309,8 +314,8 @@ def plan_preprocess(session: SessionData, settings: PreprocessSettings | None = 
     session cannot work (:class:`SessionError` for too few samples, :class:`ConfigError`
     for a cutoff at or above the Nyquist rate or drive velocity that is absent).
 
-    ``session``: a :class:`ident.session.Session` or, to stream a long one, a
-    :class:`ident.session.SessionFile`; only a few passes over its times are made here.
+    ``session``: a :class:`ident.session.files.Session` or, to stream a long one, a
+    :class:`ident.session.files.SessionFile`; only a few passes over its times are made here.
     """
     given = settings or PreprocessSettings()
     nominal = nominal_period(session)

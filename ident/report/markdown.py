@@ -11,8 +11,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ident.atomic import write_text_atomic
-from ident.tables import format_table
+from ident.kit.atomic import write_text_atomic
+from ident.kit.tables import format_table
 
 __all__ = ["BAD_REL_STD_PCT", "format_table", "tables", "write_report"]
 

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ident.atomic import write_atomic
+from ident.kit.atomic import write_atomic
 
 if TYPE_CHECKING:
     from ident.validation import ValidationData
@@ -30,7 +30,7 @@ _COLORS = {"ols": "tab:orange", "wls": "tab:green", "wls-ga": "tab:red"}
 
 
 def save_figure(fig: Any, path: str | Path, dpi: int) -> Path:
-    """``fig.savefig`` through :func:`ident.atomic.write_atomic` (never half a picture on
+    """``fig.savefig`` through :func:`ident.kit.atomic.write_atomic` (never half a picture on
     disk), in the format the file name's suffix says (matplotlib's default without one)."""
     p = Path(path)
     fmt = p.suffix.lstrip(".").lower() or None

@@ -9,9 +9,9 @@ given and writes it atomically (temporary file in the same folder, fsync,
 Only the columns ``ident`` needs are read (``t``, ``q{i}``, ``tau{i}``,
 optional ``dq{i}`` and ``valid``), so extra logger columns cost no memory.
 
-:func:`ident.session_stream.open_session` applies the same rules as a stream (one
+:func:`ident.session.stream.open_session` applies the same rules as a stream (one
 column of one row group in memory at a time) and returns a
-:class:`ident.session_stream.SessionFile` that reads the rows again in :class:`Batch`
+:class:`ident.session.stream.SessionFile` that reads the rows again in :class:`Batch`
 blocks, so a long session never needs whole arrays; :func:`read_session` builds the
 in-memory :class:`Session` from it for small callers.
 """
@@ -28,10 +28,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ident import session_rules as _rules
-from ident.atomic import write_atomic
 from ident.errors import SessionError
-from ident.session_rules import (
+from ident.kit.atomic import write_atomic
+from ident.session import rules as _rules
+from ident.session.rules import (
     LIMIT_TOLERANCE_M,
     LIMIT_TOLERANCE_RAD,
     META_KEY,
@@ -49,7 +49,7 @@ from ident.session_rules import (
 if TYPE_CHECKING:
     import pandas as pd
 
-    from ident.model import RobotModel
+    from ident.model.robot import RobotModel
 
 __all__ = [
     "LIMIT_TOLERANCE_M",
@@ -147,11 +147,11 @@ def read_session(
     the metadata (for files from other sources without metadata). Session joint ``i``
     is mapped to the model joint of that name; columns of the returned
     :class:`Session` are in model order. Whole arrays: long sessions are better
-    streamed with :func:`ident.session_stream.open_session`.
+    streamed with :func:`ident.session.stream.open_session`.
 
     Raises :class:`SessionError` (one sentence naming the file, column and row).
     """
-    from ident.session_stream import open_session
+    from ident.session.stream import open_session
 
     src = open_session(path, robot, joints=joints, phase=phase)
     n, rows = src.n, src.samples

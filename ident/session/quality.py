@@ -1,6 +1,6 @@
 """Data-quality thresholds of a session and the warnings they raise.
 
-The figures come from :func:`ident.session_scan.scan_session` (``quality`` and
+The figures come from :func:`ident.session.scan.scan_session` (``quality`` and
 ``time_base``); :func:`assess` compares them with the thresholds below and returns one
 sentence per figure beyond its threshold. ``ident run`` writes the figures to
 ``result.json`` (``data_quality``, with the thresholds) and the sentences to its
@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from ident.session import Batch
-from ident.timebase_figures import Segment, rounded
+from ident.session.files import Batch
+from ident.session.timebase_record import Segment, rounded
 
 __all__ = [
     "CLIPPED_FRACTION",

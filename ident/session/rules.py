@@ -1,10 +1,10 @@
 """The rules of a session file (``dynid.session/1``) that both readers apply.
 
-:func:`ident.session.read_session` (whole arrays) and
-:func:`ident.session_stream.open_session` (streamed) import them from here, so
+:func:`ident.session.files.read_session` (whole arrays) and
+:func:`ident.session.stream.open_session` (streamed) import them from here, so
 neither reader imports the other's internals: the format name and metadata key, the
 metadata checks, the limit tolerances, the minimum sample count, the column checks and
-the :class:`Batch` both hand on. ``ident.session`` re-exports the public names.
+the :class:`Batch` both hand on. ``ident.session.files`` re-exports the public names.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 from ident.errors import ModelError, SessionError
 
 if TYPE_CHECKING:
-    from ident.model import RobotModel
+    from ident.model.robot import RobotModel
 
 __all__ = [
     "BATCH_ROWS",
@@ -154,7 +154,7 @@ def robot_for_session(
     (a library convenience, e.g. :func:`read_session` without a model): the missing
     joints are locked at 0 clipped into their limits.
     """
-    from ident.model import load_robot
+    from ident.model.robot import load_robot
 
     names = tuple(joints) if joints is not None else session_joint_names(path)
     urdf_path = None if urdf is None else Path(urdf)

@@ -1,19 +1,19 @@
 """The session's time base checked and repaired, and its data-quality figures, streamed.
 
 :func:`scan_session` makes three streamed passes (memory does not grow with the
-session's length; per segment and per block of :data:`ident.timebase.BLOCK` samples
+session's length; per segment and per block of :data:`ident.session.timebase.BLOCK` samples
 only a few numbers are kept):
 
 1. times (and the ``cycle`` column): segments split at real gaps (more than
    ``max_gap_periods`` periods between consecutive valid samples: in ``cycle`` when
    the session has it, else in ``t`` unless a burst of stamps follows), every
    sample's slot ``k`` on a regular grid (the cycle counter, else
-   :func:`ident.timebase.grid_labels`), block medians of
+   :func:`ident.session.timebase.grid_labels`), block medians of
    ``t - k·T`` for the robust per-segment fit ``t = a + b·k``
-   (:func:`ident.timebase.fit_grid`; its slope is held at the metadata's ``rate_hz``
+   (:func:`ident.session.timebase.fit_grid`; its slope is held at the metadata's ``rate_hz``
    when the fit strays further from it than any clock drifts);
 2. the data: stamp residuals against the fitted grid (p50 / p99 / max), the motion
-   check of both time bases (:func:`ident.timebase.motion_residual`), and the
+   check of both time bases (:func:`ident.session.timebase.motion_residual`), and the
    data-quality counts (``stale`` and ``clipped`` columns, torque sitting at its
    largest magnitude, standstill);
 3. (only when some segments are repaired and others not) the residuals of the times
@@ -24,7 +24,7 @@ Decision per segment (documented in the result's ``preprocessing.time_base``):
 - stamps within ``uniform_tolerance`` of a period of the fitted grid are exact enough
   and left exactly as they are;
 - otherwise the grid replaces the stamps when the recorded motion fits it at least as
-  well as the stamps (:func:`ident.timebase.motion_residual`), else the stamps are
+  well as the stamps (:func:`ident.session.timebase.motion_residual`), else the stamps are
   kept (the samples were taken at their stamps, irregularly: preprocessing resamples);
 - without a ``cycle`` column, stamps too far off the grid to be placed one by one (see
   below) whose motion fits regular samples in their order, spanning exactly as many
@@ -55,11 +55,11 @@ from typing import Any
 import numpy as np
 
 from ident.errors import TimeBaseError
-from ident.quality import QualityCounts, quality_figures
-from ident.session import Batch, Session
-from ident.session_stats import valid_diffs
-from ident.session_stream import SessionFile
-from ident.timebase import (
+from ident.session.files import Batch, Session
+from ident.session.quality import QualityCounts, quality_figures
+from ident.session.stats import valid_diffs
+from ident.session.stream import SessionFile
+from ident.session.timebase import (
     BLOCK,
     block_offsets,
     fit_blocks,
@@ -67,7 +67,7 @@ from ident.timebase import (
     grid_labels,
     motion_residual,
 )
-from ident.timebase_figures import (
+from ident.session.timebase_record import (
     N_BINS,
     REPAIRED,
     Segment,
@@ -438,7 +438,7 @@ def _mean_interval(source: Session | SessionFile, period: float) -> float:
     ``period`` (s): lost samples (whole periods) left out, symmetric jitter cancels.
 
     Sharper than the median interval, which lost samples bias (2 % lost, ±30 % jitter:
-    +0.7 %), and the local grids of :func:`ident.timebase.block_offsets` need the
+    +0.7 %), and the local grids of :func:`ident.session.timebase.block_offsets` need the
     period to a few 1e-3.
     """
     total, count = 0.0, 0

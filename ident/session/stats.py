@@ -1,11 +1,11 @@
 """Exact statistics of a session taken in a few streamed passes, with bounded memory.
 
-What :mod:`ident.preprocess` needs to know of a session before it filters anything:
+What :mod:`ident.prep.preprocess` needs to know of a session before it filters anything:
 the median interval between valid samples (exact, by radix selection over the bit
 patterns), the segments split at gaps (with their first and last times and whether
 their samples are uniform), and the velocity spectrum for the default cutoff. Each
-works on a :class:`ident.session.Session` in memory or on a
-:class:`ident.session_stream.SessionFile` streamed block by block, with the same result.
+works on a :class:`ident.session.files.Session` in memory or on a
+:class:`ident.session.stream.SessionFile` streamed block by block, with the same result.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from ident.session import Session
-from ident.session_stream import SessionFile
+from ident.session.files import Session
+from ident.session.stream import SessionFile
 
 __all__ = [
     "SELECT_CAP",

@@ -1,12 +1,12 @@
 """Streaming reader of session files: the contract's rules checked row group by row group.
 
 :func:`open_session` applies every rule of ``dynid.session/1`` that
-:func:`ident.session.read_session` applies, with the same one-sentence
+:func:`ident.session.files.read_session` applies, with the same one-sentence
 :class:`ident.errors.SessionError` naming the file, column and row, but holds only
 one column of one Parquet row group at a time; the first violation of each rule is
 remembered and the rules are reported in the same order as the whole-array reader.
 The :class:`SessionFile` it returns keeps only what is small (metadata, counts,
-first and last time) and streams the rows again in :class:`ident.session.Batch`
+first and last time) and streams the rows again in :class:`ident.session.files.Batch`
 blocks, so memory does not grow with the session's length.
 """
 
@@ -22,9 +22,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ident import session_rules as _rules
 from ident.errors import SessionError
-from ident.session_rules import (
+from ident.session import rules as _rules
+from ident.session.rules import (
     LIMIT_TOLERANCE_M,
     LIMIT_TOLERANCE_RAD,
     Batch,
@@ -39,7 +39,7 @@ from ident.session_rules import (
 )
 
 if TYPE_CHECKING:
-    from ident.model import RobotModel
+    from ident.model.robot import RobotModel
 
 __all__ = ["SessionFile", "open_session"]
 
@@ -63,7 +63,7 @@ class SessionFile:
 
     Holds only what is small (metadata, counts, first and last time), so a long session
     costs no memory until :meth:`batches` streams it, one Parquet row group at a time.
-    Same attributes as :class:`ident.session.Session` where they apply.
+    Same attributes as :class:`ident.session.files.Session` where they apply.
     """
 
     path: Path
@@ -83,7 +83,7 @@ class SessionFile:
         return len(self.joint_names)
 
     def batches(self, *, data: bool = True) -> Iterator[Batch]:
-        """The file's rows in blocks of at most :data:`ident.session_rules.BATCH_ROWS` rows
+        """The file's rows in blocks of at most :data:`ident.session.rules.BATCH_ROWS` rows
         (``data=False``: times and validity only), one row group and column decoded at
         a time."""
         lay = self.layout
@@ -297,7 +297,7 @@ def open_session(
     """Validate a session file against ``dynid.session/1`` and a robot model, streaming.
 
     The same rules, arguments and one-sentence :class:`SessionError` as
-    :func:`ident.session.read_session`, checked one row group at a time, so memory does
+    :func:`ident.session.files.read_session`, checked one row group at a time, so memory does
     not grow with the session's length; the returned :class:`SessionFile` streams the
     rows again.
     """

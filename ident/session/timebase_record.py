@@ -1,7 +1,7 @@
-"""The per-segment record of :mod:`ident.session_scan` and the result's ``time_base``.
+"""The per-segment record of :mod:`ident.session.scan` and the result's ``time_base``.
 
 :class:`Segment` holds what the scan keeps of one segment (a few numbers per block of
-:data:`ident.timebase.BLOCK` samples, the fit, the figures of pass 2 and the decision);
+:data:`ident.session.timebase.BLOCK` samples, the fit, the figures of pass 2 and the decision);
 :func:`residual_hist` and :func:`jitter_figures` turn stamp residuals into p50 / p99 /
 max without holding them; :func:`time_base_info` writes the JSON-ready object the
 result keeps under ``preprocessing.time_base``.
@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from ident.session import Session
-from ident.session_stream import SessionFile
+from ident.session.files import Session
+from ident.session.stream import SessionFile
 
 __all__ = [
     "N_BINS",

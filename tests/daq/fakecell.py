@@ -1,4 +1,4 @@
-"""A stand-in for ``drivers.cell.DriveCell`` that needs no bus: the recorder's own logic
+"""A stand-in for ``drivers.cell.drive_cell.DriveCell`` that needs no bus: the recorder's own logic
 (phases, journal, stop reasons, session after a fault) is tested against it; the real
 cell is tested in test_record_sim.py."""
 

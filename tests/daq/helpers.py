@@ -54,11 +54,11 @@ def session_meta(path: Path) -> dict[str, Any]:
 
 
 def read_session_checked(path: Path, n_joints: int = 6) -> Any:
-    """Read with ``ident.session.read_session`` when it exists (the contract's reader);
+    """Read with ``ident.session.files.read_session`` when it exists (the contract's reader);
     else with pyarrow plus the contract's basic checks."""
     try:
-        session_mod = importlib.import_module("ident.session")
-        model_mod = importlib.import_module("ident.model")
+        session_mod = importlib.import_module("ident.session.files")
+        model_mod = importlib.import_module("ident.model.robot")
         read = session_mod.read_session
         load = model_mod.load_robot
     except (ImportError, AttributeError):

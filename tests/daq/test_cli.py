@@ -130,7 +130,7 @@ def test_inject_needs_sim_and_a_valid_fault(cell_dir: Path, tmp_path: Path, caps
 
 def test_no_drives_on_the_bus_exit_1_one_sentence(cell_dir: Path, tmp_path: Path,
                                                   capsys, monkeypatch) -> None:
-    from drivers.cell import DriveCell
+    from drivers.cell.drive_cell import DriveCell
 
     monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 0.1)
     monkeypatch.setattr(DriveCell, "SDO_TIMEOUT_S", 0.05)

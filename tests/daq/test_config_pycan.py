@@ -11,7 +11,7 @@ import pytest
 
 from daq.config import DEFAULT_CONFIG, load_config
 from daq.errors import ConfigError
-from drivers.interfaces import names, python_can_config
+from drivers.bus import names, python_can_config
 
 FIXTURE = DEFAULT_CONFIG.parent
 

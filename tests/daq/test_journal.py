@@ -323,7 +323,7 @@ def test_writer_lets_go_of_the_interpreter_lock_between_column_groups(tmp_path: 
     monkeypatch.setattr(jmod._Buffer, "add", add)
     monkeypatch.setattr(jmod._Buffer, "batch", batch)
     monkeypatch.setattr(jmod.time, "sleep", lambda s: (slept.append(s), real_sleep(s)))
-    from drivers.realtime import realtime_interpreter
+    from drivers.realtime.interpreter import realtime_interpreter
 
     with realtime_interpreter(None, False), \
             JournalWriter(tmp_path / "y.journal.arrows", 6, RATE) as w:  # a run's batches
@@ -353,10 +353,11 @@ def test_writer_lets_go_of_the_interpreter_lock_between_column_groups(tmp_path: 
 
 def test_writer_converts_while_the_loop_waits_for_its_next_slot(tmp_path: Path,
                                                                 monkeypatch) -> None:
-    """Where the SYNC loop offers its waits (drivers.realtime.quiet_windows), a full batch
+    """Where the SYNC loop offers its waits (drivers.realtime.interpreter.quiet_windows), a full
+    batch
     is not converted before the loop waits; one that finds no wait for QUIET_MAX_WAIT_S
     is converted anyway (a loop with no time to spare does not starve the writer)."""
-    from drivers.realtime import quiet_windows, realtime_interpreter
+    from drivers.realtime.interpreter import quiet_windows, realtime_interpreter
 
     monkeypatch.setattr(JournalWriter, "QUIET_MAX_WAIT_S", 30.0)
 

@@ -1,5 +1,5 @@
 """``daq record --sync-producer bus``: the SYNC from the bus's periodic sender, the loop
-locked to its echo (drivers.sync_echo_loop), end to end against the simulated cell."""
+locked to its echo (drivers.cycle.echo_loop), end to end against the simulated cell."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from daq.recorder import truth_path
 from .helpers import read_session_checked, session_meta
 from .test_record_sim import _align_truth
 
-pytest.importorskip("drivers.cell")
+pytest.importorskip("drivers.cell.drive_cell")
 pytest.importorskip("drivers.sim.cell")
 
 RATE = 200.0

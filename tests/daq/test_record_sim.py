@@ -21,7 +21,7 @@ from daq.recorder import Recording, RecordRequest, prepare, truth_path
 
 from .helpers import read_session_checked, session_meta
 
-pytest.importorskip("drivers.cell")
+pytest.importorskip("drivers.cell.drive_cell")
 pytest.importorskip("drivers.sim.cell")
 
 RATE = 200.0
@@ -269,8 +269,7 @@ def test_cpu_latency_request_held_while_recording(cell_dir: Path, tmp_path: Path
     one it cannot make is refused in one sentence (exit 2) before any motion."""
     import struct
 
-    from drivers import cpu_latency
-
+    from drivers.realtime import cpu_latency
     toml = cell_dir / "cell.toml"
     toml.write_text(toml.read_text().replace("[cell]\n", "[cell]\ncpu_latency_us = 0\n", 1))
     dev = tmp_path / "cpu_dma_latency"

@@ -18,7 +18,7 @@ from daq.cli import main
 
 from .helpers import read_session_checked, session_meta
 
-pytest.importorskip("drivers.cell")
+pytest.importorskip("drivers.cell.drive_cell")
 pytest.importorskip("drivers.sim.slcan_bridge")
 
 ROOT = Path(__file__).resolve().parents[2]

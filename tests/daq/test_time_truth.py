@@ -129,7 +129,7 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
         cell_dir: Path, tmp_path: Path) -> None:
     """Max torque 0x6072 = 30 % of rated: joint 2 holding the arm against gravity needs
     about 43 %, so the drive limits its torque and the current reading sits at the limit."""
-    from drivers.cell import DriveCell
+    from drivers.cell.drive_cell import DriveCell
 
     eds = cell_dir / "gsk_150sjtrg.eds"
     text = eds.read_text()

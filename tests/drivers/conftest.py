@@ -7,7 +7,7 @@ from pathlib import Path
 import canopen
 import pytest
 
-from drivers.interfaces import open_bus
+from drivers.bus import open_bus
 from drivers.spec import BusSpec, JointSpec
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -15,7 +15,7 @@
 
 Both sit on python-can's virtual channel, so the simulated drives (on a plain
 ``virtual`` bus of the same channel) talk to them. :func:`register` adds them to
-:data:`drivers.interfaces.BACKENDS` (tests monkeypatch that dict).
+:data:`drivers.bus.BACKENDS` (tests monkeypatch that dict).
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from typing import Any, ClassVar
 
 import can
 
-from drivers.interfaces.base import BusBackend
-from drivers.interfaces.virtual import LeanVirtualBus
+from drivers.bus.base import BusBackend
+from drivers.bus.virtual import LeanVirtualBus
 
 BACKENDS = {
     "test_arrival": ("tests.drivers.stampbus", "ArrivalBackend"),
@@ -37,9 +37,8 @@ BACKENDS = {
 
 
 def register(monkeypatch: Any) -> None:
-    """Add :data:`BACKENDS` to :data:`drivers.interfaces.BACKENDS` for one test."""
-    from drivers import interfaces
-
+    """Add :data:`BACKENDS` to :data:`drivers.bus.BACKENDS` for one test."""
+    from drivers import bus as interfaces
     monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **BACKENDS})
 
 

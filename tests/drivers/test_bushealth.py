@@ -9,8 +9,8 @@ import can
 import numpy as np
 import pytest
 
-from drivers.bushealth import BusHealth, Heard, decode_error_frame, error_frame
-from drivers.cell import DriveCell
+from drivers.bus.health import BusHealth, Heard, decode_error_frame, error_frame
+from drivers.cell.drive_cell import DriveCell
 from drivers.errors import BusError, BusErrorPassive, BusOff, BusSilent
 from drivers.spec import BusSpec
 

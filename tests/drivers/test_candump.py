@@ -1,8 +1,8 @@
 import can
 import pytest
 
+from drivers.bus.candump import CandumpListener
 from drivers.errors import ConfigurationError
-from drivers.interfaces.candump import CandumpListener
 
 
 @pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])

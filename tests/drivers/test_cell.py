@@ -11,7 +11,9 @@ import canopen
 import numpy as np
 import pytest
 
-from drivers.cell import CycleSample, DriveCell
+from drivers.cell.drive_cell import CycleSample, DriveCell
+from drivers.cell.supervision import SupervisionSpec
+from drivers.cycle.guard import SetpointGuard
 from drivers.errors import (
     ConfigurationError,
     DriveFaulted,
@@ -21,9 +23,7 @@ from drivers.errors import (
     StopRequested,
     UnsafeSetpoint,
 )
-from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec, JointSpec
-from drivers.supervision import SupervisionSpec
 
 from .conftest import GSK_EDS, joint
 
@@ -279,10 +279,10 @@ def test_a_sync_whose_send_was_held_up_is_not_followed_by_the_next_before_its_an
 
 
 def test_the_loop_offers_its_waits_for_the_next_slot_to_background_threads(env):
-    """drivers.realtime.quiet_windows: during run() each wait for the next slot is open
+    """drivers.realtime.interpreter.quiet_windows: during run() each wait for the next slot is open
     to a background thread (the journal writer converts there), and only a wait: a thread
     woken by one finds the loop's next SYNC still ahead of it."""
-    from drivers.realtime import quiet_windows
+    from drivers.realtime.interpreter import quiet_windows
 
     cell, _, _ = env()
     cell.start(RATE)

@@ -7,10 +7,10 @@ import time
 
 import numpy as np
 
-from drivers.answers import AnswerBook
-from drivers.cell import DriveCell
-from drivers.guard import SetpointGuard
-from drivers.pdo import TpdoValues
+from drivers.cell.drive_cell import DriveCell
+from drivers.cycle.answers import AnswerBook
+from drivers.cycle.guard import SetpointGuard
+from drivers.drive.pdo import TpdoValues
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS, joint
@@ -91,7 +91,7 @@ def test_cell_passes_its_plausibility_window_to_the_book(monkeypatch) -> None:
 
 
 def test_bus_mode_files_by_the_sync_echo_in_the_adapters_clock() -> None:
-    from drivers.answers import StampMode
+    from drivers.cycle.answers import StampMode
 
     book = AnswerBook(N, mode=StampMode.BUS)
     offset = -1.7e9 + 3.0  # the adapter's clock: its own epoch
@@ -115,7 +115,7 @@ def test_bus_mode_files_by_the_sync_echo_in_the_adapters_clock() -> None:
 
 
 def test_arrival_mode_files_groups_of_answers_and_uses_an_ambiguous_one_in_neither() -> None:
-    from drivers.answers import StampMode
+    from drivers.cycle.answers import StampMode
 
     book = AnswerBook(N, mode=StampMode.ARRIVAL, max_latency_s=0.006)
     c0, _ = book.open(0, wall=1000.000)
@@ -160,7 +160,7 @@ def test_arrival_groups_read_after_a_host_stall_longer_than_the_latency() -> Non
     alone, SYNC 1's answers would be SYNC 3's: a stale sample in a valid row. SYNC 1 and 2
     had no answer yet, so each group could be theirs: used in none until the groups are
     tied to cycles again (SYNC 3's, the only one left)."""
-    from drivers.answers import StampMode
+    from drivers.cycle.answers import StampMode
 
     book = AnswerBook(N, mode=StampMode.ARRIVAL, max_latency_s=0.005)
     c0, _ = book.open(0, wall=1000.000)

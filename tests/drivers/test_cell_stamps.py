@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.answers import StampMode
-from drivers.cell import CycleSample, DriveCell
+from drivers.cell.drive_cell import CycleSample, DriveCell
+from drivers.cycle.answers import StampMode
 from drivers.spec import BusSpec
 
 from . import stampbus
@@ -116,7 +116,7 @@ def test_no_stale_sample_in_a_valid_row(stamped) -> None:
 def test_adapter_clock_fit_ignores_a_stalled_pair() -> None:
     """One SYNC whose host send time a scheduling stall put 5 ms off the line must not
     move the fitted drift (a plain least-squares line moved it by ~600 ppm here)."""
-    from drivers.answers import clock_fit
+    from drivers.cycle.answers import clock_fit
 
     rng = np.random.default_rng(3)
     host = np.arange(150) / 200.0  # 0.75 s of SYNCs at 200 Hz

@@ -1,7 +1,13 @@
 import pytest
 from canopen.sdo import SdoAbortedError
 
-from drivers.cia402 import Cia402Drive, OpMode, State, interpolation_period, state_from_statusword
+from drivers.drive.cia402 import (
+    Cia402Drive,
+    OpMode,
+    State,
+    interpolation_period,
+    state_from_statusword,
+)
 from drivers.errors import ConfigurationError, SdoError, StateTransitionTimeout
 
 from .conftest import GSK_EDS, joint, window_counts

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from drivers.cell import DriveCell
-from drivers.commissioning import download_plan, format_plan, read_dcf
+from drivers.cell.drive_cell import DriveCell
+from drivers.cell.scan import scan
+from drivers.drive.commissioning import download_plan, format_plan, read_dcf
 from drivers.errors import IdentityMismatch
-from drivers.scan import scan
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from drivers import cpu_latency
-from drivers.cell import DriveCell
+from drivers.cell.drive_cell import DriveCell
 from drivers.errors import ConfigurationError
+from drivers.realtime import cpu_latency
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS

@@ -1,11 +1,11 @@
-"""drivers.cycle_checks.following_error and drivers.torque.clip_limit on their own (the cell
+"""drivers.cycle.checks.following_error and drivers.drive.torque.clip_limit on their own (the cell
 tests reach them only through a running loop)."""
 
 from __future__ import annotations
 
-from drivers.cycle_checks import following_error
+from drivers.cycle.checks import following_error
+from drivers.drive.torque import clip_limit
 from drivers.spec import JointSpec
-from drivers.torque import clip_limit
 
 JOINT = JointSpec(name="j2", node_id=2, gear_ratio=12.0, kt_nm_per_a=2.0, counts_per_rev=131072,
                   rated_torque_nm=10.0, rated_current_a=5.0, following_error_rad=0.05)

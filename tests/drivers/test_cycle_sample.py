@@ -1,9 +1,9 @@
-"""drivers.cycle_sample: the latch clock's unwrapping (the SYNC loop relies on it across the
+"""drivers.cycle.sample: the latch clock's unwrapping (the SYNC loop relies on it across the
 32-bit wrap of 0x1013, about every 71.6 minutes of drive time)."""
 
 from __future__ import annotations
 
-from drivers.cycle_sample import LatchClock
+from drivers.cycle.sample import LatchClock
 
 
 def test_latch_clock_unwraps_across_the_32_bit_wrap() -> None:

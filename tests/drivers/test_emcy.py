@@ -1,4 +1,4 @@
-from drivers.emcy import decode, explain
+from drivers.drive.emcy import decode, explain
 
 
 def test_known_codes():

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.encoder import EncoderUnwrapper, to_int32
+from drivers.drive.encoder import EncoderUnwrapper, to_int32
 
 
 def test_unwrap_across_positive_wrap():

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from drivers.cycle.guard import SetpointGuard
 from drivers.errors import ConfigurationError, UnsafeSetpoint
-from drivers.guard import SetpointGuard
 
 DT = 0.005
 

@@ -3,8 +3,8 @@ import time
 
 import pytest
 
+from drivers.cell.heartbeat import HeartbeatWatchdog
 from drivers.errors import DriveError, HeartbeatLost
-from drivers.heartbeat import HeartbeatWatchdog
 
 
 class FakeNmt:

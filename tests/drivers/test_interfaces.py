@@ -6,8 +6,8 @@ import textwrap
 import can
 import pytest
 
+from drivers.bus import BACKENDS, backend_class, make_backend, names, open_bus
 from drivers.errors import BusError, ConfigurationError
-from drivers.interfaces import BACKENDS, backend_class, make_backend, names, open_bus
 from drivers.spec import BusSpec
 from ident.errors import InputError
 
@@ -66,7 +66,7 @@ def test_backends_imported_only_when_asked():
     code = textwrap.dedent(
         """
         import sys
-        from drivers.interfaces import open_bus
+        from drivers.bus import open_bus
         from drivers.spec import BusSpec
         mods = %r
         assert not [m for m in mods if m in sys.modules], 'imported too early'
@@ -84,7 +84,7 @@ def test_backends_imported_only_when_asked():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))),
                          check=True)
-    assert out.stdout.strip() == "can.interfaces.virtual,drivers.interfaces.virtual"
+    assert out.stdout.strip() == "can.interfaces.virtual,drivers.bus.virtual"
 
 
 @pytest.mark.vcan
@@ -108,7 +108,7 @@ def test_lean_virtual_bus_gives_each_receiver_its_own_copy_and_talks_to_plain_vi
     import can
     from can.interfaces.virtual import VirtualBus
 
-    from drivers.interfaces.virtual import LeanVirtualBus
+    from drivers.bus.virtual import LeanVirtualBus
 
     ch = "lean-copy"
     with LeanVirtualBus(channel=ch) as tx, LeanVirtualBus(channel=ch) as a, \
@@ -132,7 +132,7 @@ def test_lean_virtual_bus_gives_each_receiver_its_own_copy_and_talks_to_plain_vi
 def test_lean_virtual_bus_keeps_a_senders_stamp_only_when_asked_and_given() -> None:
     import can
 
-    from drivers.interfaces.virtual import LeanVirtualBus
+    from drivers.bus.virtual import LeanVirtualBus
 
     ch = "lean-stamp"
     with LeanVirtualBus(channel=ch, preserve_timestamps=True) as tx, \
@@ -224,7 +224,7 @@ def test_a_python_can_plugin_is_an_interface_too(tmp_path):
     )
     code = textwrap.dedent(
         """
-        from drivers.interfaces import names, open_bus
+        from drivers.bus import names, open_bus
         from drivers.spec import BusSpec
         assert "dynid_fake" in names()
         bus = open_bus(BusSpec("dynid_fake", "plug"))
@@ -245,7 +245,7 @@ def test_virtual_bus_internals_the_lean_bus_relies_on_are_still_there():
     fails loudly (not the cell, quietly) when a python-can release moves them."""
     from can.interfaces.virtual import VirtualBus
 
-    from drivers.interfaces.virtual import LeanVirtualBus
+    from drivers.bus.virtual import LeanVirtualBus
 
     assert callable(getattr(VirtualBus, "_check_if_open", None)), "VirtualBus._check_if_open moved"
     with VirtualBus(channel="t-internals", receive_own_messages=True) as plain:
@@ -282,8 +282,8 @@ def test_python_can_backend_hands_spec_and_options_to_can_bus(monkeypatch):
     stamp mode for the echoing ones."""
     from can.interfaces.virtual import VirtualBus
 
-    from drivers.answers import StampMode
-    from drivers.cell import DriveCell
+    from drivers.cell.drive_cell import DriveCell
+    from drivers.cycle.answers import StampMode
 
     seen: dict[str, object] = {}
 

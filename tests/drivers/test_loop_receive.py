@@ -1,4 +1,4 @@
-"""The SYNC loop reads the bus itself during the cycles (drivers/loop_receive.py): frames
+"""The SYNC loop reads the bus itself during the cycles (drivers/cycle/receive.py): frames
 reach the same listeners, in the loop thread; the notifier is back for the stop."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import time
 import can
 import pytest
 
-from drivers.cell import DriveCell
+from drivers.cell.drive_cell import DriveCell
+from drivers.cycle.receive import LoopReceiver
 from drivers.errors import BusError
-from drivers.loop_receive import LoopReceiver
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS
@@ -122,7 +122,7 @@ def test_a_receive_error_nobody_takes_is_a_bus_error_and_a_taken_one_is_not():
 
 
 def test_wake_from_another_thread_ends_a_wait_early(channel):
-    from drivers.interfaces import open_bus
+    from drivers.bus import open_bus
 
     bus = open_bus(BusSpec("virtual", channel))
     wake = threading.Event()

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from drivers.drive.lss import LssIdentity, configure, inquire
 from drivers.errors import DriveError
-from drivers.lss import LssIdentity, configure, inquire
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS, joint

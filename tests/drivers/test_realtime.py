@@ -1,4 +1,5 @@
-"""drivers.realtime: GC frozen/disabled and the switch interval set inside, restored after."""
+"""drivers.realtime.interpreter: GC frozen/disabled and the switch interval set inside, restored
+after."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import sys
 
 import pytest
 
-from drivers.realtime import realtime_interpreter
+from drivers.realtime.interpreter import realtime_interpreter
 
 
 @pytest.fixture(autouse=True)
@@ -73,7 +74,7 @@ def test_quiet_windows_wait_only_for_a_loop_that_offers_them():
     import threading
     import time
 
-    from drivers.realtime import QuietWindows
+    from drivers.realtime.interpreter import QuietWindows
 
     q = QuietWindows()
     t0 = time.perf_counter()

@@ -8,9 +8,9 @@ import threading
 
 import pytest
 
-from drivers import rtprio
-from drivers.cell import DriveCell
+from drivers.cell.drive_cell import DriveCell
 from drivers.errors import ConfigurationError
+from drivers.realtime import rtprio
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS

@@ -10,11 +10,11 @@ import can
 import numpy as np
 import pytest
 
-from drivers.answers import StampMode
-from drivers.cell import DriveCell
+from drivers.bus import backend_class, open_bus
+from drivers.bus.simlink import FRAME, SimLinkBus, parse_channel
+from drivers.cell.drive_cell import DriveCell
+from drivers.cycle.answers import StampMode
 from drivers.errors import ConfigurationError
-from drivers.interfaces import backend_class, open_bus
-from drivers.interfaces.simlink import FRAME, SimLinkBus, parse_channel
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS

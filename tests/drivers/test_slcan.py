@@ -5,7 +5,7 @@ import threading
 
 import can
 
-from drivers.interfaces import open_bus
+from drivers.bus import open_bus
 from drivers.spec import BusSpec
 
 
@@ -88,7 +88,7 @@ def test_socket_url_turns_nagle_off_and_skips_the_serial_wait(caplog):
     adapter = FakeAdapter()
     adapter.start()
     t0 = time.monotonic()
-    with caplog.at_level(logging.WARNING, logger="drivers.interfaces.slcan"):
+    with caplog.at_level(logging.WARNING, logger="drivers.bus.slcan"):
         bus = open_bus(BusSpec("slcan", f"socket://127.0.0.1:{adapter.port}"))
     try:
         assert time.monotonic() - t0 < 1.0  # python-can's default waits 2 s after opening

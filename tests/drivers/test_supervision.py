@@ -12,12 +12,8 @@ import can
 import numpy as np
 import pytest
 
-from drivers.cell import DriveCell
-from drivers.emcy import EmcyFrame
-from drivers.errors import ConfigurationError, DriveError, EmergencyReceived, MasterStalled
-from drivers.guard import SetpointGuard
-from drivers.spec import BusSpec
-from drivers.supervision import (
+from drivers.cell.drive_cell import DriveCell
+from drivers.cell.supervision import (
     EmcyClass,
     EmcyPolicy,
     MasterHeartbeat,
@@ -27,6 +23,10 @@ from drivers.supervision import (
     rpdo_deadline_ms,
     stop_settled,
 )
+from drivers.cycle.guard import SetpointGuard
+from drivers.drive.emcy import EmcyFrame
+from drivers.errors import ConfigurationError, DriveError, EmergencyReceived, MasterStalled
+from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS, joint
 from .hung import hung_master
@@ -186,7 +186,7 @@ def test_shutdown_with_option_6_takes_the_ramp_time_not_two_seconds(env, caplog)
         cell.run(fast, 100, on_sample, RATE)
     ramp = speed["v"] / decel
     assert ramp > 0.2
-    caplog.set_level(logging.INFO, "drivers.stopping")
+    caplog.set_level(logging.INFO, "drivers.cell.stopping")
     t0 = time.perf_counter()
     cell.shutdown()
     took = time.perf_counter() - t0

@@ -1,5 +1,5 @@
 """SYNC produced by the bus (python-can's periodic sender), the loop locked to its echo
-(drivers.sync_echo_loop), against the simulated cell on the virtual bus."""
+(drivers.cycle.echo_loop), against the simulated cell on the virtual bus."""
 
 from __future__ import annotations
 
@@ -11,8 +11,11 @@ import can
 import numpy as np
 import pytest
 
-from drivers.cell import CycleSample, DriveCell
-from drivers.echo_book import EchoBook
+from drivers.cell.drive_cell import CycleSample, DriveCell
+from drivers.cell.supervision import SupervisionSpec
+from drivers.cycle.echo_book import EchoBook
+from drivers.cycle.guard import SetpointGuard
+from drivers.cycle.producer import PeriodicSync, SyncProducer, sync_frames
 from drivers.errors import (
     ConfigurationError,
     EmergencyReceived,
@@ -20,10 +23,7 @@ from drivers.errors import (
     StopRequested,
     UnsafeSetpoint,
 )
-from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec
-from drivers.supervision import SupervisionSpec
-from drivers.sync_producer import PeriodicSync, SyncProducer, sync_frames
 
 from .conftest import GSK_EDS
 from .hung import hung_master
@@ -126,7 +126,7 @@ def assert_one_row_per_sync(samples: list[CycleSample]) -> None:
     np.testing.assert_allclose(t_latch[has], k[has] * PERIOD, atol=1e-6)
     assert all(not s.valid for s, h in zip(samples, has, strict=True) if not h)
     # python-can's thread-based sender, late on this shared 2-CPU box, catches up with
-    # SYNCs back to back, whose answers are used in no row (drivers.echo_book)
+    # SYNCs back to back, whose answers are used in no row (drivers.cycle.echo_book)
     assert has.sum() >= 0.9 * len(samples)
 
 
@@ -146,7 +146,7 @@ def test_bus_produced_sync_records_valid_rows_at_the_sender_period(env):
     assert summary.cycles == len(samples) and summary.held_setpoints == held_rows(idx)
     assert summary.lost_cycles == 0
     # every drive answers nearly every cycle: python-can's sender thread in this process,
-    # late on this shared 2-CPU box, costs a few rows (drivers.sync_producer)
+    # late on this shared 2-CPU box, costs a few rows (drivers.cycle.producer)
     assert summary.invalid_rows == sum(not s.valid for s in samples) <= 0.1 * len(samples)
     assert_one_row_per_sync(samples)
     # the master's clock of a row is its SYNC's own echo stamp (the sender's slot)
@@ -395,8 +395,8 @@ def test_answers_after_sync_close_together_are_used_in_neither_row():
 def test_virtual_echoes_only_when_the_bus_produces_sync():
     """python-can's virtual bus can echo; the simulated cell's answers stay filed by host
     time unless the SYNC comes from the bus (or the options ask for the echo)."""
-    from drivers.answers import StampMode
-    from drivers.bringup import stamp_mode_of
+    from drivers.cell.bringup import stamp_mode_of
+    from drivers.cycle.answers import StampMode
 
     plain = BusSpec("virtual", "x")
     assert stamp_mode_of(plain) == StampMode.HOST
@@ -409,7 +409,7 @@ def test_virtual_echoes_only_when_the_bus_produces_sync():
 def test_one_wire_order_for_frames_sent_from_two_threads(channel):
     """Every receiver, the sender's own echo included, sees the frames of two sending
     threads in one order (LeanVirtualBus sends under one lock), as on one wire."""
-    from drivers.interfaces import open_bus
+    from drivers.bus import open_bus
 
     tx = open_bus(BusSpec("virtual", channel, options={"receive_own_messages": True}))
     rx = can.Bus(interface="virtual", channel=channel)
@@ -456,8 +456,8 @@ class _FakeDrive:
 def test_a_stale_answer_is_no_silent_drive():
     """An answer used in no row (it could belong to two SYNCs) still shows the drive is
     alive: only slots without any answer count toward MAX_MISSING_CYCLES."""
-    from drivers.cycle_handout import HandOut
-    from drivers.cycle_sample import LatchClock
+    from drivers.cycle.handout import HandOut
+    from drivers.cycle.sample import LatchClock
 
     book = EchoBook(2, 2, close_s=0.01)
     seen: list[CycleSample] = []

@@ -3,9 +3,9 @@
 import canopen
 import pytest
 
-from drivers.cia402 import Cia402Drive, State
+from drivers.drive.cia402 import Cia402Drive, State
+from drivers.drive.pdo import choose_layout
 from drivers.errors import ConfigurationError
-from drivers.pdo import choose_layout
 
 from .conftest import THIRD_PARTY, joint
 from .localdrive import LocalDrive
@@ -94,10 +94,10 @@ def test_mixed_cell_runs_with_simulated_third_party_drives(channel, monkeypatch)
     import numpy as np
 
     sim_cell = pytest.importorskip("drivers.sim.cell")
-    from drivers.cell import DriveCell
-    from drivers.guard import SetpointGuard
+    from drivers.cell.drive_cell import DriveCell
+    from drivers.cell.supervision import SupervisionSpec
+    from drivers.cycle.guard import SetpointGuard
     from drivers.spec import BusSpec
-    from drivers.supervision import SupervisionSpec
 
     from .conftest import GSK_EDS
 

@@ -1,14 +1,14 @@
 import numpy as np
 import pytest
 
-from drivers.errors import ConfigurationError
-from drivers.spec import JointSpec
-from drivers.torque import (
+from drivers.drive.torque import (
     current_raw_to_amps,
     current_to_torque,
     reconcile_rated,
     torque_raw_to_torque,
 )
+from drivers.errors import ConfigurationError
+from drivers.spec import JointSpec
 from ident.errors import InputError
 
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.cell import DriveCell
+from drivers.cell.drive_cell import DriveCell
+from drivers.cycle.guard import SetpointGuard
 from drivers.errors import ConfigurationError
-from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS, joint

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from drivers.cell import DriveCell
+from drivers.cell.drive_cell import DriveCell
 from drivers.errors import ConfigurationError
 from drivers.spec import BusSpec
 

@@ -9,9 +9,9 @@ import time
 import numpy as np
 import pytest
 
-from drivers.cell import DriveCell
+from drivers.cell.drive_cell import DriveCell
+from drivers.cycle.guard import SetpointGuard
 from drivers.errors import ConfigurationError, MasterStalled
-from drivers.guard import SetpointGuard
 from drivers.spec import BusSpec
 
 from .conftest import joint

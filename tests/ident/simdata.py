@@ -2,7 +2,7 @@
 
 Torque comes from pinocchio's ``rnea`` plus this module's own rotor-inertia and
 friction terms (``Im·ddq + fc·sign(dq) + fv·dq``), on a finite Fourier trajectory,
-never from ``ident.regressor``: the tests check ``ident`` against an independent oracle.
+never from ``ident.model.regressor``: the tests check ``ident`` against an independent oracle.
 """
 
 from __future__ import annotations
@@ -198,7 +198,7 @@ def write(
     ``seed`` draws the trajectory (unless given), jitter and losses; ``noise_seed``
     (default ``seed``) the torque noise.
     """
-    from ident.session import write_session
+    from ident.session.files import write_session
 
     traj = traj or fourier(robot, seed)
     t, k = sample_indices(duration, rate_hz, jitter=jitter, drop=drop, seed=seed)

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import ident
-from ident.dynmodel import DynamicModel
 from ident.errors import SessionError
-from ident.friction import FrictionModel
-from ident.model import load, load_robot
-from ident.params import model_parameters
+from ident.model.dynamic import DynamicModel, load
+from ident.model.friction import FrictionModel
+from ident.model.params import model_parameters
+from ident.model.robot import load_robot
 from ident.pipeline import run
 from tests.ident import simdata
 
@@ -40,7 +40,7 @@ def arrays():
 
 
 def test_identify_on_arrays_equals_ident_run_on_the_same_file(arrays, tmp_path) -> None:
-    from ident.session import write_session
+    from ident.session.files import write_session
 
     sim = arrays["sim"]
     path = tmp_path / "s.parquet"
@@ -76,7 +76,7 @@ def test_dynamic_model_of_the_true_parameters_is_the_simulation(arrays) -> None:
     p = model_parameters(robot, im=sim.im, fc=sim.fc, fv=sim.fv)
     model = DynamicModel(robot, FrictionModel(), p, None, "truth")
     rng = np.random.default_rng(5)
-    from ident.base import random_states
+    from ident.model.base import random_states
 
     q, dq, ddq = random_states(robot, rng, 200)
     np.testing.assert_allclose(model.tau(q, dq, ddq), simdata.torque(sim, q, dq, ddq),
@@ -86,7 +86,7 @@ def test_dynamic_model_of_the_true_parameters_is_the_simulation(arrays) -> None:
 
 
 def test_model_load_gives_the_identified_feed_forward(arrays, tmp_path) -> None:
-    from ident.session import write_session
+    from ident.session.files import write_session
 
     sim = arrays["sim"]
     path = tmp_path / "s.parquet"

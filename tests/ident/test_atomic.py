@@ -1,4 +1,4 @@
-"""ident.atomic: the one atomic-write helper (crash mid-write, modes, folder fsync)."""
+"""ident.kit.atomic: the one atomic-write helper (crash mid-write, modes, folder fsync)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from ident import atomic
-from ident.atomic import FILE_MODE, write_atomic, write_bytes_atomic, write_text_atomic
+from ident.kit import atomic
+from ident.kit.atomic import FILE_MODE, write_atomic, write_bytes_atomic, write_text_atomic
 
 
 class Boom(Exception):
@@ -145,8 +145,8 @@ def test_no_other_atomic_write_in_the_product() -> None:
             for needle in ("os.replace(", "mkstemp(", "NamedTemporaryFile("):
                 if needle in text:
                     offenders.append(f"{f.relative_to(root)}: {needle}")
-    # ident.paths probes a folder's writability with mkstemp (no file is written there)
-    assert offenders == ["ident/paths.py: mkstemp("]
+    # ident.kit.paths probes a folder's writability with mkstemp (no file is written there)
+    assert offenders == ["ident/kit/paths.py: mkstemp("]
 
 
 def test_figures_are_written_atomically_in_their_suffix_format(tmp_path: Path) -> None:
@@ -155,7 +155,7 @@ def test_figures_are_written_atomically_in_their_suffix_format(tmp_path: Path) -
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    from ident.plots import save_figure
+    from ident.report.plots import save_figure
 
     fig, ax = plt.subplots()
     ax.plot([0, 1], [0, 1])

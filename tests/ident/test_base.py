@@ -1,4 +1,4 @@
-"""ident.base: base parameters reproduce the full model on fresh samples; rank is stable."""
+"""ident.model.base: base parameters reproduce the full model on fresh samples; rank is stable."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ident.base import compute_base, random_states
-from ident.model import load_robot
-from ident.params import full_names
-from ident.regressor import regressor
+from ident.model.base import compute_base, random_states
+from ident.model.params import full_names
+from ident.model.regressor import regressor
+from ident.model.robot import load_robot
 
 ARM4 = Path(__file__).resolve().parents[1] / "data" / "arm4_gripper.urdf"
 ROBOTS = {

@@ -207,7 +207,7 @@ def test_unexciting_session_is_exit_1_one_sentence(tmp_path: Path, capsys) -> No
     cols = {"t": t, **{f"q{i + 1}": q[:, i] for i in range(6)},
             **{f"tau{i + 1}": tau[:, i] for i in range(6)}}
     path = tmp_path / "still.parquet"
-    from ident.session import write_session
+    from ident.session.files import write_session
 
     write_session(path, pd.DataFrame(cols), simdata.meta_for(sim))
     code = main(["run", str(path), "--out", str(tmp_path / "o"), "--methods", "ols", "wls",
@@ -227,12 +227,12 @@ def test_bad_command_line_is_one_sentence_exit_2(argv: list[str], capsys) -> Non
 @pytest.mark.parametrize("suffix", [".parquet", ".csv"])
 def test_predict_streams_blocks_equal_to_the_whole_session(produced, suffix: str, tmp_path: Path,
                                                            monkeypatch) -> None:
-    import ident.preprocess
-    from ident.model import load_robot
+    import ident.prep.preprocess
+    from ident.model.robot import load_robot
     from ident.pipeline import predict_prepared
-    from ident.preprocess import preprocess
+    from ident.prep.preprocess import preprocess
     from ident.result import parameter_vector, read_result, settings_of
-    from ident.session import read_session
+    from ident.session.files import read_session
 
     rpath = produced["out"] / "result.json"
     result = read_result(rpath)
@@ -240,7 +240,7 @@ def test_predict_streams_blocks_equal_to_the_whole_session(produced, suffix: str
     whole = preprocess(read_session(produced["val"], robot), settings_of(result, rpath),
                        chunk=10**9)
     pred = predict_prepared(robot, parameter_vector(result, "ols"), whole)
-    monkeypatch.setattr(ident.preprocess, "CHUNK", 300)  # many blocks, many writes
+    monkeypatch.setattr(ident.prep.preprocess, "CHUNK", 300)  # many blocks, many writes
     out = tmp_path / f"p{suffix}"
     assert main(["predict", str(rpath), str(produced["val"]), "--method", "ols",
                  "--out", str(out)]) == 0

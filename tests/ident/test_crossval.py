@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ident.crossval import FoldBuilders, merge, trajectory_period_s
-from ident.lsq import LSQBuilder
+from ident.estimators.crossval import FoldBuilders, merge, trajectory_period_s
+from ident.estimators.lsq import LSQBuilder
 from ident.pipeline import run
 from tests.ident import simdata
 
@@ -56,7 +56,7 @@ def test_cross_validation_rms_is_the_noise_level(tmp_path) -> None:
     train = np.asarray(res["methods"]["wls"]["train_rms"])
     # held out: a little above the training residual (the filtered noise), never below
     assert np.all(cv_rms >= train) and np.all(cv_rms < 1.3 * train), (cv_rms, train)
-    from ident.report import tables
+    from ident.report.markdown import tables
 
     assert "Cross-validation torque RMS" in tables(res)
 
@@ -72,6 +72,6 @@ def test_poorly_identified_base_parameters_are_flagged(tmp_path) -> None:
     flagged = rec["base_poorly_identified"]
     assert flagged == [i for i, x in enumerate(rel) if not x <= 10.0] and flagged
     assert len(flagged) < len(rel)
-    from ident.report import tables
+    from ident.report.markdown import tables
 
     assert "(poor)" in tables(res)

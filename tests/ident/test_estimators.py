@@ -1,4 +1,4 @@
-"""ident.lsq and the OLS/WLS estimators against independent oracles (seeded)."""
+"""ident.estimators.lsq and the OLS/WLS estimators against independent oracles (seeded)."""
 
 from __future__ import annotations
 
@@ -8,19 +8,19 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from ident.base import compute_base, random_states
 from ident.errors import IdentificationError
 from ident.estimators import ols, wls
-from ident.lsq import LSQBuilder
-from ident.model import RobotModel, load_robot
-from ident.params import model_parameters
-from ident.regressor import predict, regressor
+from ident.estimators.lsq import LSQBuilder
+from ident.model.base import compute_base, random_states
+from ident.model.params import model_parameters
+from ident.model.regressor import predict, regressor
+from ident.model.robot import RobotModel, load_robot
 
 ARM4 = Path(__file__).resolve().parents[1] / "data" / "arm4_gripper.urdf"
 
 
 def _oracle_torque(robot: RobotModel, im, fc, fv, q, dq, ddq) -> np.ndarray:
-    """rnea (with armature = Im) + friction by hand: independent of ident.regressor."""
+    """rnea (with armature = Im) + friction by hand: independent of ident.model.regressor."""
     model = robot.model.copy()
     model.armature = np.asarray(im, dtype=float)
     data = model.createData()

@@ -9,8 +9,8 @@ import pinocchio as pin
 import pytest
 
 from ident.cli import main
-from ident.dynmodel import load
-from ident.friction import FrictionModel
+from ident.model.dynamic import load
+from ident.model.friction import FrictionModel
 from ident.pipeline import run
 from tests.ident import simdata
 
@@ -35,7 +35,7 @@ def test_exported_urdf_reproduces_the_identified_model(results, tmp_path, capsys
     pm = pin.buildModelFromUrdf(str(out))
     data = pm.createData()
     rng = np.random.default_rng(9)
-    from ident.base import random_states
+    from ident.model.base import random_states
 
     q, dq, ddq = random_states(model.robot, rng, 100)
     p = model.parameters[: 13 * 6].reshape(6, 13)
@@ -85,7 +85,7 @@ def test_export_with_a_locked_joint_moves_its_link_into_the_identified_one(tmp_p
     full = pin.buildModelFromUrdf(str(out))
     reduced = pin.buildReducedModel(full, [full.getJointId("gripper")], pin.neutral(full))
     model = load(tmp_path / "o" / "result.json")
-    from ident.base import random_states
+    from ident.model.base import random_states
 
     q, dq, ddq = random_states(model.robot, np.random.default_rng(2), 50)
     data = reduced.createData()

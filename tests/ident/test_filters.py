@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ident import filters
+from ident.prep import filters
 
 RATE = 200.0
 FC = 5.0
@@ -100,8 +100,8 @@ def test_preprocessing_filters_encoder_noise_out_of_the_accelerations(tmp_path, 
     Butterworth stage replaced by the identity it is not (so this test has teeth)."""
     import pandas as pd
 
-    from ident.preprocess import preprocess
-    from ident.session import read_session, write_session
+    from ident.prep.preprocess import preprocess
+    from ident.session.files import read_session, write_session
     from tests.ident import simdata
 
     sim = simdata.sim_robot()
@@ -114,7 +114,7 @@ def test_preprocessing_filters_encoder_noise_out_of_the_accelerations(tmp_path, 
         frame[f"q{i + 1}"] = q[:, i] + rng.normal(scale=1e-4, size=t.size)
     path = tmp_path / "noisy.parquet"
     write_session(path, pd.DataFrame(frame), simdata.meta_for(sim, traj, RATE))
-    from ident.model import load_robot
+    from ident.model.robot import load_robot
 
     session = read_session(path, load_robot())
 

@@ -9,19 +9,19 @@ import numpy as np
 import pytest
 
 from ident.cli import main
-from ident.design import extended_parameters
 from ident.errors import ConfigError
 from ident.estimators import GASettings
-from ident.friction import (
+from ident.model.design import extended_parameters
+from ident.model.friction import (
     HOLD_WINDOW_S,
     FrictionModel,
     coulomb_sign,
     parse_friction,
     position_held,
 )
-from ident.model import load_robot
+from ident.model.robot import load_robot
 from ident.pipeline import run
-from ident.session import write_session
+from ident.session.files import write_session
 from tests.ident import simdata
 
 FS = np.array([4.0, 4.0, 2.0, 0.8, 0.6, 0.4])  # Stribeck static level above fc (N·m)
@@ -239,8 +239,8 @@ def test_threshold_columns_do_not_depend_on_the_block_size(tmp_path) -> None:
     first sample, so blocks give the whole-session columns (sign(dq) of round-off does
     not: that is why the standstill needs the position)."""
     from ident.api import friction_settings
-    from ident.preprocess import preprocess
-    from ident.session import read_session
+    from ident.prep.preprocess import preprocess
+    from ident.session.files import read_session
 
     sim = simdata.sim_robot()
     path = _approach_session(tmp_path / "approach.parquet", sim, 6)

@@ -10,7 +10,7 @@ import pytest
 from ident.errors import ConfigError
 from ident.estimators import Estimate, GASettings, ols, wls, wls_ga
 from ident.estimators.ga import decode_eq8, encode, search_box
-from ident.lsq import JointLSQ, LSQBuilder
+from ident.estimators.lsq import JointLSQ, LSQBuilder
 
 
 def test_decode_eq8_hand_computed() -> None:

@@ -1,4 +1,4 @@
-"""ident.model: loading, reduction (locked joints), limits, errors."""
+"""ident.model.robot: loading, reduction (locked joints), limits, errors."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pinocchio as pin
 import pytest
 
 from ident.errors import InputError, ModelError
-from ident.model import DEFAULT_URDF, load_robot
+from ident.model.robot import DEFAULT_URDF, load_robot
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 ARM4 = DATA / "arm4_gripper.urdf"

@@ -10,14 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ident.base import compute_base, random_states
-from ident.design import Design
 from ident.estimators import GASettings, ols, wls, wls_ga
+from ident.estimators.lsq import LSQBuilder
 from ident.estimators.pcwls import pc_wls
-from ident.friction import FrictionModel
-from ident.lsq import LSQBuilder
-from ident.model import load_robot
-from ident.params import model_parameters
+from ident.model.base import compute_base, random_states
+from ident.model.design import Design
+from ident.model.friction import FrictionModel
+from ident.model.params import model_parameters
+from ident.model.robot import load_robot
 from tests.ident import simdata
 
 FO = np.array([0.5, -1.0, 0.3, 0.05, -0.02, 0.01])

@@ -1,4 +1,4 @@
-"""ident.params: the contract order against pinocchio's, by name, both ways."""
+"""ident.model.params: the contract order against pinocchio's, by name, both ways."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import pinocchio as pin
 import pytest
 
 from ident.errors import ModelError
-from ident.model import load_robot
-from ident.params import (
+from ident.model.params import (
     N_PARAMS,
     PARAM_NAMES,
     contract_to_pin,
@@ -16,6 +15,7 @@ from ident.params import (
     model_parameters,
     pin_to_contract,
 )
+from ident.model.robot import load_robot
 
 
 def _random_inertia(rng: np.random.Generator) -> pin.Inertia:

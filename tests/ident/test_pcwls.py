@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ident.base import compute_base
-from ident.consistency import check_base, check_full, pseudo_inertia
-from ident.design import Design
-from ident.friction import FrictionModel
-from ident.model import load_robot
-from ident.params import model_parameters
+from ident.model.base import compute_base
+from ident.model.consistency import check_base, check_full, pseudo_inertia
+from ident.model.design import Design
+from ident.model.friction import FrictionModel
+from ident.model.params import model_parameters
+from ident.model.robot import load_robot
 from ident.pipeline import run
 from tests.ident import simdata
 
@@ -115,7 +115,7 @@ def test_pc_wls_stays_physical_where_wls_is_not_and_predicts_better(sessions) ->
     assert res["methods"]["pc-wls"]["physically_consistent"]
     rms = res["validation"][0]["rms"]
     assert np.mean(rms["pc-wls"]) < 0.8 * np.mean(rms["wls"]), rms
-    from ident.report import tables
+    from ident.report.markdown import tables
 
     text = tables(res)
     assert "physically consistent" in text and "pseudo-inertia not PSD" in text
@@ -142,8 +142,8 @@ def test_penalised_fitness_ranks_an_infeasible_better_fit_below_a_feasible_one()
     """Oracle: the truth (consistent) against the unconstrained LSQ fit of noisy data that
     only an infeasible vector reaches: without the penalty the infeasible one would win."""
     from ident.estimators import ols
+    from ident.estimators.lsq import LSQBuilder
     from ident.estimators.pcga import penalised_fitness, violation
-    from ident.lsq import LSQBuilder
 
     sim = simdata.sim_robot()
     robot = load_robot()
@@ -154,7 +154,7 @@ def test_penalised_fitness_ranks_an_infeasible_better_fit_below_a_feasible_one()
     q, dq, ddq = traj.sample(t)
     tau = simdata.torque(sim, q, dq, ddq)
     tau += np.random.default_rng(0).normal(size=tau.shape) * 0.05 * tau.std(axis=0)
-    from ident.regressor import regressor
+    from ident.model.regressor import regressor
 
     builder = LSQBuilder(6, base.rank)
     builder.add(base.reduce(regressor(robot, q, dq, ddq)), tau)

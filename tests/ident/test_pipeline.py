@@ -10,9 +10,9 @@ import pytest
 
 from ident.errors import ModelError
 from ident.estimators import GASettings
-from ident.model import load_robot
+from ident.model.regressor import predict
+from ident.model.robot import load_robot
 from ident.pipeline import run
-from ident.regressor import predict
 from ident.result import parameter_vector, read_result
 from tests.ident import simdata
 
@@ -152,9 +152,9 @@ def test_any_urdf_with_a_prismatic_joint_and_a_locked_finger(tmp_path: Path) -> 
 
 def test_streaming_in_small_blocks_gives_the_same_result(clean, tmp_path: Path,
                                                           monkeypatch) -> None:
-    import ident.preprocess
+    import ident.prep.preprocess
 
-    monkeypatch.setattr(ident.preprocess, "CHUNK", 700)  # ~9 blocks instead of one
+    monkeypatch.setattr(ident.prep.preprocess, "CHUNK", 700)  # ~9 blocks instead of one
     res = run(clean["train"], out_dir=tmp_path / "out", validations=[("fourier2", clean["val"])],
               methods=("ols", "wls"), progress=False, plots=False)
     for m in ("ols", "wls"):
@@ -168,15 +168,15 @@ def test_streamed_file_gives_the_parameters_of_the_whole_array_path(tmp_path: Pa
                                                                      monkeypatch) -> None:
     """``run`` streams the file (many row groups, small blocks); the reference holds the
     whole session in memory and filters every segment in one piece."""
-    import ident.session
-    from ident.base import compute_base
+    import ident.session.files
     from ident.estimators import ols, wls
-    from ident.lsq import LSQBuilder
+    from ident.estimators.lsq import LSQBuilder
+    from ident.model.base import compute_base
     from ident.pipeline import base_blocks
-    from ident.preprocess import preprocess
-    from ident.session import read_session
+    from ident.prep.preprocess import preprocess
+    from ident.session.files import read_session
 
-    monkeypatch.setattr(ident.session, "ROW_GROUP_ROWS", 1500)
+    monkeypatch.setattr(ident.session.files, "ROW_GROUP_ROWS", 1500)
     path, _ = simdata.write(tmp_path / "groups.parquet", sim, 31, duration=30.0, jitter=0.1,
                             drop=0.005, noise=0.01)
     import pyarrow.parquet as pq

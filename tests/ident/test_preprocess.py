@@ -1,4 +1,4 @@
-"""ident.preprocess: derived settings, resampling, gaps, derivatives, trimming, decimation."""
+"""ident.prep.preprocess: derived settings, resampling, gaps, derivatives, trimming, decimation."""
 
 from __future__ import annotations
 
@@ -12,14 +12,14 @@ import pytest
 
 from ident.config import PreprocessSettings
 from ident.errors import ConfigError
-from ident.model import load_robot
-from ident.preprocess import (
+from ident.model.robot import load_robot
+from ident.prep.preprocess import (
     preprocess,
     resolve_settings,
     segments_of,
     trajectory_bandwidth_hz,
 )
-from ident.session import read_session, write_session
+from ident.session.files import read_session, write_session
 from tests.ident import simdata
 
 
@@ -193,7 +193,7 @@ def test_blocks_equal_the_whole_segment_result(tmp_path: Path, sim, robot, jitte
 
 
 def test_streamed_median_is_numpys_median() -> None:
-    from ident.session_stats import median as _median
+    from ident.session.stats import median as _median
 
     rng = np.random.default_rng(3)
     cases = [rng.uniform(0.8e-3, 1.2e-3, 200_001),  # jitter: every interval distinct
@@ -209,17 +209,17 @@ def test_streamed_median_is_numpys_median() -> None:
 @pytest.mark.parametrize("jitter", [0.0, 0.2])
 def test_file_streamed_plan_equals_the_in_memory_one(tmp_path: Path, sim, robot, monkeypatch,
                                                      jitter) -> None:
-    import ident.session
-    import ident.session_rules
-    from ident.session_stream import open_session
+    import ident.session.files
+    import ident.session.rules
+    from ident.session.stream import open_session
 
     def cut(frame: pd.DataFrame) -> pd.DataFrame:  # a gap and invalid rows
         f = frame[(frame.t < 9.0) | (frame.t > 9.5)].reset_index(drop=True)
         f.loc[(f.t > 14.0) & (f.t < 14.3), "valid"] = False
         return f
 
-    monkeypatch.setattr(ident.session, "ROW_GROUP_ROWS", 700)  # many row groups
-    monkeypatch.setattr(ident.session_rules, "BATCH_ROWS", 300)
+    monkeypatch.setattr(ident.session.files, "ROW_GROUP_ROWS", 700)  # many row groups
+    monkeypatch.setattr(ident.session.rules, "BATCH_ROWS", 300)
     s, _ = _session(tmp_path, sim, robot, jitter=jitter, drop=0.01 if jitter else 0.0,
                     frame_fn=cut, with_dq=True, meta_traj=False)
     src = open_session(s.path, robot)

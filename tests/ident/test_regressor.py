@@ -1,4 +1,4 @@
-"""ident.regressor against pinocchio's rnea with armature and friction added by hand."""
+"""ident.model.regressor against pinocchio's rnea with armature and friction added by hand."""
 
 from __future__ import annotations
 
@@ -8,11 +8,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import ident.regressor
+import ident.model.regressor
 from ident.errors import ModelError
-from ident.model import RobotModel, load_robot
-from ident.params import model_parameters
-from ident.regressor import column_maps, predict, regressor, regressor_chunks
+from ident.model.params import model_parameters
+from ident.model.regressor import column_maps, predict, regressor, regressor_chunks
+from ident.model.robot import RobotModel, load_robot
 
 ARM4 = Path(__file__).resolve().parents[1] / "data" / "arm4_gripper.urdf"
 
@@ -86,7 +86,7 @@ def test_chunks_and_predict_agree(monkeypatch) -> None:
     rng = np.random.default_rng(5)
     q, dq, ddq = _states(robot, rng, 23)
     y = regressor(robot, q, dq, ddq)
-    monkeypatch.setattr(ident.regressor, "BLOCK", 4)  # internal blocks not dividing N
+    monkeypatch.setattr(ident.model.regressor, "BLOCK", 4)  # internal blocks not dividing N
     np.testing.assert_array_equal(regressor(robot, q, dq, ddq), y)
     monkeypatch.undo()
     parts = list(regressor_chunks(robot, q, dq, ddq, chunk=5))

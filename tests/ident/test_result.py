@@ -13,10 +13,10 @@ import pytest
 from ident.cli import main
 from ident.errors import ResultError
 from ident.estimators import GASettings
-from ident.model import load_robot
-from ident.params import PARAM_NAMES, full_names
+from ident.model.params import PARAM_NAMES, full_names
+from ident.model.regressor import regressor
+from ident.model.robot import load_robot
 from ident.pipeline import run
-from ident.regressor import regressor
 from ident.result import (
     RESULT_FORMAT,
     parameter_vector,

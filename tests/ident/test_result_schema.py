@@ -15,7 +15,7 @@ import jsonschema
 import pytest
 
 from ident.errors import ResultError
-from ident.params import PARAM_NAMES
+from ident.model.params import PARAM_NAMES
 from ident.result import PREPROCESSING_KEYS, SCHEMA_RESOURCE, result_schema, validate_result
 
 ROOT = Path(__file__).resolve().parents[2]

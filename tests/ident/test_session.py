@@ -1,4 +1,4 @@
-"""ident.session: the dynid.session/1 rules, each bad input through ``ident run`` (exit 2)."""
+"""ident.session.files: the dynid.session/1 rules, each bad input through ``ident run`` (exit 2)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import pytest
 
 from ident.cli import main
 from ident.errors import SessionError
-from ident.model import load_robot
-from ident.session import SESSION_FORMAT, read_session, write_session
+from ident.model.robot import load_robot
+from ident.session.files import SESSION_FORMAT, read_session, write_session
 from tests.ident import simdata
 
 
@@ -284,7 +284,7 @@ def _small_groups(tmp: Path, frame: pd.DataFrame, meta: dict, rows: int = 97) ->
 
 
 def test_streamed_file_equals_the_whole_arrays(tmp_path: Path, good) -> None:
-    from ident.session_stream import open_session
+    from ident.session.stream import open_session
 
     frame, meta = good
     frame = frame.copy()

@@ -1,4 +1,4 @@
-"""ident.settings: the one settings layer (file, DYNID_* environment, flags) both commands
+"""ident.kit.settings: the one settings layer (file, DYNID_* environment, flags) both commands
 use."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from ident.errors import ConfigError
-from ident.settings import ENV_PREFIX, Override, nested, overrides, read_toml
+from ident.kit.settings import ENV_PREFIX, Override, nested, overrides, read_toml
 
 VARS = {"DYNID_A": "sec.a", "DYNID_B": "sec.b", "DYNID_N": "other.n"}
 

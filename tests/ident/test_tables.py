@@ -1,11 +1,11 @@
-"""ident.tables.format_table: the one table formatter (ident show, the report, daq's
+"""ident.kit.tables.format_table: the one table formatter (ident show, the report, daq's
 limit table)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ident.tables import format_table
+from ident.kit.tables import format_table
 
 
 def test_plain_pads_to_the_widest_cell_numbers_right_text_left() -> None:

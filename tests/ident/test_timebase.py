@@ -1,4 +1,4 @@
-"""Time-base check and repair (ident.timebase, ident.session_scan) and its report.
+"""Time-base check and repair (ident.session.timebase, ident.session.scan) and its report.
 
 Sessions here are sampled on an exact 500 Hz grid (the drives latch on SYNC) but
 stamped with uniform jitter of ± a fraction of the period around it (host-arrival
@@ -20,12 +20,12 @@ import pytest
 from ident.cli import main
 from ident.config import PreprocessSettings
 from ident.errors import InputError, TimeBaseError
-from ident.model import load_robot
+from ident.model.robot import load_robot
 from ident.pipeline import run
-from ident.preprocess import nominal_period, plan_preprocess, preprocess
-from ident.session import read_session, write_session
-from ident.session_scan import scan_session
-from ident.timebase import block_offsets, fit_blocks, fit_grid, grid_labels, motion_residual
+from ident.prep.preprocess import nominal_period, plan_preprocess, preprocess
+from ident.session.files import read_session, write_session
+from ident.session.scan import scan_session
+from ident.session.timebase import block_offsets, fit_blocks, fit_grid, grid_labels, motion_residual
 from tests.ident import simdata
 
 RATE = 500.0
@@ -391,12 +391,12 @@ def test_streamed_repair_equals_the_in_memory_one(tmp_path: Path, sim, traj,
                                                   monkeypatch) -> None:
     """Small row groups and batches: the file streamed through RetimedSessionFile gives
     the arrays of the in-memory repaired session, bit for bit."""
-    import ident.session
-    import ident.session_rules
-    from ident.session_stream import open_session
+    import ident.session.files
+    import ident.session.rules
+    from ident.session.stream import open_session
 
-    monkeypatch.setattr(ident.session, "ROW_GROUP_ROWS", 700)
-    monkeypatch.setattr(ident.session_rules, "BATCH_ROWS", 300)
+    monkeypatch.setattr(ident.session.files, "ROW_GROUP_ROWS", 700)
+    monkeypatch.setattr(ident.session.rules, "BATCH_ROWS", 300)
     robot = load_robot()
     for cycle in (False, True):
         path = _stamped(tmp_path / f"s{cycle}.parquet", sim, traj, jitter=0.2, cycle=cycle,
@@ -482,7 +482,7 @@ def test_a_session_built_from_arrays_is_scanned_too(sim, traj) -> None:
     """No file behind it (an array API's Session): no extra columns, the stamps alone."""
     import dataclasses
 
-    from ident.session import Session
+    from ident.session.files import Session
 
     k = np.arange(5000)
     frame, _ = simdata.make_frame(sim, traj, k * T, index=k)

@@ -15,7 +15,7 @@ TABLE1_DDQ_DEG = (135.0, 135.0, 200.0, 200.0, 200.0, 200.0)
 
 @pytest.fixture(scope="session")
 def robot():  # type: ignore[no-untyped-def]
-    from ident.model import load_robot
+    from ident.model.robot import load_robot
 
     return load_robot(FIXTURES / "rh06.urdf")
 

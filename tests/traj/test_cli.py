@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.traj.cli import main
+from daq.cli import main
 from daq.traj.fourier import FourierTrajectory
 from daq.traj.io import load_trajectory, save_trajectory
 

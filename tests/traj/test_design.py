@@ -12,7 +12,7 @@ from daq.traj.design import DesignProblem, design_excitation
 
 @pytest.fixture(scope="module")
 def reduce(robot):  # type: ignore[no-untyped-def]
-    from ident.base import compute_base
+    from ident.model.base import compute_base
 
     return compute_base(robot).reduce
 
@@ -91,7 +91,7 @@ def test_bad_criterion(robot, table1: JointLimits, reduce) -> None:  # type: ign
 def test_design_works_for_another_joint_count() -> None:
     # not the fixture's six joints: the first three of the RH06, wrist locked
     from daq.limits import limits_for
-    from ident.model import load_robot
+    from ident.model.robot import load_robot
 
     from .conftest import FIXTURES
 
