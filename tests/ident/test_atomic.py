@@ -139,7 +139,7 @@ def test_no_other_atomic_write_in_the_product() -> None:
     offenders = []
     for pkg in ("ident", "daq", "drivers"):
         for f in sorted((root / pkg).rglob("*.py")):
-            if f == root / "ident" / "atomic.py":
+            if f == root / "ident" / "kit" / "atomic.py":
                 continue
             text = f.read_text(encoding="utf-8")
             for needle in ("os.replace(", "mkstemp(", "NamedTemporaryFile("):
