@@ -172,8 +172,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         cell = stack.enter_context(DriveCell(bus, cfg.joints, cfg.eds, guard=guard,
                                              heartbeat_period_ms=cfg.heartbeat_period_ms,
                                              sync_producer=sync_producer))
-        cell.RT_PRIORITY = cfg.rt_priority  # as the recorder sets them
-        cell.CPU_LATENCY_US = cfg.cpu_latency_us
+        cell.loop.RT_PRIORITY = cfg.rt_priority  # as the recorder sets them
+        cell.loop.CPU_LATENCY_US = cfg.cpu_latency_us
         cell.connect()
         q0 = np.asarray(cell.positions(), float)
         journal = stack.enter_context(JournalWriter(jpath, n, rate))

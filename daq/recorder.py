@@ -281,8 +281,9 @@ class Recording:
                 )
                 # the cell's own timeout is a class attribute: the config's wins
                 self.cell.HEARTBEAT_TIMEOUT_S = cfg.heartbeat_timeout_ms / 1000.0
-                self.cell.RT_PRIORITY = cfg.rt_priority
-                self.cell.CPU_LATENCY_US = cfg.cpu_latency_us
+                loop = self.cell.loop  # the cell's SYNC loop: its settings, the config's
+                loop.RT_PRIORITY = cfg.rt_priority
+                loop.CPU_LATENCY_US = cfg.cpu_latency_us
                 if self._stop_reason is not None:
                     self.cell.request_stop(self._stop_reason)
                 self.cell.connect()
@@ -291,7 +292,7 @@ class Recording:
 
                     stall = MasterStall.parse(",".join(req.inject))
                     if stall:
-                        self.cell.master_stall = stall
+                        loop.master_stall = stall
                 q_now = np.asarray(self.cell.positions(), dtype=float)
                 approach = point_to_point(q_now, plan.trajectory.start_pose, lim,
                                           cfg.approach_speed)
@@ -402,8 +403,9 @@ class Recording:
                 timing["sync_producer"] = "bus"
                 timing["held_setpoints"] = int(getattr(self.cell, "held_setpoints", 0))
             # the real-time settings the cycles ran under (docs/CELL_PC.md section 5)
-            timing["rt_priority"] = int(getattr(self.cell, "RT_PRIORITY", 0))
-            timing["cpu_latency_us"] = getattr(self.cell, "CPU_LATENCY_US", None)
+            loop = self.cell.loop
+            timing["rt_priority"] = int(loop.RT_PRIORITY)
+            timing["cpu_latency_us"] = loop.CPU_LATENCY_US
             clock_of = getattr(self.cell, "adapter_clock", None)
             clock = clock_of() if callable(clock_of) else None
             if clock:

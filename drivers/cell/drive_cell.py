@@ -2,10 +2,12 @@
 
 :class:`DriveCell` opens the bus, boots and configures every drive in cyclic synchronous
 position mode (:meth:`DriveCell.connect`, :meth:`DriveCell.start`; the steps are in
-:mod:`drivers.cell.bringup`), runs the SYNC master loop (:meth:`DriveCell.run`, from
-:class:`drivers.cycle.loop.SyncMaster`), takes the notifier side's frames (EMCY, TPDOs, SYNC
-echoes) and stops every drive on a fault and at the end (:meth:`DriveCell.quick_stop_all`,
-:meth:`DriveCell.shutdown`; :mod:`drivers.cell.stopping`).
+:mod:`drivers.cell.bringup`).
+
+It owns its SYNC master loop (:attr:`DriveCell.loop`, a :class:`drivers.cycle.loop.SyncLoop`;
+:meth:`DriveCell.run` runs it), takes the notifier side's frames (EMCY, TPDOs, SYNC echoes)
+into the loop's answer book and its fault inbox, and stops every drive on a fault and at the
+end (:meth:`DriveCell.quick_stop_all`, :meth:`DriveCell.shutdown`; :mod:`drivers.cell.stopping`).
 
 Where the rest is: the samples, :mod:`drivers.cycle.sample` (:class:`CycleSample`,
 :class:`RunSummary`, both importable from here too); which SYNC a TPDO answers,
@@ -50,11 +52,13 @@ from drivers.cell.supervision import (
     decode_register,
     describe_emcy,
 )
-from drivers.cycle.answers import AnswerBook, StampMode
+from drivers.cycle.answers import StampMode
+from drivers.cycle.frames import MasterFrames
 from drivers.cycle.guard import SetpointGuard
-from drivers.cycle.loop import SYNC_COB_ID, SyncMaster
+from drivers.cycle.inbox import FaultInbox
+from drivers.cycle.loop import SYNC_COB_ID, CellParts, SyncLoop
 from drivers.cycle.producer import SyncProducer, check_echo
-from drivers.cycle.sample import CycleSample, LatchClock, RunSummary
+from drivers.cycle.sample import CycleSample, RunSummary
 from drivers.drive.cia402 import Cia402Drive, Controlword
 from drivers.drive.emcy import decode
 from drivers.drive.pdo import TpdoValues, has_latch_time
@@ -72,7 +76,7 @@ __all__ = ["SYNC_COB_ID", "CycleSample", "DriveCell", "RunSummary"]
 log = logging.getLogger(__name__)
 
 
-class DriveCell(SyncMaster):
+class DriveCell:
     """The drives of one robot (see module docstring). A context manager.
 
     :param bus: the CAN interface.
@@ -91,10 +95,8 @@ class DriveCell(SyncMaster):
 
     Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
     :attr:`warnings`, one dict each, for the session's metadata. The loop's own settings
-    (:attr:`EARLY_FRACTION`, :attr:`LATE_FRACTION`, :attr:`MAX_MISSING_CYCLES`,
-    :attr:`MAX_CLIPPED_CYCLES`, :attr:`SWITCH_INTERVAL_S`, :attr:`FREEZE_GC`,
-    :attr:`RT_PRIORITY`, :attr:`CPU_LATENCY_US`) are class attributes of
-    :class:`drivers.cycle.loop.SyncMaster`.
+    (``EARLY_FRACTION``, ``MAX_MISSING_CYCLES``, ``RT_PRIORITY``, ...) are class attributes
+    of :class:`drivers.cycle.loop.SyncLoop`, set per cell on :attr:`loop`.
     """
 
     HEARTBEAT_TIMEOUT_S: float = 0.2  #: a drive silent longer than this is lost
@@ -146,6 +148,7 @@ class DriveCell(SyncMaster):
         self.emcy_policy = EmcyPolicy(self.supervision.emcy_stop_mask)
         #: warnings kept for the session: {"node_id", "kind", "text", ...}
         self.warnings: list[dict[str, object]] = []
+        self._warnings_lock = threading.Lock()
         self._master: MasterWatch | None = None  # drivers.cell.supervision
         self._consumer_subs: dict[int, int] = {}  # node id -> 0x1016 sub-index written
         self._health: BusHealth | None = None
@@ -153,7 +156,6 @@ class DriveCell(SyncMaster):
         self.guard = guard
         self.heartbeat_period_ms = int(heartbeat_period_ms)
         self.candump_path = None if candump is None else Path(candump)
-        self.sync_counter = int(sync_counter)
         self.network: LoggedNetwork | None = None
         self.drives: list[Cia402Drive] = []
         self._watchdog: HeartbeatWatchdog | None = None
@@ -161,26 +163,21 @@ class DriveCell(SyncMaster):
         self._rate_hz: float | None = None
         self._enabled = False
         self._closed = False
-        self._lock = threading.Lock()
-        self._wake = threading.Event()
-        self._fault: DriveError | None = None
-        self._emcy: dict[int, EmergencyReceived] = {}
-        self._stop_reason: str | None = None
+        #: faults and stop requests from other threads (:mod:`drivers.cycle.inbox`)
+        self.inbox = FaultInbox()
+        #: the SYNC and RPDO frames, of the loop and of the stop path (:mod:`drivers.cycle.frames`)
+        self.frames = MasterFrames(sync_counter)
         #: who sends the SYNC frames (:mod:`drivers.cycle.producer`)
         self.sync_producer = SyncProducer.parse(sync_producer)
         echo = self.sync_producer == SyncProducer.BUS
         self._stamp_mode = stamp_mode_of(bus, echo=echo)
         if echo:  # before any frame: the loop could not follow the SYNCs
             check_echo(self.sync_producer, self._stamp_mode, bus, echo_capable(bus))
-        self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S, self._stamp_mode)
-        self._sync_value = 0
-        self._targets: list[int] = []
         self._ramps_done = False
-        self._latch_drive: int | None = None  # index of the drive that sends 0x1013
-        self._latch_clock = LatchClock()  # its latch time, unwrapped
-        #: master-stall fault (tests, ``--inject master_stall``): seconds the SYNC loop
-        #: sleeps before cycle k (0-based), or None for none
-        self.master_stall: Callable[[int], float] | None = None
+        #: the cell's SYNC master loop (:mod:`drivers.cycle.loop`); started by :meth:`start`
+        self.loop = SyncLoop(len(self.joints), guard, self.frames, self.inbox,
+                             stamp_mode=self._stamp_mode, sync_producer=self.sync_producer,
+                             stamp_plausible_s=self.STAMP_PLAUSIBLE_S)
 
     # ------------------------------------------------------------------ life cycle
     def __enter__(self) -> DriveCell:
@@ -203,14 +200,24 @@ class DriveCell(SyncMaster):
         return self._stamp_mode
 
     @property
+    def sync_counter(self) -> int:
+        """0: SYNC without data; else the SYNC counter's overflow value."""
+        return self.frames.sync_counter
+
+    @property
     def ambiguous_answers(self) -> int:
         """Answers of the last run that could belong to two cycles (used in neither)."""
-        return self._answers.ambiguous
+        return self.loop.book.ambiguous
 
     def adapter_clock(self) -> dict[str, float] | None:
         """The adapter clock's offset and drift against the host's, from the SYNC echoes
         of the last run (:meth:`AnswerBook.adapter_clock`); None without echoes."""
-        return self._answers.adapter_clock()
+        return self.loop.book.adapter_clock()
+
+    @property
+    def held_setpoints(self) -> int:
+        """SYNCs of the last run at which some drive held its previous setpoint."""
+        return self.loop.held_setpoints
 
     @property
     def n(self) -> int:
@@ -236,7 +243,7 @@ class DriveCell(SyncMaster):
                 raise
         network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
         spec = self.bus_spec
-        self._health = BusHealth(bus, self._set_fault,
+        self._health = BusHealth(bus, self.inbox.set_fault,
                                  f"the CAN bus ({spec.interface} {spec.channel!r})")
         network.listeners.append(self._health)  # type: ignore[arg-type]
         if self._candump is not None:
@@ -259,11 +266,12 @@ class DriveCell(SyncMaster):
             network.subscribe(0x80 + j.node_id, partial(self._on_emcy_frame, j.node_id))
             self.drives.append(drive)
         self._watchdog = HeartbeatWatchdog(
-            [d.node for d in self.drives], self._set_fault, self.HEARTBEAT_TIMEOUT_S
+            [d.node for d in self.drives], self.inbox.set_fault, self.HEARTBEAT_TIMEOUT_S
         )
+        self.frames.attach(network, self.drives)
         wait_for_boot(self.drives, self._watchdog, self._health, self.bus_spec,
                       self.BOOT_TIMEOUT_S)
-        self._raise_pending()  # bus-off / error-passive seen while booting
+        self.inbox.raise_pending()  # bus-off / error-passive seen while booting
 
     @property
     def t_source(self) -> str:
@@ -288,49 +296,50 @@ class DriveCell(SyncMaster):
                 f"the setpoint guard checks steps of {self.guard.dt:g} s but the cell would "
                 f"run at {period:g} s"
             )
-        check_permitted(self.RT_PRIORITY)
-        check_latency_permitted(self.CPU_LATENCY_US)
+        check_permitted(self.loop.RT_PRIORITY)
+        check_latency_permitted(self.loop.CPU_LATENCY_US)
         self.connect()
         assert self.network is not None and self._watchdog is not None
+        assert self._health is not None
         # the cell's clock: the first drive that can send its latch time sends it (TPDO2)
-        self._latch_drive = latch_drive_of(self.drives)
-        self._latch_clock = LatchClock()
-        extra = 0 if self._latch_drive is None else 1
-        self._answers = AnswerBook(  # nothing left open
-            self.n + extra, self.STAMP_PLAUSIBLE_S, self._stamp_mode,
-            max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period,
-            rank=answer_rank(self.drives, self._latch_drive))
+        latch = latch_drive_of(self.drives)
         self._ramps_done = False
         try:
             commission_drives(
                 self.drives, period, heartbeat_period_ms=self.heartbeat_period_ms,
-                sync_counter=self.sync_counter, latch_drive=self._latch_drive,
+                sync_counter=self.sync_counter, latch_drive=latch,
                 supervision=self.supervision, consumer_subs=self._consumer_subs,
                 keep_warning=self._keep_warning)
+            self._master = master = MasterWatch(
+                self.frames.send, self.supervision, period,
+                heartbeat_watched=bool(self._consumer_subs),
+                rpdo_watched=any(d.writable(0x1400, 5) for d in self.drives))
+            self.frames.rpdos_sent = master.rpdos_sent
+            self.loop.bind(  # a fresh answer book: nothing left open
+                CellParts(self.drives, self.network, self._watchdog, master, self._health,
+                          quick_stop=self.quick_stop_all, finish_ramps=self._let_ramps_finish),
+                period, latch, answer_rank(self.drives, latch),
+                self.ARRIVAL_LATENCY_PERIODS * period)
             for i, d in enumerate(self.drives):  # PRE-OPERATIONAL still: no TPDO yet
                 d.tpdo_listener = partial(self._on_tpdo, i)
-                if i == self._latch_drive:
+                if i == latch:
                     d.latch_listener = self._on_latch
             for d in self.drives:
                 d.node.nmt.state = "OPERATIONAL"
             self._watchdog.arm()
-            with self._lock:
-                self._fault, self._emcy = None, {}
-            self._master = MasterWatch(
-                self._send, self.supervision, period,
-                heartbeat_watched=bool(self._consumer_subs),
-                rpdo_watched=any(d.writable(0x1400, 5) for d in self.drives))
+            self.inbox.clear_faults()
             q0 = np.zeros(self.n)
-            self._targets = []
+            targets = []
             for i, d in enumerate(self.drives):
                 raw, q0[i] = d.hold_position()
-                self._targets.append(raw)
+                targets.append(raw)
+            self.frames.targets = targets
             self._enabled = True
             for d in self.drives:
                 d.enable_operation()
             self.guard.reset(q0)
             self._rate_hz = float(rate_hz)
-            self._raise_pending()
+            self.inbox.raise_pending()
         except BaseException:
             self.quick_stop_all()
             raise
@@ -355,15 +364,38 @@ class DriveCell(SyncMaster):
         """Per drive: ``"current"`` | ``"torque"`` | ``"none"`` (after :meth:`start`)."""
         return tuple(d.layout.torque_source if d.layout else "none" for d in self.drives)
 
-    # ------------------------------------------------------------- notifier side
-    def _set_fault(self, error: DriveError) -> None:
-        with self._lock:
-            if self._fault is None:
-                self._fault = error
-        self._wake.set()
+    # ----------------------------------------------------------------------- run
+    def run(
+        self,
+        setpoints: Callable[[int], np.ndarray],
+        n_cycles: int,
+        on_sample: Callable[[CycleSample], None],
+        rate_hz: float,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> RunSummary:
+        """The SYNC master loop over ``n_cycles`` cycles at ``rate_hz``
+        (:meth:`drivers.cycle.loop.SyncLoop.run`): ``setpoints(k)`` (n,) rad is checked and
+        sent one cycle ahead, ``on_sample`` gets each cycle's :class:`CycleSample`.
 
+        :raises DriveError: not started, or any fault of the run (every drive is
+            quick-stopped first); :class:`ConfigurationError`: another rate than
+            :meth:`start`'s.
+        """
+        if self._rate_hz is None or not self._enabled:
+            raise DriveError("the drive cell is not started (call start() first)")
+        if abs(rate_hz - self._rate_hz) > 1e-9 * self._rate_hz:
+            raise ConfigurationError(
+                f"run() at {rate_hz:g} Hz but the drives were configured for {self._rate_hz:g} Hz"
+            )
+        return self.loop.run(setpoints, n_cycles, on_sample, 1.0 / rate_hz, progress)
+
+    def request_stop(self, reason: str) -> None:
+        """Thread-safe: make :meth:`run` stop at the next cycle with :class:`StopRequested`."""
+        self.inbox.request_stop(reason)
+
+    # ------------------------------------------------------------- notifier side
     def _keep_warning(self, node_id: int, kind: str, text: str, **extra: object) -> None:
-        with self._lock:
+        with self._warnings_lock:
             self.warnings.append({"node_id": node_id, "kind": kind, "text": text,
                                   "time": time.time(), **extra})
 
@@ -386,19 +418,18 @@ class DriveCell(SyncMaster):
             sentence, node_id=node_id, code=frame.code, register=frame.register,
             data=frame.data, explanation=frame.explanation,
         )
-        with self._lock:
-            self._emcy.setdefault(node_id, err)
+        self.inbox.note_emcy(node_id, err)
         if self._enabled:
-            self._set_fault(err)
+            self.inbox.set_fault(err)
 
     def _on_tpdo(self, index: int, values: TpdoValues, stamp: float) -> None:
-        self._answers.offer(index, values, stamp)
+        self.loop.book.offer(index, values, stamp)
 
     def _on_sync_echo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        self._answers.echo(timestamp)  # only this master sends SYNC on this bus
+        self.loop.book.echo(timestamp)  # only this master sends SYNC on this bus
 
     def _on_latch(self, us: int, stamp: float) -> None:
-        self._answers.offer(self.n, us, stamp)  # the book's extra slot after the drives
+        self.loop.book.offer(self.n, us, stamp)  # the book's extra slot after the drives
 
     # ----------------------------------------------------------------- stopping
     def quick_stop_all(self, *, by_rpdo: bool = True, fault: bool = True) -> None:
@@ -412,13 +443,14 @@ class DriveCell(SyncMaster):
         if self.network is None or not self._enabled:
             return
         self._enabled = False
-        rpdo = by_rpdo and all(d.layout is not None for d in self.drives) and self._targets
+        rpdo = (by_rpdo and all(d.layout is not None for d in self.drives)
+                and bool(self.frames.targets))
         quick_stop_drives(self.drives, self._stop_frames if rpdo else None, fault=fault)
 
     def _stop_frames(self) -> None:
         """Quick-stop RPDOs (the last targets kept) and a SYNC that applies them."""
-        self._send_rpdos(Controlword.QUICK_STOP)
-        self._send_sync()
+        self.frames.rpdos(Controlword.QUICK_STOP)
+        self.frames.sync()
 
     def shutdown(self) -> None:
         """Idempotent: quick stop if enabled, disable voltage, NMT pre-operational, close."""
@@ -427,7 +459,7 @@ class DriveCell(SyncMaster):
         self._closed = True
         network = self.network
         try:
-            self._stop_periodic_sync()  # a loop still hung in a hook: no SYNC from the bus
+            self.loop.stop_periodic_sync()  # a loop hung in a hook: no SYNC from the bus
             if network is not None:
                 self.quick_stop_all(fault=False)
                 self._let_ramps_finish()
@@ -451,12 +483,12 @@ class DriveCell(SyncMaster):
         :attr:`QUICK_STOP_TIMEOUT_S`: disabling voltage earlier would cut the ramp."""
         if self._rate_hz is None or self._ramps_done:
             return
-        rpdo = all(d.layout is not None for d in self.drives) and bool(self._targets)
+        rpdo = all(d.layout is not None for d in self.drives) and bool(self.frames.targets)
 
         def pace() -> None:
             if rpdo:
-                self._send_rpdos(Controlword.QUICK_STOP)
-            self._send_sync()
+                self.frames.rpdos(Controlword.QUICK_STOP)
+            self.frames.sync()
             if self._master is not None:
                 self._master.tick()
 

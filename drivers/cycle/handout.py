@@ -1,7 +1,8 @@
-"""Handing one closed SYNC cycle out as a :class:`~drivers.cycle.sample.CycleSample`:
-:class:`HandOut`, shared by both SYNC loops (:class:`drivers.cycle.loop.SyncMaster`, the
-master sending SYNC itself, and :class:`drivers.cycle.echo_loop.EchoLockedLoop`, the loop
-locked to the echo of a SYNC the bus produces).
+"""Handing one closed SYNC cycle out as a :class:`~drivers.cycle.sample.CycleSample`.
+
+:class:`HandOut` is shared by both ways a :class:`~drivers.cycle.loop.SyncLoop` runs: the
+master sending SYNC itself, and locked to the echo of a SYNC the bus produces
+(:mod:`drivers.cycle.echo_loop`).
 
 A hand-out closes the cycle in its :class:`~drivers.cycle.answers.AnswerBook`, assembles the
 sample (latch time unwrapped, bus stamp relative to the first), keeps the per-drive counts

@@ -1,28 +1,34 @@
-"""The SYNC master loop of :class:`drivers.cell.drive_cell.DriveCell`: :class:`SyncMaster`.
+"""The SYNC master loop a :class:`~drivers.cell.drive_cell.DriveCell` owns: :class:`SyncLoop`.
 
-For cycle k: the setpoint is checked by the :class:`~drivers.cycle.guard.SetpointGuard` and written
-to every RPDO (target + controlword 0x0F) one cycle ahead, SYNC goes out at the cycle's slot
-(and with it the master heartbeat, :class:`drivers.cell.supervision.MasterWatch`; with
-``sync_producer = "bus"`` the bus sends the SYNC and the loop follows its echoes instead,
-:mod:`drivers.cycle.echo_loop`, which leaves the bus to canopen's notifier thread), and the TPDOs
-that answer it, filed by :class:`drivers.cycle.answers.AnswerBook`, become one
-:class:`~drivers.cycle.sample.CycleSample` (:func:`drivers.cycle.sample.assemble_sample`),
-handed out as soon as every drive answered; answers sent before the next SYNC still count
-when they arrive a little after it (:attr:`SyncMaster.EARLY_FRACTION`,
-:attr:`SyncMaster.LATE_FRACTION`), both counted from when the SYNC's send returned: a
-send held up (the interpreter lock, a slowed CPU) leaves the SYNC late, and the next one,
-due at once then, must not go out before its answers are in, or they would be on the wire
-after it and be filed to it. Each sample handed out is checked
-(:mod:`drivers.cycle.checks`); any fault ends in a quick stop of every drive
-(:mod:`drivers.cell.stopping`) and the matching :class:`~drivers.errors.DriveError`, after the
-samples received so far were handed out. During the cycles the loop thread itself reads
-the bus whenever it waits (:mod:`drivers.cycle.receive`, :attr:`SyncMaster.RECEIVE_IN_LOOP`):
-no receive thread competes with it for the interpreter lock; canopen's notifier thread
-reads it again for the controlled stop at the end. ``on_sample`` runs in the caller's
-thread.
+For cycle k the setpoint is checked by the :class:`~drivers.cycle.guard.SetpointGuard` and
+written to every RPDO (target + controlword 0x0F) one cycle ahead; the SYNC goes out at the
+cycle's slot, and with it the master heartbeat (:class:`drivers.cell.supervision.MasterWatch`).
 
-:class:`SyncMaster` is a base class of :class:`drivers.cell.drive_cell.DriveCell` and works on its
-state (declared below for the type checker); it is not used on its own.
+The TPDOs that answer SYNC k are filed by the loop's :class:`~drivers.cycle.answers.AnswerBook`
+and become one :class:`~drivers.cycle.sample.CycleSample`, handed out as soon as every drive
+answered (:class:`~drivers.cycle.handout.HandOut`). Answers sent before the next SYNC still
+count when they arrive a little after it (:attr:`SyncLoop.EARLY_FRACTION`,
+:attr:`SyncLoop.LATE_FRACTION`).
+
+Both waits count from when the SYNC's send returned. A send held up (the interpreter lock, a
+slowed CPU) leaves the SYNC late and the next one due at once; that one must not go out before
+the late one's answers are in, or they would be on the wire after it and be filed to it.
+
+Each sample handed out is checked (:mod:`drivers.cycle.checks`). Any fault ends in a quick
+stop of every drive (the cell's, :mod:`drivers.cell.stopping`) and the matching
+:class:`~drivers.errors.DriveError`, after the samples received so far were handed out.
+
+During the cycles the loop thread itself reads the bus whenever it waits
+(:mod:`drivers.cycle.receive`, :attr:`SyncLoop.RECEIVE_IN_LOOP`), so no receive thread competes
+with it for the interpreter lock; canopen's notifier thread reads the bus again for the
+controlled stop. ``on_sample`` runs in the caller's thread. With ``sync_producer = "bus"`` the
+bus sends the SYNC and the loop follows its echoes instead (:mod:`drivers.cycle.echo_loop`).
+
+What is whose: the loop keeps its own state (the answer book, the latch clock, the bus's
+periodic SYNC sender, the run's counts, its settings); the cell keeps the bus, the drives and
+the watchdogs and hands them over once started (:class:`CellParts`, :meth:`SyncLoop.bind`);
+frames go out through the cell's :class:`~drivers.cycle.frames.MasterFrames`, faults from
+other threads come in through its :class:`~drivers.cycle.inbox.FaultInbox`.
 """
 
 from __future__ import annotations
@@ -30,28 +36,24 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, NoReturn
 
-import can
 import numpy as np
 
-from drivers.bus.candump import LoggedNetwork
-from drivers.bus.health import BusHealth
-from drivers.cell.heartbeat import HeartbeatWatchdog
-from drivers.cell.supervision import MasterWatch
 from drivers.cycle.answers import AnswerBook, CycleAnswers, StampMode
 from drivers.cycle.checks import check_clipping, check_sample, drive_faulted
-from drivers.cycle.echo_loop import EchoLockedLoop
+from drivers.cycle.echo_loop import run_echo_locked, stop_sender
+from drivers.cycle.frames import MasterFrames
 from drivers.cycle.guard import SetpointGuard
 from drivers.cycle.handout import HandOut
-from drivers.cycle.producer import SYNC_COB_ID, SyncProducer
+from drivers.cycle.inbox import FaultInbox
+from drivers.cycle.producer import SYNC_COB_ID, PeriodicSync, SyncProducer
 from drivers.cycle.receive import LoopReceiver
 from drivers.cycle.sample import CycleSample, LatchClock, RunSummary
-from drivers.drive.cia402 import Cia402Drive, Controlword
+from drivers.drive.cia402 import Controlword
 from drivers.errors import (
-    BusError,
-    ConfigurationError,
     DriveError,
     DriveFaulted,
     EmergencyReceived,
@@ -62,13 +64,48 @@ from drivers.realtime.cpu_latency import cpu_latency
 from drivers.realtime.interpreter import quiet_windows, realtime_interpreter
 from drivers.realtime.rtprio import fifo_priority
 
-__all__ = ["SYNC_COB_ID", "SyncMaster"]
+if TYPE_CHECKING:
+    from drivers.bus.candump import LoggedNetwork
+    from drivers.bus.health import BusHealth
+    from drivers.cell.heartbeat import HeartbeatWatchdog
+    from drivers.cell.supervision import MasterWatch
+    from drivers.drive.cia402 import Cia402Drive
+
+__all__ = ["SYNC_COB_ID", "CellParts", "SyncLoop"]
 
 log = logging.getLogger(__name__)
 
-class SyncMaster(EchoLockedLoop):
-    """The cycle loop, the frames it sends, and how a run is stopped from outside
-    (:meth:`request_stop`); see the module docstring."""
+
+@dataclass(frozen=True)
+class CellParts:
+    """What the loop uses of its cell once the cell is started (:meth:`SyncLoop.bind`).
+
+    ``quick_stop(by_rpdo=..., fault=...)`` stops every drive and ``finish_ramps()`` paces
+    their stop ramps until done: the cell's stop path, called by the loop at a run's end.
+    """
+
+    drives: Sequence[Cia402Drive]
+    network: LoggedNetwork
+    watchdog: HeartbeatWatchdog
+    master: MasterWatch
+    health: BusHealth
+    quick_stop: Callable[..., None]
+    finish_ramps: Callable[[], None]
+
+
+class SyncLoop:
+    """The cycle loop of one cell (see module docstring). Its settings are class
+    attributes that tests may shrink and a cell may set on its own loop
+    (``cell.loop.RT_PRIORITY = 20``) before it starts.
+
+    :param n: the cell's drive count.
+    :param guard: checks every setpoint before it is written.
+    :param frames: the cell's SYNC and RPDO frames.
+    :param inbox: where faults and stop requests from other threads arrive.
+    :param stamp_mode: what the bus's receive stamps are (:class:`StampMode`).
+    :param sync_producer: who sends the SYNC frames.
+    :param stamp_plausible_s: see :class:`AnswerBook`.
+    """
 
     #: of the period after SYNC: a cycle complete by then is handed out at once, before
     #: the next setpoint is written; one that is not stays open for late answers
@@ -87,102 +124,81 @@ class SyncMaster(EchoLockedLoop):
     #: pauses every thread for tens of ms); see :mod:`drivers.realtime.interpreter`.
     FREEZE_GC: bool = True
     #: SCHED_FIFO priority of the loop and the receive thread while :meth:`run` runs (0:
-    #: unchanged; :mod:`drivers.realtime.rtprio`); checked by :meth:`start` before enabling
+    #: unchanged; :mod:`drivers.realtime.rtprio`); checked by the cell's ``start()``
     RT_PRIORITY: int = 0
     #: the most any CPU may take to wake while :meth:`run` runs (us; None: no request;
-    #: :mod:`drivers.realtime.cpu_latency`); checked by :meth:`start` before enabling
+    #: :mod:`drivers.realtime.cpu_latency`); checked by the cell's ``start()``
     CPU_LATENCY_US: int | None = None
     #: the loop thread reads the bus itself during the cycles instead of canopen's notifier
-    #: thread (:mod:`drivers.cycle.receive`: no interpreter-lock hand-offs on every frame sent).
+    #: thread (:mod:`drivers.cycle.receive`: no interpreter-lock hand-offs on every frame).
     #: Not on a bus whose stamps are arrival times (slcan): there a frame's stamp is when it
     #: was read, and only a thread that always waits on the bus reads it on arrival
     RECEIVE_IN_LOOP: bool = True
+    #: bus-produced SYNC (:mod:`drivers.cycle.echo_loop`): periods without a SYNC echo
+    #: before the run stops with :class:`BusError` (the sender died or the echo is lost)
+    ECHO_TIMEOUT_PERIODS: float = 20.0
+    #: bus-produced SYNC: SYNCs a written setpoint may stay off the wire (its RPDO echoes
+    #: missing) before the run stops with :class:`BusError`
+    MAX_UNECHOED_SETPOINT_SYNCS: int = 10
+    #: bus-produced SYNC: of the period, a SYNC echoed sooner than this after the one before
+    #: (a thread-based sender catching up) makes answers that could belong to either ambiguous
+    CLOSE_SYNC_FRACTION: float = 0.5
 
-    if TYPE_CHECKING:  # DriveCell's state and methods the loop works with
-        drives: list[Cia402Drive]
-        guard: SetpointGuard
-        network: LoggedNetwork | None
-        sync_counter: int
-        sync_producer: SyncProducer
-        master_stall: Callable[[int], float] | None
-        _answers: AnswerBook
-        _stamp_mode: StampMode
-        _watchdog: HeartbeatWatchdog | None
-        _master: MasterWatch | None
-        _health: BusHealth | None
-        _latch_drive: int | None
-        _latch_clock: LatchClock
-        _lock: threading.Lock
-        _wake: threading.Event
-        _fault: DriveError | None
-        _stop_reason: str | None
-        _emcy: dict[int, EmergencyReceived]
-        _rate_hz: float | None
-        _enabled: bool
-        _targets: list[int]
-        _sync_value: int
+    def __init__(self, n: int, guard: SetpointGuard, frames: MasterFrames, inbox: FaultInbox,
+                 *, stamp_mode: StampMode, sync_producer: SyncProducer,
+                 stamp_plausible_s: float) -> None:
+        self.n = n
+        self.guard = guard
+        self.frames = frames
+        self.inbox = inbox
+        self.stamp_mode = stamp_mode
+        self.sync_producer = sync_producer
+        self.stamp_plausible_s = stamp_plausible_s
+        #: where the answers of the current cycles are filed (the cell's TPDO and SYNC-echo
+        #: handlers file into it; the echo-locked run puts an EchoBook here)
+        self.book = AnswerBook(n, stamp_plausible_s, stamp_mode)
+        self.latch_drive: int | None = None  #: index of the drive that sends 0x1013
+        self.latch_clock = LatchClock()  #: its latch time, unwrapped
+        #: master-stall fault (tests, ``--inject master_stall``): seconds the loop sleeps
+        #: before cycle k (0-based), or None for none
+        self.master_stall: Callable[[int], float] | None = None
+        #: the bus's periodic SYNC sender of an echo-locked run, or None
+        self.periodic: PeriodicSync | None = None
+        #: SYNCs of the current / last run at which some drive held its previous setpoint
+        self.held_setpoints = 0
+        self._parts: CellParts | None = None
 
-        @property
-        def n(self) -> int: ...
+    def bind(self, parts: CellParts, period: float, latch_drive: int | None,
+             rank: list[int] | None, max_latency_s: float) -> None:
+        """A started cell's parts, and a fresh answer book for a cell that runs at
+        ``period`` s (``latch_drive``'s 0x1013 fills the book's slot after the drives;
+        ``rank`` and ``max_latency_s`` as :class:`AnswerBook` takes them)."""
+        self._parts = parts
+        self.latch_drive = latch_drive
+        self.latch_clock = LatchClock()
+        extra = 0 if latch_drive is None else 1
+        self.book = AnswerBook(self.n + extra, self.stamp_plausible_s, self.stamp_mode,
+                               max_latency_s=max_latency_s, rank=rank)
 
-        def quick_stop_all(self, *, by_rpdo: bool = True, fault: bool = True) -> None: ...
+    @property
+    def parts(self) -> CellParts:
+        """The bound cell's parts (:meth:`bind`)."""
+        if self._parts is None:
+            raise DriveError("the drive cell is not started (call start() first)")
+        return self._parts
 
-        def _let_ramps_finish(self) -> None: ...
-
-    # -------------------------------------------------------------------- sending
-    def _send(self, can_id: int, data: bytes) -> None:
-        assert self.network is not None
-        try:
-            self.network.send_message(can_id, data)
-        except (can.CanError, OSError) as exc:
-            raise BusError(f"cannot send frame 0x{can_id:03X} on the CAN bus: {exc}") from exc
-
-    def _send_sync(self) -> None:
-        if self.sync_counter:
-            self._sync_value = self._sync_value % self.sync_counter + 1
-            self._send(SYNC_COB_ID, bytes([self._sync_value]))
-        else:
-            self._send(SYNC_COB_ID, b"")
-
-    def _send_rpdos(self, controlword: int) -> None:
-        for d, target in zip(self.drives, self._targets, strict=True):
-            assert d.layout is not None
-            self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword))
-        if self._master is not None:
-            self._master.rpdos_sent()
-
-    # ---------------------------------------------------------------------- cycle
-    def request_stop(self, reason: str) -> None:
-        """Thread-safe: make :meth:`run` stop at the next cycle with :class:`StopRequested`."""
-        with self._lock:
-            if self._stop_reason is None:
-                self._stop_reason = reason
-        self._wake.set()
-
-    def _raise_pending(self) -> None:
-        with self._lock:
-            fault, reason = self._fault, self._stop_reason
-        if fault is not None:
-            raise fault
-        if reason is not None:
-            raise StopRequested(f"stop requested: {reason}")
-
-    def _pending(self) -> bool:
-        """A fault or a stop request came in (from any thread)."""
-        with self._lock:
-            return self._fault is not None or self._stop_reason is not None
-
-    def _stop_if_pending(self, flush: Callable[[float], None]) -> None:
+    # ------------------------------------------------------------- the loop's steps
+    def stop_if_pending(self, flush: Callable[[float], None]) -> None:
         """A fault or stop came in (from any thread): first the open cycles are handed out
         (``flush(0.0)``: their checks may find the fault in the status words and raise it
         more precisely), then it is raised."""
-        if self._pending():
+        if self.inbox.pending():
             flush(0.0)
-            self._raise_pending()
+            self.inbox.raise_pending()
 
     @staticmethod
-    def _keep_open_cycles(exc: BaseException, hand_out: HandOut,
-                          flush: Callable[[float], None], until: float) -> None:
+    def keep_open_cycles(exc: BaseException, hand_out: HandOut,
+                         flush: Callable[[float], None], until: float) -> None:
         """Ctrl-C or a stop outside the hand-out ended a loop: the open cycles' answers are
         kept too (``flush(until)``); a failure there is logged, ``exc`` stays the cause."""
         if isinstance(exc, KeyboardInterrupt | StopRequested) and not hand_out.active:
@@ -191,14 +207,14 @@ class SyncMaster(EchoLockedLoop):
             except Exception as late_exc:  # stopping anyway: the first cause is raised
                 log.error("the last cycle could not be handed out: %s", late_exc)
 
-    def _stop_all_and_raise(self, exc: BaseException) -> NoReturn:
+    def stop_all_and_raise(self, exc: BaseException) -> NoReturn:
         """The end of every run that did not complete: every drive quick-stopped, then
         ``exc`` raised (Ctrl-C as :class:`StopRequested`). A refused setpoint never reached
         the bus: the stop then goes by SDO, not by the RPDO stream."""
         if isinstance(exc, KeyboardInterrupt):
-            self.quick_stop_all()
+            self.parts.quick_stop()
             raise StopRequested("stopped by Ctrl-C") from exc
-        self.quick_stop_all(by_rpdo=not isinstance(exc, UnsafeSetpoint))
+        self.parts.quick_stop(by_rpdo=not isinstance(exc, UnsafeSetpoint))
         if isinstance(exc, EmergencyReceived):
             fault = self._fault_behind(exc)
             if fault is not None:
@@ -210,11 +226,10 @@ class SyncMaster(EchoLockedLoop):
 
         A drive that faults sends its EMCY first and shows FAULT in the statusword of the
         next TPDO; which of the two ends the run would otherwise depend on how the frames
-        fell on the cycles (both are handled the moment they are filed). So the drive's
-        statusword is read once by SDO, after every drive was told to stop: a drive in
-        FAULT makes the run end as :class:`DriveFaulted` naming the EMCY, as when the
-        TPDO came first."""
-        drive = next((d for d in self.drives if d.node_id == emcy.node_id), None)
+        fell on the cycles. So the drive's statusword is read once by SDO, after every drive
+        was told to stop: a drive in FAULT makes the run end as :class:`DriveFaulted` naming
+        the EMCY, as when the TPDO came first."""
+        drive = next((d for d in self.parts.drives if d.node_id == emcy.node_id), None)
         if drive is None:
             return None
         try:
@@ -225,67 +240,82 @@ class SyncMaster(EchoLockedLoop):
             return None
         return drive_faulted(drive, statusword, emcy)
 
+    def check_alive(self) -> None:
+        """:raises MasterStalled: see :meth:`drivers.cell.supervision.MasterWatch.check`."""
+        self.parts.master.check()
+
+    def command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
+        """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
+        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad.
+
+        :raises MasterStalled: see :meth:`check_alive`.
+        """
+        self.check_alive()
+        q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
+        self.guard.check(q_cmd)
+        self.frames.targets = [d.encoder.target_raw(float(q))
+                               for d, q in zip(self.parts.drives, q_cmd, strict=True)]
+        self.frames.rpdos(Controlword.ENABLE_OPERATION)
+        return q_cmd
+
+    def check_handed_out(self, sample: CycleSample, prev_cmd: np.ndarray | None,
+                         missing: np.ndarray, clipping: np.ndarray) -> None:
+        """Every check of a sample just handed out (:data:`drivers.cycle.handout.SampleCheck`):
+        the master alive, the drives' heartbeats, :func:`drivers.cycle.checks.check_sample`,
+        clipping."""
+        p = self.parts
+        self.check_alive()  # a hook that blocked past the drives' patience ends it
+        p.watchdog.check()
+        check_sample(p.drives, sample, prev_cmd, missing, max_missing=self.MAX_MISSING_CYCLES,
+                     emcy_of=self.inbox.emcy_of, raise_pending=self.inbox.raise_pending)
+        check_clipping(p.drives, clipping, self.MAX_CLIPPED_CYCLES)
+
+    def hand_out(self, on_sample: Callable[[CycleSample], None], prev_cmd: np.ndarray | None,
+                 progress: Callable[[int, int], None] | None, n_cycles: int) -> HandOut:
+        """The run's :class:`HandOut`, checking each sample with :meth:`check_handed_out`."""
+        return HandOut(self.book, self.parts.drives, self.latch_drive, self.latch_clock,
+                       on_sample, self.check_handed_out, prev_cmd, progress, n_cycles)
+
+    def stop_periodic_sync(self) -> None:
+        """Idempotent, any thread: no SYNC from the bus's sender once this returns; the
+        master's own SYNC counter goes on from the last value the sender used."""
+        stop_sender(self)
+
+    # ---------------------------------------------------------------------- the run
     def run(
         self,
         setpoints: Callable[[int], np.ndarray],
         n_cycles: int,
         on_sample: Callable[[CycleSample], None],
-        rate_hz: float,
+        period: float,
         progress: Callable[[int, int], None] | None = None,
     ) -> RunSummary:
-        """The SYNC master loop over ``n_cycles`` cycles (see module docstring).
+        """The SYNC master loop over ``n_cycles`` cycles of ``period`` s (module docstring).
 
         :raises UnsafeSetpoint: the guard refused ``setpoints(k)`` (it was not sent).
         :raises DriveError: heartbeat lost, EMCY, FAULT, following error, bus error;
-            :class:`StopRequested` on Ctrl-C or :meth:`request_stop`. Every drive is
+            :class:`StopRequested` on Ctrl-C or a stop request. Every drive is
             quick-stopped first.
 
         While it runs, the process's garbage collector is frozen and disabled and the GIL
         switch interval is :attr:`SWITCH_INTERVAL_S` (:attr:`FREEZE_GC`,
         :mod:`drivers.realtime.interpreter`), the threads are under SCHED_FIFO
-        (:attr:`RT_PRIORITY`) and
-        the CPUs kept awake (:attr:`CPU_LATENCY_US`); all is restored when it returns or
-        raises.
+        (:attr:`RT_PRIORITY`) and the CPUs kept awake (:attr:`CPU_LATENCY_US`); all is
+        restored when it returns or raises.
         """
-        if self._rate_hz is None or not self._enabled:
-            raise DriveError("the drive cell is not started (call start() first)")
-        if abs(rate_hz - self._rate_hz) > 1e-9 * self._rate_hz:
-            raise ConfigurationError(
-                f"run() at {rate_hz:g} Hz but the drives were configured for {self._rate_hz:g} Hz"
-            )
-        period = 1.0 / rate_hz
         with realtime_interpreter(self.SWITCH_INTERVAL_S, self.FREEZE_GC), \
                 cpu_latency(self.CPU_LATENCY_US), \
                 fifo_priority(self.RT_PRIORITY, self._receive_threads()):
-            if self.sync_producer == SyncProducer.BUS:  # drivers.cycle.echo_loop
-                return self._echo_loop(setpoints, n_cycles, on_sample, period, progress)
+            if self.sync_producer == SyncProducer.BUS:
+                return run_echo_locked(self, setpoints, n_cycles, on_sample, period, progress)
             # its waits for the next slot: drivers.realtime.interpreter
             with quiet_windows.offers():
                 return self._loop(setpoints, n_cycles, on_sample, period, progress)
 
     def _receive_threads(self) -> list[threading.Thread]:
-        notifier = getattr(self.network, "notifier", None)
+        notifier = getattr(self.parts.network, "notifier", None)
         readers = getattr(notifier, "_readers", [])  # python-can keeps them there
         return [t for t in readers if isinstance(t, threading.Thread)]
-
-    def _check_alive(self) -> None:
-        """:raises MasterStalled: see :meth:`drivers.cell.supervision.MasterWatch.check`."""
-        if self._master is not None:
-            self._master.check()
-
-    def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
-        """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
-        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad.
-
-        :raises MasterStalled: see :meth:`_check_alive`.
-        """
-        self._check_alive()
-        q_cmd = np.array(setpoints(k), dtype=np.float64, ndmin=1)
-        self.guard.check(q_cmd)
-        self._targets = [d.encoder.target_raw(float(q))
-                         for d, q in zip(self.drives, q_cmd, strict=True)]
-        self._send_rpdos(Controlword.ENABLE_OPERATION)
-        return q_cmd
 
     def _loop(
         self,
@@ -304,15 +334,16 @@ class SyncMaster(EchoLockedLoop):
         # machine so costs no row, and the master holds no lock or GIL meanwhile. Both
         # waits count from when the SYNC's send returned: after a send held up, the next
         # SYNC is due at once, and must not go out into the answers to this one.
-        assert self._watchdog is not None
-        book = self._answers
+        p = self.parts
+        book = self.book
+        wake = self.inbox.wake
         jitter: list[float] = []
         skips: list[int] = []
         lost = 0
         next_t = time.perf_counter() + period
         stall = self.master_stall
-        rx = (LoopReceiver(self.network, self._wake)
-              if self.RECEIVE_IN_LOOP and self._stamp_mode != StampMode.ARRIVAL else None)
+        rx = (LoopReceiver(p.network, wake)
+              if self.RECEIVE_IN_LOOP and self.stamp_mode != StampMode.ARRIVAL else None)
 
         def wait_until(until: float) -> None:
             """Until the next slot (or a stop / fault from another thread); the wait is
@@ -323,7 +354,7 @@ class SyncMaster(EchoLockedLoop):
                 if rx is not None and rx.active:
                     rx.wait(until)
                 else:
-                    self._wake.wait(max(0.0, until - time.perf_counter()))
+                    wake.wait(max(0.0, until - time.perf_counter()))
             finally:
                 quiet_windows.close()
 
@@ -333,8 +364,7 @@ class SyncMaster(EchoLockedLoop):
                 return rx.wait(until, lambda: c.complete)
             return book.wait(c, until - time.perf_counter())
 
-        hand_out = HandOut(book, self.drives, self._latch_drive, self._latch_clock, on_sample,
-                           self._check_handed_out, self.guard.last, progress, n_cycles)
+        hand_out = self.hand_out(on_sample, self.guard.last, progress, n_cycles)
 
         def flush(until: float) -> None:
             """Hand out every open cycle, waiting for its answers until ``until``."""
@@ -345,8 +375,8 @@ class SyncMaster(EchoLockedLoop):
         try:
             if rx is not None:
                 rx.__enter__()
-            self._stop_if_pending(flush)
-            q_next: np.ndarray | None = self._command(setpoints, 0) if n_cycles > 0 else None
+            self.stop_if_pending(flush)
+            q_next: np.ndarray | None = self.command(setpoints, 0) if n_cycles > 0 else None
             next_t = time.perf_counter() + period
             for k in range(n_cycles):
                 if stall is not None and (pause := stall(k)) > 0:
@@ -359,13 +389,13 @@ class SyncMaster(EchoLockedLoop):
                     lost += skipped
                     skips.append(k)
                     next_t += skipped * period
-                self._stop_if_pending(flush)
+                self.stop_if_pending(flush)
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
-                self._send_sync()
+                self.frames.sync()
                 t_sent = time.perf_counter()
-                self._master.tick(t_sync)  # type: ignore[union-attr]
-                self._health.poll(t_sync)  # type: ignore[union-attr]
+                p.master.tick(t_sync)
+                p.health.poll(t_sync)
                 jitter.append(t_sync - next_t)
                 if k == 0:
                     hand_out.t_first = t_sync
@@ -379,38 +409,21 @@ class SyncMaster(EchoLockedLoop):
                     hand_out(cycle)
                 next_t += period
                 if k + 1 < n_cycles:
-                    q_next = self._command(setpoints, k + 1)
+                    q_next = self.command(setpoints, k + 1)
             # the last cycle: as if a next SYNC had gone out at its slot
             flush(next_t + self.LATE_FRACTION * period)
             if rx is not None:
                 rx.resume()  # the controlled stop waits on statuswords and SDO answers
             # the loop ends, and with it the master heartbeat: stop the drives now, in order,
             # before their consumer heartbeat runs out
-            self.quick_stop_all(fault=False)
-            self._let_ramps_finish()
+            p.quick_stop(fault=False)
+            p.finish_ramps()
         except BaseException as exc:
-            self._keep_open_cycles(exc, hand_out, flush, next_t)
+            self.keep_open_cycles(exc, hand_out, flush, next_t)
             if rx is not None:
                 rx.resume()
             book.close_all()
-            self._stop_all_and_raise(exc)
+            self.stop_all_and_raise(exc)
         j = np.asarray(jitter) if jitter else np.zeros(1)
         return RunSummary(hand_out.done, lost, hand_out.invalid, float(j.mean()),
                           float(j.std()), float(np.abs(j).max()), tuple(skips))
-
-    def _check_handed_out(self, sample: CycleSample, prev_cmd: np.ndarray | None,
-                          missing: np.ndarray, clipping: np.ndarray) -> None:
-        """Every check of a sample just handed out (:data:`drivers.cycle.handout.SampleCheck`)."""
-        self._check_alive()  # a hook that blocked past the drives' patience ends it
-        self._watchdog.check()  # type: ignore[union-attr]
-        self._check(sample, prev_cmd, missing)
-        check_clipping(self.drives, clipping, self.MAX_CLIPPED_CYCLES)
-
-    def _check(self, s: CycleSample, prev_cmd: np.ndarray | None, missing: np.ndarray) -> None:
-        """After a sample was handed out: :func:`drivers.cycle.checks.check_sample`."""
-        check_sample(self.drives, s, prev_cmd, missing, max_missing=self.MAX_MISSING_CYCLES,
-                     emcy_of=self._emcy_of, raise_pending=self._raise_pending)
-
-    def _emcy_of(self, node_id: int) -> EmergencyReceived | None:
-        with self._lock:
-            return self._emcy.get(node_id)

@@ -2,7 +2,7 @@
 sender of them, :class:`PeriodicSync`.
 
 ``LOOP`` (the default): the master's Python loop sends each SYNC at its slot
-(:class:`drivers.cycle.loop.SyncMaster`). ``BUS``: the SYNC comes from python-can's
+(:class:`drivers.cycle.loop.SyncLoop`). ``BUS``: the SYNC comes from python-can's
 :meth:`can.BusABC.send_periodic` (on SocketCAN the kernel's broadcast manager, free of the
 GIL and of the loop's scheduling; elsewhere python-can's ``ThreadBasedCyclicSendTask``),
 and the loop is locked to each SYNC's echo (:mod:`drivers.cycle.echo_loop`), so the bus

@@ -1,6 +1,6 @@
 """The SYNC loop's own receiver: while a run's cycles go out, the loop thread reads the bus.
 
-Outside :meth:`drivers.cycle.loop.SyncMaster.run`, python-can's :class:`can.Notifier` thread
+Outside :meth:`drivers.cycle.loop.SyncLoop.run`, python-can's :class:`can.Notifier` thread
 reads the bus and hands each frame to the canopen network's listeners. During the cycles
 that thread and the loop thread would share the interpreter lock, and the lock knows no
 priorities: every frame the loop sends (each RPDO, the SYNC) releases it for the system

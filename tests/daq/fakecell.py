@@ -5,6 +5,7 @@ cell is tested in test_record_sim.py."""
 from __future__ import annotations
 
 import threading
+import types
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,8 @@ class FakeCell:
         self.sent: list[np.ndarray] = []
         self.on_run = on_run
         self.started = False
+        #: the settings the recorder sets on a real cell's SYNC loop
+        self.loop = types.SimpleNamespace(RT_PRIORITY=0, CPU_LATENCY_US=None, master_stall=None)
 
     def __enter__(self) -> FakeCell:
         return self

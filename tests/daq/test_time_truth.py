@@ -129,7 +129,7 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
         cell_dir: Path, tmp_path: Path) -> None:
     """Max torque 0x6072 = 30 % of rated: joint 2 holding the arm against gravity needs
     about 43 %, so the drive limits its torque and the current reading sits at the limit."""
-    from drivers.cell.drive_cell import DriveCell
+    from drivers.cycle.loop import SyncLoop
 
     eds = cell_dir / "gsk_150sjtrg.eds"
     text = eds.read_text()
@@ -145,8 +145,8 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
     assert res.stop_reason == "drive_error", res.stop_detail
     assert "clipping limit" in res.stop_detail and "joint2" in res.stop_detail
     frame = pq.read_table(out).to_pandas()
-    assert len(frame) <= DriveCell.MAX_CLIPPED_CYCLES + 5  # refused within the stretch
-    assert frame["clipped"].sum() >= DriveCell.MAX_CLIPPED_CYCLES
+    assert len(frame) <= SyncLoop.MAX_CLIPPED_CYCLES + 5  # refused within the stretch
+    assert frame["clipped"].sum() >= SyncLoop.MAX_CLIPPED_CYCLES
     assert np.allclose(np.abs(frame["cur2"][frame["clipped"]]), 0.301 * 7.5, atol=0.01)
     meta = json.loads(pq.read_schema(out).metadata[b"dynid"])
     assert meta["timing"]["clipped_rows"] == int(frame["clipped"].sum())

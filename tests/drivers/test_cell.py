@@ -236,13 +236,13 @@ def test_answers_processed_after_the_early_wait_still_count_for_their_cycle(env,
     sim.physics.step = slow_step
     handed: list[tuple[int, float]] = []
     syncs: list[float] = []
-    send_sync = cell._send_sync
+    send_sync = cell.frames.sync
 
     def stamped_sync():
         syncs.append(time.perf_counter())
         send_sync()
 
-    cell._send_sync = stamped_sync
+    cell.frames.sync = stamped_sync
     summary = cell.run(wave, 20, lambda s: handed.append((s.cycle, time.perf_counter())), RATE)
     assert [k for k, _ in handed] == list(range(20))
     assert summary.invalid_rows == 0 and summary.lost_cycles <= 1
@@ -257,7 +257,7 @@ def test_a_sync_whose_send_was_held_up_is_not_followed_by_the_next_before_its_an
     wire after SYNC 6, be filed to cycle 6, and leave row 5 without them."""
     cell, sniffer, _ = env()
     cell.start(RATE)
-    send_sync = cell._send_sync
+    send_sync = cell.frames.sync
     sent = 0
 
     def held_up_sync():
@@ -267,7 +267,7 @@ def test_a_sync_whose_send_was_held_up_is_not_followed_by_the_next_before_its_an
             time.sleep(1.6 / RATE)
         send_sync()
 
-    cell._send_sync = held_up_sync
+    cell.frames.sync = held_up_sync
     samples: list[CycleSample] = []
     cell.run(wave, 10, samples.append, RATE)
     assert [s.cycle for s in samples] == list(range(10))
@@ -287,13 +287,13 @@ def test_the_loop_offers_its_waits_for_the_next_slot_to_background_threads(env):
     cell, _, _ = env()
     cell.start(RATE)
     syncs: list[float] = []
-    send_sync = cell._send_sync
+    send_sync = cell.frames.sync
 
     def stamped_sync():
         send_sync()
         syncs.append(time.perf_counter())
 
-    cell._send_sync = stamped_sync
+    cell.frames.sync = stamped_sync
     woken: list[float] = []
     done = threading.Event()
 
@@ -324,12 +324,12 @@ def test_run_freezes_gc_and_shortens_switch_interval_then_restores(env):
     cell, _, _ = env()
     cell.start(RATE)
     before = sys.getswitchinterval()
-    assert gc.isenabled() and before != cell.SWITCH_INTERVAL_S
+    assert gc.isenabled() and before != cell.loop.SWITCH_INTERVAL_S
     seen: list[tuple[bool, float, int]] = []
     cell.run(wave, 5, lambda s: seen.append((gc.isenabled(), sys.getswitchinterval(),
                                              gc.get_freeze_count())), RATE)
     assert len(seen) == 5
-    assert all(not on and sw == pytest.approx(cell.SWITCH_INTERVAL_S) and frozen > 0
+    assert all(not on and sw == pytest.approx(cell.loop.SWITCH_INTERVAL_S) and frozen > 0
                for on, sw, frozen in seen)
     assert gc.isenabled() and gc.get_freeze_count() == 0
     assert sys.getswitchinterval() == before

@@ -84,7 +84,7 @@ def test_cell_passes_its_plausibility_window_to_the_book(monkeypatch) -> None:
     guard = SetpointGuard(-np.ones(N), np.ones(N), np.ones(N), np.ones(N), 0.005)
     cell = DriveCell(BusSpec("virtual", "attribution"), [joint(1), joint(2)], GSK_EDS,
                      guard=guard)
-    c, _ = cell._answers.open(3, wall=1000.0)
+    c, _ = cell.loop.book.open(3, wall=1000.0)
     cell._on_tpdo(0, FRESH, 999.0)  # 1 s off: a foreign clock under a 0.5 s window
     cell._on_tpdo(1, FRESH, 999.99)  # 10 ms before the SYNC: an older answer, dropped
     assert c.got == [FRESH, None]

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from drivers.cell.drive_cell import DriveCell
+from drivers.cycle.loop import SyncLoop
 from drivers.errors import ConfigurationError
 from drivers.realtime import cpu_latency
 from drivers.spec import BusSpec
@@ -80,7 +81,7 @@ def test_missing_device_and_negative_value_are_refused(tmp_path, monkeypatch):
 
 def test_start_refuses_before_enabling(channel, tmp_path, monkeypatch):
     monkeypatch.setattr(cpu_latency, "DEVICE", tmp_path / "absent")
-    monkeypatch.setattr(DriveCell, "CPU_LATENCY_US", 0)
+    monkeypatch.setattr(SyncLoop, "CPU_LATENCY_US", 0)
     bus = BusSpec("virtual", channel)
     with sim_cell.SimCell(bus, joints(), GSK_EDS) as sim, \
             DriveCell(bus, joints(), GSK_EDS, guard=guard()) as cell:
@@ -90,7 +91,7 @@ def test_start_refuses_before_enabling(channel, tmp_path, monkeypatch):
 
 
 def test_run_holds_the_request_while_cycles_go_out(channel, device, monkeypatch):
-    monkeypatch.setattr(DriveCell, "CPU_LATENCY_US", 0)
+    monkeypatch.setattr(SyncLoop, "CPU_LATENCY_US", 0)
     bus = BusSpec("virtual", channel)
     held: list[int] = []
     with sim_cell.SimCell(bus, joints(), GSK_EDS), \

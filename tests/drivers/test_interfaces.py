@@ -260,7 +260,7 @@ def test_virtual_bus_internals_the_lean_bus_relies_on_are_still_there():
 
 
 def test_notifier_reader_threads_the_cell_raises_to_fifo_are_still_where_it_looks():
-    """DriveCell._receive_threads (and bench/daq_bench.py) find python-can's receive
+    """SyncLoop._receive_threads (and bench/daq_bench.py) find python-can's receive
     threads in ``Notifier._readers``: no public way exists; this fails loudly (instead of
     the SYNC loop silently running without SCHED_FIFO receivers) when they move."""
     import threading

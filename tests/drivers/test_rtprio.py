@@ -9,6 +9,7 @@ import threading
 import pytest
 
 from drivers.cell.drive_cell import DriveCell
+from drivers.cycle.loop import SyncLoop
 from drivers.errors import ConfigurationError
 from drivers.realtime import rtprio
 from drivers.spec import BusSpec
@@ -52,7 +53,7 @@ def test_not_permitted_is_one_sentence(monkeypatch):
 
 def test_start_refuses_before_enabling(channel, monkeypatch):
     FakeScheduler(permitted=False).install(monkeypatch)
-    monkeypatch.setattr(DriveCell, "RT_PRIORITY", 40)
+    monkeypatch.setattr(SyncLoop, "RT_PRIORITY", 40)
     bus = BusSpec("virtual", channel)
     with sim_cell.SimCell(bus, joints(), GSK_EDS) as sim, \
             DriveCell(bus, joints(), GSK_EDS, guard=guard()) as cell:
@@ -64,13 +65,13 @@ def test_start_refuses_before_enabling(channel, monkeypatch):
 def test_loop_and_receive_thread_run_fifo_and_are_restored(channel, monkeypatch):
     fake = FakeScheduler(permitted=True)
     fake.install(monkeypatch)
-    monkeypatch.setattr(DriveCell, "RT_PRIORITY", 30)
+    monkeypatch.setattr(SyncLoop, "RT_PRIORITY", 30)
     bus = BusSpec("virtual", channel)
     seen = {}
     with sim_cell.SimCell(bus, joints(), GSK_EDS), \
             DriveCell(bus, joints(), GSK_EDS, guard=guard()) as cell:
         cell.start(RATE)
-        receivers = [t.native_id for t in cell._receive_threads()]
+        receivers = [t.native_id for t in cell.loop._receive_threads()]
 
         def on_sample(s):
             seen.setdefault("loop", fake.policy.get(threading.get_native_id()))

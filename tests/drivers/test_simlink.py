@@ -116,7 +116,7 @@ def test_run_summary_says_where_the_loop_skipped_slots(channel):
     bus = BusSpec("virtual", channel)
     with sim_cell.SimCell(bus, joints(), GSK_EDS), \
             DriveCell(bus, joints(), GSK_EDS, guard=guard()) as cell:
-        cell.master_stall = lambda k: 2.5 / RATE if k in (10, 30) else 0.0
+        cell.loop.master_stall = lambda k: 2.5 / RATE if k in (10, 30) else 0.0
         cell.start(RATE)
         summary = cell.run(wave, 40, lambda s: None, RATE)
     assert {10, 30} <= set(summary.skipped_before)

@@ -185,7 +185,7 @@ def test_master_stall_holds_the_setpoint_and_never_jumps(env):
     """A 200 ms stall (10 SYNC periods; the drives tolerate 1 s): the SYNCs go on, the rows
     meanwhile carry the held setpoint, and the trajectory resumes where it was."""
     cell, sniffer, _ = env(supervision=SupervisionSpec(consumer_time_ms=1000))
-    cell.master_stall = sim_faults.MasterStall.parse("master_stall:at=15:every=0:ms=200")
+    cell.loop.master_stall = sim_faults.MasterStall.parse("master_stall:at=15:every=0:ms=200")
     cell.start(RATE)
     samples: list[CycleSample] = []
     summary = cell.run(wave, 40, samples.append, RATE)  # no UnsafeSetpoint, no FollowingError
