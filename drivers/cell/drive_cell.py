@@ -56,7 +56,8 @@ from drivers.cycle.answers import StampMode
 from drivers.cycle.frames import MasterFrames
 from drivers.cycle.guard import SetpointGuard
 from drivers.cycle.inbox import FaultInbox
-from drivers.cycle.loop import SYNC_COB_ID, CellParts, SyncLoop
+from drivers.cycle.loop import SYNC_COB_ID, SyncLoop
+from drivers.cycle.parts import CellParts
 from drivers.cycle.producer import SyncProducer, check_echo
 from drivers.cycle.sample import CycleSample, RunSummary
 from drivers.drive.cia402 import Cia402Drive, Controlword

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from functools import partial
 from typing import TYPE_CHECKING, Any, NoReturn, Protocol
 
@@ -48,29 +48,11 @@ from drivers.cycle.sample import CycleSample, RunSummary
 from drivers.errors import BusError
 
 if TYPE_CHECKING:
-    from drivers.bus.candump import LoggedNetwork
-    from drivers.bus.health import BusHealth
-    from drivers.cell.supervision import MasterWatch
-    from drivers.drive.cia402 import Cia402Drive
+    from drivers.cycle.parts import CellParts
 
 __all__ = ["EchoLoopHost", "run_echo_locked", "stop_sender"]
 
 log = logging.getLogger(__name__)
-
-
-class _Parts(Protocol):
-    @property
-    def drives(self) -> Sequence[Cia402Drive]: ...
-    @property
-    def network(self) -> LoggedNetwork: ...
-    @property
-    def master(self) -> MasterWatch: ...
-    @property
-    def health(self) -> BusHealth: ...
-    @property
-    def quick_stop(self) -> Callable[..., None]: ...
-    @property
-    def finish_ramps(self) -> Callable[[], None]: ...
 
 
 class EchoLoopHost(Protocol):
@@ -91,7 +73,7 @@ class EchoLoopHost(Protocol):
     CLOSE_SYNC_FRACTION: float
 
     @property
-    def parts(self) -> _Parts: ...
+    def parts(self) -> CellParts: ...
 
     def stop_if_pending(self, flush: Callable[[float], None]) -> None: ...
 

@@ -36,9 +36,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, NoReturn
+from collections.abc import Callable
+from typing import NoReturn
 
 import numpy as np
 
@@ -49,6 +48,7 @@ from drivers.cycle.frames import MasterFrames
 from drivers.cycle.guard import SetpointGuard
 from drivers.cycle.handout import HandOut
 from drivers.cycle.inbox import FaultInbox
+from drivers.cycle.parts import CellParts
 from drivers.cycle.producer import SYNC_COB_ID, PeriodicSync, SyncProducer
 from drivers.cycle.receive import LoopReceiver
 from drivers.cycle.sample import CycleSample, LatchClock, RunSummary
@@ -64,33 +64,9 @@ from drivers.realtime.cpu_latency import cpu_latency
 from drivers.realtime.interpreter import quiet_windows, realtime_interpreter
 from drivers.realtime.rtprio import fifo_priority
 
-if TYPE_CHECKING:
-    from drivers.bus.candump import LoggedNetwork
-    from drivers.bus.health import BusHealth
-    from drivers.cell.heartbeat import HeartbeatWatchdog
-    from drivers.cell.supervision import MasterWatch
-    from drivers.drive.cia402 import Cia402Drive
-
 __all__ = ["SYNC_COB_ID", "CellParts", "SyncLoop"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class CellParts:
-    """What the loop uses of its cell once the cell is started (:meth:`SyncLoop.bind`).
-
-    ``quick_stop(by_rpdo=..., fault=...)`` stops every drive and ``finish_ramps()`` paces
-    their stop ramps until done: the cell's stop path, called by the loop at a run's end.
-    """
-
-    drives: Sequence[Cia402Drive]
-    network: LoggedNetwork
-    watchdog: HeartbeatWatchdog
-    master: MasterWatch
-    health: BusHealth
-    quick_stop: Callable[..., None]
-    finish_ramps: Callable[[], None]
 
 
 class SyncLoop:
