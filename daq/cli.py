@@ -30,6 +30,7 @@ def _config_overrides(args: argparse.Namespace) -> dict[str, Any]:
         "bus.bitrate": getattr(args, "bitrate", None),
         "cell.rate_hz": getattr(args, "rate", None),
         "cell.sync_producer": getattr(args, "sync_producer", None),
+        "sim.preset": getattr(args, "sim_preset", None),
     }
 
 
@@ -125,6 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="SYNC rate (one sample per SYNC), Hz")
         sp.add_argument("--inject", action="append", metavar="FAULT",
                         help="simulated fault, e.g. heartbeat_stop:node=2:at=100 (repeatable)")
+        sp.add_argument("--sim-preset", choices=("ideal", "realistic"),
+                        help="the simulated cell's plant: 'ideal' (the identification "
+                        "model exactly) or 'realistic' (friction, ripple, noise and CAD "
+                        "effects; drivers.sim.effects); default sim.preset of the config")
 
     from daq.config import ENV_VARS
 

@@ -14,7 +14,9 @@ File layout (see ``fixtures/rh06/cell.toml``)::
              abort_connection_option, quick_stop_option, rpdo_timeout_ms,
              allow_unwatched, emcy_stop_mask (all optional; see
              :class:`drivers.supervision.SupervisionSpec`)
-    [[joints]] one table per drive, in joint order (see :data:`_JOINT_KEYS`)
+    [[joints]] one table per drive, in joint order (see :data:`_JOINT_KEYS`; the
+             simulated drive's ``servo_*`` gains: :mod:`daq.config_sim`)
+    [sim]    the simulated cell: preset, plant rate, effects (:mod:`daq.config_sim`)
 
 ``rate_hz`` must fit on the bus: above :func:`daq.busload.bus_load`'s ``max_rate_hz`` for
 the configured bitrate (worst-case bit stuffing) it is refused, except on the ``virtual``
@@ -44,6 +46,7 @@ plugins too) or dynid adds (:func:`drivers.interfaces.names`). Environment varia
 ``DYNID_EDS``                  ``cell.eds``
 ``DYNID_SYNC_PRODUCER``        ``cell.sync_producer`` (``loop`` | ``bus``)
 ``DYNID_URDF``                 ``robot.urdf``
+``DYNID_SIM_PRESET``           ``sim.preset`` (``ideal`` | ``realistic``)
 =============================  ===============================
 
 ``overrides`` uses the same dotted keys (``{"bus.channel": "can1"}``); values may be
@@ -64,10 +67,11 @@ from typing import Any
 
 from daq.busload import bus_load
 from daq.config_reader import TableReader
+from daq.config_sim import SERVO_KEYS, servo_gains, sim_spec
 from daq.errors import ConfigError
 from drivers.errors import ConfigurationError
 from drivers.interfaces import check_name, python_can_config
-from drivers.spec import BusSpec, JointSpec
+from drivers.spec import BusSpec, JointSpec, SimSpec
 from drivers.supervision import SupervisionSpec
 from drivers.sync_producer import SyncProducer
 from dynid_fixtures import cell_dir
@@ -96,6 +100,7 @@ ENV_VARS: dict[str, str] = {
     "DYNID_EDS": "cell.eds",
     "DYNID_SYNC_PRODUCER": "cell.sync_producer",
     "DYNID_URDF": "robot.urdf",
+    "DYNID_SIM_PRESET": "sim.preset",
 }
 
 _TORQUE_SOURCES = ("auto", "current", "torque")
@@ -125,6 +130,8 @@ class CellConfig:
     cpu_latency_us: int | None = None
     #: who sends the SYNC: "loop" or "bus" (:class:`drivers.sync_producer.SyncProducer`)
     sync_producer: str = "loop"
+    #: the simulated cell's preset, plant rate and effects (``[sim]``)
+    sim: SimSpec = field(default_factory=SimSpec)
 
     @property
     def folder(self) -> Path:
@@ -140,7 +147,7 @@ class CellConfig:
         return joint.eds if joint.eds is not None else self.eds
 
 
-_TOP_KEYS = ("robot", "bus", "cell", "supervision", "joints")
+_TOP_KEYS = ("robot", "bus", "cell", "supervision", "joints", "sim")
 _SUPERVISION_KEYS = (
     "master_node_id",
     "master_heartbeat_ms",
@@ -185,6 +192,7 @@ _JOINT_KEYS = (
     "revision_number",
     "serial_number",
     "dcf",
+    *SERVO_KEYS,
 )
 
 
@@ -207,7 +215,7 @@ def _apply(data: dict[str, Any], file: Path, key: str, value: Any, origin: str) 
     if key in _PATH_KEYS and isinstance(value, (str, os.PathLike)) and str(value):
         value = str(Path(value).expanduser().absolute())
     section, _, name = key.partition(".")
-    if not name or section not in ("robot", "bus", "cell"):
+    if not name or section not in ("robot", "bus", "cell", "sim"):
         raise ConfigError(f"{file}: key '{key}' from {origin} is not a known setting.")
     tab = data.setdefault(section, {})
     if not isinstance(tab, dict):
@@ -365,9 +373,12 @@ def load_config(
                 eds=j.path("eds", base) if j.has("eds") else None,
                 quick_stop_decel=None if qs_deg is None else math.radians(qs_deg),
                 dcf=j.path("dcf", base) if j.has("dcf") else None,
+                servo=servo_gains(j),
                 **ident,
             )
         )
+
+    sim = sim_spec(TableReader(file, "sim", _table(top, "sim")))
 
     sup_r = TableReader(file, "supervision", _table(top, "supervision"))
     sup_r.unknown(_SUPERVISION_KEYS)
@@ -414,4 +425,5 @@ def load_config(
         rt_priority=rt_priority,
         cpu_latency_us=cpu_latency_us,
         sync_producer=producer,
+        sim=sim,
     )

@@ -13,7 +13,7 @@ from daq.record_plan import Plan
 from daq.session_writer import SESSION_FORMAT, robot_info, utc_now
 from drivers.spec import BusSpec
 
-__all__ = ["TOOL_VERSION", "jsonable", "session_meta"]
+__all__ = ["TOOL_VERSION", "jsonable", "session_meta", "sim_meta"]
 
 TOOL_VERSION = ident.__version__
 
@@ -73,4 +73,18 @@ def session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
         "supervision": jsonable(cfg.supervision),
         "simulated": plan.request.sim,
         "inject": list(plan.request.inject),
+        **({"sim": {"preset": cfg.sim.preset}} if plan.request.sim else {}),
     }
+
+
+def sim_meta(sim: Any) -> dict[str, Any]:
+    """Session metadata ``sim`` of a simulated cell: what its physics says of itself
+    (``preset``, ``effects_on``, ``effects``, ``plant_rate_hz``, ``integrator``, ``servo``)
+    and ``truth`` (``parameter_order``, ``joints``: the true parameters it ran with)."""
+    from drivers.sim.truth import CONTRACT_NAMES
+
+    describe = getattr(sim.physics, "describe", None)
+    out: dict[str, Any] = dict(jsonable(describe())) if callable(describe) else {}
+    out["truth"] = {"parameter_order": list(CONTRACT_NAMES),
+                    "joints": jsonable(sim.true_parameters())}
+    return out

@@ -44,7 +44,7 @@ import numpy as np
 
 from daq.errors import InputError, JournalError
 from daq.journal import Phase
-from daq.record_meta import jsonable, session_meta
+from daq.record_meta import jsonable, session_meta, sim_meta
 from daq.record_plan import (
     Plan,
     RecordRequest,
@@ -410,6 +410,8 @@ class Recording:
                 timing["adapter_clock"] = jsonable(clock)
         if timing:
             extra["timing"] = timing
+        if self.sim is not None:  # the simulated plant: preset, effects, gains and its truth
+            extra["sim"] = sim_meta(self.sim)
         if self._torque_chains:  # what start() found in the drives joins each joint's entry
             joints = session_meta(plan, plan.request.config.bus)["joints"]
             for entry, chain in zip(joints, self._torque_chains, strict=False):

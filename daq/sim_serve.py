@@ -36,7 +36,7 @@ from daq.errors import ConfigError, InputError
 from drivers.spec import BusSpec
 from ident.atomic import write_text_atomic
 
-__all__ = ["make_sim_cell", "serve", "true_params_path"]
+__all__ = ["make_sim_cell", "serve", "sim_effects", "true_params_path"]
 
 log = logging.getLogger(__name__)
 
@@ -59,23 +59,35 @@ def make_sim_cell(
 ) -> Any:
     """A not-yet-entered :class:`drivers.sim.cell.SimCell` for ``cfg`` on ``bus``.
 
-    Physics from the config's URDF and ``true_params.toml``; ``inject`` fault strings
-    (``heartbeat_stop:node=2:at=100``) go to its fault plan.
+    The plant (:class:`drivers.sim.plant.Plant`) from the config's URDF,
+    ``true_params.toml``, the drives' gains and ``cfg.sim`` (preset, effects, rate);
+    ``inject`` fault strings (``heartbeat_stop:node=2:at=100``) go to its fault plan.
     """
     from drivers.sim.cell import SimCell
+    from drivers.sim.errors import SimError
     from drivers.sim.faults import FaultPlan
-    from drivers.sim.physics import RobotPhysics
+    from drivers.sim.plant import Plant
     from drivers.sim.truth import TrueParameters, build_model, current_noise
 
     names = list(cfg.joint_names)
     model, _ = build_model(cfg.robot_urdf, names)
     true = TrueParameters.from_toml(true_params_path(cfg), model, names)
-    # the servo's current-reading noise, seen on the joint side through the torque model
-    gain = np.array([abs(j.gear_ratio * j.efficiency * j.kt_nm_per_a) for j in cfg.joints])
-    noise_nm = current_noise(true_params_path(cfg), names) * gain
-    physics = RobotPhysics(cfg.robot_urdf, names, true, seed=seed, torque_noise_nm=noise_nm)
+    try:
+        effects = sim_effects(cfg)
+    except SimError as exc:
+        raise ConfigError(f"{cfg.path}: {exc}.") from exc
+    physics = Plant(cfg.robot_urdf, cfg.joints, true, effects=effects,
+                    current_noise_a=current_noise(true_params_path(cfg), names),
+                    rate_hz=cfg.sim.plant_rate_hz, seed=seed, preset=cfg.sim.preset)
     faults = FaultPlan.parse(",".join(inject)) if inject else None
     return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
+
+
+def sim_effects(cfg: CellConfig) -> Any:
+    """The :class:`drivers.sim.effects.Effects` of ``cfg.sim``: its preset with its switches."""
+    from drivers.sim.effects import preset
+
+    return preset(cfg.sim.preset).with_switches(**dict(cfg.sim.effects))
 
 
 def _check_loopback(host: str) -> None:

@@ -25,6 +25,42 @@ class BusSpec:
 
 
 @dataclass(frozen=True)
+class SimSpec:
+    """How the simulated cell behaves (``[sim]`` of the cell config; only the simulator
+    reads it): ``preset`` (``ideal`` | ``realistic``, :mod:`drivers.sim.effects`),
+    ``plant_rate_hz`` (internal integration rate, >= 2 kHz), ``effects``: single
+    effects switched on (True) or off (False) on top of the preset, ``(name, on)`` pairs.
+    """
+
+    preset: str = "ideal"
+    plant_rate_hz: float = 2000.0
+    effects: tuple[tuple[str, bool], ...] = ()
+
+
+@dataclass(frozen=True)
+class ServoGains:
+    """One simulated drive's CiA 402 CSP cascade (:mod:`drivers.sim.cascade`), joint side.
+
+    ``kp_per_s``: position loop gain Kv (1/s); at constant speed ``v`` the following
+    error settles at ``v / kp_per_s``. ``vel_bw_hz``: velocity loop crossover (its
+    proportional gain is ``2*pi*vel_bw_hz`` times the tuned inertia); ``vel_ti_ms``:
+    its integral time; ``vel_filter_hz``: first-order filter on the velocity feedback.
+    ``current_bw_hz``: current loop bandwidth (first-order lag); ``current_limit_a``:
+    motor current limit (None: 3 x the rated current, no limit without one).
+    ``inertia_kgm2``: the load inertia the velocity loop is tuned for, joint side
+    (None: the plant's own at the start pose, as a drive's auto-tuning finds it).
+    """
+
+    kp_per_s: float = 50.0
+    vel_bw_hz: float = 40.0
+    vel_ti_ms: float = 20.0
+    vel_filter_hz: float = 200.0
+    current_bw_hz: float = 1000.0
+    current_limit_a: float | None = None
+    inertia_kgm2: float | None = None
+
+
+@dataclass(frozen=True)
 class JointSpec:
     """One joint's drive, encoder and torque model.
 
@@ -56,3 +92,5 @@ class JointSpec:
     revision_number: int | None = None
     serial_number: int | None = None
     dcf: Path | None = None  # commissioning file: its ParameterValues are downloaded at start
+    #: the simulated drive's control loops (only the simulator reads them)
+    servo: ServoGains = field(default_factory=ServoGains)

@@ -28,6 +28,7 @@ from drivers.sim.drive import SimDrive
 from drivers.sim.errors import SimError
 from drivers.sim.faults import FaultPlan
 from drivers.sim.physics import Physics, PhysicsState, ServoPhysics
+from drivers.sim.plant import DriveInputs
 from drivers.sim.truth_buffer import TruthBuffer, TruthSample
 from drivers.spec import BusSpec, JointSpec
 from ident.errors import DynidError
@@ -238,10 +239,18 @@ class SimCell:
         dt = self._period(timestamp)
         drives = self.drives
         q_cmd = np.array([d.setpoint(dt) for d in drives])
-        st = self.physics.step(q_cmd, dt)
+        step_driven = getattr(self.physics, "step_driven", None)
+        if step_driven is not None:  # a plant: the drives' offsets, power and limits act on it
+            v_off, tau_off, powered, limit = zip(*(d.drive_inputs() for d in drives),
+                                                 strict=True)
+            st = step_driven(q_cmd, dt, DriveInputs(np.array(v_off), np.array(tau_off),
+                                                    np.array(powered), np.array(limit)))
+        else:
+            st = self.physics.step(q_cmd, dt)
         self.state = st
         self._t += dt
-        q, dq, tau = st.q.tolist(), st.dq.tolist(), st.tau_measured.tolist()
+        q_read = st.q if st.q_measured is None else st.q_measured
+        q, dq, tau = q_read.tolist(), st.dq.tolist(), st.tau_measured.tolist()
         for i, d in enumerate(drives):
             d.update(q[i], dq[i], tau[i])
         self.truth.append(k, self._t, st.q, st.dq, st.ddq, st.tau)

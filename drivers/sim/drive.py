@@ -93,6 +93,8 @@ class SimDrive(SdoSide):
         self._dq = 0.0
         self._hold_q = 0.0
         self._ramp_v = 0.0
+        self._vel_offset_counts = 0  # 0x60B1, velocity units (counts/s)
+        self._torque_offset_pm = 0  # 0x60B2, thousandths of the rated torque
         # fault injection
         self._frozen = False
         self._drift = 0.0

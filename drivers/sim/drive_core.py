@@ -83,6 +83,8 @@ class DriveCore:
     _dq: float
     _hold_q: float
     _ramp_v: float
+    _vel_offset_counts: int
+    _torque_offset_pm: int
     _frozen: bool
     _drift: float
     _drop_cycles: int
@@ -158,6 +160,10 @@ class DriveCore:
         # simulated with the quick-stop ramp too, having no torque limit to brake at
         slow = self._read(0x6084, 0) / self._counts_per_rad if 0x6084 in od else 0.0
         self._qs_decel = slow if self._qs_option in (1, 5) and slow > 0.0 else decel
+        # CSP offsets (CiA 402): velocity offset 0x60B1 (velocity units), torque offset
+        # 0x60B2 (thousandths of 0x6076); kept here, updated by every write (SDO or RPDO)
+        self._vel_offset_counts = self._read(0x60B1, 0) if 0x60B1 in od else 0
+        self._torque_offset_pm = self._read(0x60B2, 0) if 0x60B2 in od else 0
 
     def _restore(self, indices: range) -> None:
         for index in [i for i in self.node.data_store if i in indices]:

@@ -77,6 +77,29 @@ class MotionSide(DriveCore):
             self._ramp_v = nv
         return self._hold_q
 
+    def drive_inputs(self) -> tuple[float, float, bool, float]:
+        """Cell, on SYNC after :meth:`setpoint`: what the drive's cascade adds and may do.
+
+        Returns the velocity offset (rad/s) and torque offset (N·m), both joint side and
+        only while OPERATION ENABLED in CSP (0x60B1 in velocity units, 0x60B2 in
+        thousandths of the rated torque 0x6076, CiA 402); whether the power stage is on
+        (else the brake holds the joint); the joint torque limit from 0x6072 (N·m,
+        ``inf`` without one).
+        """
+        spec = self.spec
+        st = self._state
+        powered = st in _POWERED
+        v_off = tau_off = 0.0
+        if st == DriveState.OPERATION_ENABLED and self._mode == CSP and not self._frozen:
+            if self._vel_offset_counts:
+                v_off = spec.direction * self._vel_offset_counts / self._counts_per_rad
+            if self._torque_offset_pm:
+                tau_off = (spec.direction * spec.gear_ratio * spec.efficiency
+                           * self._torque_offset_pm / 1000.0 * self._rated_torque_nm)
+        limit = (self._max_torque_nm * spec.gear_ratio * spec.efficiency
+                 if self._max_torque_nm > 0.0 else float("inf"))
+        return v_off, tau_off, powered, limit
+
     def update(self, q: float, dq: float, tau: float) -> None:
         """Cell, after the physics step: actual ``q`` (rad), ``dq`` (rad/s), joint torque (N·m).
 

@@ -70,6 +70,10 @@ class SdoSide(PdoSide):
             self._cw = cw
         elif index == 0x607A:
             self._target_counts = int(od.decode_raw(data))
+        elif index == 0x60B1:
+            self._vel_offset_counts = int(od.decode_raw(data))
+        elif index == 0x60B2:
+            self._torque_offset_pm = int(od.decode_raw(data))
         elif index == 0x6060:
             mode = int(od.decode_raw(data))
             supported = self._read(0x6502, 0) if 0x6502 in self.od else 1 << (CSP - 1)

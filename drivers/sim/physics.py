@@ -28,13 +28,15 @@ __all__ = ["Physics", "PhysicsState", "RobotPhysics", "ServoPhysics"]
 
 @dataclass(frozen=True)
 class PhysicsState:
-    """The robot after a step: ``q, dq, ddq, tau`` (true), ``tau_measured`` (noisy), each (n,)."""
+    """The robot after a step: ``q, dq, ddq, tau`` (true), ``tau_measured`` (noisy), each (n,);
+    ``q_measured`` (n,) the position the encoders read, None: ``q`` itself."""
 
     q: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
     tau: np.ndarray
     tau_measured: np.ndarray
+    q_measured: np.ndarray | None = None
 
 
 @runtime_checkable

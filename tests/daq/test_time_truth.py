@@ -128,7 +128,10 @@ def test_session_t_comes_from_the_best_clock_and_timing_says_which() -> None:
 def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
         cell_dir: Path, tmp_path: Path) -> None:
     """Max torque 0x6072 = 30 % of rated: joint 2 holding the arm against gravity needs
-    about 43 %, so the drive limits its torque and the current reading sits at the limit."""
+    about 43 %, so the drive limits its torque and the current reading sits at the limit.
+
+    The simulated plant is physical: a torque-limited joint sags under the arm, so the
+    following-error limit is widened here to let the clipping check speak first."""
     from drivers.cell import DriveCell
 
     eds = cell_dir / "gsk_150sjtrg.eds"
@@ -138,15 +141,23 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
     body = "\n".join("DefaultValue=300" if ln.startswith("DefaultValue=") else ln
                      for ln in body.split("\n"))
     eds.write_text(head + sep + body + blank + tail)
+    toml = cell_dir / "cell.toml"
+    toml.write_text(toml.read_text().replace("following_error_rad = 0.05",
+                                             "following_error_rad = 1.0"))
     out = tmp_path / "clipped.parquet"
     cfg = load_config(cell_dir / "cell.toml", env={}, overrides={"cell.rate_hz": RATE})
     req = RecordRequest(config=cfg, traj="short", out=out, sim=True, rest_s=0.2)
     res = Recording(prepare(req)).run()
     assert res.stop_reason == "drive_error", res.stop_detail
-    assert "clipping limit" in res.stop_detail and "joint2" in res.stop_detail
+    # joint 2 cannot hold the arm; as it sags, joint 3 (rated 4 A) reaches its limit too
+    named = [k for k in (2, 3) if f"joint{k}" in res.stop_detail]
+    assert "clipping limit" in res.stop_detail and named, res.stop_detail
+    k = named[0]
     frame = pq.read_table(out).to_pandas()
     assert len(frame) <= DriveCell.MAX_CLIPPED_CYCLES + 5  # refused within the stretch
     assert frame["clipped"].sum() >= DriveCell.MAX_CLIPPED_CYCLES
-    assert np.allclose(np.abs(frame["cur2"][frame["clipped"]]), 0.301 * 7.5, atol=0.01)
+    rated = {2: 7.5, 3: 4.0}[k]
+    tail = np.abs(frame[f"cur{k}"].to_numpy()[-DriveCell.MAX_CLIPPED_CYCLES:])
+    assert np.allclose(tail, 0.301 * rated, atol=0.01), tail
     meta = json.loads(pq.read_schema(out).metadata[b"dynid"])
     assert meta["timing"]["clipped_rows"] == int(frame["clipped"].sum())
