@@ -16,7 +16,8 @@ substep ``h`` of the plant (:mod:`drivers.sim.plant`):
    exactly over ``h``.
 
 The delivered joint torque is ``tau_m = N eta kt i``. While a drive clips its
-current command, it reports that limit as its current (its demand: what it clips).
+current command, it reports its actual current without the reading's noise (a drive
+at its limit reports the limit it regulates to).
 Without power the current is 0 and the integrator is cleared. At constant speed ``v``
 the position error settles at ``v (1/Kp - h)`` (a Kv loop, sampled: the feedback is a
 substep older than the setpoint; no velocity feed-forward unless the master sends 0x60B1).
@@ -132,11 +133,6 @@ class Cascade:
         self._i_off = inputs.tau_off / self.k_tau
         self._off = None if inputs.powered.all() else ~inputs.powered
         self._i_lim = np.minimum(self.i_limit, inputs.tau_limit / self.k_tau)
-
-    @property
-    def i_limit_now(self) -> np.ndarray:
-        """(n,) the current limit in force this period (A): the joint's, 0x6072's."""
-        return self._i_lim
 
     def substep(self, q_fb: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """One substep with position feedback ``q_fb`` and true velocity ``dq``; returns

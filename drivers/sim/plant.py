@@ -1,8 +1,9 @@
 """The simulated robot as a physical plant: forward dynamics under each drive's CSP cascade.
 
 :class:`Plant` integrates the TRUE robot (pinocchio ``aba`` with the true inertials,
-the rotor inertias as the model's armature, friction computed here) with semi-implicit
-(symplectic) Euler at a fixed internal rate (``rate_hz``, default 2 kHz: a SYNC period
+the rotor inertias as the model's armature, friction computed here) with Heun's method
+(explicit trapezoidal, second order; the motor torque held over each substep) at a
+fixed internal rate (``rate_hz``, default 2 kHz: a SYNC period
 ``dt`` is cut into ``ceil(dt * rate_hz)`` equal substeps), under the joint torque each
 motor delivers through its reducer, ``tau_m = gear_ratio * efficiency * kt * i``, where
 ``i`` is the actual current of that drive's cascade (:mod:`drivers.sim.cascade`).
@@ -160,7 +161,7 @@ class Plant:
             "effects_on": list(self.effects.on()),
             "effects": self.effects.as_dict(),
             "plant_rate_hz": self.rate_hz,
-            "integrator": "semi-implicit Euler",
+            "integrator": "Heun (explicit trapezoidal), Coulomb implicit",
             "servo": self.cascade.describe(),
         }
 
@@ -249,17 +250,24 @@ class Plant:
             level = level + e.load_friction_frac * np.abs(tau_m)
         return smooth, level
 
-    def _advance(self, tau_m: np.ndarray, h: float, held: np.ndarray | None) -> None:
+    def _aba(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         pin = self._pin
-        dq = self.dq
-        smooth, level = self.friction(dq, tau_m)
         if self._identity:
-            a0 = pin.aba(self.model, self._data, self.q, dq, tau_m - smooth)
-        else:
-            o = self._order
-            qp, vp, tp = np.zeros(self.model.nq), np.zeros(self.model.nv), np.zeros(self.model.nv)
-            qp[o], vp[o], tp[o] = self.q, dq, tau_m - smooth
-            a0 = np.asarray(pin.aba(self.model, self._data, qp, vp, tp))[o]
+            return np.asarray(pin.aba(self.model, self._data, q, dq, tau))
+        o = self._order
+        qp, vp, tp = np.zeros(self.model.nq), np.zeros(self.model.nv), np.zeros(self.model.nv)
+        qp[o], vp[o], tp[o] = q, dq, tau
+        return np.asarray(pin.aba(self.model, self._data, qp, vp, tp))[o]
+
+    def _advance(self, tau_m: np.ndarray, h: float, held: np.ndarray | None) -> None:
+        """One substep of Heun's method (explicit trapezoidal, 2nd order) for the rigid
+        body under ``tau_m`` held over it, then Coulomb friction implicitly."""
+        q, dq = self.q, self.dq
+        smooth, level = self.friction(dq, tau_m)
+        tau = tau_m - smooth
+        a1 = self._aba(q, dq, tau)
+        q1, dq1 = q + h * dq, dq + h * a1
+        a0 = 0.5 * (a1 + self._aba(q1, dq1, tau_m - self.friction(dq1, tau_m)[0]))
         if self._coulomb:
             # Coulomb, implicitly: the torque that would stop each joint within this
             # substep; a joint the static level can hold sticks
@@ -268,14 +276,15 @@ class Plant:
             f = np.where(np.abs(f_stop) <= level, f_stop, level * np.sign(v_pred))
             a = a0 - self._minv @ f
         else:
-            a = np.array(a0)
+            a = a0
         if held is not None:
-            a = self._held(a, tau_m - smooth, held)
+            a = self._held(a, tau, held)
         self.ddq = a
-        self.dq = dq + h * a
-        self.q = self.q + h * self.dq
+        self.dq = dq_new = dq + h * a
+        self.q = q + 0.5 * h * (dq + dq_new)
         if held is not None:
             self.dq = np.where(held, 0.0, self.dq)
+            self.q = np.where(held, q, self.q)
 
     def _held(self, a: np.ndarray, tau: np.ndarray, held: np.ndarray) -> np.ndarray:
         """Accelerations with the ``held`` joints braked still (their rows dropped)."""
@@ -323,8 +332,8 @@ class Plant:
     def _state(self, tau_m: np.ndarray) -> PhysicsState:
         cas = self.cascade
         reading = self._reading(cas.i_act)
-        if cas.saturated.any():  # a drive at its limit reports the limit (its demand)
-            reading = np.where(cas.saturated, np.sign(cas.i_cmd) * cas.i_limit_now, reading)
+        if cas.saturated.any():  # a drive at its limit reports its (clipped) current as is
+            reading = np.where(cas.saturated, cas.i_act, reading)
         meas = reading * cas.k_tau
         q_meas = None
         if self.effects.encoder:
