@@ -20,6 +20,7 @@ Only loopback addresses are accepted; the server stops on SIGINT/SIGTERM.
 from __future__ import annotations
 
 import contextlib
+import gc
 import ipaddress
 import logging
 import os
@@ -36,7 +37,7 @@ from daq.errors import ConfigError, InputError
 from drivers.spec import BusSpec
 from ident.atomic import write_text_atomic
 
-__all__ = ["make_sim_cell", "serve", "sim_effects", "true_params_path"]
+__all__ = ["log_handler_times", "make_sim_cell", "serve", "sim_effects", "true_params_path"]
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +81,13 @@ def make_sim_cell(
                     current_noise_a=current_noise(true_params_path(cfg), names),
                     rate_hz=cfg.sim.plant_rate_hz, seed=seed, preset=cfg.sim.preset)
     faults = FaultPlan.parse(",".join(inject)) if inject else None
-    return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
+    cell = SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
+    # what the set-up built (pinocchio, six object dictionaries, canopen, and the process's
+    # imports) outlives the run: out of the garbage collector's reach, a full collection
+    # scans only what the cycles create (it scanned all of it in 40-360 ms on the 2-core
+    # test machine, inside a SYNC handler: the simulator's longest stalls)
+    gc.freeze()
+    return cell
 
 
 def sim_effects(cfg: CellConfig) -> Any:
@@ -88,6 +95,23 @@ def sim_effects(cfg: CellConfig) -> Any:
     from drivers.sim.effects import preset
 
     return preset(cfg.sim.preset).with_switches(**dict(cfg.sim.effects))
+
+
+def log_handler_times(sim: Any, slow_s: float = 0.010) -> None:
+    """One warning line: the SYNC handler's p50 / p99 / max and, of the handlers slower
+    than ``slow_s``, how much was lock wait, CPU and time off the CPU (preempted)."""
+    h = sim.handler_times()
+    if not len(h):
+        return
+    wall, lock, cpu = h[:, 0], h[:, 1], h[:, 2]
+    slow = wall > slow_s
+    off = np.maximum(wall - lock - cpu, 0.0)
+    log.warning("simulated cell: %d SYNCs served, handler p50 %.0f us, p99 %.0f us, max %.1f ms; "
+                "%d slower than %.0f ms: lock %.1f ms, cpu %.1f ms, off-cpu %.1f ms in total "
+                "(the slowest: lock %.1f, cpu %.1f, off-cpu %.1f ms)", sim.sync_count,
+                1e6 * np.percentile(wall, 50), 1e6 * np.percentile(wall, 99), 1e3 * wall.max(),
+                int(slow.sum()), 1e3 * slow_s, 1e3 * lock[slow].sum(), 1e3 * cpu[slow].sum(),
+                1e3 * off[slow].sum(), *(1e3 * x[int(np.argmax(wall))] for x in (lock, cpu, off)))
 
 
 def _check_loopback(host: str) -> None:
@@ -147,6 +171,7 @@ def serve(
             if ready_file is not None:
                 write_text_atomic(ready_file, f"{actual}\n")
             stop.wait()
+            log_handler_times(sim)
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)

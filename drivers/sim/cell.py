@@ -17,6 +17,7 @@ import contextlib
 import dataclasses
 import logging
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -57,6 +58,7 @@ class SimCell:
     #: answers carry that time as their stamp, each next one a frame later
     ANSWER_LATENCY_S: float = 100e-6
     NOTIFIER_CYCLE_S: float = 0.05  #: receive-thread wake-up; bounds how long shutdown waits
+    HANDLER_HISTORY: int = 1 << 16  #: SYNC handler times kept (:meth:`handler_times`)
 
     def __init__(
         self,
@@ -89,6 +91,7 @@ class SimCell:
         self.truth = TruthBuffer(n, truth_capacity)
         self.sync_count = 0  #: SYNC frames served
         self.sync_errors = 0  #: SYNCs whose processing raised (logged)
+        self._handler_s = np.zeros((self.HANDLER_HISTORY, 3))
         self._last_sync_ts: float | None = None
         self._t = 0.0
         self._closed = False
@@ -224,7 +227,9 @@ class SimCell:
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self._closed:
             return
+        t0, c0 = time.perf_counter(), time.thread_time()
         with self.lock:
+            t1 = time.perf_counter()
             self.sync_count += 1
             k = self.sync_count
             try:
@@ -233,6 +238,22 @@ class SimCell:
                 self.sync_errors += 1
                 if self.sync_errors <= self.MAX_LOGGED_ERRORS:
                     logger.exception("simulated cell: SYNC %d failed", k)
+            row = self._handler_s[(k - 1) % len(self._handler_s)]
+            row[0] = time.perf_counter() - t0
+            row[1] = t1 - t0
+            row[2] = time.thread_time() - c0
+
+    def handler_times(self) -> np.ndarray:
+        """``(N, 3)`` seconds of the last (up to :attr:`HANDLER_HISTORY`) SYNCs, oldest
+        first: how long each took to serve (wall), of which waiting for the cell's lock,
+        and the CPU time its thread used (wall - lock - CPU: the thread was not running,
+        preempted or stalled)."""
+        with self.lock:
+            n, ring = self.sync_count, self._handler_s
+            if n <= len(ring):
+                return ring[:n].copy()
+            i = n % len(ring)
+            return np.concatenate([ring[i:], ring[:i]])
 
     def _cycle(self, k: int, timestamp: float) -> None:
         self.faults.fire(k, self)

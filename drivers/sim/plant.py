@@ -140,6 +140,7 @@ class Plant:
         self.ddq = np.zeros(n)
         self._minv = np.eye(n)
         self._minv_diag = np.ones(n)
+        self._lower = np.tril_indices(self.model.nv, -1)
         self._identity = bool(np.array_equal(self._order, np.arange(n)))
         e = self.effects
         self._coulomb = bool(np.any(self._fc > 0.0)) or e.load_friction
@@ -213,8 +214,8 @@ class Plant:
         pin, o = self._pin, self._order
         qp = np.zeros(self.model.nq)
         qp[o] = self.q
-        mi = pin.computeMinverse(self.model, self._data, qp)
-        mi = np.triu(mi) + np.triu(mi, 1).T
+        mi = np.array(pin.computeMinverse(self.model, self._data, qp))
+        mi[self._lower] = mi.T[self._lower]  # pinocchio fills the upper triangle only
         self._minv = mi if self._identity else mi[np.ix_(o, o)]
         self._minv_diag = np.diag(self._minv).copy()
 
