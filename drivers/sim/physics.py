@@ -1,7 +1,9 @@
 """Motion and joint torque of the simulated robot.
 
 A :class:`Physics` turns the drives' position setpoints into the joints' motion and
-the torque the motors must deliver. :class:`RobotPhysics` is the real one: a servo lag
+the torque the motors must deliver. The simulated cell's robot is
+:class:`drivers.sim.plant.Plant` (forward dynamics under the drives' cascades); the two
+kinematic models here stay for the tests that use them. :class:`RobotPhysics`: a servo lag
 (:class:`drivers.sim.servo.ServoFilter`), pinocchio's ``rnea`` with the TRUE link
 inertials (which may differ from the URDF's), plus rotor inertia and friction computed
 here::
