@@ -13,7 +13,7 @@ Prints; asserts nothing.
    all arrived when the next was due. Each row quiet, then beside two burners
    (``nice -n 10`` processes spinning an empty loop, started and stopped here).
 2. ``link``: ``daq sim serve --link`` in a child process (beside two burners), the same
-   raw master over a :mod:`drivers.interfaces.simlink` for ``--link-seconds``; printed:
+   raw master over a :mod:`drivers.bus.simlink` for ``--link-seconds``; printed:
    the number of 10-cycle TPDO silences (a drive without a TPDO for 10 consecutive
    cycles, what stops a recording with "sent no TPDO for 10 cycles"), the longest
    silence, and the child's own handler figures (its closing log line: of the handlers
@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from daq.config import load_config  # noqa: E402
 from daq.sim_serve import make_sim_cell  # noqa: E402
-from drivers.interfaces import open_bus  # noqa: E402
+from drivers.bus import open_bus  # noqa: E402
 from drivers.sim.bench import _sdo_write  # noqa: E402
 from drivers.sim.statemachine import CSP  # noqa: E402
 from drivers.spec import BusSpec  # noqa: E402

@@ -26,12 +26,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from drivers.sim.cascade import Cascade
+from drivers.sim.cascade import Cascade, DriveInputs
 from drivers.sim.effects import Effects, cad_truth
 from drivers.sim.errors import SimError
 from drivers.sim.physics import PhysicsState
@@ -39,24 +38,6 @@ from drivers.sim.truth import TrueParameters, build_model
 from drivers.spec import JointSpec
 
 __all__ = ["DriveInputs", "Plant"]
-
-
-@dataclass(frozen=True)
-class DriveInputs:
-    """What the drives add on one SYNC, each (n,): velocity offset ``v_off`` (rad/s) and
-    torque offset ``tau_off`` (N·m), joint side; ``powered`` (bool); the joint torque
-    limit ``tau_limit`` (N·m, ``inf``: none)."""
-
-    v_off: np.ndarray
-    tau_off: np.ndarray
-    powered: np.ndarray
-    tau_limit: np.ndarray
-
-    @classmethod
-    def idle(cls, n: int, powered: bool = True) -> DriveInputs:
-        """No offsets, every drive ``powered``, no torque limit."""
-        z = np.zeros(n)
-        return cls(z, z.copy(), np.full(n, powered), np.full(n, np.inf))
 
 
 class Plant:

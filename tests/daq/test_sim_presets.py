@@ -35,9 +35,9 @@ def test_ideal_preset_identifies_to_the_true_base_parameters(cell_dir: Path,
     (the model's ``fc·sign(dq)`` cannot say what it is at ``dq = 0``): 15 % and 40 %
     there (the kinematic simulator it replaced reached 2 % and 10 %)."""
     from daq.traj.io import save_trajectory
-    from ident.model import load_robot
+    from ident.model.regressor import predict
+    from ident.model.robot import load_robot
     from ident.pipeline import run
-    from ident.regressor import predict
     from ident.result import parameter_vector
     from tests.daq.test_time_truth import _excitation
 
