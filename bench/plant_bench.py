@@ -99,7 +99,9 @@ def _bring_up(bus: can.BusABC, node_ids: list[int], rate: float) -> None:
 def drive_master(bus: can.BusABC, targets: list[int], rate: float,
                  seconds: float) -> dict[str, Any]:
     """Six RPDOs (hold ``targets``) + SYNC per cycle on absolute deadlines; per-drive TPDO
-    silences (consecutive cycles without one)."""
+    silences (consecutive cycles without one). A cycle whose SYNC this master sent more
+    than half a period late is the master's loss, not the simulator's: counted apart
+    (``master_late``) and neither ending nor lengthening a silence."""
     ids = [0x181 + i for i in range(len(targets))]
     n = round(rate * seconds)
     late = 0
@@ -107,9 +109,12 @@ def drive_master(bus: can.BusABC, targets: list[int], rate: float,
     longest = 0
     silences = 0
     pace = threading.Event()
+    master_late = 0
     t0 = time.perf_counter()
     for k in range(n):
         due = t0 + (k + 1) / rate
+        own = time.perf_counter() - (due - 1.0 / rate) > 0.5 / rate
+        master_late += own
         for i, c in enumerate(targets):
             bus.send(can.Message(arbitration_id=0x201 + i, is_extended_id=False,
                                  data=struct.pack("<iH", c, 0x0F)))
@@ -122,7 +127,7 @@ def drive_master(bus: can.BusABC, targets: list[int], rate: float,
             if r.arbitration_id in run:
                 seen.add(r.arbitration_id)
         late += len(seen) < len(ids)
-        for cob in ids:
+        for cob in ids if not own else ():
             if cob in seen:
                 run[cob] = 0
             else:
@@ -132,7 +137,8 @@ def drive_master(bus: can.BusABC, targets: list[int], rate: float,
         rest = due - time.perf_counter()
         if rest > 0:
             pace.wait(rest)  # the master's cycle clock
-    return {"cycles": n, "late": late, "silences": silences, "longest": longest}
+    return {"cycles": n, "late": late, "silences": silences, "longest": longest,
+            "master_late": master_late}
 
 
 def in_process(cfg: Any, preset: str, rate: float, seconds: float) -> dict[str, Any]:
@@ -250,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
             with tempfile.TemporaryDirectory() as d, burners(2):
                 r = link(args.config, preset, args.rate, args.link_seconds, Path(d),
                          args.sim_rt_priority)
-            print(f"{preset}: {r['cycles']} cycles, {r['late']} late, "
+            print(f"{preset}: {r['cycles']} cycles, {r['late']} late ({r['master_late']} "
+                  "of them the master's own, sent half a period late), "
                   f"{r['silences']} silences of {SILENCE_CYCLES} cycles (longest "
                   f"{r['longest']} cycles)\n  the child's SYNC handler: {r['child']}")
     return 0
