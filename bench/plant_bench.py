@@ -153,9 +153,11 @@ def in_process(cfg: Any, preset: str, rate: float, seconds: float) -> dict[str, 
               can.Bus(interface="virtual", channel=channel) as bus):
             _bring_up(bus, [j.node_id for j in cfg.joints], rate)
             targets = [d.position_counts for d in cell.drives]
+            gc.freeze()  # as a recorder's SYNC loop does (drivers.realtime)
             m = drive_master(bus, targets, rate, seconds)
             h = cell.handler_times()[-m["cycles"]:]
     finally:
+        gc.unfreeze()
         gc.callbacks.remove(watch)
     wall = h[:, 0]
     slow = wall > 0.010

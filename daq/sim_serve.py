@@ -81,13 +81,7 @@ def make_sim_cell(
                     current_noise_a=current_noise(true_params_path(cfg), names),
                     rate_hz=cfg.sim.plant_rate_hz, seed=seed, preset=cfg.sim.preset)
     faults = FaultPlan.parse(",".join(inject)) if inject else None
-    cell = SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
-    # what the set-up built (pinocchio, six object dictionaries, canopen, and the process's
-    # imports) outlives the run: out of the garbage collector's reach, a full collection
-    # scans only what the cycles create (it scanned all of it in 40-360 ms on the 2-core
-    # test machine, inside a SYNC handler: the simulator's longest stalls)
-    gc.freeze()
-    return cell
+    return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
 
 
 def sim_effects(cfg: CellConfig) -> Any:
@@ -161,6 +155,11 @@ def serve(
     try:
         with contextlib.ExitStack() as stack:
             sim = stack.enter_context(make_sim_cell(cfg, bus, inject=inject, q0=q0, seed=seed))
+            # what the set-up built (pinocchio, six object dictionaries, canopen, the
+            # imports) outlives the run: out of the collector's reach, a full collection
+            # scans only what the cycles create (this process's own; in a recorder's process
+            # drivers.realtime freezes the same way while its SYNC loop runs)
+            gc.freeze()
             if link:
                 actual = int(sim.bus_port)
                 log.warning("simulated cell serving a simlink on %s:%d", host, actual)

@@ -97,7 +97,9 @@ def test_an_unknown_preset_in_the_config_is_one_sentence_and_exit_2(cell_dir: Pa
                                                                    tmp_path: Path,
                                                                    capsys) -> None:
     toml = cell_dir / "cell.toml"
-    toml.write_text(toml.read_text() + '\n[sim]\npreset = "perfect"\n')
+    text = toml.read_text()
+    assert 'preset = "ideal"' in text
+    toml.write_text(text.replace('preset = "ideal"', 'preset = "perfect"'))
     code = main(["record", "--traj", "short", "--config", str(toml), "--sim", "--out",
                  str(tmp_path / "x.parquet"), "--no-progress"])
     err = capsys.readouterr().err
