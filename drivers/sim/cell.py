@@ -17,6 +17,7 @@ import contextlib
 import dataclasses
 import logging
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from drivers.sim.drive import SimDrive
 from drivers.sim.errors import SimError
 from drivers.sim.faults import FaultPlan
 from drivers.sim.physics import Physics, PhysicsState, ServoPhysics
+from drivers.sim.plant import DriveInputs
 from drivers.sim.truth_buffer import TruthBuffer, TruthSample
 from drivers.spec import BusSpec, JointSpec
 from ident.errors import DynidError
@@ -56,6 +58,7 @@ class SimCell:
     #: answers carry that time as their stamp, each next one a frame later
     ANSWER_LATENCY_S: float = 100e-6
     NOTIFIER_CYCLE_S: float = 0.05  #: receive-thread wake-up; bounds how long shutdown waits
+    HANDLER_HISTORY: int = 1 << 16  #: SYNC handler times kept (:meth:`handler_times`)
 
     def __init__(
         self,
@@ -88,6 +91,7 @@ class SimCell:
         self.truth = TruthBuffer(n, truth_capacity)
         self.sync_count = 0  #: SYNC frames served
         self.sync_errors = 0  #: SYNCs whose processing raised (logged)
+        self._handler_s = np.zeros((self.HANDLER_HISTORY, 3))
         self._last_sync_ts: float | None = None
         self._t = 0.0
         self._closed = False
@@ -223,7 +227,9 @@ class SimCell:
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self._closed:
             return
+        t0, c0 = time.perf_counter(), time.thread_time()
         with self.lock:
+            t1 = time.perf_counter()
             self.sync_count += 1
             k = self.sync_count
             try:
@@ -232,16 +238,40 @@ class SimCell:
                 self.sync_errors += 1
                 if self.sync_errors <= self.MAX_LOGGED_ERRORS:
                     logger.exception("simulated cell: SYNC %d failed", k)
+            row = self._handler_s[(k - 1) % len(self._handler_s)]
+            row[0] = time.perf_counter() - t0
+            row[1] = t1 - t0
+            row[2] = time.thread_time() - c0
+
+    def handler_times(self) -> np.ndarray:
+        """``(N, 3)`` seconds of the last (up to :attr:`HANDLER_HISTORY`) SYNCs, oldest
+        first: how long each took to serve (wall), of which waiting for the cell's lock,
+        and the CPU time its thread used (wall - lock - CPU: the thread was not running,
+        preempted or stalled)."""
+        with self.lock:
+            n, ring = self.sync_count, self._handler_s
+            if n <= len(ring):
+                return ring[:n].copy()
+            i = n % len(ring)
+            return np.concatenate([ring[i:], ring[:i]])
 
     def _cycle(self, k: int, timestamp: float) -> None:
         self.faults.fire(k, self)
         dt = self._period(timestamp)
         drives = self.drives
         q_cmd = np.array([d.setpoint(dt) for d in drives])
-        st = self.physics.step(q_cmd, dt)
+        step_driven = getattr(self.physics, "step_driven", None)
+        if step_driven is not None:  # a plant: the drives' offsets, power and limits act on it
+            v_off, tau_off, powered, limit = zip(*(d.drive_inputs() for d in drives),
+                                                 strict=True)
+            st = step_driven(q_cmd, dt, DriveInputs(np.array(v_off), np.array(tau_off),
+                                                    np.array(powered), np.array(limit)))
+        else:
+            st = self.physics.step(q_cmd, dt)
         self.state = st
         self._t += dt
-        q, dq, tau = st.q.tolist(), st.dq.tolist(), st.tau_measured.tolist()
+        q_read = st.q if st.q_measured is None else st.q_measured
+        q, dq, tau = q_read.tolist(), st.dq.tolist(), st.tau_measured.tolist()
         for i, d in enumerate(drives):
             d.update(q[i], dq[i], tau[i])
         self.truth.append(k, self._t, st.q, st.dq, st.ddq, st.tau)
