@@ -1,4 +1,4 @@
-"""Cell locks: one recorder per bus channel and per output path.
+"""Cell locks: one recorder per bus and per output path.
 
 A lock is an exclusive ``fcntl.flock`` on a small file in :func:`lock_dir`; the
 kernel releases it when its holder exits, crashes or is killed, so a stale lock
@@ -8,6 +8,13 @@ NMT reset would otherwise abort the first recording); the output lock keeps two
 recorders off one session, journal and truth file. The lock files themselves are
 left in place (removing a file someone may be waiting on is a race); they hold the
 holder's pid for the refusal sentence.
+
+A bus is locked by what its channel *is*, not by its spelling
+(:func:`drivers.interfaces.bus_identities`: the resolved addresses of a TCP or UDP
+channel, the real path of a device, the interface's own channel name otherwise), one lock
+per identity, so ``socket://127.0.0.1:P`` and ``socket://localhost:P`` collide. A file lock
+cannot see a second PC on the same wire: :class:`drivers.cell.DriveCell` also listens on
+the bus before its first frame (:mod:`drivers.foreign_master`).
 """
 
 from __future__ import annotations
@@ -23,10 +30,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from daq.errors import DaqError
+from drivers.interfaces import bus_identities
 from drivers.spec import BusSpec
 
-__all__ = ["LOCK_DIR_ENV", "CellLocked", "bus_lock_path", "hold", "lock_dir",
-           "output_lock_path"]
+__all__ = ["LOCK_DIR_ENV", "CellLocked", "bus_lock_path", "bus_lock_paths", "hold",
+           "hold_bus", "lock_dir", "output_lock_path"]
 
 #: environment variable naming the folder of the lock files (default: a ``dynid-locks``
 #: folder in the system's temporary folder)
@@ -47,9 +55,30 @@ def _safe(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text)[:80]
 
 
+def _identity_lock(identity: str) -> Path:
+    digest = hashlib.sha256(identity.encode()).hexdigest()[:20]
+    return lock_dir() / f"bus-{_safe(identity)[:60]}-{digest}.lock"
+
+
+def bus_lock_paths(bus: BusSpec) -> list[Path]:
+    """The lock files of one bus: one per identity of its channel (sorted)."""
+    return [_identity_lock(i) for i in sorted(set(bus_identities(bus)))]
+
+
 def bus_lock_path(bus: BusSpec) -> Path:
-    """The lock file of one bus channel (interface and channel name)."""
-    return lock_dir() / f"bus-{_safe(bus.interface)}-{_safe(str(bus.channel))}.lock"
+    """The first of :func:`bus_lock_paths` (a channel with one identity has only it)."""
+    return bus_lock_paths(bus)[0]
+
+
+@contextlib.contextmanager
+def hold_bus(bus: BusSpec) -> Iterator[None]:
+    """Hold every lock of ``bus`` (:func:`bus_lock_paths`) or raise :class:`CellLocked`."""
+    what = f"bus {bus.interface}:{bus.channel}"
+    with contextlib.ExitStack() as stack:
+        for path, ident in zip(bus_lock_paths(bus), sorted(set(bus_identities(bus))),
+                               strict=True):
+            stack.enter_context(hold(path, f"{what} ({ident})"))
+        yield
 
 
 def output_lock_path(out: str | os.PathLike[str]) -> Path:

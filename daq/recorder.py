@@ -225,7 +225,7 @@ class Recording:
     def _run(self) -> RecordResult:
         from daq.journal import JournalWriter
         from daq.limits import check_setpoints, check_trajectory
-        from daq.lock import bus_lock_path, hold, output_lock_path
+        from daq.lock import hold, hold_bus, output_lock_path
         from daq.record_plan import check_existing_outputs
         from daq.traj.quintic import point_to_point
         from drivers.guard import SetpointGuard
@@ -243,8 +243,7 @@ class Recording:
         with contextlib.ExitStack() as stack:
             # one recorder per output and per bus channel, before any frame is sent
             stack.enter_context(hold(output_lock_path(req.out), f"{req.out}"))
-            stack.enter_context(hold(bus_lock_path(bus),
-                                     f"bus {bus.interface}:{bus.channel}"))
+            stack.enter_context(hold_bus(bus))
             check_existing_outputs(Path(req.out), plan.journal, force=req.force)
             # the journal (header fsynced) exists before the bus opens: a kill from here
             # on leaves a journal 'daq recover' reads
@@ -283,6 +282,7 @@ class Recording:
                 self.cell.HEARTBEAT_TIMEOUT_S = cfg.heartbeat_timeout_ms / 1000.0
                 self.cell.RT_PRIORITY = cfg.rt_priority
                 self.cell.CPU_LATENCY_US = cfg.cpu_latency_us
+                self.cell.listen_rate_hz = cfg.rate_hz  # the window before its first frame
                 if self._stop_reason is not None:
                     self.cell.request_stop(self._stop_reason)
                 self.cell.connect()

@@ -48,6 +48,7 @@ from drivers.errors import (
     DriveError,
     EmergencyReceived,
 )
+from drivers.foreign_master import BusWatch
 from drivers.guard import SetpointGuard
 from drivers.heartbeat import HeartbeatWatchdog
 from drivers.interfaces import open_bus
@@ -111,6 +112,14 @@ class DriveCell(SyncMaster):
     ARRIVAL_LATENCY_PERIODS: float = 3.0
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
+    #: Before its first frame the cell listens this long at least for another master
+    #: (:mod:`drivers.foreign_master`): 15 SYNC periods at 100 Hz, more at higher rates
+    LISTEN_MIN_S: float = 0.15
+    #: ... and at least this many heartbeat periods (the cell's producer time and the
+    #: master heartbeat period, the longer one): a master that sends only its heartbeat
+    LISTEN_HEARTBEAT_PERIODS: float = 2.0
+    #: ... and this many SYNC periods at :attr:`listen_rate_hz` where it is known
+    LISTEN_SYNC_PERIODS: float = 5.0
 
     def __init__(
         self,
@@ -181,6 +190,9 @@ class DriveCell(SyncMaster):
         #: master-stall fault (tests, ``--inject master_stall``): seconds the SYNC loop
         #: sleeps before cycle k (0-based), or None for none
         self.master_stall: Callable[[int], float] | None = None
+        #: the SYNC rate the cell will run at, when known before :meth:`connect` (the
+        #: listening window covers :attr:`LISTEN_SYNC_PERIODS` of it)
+        self.listen_rate_hz: float | None = None
 
     # ------------------------------------------------------------------ life cycle
     def __enter__(self) -> DriveCell:
@@ -236,9 +248,12 @@ class DriveCell(SyncMaster):
                 raise
         network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
         spec = self.bus_spec
-        self._health = BusHealth(bus, self._set_fault,
-                                 f"the CAN bus ({spec.interface} {spec.channel!r})")
+        where = f"the CAN bus ({spec.interface} {spec.channel!r})"
+        self._health = BusHealth(bus, self._set_fault, where)
         network.listeners.append(self._health)  # type: ignore[arg-type]
+        watch = BusWatch([j.node_id for j in self.joints], self.supervision.master_node_id,
+                         where, self._set_fault)
+        network.listeners.append(watch)  # type: ignore[arg-type]
         if self._candump is not None:
             self._candump.skip_echoes = self._stamp_mode == StampMode.BUS
             if self.sync_producer == SyncProducer.BUS:  # its SYNCs pass no send of ours
@@ -246,6 +261,17 @@ class DriveCell(SyncMaster):
             network.candump = self._candump
             network.listeners.append(self._candump)  # type: ignore[arg-type]
         network.connect()
+        try:  # nothing sent yet: first hear whether another master is at work
+            watch.listen(self.listen_window_s())
+        except BaseException:
+            try:
+                network.disconnect()
+            except (can.CanError, OSError) as exc:
+                log.warning("closing the CAN bus failed: %s", exc)
+            self._stop_candump()
+            raise
+        watch.arm(echo_expected=self._stamp_mode == StampMode.BUS)
+        self._bus_watch = watch
         self.network = network
         if self._stamp_mode == StampMode.BUS:
             network.subscribe(SYNC_COB_ID, self._on_sync_echo)
@@ -264,6 +290,14 @@ class DriveCell(SyncMaster):
         wait_for_boot(self.drives, self._watchdog, self._health, self.bus_spec,
                       self.BOOT_TIMEOUT_S)
         self._raise_pending()  # bus-off / error-passive seen while booting
+
+    def listen_window_s(self) -> float:
+        """How long :meth:`connect` listens for another master before its first frame (s):
+        the longest of :attr:`LISTEN_MIN_S`, :attr:`LISTEN_HEARTBEAT_PERIODS` heartbeat
+        periods and :attr:`LISTEN_SYNC_PERIODS` periods of :attr:`listen_rate_hz`."""
+        beat_s = max(self.heartbeat_period_ms, self.supervision.master_heartbeat_ms) / 1e3
+        sync_s = self.LISTEN_SYNC_PERIODS / self.listen_rate_hz if self.listen_rate_hz else 0.0
+        return max(self.LISTEN_MIN_S, self.LISTEN_HEARTBEAT_PERIODS * beat_s, sync_s)
 
     @property
     def t_source(self) -> str:

@@ -19,6 +19,7 @@ __all__ = [
     "DriveFaulted",
     "EmergencyReceived",
     "FollowingError",
+    "ForeignMaster",
     "HeartbeatLost",
     "IdentityMismatch",
     "MasterStalled",
@@ -85,6 +86,12 @@ class MasterStalled(DriveError):
                  silent_s: float = 0.0) -> None:
         super().__init__(message, node_id=node_id)
         self.silent_s = silent_s
+
+
+class ForeignMaster(DriveError):
+    """Another master is active on the bus: heard before this one sent a frame (refused,
+    nothing sent), or a SYNC this master did not send during its run (stop reason
+    ``foreign_master``; :mod:`drivers.foreign_master`)."""
 
 
 class SdoError(DriveError):

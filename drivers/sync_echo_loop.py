@@ -50,6 +50,7 @@ if TYPE_CHECKING:
     from drivers.bushealth import BusHealth
     from drivers.cia402 import Cia402Drive
     from drivers.cycle_sample import LatchClock
+    from drivers.foreign_master import BusWatch
     from drivers.guard import SetpointGuard
     from drivers.heartbeat import HeartbeatWatchdog
     from drivers.interfaces.candump import LoggedNetwork
@@ -121,6 +122,8 @@ class EchoLockedLoop:
                               missing: np.ndarray, clipping: np.ndarray) -> None: ...
 
     _periodic_sync: PeriodicSync | None = None
+    #: the watch for another master's SYNC (:mod:`drivers.foreign_master`; set by the cell)
+    _bus_watch: BusWatch | None = None
     #: SYNCs of the current / last run at which some drive held its previous setpoint
     held_setpoints: int = 0
 
@@ -198,6 +201,8 @@ class EchoLockedLoop:
                 write(0)
                 book.arm()
                 assert network.bus is not None
+                if self._bus_watch is not None:  # its SYNCs are ours (drivers.foreign_master)
+                    self._bus_watch.bus_producer(period)
                 sender.start(network.bus, sync_frames(self.sync_counter), period)
             k = 0
             while n_cycles > 0:

@@ -138,6 +138,9 @@ class SyncMaster(EchoLockedLoop):
             raise BusError(f"cannot send frame 0x{can_id:03X} on the CAN bus: {exc}") from exc
 
     def _send_sync(self) -> None:
+        watch = self._bus_watch
+        if watch is not None:  # its echo, where one comes, is ours (drivers.foreign_master)
+            watch.sent_sync()
         if self.sync_counter:
             self._sync_value = self._sync_value % self.sync_counter + 1
             self._send(SYNC_COB_ID, bytes([self._sync_value]))

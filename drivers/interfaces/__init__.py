@@ -41,6 +41,7 @@ __all__ = [
     "REFUSED",
     "TRAITS",
     "backend_class",
+    "bus_identities",
     "check_name",
     "make_backend",
     "names",
@@ -113,6 +114,16 @@ def _python_can_backend(key: str) -> type[BusBackend]:
     stamps, echo = TRAITS.get(key, ("host", False))
     attrs = {"name": key, "STAMPS": stamps, "OWN_ECHO": echo}
     return type(f"PythonCanBackend_{key}", (PythonCanBackend,), attrs)
+
+
+def bus_identities(spec: BusSpec) -> tuple[str, ...]:
+    """What ``spec``'s channel is, whatever its spelling (:meth:`BusBackend.identities`);
+    an unknown interface name keeps the spelling (opening it fails anyway)."""
+    try:
+        cls = backend_class(spec.interface)
+    except ConfigurationError:
+        return (f"{spec.interface}:{spec.channel}",)
+    return cls.identities(spec)
 
 
 def make_backend(spec: BusSpec) -> BusBackend:

@@ -11,6 +11,7 @@ from typing import Any, ClassVar
 import can
 
 from drivers.errors import BusError, ConfigurationError
+from drivers.interfaces.identity import channel_identities
 from drivers.spec import BusSpec
 
 __all__ = ["BusBackend", "PythonCanBackend"]
@@ -37,6 +38,13 @@ class BusBackend(ABC):
     #: the cell asks for that echo unless told otherwise; False: only when it needs it
     #: (a SYNC produced by the bus, :mod:`drivers.sync_producer`) or the bus options ask
     ECHO_BY_DEFAULT: ClassVar[bool] = True
+
+    @classmethod
+    def identities(cls, spec: BusSpec) -> tuple[str, ...]:
+        """What the channel is, whatever its spelling (resolved addresses, a device's real
+        path, the interface's own channel name): the names one master per bus is locked
+        on (:mod:`drivers.interfaces.identity`)."""
+        return channel_identities(cls.name or spec.interface, spec.channel)
 
     def __init__(self, spec: BusSpec) -> None:
         self.spec = spec

@@ -44,6 +44,8 @@ from typing import Any
 import can
 
 from drivers.interfaces.base import BusBackend
+from drivers.interfaces.identity import channel_identities
+from drivers.spec import BusSpec
 
 __all__ = ["FRAME", "SimLinkBackend", "SimLinkBus", "parse_channel"]
 
@@ -183,6 +185,11 @@ class SimLinkBackend(BusBackend):
     name = "simlink"
     STAMPS = "host"
     OWN_ECHO = False
+
+    @classmethod
+    def identities(cls, spec: BusSpec) -> tuple[str, ...]:
+        """``udp:ADDRESS:PORT`` of every address the channel's host resolves to."""
+        return channel_identities(cls.name, spec.channel, udp_host_port=True)
 
     def _open(self) -> can.BusABC:
         return SimLinkBus(channel=self.spec.channel, **self._kwargs())
