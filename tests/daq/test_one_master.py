@@ -1,0 +1,64 @@
+"""One master per robot (issue 19): a second recorder on the same ``daq sim serve``, its
+channel spelt differently, is refused before it sends a frame, and the first completes."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from daq.cli import main
+
+from .helpers import read_session_checked, session_meta
+from .test_slcan import ROOT, sim_serve
+
+pytest.importorskip("drivers.sim.slcan_bridge")
+
+
+@pytest.mark.parametrize(("link", "first", "second"), [
+    ((), "socket://127.0.0.1:{port}", "socket://localhost:{port}"),
+    (("--link",), "127.0.0.1:{port}", "localhost:{port}"),
+])
+def test_a_second_recorder_spelling_the_channel_otherwise_is_refused(
+        cell_dir: Path, tmp_path: Path, capsys, monkeypatch, link, first, second) -> None:
+    locks = tmp_path / "locks"
+    monkeypatch.setenv("DYNID_LOCK_DIR", str(locks))
+    interface = "simlink" if link else "slcan"
+    with sim_serve(cell_dir, tmp_path, *link) as port:
+        a_out = tmp_path / "a.parquet"
+        common = ["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+                  "--interface", interface, "--rate", "100", "--rest", "0.2",
+                  "--no-progress"]
+        a = subprocess.Popen(
+            [sys.executable, "-m", "daq.cli", *common, "--channel", first.format(port=port),
+             "--out", str(a_out)],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            env={**os.environ, "PYTHONPATH": str(ROOT), "DYNID_LOCK_DIR": str(locks)})
+        try:
+            journal = a_out.with_name(a_out.name + ".journal.arrows")
+            deadline = time.monotonic() + 30
+            while not journal.exists():  # A's journal: A holds its locks from here on
+                assert a.poll() is None, a.communicate()[1].decode()
+                assert time.monotonic() < deadline, "the first recorder did not start"
+                time.sleep(0.02)
+            b_out = tmp_path / "b.parquet"
+            code = main([*common, "--channel", second.format(port=port), "--out", str(b_out)])
+            err = capsys.readouterr().err
+            _, a_err = a.communicate(timeout=120)
+        finally:
+            if a.poll() is None:
+                a.kill()
+                a.wait()
+    assert code == 1, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "in use by another recorder" in lines[0], err
+    assert "nothing was sent" in lines[0]
+    assert not b_out.exists()
+    assert a.returncode == 0, a_err.decode()
+    assert session_meta(a_out)["stop_reason"] == "completed"
+    frame = read_session_checked(a_out)
+    assert (~frame["valid"]).sum() < 0.05 * len(frame)
