@@ -30,6 +30,7 @@ def _config_overrides(args: argparse.Namespace) -> dict[str, Any]:
         "bus.bitrate": getattr(args, "bitrate", None),
         "cell.rate_hz": getattr(args, "rate", None),
         "cell.sync_producer": getattr(args, "sync_producer", None),
+        "cell.positions_only": True if getattr(args, "positions_only", False) else None,
     }
 
 
@@ -148,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--sync-producer", choices=("loop", "bus"),
                    help="who sends the SYNC: the master's loop (default) or the bus's "
                    "periodic sender, the loop following its echo (cell.sync_producer)")
+    r.add_argument("--positions-only", action="store_true",
+                   help="record drives that send no torque reading (neither 0x6077 nor "
+                   "0x6078): positions only, rows invalid (cell.positions_only)")
     r.add_argument("--out", required=True, metavar="FILE",
                    help="session file to write (.parquet)")
     r.add_argument("--force", action="store_true", help="replace an existing --out")

@@ -9,7 +9,9 @@ File layout (see ``fixtures/rh06/cell.toml``)::
              CPU latency request, :mod:`drivers.cpu_latency`),
              sync_producer ("loop": the SYNC loop sends each SYNC, the default; "bus":
              python-can's periodic sender does, the loop follows the echoes, see
-             :mod:`drivers.sync_producer`)
+             :mod:`drivers.sync_producer`), positions_only (true: drives without a
+             torque reading are recorded, positions only, their rows invalid; default
+             false: such a drive is refused before anything moves)
     [supervision] master_node_id, master_heartbeat_ms, consumer_time_ms,
              abort_connection_option, quick_stop_option, rpdo_timeout_ms,
              allow_unwatched, emcy_stop_mask (all optional; see
@@ -43,6 +45,7 @@ plugins too) or dynid adds (:func:`drivers.interfaces.names`). Environment varia
 ``DYNID_HEARTBEAT_TIMEOUT_MS`` ``cell.heartbeat_timeout_ms``
 ``DYNID_EDS``                  ``cell.eds``
 ``DYNID_SYNC_PRODUCER``        ``cell.sync_producer`` (``loop`` | ``bus``)
+``DYNID_POSITIONS_ONLY``       ``cell.positions_only`` (``true`` | ``false``)
 ``DYNID_URDF``                 ``robot.urdf``
 =============================  ===============================
 
@@ -95,6 +98,7 @@ ENV_VARS: dict[str, str] = {
     "DYNID_HEARTBEAT_TIMEOUT_MS": "cell.heartbeat_timeout_ms",
     "DYNID_EDS": "cell.eds",
     "DYNID_SYNC_PRODUCER": "cell.sync_producer",
+    "DYNID_POSITIONS_ONLY": "cell.positions_only",
     "DYNID_URDF": "robot.urdf",
 }
 
@@ -125,6 +129,9 @@ class CellConfig:
     cpu_latency_us: int | None = None
     #: who sends the SYNC: "loop" or "bus" (:class:`drivers.sync_producer.SyncProducer`)
     sync_producer: str = "loop"
+    #: record drives that send no torque reading (neither 0x6077 nor 0x6078): positions
+    #: only, their rows invalid; else such a drive is refused in planning
+    positions_only: bool = False
 
     @property
     def folder(self) -> Path:
@@ -163,6 +170,7 @@ _CELL_KEYS = (
     "rt_priority",
     "cpu_latency_us",
     "sync_producer",
+    "positions_only",
 )
 _JOINT_KEYS = (
     "name",
@@ -313,6 +321,12 @@ def load_config(
     except ConfigurationError:
         raise cell.fail("sync_producer", f"must be 'loop' or 'bus', not {producer!r}") from None
 
+    positions_only = cell.raw("positions_only") if cell.has("positions_only") else False
+    if isinstance(positions_only, str) and positions_only.lower() in ("true", "false"):
+        positions_only = positions_only.lower() == "true"  # from the environment
+    if not isinstance(positions_only, bool):
+        raise cell.fail("positions_only", f"must be true or false, not {positions_only!r}")
+
     raw_joints = data.get("joints")
     if not isinstance(raw_joints, list) or not raw_joints:
         raise ConfigError(f"{file}: key 'joints' must hold at least one [[joints]] table.")
@@ -414,4 +428,5 @@ def load_config(
         rt_priority=rt_priority,
         cpu_latency_us=cpu_latency_us,
         sync_producer=producer,
+        positions_only=positions_only,
     )

@@ -29,6 +29,7 @@ __all__ = [
     "build_stream",
     "cell_limits",
     "check_existing_outputs",
+    "check_torque_readings",
     "prepare",
     "sim_rest_pose",
     "truth_path",
@@ -93,6 +94,43 @@ def check_existing_outputs(out: Path, journal: Path, *, force: bool) -> None:
         raise InputError(f"{out}: exists; refusing to overwrite a recording (use --force).")
 
 
+def check_torque_readings(cfg: CellConfig) -> None:
+    """Refuse a drive whose dictionary can send no torque reading (neither 0x6077 nor
+    0x6078 PDO-mappable, or not the one its ``torque_source`` names) unless the cell asks
+    for a positions-only recording (``[cell] positions_only``, ``--positions-only``): a
+    recording whose torque is missing cannot identify anything, and is found out here, not
+    after the whole trajectory. A dictionary that does not load is left to the bring-up,
+    which names its fault."""
+    import configparser
+
+    import canopen
+
+    from drivers.pdo import CURRENT_ACTUAL, TORQUE_ACTUAL, no_torque_sentence, torque_objects
+
+    found: dict[Path, tuple[int, ...] | None] = {}
+    for j in cfg.joints:
+        eds = Path(cfg.eds_for(j))
+        if eds not in found:
+            try:
+                found[eds] = torque_objects(canopen.import_od(str(eds), j.node_id))
+            except (OSError, ValueError, KeyError, configparser.Error) as exc:
+                log.info("%s: not read in planning (%s); the bring-up checks it", eds, exc)
+                found[eds] = None
+        objects = found[eds]
+        if objects is None:
+            continue
+        wanted = {"current": (CURRENT_ACTUAL,), "torque": (TORQUE_ACTUAL,)}.get(
+            j.torque_source, (CURRENT_ACTUAL, TORQUE_ACTUAL))
+        if set(wanted) & set(objects):
+            continue
+        if j.torque_source in ("current", "torque"):
+            raise ConfigError(
+                f"{eds}: drive {j.node_id} ({j.name}) has no PDO-mappable 0x{wanted[0]:04X}, "
+                f"but its configuration asks for torque_source = {j.torque_source!r}.")
+        if not cfg.positions_only:
+            raise ConfigError(no_torque_sentence(j.node_id, j.name, str(eds)) + ".")
+
+
 def _ddq_limits(cfg: CellConfig) -> np.ndarray:
     missing = [j.name for j in cfg.joints if j.ddq_max is None]
     if missing:
@@ -147,6 +185,7 @@ def prepare(req: RecordRequest) -> Plan:
     # every output against every input, folders and writability: before anything opens
     check_record_paths(cfg, traj_file, out, journal, truth, req.candump)
     check_existing_outputs(out, journal, force=req.force)
+    check_torque_readings(cfg)
     robot, limits = cell_limits(cfg)
     traj = load_trajectory(req.traj, cfg.folder)
     if traj.n_joints != len(cfg.joints):

@@ -267,6 +267,8 @@ class Recording:
                 # cell factories without it keep working
                 producer: dict[str, Any] = ({} if cfg.sync_producer == "loop"
                             else {"sync_producer": cfg.sync_producer})
+                if cfg.positions_only:  # asked for explicitly (drivers without torque)
+                    producer["positions_only"] = True
                 self.cell = stack.enter_context(
                     factory(
                         bus,
@@ -422,23 +424,29 @@ class Recording:
                 extra_meta=extra,
             )
         except JournalError as exc:
-            res.journal_kept = plan.journal
-            res.stop_detail += f" ({exc})"
-            if res.stop_reason == "completed":
-                res.stop_reason = "error"
+            _not_written(res, plan.journal, str(exc))
         except InputError as exc:  # the session would break the contract: keep the journal
-            res.journal_kept = plan.journal
-            res.stop_detail += f" (session not written: {exc})"
-            if res.stop_reason == "completed":
-                res.stop_reason = "error"
+            _not_written(res, plan.journal, f"session not written: {exc}")
         except OSError as exc:  # a full disk, a lost mount: the journal keeps every sample
             name = f"{exc.filename}: " if exc.filename else ""
-            res.journal_kept = plan.journal
-            res.stop_detail += f" (session not written: {name}{exc.strerror or exc})"
+            _not_written(res, plan.journal, f"session not written: {name}{exc.strerror or exc}")
             res.truth = None
-            if res.stop_reason == "completed":
-                res.stop_reason = "error"
         return res
+
+
+def _not_written(res: RecordResult, journal: Path, why: str) -> None:
+    """The session could not be written from the journal (kept): say so in the result. A
+    run that had completed ends ``error`` with a detail that names that cause, never an
+    empty one (issue 19: "stopped (error) ...:  (session not written: ...)")."""
+    res.journal_kept = journal
+    why = why.rstrip(".")
+    if res.stop_reason == "completed":
+        res.stop_reason = "error"
+        res.stop_detail = f"the run completed, but {why}"
+    elif res.stop_detail:
+        res.stop_detail += f" ({why})"
+    else:
+        res.stop_detail = why
 
 
 def record(req: RecordRequest, notify: Callable[[str], None] | None = None) -> RecordResult:

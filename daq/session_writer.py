@@ -22,7 +22,10 @@ Decisions (documented in the session's metadata too):
   and last cycle of each. ``ident`` ignores unknown columns (the data of every phase
   obey the same dynamic model).
 * rows where a drive did not answer have ``valid = false`` and NaN (null for
-  ``enc``/``status``) in that drive's columns.
+  ``enc``/``status``) in that drive's columns; so have rows whose position or torque is
+  not finite (a drive without a torque reading, a positions-only recording). The extra
+  column ``invalid_reason`` says why per row (null in valid rows), ``meta["invalid_reasons"]``
+  counts them: whatever the journal holds becomes a session.
 
 The Parquet file is written by ``ident.session.write_session`` (atomic, validated
 against the contract). The journal is removed only after that succeeded.
@@ -102,7 +105,8 @@ def frame_from_table(table: pa.Table, rate_hz: float, *, latch_clock: bool = Tru
     """Journal rows (any order, maybe repeated) -> session columns, sorted by cycle.
 
     Returns a DataFrame with ``t, q{i}, tau{i}, q_cmd{i}, enc{i}, cur{i}, status{i},
-    cycle, valid, phase, t_cycle, t_master, stale, clipped``; ``frame.attrs["t_source"]``
+    cycle, valid, phase, t_cycle, t_master, stale, clipped, invalid_reason`` (see
+    :func:`_validity`); ``frame.attrs["t_source"]``
     says where ``t`` came from. ``latch_clock``: take ``t`` from the journal's ``t_latch``
     where it has one (see the module docstring).
     """
@@ -156,11 +160,51 @@ def frame_from_table(table: pa.Table, rate_hz: float, *, latch_clock: bool = Tru
             cols[flag] = table.column(flag).to_numpy(zero_copy_only=False)[keep].astype(bool)
         else:
             cols[flag] = np.zeros(len(cyc), dtype=bool)
-    # never a stale sample in a valid row (SESSION_FORMAT: stale rows are also invalid)
-    cols["valid"] = cols["valid"] & ~cols["stale"]
+    cols["valid"], cols["invalid_reason"] = _validity(cols, n)
     frame = pd.DataFrame(cols)
     frame.attrs["t_source"] = source
     return frame
+
+
+def _first_bad(cols: dict[str, Any], base: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows where some ``{base}{i}`` is not finite (N,) and the first such joint (1-based)."""
+    if n == 0:
+        return np.zeros(len(cols["cycle"]), bool), np.zeros(len(cols["cycle"]), int)
+    bad = ~np.isfinite(np.column_stack([cols[f"{base}{i}"] for i in range(1, n + 1)]))
+    return bad.any(axis=1), bad.argmax(axis=1) + 1
+
+
+def _validity(cols: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows' ``valid`` (N,) bool and ``invalid_reason`` (N,) object (None where valid).
+
+    A row is invalid when the recorder said so (a drive did not answer: ``missing
+    answer``), when it is ``stale`` (SESSION_FORMAT: stale rows are also invalid), or when a
+    position or torque it holds is not finite (``q3 not finite``, ``tau1 not finite``: a
+    drive without a torque reading, a reading beyond any number): whatever the journal
+    holds becomes a session, such rows are kept and marked, never a reason to lose the rest.
+    """
+    valid = np.asarray(cols["valid"], bool)
+    stale = np.asarray(cols["stale"], bool)
+    q_bad, q_joint = _first_bad(cols, "q", n)
+    tau_bad, tau_joint = _first_bad(cols, "tau", n)
+    reason = np.full(len(valid), None, dtype=object)
+    for mask, text in (
+        (tau_bad, np.char.add(np.char.add("tau", tau_joint.astype(str)), " not finite")),
+        (q_bad, np.char.add(np.char.add("q", q_joint.astype(str)), " not finite")),
+        (stale, np.full(len(valid), "stale")),
+        (~valid, np.full(len(valid), "missing answer")),
+    ):  # the last that applies wins: the recorder's own reason first
+        reason = np.where(mask, text.astype(object) if len(valid) else reason, reason)
+    ok = valid & ~stale & ~q_bad & ~tau_bad
+    return ok, reason
+
+
+def invalid_reasons(frame: pd.DataFrame) -> dict[str, int]:
+    """How many rows each ``invalid_reason`` holds (``{"tau1 not finite": 2100, ...}``)."""
+    if "invalid_reason" not in frame or not len(frame):
+        return {}
+    counts = frame["invalid_reason"].dropna().value_counts()
+    return {str(k): int(v) for k, v in counts.items()}
 
 
 def skipped_slots(t: np.ndarray, rate_hz: float) -> int:
@@ -269,6 +313,7 @@ def session_from_journal(
             "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - rows)
             if rows else 0,
             "invalid_rows": int((~frame["valid"]).sum()),
+            "invalid_reasons": invalid_reasons(frame),
             "skipped_sync_slots": skipped_slots(frame["t_master"].to_numpy(), rate),
         }
     )

@@ -89,6 +89,9 @@ class DriveCell(SyncMaster):
     :param sync_producer: ``"loop"`` (default: :meth:`run` sends each SYNC) or ``"bus"`` (the
         bus's periodic sender does, :meth:`run` follows the echoes; refused with
         :class:`ConfigurationError` on a bus that does not echo; :mod:`drivers.sync_echo_loop`).
+    :param positions_only: accept drives that send no torque reading (neither 0x6077 nor
+        0x6078 mappable; their torque is NaN); else :meth:`start` refuses such a drive
+        before any PDO, RPDO or SYNC.
 
     Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
     :attr:`warnings`, one dict each, for the session's metadata. The loop's own settings
@@ -133,6 +136,7 @@ class DriveCell(SyncMaster):
         sync_counter: int = 0,
         supervision: SupervisionSpec | None = None,
         sync_producer: str | SyncProducer = SyncProducer.LOOP,
+        positions_only: bool = False,
     ) -> None:
         self.bus_spec = bus
         self.joints = tuple(joints)
@@ -163,6 +167,7 @@ class DriveCell(SyncMaster):
         self.heartbeat_period_ms = int(heartbeat_period_ms)
         self.candump_path = None if candump is None else Path(candump)
         self.sync_counter = int(sync_counter)
+        self.positions_only = bool(positions_only)
         self.network: LoggedNetwork | None = None
         self.drives: list[Cia402Drive] = []
         self._watchdog: HeartbeatWatchdog | None = None
@@ -280,6 +285,7 @@ class DriveCell(SyncMaster):
                 network, j, j.eds if j.eds is not None else self.eds,
                 state_timeout_s=self.STATE_TIMEOUT_S, sdo_timeout_s=self.SDO_TIMEOUT_S,
             )
+            drive.positions_only = self.positions_only
             # our own EMCY decoding: canopen's drops frames shorter than 8 bytes
             network.unsubscribe(0x80 + j.node_id, drive.node.emcy.on_emcy)
             network.subscribe(0x80 + j.node_id, partial(self._on_emcy_frame, j.node_id))

@@ -37,7 +37,13 @@ from drivers.errors import (
     SdoError,
     StateTransitionTimeout,
 )
-from drivers.pdo import PdoLayout, TpdoValues, apply_layout, choose_layout
+from drivers.pdo import (
+    PdoLayout,
+    TpdoValues,
+    apply_layout,
+    choose_layout,
+    no_torque_sentence,
+)
 from drivers.spec import JointSpec
 from drivers.torque import (
     clip_limit,
@@ -128,6 +134,9 @@ class Cia402Drive:
         self.rated_from: dict[str, str | None] = {}
         #: |0x6078 / 0x6077 reading| (thousandths) at which the drive clips it (configure())
         self.clip_raw = 32767
+        #: accept a dictionary without 0x6077 / 0x6078 (a positions-only recording); else
+        #: configure() refuses it before any PDO is set up
+        self.positions_only = False
         self._cond = threading.Condition()
         self._statusword: int | None = None
         self._status_seq = 0
@@ -274,6 +283,9 @@ class Cia402Drive:
         }
         layout = choose_layout(self.od, nid, self.joint.torque_source, source=self.eds_name,
                                latch_time=latch_time)
+        if layout.torque_source == "none" and not self.positions_only:
+            raise ConfigurationError(
+                no_torque_sentence(nid, self.joint.name, self.eds_name), node_id=nid)
         if layout.torque_source == "current" and not self.joint.kt_nm_per_a > 0:
             raise ConfigurationError(
                 f"drive {nid} ({self.joint.name}): the current path needs a torque constant "

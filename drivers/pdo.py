@@ -38,6 +38,8 @@ __all__ = [
     "apply_layout",
     "choose_layout",
     "has_latch_time",
+    "no_torque_sentence",
+    "torque_objects",
 ]
 
 log = logging.getLogger(__name__)
@@ -156,6 +158,25 @@ def _entry(od: canopen.ObjectDictionary, index: int, source: str) -> MapEntry | 
     if st is None:
         raise ConfigurationError(f"{source}: object 0x{index:04X} has no fixed-size data type")
     return MapEntry(index, 0, len(var), st.format.lstrip("<"))
+
+
+def torque_objects(od: canopen.ObjectDictionary) -> tuple[int, ...]:
+    """Which of 0x6078 current actual and 0x6077 torque actual value the dictionary has as
+    PDO-mappable objects (in that order of preference); empty: no torque can be recorded."""
+    found = []
+    for index in (CURRENT_ACTUAL, TORQUE_ACTUAL):
+        var = _variable(od, index)
+        if var is not None and var.pdo_mappable:
+            found.append(index)
+    return tuple(found)
+
+
+def no_torque_sentence(node_id: int, name: str, source: str) -> str:
+    """The refusal of a drive that cannot send a torque reading (one sentence, no period)."""
+    return (f"{source}: drive {node_id} ({name}) maps neither 0x6077 torque actual value nor "
+            "0x6078 current actual value into a PDO, so its torque cannot be recorded; set "
+            "positions_only = true in [cell] or pass --positions-only to record positions "
+            "alone")
 
 
 def _slots(od: canopen.ObjectDictionary, map_index: int) -> int:

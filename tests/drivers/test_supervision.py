@@ -324,7 +324,7 @@ def test_error_behaviour_0x1029_takes_a_drive_out_of_operational(env):
     when the master goes silent (0x1029:1 = 0) and reacts by its default (fault)."""
     js = [joint(1, rated_current_a=None, rated_torque_nm=None, counts_per_rev=4096, eds=ROS2)]
     g = SetpointGuard(-np.ones(1), np.ones(1), np.ones(1), np.full(1, 20.0), 1 / RATE)
-    cell, _, sim = env(js, eds=ROS2, guard=g)
+    cell, _, sim = env(js, eds=ROS2, guard=g, positions_only=True)  # it has no torque
     cell.start(RATE)
     d = sim.drives[0]
     assert d._read(0x1029, 1) == 0 and d._read(0x1016, 1) >> 16 == MASTER

@@ -63,6 +63,10 @@ def test_ros2_slave_has_no_current_or_torque(master, channel, fast):
     peer = LocalDrive(channel, 2, ROS2)
     try:
         drive = Cia402Drive(master, joint(2, rated_current_a=None, rated_torque_nm=None), ROS2)
+        with pytest.raises(ConfigurationError, match=r"drive 2 \(joint2\) maps neither"):
+            drive.configure(0.005, 50)  # no torque reading: refused before any PDO is set up
+        assert peer.raw(0x1400, 1) & (1 << 31)  # RPDO1 still disabled: nothing was mapped
+        drive.positions_only = True  # asked for explicitly
         layout = drive.configure(0.005, 50)
         assert layout.torque_source == "none"
         assert [peer.raw(0x1A00, s) for s in range(1, peer.raw(0x1A00, 0) + 1)] == [
@@ -100,6 +104,7 @@ def test_mixed_cell_runs_with_simulated_third_party_drives(channel, monkeypatch)
     from drivers.supervision import SupervisionSpec
 
     from .conftest import GSK_EDS
+    from .test_cell import Sniffer
 
     monkeypatch.setattr(canopen.Network, "NOTIFIER_CYCLE", 0.05)
     js = [joint(1),
@@ -113,8 +118,24 @@ def test_mixed_cell_runs_with_simulated_third_party_drives(channel, monkeypatch)
     with sim_cell.SimCell(bus, js, GSK_EDS), DriveCell(bus, js, GSK_EDS, guard=g) as cell, \
             pytest.raises(ConfigurationError, match="drive 2 cannot notice a lost master"):
         cell.start(50.0)
+    # ros2's drive sends no torque reading: refused unless positions only are asked for
+    sniffer = Sniffer(channel)
+    try:
+        with sim_cell.SimCell(bus, js, GSK_EDS), DriveCell(
+                bus, js, GSK_EDS, guard=g,
+                supervision=SupervisionSpec(allow_unwatched=True)) as cell, \
+                pytest.raises(ConfigurationError) as refused:
+            cell.start(50.0)
+        sniffer.settle()
+        sent = {cob for cob, _ in sniffer.frames}
+        assert not sent & {0x080, 0x201, 0x202, 0x203}  # no SYNC, no RPDO
+    finally:
+        sniffer.close()
+    text = str(refused.value)
+    assert "drive 3 (joint3) maps neither 0x6077" in text and "0x6078" in text
+    assert "positions_only" in text
     with sim_cell.SimCell(bus, js, GSK_EDS), DriveCell(
-            bus, js, GSK_EDS, guard=g,
+            bus, js, GSK_EDS, guard=g, positions_only=True,
             supervision=SupervisionSpec(allow_unwatched=True)) as cell:
         cell.start(50.0)
         assert [w["node_id"] for w in cell.warnings
