@@ -35,6 +35,15 @@ def jsonable(x: Any) -> Any:
     return x
 
 
+def _sim_truth(plan: Plan) -> dict[str, str]:
+    """What the simulated robot is: ``true_params.toml`` or (without it) the URDF's own
+    inertials (:func:`daq.sim_serve.make_sim_cell`); nothing for a real cell."""
+    if not plan.request.sim:
+        return {}
+    has = (plan.request.config.folder / "true_params.toml").is_file()
+    return {"sim_truth": "true_params.toml" if has else "urdf_inertials"}
+
+
 def session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
     """The session metadata known before the first cycle (SESSION_FORMAT): robot, joints
     and their torque chain from the config, rate, trajectory, bus, supervision."""
@@ -72,5 +81,6 @@ def session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
         "margin": cfg.margin,
         "supervision": jsonable(cfg.supervision),
         "simulated": plan.request.sim,
+        **_sim_truth(plan),
         "inject": list(plan.request.inject),
     }

@@ -19,8 +19,8 @@ Order of work (nothing reaches a bus before step 3):
 
 Stop reasons: ``completed``, ``heartbeat_lost``, ``emergency``, ``drive_fault``,
 ``following_error``, ``master_stalled``, ``foreign_master`` (a SYNC this master did not
-send: another master on the bus), ``torque_clipped``, ``bus_off``, ``bus_error_passive``, ``bus_error``,
-``stop_requested`` (Ctrl-C, SIGTERM or
+send: another master on the bus), ``torque_clipped``, ``bus_off``, ``bus_error_passive``,
+``bus_error``, ``stop_requested`` (Ctrl-C, SIGTERM or
 :meth:`Recording.request_stop`), ``unsafe_setpoint``, ``drive_error``, ``error`` (a
 crash in our own code), ``interrupted`` (a KeyboardInterrupt that escaped the cell),
 ``journal_failed`` (the disk stopped taking samples: the motion is stopped rather than

@@ -49,6 +49,23 @@ def true_params_path(cfg: CellConfig) -> Path:
     return p
 
 
+def urdf_truth(cfg: CellConfig, model: Any, names: Sequence[str]) -> Any:
+    """The simulated robot of a cell without ``true_params.toml``: the URDF's inertials
+    (:meth:`TrueParameters.from_urdf`), said in a warning; refused when they hold no mass."""
+    from drivers.sim.truth import TrueParameters
+
+    path = cfg.folder / "true_params.toml"
+    true = TrueParameters.from_urdf(model, names)
+    if not np.any(true.dynamic[:, 0] > 0.0):
+        raise ConfigError(
+            f"{path} is missing and {cfg.robot_urdf} gives the joints {', '.join(names)} no "
+            "mass: the simulated robot would carry no load (every torque 0); write the true "
+            "parameters file.")
+    log.warning("%s is missing: the simulated robot has the inertials of %s, no rotor inertia, "
+                "no friction and no current noise", path, cfg.robot_urdf.name)
+    return true
+
+
 def make_sim_cell(
     cfg: CellConfig,
     bus: BusSpec,
@@ -59,8 +76,10 @@ def make_sim_cell(
 ) -> Any:
     """A not-yet-entered :class:`drivers.sim.cell.SimCell` for ``cfg`` on ``bus``.
 
-    Physics from the config's URDF and ``true_params.toml``; ``inject`` fault strings
-    (``heartbeat_stop:node=2:at=100``) go to its fault plan.
+    Physics from the config's URDF and ``true_params.toml``; without that file the URDF's
+    own inertials, no rotor inertia, no friction, no current noise, and a warning saying so
+    (a URDF without mass is refused: that robot would carry no load, every torque 0).
+    ``inject`` fault strings (``heartbeat_stop:node=2:at=100``) go to its fault plan.
     """
     from drivers.sim.cell import SimCell
     from drivers.sim.faults import FaultPlan
@@ -69,10 +88,15 @@ def make_sim_cell(
 
     names = list(cfg.joint_names)
     model, _ = build_model(cfg.robot_urdf, names)
-    true = TrueParameters.from_toml(true_params_path(cfg), model, names)
-    # the servo's current-reading noise, seen on the joint side through the torque model
-    gain = np.array([abs(j.gear_ratio * j.efficiency * j.kt_nm_per_a) for j in cfg.joints])
-    noise_nm = current_noise(true_params_path(cfg), names) * gain
+    path = cfg.folder / "true_params.toml"
+    if path.is_file():
+        true = TrueParameters.from_toml(path, model, names)
+        # the servo's current-reading noise, seen on the joint side through the torque model
+        gain = np.array([abs(j.gear_ratio * j.efficiency * j.kt_nm_per_a) for j in cfg.joints])
+        noise_nm = current_noise(path, names) * gain
+    else:
+        true = urdf_truth(cfg, model, names)
+        noise_nm = np.zeros(len(names))
     physics = RobotPhysics(cfg.robot_urdf, names, true, seed=seed, torque_noise_nm=noise_nm)
     faults = FaultPlan.parse(",".join(inject)) if inject else None
     return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)

@@ -186,6 +186,15 @@ class TrueParameters:
             fv.append(_num(t, "fv", 0.0, path, j))
         return cls(tuple(joint_names), np.array(dyn), np.array(im), np.array(fc), np.array(fv))
 
+    @classmethod
+    def from_urdf(cls, model: Any, joint_names: Sequence[str]) -> TrueParameters:
+        """The URDF's own inertials (``model``'s), no rotor inertia, no friction: the robot a
+        cell without ``true_params.toml`` simulates."""
+        dyn = [np.asarray(model.inertias[model.getJointId(j)].toDynamicParameters(), float)
+               for j in joint_names]
+        zero = np.zeros(len(joint_names))
+        return cls(tuple(joint_names), np.array(dyn), zero, zero.copy(), zero.copy())
+
     def apply(self, model: Any) -> None:
         """Write the true inertials into ``model.inertias`` (a model this object owns)."""
         import pinocchio as pin

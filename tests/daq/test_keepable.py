@@ -109,3 +109,20 @@ def test_every_stop_sentence_names_its_cause(tmp_path: Path, reason, detail, wor
     sentence = res.sentence()
     assert words in sentence, sentence
     assert ":  " not in sentence and "( " not in sentence
+
+
+def test_a_simulated_cell_without_true_parameters_says_so_and_has_the_urdf_s_load(
+        cell_dir: Path, tmp_path: Path, capsys, caplog) -> None:
+    (cell_dir / "true_params.toml").unlink()
+    out = tmp_path / "u.parquet"
+    code = main(["record", "--sim", "--config", str(cell_dir / "cell.toml"), "--traj", "short",
+                 "--rest", "0.2", "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    said = " ".join(r.getMessage() for r in caplog.records if r.levelname == "WARNING")
+    assert "true_params.toml is missing" in said and "inertials of rh06.urdf" in said
+    meta = session_meta(out)
+    assert meta["sim_truth"] == "urdf_inertials"
+    frame = read_session_checked(out)
+    tau2 = frame["tau2"][frame["valid"]].abs()
+    assert tau2.median() > 10.0  # the shoulder holds the arm: not a robot without load

@@ -68,9 +68,8 @@ def test_another_master_is_heard_and_nothing_is_sent(channel, quick, kind, words
     sniffer = Sniffer(channel)
     cell = DriveCell(BusSpec("virtual", channel), joints(), GSK_EDS, guard=guard())
     try:
-        with foreign_master(channel, **kind):
-            with pytest.raises(ForeignMaster) as e:
-                cell.connect()
+        with foreign_master(channel, **kind), pytest.raises(ForeignMaster) as e:
+            cell.connect()
         sniffer.settle()
         theirs = {0x080, 0x201, 0x77F}
         ours = {cob for cob, _ in sniffer.frames} - theirs
@@ -212,9 +211,9 @@ def test_the_bus_lock_holds_every_spelling(tmp_path: Path, monkeypatch) -> None:
 
     monkeypatch.setenv("DYNID_LOCK_DIR", str(tmp_path))
     with hold_bus(BusSpec("slcan", "socket://127.0.0.1:6000")):
-        with pytest.raises(CellLocked, match="in use by another recorder"):
-            with hold_bus(BusSpec("slcan", "socket://localhost:6000")):
-                pass
+        with pytest.raises(CellLocked, match="in use by another recorder"), \
+                hold_bus(BusSpec("slcan", "socket://localhost:6000")):
+            pass
         with hold_bus(BusSpec("slcan", "socket://127.0.0.1:6001")):
             pass
     with hold_bus(BusSpec("slcan", "socket://localhost:6000")):  # released: taken again
