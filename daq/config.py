@@ -358,6 +358,13 @@ def load_config(
         for k, v in ident.items():
             if v is not None and v > 0xFFFFFFFF:
                 raise j.fail(k, f"must fit in 32 bits (0x1018), not {v}")
+        gear, cpr = j.number("gear_ratio", positive=True), j.integer("counts_per_rev", minimum=1)
+        window = j.number("following_error_rad", 0.05, positive=True)
+        count_rad = 2.0 * math.pi / (cpr * gear)
+        if window < count_rad:  # a window the encoder cannot resolve stops every run at once
+            raise j.fail("following_error_rad",
+                         f"is {window:g} rad, less than one encoder count ({count_rad:.3g} rad "
+                         f"at counts_per_rev {cpr} and gear_ratio {gear:g})")
         src = j.string("torque_source", "auto")
         if src not in _TORQUE_SOURCES:
             raise j.fail("torque_source", f"must be one of {', '.join(_TORQUE_SOURCES)}")

@@ -7,8 +7,12 @@ works for every journal name.
 
 The journal is valid from its first byte on disk: the header (schema and one empty
 record batch: pyarrow's stream writer writes the schema only with the first batch)
-is written and fsynced under a temporary name, which is then linked to the journal's
-name, so a kill at any moment leaves either no journal or one ``daq recover`` reads.
+is written and fsynced in a file without a name (Linux ``O_TMPFILE``), which is then linked
+to the journal's name, so a kill at any moment leaves either no journal or one ``daq
+recover`` reads, and never a stray temporary file (issue 19: a ``kill -9`` during the
+creation left a 0-byte ``.x.journal.arrows.PID.tmp``). Where the file system has no
+``O_TMPFILE`` a named temporary file is used, and the next writer in that folder removes
+the ones whose process is gone (:func:`remove_stale_tmps`).
 When the recording ends, :meth:`JournalWriter.close` appends an *end marker* before
 the session is written: an empty batch whose custom metadata ``dynid.journal.end``
 holds ``stop_reason``/``stop_detail`` (:attr:`JournalContents.end`), so a run that
@@ -263,11 +267,19 @@ class JournalWriter:
         self._thread.start()
 
     def _create(self) -> tuple[Any, Any]:
-        """Header (schema + an empty batch) written and fsynced under a temporary name,
-        then linked to :attr:`path` (fails if it exists): never an empty journal."""
+        """Header (schema + an empty batch) written and fsynced in a nameless file (or,
+        without ``O_TMPFILE``, under a temporary name), then linked to :attr:`path` (fails
+        if it exists): never an empty journal, never a stray temporary file."""
         if self.path.exists():
             raise FileExistsError(errno.EEXIST, "journal exists", str(self.path))
-        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        remove_stale_tmps(self.path)
+        fd = _nameless(self.path.parent)
+        if fd is not None:
+            try:
+                return self._create_nameless(fd)
+            except _CannotLink:  # (a sandbox's /proc: the named fallback below)
+                pass
+        tmp = _tmp_name(self.path, os.getpid())
         fh = open(tmp, "xb")  # noqa: SIM115 - closed by the writer thread
         try:
             # held until close: `daq recover` refuses a journal a live recorder still writes
@@ -283,6 +295,31 @@ class JournalWriter:
             tmp.unlink(missing_ok=True)
             raise
         tmp.unlink(missing_ok=True)
+        _fsync_dir(self.path.parent)
+        self._last_sync = time.monotonic()
+        return fh, writer
+
+    def _create_nameless(self, fd: int) -> tuple[Any, Any]:
+        fh = os.fdopen(fd, "wb")  # closed by the writer thread
+        try:
+            # held until close: `daq recover` refuses a journal a live recorder still writes
+            with contextlib.suppress(OSError):
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            writer = ipc.new_stream(fh, self.schema)
+            writer.write_batch(pa.RecordBatch.from_pylist([], schema=self.schema))
+            fh.flush()
+            os.fsync(fh.fileno())
+            try:
+                _link_nameless(fh.fileno(), self.path)
+            except OSError as exc:
+                if exc.errno not in (errno.EXDEV, errno.ENOENT, errno.EPERM, errno.EOPNOTSUPP):
+                    raise
+                global USE_TMPFILE
+                USE_TMPFILE = False  # not in this process again
+                raise _CannotLink from exc
+        except BaseException:
+            fh.close()  # a nameless file vanishes with its last descriptor
+            raise
         _fsync_dir(self.path.parent)
         self._last_sync = time.monotonic()
         return fh, writer
@@ -438,6 +475,68 @@ class JournalWriter:
             with contextlib.suppress(OSError):
                 self._fh.close()
 
+
+
+#: use ``O_TMPFILE`` where the OS has it (tests switch it off to exercise the fallback)
+USE_TMPFILE: bool = hasattr(os, "O_TMPFILE")
+
+
+class _CannotLink(Exception):
+    """The nameless file cannot be given a name here (no ``/proc`` link support)."""
+
+
+def _nameless(folder: Path) -> int | None:
+    """A writable file without a name in ``folder`` (``O_TMPFILE``), or None where the OS
+    or the file system has none (then a named temporary file is used)."""
+    if not USE_TMPFILE:
+        return None
+    try:
+        return os.open(folder, os.O_TMPFILE | os.O_WRONLY, 0o666)
+    except OSError as exc:
+        if exc.errno in (errno.EOPNOTSUPP, errno.EISDIR, errno.EINVAL, errno.ENOENT):
+            return None  # (ENOENT: no O_TMPFILE in this kernel; a missing folder fails next)
+        raise
+
+
+def _link_nameless(fd: int, path: Path) -> None:
+    """Give the nameless file ``fd`` the name ``path``; never replaces an existing one."""
+    os.link(f"/proc/self/fd/{fd}", path, follow_symlinks=True)
+
+
+def _tmp_name(path: Path, pid: int) -> Path:
+    return path.with_name(f".{path.name}.{pid}.tmp")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's live process
+    return True
+
+
+def remove_stale_tmps(path: Path) -> list[Path]:
+    """Remove the temporary files ``.NAME.PID.tmp`` beside journal ``path`` left by a
+    writer killed while creating it (the named fallback only): a process that is gone
+    cannot link its file any more, and the file holds a header at most, no sample.
+    Returns the files removed."""
+    removed = []
+    prefix = f".{path.name}."
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        pid = p.name[len(prefix):-len(".tmp")] if p.name.startswith(prefix) else ""
+        if not p.name.endswith(".tmp") or not pid.isdigit() or _pid_alive(int(pid)):
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+            removed.append(p)
+            log.info("%s: removed, left by a recorder killed while creating %s", p, path.name)
+    return removed
 
 
 def _link_exclusive(tmp: Path, path: Path) -> None:

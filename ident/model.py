@@ -86,10 +86,21 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 def _parse(path: Path) -> pinocchio.Model:
     if not path.is_file():
         raise ModelError(f"{path}: URDF file not found.")
-    try:
-        return pinocchio.buildModelFromUrdf(str(path))
-    except (ValueError, RuntimeError, OSError) as exc:  # pinocchio raises ValueError/RuntimeError
-        raise ModelError(f"{path}: cannot parse the URDF ({exc}).") from exc
+    from ident.native_stderr import native_stderr
+
+    with native_stderr() as said:  # urdfdom's own lines, into our sentence
+        try:
+            model = pinocchio.buildModelFromUrdf(str(path))
+        except (ValueError, RuntimeError, OSError) as exc:  # pinocchio: ValueError/RuntimeError
+            failure: Exception | None = exc
+        else:
+            failure = None
+    if failure is not None:
+        raise ModelError(
+            f"{path}: cannot parse the URDF ({failure}{said.sentence_part()}).") from failure
+    if said.text:
+        log.info("%s: the URDF parser said: %s", path, " ".join(said.text.split()))
+    return model
 
 
 def _joint_kind(jm: pinocchio.JointModel) -> str:

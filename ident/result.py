@@ -234,7 +234,11 @@ def validate_result(result: Any, path: Path | str = "result.json") -> None:
     err = jsonschema.exceptions.best_match(_validator().iter_errors(result))
     if err is not None:
         raise _schema_sentence(path, err)
-    n = len(result["robot"]["joints"])
+    joints = result["robot"]["joints"]
+    n = len(joints)
+    twice = sorted({j for j in joints if joints.count(j) > 1})
+    if twice:
+        raise _fail(path, "robot.joints", f"names joint {twice[0]!r} twice")
     if not _num(result["session"]["duration_s"]):
         raise _fail(path, "session.duration_s", "is not a finite number")
     base = result["base"]

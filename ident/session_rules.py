@@ -9,10 +9,12 @@ the :class:`Batch` both hand on. ``ident.session`` re-exports the public names.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
 import os
+import stat
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +31,7 @@ __all__ = [
     "BATCH_ROWS",
     "LIMIT_TOLERANCE_M",
     "LIMIT_TOLERANCE_RAD",
+    "MAX_PLAUSIBLE_TORQUE",
     "META_KEY",
     "SESSION_FORMAT",
     "Batch",
@@ -53,6 +56,11 @@ META_KEY = b"dynid"
 LIMIT_TOLERANCE_RAD = math.radians(2.0)
 #: The same for prismatic joints (m).
 LIMIT_TOLERANCE_M = 0.005
+#: No joint torque (N·m) or force (N) of a robot reaches this: a valid row beyond it holds a
+#: unit or scale error (a torque chain off by powers of ten, a raw reading taken as N·m), and
+#: the fit's squares of such numbers overflow; the readers refuse it as a data-quality fault
+#: naming the column and row instead of failing later with "the data do not excite ...".
+MAX_PLAUSIBLE_TORQUE = 1e6
 #: Rows per :class:`Batch` that readers hand on (a row group is split into these).
 BATCH_ROWS = 8192
 
@@ -87,7 +95,19 @@ def parquet_file(path: Path) -> Any:
     try:
         return pq.ParquetFile(path)
     except (pa.ArrowException, OSError, ValueError) as exc:
+        if isinstance(exc, OSError) and exc.errno in (errno.EACCES, errno.EPERM):
+            raise SessionError(f"{path}: cannot be read, permission denied "
+                               f"({_mode_of(path)}); give this user read access.") from exc
         raise SessionError(f"{path}: not a Parquet file ({exc}).") from exc
+
+
+def _mode_of(path: Path) -> str:
+    """``mode ---------- owner uid 1000`` of a file, for a permission sentence."""
+    try:
+        st = path.stat()
+    except OSError:
+        return "mode unknown"
+    return f"mode {stat.filemode(st.st_mode)}, owner uid {st.st_uid}"
 
 
 def meta_from_schema(path: Path, schema: Any) -> dict[str, Any] | None:

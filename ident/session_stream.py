@@ -27,6 +27,7 @@ from ident.errors import SessionError
 from ident.session_rules import (
     LIMIT_TOLERANCE_M,
     LIMIT_TOLERANCE_RAD,
+    MAX_PLAUSIBLE_TORQUE,
     Batch,
     check_column_kind,
     first_bad_row,
@@ -242,6 +243,7 @@ class _Scan:
         self.bad_t: tuple[int, float] | None = None
         self.bad_order: tuple[int, float, float] | None = None
         self.bad_col: dict[str, tuple[int, float]] = {}
+        self.huge: dict[str, tuple[int, float]] = {}
         self.bad_lim: dict[int, tuple[int, float]] = {}
 
     def add_times(self, start: int, t: np.ndarray, valid: np.ndarray,
@@ -273,6 +275,16 @@ class _Scan:
             if np.any(bad):
                 row = first_bad_row(bad)
                 self.bad_col[name] = (start + row, float(x[row]))
+
+    def add_torque(self, start: int, name: str, x: np.ndarray, valid: np.ndarray) -> None:
+        """A tau column of one row group: finite, and within :data:`MAX_PLAUSIBLE_TORQUE`."""
+        self.add_column(start, name, x, valid)
+        if name not in self.huge:
+            with np.errstate(invalid="ignore"):
+                big = valid & np.isfinite(x) & (np.abs(x) > MAX_PLAUSIBLE_TORQUE)
+            if np.any(big):
+                row = first_bad_row(big)
+                self.huge[name] = (start + row, float(x[row]))
 
     def add_position(self, start: int, k: int, x: np.ndarray, use: np.ndarray) -> None:
         """Joint ``k``'s positions of one row group: inside the limits where ``use``."""
@@ -322,8 +334,9 @@ def open_session(
             x = column(lay.q[k])
             scan.add_column(start, lay.q[k], x, valid)
             scan.add_position(start, k, x, use)
-            for name in (lay.tau[k], *(() if lay.dq is None else (lay.dq[k],))):
-                scan.add_column(start, name, column(name), valid)
+            scan.add_torque(start, lay.tau[k], column(lay.tau[k]), valid)
+            if lay.dq is not None:
+                scan.add_column(start, lay.dq[k], column(lay.dq[k]), valid)
     n_rows = scan.rows
     if scan.bad_t is not None:
         row, value = scan.bad_t
@@ -341,6 +354,12 @@ def open_session(
             if name in scan.bad_col:
                 row, value = scan.bad_col[name]
                 raise SessionError(f"{p}: column {name} row {row} holds {value} in a valid row.")
+            if lay.tau[k] == name and name in scan.huge:
+                row, value = scan.huge[name]
+                raise SessionError(
+                    f"{p}: column {name} row {row} holds {value:g}, beyond any plausible joint "
+                    f"torque (|tau| > {MAX_PLAUSIBLE_TORQUE:g} N·m): a unit or scale error in "
+                    "the torque chain, not data to identify from.")
     if phase is not None:
         if not scan.n_phase:
             raise SessionError(f"{p}: no row has phase {phase!r}.")

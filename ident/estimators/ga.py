@@ -95,7 +95,8 @@ class GASettings:
             (1 <= self.gene_bits <= 52, "gene_bits must be between 1 and 52"),
             (0.0 <= self.crossover <= 1.0, "crossover must be a probability in [0, 1]"),
             (0.0 <= self.mutation <= 1.0, "mutation must be a probability in [0, 1]"),
-            (self.generations >= 0, "generations must not be negative"),
+            (self.generations >= 1, "generations must be at least 1 (0 would return the WLS seed"
+             " unchanged)"),
             (self.box > 0 and np.isfinite(self.box), "box must be a positive number"),
             (self.rel_floor >= 0 and self.abs_floor > 0, "rel_floor >= 0 and abs_floor > 0"),
             (self.fitness in FITNESS_KINDS, f"fitness must be one of {FITNESS_KINDS}"),
