@@ -6,13 +6,16 @@ byte-for-byte unchanged (sha256 before and after) and no stray file left behind.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
+import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from daq.cli import main as daq_main
@@ -67,10 +70,30 @@ def world(tmp_path_factory) -> dict[str, Path]:
     (d / "trim_inf.toml").write_text("[preprocess]\ntrim_s = inf\n")
     (d / "ga_huge.toml").write_text("[ga]\ngenerations = 100000000\n")
     (d / "pop_float.toml").write_text("[ga]\npopulation = 1e9\n")
+    # issue 19: a result naming one joint six times, a torque no robot has, a following-error
+    # window the encoder cannot resolve
+    dup = json.loads((out / "result.json").read_text())
+    dup["robot"]["joints"] = ["joint1"] * len(dup["robot"]["joints"])
+    (d / "dup.json").write_text(json.dumps(dup))
+    _huge_torque_session(train, d / "huge_tau.parquet")
+    (cell / "fe.toml").write_text(text.replace('channel = "dynid-cell"',
+                                               'channel = "dynid-hostile-fe"').replace(
+        "following_error_rad = 0.05", "following_error_rad = 1e-12", 1))
     return {"d": d, "cell": cell / "cell.toml", "traj": cell / "short.traj.json",
             "journal": j, "session": train, "result": out / "result.json",
             "huge": d / "huge.json", "loop": d / "loop", "latin1": d / "latin1.toml",
             "deep": d / "deep.traj.json", "wf": d / "wf.traj.json", "folder": d / "folder"}
+
+
+def _huge_torque_session(src: Path, dst: Path) -> None:
+    """``src`` with joint 1's torque 1e308 in every row (metadata kept)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(src)
+    i = table.column_names.index("tau1")
+    table = table.set_column(i, "tau1", pa.array(np.full(table.num_rows, 1e308)))
+    pq.write_table(table, dst)
 
 
 def _hashes(root: Path) -> dict[str, str]:
@@ -145,6 +168,15 @@ def _cases() -> list[tuple[str, Callable[[dict[str, Path]], list[str]], str, int
                              str(w["d"] / "o")], "--lock", 2),
         ("ident", lambda w: ["predict", str(w["huge"]), str(w["session"]), "--method", "ols",
                              "--out", str(w["d"] / "p.parquet")], "overflow", 2),
+        # issue 19, items 4-6 and 9
+        ("ident", lambda w: ["run", str(w["session"]), "--ga-generations", "0", "--out",
+                             str(w["d"] / "o")], "generations must be at least 1", 2),
+        ("ident", lambda w: ["show", str(w["d"] / "dup.json")], "names joint 'joint1' twice", 2),
+        ("ident", lambda w: ["run", str(w["d"] / "huge_tau.parquet"), "--out",
+                             str(w["d"] / "o")], "beyond any plausible joint torque", 2),
+        ("daq", lambda w: ["record", "--config", str(w["cell"].with_name("fe.toml")), "--sim",
+                           "--traj", "short", "--out", str(w["d"] / "x.parquet"),
+                           "--no-progress"], "less than one encoder count", 2),
     ]
 
 
@@ -166,3 +198,78 @@ def test_hostile_input(world: dict[str, Path], capsys, monkeypatch, tmp_path: Pa
     assert len(lines) == 1 and "Traceback" not in err, err
     assert words in lines[0], lines[0]
     assert _hashes(world["d"]) == before  # inputs unchanged, no stray (partial) file
+
+
+# --------------------------------------------------------------- issue 19, items 7, 8 and 10
+
+
+def test_an_unreadable_session_is_a_permission_sentence(world: dict[str, Path], tmp_path: Path,
+                                                        capsys, monkeypatch) -> None:
+    locked = tmp_path / "locked.parquet"
+    shutil.copy(world["session"], locked)
+    locked.chmod(0)
+    if os.geteuid() == 0:  # root reads a mode-0 file: arrow's refusal as a user meets it
+        import pyarrow.parquet as pq
+
+        def denied(path: Any, *a: Any, **kw: Any) -> Any:
+            raise OSError(errno.EACCES, f"Failed to open local file '{path}'. Detail: "
+                          "[errno 13] Permission denied")
+
+        monkeypatch.setattr(pq, "ParquetFile", denied)
+    code = ident_main(["run", str(locked), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert "cannot be read, permission denied (mode ----------" in lines[0], lines[0]
+    assert "not a Parquet file" not in lines[0]
+
+
+def test_a_garbage_urdf_is_one_sentence_with_the_parser_s_words(world: dict[str, Path],
+                                                                 tmp_path: Path, capfd) -> None:
+    garbage = tmp_path / "hostname"
+    garbage.write_text("cell-pc-7\n")
+    code = ident_main(["run", str(world["session"]), "--robot", str(garbage), "--out",
+                       str(tmp_path / "o")])
+    _, err = capfd.readouterr()  # the descriptors: urdfdom writes to fd 2 itself
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert "cannot parse the URDF" in lines[0] and "the parser said:" in lines[0], lines[0]
+
+
+_KILL_AT_LINK = """
+import os, signal, sys
+import daq.journal as j
+if sys.argv[2] == "named":
+    j.USE_TMPFILE = False
+def killed(*a, **kw):
+    os.kill(os.getpid(), signal.SIGKILL)
+j._link_exclusive = j._link_nameless = killed
+j.JournalWriter(sys.argv[1], 6, 500.0)
+"""
+
+
+@pytest.mark.parametrize("how", ["nameless", "named"])
+def test_a_kill_while_the_journal_is_created_leaves_no_stray_file(tmp_path: Path,
+                                                                  how: str) -> None:
+    """SIGKILL right before the header file gets its name: nothing beside the output (a
+    nameless file), or, where files cannot be nameless (``named``: no O_TMPFILE, or a
+    sandbox whose /proc cannot link them), one stale temporary file that the next writer of
+    that output removes (its process is gone)."""
+    import subprocess
+    import sys
+
+    journal = tmp_path / "k.parquet.journal.arrows"
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-c", _KILL_AT_LINK, str(journal), how], cwd=root,
+                          env={**os.environ, "PYTHONPATH": str(root)}, capture_output=True,
+                          timeout=60)
+    assert proc.returncode == -9, proc.stderr.decode()
+    left = [p.name for p in tmp_path.iterdir()]
+    if how == "nameless":  # killed before the link: the file never had a name
+        assert left == []
+    else:
+        assert len(left) == 1 and left[0].startswith(f".{journal.name}.") and \
+            left[0].endswith(".tmp"), left
+    with JournalWriter(journal, 6, 500.0):
+        pass
+    assert [p.name for p in tmp_path.iterdir()] == [journal.name]
