@@ -522,7 +522,7 @@ def remove_stale_tmps(path: Path) -> list[Path]:
     writer killed while creating it (the named fallback only): a process that is gone
     cannot link its file any more, and the file holds a header at most, no sample.
     Returns the files removed."""
-    removed = []
+    removed: list[Path] = []
     prefix = f".{path.name}."
     try:
         entries = list(path.parent.iterdir())
