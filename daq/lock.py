@@ -10,11 +10,11 @@ left in place (removing a file someone may be waiting on is a race); they hold t
 holder's pid for the refusal sentence.
 
 A bus is locked by what its channel *is*, not by its spelling
-(:func:`drivers.interfaces.bus_identities`: the resolved addresses of a TCP or UDP
+(:func:`drivers.bus.bus_identities`: the resolved addresses of a TCP or UDP
 channel, the real path of a device, the interface's own channel name otherwise), one lock
 per identity, so ``socket://127.0.0.1:P`` and ``socket://localhost:P`` collide. A file lock
-cannot see a second PC on the same wire: :class:`drivers.cell.DriveCell` also listens on
-the bus before its first frame (:mod:`drivers.foreign_master`).
+cannot see a second PC on the same wire: :class:`drivers.cell.drive_cell.DriveCell` also listens on
+the bus before its first frame (:mod:`drivers.cell.foreign_master`).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from daq.errors import DaqError
-from drivers.interfaces import bus_identities
+from drivers.bus import bus_identities
 from drivers.spec import BusSpec
 
 __all__ = ["LOCK_DIR_ENV", "CellLocked", "bus_lock_path", "bus_lock_paths", "hold",

@@ -91,7 +91,7 @@ class MasterStalled(DriveError):
 class ForeignMaster(DriveError):
     """Another master is active on the bus: heard before this one sent a frame (refused,
     nothing sent), or a SYNC this master did not send during its run (stop reason
-    ``foreign_master``; :mod:`drivers.foreign_master`)."""
+    ``foreign_master``; :mod:`drivers.cell.foreign_master`)."""
 
 
 class SdoError(DriveError):
@@ -129,7 +129,7 @@ class HeartbeatLost(DriveError):
 class EmergencyReceived(DriveError):
     """A drive sent an EMCY frame (CiA 301 error code, error register, vendor bytes).
 
-    ``explanation`` comes from :mod:`drivers.emcy` (the CiA 301/402 code table).
+    ``explanation`` comes from :mod:`drivers.drive.emcy` (the CiA 301/402 code table).
     """
 
     def __init__(
@@ -211,4 +211,5 @@ class IdentityMismatch(ConfigurationError):
 
 
 class StopRequested(DriveError):
-    """The run was stopped on request (Ctrl-C or :meth:`drivers.cell.DriveCell.request_stop`)."""
+    """The run was stopped on request (Ctrl-C or
+    :meth:`drivers.cell.drive_cell.DriveCell.request_stop`)."""

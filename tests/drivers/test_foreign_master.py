@@ -13,10 +13,10 @@ import can
 import canopen
 import pytest
 
-from drivers.cell import CycleSample, DriveCell
+from drivers.bus.identity import channel_identities
+from drivers.cell.drive_cell import CycleSample, DriveCell
+from drivers.cell.foreign_master import BusWatch
 from drivers.errors import ForeignMaster
-from drivers.foreign_master import BusWatch
-from drivers.interfaces.identity import channel_identities
 from drivers.spec import BusSpec
 
 from .conftest import GSK_EDS
