@@ -247,6 +247,30 @@ def _phase_ranges(frame: pd.DataFrame) -> dict[str, list[int]]:
     return out
 
 
+def _named(joints: Any, n: int) -> bool:
+    """``joints`` is a list of ``n`` objects with distinct, non-empty ``name`` strings."""
+    if not isinstance(joints, list) or len(joints) != n or n == 0:
+        return False
+    names = [j.get("name") if isinstance(j, dict) else None for j in joints]
+    return all(isinstance(x, str) and x for x in names) and len(set(names)) == n
+
+
+def _session_joints(joints: Any, joint_names: Any, n: int) -> list[dict[str, Any]]:
+    """The session's ``joints``: the header's when they name the journal's ``n`` joints
+    properly, else ones named from ``joint_names``, else ``joint1..n`` (logged): a journal's
+    metadata never keeps its samples from becoming a session."""
+    if _named(joints, n):
+        return list(joints)
+    names = joint_names if isinstance(joint_names, list) else []
+    fallback = [{"name": str(x)} for x in names]
+    if not _named(fallback, n):
+        fallback = [{"name": f"joint{i}"} for i in range(1, n + 1)]
+    if joints is not None:
+        log.warning("the journal's joints metadata does not name its %d joints; using %s",
+                    n, ", ".join(j["name"] for j in fallback))
+    return fallback
+
+
 def session_stop_reason(path: str | os.PathLike[str]) -> str:
     """The ``stop_reason`` in a session file's metadata (``"unknown"`` when absent)."""
     import pyarrow.parquet as pq
@@ -318,8 +342,9 @@ def session_from_journal(
         }
     )
     timing = timing_block(frame, rate)
-    if "joints" not in meta:
-        meta["joints"] = [{"name": n} for n in header.get("joint_names", [])]
+    meta["joints"] = _session_joints(meta.get("joints"), header.get("joint_names"),
+                                     sum(1 for c in frame.columns if c[:1] == "q"
+                                         and c[1:].isdigit()))
     for key in ("n_cycles_planned",):
         for marker in (end, start):
             if key in marker and key not in meta:

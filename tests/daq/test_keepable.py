@@ -126,3 +126,14 @@ def test_a_simulated_cell_without_true_parameters_says_so_and_has_the_urdf_s_loa
     frame = read_session_checked(out)
     tau2 = frame["tau2"][frame["valid"]].abs()
     assert tau2.median() > 10.0  # the shoulder holds the arm: not a robot without load
+
+
+def test_a_journal_whose_joint_names_repeat_still_becomes_a_session(tmp_path: Path) -> None:
+    j = tmp_path / "names.parquet.journal.arrows"
+    with JournalWriter(j, 6, 500.0, header={"session": {"joints": [
+            {"name": "joint1"}] * 6}}) as w:
+        for s in fake_samples(150):
+            w.append(s)
+    assert session_from_journal(j, tmp_path / "names.parquet", stop_reason=None) == 150
+    meta = session_meta(tmp_path / "names.parquet")
+    assert [x["name"] for x in meta["joints"]] == [f"joint{i}" for i in range(1, 7)]
