@@ -142,7 +142,7 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
     cfg = load_config(cell_dir / "cell.toml", env={}, overrides={"cell.rate_hz": RATE})
     req = RecordRequest(config=cfg, traj="short", out=out, sim=True, rest_s=0.2)
     res = Recording(prepare(req)).run()
-    assert res.stop_reason == "drive_error", res.stop_detail
+    assert res.stop_reason == "torque_clipped", res.stop_detail
     assert "clipping limit" in res.stop_detail and "joint2" in res.stop_detail
     frame = pq.read_table(out).to_pandas()
     assert len(frame) <= DriveCell.MAX_CLIPPED_CYCLES + 5  # refused within the stretch
