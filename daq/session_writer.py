@@ -47,7 +47,6 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from daq.errors import JournalError
 from daq.journal import Phase, read_journal
 from ident.session.files import write_session as _ident_write_session
 from ident.session.rules import SESSION_FORMAT  # the one spelling of the format name
@@ -247,6 +246,26 @@ def _phase_ranges(frame: pd.DataFrame) -> dict[str, list[int]]:
     return out
 
 
+def _journal_rate(journal: Path, given: Any, table: pa.Table) -> float:
+    """The journal's SYNC rate (Hz): its header's, else (a header without a usable one) the
+    median interval of the master's clock, else 1 Hz for a journal without two rows (no
+    times to scale); logged, so a header never keeps the samples from becoming a session."""
+    try:
+        rate = float(given)
+    except (TypeError, ValueError):
+        rate = math.nan
+    if math.isfinite(rate) and rate > 0:
+        return rate
+    t = np.sort(table.column("t_master").to_numpy(zero_copy_only=False).astype(float)) \
+        if "t_master" in table.column_names else np.zeros(0)
+    steps = np.diff(t[np.isfinite(t)])
+    steps = steps[steps > 0]
+    rate = 1.0 / float(np.median(steps)) if len(steps) else 1.0
+    log.warning("%s: the journal header has no usable rate_hz (%r); %.6g Hz taken from the "
+                "master's clock", journal, given, rate)
+    return rate
+
+
 def _named(joints: Any, n: int) -> bool:
     """``joints`` is a list of ``n`` objects with distinct, non-empty ``name`` strings."""
     if not isinstance(joints, list) or len(joints) != n or n == 0:
@@ -310,9 +329,7 @@ def session_from_journal(
     out = Path(out)
     contents = read_journal(journal)
     header = contents.header
-    rate = float(header.get("rate_hz") or 0.0)
-    if not (math.isfinite(rate) and rate > 0):
-        raise JournalError(f"{journal}: journal header lacks a positive 'rate_hz'.")
+    rate = _journal_rate(journal, header.get("rate_hz"), contents.table)
     end = contents.end or {}
     if stop_reason is None:
         stop_reason = str(end.get("stop_reason") or "recovered")
