@@ -19,7 +19,9 @@ During the run (:meth:`BusWatch.arm`) a SYNC frame this master did not send is a
 interleaved are no recording, and a drive may follow either. Which SYNC frames are ours:
 
 - a frame the backend marks as sent from this host (``is_rx`` false: python-can's own
-  echoes on SocketCAN and ``virtual``, a SocketCAN broadcast manager's frames too);
+  echoes on SocketCAN and ``virtual``, a SocketCAN broadcast manager's frames too); once
+  the bus has marked one SYNC so, every SYNC it hands over as received is someone else's
+  (the rules below are for adapters that echo without marking);
 - with echoes on (:attr:`StampMode.BUS`, the SYNC from the loop) one frame per SYNC we sent
   and whose echo is still due (:meth:`BusWatch.sent_sync`), for adapters that echo without
   marking;
@@ -91,6 +93,7 @@ class BusWatch(can.Listener):
         self._t_armed = 0.0
         self._bus_syncs = 0
         self._reported = False
+        self._marks_echoes = False  # a SYNC echo came marked (is_rx false)
         #: foreign SYNC frames seen during the armed run
         self.foreign_syncs = 0
 
@@ -160,6 +163,8 @@ class BusWatch(can.Listener):
 
     def _ours(self) -> bool:
         """Under the lock: is this received SYNC (marked received) one of ours?"""
+        if self._marks_echoes:  # this bus marks our frames: an unmarked SYNC is not ours
+            return False
         if self._pending_echoes > 0:
             self._pending_echoes -= 1
             return True
@@ -171,9 +176,13 @@ class BusWatch(can.Listener):
 
     # ------------------------------------------------------------------ the listener
     def on_message_received(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_extended_id or not msg.is_rx:
-            return  # not a CANopen frame, or one this host sent
+        if msg.is_error_frame or msg.is_extended_id:
+            return  # not a CANopen frame
         cid = msg.arbitration_id
+        if not msg.is_rx:  # one this host sent
+            if cid == SYNC_COB_ID and self._armed:
+                self._marks_echoes = True
+            return
         if self._armed:
             if cid != SYNC_COB_ID:
                 return

@@ -127,6 +127,32 @@ def test_a_sync_we_did_not_send_stops_the_run(channel, quick) -> None:
         sim.shutdown()
 
 
+@pytest.mark.parametrize("producer", ["loop", "bus"])
+def test_a_sync_we_did_not_send_stops_a_run_whose_bus_echoes(channel, quick, producer) -> None:
+    """With echoes on (the SYNC's own stamp; the SYNC from the bus's sender): our SYNCs come
+    back marked as ours, one from elsewhere does not, and stops the run."""
+    bus = BusSpec("virtual", channel, options={"receive_own_messages": True})
+    sim = sim_cell.SimCell(BusSpec("virtual", channel), joints(), GSK_EDS)
+    intruder = can.Bus(interface="virtual", channel=channel)
+    try:
+        with DriveCell(bus, joints(), GSK_EDS, guard=guard(), sync_producer=producer) as cell:
+            cell.start(RATE)
+            samples: list[CycleSample] = []
+
+            def on_sample(s: CycleSample) -> None:
+                samples.append(s)
+                if len(samples) == 8:
+                    intruder.send(can.Message(arbitration_id=0x80, data=b"",
+                                              is_extended_id=False))
+
+            with pytest.raises(ForeignMaster):
+                cell.run(wave, 200, on_sample, RATE)
+            assert 8 <= len(samples) < 200  # our own echoes before it were no fault
+    finally:
+        intruder.shutdown()
+        sim.shutdown()
+
+
 # ------------------------------------------------------------------ which SYNC is ours
 
 
@@ -139,10 +165,9 @@ def _watch() -> tuple[BusWatch, list[ForeignMaster]]:
     return BusWatch(range(1, 7), 127, "the test bus", faults.append), faults
 
 
-def test_echoes_marked_as_ours_and_due_echoes_are_no_foreign_master() -> None:
+def test_due_echoes_of_an_adapter_that_does_not_mark_them_are_ours() -> None:
     watch, faults = _watch()
     watch.arm(echo_expected=True)
-    watch.on_message_received(_sync(is_rx=False))  # marked as sent by this host
     watch.sent_sync()
     watch.on_message_received(_sync())  # an adapter echoing without marking: one per send
     assert faults == []
@@ -150,6 +175,16 @@ def test_echoes_marked_as_ours_and_due_echoes_are_no_foreign_master() -> None:
     assert len(faults) == 1 and watch.foreign_syncs == 1
     watch.on_message_received(_sync())
     assert len(faults) == 1 and watch.foreign_syncs == 2  # reported once, counted on
+
+
+def test_once_the_bus_marked_an_echo_an_unmarked_sync_is_foreign() -> None:
+    watch, faults = _watch()
+    watch.arm(echo_expected=True)
+    watch.bus_producer(0.001)  # a budget that would hide it
+    watch.sent_sync()
+    watch.on_message_received(_sync(is_rx=False))
+    watch.on_message_received(_sync())
+    assert len(faults) == 1
 
 
 def test_without_echoes_every_received_sync_is_foreign() -> None:
