@@ -96,7 +96,8 @@ class RecordResult:
                     f"(run 'daq recover {self.journal_kept}')")
         moving = ("before the robot moved" if self.phase_at_stop is None
                   else f"during the {self.phase_at_stop}, all drives stopped")
-        detail = f": {self.stop_detail}" if self.stop_detail else ""
+        cause = self.stop_detail.rstrip(". ")  # its own sentence's period: ours follows
+        detail = f": {cause}" if cause else ""
         return (f"recording stopped ({self.stop_reason}) {moving}{detail}; "
                 f"{where}{kept}.")
 

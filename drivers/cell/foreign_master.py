@@ -110,8 +110,8 @@ class BusWatch(can.Listener):
             waited = time.perf_counter() - t0
             raise ForeignMaster(
                 f"another master is active on {self.where}: heard {what} within "
-                f"{waited:.2g} s of listening; nothing was sent (stop the other master, or "
-                "check that no other PC or tool drives this bus).")
+                f"{waited * 1e3:.0f} ms of listening; nothing was sent (stop the other "
+                "master, or check that no other PC or tool drives this bus)")
         if self._operational:
             log.info("drives %s are OPERATIONAL without any SYNC (left so by an earlier "
                      "master?); the NMT reset takes them back", _ids(self._operational))
@@ -195,7 +195,7 @@ class BusWatch(can.Listener):
             if report:
                 self.on_foreign(ForeignMaster(
                     f"a SYNC this master did not send appeared on {self.where}: another "
-                    "master is active on the bus; every drive was stopped."))
+                    "master is active on the bus; every drive was stopped"))
             return
         with self._lock:
             if cid == SYNC_COB_ID:

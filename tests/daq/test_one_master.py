@@ -64,3 +64,40 @@ def test_a_second_recorder_spelling_the_channel_otherwise_is_refused(
     assert session_meta(a_out)["stop_reason"] == "completed"
     frame = read_session_checked(a_out)  # B reset no drive: A ran to its end, in order
     assert frame["valid"].sum() > len(frame) / 2 and frame["phase"].iloc[-1] == "rest"
+
+
+def test_daq_record_beside_a_foreign_master_refuses_in_one_sentence(cell_dir: Path,
+                                                                    tmp_path: Path, capsys,
+                                                                    monkeypatch) -> None:
+    """A bare canopen master (no lock of ours) drives the cell's bus: ``daq record`` hears
+    it before its first frame, says so in one sentence, exit 1, and leaves no file."""
+    import canopen
+
+    from daq.config import load_config
+    from drivers.cell.drive_cell import DriveCell
+
+    monkeypatch.setenv("DYNID_LOCK_DIR", str(tmp_path / "locks"))
+    monkeypatch.setattr(DriveCell, "LISTEN_MIN_S", 0.1)
+    channel = load_config(cell_dir / "cell.toml", env={}).bus.channel
+    other = canopen.Network()
+    other.connect(interface="virtual", channel=channel)
+    other.sync.start(0.01)
+    seen: list[int] = []
+    spy = canopen.Network()
+    spy.connect(interface="virtual", channel=channel)
+    spy.listeners.append(lambda m: seen.append(m.arbitration_id))  # type: ignore[arg-type]
+    try:
+        out = tmp_path / "x.parquet"
+        code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+                     "--out", str(out), "--no-progress"])
+    finally:
+        other.sync.stop()
+        other.disconnect()
+        spy.disconnect()
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 1 and len(lines) == 1, err
+    assert "(foreign_master) before the robot moved" in lines[0], lines[0]
+    assert "another master is active" in lines[0] and "nothing was sent" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cell", "locks"]  # no output
+    assert set(seen) <= {0x80}, {hex(c) for c in seen}
