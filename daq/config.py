@@ -9,7 +9,9 @@ File layout (see ``fixtures/rh06/cell.toml``)::
              CPU latency request, :mod:`drivers.realtime.cpu_latency`),
              sync_producer ("loop": the SYNC loop sends each SYNC, the default; "bus":
              python-can's periodic sender does, the loop follows the echoes, see
-             :mod:`drivers.cycle.producer`)
+             :mod:`drivers.cycle.producer`), positions_only (true: drives without a
+             torque reading are recorded, positions only, their rows invalid; default
+             false: such a drive is refused before anything moves)
     [supervision] master_node_id, master_heartbeat_ms, consumer_time_ms,
              abort_connection_option, quick_stop_option, rpdo_timeout_ms,
              allow_unwatched, emcy_stop_mask (all optional; see
@@ -45,6 +47,7 @@ plugins too) or dynid adds (:func:`drivers.bus.names`). Environment variables
 ``DYNID_HEARTBEAT_TIMEOUT_MS`` ``cell.heartbeat_timeout_ms``
 ``DYNID_EDS``                  ``cell.eds``
 ``DYNID_SYNC_PRODUCER``        ``cell.sync_producer`` (``loop`` | ``bus``)
+``DYNID_POSITIONS_ONLY``       ``cell.positions_only`` (``true`` | ``false``)
 ``DYNID_URDF``                 ``robot.urdf``
 ``DYNID_SIM_PRESET``           ``sim.preset`` (``ideal`` | ``realistic``)
 =============================  ===============================
@@ -99,6 +102,7 @@ ENV_VARS: dict[str, str] = {
     "DYNID_HEARTBEAT_TIMEOUT_MS": "cell.heartbeat_timeout_ms",
     "DYNID_EDS": "cell.eds",
     "DYNID_SYNC_PRODUCER": "cell.sync_producer",
+    "DYNID_POSITIONS_ONLY": "cell.positions_only",
     "DYNID_URDF": "robot.urdf",
     "DYNID_SIM_PRESET": "sim.preset",
 }
@@ -132,6 +136,9 @@ class CellConfig:
     sync_producer: str = "loop"
     #: the simulated cell's preset, plant rate and effects (``[sim]``)
     sim: SimSpec = field(default_factory=SimSpec)
+    #: record drives that send no torque reading (neither 0x6077 nor 0x6078): positions
+    #: only, their rows invalid; else such a drive is refused in planning
+    positions_only: bool = False
 
     @property
     def folder(self) -> Path:
@@ -170,6 +177,7 @@ _CELL_KEYS = (
     "rt_priority",
     "cpu_latency_us",
     "sync_producer",
+    "positions_only",
 )
 _JOINT_KEYS = (
     "name",
@@ -321,6 +329,12 @@ def load_config(
     except ConfigurationError:
         raise cell.fail("sync_producer", f"must be 'loop' or 'bus', not {producer!r}") from None
 
+    positions_only = cell.raw("positions_only") if cell.has("positions_only") else False
+    if isinstance(positions_only, str) and positions_only.lower() in ("true", "false"):
+        positions_only = positions_only.lower() == "true"  # from the environment
+    if not isinstance(positions_only, bool):
+        raise cell.fail("positions_only", f"must be true or false, not {positions_only!r}")
+
     raw_joints = data.get("joints")
     if not isinstance(raw_joints, list) or not raw_joints:
         raise ConfigError(f"{file}: key 'joints' must hold at least one [[joints]] table.")
@@ -352,6 +366,13 @@ def load_config(
         for k, v in ident.items():
             if v is not None and v > 0xFFFFFFFF:
                 raise j.fail(k, f"must fit in 32 bits (0x1018), not {v}")
+        gear, cpr = j.number("gear_ratio", positive=True), j.integer("counts_per_rev", minimum=1)
+        window = j.number("following_error_rad", 0.05, positive=True)
+        count_rad = 2.0 * math.pi / (cpr * gear)
+        if window < count_rad:  # a window the encoder cannot resolve stops every run at once
+            raise j.fail("following_error_rad",
+                         f"is {window:g} rad, less than one encoder count ({count_rad:.3g} rad "
+                         f"at counts_per_rev {cpr} and gear_ratio {gear:g})")
         src = j.string("torque_source", "auto")
         if src not in _TORQUE_SOURCES:
             raise j.fail("torque_source", f"must be one of {', '.join(_TORQUE_SOURCES)}")
@@ -426,4 +447,5 @@ def load_config(
         cpu_latency_us=cpu_latency_us,
         sync_producer=producer,
         sim=sim,
+        positions_only=positions_only,
     )

@@ -21,6 +21,8 @@ STOP_REASONS = (
     "drive_fault",
     "following_error",
     "master_stalled",
+    "foreign_master",
+    "torque_clipped",
     "bus_off",
     "bus_error_passive",
     "bus_error",
@@ -43,6 +45,8 @@ def stop_reason_for(exc: BaseException) -> str:
         (de.DriveFaulted, "drive_fault"),
         (de.FollowingError, "following_error"),
         (de.MasterStalled, "master_stalled"),
+        (de.ForeignMaster, "foreign_master"),
+        (de.TorqueClipped, "torque_clipped"),
         (de.BusOff, "bus_off"),
         (de.BusErrorPassive, "bus_error_passive"),
         (de.BusError, "bus_error"),
@@ -92,7 +96,8 @@ class RecordResult:
                     f"(run 'daq recover {self.journal_kept}')")
         moving = ("before the robot moved" if self.phase_at_stop is None
                   else f"during the {self.phase_at_stop}, all drives stopped")
-        detail = f": {self.stop_detail}" if self.stop_detail else ""
+        cause = self.stop_detail.rstrip(". ")  # its own sentence's period: ours follows
+        detail = f": {cause}" if cause else ""
         return (f"recording stopped ({self.stop_reason}) {moving}{detail}; "
                 f"{where}{kept}.")
 

@@ -165,6 +165,8 @@ def run_echo_locked(
             write(0)
             book.arm()
             assert network.bus is not None
+            if loop.frames.bus_sync is not None:  # the producer's SYNCs are ours
+                loop.frames.bus_sync(period)
             sender.start(network.bus, sync_frames(loop.frames.sync_counter), period)
         k = 0
         while n_cycles > 0:

@@ -36,6 +36,12 @@ class MasterFrames:
         self.targets: list[int] = []
         #: called after each round of RPDOs (the master watch's setpoint clock), or None
         self.rpdos_sent: Callable[[], None] | None = None
+        #: called before each SYNC this master sends (the cell's watch for another master:
+        #: the SYNC's echo, where one comes, is ours), or None
+        self.before_sync: Callable[[], None] | None = None
+        #: called with the period when the bus's own producer starts sending the SYNC
+        #: (``sync_producer = "bus"``: those SYNCs are ours too), or None
+        self.bus_sync: Callable[[float], None] | None = None
         self.network: LoggedNetwork | None = None
         self.drives: Sequence[Cia402Drive] = ()
 
@@ -53,6 +59,8 @@ class MasterFrames:
 
     def sync(self) -> None:
         """One SYNC, with the next counter value where the counter is on."""
+        if self.before_sync is not None:
+            self.before_sync()
         if self.sync_counter:
             self.sync_value = self.sync_value % self.sync_counter + 1
             self.send(SYNC_COB_ID, bytes([self.sync_value]))
