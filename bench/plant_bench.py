@@ -258,8 +258,9 @@ def main(argv: list[str] | None = None) -> int:
             with tempfile.TemporaryDirectory() as d, burners(2):
                 r = link(args.config, preset, args.rate, args.link_seconds, Path(d),
                          args.sim_rt_priority)
-            print(f"{preset}: {r['cycles']} cycles, {r['late']} late ({r['master_late']} "
-                  "of them the master's own, sent half a period late), "
+            print(f"{preset}: {r['cycles']} cycles, {r['late']} without all TPDOs in time; "
+                  f"this master sent {r['master_late']} SYNCs half a period or more late "
+                  "(its own losses, never counted as silences); "
                   f"{r['silences']} silences of {SILENCE_CYCLES} cycles (longest "
                   f"{r['longest']} cycles)\n  the child's SYNC handler: {r['child']}")
     return 0
