@@ -108,7 +108,8 @@ def _cmd_sim_serve(args: argparse.Namespace) -> int:
 
     cfg = _load_config(args)
     return serve(cfg, host=args.host, port=args.port, inject=tuple(args.inject or ()),
-                 seed=args.seed, ready_file=args.ready_file, link=args.link)
+                 seed=args.seed, ready_file=args.ready_file, link=args.link,
+                 device_stamps=not args.no_device_stamps)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -189,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="TCP (UDP with --link) port (0: any free port)")
     sv.add_argument("--link", action="store_true",
                     help="serve a simlink (UDP, wire-time stamps) instead of slcan")
+    sv.add_argument("--no-device-stamps", action="store_true",
+                    help="slcan: refuse the adapter time stamps (Lawicel Z1), as an adapter "
+                         "without them; the recorder then files answers by arrival")
     sv.add_argument("--seed", type=int, default=0, metavar="N",
                     help="random seed of the simulated drives (0)")
     sv.add_argument("--ready-file", metavar="FILE",

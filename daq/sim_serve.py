@@ -97,10 +97,12 @@ def serve(
     ready_file: str | os.PathLike[str] | None = None,
     stop: threading.Event | None = None,
     link: bool = False,
+    device_stamps: bool = True,
 ) -> int:
     """Serve until SIGINT/SIGTERM (or ``stop`` is set); returns the exit status (0).
 
     ``link``: serve over a simlink (UDP) instead of slcan (TCP); see the module docstring.
+    ``device_stamps``: the slcan bridge offers its Lawicel ``Z1`` time stamps.
     ``ready_file``: the listening port is written there (atomically) once the
     bridge accepts connections (the link listens), so a parent process can wait for it.
     """
@@ -129,7 +131,8 @@ def serve(
                 actual = int(sim.bus_port)
                 log.warning("simulated cell serving a simlink on %s:%d", host, actual)
             else:
-                bridge = stack.enter_context(SlcanBridge(host, port, channel))
+                bridge = stack.enter_context(SlcanBridge(host, port, channel,
+                                                         device_stamps=device_stamps))
                 actual = int(getattr(bridge, "port", port))
                 log.warning("simulated cell serving slcan on socket://%s:%d", host, actual)
             if ready_file is not None:

@@ -38,12 +38,33 @@ neither cycle, both are marked stale for those drives (their rows become invalid
 the host reads a group before the next SYNC, the groups are tied to cycles again.
 Never a stale sample in a valid row.
 
+``DEVICE``: the adapter stamps each frame with its own clock when it took it off the wire
+but echoes nothing (slcan adapters with Lawicel ``Z1`` millisecond stamps,
+:mod:`drivers.interfaces.slcan_reader`). The adapter clock is fitted as in ``BUS`` mode,
+from pairs (host time before the SYNC, stamp of the first answer to it): the first pairs
+come from groups the ``ARRIVAL`` rules tie to a cycle and that were read before the next
+SYNC left (so no pair is a whole period off), the host's clock on offer standing in for
+the arrival stamp; once :attr:`AnswerBook.FIT_AFTER` pairs are in, every answer is filed
+to the cycle whose predicted answer stamp (the fitted line at its SYNC's host time) is
+the newest whose predicted stamp, less ``DEVICE_TOLERANCE_S`` (the stamps' millisecond
+resolution and jitter), is not after the answer's, among the cycles whose SYNC went out
+before the answer was offered. Stamped within that tolerance of the previous cycle's
+prediction too (two SYNCs closer than the stamps can tell): ambiguous (both stale, as
+above); before every remembered cycle, or more than a period after the newest: dropped
+(``off_fit``); after its cycle's prediction by more than the tolerance: filed, and
+counted in ``late_on_wire`` (its SYNC reached the bus late). So an answer delivered a
+period or more late (a host that did not read the port) still goes to its own cycle, as
+long as that cycle is not handed out yet. The fit (intercept: clock offset plus the drives'
+answer latency) goes on from every cycle's first answer (refitted every
+``REFIT_EVERY`` pairs), and is the session's ``adapter_clock``.
+
 Drives are numbered 0..n-1 here, in the cell's joint order; the cell may add slots
 (its latch clock) after them.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -97,6 +118,7 @@ class StampMode(IntEnum):
     HOST = 0  #: wire time in the host's wall clock
     BUS = 1  #: the adapter's own clock; the master's SYNCs come back as echoes
     ARRIVAL = 2  #: when the host read the frame (serial-line adapters)
+    DEVICE = 3  #: the adapter's own clock, no echoes (slcan adapters with Z1 stamps)
 
 
 @dataclass(eq=False)
@@ -135,15 +157,26 @@ class AnswerBook:
     :param max_latency_s: ARRIVAL mode: no answer arrives later than this after its SYNC.
     :param rank: ARRIVAL mode: each slot's place in a SYNC's answers on the wire (its
         COB-ID); default the slot order.
+    :param period_s: DEVICE mode: the SYNC period (s), for the filing tolerance.
     """
 
     HISTORY = 8  #: cycles remembered (closed ones too), for ARRIVAL and BUS filing
     FIT_AFTER = 10  #: BUS: echoes before the clock fit picks among pending SYNCs
     MAX_PAIRS = 4096  #: BUS: (host, echo) pairs kept for the fit (thinned beyond)
+    #: DEVICE: how far (s) an answer's stamp may be before its cycle's predicted one, or
+    #: after the previous cycle's, and still be that cycle's: millisecond stamps are
+    #: floored (up to 1 ms early), plus the jitter of the SYNC's way to the bus
+    DEVICE_TOLERANCE_S = 1.5e-3
+    DEVICE_TOLERANCE_FRACTION = 0.4  #: DEVICE: ... but at most this fraction of the period
+    REFIT_EVERY = 200  #: DEVICE: new pairs between two fits of the adapter clock
+    #: DEVICE: the pairs span at least this (s) before a drift is fitted; until then the
+    #: clocks are taken to run at one rate (a slope from 10 pairs of millisecond stamps
+    #: 10 ms apart would be off by up to 10 %)
+    DEVICE_SLOPE_SPAN_S = 2.0
 
     def __init__(self, n: int, stamp_plausible_s: float = 10.0,
                  mode: StampMode = StampMode.HOST, max_latency_s: float = 0.0,
-                 rank: list[int] | None = None) -> None:
+                 rank: list[int] | None = None, period_s: float = 0.0) -> None:
         self.n = n
         #: a stamp further than this (s) before the newest SYNC is taken as a foreign clock
         self.stamp_plausible_s = stamp_plausible_s
@@ -164,8 +197,15 @@ class AnswerBook:
         self._group_rank = 1 << 62
         self._echo_wait: deque[CycleAnswers] = deque()  # BUS: SYNCs whose echo is due
         self._pairs: list[tuple[float, float]] = []  # BUS: (wall at send, echo stamp)
+        self.period_s = float(period_s)
+        self._dev_fit: tuple[float, float, float, float] | None = None  # DEVICE clock line
+        self._dev_new = 0  # DEVICE: pairs since the last fit
         self.ambiguous = 0  #: answers that could belong to two cycles (used in neither)
         self.dropped = 0  #: answers to a cycle already handed out, or to no known cycle
+        self.off_fit = 0  #: DEVICE: answers whose stamp fits no open cycle (dropped)
+        #: DEVICE: answers stamped later than their SYNC's fitted time by more than the
+        #: tolerance (the SYNC reached the bus late; filed to it all the same)
+        self.late_on_wire = 0
 
     def open(self, k: int, wall: float | None = None) -> tuple[CycleAnswers, CycleAnswers | None]:
         """Open cycle ``k`` (call just before sending its SYNC; ``wall`` defaults to now).
@@ -218,7 +258,9 @@ class AnswerBook:
     def adapter_clock(self) -> dict[str, float] | None:
         """BUS mode: the adapter clock against the host's, from the SYNC echoes of this
         book: ``{"offset_s": stamp - host at the first SYNC, "drift_ppm": ...,
-        "residual_s": rms of the linear fit}``; None with fewer than 10 echoes."""
+        "residual_s": rms of the linear fit}``; None with fewer than 10 echoes. DEVICE
+        mode: the same from the first answers' stamps (the offset then includes the
+        drives' answer latency)."""
         with self._cond:
             pairs = np.array(self._pairs, dtype=float)
         if len(pairs) < 10:
@@ -235,6 +277,9 @@ class AnswerBook:
         with self._cond:
             if self.mode == StampMode.ARRIVAL:
                 self._offer_arrival(index, values, stamp)
+                return
+            if self.mode == StampMode.DEVICE:
+                self._offer_device(index, values, stamp)
                 return
             target = self._by_stamp(stamp)
             if target is None or target.closed:
@@ -264,7 +309,76 @@ class AnswerBook:
         if target.complete:
             self._cond.notify_all()
 
-    def _offer_arrival(self, index: int, values: Any, stamp: float) -> None:
+    def _offer_device(self, index: int, values: Any, stamp: float) -> None:
+        """DEVICE mode (see the module docstring); ``stamp`` in the adapter's clock."""
+        if not math.isfinite(stamp):
+            self.dropped += 1  # a frame without its stamp: no way to place it
+            return
+        now = time.time()
+        if self._dev_fit is None:  # until the clock is known: the arrival rules
+            current = self._current
+            c = self._offer_arrival(index, values, now)
+            if c is not None and c is current and c.n_got == 1:  # read before the next SYNC
+                self._dev_pair(c.wall, stamp)
+            return
+        slope, icpt, h0, b0 = self._dev_fit
+        tol = self.DEVICE_TOLERANCE_S
+        if self.period_s > 0:
+            tol = min(tol, self.DEVICE_TOLERANCE_FRACTION * self.period_s)
+        sent = [c for c in self._history if c.wall <= now]  # SYNCs out before it came
+        pred = [b0 + icpt + slope * (c.wall - h0) for c in sent]
+        at = next((i for i in range(len(sent) - 1, -1, -1) if stamp >= pred[i] - tol), None)
+        if at is None or stamp - pred[at] > max(self.period_s, tol):
+            self.off_fit += 1  # older than any cycle remembered, or far beyond the newest
+            self.dropped += 1
+            return
+        c = sent[at]
+        if at > 0 and stamp <= pred[at - 1] + tol:  # two SYNCs closer than the resolution
+            self._ambiguous(index, [sent[at - 1], c])
+            return
+        if stamp - pred[at] > tol:
+            self.late_on_wire += 1  # its SYNC reached the bus late (the fit says when)
+        if c.closed:
+            self.dropped += 1
+            return
+        first = c.n_got == 0
+        self._file(c, index, values)
+        if first and stamp - pred[at] <= tol:
+            self._dev_pair(c.wall, stamp)
+
+    def _dev_pair(self, wall: float, stamp: float) -> None:
+        """DEVICE: one (host time of a SYNC, stamp of its first answer) pair; refit when due."""
+        self._pairs.append((wall, stamp))
+        if len(self._pairs) > self.MAX_PAIRS:
+            del self._pairs[1:self.MAX_PAIRS // 2:2]
+        self._dev_new += 1
+        due = self.FIT_AFTER if self._dev_fit is None else self.REFIT_EVERY
+        if len(self._pairs) >= self.FIT_AFTER and self._dev_new >= due:
+            self._dev_new = 0
+            pairs = np.array(self._pairs, dtype=float)
+            h0, b0 = float(pairs[0, 0]), float(pairs[0, 1])
+            if pairs[-1, 0] - h0 >= self.DEVICE_SLOPE_SPAN_S:
+                self._dev_fit = self._fit()
+            else:  # offset only
+                icpt = float(np.median((pairs[:, 1] - b0) - (pairs[:, 0] - h0)))
+                self._dev_fit = (1.0, icpt, h0, b0)
+
+    def _ambiguous(self, index: int, cands: list[CycleAnswers]) -> None:
+        """An answer that could belong to any of ``cands``: used in none, their slots stale."""
+        self.ambiguous += 1
+        for c in cands:
+            if c.closed or c.stale[index]:
+                continue
+            if c.got[index] is not None:
+                c.got[index] = None
+            else:
+                c.n_got += 1
+            c.stale[index] = True
+            if c.complete:
+                self._cond.notify_all()
+
+    def _offer_arrival(self, index: int, values: Any, stamp: float) -> CycleAnswers | None:
+        """ARRIVAL rules; returns the cycle the answer was filed to, if one."""
         rank = self._rank[index]
         if rank <= self._group_rank:  # a new group: the answers to a later SYNC
             base = -(1 << 62) if self._group_k is None else self._group_k
@@ -281,25 +395,16 @@ class AnswerBook:
         cands = self._group
         if not cands:
             self.dropped += 1  # answers a SYNC older than the latency allows
-            return
+            return None
         if len(cands) == 1:
             c = cands[0]
             if c.closed:
                 self.dropped += 1
-                return  # the late answer of a cycle handed out without it
+                return None  # the late answer of a cycle handed out without it
             self._file(c, index, values)
-            return
-        self.ambiguous += 1
-        for c in cands:  # could belong to any of them: used in none
-            if c.closed or c.stale[index]:
-                continue
-            if c.got[index] is not None:
-                c.got[index] = None
-            else:
-                c.n_got += 1
-            c.stale[index] = True
-            if c.complete:
-                self._cond.notify_all()
+            return c
+        self._ambiguous(index, cands)  # could belong to any of them: used in none
+        return None
 
     def wait(self, cycle: CycleAnswers, timeout_s: float) -> bool:
         """Wait at most ``timeout_s`` for every answer of ``cycle``; True when complete."""

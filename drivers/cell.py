@@ -109,6 +109,10 @@ class DriveCell(SyncMaster):
     #: SYNC; an answer later than that would be filed to a newer cycle. Generous: after a
     #: lost answer, frames stay ambiguous (rows invalid) until it has expired
     ARRIVAL_LATENCY_PERIODS: float = 3.0
+    #: the adapter's own stamps (slcan ``Z1``, milliseconds) file answers only at periods of
+    #: at least this (s): below, a millisecond stamp cannot tell one cycle from the next
+    #: reliably, and the arrival rules are used (:mod:`drivers.answers`)
+    DEVICE_STAMP_MIN_PERIOD_S: float = 4e-3
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
 
@@ -170,6 +174,7 @@ class DriveCell(SyncMaster):
         self.sync_producer = SyncProducer.parse(sync_producer)
         echo = self.sync_producer == SyncProducer.BUS
         self._stamp_mode = stamp_mode_of(bus, echo=echo)
+        self._device_stamps = False  # the open bus gives the adapter's own stamps
         if echo:  # before any frame: the loop could not follow the SYNCs
             check_echo(self.sync_producer, self._stamp_mode, bus, echo_capable(bus))
         self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S, self._stamp_mode)
@@ -209,7 +214,8 @@ class DriveCell(SyncMaster):
 
     def adapter_clock(self) -> dict[str, float] | None:
         """The adapter clock's offset and drift against the host's, from the SYNC echoes
-        of the last run (:meth:`AnswerBook.adapter_clock`); None without echoes."""
+        (or, with device stamps, the answers' stamps) of the last run
+        (:meth:`AnswerBook.adapter_clock`); None without either."""
         return self._answers.adapter_clock()
 
     @property
@@ -227,6 +233,10 @@ class DriveCell(SyncMaster):
             spec = dataclasses.replace(spec, options={**spec.options,
                                                       "receive_own_messages": True})
         bus = open_bus(spec)
+        # an adapter that gave its own stamps when asked (slcan Z1): filed by those
+        self._device_stamps = getattr(bus, "device_stamps", False) is True
+        if self._stamp_mode == StampMode.ARRIVAL and self._device_stamps:
+            self._stamp_mode = StampMode.DEVICE
         network = LoggedNetwork(bus)
         if self.candump_path is not None:
             try:
@@ -296,10 +306,16 @@ class DriveCell(SyncMaster):
         self._latch_drive = latch_drive_of(self.drives)
         self._latch_clock = LatchClock()
         extra = 0 if self._latch_drive is None else 1
+        if self._device_stamps and self._stamp_mode in (StampMode.ARRIVAL, StampMode.DEVICE):
+            fine = period >= self.DEVICE_STAMP_MIN_PERIOD_S
+            if not fine:
+                log.info("%g Hz: the adapter's millisecond stamps cannot tell cycles apart; "
+                         "answers are filed by arrival", rate_hz)
+            self._stamp_mode = StampMode.DEVICE if fine else StampMode.ARRIVAL
         self._answers = AnswerBook(  # nothing left open
             self.n + extra, self.STAMP_PLAUSIBLE_S, self._stamp_mode,
             max_latency_s=self.ARRIVAL_LATENCY_PERIODS * period,
-            rank=answer_rank(self.drives, self._latch_drive))
+            rank=answer_rank(self.drives, self._latch_drive), period_s=period)
         self._ramps_done = False
         try:
             commission_drives(

@@ -23,6 +23,7 @@ __all__ = [
     "IdentityMismatch",
     "MasterStalled",
     "SdoError",
+    "SetpointLate",
     "StateTransitionTimeout",
     "StopRequested",
     "UnsafeSetpoint",
@@ -158,6 +159,19 @@ class FollowingError(DriveError):
     ) -> None:
         super().__init__(message, node_id=node_id)
         self.error_rad = error_rad
+
+
+class SetpointLate(DriveError):
+    """A setpoint could not reach the drives in its cycle: the frames of an earlier cycle
+    (its RPDOs, its SYNC) had still not left the host for the adapter when the next SYNC
+    was due (a serial link that cannot carry the cycle's frames at this rate). Stop
+    reason ``setpoint_late``."""
+
+    def __init__(self, message: str, *, node_id: int | None = None, cycle: int = -1,
+                 backlog_bytes: int = 0) -> None:
+        super().__init__(message, node_id=node_id)
+        self.cycle = cycle
+        self.backlog_bytes = backlog_bytes
 
 
 class TorqueClipped(DriveError):

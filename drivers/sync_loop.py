@@ -49,6 +49,7 @@ from drivers.errors import (
     DriveError,
     DriveFaulted,
     EmergencyReceived,
+    SetpointLate,
     StopRequested,
     UnsafeSetpoint,
 )
@@ -97,6 +98,10 @@ class SyncMaster(EchoLockedLoop):
     #: Not on a bus whose stamps are arrival times (slcan): there a frame's stamp is when it
     #: was read, and only a thread that always waits on the bus reads it on arrival
     RECEIVE_IN_LOOP: bool = True
+    #: check at each SYNC slot that the previous cycle's frames have left the host for
+    #: the adapter (buses that say how much they still hold: ``tx_backlog()``, slcan);
+    #: one that has not is :class:`~drivers.errors.SetpointLate`
+    CHECK_LINK: bool = True
 
     if TYPE_CHECKING:  # DriveCell's state and methods the loop works with
         drives: list[Cia402Drive]
@@ -311,6 +316,10 @@ class SyncMaster(EchoLockedLoop):
         stall = self.master_stall
         rx = (LoopReceiver(self.network, self._wake)
               if self.RECEIVE_IN_LOOP and self._stamp_mode != StampMode.ARRIVAL else None)
+        link = getattr(self.network, "bus", None)
+        if not self.CHECK_LINK or not callable(getattr(link, "tx_backlog", None)):
+            link = None
+        sent_mark: int | None = None  # bytes written up to the end of the last SYNC
 
         def wait_until(until: float) -> None:
             """Until the next slot (or a stop / fault from another thread); the wait is
@@ -357,10 +366,14 @@ class SyncMaster(EchoLockedLoop):
                     skips.append(k)
                     next_t += skipped * period
                 self._stop_if_pending(flush)
+                if sent_mark is not None:
+                    self._check_link(link, sent_mark, k, period, flush)
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
                 self._send_sync()
                 t_sent = time.perf_counter()
+                if link is not None:
+                    sent_mark = int(link.bytes_written)
                 self._master.tick(t_sync)  # type: ignore[union-attr]
                 self._health.poll(t_sync)  # type: ignore[union-attr]
                 jitter.append(t_sync - next_t)
@@ -394,6 +407,26 @@ class SyncMaster(EchoLockedLoop):
         j = np.asarray(jitter) if jitter else np.zeros(1)
         return RunSummary(hand_out.done, lost, hand_out.invalid, float(j.mean()),
                           float(j.std()), float(np.abs(j).max()), tuple(skips))
+
+    def _check_link(self, link: can.BusABC, mark: int, k: int, period: float,
+                    flush: Callable[[float], None]) -> None:
+        """At SYNC ``k``'s slot: have the bytes up to the end of SYNC ``k - 1`` left the host?
+
+        :raises SetpointLate: they have not (after the open cycles were handed out with
+            what they have, so every sample is kept).
+        """
+        backlog = link.tx_backlog()  # type: ignore[attr-defined]
+        if backlog is None or int(link.bytes_written) - backlog >= mark:  # type: ignore[attr-defined]
+            return
+        try:
+            flush(0.0)
+        except DriveError as exc:  # the late setpoint is the cause; the rest follows from it
+            log.warning("handing out the open cycles after a late setpoint: %s", exc)
+        raise SetpointLate(
+            f"the setpoint and SYNC of cycle {k - 1} had not left the host for the CAN "
+            f"adapter a period ({period * 1e3:g} ms) after they were written ({backlog} bytes "
+            f"still queued): the link to the adapter cannot carry the cycle's frames at "
+            f"{1.0 / period:g} Hz", cycle=k - 1, backlog_bytes=int(backlog))
 
     def _check_handed_out(self, sample: CycleSample, prev_cmd: np.ndarray | None,
                           missing: np.ndarray, clipping: np.ndarray) -> None:

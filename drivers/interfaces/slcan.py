@@ -9,6 +9,13 @@ For ``socket://`` channels two serial-port habits are turned off: python-can's 2
 after opening (a TCP peer is ready once connected) and Nagle's algorithm, which would
 hold the several small writes of one cycle (RPDOs, then SYNC) for the peer's delayed ACK
 so that most TPDOs miss their deadline on loopback.
+
+The bus is :class:`drivers.interfaces.slcan_reader.FastSlcanBus`: python-can's slcan bus
+with a reader that keeps up (for the python-can versions that read byte-wise; option
+``fast_reader`` forces it on or off) and, unless the option ``device_stamps = false``,
+the adapter's own millisecond stamps (Lawicel ``Z1``) where it gives them: the bus's
+:attr:`~BusBackend.STAMPS` are then ``"device"`` (:func:`bus_stamps`), else arrival times.
+:func:`tx_backlog` is how many bytes the master wrote that have not left the host yet.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from typing import Any
 import can
 
 from drivers.interfaces.base import BusBackend
+from drivers.interfaces.slcan_reader import FastSlcanBus
 
 log = logging.getLogger(__name__)
 
@@ -59,9 +67,10 @@ class SlcanBackend(BusBackend):
         defaults: dict[str, Any] = {"bitrate": self.spec.bitrate}
         if tcp:
             defaults["sleep_after_open"] = 0.0
+        defaults["device_stamps"] = True
         # python-can refuses a bit rate slcan cannot run at (ValueError, raised as
         # CanInitializationError from it: BusBackend.open makes it a ConfigurationError)
-        bus = can.Bus(interface="slcan", channel=self.spec.channel, **self._kwargs(**defaults))
+        bus = FastSlcanBus(self.spec.channel, **self._kwargs(**defaults))
         if tcp:
             _tcp_nodelay(bus)
         return bus

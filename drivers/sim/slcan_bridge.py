@@ -9,12 +9,26 @@ until ``C`` or the connection closes.
 
 Commands: ``O`` open, ``L`` open listen-only, ``C`` close, ``S0``..``S8`` bit rate
 (only while closed), ``sxxyy`` BTR, ``V`` version, ``N`` serial number, ``F`` status
-flags, ``Z``/``X``/``M``/``m``/``W``/``Q``/``U`` accepted and ignored,
-``tIIILDD..`` / ``TIIIIIIIILDD..`` data frames, ``rIIIL`` / ``RIIIIIIIIL`` remote
-frames. Every command ends in ``\\r``; the answer is ``\\r`` (ok) or ``\\a`` (error).
-Frames sent by the client are acknowledged with ``z\\r`` / ``Z\\r`` only when
-``ack_frames`` is set (python-can's client ignores them). Bounded: at most
-``max_clients`` connections, lines of at most ``MAX_LINE`` characters.
+flags, ``Z1`` / ``Z0`` device time stamps on / off (only while closed, and only when the
+bridge offers them, ``device_stamps``; else refused), ``X``/``M``/``m``/``W``/``Q``/``U``
+accepted and ignored, ``tIIILDD..`` / ``TIIIIIIIILDD..`` data frames, ``rIIIL`` /
+``RIIIIIIIIL`` remote frames. Every command ends in ``\\r``; the answer is ``\\r`` (ok) or
+``\\a`` (error); frames get no answer unless ``ack_frames`` is set (``z\\r`` / ``Z\\r``;
+python-can's client ignores them). Bounded: at most ``max_clients`` connections, lines of
+at most ``MAX_LINE`` characters.
+
+With ``Z1`` each frame to the client carries four more hex digits: the frame's wire time
+(the simulated drives' stamp) in milliseconds of the bridge's own clock, modulo 60000, as
+a Lawicel adapter stamps what it takes off the bus.
+
+Like an adapter, the bridge never lets the host-bound direction hold up the bus-bound
+one: frames for a client that does not read go into a small socket buffer
+(``ADAPTER_BUFFER_BYTES``) and, once it is full, are dropped and counted
+(:attr:`SlcanBridge.overruns`, an adapter's receive overrun); the client's commands and
+frames are read and put on the bus meanwhile. (Before, the bus reader blocked in its send
+while holding the socket's lock, and the command reader waited for that lock to write the
+empty answer of each frame: a recorder that read slowly held up its own RPDOs and SYNCs,
+so the simulated drives ran further and further behind the master's setpoints.)
 """
 
 from __future__ import annotations
@@ -24,6 +38,7 @@ import ipaddress
 import logging
 import socket
 import threading
+import time
 from typing import Any
 
 import can
@@ -35,6 +50,7 @@ __all__ = ["SlcanBridge", "format_frame", "parse_frame"]
 logger = logging.getLogger(__name__)
 
 OK, BELL = b"\r", b"\a"
+STAMP_WRAP_MS = 60_000  #: Lawicel time stamps count milliseconds modulo this
 BITRATES = {0: 10_000, 1: 20_000, 2: 50_000, 3: 100_000, 4: 125_000, 5: 250_000,
             6: 500_000, 7: 800_000, 8: 1_000_000}  # fmt: skip
 
@@ -72,15 +88,17 @@ def parse_frame(line: str) -> can.Message:
     )
 
 
-def format_frame(msg: can.Message) -> bytes | None:
-    """A message as one slcan line with ``\\r`` (None for error and FD frames)."""
+def format_frame(msg: can.Message, stamp_ms: int | None = None) -> bytes | None:
+    """A message as one slcan line with ``\\r`` (None for error and FD frames);
+    ``stamp_ms``: the Lawicel time stamp (0..59999) appended after the data."""
     if msg.is_error_frame or msg.is_fd:
         return None
+    tail = "\r" if stamp_ms is None else f"{stamp_ms % STAMP_WRAP_MS:04X}\r"
     if msg.is_remote_frame:
         head = f"R{msg.arbitration_id:08X}" if msg.is_extended_id else f"r{msg.arbitration_id:03X}"
-        return f"{head}{msg.dlc:d}\r".encode()
+        return f"{head}{msg.dlc:d}{tail}".encode()
     head = f"T{msg.arbitration_id:08X}" if msg.is_extended_id else f"t{msg.arbitration_id:03X}"
-    return f"{head}{len(msg.data):d}{bytes(msg.data).hex().upper()}\r".encode()
+    return f"{head}{len(msg.data):d}{bytes(msg.data).hex().upper()}{tail}".encode()
 
 
 def _quickack(sock: socket.socket) -> None:
@@ -92,6 +110,7 @@ def _quickack(sock: socket.socket) -> None:
 
 
 _TCP_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)
+_DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)  # without it (Windows): a blocking send
 
 
 class _Client:
@@ -104,14 +123,31 @@ class _Client:
         self.bus: can.BusABC | None = None
         self.listen_only = False
         self.bitrate = 1_000_000
+        self.stamps = False  #: Z1 given: frames to the client carry the bridge's stamp
         self._send_lock = threading.Lock()
         self._bus_thread: threading.Thread | None = None
         self._bus_stop = threading.Event()
         self.thread = threading.Thread(target=self._serve, name=f"slcan-{peer}", daemon=True)
 
     def write(self, data: bytes) -> None:
+        """An answer to a command: always sent (the client waits for it)."""
         with self._send_lock:
             self.sock.sendall(data)
+
+    def write_frames(self, data: bytes, n: int) -> bool:
+        """``n`` frames for the client, if its socket buffer takes them now; else dropped
+        (an adapter's receive overrun, counted). A line begun is always finished."""
+        with self._send_lock:
+            try:
+                sent = self.sock.send(data, _DONTWAIT)
+            except BlockingIOError:
+                sent = 0
+            if sent == 0:
+                self.bridge.overruns += n
+                return False
+            if sent < len(data):
+                self.sock.sendall(data[sent:])
+            return True
 
     def _serve(self) -> None:
         buf = b""
@@ -123,11 +159,12 @@ class _Client:
                 _quickack(self.sock)
                 buf += chunk.replace(b"\n", b"")
                 *lines, buf = buf.split(b"\r")
+                answers = b"".join(self._command(line) for line in lines)
                 if len(buf) > self.bridge.MAX_LINE:
                     buf = b""
-                    self.write(BELL)
-                for line in lines:
-                    self.write(self._command(line))
+                    answers += BELL
+                if answers:  # a frame has none: never wait on the socket for nothing
+                    self.write(answers)
         except OSError as exc:
             logger.debug("slcan client %s gone: %s", self.peer, exc)
         finally:
@@ -171,7 +208,12 @@ class _Client:
             return b"NSIM1\r"
         if c == "F":
             return b"F00\r"
-        if c in "ZXMmWQUE":
+        if c == "Z":
+            if self.bus is not None or not self.bridge.device_stamps or line not in ("Z0", "Z1"):
+                return BELL
+            self.stamps = line == "Z1"
+            return OK
+        if c in "XMmWQUE":
             return OK
         return BELL
 
@@ -215,7 +257,9 @@ class _Client:
                 return
             lines: list[bytes] = []
             while msg is not None:
-                line = format_frame(msg)
+                stamp = (int((msg.timestamp - self.bridge.clock_epoch) * 1000.0)
+                         if self.stamps else None)
+                line = format_frame(msg, stamp)
                 if line is not None:
                     lines.append(line)
                 if len(lines) >= self.bridge.MAX_BATCH:
@@ -227,10 +271,10 @@ class _Client:
             if not lines:
                 continue
             try:
-                self.write(b"".join(lines))
+                if self.write_frames(b"".join(lines), len(lines)):
+                    self.bridge.frames_out += len(lines)
             except OSError:
                 return
-            self.bridge.frames_out += len(lines)
 
     def _close_bus(self) -> None:
         self._bus_stop.set()
@@ -261,6 +305,9 @@ class SlcanBridge:
     JOIN_TIMEOUT_S: float = 2.0  #: how long :meth:`close` waits for each thread
     MAX_LINE: int = 64  #: longest accepted command line (characters)
     MAX_BATCH: int = 64  #: frames sent to a client in one write at most
+    #: the client socket's send buffer (bytes; the kernel may double it): what an adapter
+    #: holds for a host that does not read, before it drops frames
+    ADAPTER_BUFFER_BYTES: int = 8192
 
     def __init__(
         self,
@@ -272,6 +319,7 @@ class SlcanBridge:
         max_clients: int = 4,
         ack_frames: bool = False,
         bus_options: dict[str, Any] | None = None,
+        device_stamps: bool = True,
     ) -> None:
         try:
             loopback = ipaddress.ip_address(host).is_loopback
@@ -286,6 +334,11 @@ class SlcanBridge:
         self.bus_options = dict(bus_options or {})
         self.frames_in = 0  #: frames received from clients and put on the bus
         self.frames_out = 0  #: frames taken from the bus and sent to clients
+        self.overruns = 0  #: frames dropped: a client's socket buffer was full
+        #: the bridge offers Lawicel Z1 time stamps (else ``Z`` is refused)
+        self.device_stamps = bool(device_stamps)
+        #: host time at which the bridge's stamp clock reads 0 (an arbitrary epoch)
+        self.clock_epoch = time.time() - 12.345
         self._stop = threading.Event()
         self._clients: set[_Client] = set()
         self._lock = threading.Lock()
@@ -373,6 +426,7 @@ class SlcanBridge:
                 sock.close()
                 continue
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.ADAPTER_BUFFER_BYTES)
             _quickack(sock)
             sock.settimeout(None)
             client = _Client(self, sock, peer)

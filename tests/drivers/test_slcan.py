@@ -10,7 +10,8 @@ from drivers.spec import BusSpec
 
 
 class FakeAdapter(threading.Thread):
-    """Speaks the Lawicel ASCII protocol: acks commands, echoes each frame back with id + 1."""
+    """Speaks the Lawicel ASCII protocol: acks commands (answers ``V`` with its version,
+    refuses ``Z``: no time stamps), echoes each frame back with id + 1."""
 
     def __init__(self) -> None:
         super().__init__(daemon=True)
@@ -42,7 +43,7 @@ class FakeAdapter(threading.Thread):
                         reply = f"t{can_id:03X}{text[4:]}\r".encode()
                     else:
                         self.commands.append(text)
-                        reply = b"\r"
+                        reply = {"V": b"V1013\r", "Z": b"\a"}.get(text[:1], b"\r")
                     try:
                         conn.sendall(reply)
                     except ConnectionError:  # the client closed before the answer
