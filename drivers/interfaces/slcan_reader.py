@@ -276,6 +276,11 @@ class FastSlcanBus(slcanBus):
         super().flush()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._fast and self._queue.qsize():  # lines get_version() put aside: read them
+            kept = []  # through _read, so that each frame's line (its stamp) is known
+            while self._queue.qsize():
+                kept.append((self._queue.get_nowait(), time.time()))
+            self._lines.extendleft(reversed(kept))
         try:
             msg, filtered = super()._recv_internal(timeout)
         except (ValueError, IndexError) as exc:  # a garbled line: not a frame

@@ -125,6 +125,7 @@ class _Client:
         self.bitrate = 1_000_000
         self.stamps = False  #: Z1 given: frames to the client carry the bridge's stamp
         self._send_lock = threading.Lock()
+        self._pending = b""  # the end of a line the socket took in part
         self._bus_thread: threading.Thread | None = None
         self._bus_stop = threading.Event()
         self.thread = threading.Thread(target=self._serve, name=f"slcan-{peer}", daemon=True)
@@ -132,22 +133,32 @@ class _Client:
     def write(self, data: bytes) -> None:
         """An answer to a command: always sent (the client waits for it)."""
         with self._send_lock:
-            self.sock.sendall(data)
+            self.sock.sendall(self._pending + data)
+            self._pending = b""
 
-    def write_frames(self, data: bytes, n: int) -> bool:
-        """``n`` frames for the client, if its socket buffer takes them now; else dropped
-        (an adapter's receive overrun, counted). A line begun is always finished."""
+    def write_frames(self, data: bytes, n: int) -> int:
+        """``n`` frames (whole lines) for the client, as far as its socket buffer takes
+        them now; the rest are dropped (an adapter's receive overrun, counted). A line the
+        buffer took in part is finished first, before anything else is sent. Returns the
+        frames sent."""
         with self._send_lock:
-            try:
-                sent = self.sock.send(data, _DONTWAIT)
-            except BlockingIOError:
-                sent = 0
-            if sent == 0:
-                self.bridge.overruns += n
-                return False
-            if sent < len(data):
-                self.sock.sendall(data[sent:])
-            return True
+            if self._pending:
+                self._pending = self._pending[self._send_now(self._pending):]
+                if self._pending:
+                    self.bridge.overruns += n
+                    return 0
+            sent = self._send_now(data)
+            cut = sent if sent == 0 or data[sent - 1:sent] == b"\r" else data.index(b"\r", sent) + 1
+            self._pending = data[sent:cut]
+            dropped = data.count(b"\r", cut)
+            self.bridge.overruns += dropped
+            return n - dropped
+
+    def _send_now(self, data: bytes) -> int:
+        try:
+            return self.sock.send(data, _DONTWAIT)
+        except BlockingIOError:
+            return 0
 
     def _serve(self) -> None:
         buf = b""
@@ -271,8 +282,7 @@ class _Client:
             if not lines:
                 continue
             try:
-                if self.write_frames(b"".join(lines), len(lines)):
-                    self.bridge.frames_out += len(lines)
+                self.bridge.frames_out += self.write_frames(b"".join(lines), len(lines))
             except OSError:
                 return
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import time
 
 import can
 import canopen
@@ -149,3 +150,95 @@ def test_a_burst_of_frames_arrives_complete_and_in_order() -> None:
             assert got == list(range(n))
         finally:
             client.shutdown()
+
+
+def _raw_client(bridge: SlcanBridge) -> socket.socket:
+    sock = socket.create_connection((bridge.host, bridge.port), timeout=5.0)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return sock
+
+
+def _answers(sock: socket.socket, n: int) -> bytes:
+    got = b""
+    while got.count(b"\r") + got.count(b"\a") < n:
+        got += sock.recv(256)
+    return got
+
+
+def test_a_client_that_does_not_read_still_gets_its_frames_on_the_bus() -> None:
+    """The host-bound direction never holds up the bus-bound one: with the client's socket
+    full of unread frames, its own frames still reach the bus (the excess is dropped and
+    counted, as an adapter's receive overrun)."""
+    ch = channel_name()
+    with SlcanBridge(channel=ch) as bridge, can.Bus(interface="virtual", channel=ch) as peer:
+        sock = _raw_client(bridge)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        try:
+            sock.sendall(b"O\r")
+            assert _answers(sock, 1) == b"\r"
+            flood = can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x11" * 8)
+            for _ in range(20_000):  # ~440 kB for a client that reads none of it
+                peer.send(flood)
+            deadline = 10.0
+            while bridge.overruns == 0 and deadline > 0:
+                got = peer.recv(0.05)
+                assert got is None or got.arbitration_id == 0x181
+                deadline -= 0.05
+            assert bridge.overruns > 0
+            for i in range(3):  # the client's frames, one by one, while its socket is full
+                sock.sendall(b"t60134000%d0\r" % i)
+                seen = None
+                while seen is None:
+                    got = peer.recv(2.0)
+                    assert got is not None, f"the client's frame {i} never reached the bus"
+                    if got.arbitration_id == 0x601:
+                        seen = got
+                assert bytes(seen.data) == bytes([0x40, 0x00, 0x10 * i])
+        finally:
+            sock.close()
+
+
+def test_device_stamps_are_offered_only_when_switched_on() -> None:
+    ch = channel_name()
+    for offered in (True, False):
+        with SlcanBridge(channel=ch, device_stamps=offered) as bridge, \
+                can.Bus(interface="virtual", channel=ch, preserve_timestamps=True) as peer:
+            sock = _raw_client(bridge)
+            try:
+                sock.sendall(b"Z1\r")
+                assert _answers(sock, 1) == (b"\r" if offered else b"\a")
+                sock.sendall(b"O\rZ0\r")  # open; Z only while closed
+                assert _answers(sock, 2) == b"\r\a"
+                at = bridge.clock_epoch + 59.9995 + 60.0  # wraps at 60000 ms
+                peer.send(can.Message(timestamp=at, arbitration_id=0x181,
+                                      is_extended_id=False, data=b"\x01\x02"))
+                line = _answers(sock, 1)
+                assert line == (b"t18120102EA5F\r" if offered else b"t18120102\r")
+            finally:
+                sock.close()
+
+
+def test_fast_slcan_client_gets_the_bridges_stamps() -> None:
+    from drivers.interfaces.slcan_reader import FastSlcanBus
+
+    ch = channel_name()
+    for offered in (True, False):
+        with SlcanBridge(channel=ch, device_stamps=offered) as bridge, \
+                can.Bus(interface="virtual", channel=ch, preserve_timestamps=True) as peer:
+            client = FastSlcanBus(bridge.url, bitrate=1_000_000, sleep_after_open=0,
+                                  device_stamps=True)
+            try:
+                assert client.device_stamps is offered
+                assert client.get_version(2.0) == (10, 13)  # "O" is served by now
+                at = bridge.clock_epoch + 42.0213
+                peer.send(can.Message(timestamp=at, arbitration_id=0x182,
+                                      is_extended_id=False, data=b"\x05"))
+                got = client.recv(2.0)
+                assert got is not None
+                assert bytes(got.data) == b"\x05"
+                if offered:
+                    assert got.timestamp == pytest.approx(42.021)
+                else:  # arrival: the host's clock
+                    assert abs(got.timestamp - time.time()) < 5.0
+            finally:
+                client.shutdown()
