@@ -44,8 +44,9 @@ but echoes nothing (slcan adapters with Lawicel ``Z1`` millisecond stamps,
 from pairs (host time before the SYNC, stamp of the first answer to it): the first pairs
 come from groups the ``ARRIVAL`` rules tie to a cycle and that were read before the next
 SYNC left (so no pair is a whole period off), the host's clock on offer standing in for
-the arrival stamp; once :attr:`AnswerBook.FIT_AFTER` pairs are in, every answer is filed
-to the cycle whose predicted answer stamp (the fitted line at its SYNC's host time) is
+the arrival stamp, and an answer those rules find ambiguous meanwhile is kept aside
+until the clock is known; once ``DEVICE_FIT_AFTER`` pairs are in (their median offset;
+the drift is fitted once they span ``DEVICE_SLOPE_SPAN_S``), every answer is filed to the cycle whose predicted answer stamp (the fitted line at its SYNC's host time) is
 the newest whose predicted stamp, less ``DEVICE_TOLERANCE_S`` (the stamps' millisecond
 resolution and jitter), is not after the answer's, among the cycles whose SYNC went out
 before the answer was offered. Stamped within that tolerance of the previous cycle's
@@ -168,6 +169,7 @@ class AnswerBook:
     #: floored (up to 1 ms early), plus the jitter of the SYNC's way to the bus
     DEVICE_TOLERANCE_S = 1.5e-3
     DEVICE_TOLERANCE_FRACTION = 0.4  #: DEVICE: ... but at most this fraction of the period
+    DEVICE_FIT_AFTER = 5  #: DEVICE: sure pairs before answers are filed by their stamps
     REFIT_EVERY = 200  #: DEVICE: new pairs between two fits of the adapter clock
     #: DEVICE: the pairs span at least this (s) before a drift is fitted; until then the
     #: clocks are taken to run at one rate (a slope from 10 pairs of millisecond stamps
@@ -200,6 +202,7 @@ class AnswerBook:
         self.period_s = float(period_s)
         self._dev_fit: tuple[float, float, float, float] | None = None  # DEVICE clock line
         self._dev_new = 0  # DEVICE: pairs since the last fit
+        self._dev_pending: list[tuple[int, Any, float]] = []  # DEVICE: to file once fitted
         self.ambiguous = 0  #: answers that could belong to two cycles (used in neither)
         self.dropped = 0  #: answers to a cycle already handed out, or to no known cycle
         self.off_fit = 0  #: DEVICE: answers whose stamp fits no open cycle (dropped)
@@ -316,10 +319,25 @@ class AnswerBook:
             return
         now = time.time()
         if self._dev_fit is None:  # until the clock is known: the arrival rules
-            current = self._current
-            c = self._offer_arrival(index, values, now)
-            if c is not None and c is current and c.n_got == 1:  # read before the next SYNC
+            cands = self._arrival_group(index, now)
+            if len(cands) > 1:  # kept until the clock is known, then filed by its stamp
+                if len(self._dev_pending) < self.HISTORY * self.n:
+                    self._dev_pending.append((index, values, stamp))
+                else:
+                    self.dropped += 1
+                return
+            if not cands or cands[0].closed:
+                self.dropped += 1
+                return
+            c = cands[0]
+            first = c.n_got == 0
+            self._file(c, index, values)
+            if first and c is self._current:  # read before the next SYNC: a sure pair
                 self._dev_pair(c.wall, stamp)
+            if self._dev_fit is not None:  # that pair made the clock known
+                pending, self._dev_pending = self._dev_pending, []
+                for args in pending:
+                    self._offer_device(*args)
             return
         slope, icpt, h0, b0 = self._dev_fit
         tol = self.DEVICE_TOLERANCE_S
@@ -352,8 +370,8 @@ class AnswerBook:
         if len(self._pairs) > self.MAX_PAIRS:
             del self._pairs[1:self.MAX_PAIRS // 2:2]
         self._dev_new += 1
-        due = self.FIT_AFTER if self._dev_fit is None else self.REFIT_EVERY
-        if len(self._pairs) >= self.FIT_AFTER and self._dev_new >= due:
+        due = self.DEVICE_FIT_AFTER if self._dev_fit is None else self.REFIT_EVERY
+        if len(self._pairs) >= self.DEVICE_FIT_AFTER and self._dev_new >= due:
             self._dev_new = 0
             pairs = np.array(self._pairs, dtype=float)
             h0, b0 = float(pairs[0, 0]), float(pairs[0, 1])
@@ -377,8 +395,9 @@ class AnswerBook:
             if c.complete:
                 self._cond.notify_all()
 
-    def _offer_arrival(self, index: int, values: Any, stamp: float) -> CycleAnswers | None:
-        """ARRIVAL rules; returns the cycle the answer was filed to, if one."""
+    def _arrival_group(self, index: int, stamp: float) -> list[CycleAnswers]:
+        """ARRIVAL: the cycles the answer of slot ``index`` arriving at ``stamp`` may
+        answer (its group's candidates; see the module docstring)."""
         rank = self._rank[index]
         if rank <= self._group_rank:  # a new group: the answers to a later SYNC
             base = -(1 << 62) if self._group_k is None else self._group_k
@@ -392,19 +411,21 @@ class AnswerBook:
             if self._group:
                 self._group_k = self._group[0].k  # in order: the oldest that fits
         self._group_rank = rank
-        cands = self._group
+        return self._group
+
+    def _offer_arrival(self, index: int, values: Any, stamp: float) -> None:
+        cands = self._arrival_group(index, stamp)
         if not cands:
             self.dropped += 1  # answers a SYNC older than the latency allows
-            return None
+            return
         if len(cands) == 1:
             c = cands[0]
             if c.closed:
                 self.dropped += 1
-                return None  # the late answer of a cycle handed out without it
+                return  # the late answer of a cycle handed out without it
             self._file(c, index, values)
-            return c
+            return
         self._ambiguous(index, cands)  # could belong to any of them: used in none
-        return None
 
     def wait(self, cycle: CycleAnswers, timeout_s: float) -> bool:
         """Wait at most ``timeout_s`` for every answer of ``cycle``; True when complete."""

@@ -6,6 +6,10 @@
   ``hiccup_min_s .. hiccup_max_s``, a host that did not read the port for a while; in
   order, never overtaking the frame before) and is stamped with the host's clock when it
   arrives; no echo of the master's own frames.
+* ``test_device`` (:class:`DeviceBackend`): delivered as late as ``test_arrival``'s, but
+  stamped like a Lawicel adapter with ``Z1`` (an slcan adapter's own clock, ``offset_s``
+  and ``drift_ppm`` as below, in whole milliseconds, floored) and saying so
+  (``device_stamps``), as :class:`drivers.interfaces.slcan_reader.FastSlcanBus` does.
 * ``test_skew`` (:class:`SkewBackend`): like PCAN / Kvaser, stamps come from the
   adapter's own clock, ``t_open + offset_s + (1 + drift_ppm * 1e-6) * (wire time -
   t_open)`` with ``t_open`` the host's clock when the bus opened (an epoch at boot:
@@ -20,6 +24,7 @@ Both sit on python-can's virtual channel, so the simulated drives (on a plain
 
 from __future__ import annotations
 
+import math
 import random
 import threading
 import time
@@ -32,6 +37,7 @@ from drivers.interfaces.virtual import LeanVirtualBus
 
 BACKENDS = {
     "test_arrival": ("tests.drivers.stampbus", "ArrivalBackend"),
+    "test_device": ("tests.drivers.stampbus", "DeviceBackend"),
     "test_skew": ("tests.drivers.stampbus", "SkewBackend"),
 }
 
@@ -68,8 +74,27 @@ class ArrivalBus(LeanVirtualBus):
         wait = due - time.time()
         if wait > 0:
             self._pace.wait(wait)
-        msg.timestamp = time.time()
+        msg.timestamp = self._stamp(msg.timestamp)
         return msg, filtered
+
+    def _stamp(self, wire: float) -> float:
+        """The frame's stamp: when it arrived (wire time ignored)."""
+        return time.time()
+
+
+class DeviceBus(ArrivalBus):
+    """Delivered late like :class:`ArrivalBus`, stamped by the adapter's millisecond clock."""
+
+    device_stamps = True
+
+    def __init__(self, *args: Any, offset_s: float = 12.345, drift_ppm: float = 0.0,
+                 **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._open = time.time()
+        self._offset, self._scale = float(offset_s), 1.0 + float(drift_ppm) * 1e-6
+
+    def _stamp(self, wire: float) -> float:
+        return math.floor((self._offset + self._scale * (wire - self._open)) * 1000.0) / 1000.0
 
 
 class SkewBus(LeanVirtualBus):
@@ -95,6 +120,14 @@ class ArrivalBackend(BusBackend):
 
     def _open(self) -> can.BusABC:
         return ArrivalBus(channel=self.spec.channel, **self._kwargs())
+
+
+class DeviceBackend(BusBackend):
+    name = "test_device"
+    STAMPS: ClassVar[str] = "arrival"  # until the open bus says it gives its own
+
+    def _open(self) -> can.BusABC:
+        return DeviceBus(channel=self.spec.channel, **self._kwargs())
 
 
 class SkewBackend(BusBackend):

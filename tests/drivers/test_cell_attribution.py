@@ -6,6 +6,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from drivers.answers import AnswerBook
 from drivers.cell import DriveCell
@@ -183,3 +184,53 @@ def test_arrival_groups_read_after_a_host_stall_longer_than_the_latency() -> Non
     assert c3.got == [FRESH, FRESH] and not any(c3.stale) and book.ambiguous == 4
     # had SYNC 3's own answers been lost, its row would hold no stale sample either
     assert all(v is None or v is FRESH for v in book.close(c3))
+
+
+def test_device_mode_files_a_late_delivered_answer_by_its_stamp(monkeypatch) -> None:
+    """Adapter stamps (ms, own clock, no echo): the clock is learnt from answers read
+    before the next SYNC; then an answer read two SYNCs late still goes to its own cycle,
+    and one whose stamp cannot tell two close SYNCs apart goes to neither."""
+    from drivers.answers import StampMode
+
+    now = [0.0]
+    monkeypatch.setattr("drivers.answers.time.time", lambda: now[0])
+    period, offset = 0.005, 37.0  # 200 Hz; the adapter's clock: its own epoch
+    book = AnswerBook(N, mode=StampMode.DEVICE, max_latency_s=3 * period, period_s=period)
+
+    def stamp(host: float) -> float:  # whole milliseconds, floored, as Lawicel's
+        return int((host + offset) * 1000) / 1000
+
+    cycles = []
+    for k in range(8):  # answered 0.3 ms after each SYNC, read at once
+        wall = 1000.0 + k * period
+        c, late = book.open(k, wall=wall)
+        if late is not None:
+            book.close(late)
+        now[0] = wall + 0.0005
+        book.offer(0, FRESH, stamp(wall + 0.0003))
+        book.offer(1, FRESH, stamp(wall + 0.0004))
+        assert c.complete and c.got == [FRESH, FRESH]
+        cycles.append(c)
+    assert book.ambiguous == 0 and book._dev_fit is not None
+    c8, late = book.open(8, wall=1000.040)
+    book.close(late)
+    c9, late = book.open(9, wall=1000.045)  # cycle 8 still open (late)
+    c10, _ = book.open(10, wall=1000.050)  # ... and now closed with nothing
+    assert c8.closed
+    now[0] = 1000.0502  # SYNC 9's answers read only after SYNC 10 left: by arrival,
+    book.offer(0, LATE, stamp(1000.0453))  # SYNC 9's or 10's; by the stamp: 9's
+    book.offer(1, LATE, stamp(1000.0454))
+    book.offer(0, FRESH, stamp(1000.0503))  # and SYNC 10's
+    assert c9.got == [LATE, LATE] and c10.got == [FRESH, None] and book.ambiguous == 0
+    book.close(c9)
+    c11, _ = book.open(11, wall=1000.0551)  # a late SYNC 10 ...
+    book.close(c10)
+    c12, _ = book.open(12, wall=1000.0556)  # ... and the next right after it: 0.5 ms apart
+    now[0] = 1000.0562
+    book.offer(0, STALE, stamp(1000.0559))
+    assert book.ambiguous == 1 and c11.stale[0] and c12.stale[0]
+    now[0] = 1000.0563
+    book.offer(1, STALE, stamp(1000.0559 - 0.05))  # before every cycle remembered
+    assert book.off_fit == 1 and c11.got[1] is None and c12.got[1] is None
+    clock = book.adapter_clock()
+    assert clock is not None and clock["offset_s"] == pytest.approx(offset, abs=1.5e-3)

@@ -28,6 +28,11 @@ CASES = {  # case: (backend, its options, how the cell must file answers)
     "arrival": ("test_arrival", {"delay_min_s": 0.05 * PERIOD, "delay_max_s": 0.3 * PERIOD,
                       "hiccup_p": 0.03, "hiccup_min_s": 0.8 * PERIOD,
                       "hiccup_max_s": 1.4 * PERIOD, "seed": 3}, StampMode.ARRIVAL),
+    # the same late delivery, but stamped by the adapter's millisecond clock (slcan Z1)
+    "device": ("test_device", {"delay_min_s": 0.05 * PERIOD, "delay_max_s": 0.3 * PERIOD,
+                               "hiccup_p": 0.03, "hiccup_min_s": 0.8 * PERIOD,
+                               "hiccup_max_s": 1.4 * PERIOD, "seed": 3,
+                               "offset_s": 42.0, "drift_ppm": DRIFT_PPM}, StampMode.DEVICE),
     "skew": ("test_skew", {"offset_s": OFFSET_S, "drift_ppm": DRIFT_PPM}, StampMode.BUS),
     "skew_near": ("test_skew", {"offset_s": NEAR_OFFSET_S, "drift_ppm": -DRIFT_PPM},
                   StampMode.BUS),
@@ -83,8 +88,8 @@ def _own_sync_errors(samples: list[CycleSample], sim) -> tuple[np.ndarray, np.nd
 
 def test_no_stale_sample_in_a_valid_row(stamped) -> None:
     cell, sim, name = stamped
-    assert cell.stamp_mode == CASES[name][2]
     cell.start(RATE)
+    assert cell.stamp_mode == CASES[name][2]
     samples: list[CycleSample] = []
     cell.run(moving, 150, samples.append, RATE)
     own, prev = _own_sync_errors(samples, sim)
@@ -99,6 +104,13 @@ def test_no_stale_sample_in_a_valid_row(stamped) -> None:
         # machine's timing; test_cell_attribution.py pins the rule down)
         assert not stale or cell.ambiguous_answers > 0  # stale rows come from those only
         assert n_valid > 0.6 * len(samples)
+    elif name == "device":
+        # the same late answers, placed by their stamps: none ambiguous; one later than
+        # its cycle's hand-out is missing from it (an invalid row, never a stale one)
+        assert cell.ambiguous_answers == 0 and not stale
+        assert n_valid > 0.6 * len(samples)
+        clock = cell.adapter_clock()
+        assert clock is not None and clock["drift_ppm"] == pytest.approx(DRIFT_PPM, abs=150)
     else:
         assert cell.ambiguous_answers == 0 and not stale
         assert n_valid >= len(samples) - 3  # a loaded 2-core box may miss a deadline
