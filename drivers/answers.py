@@ -45,19 +45,20 @@ from pairs (host time before the SYNC, stamp of the first answer to it): the fir
 come from groups the ``ARRIVAL`` rules tie to a cycle and that were read before the next
 SYNC left (so no pair is a whole period off), the host's clock on offer standing in for
 the arrival stamp, and an answer those rules find ambiguous meanwhile is kept aside
-until the clock is known; once ``DEVICE_FIT_AFTER`` pairs are in (their median offset;
-the drift is fitted once they span ``DEVICE_SLOPE_SPAN_S``), every answer is filed to the cycle whose predicted answer stamp (the fitted line at its SYNC's host time) is
-the newest whose predicted stamp, less ``DEVICE_TOLERANCE_S`` (the stamps' millisecond
-resolution and jitter), is not after the answer's, among the cycles whose SYNC went out
-before the answer was offered. Stamped within that tolerance of the previous cycle's
-prediction too (two SYNCs closer than the stamps can tell): ambiguous (both stale, as
-above); before every remembered cycle, or more than a period after the newest: dropped
-(``off_fit``); after its cycle's prediction by more than the tolerance: filed, and
-counted in ``late_on_wire`` (its SYNC reached the bus late). So an answer delivered a
-period or more late (a host that did not read the port) still goes to its own cycle, as
-long as that cycle is not handed out yet. The fit (intercept: clock offset plus the drives'
-answer latency) goes on from every cycle's first answer (refitted every
-``REFIT_EVERY`` pairs), and is the session's ``adapter_clock``.
+until the clock is known. Once ``DEVICE_FIT_AFTER`` pairs are in (their median offset;
+the drift too once they span ``DEVICE_SLOPE_SPAN_S``), an answer goes to the newest
+cycle whose predicted stamp (the fitted line at its SYNC's host time), less
+``DEVICE_TOLERANCE_S`` (the stamps' millisecond resolution and jitter), is not after the
+answer's, among the cycles whose SYNC went out before the answer was offered. Within
+that tolerance of the previous cycle's prediction too (two SYNCs closer than the stamps
+can tell): ambiguous (both stale, as above); before every remembered cycle, or more than
+a period after the newest: dropped (``off_fit``); after its cycle's prediction by more
+than the tolerance: filed, and counted in ``late_on_wire`` (its SYNC reached the bus
+late). So an answer delivered a period or more late (a host that did not read the port)
+still goes to its own cycle, as long as that cycle is not handed out yet. The fit
+(intercept: clock offset plus the drives' answer latency) goes on from every cycle's
+first answer (refitted every ``REFIT_EVERY`` pairs) and is the session's
+``adapter_clock``.
 
 Drives are numbered 0..n-1 here, in the cell's joint order; the cell may add slots
 (its latch clock) after them.

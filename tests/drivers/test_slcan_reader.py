@@ -4,6 +4,7 @@ python-can's own reader, the version gate, the adapter's Z1 time stamps."""
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import select
 from collections.abc import Iterator
@@ -34,7 +35,7 @@ N_FRAMES = 10
 
 def chunks(data: bytes, cuts: list[int]) -> list[bytes]:
     edges = [0, *cuts, len(data)]
-    return [data[a:b] for a, b in zip(edges, edges[1:], strict=False)]
+    return [data[a:b] for a, b in itertools.pairwise(edges)]
 
 
 def every_way(data: bytes) -> list[list[bytes]]:
