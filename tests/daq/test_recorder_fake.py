@@ -73,6 +73,8 @@ def test_completed_stream_and_session(cell_dir: Path, tmp_path: Path) -> None:
         (de.EmergencyReceived("drive 3 EMCY 0x2310", node_id=3, code=0x2310), "emergency"),
         (de.DriveFaulted("drive 1 in FAULT", node_id=1, statusword=0x0218), "drive_fault"),
         (de.FollowingError("drive 4 following error", node_id=4), "following_error"),
+        (de.SetpointLate("the setpoint of cycle 156 had not left the host", cycle=156),
+         "setpoint_late"),
         (de.BusError("bus off"), "bus_error"),
         (ValueError("a bug in our own code"), "error"),
     ],

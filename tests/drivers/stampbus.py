@@ -10,6 +10,11 @@
   stamped like a Lawicel adapter with ``Z1`` (an slcan adapter's own clock, ``offset_s``
   and ``drift_ppm`` as below, in whole milliseconds, floored) and saying so
   (``device_stamps``), as :class:`drivers.interfaces.slcan_reader.FastSlcanBus` does.
+* ``test_slowlink`` (:class:`SlowLinkBackend`): the host's side of a serial line that
+  carries ``link_bytes_s`` bytes per second: every frame sent counts its slcan line's
+  bytes (``bytes_written``), which leave at that rate (``tx_backlog()``, as
+  :class:`~drivers.interfaces.slcan_reader.FastSlcanBus` says them); frames reach the bus
+  at once all the same.
 * ``test_skew`` (:class:`SkewBackend`): like PCAN / Kvaser, stamps come from the
   adapter's own clock, ``t_open + offset_s + (1 + drift_ppm * 1e-6) * (wire time -
   t_open)`` with ``t_open`` the host's clock when the bus opened (an epoch at boot:
@@ -38,6 +43,7 @@ from drivers.interfaces.virtual import LeanVirtualBus
 BACKENDS = {
     "test_arrival": ("tests.drivers.stampbus", "ArrivalBackend"),
     "test_device": ("tests.drivers.stampbus", "DeviceBackend"),
+    "test_slowlink": ("tests.drivers.stampbus", "SlowLinkBackend"),
     "test_skew": ("tests.drivers.stampbus", "SkewBackend"),
 }
 
@@ -128,6 +134,41 @@ class DeviceBackend(BusBackend):
 
     def _open(self) -> can.BusABC:
         return DeviceBus(channel=self.spec.channel, **self._kwargs())
+
+
+class SlowLinkBus(LeanVirtualBus):
+    """A bus behind a link of ``link_bytes_s`` bytes/s (see the module docstring)."""
+
+    def __init__(self, *args: Any, link_bytes_s: float = 1e9, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._rate = float(link_bytes_s)
+        self._queued = 0.0
+        self._t = time.perf_counter()
+        self.bytes_written = 0
+
+    def _drain(self) -> None:
+        now = time.perf_counter()
+        self._queued = max(0.0, self._queued - self._rate * (now - self._t))
+        self._t = now
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        super().send(msg, timeout)
+        size = 1 + (8 if msg.is_extended_id else 3) + 1 + 2 * len(msg.data) + 1
+        self._drain()
+        self._queued += size
+        self.bytes_written += size
+
+    def tx_backlog(self) -> int:
+        self._drain()
+        return math.ceil(self._queued)
+
+
+class SlowLinkBackend(BusBackend):
+    name = "test_slowlink"
+    STAMPS: ClassVar[str] = "host"
+
+    def _open(self) -> can.BusABC:
+        return SlowLinkBus(channel=self.spec.channel, **self._kwargs())
 
 
 class SkewBackend(BusBackend):
