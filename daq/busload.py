@@ -12,13 +12,20 @@ statusword) + the latch frame: one drive's TPDO2 with its 0x1013 clock (4 bytes)
 the cell has one (``drivers.cell``: the sample's time). Every drive also sends a 1-byte
 heartbeat each ``heartbeat_period_ms``, and the master its own each
 ``master_heartbeat_ms`` (``[supervision]``).
+
+A serial-line adapter (slcan) carries the same frames as ASCII lines over its serial link,
+each way on its own (:func:`serial_link_max_rate`): ``t`` + 3 id digits + the length digit
++ 2 per data byte + ``\\r`` (+ 4 stamp digits on frames to the host with Lawicel ``Z1``),
+10 bits per character on a UART (8N1). A USB adapter (``/dev/ttyACM*``) ignores the
+serial baud rate; what it carries is measured (``bench/daq_bench.py``, ``[bus]
+max_rate_hz``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["BusLoad", "bus_load", "frame_bits"]
+__all__ = ["BusLoad", "bus_load", "frame_bits", "serial_line_chars", "serial_link_max_rate"]
 
 
 def frame_bits(dlc: int, *, worst_case_stuffing: bool = True) -> int:
@@ -83,3 +90,35 @@ def bus_load(
         hb += hb_frame * 1000.0 / master_heartbeat_ms
     return BusLoad(n=n, rate_hz=rate_hz, bitrate=bitrate, bits_per_cycle=per_cycle,
                    heartbeat_bits_per_s=hb)
+
+
+def serial_line_chars(dlc: int, *, stamped: bool = False) -> int:
+    """Characters of one slcan line for a standard data frame of ``dlc`` bytes."""
+    return 1 + 3 + 1 + 2 * dlc + 1 + (4 if stamped else 0)
+
+
+def serial_link_max_rate(
+    n: int,
+    baudrate: int,
+    *,
+    stamps: bool = True,
+    rpdo_bytes: int = 6,
+    tpdo_bytes: int = 8,
+    latch_bytes: int = 0,
+    sync_counter: bool = False,
+    heartbeat_period_ms: float = 50.0,
+    master_heartbeat_ms: float = 0.0,
+) -> float:
+    """Highest SYNC rate whose slcan lines fit on a ``baudrate`` UART link both ways (8N1:
+    10 bits per character): to the adapter n RPDOs, the SYNC and the master heartbeat; to
+    the host n TPDOs, the latch frame and the drives' heartbeats (``stamps``: each with
+    the adapter's 4-digit time stamp)."""
+    chars_s = baudrate / 10.0
+    out = n * serial_line_chars(rpdo_bytes) + serial_line_chars(1 if sync_counter else 0)
+    out_hb = serial_line_chars(1) * 1000.0 / master_heartbeat_ms if master_heartbeat_ms > 0 else 0.0
+    back = n * serial_line_chars(tpdo_bytes, stamped=stamps)
+    if latch_bytes:
+        back += serial_line_chars(latch_bytes, stamped=stamps)
+    back_hb = (n * serial_line_chars(1, stamped=stamps) * 1000.0 / heartbeat_period_ms
+               if heartbeat_period_ms > 0 else 0.0)
+    return min((chars_s - out_hb) / out, (chars_s - back_hb) / back)

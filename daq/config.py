@@ -18,7 +18,10 @@ File layout (see ``fixtures/rh06/cell.toml``)::
 
 ``rate_hz`` must fit on the bus: above :func:`daq.busload.bus_load`'s ``max_rate_hz`` for
 the configured bitrate (worst-case bit stuffing) it is refused, except on the ``virtual``
-interface, whose bitrate is nominal.
+interface, whose bitrate is nominal. Over an slcan adapter it must also fit the serial line
+where the configuration gives its baud rate (:func:`daq.busload.serial_link_max_rate`), and
+stay at or below ``[bus] max_rate_hz``: the highest rate ``bench/daq_bench.py`` measured
+this adapter and link to carry with at least 99 % valid rows.
 
 Relative paths resolve against the folder of the configuration file.
 
@@ -62,7 +65,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from daq.busload import bus_load
+from daq.busload import bus_load, serial_link_max_rate
 from daq.config_reader import TableReader
 from daq.errors import ConfigError
 from drivers.errors import ConfigurationError
@@ -125,6 +128,9 @@ class CellConfig:
     cpu_latency_us: int | None = None
     #: who sends the SYNC: "loop" or "bus" (:class:`drivers.sync_producer.SyncProducer`)
     sync_producer: str = "loop"
+    #: ``[bus] max_rate_hz``: the highest rate this adapter and link carried with >= 99 %
+    #: valid rows, as measured (``bench/daq_bench.py``); None: not measured
+    bus_max_rate_hz: float | None = None
 
     @property
     def folder(self) -> Path:
@@ -152,7 +158,7 @@ _SUPERVISION_KEYS = (
     "emcy_stop_mask",
 )
 _ROBOT_KEYS = ("urdf",)
-_BUS_KEYS = ("interface", "channel", "bitrate", "options")
+_BUS_KEYS = ("interface", "channel", "bitrate", "options", "max_rate_hz")
 _CELL_KEYS = (
     "rate_hz",
     "eds",
@@ -286,6 +292,7 @@ def load_config(
     bus_r = TableReader(file, "bus", _table(top, "bus"))
     bus_r.unknown(_BUS_KEYS)
     bus = _bus_spec(bus_r)
+    bus_max = bus_r.number("max_rate_hz", positive=True) if bus_r.has("max_rate_hz") else None
 
     cell = TableReader(file, "cell", _table(top, "cell"))
     cell.unknown(_CELL_KEYS)
@@ -398,6 +405,23 @@ def load_config(
                 f"is {rate_hz:g} Hz, but {len(joints)} drives at {bus.bitrate} bit/s carry at "
                 f"most {math.floor(load.max_rate_hz)} Hz (SYNC, one RPDO and one TPDO per drive "
                 "and the latch frame, heartbeats, worst-case bit stuffing)")
+    if bus_max is not None and rate_hz > bus_max:
+        raise cell.fail(
+            "rate_hz",
+            f"is {rate_hz:g} Hz, but this adapter and link kept 99 % of the rows valid up to "
+            f"{bus_max:g} Hz only (bus.max_rate_hz, as bench/daq_bench.py measured it)")
+    baud = _serial_baud(bus)
+    if baud is not None:
+        link_max = serial_link_max_rate(
+            len(joints), baud, latch_bytes=4, heartbeat_period_ms=hb_period,
+            master_heartbeat_ms=supervision.master_heartbeat_ms,
+            stamps=bus.options.get("device_stamps", True) is not False)
+        if rate_hz > link_max:
+            raise cell.fail(
+                "rate_hz",
+                f"is {rate_hz:g} Hz, but {len(joints)} drives over a {baud} baud serial line "
+                f"to the slcan adapter carry at most {math.floor(link_max)} Hz (one ASCII "
+                "line per frame each way, 10 bits a character)")
 
     return CellConfig(
         path=file,
@@ -414,4 +438,20 @@ def load_config(
         rt_priority=rt_priority,
         cpu_latency_us=cpu_latency_us,
         sync_producer=producer,
+        bus_max_rate_hz=bus_max,
     )
+
+
+def _serial_baud(bus: BusSpec) -> int | None:
+    """The UART baud rate an slcan adapter is reached at, where the configuration names
+    one (``channel`` ending in ``@BAUD`` or the option ``tty_baudrate``; not over TCP);
+    None otherwise (a USB adapter ignores it: leave it unset there)."""
+    if bus.interface != "slcan" or bus.channel.lower().startswith(("socket://", "rfc2217://")):
+        return None
+    baud = bus.options.get("tty_baudrate")
+    if "@" in bus.channel:
+        baud = bus.channel.rsplit("@", 1)[1]
+    try:
+        return int(baud) if baud is not None else None
+    except (TypeError, ValueError):
+        return None

@@ -189,3 +189,29 @@ def test_cpu_latency_request_absent_zero_flag_and_bad(cfg_dir: Path) -> None:
     _edit(path, "cpu_latency_us = 10", "cpu_latency_us = -5")
     with pytest.raises(ConfigError, match=r"'cell.cpu_latency_us' must be at least 0"):
         load_config(path, env={})
+
+
+def test_rate_above_what_the_slcan_adapter_and_link_carry_is_refused(cfg_dir: Path) -> None:
+    """``[bus] max_rate_hz`` (what bench/daq_bench.py measured) and a UART's baud rate
+    bound the rate over an slcan adapter, each refused in one sentence."""
+    over = {"bus.interface": "slcan", "bus.channel": "socket://127.0.0.1:5000",
+            "bus.max_rate_hz": 250.0}
+    c = load_config(cfg_dir / "cell.toml", env={}, overrides={**over, "cell.rate_hz": 250})
+    assert c.bus_max_rate_hz == 250.0
+    with pytest.raises(ConfigError) as e:
+        load_config(cfg_dir / "cell.toml", env={}, overrides={**over, "cell.rate_hz": 251})
+    text = str(e.value)
+    assert "'cell.rate_hz'" in text and "up to 250 Hz only" in text and "daq_bench" in text
+    assert text.endswith(".") and ". " not in text
+    # six drives over a 115200 baud UART (11520 chars/s): to the host 6 stamped TPDO
+    # lines (26 chars) and the latch line (18) per cycle, besides the heartbeats
+    # (6 x 12 chars every 50 ms): (11520 - 1440) / 174 = 57.9 Hz
+    uart = {"bus.interface": "slcan", "bus.channel": "/dev/ttyUSB0@115200"}
+    load_config(cfg_dir / "cell.toml", env={}, overrides={**uart, "cell.rate_hz": 57})
+    with pytest.raises(ConfigError) as e:
+        load_config(cfg_dir / "cell.toml", env={}, overrides={**uart, "cell.rate_hz": 58})
+    assert "115200 baud" in str(e.value) and "at most 57 Hz" in str(e.value)
+    # a USB adapter's baud is nominal: not given, nothing computed
+    load_config(cfg_dir / "cell.toml", env={},
+                overrides={"bus.interface": "slcan", "bus.channel": "/dev/ttyACM0",
+                           "cell.rate_hz": 500})
