@@ -134,7 +134,8 @@ def sim_thread_ids(sim: Any) -> set[int]:
 
 def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
              slcan_url: str | None = None, link: str | None = None,
-             sync_producer: str = "loop") -> dict[str, Any]:
+             sync_producer: str = "loop",
+             slcan_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """One hold-still run at ``rate`` Hz; returns lost, invalid, jitter and CPU figures.
     ``slcan_url``: the drives are behind that slcan bridge; ``link``: at the other end of
     that simlink channel (either way no simulator in here). ``sync_producer``: who sends
@@ -149,7 +150,8 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     n = len(cfg.joints)
     bus = BusSpec(interface="virtual", channel=f"dynid-bench-{rate:g}", bitrate=cfg.bus.bitrate)
     if slcan_url is not None:
-        bus = BusSpec(interface="slcan", channel=slcan_url, bitrate=cfg.bus.bitrate)
+        bus = BusSpec(interface="slcan", channel=slcan_url, bitrate=cfg.bus.bitrate,
+                      options=dict(slcan_options or {}))
     if link is not None:
         bus = BusSpec(interface="simlink", channel=link, bitrate=cfg.bus.bitrate)
     remote = slcan_url is not None or link is not None
@@ -205,6 +207,11 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         except Exception as exc:  # a bench reports, it does not stop
             error = f"{type(exc).__name__}: {exc}"
         ambiguous = int(getattr(cell, "ambiguous_answers", 0))
+        master_bus = getattr(cell.network, "bus", None)
+        frames = int(getattr(master_bus, "frames_read", 0))
+        mode = cell.stamp_mode.name.lower()
+        book = cell._answers
+        off_fit, late_wire = int(book.off_fit), int(book.late_on_wire)
         # the simulator's late answers, where its drives are behind a simlink
         held = int(getattr(cell, "held_setpoints", 0))
         late_sends = list(getattr(getattr(cell.network, "bus", None), "late_sends", ()))
@@ -238,6 +245,12 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
     return {
         "rate": rate,
         "received": float(len(got)),
+        "n_cycles": float(n_cycles),
+        "valid_rows": float(count - invalid),
+        "frames": float(frames),
+        "mode": mode,
+        "off_fit": float(off_fit),
+        "late_wire": float(late_wire),
         "lost": float(lost),
         "invalid": float(invalid),
         "stale": float(stale),
@@ -398,6 +411,47 @@ def explain(at: float, what: str, probe: dict[str, Any],
             f"{nearest(probe['slow'])}, simulator late send {nearest(sends)}")
 
 
+def slcan_rows(args: Any, cfg: Any, tmp: Path, sim_prio: int) -> None:
+    """The slcan rows: each rate, with and without the adapter's time stamps, with dynid's
+    reader (or python-can's own), quiet and beside ``nice 10`` burners; one line each."""
+    from burners import burners
+
+    rates = [float(x) for x in args.slcan_rates.split(",") if x.strip()]
+    if not rates:
+        return
+    print("\nslcan on loopback (daq sim serve in a child process): rows valid of those "
+          "planned; stale rows (never valid); ambiguous answers; lost SYNC slots; rec: the "
+          "recorder's CPU (its whole process) per wall second and per frame read; off-fit / "
+          "late: answers whose device stamp fits no cycle / stamped after their SYNC's "
+          "fitted time (its SYNC reached the bus late); burn: CPU burners at nice 10")
+    print(f"{'Hz':>6} {'stamps':>7} {'reader':>10} {'burn':>4} {'rows':>7} {'valid %':>8} "
+          f"{'stale':>6} {'ambig':>6} {'lost':>5} {'rec':>5} {'us/frame':>8} {'frames':>8} "
+          f"{'off-fit':>7} {'late':>5} {'runq':>5} {'load':>5}")
+    for n_burn in [int(x) for x in args.slcan_burners.split(",") if x.strip()]:
+        for rate in rates:
+            for stamps in [x.strip() for x in args.slcan_stamps.split(",") if x.strip()]:
+                for reader in [x.strip() for x in args.slcan_readers.split(",") if x.strip()]:
+                    opts = {"device_stamps": stamps == "on", "fast_reader": reader == "fast"}
+                    log_to = (None if args.sim_log is None else Path(args.sim_log)
+                              / f"serve-slcan-{rate:g}-{stamps}-{reader}-{n_burn}.log")
+                    with burners(n_burn):
+                        load = os.getloadavg()[0]
+                        with sim_server(args.config, rate, tmp, rt_priority=sim_prio,
+                                        log_path=log_to) as where:
+                            r = run_rate(cfg, rate, args.seconds, tmp, slcan_url=where,
+                                         slcan_options=opts)
+                    frames = max(r["frames"], 1.0)
+                    per_frame = r["rec_cpu"] * args.seconds / frames * 1e6
+                    print(f"{rate:>6g} {r['mode'] if stamps == 'on' else 'off':>7} "
+                          f"{reader:>10} {n_burn:>4} {r['valid_rows']:>7.0f} "
+                          f"{100 * r['valid_rows'] / r['n_cycles']:>8.2f} {r['stale']:>6.0f} "
+                          f"{r['ambiguous']:>6.0f} {r['lost']:>5.0f} "
+                          f"{100 * r['rec_cpu']:>4.0f}% {per_frame:>8.1f} {r['frames']:>8.0f} "
+                          f"{r['off_fit']:>7.0f} {r['late_wire']:>5.0f} {r['runq']:>5.2f} "
+                          f"{load:>5.2f}" + (f"  ({r['error']})" if r["error"] else ""),
+                          flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -412,6 +466,15 @@ def main(argv: list[str] | None = None) -> int:
                         "('' for none)")
     p.add_argument("--slcan-rates", default="200",
                    help="comma-separated Hz to run over slcan on loopback too ('' for none)")
+    p.add_argument("--slcan-stamps", default="on,off",
+                   help="slcan rows with the adapter's Z1 time stamps asked for (on), not (off)")
+    p.add_argument("--slcan-readers", default="fast",
+                   help="slcan rows with dynid's reader (fast) and/or python-can's own "
+                        "(python-can: the issue's 'before')")
+    p.add_argument("--slcan-burners", default="0,2",
+                   help="slcan rows beside this many CPU burners at nice 10 (comma-separated)")
+    p.add_argument("--no-virtual", action="store_true",
+                   help="skip the in-process (virtual) rows")
     p.add_argument("--nice", type=int, default=0,
                    help="change the process's nice value by this first (negative: privileged)")
     p.add_argument("--sync-producer", choices=("loop", "bus"), default="loop",
@@ -491,24 +554,24 @@ def main(argv: list[str] | None = None) -> int:
           + ("none" if cfg.cpu_latency_us is None else f"{cfg.cpu_latency_us} us"))
     best = 0.0
     with tempfile.TemporaryDirectory() as tmp:
-        for rate in rates:
+        for rate in [] if args.no_virtual else rates:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             r = probed_run(cfg, rate, args.seconds, Path(tmp), sync_producer=args.sync_producer)
             print_row("virtual", rate, r, load, args.explain)
             if r["lost"] == 0 and r["invalid"] == 0 and not r["error"]:
                 best = max(best, rate)
-        for label, key, rates_s in (("link", "link", args.link_rates),
-                                    ("slcan", "slcan_url", args.slcan_rates)):
+        for rate in [float(x) for x in args.link_rates.split(",") if x.strip()]:
             if args.sync_producer == "bus":
-                break  # slcan and simlink cannot echo the master's frames: refused
-            for rate in [float(x) for x in rates_s.split(",") if x.strip()]:
-                load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-                log_to = (None if args.sim_log is None
-                          else Path(args.sim_log) / f"serve-{label}-{rate:g}.log")
-                with sim_server(args.config, rate, Path(tmp), link=label == "link",
-                                rt_priority=sim_prio, log_path=log_to) as where:
-                    r = probed_run(cfg, rate, args.seconds, Path(tmp), **{key: where})
-                print_row(label, rate, r, load, args.explain)
+                break  # simlink cannot echo the master's frames: refused
+            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            log_to = (None if args.sim_log is None
+                      else Path(args.sim_log) / f"serve-link-{rate:g}.log")
+            with sim_server(args.config, rate, Path(tmp), link=True,
+                            rt_priority=sim_prio, log_path=log_to) as where:
+                r = probed_run(cfg, rate, args.seconds, Path(tmp), link=where)
+            print_row("link", rate, r, load, args.explain)
+        if args.sync_producer != "bus":  # slcan cannot echo the master's frames: refused
+            slcan_rows(args, cfg, Path(tmp), sim_prio)
     print(f"\nhighest rate with zero lost cycles for {args.seconds:g} s: "
           f"{best:g} Hz" if best else "\nno rate was sustained without lost cycles")
     return 0

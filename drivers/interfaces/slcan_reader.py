@@ -38,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import re
 import select
 import struct
@@ -156,6 +157,33 @@ def frame_stamp_ms(line: str) -> int | None:
         return None
 
 
+#: Linux ioctl: bytes of a TCP socket's send queue not yet sent
+SIOCOUTQNSD = 0x894B
+
+
+def _tx_query_of(port: Any) -> tuple[str, int]:
+    """How :meth:`FastSlcanBus.tx_backlog` asks ``port``: ``("ioctl", SIOCOUTQNSD)`` on a
+    TCP socket (Linux), ``("port", 0)`` where pyserial has ``out_waiting`` (serial ports),
+    ``("none", 0)`` otherwise."""
+    import socket
+    import sys
+
+    try:
+        fd = port.fileno()
+        with socket.socket(fileno=os.dup(fd)) as sock:
+            tcp = sock.type == socket.SOCK_STREAM and sock.family in (socket.AF_INET,
+                                                                       socket.AF_INET6)
+    except (AttributeError, OSError, ValueError, NotImplementedError):
+        tcp = False
+    if tcp:
+        return ("ioctl", SIOCOUTQNSD) if sys.platform.startswith("linux") else ("none", 0)
+    try:
+        port.out_waiting  # noqa: B018  (a property: does this port have one?)
+    except Exception:  # AttributeError, NotImplementedError, pyserial's SerialException
+        return ("none", 0)
+    return ("port", 0)
+
+
 class FastSlcanBus(slcanBus):
     """python-can's slcan bus with a reader that keeps up (see the module docstring).
 
@@ -182,6 +210,8 @@ class FastSlcanBus(slcanBus):
         self.unstamped = 0  #: frames without a stamp while stamps were on
         self.bad_lines = 0  #: lines python-can's parser could not read (dropped)
         self.bytes_written = 0  #: bytes handed to the port so far (commands and frames)
+        self.frames_read = 0  #: frames received
+        self._tx_query: tuple[str, int] | None = None  # how tx_backlog asks (first call)
         self._last_ms: int | None = None
         self._last_host = 0.0
         self._wraps = 0
@@ -205,23 +235,31 @@ class FastSlcanBus(slcanBus):
         self.bytes_written += len(string) + len(self.LINE_TERMINATOR)
 
     def tx_backlog(self) -> int | None:
-        """Bytes written that have not left the host for the adapter yet (the OS's output
-        queue: ``TIOCOUTQ`` of a serial port, the same request on a TCP socket, Linux's
-        ``SIOCOUTQ``); None where the port cannot say."""
+        """Bytes written that have not left the host for the adapter yet; None where the
+        port cannot say. A serial port: its output queue (``out_waiting``, ``TIOCOUTQ``).
+        A TCP connection (``socket://``): the bytes not yet sent (Linux ``SIOCOUTQNSD``;
+        not ``SIOCOUTQ``, which also counts bytes sent and not yet acknowledged, and a
+        peer may delay its acknowledgements by tens of milliseconds)."""
         port = self.serialPortOrig
-        try:
-            return int(port.out_waiting)
-        except (AttributeError, NotImplementedError, OSError, ValueError, TypeError):
-            pass
-        except Exception as exc:  # pyserial's SerialException (not an OSError)
-            log.debug("slcan port out_waiting: %s", exc)
+        if self._tx_query is None:
+            self._tx_query = _tx_query_of(port)
+        kind, request = self._tx_query
+        if kind == "none":
+            return None
+        if kind == "port":
+            try:
+                return int(port.out_waiting)
+            except Exception as exc:  # pyserial's SerialException is no OSError
+                log.debug("slcan port out_waiting failed: %s", exc)
+                self._tx_query = ("none", 0)
+                return None
         try:
             import fcntl
-            import termios
 
-            raw = fcntl.ioctl(port.fileno(), termios.TIOCOUTQ, b"\0\0\0\0")
-        except (ImportError, AttributeError, NotImplementedError, OSError, ValueError,
-                TypeError):
+            raw = fcntl.ioctl(port.fileno(), request, b"\0\0\0\0")
+        except (ImportError, AttributeError, OSError, ValueError) as exc:
+            log.debug("slcan port output queue not readable: %s", exc)
+            self._tx_query = ("none", 0)
             return None
         return int(struct.unpack("i", raw)[0])
 
@@ -289,6 +327,7 @@ class FastSlcanBus(slcanBus):
             return None, False
         if msg is None:
             return msg, filtered
+        self.frames_read += 1
         if self.device_stamps:
             msg.timestamp = self._device_time(frame_stamp_ms(self._line), self._arrival)
         else:
