@@ -174,8 +174,11 @@ def test_every_python_can_interface_opens_by_name(name):
         assert exc.__cause__ is not None
         pytest.skip(f"{name} needs its hardware, vendor library or daemon here: {exc}")
     try:
-        expected = "LeanVirtualBus" if name == "virtual" else _PYCAN_CLASS[name]
+        # dynid's own: the lean virtual bus; slcan with a reader that keeps up (a subclass)
+        expected = {"virtual": "LeanVirtualBus", "slcan": "FastSlcanBus"}.get(
+            name, _PYCAN_CLASS[name])
         assert type(bus).__name__ == expected
+        assert _PYCAN_CLASS[name] in [c.__name__ for c in type(bus).__mro__]
         # loop:// hands every frame written back: received as sent
         peer = open_bus(BusSpec("virtual", channel)) if name == "virtual" else bus
         try:
