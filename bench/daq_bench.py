@@ -436,10 +436,15 @@ def slcan_rows(args: Any, cfg: Any, tmp: Path, sim_prio: int) -> None:
                               / f"serve-slcan-{rate:g}-{stamps}-{reader}-{n_burn}.log")
                     with burners(n_burn):
                         load = os.getloadavg()[0]
-                        with sim_server(args.config, rate, tmp, rt_priority=sim_prio,
-                                        log_path=log_to) as where:
-                            r = run_rate(cfg, rate, args.seconds, tmp, slcan_url=where,
-                                         slcan_options=opts)
+                        try:
+                            with sim_server(args.config, rate, tmp, rt_priority=sim_prio,
+                                            log_path=log_to) as where:
+                                r = run_rate(cfg, rate, args.seconds, tmp, slcan_url=where,
+                                             slcan_options=opts)
+                        except Exception as exc:  # before the run (bring-up): say so, go on
+                            print(f"{rate:>6g} {stamps:>7} {reader:>10} {n_burn:>4}  did not "
+                                  f"start: {type(exc).__name__}: {exc}", flush=True)
+                            continue
                     frames = max(r["frames"], 1.0)
                     per_frame = r["rec_cpu"] * args.seconds / frames * 1e6
                     print(f"{rate:>6g} {r['mode'] if stamps == 'on' else 'off':>7} "

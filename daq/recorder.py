@@ -404,6 +404,9 @@ class Recording:
             # the real-time settings the cycles ran under (docs/CELL_PC.md section 5)
             timing["rt_priority"] = int(getattr(self.cell, "RT_PRIORITY", 0))
             timing["cpu_latency_us"] = getattr(self.cell, "CPU_LATENCY_US", None)
+            mode = getattr(self.cell, "stamp_mode", None)
+            if mode is not None:  # how answers were filed: "host", "bus", "arrival", "device"
+                timing["stamp_mode"] = str(getattr(mode, "name", mode)).lower()
             clock_of = getattr(self.cell, "adapter_clock", None)
             clock = clock_of() if callable(clock_of) else None
             if clock:

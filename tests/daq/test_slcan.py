@@ -52,8 +52,12 @@ def sim_serve(cell_dir: Path, tmp_path: Path, *extra: str) -> Iterator[int]:
     assert rc == 0
 
 
-def test_record_through_slcan_bridge(cell_dir: Path, tmp_path: Path, capsys) -> None:
-    with sim_serve(cell_dir, tmp_path) as port:
+@pytest.mark.parametrize("stamps", [True, False])
+def test_record_through_slcan_bridge(cell_dir: Path, tmp_path: Path, capsys,
+                                     stamps: bool) -> None:
+    """Both ways of filing answers over slcan: by the adapter's own stamps (the bridge
+    offers Z1, the recorder asks), and by arrival (``--no-device-stamps``)."""
+    with sim_serve(cell_dir, tmp_path, *(() if stamps else ("--no-device-stamps",))) as port:
         out = tmp_path / "slcan.parquet"
         code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
                      "--interface", "slcan", "--channel", f"socket://127.0.0.1:{port}",
@@ -67,6 +71,10 @@ def test_record_through_slcan_bridge(cell_dir: Path, tmp_path: Path, capsys) -> 
         # over TCP on a shared 2-core box a TPDO may miss its deadline now and then
         assert (~frame["valid"]).sum() < 0.05 * len(frame)
         assert meta["phases"]["trajectory"][1] - meta["phases"]["trajectory"][0] + 1 == 200
+        timing = meta["timing"]
+        assert timing["stamp_mode"] == ("device" if stamps else "arrival")
+        assert ("adapter_clock" in timing) is stamps
+        assert not frame["stale"].any() or timing["ambiguous_answers"] > 0
 
 
 def test_record_through_a_simlink(cell_dir: Path, tmp_path: Path, capsys) -> None:
