@@ -366,7 +366,7 @@ class SyncMaster(EchoLockedLoop):
                     skips.append(k)
                     next_t += skipped * period
                 self._stop_if_pending(flush)
-                if sent_mark is not None:
+                if sent_mark is not None and link is not None:
                     self._check_link(link, sent_mark, k, period, flush)
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
