@@ -9,11 +9,11 @@
 * ``test_device`` (:class:`DeviceBackend`): delivered as late as ``test_arrival``'s, but
   stamped like a Lawicel adapter with ``Z1`` (an slcan adapter's own clock, ``offset_s``
   and ``drift_ppm`` as below, in whole milliseconds, floored) and saying so
-  (``device_stamps``), as :class:`drivers.interfaces.slcan_reader.FastSlcanBus` does.
+  (``device_stamps``), as :class:`drivers.bus.slcan_reader.FastSlcanBus` does.
 * ``test_slowlink`` (:class:`SlowLinkBackend`): the host's side of a serial line that
   carries ``link_bytes_s`` bytes per second: every frame sent counts its slcan line's
   bytes (``bytes_written``), which leave at that rate (``tx_backlog()``, as
-  :class:`~drivers.interfaces.slcan_reader.FastSlcanBus` says them); frames reach the bus
+  :class:`~drivers.bus.slcan_reader.FastSlcanBus` says them); frames reach the bus
   at once all the same.
 * ``test_skew`` (:class:`SkewBackend`): like PCAN / Kvaser, stamps come from the
   adapter's own clock, ``t_open + offset_s + (1 + drift_ppm * 1e-6) * (wire time -
@@ -24,7 +24,7 @@
 
 Both sit on python-can's virtual channel, so the simulated drives (on a plain
 ``virtual`` bus of the same channel) talk to them. :func:`register` adds them to
-:data:`drivers.interfaces.BACKENDS` (tests monkeypatch that dict).
+:data:`drivers.bus.BACKENDS` (tests monkeypatch that dict).
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ from typing import Any, ClassVar
 
 import can
 
-from drivers.interfaces.base import BusBackend
-from drivers.interfaces.virtual import LeanVirtualBus
+from drivers.bus.base import BusBackend
+from drivers.bus.virtual import LeanVirtualBus
 
 BACKENDS = {
     "test_arrival": ("tests.drivers.stampbus", "ArrivalBackend"),
@@ -49,9 +49,8 @@ BACKENDS = {
 
 
 def register(monkeypatch: Any) -> None:
-    """Add :data:`BACKENDS` to :data:`drivers.interfaces.BACKENDS` for one test."""
-    from drivers import interfaces
-
+    """Add :data:`BACKENDS` to :data:`drivers.bus.BACKENDS` for one test."""
+    from drivers import bus as interfaces
     monkeypatch.setattr(interfaces, "BACKENDS", {**interfaces.BACKENDS, **BACKENDS})
 
 

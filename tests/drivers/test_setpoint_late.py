@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.cell import CycleSample, DriveCell
+from drivers.cell.drive_cell import CycleSample, DriveCell
 from drivers.errors import SetpointLate
 from drivers.spec import BusSpec
 

@@ -1,4 +1,4 @@
-"""The slcan reader that keeps up (drivers.interfaces.slcan_reader): the same frames as
+"""The slcan reader that keeps up (drivers.bus.slcan_reader): the same frames as
 python-can's own reader, the version gate, the adapter's Z1 time stamps."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import can
 import pytest
 from can.interfaces.slcan import slcanBus
 
-from drivers.interfaces import slcan_reader
-from drivers.interfaces.slcan_reader import (
+from drivers.bus import slcan_reader
+from drivers.bus.slcan_reader import (
     FastSlcanBus,
     LineSplitter,
     frame_stamp_ms,
@@ -162,7 +162,7 @@ def test_the_version_gate_matches_what_python_cans_reader_does() -> None:
     assert bytewise == reader_needed(), (
         f"python-can {can.__version__} made {calls[0]} read calls for {len(burst)} bytes: "
         + ("its slcan reader reads in chunks now (python-can issue 2027 fixed); remove "
-           "drivers.interfaces.slcan_reader's fast reader and BYTEWISE_UP_TO (check "
+           "drivers.bus.slcan_reader's fast reader and BYTEWISE_UP_TO (check "
            "socket:// too: pyserial's in_waiting there is 0 or 1)" if not bytewise else
            "it still reads byte-wise; move slcan_reader.BYTEWISE_UP_TO up to it"))
 

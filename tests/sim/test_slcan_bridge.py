@@ -219,7 +219,7 @@ def test_device_stamps_are_offered_only_when_switched_on() -> None:
 
 
 def test_fast_slcan_client_gets_the_bridges_stamps() -> None:
-    from drivers.interfaces.slcan_reader import FastSlcanBus
+    from drivers.bus.slcan_reader import FastSlcanBus
 
     ch = channel_name()
     for offered in (True, False):
