@@ -54,7 +54,9 @@ that tolerance of the previous cycle's prediction too (two SYNCs closer than the
 can tell): ambiguous (both stale, as above); before every remembered cycle, or more than
 a period after the newest: dropped (``off_fit``); after its cycle's prediction by more
 than the tolerance: filed, and counted in ``late_on_wire`` (its SYNC reached the bus
-late). So an answer delivered a period or more late (a host that did not read the port)
+late), but by more than ``DEVICE_LATE_FRACTION`` of the period, or a second answer of
+one drive to one cycle: ambiguous (it may be the previous cycle's, later still). So an
+answer delivered a period or more late (a host that did not read the port)
 still goes to its own cycle, as long as that cycle is not handed out yet. The fit
 (intercept: clock offset plus the drives' answer latency) goes on from every cycle's
 first answer (refitted every ``REFIT_EVERY`` pairs) and is the session's
@@ -170,6 +172,9 @@ class AnswerBook:
     #: floored (up to 1 ms early), plus the jitter of the SYNC's way to the bus
     DEVICE_TOLERANCE_S = 1.5e-3
     DEVICE_TOLERANCE_FRACTION = 0.4  #: DEVICE: ... but at most this fraction of the period
+    #: DEVICE: an answer stamped later than this fraction of the period after its cycle's
+    #: predicted stamp may as well be the previous cycle's, later still: ambiguous
+    DEVICE_LATE_FRACTION = 0.5
     DEVICE_FIT_AFTER = 5  #: DEVICE: sure pairs before answers are filed by their stamps
     REFIT_EVERY = 200  #: DEVICE: new pairs between two fits of the adapter clock
     #: DEVICE: the pairs span at least this (s) before a drift is fitted; until then the
@@ -352,13 +357,19 @@ class AnswerBook:
             self.dropped += 1
             return
         c = sent[at]
-        if at > 0 and stamp <= pred[at - 1] + tol:  # two SYNCs closer than the resolution
+        late = stamp - pred[at]
+        if at > 0 and (stamp <= pred[at - 1] + tol  # two SYNCs closer than the resolution
+                       or late > self.DEVICE_LATE_FRACTION * self.period_s):
+            # ... or so late after this SYNC that it may be the previous one's, later still
             self._ambiguous(index, [sent[at - 1], c])
             return
-        if stamp - pred[at] > tol:
+        if late > tol:
             self.late_on_wire += 1  # its SYNC reached the bus late (the fit says when)
         if c.closed:
             self.dropped += 1
+            return
+        if c.got[index] is not None or c.stale[index]:  # a second answer: one is misplaced
+            self._ambiguous(index, [c])
             return
         first = c.n_got == 0
         self._file(c, index, values)
