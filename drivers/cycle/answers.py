@@ -40,27 +40,27 @@ Never a stale sample in a valid row.
 
 ``DEVICE``: the adapter stamps each frame with its own clock when it took it off the wire
 but echoes nothing (slcan adapters with Lawicel ``Z1`` millisecond stamps,
-:mod:`drivers.bus.slcan_reader`). The adapter clock is fitted as in ``BUS`` mode,
-from pairs (host time before the SYNC, stamp of the first answer to it): the first pairs
-come from groups the ``ARRIVAL`` rules tie to a cycle and that were read before the next
-SYNC left (so no pair is a whole period off), the host's clock on offer standing in for
-the arrival stamp, and an answer those rules find ambiguous meanwhile is kept aside
-until the clock is known. Once ``DEVICE_FIT_AFTER`` pairs are in (their median offset;
-the drift too once they span ``DEVICE_SLOPE_SPAN_S``), an answer goes to the newest
-cycle whose predicted stamp (the fitted line at its SYNC's host time), less
+:mod:`drivers.bus.slcan_reader`). The ``ARRIVAL`` rules run first, the host's clock on
+offer standing in for the arrival stamp: a group they tie to one cycle is filed there,
+and where they leave several candidates (a group read only after a later SYNC left) the
+stamp decides among them. For that the adapter clock is fitted as in ``BUS`` mode, from
+pairs (host time before the SYNC, stamp of the first answer to it): every cycle whose
+first answer the arrival rules tied and that was read before the next SYNC (a sure pair),
+and those the stamps placed on time; answers that need the stamps before
+``DEVICE_FIT_AFTER`` pairs are in (their median offset; the drift too once they span
+``DEVICE_SLOPE_SPAN_S``) wait for it. Among the candidates an answer goes to the newest
+whose predicted stamp (the fitted line at its SYNC's host time), less
 ``DEVICE_TOLERANCE_S`` (the stamps' millisecond resolution and jitter), is not after the
-answer's, among the cycles whose SYNC went out before the answer was offered. Within
-that tolerance of the previous cycle's prediction too (two SYNCs closer than the stamps
-can tell): ambiguous (both stale, as above); before every remembered cycle, or more than
-a period after the newest: dropped (``off_fit``); after its cycle's prediction by more
-than the tolerance: filed, and counted in ``late_on_wire`` (its SYNC reached the bus
-late), but by more than ``DEVICE_LATE_FRACTION`` of the period, or a second answer of
-one drive to one cycle: ambiguous (it may be the previous cycle's, later still). So an
-answer delivered a period or more late (a host that did not read the port)
-still goes to its own cycle, as long as that cycle is not handed out yet. The fit
-(intercept: clock offset plus the drives' answer latency) goes on from every cycle's
-first answer (refitted every ``REFIT_EVERY`` pairs) and is the session's
-``adapter_clock``.
+answer's. Within that tolerance of the previous candidate's prediction too (two SYNCs
+closer than the stamps can tell), later than its own by more than
+``DEVICE_LATE_FRACTION`` of the period (it may be the previous one's, later still), or a
+second answer of one drive to one cycle: ambiguous (stale, as above); before every
+candidate or more than a period after the newest: dropped (``off_fit``); later than its
+own prediction by more than the tolerance: filed and counted (``late_on_wire``: its SYNC
+reached the bus late). So an answer delivered a period or more late (a host that did not
+read the port) still goes to its own cycle, as long as that cycle is not handed out yet,
+and the clock never loses its sure pairs. The fit (intercept: clock offset plus the
+drives' answer latency) is the session's ``adapter_clock``.
 
 Drives are numbered 0..n-1 here, in the cell's joint order; the cell may add slots
 (its latch clock) after them.
@@ -177,6 +177,7 @@ class AnswerBook:
     DEVICE_LATE_FRACTION = 0.5
     DEVICE_FIT_AFTER = 5  #: DEVICE: sure pairs before answers are filed by their stamps
     REFIT_EVERY = 200  #: DEVICE: new pairs between two fits of the adapter clock
+    REFIT_EARLY = 10  #: DEVICE: ... while fewer than REFIT_EVERY pairs are in
     #: DEVICE: the pairs span at least this (s) before a drift is fitted; until then the
     #: clocks are taken to run at one rate (a slope from 10 pairs of millisecond stamps
     #: 10 ms apart would be off by up to 10 %)
@@ -208,7 +209,7 @@ class AnswerBook:
         self.period_s = float(period_s)
         self._dev_fit: tuple[float, float, float, float] | None = None  # DEVICE clock line
         self._dev_new = 0  # DEVICE: pairs since the last fit
-        self._dev_pending: list[tuple[int, Any, float]] = []  # DEVICE: to file once fitted
+        self._dev_pending: list[tuple[int, Any, float, float]] = []  # DEVICE: once fitted
         self.ambiguous = 0  #: answers that could belong to two cycles (used in neither)
         self.dropped = 0  #: answers to a cycle already handed out, or to no known cycle
         self.off_fit = 0  #: DEVICE: answers whose stamp fits no open cycle (dropped)
@@ -318,50 +319,55 @@ class AnswerBook:
         if target.complete:
             self._cond.notify_all()
 
-    def _offer_device(self, index: int, values: Any, stamp: float) -> None:
+    def _offer_device(self, index: int, values: Any, stamp: float,
+                      now: float | None = None) -> None:
         """DEVICE mode (see the module docstring); ``stamp`` in the adapter's clock."""
         if not math.isfinite(stamp):
             self.dropped += 1  # a frame without its stamp: no way to place it
             return
-        now = time.time()
-        if self._dev_fit is None:  # until the clock is known: the arrival rules
-            cands = self._arrival_group(index, now)
-            if len(cands) > 1:  # kept until the clock is known, then filed by its stamp
-                if len(self._dev_pending) < self.HISTORY * self.n:
-                    self._dev_pending.append((index, values, stamp))
-                else:
-                    self.dropped += 1
-                return
-            if not cands or cands[0].closed:
+        now = time.time() if now is None else now
+        cands = self._arrival_group(index, now)
+        if not cands:
+            self.dropped += 1  # answers a SYNC older than the latency allows
+            return
+        if len(cands) == 1:  # the arrival rules tie it: sure
+            c = cands[0]
+            if c.closed:
                 self.dropped += 1
                 return
-            c = cands[0]
             first = c.n_got == 0
             self._file(c, index, values)
             if first and c is self._current:  # read before the next SYNC: a sure pair
                 self._dev_pair(c.wall, stamp)
-            if self._dev_fit is not None:  # that pair made the clock known
-                pending, self._dev_pending = self._dev_pending, []
-                for args in pending:
-                    self._offer_device(*args)
             return
+        if self._dev_fit is None:  # kept until the clock is known, then filed by its stamp
+            if len(self._dev_pending) < self.HISTORY * self.n:
+                self._dev_pending.append((index, values, stamp, now))
+            else:
+                self.dropped += 1
+            return
+        self._by_device_stamp(index, values, stamp, cands)
+
+    def _by_device_stamp(self, index: int, values: Any, stamp: float,
+                         cands: list[CycleAnswers]) -> None:
+        """DEVICE: which of ``cands`` (oldest first) the answer stamped ``stamp`` is."""
+        assert self._dev_fit is not None
         slope, icpt, h0, b0 = self._dev_fit
         tol = self.DEVICE_TOLERANCE_S
         if self.period_s > 0:
             tol = min(tol, self.DEVICE_TOLERANCE_FRACTION * self.period_s)
-        sent = [c for c in self._history if c.wall <= now]  # SYNCs out before it came
-        pred = [b0 + icpt + slope * (c.wall - h0) for c in sent]
-        at = next((i for i in range(len(sent) - 1, -1, -1) if stamp >= pred[i] - tol), None)
+        pred = [b0 + icpt + slope * (c.wall - h0) for c in cands]
+        at = next((i for i in range(len(cands) - 1, -1, -1) if stamp >= pred[i] - tol), None)
         if at is None or stamp - pred[at] > max(self.period_s, tol):
-            self.off_fit += 1  # older than any cycle remembered, or far beyond the newest
+            self.off_fit += 1  # before every candidate, or far beyond the newest
             self.dropped += 1
             return
-        c = sent[at]
+        c = cands[at]
         late = stamp - pred[at]
         if at > 0 and (stamp <= pred[at - 1] + tol  # two SYNCs closer than the resolution
                        or late > self.DEVICE_LATE_FRACTION * self.period_s):
             # ... or so late after this SYNC that it may be the previous one's, later still
-            self._ambiguous(index, [sent[at - 1], c])
+            self._ambiguous(index, [cands[at - 1], c])
             return
         if late > tol:
             self.late_on_wire += 1  # its SYNC reached the bus late (the fit says when)
@@ -371,9 +377,10 @@ class AnswerBook:
         if c.got[index] is not None or c.stale[index]:  # a second answer: one is misplaced
             self._ambiguous(index, [c])
             return
+        self._group_k = c.k  # the next group answers a later SYNC than this one
         first = c.n_got == 0
         self._file(c, index, values)
-        if first and stamp - pred[at] <= tol:
+        if first and late <= tol:
             self._dev_pair(c.wall, stamp)
 
     def _dev_pair(self, wall: float, stamp: float) -> None:
@@ -382,16 +389,26 @@ class AnswerBook:
         if len(self._pairs) > self.MAX_PAIRS:
             del self._pairs[1:self.MAX_PAIRS // 2:2]
         self._dev_new += 1
-        due = self.DEVICE_FIT_AFTER if self._dev_fit is None else self.REFIT_EVERY
+        due = (self.DEVICE_FIT_AFTER if self._dev_fit is None
+               else self.REFIT_EARLY if len(self._pairs) < self.REFIT_EVERY else self.REFIT_EVERY)
         if len(self._pairs) >= self.DEVICE_FIT_AFTER and self._dev_new >= due:
             self._dev_new = 0
             pairs = np.array(self._pairs, dtype=float)
             h0, b0 = float(pairs[0, 0]), float(pairs[0, 1])
+            known = self._dev_fit is not None
             if pairs[-1, 0] - h0 >= self.DEVICE_SLOPE_SPAN_S:
                 self._dev_fit = self._fit()
             else:  # offset only
                 icpt = float(np.median((pairs[:, 1] - b0) - (pairs[:, 0] - h0)))
                 self._dev_fit = (1.0, icpt, h0, b0)
+            if not known:  # the clock is known now: the answers kept aside, by their stamps
+                pending, self._dev_pending = self._dev_pending, []
+                for index, values, stamp, at in pending:
+                    cands = [c for c in self._history if c.wall <= at and not c.closed]
+                    if cands:
+                        self._by_device_stamp(index, values, stamp, cands)
+                    else:
+                        self.dropped += 1
 
     def _ambiguous(self, index: int, cands: list[CycleAnswers]) -> None:
         """An answer that could belong to any of ``cands``: used in none, their slots stale."""

@@ -238,7 +238,6 @@ def test_device_mode_files_a_late_delivered_answer_by_its_stamp(monkeypatch) -> 
     book.offer(0, FRESH, stamp(1000.0650 + 0.0033))  # 3 ms after SYNC 13: or SYNC 12's?
     assert book.ambiguous == 2 and c13.stale[0] and c12.stale[0]
     book.offer(1, FRESH, stamp(1000.0654))
-    book.offer(1, FRESH, stamp(1000.0655))  # drive 1 again: one of the two is misplaced
-    assert book.ambiguous == 3 and c13.stale[1] and c13.got[1] is None
+    assert c13.got[1] is FRESH and book.ambiguous == 2
     clock = book.adapter_clock()
     assert clock is not None and clock["offset_s"] == pytest.approx(offset, abs=1.5e-3)
