@@ -247,6 +247,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         "received": float(len(got)),
         "n_cycles": float(n_cycles),
         "valid_rows": float(count - invalid),
+        "handed": float(count),
         "frames": float(frames),
         "mode": mode,
         "off_fit": float(off_fit),
@@ -425,6 +426,7 @@ def slcan_rows(args: Any, cfg: Any, tmp: Path, sim_prio: int) -> None:
           "late: answers whose device stamp fits no cycle / stamped after their SYNC's "
           "fitted time (its SYNC reached the bus late); burn: CPU burners at nice 10")
     print(f"{'Hz':>6} {'stamps':>7} {'reader':>10} {'burn':>4} {'rows':>7} {'valid %':>8} "
+          f"{'of run':>7} "
           f"{'stale':>6} {'ambig':>6} {'lost':>5} {'rec':>5} {'us/frame':>8} {'frames':>8} "
           f"{'off-fit':>7} {'late':>5} {'runq':>5} {'load':>5}")
     for n_burn in [int(x) for x in args.slcan_burners.split(",") if x.strip()]:
@@ -449,7 +451,9 @@ def slcan_rows(args: Any, cfg: Any, tmp: Path, sim_prio: int) -> None:
                     per_frame = r["rec_cpu"] * args.seconds / frames * 1e6
                     print(f"{rate:>6g} {r['mode'] if stamps == 'on' else 'off':>7} "
                           f"{reader:>10} {n_burn:>4} {r['valid_rows']:>7.0f} "
-                          f"{100 * r['valid_rows'] / r['n_cycles']:>8.2f} {r['stale']:>6.0f} "
+                          f"{100 * r['valid_rows'] / r['n_cycles']:>8.2f} "
+                          f"{100 * r['valid_rows'] / max(r['handed'], 1.0):>7.2f} "
+                          f"{r['stale']:>6.0f} "
                           f"{r['ambiguous']:>6.0f} {r['lost']:>5.0f} "
                           f"{100 * r['rec_cpu']:>4.0f}% {per_frame:>8.1f} {r['frames']:>8.0f} "
                           f"{r['off_fit']:>7.0f} {r['late_wire']:>5.0f} {r['runq']:>5.2f} "
@@ -480,6 +484,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="slcan rows beside this many CPU burners at nice 10 (comma-separated)")
     p.add_argument("--no-virtual", action="store_true",
                    help="skip the in-process (virtual) rows")
+    p.add_argument("--no-link-check", action="store_true",
+                   help="do not stop a run whose frames have not left the host a period "
+                        "after they were written (DriveCell.CHECK_LINK off: setpoint_late)")
     p.add_argument("--nice", type=int, default=0,
                    help="change the process's nice value by this first (negative: privileged)")
     p.add_argument("--sync-producer", choices=("loop", "bus"), default="loop",
@@ -502,6 +509,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="SCHED_FIFO priority of the simulated cell's process (link, slcan; "
                         "default: 5 below the recorder's where it has one, else unchanged)")
     args = p.parse_args(argv)
+    if args.no_link_check:
+        from drivers.cell.drive_cell import DriveCell
+
+        DriveCell.CHECK_LINK = False
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
     logging.basicConfig(level=logging.ERROR)  # the cell's "quick-stopped" at each end
     cfg = load_config(args.config, env={}, overrides={"cell.rt_priority": args.rt_priority,
