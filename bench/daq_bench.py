@@ -248,6 +248,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         "n_cycles": float(n_cycles),
         "valid_rows": float(count - invalid),
         "handed": float(count),
+        "wall": float(wall),
         "frames": float(frames),
         "mode": mode,
         "off_fit": float(off_fit),
@@ -448,7 +449,7 @@ def slcan_rows(args: Any, cfg: Any, tmp: Path, sim_prio: int) -> None:
                                   f"start: {type(exc).__name__}: {exc}", flush=True)
                             continue
                     frames = max(r["frames"], 1.0)
-                    per_frame = r["rec_cpu"] * args.seconds / frames * 1e6
+                    per_frame = r["rec_cpu"] * r["wall"] / frames * 1e6
                     print(f"{rate:>6g} {r['mode'] if stamps == 'on' else 'off':>7} "
                           f"{reader:>10} {n_burn:>4} {r['valid_rows']:>7.0f} "
                           f"{100 * r['valid_rows'] / r['n_cycles']:>8.2f} "
