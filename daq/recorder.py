@@ -409,6 +409,9 @@ class Recording:
             loop = self.cell.loop
             timing["rt_priority"] = int(loop.RT_PRIORITY)
             timing["cpu_latency_us"] = loop.CPU_LATENCY_US
+            mode = getattr(self.cell, "stamp_mode", None)
+            if mode is not None:  # how answers were filed: "host", "bus", "arrival", "device"
+                timing["stamp_mode"] = str(getattr(mode, "name", mode)).lower()
             clock_of = getattr(self.cell, "adapter_clock", None)
             clock = clock_of() if callable(clock_of) else None
             if clock:

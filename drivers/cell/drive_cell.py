@@ -116,6 +116,10 @@ class DriveCell:
     #: SYNC; an answer later than that would be filed to a newer cycle. Generous: after a
     #: lost answer, frames stay ambiguous (rows invalid) until it has expired
     ARRIVAL_LATENCY_PERIODS: float = 3.0
+    #: the adapter's own stamps (slcan ``Z1``, milliseconds) file answers only at periods of
+    #: at least this (s): below, a millisecond stamp cannot tell one cycle from the next
+    #: reliably, and the arrival rules are used (:mod:`drivers.cycle.answers`)
+    DEVICE_STAMP_MIN_PERIOD_S: float = 4e-3
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
     #: Before its first frame the cell listens this long at least for another master
@@ -186,6 +190,7 @@ class DriveCell:
         self.sync_producer = SyncProducer.parse(sync_producer)
         echo = self.sync_producer == SyncProducer.BUS
         self._stamp_mode = stamp_mode_of(bus, echo=echo)
+        self._device_stamps = False  # the open bus gives the adapter's own stamps
         if echo:  # before any frame: the loop could not follow the SYNCs
             check_echo(self.sync_producer, self._stamp_mode, bus, echo_capable(bus))
         self._ramps_done = False
@@ -229,7 +234,8 @@ class DriveCell:
 
     def adapter_clock(self) -> dict[str, float] | None:
         """The adapter clock's offset and drift against the host's, from the SYNC echoes
-        of the last run (:meth:`AnswerBook.adapter_clock`); None without echoes."""
+        (or, with device stamps, the answers' stamps) of the last run
+        (:meth:`AnswerBook.adapter_clock`); None without either."""
         return self.loop.book.adapter_clock()
 
     @property
@@ -252,6 +258,10 @@ class DriveCell:
             spec = dataclasses.replace(spec, options={**spec.options,
                                                       "receive_own_messages": True})
         bus = open_bus(spec)
+        # an adapter that gave its own stamps when asked (slcan Z1): filed by those
+        self._device_stamps = getattr(bus, "device_stamps", False) is True
+        if self._stamp_mode == StampMode.ARRIVAL and self._device_stamps:
+            self._stamp_mode = StampMode.DEVICE
         network = LoggedNetwork(bus)
         if self.candump_path is not None:
             try:
@@ -345,6 +355,12 @@ class DriveCell:
         assert self._health is not None
         # the cell's clock: the first drive that can send its latch time sends it (TPDO2)
         latch = latch_drive_of(self.drives)
+        if self._device_stamps and self._stamp_mode in (StampMode.ARRIVAL, StampMode.DEVICE):
+            fine = period >= self.DEVICE_STAMP_MIN_PERIOD_S
+            if not fine:
+                log.info("%g Hz: the adapter's millisecond stamps cannot tell cycles apart; "
+                         "answers are filed by arrival", rate_hz)
+            self._stamp_mode = StampMode.DEVICE if fine else StampMode.ARRIVAL
         self._ramps_done = False
         try:
             commission_drives(
@@ -361,7 +377,7 @@ class DriveCell:
                 CellParts(self.drives, self.network, self._watchdog, master, self._health,
                           quick_stop=self.quick_stop_all, finish_ramps=self._let_ramps_finish),
                 period, latch, answer_rank(self.drives, latch),
-                self.ARRIVAL_LATENCY_PERIODS * period)
+                self.ARRIVAL_LATENCY_PERIODS * period, stamp_mode=self._stamp_mode)
             for i, d in enumerate(self.drives):  # PRE-OPERATIONAL still: no TPDO yet
                 d.tpdo_listener = partial(self._on_tpdo, i)
                 if i == latch:

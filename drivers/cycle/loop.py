@@ -37,7 +37,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -57,6 +57,7 @@ from drivers.errors import (
     DriveError,
     DriveFaulted,
     EmergencyReceived,
+    SetpointLate,
     StopRequested,
     UnsafeSetpoint,
 )
@@ -110,6 +111,10 @@ class SyncLoop:
     #: Not on a bus whose stamps are arrival times (slcan): there a frame's stamp is when it
     #: was read, and only a thread that always waits on the bus reads it on arrival
     RECEIVE_IN_LOOP: bool = True
+    #: check at each SYNC slot that the previous cycle's frames have left the host for
+    #: the adapter (buses that say how much they still hold: ``tx_backlog()``, slcan);
+    #: one that has not is :class:`~drivers.errors.SetpointLate`
+    CHECK_LINK: bool = True
     #: bus-produced SYNC (:mod:`drivers.cycle.echo_loop`): periods without a SYNC echo
     #: before the run stops with :class:`BusError` (the sender died or the echo is lost)
     ECHO_TIMEOUT_PERIODS: float = 20.0
@@ -145,16 +150,20 @@ class SyncLoop:
         self._parts: CellParts | None = None
 
     def bind(self, parts: CellParts, period: float, latch_drive: int | None,
-             rank: list[int] | None, max_latency_s: float) -> None:
+             rank: list[int] | None, max_latency_s: float,
+             stamp_mode: StampMode | None = None) -> None:
         """A started cell's parts, and a fresh answer book for a cell that runs at
         ``period`` s (``latch_drive``'s 0x1013 fills the book's slot after the drives;
-        ``rank`` and ``max_latency_s`` as :class:`AnswerBook` takes them)."""
+        ``rank`` and ``max_latency_s`` as :class:`AnswerBook` takes them; ``stamp_mode``
+        where the open bus told more than the spec did, e.g. an adapter's own stamps)."""
         self._parts = parts
+        if stamp_mode is not None:
+            self.stamp_mode = stamp_mode
         self.latch_drive = latch_drive
         self.latch_clock = LatchClock()
         extra = 0 if latch_drive is None else 1
         self.book = AnswerBook(self.n + extra, self.stamp_plausible_s, self.stamp_mode,
-                               max_latency_s=max_latency_s, rank=rank)
+                               max_latency_s=max_latency_s, rank=rank, period_s=period)
 
     @property
     def parts(self) -> CellParts:
@@ -320,6 +329,10 @@ class SyncLoop:
         stall = self.master_stall
         rx = (LoopReceiver(p.network, wake)
               if self.RECEIVE_IN_LOOP and self.stamp_mode != StampMode.ARRIVAL else None)
+        link = getattr(p.network, "bus", None)
+        if not self.CHECK_LINK or not callable(getattr(link, "tx_backlog", None)):
+            link = None
+        sent_mark: int | None = None  # bytes written up to the end of the last SYNC
 
         def wait_until(until: float) -> None:
             """Until the next slot (or a stop / fault from another thread); the wait is
@@ -366,10 +379,14 @@ class SyncLoop:
                     skips.append(k)
                     next_t += skipped * period
                 self.stop_if_pending(flush)
+                if sent_mark is not None and link is not None:
+                    self._check_link(link, sent_mark, k, period, flush)
                 cycle, late = book.open(k)
                 t_sync = time.perf_counter()
                 self.frames.sync()
                 t_sent = time.perf_counter()
+                if link is not None:
+                    sent_mark = int(link.bytes_written)
                 p.master.tick(t_sync)
                 p.health.poll(t_sync)
                 jitter.append(t_sync - next_t)
@@ -403,3 +420,23 @@ class SyncLoop:
         j = np.asarray(jitter) if jitter else np.zeros(1)
         return RunSummary(hand_out.done, lost, hand_out.invalid, float(j.mean()),
                           float(j.std()), float(np.abs(j).max()), tuple(skips))
+
+    def _check_link(self, link: Any, mark: int, k: int, period: float,
+                    flush: Callable[[float], None]) -> None:
+        """At SYNC ``k``'s slot: have the bytes up to the end of SYNC ``k - 1`` left the host?
+
+        :raises SetpointLate: they have not (after the open cycles were handed out with
+            what they have, so every sample is kept).
+        """
+        backlog = link.tx_backlog()
+        if backlog is None or int(link.bytes_written) - backlog >= mark:
+            return
+        try:
+            flush(0.0)
+        except DriveError as exc:  # the late setpoint is the cause; the rest follows from it
+            log.warning("handing out the open cycles after a late setpoint: %s", exc)
+        raise SetpointLate(
+            f"the setpoint and SYNC of cycle {k - 1} had not left the host for the CAN "
+            f"adapter a period ({period * 1e3:g} ms) after they were written ({backlog} bytes "
+            f"still queued): the link to the adapter cannot carry the cycle's frames at "
+            f"{1.0 / period:g} Hz", cycle=k - 1, backlog_bytes=int(backlog))

@@ -6,6 +6,15 @@
   ``hiccup_min_s .. hiccup_max_s``, a host that did not read the port for a while; in
   order, never overtaking the frame before) and is stamped with the host's clock when it
   arrives; no echo of the master's own frames.
+* ``test_device`` (:class:`DeviceBackend`): delivered as late as ``test_arrival``'s, but
+  stamped like a Lawicel adapter with ``Z1`` (an slcan adapter's own clock, ``offset_s``
+  and ``drift_ppm`` as below, in whole milliseconds, floored) and saying so
+  (``device_stamps``), as :class:`drivers.bus.slcan_reader.FastSlcanBus` does.
+* ``test_slowlink`` (:class:`SlowLinkBackend`): the host's side of a serial line that
+  carries ``link_bytes_s`` bytes per second: every frame sent counts its slcan line's
+  bytes (``bytes_written``), which leave at that rate (``tx_backlog()``, as
+  :class:`~drivers.bus.slcan_reader.FastSlcanBus` says them); frames reach the bus
+  at once all the same.
 * ``test_skew`` (:class:`SkewBackend`): like PCAN / Kvaser, stamps come from the
   adapter's own clock, ``t_open + offset_s + (1 + drift_ppm * 1e-6) * (wire time -
   t_open)`` with ``t_open`` the host's clock when the bus opened (an epoch at boot:
@@ -20,6 +29,7 @@ Both sit on python-can's virtual channel, so the simulated drives (on a plain
 
 from __future__ import annotations
 
+import math
 import random
 import threading
 import time
@@ -32,6 +42,8 @@ from drivers.bus.virtual import LeanVirtualBus
 
 BACKENDS = {
     "test_arrival": ("tests.drivers.stampbus", "ArrivalBackend"),
+    "test_device": ("tests.drivers.stampbus", "DeviceBackend"),
+    "test_slowlink": ("tests.drivers.stampbus", "SlowLinkBackend"),
     "test_skew": ("tests.drivers.stampbus", "SkewBackend"),
 }
 
@@ -67,8 +79,27 @@ class ArrivalBus(LeanVirtualBus):
         wait = due - time.time()
         if wait > 0:
             self._pace.wait(wait)
-        msg.timestamp = time.time()
+        msg.timestamp = self._stamp(msg.timestamp)
         return msg, filtered
+
+    def _stamp(self, wire: float) -> float:
+        """The frame's stamp: when it arrived (wire time ignored)."""
+        return time.time()
+
+
+class DeviceBus(ArrivalBus):
+    """Delivered late like :class:`ArrivalBus`, stamped by the adapter's millisecond clock."""
+
+    device_stamps = True
+
+    def __init__(self, *args: Any, offset_s: float = 12.345, drift_ppm: float = 0.0,
+                 **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._open = time.time()
+        self._offset, self._scale = float(offset_s), 1.0 + float(drift_ppm) * 1e-6
+
+    def _stamp(self, wire: float) -> float:
+        return math.floor((self._offset + self._scale * (wire - self._open)) * 1000.0) / 1000.0
 
 
 class SkewBus(LeanVirtualBus):
@@ -94,6 +125,49 @@ class ArrivalBackend(BusBackend):
 
     def _open(self) -> can.BusABC:
         return ArrivalBus(channel=self.spec.channel, **self._kwargs())
+
+
+class DeviceBackend(BusBackend):
+    name = "test_device"
+    STAMPS: ClassVar[str] = "arrival"  # until the open bus says it gives its own
+
+    def _open(self) -> can.BusABC:
+        return DeviceBus(channel=self.spec.channel, **self._kwargs())
+
+
+class SlowLinkBus(LeanVirtualBus):
+    """A bus behind a link of ``link_bytes_s`` bytes/s (see the module docstring)."""
+
+    def __init__(self, *args: Any, link_bytes_s: float = 1e9, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._rate = float(link_bytes_s)
+        self._queued = 0.0
+        self._t = time.perf_counter()
+        self.bytes_written = 0
+
+    def _drain(self) -> None:
+        now = time.perf_counter()
+        self._queued = max(0.0, self._queued - self._rate * (now - self._t))
+        self._t = now
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        super().send(msg, timeout)
+        size = 1 + (8 if msg.is_extended_id else 3) + 1 + 2 * len(msg.data) + 1
+        self._drain()
+        self._queued += size
+        self.bytes_written += size
+
+    def tx_backlog(self) -> int:
+        self._drain()
+        return math.ceil(self._queued)
+
+
+class SlowLinkBackend(BusBackend):
+    name = "test_slowlink"
+    STAMPS: ClassVar[str] = "host"
+
+    def _open(self) -> can.BusABC:
+        return SlowLinkBus(channel=self.spec.channel, **self._kwargs())
 
 
 class SkewBackend(BusBackend):
