@@ -191,8 +191,11 @@ def _parser() -> argparse.ArgumentParser:
     pr = sub.add_parser(
         "predict", help="predict joint torques of a session from a result",
         description="Predict the joint torques of a session with a method's identified "
-        "parameters (and its own friction model); write them beside the measured torques "
-        "and print the RMS error per joint.")
+        "parameters (and its own friction model): tau<i>_pred is the model at the estimated "
+        "states (Coulomb sign of the estimated velocity), tau<i>_pred_filtered the same with "
+        "its friction columns low-pass filtered like the measured torque tau<i> (like with "
+        "like); the estimated states follow as q<i>_est, dq<i>_est, ddq<i>_est. Prints the RMS "
+        "error per joint of both.")
     pr.add_argument("result", help="result.json written by 'ident run'")
     pr.add_argument("session", help="session file")
     pr.add_argument("--method", default="wls-ga", metavar="METHOD",
@@ -338,7 +341,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
 def _cmd_predict(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ident.design import extended_parameters, predict_full
+    from ident.design import extended_parameters, predict_both
     from ident.model import load_robot
     from ident.paths import check_folder_writable, check_outputs
     from ident.preprocess import plan_preprocess
@@ -379,43 +382,41 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         check_outputs({"prediction (--out)": out}, [("URDF", Path(urdf))], writable=False)
     out.parent.mkdir(parents=True, exist_ok=True)
     ss = np.zeros(robot.n)
+    ss_model = np.zeros(robot.n)
 
     def write_blocks(tmp: Path) -> None:
         # block by block, as 'ident run' streams: memory does not grow with the session
         with _BlockWriter(tmp, csv=out.suffix.lower() == ".csv") as writer:
             for block in plan.chunks():
                 with np.errstate(over="ignore", invalid="ignore"):
-                    pred = predict_full(robot, friction, params, vs, block.q, block.dq,
-                                        block.ddq, coulomb=block.coulomb,
-                                        coulomb_abs=block.coulomb_abs,
-                                        stribeck=_stribeck_column(block, friction, vs))
-                    ss[:] += np.sum((block.tau - pred) ** 2, axis=0)
-                if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(ss))):
+                    model, filt = predict_both(robot, friction, params, vs, block)
+                    ss[:] += np.sum((block.tau - filt) ** 2, axis=0)
+                    ss_model[:] += np.sum((block.tau - model) ** 2, axis=0)
+                if not (np.all(np.isfinite(model)) and np.all(np.isfinite(filt))
+                        and np.all(np.isfinite(ss))):
                     raise ResultError(
                         f"{rpath}: the parameters of method {args.method!r} predict torques "
                         "that overflow (not finite); nothing was written."
                     )
-                writer.write(block.t, pred, block.tau)
+                writer.write(block.t, model, block.tau, filtered=filt,
+                             states=(block.q, block.dq, block.ddq))
 
     write_atomic(out, write_blocks)
     rms = np.sqrt(ss / plan.samples)
-    print(f"wrote {out} ({plan.samples} samples); RMS per joint (N·m): "
-          + " ".join(f"{x:.4g}" for x in rms))
+    rms_model = np.sqrt(ss_model / plan.samples)
+    print(f"wrote {out} ({plan.samples} samples): tau<i>_pred is the model at the estimated "
+          "states, tau<i>_pred_filtered its friction low-passed like the measured tau<i>")
+    print("RMS per joint (N·m), measured minus tau_pred_filtered (like with like, as "
+          "'ident run' validates): " + " ".join(f"{x:.4g}" for x in rms))
+    print("RMS per joint (N·m), measured minus tau_pred (the model): "
+          + " ".join(f"{x:.4g}" for x in rms_model))
     return 0
 
 
-def _stribeck_column(block: Any, friction: Any, vs: Any) -> Any:
-    """The block's filtered Stribeck column when it was built for this method's ``vs``."""
-    import numpy as np
-
-    built = block.settings.stribeck_vs
-    if block.stribeck is None or vs is None or built is None or not friction.stribeck:
-        return None
-    return block.stribeck if np.allclose(built, vs, rtol=1e-12, atol=0) else None
-
-
 class _BlockWriter:
-    """Appends ``t, tau{i}_pred..., tau{i}...`` blocks to one Parquet or CSV file."""
+    """Appends ``t, tau{i}_pred..., tau{i}...`` blocks to one Parquet or CSV file (then, when
+    given, ``tau{i}_pred_filtered`` and the estimated states ``q{i}_est, dq{i}_est,
+    ddq{i}_est``)."""
 
     def __init__(self, path: Path, *, csv: bool) -> None:
         self.path, self.csv = path, csv
@@ -425,7 +426,8 @@ class _BlockWriter:
     def __enter__(self) -> _BlockWriter:
         return self
 
-    def write(self, t: Any, pred: Any, tau: Any) -> None:
+    def write(self, t: Any, pred: Any, tau: Any, *, filtered: Any = None,
+              states: Any = None) -> None:
         import pandas as pd
 
         cols: dict[str, Any] = {"t": t}
@@ -433,6 +435,12 @@ class _BlockWriter:
             cols[f"tau{k + 1}_pred"] = pred[:, k]
         for k in range(tau.shape[1]):
             cols[f"tau{k + 1}"] = tau[:, k]
+        if filtered is not None:
+            for k in range(filtered.shape[1]):
+                cols[f"tau{k + 1}_pred_filtered"] = filtered[:, k]
+        for name, arr in zip(("q", "dq", "ddq"), states or (), strict=False):
+            for k in range(arr.shape[1]):
+                cols[f"{name}{k + 1}_est"] = arr[:, k]
         frame = pd.DataFrame(cols)
         if self.csv:
             first = self._text is None

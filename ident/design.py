@@ -28,7 +28,7 @@ from ident.errors import ConfigError, ResultError
 from ident.friction import FrictionModel
 from ident.params import I_FC, N_PARAMS, PARAM_NAMES
 
-__all__ = ["Design", "extended_parameters", "parameter_record", "predict_full"]
+__all__ = ["Design", "extended_parameters", "parameter_record", "predict_both", "predict_full"]
 
 #: Samples per regressor block.
 CHUNK = 2000
@@ -68,12 +68,14 @@ class Design:
     def columns(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
                 coulomb: np.ndarray | None, chunk: int = CHUNK, *,
                 coulomb_abs: np.ndarray | None = None, stribeck: np.ndarray | None = None,
+                held: np.ndarray | None = None,
                 ) -> Iterator[tuple[slice, np.ndarray, np.ndarray]]:
         """Yield ``(rows, Y, E)``: the full ``(N, n, 13n)`` regressor with this model's
         Coulomb column and the extras ``(N, n, n·k)`` (each joint's on its own row).
 
         ``coulomb`` / ``coulomb_abs``: ``s(dq)`` and ``|s(dq)|`` as the preprocessing
-        built them (``None``: from ``dq``, unfiltered)."""
+        built them (``None``: from ``dq``, unfiltered); ``held`` ``(N, n)`` bool: where the
+        recorded position held (the threshold sign's standstill), for the unfiltered terms."""
         from ident.regressor import regressor_chunks
 
         n = self.n
@@ -83,8 +85,9 @@ class Design:
             sg = None if coulomb is None else coulomb[rows]
             ab = None if coulomb_abs is None else coulomb_abs[rows]
             st = None if stribeck is None else stribeck[rows]
+            hd = None if held is None else held[rows]
             fc_col, extra = self.friction.coulomb_columns(dq[rows], self.vs, sign=sg,
-                                                          abs_sign=ab, stribeck=st)
+                                                          abs_sign=ab, stribeck=st, held=hd)
             y[:, rows_j, cols_fc] = fc_col
             e = np.zeros((y.shape[0], n, n * self.k))
             for j in range(n):
@@ -97,6 +100,28 @@ class Design:
                                        coulomb_abs=getattr(prep, "coulomb_abs", None),
                                        stribeck=self._stribeck_of(prep)):
             yield rows, np.concatenate([self.base.reduce(y), e], axis=2)
+
+    def blocks_both(self, prep: Any, chunk: int = CHUNK
+                    ) -> Iterator[tuple[slice, np.ndarray, np.ndarray]]:
+        """Yield ``(rows, Phi_filtered, Phi_model)`` from one rigid-body regressor: the
+        friction columns low-pass filtered like the measured torque (like with like), and
+        the model's own terms of the estimated velocity (``prep.held`` for the threshold
+        sign's standstill): what :mod:`ident.dynmodel` evaluates."""
+        n = self.n
+        rows_j = np.arange(n)
+        cols_fc = N_PARAMS * rows_j + I_FC
+        held = getattr(prep, "held", None)
+        for rows, y, e in self.columns(prep.q, prep.dq, prep.ddq, prep.coulomb, chunk,
+                                       coulomb_abs=getattr(prep, "coulomb_abs", None),
+                                       stribeck=self._stribeck_of(prep)):
+            filt = np.concatenate([self.base.reduce(y), e], axis=2)
+            fc_col, extra = self.friction.coulomb_columns(
+                prep.dq[rows], self.vs, held=None if held is None else held[rows])
+            y[:, rows_j, cols_fc] = fc_col
+            e2 = np.zeros_like(e)
+            for j in range(n):
+                e2[:, j, j * self.k:(j + 1) * self.k] = extra[:, j, :]
+            yield rows, filt, np.concatenate([self.base.reduce(y), e2], axis=2)
 
     def _stribeck_of(self, prep: Any) -> np.ndarray | None:
         """The preprocessing's filtered Stribeck column, if built for this model's ``vs``."""
@@ -205,12 +230,14 @@ def extended_parameters(result: Mapping[str, Any], method: str, path: Path | str
 def predict_full(robot: Any, friction: FrictionModel, p_ext: np.ndarray, vs: np.ndarray | None,
                  q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, *,
                  coulomb: np.ndarray | None = None, coulomb_abs: np.ndarray | None = None,
-                 stribeck: np.ndarray | None = None, chunk: int = CHUNK) -> np.ndarray:
+                 stribeck: np.ndarray | None = None, held: np.ndarray | None = None,
+                 chunk: int = CHUNK) -> np.ndarray:
     """Joint torque ``(N, n)`` N·m of an extended full vector on ``(N, n)`` states.
 
     ``coulomb``, ``coulomb_abs``: the preprocessing's ``s(dq)`` and ``|s(dq)|`` columns
     (``prep.coulomb``, ``prep.coulomb_abs``) and its Stribeck column (``prep.stribeck``);
-    ``None`` takes the model's terms of the states given (unfiltered, e.g. feed-forward).
+    ``None`` takes the model's terms of the states given (unfiltered, e.g. feed-forward);
+    ``held`` ``(N, n)`` bool then says where the position held (threshold sign standstill).
     """
     design = Design(robot, _NoBase(N_PARAMS * robot.n), friction,
                     None if vs is None else np.asarray(vs, dtype=float))
@@ -219,9 +246,47 @@ def predict_full(robot: Any, friction: FrictionModel, p_ext: np.ndarray, vs: np.
     q, dq, ddq = (np.asarray(a, dtype=float) for a in (q, dq, ddq))
     out = np.empty(q.shape)
     for rows, y, e in design.columns(q, dq, ddq, coulomb, chunk, coulomb_abs=coulomb_abs,
-                                     stribeck=stribeck):
+                                     stribeck=stribeck, held=held):
         out[rows] = y @ p[:m] + e @ p[m:]
     return out
+
+
+def predict_both(robot: Any, friction: FrictionModel, p_ext: np.ndarray, vs: np.ndarray | None,
+                 prep: Any, *, chunk: int = CHUNK) -> tuple[np.ndarray, np.ndarray]:
+    """``(model, filtered)`` joint torques ``(M, n)`` N·m of a preprocessed block ``prep``.
+
+    ``model``: the identified model itself at the estimated states ``prep.q, dq, ddq``,
+    every friction term of the estimated velocity (the Coulomb sign at ``prep.dq``, the
+    threshold sign's standstill where ``prep.held``): what
+    :meth:`ident.dynmodel.DynamicModel.tau` gives on those states. ``filtered``: the same
+    with the Coulomb-family columns low-pass filtered like the measured torque
+    (``prep.coulomb`` ...), for a like-with-like comparison with ``prep.tau``. One
+    rigid-body regressor serves both.
+    """
+    design = Design(robot, _NoBase(N_PARAMS * robot.n), friction,
+                    None if vs is None else np.asarray(vs, dtype=float))
+    p = np.asarray(p_ext, dtype=float)
+    m = N_PARAMS * robot.n
+    n = robot.n
+    rows_j = np.arange(n)
+    cols_fc = N_PARAMS * rows_j + I_FC
+    model, filt = np.empty(prep.q.shape), np.empty(prep.q.shape)
+    held = getattr(prep, "held", None)
+    built = getattr(prep.settings, "stribeck_vs", None)
+    st = getattr(prep, "stribeck", None)
+    if st is not None and (vs is None or built is None or not friction.stribeck
+                           or not np.allclose(np.asarray(built), vs, rtol=1e-12, atol=0)):
+        st = None
+    for rows, y, e in design.columns(prep.q, prep.dq, prep.ddq, prep.coulomb, chunk,
+                                     coulomb_abs=getattr(prep, "coulomb_abs", None),
+                                     stribeck=st):
+        filt[rows] = y @ p[:m] + e @ p[m:]
+        fc_col, extra = friction.coulomb_columns(
+            prep.dq[rows], design.vs, held=None if held is None else held[rows])
+        y[:, rows_j, cols_fc] = fc_col
+        ex = p[m:].reshape(n, design.k)
+        model[rows] = y @ p[:m] + np.einsum("snk,nk->sn", extra, ex)
+    return model, filt
 
 
 @dataclass(frozen=True)

@@ -55,16 +55,21 @@ class DynamicModel:
     def joint_names(self) -> tuple[str, ...]:
         return tuple(self.robot.joint_names)
 
-    def tau(self, q: Any, dq: Any, ddq: Any) -> np.ndarray:
+    def tau(self, q: Any, dq: Any, ddq: Any, held: Any = None) -> np.ndarray:
         """Joint torque (N·m) ``(N, n)`` of stacked ``(N, n)`` states (rad, rad/s, rad/s²);
-        a single ``(n,)`` state gives ``(n,)``."""
+        a single ``(n,)`` state gives ``(n,)``. ``held``: optional ``(N, n)`` bool, where the
+        position has held (the threshold sign's standstill needs it as well as
+        ``|dq| < v0``; default ``|dq| < v0`` alone)."""
         from ident.design import predict_full
 
         q, dq, ddq = (np.asarray(a, dtype=float) for a in (q, dq, ddq))
         single = q.ndim == 1
+        hd = None if held is None else np.asarray(held, dtype=bool)
         if single:
             q, dq, ddq = q[None, :], dq[None, :], ddq[None, :]
-        out = predict_full(self.robot, self.friction, self.parameters, self.vs, q, dq, ddq)
+            hd = None if hd is None else hd[None, :]
+        out = predict_full(self.robot, self.friction, self.parameters, self.vs, q, dq, ddq,
+                           held=hd)
         return out[0] if single else out
 
     @classmethod

@@ -208,6 +208,7 @@ class FrictionModel:
     def coulomb_columns(
         self, dq: np.ndarray, vs: np.ndarray | None = None, *, sign: np.ndarray | None = None,
         abs_sign: np.ndarray | None = None, stribeck: np.ndarray | None = None,
+        held: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(fc_col, extra)`` for ``dq (N, n)``: the contract ``fc`` column ``(N, n)`` and the
         linear extras ``(N, n, k)`` (:attr:`extra_linear` order) of each joint's own row.
@@ -216,10 +217,12 @@ class FrictionModel:
         ``abs_sign``: precomputed ``s(dq)`` and ``|s(dq)|`` (the preprocessing's
         parallel-filtered ``prep.coulomb`` and ``prep.coulomb_abs``); default from ``dq``.
         ``stribeck``: the preprocessing's (filtered) Stribeck column ``prep.stribeck``;
-        default ``s(dq)·exp(-(dq/vs)²)`` of ``dq`` itself.
+        default ``s(dq)·exp(-(dq/vs)²)`` of ``dq`` itself. ``held``: ``(N, n)`` bool, where
+        the recorded position has held (threshold sign: standstill only there); default
+        ``|dq| < v0`` alone.
         """
         dq = np.asarray(dq, dtype=float)
-        raw = self.coulomb_sign(dq)
+        raw = coulomb_sign(dq, self.sign, self.v0, held)
         s = raw if sign is None else np.asarray(sign, dtype=float)
         a = (np.abs(s) if sign is None else np.abs(raw)) if abs_sign is None else abs_sign
         fc_col = 0.5 * (s + a) if self.asymmetric else s

@@ -89,6 +89,9 @@ class Prepared:
     coulomb_abs: np.ndarray | None = None
     #: ``s(dq)·exp(-(dq/vs)²)`` treated like ``coulomb``, when ``settings.stribeck_vs``.
     stribeck: np.ndarray | None = None
+    #: ``(M, n)`` bool on the grid: the recorded position has held (threshold sign's
+    #: standstill, :func:`ident.friction.position_held`); ``None`` for the other signs.
+    held: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -243,6 +246,8 @@ class PrepPlan:
                 size = len(range(g0, g1, s.decimate))
                 out = {key: np.empty((size, n))
                        for key in ("q", "dq", "ddq", "tau", "sgn", "abs", "str")}
+                held_out = np.zeros((size, n), dtype=bool) if s.coulomb_sign == "threshold" \
+                    else None
                 vs_all = s.stribeck_vs
                 kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
@@ -255,6 +260,11 @@ class PrepPlan:
                     else:
                         dqf = derivative(qf, period)
                     ddqf = derivative(dqf, period)
+                    held_g = (None if held is None else held if seg.uniform
+                              else position_held(grid, on_grid(buf.q[raw, j]),
+                                                 held_before=a == seg.start))
+                    if held_out is not None and held_g is not None:
+                        held_out[:, j] = held_g[keep]
                     if s.filter_coulomb:
                         sgn, sgn_abs = (
                             lowpass(coulomb_column(grid, dqf, ts, resampled=not seg.uniform,
@@ -262,10 +272,7 @@ class PrepPlan:
                                     sos, padlen=padlen)
                             for ab in (False, True))
                     else:
-                        held_g = (None if held is None or seg.uniform
-                                  else position_held(grid, on_grid(buf.q[raw, j]),
-                                                     held_before=a == seg.start))
-                        sgn = coulomb_sign(dqf, kind, v0, held if seg.uniform else held_g)
+                        sgn = coulomb_sign(dqf, kind, v0, held_g)
                         sgn_abs = np.abs(sgn)
                     if vs_all is not None:
                         raw_str = coulomb_column(grid, dqf, ts, resampled=not seg.uniform,
@@ -292,6 +299,7 @@ class PrepPlan:
                     notes=self.notes,
                     coulomb_abs=out["abs"],
                     stribeck=out["str"] if vs_all is not None else None,
+                    held=held_out,
                 )
 
 
@@ -408,6 +416,7 @@ def preprocess(
     if plan.settings.stribeck_vs is not None:
         keys.append("stribeck")
     arr = {key: np.empty((used, n)) for key in keys}
+    held = np.zeros((used, n), dtype=bool) if plan.settings.coulomb_sign == "threshold" else None
     t = np.empty(used)
     segment = np.empty(used, dtype=np.int64)
     pos = 0
@@ -416,6 +425,8 @@ def preprocess(
         t[rows], segment[rows] = block.t, block.segment
         for key in arr:
             arr[key][rows] = getattr(block, key)
+        if held is not None and block.held is not None:
+            held[rows] = block.held
         pos += block.samples
     assert pos == used
     return Prepared(
@@ -431,4 +442,5 @@ def preprocess(
         notes=plan.notes,
         coulomb_abs=arr["coulomb_abs"],
         stribeck=arr.get("stribeck"),
+        held=held,
     )

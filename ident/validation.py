@@ -25,6 +25,14 @@ __all__ = ["PLOT_POINTS", "ValidationData", "validate"]
 
 #: At most this many samples of each validation set are kept for the torque plots.
 PLOT_POINTS = 4000
+#: What ``rms`` compares: the filtered measured torque with the model whose friction
+#: columns were filtered the same way (``ident predict``'s ``tau<i>_pred_filtered``).
+PREDICTION_FILTERED = ("tau_pred_filtered: the model with its Coulomb-family columns "
+                       "low-pass filtered like the measured torque (like with like)")
+#: What ``rms_model`` compares: the filtered measured torque with the model itself at the
+#: estimated states (``ident predict``'s ``tau<i>_pred``, ``DynamicModel.tau``).
+PREDICTION_MODEL = ("tau_pred: the model at the estimated states, Coulomb sign of the "
+                    "estimated velocity")
 
 
 @dataclass
@@ -57,6 +65,7 @@ def validate(
         raise type(exc)(f"validation set {label!r}: {exc}") from exc
     n = robot.n
     ss = {m: np.zeros(n) for m in betas}
+    ss_model = {m: np.zeros(n) for m in betas}
     tau_ss = np.zeros(n)
     m_samples = plan.samples
     step = max(1, math.ceil(m_samples / PLOT_POINTS))
@@ -65,7 +74,7 @@ def validate(
     pred_keep = {m: np.empty((keep.shape[0], n)) for m in betas}
     pos = 0
     for block in plan.chunks():
-        for rows, yb in design.blocks(block, chunk=chunk):
+        for rows, yb, ym in design.blocks_both(block, chunk=chunk):
             tau = block.tau[rows]
             start, stop = pos + rows.start, pos + rows.stop
             sel = (keep >= start) & (keep < stop)
@@ -75,6 +84,7 @@ def validate(
             for m, beta in betas.items():
                 pred = yb @ beta
                 ss[m] += np.sum((tau - pred) ** 2, axis=0)
+                ss_model[m] += np.sum((tau - ym @ beta) ** 2, axis=0)
                 pred_keep[m][sel] = pred[keep[sel] - start]
         pos += block.samples
     data.predicted = pred_keep
@@ -93,6 +103,10 @@ def validate(
         "sha256": session.sha256,
         "samples": session.samples,
         "rms": {m: [float(x) for x in v] for m, v in rms.items()},
+        "rms_prediction": PREDICTION_FILTERED,
+        "rms_model": {m: [float(x) for x in np.sqrt(v / m_samples)]
+                      for m, v in ss_model.items()},
+        "rms_model_prediction": PREDICTION_MODEL,
         "torque_rms": [float(x) for x in np.sqrt(tau_ss / m_samples)],
         "improvement_vs_wls_pct": imp,
         "preprocessing": plan.info,

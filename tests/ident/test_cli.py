@@ -82,9 +82,9 @@ def test_predict_writes_predicted_torques(produced, suffix: str, capsys) -> None
     frame = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
     assert list(frame.columns[:7]) == ["t", *(f"tau{i}_pred" for i in range(1, 7))]
     rms = np.sqrt(np.mean((frame[[f"tau{i}" for i in range(1, 7)]].to_numpy()
-                           - frame[[f"tau{i}_pred" for i in range(1, 7)]].to_numpy()) ** 2,
-                          axis=0))
-    # the same numbers 'ident run' reported for this validation set
+                           - frame[[f"tau{i}_pred_filtered" for i in range(1, 7)]].to_numpy())
+                          ** 2, axis=0))
+    # the same numbers 'ident run' reported for this validation set (like with like)
     np.testing.assert_allclose(rms, produced["result"]["validation"][0]["rms"]["wls"],
                                rtol=1e-6)
 
@@ -248,7 +248,7 @@ def test_predict_streams_blocks_equal_to_the_whole_session(produced, suffix: str
     assert len(frame) == whole.samples
     np.testing.assert_array_equal(frame["t"].to_numpy(), whole.t)
     scale = np.abs(pred).max(axis=0)
-    got = frame[[f"tau{i}_pred" for i in range(1, 7)]].to_numpy()
+    got = frame[[f"tau{i}_pred_filtered" for i in range(1, 7)]].to_numpy()
     assert np.max(np.abs(got - pred) / scale) < 1e-9
     np.testing.assert_allclose(frame[[f"tau{i}" for i in range(1, 7)]].to_numpy(), whole.tau,
                                rtol=1e-9, atol=1e-9 * np.abs(whole.tau).max())

@@ -153,7 +153,7 @@ def test_predict_evaluates_the_methods_friction_model(stribeck_runs, tmp_path, c
     import pandas as pd
 
     frame = pd.read_csv(out)
-    rms = [float(np.sqrt(np.mean((frame[f"tau{k}"] - frame[f"tau{k}_pred"]) ** 2)))
+    rms = [float(np.sqrt(np.mean((frame[f"tau{k}"] - frame[f"tau{k}_pred_filtered"]) ** 2)))
            for k in range(1, 7)]
     ref = stribeck_runs["on"]["validation"][0]["rms"]["wls"]
     np.testing.assert_allclose(rms, ref, rtol=1e-9)
