@@ -68,6 +68,19 @@ class JointLSQ:
         return A, b
 
 
+def _r_factor(a: np.ndarray) -> np.ndarray:
+    """The upper-triangular ``(min(M, N), N)`` factor of ``a (M, N)`` (LAPACK ``dgeqrf``;
+    ``a`` is overwritten): Householder QR without forming ``Q``."""
+    qr, _tau, _work, info = _dgeqrf(np.asfortranarray(a), overwrite_a=True)
+    if info != 0:
+        raise ValueError(f"LAPACK dgeqrf failed (info {info})")
+    k = min(a.shape)
+    return np.triu(qr[:k])
+
+
+_dgeqrf = scipy.linalg.get_lapack_funcs("geqrf", dtype=np.float64)
+
+
 class LSQBuilder:
     """Accumulates ``(Yb, tau)`` chunks into a :class:`JointLSQ` (TSQR per joint)."""
 
@@ -88,6 +101,7 @@ class LSQBuilder:
             raise ValueError(f"Yb must be (N, {self.n}, {self.r}), got {Yb.shape}")
         if tau.shape != Yb.shape[:2]:
             raise ValueError(f"tau must be {Yb.shape[:2]}, got {tau.shape}")
+        r = self.r
         for j in range(self.n):
             phi, y = Yb[:, j, :], tau[:, j]
             ok = np.isfinite(y) & np.all(np.isfinite(phi), axis=1)
@@ -95,13 +109,15 @@ class LSQBuilder:
                 phi, y = phi[ok], y[ok]
             if y.size == 0:
                 continue
-            A = np.vstack([self._R[j], phi])
-            b = np.concatenate([self._z[j], y])
-            Q, R = scipy.linalg.qr(A, mode="economic", check_finite=False)
-            z = Q.T @ b
-            res = b - Q @ z
-            self._R[j], self._z[j] = R, z
-            self._rss0[j] += float(res @ res)
+            # R-only QR of [[R, z], [phi, y]]: its last column is [z'; rho], and
+            # ||y - phi b||^2 + ||z - R b||^2 == ||z' - R' b||^2 + rho^2 (no Q is formed)
+            A = np.empty((r + y.size, r + 1))
+            A[:r, :r], A[:r, r] = self._R[j], self._z[j]
+            A[r:, :r], A[r:, r] = phi, y
+            T = _r_factor(A)
+            self._R[j], self._z[j] = T[:r, :r], T[:r, r]
+            if T.shape[0] > r:
+                self._rss0[j] += float(T[r, r]) ** 2
             self._rows[j] += y.size
 
     def build(self) -> JointLSQ:
