@@ -89,6 +89,10 @@ class Identification:
     seconds: float
     val_data: list[Any] = field(default_factory=list, repr=False)
     cross_validation: dict[str, Any] | None = None
+    #: ``--friction auto``: the choice, its score and runners-up (``friction_selection``).
+    friction_selection: dict[str, Any] | None = None
+    #: what the run had to do beyond the asked (e.g. terms held because undetermined).
+    notes: list[str] = field(default_factory=list)
 
     def base_estimate(self, method: str) -> np.ndarray:
         """``(width,)`` extended base parameters of ``method``."""
@@ -130,10 +134,12 @@ def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
     return out
 
 
-def friction_settings(settings: PreprocessSettings | None, friction: FrictionModel
+def friction_settings(settings: PreprocessSettings | None, friction: Any
                       ) -> PreprocessSettings:
     """``settings`` with the friction model's Coulomb sign: the preprocessing builds the
     Coulomb regressor (parallel filtering), and predictions re-create it from these."""
+    if not isinstance(friction, FrictionModel):  # auto: the candidates are built apart
+        friction = FrictionModel()
     return replace(settings or PreprocessSettings(), coulomb_sign=friction.sign,
                    coulomb_v0=friction.v0)
 
@@ -143,7 +149,7 @@ def identify_plan(
     plan: Any,
     *,
     methods: Sequence[str] = METHODS,
-    friction: FrictionModel | None = None,
+    friction: Any = None,
     ga: Any = None,
     pc_bound: float | None = None,
     validations: Sequence[tuple[str, Any]] = (),
@@ -163,10 +169,13 @@ def identify_plan(
     resolved settings at ``rate_hz`` (``None``: each set's own rate).
     """
     from ident.base import compute_base
+    from ident.friction_auto import AutoFriction
+    from ident.lsq_select import keep_map, project, undetermined
 
     t0 = time.perf_counter()
     methods = check_methods(methods)
-    friction = friction or FrictionModel()
+    auto = friction if isinstance(friction, AutoFriction) else None
+    friction = FrictionModel() if auto is not None or friction is None else friction
     if ga is None and ("wls-ga" in methods or "pc-wls-ga" in methods
                        or (friction.stribeck and friction.vs is None)):
         from ident.estimators import GASettings
@@ -174,27 +183,78 @@ def identify_plan(
         ga = GASettings()
     base = compute_base(robot, seed=base_seed)
     vs_search: dict[str, Any] | None = None
-    if friction.stribeck and friction.vs is None:
-        vs, vs_search = _search_stribeck(robot, base, friction, plan, ga, chunk, progress)
-        design = Design(robot, base, friction, vs)
+    notes: list[str] = []
+    selection: dict[str, Any] | None = None
+    held: list[str] = []
+    fold_lsqs: list[Any] | None = None
+    split = ""
+    m_samples = plan.samples
+    if auto is not None:
+        from ident.friction_auto import auto_pass
+
+        ap = auto_pass(robot, base, auto, plan, chunk=chunk, progress=progress,
+                       folds=cv_folds)
+        design, lsq, theta_map, held = ap.design, ap.lsq, ap.theta_map, list(ap.held)
+        friction = design.friction
+        fold_lsqs, split = (ap.folds, ap.split) if cv_folds else (None, "")
+        selection = ap.choice.record(auto, robot.joint_names)
+        log.info("friction auto: %s", selection["coulomb_sign"])
+        prep_settings = replace(plan.settings, coulomb_sign=friction.sign,
+                                coulomb_v0=friction.v0,
+                                stribeck_vs=(None if design.vs is None
+                                             else tuple(float(v) for v in design.vs)))
+        prep_info = dict(plan.info)
+        from ident.friction_columns import sign_text
+
+        prep_info["coulomb_regressor"] = (
+            f"{sign_text(prep_settings)} low-pass filtered like tau (parallel filtering)"
+            if prep_settings.filter_coulomb else sign_text(prep_settings))
     else:
-        design = Design(robot, base, friction,
-                        friction.stribeck_velocity(None, robot.n) if friction.stribeck else None)
-    if design.vs is not None:  # the preprocessing builds (and filters) the Stribeck column
-        plan = replace(plan, settings=replace(plan.settings,
-                                              stribeck_vs=tuple(float(v) for v in design.vs)))
-    folds = _fold_builders(design, plan, cv_folds) if cv_folds else None
-    lsq = _build_lsq(design, plan, chunk, progress, folds)
-    m_samples, prep_info, prep_settings = plan.samples, plan.info, plan.settings
+        if friction.stribeck and friction.vs is None:
+            vs, vs_search = _search_stribeck(robot, base, friction, plan, ga, chunk, progress)
+            design = Design(robot, base, friction, vs)
+        else:
+            design = Design(robot, base, friction, friction.stribeck_velocity(None, robot.n)
+                            if friction.stribeck else None)
+        if design.vs is not None:  # the preprocessing builds (and filters) the Stribeck column
+            plan = replace(plan, settings=replace(plan.settings,
+                                                  stribeck_vs=tuple(float(v) for v in design.vs)))
+        folds = _fold_builders(design, plan, cv_folds) if cv_folds else None
+        lsq = _build_lsq(design, plan, chunk, progress, folds)
+        if folds is not None:
+            fold_lsqs, split = folds.build(), folds.split
+        theta_map = np.eye(design.width)
+        prep_info, prep_settings = plan.info, plan.settings
     del plan  # only the normal-equation factors are needed from here on
+    n = robot.n
+    # the free parameters: the design's, less the terms held, less what the data do not see
+    theta_names = [design.names[int(np.flatnonzero(theta_map[:, c])[0])]
+                   for c in range(theta_map.shape[1])]
+    identity = theta_map.shape[0] == theta_map.shape[1]
+    lsq_theta = lsq if identity else project(lsq, [theta_map] * n)
+    und = undetermined(lsq_theta)
+    if und:
+        names = [theta_names[c] for c in und]
+        notes.append("the data do not determine " + ", ".join(names)
+                     + ": held at 0, the rest identified")
+        for nm in names:
+            log.warning("the data do not determine %s: held at 0", nm)
+        km = keep_map(theta_map.shape[1], und)
+        lsq_theta = project(lsq_theta, [km] * n)
+        theta_map = theta_map @ km
+        held += names
+        identity = False
     records: dict[str, Any] = {}
     betas: dict[str, np.ndarray] = {}
     done: dict[str, Any] = {}
     checks: dict[str, Any] = {}
     for m in methods:
-        est = _estimate(m, lsq, done, ga, progress, design, pc_bound)
+        est = _estimate(m, lsq_theta, done, ga, progress, design, pc_bound, lsq)
         done[m] = est
+        in_design = m in ("pc-wls", "pc-wls-ga")
         beta = np.asarray(est.base, dtype=float)
+        if not in_design:
+            beta = theta_map @ beta
         betas[m] = beta
         train_rms = np.sqrt(np.asarray(lsq.residual_ss(beta), dtype=float) / m_samples)
         full = est.extra.get("full_parameters") if est.extra else None
@@ -209,11 +269,17 @@ def identify_plan(
                                        full is not None, checks))
         if not friction.is_default:
             rec["model"] = _model_record(design, vs_search)
+        if held:
+            rec["held"] = list(held)
         std, source = est.base_std, m
+        from_theta = not in_design
         if std is None and "wls" in done and done["wls"].base_std is not None:
             # the GA and pc-wls give none: WLS's, the weights they use / the box they scale
-            std, source = done["wls"].base_std, "wls"
+            std, source, from_theta = done["wls"].base_std, "wls", True
         if std is not None:
+            std = np.asarray(std, dtype=float)
+            if from_theta and not identity:
+                std = np.sqrt((theta_map**2) @ std**2)
             rec["base_std"] = _finite_or_zero(std)
             with np.errstate(divide="ignore", invalid="ignore"):
                 rel = np.where(beta == 0.0, np.inf, 100.0 * np.asarray(std) / np.abs(beta))
@@ -241,18 +307,25 @@ def identify_plan(
         val_records.append(rec)
         val_data.append(data)
 
-    cv = _cross_validation(folds, design, methods, pc_bound) if folds is not None else None
+    cv = None
+    if fold_lsqs is not None:
+        theta_folds = fold_lsqs if identity else [project(f, [theta_map] * n) for f in fold_lsqs]
+        cv = _cross_validation(theta_folds, split, design, methods, pc_bound,
+                               design_space=identity)
     fn = full_names(robot.joint_names)
-    base_rec = {
+    base_rec: dict[str, Any] = {
         "rank": design.width,
         "names": design.names,
         "independent": [fn[c] for c in base.independent],
-        "condition_number": float(_condition_number(lsq)),
+        "condition_number": float(_condition_number(lsq_theta)),
     }
+    if held:
+        base_rec["held"] = list(held)
     return Identification(
         robot=robot, design=design, settings=prep_settings, preprocessing=dict(prep_info),
         base=base_rec, methods=records, validation=val_records, samples=m_samples,
         seconds=time.perf_counter() - t0, val_data=val_data, cross_validation=cv,
+        friction_selection=selection, notes=notes,
     )
 
 
@@ -302,7 +375,7 @@ def identify(
     rate_hz: float | None = None,
     settings: PreprocessSettings | None = None,
     methods: Sequence[str] = ("ols", "wls"),
-    friction: FrictionModel | None = None,
+    friction: Any = None,
     ga: Any = None,
     pc_bound: float | None = None,
     validations: Mapping[str, tuple[Any, Any, Any]] | None = None,
@@ -344,7 +417,10 @@ def identify(
 
 
 def _estimate(method: str, lsq: Any, done: dict[str, Any], ga: Any, progress: bool,
-              design: Any = None, pc_bound: float | None = None) -> Any:
+              design: Any = None, pc_bound: float | None = None,
+              lsq_design: Any = None) -> Any:
+    """One method's estimate: OLS, WLS and the GA on ``lsq`` (the free parameters);
+    pc-wls and its GA on ``lsq_design`` (every design column; default ``lsq``)."""
     from ident.estimators import ols, wls, wls_ga
 
     if method == "ols":
@@ -356,14 +432,16 @@ def _estimate(method: str, lsq: Any, done: dict[str, Any], ga: Any, progress: bo
     if method in ("pc-wls", "pc-wls-ga") and "pc-wls" not in done:
         from ident.estimators.pcwls import pc_wls
 
-        done["pc-wls"] = pc_wls(lsq, design, bound=pc_bound,
+        done["pc-wls"] = pc_wls(lsq if lsq_design is None else lsq_design, design,
+                                bound=pc_bound,
                                 sigma=np.asarray(done["wls"].extra["sigma"], dtype=float))
     if method == "pc-wls":
         return done["pc-wls"]
     if method == "pc-wls-ga":  # the GA over full parameters, seeded by pc-wls
         from ident.estimators.pcga import pc_wls_ga
 
-        return pc_wls_ga(lsq, design, done["pc-wls"], ga, progress=progress)
+        return pc_wls_ga(lsq if lsq_design is None else lsq_design, design, done["pc-wls"],
+                         ga, progress=progress)
     return wls_ga(lsq, done["wls"], ga, progress=progress)
 
 
@@ -427,10 +505,15 @@ def _build_lsq(design: Design, plan: Any, chunk: int, progress: bool,
               disable=not progress) as bar:
         for block in plan.chunks():  # preprocessed block by block: memory stays bounded
             for rows, yb in design.blocks(block, chunk=chunk):
-                builder.add(yb, block.tau[rows])
-                if folds is not None:
+                if folds is not None:  # the whole problem is the folds' merge
                     folds.add(yb, block.tau[rows], block.t[rows])
+                else:
+                    builder.add(yb, block.tau[rows])
                 bar.update(rows.stop - rows.start)
+    if folds is not None:
+        from ident.crossval import merge
+
+        return merge(folds.build())
     return builder.build()
 
 
@@ -446,8 +529,11 @@ def _fold_builders(design: Design, plan: Any, k: int) -> Any:
                         trajectory_period_s(plan.session.meta))
 
 
-def _cross_validation(folds: Any, design: Design, methods: Sequence[str],
-                      pc_bound: float | None) -> dict[str, Any]:
+def _cross_validation(folds: Sequence[Any], split: str, design: Design,
+                      methods: Sequence[str], pc_bound: float | None, *,
+                      design_space: bool = True) -> dict[str, Any]:
+    """k-fold record of the LSQ methods; ``folds`` over the free parameters (pc-wls only
+    when they are the design's own columns, ``design_space``)."""
     from ident.crossval import cross_validate
     from ident.estimators import ols, wls
 
@@ -458,8 +544,10 @@ def _cross_validation(folds: Any, design: Design, methods: Sequence[str],
 
     table = {"ols": lambda lsq: ols(lsq).base, "wls": lambda lsq: wls(lsq).base,
              "pc-wls": pcwls}
+    if not design_space:
+        del table["pc-wls"]
     chosen = {m: fn for m, fn in table.items() if m in methods} or {"wls": table["wls"]}
-    return cross_validate(folds.build(), chosen, folds.split)
+    return cross_validate(list(folds), chosen, split)
 
 
 def _search_stribeck(robot: Any, base: Any, friction: FrictionModel, plan: Any, ga: Any,

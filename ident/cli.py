@@ -28,11 +28,11 @@ __all__ = ["main"]
 
 log = logging.getLogger("ident")
 
-#: ``ident run``'s friction model without --friction: the standstill-aware Coulomb sign
-#: (v0 = ident.friction.DEFAULT_V0). On the README main job it matched ``sign`` on the
-#: training and Fourier sets on every joint and cut joint 1's line RMS from 2.36 to
-#: 0.53 N·m; ``--friction sign`` gives the paper's model.
-DEFAULT_FRICTION = "threshold"
+#: ``ident run``'s friction model without --friction: ``auto``, each joint's model chosen
+#: by cross-validation over trajectory periods (:mod:`ident.friction_auto`). A fixed
+#: model was 1.1-3.1x worse than the best of the options on data nobody had tuned it
+#: for; ``--friction sign`` gives the paper's model, ``threshold`` the former default.
+DEFAULT_FRICTION = "auto"
 #: --ga-* flag -> GASettings field
 GA_FLAGS = {
     "seed": "seed",
@@ -183,9 +183,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="use only rows whose 'phase' column has this value "
                      "(daq sessions: trajectory)")
     run.add_argument("--friction", metavar="SPEC",
-                     help="friction model: sign | threshold[=v0] | tanh[=v0] (v0 rad/s), plus "
-                     "any of offset, asymmetric, stribeck[=vs], comma-separated (default: "
-                     f"{DEFAULT_FRICTION}: sign(dq), 0 where the joint stands still)")
+                     help="friction model: auto (chosen per joint by cross-validation over "
+                     "trajectory periods from the models below; the default), or sign | "
+                     "threshold[=v0] | tanh[=v0] (v0 rad/s), plus any of offset, asymmetric, "
+                     "stribeck[=vs], comma-separated")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
     pr = sub.add_parser(
@@ -274,10 +275,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
         ga = _merge(GASettings, GASettings(),
                     [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
-    from ident.friction import parse_friction
+    from ident.friction_auto import parse_friction_spec
 
-    friction = parse_friction(args.friction or DEFAULT_FRICTION)
-    if ga is None and friction.stribeck and friction.vs is None:
+    friction = parse_friction_spec(args.friction or DEFAULT_FRICTION)
+    if ga is None and getattr(friction, "stribeck", False) and getattr(friction, "vs", 0) is None:
         from ident.estimators import GASettings
 
         ga_fields = {f.name for f in fields(GASettings)}

@@ -300,7 +300,8 @@ class FrictionModel:
 
 def parse_friction(text: str) -> FrictionModel:
     """``--friction`` text -> model: comma-separated ``sign`` | ``threshold[=v0]`` |
-    ``tanh[=v0]``, and any of ``offset``, ``asymmetric``, ``stribeck[=vs]``.
+    ``tanh[=v0]``, and any of ``offset``, ``asymmetric``, ``stribeck[=vs]``
+    (``auto``: :func:`ident.friction_auto.parse_friction_spec`).
 
     Example: ``threshold=0.02,offset,stribeck`` (v0 0.02 rad/s, vs searched).
     """

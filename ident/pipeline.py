@@ -216,9 +216,12 @@ def run(
         "methods": ident_.methods,
         "validation": ident_.validation,
         **({"cross_validation": ident_.cross_validation} if ident_.cross_validation else {}),
+        **({"friction_selection": ident_.friction_selection}
+           if ident_.friction_selection else {}),
         "data_quality": quality,
-        "warnings": warnings + [f"validation set {v['label']!r}: {w}"
-                                for v in ident_.validation for w in v.get("warnings", [])],
+        "warnings": warnings + list(ident_.notes)
+        + [f"validation set {v['label']!r}: {w}"
+           for v in ident_.validation for w in v.get("warnings", [])],
         "seconds_total": time.perf_counter() - t_start,
     }
     out.mkdir(parents=True, exist_ok=True)

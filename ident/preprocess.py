@@ -33,7 +33,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -92,6 +92,9 @@ class Prepared:
     #: ``(M, n)`` bool on the grid: the recorded position has held (threshold sign's
     #: standstill, :func:`ident.friction.position_held`); ``None`` for the other signs.
     held: np.ndarray | None = None
+    #: ``(M, n, C)`` candidate friction columns (``PrepPlan.chunks(candidates=...)``), each
+    #: built and filtered like ``coulomb``: for :mod:`ident.friction_auto`.
+    candidates: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -188,8 +191,15 @@ class PrepPlan:
     notes: list[str]
     quality: dict[str, Any] = field(default_factory=dict)  # ident.session_scan figures
 
-    def chunks(self, chunk: int | None = None) -> Iterator[Prepared]:
-        """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`)."""
+    def chunks(self, chunk: int | None = None,
+               candidates: Sequence[tuple[str, float, str, float | None]] = (),
+               ) -> Iterator[Prepared]:
+        """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`).
+
+        ``candidates``: further friction columns ``(kind, v0, what, vs)`` (``what`` one of
+        ``sign``, ``abs``, ``stribeck`` with velocity ``vs``), built on the grid and
+        filtered exactly as the Coulomb column, in :attr:`Prepared.candidates`.
+        """
         s, session = self.settings, self.session
         assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
         period = 1.0 / s.rate_hz
@@ -248,6 +258,7 @@ class PrepPlan:
                        for key in ("q", "dq", "ddq", "tau", "sgn", "abs", "str")}
                 held_out = np.zeros((size, n), dtype=bool) if s.coulomb_sign == "threshold" \
                     else None
+                cand = np.empty((size, n, len(candidates))) if candidates else None
                 vs_all = s.stribeck_vs
                 kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
@@ -279,6 +290,18 @@ class PrepPlan:
                                                  kind=kind, v0=v0, vs=vs_all[j], held=held)
                         out["str"][:, j] = (lowpass(raw_str, sos, padlen=padlen)
                                             if s.filter_coulomb else raw_str)[keep]
+                    if cand is not None:
+                        held_c = held if held is not None else (
+                            position_held(ts, buf.q[raw, j], held_before=a == seg.start)
+                            if any(c[0] == "threshold" for c in candidates) else None)
+                        cols = np.stack(
+                            [coulomb_column(grid, dqf, ts, resampled=not seg.uniform, kind=ck,
+                                            v0=cv0, absolute=what == "abs",
+                                            vs=cvs if what == "stribeck" else None,
+                                            held=held_c if ck == "threshold" else None)
+                             for ck, cv0, what, cvs in candidates], axis=1)
+                        cand[:, j, :] = (lowpass(cols, sos, padlen=padlen)
+                                         if s.filter_coulomb else cols)[keep]
                     tauf = lowpass(on_grid(buf.tau[raw, j]), sos, padlen=padlen)
                     out["q"][:, j] = qf[keep]
                     out["dq"][:, j] = dqf[keep]
@@ -300,6 +323,7 @@ class PrepPlan:
                     coulomb_abs=out["abs"],
                     stribeck=out["str"] if vs_all is not None else None,
                     held=held_out,
+                    candidates=cand,
                 )
 
 

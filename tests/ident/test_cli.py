@@ -38,10 +38,13 @@ def _one_error_line(capsys) -> str:
     return lines[0]
 
 
-def test_run_defaults_to_the_standstill_aware_coulomb_sign(produced) -> None:
-    model = produced["result"]["methods"]["wls"]["model"]
-    assert model["coulomb_sign"]["kind"] == "threshold" and model["extra"] == []
-    assert "held" in model["standstill"]
+def test_run_defaults_to_friction_auto(produced) -> None:
+    """Without --friction the model is chosen by cross-validation: on the simulator's plain
+    Coulomb + viscous friction, no extra term on any joint."""
+    sel = produced["result"]["friction_selection"]
+    assert [j["terms"] for j in sel["joints"]] == [["coulomb", "viscous"]] * 6
+    model = produced["result"]["methods"]["wls"].get("model") or {"extra": []}
+    assert model["extra"] == []
 
 
 def test_run_writes_result_report_and_plots(produced) -> None:
@@ -175,7 +178,7 @@ def test_predict_applies_constant_offsets_fo(produced, tmp_path: Path) -> None:
     """The contract's optional ``fo`` of a result without a ``model`` object (the 13 and
     sign(dq); ``ident run`` itself now names its standstill-aware model)."""
     res = json.loads(json.dumps(produced["result"]))
-    res["methods"]["wls"].pop("model")
+    res["methods"]["wls"].pop("model", None)
     plain = tmp_path / "plain.json"
     plain.write_text(json.dumps(res))
     res["methods"]["wls"]["parameters"].append({"joint": "joint2", "name": "fo", "value": 1.5})
