@@ -3,6 +3,13 @@
 Usage::
 
     .venv/bin/python bench/ident_run_bench.py [--minutes 1 5 10] [--rate 500] [--plots]
+        [--fixed threshold]
+
+Per size it runs ``ident run`` twice: with a fixed friction model (``--fixed``, default
+``threshold``, the former default) and with the default ``--friction auto``, and prints
+both wall times, their ratio (target: auto at most 1.3x the fixed run) and each against
+the bare pinocchio regressor over the same samples (``computeJointTorqueRegressor`` in a
+loop, nothing else; target: toward 3x).
 
 Each session is simulated (pinocchio ``rnea`` plus rotor and friction terms, a
 fifth-order Fourier trajectory, 1 % torque noise), then ``ident run`` (OLS, WLS,
@@ -52,32 +59,66 @@ def _make_session(path: Path, minutes: float, rate: float) -> float:
     return time.perf_counter() - t0
 
 
+def _bare_regressor_s(samples: int) -> float:
+    """Seconds of pinocchio's joint torque regressor alone over ``samples`` states."""
+    import numpy as np
+    import pinocchio as pin
+
+    sys.path.insert(0, str(ROOT))
+    from tests.ident import simdata
+
+    sim = simdata.sim_robot()
+    rng = np.random.default_rng(0)
+    q, dq, ddq = (rng.uniform(-1, 1, size=(samples, sim.n)) for _ in range(3))
+    data = sim.model.createData()
+    reg = pin.computeJointTorqueRegressor
+    t0 = time.perf_counter()
+    for k in range(samples):
+        reg(sim.model, data, q[k], dq[k], ddq[k])
+    return time.perf_counter() - t0
+
+
+def _child(session: Path, out: Path, plots: bool, friction: str | None) -> dict | None:
+    cmd = [sys.executable, "-c", CHILD, "run", str(session), "--out", str(out), "--quiet"]
+    if friction:
+        cmd += ["--friction", friction]
+    if not plots:
+        cmd.append("--no-plots")
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=False)
+    if proc.returncode != 0 or not proc.stdout.strip():
+        print(f"  failed ({friction or 'auto'}): {proc.stderr.strip()[-300:]}")
+        return None
+    rep: dict = json.loads(proc.stdout.strip().splitlines()[-1])
+    return rep
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, nargs="+", default=[1.0, 5.0, 10.0])
     ap.add_argument("--rate", type=float, default=500.0)
     ap.add_argument("--plots", action="store_true", help="also draw the figures")
+    ap.add_argument("--fixed", default="threshold",
+                    help="the fixed friction model to compare auto with")
     args = ap.parse_args()
     print(f"ident run bench: {args.rate:g} Hz, OLS + WLS + WLS-GA (60 x 120), one process each")
-    print(f"{'minutes':>7}  {'samples':>8}  {'wall s':>7}  {'peak RSS MB':>11}  {'gen s':>6}")
+    print(f"{'minutes':>7}  {'samples':>8}  {'fixed s':>7}  {'auto s':>7}  {'auto/fixed':>10}"
+          f"  {'bare s':>6}  {'fixed/bare':>10}  {'auto/bare':>9}  {'peak MB':>8}  {'gen s':>6}")
     peaks: list[float] = []
     with tempfile.TemporaryDirectory(prefix="ident_bench_") as tmp:
         for minutes in args.minutes:
             session = Path(tmp) / f"s{minutes:g}.parquet"
             gen = _make_session(session, minutes, args.rate)
-            cmd = [sys.executable, "-c", CHILD, "run", str(session), "--out",
-                   str(Path(tmp) / f"out{minutes:g}"), "--quiet"]
-            if not args.plots:
-                cmd.append("--no-plots")
-            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=False)
-            if proc.returncode != 0 or not proc.stdout.strip():
-                print(f"{minutes:7g}  failed: {proc.stderr.strip()[-300:]}")
-                continue
-            rep = json.loads(proc.stdout.strip().splitlines()[-1])
             samples = round(minutes * 60 * args.rate)
-            print(f"{minutes:7g}  {samples:8d}  {rep['wall_s']:7.2f}  {rep['max_rss_mb']:11.1f}"
-                  f"  {gen:6.1f}")
-            peaks.append(float(rep["max_rss_mb"]))
+            fixed = _child(session, Path(tmp) / f"fixed{minutes:g}", args.plots, args.fixed)
+            auto = _child(session, Path(tmp) / f"auto{minutes:g}", args.plots, None)
+            if fixed is None or auto is None:
+                continue
+            bare = _bare_regressor_s(samples)
+            fw, aw = fixed["wall_s"], auto["wall_s"]
+            peak = max(fixed["max_rss_mb"], auto["max_rss_mb"])
+            print(f"{minutes:7g}  {samples:8d}  {fw:7.2f}  {aw:7.2f}  {aw / fw:10.2f}"
+                  f"  {bare:6.2f}  {fw / bare:10.2f}  {aw / bare:9.2f}  {peak:8.1f}  {gen:6.1f}")
+            peaks.append(float(peak))
     if len(peaks) > 1:
         print(f"peak RSS spread over the sizes: {max(peaks) - min(peaks):.1f} MB")
     return 0

@@ -15,7 +15,7 @@ from ident import filters
 from ident.config import PreprocessSettings
 from ident.friction import HOLD_WINDOW_S, coulomb_sign
 
-__all__ = ["coulomb_column", "sign_text"]
+__all__ = ["candidate_columns", "coulomb_column", "sign_text"]
 
 
 def coulomb_column(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool,
@@ -42,6 +42,37 @@ def coulomb_column(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampl
 
     dq_at_samples = CubicSpline(grid, dqf, axis=0)(ts)
     return filters.resample(ts, fn(dq_at_samples), grid)
+
+
+def candidate_columns(grid: np.ndarray, dqf: np.ndarray, ts: np.ndarray, *, resampled: bool,
+                      candidates: list[tuple[str, float, str, float | None]],
+                      held: np.ndarray | None) -> np.ndarray:
+    """``(len(grid), C)``: every candidate column ``(kind, v0, what, vs)`` of
+    :func:`coulomb_column` at once (the velocity taken at the sample times once, each
+    sign once, each Stribeck factor once, one spline for all)."""
+    v = dqf if not resampled else _spline(grid, dqf, ts)
+    signs: dict[tuple[str, float], np.ndarray] = {}
+    decay: dict[float, np.ndarray] = {}
+    cols = np.empty((v.shape[0], len(candidates)))
+    for c, (kind, v0, what, vs) in enumerate(candidates):
+        key = (kind, v0)
+        if key not in signs:
+            signs[key] = coulomb_sign(v, kind, v0, held if kind == "threshold" else None)
+        sg = signs[key]
+        if what == "stribeck":
+            assert vs is not None
+            if vs not in decay:
+                decay[vs] = np.exp(-((v / vs) ** 2))
+            cols[:, c] = sg * decay[vs]
+        else:
+            cols[:, c] = np.abs(sg) if what == "abs" else sg
+    return cols if not resampled else filters.resample(ts, cols, grid)
+
+
+def _spline(grid: np.ndarray, x: np.ndarray, at: np.ndarray) -> np.ndarray:
+    from scipy.interpolate import CubicSpline
+
+    return np.asarray(CubicSpline(grid, x, axis=0)(at))
 
 
 def sign_text(s: PreprocessSettings) -> str:

@@ -44,7 +44,7 @@ from ident.config import PreprocessSettings
 from ident.cutoff import cutoff_source, nominal_period, resolve_settings, trajectory_bandwidth_hz
 from ident.errors import ConfigError, SessionError
 from ident.friction import HOLD_WINDOW_S, coulomb_sign, position_held
-from ident.friction_columns import coulomb_column, sign_text
+from ident.friction_columns import candidate_columns, coulomb_column, sign_text
 from ident.session import min_samples
 from ident.session_scan import scan_session
 from ident.session_stats import SessionData, segment_bounds
@@ -294,12 +294,8 @@ class PrepPlan:
                         held_c = held if held is not None else (
                             position_held(ts, buf.q[raw, j], held_before=a == seg.start)
                             if any(c[0] == "threshold" for c in candidates) else None)
-                        cols = np.stack(
-                            [coulomb_column(grid, dqf, ts, resampled=not seg.uniform, kind=ck,
-                                            v0=cv0, absolute=what == "abs",
-                                            vs=cvs if what == "stribeck" else None,
-                                            held=held_c if ck == "threshold" else None)
-                             for ck, cv0, what, cvs in candidates], axis=1)
+                        cols = candidate_columns(grid, dqf, ts, resampled=not seg.uniform,
+                                                 candidates=list(candidates), held=held_c)
                         cand[:, j, :] = (lowpass(cols, sos, padlen=padlen)
                                          if s.filter_coulomb else cols)[keep]
                     tauf = lowpass(on_grid(buf.tau[raw, j]), sos, padlen=padlen)
