@@ -472,7 +472,16 @@ def _run_command(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (:mod:`ident.clikit`: 0 ok, 1 identification or
-    other runtime error, 2 bad input, 130 interrupted)."""
+    other runtime error, 2 bad input, 130 interrupted).
+
+    Unless the environment says otherwise, OpenBLAS runs one thread: the matrices here
+    are at most ~100 columns wide, where BLAS threads only contend (on the shared 2-core
+    cell PC a 2052 x 84 QR took 4x longer with threads than without).
+    """
+    import os
+
+    if "numpy" not in sys.modules:  # takes effect only before numpy loads OpenBLAS
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     return clikit.entry("ident", _parser, argv, _run_command, interrupted="interrupted.")
 
 

@@ -397,7 +397,19 @@ def select(sup: Superset, folds: Sequence[JointLSQ], split: str) -> Choice:
     tau_rms = np.where(tau_rms > 0, tau_rms, 1.0)
     best: Choice | None = None
     scores: dict[str, float] = {}
+    wr = sup.wr
+
+    def cols(ki: int) -> np.ndarray:
+        return wr + np.arange(auto.col_s(ki), auto.col_s(ki) + auto.per_kind)
+
     for ki, kind in enumerate(auto.kinds):
+        twin = next((kj for kj in range(ki) if all(
+            np.allclose(whole.R[j][:, cols(ki)], whole.R[j][:, cols(kj)], rtol=0,
+                        atol=1e-10 * max(float(np.abs(whole.R[j]).max()), 1e-300))
+            for j in range(n))), None)
+        if twin is not None:  # the same columns as an earlier sign (no standstill): its score
+            scores[kind] = scores[auto.kinds[twin]]
+            continue
         choices = [JointChoice() for _ in range(n)]
         options: list[list[tuple[JointChoice, float]]] = [[] for _ in range(n)]
         for _sweep in range(SWEEPS):
