@@ -7,8 +7,9 @@ Usage::
 
 Per size it runs ``ident run`` twice: with a fixed friction model (``--fixed``, default
 ``threshold``, the former default) and with the default ``--friction auto``, and prints
-both wall times, their ratio (target: auto at most 1.3x the fixed run) and each against
-the bare pinocchio regressor over the same samples (``computeJointTorqueRegressor`` in a
+both CPU times (wall time beside: on the shared cell PC wall time says more about the
+neighbours), their ratio (target: auto at most 1.3x the fixed run) and each against the
+bare pinocchio regressor over the same samples (``computeJointTorqueRegressor`` in a
 loop, nothing else; target: toward 3x).
 
 Each session is simulated (pinocchio ``rnea`` plus rotor and friction terms, a
@@ -37,15 +38,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = """
 import json, sys, time
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 from ident.cli import main
 code = main(sys.argv[1:])
-wall = time.perf_counter() - t0
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 # VmHWM is this process's own high-water mark; ru_maxrss is not: Linux folds the
 # forking parent's peak (the bench, which just simulated the session) into it at exec
 hwm_kb = next(int(line.split()[1]) for line in open("/proc/self/status")
               if line.startswith("VmHWM:"))
-print(json.dumps({"code": code, "wall_s": wall, "max_rss_mb": hwm_kb / 1024}))
+print(json.dumps({"code": code, "wall_s": wall, "cpu_s": cpu, "max_rss_mb": hwm_kb / 1024}))
 """
 
 
@@ -72,10 +73,10 @@ def _bare_regressor_s(samples: int) -> float:
     q, dq, ddq = (rng.uniform(-1, 1, size=(samples, sim.n)) for _ in range(3))
     data = sim.model.createData()
     reg = pin.computeJointTorqueRegressor
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k in range(samples):
         reg(sim.model, data, q[k], dq[k], ddq[k])
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def _child(session: Path, out: Path, plots: bool, friction: str | None) -> dict | None:
@@ -101,7 +102,9 @@ def main() -> int:
                     help="the fixed friction model to compare auto with")
     args = ap.parse_args()
     print(f"ident run bench: {args.rate:g} Hz, OLS + WLS + WLS-GA (60 x 120), one process each")
-    print(f"{'minutes':>7}  {'samples':>8}  {'fixed s':>7}  {'auto s':>7}  {'auto/fixed':>10}"
+    print("times are CPU seconds of each process (the cell PC is shared: wall time in "
+          "parentheses)")
+    print(f"{'minutes':>7}  {'samples':>8}  {'fixed s':>14}  {'auto s':>14}  {'auto/fixed':>10}"
           f"  {'bare s':>6}  {'fixed/bare':>10}  {'auto/bare':>9}  {'peak MB':>8}  {'gen s':>6}")
     peaks: list[float] = []
     with tempfile.TemporaryDirectory(prefix="ident_bench_") as tmp:
@@ -114,9 +117,10 @@ def main() -> int:
             if fixed is None or auto is None:
                 continue
             bare = _bare_regressor_s(samples)
-            fw, aw = fixed["wall_s"], auto["wall_s"]
+            fw, aw = fixed["cpu_s"], auto["cpu_s"]
             peak = max(fixed["max_rss_mb"], auto["max_rss_mb"])
-            print(f"{minutes:7g}  {samples:8d}  {fw:7.2f}  {aw:7.2f}  {aw / fw:10.2f}"
+            print(f"{minutes:7g}  {samples:8d}  {fw:6.2f} ({fixed['wall_s']:5.1f})"
+                  f"  {aw:6.2f} ({auto['wall_s']:5.1f})  {aw / fw:10.2f}"
                   f"  {bare:6.2f}  {fw / bare:10.2f}  {aw / bare:9.2f}  {peak:8.1f}  {gen:6.1f}")
             peaks.append(float(peak))
     if len(peaks) > 1:

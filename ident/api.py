@@ -53,7 +53,7 @@ log = logging.getLogger(__name__)
 #: Method keys in the result, in report order (the paper's three are the default).
 METHODS = ("ols", "wls", "wls-ga")
 #: Methods beyond the paper, run when asked for (``--methods pc-wls``).
-EXTRA_METHODS = ("pc-wls", "pc-wls-ga")
+EXTRA_METHODS = ("pc-wls", "pc-wls-ga", "irls")
 ALL_METHODS = METHODS + EXTRA_METHODS
 #: Samples per regressor block.
 CHUNK = 2000
@@ -225,7 +225,8 @@ def identify_plan(
             fold_lsqs, split = folds.build(), folds.split
         theta_map = np.eye(design.width)
         prep_info, prep_settings = plan.info, plan.settings
-    del plan  # only the normal-equation factors are needed from here on
+    # from here on only the normal-equation factors are needed (irls streams again)
+    plan = replace(plan, settings=prep_settings)
     n = robot.n
     # the free parameters: the design's, less the terms held, less what the data do not see
     theta_names = [design.names[int(np.flatnonzero(theta_map[:, c])[0])]
@@ -249,7 +250,16 @@ def identify_plan(
     done: dict[str, Any] = {}
     checks: dict[str, Any] = {}
     for m in methods:
-        est = _estimate(m, lsq_theta, done, ga, progress, design, pc_bound, lsq)
+        if m == "irls":
+            from ident.estimators import wls
+            from ident.estimators.irls import irls
+
+            start = done.get("wls") or wls(lsq_theta)
+            done.setdefault("wls", start)
+            est = irls(_irls_stream(design, plan, theta_map, chunk), start,
+                       np.asarray(start.extra["sigma"], dtype=float))
+        else:
+            est = _estimate(m, lsq_theta, done, ga, progress, design, pc_bound, lsq)
         done[m] = est
         in_design = m in ("pc-wls", "pc-wls-ga")
         beta = np.asarray(est.base, dtype=float)
@@ -299,6 +309,7 @@ def identify_plan(
                             if _jsonable(v) and k != "full_parameters"}
         records[m] = rec
 
+    del plan
     val_records: list[dict[str, Any]] = []
     val_data: list[ValidationData] = []
     val_settings = replace(prep_settings, rate_hz=rate_hz)
@@ -327,6 +338,39 @@ def identify_plan(
         seconds=time.perf_counter() - t0, val_data=val_data, cross_validation=cv,
         friction_selection=selection, notes=notes,
     )
+
+
+#: Residuals kept per joint for IRLS's robust scale (every k-th sample, bounded memory).
+IRLS_SCALE_SAMPLES = 100_000
+
+
+def _irls_stream(design: Design, plan: Any, theta_map: np.ndarray, chunk: int) -> Any:
+    """``stream(beta, sigma)`` for :func:`ident.estimators.irls.irls`: one pass over
+    ``plan`` building the Huber-reweighted problem of the free parameters at ``beta``."""
+    from ident.estimators.irls import huber_weights
+    from ident.lsq import LSQBuilder
+
+    step = max(1, math.ceil(plan.samples / IRLS_SCALE_SAMPLES))
+    n, p = design.n, theta_map.shape[1]
+
+    def stream(beta: np.ndarray, sigma: np.ndarray) -> tuple[Any, np.ndarray]:
+        builder = LSQBuilder(n, p)
+        kept: list[np.ndarray] = []
+        pos = 0
+        for block in plan.chunks():
+            for rows, yb in design.blocks(block, chunk=chunk):
+                phi = yb @ theta_map
+                tau = block.tau[rows]
+                r = tau - phi @ beta
+                w = np.sqrt(huber_weights(r, sigma))
+                builder.add(phi * w[:, :, None], tau * w)
+                first = (-pos) % step
+                kept.append(np.abs(r[first::step]))
+                pos += r.shape[0]
+        mad = np.median(np.concatenate(kept), axis=0) if kept else np.zeros(n)
+        return builder.build(), mad
+
+    return stream
 
 
 def _array_session(robot: Any, t: Any, q: Any, tau: Any, dq: Any, valid: Any,
