@@ -53,7 +53,7 @@ log = logging.getLogger(__name__)
 #: Method keys in the result, in report order (the paper's three are the default).
 METHODS = ("ols", "wls", "wls-ga")
 #: Methods beyond the paper, run when asked for (``--methods pc-wls``).
-EXTRA_METHODS = ("pc-wls", "pc-wls-ga", "irls")
+EXTRA_METHODS = ("pc-wls", "pc-wls-ga", "irls", "idim-iv")
 ALL_METHODS = METHODS + EXTRA_METHODS
 #: Samples per regressor block.
 CHUNK = 2000
@@ -158,8 +158,12 @@ def identify_plan(
     base_seed: int = 0,
     progress: bool = False,
     cv_folds: int = 0,
+    reference: Any = None,
 ) -> Identification:
     """The core of :func:`identify` and ``ident run`` over a preprocessing ``plan``.
+
+    ``reference``: for ``idim-iv``, the :class:`ident.estimators.idim_iv.Reference` the
+    drive tracked (with its controller model), row-aligned with the session.
 
     ``cv_folds``: k >= 2 adds k-fold cross-validation over trajectory periods
     (:mod:`ident.crossval`) of the LSQ methods asked (ols, wls, pc-wls; else wls).
@@ -258,6 +262,14 @@ def identify_plan(
             done.setdefault("wls", start)
             est = irls(_irls_stream(design, plan, theta_map, chunk), start,
                        np.asarray(start.extra["sigma"], dtype=float))
+        elif m == "idim-iv":
+            from ident.estimators import wls
+            from ident.estimators.idim_iv import idim_iv
+
+            start = done.get("wls") or wls(lsq_theta)
+            done.setdefault("wls", start)
+            est = idim_iv(design, theta_map, start, np.asarray(start.extra["sigma"], dtype=float),
+                          _iv_instruments(design, plan, theta_map, reference, chunk))
         else:
             est = _estimate(m, lsq_theta, done, ga, progress, design, pc_bound, lsq)
         done[m] = est
@@ -338,6 +350,53 @@ def identify_plan(
         seconds=time.perf_counter() - t0, val_data=val_data, cross_validation=cv,
         friction_selection=selection, notes=notes,
     )
+
+
+def _iv_instruments(design: Design, plan: Any, theta_map: np.ndarray, reference: Any,
+                    chunk: int) -> Any:
+    """``instruments(beta)`` for :func:`ident.estimators.idim_iv.idim_iv`: simulate the
+    loop with ``beta``, preprocess the simulated positions like the measured ones, and
+    accumulate the per-joint cross products ``Z'Phi``, ``Z'y``, ``Z'Z`` row by row."""
+    from ident.estimators.idim_iv import simulate_closed_loop
+
+    session = plan.session
+    if reference is None or not hasattr(session, "q") or session.q is None:
+        raise ConfigError("idim-iv needs the reference trajectory and the controller model: "
+                          "ident.identify(..., reference=ident.estimators.idim_iv.Reference(...)) "
+                          "on arrays.")
+    ok = np.asarray(session.valid, dtype=bool)
+    t, q_meas = session.t[ok], session.q[ok]
+    ref = reference
+    if ref.q.shape != session.q.shape:
+        raise ConfigError(f"idim-iv: the reference must have the shape of q {session.q.shape}, "
+                          f"got {ref.q.shape}.")
+    from ident.estimators.idim_iv import Reference
+
+    ref_ok = Reference(t=t, q=ref.q[ok], dq=ref.dq[ok], controller=ref.controller)
+    n, p = design.n, theta_map.shape[1]
+    robot = design.robot
+
+    def instruments(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        p_ext = design.to_full(beta)
+        q_sim = simulate_closed_loop(robot, design.friction, p_ext, design.vs, ref_ok,
+                                     q_meas[0], ref_ok.dq[0])
+        sim = _array_session(robot, t, q_sim, np.zeros_like(q_sim), None, None,
+                             plan.settings.rate_hz, "<closed-loop simulation>")
+        plan_s = plan_preprocess(sim, plan.settings)
+        zp, zy, zz = np.zeros((n, p, p)), np.zeros((n, p)), np.zeros((n, p, p))
+        for bm, bs in zip(plan.chunks(), plan_s.chunks(), strict=True):
+            if bm.t.shape != bs.t.shape or not np.allclose(bm.t, bs.t, rtol=0, atol=1e-9):
+                raise ConfigError("idim-iv: the simulated and measured grids differ.")
+            for (rows, ym), (_r, ys) in zip(design.blocks(bm, chunk=chunk),
+                                            design.blocks(bs, chunk=chunk), strict=True):
+                phi, z = ym @ theta_map, ys @ theta_map
+                y = bm.tau[rows]
+                zp += np.einsum("sja,sjb->jab", z, phi)
+                zy += np.einsum("sja,sj->ja", z, y)
+                zz += np.einsum("sja,sjb->jab", z, z)
+        return zp, zy, zz
+
+    return instruments
 
 
 #: Residuals kept per joint for IRLS's robust scale (every k-th sample, bounded memory).
@@ -425,6 +484,7 @@ def identify(
     validations: Mapping[str, tuple[Any, Any, Any]] | None = None,
     base_seed: int = 0,
     cv_folds: int = 0,
+    reference: Any = None,
 ) -> Identification:
     """Identify from arrays: ``t (N,)`` s, ``q (N, n)`` rad, ``tau (N, n)`` N·m.
 
@@ -439,6 +499,8 @@ def identify(
         friction: the :class:`ident.friction.FrictionModel` (default: the paper's).
         validations: ``{label: (t, q, tau)}`` held-out arrays to validate on.
         cv_folds: k >= 2 for k-fold cross-validation (contiguous spans of the arrays).
+        reference: for ``idim-iv``, the reference and controller model
+            (:class:`ident.estimators.idim_iv.Reference`, rows as ``t``).
 
     Raises :class:`ident.errors.InputError` for bad arrays or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
@@ -455,7 +517,7 @@ def identify(
     return identify_plan(robot, plan, methods=methods, friction=friction, ga=ga,
                          pc_bound=pc_bound, validations=vals,
                          rate_hz=settings.rate_hz if settings else None,
-                         base_seed=base_seed, cv_folds=cv_folds)
+                         base_seed=base_seed, cv_folds=cv_folds, reference=reference)
 
 
 
