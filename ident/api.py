@@ -93,6 +93,8 @@ class Identification:
     friction_selection: dict[str, Any] | None = None
     #: what the run had to do beyond the asked (e.g. terms held because undetermined).
     notes: list[str] = field(default_factory=list)
+    #: several sessions stacked: their weights and leave-one-session-out validation.
+    sessions: dict[str, Any] | None = None
 
     def base_estimate(self, method: str) -> np.ndarray:
         """``(width,)`` extended base parameters of ``method``."""
@@ -192,21 +194,27 @@ def identify_plan(
     held: list[str] = []
     fold_lsqs: list[Any] | None = None
     split = ""
-    m_samples = plan.samples
+    plans = list(plan) if isinstance(plan, list | tuple) else [plan]
+    if not plans:
+        raise ConfigError("no session to identify from.")
+    plan = plans[0]
+    m_samples = sum(int(p.samples) for p in plans)
     if auto is not None:
         from ident.friction_auto import auto_pass
 
-        ap = auto_pass(robot, base, auto, plan, chunk=chunk, progress=progress,
+        ap = auto_pass(robot, base, auto, plans, chunk=chunk, progress=progress,
                        folds=cv_folds)
-        design, lsq, theta_map, held = ap.design, ap.lsq, ap.theta_map, list(ap.held)
+        design, theta_map, held = ap.design, ap.theta_map, list(ap.held)
+        session_lsqs = ap.sessions
         friction = design.friction
         fold_lsqs, split = (ap.folds, ap.split) if cv_folds else (None, "")
         selection = ap.choice.record(auto, robot.joint_names)
         log.info("friction auto: %s", selection["coulomb_sign"])
-        prep_settings = replace(plan.settings, coulomb_sign=friction.sign,
-                                coulomb_v0=friction.v0,
-                                stribeck_vs=(None if design.vs is None
-                                             else tuple(float(v) for v in design.vs)))
+        plans = [replace(p, settings=replace(
+            p.settings, coulomb_sign=friction.sign, coulomb_v0=friction.v0,
+            stribeck_vs=None if design.vs is None else tuple(float(v) for v in design.vs)))
+            for p in plans]
+        prep_settings = plans[0].settings
         prep_info = dict(plan.info)
         from ident.friction_columns import sign_text
 
@@ -215,22 +223,33 @@ def identify_plan(
             if prep_settings.filter_coulomb else sign_text(prep_settings))
     else:
         if friction.stribeck and friction.vs is None:
+            if len(plans) > 1:
+                notes.append("the Stribeck velocities were searched on the first session")
             vs, vs_search = _search_stribeck(robot, base, friction, plan, ga, chunk, progress)
             design = Design(robot, base, friction, vs)
         else:
             design = Design(robot, base, friction, friction.stribeck_velocity(None, robot.n)
                             if friction.stribeck else None)
         if design.vs is not None:  # the preprocessing builds (and filters) the Stribeck column
-            plan = replace(plan, settings=replace(plan.settings,
-                                                  stribeck_vs=tuple(float(v) for v in design.vs)))
-        folds = _fold_builders(design, plan, cv_folds) if cv_folds else None
-        lsq = _build_lsq(design, plan, chunk, progress, folds)
-        if folds is not None:
-            fold_lsqs, split = folds.build(), folds.split
+            plans = [replace(p, settings=replace(
+                p.settings, stribeck_vs=tuple(float(v) for v in design.vs))) for p in plans]
+        session_lsqs = []
+        per_fold: list[list[Any]] = []
+        for p in plans:
+            folds = _fold_builders(design, p, cv_folds) if cv_folds else None
+            session_lsqs.append(_build_lsq(design, p, chunk, progress, folds))
+            if folds is not None:
+                per_fold.append(folds.build())
+                split = split or folds.split
+        if per_fold:
+            from ident.crossval import merge
+
+            fold_lsqs = [merge([f[i] for f in per_fold]) for i in range(len(per_fold[0]))]
         theta_map = np.eye(design.width)
-        prep_info, prep_settings = plan.info, plan.settings
+        prep_info, prep_settings = plans[0].info, plans[0].settings
+    lsq_u, lsq, session_record = _stack_sessions(session_lsqs)
     # from here on only the normal-equation factors are needed (irls streams again)
-    plan = replace(plan, settings=prep_settings)
+    plan = plans[0]
     n = robot.n
     # the free parameters: the design's, less the terms held, less what the data do not see
     theta_names = [design.names[int(np.flatnonzero(theta_map[:, c])[0])]
@@ -260,7 +279,7 @@ def identify_plan(
 
             start = done.get("wls") or wls(lsq_theta)
             done.setdefault("wls", start)
-            est = irls(_irls_stream(design, plan, theta_map, chunk), start,
+            est = irls(_irls_stream(design, plans, theta_map, chunk), start,
                        np.asarray(start.extra["sigma"], dtype=float))
         elif m == "idim-iv":
             from ident.estimators import wls
@@ -268,6 +287,8 @@ def identify_plan(
 
             start = done.get("wls") or wls(lsq_theta)
             done.setdefault("wls", start)
+            if len(plans) > 1:
+                raise ConfigError("idim-iv identifies from one session (its reference).")
             est = idim_iv(design, theta_map, start, np.asarray(start.extra["sigma"], dtype=float),
                           _iv_instruments(design, plan, theta_map, reference, chunk))
         else:
@@ -278,7 +299,7 @@ def identify_plan(
         if not in_design:
             beta = theta_map @ beta
         betas[m] = beta
-        train_rms = np.sqrt(np.asarray(lsq.residual_ss(beta), dtype=float) / m_samples)
+        train_rms = np.sqrt(np.asarray(lsq_u.residual_ss(beta), dtype=float) / m_samples)
         full = est.extra.get("full_parameters") if est.extra else None
         p_ext = np.asarray(full, dtype=float) if full is not None else design.to_full(beta)
         rec: dict[str, Any] = {
@@ -330,6 +351,11 @@ def identify_plan(
         val_records.append(rec)
         val_data.append(data)
 
+    session_cv = None
+    if len(session_lsqs) > 1:
+        session_cv = _session_cross_validation(
+            [s if identity else project(s, [theta_map] * n) for s in session_record["scaled"]],
+            [s if identity else project(s, [theta_map] * n) for s in session_lsqs])
     cv = None
     if fold_lsqs is not None:
         theta_folds = fold_lsqs if identity else [project(f, [theta_map] * n) for f in fold_lsqs]
@@ -349,6 +375,11 @@ def identify_plan(
         base=base_rec, methods=records, validation=val_records, samples=m_samples,
         seconds=time.perf_counter() - t0, val_data=val_data, cross_validation=cv,
         friction_selection=selection, notes=notes,
+        sessions=None if len(session_lsqs) < 2 else {
+            "weights": session_record["weights"],
+            "weighting": ("each session's rows of joint j weighted by sigma_j (all sessions) / "
+                          "sigma_sj (its own OLS residual), before the method's own weights"),
+            "cross_validation": session_cv},
     )
 
 
@@ -399,24 +430,72 @@ def _iv_instruments(design: Design, plan: Any, theta_map: np.ndarray, reference:
     return instruments
 
 
+def _stack_sessions(parts: Sequence[Any]) -> tuple[Any, Any, dict[str, Any]]:
+    """``(unweighted, weighted, record)`` problems of the stacked sessions.
+
+    Each session keeps its own preprocessing; its rows of joint ``j`` are weighted by
+    ``sigma_j / sigma_sj`` (the pooled residual scale over its own, at the unweighted
+    least-squares fit of all sessions), so a noisier session counts less, as WLS weighs
+    joints. One session: both are that session's problem.
+    """
+    from ident.crossval import merge
+    from ident.lsq import JointLSQ
+
+    if len(parts) == 1:
+        return parts[0], parts[0], {"weights": [[1.0] * parts[0].n], "scaled": list(parts)}
+    whole = merge(list(parts))
+    a, b = whole.stacked()
+    beta = np.linalg.lstsq(a, b, rcond=1e-12)[0]
+    rss = np.array([p.residual_ss(beta) for p in parts])  # (S, n)
+    rows = np.array([np.maximum(p.rows, 1) for p in parts], dtype=float)
+    sig_s = np.sqrt(rss / rows)
+    sig = np.sqrt(rss.sum(axis=0) / rows.sum(axis=0))
+    w = np.where(sig_s > 0, sig[None, :] / np.where(sig_s > 0, sig_s, 1.0), 1.0)
+    scaled = [JointLSQ(R=p.R * w[i][:, None, None], z=p.z * w[i][:, None],
+                       rss0=p.rss0 * w[i] ** 2, rows=np.array(p.rows))
+              for i, p in enumerate(parts)]
+    return whole, merge(scaled), {"weights": w.tolist(), "scaled": scaled}
+
+
+def _session_cross_validation(scaled: Sequence[Any], raw: Sequence[Any]) -> dict[str, Any]:
+    """Leave one session out: WLS on the others (weighted), RMS on the one left out."""
+    from ident.crossval import merge
+    from ident.errors import IdentificationError
+    from ident.estimators import wls
+
+    rms: list[list[float] | None] = []
+    notes: list[str] = []
+    for i in range(len(raw)):
+        try:
+            beta = wls(merge([s for k, s in enumerate(scaled) if k != i])).base
+        except IdentificationError as exc:
+            rms.append(None)
+            notes.append(f"session {i + 1} left out: {exc}")
+            continue
+        res = raw[i].residual_ss(beta)
+        rms.append([float(x) for x in np.sqrt(res / np.maximum(raw[i].rows, 1))])
+    return {"method": "wls", "split": "leave one session out", "rms": rms, "notes": notes}
+
+
 #: Residuals kept per joint for IRLS's robust scale (every k-th sample, bounded memory).
 IRLS_SCALE_SAMPLES = 100_000
 
 
-def _irls_stream(design: Design, plan: Any, theta_map: np.ndarray, chunk: int) -> Any:
-    """``stream(beta, sigma)`` for :func:`ident.estimators.irls.irls`: one pass over
-    ``plan`` building the Huber-reweighted problem of the free parameters at ``beta``."""
+def _irls_stream(design: Design, plans: Sequence[Any], theta_map: np.ndarray,
+                 chunk: int) -> Any:
+    """``stream(beta, sigma)`` for :func:`ident.estimators.irls.irls`: one pass over the
+    ``plans`` building the Huber-reweighted problem of the free parameters at ``beta``."""
     from ident.estimators.irls import huber_weights
     from ident.lsq import LSQBuilder
 
-    step = max(1, math.ceil(plan.samples / IRLS_SCALE_SAMPLES))
+    step = max(1, math.ceil(sum(p.samples for p in plans) / IRLS_SCALE_SAMPLES))
     n, p = design.n, theta_map.shape[1]
 
     def stream(beta: np.ndarray, sigma: np.ndarray) -> tuple[Any, np.ndarray]:
         builder = LSQBuilder(n, p)
         kept: list[np.ndarray] = []
         pos = 0
-        for block in plan.chunks():
+        for block in (b for p in plans for b in p.chunks()):
             for rows, yb in design.blocks(block, chunk=chunk):
                 phi = yb @ theta_map
                 tau = block.tau[rows]

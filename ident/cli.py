@@ -111,11 +111,11 @@ def _session_from_methods(args: argparse.Namespace) -> None:
     from ident.api import ALL_METHODS
 
     last = getattr(args, "methods_last_word", None)
-    if (args.session is None and last is not None and "," not in last
+    if (not args.session and last is not None and "," not in last
             and len(args.methods) > 1 and args.methods[-1] not in ALL_METHODS):
         args.methods.pop()
-        args.session = last
-    if args.session is None:
+        args.session = [last]
+    if not args.session:
         raise clikit.UsageError(
             "ident run: the following arguments are required: session (see --help)."
         )
@@ -134,8 +134,8 @@ def _parser() -> argparse.ArgumentParser:
         "repair, filter, regressor, base parameters, the chosen estimators), validate on "
         "other sessions, and write result.json, report.md and plots into --out.")
     # nargs="?" only so that a session --methods swallowed can be given back (required)
-    run.add_argument("session", nargs="?", help="session file (dynid.session/1 Parquet; "
-                     "required)")
+    run.add_argument("session", nargs="*", help="session file(s) (dynid.session/1 Parquet; "
+                     "at least one; several are stacked, each with its own preprocessing)")
     run.add_argument("--robot", metavar="URDF", help="URDF of the robot (default: the RH06 "
                      "fixture)")
     run.add_argument("--out", metavar="DIR",
@@ -289,10 +289,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from ident.bounds import check_ga_work
 
         check_ga_work(ga)
-    session = Path(args.session)
-    out = Path(args.out) if args.out else Path(f"ident_{session.stem}")
+    sessions = [Path(p) for p in args.session]
+    out = Path(args.out) if args.out else Path(f"ident_{sessions[0].stem}")
     result = run(
-        session,
+        sessions if len(sessions) > 1 else sessions[0],
         robot_urdf=args.robot,
         out_dir=out,
         settings=prep,

@@ -456,18 +456,18 @@ class AutoPass:
     """What the superset pass and the selection give :func:`ident.api.identify_plan`."""
 
     design: Any
-    lsq: JointLSQ  # design columns, all samples
-    folds: list[JointLSQ]  # design columns, per fold
+    sessions: list[JointLSQ]  # design columns, all samples, per session
+    folds: list[JointLSQ]  # design columns, per fold (fold i of every session merged)
     theta_map: np.ndarray  # design -> free parameters (terms a joint does not use held)
     held: list[str]
     choice: Choice
     split: str
 
 
-def auto_pass(robot: Any, base: Any, auto: AutoFriction, plan: Any, *, chunk: int,
+def auto_pass(robot: Any, base: Any, auto: AutoFriction, plans: Sequence[Any], *, chunk: int,
               progress: bool, folds: int = 0) -> AutoPass:
-    """One streaming pass over ``plan`` with the superset columns, per fold; then the
-    selection and the chosen model's design-column problems (projections, no pass)."""
+    """One streaming pass over each plan (session) with the superset columns, per fold;
+    then the selection and the chosen model's design-column problems (projections)."""
     import sys
 
     from tqdm import tqdm
@@ -476,21 +476,29 @@ def auto_pass(robot: Any, base: Any, auto: AutoFriction, plan: Any, *, chunk: in
     from ident.lsq_select import project
 
     sup = Superset(robot, base, auto)
-    rate = float(plan.settings.rate_hz)
-    first, last = plan.segments[0], plan.segments[-1]
-    t_end = last.t0 + (last.n_grid - 1) / rate
-    fb = FoldBuilders(sup.n, sup.width, max(2, folds or auto.folds), first.t0,
-                      t_end - first.t0, trajectory_period_s(plan.session.meta))
-    with tqdm(total=plan.samples, desc="regressor (friction auto)", unit="sample",
-              file=sys.stderr, disable=not progress) as bar:
-        for block in plan.chunks(candidates=auto.candidates()):
-            for rows, phi in sup.blocks(block, chunk):
-                fb.add(phi, block.tau[rows], block.t[rows])
-                bar.update(rows.stop - rows.start)
-    parts = fb.build()
-    choice = select(sup, parts, fb.split)
+    k = max(2, folds or auto.folds)
+    per_session: list[list[JointLSQ]] = []
+    split = ""
+    for plan in plans:
+        rate = float(plan.settings.rate_hz)
+        first, last = plan.segments[0], plan.segments[-1]
+        t_end = last.t0 + (last.n_grid - 1) / rate
+        fb = FoldBuilders(sup.n, sup.width, k, first.t0, t_end - first.t0,
+                          trajectory_period_s(plan.session.meta))
+        split = split or fb.split
+        with tqdm(total=plan.samples, desc="regressor (friction auto)", unit="sample",
+                  file=sys.stderr, disable=not progress) as bar:
+            for block in plan.chunks(candidates=auto.candidates()):
+                for rows, phi in sup.blocks(block, chunk):
+                    fb.add(phi, block.tau[rows], block.t[rows])
+                    bar.update(rows.stop - rows.start)
+        per_session.append(fb.build())
+    parts = [merge([s[i] for s in per_session]) if len(per_session) > 1 else per_session[0][i]
+             for i in range(k)]
+    if len(per_session) > 1:
+        split += f", fold i of each of the {len(per_session)} sessions together"
+    choice = select(sup, parts, split)
     design, maps, t, held = sup.design_of(choice.kind_index, choice.choices)
-    whole = merge(parts)
-    return AutoPass(design=design, lsq=project(whole, maps),
+    return AutoPass(design=design, sessions=[project(merge(s), maps) for s in per_session],
                     folds=[project(f, maps) for f in parts], theta_map=t, held=held,
-                    choice=choice, split=fb.split)
+                    choice=choice, split=split)

@@ -113,7 +113,7 @@ def _check_outputs(out_dir: Path, inputs: Sequence[tuple[str, Path]]) -> None:
 
 
 def run(
-    session_path: str | os.PathLike[str],
+    session_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     *,
     robot_urdf: str | os.PathLike[str] | None = None,
     out_dir: str | os.PathLike[str],
@@ -131,7 +131,9 @@ def run(
     cv_folds: int = 0,
     locked: Mapping[str, float] | None = None,
 ) -> dict[str, Any]:
-    """Identify the robot's base parameters from one session and validate them.
+    """Identify the robot's base parameters from one session (or several, stacked: each
+    with its own preprocessing and per-joint weights, ``sessions`` and a leave-one-session-out
+    ``session_cross_validation`` in the result; ``session`` is the first's) and validate.
 
     Writes ``result.json`` (``dynid.result/1``), ``report.md`` and (unless ``plots`` is
     false) PNG figures into ``out_dir``, and returns the result object. ``phase``: use
@@ -151,54 +153,75 @@ def run(
     friction = friction or FrictionModel()
     settings = friction_settings(settings, friction)
     methods = check_methods(methods)
-    session_path = Path(session_path)
+    paths = ([Path(session_path)] if isinstance(session_path, str | os.PathLike)
+             else [Path(p) for p in session_path])
+    if not paths:
+        raise ConfigError("no session file given.")
+    if len(set(paths)) != len(paths):
+        raise ConfigError("a session file is given twice.")
+    session_path = paths[0]
     out = Path(out_dir)
     labels = [lab for lab, _ in validations]
     if len(set(labels)) != len(labels):
         raise ConfigError(f"validation labels must be unique, got {', '.join(labels)}.")
-    _check_outputs(out, [("session", session_path),
+    _check_outputs(out, [*(("session", p) for p in paths),
                          *((f"validation session {lab!r}", Path(p)) for lab, p in validations),
                          *(() if robot_urdf is None else (("URDF", Path(robot_urdf)),))])
     t_start = time.perf_counter()
 
     robot = robot_for_session(session_path, robot_urdf, locked=dict(locked or {}))
-    session = open_session(session_path, robot, phase=phase)
-    plan = plan_preprocess(session, settings)
-    notes: list[str] = list(session.notes) + list(plan.notes)
-    session_record: dict[str, Any] = {
-        "path": str(session_path),
-        "sha256": session.sha256,
-        "samples": session.samples,
-        "duration_s": session.duration_s,
-        "valid_samples": session.valid_samples,
-        "notes": notes,
-    }
-    recorded = session.meta.get("robot")
-    sha = recorded.get("urdf_sha256") if isinstance(recorded, dict) else None
-    if isinstance(sha, str) and sha and sha != robot.urdf_sha256:
-        notes.append(
-            f"{session_path.name} was recorded with another URDF (sha256 {sha[:12]}…) than "
-            f"the one identified with ({robot.urdf_sha256[:12]}…)."
-        )
-    for note in notes:
-        log.info("%s", note)
-    quality = {**plan.quality, "thresholds": thresholds()}
-    warnings = assess(plan.quality, plan.info["time_base"], robot.joint_names)
-    for w in warnings:  # in result.json and the report; the CLI prints them after the run
-        log.info("%s: warning: %s", session_path.name, w)
-    log.info("%s: %d samples after preprocessing (%s)", session_path.name, plan.samples,
-             plan.info)
+    plans, records = [], []
+    warnings: list[str] = []
+    quality: dict[str, Any] = {}
+    for k, spath in enumerate(paths):
+        session = open_session(spath, robot, phase=phase)
+        plan = plan_preprocess(session, settings)  # each session its own preprocessing
+        notes: list[str] = list(session.notes) + list(plan.notes)
+        rec: dict[str, Any] = {
+            "path": str(spath),
+            "sha256": session.sha256,
+            "samples": session.samples,
+            "duration_s": session.duration_s,
+            "valid_samples": session.valid_samples,
+            "notes": notes,
+        }
+        recorded = session.meta.get("robot")
+        sha = recorded.get("urdf_sha256") if isinstance(recorded, dict) else None
+        if isinstance(sha, str) and sha and sha != robot.urdf_sha256:
+            notes.append(
+                f"{spath.name} was recorded with another URDF (sha256 {sha[:12]}…) than "
+                f"the one identified with ({robot.urdf_sha256[:12]}…)."
+            )
+        for note in notes:
+            log.info("%s", note)
+        q_rec = {**plan.quality, "thresholds": thresholds()}
+        w_s = assess(plan.quality, plan.info["time_base"], robot.joint_names)
+        for w in w_s:  # in result.json and the report; the CLI prints them after the run
+            log.info("%s: warning: %s", spath.name, w)
+        log.info("%s: %d samples after preprocessing (%s)", spath.name, plan.samples,
+                 plan.info)
+        if k == 0:
+            quality = q_rec
+            warnings += w_s
+        else:
+            rec["preprocessing"] = plan.info
+            rec["data_quality"] = q_rec
+            warnings += [f"session {spath.name}: {w}" for w in w_s]
+        plans.append(plan)
+        records.append(rec)
+    session_record = records[0]
     vals = []
     for label, vpath in validations:
         try:
             vals.append((label, open_session(Path(vpath), robot, phase=phase)))
         except InputError as exc:
             raise type(exc)(f"validation set {label!r}: {exc}") from exc
-    ident_ = identify_plan(robot, plan, methods=methods, friction=friction, ga=ga,
+    ident_ = identify_plan(robot, plans if len(plans) > 1 else plans[0], methods=methods,
+                           friction=friction, ga=ga,
                            pc_bound=pc_bound, validations=vals, rate_hz=settings.rate_hz,
                            chunk=chunk, base_seed=base_seed, progress=progress,
                            cv_folds=cv_folds)
-    del plan, session
+    del plans, plan, session
     result: dict[str, Any] = {
         "format": RESULT_FORMAT,
         "tool_version": ident.__version__,
@@ -218,6 +241,11 @@ def run(
         **({"cross_validation": ident_.cross_validation} if ident_.cross_validation else {}),
         **({"friction_selection": ident_.friction_selection}
            if ident_.friction_selection else {}),
+        **({"sessions": [{**r, "weights": w} for r, w in
+                         zip(records, ident_.sessions["weights"], strict=True)],
+            "session_cross_validation": {**ident_.sessions["cross_validation"],
+                                         "weighting": ident_.sessions["weighting"]}}
+           if ident_.sessions else {}),
         "data_quality": quality,
         "warnings": warnings + list(ident_.notes)
         + [f"validation set {v['label']!r}: {w}"
