@@ -161,8 +161,13 @@ def identify_plan(
     progress: bool = False,
     cv_folds: int = 0,
     reference: Any = None,
+    prior_hold_pct: float | None = None,
 ) -> Identification:
     """The core of :func:`identify` and ``ident run`` over a preprocessing ``plan``.
+
+    ``prior_hold_pct``: hold every purely inertial base parameter whose WLS relative
+    standard deviation exceeds this (%) at its a-priori URDF value (``prior`` in the
+    result's ``base``; :func:`_hold_at_prior`).
 
     ``reference``: for ``idim-iv``, the :class:`ident.estimators.idim_iv.Reference` the
     drive tracked (with its controller model), row-aligned with the session.
@@ -268,6 +273,14 @@ def identify_plan(
         theta_map = theta_map @ km
         held += names
         identity = False
+    beta_offset = np.zeros(design.width)
+    prior_rec: dict[str, Any] | None = None
+    if prior_hold_pct is not None:
+        lsq_theta, theta_map, beta_offset, prior_rec = _hold_at_prior(
+            lsq_theta, theta_map, design, base, prior_hold_pct, theta_names)
+        if prior_rec["held"]:
+            identity = False
+            held += [f"{nm} (prior)" for nm in prior_rec["held"]]
     records: dict[str, Any] = {}
     betas: dict[str, np.ndarray] = {}
     done: dict[str, Any] = {}
@@ -279,7 +292,7 @@ def identify_plan(
 
             start = done.get("wls") or wls(lsq_theta)
             done.setdefault("wls", start)
-            est = irls(_irls_stream(design, plans, theta_map, chunk), start,
+            est = irls(_irls_stream(design, plans, theta_map, chunk, beta_offset), start,
                        np.asarray(start.extra["sigma"], dtype=float))
         elif m == "idim-iv":
             from ident.estimators import wls
@@ -290,14 +303,15 @@ def identify_plan(
             if len(plans) > 1:
                 raise ConfigError("idim-iv identifies from one session (its reference).")
             est = idim_iv(design, theta_map, start, np.asarray(start.extra["sigma"], dtype=float),
-                          _iv_instruments(design, plan, theta_map, reference, chunk))
+                          _iv_instruments(design, plan, theta_map, reference, chunk,
+                                          beta_offset))
         else:
             est = _estimate(m, lsq_theta, done, ga, progress, design, pc_bound, lsq)
         done[m] = est
         in_design = m in ("pc-wls", "pc-wls-ga")
         beta = np.asarray(est.base, dtype=float)
         if not in_design:
-            beta = theta_map @ beta
+            beta = theta_map @ beta + beta_offset
         betas[m] = beta
         train_rms = np.sqrt(np.asarray(lsq_u.residual_ss(beta), dtype=float) / m_samples)
         full = est.extra.get("full_parameters") if est.extra else None
@@ -370,6 +384,8 @@ def identify_plan(
     }
     if held:
         base_rec["held"] = list(held)
+    if prior_rec is not None:
+        base_rec["prior"] = prior_rec
     return Identification(
         robot=robot, design=design, settings=prep_settings, preprocessing=dict(prep_info),
         base=base_rec, methods=records, validation=val_records, samples=m_samples,
@@ -384,7 +400,7 @@ def identify_plan(
 
 
 def _iv_instruments(design: Design, plan: Any, theta_map: np.ndarray, reference: Any,
-                    chunk: int) -> Any:
+                    chunk: int, beta_offset: np.ndarray) -> Any:
     """``instruments(beta)`` for :func:`ident.estimators.idim_iv.idim_iv`: simulate the
     loop with ``beta``, preprocess the simulated positions like the measured ones, and
     accumulate the per-joint cross products ``Z'Phi``, ``Z'y``, ``Z'Z`` row by row."""
@@ -408,7 +424,7 @@ def _iv_instruments(design: Design, plan: Any, theta_map: np.ndarray, reference:
     robot = design.robot
 
     def instruments(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        p_ext = design.to_full(beta)
+        p_ext = design.to_full(beta + beta_offset)
         q_sim = simulate_closed_loop(robot, design.friction, p_ext, design.vs, ref_ok,
                                      q_meas[0], ref_ok.dq[0])
         sim = _array_session(robot, t, q_sim, np.zeros_like(q_sim), None, None,
@@ -421,13 +437,72 @@ def _iv_instruments(design: Design, plan: Any, theta_map: np.ndarray, reference:
             for (rows, ym), (_r, ys) in zip(design.blocks(bm, chunk=chunk),
                                             design.blocks(bs, chunk=chunk), strict=True):
                 phi, z = ym @ theta_map, ys @ theta_map
-                y = bm.tau[rows]
+                y = bm.tau[rows] - ym @ beta_offset
                 zp += np.einsum("sja,sjb->jab", z, phi)
                 zy += np.einsum("sja,sj->ja", z, y)
                 zz += np.einsum("sja,sjb->jab", z, z)
         return zp, zy, zz
 
     return instruments
+
+
+def _hold_at_prior(lsq: Any, theta_map: np.ndarray, design: Design, base: Any, pct: float,
+                   names: Sequence[str]) -> tuple[Any, np.ndarray, np.ndarray, dict[str, Any]]:
+    """Hold the poorly excited base parameters at the URDF's values (a bound of zero width).
+
+    A free parameter is held when it is a combination of inertial parameters only (no
+    rotor inertia, friction or extra term, which a URDF does not know) and its WLS
+    relative standard deviation is above ``pct`` %: the data barely see it, so the
+    a-priori value carries better to moves beyond the excitation. Returns the problem
+    of the remaining parameters, the map, the design-column offset (the held values) and
+    the ``base.prior`` record.
+    """
+    from ident.estimators import wls
+    from ident.lsq_select import keep_map, project
+    from ident.params import N_INERTIAL, N_PARAMS, model_parameters
+
+    if not (math.isfinite(pct) and pct > 0):
+        raise ConfigError(f"the prior's hold threshold must be a positive percentage, got {pct}.")
+    prior_design = np.zeros(design.width)
+    r = int(base.rank)
+    prior_design[:r] = base.from_full(model_parameters(design.robot))
+    inertial_only = np.zeros(design.width, dtype=bool)
+    cols = np.arange(base.n_full)
+    for i in range(r):
+        used = cols[np.abs(base.beta_map[i]) > 0]
+        inertial_only[i] = used.size > 0 and bool(np.all(used % N_PARAMS < N_INERTIAL))
+    est = wls(lsq)
+    theta = np.asarray(est.base)
+    std = np.asarray(est.base_std)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(theta != 0, 100.0 * std / np.abs(theta), np.inf)
+    hold = []
+    for c in range(theta_map.shape[1]):
+        d = np.flatnonzero(theta_map[:, c])
+        if d.size == 1 and inertial_only[d[0]] and rel[c] > pct:
+            hold.append(c)
+    rec: dict[str, Any] = {
+        "kind": "hold",
+        "rule": (f"purely inertial base parameters whose WLS relative standard deviation is "
+                 f"above {pct:g} % are held at the URDF's value"),
+        "threshold_pct": float(pct),
+        "held": [names[c] for c in hold],
+        "values": [float(prior_design[int(np.flatnonzero(theta_map[:, c])[0])]) for c in hold],
+        "rel_std_pct": [float(rel[c]) for c in hold],
+    }
+    offset = np.zeros(design.width)
+    if not hold:
+        return lsq, theta_map, offset, rec
+    u0 = np.zeros(theta_map.shape[1])
+    for c in hold:
+        dcol = int(np.flatnonzero(theta_map[:, c])[0])
+        u0[c] = prior_design[dcol]
+        offset[dcol] = prior_design[dcol]
+    km = keep_map(theta_map.shape[1], hold)
+    lsq2 = project(lsq, [km] * lsq.n, offsets=[u0] * lsq.n)
+    for nm in rec["held"]:
+        log.info("held at the URDF's value (poorly excited): %s", nm)
+    return lsq2, theta_map @ km, offset, rec
 
 
 def _stack_sessions(parts: Sequence[Any]) -> tuple[Any, Any, dict[str, Any]]:
@@ -482,7 +557,7 @@ IRLS_SCALE_SAMPLES = 100_000
 
 
 def _irls_stream(design: Design, plans: Sequence[Any], theta_map: np.ndarray,
-                 chunk: int) -> Any:
+                 chunk: int, beta_offset: np.ndarray) -> Any:
     """``stream(beta, sigma)`` for :func:`ident.estimators.irls.irls`: one pass over the
     ``plans`` building the Huber-reweighted problem of the free parameters at ``beta``."""
     from ident.estimators.irls import huber_weights
@@ -498,7 +573,7 @@ def _irls_stream(design: Design, plans: Sequence[Any], theta_map: np.ndarray,
         for block in (b for p in plans for b in p.chunks()):
             for rows, yb in design.blocks(block, chunk=chunk):
                 phi = yb @ theta_map
-                tau = block.tau[rows]
+                tau = block.tau[rows] - yb @ beta_offset
                 r = tau - phi @ beta
                 w = np.sqrt(huber_weights(r, sigma))
                 builder.add(phi * w[:, :, None], tau * w)
@@ -564,6 +639,7 @@ def identify(
     base_seed: int = 0,
     cv_folds: int = 0,
     reference: Any = None,
+    prior_hold_pct: float | None = None,
 ) -> Identification:
     """Identify from arrays: ``t (N,)`` s, ``q (N, n)`` rad, ``tau (N, n)`` N·m.
 
@@ -580,6 +656,8 @@ def identify(
         cv_folds: k >= 2 for k-fold cross-validation (contiguous spans of the arrays).
         reference: for ``idim-iv``, the reference and controller model
             (:class:`ident.estimators.idim_iv.Reference`, rows as ``t``).
+        prior_hold_pct: hold poorly excited inertial base parameters (WLS relative std
+            above this, %) at the URDF's values.
 
     Raises :class:`ident.errors.InputError` for bad arrays or settings and
     :class:`ident.errors.IdentificationError` when the data do not identify the model.
@@ -596,7 +674,8 @@ def identify(
     return identify_plan(robot, plan, methods=methods, friction=friction, ga=ga,
                          pc_bound=pc_bound, validations=vals,
                          rate_hz=settings.rate_hz if settings else None,
-                         base_seed=base_seed, cv_folds=cv_folds, reference=reference)
+                         base_seed=base_seed, cv_folds=cv_folds, reference=reference,
+                         prior_hold_pct=prior_hold_pct)
 
 
 

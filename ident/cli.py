@@ -187,6 +187,10 @@ def _parser() -> argparse.ArgumentParser:
                      "trajectory periods from the models below; the default), or sign | "
                      "threshold[=v0] | tanh[=v0] (v0 rad/s), plus any of offset, asymmetric, "
                      "stribeck[=vs], comma-separated")
+    run.add_argument("--prior-hold", type=_finite, metavar="PCT",
+                     help="hold every purely inertial base parameter whose WLS relative "
+                     "standard deviation is above PCT %% at the URDF's value (reported as "
+                     "base.prior in result.json)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
     pr = sub.add_parser(
@@ -306,6 +310,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         pc_bound=args.pc_bound,
         cv_folds=args.cv,
         locked=_locks(args.lock),
+        prior_hold_pct=args.prior_hold,
     )
     if not quiet:
         from ident.report import tables

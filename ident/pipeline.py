@@ -130,6 +130,7 @@ def run(
     pc_bound: float | None = None,
     cv_folds: int = 0,
     locked: Mapping[str, float] | None = None,
+    prior_hold_pct: float | None = None,
 ) -> dict[str, Any]:
     """Identify the robot's base parameters from one session (or several, stacked: each
     with its own preprocessing and per-joint weights, ``sessions`` and a leave-one-session-out
@@ -220,7 +221,7 @@ def run(
                            friction=friction, ga=ga,
                            pc_bound=pc_bound, validations=vals, rate_hz=settings.rate_hz,
                            chunk=chunk, base_seed=base_seed, progress=progress,
-                           cv_folds=cv_folds)
+                           cv_folds=cv_folds, prior_hold_pct=prior_hold_pct)
     del plans, plan, session
     result: dict[str, Any] = {
         "format": RESULT_FORMAT,
