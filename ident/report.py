@@ -162,6 +162,24 @@ def _sections(result: dict[str, Any]) -> list[tuple[str, Sequence[str], list[lis
             ["joint", *ms],
             [[j, *(cv["rms"][m][k] for m in ms)] for k, j in enumerate(joints)],
         ))
+    sel = result.get("friction_selection")
+    if isinstance(sel, dict) and sel.get("joints"):
+        out.append((
+            f"Friction model chosen (--friction auto): Coulomb sign {sel['coulomb_sign']}",
+            ["joint", "terms", "held-out RMS (N·m)", "runner-up", "its RMS"],
+            [[j["joint"], ", ".join(j["terms"]), j["cv_rms"],
+              ", ".join(j["runners_up"][0]["terms"]) if j["runners_up"] else "-",
+              j["runners_up"][0]["cv_rms"] if j["runners_up"] else None]
+             for j in sel["joints"]],
+        ))
+    scv = result.get("session_cross_validation")
+    if isinstance(scv, dict) and scv.get("rms"):
+        names = [Path(str(s_.get("path", "?"))).name for s_ in result.get("sessions", [])]
+        out.append((
+            f"Leave-one-session-out torque RMS (N·m), {scv.get('method', 'wls')}",
+            ["joint", *names],
+            [[j, *((r[k] if r else None) for r in scv["rms"])] for k, j in enumerate(joints)],
+        ))
     out.append((
         "Physical consistency",
         ["method", "physically consistent", "inconsistent"],
