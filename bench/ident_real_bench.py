@@ -169,7 +169,7 @@ def _session(path: Path, plant: Plant, q: np.ndarray, tau: np.ndarray, t: np.nda
     the reads it lost left out."""
     import pandas as pd
 
-    from ident.session import write_session
+    from ident.session.files import write_session
 
     rng = np.random.default_rng(seed + 200)
     period = 1.0 / rate
@@ -204,7 +204,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="the default and two options only")
     args = ap.parse_args()
     import ident
-    from ident.friction_auto import parse_friction_spec
+    from ident.estimators.friction_auto import parse_friction_spec
     from ident.pipeline import run
 
     urdf = _urdf()

@@ -79,7 +79,7 @@ def simulate_closed_loop(robot: Any, friction: Any, p_ext: np.ndarray, vs: np.nd
     """Positions ``(N, n)`` of the model ``p_ext`` (extended full) under the PD loop."""
     import pinocchio as pin
 
-    from ident.params import N_PARAMS, contract_to_pin
+    from ident.model.params import N_PARAMS, contract_to_pin
 
     n = robot.n
     model = robot.model

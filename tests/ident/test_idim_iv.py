@@ -14,7 +14,7 @@ import pytest
 
 import ident
 from ident.estimators.idim_iv import PDController, Reference
-from ident.friction import FrictionModel
+from ident.model.friction import FrictionModel
 from tests.ident import simdata
 
 RATE = 200.0

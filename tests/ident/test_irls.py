@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 import ident
-from ident.friction import FrictionModel
+from ident.model.friction import FrictionModel
 from tests.ident import simdata
 
 

@@ -11,7 +11,7 @@ import pytest
 
 import ident
 from ident.cli import main
-from ident.friction import FrictionModel
+from ident.model.friction import FrictionModel
 from ident.pipeline import run
 from tests.ident import simdata
 
