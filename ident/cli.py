@@ -28,11 +28,11 @@ __all__ = ["main"]
 
 log = logging.getLogger("ident")
 
-#: ``ident run``'s friction model without --friction: the standstill-aware Coulomb sign
-#: (v0 = ident.model.friction.DEFAULT_V0). On the README main job it matched ``sign`` on the
-#: training and Fourier sets on every joint and cut joint 1's line RMS from 2.36 to
-#: 0.53 N·m; ``--friction sign`` gives the paper's model.
-DEFAULT_FRICTION = "threshold"
+#: ``ident run``'s friction model without --friction: ``auto``, each joint's model chosen
+#: by cross-validation over trajectory periods (:mod:`ident.estimators.friction_auto`). A fixed
+#: model was 1.1-3.1x worse than the best of the options on data nobody had tuned it
+#: for; ``--friction sign`` gives the paper's model, ``threshold`` the former default.
+DEFAULT_FRICTION = "auto"
 #: --ga-* flag -> GASettings field
 GA_FLAGS = {
     "seed": "seed",
@@ -111,11 +111,11 @@ def _session_from_methods(args: argparse.Namespace) -> None:
     from ident.api import ALL_METHODS
 
     last = getattr(args, "methods_last_word", None)
-    if (args.session is None and last is not None and "," not in last
+    if (not args.session and last is not None and "," not in last
             and len(args.methods) > 1 and args.methods[-1] not in ALL_METHODS):
         args.methods.pop()
-        args.session = last
-    if args.session is None:
+        args.session = [last]
+    if not args.session:
         raise clikit.UsageError(
             "ident run: the following arguments are required: session (see --help)."
         )
@@ -134,8 +134,8 @@ def _parser() -> argparse.ArgumentParser:
         "repair, filter, regressor, base parameters, the chosen estimators), validate on "
         "other sessions, and write result.json, report.md and plots into --out.")
     # nargs="?" only so that a session --methods swallowed can be given back (required)
-    run.add_argument("session", nargs="?", help="session file (dynid.session/1 Parquet; "
-                     "required)")
+    run.add_argument("session", nargs="*", help="session file(s) (dynid.session/1 Parquet; "
+                     "at least one; several are stacked, each with its own preprocessing)")
     run.add_argument("--robot", metavar="URDF", help="URDF of the robot (default: the RH06 "
                      "fixture)")
     run.add_argument("--out", metavar="DIR",
@@ -183,16 +183,24 @@ def _parser() -> argparse.ArgumentParser:
                      help="use only rows whose 'phase' column has this value "
                      "(daq sessions: trajectory)")
     run.add_argument("--friction", metavar="SPEC",
-                     help="friction model: sign | threshold[=v0] | tanh[=v0] (v0 rad/s), plus "
-                     "any of offset, asymmetric, stribeck[=vs], comma-separated (default: "
-                     f"{DEFAULT_FRICTION}: sign(dq), 0 where the joint stands still)")
+                     help="friction model: auto (chosen per joint by cross-validation over "
+                     "trajectory periods from the models below; the default), or sign | "
+                     "threshold[=v0] | tanh[=v0] (v0 rad/s), plus any of offset, asymmetric, "
+                     "stribeck[=vs], comma-separated")
+    run.add_argument("--prior-hold", type=_finite, metavar="PCT",
+                     help="hold every purely inertial base parameter whose WLS relative "
+                     "standard deviation is above PCT %% at the URDF's value (reported as "
+                     "base.prior in result.json)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
     pr = sub.add_parser(
         "predict", help="predict joint torques of a session from a result",
         description="Predict the joint torques of a session with a method's identified "
-        "parameters (and its own friction model); write them beside the measured torques "
-        "and print the RMS error per joint.")
+        "parameters (and its own friction model): tau<i>_pred is the model at the estimated "
+        "states (Coulomb sign of the estimated velocity), tau<i>_pred_filtered the same with "
+        "its friction columns low-pass filtered like the measured torque tau<i> (like with "
+        "like); the estimated states follow as q<i>_est, dq<i>_est, ddq<i>_est. Prints the RMS "
+        "error per joint of both.")
     pr.add_argument("result", help="result.json written by 'ident run'")
     pr.add_argument("session", help="session file")
     pr.add_argument("--method", default="wls-ga", metavar="METHOD",
@@ -271,10 +279,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         flags_ga = {f: given[a] for a, f in GA_FLAGS.items() if a in given and f in ga_fields}
         ga = _merge(GASettings, GASettings(),
                     [file_cfg.get("ga", {}), env_cfg.get("ga", {}), flags_ga], "GA settings")
-    from ident.model.friction import parse_friction
+    from ident.estimators.friction_auto import parse_friction_spec
 
-    friction = parse_friction(args.friction or DEFAULT_FRICTION)
-    if ga is None and friction.stribeck and friction.vs is None:
+    friction = parse_friction_spec(args.friction or DEFAULT_FRICTION)
+    if ga is None and getattr(friction, "stribeck", False) and getattr(friction, "vs", 0) is None:
         from ident.estimators import GASettings
 
         ga_fields = {f.name for f in fields(GASettings)}
@@ -285,10 +293,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from ident.bounds import check_ga_work
 
         check_ga_work(ga)
-    session = Path(args.session)
-    out = Path(args.out) if args.out else Path(f"ident_{session.stem}")
+    sessions = [Path(p) for p in args.session]
+    out = Path(args.out) if args.out else Path(f"ident_{sessions[0].stem}")
     result = run(
-        session,
+        sessions if len(sessions) > 1 else sessions[0],
         robot_urdf=args.robot,
         out_dir=out,
         settings=prep,
@@ -302,6 +310,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         pc_bound=args.pc_bound,
         cv_folds=args.cv,
         locked=_locks(args.lock),
+        prior_hold_pct=args.prior_hold,
     )
     if not quiet:
         from ident.report.markdown import tables
@@ -339,7 +348,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ident.kit.paths import check_folder_writable, check_outputs
-    from ident.model.design import extended_parameters, predict_full
+    from ident.model.design import extended_parameters, predict_both
     from ident.model.robot import load_robot
     from ident.prep.preprocess import plan_preprocess
     from ident.result import read_result, settings_of
@@ -379,43 +388,41 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         check_outputs({"prediction (--out)": out}, [("URDF", Path(urdf))], writable=False)
     out.parent.mkdir(parents=True, exist_ok=True)
     ss = np.zeros(robot.n)
+    ss_model = np.zeros(robot.n)
 
     def write_blocks(tmp: Path) -> None:
         # block by block, as 'ident run' streams: memory does not grow with the session
         with _BlockWriter(tmp, csv=out.suffix.lower() == ".csv") as writer:
             for block in plan.chunks():
                 with np.errstate(over="ignore", invalid="ignore"):
-                    pred = predict_full(robot, friction, params, vs, block.q, block.dq,
-                                        block.ddq, coulomb=block.coulomb,
-                                        coulomb_abs=block.coulomb_abs,
-                                        stribeck=_stribeck_column(block, friction, vs))
-                    ss[:] += np.sum((block.tau - pred) ** 2, axis=0)
-                if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(ss))):
+                    model, filt = predict_both(robot, friction, params, vs, block)
+                    ss[:] += np.sum((block.tau - filt) ** 2, axis=0)
+                    ss_model[:] += np.sum((block.tau - model) ** 2, axis=0)
+                if not (np.all(np.isfinite(model)) and np.all(np.isfinite(filt))
+                        and np.all(np.isfinite(ss))):
                     raise ResultError(
                         f"{rpath}: the parameters of method {args.method!r} predict torques "
                         "that overflow (not finite); nothing was written."
                     )
-                writer.write(block.t, pred, block.tau)
+                writer.write(block.t, model, block.tau, filtered=filt,
+                             states=(block.q, block.dq, block.ddq))
 
     write_atomic(out, write_blocks)
     rms = np.sqrt(ss / plan.samples)
-    print(f"wrote {out} ({plan.samples} samples); RMS per joint (N·m): "
-          + " ".join(f"{x:.4g}" for x in rms))
+    rms_model = np.sqrt(ss_model / plan.samples)
+    print(f"wrote {out} ({plan.samples} samples): tau<i>_pred is the model at the estimated "
+          "states, tau<i>_pred_filtered its friction low-passed like the measured tau<i>")
+    print("RMS per joint (N·m), measured minus tau_pred_filtered (like with like, as "
+          "'ident run' validates): " + " ".join(f"{x:.4g}" for x in rms))
+    print("RMS per joint (N·m), measured minus tau_pred (the model): "
+          + " ".join(f"{x:.4g}" for x in rms_model))
     return 0
 
 
-def _stribeck_column(block: Any, friction: Any, vs: Any) -> Any:
-    """The block's filtered Stribeck column when it was built for this method's ``vs``."""
-    import numpy as np
-
-    built = block.settings.stribeck_vs
-    if block.stribeck is None or vs is None or built is None or not friction.stribeck:
-        return None
-    return block.stribeck if np.allclose(built, vs, rtol=1e-12, atol=0) else None
-
-
 class _BlockWriter:
-    """Appends ``t, tau{i}_pred..., tau{i}...`` blocks to one Parquet or CSV file."""
+    """Appends ``t, tau{i}_pred..., tau{i}...`` blocks to one Parquet or CSV file (then, when
+    given, ``tau{i}_pred_filtered`` and the estimated states ``q{i}_est, dq{i}_est,
+    ddq{i}_est``)."""
 
     def __init__(self, path: Path, *, csv: bool) -> None:
         self.path, self.csv = path, csv
@@ -425,7 +432,8 @@ class _BlockWriter:
     def __enter__(self) -> _BlockWriter:
         return self
 
-    def write(self, t: Any, pred: Any, tau: Any) -> None:
+    def write(self, t: Any, pred: Any, tau: Any, *, filtered: Any = None,
+              states: Any = None) -> None:
         import pandas as pd
 
         cols: dict[str, Any] = {"t": t}
@@ -433,6 +441,12 @@ class _BlockWriter:
             cols[f"tau{k + 1}_pred"] = pred[:, k]
         for k in range(tau.shape[1]):
             cols[f"tau{k + 1}"] = tau[:, k]
+        if filtered is not None:
+            for k in range(filtered.shape[1]):
+                cols[f"tau{k + 1}_pred_filtered"] = filtered[:, k]
+        for name, arr in zip(("q", "dq", "ddq"), states or (), strict=False):
+            for k in range(arr.shape[1]):
+                cols[f"{name}{k + 1}_est"] = arr[:, k]
         frame = pd.DataFrame(cols)
         if self.csv:
             first = self._text is None
@@ -463,7 +477,16 @@ def _run_command(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (:mod:`ident.kit.clikit`: 0 ok, 1 identification or
-    other runtime error, 2 bad input, 130 interrupted)."""
+    other runtime error, 2 bad input, 130 interrupted).
+
+    Unless the environment says otherwise, OpenBLAS runs one thread: the matrices here
+    are at most ~100 columns wide, where BLAS threads only contend (on the shared 2-core
+    cell PC a 2052 x 84 QR took 4x longer with threads than without).
+    """
+    import os
+
+    if "numpy" not in sys.modules:  # takes effect only before numpy loads OpenBLAS
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     return clikit.entry("ident", _parser, argv, _run_command, interrupted="interrupted.")
 
 
