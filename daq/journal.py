@@ -230,8 +230,11 @@ class JournalWriter:
     YIELD_S: float | None = 20e-6
     #: a column group is converted in a wait of the loop with at least this much left (s)
     QUIET_MIN_S: float = 0.3e-3
-    #: how long a batch waits for such waits before it goes on with the pauses alone (s)
+    #: how long a batch waits for such waits before it goes on with the pauses alone (s);
+    #: below :attr:`BATCH_SECONDS`, so waiting never lets the writer fall behind the loop
     QUIET_MAX_WAIT_S: float = 0.05
+    #: the clock of the fsync period and the idle flush (s; tests substitute their own)
+    clock: Callable[[], float] = staticmethod(time.monotonic)
 
     def __init__(
         self,
@@ -251,6 +254,9 @@ class JournalWriter:
         self._pending: list[tuple[SampleLike, int]] = []
         self.rows_written = 0
         self.batches_written = 0
+        # notified after each batch written and when the writer ends (wait_written)
+        self._written = threading.Condition(threading.Lock())
+        self._done = False
         self.error: BaseException | None = None
         self._end: dict[str, Any] | None = None
         self._last_append = -math.inf
@@ -284,7 +290,7 @@ class JournalWriter:
             raise
         tmp.unlink(missing_ok=True)
         _fsync_dir(self.path.parent)
-        self._last_sync = time.monotonic()
+        self._last_sync = self.clock()
         return fh, writer
 
     # -- producer side (SYNC loop) ------------------------------------------------------
@@ -304,7 +310,7 @@ class JournalWriter:
             if self._closed:
                 raise JournalError(f"{self.path}: journal is closed; sample of cycle "
                                    f"{sample.cycle} not recorded.")
-            self._last_append = time.monotonic()
+            self._last_append = self.clock()
             pending = self._pending
             pending.append((sample, int(phase)))
             if len(pending) >= self.batch_rows:
@@ -348,7 +354,7 @@ class JournalWriter:
     def _sync(self) -> None:
         self._fh.flush()
         os.fsync(self._fh.fileno())
-        self._last_sync = time.monotonic()
+        self._last_sync = self.clock()
 
     def _pause(self) -> None:
         """While a SYNC loop runs, wait for one of its waits (:attr:`QUIET_MIN_S` left),
@@ -365,11 +371,13 @@ class JournalWriter:
             return
         rows = buf.k
         self._writer.write_batch(buf.batch(self.schema, self._pause))
-        self.rows_written += rows
-        self.batches_written += 1
         self._fh.flush()
-        if time.monotonic() - self._last_sync >= self.FSYNC_PERIOD_S:
+        if self.clock() - self._last_sync >= self.FSYNC_PERIOD_S:
             self._sync()
+        with self._written:
+            self.rows_written += rows
+            self.batches_written += 1
+            self._written.notify_all()
 
     def _take_idle(self) -> list[Any]:
         """No batch came for IDLE_FLUSH_S: everything queued and pending, in order."""
@@ -405,7 +413,7 @@ class JournalWriter:
                     items = [self._queue.get(timeout=self.IDLE_FLUSH_S)]
                     idle = False
                 except queue.Empty:
-                    if time.monotonic() - self._last_append < self.IDLE_FLUSH_S:
+                    if self.clock() - self._last_append < self.IDLE_FLUSH_S:
                         continue  # samples are arriving: their batch is not full yet
                     items, idle = self._take_idle(), True
                 for item in items:
@@ -423,7 +431,7 @@ class JournalWriter:
                     self._add(buf, item)
                 if idle:
                     self._write(buf)
-                    if time.monotonic() - self._last_sync >= self.FSYNC_PERIOD_S:
+                    if self.clock() - self._last_sync >= self.FSYNC_PERIOD_S:
                         self._sync()
             self._write(buf)
             if self._end is not None:
@@ -437,6 +445,16 @@ class JournalWriter:
         finally:
             with contextlib.suppress(OSError):
                 self._fh.close()
+            with self._written:
+                self._done = True
+                self._written.notify_all()
+
+    def wait_written(self, rows: int, timeout_s: float) -> bool:
+        """Block until ``rows`` rows are written (True), the writer has ended, or
+        ``timeout_s`` passed (False unless the rows got there)."""
+        with self._written:
+            self._written.wait_for(lambda: self.rows_written >= rows or self._done, timeout_s)
+            return self.rows_written >= rows
 
 
 

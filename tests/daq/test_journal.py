@@ -143,9 +143,7 @@ def test_partial_batch_reaches_disk_while_idle(tmp_path: Path, monkeypatch) -> N
     w = JournalWriter(j, 6, RATE)
     for s in fake_samples(30):
         w.append(s)
-    deadline = time.monotonic() + 5
-    while w.rows_written < 30 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert w.wait_written(30, 30.0)  # a third of a batch: written because no more came
     assert read_journal(j).table.num_rows == 30  # read while still open: no end marker
     w.close()
     w.close()  # idempotent
@@ -153,21 +151,62 @@ def test_partial_batch_reaches_disk_while_idle(tmp_path: Path, monkeypatch) -> N
         w.append(fake_samples(1)[0])
 
 
-def test_writer_keeps_up_with_1000_cycles_per_second(tmp_path: Path) -> None:
+def test_append_never_waits_for_the_writer(tmp_path: Path, monkeypatch) -> None:
+    """What makes the writer keep up with the SYNC loop, part one: ``append`` hands whole
+    batches over and returns, however far behind the disk is (the figure at 1000 Hz is
+    bench/journal_bench.py's)."""
+    import threading
+
+    entered, release = threading.Event(), threading.Event()
+    real = JournalWriter._write
+
+    def stuck(self, buf) -> None:  # a disk that takes its time with the first batch
+        entered.set()
+        assert release.wait(30.0)
+        real(self, buf)
+
+    monkeypatch.setattr(JournalWriter, "_write", stuck)
     j = tmp_path / "k.journal.arrows"
     samples = fake_samples(1000)
-    backlog = []
     with JournalWriter(j, 6, RATE) as w:
-        t0 = time.perf_counter()
-        for k, s in enumerate(samples):
-            while time.perf_counter() < t0 + k / RATE:
-                pass
+        for s in samples[:100]:
             w.append(s)
-            if k % 100 == 99:
-                backlog.append(k + 1 - w.rows_written)
-    assert read_journal(j).table.num_rows == 1000
-    # never more than half a second of samples waiting for the disk
-    assert max(backlog) < 500, backlog
+        assert entered.wait(30.0)  # the writer holds batch one
+        for s in samples[100:]:
+            w.append(s)  # none of these waits
+        assert w.rows_written == 0
+        assert w._queue.qsize() == 9  # nine whole batches handed over, nothing held back
+        release.set()
+    assert read_journal(j).table.num_rows == 1000 and w.batches_written == 10
+
+
+def test_writer_waits_for_the_loop_within_a_bound_below_a_batch(tmp_path: Path,
+                                                               monkeypatch) -> None:
+    """Part two: while a SYNC loop offers its waits, a batch waits for them at most
+    QUIET_MAX_WAIT_S in all, less than the BATCH_SECONDS the next batch takes to fill, so
+    waiting for the loop never puts the writer behind it."""
+    import daq.journal as jmod
+    from drivers.realtime import realtime_interpreter
+
+    waits: list[tuple[int, float, float]] = []
+
+    class NoWindowEver:
+        def wait(self, min_s: float, max_s: float) -> bool:
+            waits.append((w.batches_written, min_s, max_s))
+            return False
+
+    assert JournalWriter.QUIET_MAX_WAIT_S < JournalWriter.BATCH_SECONDS
+    monkeypatch.setattr(jmod, "quiet_windows", NoWindowEver())
+    with realtime_interpreter(None, False), \
+            JournalWriter(tmp_path / "b.journal.arrows", 6, RATE) as w:
+        for s in fake_samples(300):
+            w.append(s)
+    assert w.rows_written == 300 and {b for b, _, _ in waits} == {0, 1, 2}
+    for batch in range(3):
+        left = [m for b, _, m in waits if b == batch]
+        assert 0 < max(left) <= JournalWriter.QUIET_MAX_WAIT_S  # one budget per batch
+        assert left == sorted(left, reverse=True)  # spent, never renewed within the batch
+    assert all(mn == JournalWriter.QUIET_MIN_S for _, mn, _ in waits)
 
 
 def test_writer_failure_is_reported_and_earlier_batches_kept(tmp_path: Path,
@@ -188,10 +227,10 @@ def test_writer_failure_is_reported_and_earlier_batches_kept(tmp_path: Path,
     w = JournalWriter(j, 6, RATE)
     samples = fake_samples(2000)
     with pytest.raises(RecordingError, match="No space left"):
-        for s in samples:
+        for k, s in enumerate(samples):
             w.append(s)
-            if w.error is None:
-                time.sleep(0.0002)
+            if k % 100 == 99:
+                w.wait_written(k + 1, 30.0)  # its batch written, or the writer ended
     w.close()
     assert isinstance(w.error, OSError)
     assert read_journal(j).table.num_rows == 300  # the three batches written before
@@ -224,29 +263,33 @@ def test_session_time_is_the_master_clock(tmp_path: Path, broken: bool) -> None:
 
 
 def test_fsync_at_least_every_period(tmp_path: Path, monkeypatch) -> None:
+    """On the writer's clock (a test clock here, advanced one period per cycle): fsync with
+    the first batch FSYNC_PERIOD_S or more after the last fsync, and at the end."""
     import daq.journal as jmod
 
+    now = [0.0]
     real = jmod.os.fsync
     times: list[float] = []
 
     def counting(fd: int) -> None:
-        times.append(time.monotonic())
+        times.append(now[0])
         real(fd)
 
     monkeypatch.setattr(jmod.os, "fsync", counting)
-    monkeypatch.setattr(JournalWriter, "FSYNC_PERIOD_S", 0.1)
+    monkeypatch.setattr(JournalWriter, "clock", staticmethod(lambda: now[0]))
+    monkeypatch.setattr(JournalWriter, "FSYNC_PERIOD_S", 0.25)
     j = tmp_path / "s.journal.arrows"
     w = JournalWriter(j, 6, RATE)
     assert len(times) == 2  # the header, then its name (the folder), durable before any sample
-    t0 = time.monotonic()
     for k, s in enumerate(fake_samples(800)):
-        while time.monotonic() < t0 + k / RATE:
-            time.sleep(0.0005)
+        now[0] = (k + 1) / RATE
         w.append(s)
+        if k % 100 == 99:
+            assert w.wait_written(k + 1, 30.0)  # written at this clock reading
+    now[0] = 0.85
     w.close()
-    gaps = np.diff([t0, *times[2:]])
-    assert len(times) >= 6
-    assert gaps.max() < 0.1 + 0.25  # one period plus scheduling slack on a shared box
+    # batches at 0.1 ... 0.8 s: fsync at 0.3 (0.3 after 0), at 0.6, then the end's
+    assert times[2:] == [0.3, 0.6, 0.85]
 
 
 def test_skipped_slots_from_sample_times() -> None:
@@ -291,9 +334,7 @@ def test_writer_wakes_once_per_batch_not_per_cycle(tmp_path: Path, monkeypatch) 
     with JournalWriter(j, 6, RATE) as w:  # 100-row batches
         for s in fake_samples(350):
             w.append(s)
-        deadline = time.monotonic() + 5
-        while w.rows_written < 300 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        assert w.wait_written(300, 30.0)
         assert sizes == [100, 100, 100]  # the last 50 still wait for their batch
     assert sizes == [100, 100, 100, 50]  # close writes them
     np.testing.assert_array_equal(read_journal(j).table.column("cycle").to_numpy(),
@@ -356,44 +397,65 @@ def test_writer_converts_while_the_loop_waits_for_its_next_slot(tmp_path: Path,
     """Where the SYNC loop offers its waits (drivers.realtime.quiet_windows), a full batch
     is not converted before the loop waits; one that finds no wait for QUIET_MAX_WAIT_S
     is converted anyway (a loop with no time to spare does not starve the writer)."""
+    import threading
+
+    import daq.journal as jmod
     from drivers.realtime import quiet_windows, realtime_interpreter
 
-    monkeypatch.setattr(JournalWriter, "QUIET_MAX_WAIT_S", 30.0)
+    monkeypatch.setattr(JournalWriter, "QUIET_MAX_WAIT_S", 600.0)
+    waiting = threading.Event()
+    converted: list[bool] = []  # per column group: was the loop waiting then?
+    real_wait, real_add = quiet_windows.wait, jmod._Buffer.add
 
-    def written_within(w: JournalWriter, rows: int, seconds: float) -> bool:
-        deadline = time.monotonic() + seconds
-        while w.rows_written < rows and time.monotonic() < deadline:
-            time.sleep(0.005)
-        return w.rows_written >= rows
+    def wait(min_s: float, max_s: float) -> bool:
+        waiting.set()
+        return real_wait(min_s, max_s)
 
+    def add(self, items, pause=lambda: None) -> None:
+        real_add(self, items, lambda: (pause(), converted.append(
+            quiet_windows._until - time.perf_counter() > 0)))
+
+    monkeypatch.setattr(quiet_windows, "wait", wait)
+    monkeypatch.setattr(jmod._Buffer, "add", add)
     with realtime_interpreter(None, False), quiet_windows.offers(), \
             JournalWriter(tmp_path / "q.journal.arrows", 6, RATE) as w:
         samples = fake_samples(200)
         for s in samples[:100]:  # one full batch, handed to the writer
             w.append(s)
-        assert not written_within(w, 100, 0.2)  # the loop never waited: nothing converted
-        quiet_windows.open(time.perf_counter() + 30.0)  # the loop waits for its slot
-        assert written_within(w, 100, 10.0)
+        assert waiting.wait(30.0)  # the writer waits for the loop to wait
+        assert w.rows_written == 0 and converted == []  # not a column before that
+        quiet_windows.open(time.perf_counter() + 600.0)  # the loop waits for its slot
+        assert w.wait_written(100, 30.0)
+        assert converted and all(converted)
         quiet_windows.close()
-        monkeypatch.setattr(JournalWriter, "QUIET_MAX_WAIT_S", 0.01)
-        for s in samples[100:]:  # no wait comes: converted all the same
+        monkeypatch.setattr(JournalWriter, "QUIET_MAX_WAIT_S", 0.0)
+        for s in samples[100:]:  # no wait comes, and the batch may wait no longer
             w.append(s)
-        assert written_within(w, 200, 10.0)
+        assert w.wait_written(200, 30.0)  # converted all the same
     assert read_journal(tmp_path / "q.journal.arrows").table.num_rows == 200
 
 
 def test_idle_flushes_racing_hand_overs_keep_every_row_in_order(tmp_path: Path,
                                                                  monkeypatch) -> None:
+    """Pauses of the producer (on the writer's clock) flush partial batches between full
+    ones; every row stays, in order."""
+    now = [0.0]
+    monkeypatch.setattr(JournalWriter, "clock", staticmethod(lambda: now[0]))
     monkeypatch.setattr(JournalWriter, "IDLE_FLUSH_S", 0.001)
     rng = np.random.default_rng(3)
     j = tmp_path / "r.journal.arrows"
     samples = fake_samples(1500, drop_every=7)
+    pauses = 0
     with JournalWriter(j, 6, RATE) as w:
-        for s in samples:
+        for k, s in enumerate(samples):
+            now[0] += 1e-4  # cycles come faster than the idle time
             w.append(s)
             if rng.random() < 0.02:
-                time.sleep(float(rng.uniform(0.0, 0.003)))  # the writer flushes a partial batch
-    assert w.error is None and w.batches_written > 15  # partial batches did happen
+                pauses += 1
+                now[0] += 0.01  # the producer pauses: the writer flushes what is pending
+                assert w.wait_written(k + 1, 30.0)
+    assert w.error is None and pauses > 5
+    assert w.batches_written > 15 + 5  # partial batches did happen
     t = read_journal(j).table
     np.testing.assert_array_equal(t.column("cycle").to_numpy(), np.arange(1500))
     q3 = t.column("q3").to_numpy(zero_copy_only=False)
@@ -453,8 +515,6 @@ def test_end_marker_gives_the_recovered_stop_reason(tmp_path: Path) -> None:
 def test_start_marker_survives_a_kill(tmp_path: Path) -> None:
     """What the recorder learns after the header (the drives' time source) is in the
     journal before the first sample, so a killed run's recovery knows it too."""
-    import time as _time
-
     j = tmp_path / "m.parquet.journal.arrows"
     w = JournalWriter(j, 6, RATE, header={"session": {"joints": [
         {"name": f"joint{i}"} for i in range(1, 7)]}})
@@ -462,9 +522,7 @@ def test_start_marker_survives_a_kill(tmp_path: Path) -> None:
         w.mark_start({"t_source": "drive_latch", "n_cycles_planned": 400})
         for s in fake_samples(150):
             w.append(s)
-        deadline = _time.monotonic() + 5
-        while read_journal(j).table.num_rows < 100 and _time.monotonic() < deadline:
-            _time.sleep(0.01)
+        assert w.wait_written(100, 30.0)
         cut = tmp_path / "cut.parquet.journal.arrows"
         cut.write_bytes(j.read_bytes())  # as a kill -9 mid-run: no end marker
     finally:
