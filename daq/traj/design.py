@@ -60,6 +60,11 @@ DEFAULT_KEEP_OUT = 0.30
 """m; radius of the vertical cylinder about the base z axis the tool point stays out of."""
 SHRINK_STEP = 0.98
 MIN_SHRINK = 0.3
+PULL_BACK = (0.75, 0.5, 0.25, 0.1)
+"""Where the optimiser's last iterate fails the dense check even shrunk, the points
+``x0 + s·(x - x0)`` between it and its (feasible) start are tried: near the start they are
+feasible, and better than it wherever the optimiser's step went downhill, whatever path a
+SciPy version's SLSQP took to its iteration limit."""
 
 
 @dataclass(frozen=True)
@@ -423,13 +428,18 @@ def design_excitation(
             constraints=problem.constraints(),
             options={"maxiter": maxiter, "ftol": 1e-7},
         )
-        # the last SLSQP iterate may be slightly infeasible: shrink it (or fall back to the
-        # start) until the dense check passes, and keep whichever is better
+        # the last SLSQP iterate may be infeasible: shrink it, else pull it back towards its
+        # start (PULL_BACK), until the dense check passes; keep the best, or the start
         candidates = []
         for x in (res.x, x0):
             fixed = problem.make_dense_feasible(x, rate_hz)
             if fixed is not None:
                 candidates.append((problem.objective(fixed[0]), fixed[0], fixed[1]))
+            elif x is res.x:
+                for s in PULL_BACK:
+                    fixed = problem.make_dense_feasible(x0 + s * (res.x - x0), rate_hz)
+                    if fixed is not None:
+                        candidates.append((problem.objective(fixed[0]), fixed[0], fixed[1]))
         if not candidates:
             final_values.append(float("nan"))
             continue

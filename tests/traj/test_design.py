@@ -39,6 +39,32 @@ def test_design_is_deterministic_and_improves(robot, table1: JointLimits, reduce
     assert not np.array_equal(other.trajectory.a, a.a)
 
 
+@pytest.mark.parametrize("seed", [4, 10])
+def test_design_improves_when_the_last_iterate_is_infeasible(  # type: ignore[no-untyped-def]
+        robot, table1: JointLimits, reduce, seed: int, monkeypatch) -> None:
+    """An optimiser whose last iterate lies outside the limits (SLSQP at its iteration
+    limit, on some SciPy/NumPy/BLAS: seeds 4 and 10 with SciPy 1.17) still yields a design
+    better than its start: the points between that iterate and the start are tried. Here
+    the iterate is pushed out for certain: twice SLSQP's step from the start."""
+    import daq.traj.design as design
+
+    real = design.minimize
+    seen: list[np.ndarray] = []
+
+    def overshooting(fun, x0, **kw):  # type: ignore[no-untyped-def]
+        res = real(fun, x0, **kw)
+        res.x = x0 + 2.0 * (res.x - x0)
+        seen.append(res.x)
+        return res
+
+    monkeypatch.setattr(design, "minimize", overshooting)
+    prob = _problem(robot, table1, reduce)
+    res = design_excitation(prob, starts=1, seed=seed, maxiter=15, rate_hz=100.0)
+    assert prob.make_dense_feasible(seen[0], 100.0) is None  # beyond repair by shrinking
+    assert res.final_values[0] < res.start_values[0] - 0.1
+    assert check_trajectory(res.trajectory, table1, margin=0.1, rate_hz=100.0).ok
+
+
 def test_designed_trajectory_is_at_rest_and_within_limits(  # type: ignore[no-untyped-def]
     robot, table1: JointLimits, reduce
 ) -> None:
