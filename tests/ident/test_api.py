@@ -22,7 +22,8 @@ def test_import_ident_stays_light_and_reexports_lazily() -> None:
     code = ("import sys, ident; heavy = [m for m in ('pinocchio', 'pandas', 'matplotlib', "
             "'cvxpy', 'scipy') if m in sys.modules]; assert not heavy, heavy; "
             "assert callable(ident.identify) and ident.DynamicModel.__name__ == 'DynamicModel'; "
-            "assert 'ident.api' in sys.modules")
+            "assert 'ident.api' in sys.modules; "
+            "assert callable(ident.model.load) and 'pinocchio' in sys.modules")  # submodules
     subprocess.run([sys.executable, "-c", code], check=True)
     with pytest.raises(AttributeError):
         _ = ident.no_such_name
