@@ -26,10 +26,12 @@ STOP_REASONS = (
     "bus_error",
     "stop_requested",
     "unsafe_setpoint",
+    "torque_clipped",
     "drive_error",
     "error",
     "interrupted",
     "journal_failed",
+    "recovered",
 )
 
 
@@ -48,6 +50,7 @@ def stop_reason_for(exc: BaseException) -> str:
         (de.BusError, "bus_error"),
         (de.StopRequested, "stop_requested"),
         (de.UnsafeSetpoint, "unsafe_setpoint"),
+        (de.TorqueClipped, "torque_clipped"),
         (de.DriveError, "drive_error"),
         (KeyboardInterrupt, "interrupted"),
         (RecordingError, "journal_failed"),

@@ -36,6 +36,7 @@ import math
 import os
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -136,6 +137,7 @@ class Recording:
         self._last_t = math.inf
         self.n_cycles = 0
         self._samples = 0
+        self._t0_wall: float | None = None  # time.time() at the session's t = 0
         self._last_phase: int | None = None
         self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
         #: one line for the user while stopping (a further Ctrl-C); default: a warning
@@ -312,8 +314,10 @@ class Recording:
                 stack.callback(progress.close)
                 last = len(phases) - 1
                 jw = journal
-                # a loop that sends the SYNC skips slots when late; the bus's sender keeps
-                # them all (each is a row, cycle = SYNC count), late ones are only late
+                # a loop that sends the SYNC skips slots when late, and ``cycle`` (the slot
+                # of the SYNC grid) steps over them; the bus's sender keeps them all (each
+                # is a row), late ones are only late. A cell whose cycles count SYNCs sent
+                # shows a skipped slot in ``t`` alone.
                 slots_skippable = cfg.sync_producer == "loop"
 
                 def on_sample(s: Any) -> None:
@@ -323,12 +327,14 @@ class Recording:
                     sp = int(getattr(s, "setpoint_index", k))
                     phase = int(phases[min(max(sp, 0), last)])
                     jw.append(s, phase)
+                    if self._samples == 0:
+                        self._t0_wall = time.time() - float(s.t)
                     self._samples += 1
                     self._last_phase = phase
-                    if self._last_cycle is not None and k > self._last_cycle + 1:
-                        self._lost += k - self._last_cycle - 1
                     gap = (float(s.t) - self._last_t) * cfg.rate_hz
-                    if gap > 1.5 and slots_skippable:  # the master skipped SYNC slots
+                    if self._last_cycle is not None and k > self._last_cycle + 1:
+                        self._lost += k - self._last_cycle - 1  # lost cycles, skipped slots
+                    elif gap > 1.5 and slots_skippable:  # skipped slots, cycle contiguous
                         self._lost += round(gap) - 1
                     self._last_cycle, self._last_t = k, float(s.t)
                     if not bool(np.all(s.valid)):
@@ -370,9 +376,24 @@ class Recording:
         return res
 
     def _drive_warnings(self) -> list[dict[str, Any]]:
-        """What the cell kept as warnings (EMCY warnings, supervision it lacks), JSON-ready."""
+        """What the cell kept as warnings (EMCY warnings, supervision it lacks), JSON-ready
+        in the contract's shape: ``joint``, ``t`` (s on the session's time base, negative
+        before the first sample, null without one), ``code`` (``"0x…"``, null where the
+        warning is not an EMCY), ``text``; the cell's other fields (``node_id``, ``kind``,
+        ``register_bits`` ...) ride along."""
         kept = getattr(self.cell, "warnings", None) or []
-        return [jsonable(dict(w)) for w in kept]
+        joint_of = {j.node_id: j.name for j in self.plan.request.config.joints}
+        out = []
+        for w in kept:
+            entry = dict(w)
+            wall = entry.pop("time", None)
+            code = entry.get("code")
+            entry["joint"] = joint_of.get(entry.get("node_id"))  # type: ignore[arg-type]
+            entry["t"] = (round(float(wall) - self._t0_wall, 6)
+                          if wall is not None and self._t0_wall is not None else None)
+            entry["code"] = f"0x{int(code):04X}" if isinstance(code, int) else None
+            out.append(jsonable(entry))
+        return out
 
     def _finish(
         self, journal: Any, stop_reason: str, stop_detail: str, error: BaseException | None
@@ -401,8 +422,11 @@ class Recording:
             if producer is not None and int(producer) != 0:  # the SYNC came from the bus
                 timing["sync_producer"] = "bus"
                 timing["held_setpoints"] = int(getattr(self.cell, "held_setpoints", 0))
-            # the real-time settings the cycles ran under (docs/CELL_PC.md section 5)
-            timing["rt_priority"] = int(getattr(self.cell, "RT_PRIORITY", 0))
+            else:
+                timing["sync_producer"] = "master"
+            # the real-time settings the cycles ran under (docs/CELL_PC.md section 5);
+            # null where unset (no SCHED_FIFO priority, no CPU latency request)
+            timing["rt_priority"] = int(getattr(self.cell, "RT_PRIORITY", 0)) or None
             timing["cpu_latency_us"] = getattr(self.cell, "CPU_LATENCY_US", None)
             clock_of = getattr(self.cell, "adapter_clock", None)
             clock = clock_of() if callable(clock_of) else None

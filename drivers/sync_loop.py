@@ -333,11 +333,19 @@ class SyncMaster(EchoLockedLoop):
         hand_out = HandOut(book, self.drives, self._latch_drive, self._latch_clock, on_sample,
                            self._check_handed_out, self.guard.last, progress, n_cycles)
 
+        # the book's cycles are SYNC grid slots (the session's ``cycle``): slot k + lost
+        # carries setpoint k, so a skipped slot leaves a gap in ``cycle`` as ``t`` does
+        setpoint_of: dict[int, int] = {}
+
+        def hand(c: CycleAnswers) -> None:
+            sp = setpoint_of.pop(c.k, c.k)
+            hand_out(c, None if sp == c.k else sp)
+
         def flush(until: float) -> None:
             """Hand out every open cycle, waiting for its answers until ``until``."""
             for c in book.open_cycles():
                 wait_for(c, until)
-                hand_out(c)
+                hand(c)
 
         try:
             if rx is not None:
@@ -357,7 +365,8 @@ class SyncMaster(EchoLockedLoop):
                     skips.append(k)
                     next_t += skipped * period
                 self._stop_if_pending(flush)
-                cycle, late = book.open(k)
+                cycle, late = book.open(k + lost)
+                setpoint_of[k + lost] = k
                 t_sync = time.perf_counter()
                 self._send_sync()
                 t_sent = time.perf_counter()
@@ -371,9 +380,9 @@ class SyncMaster(EchoLockedLoop):
                 # the answers are due after the SYNC left (a send can be held up too)
                 if late is not None:
                     wait_for(late, t_sent + self.LATE_FRACTION * period)
-                    hand_out(late)
+                    hand(late)
                 if wait_for(cycle, t_sent + self.EARLY_FRACTION * period):
-                    hand_out(cycle)
+                    hand(cycle)
                 next_t += period
                 if k + 1 < n_cycles:
                     q_next = self._command(setpoints, k + 1)

@@ -36,8 +36,9 @@ def _recording(cell_dir: Path, out: Path, inject: tuple[str, ...] = (), rest_s: 
 
 
 def _align_truth(frame, truth: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Session rows and truth samples of the same SYNC: cycle k of the run is the
-    simulator's SYNC number k + 1 + shift (the shift found from the joint positions)."""
+    """Session rows and truth samples of the same SYNC: row k of the run (its k-th SYNC
+    sent; ``cycle`` also counts the slots a late master skipped) is the simulator's SYNC
+    number k + 1 + shift (the shift found from the joint positions)."""
     sync = np.asarray(truth["samples"]["sync_index"])
     tq = np.asarray(truth["samples"]["q"])
     ttau = np.asarray(truth["samples"]["tau_true"])
@@ -47,7 +48,7 @@ def _align_truth(frame, truth: dict) -> tuple[np.ndarray, np.ndarray]:
     # every valid row, including the one after an invalid row (a late TPDO of an earlier
     # SYNC must never be taken as this cycle's answer)
     ok = frame["valid"].to_numpy()
-    cycles = frame["cycle"].to_numpy()
+    cycles = np.arange(len(frame))  # every SYNC sent is a row
     best = None
     for shift in range(-2, 3):
         idx = np.array([row_of.get(int(c) + 1 + shift, -1) for c in cycles])
@@ -76,7 +77,7 @@ def test_record_sim_cli_matches_truth(cell_dir: Path, tmp_path: Path, capsys) ->
     assert meta["stop_reason"] == "completed" and meta["simulated"] is True
     assert meta["rate_hz"] == RATE
     # no real-time settings in the fixture's cell: the session says so
-    assert (meta["timing"]["rt_priority"], meta["timing"]["cpu_latency_us"]) == (0, None)
+    assert (meta["timing"]["rt_priority"], meta["timing"]["cpu_latency_us"]) == (None, None)
     # a loaded 2-core test machine may miss a TPDO deadline now and then
     assert meta["invalid_rows"] + meta["lost_cycles"] < 0.05 * len(frame)
     assert set(meta["phases"]) == {"approach", "trajectory", "rest"}
@@ -134,8 +135,9 @@ def test_dropped_tpdos_are_invalid_rows(cell_dir: Path, tmp_path: Path) -> None:
     res = rec.run()
     assert res.ok, res.sentence()
     frame = read_session_checked(out)
-    # SYNC number 120..122 (1-based) are cycles 119..121 of the run
-    hit = frame["cycle"].isin([119, 120, 121]).to_numpy()
+    # SYNC number 120..122 (1-based) are rows 119..121 of the run (every SYNC sent is a
+    # row; their cycle numbers are higher by any slot a loaded machine skipped before)
+    hit = np.isin(np.arange(len(frame)), [119, 120, 121])
     assert hit.sum() == 3
     assert not frame.loc[hit, "valid"].any()
     assert frame.loc[hit, "q2"].isna().all() and frame.loc[hit, "enc2"].isna().all()
@@ -152,7 +154,7 @@ def test_sigint_is_a_controlled_stop(cell_dir: Path, tmp_path: Path) -> None:
     fired = threading.Event()
 
     def on_cycle(s) -> None:
-        if s.cycle == 150 and not fired.is_set():
+        if s.setpoint_index == 150 and not fired.is_set():
             fired.set()
             signal.raise_signal(signal.SIGINT)
 
@@ -169,7 +171,7 @@ def test_crash_in_our_own_code_stops_and_keeps_data(cell_dir: Path, tmp_path: Pa
     rec = _recording(cell_dir, out)
 
     def on_cycle(s) -> None:
-        if s.cycle == 140:
+        if s.setpoint_index == 140:  # the 141st row (cycle counts skipped slots too)
             raise ZeroDivisionError("bug in a sample hook")
 
     rec.on_cycle = on_cycle
@@ -250,7 +252,7 @@ def test_emcy_warning_kept_in_the_session_and_recording_completes(cell_dir: Path
     rec = _recording(cell_dir, out)
 
     def on_cycle(s) -> None:
-        if s.cycle == 50:  # temperature warning: error register without the generic bit
+        if s.setpoint_index == 50:  # temperature warning: error register without the generic bit
             rec.sim.drive(3).send_emcy(0x4210, register=0x08)
 
     rec.on_cycle = on_cycle
@@ -259,7 +261,12 @@ def test_emcy_warning_kept_in_the_session_and_recording_completes(cell_dir: Path
     meta = session_meta(out)
     warnings = [w for w in meta["drive_warnings"] if w["kind"] == "emcy"]
     assert len(warnings) == 1 and warnings[0]["node_id"] == 3
-    assert warnings[0]["code"] == 0x4210 and warnings[0]["register_bits"] == ["temperature"]
+    assert warnings[0]["code"] == "0x4210" and warnings[0]["register_bits"] == ["temperature"]
+    # the contract's fields: the joint, when on the session's time base, the text
+    assert warnings[0]["joint"] == "joint3" and warnings[0]["text"]
+    frame = read_session_checked(out)
+    t50 = float(frame["t"].iloc[50])  # the 51st row: setpoint 50
+    assert t50 <= warnings[0]["t"] <= t50 + 1.0
     assert meta["supervision"]["quick_stop_option"] == 6
 
 
@@ -291,3 +298,30 @@ def test_cpu_latency_request_held_while_recording(cell_dir: Path, tmp_path: Path
     assert code == 2 and not (tmp_path / "refused.parquet").exists()
     err = capsys.readouterr().err
     assert "cannot request a CPU latency of 0 us" in err and "Traceback" not in err
+
+
+def test_a_skipped_sync_slot_leaves_a_gap_in_cycle(cell_dir: Path, tmp_path: Path) -> None:
+    """SESSION_FORMAT: ``cycle`` is the slot of the nominal SYNC grid. A master stalled for
+    2.5 periods before every 100th cycle skips at least one slot there each time: ``cycle``
+    steps over the skipped slots, so ``t`` stays near ``t0 + cycle·period`` to the end
+    (with a contiguous counter it would drift a period or more per stall)."""
+    out = tmp_path / "m.parquet"
+    rec = _recording(cell_dir, out, inject=(f"master_stall:at=100:every=100:ms={2.5e3 / RATE}",))
+    res = rec.run()
+    assert res.ok, res.sentence()
+    frame = read_session_checked(out)
+    meta = session_meta(out)
+    cycle = frame["cycle"].to_numpy()
+    step = np.diff(cycle)
+    assert np.all(step >= 1)
+    # setpoints k = 99, 199, ... (0-based) waited for the stall: the row before each is
+    # followed by a gap of one skipped slot or more
+    stalls = len(range(99, rec.n_cycles, 100))
+    assert stalls >= 4
+    assert int(np.sum(step > 1)) >= stalls and int(np.sum(step - 1)) >= stalls
+    master = frame["t_master"].to_numpy() if "t_master" in frame else frame["t"].to_numpy()
+    drift = (master[-1] - master[0]) * RATE - (cycle[-1] - cycle[0])
+    assert abs(drift) < 1.5, drift  # periods: no stall left the counter behind the clock
+    assert meta["timing"]["skipped_sync_slots"] >= stalls
+    assert meta["timing"]["sync_producer"] == "master"
+    assert meta["lost_cycles"] == int(np.sum(step - 1))  # counted once, not twice

@@ -62,13 +62,16 @@ def test_master_stall_changes_neither_t_nor_the_identified_parameters(
     timing = meta["timing"]
     assert timing["t_source"] == "drive_latch"
     assert timing["skipped_sync_slots"] >= 3 * 9  # every stall skipped ~10 slots
-    assert timing["stamp_jitter_s"]["max"] < 1e-6  # t sits on the drives' SYNC grid
+    frame = pq.read_table(stalled).to_pandas()
+    # the simulated drives' clock counts SYNCs (one period per SYNC received): t sits on
+    # its grid, while cycle, the master's slot, steps over the slots it skipped
+    np.testing.assert_allclose(np.diff(frame["t"]), 1 / RATE, atol=1e-6)
+    assert int(np.sum(np.diff(frame["cycle"]) - 1)) == timing["skipped_sync_slots"]
     assert timing["ambiguous_answers"] == 0 and timing["stale_rows"] == 0
     chain = meta["joints"][0]
     assert chain["torque_source"] == "current" and chain["kt_nm_per_a"] > 0
     assert chain["values_from"]["kt_nm_per_a"] == "config"
     assert {"rated_current_a", "gear_ratio", "efficiency"} <= set(chain["values_from"])
-    frame = pq.read_table(stalled).to_pandas()
     assert np.max(np.diff(frame["t_master"])) > 0.05  # the master really was late
     a = _wls(quiet, tmp_path / "r_quiet", cell_dir)
     b = _wls(stalled, tmp_path / "r_stalled", cell_dir)
@@ -142,7 +145,7 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
     cfg = load_config(cell_dir / "cell.toml", env={}, overrides={"cell.rate_hz": RATE})
     req = RecordRequest(config=cfg, traj="short", out=out, sim=True, rest_s=0.2)
     res = Recording(prepare(req)).run()
-    assert res.stop_reason == "drive_error", res.stop_detail
+    assert res.stop_reason == "torque_clipped", res.stop_detail
     assert "clipping limit" in res.stop_detail and "joint2" in res.stop_detail
     frame = pq.read_table(out).to_pandas()
     assert len(frame) <= DriveCell.MAX_CLIPPED_CYCLES + 5  # refused within the stretch
@@ -150,3 +153,4 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
     assert np.allclose(np.abs(frame["cur2"][frame["clipped"]]), 0.301 * 7.5, atol=0.01)
     meta = json.loads(pq.read_schema(out).metadata[b"dynid"])
     assert meta["timing"]["clipped_rows"] == int(frame["clipped"].sum())
+    assert meta["stop_reason"] == "torque_clipped" and "clipping limit" in meta["stop_detail"]

@@ -20,7 +20,7 @@ def hung_master(cell: Any, setpoints: Callable[[int], Any], n_cycles: int, at_cy
     hang, hung = threading.Event(), threading.Event()
 
     def on_sample(s: Any) -> None:
-        if s.cycle == at_cycle:
+        if s.setpoint_index == at_cycle:
             hung.set()
             hang.wait(hang_s)
 

@@ -112,7 +112,7 @@ def test_bus_state_passive_during_run_stops(channel, fast):
                              {"state": property(lambda self: state["now"])})
 
         def on_sample(s):
-            if s.cycle == 10:
+            if s.setpoint_index == 10:
                 state["now"] = can.BusState.PASSIVE
 
         with pytest.raises(BusErrorPassive, match="adapter bus state PASSIVE"):

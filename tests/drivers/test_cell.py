@@ -161,7 +161,7 @@ def test_run_six_drives_valid_samples(env):
     samples: list[CycleSample] = []
     progress: list[int] = []
     summary = cell.run(wave, 40, samples.append, RATE, progress=lambda k, n: progress.append(k))
-    assert summary.cycles == 40 and [s.cycle for s in samples] == list(range(40))
+    assert summary.cycles == 40 and [s.setpoint_index for s in samples] == list(range(40))
     assert progress[-1] == 40
     # every drive answers every cycle; one late cycle is tolerated on this shared 2-CPU box
     assert summary.invalid_rows == sum(not s.valid for s in samples) <= 1
@@ -243,7 +243,8 @@ def test_answers_processed_after_the_early_wait_still_count_for_their_cycle(env,
         send_sync()
 
     cell._send_sync = stamped_sync
-    summary = cell.run(wave, 20, lambda s: handed.append((s.cycle, time.perf_counter())), RATE)
+    summary = cell.run(wave, 20, lambda s: handed.append((s.setpoint_index, time.perf_counter())),
+                       RATE)
     assert [k for k, _ in handed] == list(range(20))
     assert summary.invalid_rows == 0 and summary.lost_cycles <= 1
     # handed out after the next SYNC, not within the early wait
@@ -270,7 +271,7 @@ def test_a_sync_whose_send_was_held_up_is_not_followed_by_the_next_before_its_an
     cell._send_sync = held_up_sync
     samples: list[CycleSample] = []
     cell.run(wave, 10, samples.append, RATE)
-    assert [s.cycle for s in samples] == list(range(10))
+    assert [s.setpoint_index for s in samples] == list(range(10))
     assert samples[5].valid and samples[6].valid
     sniffer.settle()
     syncs = [i for i, (cob, _) in enumerate(sniffer.frames) if cob == 0x80]
@@ -355,7 +356,7 @@ def test_heartbeat_stop_quick_stops_all(env):
     assert err.node_id == 2
     # every cycle before the loss is handed out; one late cycle is tolerated on this
     # shared 2-CPU box (as in test_run_six_drives_valid_samples)
-    assert len(samples) >= 5 and [s.cycle for s in samples] == list(range(len(samples)))
+    assert len(samples) >= 5 and [s.setpoint_index for s in samples] == list(range(len(samples)))
     assert sum(not s.valid for s in samples) <= 1
     assert_all_quick_stopped(sniffer)
 
@@ -409,7 +410,7 @@ def test_request_stop_from_another_thread(env):
 
     def on_sample(s):
         samples.append(s)
-        if s.cycle == 6:
+        if s.setpoint_index == 6:
             threading.Thread(target=cell.request_stop, args=("operator",)).start()
 
     err, _ = _run_until_error(cell, StopRequested, on_sample=on_sample)
@@ -452,7 +453,7 @@ def test_dropped_tpdo_is_an_invalid_row_not_filled_in(env):
     summary = cell.run(wave, 15, samples.append, RATE)
     assert summary.invalid_rows == sum(not s.valid for s in samples)
     # SYNC 6 and 7 of the simulator are cycles 5 and 6 of the run
-    only_5 = [s.cycle for s in samples
+    only_5 = [s.setpoint_index for s in samples
               if np.isnan(s.q[4]) and np.all(np.isfinite(np.delete(s.q, 4)))]
     assert only_5 == [5, 6]
     last_good = samples[4]
@@ -558,7 +559,7 @@ def test_drive_leaving_operation_enabled_stops_the_cell(env):
     cell.start(RATE)
 
     def on_sample(s):
-        if s.cycle == 3:  # someone switches drive 6 off behind our back (e.g. its own panel)
+        if s.setpoint_index == 3:  # someone switches drive 6 off behind our back (its panel)
             with sim.lock:
                 sim.drive(6).node.set_data(0x6040, 0, b"\x00\x00")  # disable voltage
 
@@ -574,7 +575,7 @@ def test_shutdown_lets_the_quick_stop_ramp_finish_before_disabling(env, option):
     fast_wave = lambda k: 0.5 * (1.0 - np.cos(4.0 * k / RATE)) * np.ones(N)  # noqa: E731
 
     def on_sample(s):
-        if s.cycle == 12:
+        if s.setpoint_index == 12:
             cell.request_stop("test")
 
     _run_until_error(cell, StopRequested, setpoints=fast_wave, on_sample=on_sample)

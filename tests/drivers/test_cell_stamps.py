@@ -67,7 +67,7 @@ def _own_sync_errors(samples: list[CycleSample], sim) -> tuple[np.ndarray, np.nd
     valid = [s for s in samples if s.valid]
     best = None
     for shift in range(-2, 4):  # run cycle k is the simulator's SYNC k + 1 + shift
-        pairs = [(s, row.get(s.cycle + 1 + shift)) for s in valid]
+        pairs = [(s, row.get(s.setpoint_index + 1 + shift)) for s in valid]
         pairs = [(s, i) for s, i in pairs if i is not None and i > 0]
         if len(pairs) < 0.9 * len(valid):
             continue

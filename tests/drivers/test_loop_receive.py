@@ -47,7 +47,7 @@ def run_watched(cell: DriveCell) -> tuple[Seen, list, set[int]]:
 
     def on_sample(s) -> None:
         rows.append(s)
-        if s.cycle >= 2:
+        if s.setpoint_index >= 2:
             during.update(seen.threads)
         seen.threads.clear()
 

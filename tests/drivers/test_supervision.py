@@ -178,7 +178,7 @@ def test_shutdown_with_option_6_takes_the_ramp_time_not_two_seconds(env, caplog)
     speed = {}
 
     def on_sample(s):
-        if s.cycle == 12:
+        if s.setpoint_index == 12:
             speed["v"] = max(abs(d._dq) for d in sim.drives)
             cell.request_stop("test")
 
@@ -200,7 +200,7 @@ def test_emcy_warning_is_kept_and_the_run_goes_on(env):
     cell.start(RATE)
 
     def on_sample(s):
-        if s.cycle == 5:
+        if s.setpoint_index == 5:
             sim.drive(2).send_emcy(0x4210, register=0x08)  # temperature, no generic bit
 
     summary = cell.run(wave, 20, on_sample, RATE)
@@ -216,7 +216,7 @@ def test_short_emcy_frame_is_accepted_and_an_error_stops(env):
     tx = can.Bus(interface="virtual", channel=cell.bus_spec.channel)
 
     def on_sample(s):
-        if s.cycle == 5:  # 3 bytes: code 0x2310, register 0x03 (generic + current)
+        if s.setpoint_index == 5:  # 3 bytes: code 0x2310, register 0x03 (generic + current)
             tx.send(can.Message(arbitration_id=0x83, data=b"\x10\x23\x03", is_extended_id=False))
 
     try:
@@ -283,7 +283,7 @@ def test_option_5_stops_on_the_slow_down_ramp_0x6084(env, tmp_path, caplog):
     speed = {}
 
     def on_sample(s):
-        if s.cycle == 12:
+        if s.setpoint_index == 12:
             speed["v"] = max(abs(d._dq) for d in sim.drives)
             cell.request_stop("test")
 
