@@ -291,7 +291,7 @@ def test_cpu_latency_request_held_while_recording(cell_dir: Path, tmp_path: Path
     assert res.ok, res.sentence()
     assert struct.pack("=i", 0) in writes and dev.read_bytes()[:4] == struct.pack("=i", 0)
     timing = session_meta(out)["timing"]  # the session says what it was recorded under
-    assert (timing["cpu_latency_us"], timing["rt_priority"]) == (0, 0)
+    assert (timing["cpu_latency_us"], timing["rt_priority"]) == (0, None)  # rt_priority unset: null
     monkeypatch.setattr(cpu_latency, "DEVICE", tmp_path / "absent")
     code = main(["record", "--traj", "short", "--config", str(toml), "--sim", "--rate",
                  str(RATE), "--out", str(tmp_path / "refused.parquet"), "--no-progress"])
