@@ -479,7 +479,7 @@ def test_header_is_on_disk_before_the_first_sample(tmp_path: Path) -> None:
         w.close()
 
 
-def test_header_only_journal_recovers_as_an_empty_session(tmp_path: Path) -> None:
+def test_header_only_journal_recovers_as_an_empty_session(tmp_path: Path, capsys) -> None:
     j = tmp_path / "e.parquet.journal.arrows"
     data_dir = tmp_path / "cut"
     data_dir.mkdir()
@@ -492,6 +492,13 @@ def test_header_only_journal_recovers_as_an_empty_session(tmp_path: Path) -> Non
     assert rows == 0 and not cut.exists()
     assert len(pa.parquet.read_table(out)) == 0
     assert session_meta(out)["stop_reason"] == "recovered"
+    # SESSION_FORMAT: a session with no rows is valid, and refused for identification with
+    # the too-few-samples sentence (exit 2)
+    from ident.cli import main as ident_main
+
+    assert ident_main(["run", str(out), "--out", str(tmp_path / "r"), "--methods", "ols",
+                       "--quiet"]) == 2
+    assert "too few to identify" in capsys.readouterr().err
 
 
 def test_end_marker_gives_the_recovered_stop_reason(tmp_path: Path) -> None:
