@@ -342,7 +342,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     from ident.model import load_robot
     from ident.paths import check_folder_writable, check_outputs
     from ident.preprocess import plan_preprocess
-    from ident.result import read_result, settings_of
+    from ident.result import locked_of, read_result, settings_of
     from ident.session_stream import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
@@ -361,7 +361,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     # the method's own friction model (result 'model' field), evaluated like 'ident run' did
     friction, params, vs = extended_parameters(result, args.method, rpath)
     urdf = args.robot or result["robot"].get("urdf")
-    locked = {str(n): float(v) for n, v in result["robot"].get("locked", [])}
+    locked = locked_of(result, rpath)
     for name, value in _locks(args.lock).items():
         if name in locked and abs(locked[name] - value) > 1e-12:
             raise ConfigError(

@@ -81,8 +81,10 @@ class DynamicModel:
         friction, p_ext, vs = extended_parameters(result, method, path)
         if robot is None:
             from ident.model import load_robot
+            from ident.result import locked_of
 
-            robot = load_robot(result["robot"].get("urdf"), joints=result["robot"]["joints"])
+            robot = load_robot(result["robot"].get("urdf"), joints=result["robot"]["joints"],
+                               locked_q=locked_of(result, path))
         if tuple(robot.joint_names) != tuple(result["robot"]["joints"]):
             raise ResultError(f"{path}: the robot's joints {list(robot.joint_names)} are not "
                               f"the result's {result['robot']['joints']}.")
@@ -97,12 +99,13 @@ def load(path: str | os.PathLike[str], method: str | None = None, *,
 
     ``urdf``: the robot description (default: the one the result names).
     """
-    from ident.result import read_result
+    from ident.result import locked_of, read_result
 
     result = read_result(path)
     robot = None
     if urdf is not None:
         from ident.model import load_robot
 
-        robot = load_robot(Path(urdf), joints=result["robot"]["joints"])
+        robot = load_robot(Path(urdf), joints=result["robot"]["joints"],
+                           locked_q=locked_of(result, Path(path)))
     return DynamicModel.from_result(result, method, robot=robot, path=Path(path))

@@ -257,7 +257,9 @@ class FrictionModel:
         """The result's ``model`` object (contract: friction name, coulomb_sign, extra)."""
         rec: dict[str, Any] = {
             "friction": self.name,
-            "coulomb_sign": {"kind": self.sign, "v0": self.v0},
+            "coulomb_sign": ({"kind": "sign"} if self.sign == "sign" else
+                             {"kind": self.sign, "v0": self.v0, "hold_s": HOLD_WINDOW_S}
+                             if self.sign == "threshold" else {"kind": self.sign, "v0": self.v0}),
             "extra": list(self.extra),
             "standstill": (f"|dq| < {self.v0:g} rad/s where the recorded position has "
                            f"held for {HOLD_WINDOW_S:g} s: every Coulomb-family term is 0"

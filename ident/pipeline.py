@@ -207,7 +207,7 @@ def run(
             "urdf": str(robot.urdf_path),
             "urdf_sha256": robot.urdf_sha256,
             "joints": list(robot.joint_names),
-            "locked": [list(x) for x in getattr(robot, "locked", ())],
+            "locked": {str(n): float(v) for n, v in getattr(robot, "locked", ())},
         },
         "session": session_record,
         "preprocessing": {**ident_.preprocessing, "phase": phase,

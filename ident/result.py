@@ -28,6 +28,7 @@ __all__ = [
     "OPTIONAL_PARAMS",
     "PREPROCESSING_KEYS",
     "RESULT_FORMAT",
+    "locked_of",
     "offset_vector",
     "parameter_list",
     "parameter_vector",
@@ -125,6 +126,19 @@ def offset_vector(
                 )
             out[joints.index(entry["joint"])] = float(entry["value"])
     return out
+
+
+def locked_of(result: Mapping[str, Any], path: Path | str = "result.json") -> dict[str, float]:
+    """``robot.locked``: the joints held at a fixed position (rad, or m) during the session
+    and in the model, ``{name: value}`` (RESULT_FORMAT; results written before the
+    contract said so hold ``[[name, value], ...]``, read too)."""
+    raw = result.get("robot", {}).get("locked") or {}
+    try:
+        pairs = raw.items() if isinstance(raw, Mapping) else ((n, v) for n, v in raw)
+        return {str(n): float(v) for n, v in pairs}
+    except (TypeError, ValueError) as exc:
+        raise ResultError(f"{path}: robot.locked is not a map of joint names to positions "
+                          f"({exc}).") from exc
 
 
 def settings_of(result: Mapping[str, Any], path: Path | str = "result.json") -> Any:

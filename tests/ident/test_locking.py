@@ -48,7 +48,13 @@ def test_explicit_lock_is_recorded_and_reused_by_predict(five: Path, tmp_path: P
     assert code == 0, capsys.readouterr().err
     result = json.loads((out / "result.json").read_text())
     assert result["robot"]["joints"] == FIVE
-    assert result["robot"]["locked"] == [["joint6", 0.3]]
+    assert result["robot"]["locked"] == {"joint6": 0.3}  # RESULT_FORMAT: robot.locked
+    # a reader predicting torque locks the same joint at the same value
+    from ident import load_model
+    from ident.result import locked_of
+
+    assert dict(load_model(out / "result.json", "ols").robot.locked) == {"joint6": 0.3}
+    assert locked_of({"robot": {"locked": [["joint6", 0.3]]}}) == {"joint6": 0.3}  # older files
     pred = tmp_path / "p.parquet"
     assert main(["predict", str(out / "result.json"), str(five), "--method", "ols",
                  "--out", str(pred)]) == 0
@@ -75,4 +81,4 @@ def test_python_api_locked_argument(five: Path, tmp_path: Path) -> None:
         run(five, out_dir=tmp_path / "a", methods=("ols",), progress=False, plots=False)
     res = run(five, out_dir=tmp_path / "b", methods=("ols",), progress=False, plots=False,
               locked={"joint6": 0.0})
-    assert res["robot"]["locked"] == [["joint6", 0.0]]
+    assert res["robot"]["locked"] == {"joint6": 0.0}

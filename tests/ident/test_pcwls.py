@@ -88,6 +88,16 @@ def test_pc_wls_recovers_noise_free_parameters(sessions) -> None:
     np.testing.assert_allclose(pc_b, wls_b, rtol=1e-4, atol=1e-5 * np.abs(wls_b).max())
     assert res["methods"]["pc-wls"]["physically_consistent"]
     assert res["methods"]["wls"]["physically_consistent"]  # the truth is consistent
+    # RESULT_FORMAT: a base-only method called consistent writes one consistent full
+    # vector reproducing its base solution as physical_parameters
+    wls = res["methods"]["wls"]
+    robot = load_robot()
+    phys = np.array([e["value"] for e in wls["physical_parameters"]])
+    assert [(e["joint"], e["name"]) for e in wls["physical_parameters"]] == [
+        (e["joint"], e["name"]) for e in wls["parameters"]]
+    np.testing.assert_allclose(compute_base(robot).from_full(phys), wls_b,
+                               rtol=1e-6, atol=1e-6 * np.abs(wls_b).max())
+    assert check_full(robot.joint_names, FrictionModel(), phys) == []
 
 
 def test_pc_wls_on_consistent_truth_is_consistent_and_within_2pct_of_wls(sessions) -> None:

@@ -124,7 +124,7 @@ def test_extra_urdf_joint_not_in_metadata_is_locked(tmp_path: Path) -> None:
     res = run(train, robot_urdf=urdf, out_dir=tmp_path / "out", validations=[("v", val)],
               methods=("ols",), progress=False, plots=False, locked={"gripper": 0.0})
     assert res["robot"]["joints"] == arm
-    assert ["gripper", 0.0] in res["robot"]["locked"]
+    assert res["robot"]["locked"]["gripper"] == 0.0
     rel = np.asarray(res["validation"][0]["rms"]["ols"]) / res["validation"][0]["torque_rms"]
     assert np.all(rel < 0.01), rel
     assert np.all(_truth_error(res, "ols", sim, vtraj, urdf) < 0.01)
@@ -144,7 +144,7 @@ def test_any_urdf_with_a_prismatic_joint_and_a_locked_finger(tmp_path: Path) -> 
     val, vtraj = simdata.write(tmp_path / "val.parquet", sim, 52, duration=20.0)
     res = run(train, robot_urdf=urdf, out_dir=tmp_path / "out", validations=[("v", val)],
               methods=("ols", "wls"), progress=False, plots=False, locked={"finger": 0.0})
-    assert res["robot"]["joints"] == arm and res["robot"]["locked"] == [["finger", 0.0]]
+    assert res["robot"]["joints"] == arm and res["robot"]["locked"] == {"finger": 0.0}
     rel = np.asarray(res["validation"][0]["rms"]["wls"]) / res["validation"][0]["torque_rms"]
     assert np.all(rel < 0.01), rel
     assert np.all(_truth_error(res, "wls", sim, vtraj, urdf) < 0.01)
