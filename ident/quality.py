@@ -128,7 +128,7 @@ def assess(quality: dict[str, Any], time_base: dict[str, Any],
     clipped = int(quality.get("clipped_rows_valid", 0))
     if clipped > CLIPPED_FRACTION * valid:
         out.append(f"{clipped} valid rows are flagged clipped ({100 * clipped / valid:.2f} %; "
-                   f"threshold {100 * CLIPPED_FRACTION:g} %).")
+                   f"threshold {100 * CLIPPED_FRACTION:g} %); they are left out of the fit.")
     runs = quality.get("torque_at_max_longest_run", [])
     for name, run in zip(joints, runs, strict=False):
         if int(run) >= CLIP_RUN:
@@ -159,12 +159,15 @@ class QualityCounts:
         self.used += int(np.count_nonzero(b.valid))  # valid and in the phase asked for
         self.invalid += (int(np.count_nonzero(~extra["valid"].astype(bool)))
                          if "valid" in extra else 0)
+        # "_valid": of the rows the file calls valid (clipped ones are then left out of
+        # the fit, so b.valid no longer holds them)
+        valid = extra["valid"].astype(bool) if "valid" in extra else np.ones(b.t.shape[0], bool)
         for name in ("stale", "clipped"):
             if name in extra:
                 flag = extra[name].astype(bool)
                 setattr(self, name, getattr(self, name) + int(flag.sum()))
                 setattr(self, f"{name}_valid", getattr(self, f"{name}_valid")
-                        + int((flag & b.valid).sum()))
+                        + int((flag & valid).sum()))
 
     def torque(self, tau: np.ndarray) -> None:
         if tau.shape[0] == 0:

@@ -55,6 +55,8 @@ class _Layout:
     dq: tuple[str, ...] | None
     has_valid: bool
     phase: str | None
+    #: the file has the optional ``clipped`` column: its true rows are not fitted
+    has_clipped: bool = False
 
 
 @dataclass(frozen=True)
@@ -136,6 +138,9 @@ def _row_groups(
             if vcol.null_count:
                 raise SessionError(f"{p}: column valid has null entries.")
             valid[:] = vcol.to_numpy(zero_copy_only=False).astype(bool)
+        if lay.has_clipped:  # a torque at its clipping limit is a bound, not a measurement
+            ccol = read(rg, "clipped").fill_null(False)
+            valid &= ~ccol.to_numpy(zero_copy_only=False).astype(bool)
         in_phase = np.ones(size, dtype=bool)
         if lay.phase is not None:
             in_phase[:] = _equals(read(rg, "phase"), lay.phase)
@@ -228,6 +233,7 @@ def _layout(
         dq=tuple(f"dq{si + 1}" for si in order) if has_dq else None,
         has_valid=has_valid,
         phase=phase,
+        has_clipped="clipped" in columns,
     )
 
 

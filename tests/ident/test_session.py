@@ -65,6 +65,21 @@ def test_invalid_rows_may_hold_nan(tmp_path: Path, good) -> None:
     assert any("not valid" in n for n in s.notes)
 
 
+def test_clipped_rows_are_not_fitted(tmp_path: Path, good) -> None:
+    """SESSION_FORMAT ``clipped``: the torque of such a row is a bound, not a measurement;
+    readers exclude the row from fitting (as a row that is not valid)."""
+    from ident.session_stream import open_session
+
+    frame, meta = good
+    frame = frame.assign(clipped=np.zeros(len(frame), dtype=bool))
+    frame.loc[20:24, "clipped"] = True
+    path = tmp_path / "c.parquet"
+    write_session(path, frame, meta)
+    s = read_session(path, load_robot())
+    assert s.valid_samples == len(frame) - 5 and not s.valid[20:25].any()
+    assert open_session(path, load_robot()).valid_samples == len(frame) - 5
+
+
 def test_missing_metadata_maps_model_order_and_says_so(tmp_path: Path, good) -> None:
     frame, _ = good
     path = simdata.write_raw(tmp_path / "nometa.parquet", frame, None)
