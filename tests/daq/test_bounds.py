@@ -4,7 +4,6 @@ opens; trajectory files' nesting and sizes are bounded."""
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import pytest
@@ -37,12 +36,15 @@ def _private_locks(tmp_path: Path, monkeypatch) -> None:
 def test_record_numbers_refused_in_planning(cell_dir: Path, tmp_path: Path, capsys,
                                             flags: list[str], words: str) -> None:
     out = tmp_path / "x.parquet"
-    t0 = time.monotonic()
+    import resource
+
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
                  "--out", str(out), "--sim", "--no-progress", *flags])
     assert code == 2
     assert words in _one_line(capsys.readouterr().err)
-    assert time.monotonic() - t0 < 10  # planning, no allocation of TiBs, no hang
+    # refused while planning: no allocation for the absurd length (peak RSS, KiB)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 512 * 1024
     assert not out.exists() and not journal_path(out).exists()
 
 

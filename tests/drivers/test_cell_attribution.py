@@ -73,7 +73,7 @@ def test_wait_wakes_when_the_last_answer_arrives() -> None:
     t = threading.Thread(target=answer)
     t0 = time.perf_counter()
     t.start()
-    assert book.wait(c, 5.0) and time.perf_counter() - t0 < 2.0
+    assert book.wait(c, 60.0) and time.perf_counter() - t0 < 30.0  # woken, not timed out
     t.join()
     c2, _ = book.open(1)
     assert not book.wait(c2, 0.01)

@@ -49,8 +49,13 @@ def test_silent_node_reported_once(setup):
 
 
 def test_beats_keep_it_quiet_and_thread_fires(setup):
+    """Node 1 beats every 20 ms, node 2 never: the watchdog's own thread reports node 2
+    (waited for as an event) and never node 1 (a timeout of 50 beat periods: a loaded
+    machine would have to stall the beating thread for a whole second)."""
     nodes, faults, dog = setup
-    dog.timeout_s = 0.1
+    dog.timeout_s = 1.0
+    fired = threading.Event()
+    dog._on_fault = lambda e: (faults.append(e), fired.set())
     dog.arm()
     stop = threading.Event()
 
@@ -61,13 +66,12 @@ def test_beats_keep_it_quiet_and_thread_fires(setup):
     t = threading.Thread(target=beat_node_1)
     t.start()
     try:
-        deadline = threading.Event()
-        deadline.wait(0.35)
+        assert fired.wait(30.0)
     finally:
         stop.set()
         t.join()
     assert [f.node_id for f in faults] == [2]
-    assert isinstance(faults[0], HeartbeatLost) and faults[0].timeout_s == 0.1
+    assert isinstance(faults[0], HeartbeatLost) and faults[0].timeout_s == 1.0
 
 
 def test_leaving_operational_is_a_fault(setup):

@@ -69,7 +69,7 @@ def test_frames_reach_the_listeners_in_the_loop_thread_during_the_run(channel):
         notifier = cell.network.notifier  # type: ignore[union-attr]
         assert notifier is not None and seen in notifier.listeners and not seen.stopped
         seen.threads.clear()
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 30.0
         while not seen.threads and time.monotonic() < deadline:
             time.sleep(0.02)  # heartbeats keep coming
         assert seen.threads and loop_thread not in seen.threads
@@ -131,8 +131,8 @@ def test_wake_from_another_thread_ends_a_wait_early(channel):
         with LoopReceiver(net, wake) as rx:
             threading.Timer(0.05, wake.set).start()
             t0 = time.perf_counter()
-            assert rx.wait(t0 + 5.0, lambda: False) is False
-            assert time.perf_counter() - t0 < 1.0
+            assert rx.wait(t0 + 60.0, lambda: False) is False
+            assert time.perf_counter() - t0 < 30.0  # woken, not at its deadline
         assert net.notifier is not None  # resumed on exit
     finally:
         if net.notifier is not None:

@@ -77,8 +77,8 @@ def test_quiet_windows_wait_only_for_a_loop_that_offers_them():
 
     q = QuietWindows()
     t0 = time.perf_counter()
-    assert not q.wait(0.0, 5.0)  # no loop offers its waits: at once
-    assert time.perf_counter() - t0 < 1.0
+    assert not q.wait(0.0, 60.0)  # no loop offers its waits: at once, not after max_s
+    assert time.perf_counter() - t0 < 30.0
     with q.offers():
         assert not q.wait(0.0, 0.02)  # offered, none open: after max_s
         q.open(time.perf_counter() + 0.0001)

@@ -78,7 +78,7 @@ def test_frames_reach_fake_adapter_and_back():
     assert adapter.commands[-1] == "C"
 
 
-def test_socket_url_turns_nagle_off_and_skips_the_serial_wait(caplog):
+def test_socket_url_turns_nagle_off_and_skips_the_serial_wait(caplog, monkeypatch):
     """The two socket:// habits dynid adds to python-can's slcan: found through public ways
     (the bus's serialPortOrig, pyserial's fileno()); a warning here means they moved."""
     import logging
@@ -87,11 +87,16 @@ def test_socket_url_turns_nagle_off_and_skips_the_serial_wait(caplog):
 
     adapter = FakeAdapter()
     adapter.start()
-    t0 = time.monotonic()
+    import can.interfaces.slcan as pycan_slcan
+
+    slept: list[float] = []
+    real_sleep = time.sleep
+    monkeypatch.setattr(pycan_slcan.time, "sleep", lambda s: (slept.append(s), real_sleep(s)))
     with caplog.at_level(logging.WARNING, logger="drivers.interfaces.slcan"):
         bus = open_bus(BusSpec("slcan", f"socket://127.0.0.1:{adapter.port}"))
+    monkeypatch.undo()
     try:
-        assert time.monotonic() - t0 < 1.0  # python-can's default waits 2 s after opening
+        assert max(slept, default=0.0) < 1.0  # python-can's default sleeps 2 s after opening
         assert not caplog.records, [r.getMessage() for r in caplog.records]
         with socket.socket(fileno=os.dup(bus.serialPortOrig.fileno())) as sock:
             assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0

@@ -498,9 +498,13 @@ def test_thread_based_sender_is_held_to_a_minimum_gap_instead_of_a_burst():
     pace(msg)  # a burst: the second frame right after the first
     t1 = time.perf_counter()
     assert t1 - t0 >= 0.05
+    sender = PeriodicSync()
+    patient = sender._pacer(60.0)  # a minute between frames, unless released
+    patient(msg)
     sender._release.set()  # what stop() does
-    pace(msg)
-    assert time.perf_counter() - t1 < 0.04
+    t2 = time.perf_counter()
+    patient(msg)
+    assert time.perf_counter() - t2 < 30.0  # at once, not after the minute
 
 
 def test_periodic_sync_on_the_virtual_bus_is_paced(channel):

@@ -83,11 +83,10 @@ def test_heartbeat_stop_silences_the_drive(bus, master) -> None:
     with cell:
         master.log.wait_count(0x701, 5)
         master.sync(3, wait_ids=PACE)
-        n1 = len(master.log.of(0x701))
-        t0 = time.monotonic()
-        master.log.wait(lambda: time.monotonic() - t0 > 0.12, 0.12)
+        n1, n2 = len(master.log.of(0x701)), len(master.log.of(0x702))
+        # five more heartbeats of drive 2 (10 ms each): drive 1, as fast, sent none of its own
+        assert len(master.log.wait_count(0x702, n2 + 5, timeout=30.0)) >= n2 + 5  # 2 alive
         assert len(master.log.of(0x701)) <= n1 + 1  # at most one already on its way
-        assert len(master.log.wait_count(0x702, len(master.log.of(0x702)) + 5)) > 5  # 2 alive
         assert cell.faults.fired and cell.drive(1).heartbeat.suspended
 
 
@@ -104,8 +103,7 @@ def test_emcy_fault_sends_the_code(bus, master) -> None:
 def test_drop_tpdo_skips_k_cycles(bus, master) -> None:
     cell, _ = _cell(bus, master, "drop_tpdo:node=1:at=3:cycles=4")
     with cell:
-        master.sync(10, wait_ids=PACE)
-        master.log.wait(lambda: False, 0.05)
+        master.sync(10, wait_ids=PACE)  # one thread answers both, 0x181 before 0x182
         assert len(master.log.of(0x182)) == 10
         assert len(master.log.of(0x181)) == 6
 
@@ -126,12 +124,31 @@ def test_sdo_late_answers_after_the_delay(bus, master) -> None:
     cell, nodes = _cell(bus, master, "sdo_late:node=1:at=1:delay_ms=400")
     with cell:
         master.sync(1, wait_ids=PACE)
-        t0 = time.monotonic()
         nodes[1].sdo[0x1000].raw  # noqa: B018  (drive 2: prompt)
-        assert time.monotonic() - t0 < 0.3
         t0 = time.monotonic()
         assert nodes[0].sdo[0x1000].raw == 0x00020192
-        assert time.monotonic() - t0 >= 0.4
+        assert time.monotonic() - t0 >= 0.4  # drive 1 answers no sooner than its delay
+        # drive 2 stays prompt: its answer comes while drive 1's is still held back (a
+        # second listener on the channel sees drive 1's request go out first)
+        import threading
+
+        import can
+
+        spy = can.Bus(interface="virtual", channel=bus.channel)
+        try:
+            late = threading.Thread(target=lambda: nodes[0].sdo[0x1000].raw)
+            n581 = len(master.log.of(0x581))
+            late.start()
+            msg = spy.recv(30.0)
+            while msg is not None and msg.arbitration_id != 0x601:
+                msg = spy.recv(30.0)
+            assert msg is not None, "drive 1's request never went out"
+            nodes[1].sdo[0x1000].raw  # noqa: B018
+            held = len(master.log.of(0x581)) == n581
+            late.join(30.0)
+        finally:
+            spy.shutdown()
+        assert held, "drive 2's answer waited for drive 1's late one"
 
 
 def test_following_error_sets_bit_13_once_beyond_the_window(bus, master) -> None:
