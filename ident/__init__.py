@@ -3,9 +3,8 @@
 Kept import-light on purpose: ``ident.errors`` is the root of the project's
 exception tree and is imported by ``drivers`` and ``daq`` too, so importing
 this package must not pull in pinocchio, pandas or matplotlib. The public API is
-re-exported lazily (module ``__getattr__``, PEP 562): ``ident.identify`` imports the
-numerics on first use only, and so does a submodule named as an attribute
-(``ident.model.load(...)`` after a bare ``import ident``).
+re-exported lazily (module ``__getattr__``): ``ident.identify`` imports the
+numerics on first use only.
 
     import ident
     robot = ident.load_robot("robot.urdf")
@@ -16,40 +15,26 @@ numerics on first use only, and so does a submodule named as an attribute
 
 from __future__ import annotations
 
-from importlib import import_module
-from importlib.util import find_spec
-from typing import Any
+from ident.kit.lazy import lazy_exports
 
 #: The one version of the dynid distribution (pyproject.toml reads it from here).
 __version__ = "0.1.0"
 
-#: public name -> module that defines it
+#: public name -> module that defines it ("module:attr" where the name differs)
 _LAZY = {
     "identify": "ident.api",
     "Identification": "ident.api",
-    "DynamicModel": "ident.dynmodel",
-    "load_model": "ident.dynmodel",
-    "FrictionModel": "ident.friction",
-    "RobotModel": "ident.model",
-    "load_robot": "ident.model",
+    "DynamicModel": "ident.model.dynamic",
+    "load_model": "ident.model.dynamic:load",
+    "FrictionModel": "ident.model.friction",
+    "RobotModel": "ident.model.robot",
+    "load_robot": "ident.model.robot",
     "PreprocessSettings": "ident.config",
     "GASettings": "ident.estimators",
+    "model": "ident.model",
+    "session": "ident.session",
 }
 
 __all__ = ["__version__", *_LAZY]
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        if not name.startswith("_") and find_spec(f"{__name__}.{name}") is not None:
-            return import_module(f"{__name__}.{name}")  # a submodule, bound here on import
-        raise AttributeError(f"module 'ident' has no attribute {name!r}")
-    attr = "load" if name == "load_model" else name
-    value = getattr(import_module(module), attr)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)

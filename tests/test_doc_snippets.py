@@ -56,7 +56,7 @@ def test_the_docs_have_snippets_and_few_are_only_illustrative() -> None:
 def session_folder(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, np.ndarray]]:
     """A folder with ``result.json`` (wls, pc-wls) of a synthetic session, and its arrays."""
     from ident.pipeline import run
-    from ident.session import write_session
+    from ident.session.files import write_session
     from tests.ident import simdata
 
     folder = tmp_path_factory.mktemp("snippets")

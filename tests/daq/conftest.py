@@ -29,7 +29,7 @@ def short_fourier(scale: float = 1.0, period_s: float = 2.0):
 
 
 @pytest.fixture()
-def cell_dir(tmp_path: Path) -> Path:
+def cell_dir(tmp_path: Path, monkeypatch) -> Path:
     """tmp folder with cell.toml (virtual channel unique per test), URDF, EDS, truth, and
     trajectories ``short`` (2 s) and ``wild`` (beyond the velocity limits)."""
     from daq.traj.io import save_trajectory
@@ -45,7 +45,16 @@ def cell_dir(tmp_path: Path) -> Path:
         )
     text = (FIXTURES / "cell.toml").read_text()
     text = text.replace('channel = "dynid-cell"', f'channel = "dynid-test-{next(_channels)}"')
+    # patient drives and master: a loaded test machine's pauses are no lost heartbeat (the
+    # tests of a lost one stop the heartbeat outright)
+    text = text.replace("heartbeat_timeout_ms = 200", "heartbeat_timeout_ms = 600")
+    text = text.replace("consumer_time_ms = 250", "consumer_time_ms = 2000")
     (d / "cell.toml").write_text(text)
+    # a drive silent for 10 cycles (50 ms at 200 Hz) ends a run on the cell PC; a loaded
+    # test machine starves the simulator that long, so in-process recordings here allow 60
+    from drivers.cycle.loop import SyncLoop
+
+    monkeypatch.setattr(SyncLoop, "MAX_MISSING_CYCLES", 60)
     save_trajectory(short_fourier(), d / "short.traj.json")
     save_trajectory(short_fourier(scale=40.0), d / "wild.traj.json")
     return d

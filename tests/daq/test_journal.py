@@ -186,7 +186,7 @@ def test_writer_waits_for_the_loop_within_a_bound_below_a_batch(tmp_path: Path,
     QUIET_MAX_WAIT_S in all, less than the BATCH_SECONDS the next batch takes to fill, so
     waiting for the loop never puts the writer behind it."""
     import daq.journal as jmod
-    from drivers.realtime import realtime_interpreter
+    from drivers.realtime.interpreter import realtime_interpreter
 
     waits: list[tuple[int, float, float]] = []
 
@@ -364,7 +364,7 @@ def test_writer_lets_go_of_the_interpreter_lock_between_column_groups(tmp_path: 
     monkeypatch.setattr(jmod._Buffer, "add", add)
     monkeypatch.setattr(jmod._Buffer, "batch", batch)
     monkeypatch.setattr(jmod.time, "sleep", lambda s: (slept.append(s), real_sleep(s)))
-    from drivers.realtime import realtime_interpreter
+    from drivers.realtime.interpreter import realtime_interpreter
 
     with realtime_interpreter(None, False), \
             JournalWriter(tmp_path / "y.journal.arrows", 6, RATE) as w:  # a run's batches
@@ -394,13 +394,14 @@ def test_writer_lets_go_of_the_interpreter_lock_between_column_groups(tmp_path: 
 
 def test_writer_converts_while_the_loop_waits_for_its_next_slot(tmp_path: Path,
                                                                 monkeypatch) -> None:
-    """Where the SYNC loop offers its waits (drivers.realtime.quiet_windows), a full batch
+    """Where the SYNC loop offers its waits (drivers.realtime.interpreter.quiet_windows), a full
+    batch
     is not converted before the loop waits; one that finds no wait for QUIET_MAX_WAIT_S
     is converted anyway (a loop with no time to spare does not starve the writer)."""
     import threading
 
     import daq.journal as jmod
-    from drivers.realtime import quiet_windows, realtime_interpreter
+    from drivers.realtime.interpreter import quiet_windows, realtime_interpreter
 
     monkeypatch.setattr(JournalWriter, "QUIET_MAX_WAIT_S", 600.0)
     waiting = threading.Event()

@@ -5,7 +5,7 @@ import threading
 
 import can
 
-from drivers.interfaces import open_bus
+from drivers.bus import open_bus
 from drivers.spec import BusSpec
 
 
@@ -92,7 +92,7 @@ def test_socket_url_turns_nagle_off_and_skips_the_serial_wait(caplog, monkeypatc
     slept: list[float] = []
     real_sleep = time.sleep
     monkeypatch.setattr(pycan_slcan.time, "sleep", lambda s: (slept.append(s), real_sleep(s)))
-    with caplog.at_level(logging.WARNING, logger="drivers.interfaces.slcan"):
+    with caplog.at_level(logging.WARNING, logger="drivers.bus.slcan"):
         bus = open_bus(BusSpec("slcan", f"socket://127.0.0.1:{adapter.port}"))
     monkeypatch.undo()
     try:
