@@ -216,22 +216,36 @@ def skipped_slots(t: np.ndarray, rate_hz: float) -> int:
     return int(np.sum(np.round(gaps[late]) - 1))
 
 
+def skipped_sync_slots(frame: pd.DataFrame, rate_hz: float) -> int:
+    """SYNC slots the master skipped: the gaps in ``cycle``, the slot of the SYNC grid
+    (SESSION_FORMAT; the master's SYNC loop never loses a row, so every gap is a skipped
+    slot); a journal whose ``cycle`` counts SYNCs sent (no gap) falls back to the
+    master's clock, :func:`skipped_slots`."""
+    if len(frame) < 2:
+        return 0
+    gaps = int(np.sum(np.diff(frame["cycle"].to_numpy()) - 1))
+    if gaps > 0:
+        return gaps
+    master = frame["t_master"].to_numpy(dtype=float) if "t_master" in frame else frame["t"]
+    return skipped_slots(np.asarray(master, dtype=float), rate_hz)
+
+
 def timing_block(frame: pd.DataFrame, rate_hz: float) -> dict[str, Any]:
     """SESSION_FORMAT's ``timing`` object for a session frame (:func:`frame_from_table`).
 
     ``stamp_jitter_s``: p50 / p99 / max of ``|t - k * period|`` with ``k`` the cycle
-    counter from the first row; ``skipped_sync_slots`` from the master's clock.
+    counter from the first row; ``skipped_sync_slots`` from the gaps in ``cycle``
+    (:func:`skipped_sync_slots`).
     """
     period = 1.0 / float(rate_hz)
     t = frame["t"].to_numpy(dtype=float)
     cyc = frame["cycle"].to_numpy()
     k = (cyc - cyc[0]).astype(float) if len(cyc) else np.zeros(0)  # (an empty session)
     dev = np.abs(t - k * period) if len(t) else np.zeros(1)
-    master = frame["t_master"].to_numpy(dtype=float) if "t_master" in frame else t
     return {
         "t_source": frame.attrs.get("t_source", "master_clock"),
         "period_s": period,
-        "skipped_sync_slots": skipped_slots(master, rate_hz),
+        "skipped_sync_slots": skipped_sync_slots(frame, rate_hz),
         "stamp_jitter_s": {"p50": float(np.percentile(dev, 50)),
                            "p99": float(np.percentile(dev, 99)), "max": float(dev.max())},
         "stale_rows": int(frame["stale"].sum()) if "stale" in frame else 0,
@@ -355,7 +369,7 @@ def session_from_journal(
             if rows else 0,
             "invalid_rows": int((~frame["valid"]).sum()),
             "invalid_reasons": invalid_reasons(frame),
-            "skipped_sync_slots": skipped_slots(frame["t_master"].to_numpy(), rate),
+            "skipped_sync_slots": skipped_sync_slots(frame, rate),
         }
     )
     timing = timing_block(frame, rate)
