@@ -42,6 +42,8 @@ def _load_config(args: argparse.Namespace) -> Any:
 def _cmd_record(args: argparse.Namespace) -> int:
     from daq.recorder import RecordRequest, record
 
+    if not args.sim and (args.sim_seed != 0 or args.sim_start != "rest"):
+        raise clikit.UsageError("--sim-seed and --sim-start need --sim.")
     cfg = _load_config(args)
     req = RecordRequest(
         config=cfg,
@@ -54,6 +56,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
         force=args.force,
         rest_s=args.rest,
         progress=not (args.no_progress or args.quiet),
+        sim_seed=args.sim_seed,
+        sim_at_start=args.sim_start == "trajectory",
     )
     def notify(line: str) -> None:
         print(f"daq record: {line}", file=sys.stderr, flush=True)
@@ -141,6 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="trajectory name (in the config's folder) or file")
     cell_flags(r)
     r.add_argument("--sim", action="store_true", help="record from an in-process simulated cell")
+    r.add_argument("--sim-seed", type=int, default=0, metavar="N",
+                   help="seed of the simulated cell's measurement noise (0)")
+    r.add_argument("--sim-start", choices=("rest", "trajectory"), default="rest",
+                   help="where the simulated robot starts: its rest pose (default; a slow "
+                   "approach follows) or the trajectory's start pose")
     r.add_argument("--periods", type=int, default=1, metavar="N",
                    help="repeat the trajectory N times (1)")
     r.add_argument("--candump", metavar="FILE",

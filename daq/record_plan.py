@@ -60,7 +60,11 @@ class RecordRequest:
     progress: bool = False
     #: SimCell's initial pose (rad); ``None``: the simulator's default
     sim_q0: tuple[float, ...] | None = None
+    #: seed of the simulated cell's measurement noise (``daq record --sim-seed``)
     sim_seed: int = 0
+    #: the simulated robot starts at the trajectory's start pose (``--sim-start trajectory``):
+    #: the approach is then the minimal one, not a slow move from the rest pose
+    sim_at_start: bool = False
 
 
 @dataclass(frozen=True)

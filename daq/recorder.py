@@ -168,6 +168,8 @@ class Recording:
         req = self.plan.request
         if req.sim_q0 is not None:
             q0 = np.asarray(req.sim_q0, float)
+        elif req.sim_at_start:
+            q0 = np.asarray(self.plan.trajectory.start_pose, float)
         else:
             q0 = sim_rest_pose(self.plan.limits.with_margin(req.config.margin))
         sim = make_sim_cell(req.config, bus, inject=req.inject, q0=q0, seed=req.sim_seed)

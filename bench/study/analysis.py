@@ -1,0 +1,185 @@
+"""Identification and validation of one set of recordings (training + three validations).
+
+What ``ident run --phase trajectory`` does with the project's default friction model
+(``ident.cli.DEFAULT_FRICTION``), taken apart so the regressor is built once and every
+estimator and every GA seed reuse the same normal-equation factors: OLS, WLS, pc-wls, and
+WLS-GA / pc-wls-GA once per GA seed. Validation RMS per method, joint and validation set,
+the true base parameters from the simulator's truth file, each method's run time.
+
+Method keys: ``ols``, ``wls``, ``pc-wls``, and ``wls-ga#k`` / ``pc-wls-ga#k`` for GA seed
+``k``; :func:`family` maps a key to its method.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["GA_METHODS", "LSQ_METHODS", "PAPER_GA", "SetResult", "analyse_set", "family",
+           "truth_full"]
+
+#: Methods without a random seed, in report order.
+LSQ_METHODS = ("ols", "wls", "pc-wls")
+#: Methods run once per GA seed.
+GA_METHODS = ("wls-ga", "pc-wls-ga")
+#: The paper's GA settings (§4.3): population 60, 17-bit genes, crossover 0.6,
+#: mutation 0.02, 120 generations (the rest: ``ident.estimators.GASettings`` defaults).
+PAPER_GA = {"population": 60, "gene_bits": 17, "crossover": 0.6, "mutation": 0.02,
+            "generations": 120}
+
+
+def family(key: str) -> str:
+    """``wls-ga#3`` -> ``wls-ga``."""
+    return key.split("#", 1)[0]
+
+
+@dataclass
+class SetResult:
+    """Everything one set gave. Arrays per method key; joints last.
+
+    Attributes:
+        base_names: names of the base parameters (r,).
+        truth: true base parameters (r,) from the training session's truth file.
+        base: per key, the estimate (r,); ``wls_std``: WLS's own std (r,).
+        train_rms: per key (n,) N·m; ``val_rms``: per validation label, per key (n,).
+        seconds: per key, the estimator's wall time (s).
+        ga_fitness: per GA key, ``(seed fitness, final best fitness)`` (Equation 7).
+        cond: condition number of the stacked base regressor of the training session.
+        lost_cycles: per label, SYNC cycles the recording lost (from ``daq record --json``).
+        plot: per validation label, ``t``, ``q`` (trajectory rows), measured and predicted
+            torque (thinned), for the figures.
+    """
+
+    base_names: list[str]
+    truth: np.ndarray
+    base: dict[str, np.ndarray]
+    wls_std: np.ndarray
+    train_rms: dict[str, np.ndarray]
+    val_rms: dict[str, dict[str, np.ndarray]]
+    seconds: dict[str, float]
+    ga_fitness: dict[str, tuple[float, float]]
+    cond: float
+    samples: int
+    lost_cycles: dict[str, int] = field(default_factory=dict)
+    plot: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def truth_full(truth_file: Path, joint_names: Sequence[str]) -> np.ndarray:
+    """(13n,) true parameters in the result-contract order from ``<session>.truth.json``."""
+    from ident.params import PARAM_NAMES
+
+    data = json.loads(Path(truth_file).read_text())
+    joints = data["joints"]
+    return np.array([float(joints[j][p]) for j in joint_names for p in PARAM_NAMES])
+
+
+def _lsq(design: Any, plan: Any, chunk: int) -> Any:
+    from ident.lsq import LSQBuilder
+
+    builder = LSQBuilder(design.n, design.width)
+    for block in plan.chunks():
+        for rows, yb in design.blocks(block, chunk=chunk):
+            builder.add(yb, block.tau[rows])
+    return builder.build()
+
+
+def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
+    t0 = time.perf_counter()
+    est = fn()
+    return est, time.perf_counter() - t0
+
+
+def _trajectory_q(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    import pandas as pd
+
+    df = pd.read_parquet(path)
+    df = df[df["phase"] == "trajectory"]
+    qcols = [c for c in df.columns if c.startswith("q") and c[1:].isdigit()]
+    return df["t"].to_numpy() - float(df["t"].iloc[0]), df[qcols].to_numpy()
+
+
+def analyse_set(
+    sessions: dict[str, Path],
+    *,
+    ga_seeds: Sequence[int],
+    ga: dict[str, Any] | None = None,
+    methods: Sequence[str] = LSQ_METHODS + GA_METHODS,
+    lost_cycles: dict[str, int] | None = None,
+    keep_plot: bool = False,
+    chunk: int = 2000,
+) -> SetResult:
+    """Identify from ``sessions["train"]``, validate on the other labels' sessions."""
+    from ident.api import friction_settings
+    from ident.base import compute_base
+    from ident.cli import DEFAULT_FRICTION
+    from ident.config import PreprocessSettings
+    from ident.design import Design
+    from ident.estimators import GASettings, ols, wls, wls_ga
+    from ident.estimators.pcga import pc_wls_ga
+    from ident.estimators.pcwls import pc_wls
+    from ident.friction import parse_friction
+    from ident.preprocess import plan_preprocess
+    from ident.session import robot_for_session
+    from ident.session_stream import open_session
+    from ident.validation import validate
+
+    train = sessions["train"]
+    robot = robot_for_session(train)
+    friction = parse_friction(DEFAULT_FRICTION)
+    settings = friction_settings(PreprocessSettings(), friction)
+    plan = plan_preprocess(open_session(train, robot, phase="trajectory"), settings)
+    design = Design(robot, compute_base(robot, seed=0), friction)
+    lsq = _lsq(design, plan, chunk)
+
+    est: dict[str, Any] = {}
+    seconds: dict[str, float] = {}
+    est["ols"], seconds["ols"] = _timed(lambda: ols(lsq))
+    est["wls"], seconds["wls"] = _timed(lambda: wls(lsq))
+    sigma = np.asarray(est["wls"].extra["sigma"], dtype=float)
+    if "pc-wls" in methods or "pc-wls-ga" in methods:
+        est["pc-wls"], seconds["pc-wls"] = _timed(lambda: pc_wls(lsq, design, sigma=sigma))
+    fitness: dict[str, tuple[float, float]] = {}
+    for k in ga_seeds:
+        s = GASettings(**{**PAPER_GA, **(ga or {}), "seed": int(k)})
+        runs = {"wls-ga": lambda s=s: wls_ga(lsq, est["wls"], s),
+                "pc-wls-ga": lambda s=s: pc_wls_ga(lsq, design, est["pc-wls"], s)}
+        for m, fn in runs.items():
+            if m not in methods:
+                continue
+            key = f"{m}#{k}"
+            est[key], seconds[key] = _timed(fn)
+            fit = est[key].extra
+            fitness[key] = (float(fit["seed_fitness"]), float(fit["best_fitness"][-1]))
+    keep = [k for k in est if family(k) in methods]
+    betas = {k: np.asarray(est[k].base, dtype=float) for k in keep}
+    train_rms = {k: np.sqrt(np.asarray(lsq.residual_ss(b), dtype=float) / plan.samples)
+                 for k, b in betas.items()}
+    val_settings = replace(plan.settings, rate_hz=settings.rate_hz)
+    val_rms: dict[str, dict[str, np.ndarray]] = {}
+    plot: dict[str, dict[str, Any]] = {}
+    for label, path in sessions.items():
+        if label == "train":
+            continue
+        vs = open_session(path, robot, phase="trajectory")
+        rec, data = validate(design, betas, label, vs, val_settings, chunk)
+        val_rms[label] = {k: np.asarray(v, dtype=float) for k, v in rec["rms"].items()}
+        if keep_plot:
+            t_q, q = _trajectory_q(path)
+            plot[label] = {"t": data.t - data.t[0], "measured": data.measured,
+                           "predicted": data.predicted, "t_q": t_q, "q": q}
+    truth = design.from_full(truth_full(train.with_name(train.name + ".truth.json"),
+                                        robot.joint_names))
+    a, _ = lsq.stacked()
+    sv = np.linalg.svd(a, compute_uv=False)
+    return SetResult(
+        base_names=list(design.names), truth=truth, base=betas,
+        wls_std=np.asarray(est["wls"].base_std, dtype=float), train_rms=train_rms,
+        val_rms=val_rms, seconds={k: seconds[k] for k in keep}, ga_fitness=fitness,
+        cond=float(sv[0] / sv[-1]), samples=int(plan.samples),
+        lost_cycles=dict(lost_cycles or {}), plot=plot)

@@ -1,0 +1,237 @@
+"""``docs/study/README.md``: what the study ran, what holds of the paper and what does not,
+and why. The figures in the text are this run's; the reasoning is fixed text."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from bench.study import paper, report
+from bench.study.analysis import PAPER_GA, SetResult
+from bench.study.stats import improvement, pooled
+
+__all__ = ["readme"]
+
+VAL = ("fourier", "line", "arc")
+
+
+def _pm(c: Any, d: int = 1) -> str:
+    return f"{c.mean:+.{d}f} ± {c.std:.{d}f}"
+
+
+def _claims(sets: Sequence[SetResult]) -> list[list[str]]:
+    """The paper's headline numbers against ours, same cells."""
+    rows = []
+    ga = improvement(sets, "wls-ga", "fourier")
+    rows.append(["WLS-GA vs WLS, Fourier, joint 1 (Table 3)", "+66.85 %", _pm(ga[0]) + " %"])
+    for lab in VAL:
+        g = improvement(sets, "wls-ga", lab)
+        rows.append([f"WLS-GA vs WLS, {lab}, joints 1–3", ", ".join(
+            f"{x:+.1f}" for x in paper.TABLE3[lab]["wls-ga"][:3]) + " %",
+            ", ".join(_pm(c) for c in g[:3]) + " %"])
+        rows.append([f"WLS-GA vs WLS, {lab}, joints 4–6", ", ".join(
+            f"{x:+.1f}" for x in paper.TABLE3[lab]["wls-ga"][3:]) + " %",
+            ", ".join(_pm(c) for c in g[3:]) + " %"])
+    o = improvement(sets, "ols", "fourier")
+    rows.append(["OLS vs WLS, Fourier, joints 1–6 (Table 3)", ", ".join(
+        f"{x:+.1f}" for x in paper.TABLE3["fourier"]["ols"]) + " %",
+        ", ".join(_pm(c) for c in o) + " %"])
+    w = pooled(sets, "wls-ga", "fourier")[0]
+    ol = pooled(sets, "ols", "fourier")[0]
+    rows.append(["WLS-GA vs OLS, Fourier, joint 1 (abstract: 'up to 78.0 %')",
+                 f"{100 * (61.40 - 13.30) / 61.40:+.1f} %",
+                 f"{100 * (ol.mean - w.mean) / ol.mean:+.2f} % (of the means)"])
+    return rows
+
+
+def _md(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    return report._md(header, rows)
+
+
+def _name(traj: str) -> str:
+    return traj.rsplit("/", 1)[-1].removesuffix(".traj.json")
+
+
+def _verdict(f: dict[str, Any], m: str) -> str:
+    x = f.get(m)
+    if not isinstance(x, dict):
+        return "not run"
+    return (f"mean improvement over WLS {x['mean']:+.2f} % over the {x['cells']} "
+            f"joint × trajectory cells (best cell {x['best']:+.2f} %, worst {x['worst']:+.2f} %); "
+            f"better than WLS by more than one spread in {x['better_cells']} cells, worse by "
+            f"more than one spread in {x['worse_cells']}")
+
+
+def readme(cfg: Any, by_preset: dict[str, Sequence[SetResult]], exc_rows: list[dict[str, Any]],
+           summary: dict[str, Any], files: list[str]) -> str:
+    presets = list(by_preset)
+    n_sets = cfg.replicates
+    tr = cfg.trajs()
+    L = []
+    L.append("# The paper's experiment, rerun on the simulated RH06 cell\n")
+    L.append("Liu et al., *Actuators* 2024, 13, 175, Section 4, rerun end to end: "
+             "recorded with `daq record --sim`, identified with the paper's three methods "
+             "and the project's own, validated on the paper's three kinds of trajectory, "
+             "beside the paper's Tables 2 and 3. This folder is the output of one command:\n")
+    L.append("```sh\n.venv/bin/python bench/paper_study.py"
+             + ("" if cfg.seed == 0 else f" --seed {cfg.seed}") + "\n```\n")
+    L.append(f"(`--help` for the options; `--short` is the shortened study the test runs). "
+             f"Recording {summary['record_s']:.0f} s, analysis {summary['analyse_s']:.0f} s "
+             f"on this run (2 cores, shared; see `timing.md`).\n")
+    L.append("## What was run\n")
+    L.append(
+        f"- **Presets**: {', '.join(f'`{p}`' for p in presets)}. "
+        + ("`today` is the simulator as it is before the forward-dynamics plant (issue 20) "
+           "lands: the recorded torque is inverse dynamics of the true parameters plus "
+           "white Gaussian current noise, so the data are the identification model itself. "
+           if "today" in presets else "")
+        + "\n"
+        f"- **Recordings**: per preset {n_sets} sets, each the training session "
+        f"(`{_name(tr.train)}`, fifth-order Fourier) and the validation sessions "
+        f"`{_name(tr.fourier)}` (second Fourier), `{_name(tr.line)}` (straight tool line), "
+        f"`{_name(tr.arc)}` (circular tool arc), every one "
+        "a `daq record --sim --traj T --sim-seed S --sim-start trajectory` run with its own "
+        "noise seed: the measurement noise is drawn anew in each of the "
+        f"{4 * n_sets} sessions per preset. `--sim-start trajectory` starts the simulated "
+        "robot at the trajectory's start (no slow approach from the rest pose; same "
+        "trajectory rows).\n"
+        "- **Identification**: what `ident run --phase trajectory` does, with the project's "
+        "default friction model (Coulomb `threshold` sign + viscous, the paper's Eq. 2 with a "
+        "standstill-aware sign) and default preprocessing (zero-phase Butterworth), the "
+        "regressor built once per set. Methods: OLS, WLS (per-joint weights 1/σ_j from an "
+        "OLS pass), WLS-GA with the paper's settings "
+        f"(population {PAPER_GA['population']}, {PAPER_GA['gene_bits']}-bit genes, crossover "
+        f"{PAPER_GA['crossover']}, mutation {PAPER_GA['mutation']}, "
+        f"{cfg.generations} generations; fitness Eq. 7 on the unweighted torque residual; "
+        "search box ±3 WLS σ), and the project's pc-wls (physically consistent WLS, LMI) and "
+        f"pc-wls-GA. Each GA method ran with {cfg.ga_seeds} GA seeds on every set.\n"
+        "- **Spreads**: a cell is mean ± sample std over the sets (and, for GA methods, all "
+        "(set, seed) pairs); improvements over WLS are formed per set (paired), then "
+        "pooled. `study.json` holds every per-set value.\n")
+    L.append("## Paper's headline numbers beside ours\n")
+    for p in presets:
+        L.append(f"Preset `{p}`:\n")
+        L.append(_md(["claim (paper)", "paper", f"ours (`{p}`)"], _claims(by_preset[p])))
+    L.append("The full tables: " + ", ".join(f"[`tables_{p}.md`](tables_{p}.md)" for p in presets)
+             + ". Every one of the paper's 54 + 54 cells is legible in the seed text and is "
+             "quoted there; Figures 1a and 2 are images the seed text does not hold "
+             "(captions only).\n")
+    for p in presets:
+        L.append(report.table2_md(by_preset[p], p))
+        L.append(report.table3_md(by_preset[p], p))
+    L.append("## What holds and what does not\n")
+    for p in presets:
+        f = summary[p]
+        L.append(f"**Preset `{p}`.**\n")
+        L.append(f"- WLS-GA: {_verdict(f, 'wls-ga')}. Largest spread of a cell "
+                 f"{f['wls-ga']['max_std']:.2f} points."
+                 if isinstance(f.get("wls-ga"), dict) else "- WLS-GA: not run.")
+        L.append(f"- OLS: {_verdict(f, 'ols')}.")
+        L.append(f"- pc-wls: {_verdict(f, 'pc-wls')}.")
+        if "ga_norm_gain_pct" in f:
+            L.append(f"- The GA's own objective: the training residual norm ‖ε‖ fell by "
+                     f"{f['ga_norm_gain_pct']:.3f} % on average from the WLS seed to the "
+                     f"GA's best; never above the seed: {f['ga_never_worse']}.")
+        L.append(f"- Base parameters: {f['well_excited']} of "
+                 f"{by_preset[p][0].truth.size} are well excited (WLS σ below "
+                 f"{report.WELL_EXCITED_PCT} % of the value in every set); the mean WLS "
+                 f"estimate of those is within "
+                 f"{f['well_excited_max_err_pct']:.1f} % of the truth (worst one). Condition "
+                 f"number of the training regressor {f['cond']:.1f}. "
+                 f"See [`parameters_{p}.md`](parameters_{p}.md).\n")
+    L.append(_WHY)
+    L.append("## The excitation question\n")
+    L.append(excitation_text(exc_rows, presets[0]))
+    L.append("## Files\n")
+    L.append("\n".join(f"- [`{x}`]({x})" for x in files)
+             + "\n- [`timing.md`](timing.md): run time of each method (not deterministic)"
+             "\n- [`study.json`](study.json): every number above, per set\n")
+    return "\n".join(L) + "\n"
+
+
+def excitation_text(rows: list[dict[str, Any]], preset: str) -> str:
+    if not rows:
+        return "Not run (`--no-excitation`).\n"
+    tab = []
+    for r in rows:
+        s = r["set"]
+        rel = 100 * s.wls_std / np.maximum(np.abs(s.truth), 1e-12)
+        val = np.mean([np.mean(s.val_rms[lab]["wls"]) for lab in VAL])
+        tab.append([f"`{r['reading'].key}`", r["reading"].text,
+                    f"{r['grid']['cond']:.1f}", f"{s.cond:.1f}",
+                    f"{int(np.sum(rel < report.WELL_EXCITED_PCT))} / {s.truth.size}",
+                    f"{np.median(rel):.2f}", f"{val:.3f}"])
+    out = ("The project ships reading `shipped`: the paper's 0.05 is the base *frequency* in "
+           "Hz, ω_f = 2π·0.05 = 0.314 rad/s, which is also the \"0.3 rad/s\" (the spacing of "
+           "the harmonics, l·ω_f). The alternatives, designed with the same tool and settings "
+           f"(`bench/study_traj/`), each recorded once on preset `{preset}` and identified by "
+           "WLS, validated on the study's first validation sets:\n\n")
+    out += _md(["reading", "what", "cond (design grid)", "cond (recorded)",
+                f"well excited (σ < {report.WELL_EXCITED_PCT} %)", "median rel. σ %",
+                "validation RMS, WLS (mean of joints and sets), N·m"], tab)
+    out += ("\nNot designed: harmonics at 0.05 + 0.3·(l − 1) rad/s (0.05, 0.35, …, 1.25 "
+            "rad/s, a 125.7 s period), which the design tool (harmonics l·ω_f only) cannot "
+            "express.\n\n"
+            "Which matches Figure 1a cannot be read from the seed text: it holds the figure's "
+            "caption only, not the image. What would tell them apart in the figure is its time "
+            "axis: one period is 20 s (`shipped`), 20.9 s (`wf=0.3`) or 125.7 s (`wf=0.05` "
+            "and the non-harmonic reading); with the paper's acceleration limits (Table 1), "
+            "ω_f = 0.05 rad/s also leaves the accelerations far below the limits for any "
+            "amplitude that fits the joint ranges. `shipped` and `wf=0.3` are the same "
+            "excitation to within the design's spread; `wf=0.05` is the only reading that "
+            "changes the identification.\n")
+    return out
+
+
+_WHY = """## Why
+
+**Which estimator is optimal for which noise, on a linear model.** The model is linear in
+the base parameters, τ = Φβ + e. With e zero-mean, uncorrelated with Φ, independent across
+samples, and of variance σ_j² on joint j, the weighted least-squares estimate with weights
+1/σ_j is the best linear unbiased estimate (Gauss–Markov, Aitken) and, for Gaussian e, the
+maximum-likelihood one: nothing, a GA included, has a lower parameter variance on such
+data. OLS is unbiased too but not minimum-variance when the σ_j differ (here by a factor of
+about 2–3 between shoulder and wrist joints), which shows as OLS's small losses against
+WLS. Coloured noise (the low-pass filter makes any white noise coloured, and a real current
+loop adds its own) keeps WLS unbiased but no longer optimal: the remedy is a noise model
+(GLS, prewhitening), not a search. Noise correlated with the regressor (closed loop: the
+position controller reacts to the torque disturbance, so q, dq, ddq carry the noise) biases
+every least-squares estimate; instrumental variables (IDIM-IV) remove it. Outliers or
+saturation call for robust reweighting (IRLS). Each of these has a closed-form or convex
+answer with a statistical argument behind it.
+
+**What the GA's fitness actually rewards.** Eq. 7, F = 1/(1 + ‖ε‖), rewards a smaller
+*training* residual. On the unweighted residual (the quantity the paper's RMS tables
+judge) the exact minimiser over all β is OLS, in closed form; a GA started at WLS can
+only walk from WLS toward OLS inside its box, and the training-norm gains it finds are a
+few hundredths of a percent (above). The direction it walks is the big-torque joints'
+(joints 1–3 carry almost all of ‖ε‖), at the wrist joints' expense. On weighted residuals
+WLS is already the exact minimiser and the GA can at best tie it. Either way a smaller
+training residual than the least-squares optimum's neighbourhood is fitting that set's noise,
+which does not carry to a validation recording with its own noise: the validation changes
+are zero to within the spread. On a linear model no reading of Eq. 7 makes WLS-GA 3–4×
+better than OLS on held-out torque, which the paper reports (Fourier, joint 1: 61.40 → 13.30
+N·m); that needs a different model, a different objective or different data per method.
+
+**Where a global search can earn its cost.** Where the problem is not linear least squares
+with a known model class: parameters that enter nonlinearly (Stribeck velocity — the
+project's `--friction stribeck` uses a GA stage for exactly that —, backlash, a time delay
+between current and position, friction that grows with the transmitted load), an output-error
+or simulation objective in closed loop (the model's simulated motion against the measured
+one), non-convex constraints, or a biased a-priori model that fixes some parameters. On such
+data the least-squares seed is itself wrong and a search over the right objective can move
+it; a GA confined to ±3 σ around WLS cannot correct a bias larger than its box in any
+case. The `realistic` preset (unmodelled friction effects, coloured noise, closed-loop
+cascade, a CAD model that is off) is where that question can be asked of these data; on
+the `today`/`ideal` simulator the data are the model, WLS is optimal by construction, and
+the GA can only lose a little or tie.
+
+**If our numbers contradict the paper.** They do on the headline: the paper's RMS values
+on joints 1–3 are tens of N·m (20–60 % of the joint torque), ours are tenths; its WLS-GA gains
+of 15–67 % over WLS are not reproduced, and its OLS losses of 16–60 % against WLS are far
+larger than the statistics of OLS against WLS allow on the same data. We did not tune the
+experiment toward the paper's numbers. Consistent with the paper: WLS-GA is no better than
+WLS on the wrist joints 4–6 (the paper: worse on most line and arc cells).
+"""

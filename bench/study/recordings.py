@@ -1,0 +1,136 @@
+"""The sessions the study stands on: ``daq record --sim`` runs, several at a time.
+
+One *set* is the training session (fifth-order Fourier) and the three validation
+sessions (second Fourier, straight line, circular arc) of one noise draw on one preset.
+Each recording is the command line ``daq record --sim --traj T --sim-seed S --sim-start
+trajectory [--sim-preset P]`` run as its own process (so the recorder's SYNC loop owns
+its interpreter, as on the cell PC); ``jobs`` of them run at once. ``--sim-start
+trajectory`` starts the simulated robot at the trajectory's start pose: the slow approach
+from the rest pose (half of a fourier5 recording) is left out, the trajectory rows are the
+same. Every recording gets its own noise seed, so the measurement noise is drawn anew in
+every session.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ident.errors import DynidError
+
+__all__ = ["LABELS", "RecordingError", "Recording", "TrajectorySet", "plan_sets",
+           "preset_supported", "record_all"]
+
+log = logging.getLogger(__name__)
+
+#: Session labels in study order: the training session, then the validation sets.
+LABELS = ("train", "fourier", "line", "arc")
+#: ``daq record`` without a ``--sim-preset`` option: today's simulator, one preset.
+TODAY = "today"
+
+
+class RecordingError(DynidError):
+    """A ``daq record --sim`` run of the study failed."""
+
+
+@dataclass(frozen=True)
+class TrajectorySet:
+    """Trajectory names or files per label (``LABELS``)."""
+
+    train: str = "fourier5"
+    fourier: str = "fourier5_val"
+    line: str = "line"
+    arc: str = "arc"
+
+    def get(self, label: str) -> str:
+        return str(getattr(self, label))
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One session to record: where, which trajectory, noise seed, preset."""
+
+    preset: str
+    replicate: int
+    label: str
+    traj: str
+    seed: int
+    out: Path
+    summary: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def command(self, daq: Sequence[str]) -> list[str]:
+        cmd = [*daq, "record", "--sim", "--traj", self.traj, "--out", str(self.out),
+               "--force", "--no-progress", "--json", "--sim-seed", str(self.seed),
+               "--sim-start", "trajectory"]
+        if self.preset != TODAY:
+            cmd += ["--sim-preset", self.preset]
+        return cmd
+
+
+def daq_command() -> list[str]:
+    """The ``daq`` entry point next to this interpreter (the project's venv)."""
+    exe = Path(sys.executable).with_name("daq")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("daq")
+    if found is None:
+        raise RecordingError("the daq command is not installed next to this Python.")
+    return [found]
+
+
+def preset_supported(daq: Sequence[str] | None = None) -> bool:
+    """Does ``daq record`` have ``--sim-preset`` (the plant of issue 20)?"""
+    out = subprocess.run([*(daq or daq_command()), "record", "--help"], capture_output=True,
+                         text=True, check=False)
+    return "--sim-preset" in out.stdout
+
+
+def noise_seed(seed: int, replicate: int, label: str) -> int:
+    """Each recording's own noise seed (the same for both presets: paired draws)."""
+    return 1_000_000 * seed + 100 * replicate + LABELS.index(label) + 1
+
+
+def plan_sets(work: Path, presets: Sequence[str], replicates: int, seed: int,
+              trajs: TrajectorySet) -> list[Recording]:
+    """Every recording of the study, preset by preset, replicate by replicate."""
+    return [Recording(p, r, lab, trajs.get(lab), noise_seed(seed, r, lab),
+                      work / p / f"rep{r}" / f"{lab}.parquet")
+            for p in presets for r in range(replicates) for lab in LABELS]
+
+
+def _run_one(rec: Recording, daq: Sequence[str]) -> Recording:
+    rec.out.parent.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    proc = subprocess.run(rec.command(daq), capture_output=True, text=True, env=env,
+                          check=False)
+    if proc.returncode != 0:
+        raise RecordingError(f"{' '.join(rec.command(daq))} failed (exit {proc.returncode}): "
+                             f"{proc.stderr.strip().splitlines()[-1:] or ['no message']}")
+    summary = json.loads(proc.stdout)
+    log.info("%s: %s samples, %s lost cycles", rec.out, summary.get("samples"),
+             summary.get("lost_cycles"))
+    return Recording(rec.preset, rec.replicate, rec.label, rec.traj, rec.seed, rec.out,
+                     summary)
+
+
+def record_all(recs: Sequence[Recording], jobs: int = 2, reuse: bool = False,
+               daq: Sequence[str] | None = None) -> list[Recording]:
+    """Record ``recs``, ``jobs`` at a time; ``reuse``: keep sessions already on disk
+    (with their truth file), recording only the missing ones."""
+    cmd = list(daq or daq_command())
+    todo = [r for r in recs if not (reuse and r.out.exists()
+                                    and r.out.with_name(r.out.name + ".truth.json").exists())]
+    done = {r.out: r for r in recs if r not in todo}
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        for rec in pool.map(lambda r: _run_one(r, cmd), todo):
+            done[rec.out] = rec
+    return [done[r.out] for r in recs]

@@ -1,0 +1,146 @@
+"""The study's run: plan and record every session, analyse every set, write ``docs/study/``."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.study import excitation, figures, readme, recordings, report
+from bench.study.analysis import PAPER_GA, SetResult, analyse_set
+from bench.study.recordings import Recording, TrajectorySet
+
+__all__ = ["SHORT", "StudyConfig", "run_study"]
+
+log = logging.getLogger(__name__)
+
+_TRAJ = Path(__file__).resolve().parents[1] / "study_traj"
+#: The short sessions of ``--short`` (tests): 5 s Fourier trajectories, one line leg,
+#: a 90° arc (commands in bench/study_traj/*.traj.json).
+SHORT = TrajectorySet(train=str(_TRAJ / "short_train.traj.json"),
+                      fourier=str(_TRAJ / "short_val.traj.json"),
+                      line=str(_TRAJ / "short_line.traj.json"),
+                      arc=str(_TRAJ / "short_arc.traj.json"))
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    out: Path
+    work: Path
+    seed: int = 0
+    presets: tuple[str, ...] = (recordings.TODAY,)
+    replicates: int = 5
+    ga_seeds: int = 10
+    generations: int = 120
+    jobs: int = 2
+    short: bool = False
+    excitation: bool = True
+    reuse: bool = False
+    methods: tuple[str, ...] = ("ols", "wls", "pc-wls", "wls-ga", "pc-wls-ga")
+    trajectories: TrajectorySet = field(default_factory=TrajectorySet)
+
+    def trajs(self) -> TrajectorySet:
+        return SHORT if self.short else self.trajectories
+
+    def ga_seed_list(self) -> list[int]:
+        return [100 * self.seed + k for k in range(self.ga_seeds)]
+
+
+def _excitation_recordings(cfg: StudyConfig) -> list[Recording]:
+    preset = cfg.presets[0]
+    return [Recording(preset, 0, "train", r.traj,
+                      recordings.noise_seed(cfg.seed, 90 + i, "train"),
+                      cfg.work / preset / "excitation" / f"{r.key}.parquet")
+            for i, r in enumerate(excitation.READINGS)]
+
+
+def _sets(recs: list[Recording]) -> dict[tuple[str, int], dict[str, Recording]]:
+    out: dict[tuple[str, int], dict[str, Recording]] = {}
+    for r in recs:
+        out.setdefault((r.preset, r.replicate), {})[r.label] = r
+    return out
+
+
+def run_study(cfg: StudyConfig) -> dict[str, Any]:
+    """Record, analyse, write; returns a summary (figures quoted by the CLI)."""
+    t0 = time.perf_counter()
+    recs = recordings.plan_sets(cfg.work, cfg.presets, cfg.replicates, cfg.seed, cfg.trajs())
+    exc = _excitation_recordings(cfg) if cfg.excitation else []
+    # the long excitation sessions first, so the pool's two workers end together
+    done = recordings.record_all(exc + recs, jobs=cfg.jobs, reuse=cfg.reuse)
+    t_rec = time.perf_counter() - t0
+    exc_done, recs_done = done[:len(exc)], done[len(exc):]
+    ga = {"generations": cfg.generations}
+    by_preset: dict[str, list[SetResult]] = {p: [] for p in cfg.presets}
+    t1 = time.perf_counter()
+    for (preset, rep), labels in sorted(_sets(recs_done).items()):
+        log.info("analysing %s set %d", preset, rep)
+        res = analyse_set({lab: r.out for lab, r in labels.items()},
+                          ga_seeds=cfg.ga_seed_list(), ga=ga, methods=cfg.methods,
+                          lost_cycles={lab: int(r.summary.get("lost_cycles", 0) or 0)
+                                       for lab, r in labels.items()},
+                          keep_plot=rep == 0)
+        by_preset[preset].append(res)
+    exc_rows = []
+    for reading, rec in zip(excitation.READINGS if exc_done else (), exc_done, strict=True):
+        first = _sets(recs_done)[(cfg.presets[0], 0)]
+        res = analyse_set({"train": rec.out, **{lab: first[lab].out
+                                                for lab in ("fourier", "line", "arc")}},
+                          ga_seeds=(), methods=("ols", "wls"))
+        exc_rows.append({"reading": reading, "grid": excitation.grid_condition(reading.traj),
+                         "set": res})
+    t_an = time.perf_counter() - t1
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {"presets": list(cfg.presets), "record_s": round(t_rec, 1),
+                               "analyse_s": round(t_an, 1)}
+    files = []
+    for preset, sets in by_preset.items():
+        (cfg.out / f"tables_{preset}.md").write_text(
+            report.table2_md(sets, preset) + "\n" + report.table3_md(sets, preset))
+        (cfg.out / f"parameters_{preset}.md").write_text(report.params_md(sets, preset))
+        figures.figure2(sets, cfg.out / f"figure2_{preset}.png", preset,
+                        f"wls-ga#{cfg.ga_seed_list()[0]}" if cfg.ga_seeds else "wls")
+        files += [f"tables_{preset}.md", f"parameters_{preset}.md", f"figure2_{preset}.png"]
+        summary[preset] = report.findings(sets)
+    (cfg.out / "timing.md").write_text(
+        "# Run time per method\n\nWall time of each estimator call on this machine "
+        "(not deterministic; the study's other files are).\n\n"
+        + report.timing_md(by_preset)
+        + f"\nRecording {t_rec:.0f} s ({cfg.jobs} at a time), analysis {t_an:.0f} s.\n")
+    (cfg.out / "study.json").write_text(json.dumps(
+        _jsonable({"config": {**asdict(cfg), "ga": {**PAPER_GA, **ga}},
+                   "sets": {p: [_set_record(s) for s in sets] for p, sets in by_preset.items()},
+                   "excitation": [{"reading": r["reading"].key, "grid": r["grid"],
+                                   "set": _set_record(r["set"])} for r in exc_rows],
+                   "findings": {p: summary[p] for p in cfg.presets}}), indent=1) + "\n")
+    (cfg.out / "README.md").write_text(readme.readme(cfg, by_preset, exc_rows, summary, files))
+    return summary
+
+
+def _set_record(s: SetResult) -> dict[str, Any]:
+    return {"truth": s.truth, "base": s.base, "wls_std": s.wls_std, "train_rms": s.train_rms,
+            "val_rms": s.val_rms, "ga_fitness": s.ga_fitness, "cond": s.cond,
+            "samples": s.samples, "lost_cycles": s.lost_cycles}
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, Path):
+        return str(x)
+    if isinstance(x, float | np.floating):
+        return round(float(x), 10) if np.isfinite(x) else None
+    if isinstance(x, excitation.Reading):
+        return asdict(x)
+    if isinstance(x, TrajectorySet):
+        return asdict(x)
+    return x
