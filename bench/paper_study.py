@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                       generations=args.generations, jobs=args.jobs, short=args.short,
                       excitation=not args.no_excitation, reuse=args.reuse)
     t0 = time.perf_counter()
-    summary = run_study(cfg)
+    summary = run_study(cfg).summary
     wall = time.perf_counter() - t0
     for preset in summary["presets"]:
         f = summary[preset]

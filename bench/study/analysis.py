@@ -68,6 +68,7 @@ class SetResult:
     samples: int
     lost_cycles: dict[str, int] = field(default_factory=dict)
     plot: dict[str, dict[str, Any]] = field(default_factory=dict)
+    settings: Any = None  # the resolved ident.config.PreprocessSettings
 
 
 def truth_full(truth_file: Path, joint_names: Sequence[str]) -> np.ndarray:
@@ -113,8 +114,13 @@ def analyse_set(
     lost_cycles: dict[str, int] | None = None,
     keep_plot: bool = False,
     chunk: int = 2000,
+    settings: Any = None,
 ) -> SetResult:
-    """Identify from ``sessions["train"]``, validate on the other labels' sessions."""
+    """Identify from ``sessions["train"]``, validate on the other labels' sessions.
+
+    ``settings``: preprocessing settings (default: derived from the training session, as
+    ``ident run`` does; the excitation comparison passes one set's resolved settings so
+    every reading is filtered and trimmed alike)."""
     from ident.api import friction_settings
     from ident.base import compute_base
     from ident.cli import DEFAULT_FRICTION
@@ -132,7 +138,7 @@ def analyse_set(
     train = sessions["train"]
     robot = robot_for_session(train)
     friction = parse_friction(DEFAULT_FRICTION)
-    settings = friction_settings(PreprocessSettings(), friction)
+    settings = friction_settings(settings or PreprocessSettings(), friction)
     plan = plan_preprocess(open_session(train, robot, phase="trajectory"), settings)
     design = Design(robot, compute_base(robot, seed=0), friction)
     lsq = _lsq(design, plan, chunk)
@@ -182,4 +188,4 @@ def analyse_set(
         wls_std=np.asarray(est["wls"].base_std, dtype=float), train_rms=train_rms,
         val_rms=val_rms, seconds={k: seconds[k] for k in keep}, ga_fitness=fitness,
         cond=float(sv[0] / sv[-1]), samples=int(plan.samples),
-        lost_cycles=dict(lost_cycles or {}), plot=plot)
+        lost_cycles=dict(lost_cycles or {}), plot=plot, settings=plan.settings)

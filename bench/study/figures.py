@@ -56,7 +56,8 @@ def figure2(sets: Sequence[SetResult], out: Path, preset: str, ga_key: str) -> P
                f"(mean ± std)", ylabel="RMS / N·m")
         ax.legend(fontsize=7)
     fig.suptitle(f"Figure 2 analogue, preset {preset!r} (trajectories and torques: first "
-                 f"recording set, GA seed {family(ga_key)} #{ga_key.split('#')[-1]})")
+                 f"recording set, {family(ga_key)} with GA seed {ga_key.split('#')[-1]}; "
+                 f"bars: every set and seed)")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=80)
     plt.close(fig)

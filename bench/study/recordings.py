@@ -27,8 +27,15 @@ from typing import Any
 
 from ident.errors import DynidError
 
-__all__ = ["LABELS", "RecordingError", "Recording", "TrajectorySet", "plan_sets",
-           "preset_supported", "record_all"]
+__all__ = [
+    "LABELS",
+    "Recording",
+    "RecordingError",
+    "TrajectorySet",
+    "plan_sets",
+    "preset_supported",
+    "record_all",
+]
 
 log = logging.getLogger(__name__)
 

@@ -96,8 +96,9 @@ def params_md(sets: Sequence[SetResult], preset: str) -> str:
         err = 100.0 * (e.mean() - truth[i]) / abs(truth[i]) if truth[i] != 0 else np.nan
         row = [str(i), f"`{name}`" if len(name) < 60 else f"`{name[:57]}…`",
                "yes" if good[i] else "", f"{truth[i]:.5g}", f"{wls_sigma[i]:.2g}"]
-        row += [f"{est[m][:, i].mean():.5g} ± {est[m][:, i].std(ddof=1) if len(est[m]) > 1 else 0:.2g}"
-                for m in methods]
+        for m in methods:
+            v = est[m][:, i]
+            row.append(f"{v.mean():.5g} ± {v.std(ddof=1) if v.size > 1 else 0.0:.2g}")
         row.append("" if not np.isfinite(err) else f"{err:+.2f}")
         rows.append(row)
     head = (f"### Base parameters, preset `{preset}`: identified vs the simulator's truth\n\n"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +15,7 @@ from bench.study import excitation, figures, readme, recordings, report
 from bench.study.analysis import PAPER_GA, SetResult, analyse_set
 from bench.study.recordings import Recording, TrajectorySet
 
-__all__ = ["SHORT", "StudyConfig", "run_study"]
+__all__ = ["SHORT", "StudyConfig", "StudyRun", "run_study"]
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +51,16 @@ class StudyConfig:
         return [100 * self.seed + k for k in range(self.ga_seeds)]
 
 
+@dataclass
+class StudyRun:
+    """What :func:`run_study` produced: ``summary`` (findings, times), ``sets`` per preset,
+    ``excitation`` rows (reading, grid condition, analysed set)."""
+
+    summary: dict[str, Any]
+    sets: dict[str, list[SetResult]]
+    excitation: list[dict[str, Any]]
+
+
 def _excitation_recordings(cfg: StudyConfig) -> list[Recording]:
     preset = cfg.presets[0]
     return [Recording(preset, 0, "train", r.traj,
@@ -66,8 +76,8 @@ def _sets(recs: list[Recording]) -> dict[tuple[str, int], dict[str, Recording]]:
     return out
 
 
-def run_study(cfg: StudyConfig) -> dict[str, Any]:
-    """Record, analyse, write; returns a summary (figures quoted by the CLI)."""
+def run_study(cfg: StudyConfig) -> StudyRun:
+    """Record, analyse, write ``cfg.out``."""
     t0 = time.perf_counter()
     recs = recordings.plan_sets(cfg.work, cfg.presets, cfg.replicates, cfg.seed, cfg.trajs())
     exc = _excitation_recordings(cfg) if cfg.excitation else []
@@ -91,7 +101,9 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
         first = _sets(recs_done)[(cfg.presets[0], 0)]
         res = analyse_set({"train": rec.out, **{lab: first[lab].out
                                                 for lab in ("fourier", "line", "arc")}},
-                          ga_seeds=(), methods=("ols", "wls"))
+                          ga_seeds=(), methods=("ols", "wls"),
+                          settings=replace(by_preset[cfg.presets[0]][0].settings,
+                                           rate_hz=None))
         exc_rows.append({"reading": reading, "grid": excitation.grid_condition(reading.traj),
                          "set": res})
     t_an = time.perf_counter() - t1
@@ -119,7 +131,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
                                    "set": _set_record(r["set"])} for r in exc_rows],
                    "findings": {p: summary[p] for p in cfg.presets}}), indent=1) + "\n")
     (cfg.out / "README.md").write_text(readme.readme(cfg, by_preset, exc_rows, summary, files))
-    return summary
+    return StudyRun(summary, by_preset, exc_rows)
 
 
 def _set_record(s: SetResult) -> dict[str, Any]:

@@ -6,6 +6,7 @@ import threading
 from pathlib import Path
 
 import can
+import pytest
 
 from daq.cli import main
 from daq.config import load_config
@@ -142,3 +143,34 @@ def test_no_drives_on_the_bus_exit_1_one_sentence(cell_dir: Path, tmp_path: Path
     assert "no drive answered" in line and "no session written" in line
     assert "1000000 bit/s" in line and "carried nothing" in line and "termination" in line
     assert not out.exists() and not Path(str(out) + ".journal.arrows").exists()
+
+
+def test_sim_seed_and_sim_start_need_sim(cell_dir: Path, tmp_path: Path, capsys) -> None:
+    base = ["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+            "--out", str(tmp_path / "x.parquet"), "--no-progress"]
+    for extra in (["--sim-seed", "3"], ["--sim-start", "trajectory"]):
+        assert main([*base, *extra]) == 2
+        assert "--sim" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "x.parquet").exists()
+
+
+def test_sim_seed_draws_new_noise_and_sim_start_starts_at_the_trajectory(
+        cell_dir: Path, tmp_path: Path) -> None:
+    import numpy as np
+    import pandas as pd
+
+    frames = {}
+    for name, extra in (("a", ["--sim-seed", "1"]), ("b", ["--sim-seed", "2"]),
+                        ("c", ["--sim-seed", "2", "--sim-start", "trajectory"])):
+        out = tmp_path / f"{name}.parquet"
+        assert main(["record", "--sim", "--traj", "short", "--config",
+                     str(cell_dir / "cell.toml"), "--out", str(out), "--no-progress",
+                     *extra]) == 0
+        frames[name] = pd.read_parquet(out)
+    tau = [f"tau{j}" for j in range(1, 7)]
+    a, b = (frames[k][frames[k]["phase"] == "trajectory"] for k in "ab")
+    n = min(len(a), len(b))
+    assert not np.allclose(a[tau].to_numpy()[:n], b[tau].to_numpy()[:n])
+    # the simulated robot starts at rest (joint 3 at 0) or at the trajectory's start
+    assert abs(frames["b"]["q3"].iloc[0]) < 1e-3
+    assert frames["c"]["q3"].iloc[0] == pytest.approx(-0.6109, abs=1e-3)
