@@ -189,3 +189,48 @@ def analyse_set(
         val_rms=val_rms, seconds={k: seconds[k] for k in keep}, ga_fitness=fitness,
         cond=float(sv[0] / sv[-1]), samples=int(plan.samples),
         lost_cycles=dict(lost_cycles or {}), plot=plot, settings=plan.settings)
+
+
+def truth_floor(train: Path, settings: Any) -> dict[str, Any]:
+    """WLS on the simulator's own noise-free truth of a training session (``q``,
+    ``tau_true`` at every SYNC, from ``<session>.truth.json``), preprocessed with
+    ``settings``: how far the simulator's torque is from the identification model at the
+    true parameters, whatever the noise. Returns the base estimate, the truth, the RMS
+    residual per joint."""
+    import ident
+    from ident.cli import DEFAULT_FRICTION
+    from ident.friction import parse_friction
+
+    path = train.with_name(train.name + ".truth.json")
+    data = json.loads(path.read_text())
+    s = data["samples"]
+    robot = ident.load_robot()
+    res = ident.identify(robot, np.asarray(s["t"]), np.asarray(s["q"]),
+                         np.asarray(s["tau_true"]), methods=("wls",),
+                         friction=parse_friction(DEFAULT_FRICTION),
+                         settings=replace(settings, rate_hz=None))
+    truth = res.design.from_full(truth_full(path, robot.joint_names))
+    return {"base": np.asarray(res.methods["wls"]["base"], dtype=float), "truth": truth,
+            "train_rms": np.asarray(res.methods["wls"]["train_rms"], dtype=float)}
+
+
+def servo_acceleration_gain(traj: str = "fourier5", rate_hz: float = 200.0) -> float:
+    """Today's simulator (before the plant of issue 20): least-squares gain of the
+    acceleration its torque is computed with (the servo filter's, at the end of each SYNC
+    period) against the second derivative of the positions it reports, along ``traj``."""
+    from daq.traj import load_trajectory
+    from drivers.sim.servo import ServoFilter
+    from ident.model import load_robot
+
+    tr = load_trajectory(traj, Path(load_robot().urdf_path).parent)
+    dt = 1.0 / rate_hz
+    t = np.arange(0.0, tr.duration, dt)
+    ref = tr.sample(t)[0]
+    servo = ServoFilter(ref.shape[1], 40.0)
+    servo.reset(ref[0])
+    out = [servo.step(r, dt) for r in ref]
+    q = np.array([o[0] for o in out])
+    acc = np.array([o[2] for o in out])
+    fd = np.gradient(np.gradient(q, dt, axis=0), dt, axis=0)
+    sl = slice(int(rate_hz), -int(rate_hz))
+    return float(np.sum(acc[sl] * fd[sl]) / np.sum(fd[sl] ** 2))

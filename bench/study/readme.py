@@ -140,7 +140,24 @@ def readme(cfg: Any, by_preset: dict[str, Sequence[SetResult]], exc_rows: list[d
                  f"estimate of those is within "
                  f"{f['well_excited_max_err_pct']:.1f} % of the truth (worst one). Condition "
                  f"number of the training regressor {f['cond']:.1f}. "
-                 f"See [`parameters_{p}.md`](parameters_{p}.md).\n")
+                 f"See [`parameters_{p}.md`](parameters_{p}.md).")
+        if "floor_max_err_pct" in f:
+            L.append(f"- Without any noise: WLS on the simulator's own noise-free truth of the "
+                     f"first training session puts the well-excited base parameters up to "
+                     f"{f['floor_max_err_pct']:.1f} % (median {f['floor_median_err_pct']:.1f} "
+                     f"%) from the truth, residual RMS "
+                     f"{', '.join(f'{x:.2f}' for x in f['floor_rms'])} N·m (joints 1–6): the "
+                     f"part of the error no estimator on these data can remove.")
+        if "servo_acceleration_gain" in f:
+            L.append(f"- Why, on `today`: its \"measured\" torque is inverse dynamics at the "
+                     f"servo filter's acceleration at the end of each SYNC period, which is "
+                     f"{f['servo_acceleration_gain']:.3f} times the acceleration of the "
+                     f"positions it reports (least-squares gain along `fourier5`, "
+                     f"`bench.study.analysis.servo_acceleration_gain`): every inertia term "
+                     f"is identified about {100 * (1 - f['servo_acceleration_gain']):.0f} % "
+                     f"low by every method, and pc-wls, held to physically consistent "
+                     f"inertias, pays for it where such a consistent set fits worse.")
+        L.append("")
     L.append(_WHY)
     L.append("## The excitation question\n")
     L.append(excitation_text(exc_rows, presets[0]))

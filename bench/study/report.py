@@ -4,6 +4,7 @@ against the truth, run times, and the findings the README states."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,13 @@ def well_excited(sets: Sequence[SetResult]) -> np.ndarray:
     return np.all(rel < WELL_EXCITED_PCT, axis=0)
 
 
-def params_md(sets: Sequence[SetResult], preset: str) -> str:
+def _floor_err(floor: dict | None, i: int) -> str:
+    if floor is None or floor["truth"][i] == 0:
+        return ""
+    return f"{100.0 * (floor['base'][i] - floor['truth'][i]) / abs(floor['truth'][i]):+.2f}"
+
+
+def params_md(sets: Sequence[SetResult], preset: str, floor: dict | None = None) -> str:
     """Identified base parameters against the simulator's truth."""
     methods = method_order(sets)
     truth = sets[0].truth
@@ -100,15 +107,18 @@ def params_md(sets: Sequence[SetResult], preset: str) -> str:
             v = est[m][:, i]
             row.append(f"{v.mean():.5g} ± {v.std(ddof=1) if v.size > 1 else 0.0:.2g}")
         row.append("" if not np.isfinite(err) else f"{err:+.2f}")
+        row.append(_floor_err(floor, i))
         rows.append(row)
     head = (f"### Base parameters, preset `{preset}`: identified vs the simulator's truth\n\n"
             f"Truth: the simulator's true parameters (`<session>.truth.json`) mapped to the "
             f"base. Columns per method: mean ± std over the {len(sets)} recording sets (GA: "
             f"and seeds). `WLS σ`: WLS's own standard deviation (mean over sets). "
             f"`well excited`: WLS's relative σ below {WELL_EXCITED_PCT} % in every set. "
-            f"`WLS err %`: mean WLS estimate against the truth.\n\n")
+            f"`WLS err %`: mean WLS estimate against the truth. `noise-free err %`: WLS on "
+            f"the simulator's own noise-free truth (`q`, `tau_true` at every SYNC) of the "
+            f"first training session, against the truth: what no estimator can remove.\n\n")
     return head + _md(["#", "base parameter", "well excited", "truth", "WLS σ",
-                       *methods, "WLS err %"], rows)
+                       *methods, "WLS err %", "noise-free err %"], rows)
 
 
 def timing_md(by_preset: dict[str, Sequence[SetResult]]) -> str:
@@ -122,9 +132,9 @@ def timing_md(by_preset: dict[str, Sequence[SetResult]]) -> str:
     return _md(["preset", "method", "seconds per run", "runs"], rows)
 
 
-def findings(sets: Sequence[SetResult]) -> dict[str, object]:
+def findings(sets: Sequence[SetResult], floor: dict | None = None) -> dict[str, Any]:
     """The figures the README's text quotes, per preset."""
-    out: dict[str, object] = {}
+    out: dict[str, Any] = {}
     for m in ("ols", "wls-ga", "pc-wls", "pc-wls-ga"):
         if m not in method_order(sets):
             continue
@@ -152,4 +162,9 @@ def findings(sets: Sequence[SetResult]) -> dict[str, object]:
     out["well_excited"] = int(good.sum())
     out["well_excited_max_err_pct"] = float(100 * rel[good].max()) if good.any() else None
     out["cond"] = float(np.mean([s.cond for s in sets]))
+    if floor is not None and good.any():
+        fe = np.abs(floor["base"] - floor["truth"]) / np.maximum(np.abs(floor["truth"]), 1e-12)
+        out["floor_max_err_pct"] = float(100 * fe[good].max())
+        out["floor_median_err_pct"] = float(100 * np.median(fe[good]))
+        out["floor_rms"] = [float(x) for x in floor["train_rms"]]
     return out

@@ -12,7 +12,13 @@ from typing import Any
 import numpy as np
 
 from bench.study import excitation, figures, readme, recordings, report
-from bench.study.analysis import PAPER_GA, SetResult, analyse_set
+from bench.study.analysis import (
+    PAPER_GA,
+    SetResult,
+    analyse_set,
+    servo_acceleration_gain,
+    truth_floor,
+)
 from bench.study.recordings import Recording, TrajectorySet
 
 __all__ = ["SHORT", "StudyConfig", "StudyRun", "run_study"]
@@ -87,6 +93,7 @@ def run_study(cfg: StudyConfig) -> StudyRun:
     exc_done, recs_done = done[:len(exc)], done[len(exc):]
     ga = {"generations": cfg.generations}
     by_preset: dict[str, list[SetResult]] = {p: [] for p in cfg.presets}
+    floors: dict[str, dict[str, Any]] = {}
     t1 = time.perf_counter()
     for (preset, rep), labels in sorted(_sets(recs_done).items()):
         log.info("analysing %s set %d", preset, rep)
@@ -96,6 +103,8 @@ def run_study(cfg: StudyConfig) -> StudyRun:
                                        for lab, r in labels.items()},
                           keep_plot=rep == 0)
         by_preset[preset].append(res)
+        if rep == 0:
+            floors[preset] = truth_floor(labels["train"].out, res.settings)
     exc_rows = []
     for reading, rec in zip(excitation.READINGS if exc_done else (), exc_done, strict=True):
         first = _sets(recs_done)[(cfg.presets[0], 0)]
@@ -114,11 +123,14 @@ def run_study(cfg: StudyConfig) -> StudyRun:
     for preset, sets in by_preset.items():
         (cfg.out / f"tables_{preset}.md").write_text(
             report.table2_md(sets, preset) + "\n" + report.table3_md(sets, preset))
-        (cfg.out / f"parameters_{preset}.md").write_text(report.params_md(sets, preset))
+        (cfg.out / f"parameters_{preset}.md").write_text(
+            report.params_md(sets, preset, floors.get(preset)))
         figures.figure2(sets, cfg.out / f"figure2_{preset}.png", preset,
                         f"wls-ga#{cfg.ga_seed_list()[0]}" if cfg.ga_seeds else "wls")
         files += [f"tables_{preset}.md", f"parameters_{preset}.md", f"figure2_{preset}.png"]
-        summary[preset] = report.findings(sets)
+        summary[preset] = report.findings(sets, floors.get(preset))
+        if preset == recordings.TODAY:
+            summary[preset]["servo_acceleration_gain"] = servo_acceleration_gain()
     (cfg.out / "timing.md").write_text(
         "# Run time per method\n\nWall time of each estimator call on this machine "
         "(not deterministic; the study's other files are).\n\n"
