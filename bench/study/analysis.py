@@ -21,17 +21,48 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GA_METHODS", "LSQ_METHODS", "PAPER_GA", "SetResult", "analyse_set", "family",
-           "truth_full"]
+__all__ = [
+    "GA_METHODS",
+    "LSQ_METHODS",
+    "PAPER_GA",
+    "PROJECT_METHODS",
+    "SetResult",
+    "analyse_set",
+    "available",
+    "family",
+    "servo_acceleration_gain",
+    "truth_floor",
+    "truth_full",
+]
 
 #: Methods without a random seed, in report order.
 LSQ_METHODS = ("ols", "wls", "pc-wls")
+#: Methods of the project run through :func:`ident.api.identify_plan` when this checkout
+#: has them: ``irls`` (Huber IRLS from WLS) and ``wls-auto`` (WLS with ``--friction auto``,
+#: the friction model chosen per joint by cross-validation; its base has extra columns).
+PROJECT_METHODS = ("irls", "wls-auto")
 #: Methods run once per GA seed.
 GA_METHODS = ("wls-ga", "pc-wls-ga")
 #: The paper's GA settings (§4.3): population 60, 17-bit genes, crossover 0.6,
 #: mutation 0.02, 120 generations (the rest: ``ident.estimators.GASettings`` defaults).
 PAPER_GA = {"population": 60, "gene_bits": 17, "crossover": 0.6, "mutation": 0.02,
             "generations": 120}
+
+
+def available(methods: Sequence[str]) -> tuple[str, ...]:
+    """``methods`` less the project methods this checkout does not have."""
+    from ident.api import ALL_METHODS
+
+    def have(m: str) -> bool:
+        if m == "irls":
+            return "irls" in ALL_METHODS
+        if m == "wls-auto":
+            import importlib.util
+
+            return importlib.util.find_spec("ident.friction_auto") is not None
+        return True
+
+    return tuple(m for m in methods if have(m))
 
 
 def family(key: str) -> str:
@@ -167,6 +198,33 @@ def analyse_set(
     train_rms = {k: np.sqrt(np.asarray(lsq.residual_ss(b), dtype=float) / plan.samples)
                  for k, b in betas.items()}
     val_settings = replace(plan.settings, rate_hz=settings.rate_hz)
+    vals = [(lab, open_session(p, robot, phase="trajectory"))
+            for lab, p in sessions.items() if lab != "train"]
+    project: dict[str, dict[str, Any]] = {}
+    if "irls" in methods:
+        from ident.api import identify_plan
+
+        t0 = time.perf_counter()
+        ide = identify_plan(robot, plan, methods=("wls", "irls"), friction=friction,
+                            chunk=chunk)
+        betas["irls"] = np.asarray(ide.methods["irls"]["base"], dtype=float)
+        train_rms["irls"] = np.sqrt(np.asarray(lsq.residual_ss(betas["irls"]), dtype=float)
+                                    / plan.samples)
+        seconds["irls"] = float(ide.methods["irls"].get("seconds", time.perf_counter() - t0))
+        keep.append("irls")
+    if "wls-auto" in methods:
+        from ident.api import identify_plan
+        from ident.friction_auto import parse_friction_spec
+
+        t0 = time.perf_counter()
+        ide = identify_plan(robot, plan, methods=("wls",), friction=parse_friction_spec("auto"),
+                            validations=vals, rate_hz=settings.rate_hz, chunk=chunk)
+        project["wls-auto"] = {
+            "base": np.asarray(ide.methods["wls"]["base"], dtype=float),
+            "train_rms": np.asarray(ide.methods["wls"]["train_rms"], dtype=float),
+            "val_rms": {v["label"]: np.asarray(v["rms"]["wls"], dtype=float)
+                        for v in ide.validation},
+            "seconds": time.perf_counter() - t0}
     val_rms: dict[str, dict[str, np.ndarray]] = {}
     plot: dict[str, dict[str, Any]] = {}
     for label, path in sessions.items():
@@ -175,12 +233,17 @@ def analyse_set(
         vs = open_session(path, robot, phase="trajectory")
         rec, data = validate(design, betas, label, vs, val_settings, chunk)
         val_rms[label] = {k: np.asarray(v, dtype=float) for k, v in rec["rms"].items()}
+        for k, pr in project.items():
+            val_rms[label][k] = pr["val_rms"][label]
         if keep_plot:
             t_q, q = _trajectory_q(path)
             plot[label] = {"t": data.t - data.t[0], "measured": data.measured,
                            "predicted": data.predicted, "t_q": t_q, "q": q}
     truth = design.from_full(truth_full(train.with_name(train.name + ".truth.json"),
                                         robot.joint_names))
+    for k, pr in project.items():  # a base of another width: tables only, not parameters
+        betas[k], train_rms[k], seconds[k] = pr["base"], pr["train_rms"], pr["seconds"]
+        keep.append(k)
     a, _ = lsq.stacked()
     sv = np.linalg.svd(a, compute_uv=False)
     return SetResult(

@@ -159,6 +159,7 @@ def readme(cfg: Any, by_preset: dict[str, Sequence[SetResult]], exc_rows: list[d
                      f"inertias, pays for it where such a consistent set fits worse.")
         L.append("")
     L.append(_WHY)
+    L.append(_contradiction(by_preset))
     L.append("## The excitation question\n")
     L.append(excitation_text(exc_rows, presets[0]))
     L.append("## Files\n")
@@ -166,6 +167,28 @@ def readme(cfg: Any, by_preset: dict[str, Sequence[SetResult]], exc_rows: list[d
              + "\n- [`timing.md`](timing.md): run time of each method (not deterministic)"
              "\n- [`study.json`](study.json): every number above, per set\n")
     return "\n".join(L) + "\n"
+
+
+def _contradiction(by_preset: dict[str, Sequence[SetResult]]) -> str:
+    """Where our numbers and the paper's part, in this run's figures."""
+    parts = []
+    for p, sets in by_preset.items():
+        rms13 = [c.mean for lab in VAL for c in pooled(sets, "wls", lab)[:3]]
+        ga = [c.mean for lab in VAL for c in improvement(sets, "wls-ga", lab)]
+        ols13 = [c.mean for lab in VAL for c in improvement(sets, "ols", lab)[:3]]
+        parts.append(f"on `{p}`, WLS's RMS on joints 1–3 is {min(rms13):.2f}–{max(rms13):.2f} "
+                     f"N·m, WLS-GA's change against WLS {min(ga):+.1f} to {max(ga):+.1f} % "
+                     f"over all 18 cells, OLS's against WLS on joints 1–3 {min(ols13):+.1f} "
+                     f"to {max(ols13):+.1f} %")
+    return ("**Where our numbers contradict the paper.** The paper's RMS on joints 1–3 is "
+            "13–61 N·m (tens of per cent of the joint torque), its WLS-GA gains over WLS "
+            "15–67 % on joints 1–3 of every trajectory, its OLS losses against WLS 11–60 % "
+            "on the same joints; " + "; ".join(parts) + ". The paper's gains are not "
+            "reproduced on either preset, and its OLS losses are far larger than the "
+            "statistics of OLS against WLS on the same data allow here. We did not tune the "
+            "experiment toward the paper's numbers (the settings are the paper's and the "
+            "project's defaults). The one pattern that agrees: WLS-GA is no better than WLS "
+            "on the wrist joints 4–6 (the paper: worse in most line and arc cells).\n")
 
 
 def excitation_text(rows: list[dict[str, Any]], preset: str) -> str:
@@ -209,46 +232,41 @@ the base parameters, τ = Φβ + e. With e zero-mean, uncorrelated with Φ, inde
 samples, and of variance σ_j² on joint j, the weighted least-squares estimate with weights
 1/σ_j is the best linear unbiased estimate (Gauss–Markov, Aitken) and, for Gaussian e, the
 maximum-likelihood one: nothing, a GA included, has a lower parameter variance on such
-data. OLS is unbiased too but not minimum-variance when the σ_j differ (here by a factor of
-about 2–3 between shoulder and wrist joints), which shows as OLS's small losses against
-WLS. Coloured noise (the low-pass filter makes any white noise coloured, and a real current
-loop adds its own) keeps WLS unbiased but no longer optimal: the remedy is a noise model
-(GLS, prewhitening), not a search. Noise correlated with the regressor (closed loop: the
-position controller reacts to the torque disturbance, so q, dq, ddq carry the noise) biases
-every least-squares estimate; instrumental variables (IDIM-IV) remove it. Outliers or
-saturation call for robust reweighting (IRLS). Each of these has a closed-form or convex
-answer with a statistical argument behind it.
+data. OLS is unbiased too but not minimum-variance when the σ_j differ (the simulated
+current noise is 0.8 N·m on joints 1–2 and 0.34–0.57 N·m on the wrist, joint side), which
+shows as OLS's losses against WLS above, largest on the wrist joints, whose torques OLS
+lets the big joints' residuals outvote. Coloured noise (the low-pass filter colours any
+white noise, and a real current loop adds its own) keeps WLS unbiased but no longer
+optimal: the remedy is a noise model (GLS, prewhitening), not a search. Noise correlated
+with the regressor (closed loop: the position controller reacts to the torque
+disturbance, so q, dq, ddq carry it) biases every least-squares estimate; instrumental
+variables (IDIM-IV) remove that bias. Outliers or saturation call for robust reweighting
+(IRLS). Each has a closed-form or convex answer with a statistical argument behind it.
 
 **What the GA's fitness actually rewards.** Eq. 7, F = 1/(1 + ‖ε‖), rewards a smaller
 *training* residual. On the unweighted residual (the quantity the paper's RMS tables
-judge) the exact minimiser over all β is OLS, in closed form; a GA started at WLS can
-only walk from WLS toward OLS inside its box, and the training-norm gains it finds are a
-few hundredths of a percent (above). The direction it walks is the big-torque joints'
-(joints 1–3 carry almost all of ‖ε‖), at the wrist joints' expense. On weighted residuals
-WLS is already the exact minimiser and the GA can at best tie it. Either way a smaller
-training residual than the least-squares optimum's neighbourhood is fitting that set's noise,
-which does not carry to a validation recording with its own noise: the validation changes
-are zero to within the spread. On a linear model no reading of Eq. 7 makes WLS-GA 3–4×
-better than OLS on held-out torque, which the paper reports (Fourier, joint 1: 61.40 → 13.30
-N·m); that needs a different model, a different objective or different data per method.
+judge) the exact minimiser over all β is OLS, in closed form: a GA started at WLS can
+only walk from WLS toward OLS inside its box, and what it gains on ‖ε‖ is the small figure
+quoted above. The direction it walks is the big-torque joints' (joints 1–3 carry almost
+all of ‖ε‖), at the wrist joints' expense. On the weighted residual WLS is already the
+exact minimiser and the GA can at best tie it. Either way the GA's gain is fitted to the
+training recording's own noise and does not carry to a validation recording with other
+noise: the validation changes above are within about one spread of zero or negative. On a
+linear model no reading of Eq. 7 makes WLS-GA 3–4× better than OLS on held-out torque, as
+the paper reports (Fourier, joint 1: 61.40 → 13.30 N·m), since OLS is the least-squares
+optimum of the same data; that needs a different model, objective or data per method.
 
-**Where a global search can earn its cost.** Where the problem is not linear least squares
-with a known model class: parameters that enter nonlinearly (Stribeck velocity — the
-project's `--friction stribeck` uses a GA stage for exactly that —, backlash, a time delay
-between current and position, friction that grows with the transmitted load), an output-error
-or simulation objective in closed loop (the model's simulated motion against the measured
-one), non-convex constraints, or a biased a-priori model that fixes some parameters. On such
-data the least-squares seed is itself wrong and a search over the right objective can move
-it; a GA confined to ±3 σ around WLS cannot correct a bias larger than its box in any
-case. The `realistic` preset (unmodelled friction effects, coloured noise, closed-loop
-cascade, a CAD model that is off) is where that question can be asked of these data; on
-the `today`/`ideal` simulator the data are the model, WLS is optimal by construction, and
-the GA can only lose a little or tie.
-
-**If our numbers contradict the paper.** They do on the headline: the paper's RMS values
-on joints 1–3 are tens of N·m (20–60 % of the joint torque), ours are tenths; its WLS-GA gains
-of 15–67 % over WLS are not reproduced, and its OLS losses of 16–60 % against WLS are far
-larger than the statistics of OLS against WLS allow on the same data. We did not tune the
-experiment toward the paper's numbers. Consistent with the paper: WLS-GA is no better than
-WLS on the wrist joints 4–6 (the paper: worse on most line and arc cells).
+**Where a global search can earn its cost.** Where the problem is not linear least
+squares in a model class that holds: parameters that enter nonlinearly (a Stribeck
+velocity — the project's `--friction stribeck` finds it with a GA stage —, backlash, a
+delay between current and position, friction growing with the transmitted load), an
+output-error or simulation objective in closed loop (the model's simulated motion against
+the measured one), non-convex constraints, or an a-priori model that fixes some
+parameters wrongly. There the least-squares seed is itself off and a search over the
+right objective can move it; a GA confined to ±3 WLS σ around WLS, on the same
+least-squares residual, cannot correct a bias larger than its box, and has no reason to
+move toward the truth rather than toward the training noise. The `realistic` preset's
+effects (Stribeck, direction-dependent and load-dependent friction, ripple, current
+offset, coloured noise, a CAD model 10–30 % off) are of that kind; the table rows above
+say whether the paper's GA, on the paper's residual, earns anything from them.
 """

@@ -114,29 +114,59 @@ def plan_sets(work: Path, presets: Sequence[str], replicates: int, seed: int,
             for p in presets for r in range(replicates) for lab in LABELS]
 
 
+#: Attempts per recording: a run the simulated cell stops early (a following error after
+#: SYNC slots a loaded machine skipped) is recorded again, same seed; each failure is kept
+#: in the summary's ``failed_attempts``.
+ATTEMPTS = 3
+
+
+def summary_path(out: Path) -> Path:
+    """``<out>.study.json``: the ``daq record --json`` summary of a completed recording."""
+    return out.with_name(out.name + ".study.json")
+
+
 def _run_one(rec: Recording, daq: Sequence[str]) -> Recording:
     rec.out.parent.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    proc = subprocess.run(rec.command(daq), capture_output=True, text=True, env=env,
-                          check=False)
-    if proc.returncode != 0:
-        raise RecordingError(f"{' '.join(rec.command(daq))} failed (exit {proc.returncode}): "
-                             f"{proc.stderr.strip().splitlines()[-1:] or ['no message']}")
-    summary = json.loads(proc.stdout)
+    failures: list[str] = []
+    for _ in range(ATTEMPTS):
+        proc = subprocess.run(rec.command(daq), capture_output=True, text=True, env=env,
+                              check=False)
+        if proc.returncode == 0:
+            break
+        msg = (proc.stderr.strip().splitlines() or ["no message"])[-1]
+        failures.append(msg)
+        log.warning("%s: attempt %d failed: %s", rec.out, len(failures), msg)
+    else:
+        raise RecordingError(f"{' '.join(rec.command(daq))} failed {ATTEMPTS} times; last: "
+                             f"{failures[-1]}")
+    summary = {**json.loads(proc.stdout), "failed_attempts": failures}
+    summary_path(rec.out).write_text(json.dumps(summary) + "\n")
     log.info("%s: %s samples, %s lost cycles", rec.out, summary.get("samples"),
              summary.get("lost_cycles"))
     return Recording(rec.preset, rec.replicate, rec.label, rec.traj, rec.seed, rec.out,
                      summary)
 
 
+def _done_before(rec: Recording) -> Recording | None:
+    path = summary_path(rec.out)
+    if not (path.exists() and rec.out.exists()):
+        return None
+    return Recording(rec.preset, rec.replicate, rec.label, rec.traj, rec.seed, rec.out,
+                     json.loads(path.read_text()))
+
+
 def record_all(recs: Sequence[Recording], jobs: int = 2, reuse: bool = False,
                daq: Sequence[str] | None = None) -> list[Recording]:
-    """Record ``recs``, ``jobs`` at a time; ``reuse``: keep sessions already on disk
-    (with their truth file), recording only the missing ones."""
+    """Record ``recs``, ``jobs`` at a time; ``reuse``: keep sessions a completed earlier
+    run left (their ``.study.json`` summary), recording only the others."""
     cmd = list(daq or daq_command())
-    todo = [r for r in recs if not (reuse and r.out.exists()
-                                    and r.out.with_name(r.out.name + ".truth.json").exists())]
-    done = {r.out: r for r in recs if r not in todo}
+    done: dict[Path, Recording] = {}
+    for r in recs:
+        before = _done_before(r) if reuse else None
+        if before is not None:
+            done[r.out] = before
+    todo = [r for r in recs if r.out not in done]
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         for rec in pool.map(lambda r: _run_one(r, cmd), todo):
             done[rec.out] = rec

@@ -91,8 +91,10 @@ def _floor_err(floor: dict | None, i: int) -> str:
 
 def params_md(sets: Sequence[SetResult], preset: str, floor: dict | None = None) -> str:
     """Identified base parameters against the simulator's truth."""
-    methods = method_order(sets)
     truth = sets[0].truth
+    methods = [m for m in method_order(sets)
+               if all(s.base[k].size == truth.size for s in sets for k in s.base
+                      if family(k) == m)]
     est = {m: np.array([s.base[k] for s in sets for k in s.base if family(k) == m])
            for m in methods}
     wls_sigma = np.mean([s.wls_std for s in sets], axis=0)

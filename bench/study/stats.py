@@ -42,7 +42,7 @@ def _cell(values: Sequence[float]) -> Cell:
 
 def method_order(sets: Sequence[SetResult]) -> list[str]:
     """Method families present, in report order."""
-    order = ("ols", "wls", "wls-ga", "pc-wls", "pc-wls-ga")
+    order = ("ols", "wls", "wls-ga", "pc-wls", "pc-wls-ga", "irls", "wls-auto")
     have = {family(k) for s in sets for k in s.base}
     return [m for m in order if m in have] + sorted(have - set(order))
 

@@ -16,6 +16,7 @@ from bench.study.analysis import (
     PAPER_GA,
     SetResult,
     analyse_set,
+    available,
     servo_acceleration_gain,
     truth_floor,
 )
@@ -47,7 +48,8 @@ class StudyConfig:
     short: bool = False
     excitation: bool = True
     reuse: bool = False
-    methods: tuple[str, ...] = ("ols", "wls", "pc-wls", "wls-ga", "pc-wls-ga")
+    methods: tuple[str, ...] = ("ols", "wls", "pc-wls", "wls-ga", "pc-wls-ga", "irls",
+                                "wls-auto")
     trajectories: TrajectorySet = field(default_factory=TrajectorySet)
 
     def trajs(self) -> TrajectorySet:
@@ -98,7 +100,7 @@ def run_study(cfg: StudyConfig) -> StudyRun:
     for (preset, rep), labels in sorted(_sets(recs_done).items()):
         log.info("analysing %s set %d", preset, rep)
         res = analyse_set({lab: r.out for lab, r in labels.items()},
-                          ga_seeds=cfg.ga_seed_list(), ga=ga, methods=cfg.methods,
+                          ga_seeds=cfg.ga_seed_list(), ga=ga, methods=available(cfg.methods),
                           lost_cycles={lab: int(r.summary.get("lost_cycles", 0) or 0)
                                        for lab, r in labels.items()},
                           keep_plot=rep == 0)
@@ -117,6 +119,10 @@ def run_study(cfg: StudyConfig) -> StudyRun:
                          "set": res})
     t_an = time.perf_counter() - t1
     cfg.out.mkdir(parents=True, exist_ok=True)
+    for pattern in ("README.md", "tables_*.md", "parameters_*.md", "figure2_*.png",
+                    "timing.md", "study.json"):  # what an earlier run (other presets) left
+        for old in cfg.out.glob(pattern):
+            old.unlink()
     summary: dict[str, Any] = {"presets": list(cfg.presets), "record_s": round(t_rec, 1),
                                "analyse_s": round(t_an, 1)}
     files = []
