@@ -33,7 +33,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,7 +44,7 @@ from ident.config import PreprocessSettings
 from ident.cutoff import cutoff_source, nominal_period, resolve_settings, trajectory_bandwidth_hz
 from ident.errors import ConfigError, SessionError
 from ident.friction import HOLD_WINDOW_S, coulomb_sign, position_held
-from ident.friction_columns import coulomb_column, sign_text
+from ident.friction_columns import candidate_columns, coulomb_column, sign_text
 from ident.session import min_samples
 from ident.session_scan import scan_session
 from ident.session_stats import SessionData, segment_bounds
@@ -89,6 +89,12 @@ class Prepared:
     coulomb_abs: np.ndarray | None = None
     #: ``s(dq)·exp(-(dq/vs)²)`` treated like ``coulomb``, when ``settings.stribeck_vs``.
     stribeck: np.ndarray | None = None
+    #: ``(M, n)`` bool on the grid: the recorded position has held (threshold sign's
+    #: standstill, :func:`ident.friction.position_held`); ``None`` for the other signs.
+    held: np.ndarray | None = None
+    #: ``(M, n, C)`` candidate friction columns (``PrepPlan.chunks(candidates=...)``), each
+    #: built and filtered like ``coulomb``: for :mod:`ident.friction_auto`.
+    candidates: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -185,8 +191,15 @@ class PrepPlan:
     notes: list[str]
     quality: dict[str, Any] = field(default_factory=dict)  # ident.session_scan figures
 
-    def chunks(self, chunk: int | None = None) -> Iterator[Prepared]:
-        """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`)."""
+    def chunks(self, chunk: int | None = None,
+               candidates: Sequence[tuple[str, float, str, float | None]] = (),
+               ) -> Iterator[Prepared]:
+        """Preprocessed blocks of at most ``chunk`` samples (default :data:`CHUNK`).
+
+        ``candidates``: further friction columns ``(kind, v0, what, vs)`` (``what`` one of
+        ``sign``, ``abs``, ``stribeck`` with velocity ``vs``), built on the grid and
+        filtered exactly as the Coulomb column, in :attr:`Prepared.candidates`.
+        """
         s, session = self.settings, self.session
         assert s.rate_hz is not None and s.cutoff_hz is not None and s.trim_s is not None
         period = 1.0 / s.rate_hz
@@ -243,6 +256,9 @@ class PrepPlan:
                 size = len(range(g0, g1, s.decimate))
                 out = {key: np.empty((size, n))
                        for key in ("q", "dq", "ddq", "tau", "sgn", "abs", "str")}
+                held_out = np.zeros((size, n), dtype=bool) if s.coulomb_sign == "threshold" \
+                    else None
+                cand = np.empty((size, n, len(candidates))) if candidates else None
                 vs_all = s.stribeck_vs
                 kind, v0 = s.coulomb_sign, s.coulomb_v0
                 for j in range(n):  # one joint at a time: temporaries stay 1-D
@@ -255,6 +271,11 @@ class PrepPlan:
                     else:
                         dqf = derivative(qf, period)
                     ddqf = derivative(dqf, period)
+                    held_g = (None if held is None else held if seg.uniform
+                              else position_held(grid, on_grid(buf.q[raw, j]),
+                                                 held_before=a == seg.start))
+                    if held_out is not None and held_g is not None:
+                        held_out[:, j] = held_g[keep]
                     if s.filter_coulomb:
                         sgn, sgn_abs = (
                             lowpass(coulomb_column(grid, dqf, ts, resampled=not seg.uniform,
@@ -262,16 +283,21 @@ class PrepPlan:
                                     sos, padlen=padlen)
                             for ab in (False, True))
                     else:
-                        held_g = (None if held is None or seg.uniform
-                                  else position_held(grid, on_grid(buf.q[raw, j]),
-                                                     held_before=a == seg.start))
-                        sgn = coulomb_sign(dqf, kind, v0, held if seg.uniform else held_g)
+                        sgn = coulomb_sign(dqf, kind, v0, held_g)
                         sgn_abs = np.abs(sgn)
                     if vs_all is not None:
                         raw_str = coulomb_column(grid, dqf, ts, resampled=not seg.uniform,
                                                  kind=kind, v0=v0, vs=vs_all[j], held=held)
                         out["str"][:, j] = (lowpass(raw_str, sos, padlen=padlen)
                                             if s.filter_coulomb else raw_str)[keep]
+                    if cand is not None:
+                        held_c = held if held is not None else (
+                            position_held(ts, buf.q[raw, j], held_before=a == seg.start)
+                            if any(c[0] == "threshold" for c in candidates) else None)
+                        cols = candidate_columns(grid, dqf, ts, resampled=not seg.uniform,
+                                                 candidates=list(candidates), held=held_c)
+                        cand[:, j, :] = (lowpass(cols, sos, padlen=padlen)
+                                         if s.filter_coulomb else cols)[keep]
                     tauf = lowpass(on_grid(buf.tau[raw, j]), sos, padlen=padlen)
                     out["q"][:, j] = qf[keep]
                     out["dq"][:, j] = dqf[keep]
@@ -292,6 +318,8 @@ class PrepPlan:
                     notes=self.notes,
                     coulomb_abs=out["abs"],
                     stribeck=out["str"] if vs_all is not None else None,
+                    held=held_out,
+                    candidates=cand,
                 )
 
 
@@ -408,6 +436,7 @@ def preprocess(
     if plan.settings.stribeck_vs is not None:
         keys.append("stribeck")
     arr = {key: np.empty((used, n)) for key in keys}
+    held = np.zeros((used, n), dtype=bool) if plan.settings.coulomb_sign == "threshold" else None
     t = np.empty(used)
     segment = np.empty(used, dtype=np.int64)
     pos = 0
@@ -416,6 +445,8 @@ def preprocess(
         t[rows], segment[rows] = block.t, block.segment
         for key in arr:
             arr[key][rows] = getattr(block, key)
+        if held is not None and block.held is not None:
+            held[rows] = block.held
         pos += block.samples
     assert pos == used
     return Prepared(
@@ -431,4 +462,5 @@ def preprocess(
         notes=plan.notes,
         coulomb_abs=arr["coulomb_abs"],
         stribeck=arr.get("stribeck"),
+        held=held,
     )

@@ -38,10 +38,13 @@ def _one_error_line(capsys) -> str:
     return lines[0]
 
 
-def test_run_defaults_to_the_standstill_aware_coulomb_sign(produced) -> None:
-    model = produced["result"]["methods"]["wls"]["model"]
-    assert model["coulomb_sign"]["kind"] == "threshold" and model["extra"] == []
-    assert "held" in model["standstill"]
+def test_run_defaults_to_friction_auto(produced) -> None:
+    """Without --friction the model is chosen by cross-validation: on the simulator's plain
+    Coulomb + viscous friction, no extra term on any joint."""
+    sel = produced["result"]["friction_selection"]
+    assert [j["terms"] for j in sel["joints"]] == [["coulomb", "viscous"]] * 6
+    model = produced["result"]["methods"]["wls"].get("model") or {"extra": []}
+    assert model["extra"] == []
 
 
 def test_run_writes_result_report_and_plots(produced) -> None:
@@ -82,9 +85,9 @@ def test_predict_writes_predicted_torques(produced, suffix: str, capsys) -> None
     frame = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
     assert list(frame.columns[:7]) == ["t", *(f"tau{i}_pred" for i in range(1, 7))]
     rms = np.sqrt(np.mean((frame[[f"tau{i}" for i in range(1, 7)]].to_numpy()
-                           - frame[[f"tau{i}_pred" for i in range(1, 7)]].to_numpy()) ** 2,
-                          axis=0))
-    # the same numbers 'ident run' reported for this validation set
+                           - frame[[f"tau{i}_pred_filtered" for i in range(1, 7)]].to_numpy())
+                          ** 2, axis=0))
+    # the same numbers 'ident run' reported for this validation set (like with like)
     np.testing.assert_allclose(rms, produced["result"]["validation"][0]["rms"]["wls"],
                                rtol=1e-6)
 
@@ -175,7 +178,7 @@ def test_predict_applies_constant_offsets_fo(produced, tmp_path: Path) -> None:
     """The contract's optional ``fo`` of a result without a ``model`` object (the 13 and
     sign(dq); ``ident run`` itself now names its standstill-aware model)."""
     res = json.loads(json.dumps(produced["result"]))
-    res["methods"]["wls"].pop("model")
+    res["methods"]["wls"].pop("model", None)
     plain = tmp_path / "plain.json"
     plain.write_text(json.dumps(res))
     res["methods"]["wls"]["parameters"].append({"joint": "joint2", "name": "fo", "value": 1.5})
@@ -248,7 +251,7 @@ def test_predict_streams_blocks_equal_to_the_whole_session(produced, suffix: str
     assert len(frame) == whole.samples
     np.testing.assert_array_equal(frame["t"].to_numpy(), whole.t)
     scale = np.abs(pred).max(axis=0)
-    got = frame[[f"tau{i}_pred" for i in range(1, 7)]].to_numpy()
+    got = frame[[f"tau{i}_pred_filtered" for i in range(1, 7)]].to_numpy()
     assert np.max(np.abs(got - pred) / scale) < 1e-9
     np.testing.assert_allclose(frame[[f"tau{i}" for i in range(1, 7)]].to_numpy(), whole.tau,
                                rtol=1e-9, atol=1e-9 * np.abs(whole.tau).max())
