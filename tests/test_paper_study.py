@@ -8,7 +8,10 @@ parameters of the ideal cell lie near the truth, and (once the plant of issue 20
 landed) the realistic preset's effects are in the recorded torque.
 
 Tolerance for the base parameters: ``TOL_PCT`` of the true value, for the base parameters
-whose WLS relative standard deviation is below 2 % in both draws. Today's simulator
+whose WLS relative standard deviation is below 2 % in both draws. On the plant's ``ideal``
+preset (issue 20) 15 %: measured 3.6-6.7 % on these short sessions (the full study:
+``docs/study/parameters_ideal.md``), the rest is margin for two noise draws. Before the
+plant, today's simulator
 computes the "measured" torque with its servo filter's end-of-period acceleration, which
 is 0.878 times the acceleration of the recorded motion (``docs/study/README.md``): every
 inertia term comes out about 12 % low, more where the short, fast sessions mix several
@@ -17,6 +20,8 @@ truth mapping, a wrong sign or a wrong joint order is off by far more.
 """
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
@@ -28,7 +33,7 @@ from bench.study.study import StudyConfig, run_study
 
 pytestmark = pytest.mark.slow
 
-TOL_PCT = {"today": 35.0, "ideal": 35.0}
+TOL_PCT = {"today": 35.0, "ideal": 15.0}
 
 
 @pytest.fixture(scope="module")
@@ -97,11 +102,20 @@ def test_well_excited_base_parameters_of_the_ideal_cell_near_the_truth(study) ->
 
 
 def test_realistic_preset_effects_in_the_recorded_torque(study) -> None:
-    _cfg, _, by_preset = study
+    cfg, _, by_preset = study
     if "realistic" not in by_preset:
         pytest.skip("daq record has no --sim-preset yet (the plant of issue 20 has not "
                     "landed on this branch)")
-    # the realistic plant's unmodelled effects leave a larger WLS training residual
+    import pyarrow.parquet as pq
+
+    for preset in ("ideal", "realistic"):
+        meta = json.loads(pq.read_schema(cfg.work / preset / "rep0" / "train.parquet")
+                          .metadata[b"dynid"])
+        assert meta["sim"]["preset"] == preset
+        assert bool(meta["sim"]["effects_on"]) == (preset == "realistic")
+    # the unmodelled effects (Stribeck, asymmetric and load-dependent friction, ripple,
+    # offset, coloured noise, ADC) are in the recorded torque: the best linear fit of the
+    # model leaves far more of it on every joint than on the ideal plant
     ideal = np.mean([s.train_rms["wls"] for s in by_preset["ideal"]], axis=0)
     real = np.mean([s.train_rms["wls"] for s in by_preset["realistic"]], axis=0)
-    assert np.all(real > ideal)
+    assert np.all(real > 1.5 * ideal), (real, ideal)

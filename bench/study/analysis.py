@@ -1,7 +1,7 @@
 """Identification and validation of one set of recordings (training + three validations).
 
-What ``ident run --phase trajectory`` does with the project's default friction model
-(``ident.cli.DEFAULT_FRICTION``), taken apart so the regressor is built once and every
+What ``ident run --phase trajectory --friction threshold`` does (:data:`STUDY_FRICTION`),
+taken apart so the regressor is built once and every
 estimator and every GA seed reuse the same normal-equation factors: OLS, WLS, pc-wls, and
 WLS-GA / pc-wls-GA once per GA seed. Validation RMS per method, joint and validation set,
 the true base parameters from the simulator's truth file, each method's run time.
@@ -41,6 +41,9 @@ LSQ_METHODS = ("ols", "wls", "pc-wls")
 #: has them: ``irls`` (Huber IRLS from WLS) and ``wls-auto`` (WLS with ``--friction auto``,
 #: the friction model chosen per joint by cross-validation; its base has extra columns).
 PROJECT_METHODS = ("irls", "wls-auto")
+#: The friction model of every method but ``wls-auto``: the paper's Eq. 2 (Coulomb +
+#: viscous) with the standstill-aware Coulomb sign (``ident run --friction threshold``).
+STUDY_FRICTION = "threshold"
 #: Methods run once per GA seed.
 GA_METHODS = ("wls-ga", "pc-wls-ga")
 #: The paper's GA settings (§4.3): population 60, 17-bit genes, crossover 0.6,
@@ -154,7 +157,6 @@ def analyse_set(
     every reading is filtered and trimmed alike)."""
     from ident.api import friction_settings
     from ident.base import compute_base
-    from ident.cli import DEFAULT_FRICTION
     from ident.config import PreprocessSettings
     from ident.design import Design
     from ident.estimators import GASettings, ols, wls, wls_ga
@@ -168,7 +170,7 @@ def analyse_set(
 
     train = sessions["train"]
     robot = robot_for_session(train)
-    friction = parse_friction(DEFAULT_FRICTION)
+    friction = parse_friction(STUDY_FRICTION)
     settings = friction_settings(settings or PreprocessSettings(), friction)
     plan = plan_preprocess(open_session(train, robot, phase="trajectory"), settings)
     design = Design(robot, compute_base(robot, seed=0), friction)
@@ -256,21 +258,29 @@ def analyse_set(
 
 def truth_floor(train: Path, settings: Any) -> dict[str, Any]:
     """WLS on the simulator's own noise-free truth of a training session (``q``,
-    ``tau_true`` at every SYNC, from ``<session>.truth.json``), preprocessed with
+    ``tau_true`` at the SYNCs of its valid trajectory rows, from ``<session>.truth.json``;
+    the truth also holds bring-up and approach, which the session's phases leave out),
+    preprocessed with
     ``settings``: how far the simulator's torque is from the identification model at the
     true parameters, whatever the noise. Returns the base estimate, the truth, the RMS
     residual per joint."""
+    import pandas as pd
+
     import ident
-    from ident.cli import DEFAULT_FRICTION
     from ident.friction import parse_friction
 
     path = train.with_name(train.name + ".truth.json")
-    data = json.loads(path.read_text())
-    s = data["samples"]
+    samples = json.loads(path.read_text())["samples"]
+    row_of = {int(k): i for i, k in enumerate(samples["sync_index"])}
+    df = pd.read_parquet(train, columns=["cycle", "phase", "valid"])
+    df = df[(df["phase"] == "trajectory") & df["valid"]]
+    # the TPDO answering SYNC k carries the state after SYNC k: cycle c is SYNC c + 1
+    idx = np.array([row_of.get(int(c) + 1, -1) for c in df["cycle"]])
+    idx = idx[idx >= 0]
     robot = ident.load_robot()
-    res = ident.identify(robot, np.asarray(s["t"]), np.asarray(s["q"]),
-                         np.asarray(s["tau_true"]), methods=("wls",),
-                         friction=parse_friction(DEFAULT_FRICTION),
+    res = ident.identify(robot, np.asarray(samples["t"])[idx], np.asarray(samples["q"])[idx],
+                         np.asarray(samples["tau_true"])[idx], methods=("wls",),
+                         friction=parse_friction(STUDY_FRICTION),
                          settings=replace(settings, rate_hz=None))
     truth = res.design.from_full(truth_full(path, robot.joint_names))
     return {"base": np.asarray(res.methods["wls"]["base"], dtype=float), "truth": truth,

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.study import paper, report
+from bench.study import paper, recordings, report
 from bench.study.analysis import PAPER_GA, SetResult
 from bench.study.stats import improvement, pooled
 
@@ -67,7 +67,7 @@ def _verdict(f: dict[str, Any], m: str) -> str:
 def readme(cfg: Any, by_preset: dict[str, Sequence[SetResult]], exc_rows: list[dict[str, Any]],
            summary: dict[str, Any], files: list[str]) -> str:
     presets = list(by_preset)
-    n_sets = cfg.replicates
+    n_sets = len(next(iter(by_preset.values())))
     tr = cfg.trajs()
     L = []
     L.append("# The paper's experiment, rerun on the simulated RH06 cell\n")
@@ -80,6 +80,17 @@ def readme(cfg: Any, by_preset: dict[str, Sequence[SetResult]], exc_rows: list[d
     L.append(f"(`--help` for the options; `--short` is the shortened study the test runs). "
              f"Recording {summary['record_s']:.0f} s, analysis {summary['analyse_s']:.0f} s "
              f"on this run (2 cores, shared; see `timing.md`).\n")
+    rec_note = (f"Recordings: {summary['attempts']} `daq record --sim` runs, "
+                f"{summary['retried']} of them stopped early by the simulated cell (lost "
+                "heartbeat or TPDOs, following error after skipped SYNC slots: the shared "
+                "machine) and recorded again with the same seed"
+                + (f"; left out after every attempt failed: {'; '.join(summary['failed'])}"
+                   if summary["failed"] else "")
+                + (f"; sets dropped for it: {', '.join(summary['dropped_sets'])}"
+                   if summary["dropped_sets"] else "")
+                + ". SYNC cycles lost in the kept sessions, per preset: "
+                + ", ".join(f"`{p}` {n}" for p, n in summary["lost_cycles"].items()) + ".\n")
+    L.append(rec_note)
     L.append("## What was run\n")
     L.append(
         f"- **Presets**: {', '.join(f'`{p}`' for p in presets)}. "
@@ -96,17 +107,28 @@ def readme(cfg: Any, by_preset: dict[str, Sequence[SetResult]], exc_rows: list[d
         "noise seed: the measurement noise is drawn anew in each of the "
         f"{4 * n_sets} sessions per preset. `--sim-start trajectory` starts the simulated "
         "robot at the trajectory's start (no slow approach from the rest pose; same "
-        "trajectory rows).\n"
-        "- **Identification**: what `ident run --phase trajectory` does, with the project's "
-        "default friction model (Coulomb `threshold` sign + viscous, the paper's Eq. 2 with a "
-        "standstill-aware sign) and default preprocessing (zero-phase Butterworth), the "
-        "regressor built once per set. Methods: OLS, WLS (per-joint weights 1/σ_j from an "
+        "trajectory rows). The cell is a copy of `fixtures/rh06/` whose following-error "
+        f"window is {recordings.FOLLOWING_ERROR_RAD} rad on every joint instead of 0.05 rad: "
+        "with the plant's default CSP position gain (Kv 50/s) `fourier5` trips the "
+        "shipped window on joint 4 at its 2.43 rad/s peak (0.049 rad lag at constant "
+        "speed, more while accelerating) — the paper's excitation cannot be recorded on the "
+        "plant as shipped. Its heartbeat timeout and consumer time are "
+        f"{recordings.HEARTBEAT_TIMEOUT_MS} ms and {recordings.CONSUMER_TIME_MS} ms instead "
+        "of 200 and 250 ms: the in-process simulated drives share the recorder's process, "
+        "which the shared machine starved past the shipped times.\n"
+        "- **Identification**: what `ident run --phase trajectory --friction threshold` does "
+        "(Coulomb + viscous friction, the paper's Eq. 2, with a standstill-aware sign), with "
+        "the default preprocessing (zero-phase Butterworth), the regressor built once per "
+        "set. Methods: OLS, WLS (per-joint weights 1/σ_j from an "
         "OLS pass), WLS-GA with the paper's settings "
         f"(population {PAPER_GA['population']}, {PAPER_GA['gene_bits']}-bit genes, crossover "
         f"{PAPER_GA['crossover']}, mutation {PAPER_GA['mutation']}, "
         f"{cfg.generations} generations; fitness Eq. 7 on the unweighted torque residual; "
         "search box ±3 WLS σ), and the project's pc-wls (physically consistent WLS, LMI) and "
-        f"pc-wls-GA. Each GA method ran with {cfg.ga_seeds} GA seeds on every set.\n"
+        f"pc-wls-GA, and where this checkout has them `irls` (Huber IRLS from WLS) and "
+        "`wls-auto` (WLS with `--friction auto`, the friction model chosen per joint by "
+        "cross-validation: the one method here whose model differs). Each GA method ran "
+        f"with {cfg.ga_seeds} GA seeds on every set.\n"
         "- **Spreads**: a cell is mean ± sample std over the sets (and, for GA methods, all "
         "(set, seed) pairs); improvements over WLS are formed per set (paired), then "
         "pooled. `study.json` holds every per-set value.\n")

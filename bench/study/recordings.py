@@ -74,12 +74,14 @@ class Recording:
     out: Path
     summary: dict[str, Any] = field(default_factory=dict, compare=False)
 
-    def command(self, daq: Sequence[str]) -> list[str]:
+    def command(self, daq: Sequence[str], config: Path | None = None) -> list[str]:
         cmd = [*daq, "record", "--sim", "--traj", self.traj, "--out", str(self.out),
                "--force", "--no-progress", "--json", "--sim-seed", str(self.seed),
                "--sim-start", "trajectory"]
         if self.preset != TODAY:
             cmd += ["--sim-preset", self.preset]
+        if config is not None:
+            cmd += ["--config", str(config)]
         return cmd
 
 
@@ -117,7 +119,7 @@ def plan_sets(work: Path, presets: Sequence[str], replicates: int, seed: int,
 #: Attempts per recording: a run the simulated cell stops early (a following error after
 #: SYNC slots a loaded machine skipped) is recorded again, same seed; each failure is kept
 #: in the summary's ``failed_attempts``.
-ATTEMPTS = 3
+ATTEMPTS = 6
 
 
 def summary_path(out: Path) -> Path:
@@ -125,21 +127,58 @@ def summary_path(out: Path) -> Path:
     return out.with_name(out.name + ".study.json")
 
 
-def _run_one(rec: Recording, daq: Sequence[str]) -> Recording:
+#: Following-error window of the study's cell copy (rad, every joint): the plant's default
+#: CSP position gain (Kv 50/s, ``drivers.spec.ServoGains``) lags fourier5's joint 4 at its
+#: peak 2.43 rad/s by about 0.049 rad plus the acceleration lag, past the shipped 0.05 rad.
+FOLLOWING_ERROR_RAD = 0.15
+#: Supervision times of the study's cell copy (ms): the in-process simulated drives share
+#: the recorder's process, and a starved process (load 10+ on 2 cores) missed the shipped
+#: 200 ms heartbeat timeout and 250 ms consumer time again and again.
+HEARTBEAT_TIMEOUT_MS = 1000
+CONSUMER_TIME_MS = 1000
+
+
+def study_cell(work: Path) -> Path:
+    """``work/cell/cell.toml``: the RH06 fixture folder copied, every joint's
+    ``following_error_rad`` set to :data:`FOLLOWING_ERROR_RAD`, the heartbeat timeout and
+    consumer time to :data:`HEARTBEAT_TIMEOUT_MS` and :data:`CONSUMER_TIME_MS` (nothing else
+    changed)."""
+    import re
+
+    from ident.model import load_robot
+
+    src = Path(load_robot().urdf_path).parent
+    dst = work / "cell"
+    if dst.exists():
+        shutil.rmtree(dst)
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__", "*.py"))
+    cfg = dst / "cell.toml"
+    text = re.sub(r"(?m)^following_error_rad = .*$",
+                  f"following_error_rad = {FOLLOWING_ERROR_RAD}", cfg.read_text())
+    text = re.sub(r"(?m)^heartbeat_timeout_ms = \d+", f"heartbeat_timeout_ms = "
+                  f"{HEARTBEAT_TIMEOUT_MS}", text)
+    text = re.sub(r"(?m)^consumer_time_ms = \d+", f"consumer_time_ms = {CONSUMER_TIME_MS}",
+                  text)
+    cfg.write_text(text)
+    return cfg
+
+
+def _run_one(rec: Recording, daq: Sequence[str], config: Path | None = None) -> Recording:
     rec.out.parent.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     failures: list[str] = []
     for _ in range(ATTEMPTS):
-        proc = subprocess.run(rec.command(daq), capture_output=True, text=True, env=env,
-                              check=False)
+        proc = subprocess.run(rec.command(daq, config), capture_output=True, text=True,
+                              env=env, check=False)
         if proc.returncode == 0:
             break
         msg = (proc.stderr.strip().splitlines() or ["no message"])[-1]
         failures.append(msg)
         log.warning("%s: attempt %d failed: %s", rec.out, len(failures), msg)
     else:
-        raise RecordingError(f"{' '.join(rec.command(daq))} failed {ATTEMPTS} times; last: "
-                             f"{failures[-1]}")
+        log.error("%s: failed %d times; left out of the study", rec.out, ATTEMPTS)
+        return Recording(rec.preset, rec.replicate, rec.label, rec.traj, rec.seed, rec.out,
+                         {"failed": failures[-1], "failed_attempts": failures})
     summary = {**json.loads(proc.stdout), "failed_attempts": failures}
     summary_path(rec.out).write_text(json.dumps(summary) + "\n")
     log.info("%s: %s samples, %s lost cycles", rec.out, summary.get("samples"),
@@ -157,9 +196,11 @@ def _done_before(rec: Recording) -> Recording | None:
 
 
 def record_all(recs: Sequence[Recording], jobs: int = 2, reuse: bool = False,
-               daq: Sequence[str] | None = None) -> list[Recording]:
+               daq: Sequence[str] | None = None, config: Path | None = None
+               ) -> list[Recording]:
     """Record ``recs``, ``jobs`` at a time; ``reuse``: keep sessions a completed earlier
-    run left (their ``.study.json`` summary), recording only the others."""
+    run left (their ``.study.json`` summary), recording only the others. A recording that
+    failed every attempt comes back with ``summary["failed"]`` (its last message)."""
     cmd = list(daq or daq_command())
     done: dict[Path, Recording] = {}
     for r in recs:
@@ -168,6 +209,6 @@ def record_all(recs: Sequence[Recording], jobs: int = 2, reuse: bool = False,
             done[r.out] = before
     todo = [r for r in recs if r.out not in done]
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        for rec in pool.map(lambda r: _run_one(r, cmd), todo):
+        for rec in pool.map(lambda r: _run_one(r, cmd, config), todo):
             done[rec.out] = rec
     return [done[r.out] for r in recs]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -90,9 +91,16 @@ def run_study(cfg: StudyConfig) -> StudyRun:
     recs = recordings.plan_sets(cfg.work, cfg.presets, cfg.replicates, cfg.seed, cfg.trajs())
     exc = _excitation_recordings(cfg) if cfg.excitation else []
     # the long excitation sessions first, so the pool's two workers end together
-    done = recordings.record_all(exc + recs, jobs=cfg.jobs, reuse=cfg.reuse)
+    cell = recordings.study_cell(cfg.work)
+    done = recordings.record_all(exc + recs, jobs=cfg.jobs, reuse=cfg.reuse, config=cell)
     t_rec = time.perf_counter() - t0
-    exc_done, recs_done = done[:len(exc)], done[len(exc):]
+    # the recordings ran at normal priority (a soft real-time loop); the analysis is a
+    # CPU burner on a shared machine
+    os.nice(5)
+    failed = [r for r in done if "failed" in r.summary]
+    exc_done = [r for r in done[:len(exc)] if "failed" not in r.summary]
+    bad_sets = {(r.preset, r.replicate) for r in failed if r.out.parent.name != "excitation"}
+    recs_done = [r for r in done[len(exc):] if (r.preset, r.replicate) not in bad_sets]
     ga = {"generations": cfg.generations}
     by_preset: dict[str, list[SetResult]] = {p: [] for p in cfg.presets}
     floors: dict[str, dict[str, Any]] = {}
@@ -103,13 +111,18 @@ def run_study(cfg: StudyConfig) -> StudyRun:
                           ga_seeds=cfg.ga_seed_list(), ga=ga, methods=available(cfg.methods),
                           lost_cycles={lab: int(r.summary.get("lost_cycles", 0) or 0)
                                        for lab, r in labels.items()},
-                          keep_plot=rep == 0)
+                          keep_plot=not by_preset[preset])
         by_preset[preset].append(res)
-        if rep == 0:
+        if preset not in floors:
             floors[preset] = truth_floor(labels["train"].out, res.settings)
     exc_rows = []
-    for reading, rec in zip(excitation.READINGS if exc_done else (), exc_done, strict=True):
-        first = _sets(recs_done)[(cfg.presets[0], 0)]
+    by_key = {r.out: r for r in exc_done}
+    first_key = min(k for k in _sets(recs_done) if k[0] == cfg.presets[0])
+    for reading, planned in zip(excitation.READINGS if exc else (), exc, strict=True):
+        rec = by_key.get(planned.out)
+        if rec is None:
+            continue
+        first = _sets(recs_done)[first_key]
         res = analyse_set({"train": rec.out, **{lab: first[lab].out
                                                 for lab in ("fourier", "line", "arc")}},
                           ga_seeds=(), methods=("ols", "wls"),
@@ -123,8 +136,16 @@ def run_study(cfg: StudyConfig) -> StudyRun:
                     "timing.md", "study.json"):  # what an earlier run (other presets) left
         for old in cfg.out.glob(pattern):
             old.unlink()
-    summary: dict[str, Any] = {"presets": list(cfg.presets), "record_s": round(t_rec, 1),
-                               "analyse_s": round(t_an, 1)}
+    summary: dict[str, Any] = {
+        "presets": list(cfg.presets), "record_s": round(t_rec, 1), "analyse_s": round(t_an, 1),
+        "failed": [f"{r.out.relative_to(cfg.work)}: {r.summary['failed']}" for r in failed],
+        "dropped_sets": sorted(f"{p} set {k}" for p, k in bad_sets),
+        "retried": sum(len(r.summary.get("failed_attempts", [])) for r in done),
+        "attempts": sum(len(r.summary.get("failed_attempts", [])) + ("failed" not in r.summary)
+                        for r in done),
+        "lost_cycles": {p: sum(int(r.summary.get("lost_cycles") or 0) for r in done
+                               if r.preset == p and "failed" not in r.summary)
+                        for p in cfg.presets}}
     files = []
     for preset, sets in by_preset.items():
         (cfg.out / f"tables_{preset}.md").write_text(
