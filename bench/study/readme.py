@@ -272,8 +272,9 @@ only walk from WLS toward OLS inside its box, and what it gains on ‖ε‖ is t
 quoted above. The direction it walks is the big-torque joints' (joints 1–3 carry almost
 all of ‖ε‖), at the wrist joints' expense. On the weighted residual WLS is already the
 exact minimiser and the GA can at best tie it. Either way the GA's gain is fitted to the
-training recording's own noise and does not carry to a validation recording with other
-noise: the validation changes above are within about one spread of zero or negative. On a
+training recording's own noise and to its own trajectory, and has no reason to carry to a
+validation recording with other noise and other states: compare the GA rows of the tables
+above with their spreads. On a
 linear model no reading of Eq. 7 makes WLS-GA 3–4× better than OLS on held-out torque, as
 the paper reports (Fourier, joint 1: 61.40 → 13.30 N·m), since OLS is the least-squares
 optimum of the same data; that needs a different model, objective or data per method.
