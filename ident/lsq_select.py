@@ -1,6 +1,6 @@
 """Least-squares problems of chosen column combinations, and the columns the data cannot determine.
 
-A :class:`ident.lsq.JointLSQ` of joint columns ``Phi_j`` (``W`` wide) also holds the
+A :class:`ident.estimators.lsq.JointLSQ` of joint columns ``Phi_j`` (``W`` wide) also holds the
 problem of any linear combination ``Phi_j M_j`` (``M_j``: ``W × p``): since
 ``Phi_j = Q_j R_j``, ``||y_j - Phi_j M_j θ||² == ||z_j - R_j M_j θ||² + rss0_j``, and a
 QR of the small ``[R_j M_j, z_j]`` gives that problem's own factors (:func:`project`).
@@ -19,7 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ident.lsq import JointLSQ, _r_factor
+from ident.estimators.lsq import JointLSQ, _r_factor
 
 __all__ = ["UNDETERMINED_TOL", "keep_map", "project", "undetermined"]
 

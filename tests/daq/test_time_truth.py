@@ -132,7 +132,7 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
 
     The simulated plant is physical: a torque-limited joint sags under the arm, so the
     following-error limit is widened here to let the clipping check speak first."""
-    from drivers.cell import DriveCell
+    from drivers.cell.drive_cell import DriveCell
 
     eds = cell_dir / "gsk_150sjtrg.eds"
     text = eds.read_text()

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from ident.cli import main
-from ident.friction import FrictionModel
 from ident.friction_auto import AutoFriction
+from ident.model.friction import FrictionModel
 from ident.pipeline import run
 from tests.ident import simdata
 from tests.ident.test_friction import FS, _stribeck_session
