@@ -31,8 +31,8 @@ _LAZY = {
     "load_robot": "ident.model.robot",
     "PreprocessSettings": "ident.config",
     "GASettings": "ident.estimators",
-    "model": "ident.model.robot",
-    "session": "ident.session.files",
+    "model": "ident.model",
+    "session": "ident.session",
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -228,7 +228,8 @@ def run(
     write_result(out / "result.json", result)
     figures: list[str] = []
     if plots:
-        from ident.report.markdown import plots as plotting
+        from ident.report import plots as plotting
+
         figures = plotting.write_all(out, result, ident_.val_data)
     from ident.report.markdown import write_report
 

@@ -1,14 +1,14 @@
 """Names a package hands on from its submodules, imported on first use (PEP 562).
 
-A package's face (``ident``, ``ident.model.robot``, ``ident.session.files``) re-exports a few public
+A package's face (``ident``, ``ident.model``, ``ident.session``) re-exports a few public
 names without importing the modules that define them, so importing the package stays
 light (no pinocchio, pandas or matplotlib until a name is used)::
 
     __getattr__, __dir__ = lazy_exports(__name__, {"load_robot": "ident.model.robot"})
 
 A mapping value ``"module:attr"`` exports ``attr`` of ``module`` under another name; a
-value naming the package's own submodule (``"ident.model.robot"`` for ``model``) exports the
-module itself, so ``import ident; ident.model.robot.load(...)`` works without importing it.
+value naming the package's own submodule (``"ident.model"`` for ``model``) exports the
+module itself, so ``import ident; ident.model.load(...)`` works without importing it.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@
 - :mod:`~ident.model.dynamic`: :class:`DynamicModel`, ``tau(q, dq, ddq)`` of a result;
 - :mod:`~ident.model.export`: identified inertials written into a URDF.
 
-The public names are handed on lazily: ``ident.model.robot.load("result.json")``.
+The public names are handed on lazily: ``ident.model.load("result.json")``.
 """
 
 from __future__ import annotations

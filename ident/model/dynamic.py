@@ -9,7 +9,7 @@ joint in the contract order, then the friction extras of its
 through :func:`ident.model.design.predict_full`, *unfiltered*: the Coulomb sign is the
 model's own ``s(dq)`` of the velocities given (no parallel filtering, which only
 matters when comparing with low-pass filtered measurements). The same model is what
-``ident predict`` evaluates. Load one with :func:`load` (``ident.model.robot.load``,
+``ident predict`` evaluates. Load one with :func:`load` (``ident.model.load``,
 ``ident.load_model``).
 """
 

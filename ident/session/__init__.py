@@ -8,7 +8,7 @@
   :mod:`~ident.session.timebase_record`: the time base checked and repaired;
 - :mod:`~ident.session.quality`: data-quality thresholds and their warnings.
 
-The public names are handed on lazily: ``from ident.session.files import read_session``.
+The public names are handed on lazily: ``from ident.session import read_session``.
 """
 
 from __future__ import annotations

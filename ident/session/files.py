@@ -30,7 +30,7 @@ import numpy as np
 
 from ident.errors import SessionError
 from ident.kit.atomic import write_atomic
-from ident.session.files import rules as _rules
+from ident.session import rules as _rules
 from ident.session.rules import (
     LIMIT_TOLERANCE_M,
     LIMIT_TOLERANCE_RAD,

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ident.errors import SessionError
-from ident.session.files import rules as _rules
+from ident.session import rules as _rules
 from ident.session.rules import (
     LIMIT_TOLERANCE_M,
     LIMIT_TOLERANCE_RAD,

@@ -1,4 +1,4 @@
-"""The array API: ident.identify, ident.model.robot.load / DynamicModel, lazy re-exports."""
+"""The array API: ident.identify, ident.model.load / DynamicModel, lazy re-exports."""
 
 from __future__ import annotations
 
