@@ -20,9 +20,9 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from ident import clikit
-from ident.atomic import write_atomic
 from ident.errors import ConfigError, ResultError
+from ident.kit import clikit
+from ident.kit.atomic import write_atomic
 
 __all__ = ["main"]
 
@@ -308,7 +308,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         locked=_locks(args.lock),
     )
     if not quiet:
-        from ident.report import tables
+        from ident.report.markdown import tables
 
         for note in result["session"].get("notes", []):
             print(f"ident: note: {note}", file=sys.stderr)
@@ -320,7 +320,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from ident.export import export_urdf
+    from ident.model.export import export_urdf
 
     out = export_urdf(args.result, args.urdf, method=args.method, urdf=args.robot)
     print(f"wrote {out}")
@@ -328,7 +328,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_show(args: argparse.Namespace) -> int:
-    from ident.report import table_data, tables
+    from ident.report.markdown import table_data, tables
     from ident.result import read_result
 
     result = read_result(args.result)
@@ -342,12 +342,12 @@ def _cmd_show(args: argparse.Namespace) -> int:
 def _cmd_predict(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ident.design import extended_parameters, predict_both
-    from ident.model import load_robot
-    from ident.paths import check_folder_writable, check_outputs
-    from ident.preprocess import plan_preprocess
+    from ident.kit.paths import check_folder_writable, check_outputs
+    from ident.model.design import extended_parameters, predict_both
+    from ident.model.robot import load_robot
+    from ident.prep.preprocess import plan_preprocess
     from ident.result import read_result, settings_of
-    from ident.session_stream import open_session
+    from ident.session.stream import open_session
 
     rpath, spath = Path(args.result), Path(args.session)
     out = Path(args.out) if args.out else rpath.parent / f"predicted_{spath.stem}.parquet"
@@ -471,7 +471,7 @@ def _run_command(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status (:mod:`ident.clikit`: 0 ok, 1 identification or
+    """Entry point; returns the exit status (:mod:`ident.kit.clikit`: 0 ok, 1 identification or
     other runtime error, 2 bad input, 130 interrupted).
 
     Unless the environment says otherwise, OpenBLAS runs one thread: the matrices here

@@ -1,13 +1,13 @@
 """``--friction auto``: each joint's friction model chosen by cross-validation over periods.
 
-The family is the project's (:mod:`ident.friction`): a Coulomb sign (``sign``,
+The family is the project's (:mod:`ident.model.friction`): a Coulomb sign (``sign``,
 ``threshold``, ``tanh``; one for the whole robot, as the preprocessing and the result's
 ``model`` have one), and per joint any of a constant ``offset``, direction-dependent
 Coulomb levels (``asymmetric``) and a ``stribeck`` term with its velocity ``vs`` from a
 log-spaced grid.
 
 Speed: the rigid-body regressor is built once. One streaming pass accumulates, per
-fold of trajectory periods (:class:`ident.crossval.FoldBuilders`), the least-squares
+fold of trajectory periods (:class:`ident.estimators.crossval.FoldBuilders`), the least-squares
 factors of a *superset* of columns: the rigid base columns (every base column but the
 Coulomb ones) and, on each joint's own row, every candidate friction column
 (:meth:`AutoFriction.candidates`: for each sign, ``s``, ``|s|`` and the Stribeck column
@@ -36,9 +36,9 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from ident.friction import DEFAULT_V0, FrictionModel
-from ident.lsq import JointLSQ
-from ident.params import I_FC, N_PARAMS
+from ident.estimators.lsq import JointLSQ
+from ident.model.friction import DEFAULT_V0, FrictionModel
+from ident.model.params import I_FC, N_PARAMS
 
 __all__ = ["AutoFriction", "Choice", "JointChoice", "Superset", "parse_friction_spec", "select"]
 
@@ -94,8 +94,8 @@ class AutoFriction:
 
 def parse_friction_spec(text: str) -> AutoFriction | FrictionModel:
     """``--friction`` text: ``auto`` -> :class:`AutoFriction`, anything else
-    :func:`ident.friction.parse_friction`."""
-    from ident.friction import parse_friction
+    :func:`ident.model.friction.parse_friction`."""
+    from ident.model.friction import parse_friction
 
     return AutoFriction() if text.strip().lower() == "auto" else parse_friction(text)
 
@@ -144,7 +144,7 @@ class Superset:
 
     def blocks(self, prep: Any, chunk: int) -> Any:
         """Yield ``(rows, Phi)``: superset blocks ``(len(rows), n, width)``."""
-        from ident.regressor import regressor_chunks
+        from ident.model.regressor import regressor_chunks
 
         assert prep.candidates is not None
         for rows, y in regressor_chunks(self.robot, prep.q, prep.dq, prep.ddq, chunk=chunk):
@@ -159,10 +159,10 @@ class Superset:
     def design_of(self, ki: int, choices: Sequence[JointChoice]) -> tuple[Any, list[np.ndarray],
                                                                        np.ndarray, list[str]]:
         """``(design, maps, T, held)`` of the choices: the union model's
-        :class:`ident.design.Design`, per joint the superset -> design-column map, the
+        :class:`ident.model.design.Design`, per joint the superset -> design-column map, the
         design -> free-parameter map ``T`` (terms a joint does not use held at 0, a symmetric
         joint's ``fc_neg`` tied to its ``fc_pos``) and the names of the held terms."""
-        from ident.design import Design
+        from ident.model.design import Design
 
         a = self.auto
         kind = a.kinds[ki]
@@ -273,7 +273,7 @@ class _CV:
     RIDGE = 1e-10
 
     def __init__(self, sup: Superset, folds: Sequence[JointLSQ]) -> None:
-        from ident.crossval import merge
+        from ident.estimators.crossval import merge
 
         self.sup = sup
         self.held = list(folds)
@@ -390,7 +390,7 @@ def select(sup: Superset, folds: Sequence[JointLSQ], split: str) -> Choice:
     # own extra columns win held-out error back that is no friction of its own
     sigma = cv.score(0, [JointChoice() for _ in range(n)])
     cv.weigh(1.0 / np.maximum(sigma, 1e-12 * max(float(sigma.max()), 1e-300)))
-    from ident.crossval import merge
+    from ident.estimators.crossval import merge
 
     whole = merge(list(folds))
     tau_rms = np.sqrt((np.sum(whole.z**2, axis=1) + whole.rss0) / np.maximum(whole.rows, 1))
@@ -472,7 +472,7 @@ def auto_pass(robot: Any, base: Any, auto: AutoFriction, plan: Any, *, chunk: in
 
     from tqdm import tqdm
 
-    from ident.crossval import FoldBuilders, merge, trajectory_period_s
+    from ident.estimators.crossval import FoldBuilders, merge, trajectory_period_s
     from ident.lsq_select import project
 
     sup = Superset(robot, base, auto)

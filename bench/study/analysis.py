@@ -107,7 +107,7 @@ class SetResult:
 
 def truth_full(truth_file: Path, joint_names: Sequence[str]) -> np.ndarray:
     """(13n,) true parameters in the result-contract order from ``<session>.truth.json``."""
-    from ident.params import PARAM_NAMES
+    from ident.model.params import PARAM_NAMES
 
     data = json.loads(Path(truth_file).read_text())
     joints = data["joints"]
@@ -115,7 +115,7 @@ def truth_full(truth_file: Path, joint_names: Sequence[str]) -> np.ndarray:
 
 
 def _lsq(design: Any, plan: Any, chunk: int) -> Any:
-    from ident.lsq import LSQBuilder
+    from ident.estimators.lsq import LSQBuilder
 
     builder = LSQBuilder(design.n, design.width)
     for block in plan.chunks():
@@ -156,16 +156,16 @@ def analyse_set(
     ``ident run`` does; the excitation comparison passes one set's resolved settings so
     every reading is filtered and trimmed alike)."""
     from ident.api import friction_settings
-    from ident.base import compute_base
     from ident.config import PreprocessSettings
-    from ident.design import Design
     from ident.estimators import GASettings, ols, wls, wls_ga
     from ident.estimators.pcga import pc_wls_ga
     from ident.estimators.pcwls import pc_wls
-    from ident.friction import parse_friction
-    from ident.preprocess import plan_preprocess
-    from ident.session import robot_for_session
-    from ident.session_stream import open_session
+    from ident.model.base import compute_base
+    from ident.model.design import Design
+    from ident.model.friction import parse_friction
+    from ident.prep.preprocess import plan_preprocess
+    from ident.session.files import robot_for_session
+    from ident.session.stream import open_session
     from ident.validation import validate
 
     train = sessions["train"]
@@ -267,7 +267,7 @@ def truth_floor(train: Path, settings: Any) -> dict[str, Any]:
     import pandas as pd
 
     import ident
-    from ident.friction import parse_friction
+    from ident.model.friction import parse_friction
 
     path = train.with_name(train.name + ".truth.json")
     samples = json.loads(path.read_text())["samples"]
@@ -293,7 +293,7 @@ def servo_acceleration_gain(traj: str = "fourier5", rate_hz: float = 200.0) -> f
     period) against the second derivative of the positions it reports, along ``traj``."""
     from daq.traj import load_trajectory
     from drivers.sim.servo import ServoFilter
-    from ident.model import load_robot
+    from ident.model.robot import load_robot
 
     tr = load_trajectory(traj, Path(load_robot().urdf_path).parent)
     dt = 1.0 / rate_hz

@@ -54,9 +54,9 @@ def grid_condition(traj: str, rate_hz: float = 50.0) -> dict[str, Any]:
     """Condition number of the stacked base regressor over one period of ``traj``, and
     the peak |q|, |dq|, |ddq| amplitudes about the offset (rad, rad/s, rad/s²)."""
     from daq.traj import load_trajectory
-    from ident.base import compute_base
-    from ident.model import load_robot
-    from ident.regressor import regressor
+    from ident.model.base import compute_base
+    from ident.model.regressor import regressor
+    from ident.model.robot import load_robot
 
     robot = load_robot()
     tr = load_trajectory(traj, Path(robot.urdf_path).parent)

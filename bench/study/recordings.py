@@ -145,7 +145,7 @@ def study_cell(work: Path) -> Path:
     changed)."""
     import re
 
-    from ident.model import load_robot
+    from ident.model.robot import load_robot
 
     src = Path(load_robot().urdf_path).parent
     dst = work / "cell"

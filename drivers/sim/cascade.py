@@ -28,20 +28,35 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 
 from drivers.sim.effects import Effects
 from drivers.spec import JointSpec
 
-if TYPE_CHECKING:
-    from drivers.sim.plant import DriveInputs
-
-__all__ = ["Cascade"]
+__all__ = ["Cascade", "DriveInputs"]
 
 #: current limit, in rated currents, when a joint names none (a servo drive's peak)
 PEAK_CURRENT_RATIO = 3.0
+
+
+@dataclass(frozen=True)
+class DriveInputs:
+    """What the drives add on one SYNC, each (n,): velocity offset ``v_off`` (rad/s) and
+    torque offset ``tau_off`` (N·m), joint side; ``powered`` (bool); the joint torque
+    limit ``tau_limit`` (N·m, ``inf``: none)."""
+
+    v_off: np.ndarray
+    tau_off: np.ndarray
+    powered: np.ndarray
+    tau_limit: np.ndarray
+
+    @classmethod
+    def idle(cls, n: int, powered: bool = True) -> DriveInputs:
+        """No offsets, every drive ``powered``, no torque limit."""
+        z = np.zeros(n)
+        return cls(z, z.copy(), np.full(n, powered), np.full(n, np.inf))
 
 
 class Cascade:

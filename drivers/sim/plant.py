@@ -26,12 +26,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from drivers.sim.cascade import Cascade
+from drivers.sim.cascade import Cascade, DriveInputs
 from drivers.sim.effects import Effects, cad_truth
 from drivers.sim.errors import SimError
 from drivers.sim.physics import PhysicsState
@@ -39,24 +38,6 @@ from drivers.sim.truth import TrueParameters, build_model
 from drivers.spec import JointSpec
 
 __all__ = ["DriveInputs", "Plant"]
-
-
-@dataclass(frozen=True)
-class DriveInputs:
-    """What the drives add on one SYNC, each (n,): velocity offset ``v_off`` (rad/s) and
-    torque offset ``tau_off`` (N·m), joint side; ``powered`` (bool); the joint torque
-    limit ``tau_limit`` (N·m, ``inf``: none)."""
-
-    v_off: np.ndarray
-    tau_off: np.ndarray
-    powered: np.ndarray
-    tau_limit: np.ndarray
-
-    @classmethod
-    def idle(cls, n: int, powered: bool = True) -> DriveInputs:
-        """No offsets, every drive ``powered``, no torque limit."""
-        z = np.zeros(n)
-        return cls(z, z.copy(), np.full(n, powered), np.full(n, np.inf))
 
 
 class Plant:
@@ -140,6 +121,7 @@ class Plant:
         self.ddq = np.zeros(n)
         self._minv = np.eye(n)
         self._minv_diag = np.ones(n)
+        self._lower = np.tril_indices(self.model.nv, -1)
         self._identity = bool(np.array_equal(self._order, np.arange(n)))
         e = self.effects
         self._coulomb = bool(np.any(self._fc > 0.0)) or e.load_friction
@@ -213,8 +195,8 @@ class Plant:
         pin, o = self._pin, self._order
         qp = np.zeros(self.model.nq)
         qp[o] = self.q
-        mi = pin.computeMinverse(self.model, self._data, qp)
-        mi = np.triu(mi) + np.triu(mi, 1).T
+        mi = np.array(pin.computeMinverse(self.model, self._data, qp))
+        mi[self._lower] = mi.T[self._lower]  # pinocchio fills the upper triangle only
         self._minv = mi if self._identity else mi[np.ix_(o, o)]
         self._minv_diag = np.diag(self._minv).copy()
 

@@ -10,7 +10,7 @@ starting from WLS; rows are also weighted per joint by ``1/sigma_j`` as in WLS.
 
 The data are streamed again for every iteration (the factors of a weighted problem are
 not those of the unweighted one): ``stream(beta, sigma)`` is the caller's pass, which
-returns the reweighted :class:`ident.lsq.JointLSQ` and the per-joint residual
+returns the reweighted :class:`ident.estimators.lsq.JointLSQ` and the per-joint residual
 quantiles. Right choice: data with outliers or saturated stretches; on clean Gaussian
 noise it gives WLS's answer at a few passes' cost.
 """
@@ -23,7 +23,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ident.estimators.common import Estimate, dof, solve_stacked, train_rms
-from ident.lsq import JointLSQ
+from ident.estimators.lsq import JointLSQ
 
 __all__ = ["HUBER_K", "ITERATIONS", "huber_weights", "irls"]
 

@@ -1,10 +1,11 @@
-"""A stand-in for ``drivers.cell.DriveCell`` that needs no bus: the recorder's own logic
+"""A stand-in for ``drivers.cell.drive_cell.DriveCell`` that needs no bus: the recorder's own logic
 (phases, journal, stop reasons, session after a fault) is tested against it; the real
 cell is tested in test_record_sim.py."""
 
 from __future__ import annotations
 
 import threading
+import types
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,8 @@ class FakeCell:
         self.sent: list[np.ndarray] = []
         self.on_run = on_run
         self.started = False
+        #: the settings the recorder sets on a real cell's SYNC loop
+        self.loop = types.SimpleNamespace(RT_PRIORITY=0, CPU_LATENCY_US=None, master_stall=None)
 
     def __enter__(self) -> FakeCell:
         return self

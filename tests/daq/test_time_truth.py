@@ -132,7 +132,7 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
 
     The simulated plant is physical: a torque-limited joint sags under the arm, so the
     following-error limit is widened here to let the clipping check speak first."""
-    from drivers.cell import DriveCell
+    from drivers.cycle.loop import SyncLoop
 
     eds = cell_dir / "gsk_150sjtrg.eds"
     text = eds.read_text()
@@ -154,10 +154,10 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
     assert "clipping limit" in res.stop_detail and named, res.stop_detail
     k = named[0]
     frame = pq.read_table(out).to_pandas()
-    assert len(frame) <= DriveCell.MAX_CLIPPED_CYCLES + 5  # refused within the stretch
-    assert frame["clipped"].sum() >= DriveCell.MAX_CLIPPED_CYCLES
+    assert len(frame) <= SyncLoop.MAX_CLIPPED_CYCLES + 5  # refused within the stretch
+    assert frame["clipped"].sum() >= SyncLoop.MAX_CLIPPED_CYCLES
     rated = {2: 7.5, 3: 4.0}[k]
-    tail = np.abs(frame[f"cur{k}"].to_numpy()[-DriveCell.MAX_CLIPPED_CYCLES:])
+    tail = np.abs(frame[f"cur{k}"].to_numpy()[-SyncLoop.MAX_CLIPPED_CYCLES:])
     assert np.allclose(tail, 0.301 * rated, atol=0.01), tail
     meta = json.loads(pq.read_schema(out).metadata[b"dynid"])
     assert meta["timing"]["clipped_rows"] == int(frame["clipped"].sum())

@@ -3,7 +3,7 @@
 The model column ``tau<i>_pred`` is the torque at the session's estimated states with
 every friction term of the estimated velocity; the low-passed (like-with-like) version
 is the separate column ``tau<i>_pred_filtered``. Checked against the simulator's own
-torque function (pinocchio ``rnea`` + rotor + friction, never ``ident.regressor``) with
+torque function (pinocchio ``rnea`` + rotor + friction, never ``ident.model.regressor``) with
 the simulator's true parameters written into a result.
 """
 
@@ -19,7 +19,7 @@ import pytest
 
 import ident
 from ident.cli import main
-from ident.params import model_parameters
+from ident.model.params import model_parameters
 from ident.result import parameter_list
 from tests.ident import simdata
 
