@@ -153,9 +153,11 @@ def in_process(cfg: Any, preset: str, rate: float, seconds: float) -> dict[str, 
               can.Bus(interface="virtual", channel=channel) as bus):
             _bring_up(bus, [j.node_id for j in cfg.joints], rate)
             targets = [d.position_counts for d in cell.drives]
+            gc.freeze()  # as a recorder's SYNC loop does (drivers.realtime)
             m = drive_master(bus, targets, rate, seconds)
             h = cell.handler_times()[-m["cycles"]:]
     finally:
+        gc.unfreeze()
         gc.callbacks.remove(watch)
     wall = h[:, 0]
     slow = wall > 0.010
@@ -256,8 +258,9 @@ def main(argv: list[str] | None = None) -> int:
             with tempfile.TemporaryDirectory() as d, burners(2):
                 r = link(args.config, preset, args.rate, args.link_seconds, Path(d),
                          args.sim_rt_priority)
-            print(f"{preset}: {r['cycles']} cycles, {r['late']} late ({r['master_late']} "
-                  "of them the master's own, sent half a period late), "
+            print(f"{preset}: {r['cycles']} cycles, {r['late']} without all TPDOs in time; "
+                  f"this master sent {r['master_late']} SYNCs half a period or more late "
+                  "(its own losses, never counted as silences); "
                   f"{r['silences']} silences of {SILENCE_CYCLES} cycles (longest "
                   f"{r['longest']} cycles)\n  the child's SYNC handler: {r['child']}")
     return 0
