@@ -95,7 +95,7 @@ def test_well_excited_base_parameters_of_the_ideal_cell_near_the_truth(study) ->
     assert good.sum() >= 10  # friction, first moments, the large inertias
     truth = sets[0].truth
     est = np.mean([s.base["wls"] for s in sets], axis=0)
-    err_pct = 100.0 * np.abs(est - truth) / np.abs(truth)
+    err_pct = 100.0 * np.abs(est - truth) / np.maximum(np.abs(truth), 1e-12)
     bad = [(sets[0].base_names[i], round(float(err_pct[i]), 1))
            for i in np.flatnonzero(good & (err_pct > TOL_PCT[preset]))]
     assert not bad
