@@ -6,6 +6,7 @@ import threading
 from pathlib import Path
 
 import can
+import pytest
 
 from daq.cli import main
 from daq.config import load_config
@@ -142,3 +143,43 @@ def test_no_drives_on_the_bus_exit_1_one_sentence(cell_dir: Path, tmp_path: Path
     assert "no drive answered" in line and "no session written" in line
     assert "1000000 bit/s" in line and "carried nothing" in line and "termination" in line
     assert not out.exists() and not Path(str(out) + ".journal.arrows").exists()
+
+
+def test_sim_seed_and_sim_start_need_sim(cell_dir: Path, tmp_path: Path, capsys) -> None:
+    base = ["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+            "--out", str(tmp_path / "x.parquet"), "--no-progress"]
+    for extra in (["--sim-seed", "3"], ["--sim-start", "trajectory"]):
+        assert main([*base, *extra]) == 2
+        assert "--sim" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "x.parquet").exists()
+
+
+def test_sim_seed_and_sim_start_reach_the_request(cell_dir: Path, tmp_path: Path,
+                                                 monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    import daq.recorder
+
+    got = []
+    monkeypatch.setattr(daq.recorder, "record", lambda req, notify=None: (
+        got.append(req), SimpleNamespace(ok=True, sentence=lambda: "ok"))[1])
+    base = ["record", "--sim", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+            "--out", str(tmp_path / "x.parquet"), "--no-progress"]
+    assert main(base) == 0
+    assert main([*base, "--sim-seed", "7", "--sim-start", "trajectory"]) == 0
+    assert (got[0].sim_seed, got[0].sim_at_start) == (0, False)
+    assert (got[1].sim_seed, got[1].sim_at_start) == (7, True)
+
+
+def test_sim_start_trajectory_starts_the_robot_at_the_trajectory(cell_dir: Path,
+                                                                 tmp_path: Path) -> None:
+    import pandas as pd
+
+    out = tmp_path / "c.parquet"
+    assert main(["record", "--sim", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+                 "--out", str(out), "--no-progress", "--sim-seed", "2",
+                 "--sim-start", "trajectory"]) == 0
+    frame = pd.read_parquet(out)
+    # the simulated robot starts at the trajectory's start (joint 3 at -35°), not at its
+    # rest pose (joint 3 at 0); the plant's first row is a following error away from it
+    assert frame["q3"].iloc[0] == pytest.approx(-0.6109, abs=0.05)
