@@ -78,7 +78,7 @@ def world(tmp_path_factory) -> dict[str, Path]:
     _huge_torque_session(train, d / "huge_tau.parquet")
     (cell / "fe.toml").write_text(text.replace('channel = "dynid-cell"',
                                                'channel = "dynid-hostile-fe"').replace(
-        "following_error_rad = 0.05", "following_error_rad = 1e-12", 1))
+        "following_error_rad = 0.1", "following_error_rad = 1e-12", 1))
     return {"d": d, "cell": cell / "cell.toml", "traj": cell / "short.traj.json",
             "journal": j, "session": train, "result": out / "result.json",
             "huge": d / "huge.json", "loop": d / "loop", "latin1": d / "latin1.toml",

@@ -156,8 +156,8 @@ def test_rate_above_what_the_bus_carries_is_refused(cfg_dir: Path, bitrate: int,
 
 def test_supervision_table_and_joint_identity(cfg_dir: Path) -> None:
     _edit(cfg_dir / "cell.toml", "consumer_time_ms = 250", "consumer_time_ms = 150")
-    _edit(cfg_dir / "cell.toml", "following_error_rad = 0.05",
-          "following_error_rad = 0.05\nquick_stop_decel_deg_s2 = 90.0\nproduct_code = 0x150100")
+    _edit(cfg_dir / "cell.toml", "following_error_rad = 0.1",
+          "following_error_rad = 0.1\nquick_stop_decel_deg_s2 = 90.0\nproduct_code = 0x150100")
     c = load_config(cfg_dir / "cell.toml", env={})
     assert c.supervision.consumer_time_ms == 150 and c.supervision.quick_stop_option == 6
     assert c.joints[0].quick_stop_decel == pytest.approx(math.pi / 2)

@@ -145,7 +145,7 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
                      for ln in body.split("\n"))
     eds.write_text(head + sep + body + blank + tail)
     toml = cell_dir / "cell.toml"
-    toml.write_text(toml.read_text().replace("following_error_rad = 0.05",
+    toml.write_text(toml.read_text().replace("following_error_rad = 0.1",
                                              "following_error_rad = 1.0"))
     out = tmp_path / "clipped.parquet"
     cfg = load_config(cell_dir / "cell.toml", env={}, overrides={"cell.rate_hz": RATE})
