@@ -39,10 +39,38 @@ def _load_config(args: argparse.Namespace) -> Any:
     return load_config(args.config, os.environ, _config_overrides(args))
 
 
+def _feedforward(args: argparse.Namespace, cfg: Any) -> Any:
+    """``--feedforward`` and its flags over the config's ``[feedforward]`` (None: the
+    config's as it is)."""
+    import dataclasses
+
+    from daq.errors import InputError
+
+    given = args.feedforward is not None
+    if not given and cfg.feedforward.result is None and (
+            args.method or args.ff_limit is not None or args.ff_allow_inconsistent):
+        raise InputError("--method, --ff-limit and --ff-allow-inconsistent need "
+                         "--feedforward RESULT (or [feedforward] result in the config).")
+    if not (given or args.method or args.ff_limit is not None or args.ff_allow_inconsistent):
+        return None
+    ff = cfg.feedforward
+    changes: dict[str, Any] = {}
+    if given:
+        changes["result"] = Path(args.feedforward)
+    if args.method:
+        changes["method"] = args.method
+    if args.ff_limit is not None:
+        changes["limit"] = (float(args.ff_limit),)
+    if args.ff_allow_inconsistent:
+        changes["allow_inconsistent"] = True
+    return dataclasses.replace(ff, **changes)
+
+
 def _cmd_record(args: argparse.Namespace) -> int:
     from daq.recorder import RecordRequest, record
 
     cfg = _load_config(args)
+    feedforward = _feedforward(args, cfg)
     req = RecordRequest(
         config=cfg,
         traj=args.traj,
@@ -54,7 +82,9 @@ def _cmd_record(args: argparse.Namespace) -> int:
         force=args.force,
         rest_s=args.rest,
         progress=not (args.no_progress or args.quiet),
+        feedforward=feedforward,
     )
+
     def notify(line: str) -> None:
         print(f"daq record: {line}", file=sys.stderr, flush=True)
 
@@ -150,6 +180,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "periodic sender, the loop following its echo (cell.sync_producer)")
     r.add_argument("--out", required=True, metavar="FILE",
                    help="session file to write (.parquet)")
+    r.add_argument("--feedforward", metavar="RESULT",
+                   help="torque feed-forward (0x60B2) from this result.json's model at the "
+                   "commanded state ([feedforward] result; off by default)")
+    r.add_argument("--method", metavar="M",
+                   help="the result's method for --feedforward (default: pc-wls, wls-ga, "
+                   "wls, ols, the first present)")
+    r.add_argument("--ff-limit", type=float, metavar="FRACTION",
+                   help="most |feed-forward| per joint, fraction of the rated torque "
+                   "([feedforward] limit, 1.0)")
+    r.add_argument("--ff-allow-inconsistent", action="store_true",
+                   help="accept a physically inconsistent model for --feedforward")
     r.add_argument("--force", action="store_true", help="replace an existing --out")
     r.add_argument("--rest", type=float, default=0.5, metavar="S",
                    help="rest after the trajectory, s (0.5)")

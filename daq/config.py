@@ -14,6 +14,9 @@ File layout (see ``fixtures/rh06/cell.toml``)::
              abort_connection_option, quick_stop_option, rpdo_timeout_ms,
              allow_unwatched, emcy_stop_mask (all optional; see
              :class:`drivers.supervision.SupervisionSpec`)
+    [feedforward] result (a result.json: torque feed-forward on, :mod:`daq.feedforward`),
+             method, limit (fraction of the rated torque, one number or one per joint;
+             default 1.0), allow_inconsistent (default false); absent: feed-forward off
     [[joints]] one table per drive, in joint order (see :data:`_JOINT_KEYS`)
 
 ``rate_hz`` must fit on the bus: above :func:`daq.busload.bus_load`'s ``max_rate_hz`` for
@@ -65,6 +68,7 @@ from typing import Any
 from daq.busload import bus_load
 from daq.config_reader import TableReader
 from daq.errors import ConfigError
+from daq.feedforward import FeedforwardSettings
 from drivers.errors import ConfigurationError
 from drivers.interfaces import check_name, python_can_config
 from drivers.spec import BusSpec, JointSpec
@@ -125,6 +129,8 @@ class CellConfig:
     cpu_latency_us: int | None = None
     #: who sends the SYNC: "loop" or "bus" (:class:`drivers.sync_producer.SyncProducer`)
     sync_producer: str = "loop"
+    #: torque feed-forward (off unless it names a result; :mod:`daq.feedforward`)
+    feedforward: FeedforwardSettings = field(default_factory=FeedforwardSettings)
 
     @property
     def folder(self) -> Path:
@@ -140,7 +146,8 @@ class CellConfig:
         return joint.eds if joint.eds is not None else self.eds
 
 
-_TOP_KEYS = ("robot", "bus", "cell", "supervision", "joints")
+_TOP_KEYS = ("robot", "bus", "cell", "supervision", "feedforward", "joints")
+_FEEDFORWARD_KEYS = ("result", "method", "limit", "allow_inconsistent")
 _SUPERVISION_KEYS = (
     "master_node_id",
     "master_heartbeat_ms",
@@ -387,6 +394,9 @@ def load_config(
         raise sup_r.fail("master_node_id", f"is also the node id of joint "
                          f"{seen_ids[supervision.master_node_id]!r}")
 
+    feedforward = _feedforward(TableReader(file, "feedforward", _table(top, "feedforward")),
+                               base, len(joints))
+
     if bus.interface != "virtual":
         # the latch frame is counted whether or not a drive turns out to have 0x1013: a
         # bus limit is checked against the layout's worst case
@@ -414,4 +424,29 @@ def load_config(
         rt_priority=rt_priority,
         cpu_latency_us=cpu_latency_us,
         sync_producer=producer,
+        feedforward=feedforward,
     )
+
+
+def _feedforward(r: TableReader, base: Path, n: int) -> FeedforwardSettings:
+    """The ``[feedforward]`` table (absent or without ``result``: off)."""
+    r.unknown(_FEEDFORWARD_KEYS)
+    allow = r.raw("allow_inconsistent") if r.has("allow_inconsistent") else False
+    if not isinstance(allow, bool):
+        raise r.fail("allow_inconsistent", f"must be true or false, not {allow!r}")
+    limit: tuple[float, ...] = (1.0,)
+    if r.has("limit"):
+        raw = r.raw("limit")
+        values = raw if isinstance(raw, list) else [raw]
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            raise r.fail("limit", f"must be a number or a list of numbers, not {raw!r}")
+        limit = tuple(float(v) for v in values)
+    settings = FeedforwardSettings(
+        result=r.path("result", base) if r.has("result") else None,
+        method=r.string("method") if r.has("method") else None,
+        limit=limit, allow_inconsistent=allow)
+    try:
+        settings.limits(n)
+    except ConfigError as exc:
+        raise r.fail("limit", str(exc).rstrip(".")) from None
+    return settings

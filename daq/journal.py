@@ -77,6 +77,7 @@ from daq.journal_format import (
     ROW_FLOATS,
     START_KEY,
     Phase,
+    has_feedforward,
     journal_path,
     journal_schema,
 )
@@ -121,8 +122,11 @@ class SampleLike(Protocol):
 class _Buffer:
     """Preallocated column buffers for one record batch."""
 
-    def __init__(self, n: int, rows: int) -> None:
+    def __init__(self, n: int, rows: int, feedforward: bool = False) -> None:
         self.n = n
+        #: (rows, n) ``tau_ff`` and ``ff_clipped`` of each row, or None (no feed-forward)
+        self.ff = (np.zeros((rows, n), np.float64), np.zeros((rows, n), np.bool_)) \
+            if feedforward else None
         self.rows = rows
         self.k = 0
         self.cycle = np.zeros(rows, np.int64)
@@ -168,6 +172,10 @@ class _Buffer:
         status[:] = [s.status for s in samples]
         enc[missing] = np.nan
         status[missing] = np.nan
+        if self.ff is not None:  # samples without them (none planned): 0, not clipped
+            z, f = np.zeros(self.n), np.zeros(self.n, np.bool_)
+            self.ff[0][rows] = [getattr(s, "tau_ff", z) for s in samples]
+            self.ff[1][rows] = [getattr(s, "ff_clipped", f) for s in samples]
         self.k = k + m
 
     def batch(self, schema: pa.Schema,
@@ -193,6 +201,9 @@ class _Buffer:
             pause()
         cols += [pa.array(self.extra[name][:k].copy()) for name in ROW_FLOATS]
         cols += [pa.array(self.flags[name][:k].copy()) for name in ROW_FLAGS]
+        if self.ff is not None:
+            cols += [pa.array(self.ff[0][:k, i].copy()) for i in range(self.n)]
+            cols += [pa.array(self.ff[1][:k, i].copy()) for i in range(self.n)]
         self.k = 0
         return pa.RecordBatch.from_arrays(cols, schema=schema)
 
@@ -243,6 +254,7 @@ class JournalWriter:
         self.path = Path(path)
         self.n_joints = int(n_joints)
         self.schema = journal_schema(self.n_joints, {"rate_hz": rate_hz, **(header or {})})
+        self.feedforward = has_feedforward(header or {})
         self.batch_rows = max(1, round(rate_hz * self.BATCH_SECONDS))
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._closed = False
@@ -258,7 +270,7 @@ class JournalWriter:
         self._fh, self._writer = self._create()
         # convert an empty batch once now: pyarrow imports pyarrow.compute on its first
         # numpy conversion (~0.15 s holding the GIL), which must not happen mid-recording
-        _Buffer(self.n_joints, 1).batch(self.schema)
+        _Buffer(self.n_joints, 1, self.feedforward).batch(self.schema)
         self._thread = threading.Thread(target=self._run, name="dynid-journal", daemon=True)
         self._thread.start()
 
@@ -397,7 +409,7 @@ class JournalWriter:
                 self._write(buf)
 
     def _run(self) -> None:
-        buf = _Buffer(self.n_joints, self.batch_rows)
+        buf = _Buffer(self.n_joints, self.batch_rows, self.feedforward)
         try:
             stop = False
             while not stop:

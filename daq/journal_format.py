@@ -15,7 +15,9 @@ when missing), ``enc{i}`` (int64, null when missing), ``status{i}`` (uint16, nul
 when missing); then ``t_latch`` (float64, s, the drives' own latch time, NaN when the
 cell has none), ``t_bus`` (float64, s, the SYNC's echo stamp, NaN without
 echoes) and the row flags ``stale`` and ``clipped`` (bool; False for samples
-that lack them).
+that lack them). A recording with torque feed-forward (the header's ``session`` holds a
+``feedforward`` object) adds at the end ``tau_ff{i}`` (float64, N·m, the offset sent with
+the row's setpoint) and ``ff_clipped{i}`` (bool) per joint (:data:`FF_FIELDS`).
 
 The writer is :mod:`daq.journal`, the reader :mod:`daq.journal_read`; both import
 these names from here, and :mod:`daq.journal` re-exports them.
@@ -33,6 +35,7 @@ import pyarrow as pa
 
 __all__ = [
     "END_KEY",
+    "FF_FIELDS",
     "FLOAT_FIELDS",
     "HEADER_KEY",
     "JOURNAL_FORMAT",
@@ -58,6 +61,14 @@ FLOAT_FIELDS = ("q_cmd", "q", "cur", "tau")
 #: per-row extras after the joint columns: float (NaN when a sample lacks it), bool flags
 ROW_FLOATS = ("t_latch", "t_bus")
 ROW_FLAGS = ("stale", "clipped")
+#: per joint, only in a recording with feed-forward: float N·m, bool
+FF_FIELDS = ("tau_ff", "ff_clipped")
+
+
+def has_feedforward(header: dict[str, Any]) -> bool:
+    """Whether a journal with this header carries the feed-forward columns."""
+    session = header.get("session")
+    return isinstance(session, dict) and session.get("feedforward") is not None
 
 
 class Phase(IntEnum):
@@ -90,6 +101,10 @@ def journal_schema(n_joints: int, header: dict[str, Any]) -> pa.Schema:
         fields.append(pa.field(f"status{i}", pa.uint16()))
     fields += [pa.field(name, pa.float64()) for name in ROW_FLOATS]
     fields += [pa.field(name, pa.bool_(), nullable=False) for name in ROW_FLAGS]
+    if has_feedforward(header):
+        fields += [pa.field(f"tau_ff{i}", pa.float64()) for i in range(1, n_joints + 1)]
+        fields += [pa.field(f"ff_clipped{i}", pa.bool_(), nullable=False)
+                   for i in range(1, n_joints + 1)]
     head = dict(header)
     head.setdefault("format", JOURNAL_FORMAT)
     head["n_joints"] = n_joints

@@ -13,7 +13,7 @@ from daq.record_plan import Plan
 from daq.session_writer import SESSION_FORMAT, robot_info, utc_now
 from drivers.spec import BusSpec
 
-__all__ = ["TOOL_VERSION", "jsonable", "session_meta"]
+__all__ = ["TOOL_VERSION", "feedforward_meta", "jsonable", "session_meta"]
 
 TOOL_VERSION = ident.__version__
 
@@ -40,7 +40,7 @@ def session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
     and their torque chain from the config, rate, trajectory, bus, supervision."""
     cfg = plan.request.config
     traj = plan.trajectory
-    return {
+    meta = {
         "format": SESSION_FORMAT,
         "created": utc_now(),
         "tool_version": TOOL_VERSION,
@@ -73,4 +73,24 @@ def session_meta(plan: Plan, bus: BusSpec) -> dict[str, Any]:
         "supervision": jsonable(cfg.supervision),
         "simulated": plan.request.sim,
         "inject": list(plan.request.inject),
+    }
+    if plan.feedforward is not None:  # SESSION_FORMAT addition: docs/SESSION_FORMAT.md
+        meta["feedforward"] = feedforward_meta(plan)
+    return meta
+
+
+def feedforward_meta(plan: Plan) -> dict[str, Any]:
+    """The session's ``feedforward`` object as far as planning knows it: the model's source
+    (result path and SHA-256, method, URDF SHA-256, joints, consistency), the object it goes
+    by (0x60B2, per-mille of rated torque), the state it is computed at (the commanded one)
+    and the limit fractions; the recorder adds the limits in N·m and the clipped cycles."""
+    settings = plan.request.ff_settings
+    return {
+        **plan.feedforward.source,
+        "object": "0x60B2",
+        "unit": "permille_rated_torque",
+        "state": "commanded",
+        "tau_is_total": True,
+        "limit_fraction": [float(v) for v in settings.limits(len(plan.request.config.joints))],
+        "columns": ["tau_ff{i}", "ff_clipped{i}"],
     }

@@ -3,8 +3,10 @@
 :func:`prepare` loads the robot and the trajectory (a name resolves in the cell
 config's folder), repeats it ``periods`` times, checks it against the cell's limits
 with the configured margin, and refuses an output that exists (its journal included)
-unless ``force`` -- all before anything is sent. :func:`build_stream` turns the
-approach, the trajectory and the closing rest into one setpoint array.
+unless ``force`` -- all before anything is sent; with feed-forward it also loads and
+checks the model, the drives' 0x60B2 and the bus (:mod:`daq.feedforward`).
+:func:`build_stream` turns the approach, the trajectory and the closing rest into one
+setpoint array (:func:`build_states`: with the commanded velocities and accelerations).
 """
 
 from __future__ import annotations
@@ -20,12 +22,14 @@ import numpy as np
 
 from daq.config import CellConfig
 from daq.errors import ConfigError, InputError
+from daq.feedforward import FeedforwardSettings
 from daq.journal import Phase, journal_path
 from daq.paths import check_record_paths
 
 __all__ = [
     "Plan",
     "RecordRequest",
+    "build_states",
     "build_stream",
     "cell_limits",
     "check_existing_outputs",
@@ -61,6 +65,15 @@ class RecordRequest:
     #: SimCell's initial pose (rad); ``None``: the simulator's default
     sim_q0: tuple[float, ...] | None = None
     sim_seed: int = 0
+    #: torque feed-forward; None: the config's ``[feedforward]`` (off when it names none)
+    feedforward: FeedforwardSettings | None = None
+    #: the simulated cell's plant preset (None: the simulator's default)
+    sim_preset: str | None = None
+
+    @property
+    def ff_settings(self) -> FeedforwardSettings:
+        """The feed-forward in force: the request's, else the config's."""
+        return self.feedforward if self.feedforward is not None else self.config.feedforward
 
 
 @dataclass(frozen=True)
@@ -75,6 +88,8 @@ class Plan:
     traj_kind: str  # kind of the trajectory file (before repeating)
     journal: Path
     truth: Path | None
+    #: the checked feed-forward model (daq.feedforward.LoadedFeedforward), or None: off
+    feedforward: Any = None
 
 
 # --------------------------------------------------------------------------- preparation
@@ -162,7 +177,16 @@ def prepare(req: RecordRequest) -> Plan:
     except InputError as exc:
         raise type(exc)(f"{traj_file}: {exc}") from exc
     log.info("trajectory %s: %.2f s, limits OK\n%s", traj_file, traj.duration, report.table())
-    return Plan(req, robot, limits, traj, traj_file, kind, journal, truth)
+    ff = None
+    settings = req.ff_settings
+    if settings.enabled:
+        from daq.feedforward import check_bus, check_drives, load_feedforward
+
+        settings.limits(len(cfg.joints))
+        check_drives(cfg)
+        check_bus(cfg)
+        ff = load_feedforward(settings, robot)
+    return Plan(req, robot, limits, traj, traj_file, kind, journal, truth, ff)
 
 
 # --------------------------------------------------------------------------- setpoints
@@ -175,6 +199,15 @@ def build_stream(
 
     approach (0 .. Ta), trajectory (Ta .. Ta+T), rest at the end pose (the rest).
     """
+    q, _, _, phase = build_states(approach, traj, rest_s, rate_hz)
+    return q, phase
+
+
+def build_states(
+    approach: Any, traj: Any, rest_s: float, rate_hz: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """As :func:`build_stream`, with the commanded state: ``q, dq, ddq`` (N, n) rad, rad/s,
+    rad/s² and the phases (N,) int8 (feed-forward is computed at this state)."""
     from daq.traj.quintic import concatenate, rest
 
     parts = [approach, traj]
@@ -183,11 +216,12 @@ def build_stream(
     whole = concatenate(parts)
     n_cycles = math.floor(whole.duration * rate_hz + 1e-9) + 1
     t = np.arange(n_cycles) / rate_hz
-    q, _, _ = whole.sample(np.minimum(t, whole.duration))
+    q, dq, ddq = whole.sample(np.minimum(t, whole.duration))
     phase = np.full(n_cycles, Phase.REST, np.int8)
     phase[t < approach.duration + traj.duration] = Phase.TRAJECTORY
     phase[t < approach.duration] = Phase.APPROACH
-    return np.ascontiguousarray(q), phase
+    return (np.ascontiguousarray(q), np.ascontiguousarray(dq), np.ascontiguousarray(ddq),
+            phase)
 
 
 def sim_rest_pose(limits: Any) -> np.ndarray:

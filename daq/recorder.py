@@ -12,6 +12,11 @@ Order of work (nothing reaches a bus before step 3):
    runs *approach + trajectory + rest* as one setpoint stream in
    :meth:`drivers.cell.DriveCell.run` (whose :class:`drivers.guard.SetpointGuard`
    checks every setpoint once more).
+   With feed-forward (:mod:`daq.feedforward`) the cell maps 0x60B2 into every RPDO1
+   and, once the drives' rated torques are known (:meth:`DriveCell.start`, before any
+   motion), the offsets of the whole stream are planned at the commanded state in one
+   vectorised call; each row's offset goes to the journal with it (``tau_ff{i}``,
+   ``ff_clipped{i}``).
 4. every cycle goes to the journal (:mod:`daq.journal`) as it arrives; at the end, and
    after any fault, the journal becomes the session (:mod:`daq.session_writer`) with
    ``stop_reason``/``stop_detail`` in its metadata; the journal is removed only after
@@ -44,10 +49,11 @@ import numpy as np
 
 from daq.errors import InputError, JournalError
 from daq.journal import Phase
-from daq.record_meta import jsonable, session_meta
+from daq.record_meta import feedforward_meta, jsonable, session_meta
 from daq.record_plan import (
     Plan,
     RecordRequest,
+    build_states,
     build_stream,
     prepare,
     sim_rest_pose,
@@ -112,6 +118,20 @@ class _Progress:
             self.bar.close()
 
 
+class _WithFeedforward:
+    """A cycle sample with the feed-forward its setpoint was sent with (for the journal)."""
+
+    __slots__ = ("_s", "ff_clipped", "tau_ff")
+
+    def __init__(self, sample: Any, tau_ff: np.ndarray, clipped: np.ndarray) -> None:
+        self._s = sample
+        self.tau_ff = tau_ff
+        self.ff_clipped = clipped
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._s, name)
+
+
 class Recording:
     """One run of ``daq record`` (used by :func:`record`; tests drive it directly).
 
@@ -137,6 +157,8 @@ class Recording:
         self.n_cycles = 0
         self._samples = 0
         self._last_phase: int | None = None
+        #: the feed-forward of this run's stream (daq.feedforward.FeedforwardPlan), or None
+        self.ff_plan: Any = None
         self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
         #: one line for the user while stopping (a further Ctrl-C); default: a warning
         self.notify: Callable[[str], None] = log.warning
@@ -267,6 +289,8 @@ class Recording:
                 # cell factories without it keep working
                 producer: dict[str, Any] = ({} if cfg.sync_producer == "loop"
                             else {"sync_producer": cfg.sync_producer})
+                if plan.feedforward is not None:  # RPDO1 carries 0x60B2 (asked only then)
+                    producer["torque_offset"] = True
                 self.cell = stack.enter_context(
                     factory(
                         bus,
@@ -297,7 +321,8 @@ class Recording:
                                           cfg.approach_speed)
                 rep = check_trajectory(approach, lim, margin=0.0, rate_hz=cfg.rate_hz)
                 rep.raise_if_violated()
-                q_cmd, phases = build_stream(approach, plan.trajectory, req.rest_s, cfg.rate_hz)
+                q_cmd, dq_cmd, ddq_cmd, phases = build_states(
+                    approach, plan.trajectory, req.rest_s, cfg.rate_hz)
                 check_setpoints(q_cmd, dt, lim)
                 self.n_cycles = len(q_cmd)
                 # known after connect: where t comes from (a drive's 0x1013 latch time),
@@ -306,6 +331,17 @@ class Recording:
                     "t_source": str(getattr(self.cell, "t_source", "master_clock")),
                     "n_cycles_planned": self.n_cycles})
                 self.cell.start(cfg.rate_hz)
+                ff = None
+                if plan.feedforward is not None:  # the drives' rated torques are known now
+                    from daq.feedforward import plan_feedforward
+
+                    drives = getattr(self.cell, "drives", None)
+                    joints = [d.joint for d in drives] if drives else list(cfg.joints)
+                    ff = self.ff_plan = plan_feedforward(
+                        plan.feedforward.model, q_cmd, dq_cmd, ddq_cmd, joints,
+                        req.ff_settings.limits(n))
+                    self.cell.torque_offsets = ff.raw
+                    log.info("feed-forward planned: %s", ff.summary())
                 chains = getattr(self.cell, "torque_chains", None)
                 self._torque_chains = list(chains()) if chains is not None else []
                 progress = _Progress(self.n_cycles, req.progress)
@@ -321,8 +357,10 @@ class Recording:
                     # rows are SYNCs, the phases belong to setpoints: with the SYNC from the
                     # bus a late master's held setpoints make the two differ
                     sp = int(getattr(s, "setpoint_index", k))
-                    phase = int(phases[min(max(sp, 0), last)])
-                    jw.append(s, phase)
+                    row = min(max(sp, 0), last)
+                    phase = int(phases[row])
+                    jw.append(s if ff is None else
+                              _WithFeedforward(s, ff.tau_ff[row], ff.clipped[row]), phase)
                     self._samples += 1
                     self._last_phase = phase
                     if self._last_cycle is not None and k > self._last_cycle + 1:
@@ -410,6 +448,9 @@ class Recording:
                 timing["adapter_clock"] = jsonable(clock)
         if timing:
             extra["timing"] = timing
+        if plan.feedforward is not None:  # what planning knew, plus limits and clipping
+            extra["feedforward"] = {**feedforward_meta(plan),
+                                    **({} if self.ff_plan is None else self.ff_plan.summary())}
         if self._torque_chains:  # what start() found in the drives joins each joint's entry
             joints = session_meta(plan, plan.request.config.bus)["joints"]
             for entry, chain in zip(joints, self._torque_chains, strict=False):

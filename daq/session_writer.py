@@ -151,6 +151,11 @@ def frame_from_table(table: pa.Table, rate_hz: float, *, latch_clock: bool = Tru
     cols["phase"] = [Phase(int(p)).name.lower() for p in phases]
     cols["t_cycle"] = t_cycle
     cols["t_master"] = t_master
+    for i in range(1, n + 1):  # feed-forward (daq.feedforward): only where it was on
+        for name, dtype in (("tau_ff", np.float64), ("ff_clipped", bool)):
+            if f"{name}{i}" in names:
+                cols[f"{name}{i}"] = table.column(f"{name}{i}").to_numpy(
+                    zero_copy_only=False)[keep].astype(dtype)
     for flag in ("stale", "clipped"):
         if flag in names:
             cols[flag] = table.column(flag).to_numpy(zero_copy_only=False)[keep].astype(bool)

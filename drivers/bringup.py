@@ -125,13 +125,15 @@ def commission_drives(
     heartbeat_period_ms: int,
     sync_counter: int,
     latch_drive: int | None,
+    torque_offset: bool = False,
     supervision: SupervisionSpec,
     consumer_subs: dict[int, int],
     keep_warning: Callable[[int, str, str], None],
 ) -> None:
     """Every identity checked before anything is written, then each DCF downloaded; then
     per drive (PRE-OPERATIONAL) CSP at ``period_s``, its PDOs, heartbeat, SYNC counter and
-    factor group, and its side of the supervision. ``keep_warning(node_id, kind, text)``
+    factor group, and its side of the supervision (``torque_offset``: RPDO1 carries 0x60B2,
+    feed-forward). ``keep_warning(node_id, kind, text)``
     gets what a drive cannot do (kinds ``units``, ``supervision``); ``consumer_subs`` the
     0x1016 sub-index written per node id."""
     plans = [prepare_drive(d) for d in drives]
@@ -139,7 +141,7 @@ def commission_drives(
         commission(d, plan)
     for i, d in enumerate(drives):
         d.configure(period_s, heartbeat_period_ms, sync_counter=sync_counter,
-                    latch_time=i == latch_drive)
+                    latch_time=i == latch_drive, torque_offset=torque_offset)
         for text in d.notes:
             keep_warning(d.node_id, "units", text)
         for text in configure_supervision(

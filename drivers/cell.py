@@ -88,6 +88,10 @@ class DriveCell(SyncMaster):
     :param sync_producer: ``"loop"`` (default: :meth:`run` sends each SYNC) or ``"bus"`` (the
         bus's periodic sender does, :meth:`run` follows the echoes; refused with
         :class:`ConfigurationError` on a bus that does not echo; :mod:`drivers.sync_echo_loop`).
+    :param torque_offset: every RPDO1 also carries 0x60B2 (feed-forward torque, thousandths
+        of the motor rated torque); :meth:`start` refuses a drive that cannot map it, before
+        any RPDO. The values: :attr:`torque_offsets` (one row per setpoint index), 0 where
+        it is None. Off: RPDO1 is the 6-byte frame of before, bit for bit.
 
     Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
     :attr:`warnings`, one dict each, for the session's metadata. The loop's own settings
@@ -124,6 +128,7 @@ class DriveCell(SyncMaster):
         sync_counter: int = 0,
         supervision: SupervisionSpec | None = None,
         sync_producer: str | SyncProducer = SyncProducer.LOOP,
+        torque_offset: bool = False,
     ) -> None:
         self.bus_spec = bus
         self.joints = tuple(joints)
@@ -154,6 +159,10 @@ class DriveCell(SyncMaster):
         self.heartbeat_period_ms = int(heartbeat_period_ms)
         self.candump_path = None if candump is None else Path(candump)
         self.sync_counter = int(sync_counter)
+        self.torque_offset = bool(torque_offset)
+        #: feed-forward (with ``torque_offset``): ``(N, n)`` int per-mille of rated torque,
+        #: row i sent with setpoint i (the last row past the end); None: 0
+        self.torque_offsets: np.ndarray | None = None
         self.network: LoggedNetwork | None = None
         self.drives: list[Cia402Drive] = []
         self._watchdog: HeartbeatWatchdog | None = None
@@ -175,6 +184,7 @@ class DriveCell(SyncMaster):
         self._answers = AnswerBook(len(self.joints), self.STAMP_PLAUSIBLE_S, self._stamp_mode)
         self._sync_value = 0
         self._targets: list[int] = []
+        self._offsets: list[int] = [0] * len(self.joints)  # 0x60B2 of the last setpoint
         self._ramps_done = False
         self._latch_drive: int | None = None  # index of the drive that sends 0x1013
         self._latch_clock = LatchClock()  # its latch time, unwrapped
@@ -305,6 +315,7 @@ class DriveCell(SyncMaster):
             commission_drives(
                 self.drives, period, heartbeat_period_ms=self.heartbeat_period_ms,
                 sync_counter=self.sync_counter, latch_drive=self._latch_drive,
+                torque_offset=self.torque_offset,
                 supervision=self.supervision, consumer_subs=self._consumer_subs,
                 keep_warning=self._keep_warning)
             for i, d in enumerate(self.drives):  # PRE-OPERATIONAL still: no TPDO yet
@@ -322,6 +333,7 @@ class DriveCell(SyncMaster):
                 rpdo_watched=any(d.writable(0x1400, 5) for d in self.drives))
             q0 = np.zeros(self.n)
             self._targets = []
+            self._offsets = [0] * self.n
             for i, d in enumerate(self.drives):
                 raw, q0[i] = d.hold_position()
                 self._targets.append(raw)

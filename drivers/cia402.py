@@ -205,12 +205,14 @@ class Cia402Drive:
     # ------------------------------------------------------------ configuration
     def configure(
         self, period_s: float, heartbeat_period_ms: int, *, sync_counter: int = 0,
-        latch_time: bool = False,
+        latch_time: bool = False, torque_offset: bool = False,
     ) -> PdoLayout:
         """PRE-OPERATIONAL, then CSP mode, heartbeat, cycle period, rated values, PDO mapping.
 
         ``sync_counter`` > 0 is written to 0x1019 (SYNC counter overflow; the drive must have it).
         ``latch_time``: the drive also sends its 0x1013 latch time in TPDO2 (where it can).
+        ``torque_offset``: RPDO1 also carries 0x60B2 (feed-forward); refused where the drive
+        cannot map it or its rated torque is known neither from 0x6076 nor the config.
 
         :raises ConfigurationError: not a CiA 402 drive, no CSP, a needed object missing,
             rated values disagree with the configuration by more than 5 %.
@@ -273,7 +275,12 @@ class Cia402Drive:
             else ("drive:0x6076" if self.joint.rated_torque_nm is not None else None),
         }
         layout = choose_layout(self.od, nid, self.joint.torque_source, source=self.eds_name,
-                               latch_time=latch_time)
+                               latch_time=latch_time, torque_offset=torque_offset)
+        if torque_offset and not self.joint.rated_torque_nm:
+            raise ConfigurationError(
+                f"drive {nid} ({self.joint.name}): feed-forward's 0x60B2 torque offset is in "
+                "thousandths of the motor rated torque, which neither the drive (0x6076) nor "
+                "the configuration gives", node_id=nid)
         if layout.torque_source == "current" and not self.joint.kt_nm_per_a > 0:
             raise ConfigurationError(
                 f"drive {nid} ({self.joint.name}): the current path needs a torque constant "

@@ -10,6 +10,9 @@ TPDO2 (only with ``latch_time`` and where the drive has a PDO-mappable 0x1013):
     that latched the TPDO1 values); one drive of a cell sends it as the cell's clock
 RPDO1 (master -> drive, transmission type 1: applied at the next SYNC):
     0x607A target position (32) + 0x6040 controlword (16)
+    + 0x60B2 torque offset (16, thousandths of the motor rated torque 0x6076), only with
+      ``torque_offset`` (feed-forward, :mod:`daq.feedforward`); without it RPDO1 is the
+      6 bytes above, bit for bit as before feed-forward existed
 
 :func:`choose_layout` only reads the object dictionary (no bus); :func:`apply_layout`
 writes the mapping to the drive by SDO (the drive must be PRE-OPERATIONAL), using the
@@ -38,6 +41,7 @@ __all__ = [
     "apply_layout",
     "choose_layout",
     "has_latch_time",
+    "has_torque_offset",
 ]
 
 log = logging.getLogger(__name__)
@@ -50,6 +54,7 @@ TORQUE_ACTUAL = 0x6077
 STATUSWORD = 0x6041
 TARGET_POSITION = 0x607A
 CONTROLWORD = 0x6040
+TORQUE_OFFSET = 0x60B2
 HIGH_RES_TIME_STAMP = 0x1013
 
 PDO_NOT_VALID = 1 << 31
@@ -89,6 +94,8 @@ class PdoLayout:
     tpdo: tuple[MapEntry, ...]
     rpdo: tuple[MapEntry, ...]
     latch: MapEntry | None = None  #: 0x1013 in TPDO2, or None (no latch time sent)
+    #: 0x60B2 in RPDO1 after the controlword (feed-forward), or None
+    torque_offset: MapEntry | None = None
 
     @property
     def tpdo_cob_id(self) -> int:
@@ -128,9 +135,13 @@ class PdoLayout:
             return TpdoValues(int(values[0]), None, int(values[1]))
         return TpdoValues(int(values[0]), int(values[1]), int(values[2]))
 
-    def encode_rpdo(self, target: int, controlword: int) -> bytes:
-        """Pack RPDO1: target position (INTEGER32 counts) and controlword."""
-        return self._rpdo_struct.pack(int(target), int(controlword) & 0xFFFF)
+    def encode_rpdo(self, target: int, controlword: int, torque_offset: int = 0) -> bytes:
+        """Pack RPDO1: target position (INTEGER32 counts), controlword and, where the layout
+        maps it, the torque offset (thousandths of rated torque; ignored where it does not)."""
+        if self.torque_offset is None:
+            return self._rpdo_struct.pack(int(target), int(controlword) & 0xFFFF)
+        return self._rpdo_struct.pack(int(target), int(controlword) & 0xFFFF,
+                                      int(torque_offset))
 
 
 def _variable(od: canopen.ObjectDictionary, index: int, subindex: int = 0) -> ODVariable | None:
@@ -178,6 +189,7 @@ def choose_layout(
     *,
     source: str = "EDS",
     latch_time: bool = False,
+    torque_offset: bool = False,
 ) -> PdoLayout:
     """The TPDO1/RPDO1 layout for a drive described by ``od``.
 
@@ -185,6 +197,8 @@ def choose_layout(
         ``"torque"`` (the object must exist).
     :param latch_time: also map 0x1013 into TPDO2 where the drive has both
         (:func:`has_latch_time`); silently not where it has not.
+    :param torque_offset: also map 0x60B2 into RPDO1 (feed-forward); the drive must have it
+        PDO-mappable (:func:`has_torque_offset`), else :class:`ConfigurationError`.
     :param source: names the EDS in error messages.
     :raises ConfigurationError: a needed object or PDO is missing.
     """
@@ -238,7 +252,15 @@ def choose_layout(
     tpdo = tuple(
         e for e in (required[POSITION_ACTUAL], actual, required[STATUSWORD]) if e is not None
     )
-    rpdo = (required[TARGET_POSITION], required[CONTROLWORD])
+    offset: MapEntry | None = None
+    if torque_offset:
+        offset = _entry(od, TORQUE_OFFSET, source)
+        if offset is None or offset.bits != 16:
+            raise ConfigurationError(
+                f"{source}: drive {node_id} has no PDO-mappable 16-bit 0x60B2 torque offset, "
+                "which feed-forward needs", node_id=node_id)
+    rpdo = tuple(e for e in (required[TARGET_POSITION], required[CONTROLWORD], offset)
+                 if e is not None)
     for com, mapping, entries, name in (
         (0x1800, 0x1A00, tpdo, "TPDO1"),
         (0x1400, 0x1600, rpdo, "RPDO1"),
@@ -256,7 +278,14 @@ def choose_layout(
         if sum(e.bits for e in entries) > 64:
             raise ConfigurationError(f"{source}: drive {node_id} {name} exceeds 8 bytes")
     latch = _entry(od, HIGH_RES_TIME_STAMP, source) if latch_time and has_latch_time(od) else None
-    return PdoLayout(node_id=node_id, torque_source=chosen, tpdo=tpdo, rpdo=rpdo, latch=latch)
+    return PdoLayout(node_id=node_id, torque_source=chosen, tpdo=tpdo, rpdo=rpdo, latch=latch,
+                     torque_offset=offset)
+
+
+def has_torque_offset(od: canopen.ObjectDictionary) -> bool:
+    """Whether feed-forward can reach the drive: a PDO-mappable 16-bit 0x60B2."""
+    var = _variable(od, TORQUE_OFFSET)
+    return var is not None and bool(var.pdo_mappable) and len(var) == 16
 
 
 def has_latch_time(od: canopen.ObjectDictionary) -> bool:

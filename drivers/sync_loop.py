@@ -120,6 +120,8 @@ class SyncMaster(EchoLockedLoop):
         _rate_hz: float | None
         _enabled: bool
         _targets: list[int]
+        _offsets: list[int]
+        torque_offsets: np.ndarray | None
         _sync_value: int
 
         @property
@@ -145,9 +147,11 @@ class SyncMaster(EchoLockedLoop):
             self._send(SYNC_COB_ID, b"")
 
     def _send_rpdos(self, controlword: int) -> None:
-        for d, target in zip(self.drives, self._targets, strict=True):
+        # the torque offset (feed-forward) of the last setpoint; a layout without 0x60B2
+        # packs the 6 bytes of before and ignores it
+        for d, target, offset in zip(self.drives, self._targets, self._offsets, strict=True):
             assert d.layout is not None
-            self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword))
+            self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword, offset))
         if self._master is not None:
             self._master.rpdos_sent()
 
@@ -273,7 +277,8 @@ class SyncMaster(EchoLockedLoop):
 
     def _command(self, setpoints: Callable[[int], np.ndarray], k: int) -> np.ndarray:
         """Setpoint ``k``: checked by the guard, then written to every RPDO (the drives
-        apply it at the next SYNC, transmission type 1). Returns it, (n,) rad.
+        apply it at the next SYNC, transmission type 1), with row ``k`` of
+        :attr:`torque_offsets` where the RPDOs carry 0x60B2. Returns it, (n,) rad.
 
         :raises MasterStalled: see :meth:`_check_alive`.
         """
@@ -282,6 +287,9 @@ class SyncMaster(EchoLockedLoop):
         self.guard.check(q_cmd)
         self._targets = [d.encoder.target_raw(float(q))
                          for d, q in zip(self.drives, q_cmd, strict=True)]
+        table = self.torque_offsets
+        if table is not None:  # planned with the setpoints (daq.feedforward): a row look-up
+            self._offsets = [int(v) for v in table[min(k, len(table) - 1)]]
         self._send_rpdos(Controlword.ENABLE_OPERATION)
         return q_cmd
 

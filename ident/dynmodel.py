@@ -70,12 +70,15 @@ class DynamicModel:
     @classmethod
     def from_result(cls, result: Mapping[str, Any], method: str | None = None, *,
                     robot: Any = None, path: Path | str = "result.json") -> DynamicModel:
-        """The model of ``method`` (default: the first of :data:`PREFERRED` present)."""
+        """The model of ``method`` (default: the first of :data:`PREFERRED` present, else
+        the result's only method)."""
         from ident.design import extended_parameters
 
         methods = result.get("methods", {})
         if method is None:
             method = next((m for m in PREFERRED if m in methods), None)
+            if method is None and len(methods) == 1:
+                method = next(iter(methods))
             if method is None:
                 raise ResultError(f"{path}: no method to load (it has {', '.join(methods)}).")
         friction, p_ext, vs = extended_parameters(result, method, path)
