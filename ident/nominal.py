@@ -18,8 +18,6 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-import numpy as np
-
 from ident import __version__
 
 __all__ = ["NOMINAL_METHOD", "nominal_result"]
@@ -43,15 +41,17 @@ def nominal_result(robot: Any, im: Iterable[float] | None = None,
     base = compute_base(robot)
     beta = base.from_full(p)
     n = robot.n
-    consistent = not check_full(robot.joint_names, FrictionModel(), p)
+    problems = check_full(robot.joint_names, FrictionModel(), p)
     method = {
         "parameters": parameter_list(robot.joint_names, p),
         "base": [float(v) for v in beta],
         "base_std": [0.0] * base.rank,
         "train_rms": [0.0] * n,
         "seconds": 0.0,
-        "physically_consistent": consistent,
+        "physically_consistent": not problems,
     }
+    if problems:
+        method["inconsistent"] = problems
     return {
         "format": "dynid.result/1",
         "tool_version": __version__,

@@ -2,11 +2,13 @@
 
 Used by the feed-forward tests: with feed-forward off, the frames a recording puts on the
 bus must be bit for bit those of the code before feed-forward existed
-(``tests/data/rpdo_golden.json``, written by :func:`main` on that code).
+(``tests/data/rpdo_golden.json`` with its stream in ``rpdo_golden.txt.gz``, written by
+:func:`main` on that code).
 """
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
 import sys
@@ -29,6 +31,12 @@ def read_log(path: Path) -> list[tuple[int, bytes]]:
     return out
 
 
+def enable_lines(frames: list[tuple[int, bytes]]) -> list[str]:
+    """The ENABLE OPERATION RPDOs as ``ID:hex`` lines, in order."""
+    return [f"{i:03X}:{d.hex()}" for i, d in frames
+            if 0x201 <= i <= 0x27F and len(d) >= 6 and d[4] == ENABLE_OPERATION]
+
+
 def rpdo_stream(frames: list[tuple[int, bytes]]) -> dict[str, object]:
     """The RPDOs (0x201..0x27F): the ENABLE OPERATION ones in order (count, SHA-256 of
     ``id:hex`` lines) and the set of lengths and controlwords of all of them."""
@@ -45,9 +53,13 @@ def rpdo_stream(frames: list[tuple[int, bytes]]) -> dict[str, object]:
 
 
 def main(argv: list[str]) -> int:
-    """``python -m tests.daq.rpdo_frames bus.log golden.json``: write the golden."""
+    """``python tests/daq/rpdo_frames.py bus.log golden.json``: write the golden (and its
+    stream, ``golden.txt.gz`` beside it)."""
     log, out = Path(argv[0]), Path(argv[1])
-    out.write_text(json.dumps(rpdo_stream(read_log(log)), indent=1) + "\n")
+    frames = read_log(log)
+    out.write_text(json.dumps(rpdo_stream(frames), indent=1) + "\n")
+    text = "\n".join(enable_lines(frames)) + "\n"
+    out.with_suffix(".txt.gz").write_bytes(gzip.compress(text.encode(), mtime=0))
     return 0
 
 

@@ -1,0 +1,300 @@
+"""Torque feed-forward (daq.feedforward): the offsets, the refusals, the frames on the bus."""
+
+from __future__ import annotations
+
+import copy
+import json
+import threading
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+
+from daq.cli import main
+from daq.config import load_config
+from daq.errors import InputError
+from daq.feedforward import FeedforwardSettings, permille_scale, plan_feedforward
+from daq.recorder import Recording, RecordRequest, prepare
+
+from .helpers import session_meta
+from .rpdo_frames import enable_lines, read_log, rpdo_stream
+
+pytest.importorskip("drivers.sim.cell")
+
+RATE = 200.0
+GOLDEN = Path(__file__).resolve().parents[1] / "data" / "rpdo_golden.json"
+
+
+@pytest.fixture()
+def patient(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A loaded 2-core machine delays the simulated drives' TPDOs now and then: the cell
+    waits longer before it calls a drive lost (the frames sent do not depend on it)."""
+    from drivers.cell import DriveCell
+
+    monkeypatch.setattr(DriveCell, "MAX_MISSING_CYCLES", 60)
+
+
+@pytest.fixture(scope="module")
+def nominal() -> dict[str, Any]:
+    """The RH06's nominal result (its URDF's inertials), with some rotor inertia and
+    friction so every term of the model shows in the offsets."""
+    from ident.model import load_robot
+    from ident.nominal import nominal_result
+
+    robot = load_robot()
+    return nominal_result(robot, im=[0.05] * 6, fc=[1.0] * 6, fv=[0.5] * 6)
+
+
+def _write(tmp: Path, result: dict[str, Any], name: str = "result.json") -> Path:
+    from ident.result import write_result
+
+    return write_result(tmp / name, result)
+
+
+def _config(cell_dir: Path, **overrides: Any) -> Any:
+    return load_config(cell_dir / "cell.toml", env={},
+                       overrides={"cell.rate_hz": RATE, **overrides})
+
+
+def _request(cell_dir: Path, out: Path, ff: FeedforwardSettings | None, **kw: Any
+             ) -> RecordRequest:
+    return RecordRequest(config=kw.pop("config", None) or _config(cell_dir), traj="short",
+                         out=out, sim=True, rest_s=0.3, feedforward=ff, **kw)
+
+
+# ------------------------------------------------------------------ the offsets themselves
+
+
+def test_offsets_are_the_model_at_the_commanded_state_in_permille_and_clipped(
+        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any]) -> None:
+    import ident
+
+    path = _write(tmp_path, nominal)
+    model = ident.load_model(path)
+    cfg = _config(cell_dir)
+    rng = np.random.default_rng(3)
+    q = np.array([0.0, -1.2, -0.6, 0.0, 0.3, 0.0]) + 0.2 * rng.standard_normal((50, 6))
+    dq, ddq = rng.standard_normal((50, 6)), 3 * rng.standard_normal((50, 6))
+    joints = list(cfg.joints)
+    assert joints[1].direction == -1  # the sign of the chain is part of what is checked
+    limit = np.array([1.0, 0.4, 1.0, 1.0, 1.0, 0.01])
+    plan = plan_feedforward(model, q, dq, ddq, joints, limit)
+    tau = model.tau(q, dq, ddq)
+    np.testing.assert_allclose(plan.tau_model, tau)
+    # 0x60B2 is thousandths of the MOTOR rated torque; joint torque = dir*N*eta*T_motor
+    per_unit = np.array([j.direction * j.gear_ratio * j.efficiency * j.rated_torque_nm / 1000
+                         for j in joints])
+    np.testing.assert_allclose(permille_scale(joints), per_unit)
+    want = np.rint(tau / per_unit)
+    lim = np.floor(1000 * limit + 1e-9)
+    np.testing.assert_array_equal(plan.raw, np.clip(want, -lim, lim))
+    np.testing.assert_array_equal(plan.clipped, np.abs(want) > lim)
+    assert plan.clipped[:, 5].any() and not plan.clipped[:, 0].all()
+    assert np.abs(plan.raw[:, 1]).max() <= 400 and np.abs(plan.raw[:, 5]).max() <= 10
+    # what is recorded as tau_ff is the joint torque the sent value stands for
+    np.testing.assert_allclose(plan.tau_ff, plan.raw * per_unit)
+    unclipped = ~plan.clipped
+    np.testing.assert_allclose(plan.tau_ff[unclipped], tau[unclipped],
+                               atol=0.51 * np.abs(per_unit).max())
+    assert plan.summary()["clipped_cycles"] == [int(v) for v in plan.clipped.sum(axis=0)]
+
+
+# ------------------------------------------------------------------ refusals before the bus
+
+
+def _mutated(nominal: dict[str, Any], how: str) -> dict[str, Any]:
+    res = copy.deepcopy(nominal)
+    if how == "hash":
+        res["robot"]["urdf_sha256"] = "f" * 64
+    elif how == "names":
+        res["robot"]["joints"][0] = "shoulder"
+        for e in res["methods"]["nominal"]["parameters"]:
+            if e["joint"] == "joint1":
+                e["joint"] = "shoulder"
+    elif how == "count":
+        res["robot"]["joints"] = res["robot"]["joints"][:5]
+        m = res["methods"]["nominal"]
+        m["parameters"] = [e for e in m["parameters"] if e["joint"] != "joint6"]
+        m["train_rms"] = m["train_rms"][:5]
+    elif how == "inconsistent":
+        m = res["methods"]["nominal"]
+        m["physically_consistent"] = False
+        m["inconsistent"] = [{"joint": "joint3", "what": "pseudo-inertia not PSD"}]
+        for e in m["parameters"]:
+            if e["joint"] == "joint3" and e["name"] == "m":
+                e["value"] = -4.0
+    return res
+
+
+@pytest.mark.parametrize("how, words", [
+    ("hash", "SHA-256"), ("names", "joints"), ("count", "5 joints"),
+    ("inconsistent", "not physically consistent")])
+def test_a_result_for_another_robot_is_refused_in_planning(
+        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any], how: str, words: str) -> None:
+    path = _write(tmp_path, _mutated(nominal, how))
+    req = _request(cell_dir, tmp_path / "s.parquet", FeedforwardSettings(result=path))
+    with pytest.raises(InputError, match=words):
+        prepare(req)
+
+
+def test_an_inconsistent_model_passes_only_when_allowed(
+        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any]) -> None:
+    path = _write(tmp_path, _mutated(nominal, "inconsistent"))
+    ff = FeedforwardSettings(result=path, allow_inconsistent=True)
+    plan = prepare(_request(cell_dir, tmp_path / "s.parquet", ff))
+    assert plan.feedforward.source["physically_consistent"] is False
+
+
+def test_a_drive_without_a_mappable_torque_offset_is_refused(
+        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any]) -> None:
+    eds = cell_dir / "gsk_150sjtrg.eds"
+    text = eds.read_text()
+    head, _, tail = text.partition("[60B2]")
+    body, sep, rest = tail.partition("\n[")
+    eds.write_text(head + "[60B2]" + body.replace("PDOMapping=1", "PDOMapping=0") + sep + rest)
+    path = _write(tmp_path, nominal)
+    req = _request(cell_dir, tmp_path / "s.parquet", FeedforwardSettings(result=path))
+    with pytest.raises(InputError, match="0x60B2"):
+        prepare(req)
+
+
+def test_a_rate_the_wider_rpdo_does_not_fit_is_refused(
+        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any]) -> None:
+    # 6 drives at 500 kbit/s: the 6-byte RPDO layout carries 296 Hz, the 8-byte one 276
+    cfg = _config(cell_dir, **{"bus.interface": "socketcan", "bus.channel": "vcan9",
+                               "bus.bitrate": 500_000, "cell.rate_hz": 290.0})
+    path = _write(tmp_path, nominal)
+    without = RecordRequest(config=cfg, traj="short", out=tmp_path / "a.parquet")
+    prepare(without)  # fits without feed-forward
+    req = RecordRequest(config=cfg, traj="short", out=tmp_path / "b.parquet",
+                        feedforward=FeedforwardSettings(result=path))
+    with pytest.raises(InputError, match=r"8 bytes.*276 Hz"):
+        prepare(req)
+
+
+def test_the_config_table_turns_it_on(cell_dir: Path, tmp_path: Path,
+                                      nominal: dict[str, Any]) -> None:
+    _write(cell_dir, nominal, "model.json")
+    toml = cell_dir / "cell.toml"
+    toml.write_text(toml.read_text().replace(
+        "[supervision]", '[feedforward]\nresult = "model.json"\nlimit = 0.8\n\n[supervision]'))
+    cfg = _config(cell_dir)
+    assert cfg.feedforward.enabled and cfg.feedforward.result == cell_dir / "model.json"
+    np.testing.assert_allclose(cfg.feedforward.limits(6), 0.8)
+    toml.write_text(toml.read_text().replace("limit = 0.8", "limit = [0.5, 0.5]"))
+    with pytest.raises(InputError, match=r"feedforward\.limit"):
+        _config(cell_dir)
+
+
+# ------------------------------------------------------------------ on the bus
+
+
+class _Listener:
+    """Every frame on a virtual channel while it is open."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.frames: list[can.Message] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.05)
+            if msg is not None:
+                self.frames.append(msg)
+
+    def close(self) -> list[can.Message]:
+        self._stop.set()
+        self._thread.join()
+        self.bus.shutdown()
+        return self.frames
+
+
+def test_a_mismatched_result_sends_nothing_on_the_bus(
+        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any], capsys: Any) -> None:
+    """A real cell (simulated drives on the config's channel, not --sim): the refusal comes
+    before the master's first frame (NMT, SDO, RPDO, SYNC), which a listener would hear."""
+    from daq.sim_serve import make_sim_cell
+
+    cfg = _config(cell_dir)
+    path = _write(tmp_path, _mutated(nominal, "hash"))
+    with make_sim_cell(cfg, cfg.bus):
+        listener = _Listener(cfg.bus.channel)
+        try:
+            code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"),
+                         "--rate", str(RATE), "--out", str(tmp_path / "s.parquet"),
+                         "--no-progress", "--feedforward", str(path)])
+        finally:
+            frames = listener.close()
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "SHA-256" in err and err.count("\n") == 1  # one sentence
+    master = [f for f in frames
+              if f.arbitration_id == 0 or f.arbitration_id == 0x80
+              or 0x200 <= f.arbitration_id < 0x280 or 0x600 <= f.arbitration_id < 0x680]
+    assert master == []
+    assert not (tmp_path / "s.parquet").exists()
+
+
+def test_ff_off_puts_the_frames_of_before_on_the_bus(cell_dir: Path, tmp_path: Path,
+                                                     capsys: Any, patient: None) -> None:
+    """The RPDO stream of a short recording without feed-forward, bit for bit that of the
+    code before feed-forward (the golden was recorded on commit 3a25d9c by
+    ``tests/daq/rpdo_frames.py`` from a candump of exactly this command). Every RPDO of the
+    stream is compared, in order; the quick-stop ones at the end only by length and
+    controlword (their count follows the drives' stop ramps, i.e. timing)."""
+    import gzip
+
+    dump = tmp_path / "bus.log"
+    code = main(["record", "--traj", "short", "--config", str(cell_dir / "cell.toml"), "--sim",
+                 "--rate", str(RATE), "--rest", "0.3", "--out", str(tmp_path / "s.parquet"),
+                 "--no-progress", "--candump", str(dump)])
+    err = capsys.readouterr().err
+    frames = read_log(dump)
+    lines = enable_lines(frames)
+    golden_lines = gzip.decompress(GOLDEN.with_suffix(".txt.gz").read_bytes()).decode().split()
+    assert len(lines) > 120, err  # a run cut short by a loaded machine still compares
+    assert lines == golden_lines[: len(lines)]
+    if code == 0:  # completed: the whole stream, hash and all
+        assert rpdo_stream(frames) == json.loads(GOLDEN.read_text())
+    else:  # what a loaded machine does to the simulated cell: late TPDOs, a late master
+        assert "sent no TPDO" in err or "master_stalled" in err, err
+    meta = session_meta(tmp_path / "s.parquet")
+    assert "feedforward" not in meta
+
+
+def test_ff_on_sends_the_planned_offsets_and_records_them(
+        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any], patient: None) -> None:
+    import pandas as pd
+
+    path = _write(tmp_path, nominal)
+    out = tmp_path / "s.parquet"
+    dump = tmp_path / "bus.log"
+    ff = FeedforwardSettings(result=path, limit=(0.3,))  # some cycles clip at 0.3 rated
+    rec = Recording(prepare(_request(cell_dir, out, ff, candump=dump)))
+    res = rec.run()
+    assert res.stop_reason == "completed", res.stop_detail
+    plan = rec.ff_plan
+    assert plan is not None and plan.clipped.any()
+    frames = [(i, d) for i, d in read_log(dump) if 0x201 <= i <= 0x206]
+    assert {len(d) for _, d in frames} == {8}  # target, controlword, 0x60B2
+    stream = [(i, d) for i, d in frames if d[4] == 0x0F]
+    for j in range(6):
+        sent = [int.from_bytes(d[6:8], "little", signed=True)
+                for i, d in stream if i == 0x201 + j]
+        assert sent == plan.raw[:, j].tolist()
+    frame = pd.read_parquet(out)
+    meta = session_meta(out)
+    ffm = meta["feedforward"]
+    assert ffm["method"] == "nominal" and ffm["object"] == "0x60B2"
+    assert ffm["urdf_sha256"] == nominal["robot"]["urdf_sha256"]
+    assert ffm["limit_permille"] == [300] * 6
+    assert ffm["clipped_cycles"] == [int(v) for v in plan.clipped.sum(axis=0)]
+    k = frame["cycle"].to_numpy()  # rows are setpoints here (the loop sends the SYNC)
+    for j in range(6):
+        np.testing.assert_allclose(frame[f"tau_ff{j + 1}"], plan.tau_ff[k, j])
+        np.testing.assert_array_equal(frame[f"ff_clipped{j + 1}"], plan.clipped[k, j])
