@@ -67,8 +67,6 @@ class RecordRequest:
     sim_seed: int = 0
     #: torque feed-forward; None: the config's ``[feedforward]`` (off when it names none)
     feedforward: FeedforwardSettings | None = None
-    #: the simulated cell's plant preset (None: the simulator's default)
-    sim_preset: str | None = None
 
     @property
     def ff_settings(self) -> FeedforwardSettings:

@@ -1,0 +1,378 @@
+"""Weld-seam payoff: tool tracking error and vibration without, with nominal and with identified
+torque feed-forward, on the simulated cell.
+
+Run (rebuilds ``docs/payoff/``; some minutes, every recording runs in real time)::
+
+    .venv/bin/python bench/seam.py --preset realistic --out docs/payoff
+
+Steps:
+
+1. ``identify``: ``fourier5`` recorded on the preset WITHOUT feed-forward, then
+   ``ident run --methods wls pc-wls`` on that session; the identified feed-forward is its
+   ``pc-wls`` model (physically consistent, so nothing has to be allowed). The nominal one
+   is :func:`ident.nominal.nominal_result`: the URDF's inertials, no rotor inertia, no
+   friction -- what a controller without identification knows.
+2. three tasks (:func:`tasks`), each recorded three ways (``none``, ``nominal``,
+   ``identified``) through :class:`daq.recorder.Recording`, i.e. through the real master,
+   the RPDOs on the bus and the simulated drives:
+
+   - ``line``: a straight seam of :data:`LINE_M` m at a peak tool speed of
+     :data:`LINE_SPEED` m/s (welding speed), constant tool orientation;
+   - ``arc``: a circular seam (radius :data:`ARC_RADIUS` m, :data:`ARC_DEG`°) at
+     :data:`ARC_SPEED` m/s peak;
+   - ``reposition``: a fast joint move at :data:`FAST_FRACTION` of every joint's velocity
+     and acceleration limits (the approach to the next seam).
+
+3. metrics from the plant's TRUE state (the simulator's truth buffer, not the recorded
+   positions): per SYNC the tool point of the true ``q`` against the tool point of the
+   commanded ``q_cmd`` (forward kinematics, pinocchio), RMS and peak in mm over the task and
+   its closing rest; vibration: the true tool-point acceleration (``J ddq + dJ dq``), high-
+   passed at :data:`VIBRATION_HZ` Hz (zero-phase Butterworth), RMS of its magnitude, m/s².
+
+Writes ``seam.json`` (every number and the settings), ``README.md`` (the table, the goal
+checks, the command) and per task ``<task>.png`` (tool error over time, the three ways).
+Prints the table; asserts nothing (no speed is measured either).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+BIN = Path(sys.executable).parent
+
+LINE_M = 0.10  #: straight seam length, m
+LINE_SPEED = 0.020  #: its peak tool speed, m/s
+ARC_RADIUS = 0.10  #: arc seam radius, m
+ARC_DEG = 60.0  #: its sweep, degrees
+ARC_SPEED = 0.015  #: its peak tool speed, m/s
+FAST_FRACTION = 0.9  #: the repositioning move's share of the velocity / acceleration limits
+SEAM_SEED_DEG = (0.0, -80.0, -20.0, 0.0, 45.0, 0.0)  #: where the seams start (joint pose)
+#: the repositioning move, from and to (joint poses, degrees): joint 1 sweeps 150°, which
+#: at the RH06's 135°/s and 135°/s² is about as near the velocity limit as its range allows
+FAST_FROM_DEG = (-75.0, -100.0, -40.0, -60.0, 45.0, -90.0)
+FAST_TO_DEG = (75.0, -45.0, 40.0, 60.0, -45.0, 90.0)
+VIBRATION_HZ = 5.0
+REST_S = 0.5  #: rest after each task (part of what is measured: the settling)
+#: a run the loaded machine cut short (late TPDOs, a late master) is recorded again, at most
+#: this often: a metric over part of a task would compare unlike things
+ATTEMPTS = 3
+WAYS = ("none", "nominal", "identified")
+
+log = logging.getLogger("seam")
+
+
+# ------------------------------------------------------------------------------- tasks
+
+
+def tasks(cfg: Any, robot: Any, limits: Any) -> dict[str, Any]:
+    """The three tasks as trajectories (``line``, ``arc``, ``reposition``)."""
+    import pinocchio as pin
+
+    from daq.traj.cartesian import ArcPath, LinePath, PathTiming, cartesian_trajectory
+    from daq.traj.quintic import point_to_point
+
+    seed = np.radians(SEAM_SEED_DEG)
+    model = robot.model
+    data = model.createData()
+    fid = model.getFrameId(robot.tcp_frame)
+    pin.framesForwardKinematics(model, data, seed)
+    p0 = np.array(data.oMf[fid].translation)
+    line = LinePath(p0, p0 + np.array([0.0, LINE_M, 0.0]))
+    arc = ArcPath(centre=p0 - np.array([ARC_RADIUS, 0.0, 0.0]), normal=np.array([0, 0, 1.0]),
+                  start=p0, angle=np.radians(ARC_DEG))
+    out: dict[str, Any] = {}
+    for name, path, speed in (("line", line, LINE_SPEED), ("arc", arc, ARC_SPEED)):
+        timing = PathTiming.for_path(path.length, speed, accel=0.05)
+        out[name] = cartesian_trajectory(robot, path, seed, limits, timing=timing,
+                                         rate_hz=cfg.rate_hz, margin=cfg.margin)
+    out["reposition"] = point_to_point(np.radians(FAST_FROM_DEG), np.radians(FAST_TO_DEG),
+                                       limits.with_margin(cfg.margin), FAST_FRACTION)
+    return out
+
+
+# ------------------------------------------------------------------------------- recording
+
+
+def record(cfg: Any, traj_file: Path, out: Path, ff: Any, preset: str | None,
+           seed: int = 0) -> dict[str, Any]:
+    """One recording through the real master; returns the session frame, the truth arrays,
+    the stop reason and the feed-forward plan (or None)."""
+    import pandas as pd
+
+    from daq.recorder import Recording, RecordRequest, prepare
+
+    preset_kw = {"sim_preset": preset} if preset and "sim_preset" in {
+        f.name for f in dataclasses.fields(RecordRequest)} else {}
+    req = RecordRequest(config=cfg, traj=str(traj_file), out=out, sim=True, rest_s=REST_S,
+                        force=True, feedforward=ff, sim_seed=seed, **preset_kw)
+    rec = Recording(prepare(req))
+    res = rec.run()
+    truth = rec.sim.truth_arrays() if rec.sim is not None else None
+    frame = pd.read_parquet(out) if out.exists() else None
+    return {"frame": frame, "truth": truth, "stop_reason": res.stop_reason,
+            "stop_detail": res.stop_detail, "ff": rec.ff_plan}
+
+
+def identify(cfg: Any, preset: str | None, work: Path) -> Path:
+    """``fourier5`` on the preset without feed-forward, then ``ident run`` (wls, pc-wls);
+    returns the result.json."""
+    session = work / "ident_fourier5.parquet"
+    cmd = [str(BIN / "daq"), "record", "--traj", "fourier5", "--config", str(cfg.path),
+           "--sim", "--out", str(session), "--no-progress", "--force"]
+    if preset:
+        cmd += ["--sim-preset", preset]
+    print("identify: " + " ".join(cmd[1:]), flush=True)
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if not session.exists():
+        raise SystemExit(f"seam: the identification recording failed: {done.stderr.strip()}")
+    if done.returncode != 0:
+        print(f"identify: recording ended early ({done.stderr.strip()}); identifying what "
+              "was kept", flush=True)
+    res_dir = work / "ident"
+    cmd = [str(BIN / "ident"), "run", str(session), "--out", str(res_dir), "--methods",
+           "wls", "pc-wls", "--no-plots"]
+    print("identify: " + " ".join(cmd[1:]), flush=True)
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"seam: ident run failed: {done.stderr.strip()}")
+    return res_dir / "result.json"
+
+
+# ------------------------------------------------------------------------------- metrics
+
+
+def tool_states(robot: Any, q: np.ndarray, dq: np.ndarray | None = None,
+                ddq: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Tool-point position (N, 3) m and, with ``dq, ddq``, its classical acceleration (N, 3)
+    m/s² (world-aligned), for stacked (N, n) joint states."""
+    import pinocchio as pin
+
+    model = robot.model
+    data = model.createData()
+    fid = model.getFrameId(robot.tcp_frame)
+    pos = np.empty((len(q), 3))
+    acc = None if dq is None or ddq is None else np.empty((len(q), 3))
+    frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    for k in range(len(q)):
+        if acc is None:
+            pin.framesForwardKinematics(model, data, q[k])
+        else:
+            pin.forwardKinematics(model, data, q[k], dq[k], ddq[k])
+            pin.updateFramePlacements(model, data)
+            acc[k] = pin.getFrameClassicalAcceleration(model, data, fid, frame).linear
+        pos[k] = data.oMf[fid].translation
+    return pos, acc
+
+
+def metrics(robot: Any, run: dict[str, Any], rate_hz: float) -> dict[str, Any]:
+    """Tool tracking error (mm) and vibration (m/s²) over the task and its rest, from the
+    plant's truth: session row of cycle k <-> the truth after SYNC k + 1 (its 1-based index),
+    the commanded state is the row's ``q_cmd``."""
+    from scipy.signal import butter, sosfiltfilt
+
+    frame, truth = run["frame"], run["truth"]
+    n = robot.n
+    rows = frame[frame["phase"].isin(["trajectory", "rest"])]
+    sync = np.asarray(truth["sync_index"])
+    at = {int(s): i for i, s in enumerate(sync)}
+    idx = np.array([at.get(int(c) + 1, -1) for c in rows["cycle"]])
+    ok = idx >= 0
+    q_cmd = rows[[f"q_cmd{i}" for i in range(1, n + 1)]].to_numpy()[ok]
+    ok_cmd = np.all(np.isfinite(q_cmd), axis=1)
+    ti = idx[ok][ok_cmd]
+    q_cmd = q_cmd[ok_cmd]
+    q, dq, ddq = (np.asarray(truth[k])[ti] for k in ("q", "dq", "ddq"))
+    p_true, a_true = tool_states(robot, q, dq, ddq)
+    p_cmd, _ = tool_states(robot, q_cmd)
+    err = np.linalg.norm(p_true - p_cmd, axis=1) * 1000.0
+    sos = butter(4, VIBRATION_HZ, "highpass", fs=rate_hz, output="sos")
+    assert a_true is not None
+    hp = sosfiltfilt(sos, a_true, axis=0) if len(a_true) > 30 else a_true * 0
+    vib = float(np.sqrt(np.mean(np.sum(hp**2, axis=1))))
+    t = np.asarray(truth["t"])[ti]
+    out = {"rms_mm": float(np.sqrt(np.mean(err**2))), "peak_mm": float(err.max()),
+           "vibration_m_s2": vib, "samples": len(err), "t": t - t[0], "err_mm": err}
+    j_err = np.abs(q - q_cmd)
+    out["joint_rms_mrad"] = [float(v) for v in 1000 * np.sqrt(np.mean(j_err**2, axis=0))]
+    ff = run.get("ff")
+    if ff is not None:
+        out["ff_clipped_cycles"] = [int(v) for v in ff.clipped.sum(axis=0)]
+    return out
+
+
+# ------------------------------------------------------------------------------- report
+
+
+def _plot(task: str, runs: dict[str, dict[str, Any]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
+    for way, m in runs.items():
+        ax.plot(m["t"], m["err_mm"], lw=1.0,
+                label=f"{way}: RMS {m['rms_mm']:.3f} mm, peak {m['peak_mm']:.3f} mm")
+    ax.set_xlabel("t (s) from the task's start")
+    ax.set_ylabel("tool error (mm)")
+    ax.set_title(f"{task}: |FK(q_true) - FK(q_cmd)|")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
+    from ident.tables import format_table
+
+    rows = []
+    for task, runs in results.items():
+        base = runs["none"]["rms_mm"]
+        for way, m in runs.items():
+            rows.append([task, way, f"{m['rms_mm']:.4f}", f"{m['peak_mm']:.4f}",
+                         f"{m['vibration_m_s2']:.4f}",
+                         f"{base / m['rms_mm']:.2f}" if m["rms_mm"] > 0 else "-"])
+    return format_table(["task", "feed-forward", "RMS error (mm)", "peak error (mm)",
+                         "vibration >5 Hz (m/s²)", "none/this RMS"], rows, markdown=True)
+
+
+def goals(results: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    fast = results.get("reposition")
+    out = []
+    if fast:
+        ratio = fast["none"]["rms_mm"] / max(fast["identified"]["rms_mm"], 1e-12)
+        out.append(f"- reposition: identified ff {ratio:.2f}x lower RMS than none (goal >= 2): "
+                   f"{'met' if ratio >= 2 else 'NOT met'}")
+    for task, runs in results.items():
+        better = runs["identified"]["rms_mm"] < runs["nominal"]["rms_mm"]
+        out.append(f"- {task}: identified ff RMS {runs['identified']['rms_mm']:.4f} mm vs "
+                   f"nominal {runs['nominal']['rms_mm']:.4f} mm: "
+                   f"{'lower (met)' if better else 'NOT lower'}")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", default="realistic", help="simulated plant preset (realistic)")
+    p.add_argument("--out", default=str(ROOT / "docs" / "payoff"), help="report folder")
+    p.add_argument("--config", default=None, help="cell TOML (default: the RH06 fixture)")
+    p.add_argument("--rate", type=float, default=None, help="SYNC rate, Hz (the config's)")
+    p.add_argument("--result", default=None,
+                   help="identified result.json to use instead of identifying anew")
+    p.add_argument("--method", default="pc-wls", help="its method (pc-wls)")
+    p.add_argument("--ff-limit", type=float, default=2.5,
+                   help="feed-forward limit, fraction of rated torque (2.5)")
+    p.add_argument("--tasks", default="line,arc,reposition", help="comma-separated")
+    p.add_argument("--work", default=None, help="keep the sessions here (default: a temp dir)")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+
+    from daq.config import load_config
+    from daq.feedforward import FeedforwardSettings
+    from daq.record_plan import cell_limits
+    from daq.traj.io import save_trajectory
+    from ident.nominal import nominal_result
+    from ident.result import write_result
+
+    overrides = {"cell.rate_hz": args.rate} if args.rate else {}
+    cfg = load_config(args.config, overrides=overrides)
+    robot, limits = cell_limits(cfg)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = tempfile.TemporaryDirectory(prefix="dynid-seam-")
+    work = Path(args.work) if args.work else Path(tmp.name)
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    result = Path(args.result) if args.result else identify(cfg, args.preset, work)
+    nominal = write_result(work / "nominal.json", nominal_result(robot))
+    settings = {
+        "none": None,
+        "nominal": FeedforwardSettings(result=nominal, method="nominal", limit=(args.ff_limit,)),
+        "identified": FeedforwardSettings(result=result, method=args.method,
+                                          limit=(args.ff_limit,)),
+    }
+    trajs = tasks(cfg, robot, limits)
+    results: dict[str, dict[str, dict[str, Any]]] = {}
+    stops: dict[str, dict[str, str]] = {}
+    for task in args.tasks.split(","):
+        f = work / f"{task}.traj.json"
+        save_trajectory(trajs[task], f)
+        results[task], stops[task] = {}, {}
+        for way in WAYS:
+            for attempt in range(1, ATTEMPTS + 1):
+                run = record(cfg, f, work / f"{task}_{way}.parquet", settings[way],
+                             args.preset)
+                if run["stop_reason"] == "completed":
+                    break
+                print(f"{task}/{way}: attempt {attempt} ended {run['stop_reason']} "
+                      f"({run['stop_detail']})", flush=True)
+            stops[task][way] = run["stop_reason"]
+            if run["frame"] is None or run["truth"] is None:
+                raise SystemExit(f"seam: {task}/{way} recorded nothing: {run['stop_detail']}")
+            m = metrics(robot, run, cfg.rate_hz)
+            results[task][way] = m
+            print(f"{task:10s} {way:10s} RMS {m['rms_mm']:.4f} mm  peak {m['peak_mm']:.4f} mm"
+                  f"  vib {m['vibration_m_s2']:.4f} m/s²  ({run['stop_reason']})", flush=True)
+        _plot(task, results[task], out / f"{task}.png")
+    text = table(results)
+    checks = goals(results)
+    command = (f".venv/bin/python bench/seam.py --preset {args.preset} --out docs/payoff"
+               + (f" --rate {args.rate:g}" if args.rate else ""))
+    numbers = {task: {way: {k: v for k, v in m.items() if k not in ("t", "err_mm")}
+                      for way, m in runs.items()} for task, runs in results.items()}
+    ident_models = {w: (None if s is None else dataclasses.asdict(s)) for w, s in
+                    settings.items()}
+    (out / "seam.json").write_text(json.dumps({
+        "command": command, "preset": args.preset, "rate_hz": cfg.rate_hz,
+        "tasks": {"line": {"length_m": LINE_M, "peak_speed_m_s": LINE_SPEED},
+                  "arc": {"radius_m": ARC_RADIUS, "sweep_deg": ARC_DEG,
+                          "peak_speed_m_s": ARC_SPEED},
+                  "reposition": {"fraction_of_limits": FAST_FRACTION,
+                                 "from_deg": list(FAST_FROM_DEG),
+                                 "to_deg": list(FAST_TO_DEG)}},
+        "feedforward": ident_models, "stop_reasons": stops, "results": numbers,
+        "vibration_highpass_hz": VIBRATION_HZ}, indent=1, default=str) + "\n")
+    print(text)
+    print("\n".join(checks))
+    print(f"({time.monotonic() - t0:.0f} s)")
+    write_readme(out, text, checks, command, args.preset, stops)
+    tmp.cleanup()
+    return 0
+
+
+def write_readme(out: Path, text: str, checks: list[str], command: str, preset: str,
+                 stops: dict[str, dict[str, str]]) -> None:
+    """``README.md`` of the report (the analysis below the table is kept when present)."""
+    readme = out / "README.md"
+    keep = ""
+    if readme.exists():
+        old = readme.read_text()
+        marker = "<!-- analysis -->"
+        if marker in old:
+            keep = old[old.index(marker):]
+    plots = "\n".join(f"![{t}]({t}.png)" for t in stops)
+    readme.write_text(
+        "# The payoff: torque feed-forward on a weld seam (simulated cell)\n\n"
+        f"Rebuilt by `{command}` (bench/seam.py; its docstring says what is measured).\n"
+        f"Plant preset: `{preset}`. Tool error from the plant's TRUE state through forward "
+        "kinematics against the commanded state; vibration: RMS of the true tool "
+        f"acceleration above {VIBRATION_HZ:g} Hz.\n\n" + text + "\n\n" + "\n".join(checks)
+        + "\n\nStop reasons: " + json.dumps(stops) + "\n\n" + plots + "\n\n" + keep)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
