@@ -126,14 +126,19 @@ def record(cfg: Any, traj_file: Path, out: Path, ff: Any, preset: str | None,
             "stop_detail": res.stop_detail, "ff": rec.ff_plan}
 
 
-def identify(cfg: Any, preset: str | None, work: Path) -> Path:
-    """``fourier5`` on the preset without feed-forward, then ``ident run`` (wls, pc-wls);
-    returns the result.json."""
-    session = work / "ident_fourier5.parquet"
+def identify(cfg: Any, preset: str | None, work: Path, feedforward: Path | None = None,
+             method: str = "pc-wls", name: str = "ident") -> Path:
+    """``fourier5`` on the preset (without feed-forward, or with ``feedforward``'s model
+    ``method``), then ``ident run`` (wls, pc-wls); returns the result.json."""
+    session = work / f"{name}_fourier5.parquet"
     cmd = [str(BIN / "daq"), "record", "--traj", "fourier5", "--config", str(cfg.path),
            "--sim", "--out", str(session), "--no-progress", "--force"]
+    if cfg.rate_hz:
+        cmd += ["--rate", f"{cfg.rate_hz:g}"]
     if preset:
         cmd += ["--sim-preset", preset]
+    if feedforward is not None:
+        cmd += ["--feedforward", str(feedforward), "--method", method, "--ff-limit", "2.5"]
     print("identify: " + " ".join(cmd[1:]), flush=True)
     done = subprocess.run(cmd, capture_output=True, text=True)
     if not session.exists():
@@ -141,7 +146,7 @@ def identify(cfg: Any, preset: str | None, work: Path) -> Path:
     if done.returncode != 0:
         print(f"identify: recording ended early ({done.stderr.strip()}); identifying what "
               "was kept", flush=True)
-    res_dir = work / "ident"
+    res_dir = work / name
     cmd = [str(BIN / "ident"), "run", str(session), "--out", str(res_dir), "--methods",
            "wls", "pc-wls", "--no-plots"]
     print("identify: " + " ".join(cmd[1:]), flush=True)
@@ -149,6 +154,25 @@ def identify(cfg: Any, preset: str | None, work: Path) -> Path:
     if done.returncode != 0:
         raise SystemExit(f"seam: ident run failed: {done.stderr.strip()}")
     return res_dir / "result.json"
+
+
+def ident_check(off: Path, on: Path) -> dict[str, Any]:
+    """Does a recording with feed-forward on identify as well as one with it off? Per
+    method: each result's training RMS per joint (N·m) and the base parameters' distance in
+    the off result's standard deviations (largest over the base)."""
+    out: dict[str, Any] = {}
+    a, b = json.loads(off.read_text()), json.loads(on.read_text())
+    for method in ("wls", "pc-wls"):
+        ma, mb = a["methods"].get(method), b["methods"].get(method)
+        if ma is None or mb is None:
+            continue
+        ba, bb = np.asarray(ma["base"]), np.asarray(mb["base"])
+        sd = np.asarray(ma["base_std"])
+        z = np.abs(ba - bb) / np.where(sd > 0, sd, np.inf)
+        out[method] = {"train_rms_off": ma["train_rms"], "train_rms_on": mb["train_rms"],
+                       "base_max_sigma": float(np.max(z)),
+                       "base_median_sigma": float(np.median(z))}
+    return out
 
 
 # ------------------------------------------------------------------------------- metrics
@@ -278,6 +302,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="feed-forward limit, fraction of rated torque (2.5)")
     p.add_argument("--tasks", default="line,arc,reposition", help="comma-separated")
     p.add_argument("--work", default=None, help="keep the sessions here (default: a temp dir)")
+    p.add_argument("--no-ident-check", action="store_true",
+                   help="skip identifying a recording made WITH feed-forward")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
 
@@ -328,6 +354,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{task:10s} {way:10s} RMS {m['rms_mm']:.4f} mm  peak {m['peak_mm']:.4f} mm"
                   f"  vib {m['vibration_m_s2']:.4f} m/s²  ({run['stop_reason']})", flush=True)
         _plot(task, results[task], out / f"{task}.png")
+    check = None
+    if not args.no_ident_check:
+        on = identify(cfg, args.preset, work, feedforward=result, method=args.method,
+                      name="ident_ff_on")
+        off = result if not args.result else None
+        if off is not None:
+            check = ident_check(off, on)
+            print("identification with ff on vs off: " + json.dumps(check), flush=True)
     text = table(results)
     checks = goals(results)
     command = (f".venv/bin/python bench/seam.py --preset {args.preset} --out docs/payoff"
@@ -345,17 +379,41 @@ def main(argv: list[str] | None = None) -> int:
                                  "from_deg": list(FAST_FROM_DEG),
                                  "to_deg": list(FAST_TO_DEG)}},
         "feedforward": ident_models, "stop_reasons": stops, "results": numbers,
+        "ident_check": check,
         "vibration_highpass_hz": VIBRATION_HZ}, indent=1, default=str) + "\n")
     print(text)
     print("\n".join(checks))
     print(f"({time.monotonic() - t0:.0f} s)")
-    write_readme(out, text, checks, command, args.preset, stops)
+    write_readme(out, text, checks, command, args.preset, stops, check)
     tmp.cleanup()
     return 0
 
 
+def _check_table(check: dict[str, Any] | None) -> str:
+    if not check:
+        return ""
+    from ident.tables import format_table
+
+    rows = []
+    for method, c in check.items():
+        for label in ("off", "on"):
+            rows.append([method, f"ff {label}",
+                         " ".join(f"{v:.3f}" for v in c[f"train_rms_{label}"]),
+                         f"{c['base_max_sigma']:.2f}" if label == "on" else "",
+                         f"{c['base_median_sigma']:.2f}" if label == "on" else ""])
+    return ("\n\n## A recording with feed-forward on identifies as one with it off\n\n"
+            "`fourier5` on the same preset, once without feed-forward and once with the "
+            "identified model's; `ident run --methods wls pc-wls` on each. The session's "
+            "`tau{i}` is the measured total motor torque either way (`tau_ff{i}` is the "
+            "offset alone, recorded beside it).\n\n"
+            + format_table(["method", "recording", "train RMS per joint (N·m)",
+                            "max |Δbase| (σ of off)", "median |Δbase| (σ)"], rows,
+                           markdown=True))
+
+
 def write_readme(out: Path, text: str, checks: list[str], command: str, preset: str,
-                 stops: dict[str, dict[str, str]]) -> None:
+                 stops: dict[str, dict[str, str]], check: dict[str, Any] | None = None
+                 ) -> None:
     """``README.md`` of the report (the analysis below the table is kept when present)."""
     readme = out / "README.md"
     keep = ""
@@ -371,7 +429,8 @@ def write_readme(out: Path, text: str, checks: list[str], command: str, preset: 
         f"Plant preset: `{preset}`. Tool error from the plant's TRUE state through forward "
         "kinematics against the commanded state; vibration: RMS of the true tool "
         f"acceleration above {VIBRATION_HZ:g} Hz.\n\n" + text + "\n\n" + "\n".join(checks)
-        + "\n\nStop reasons: " + json.dumps(stops) + "\n\n" + plots + "\n\n" + keep)
+        + "\n\nStop reasons: " + json.dumps(stops) + _check_table(check) + "\n\n" + plots
+        + "\n\n" + keep)
 
 
 if __name__ == "__main__":
