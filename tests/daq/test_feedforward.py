@@ -298,3 +298,50 @@ def test_ff_on_sends_the_planned_offsets_and_records_them(
     for j in range(6):
         np.testing.assert_allclose(frame[f"tau_ff{j + 1}"], plan.tau_ff[k, j])
         np.testing.assert_array_equal(frame[f"ff_clipped{j + 1}"], plan.clipped[k, j])
+
+
+def test_a_cut_journal_keeps_the_feedforward_columns(tmp_path: Path) -> None:
+    """``daq recover`` of a recording with feed-forward: the columns and the metadata
+    survive a crash (they are journaled with each row, not added at the end)."""
+    import dataclasses
+
+    import pandas as pd
+
+    from daq.journal import JournalWriter, Phase
+    from daq.session_writer import session_from_journal
+
+    from .helpers import fake_samples
+
+    @dataclasses.dataclass
+    class WithFF:
+        base: Any
+        tau_ff: np.ndarray
+        ff_clipped: np.ndarray
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.base, name)
+
+    j = tmp_path / "c.parquet.journal.arrows"
+    ff_meta = {"method": "wls", "object": "0x60B2"}
+    header = {"session": {"source": "daq", "feedforward": ff_meta,
+                          "joints": [{"name": f"joint{i}"} for i in range(1, 7)]}}
+    samples = fake_samples(40)
+    with JournalWriter(j, 6, RATE, header=header) as w:
+        for k, s in enumerate(samples):
+            w.append(WithFF(s, np.arange(6) + k * 0.5, np.arange(6) == k % 6),
+                     Phase.TRAJECTORY)
+    out = tmp_path / "c.parquet"
+    assert session_from_journal(j, out, stop_reason=None) == 40  # as daq recover does
+    frame = pd.read_parquet(out)
+    for i in range(6):
+        np.testing.assert_allclose(frame[f"tau_ff{i + 1}"], i + 0.5 * np.arange(40))
+        np.testing.assert_array_equal(frame[f"ff_clipped{i + 1}"], np.arange(40) % 6 == i)
+    assert session_meta(out)["feedforward"] == ff_meta
+    # without feed-forward in the header: none of the columns
+    j2 = tmp_path / "d.parquet.journal.arrows"
+    header["session"].pop("feedforward")
+    with JournalWriter(j2, 6, RATE, header=header) as w:
+        for s in samples:
+            w.append(s)
+    session_from_journal(j2, tmp_path / "d.parquet", stop_reason=None)
+    assert not [c for c in pd.read_parquet(tmp_path / "d.parquet").columns if "ff" in c]
