@@ -49,6 +49,7 @@ __all__ = [
     "check_bus",
     "check_drives",
     "load_feedforward",
+    "model_torque",
     "permille_scale",
     "plan_feedforward",
 ]
@@ -253,14 +254,24 @@ class FeedforwardPlan:
         }
 
 
-def plan_feedforward(model: Any, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
-                     joints: Sequence[Any], limit_fraction: np.ndarray) -> FeedforwardPlan:
-    """The offsets of a whole stream, vectorised: ``model.tau(q, dq, ddq)`` (each (N, n)),
-    in per-mille of each joint's rated torque (:func:`permille_scale`), rounded, clipped at
-    ``limit_fraction`` (n,) of it."""
+def model_torque(model: Any, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+    """``model.tau(q, dq, ddq)`` (N, n) N·m of a whole stream, in one call.
+    :raises InputError: a non-finite torque."""
     tau = np.asarray(model.tau(q, dq, ddq), dtype=float)
     if not np.all(np.isfinite(tau)):
         raise InputError("the feed-forward model gives a non-finite torque on this trajectory.")
+    return tau
+
+
+def plan_feedforward(model: Any, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+                     joints: Sequence[Any], limit_fraction: np.ndarray,
+                     tau: np.ndarray | None = None) -> FeedforwardPlan:
+    """The offsets of a whole stream, vectorised: ``model.tau(q, dq, ddq)`` (each (N, n);
+    or ``tau`` when :func:`model_torque` gave it already), in per-mille of each joint's
+    rated torque (:func:`permille_scale`), rounded, clipped at ``limit_fraction`` (n,)
+    of it."""
+    if tau is None:
+        tau = model_torque(model, q, dq, ddq)
     scale = permille_scale(joints)
     limit = np.minimum(np.floor(1000.0 * np.asarray(limit_fraction, float) + 1e-9), RAW_MAX)
     want = np.rint(tau / scale)

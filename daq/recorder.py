@@ -330,16 +330,20 @@ class Recording:
                 journal.mark_start({
                     "t_source": str(getattr(self.cell, "t_source", "master_clock")),
                     "n_cycles_planned": self.n_cycles})
+                tau_ff_model = None
+                if plan.feedforward is not None:  # the model over the whole stream, before
+                    # the drives are enabled (nothing ticks the master heartbeat meanwhile)
+                    from daq.feedforward import model_torque, plan_feedforward
+
+                    tau_ff_model = model_torque(plan.feedforward.model, q_cmd, dq_cmd, ddq_cmd)
                 self.cell.start(cfg.rate_hz)
                 ff = None
                 if plan.feedforward is not None:  # the drives' rated torques are known now
-                    from daq.feedforward import plan_feedforward
-
                     drives = getattr(self.cell, "drives", None)
                     joints = [d.joint for d in drives] if drives else list(cfg.joints)
                     ff = self.ff_plan = plan_feedforward(
                         plan.feedforward.model, q_cmd, dq_cmd, ddq_cmd, joints,
-                        req.ff_settings.limits(n))
+                        req.ff_settings.limits(n), tau=tau_ff_model)
                     self.cell.torque_offsets = ff.raw
                     log.info("feed-forward planned: %s", ff.summary())
                 chains = getattr(self.cell, "torque_chains", None)
