@@ -114,10 +114,8 @@ def record(cfg: Any, traj_file: Path, out: Path, ff: Any, preset: str | None,
 
     from daq.recorder import Recording, RecordRequest, prepare
 
-    preset_kw = {"sim_preset": preset} if preset and "sim_preset" in {
-        f.name for f in dataclasses.fields(RecordRequest)} else {}
     req = RecordRequest(config=cfg, traj=str(traj_file), out=out, sim=True, rest_s=REST_S,
-                        force=True, feedforward=ff, sim_seed=seed, **preset_kw)
+                        force=True, feedforward=ff, sim_seed=seed)
     rec = Recording(prepare(req))
     res = rec.run()
     truth = rec.sim.truth_arrays() if rec.sim is not None else None
@@ -314,7 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     from ident.nominal import nominal_result
     from ident.result import write_result
 
-    overrides = {"cell.rate_hz": args.rate} if args.rate else {}
+    overrides: dict[str, Any] = {"cell.rate_hz": args.rate} if args.rate else {}
+    if args.preset:  # the simulated plant (drivers.sim.plant), as --sim-preset gives it
+        overrides["sim.preset"] = args.preset
     cfg = load_config(args.config, overrides=overrides)
     robot, limits = cell_limits(cfg)
     out = Path(args.out)

@@ -11,11 +11,14 @@ Per SYNC cycle the layout is 1 SYNC (dlc 0, or 1 with the SYNC counter 0x1019) +
 statusword) + the latch frame: one drive's TPDO2 with its 0x1013 clock (4 bytes), where
 the cell has one (``drivers.cell``: the sample's time). Every drive also sends a 1-byte
 heartbeat each ``heartbeat_period_ms``, and the master its own each
-``master_heartbeat_ms`` (``[supervision]``).
+``master_heartbeat_ms`` (``[supervision]``). Feed-forward widens each RPDO to 8 bytes
+(0x60B2) and adds an RPDO2 (4 bytes, 0x60B1) per drive that has a velocity offset
+(``rpdo_bytes``, ``extra_frames``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 __all__ = ["BusLoad", "bus_load", "frame_bits"]
@@ -64,10 +67,11 @@ def bus_load(
     heartbeat_period_ms: float = 50.0,
     master_heartbeat_ms: float = 0.0,
     worst_case_stuffing: bool = True,
+    extra_frames: Sequence[int] = (),
 ) -> BusLoad:
     """Bus load of the recording layout (see the module docstring). ``latch_bytes``: the
     latch frame's data bytes (0: no latch frame); ``master_heartbeat_ms`` 0: the master
-    sends no heartbeat."""
+    sends no heartbeat; ``extra_frames``: the data bytes of further frames every cycle."""
     stuff = worst_case_stuffing
     per_cycle = frame_bits(1 if sync_counter else 0, worst_case_stuffing=stuff) + n * (
         frame_bits(rpdo_bytes, worst_case_stuffing=stuff)
@@ -75,6 +79,7 @@ def bus_load(
     )
     if latch_bytes:
         per_cycle += frame_bits(latch_bytes, worst_case_stuffing=stuff)
+    per_cycle += sum(frame_bits(b, worst_case_stuffing=stuff) for b in extra_frames)
     hb = 0.0
     hb_frame = frame_bits(1, worst_case_stuffing=stuff)
     if heartbeat_period_ms > 0:

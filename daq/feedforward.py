@@ -20,6 +20,9 @@ Order of work, all before any motion:
    planned): ``model.tau`` over the whole stream in one vectorised call, scaled and
    clipped to int per-mille (:func:`permille_scale`), the joint-side torque of what is
    sent, and which cycles were clipped.
+3. where a drive has a PDO-mappable 0x60B1 (and an RPDO2), the velocity offset: the
+   commanded ``dq`` in increments per second (:func:`velocity_raw`); the drive's own
+   position loop then no longer needs a following error to make the velocity.
 
 The scale is the inverse of the torque path's (:func:`drivers.torque.torque_raw_to_torque`):
 ``tau_joint = direction * gear_ratio * efficiency * rated_torque_nm * raw / 1000``.
@@ -52,6 +55,8 @@ __all__ = [
     "model_torque",
     "permille_scale",
     "plan_feedforward",
+    "velocity_drives",
+    "velocity_raw",
 ]
 
 log = logging.getLogger(__name__)
@@ -194,23 +199,44 @@ def check_drives(cfg: Any) -> None:
                              "0x60B2 torque offset; feed-forward cannot reach it.")
 
 
+def velocity_drives(cfg: Any) -> list[bool]:
+    """Per joint: whether its EDS lets the velocity offset 0x60B1 travel in RPDO2."""
+    from drivers.pdo import has_velocity_offset
+
+    return [has_velocity_offset(_od(Path(cfg.eds_for(j)))) for j in cfg.joints]
+
+
 def check_bus(cfg: Any) -> None:
-    """The 8-byte RPDO (target, controlword, 0x60B2) fits on the bus at ``cfg.rate_hz``
-    (worst-case stuffing; not checked on ``virtual``, whose bitrate is nominal).
-    :raises InputError: it does not."""
+    """The 8-byte RPDO (target, controlword, 0x60B2), and a 4-byte RPDO2 (0x60B1) per drive
+    that has a velocity offset, fit on the bus at ``cfg.rate_hz`` (worst-case stuffing; not
+    checked on ``virtual``, whose bitrate is nominal). :raises InputError: they do not."""
     from daq.busload import bus_load
 
     if cfg.bus.interface == "virtual":
         return
     n = len(cfg.joints)
+    extra = [4] * sum(velocity_drives(cfg))
     load = bus_load(n, cfg.rate_hz, cfg.bus.bitrate, rpdo_bytes=8,
                     heartbeat_period_ms=cfg.heartbeat_period_ms, latch_bytes=4,
-                    master_heartbeat_ms=cfg.supervision.master_heartbeat_ms)
+                    master_heartbeat_ms=cfg.supervision.master_heartbeat_ms,
+                    extra_frames=extra)
     if cfg.rate_hz > load.max_rate_hz:
+        rpdo2 = f" and adds {len(extra)} RPDO2 with 0x60B1" if extra else ""
         raise InputError(
-            f"feed-forward widens each RPDO to 8 bytes, and {n} drives at {cfg.bus.bitrate} "
-            f"bit/s then carry at most {math.floor(load.max_rate_hz)} Hz, not "
-            f"{cfg.rate_hz:g} Hz; lower the rate or record without feed-forward.")
+            f"feed-forward widens each RPDO to 8 bytes{rpdo2}, and {n} drives at "
+            f"{cfg.bus.bitrate} bit/s then carry at most {math.floor(load.max_rate_hz)} Hz, "
+            f"not {cfg.rate_hz:g} Hz; lower the rate or record without feed-forward.")
+
+
+def velocity_raw(dq: np.ndarray, joints: Sequence[Any], mapped: Sequence[bool]
+                 ) -> np.ndarray:
+    """0x60B1 of a stream, ``(N, n)`` int64 increments per second: ``direction * dq *
+    counts_per_rev * gear_ratio / 2 pi`` for the ``mapped`` joints (position units are
+    encoder increments, :mod:`drivers.units`), 0 elsewhere; ``dq`` (N, n) rad/s commanded."""
+    per_rad = np.array([j.direction * j.counts_per_rev * j.gear_ratio / (2 * math.pi)
+                        for j in joints])
+    raw = np.rint(np.asarray(dq, float) * per_rad) * np.asarray(mapped, bool)
+    return np.clip(raw, -(2**31), 2**31 - 1).astype(np.int64)
 
 
 def permille_scale(joints: Sequence[Any]) -> np.ndarray:

@@ -159,6 +159,10 @@ class Recording:
         self._last_phase: int | None = None
         #: the feed-forward of this run's stream (daq.feedforward.FeedforwardPlan), or None
         self.ff_plan: Any = None
+        #: per joint: its drive took the feed-forward's velocity offset 0x60B1 (RPDO2)
+        self._velocity_joints: list[bool] = []
+        #: the commanded stream of the last run, ``(q, dq, ddq)`` each (N, n) (planned)
+        self.stream: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
         #: one line for the user while stopping (a further Ctrl-C); default: a warning
         self.notify: Callable[[str], None] = log.warning
@@ -324,6 +328,7 @@ class Recording:
                 q_cmd, dq_cmd, ddq_cmd, phases = build_states(
                     approach, plan.trajectory, req.rest_s, cfg.rate_hz)
                 check_setpoints(q_cmd, dt, lim)
+                self.stream = (q_cmd, dq_cmd, ddq_cmd)
                 self.n_cycles = len(q_cmd)
                 # known after connect: where t comes from (a drive's 0x1013 latch time),
                 # in the journal before the first SYNC (the header was written earlier)
@@ -346,6 +351,13 @@ class Recording:
                         req.ff_settings.limits(n), tau=tau_ff_model)
                     self.cell.torque_offsets = ff.raw
                     log.info("feed-forward planned: %s", ff.summary())
+                    mapped = getattr(self.cell, "velocity_drives", None)
+                    self._velocity_joints = list(mapped()) if mapped is not None else []
+                    if any(self._velocity_joints):  # 0x60B1 where the drive has it
+                        from daq.feedforward import velocity_raw
+
+                        self.cell.velocity_offsets = velocity_raw(dq_cmd, joints,
+                                                                  self._velocity_joints)
                 chains = getattr(self.cell, "torque_chains", None)
                 self._torque_chains = list(chains()) if chains is not None else []
                 progress = _Progress(self.n_cycles, req.progress)
@@ -453,8 +465,15 @@ class Recording:
         if timing:
             extra["timing"] = timing
         if plan.feedforward is not None:  # what planning knew, plus limits and clipping
-            extra["feedforward"] = {**feedforward_meta(plan),
-                                    **({} if self.ff_plan is None else self.ff_plan.summary())}
+            names = plan.request.config.joint_names
+            extra["feedforward"] = {
+                **feedforward_meta(plan),
+                **({} if self.ff_plan is None else self.ff_plan.summary()),
+                # 0x60B1 (RPDO2): the commanded velocity, increments/s, where a drive has it
+                "velocity_offset": {"object": "0x60B1", "value": "commanded_dq",
+                                    "unit": "increments_per_s",
+                                    "joints": [nm for nm, on in zip(names, self._velocity_joints,
+                                                                    strict=False) if on]}}
         if self.sim is not None:  # the simulated plant: preset, effects, gains and its truth
             extra["sim"] = sim_meta(self.sim)
         if self._torque_chains:  # what start() found in the drives joins each joint's entry

@@ -163,6 +163,9 @@ class DriveCell(SyncMaster):
         #: feed-forward (with ``torque_offset``): ``(N, n)`` int per-mille of rated torque,
         #: row i sent with setpoint i (the last row past the end); None: 0
         self.torque_offsets: np.ndarray | None = None
+        #: feed-forward's velocity (0x60B1, where a drive maps it, :attr:`velocity_drives`):
+        #: ``(N, n)`` int increments per second, row i with setpoint i; None: 0
+        self.velocity_offsets: np.ndarray | None = None
         self.network: LoggedNetwork | None = None
         self.drives: list[Cia402Drive] = []
         self._watchdog: HeartbeatWatchdog | None = None
@@ -185,6 +188,7 @@ class DriveCell(SyncMaster):
         self._sync_value = 0
         self._targets: list[int] = []
         self._offsets: list[int] = [0] * len(self.joints)  # 0x60B2 of the last setpoint
+        self._voffsets: list[int] = [0] * len(self.joints)  # 0x60B1 of the last setpoint
         self._ramps_done = False
         self._latch_drive: int | None = None  # index of the drive that sends 0x1013
         self._latch_clock = LatchClock()  # its latch time, unwrapped
@@ -334,6 +338,7 @@ class DriveCell(SyncMaster):
             q0 = np.zeros(self.n)
             self._targets = []
             self._offsets = [0] * self.n
+            self._voffsets = [0] * self.n
             for i, d in enumerate(self.drives):
                 raw, q0[i] = d.hold_position()
                 self._targets.append(raw)
@@ -362,6 +367,12 @@ class DriveCell(SyncMaster):
         """Per drive, after :meth:`start`: its torque model and where each value came from
         (:meth:`Cia402Drive.torque_chain`)."""
         return [d.torque_chain() for d in self.drives]
+
+    def velocity_drives(self) -> tuple[bool, ...]:
+        """Per drive (after :meth:`start` with ``torque_offset``): whether its RPDO2 carries
+        the 0x60B1 velocity offset."""
+        return tuple(d.layout is not None and d.layout.velocity_offset is not None
+                     for d in self.drives)
 
     def torque_sources(self) -> tuple[str, ...]:
         """Per drive: ``"current"`` | ``"torque"`` | ``"none"`` (after :meth:`start`)."""

@@ -212,7 +212,8 @@ class Cia402Drive:
         ``sync_counter`` > 0 is written to 0x1019 (SYNC counter overflow; the drive must have it).
         ``latch_time``: the drive also sends its 0x1013 latch time in TPDO2 (where it can).
         ``torque_offset``: RPDO1 also carries 0x60B2 (feed-forward); refused where the drive
-        cannot map it or its rated torque is known neither from 0x6076 nor the config.
+        cannot map it or its rated torque is known neither from 0x6076 nor the config; and
+        RPDO2 0x60B1 where the drive has it (:func:`drivers.pdo.has_velocity_offset`).
 
         :raises ConfigurationError: not a CiA 402 drive, no CSP, a needed object missing,
             rated values disagree with the configuration by more than 5 %.
@@ -275,7 +276,8 @@ class Cia402Drive:
             else ("drive:0x6076" if self.joint.rated_torque_nm is not None else None),
         }
         layout = choose_layout(self.od, nid, self.joint.torque_source, source=self.eds_name,
-                               latch_time=latch_time, torque_offset=torque_offset)
+                               latch_time=latch_time, torque_offset=torque_offset,
+                               velocity_offset=torque_offset)
         if torque_offset and not self.joint.rated_torque_nm:
             raise ConfigurationError(
                 f"drive {nid} ({self.joint.name}): feed-forward's 0x60B2 torque offset is in "

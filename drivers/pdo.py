@@ -13,6 +13,9 @@ RPDO1 (master -> drive, transmission type 1: applied at the next SYNC):
     + 0x60B2 torque offset (16, thousandths of the motor rated torque 0x6076), only with
       ``torque_offset`` (feed-forward, :mod:`daq.feedforward`); without it RPDO1 is the
       6 bytes above, bit for bit as before feed-forward existed
+RPDO2 (only with ``velocity_offset`` and where the drive has a PDO-mappable 32-bit 0x60B1
+and an RPDO2): 0x60B1 velocity offset (32, velocity units: position units, i.e. encoder
+increments, per second), the feed-forward's commanded velocity
 
 :func:`choose_layout` only reads the object dictionary (no bus); :func:`apply_layout`
 writes the mapping to the drive by SDO (the drive must be PRE-OPERATIONAL), using the
@@ -42,6 +45,7 @@ __all__ = [
     "choose_layout",
     "has_latch_time",
     "has_torque_offset",
+    "has_velocity_offset",
 ]
 
 log = logging.getLogger(__name__)
@@ -55,6 +59,7 @@ STATUSWORD = 0x6041
 TARGET_POSITION = 0x607A
 CONTROLWORD = 0x6040
 TORQUE_OFFSET = 0x60B2
+VELOCITY_OFFSET = 0x60B1
 HIGH_RES_TIME_STAMP = 0x1013
 
 PDO_NOT_VALID = 1 << 31
@@ -96,6 +101,8 @@ class PdoLayout:
     latch: MapEntry | None = None  #: 0x1013 in TPDO2, or None (no latch time sent)
     #: 0x60B2 in RPDO1 after the controlword (feed-forward), or None
     torque_offset: MapEntry | None = None
+    #: 0x60B1 alone in RPDO2 (feed-forward, where the drive has it), or None
+    velocity_offset: MapEntry | None = None
 
     @property
     def tpdo_cob_id(self) -> int:
@@ -115,6 +122,17 @@ class PdoLayout:
     @property
     def rpdo_cob_id(self) -> int:
         return 0x200 + self.node_id
+
+    @property
+    def rpdo2_cob_id(self) -> int:
+        """COB-ID of RPDO2 (the velocity offset), predefined connection set."""
+        return 0x300 + self.node_id
+
+    def encode_rpdo2(self, velocity: int) -> bytes:
+        """Pack RPDO2: the 0x60B1 velocity offset (INTEGER32, increments per second)."""
+        if self.velocity_offset is None:
+            raise ValueError(f"drive {self.node_id} has no velocity offset mapped")
+        return struct.pack("<" + self.velocity_offset.fmt, int(velocity))
 
     @property
     def _tpdo_struct(self) -> struct.Struct:
@@ -190,6 +208,7 @@ def choose_layout(
     source: str = "EDS",
     latch_time: bool = False,
     torque_offset: bool = False,
+    velocity_offset: bool = False,
 ) -> PdoLayout:
     """The TPDO1/RPDO1 layout for a drive described by ``od``.
 
@@ -199,6 +218,8 @@ def choose_layout(
         (:func:`has_latch_time`); silently not where it has not.
     :param torque_offset: also map 0x60B2 into RPDO1 (feed-forward); the drive must have it
         PDO-mappable (:func:`has_torque_offset`), else :class:`ConfigurationError`.
+    :param velocity_offset: also map 0x60B1 into RPDO2 where the drive can
+        (:func:`has_velocity_offset`); silently not where it cannot.
     :param source: names the EDS in error messages.
     :raises ConfigurationError: a needed object or PDO is missing.
     """
@@ -278,8 +299,18 @@ def choose_layout(
         if sum(e.bits for e in entries) > 64:
             raise ConfigurationError(f"{source}: drive {node_id} {name} exceeds 8 bytes")
     latch = _entry(od, HIGH_RES_TIME_STAMP, source) if latch_time and has_latch_time(od) else None
+    velocity = (_entry(od, VELOCITY_OFFSET, source)
+                if velocity_offset and has_velocity_offset(od) else None)
     return PdoLayout(node_id=node_id, torque_source=chosen, tpdo=tpdo, rpdo=rpdo, latch=latch,
-                     torque_offset=offset)
+                     torque_offset=offset, velocity_offset=velocity)
+
+
+def has_velocity_offset(od: canopen.ObjectDictionary) -> bool:
+    """Whether the drive can take a velocity offset by PDO: a PDO-mappable 32-bit 0x60B1 and
+    an RPDO2 (0x1401 / 0x1601 with at least one mapping entry)."""
+    var = _variable(od, VELOCITY_OFFSET)
+    return (var is not None and bool(var.pdo_mappable) and len(var) == 32
+            and 0x1401 in od and _slots(od, 0x1601) >= 1)
 
 
 def has_torque_offset(od: canopen.ObjectDictionary) -> bool:
@@ -350,10 +381,18 @@ def apply_layout(node: canopen.RemoteNode, layout: PdoLayout) -> None:
         _configure_map(node.rpdo[1], layout.rpdo_cob_id, layout.rpdo, rtr_allowed=True)
     except (SdoAbortedError, SdoCommunicationError) as exc:
         raise _sdo_error(nid, "the RPDO1 mapping", exc) from exc
+    if layout.velocity_offset is not None:
+        try:
+            _configure_map(node.rpdo[2], layout.rpdo2_cob_id, (layout.velocity_offset,),
+                           rtr_allowed=True)
+        except (SdoAbortedError, SdoCommunicationError) as exc:
+            raise _sdo_error(nid, "the RPDO2 (velocity offset) mapping", exc) from exc
     for pdo_base in (node.tpdo, node.rpdo):
         for number, pdo_map in (pdo_base.map or {}).items():
             if number == 1 or (number == 2 and pdo_base is node.tpdo
                                 and layout.latch is not None):
+                continue
+            if number == 2 and pdo_base is node.rpdo and layout.velocity_offset is not None:
                 continue
             _disable(nid, pdo_map)
 

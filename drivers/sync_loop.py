@@ -121,7 +121,9 @@ class SyncMaster(EchoLockedLoop):
         _enabled: bool
         _targets: list[int]
         _offsets: list[int]
+        _voffsets: list[int]
         torque_offsets: np.ndarray | None
+        velocity_offsets: np.ndarray | None
         _sync_value: int
 
         @property
@@ -152,6 +154,13 @@ class SyncMaster(EchoLockedLoop):
         for d, target, offset in zip(self.drives, self._targets, self._offsets, strict=True):
             assert d.layout is not None
             self._send(d.layout.rpdo_cob_id, d.layout.encode_rpdo(target, controlword, offset))
+        # the velocity offset (RPDO2, where a drive maps 0x60B1): 0 in a quick stop, whose
+        # ramp is the drive's own and must not be pushed along
+        moving = controlword == Controlword.ENABLE_OPERATION
+        for d, v in zip(self.drives, self._voffsets, strict=True):
+            assert d.layout is not None
+            if d.layout.velocity_offset is not None:
+                self._send(d.layout.rpdo2_cob_id, d.layout.encode_rpdo2(v if moving else 0))
         if self._master is not None:
             self._master.rpdos_sent()
 
@@ -290,6 +299,9 @@ class SyncMaster(EchoLockedLoop):
         table = self.torque_offsets
         if table is not None:  # planned with the setpoints (daq.feedforward): a row look-up
             self._offsets = [int(v) for v in table[min(k, len(table) - 1)]]
+        table = self.velocity_offsets
+        if table is not None:
+            self._voffsets = [int(v) for v in table[min(k, len(table) - 1)]]
         self._send_rpdos(Controlword.ENABLE_OPERATION)
         return q_cmd
 

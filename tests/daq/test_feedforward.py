@@ -267,10 +267,43 @@ def test_ff_off_puts_the_frames_of_before_on_the_bus(cell_dir: Path, tmp_path: P
     assert "feedforward" not in meta
 
 
+def _add_velocity_offset(eds: Path) -> None:
+    """Give the cell's EDS a PDO-mappable 0x60B1 velocity offset (INTEGER32)."""
+    entry = ("[60B1]\nParameterName=Velocity offset\nObjectType=0x7\nDataType=0x0004\n"
+             "AccessType=rww\nDefaultValue=0\nPDOMapping=1\n\n")
+    eds.write_text(eds.read_text().replace("[60B2]\n", entry + "[60B2]\n", 1))
+
+
+def test_the_velocity_offset_is_mapped_only_where_the_drive_has_it(cell_dir: Path) -> None:
+    import canopen
+
+    from drivers.pdo import choose_layout
+
+    eds = cell_dir / "gsk_150sjtrg.eds"
+    plain = choose_layout(canopen.import_od(str(eds)), 1, torque_offset=True,
+                          velocity_offset=True)
+    assert plain.velocity_offset is None  # the fixture's drive has no 0x60B1: not asked for
+    assert plain.encode_rpdo(-1, 0x0F, -300) == bytes.fromhex("ffffffff0f00d4fe")
+    _add_velocity_offset(eds)
+    od = canopen.import_od(str(eds))
+    both = choose_layout(od, 3, torque_offset=True, velocity_offset=True)
+    assert both.velocity_offset is not None and both.rpdo2_cob_id == 0x303
+    assert both.encode_rpdo2(-70000) == (-70000).to_bytes(4, "little", signed=True)
+    off = choose_layout(od, 3)
+    assert off.velocity_offset is None and off.torque_offset is None
+    assert off.encode_rpdo(-1, 0x0F, 123) == bytes.fromhex("ffffffff0f00")  # 6 bytes, as before
+
+
+@pytest.mark.parametrize("velocity", [False, True], ids=["torque", "torque+velocity"])
 def test_ff_on_sends_the_planned_offsets_and_records_them(
-        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any], patient: None) -> None:
+        cell_dir: Path, tmp_path: Path, nominal: dict[str, Any], patient: None,
+        velocity: bool) -> None:
     import pandas as pd
 
+    from daq.feedforward import velocity_raw
+
+    if velocity:
+        _add_velocity_offset(cell_dir / "gsk_150sjtrg.eds")
     path = _write(tmp_path, nominal)
     out = tmp_path / "s.parquet"
     dump = tmp_path / "bus.log"
@@ -280,6 +313,10 @@ def test_ff_on_sends_the_planned_offsets_and_records_them(
     assert res.stop_reason == "completed", res.stop_detail
     plan = rec.ff_plan
     assert plan is not None and plan.clipped.any()
+    import ident
+
+    assert rec.stream is not None  # the model at the COMMANDED state of the whole stream
+    np.testing.assert_allclose(plan.tau_model, ident.load_model(path).tau(*rec.stream))
     frames = [(i, d) for i, d in read_log(dump) if 0x201 <= i <= 0x206]
     assert {len(d) for _, d in frames} == {8}  # target, controlword, 0x60B2
     stream = [(i, d) for i, d in frames if d[4] == 0x0F]
@@ -287,9 +324,24 @@ def test_ff_on_sends_the_planned_offsets_and_records_them(
         sent = [int.from_bytes(d[6:8], "little", signed=True)
                 for i, d in stream if i == 0x201 + j]
         assert sent == plan.raw[:, j].tolist()
+    rpdo2 = [(i, d) for i, d in read_log(dump) if 0x301 <= i <= 0x306]
+    if not velocity:
+        assert rpdo2 == []
+    else:  # RPDO2 after each RPDO1: the commanded velocity while moving, 0 in the stop
+        cfg = _config(cell_dir)
+        assert rec.stream is not None
+        want = velocity_raw(rec.stream[1], list(cfg.joints), [True] * 6)
+        for j in range(6):
+            sent = [int.from_bytes(d, "little", signed=True) for i, d in rpdo2
+                    if i == 0x301 + j]
+            assert sent[: len(want)] == want[:, j].tolist()
+            assert set(sent[len(want):]) <= {0}
+        assert np.abs(want).max() > 1000
     frame = pd.read_parquet(out)
     meta = session_meta(out)
     ffm = meta["feedforward"]
+    assert ffm["velocity_offset"]["joints"] == (list(_config(cell_dir).joint_names)
+                                                if velocity else [])
     assert ffm["method"] == "nominal" and ffm["object"] == "0x60B2"
     assert ffm["urdf_sha256"] == nominal["robot"]["urdf_sha256"]
     assert ffm["limit_permille"] == [300] * 6
