@@ -14,7 +14,9 @@ Steps:
    friction -- what a controller without identification knows.
 2. three tasks (:func:`tasks`), each recorded three ways (``none``, ``nominal``,
    ``identified``) through :class:`daq.recorder.Recording`, i.e. through the real master,
-   the RPDOs on the bus and the simulated drives:
+   the RPDOs on the bus and the simulated drives, on two cells (:data:`VARIANTS`): the
+   fixture's (its drives take 0x60B2 only) and the same with a 0x60B1 velocity offset in
+   the drives' EDS (nothing of the plant changed):
 
    - ``line``: a straight seam of :data:`LINE_M` m at a peak tool speed of
      :data:`LINE_SPEED` m/s (welding speed), constant tool orientation;
@@ -199,7 +201,7 @@ def tool_states(robot: Any, q: np.ndarray, dq: np.ndarray | None = None,
     return pos, acc
 
 
-def metrics(robot: Any, run: dict[str, Any], rate_hz: float) -> dict[str, Any]:
+def metrics(robot: Any, run: dict[str, Any], rate_hz: float, cfg: Any) -> dict[str, Any]:
     """Tool tracking error (mm) and vibration (m/s²) over the task and its rest, from the
     plant's truth: session row of cycle k <-> the truth after SYNC k + 1 (its 1-based index),
     the commanded state is the row's ``q_cmd``."""
@@ -210,7 +212,7 @@ def metrics(robot: Any, run: dict[str, Any], rate_hz: float) -> dict[str, Any]:
     rows = frame[frame["phase"].isin(["trajectory", "rest"])]
     sync = np.asarray(truth["sync_index"])
     at = {int(s): i for i, s in enumerate(sync)}
-    idx = np.array([at.get(int(c) + 1, -1) for c in rows["cycle"]])
+    idx = np.array([at.get(int(c) + 1, -1) for c in rows["cycle"]], dtype=np.int64)
     ok = idx >= 0
     q_cmd = rows[[f"q_cmd{i}" for i in range(1, n + 1)]].to_numpy()[ok]
     ok_cmd = np.all(np.isfinite(q_cmd), axis=1)
@@ -227,6 +229,11 @@ def metrics(robot: Any, run: dict[str, Any], rate_hz: float) -> dict[str, Any]:
     t = np.asarray(truth["t"])[ti]
     out = {"rms_mm": float(np.sqrt(np.mean(err**2))), "peak_mm": float(err.max()),
            "vibration_m_s2": vib, "samples": len(err), "t": t - t[0], "err_mm": err}
+    # what a position loop of gain Kp alone leaves at the commanded velocity: q_cmd - dq/Kp
+    kp = np.array([j.servo.kp_per_s for j in cfg.joints])
+    dq_cmd = np.gradient(q_cmd, 1.0 / rate_hz, axis=0) if len(q_cmd) > 1 else q_cmd * 0
+    p_lag, _ = tool_states(robot, q_cmd - dq_cmd / kp)
+    out["kv_lag_rms_mm"] = float(np.sqrt(np.mean(np.sum((p_lag - p_cmd) ** 2, axis=1)))) * 1e3
     j_err = np.abs(q - q_cmd)
     out["joint_rms_mrad"] = [float(v) for v in 1000 * np.sqrt(np.mean(j_err**2, axis=0))]
     ff = run.get("ff")
@@ -238,7 +245,7 @@ def metrics(robot: Any, run: dict[str, Any], rate_hz: float) -> dict[str, Any]:
 # ------------------------------------------------------------------------------- report
 
 
-def _plot(task: str, runs: dict[str, dict[str, Any]], out: Path) -> None:
+def _plot(task: str, runs: dict[str, dict[str, Any]], out: Path, label: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -250,7 +257,7 @@ def _plot(task: str, runs: dict[str, dict[str, Any]], out: Path) -> None:
                 label=f"{way}: RMS {m['rms_mm']:.3f} mm, peak {m['peak_mm']:.3f} mm")
     ax.set_xlabel("t (s) from the task's start")
     ax.set_ylabel("tool error (mm)")
-    ax.set_title(f"{task}: |FK(q_true) - FK(q_cmd)|")
+    ax.set_title(f"{task} ({label}): |FK(q_true) - FK(q_cmd)|")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -267,9 +274,11 @@ def table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
         for way, m in runs.items():
             rows.append([task, way, f"{m['rms_mm']:.4f}", f"{m['peak_mm']:.4f}",
                          f"{m['vibration_m_s2']:.4f}",
-                         f"{base / m['rms_mm']:.2f}" if m["rms_mm"] > 0 else "-"])
+                         f"{base / m['rms_mm']:.2f}" if m["rms_mm"] > 0 else "-",
+                         f"{m['kv_lag_rms_mm']:.4f}", m["stop_reason"]])
     return format_table(["task", "feed-forward", "RMS error (mm)", "peak error (mm)",
-                         "vibration >5 Hz (m/s²)", "none/this RMS"], rows, markdown=True)
+                         "vibration >5 Hz (m/s²)", "none/this RMS",
+                         "v/Kp lag alone, RMS (mm)", "run"], rows, markdown=True)
 
 
 def goals(results: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
@@ -287,6 +296,69 @@ def goals(results: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
     return out
 
 
+#: the variants of the cell: the fixture's drives, and the same drives with a velocity offset
+VARIANTS = {
+    "fixture": "the RH06 cell as configured: the GSK EDS has 0x60B2, no 0x60B1 (torque "
+               "feed-forward only)",
+    "60b1": "the same cell whose drives also have a PDO-mappable 0x60B1 velocity offset (the "
+            "EDS given that one object; the plant, its gains and effects unchanged): "
+            "feed-forward then sends the commanded velocity too",
+}
+
+
+def variant_config(variant: str, base_cfg: Any, overrides: dict[str, Any], work: Path) -> Any:
+    """The cell config of a variant (``60b1``: a copy of the config folder whose EDS files
+    get a PDO-mappable INTEGER32 0x60B1)."""
+    import shutil
+
+    from daq.config import load_config
+
+    if variant == "fixture":
+        return base_cfg
+    folder = work / f"cell_{variant}"
+    if folder.exists():
+        shutil.rmtree(folder)
+    shutil.copytree(base_cfg.folder, folder)
+    entry = ("[60B1]\nParameterName=Velocity offset\nObjectType=0x7\nDataType=0x0004\n"
+             "AccessType=rww\nDefaultValue=0\nPDOMapping=1\n\n")
+    for eds in folder.glob("*.eds"):
+        text = eds.read_text()
+        if "[60B1]" not in text and "[60B2]\n" in text:
+            eds.write_text(text.replace("[60B2]\n", entry + "[60B2]\n", 1))
+    return load_config(folder / base_cfg.path.name, overrides=overrides)
+
+
+def run_variant(cfg: Any, robot: Any, trajs: dict[str, Any], names: list[str],
+                settings: dict[str, Any], preset: str, work: Path, out: Path, label: str
+                ) -> dict[str, dict[str, dict[str, Any]]]:
+    """Every task, every way, on one cell variant; plots ``<label>_<task>.png``."""
+    from daq.traj.io import save_trajectory
+
+    results: dict[str, dict[str, dict[str, Any]]] = {}
+    for task in names:
+        f = work / f"{task}.traj.json"
+        save_trajectory(trajs[task], f)
+        results[task] = {}
+        for way in WAYS:
+            for attempt in range(1, ATTEMPTS + 1):
+                run = record(cfg, f, work / f"{label}_{task}_{way}.parquet", settings[way],
+                             preset)
+                if run["stop_reason"] == "completed":
+                    break
+                print(f"{label}/{task}/{way}: attempt {attempt} ended {run['stop_reason']} "
+                      f"({run['stop_detail']})", flush=True)
+            if run["frame"] is None or run["truth"] is None or not len(run["frame"]):
+                raise SystemExit(f"seam: {task}/{way} recorded nothing: {run['stop_detail']}")
+            m = metrics(robot, run, cfg.rate_hz, cfg)
+            m["stop_reason"] = run["stop_reason"]
+            results[task][way] = m
+            print(f"{label:8s} {task:10s} {way:10s} RMS {m['rms_mm']:.4f} mm  peak "
+                  f"{m['peak_mm']:.4f} mm  vib {m['vibration_m_s2']:.4f} m/s²  "
+                  f"({run['stop_reason']})", flush=True)
+        _plot(task, results[task], out / f"{label}_{task}.png", label)
+    return results
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="realistic", help="simulated plant preset (realistic)")
@@ -294,24 +366,30 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", default=None, help="cell TOML (default: the RH06 fixture)")
     p.add_argument("--rate", type=float, default=None, help="SYNC rate, Hz (the config's)")
     p.add_argument("--result", default=None,
-                   help="identified result.json to use instead of identifying anew")
+                   help="identified result.json to use instead of identifying anew (it must "
+                   "come from the preset's own recording without feed-forward)")
     p.add_argument("--method", default="pc-wls", help="its method (pc-wls)")
     p.add_argument("--ff-limit", type=float, default=2.5,
                    help="feed-forward limit, fraction of rated torque (2.5)")
     p.add_argument("--tasks", default="line,arc,reposition", help="comma-separated")
+    p.add_argument("--variants", default="fixture,60b1", help="comma-separated: "
+                   + ", ".join(VARIANTS))
     p.add_argument("--work", default=None, help="keep the sessions here (default: a temp dir)")
     p.add_argument("--no-ident-check", action="store_true",
                    help="skip identifying a recording made WITH feed-forward")
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING)
+    logging.basicConfig(level=logging.ERROR)
 
     from daq.config import load_config
     from daq.feedforward import FeedforwardSettings
     from daq.record_plan import cell_limits
-    from daq.traj.io import save_trajectory
+    from drivers.cell import DriveCell
     from ident.nominal import nominal_result
     from ident.result import write_result
 
+    # the simulated plant at 2 kHz shares two loaded cores with the master: a TPDO late by
+    # a few periods ends no run here (the master's patience; the motion is the plant's)
+    DriveCell.MAX_MISSING_CYCLES = 60
     overrides: dict[str, Any] = {"cell.rate_hz": args.rate} if args.rate else {}
     if args.preset:  # the simulated plant (drivers.sim.plant), as --sim-preset gives it
         overrides["sim.preset"] = args.preset
@@ -332,59 +410,45 @@ def main(argv: list[str] | None = None) -> int:
                                           limit=(args.ff_limit,)),
     }
     trajs = tasks(cfg, robot, limits)
-    results: dict[str, dict[str, dict[str, Any]]] = {}
-    stops: dict[str, dict[str, str]] = {}
-    for task in args.tasks.split(","):
-        f = work / f"{task}.traj.json"
-        save_trajectory(trajs[task], f)
-        results[task], stops[task] = {}, {}
-        for way in WAYS:
-            for attempt in range(1, ATTEMPTS + 1):
-                run = record(cfg, f, work / f"{task}_{way}.parquet", settings[way],
-                             args.preset)
-                if run["stop_reason"] == "completed":
-                    break
-                print(f"{task}/{way}: attempt {attempt} ended {run['stop_reason']} "
-                      f"({run['stop_detail']})", flush=True)
-            stops[task][way] = run["stop_reason"]
-            if run["frame"] is None or run["truth"] is None:
-                raise SystemExit(f"seam: {task}/{way} recorded nothing: {run['stop_detail']}")
-            m = metrics(robot, run, cfg.rate_hz)
-            results[task][way] = m
-            print(f"{task:10s} {way:10s} RMS {m['rms_mm']:.4f} mm  peak {m['peak_mm']:.4f} mm"
-                  f"  vib {m['vibration_m_s2']:.4f} m/s²  ({run['stop_reason']})", flush=True)
-        _plot(task, results[task], out / f"{task}.png")
+    names = args.tasks.split(",")
+    results = {}
+    for variant in args.variants.split(","):
+        vcfg = variant_config(variant, cfg, overrides, work)
+        results[variant] = run_variant(vcfg, robot, trajs, names, settings, args.preset, work,
+                                       out, variant)
     check = None
     if not args.no_ident_check:
         on = identify(cfg, args.preset, work, feedforward=result, method=args.method,
                       name="ident_ff_on")
-        off = result if not args.result else None
-        if off is not None:
-            check = ident_check(off, on)
-            print("identification with ff on vs off: " + json.dumps(check), flush=True)
-    text = table(results)
-    checks = goals(results)
+        check = ident_check(result, on)
+        print("identification with ff on vs off: " + json.dumps(check), flush=True)
     command = (f".venv/bin/python bench/seam.py --preset {args.preset} --out docs/payoff"
                + (f" --rate {args.rate:g}" if args.rate else ""))
-    numbers = {task: {way: {k: v for k, v in m.items() if k not in ("t", "err_mm")}
-                      for way, m in runs.items()} for task, runs in results.items()}
-    ident_models = {w: (None if s is None else dataclasses.asdict(s)) for w, s in
-                    settings.items()}
+    numbers = {v: {task: {way: {k: val for k, val in m.items() if k not in ("t", "err_mm")}
+                          for way, m in runs.items()} for task, runs in res.items()}
+               for v, res in results.items()}
+    models = {w: (None if s is None else dataclasses.asdict(s)) for w, s in settings.items()}
     (out / "seam.json").write_text(json.dumps({
         "command": command, "preset": args.preset, "rate_hz": cfg.rate_hz,
+        "servo": [dataclasses.asdict(j.servo) for j in cfg.joints],
         "tasks": {"line": {"length_m": LINE_M, "peak_speed_m_s": LINE_SPEED},
                   "arc": {"radius_m": ARC_RADIUS, "sweep_deg": ARC_DEG,
                           "peak_speed_m_s": ARC_SPEED},
                   "reposition": {"fraction_of_limits": FAST_FRACTION,
                                  "from_deg": list(FAST_FROM_DEG),
                                  "to_deg": list(FAST_TO_DEG)}},
-        "feedforward": ident_models, "stop_reasons": stops, "results": numbers,
-        "ident_check": check,
+        "variants": {v: VARIANTS[v] for v in results},
+        "feedforward": models, "results": numbers, "ident_check": check,
         "vibration_highpass_hz": VIBRATION_HZ}, indent=1, default=str) + "\n")
-    print(text)
-    print("\n".join(checks))
+    sections = []
+    for variant, res in results.items():
+        text, checks = table(res), goals(res)
+        print(f"\n{variant}: {VARIANTS[variant]}\n{text}\n" + "\n".join(checks))
+        plots = "\n".join(f"![{variant} {t}]({variant}_{t}.png)" for t in res)
+        sections.append(f"## Cell `{variant}`: {VARIANTS[variant]}\n\n{text}\n\n"
+                        + "\n".join(checks) + "\n\n" + plots)
     print(f"({time.monotonic() - t0:.0f} s)")
-    write_readme(out, text, checks, command, args.preset, stops, check)
+    write_readme(out, sections, command, args.preset, check)
     tmp.cleanup()
     return 0
 
@@ -402,35 +466,34 @@ def _check_table(check: dict[str, Any] | None) -> str:
                          f"{c['base_max_sigma']:.2f}" if label == "on" else "",
                          f"{c['base_median_sigma']:.2f}" if label == "on" else ""])
     return ("\n\n## A recording with feed-forward on identifies as one with it off\n\n"
-            "`fourier5` on the same preset, once without feed-forward and once with the "
-            "identified model's; `ident run --methods wls pc-wls` on each. The session's "
-            "`tau{i}` is the measured total motor torque either way (`tau_ff{i}` is the "
-            "offset alone, recorded beside it).\n\n"
+            "`fourier5` on the same preset (cell `fixture`), once without feed-forward and "
+            "once with the identified model's; `ident run --methods wls pc-wls` on each. The "
+            "session's `tau{i}` is the measured total motor torque either way (`tau_ff{i}` is "
+            "the offset alone, recorded beside it).\n\n"
             + format_table(["method", "recording", "train RMS per joint (N·m)",
                             "max |Δbase| (σ of off)", "median |Δbase| (σ)"], rows,
                            markdown=True))
 
 
-def write_readme(out: Path, text: str, checks: list[str], command: str, preset: str,
-                 stops: dict[str, dict[str, str]], check: dict[str, Any] | None = None
-                 ) -> None:
-    """``README.md`` of the report (the analysis below the table is kept when present)."""
+def write_readme(out: Path, sections: list[str], command: str, preset: str,
+                 check: dict[str, Any] | None = None) -> None:
+    """``README.md`` of the report (the analysis below the marker is kept when present)."""
     readme = out / "README.md"
     keep = ""
+    marker = "<!-- analysis -->"
     if readme.exists():
         old = readme.read_text()
-        marker = "<!-- analysis -->"
         if marker in old:
             keep = old[old.index(marker):]
-    plots = "\n".join(f"![{t}]({t}.png)" for t in stops)
     readme.write_text(
         "# The payoff: torque feed-forward on a weld seam (simulated cell)\n\n"
         f"Rebuilt by `{command}` (bench/seam.py; its docstring says what is measured).\n"
         f"Plant preset: `{preset}`. Tool error from the plant's TRUE state through forward "
         "kinematics against the commanded state; vibration: RMS of the true tool "
-        f"acceleration above {VIBRATION_HZ:g} Hz.\n\n" + text + "\n\n" + "\n".join(checks)
-        + "\n\nStop reasons: " + json.dumps(stops) + _check_table(check) + "\n\n" + plots
-        + "\n\n" + keep)
+        f"acceleration above {VIBRATION_HZ:g} Hz; `v/Kp lag alone`: the tool error a "
+        "position loop of gain Kp (the drives' `servo_kp_per_s`) leaves at the commanded "
+        "velocity, whatever the torque (computed from the commanded state only).\n\n"
+        + "\n\n".join(sections) + _check_table(check) + "\n\n" + keep)
 
 
 if __name__ == "__main__":
