@@ -70,7 +70,7 @@ VIBRATION_HZ = 5.0
 REST_S = 0.5  #: rest after each task (part of what is measured: the settling)
 #: a run the loaded machine cut short (late TPDOs, a late master) is recorded again, at most
 #: this often: a metric over part of a task would compare unlike things
-ATTEMPTS = 3
+ATTEMPTS = 4
 WAYS = ("none", "nominal", "identified")
 
 log = logging.getLogger("seam")
@@ -109,15 +109,18 @@ def tasks(cfg: Any, robot: Any, limits: Any) -> dict[str, Any]:
 
 
 def record(cfg: Any, traj_file: Path, out: Path, ff: Any, preset: str | None,
-           seed: int = 0) -> dict[str, Any]:
+           seed: int = 0, q0: np.ndarray | None = None) -> dict[str, Any]:
     """One recording through the real master; returns the session frame, the truth arrays,
-    the stop reason and the feed-forward plan (or None)."""
+    the stop reason and the feed-forward plan (or None). ``q0``: where the simulated robot
+    starts (the task's start: the approach is then a 0.5 s hold there, in which the
+    drives' enabling transient settles)."""
     import pandas as pd
 
     from daq.recorder import Recording, RecordRequest, prepare
 
     req = RecordRequest(config=cfg, traj=str(traj_file), out=out, sim=True, rest_s=REST_S,
-                        force=True, feedforward=ff, sim_seed=seed)
+                        force=True, feedforward=ff, sim_seed=seed,
+                        sim_q0=None if q0 is None else tuple(float(v) for v in q0))
     rec = Recording(prepare(req))
     res = rec.run()
     truth = rec.sim.truth_arrays() if rec.sim is not None else None
@@ -126,26 +129,29 @@ def record(cfg: Any, traj_file: Path, out: Path, ff: Any, preset: str | None,
             "stop_detail": res.stop_detail, "ff": rec.ff_plan}
 
 
-def identify(cfg: Any, preset: str | None, work: Path, feedforward: Path | None = None,
-             method: str = "pc-wls", name: str = "ident") -> Path:
-    """``fourier5`` on the preset (without feed-forward, or with ``feedforward``'s model
-    ``method``), then ``ident run`` (wls, pc-wls); returns the result.json."""
+def identify(cfg: Any, preset: str | None, work: Path, feedforward: Any = None,
+             name: str = "ident") -> Path:
+    """``fourier5`` on the preset (without feed-forward, or with the ``feedforward``
+    settings), then ``ident run --methods wls pc-wls``; returns the result.json.
+
+    The recording is made again (at most :data:`ATTEMPTS` times) when the loaded machine
+    ended it (heartbeats, late TPDOs); an end the plant causes during the trajectory (the
+    drives' following error: ``fourier5`` is faster than a Kv = 50/s position loop
+    follows within 0.05 rad on joint 4) is kept and identified as recorded."""
     session = work / f"{name}_fourier5.parquet"
-    cmd = [str(BIN / "daq"), "record", "--traj", "fourier5", "--config", str(cfg.path),
-           "--sim", "--out", str(session), "--no-progress", "--force"]
-    if cfg.rate_hz:
-        cmd += ["--rate", f"{cfg.rate_hz:g}"]
-    if preset:
-        cmd += ["--sim-preset", preset]
-    if feedforward is not None:
-        cmd += ["--feedforward", str(feedforward), "--method", method, "--ff-limit", "2.5"]
-    print("identify: " + " ".join(cmd[1:]), flush=True)
-    done = subprocess.run(cmd, capture_output=True, text=True)
-    if not session.exists():
-        raise SystemExit(f"seam: the identification recording failed: {done.stderr.strip()}")
-    if done.returncode != 0:
-        print(f"identify: recording ended early ({done.stderr.strip()}); identifying what "
-              "was kept", flush=True)
+    from daq.traj.io import load_trajectory
+
+    f5 = cfg.folder / "fourier5.traj.json"
+    q0 = load_trajectory(f5).start_pose
+    for _attempt in range(1, ATTEMPTS + 1):
+        run = record(cfg, f5, session, feedforward, preset, q0=q0)
+        phase = run["frame"]["phase"].iloc[-1] if run["frame"] is not None else None
+        print(f"identify ({name}): fourier5 ended {run['stop_reason']} in the {phase} "
+              f"({run['stop_detail'] or 'all of it'})", flush=True)
+        if run["stop_reason"] in ("completed", "following_error") and phase != "approach":
+            break
+    else:
+        raise SystemExit(f"seam: no usable fourier5 recording in {ATTEMPTS} attempts.")
     res_dir = work / name
     cmd = [str(BIN / "ident"), "run", str(session), "--out", str(res_dir), "--methods",
            "wls", "pc-wls", "--no-plots"]
@@ -222,6 +228,8 @@ def metrics(robot: Any, run: dict[str, Any], rate_hz: float, cfg: Any) -> dict[s
     p_true, a_true = tool_states(robot, q, dq, ddq)
     p_cmd, _ = tool_states(robot, q_cmd)
     err = np.linalg.norm(p_true - p_cmd, axis=1) * 1000.0
+    if len(err) < 2:
+        raise ValueError("no sample of the task matches the plant's truth")
     sos = butter(4, VIBRATION_HZ, "highpass", fs=rate_hz, output="sos")
     assert a_true is not None
     hp = sosfiltfilt(sos, a_true, axis=0) if len(a_true) > 30 else a_true * 0
@@ -342,14 +350,17 @@ def run_variant(cfg: Any, robot: Any, trajs: dict[str, Any], names: list[str],
         for way in WAYS:
             for attempt in range(1, ATTEMPTS + 1):
                 run = record(cfg, f, work / f"{label}_{task}_{way}.parquet", settings[way],
-                             preset)
+                             preset, q0=trajs[task].start_pose)
                 if run["stop_reason"] == "completed":
                     break
                 print(f"{label}/{task}/{way}: attempt {attempt} ended {run['stop_reason']} "
                       f"({run['stop_detail']})", flush=True)
             if run["frame"] is None or run["truth"] is None or not len(run["frame"]):
                 raise SystemExit(f"seam: {task}/{way} recorded nothing: {run['stop_detail']}")
-            m = metrics(robot, run, cfg.rate_hz, cfg)
+            try:
+                m = metrics(robot, run, cfg.rate_hz, cfg)
+            except ValueError as exc:
+                raise SystemExit(f"seam: {task}/{way}: {exc} ({run['stop_detail']})") from exc
             m["stop_reason"] = run["stop_reason"]
             results[task][way] = m
             print(f"{label:8s} {task:10s} {way:10s} RMS {m['rms_mm']:.4f} mm  peak "
@@ -390,7 +401,10 @@ def main(argv: list[str] | None = None) -> int:
     # the simulated plant at 2 kHz shares two loaded cores with the master: a TPDO late by
     # a few periods ends no run here (the master's patience; the motion is the plant's)
     DriveCell.MAX_MISSING_CYCLES = 60
-    overrides: dict[str, Any] = {"cell.rate_hz": args.rate} if args.rate else {}
+    # and a drive's heartbeat late by a loaded core is no lost drive (the master's patience)
+    overrides: dict[str, Any] = {"cell.heartbeat_timeout_ms": 1000}
+    if args.rate:
+        overrides["cell.rate_hz"] = args.rate
     if args.preset:  # the simulated plant (drivers.sim.plant), as --sim-preset gives it
         overrides["sim.preset"] = args.preset
     cfg = load_config(args.config, overrides=overrides)
@@ -418,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
                                        out, variant)
     check = None
     if not args.no_ident_check:
-        on = identify(cfg, args.preset, work, feedforward=result, method=args.method,
+        on = identify(cfg, args.preset, work, feedforward=settings["identified"],
                       name="ident_ff_on")
         check = ident_check(result, on)
         print("identification with ff on vs off: " + json.dumps(check), flush=True)
@@ -439,6 +453,7 @@ def main(argv: list[str] | None = None) -> int:
                                  "to_deg": list(FAST_TO_DEG)}},
         "variants": {v: VARIANTS[v] for v in results},
         "feedforward": models, "results": numbers, "ident_check": check,
+        "patience": {"max_missing_cycles": 60, "heartbeat_timeout_ms": 1000},
         "vibration_highpass_hz": VIBRATION_HZ}, indent=1, default=str) + "\n")
     sections = []
     for variant, res in results.items():
