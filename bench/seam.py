@@ -10,7 +10,7 @@ Steps:
 1. ``identify``: ``fourier5`` recorded on the preset WITHOUT feed-forward, then
    ``ident run --methods wls pc-wls`` on that session; the identified feed-forward is its
    ``pc-wls`` model (physically consistent, so nothing has to be allowed). The nominal one
-   is :func:`ident.nominal.nominal_result`: the URDF's inertials, no rotor inertia, no
+   is :func:`ident.model.nominal.nominal_result`: the URDF's inertials, no rotor inertia, no
    friction -- what a controller without identification knows.
 2. three tasks (:func:`tasks`), each recorded three ways (``none``, ``nominal``,
    ``identified``) through :class:`daq.recorder.Recording`, i.e. through the real master,
@@ -274,7 +274,7 @@ def _plot(task: str, runs: dict[str, dict[str, Any]], out: Path, label: str) -> 
 
 
 def table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
-    from ident.tables import format_table
+    from ident.kit.tables import format_table
 
     rows = []
     for task, runs in results.items():
@@ -394,13 +394,13 @@ def main(argv: list[str] | None = None) -> int:
     from daq.config import load_config
     from daq.feedforward import FeedforwardSettings
     from daq.record_plan import cell_limits
-    from drivers.cell import DriveCell
-    from ident.nominal import nominal_result
+    from drivers.cycle.loop import SyncLoop
+    from ident.model.nominal import nominal_result
     from ident.result import write_result
 
     # the simulated plant at 2 kHz shares two loaded cores with the master: a TPDO late by
     # a few periods ends no run here (the master's patience; the motion is the plant's)
-    DriveCell.MAX_MISSING_CYCLES = 60
+    SyncLoop.MAX_MISSING_CYCLES = 60
     # and a drive's heartbeat late by a loaded core is no lost drive (the master's patience)
     overrides: dict[str, Any] = {"cell.heartbeat_timeout_ms": 1000}
     if args.rate:
@@ -471,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
 def _check_table(check: dict[str, Any] | None) -> str:
     if not check:
         return ""
-    from ident.tables import format_table
+    from ident.kit.tables import format_table
 
     rows = []
     for method, c in check.items():

@@ -12,7 +12,7 @@ Order of work, all before any motion:
 1. :func:`load_feedforward` (in planning, no bus): the result must be for this robot
    (joint count, joint names, URDF SHA-256) and, unless ``allow_inconsistent``, physically
    consistent (the result's own ``physically_consistent``, else
-   :func:`ident.consistency.check_full` of its parameters); each drive's EDS must have a
+   :func:`ident.model.consistency.check_full` of its parameters); each drive's EDS must have a
    PDO-mappable 16-bit 0x60B2 (:func:`check_drives`); the 8-byte RPDO must fit on the bus
    at the rate (:func:`check_bus`, :mod:`daq.busload`). Each refusal is one sentence
    (:class:`daq.errors.InputError`, exit status 2).
@@ -24,7 +24,7 @@ Order of work, all before any motion:
    commanded ``dq`` in increments per second (:func:`velocity_raw`); the drive's own
    position loop then no longer needs a following error to make the velocity.
 
-The scale is the inverse of the torque path's (:func:`drivers.torque.torque_raw_to_torque`):
+The scale is the inverse of the torque path's (:func:`drivers.drive.torque.torque_raw_to_torque`):
 ``tau_joint = direction * gear_ratio * efficiency * rated_torque_nm * raw / 1000``.
 Shapes: stacked ``(N, n)`` arrays, joint order of the cell; units rad, rad/s, rad/s², N·m.
 """
@@ -105,7 +105,7 @@ class FeedforwardSettings:
 class LoadedFeedforward:
     """A checked model and what the session says about where it came from."""
 
-    model: Any  # ident.dynmodel.DynamicModel
+    model: Any  # ident.model.dynamic.DynamicModel
     source: dict[str, Any]
 
 
@@ -114,14 +114,14 @@ def _sha256(path: Path) -> str:
 
 
 def load_feedforward(settings: FeedforwardSettings, robot: Any) -> LoadedFeedforward:
-    """The model of ``settings.result`` for ``robot`` (a :class:`ident.model.RobotModel` of
+    """The model of ``settings.result`` for ``robot`` (a :class:`ident.model.robot.RobotModel` of
     the cell), checked (see the module docstring).
 
     :raises InputError: unreadable result, another robot, unknown method, inconsistent.
     """
-    from ident.consistency import check_full
-    from ident.dynmodel import DynamicModel
     from ident.errors import DynidError
+    from ident.model.consistency import check_full
+    from ident.model.dynamic import DynamicModel
     from ident.result import read_result
 
     path = Path(settings.result) if settings.result is not None else None
@@ -186,7 +186,7 @@ def _od(eds: Path) -> Any:
 def check_drives(cfg: Any) -> None:
     """Every drive's EDS has a PDO-mappable 16-bit 0x60B2 (bus-free; the drive itself is
     checked again when its RPDO is mapped). :raises InputError: one that has not."""
-    from drivers.pdo import has_torque_offset
+    from drivers.drive.pdo import has_torque_offset
 
     for j in cfg.joints:
         eds = Path(cfg.eds_for(j))
@@ -201,7 +201,7 @@ def check_drives(cfg: Any) -> None:
 
 def velocity_drives(cfg: Any) -> list[bool]:
     """Per joint: whether its EDS lets the velocity offset 0x60B1 travel in RPDO2."""
-    from drivers.pdo import has_velocity_offset
+    from drivers.drive.pdo import has_velocity_offset
 
     return [has_velocity_offset(_od(Path(cfg.eds_for(j)))) for j in cfg.joints]
 
@@ -232,7 +232,7 @@ def velocity_raw(dq: np.ndarray, joints: Sequence[Any], mapped: Sequence[bool]
                  ) -> np.ndarray:
     """0x60B1 of a stream, ``(N, n)`` int64 increments per second: ``direction * dq *
     counts_per_rev * gear_ratio / 2 pi`` for the ``mapped`` joints (position units are
-    encoder increments, :mod:`drivers.units`), 0 elsewhere; ``dq`` (N, n) rad/s commanded."""
+    encoder increments, :mod:`drivers.drive.units`), 0 elsewhere; ``dq`` (N, n) rad/s commanded."""
     per_rad = np.array([j.direction * j.counts_per_rev * j.gear_ratio / (2 * math.pi)
                         for j in joints])
     raw = np.rint(np.asarray(dq, float) * per_rad) * np.asarray(mapped, bool)

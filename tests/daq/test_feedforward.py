@@ -27,21 +27,26 @@ RATE = 200.0
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "rpdo_golden.json"
 
 
+#: how a run on an overloaded machine ends that says nothing of feed-forward: a late master,
+#: a simulated drive's late TPDO or heartbeat (and its EMCY for the master's heartbeat)
+LOAD_STOPS = ("master_stalled", "drive_error", "heartbeat_lost", "emergency")
+
+
 @pytest.fixture()
 def patient(monkeypatch: pytest.MonkeyPatch) -> None:
     """A loaded 2-core machine delays the simulated drives' TPDOs now and then: the cell
     waits longer before it calls a drive lost (the frames sent do not depend on it)."""
-    from drivers.cell import DriveCell
+    from drivers.cycle.loop import SyncLoop
 
-    monkeypatch.setattr(DriveCell, "MAX_MISSING_CYCLES", 60)
+    monkeypatch.setattr(SyncLoop, "MAX_MISSING_CYCLES", 60)
 
 
 @pytest.fixture(scope="module")
 def nominal() -> dict[str, Any]:
     """The RH06's nominal result (its URDF's inertials), with some rotor inertia and
     friction so every term of the model shows in the offsets."""
-    from ident.model import load_robot
-    from ident.nominal import nominal_result
+    from ident.model.nominal import nominal_result
+    from ident.model.robot import load_robot
 
     robot = load_robot()
     return nominal_result(robot, im=[0.05] * 6, fc=[1.0] * 6, fv=[0.5] * 6)
@@ -277,7 +282,7 @@ def _add_velocity_offset(eds: Path) -> None:
 def test_the_velocity_offset_is_mapped_only_where_the_drive_has_it(cell_dir: Path) -> None:
     import canopen
 
-    from drivers.pdo import choose_layout
+    from drivers.drive.pdo import choose_layout
 
     eds = cell_dir / "gsk_150sjtrg.eds"
     plain = choose_layout(canopen.import_od(str(eds)), 1, torque_offset=True,
@@ -308,8 +313,12 @@ def test_ff_on_sends_the_planned_offsets_and_records_them(
     out = tmp_path / "s.parquet"
     dump = tmp_path / "bus.log"
     ff = FeedforwardSettings(result=path, limit=(0.3,))  # some cycles clip at 0.3 rated
-    rec = Recording(prepare(_request(cell_dir, out, ff, candump=dump)))
-    res = rec.run()
+    for _ in range(3):  # what a loaded 2-core machine does to a simulated cell is retried
+        dump.unlink(missing_ok=True)
+        rec = Recording(prepare(_request(cell_dir, out, ff, candump=dump, force=True)))
+        res = rec.run()
+        if res.stop_reason not in LOAD_STOPS:
+            break
     assert res.stop_reason == "completed", res.stop_detail
     plan = rec.ff_plan
     assert plan is not None and plan.clipped.any()
