@@ -72,6 +72,9 @@ REST_S = 0.5  #: rest after each task (part of what is measured: the settling)
 #: this often: a metric over part of a task would compare unlike things
 ATTEMPTS = 4
 WAYS = ("none", "nominal", "identified")
+#: on a cell whose drives take 0x60B1: also the velocity offset alone (a model of zero
+#: torque), which tells what the torque feed-forward adds to it
+VELOCITY_ONLY = "velocity only"
 
 log = logging.getLogger("seam")
 
@@ -297,6 +300,12 @@ def goals(results: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
         out.append(f"- reposition: identified ff {ratio:.2f}x lower RMS than none (goal >= 2): "
                    f"{'met' if ratio >= 2 else 'NOT met'}")
     for task, runs in results.items():
+        if VELOCITY_ONLY in runs:
+            v, i = runs[VELOCITY_ONLY]["rms_mm"], runs["identified"]["rms_mm"]
+            out.append(f"- {task}: the torque feed-forward's own share: identified "
+                       f"{i:.4f} mm vs velocity offset alone {v:.4f} mm "
+                       f"({v / max(i, 1e-12):.2f}x)")
+    for task, runs in results.items():
         better = runs["identified"]["rms_mm"] < runs["nominal"]["rms_mm"]
         out.append(f"- {task}: identified ff RMS {runs['identified']['rms_mm']:.4f} mm vs "
                    f"nominal {runs['nominal']['rms_mm']:.4f} mm: "
@@ -347,7 +356,8 @@ def run_variant(cfg: Any, robot: Any, trajs: dict[str, Any], names: list[str],
         f = work / f"{task}.traj.json"
         save_trajectory(trajs[task], f)
         results[task] = {}
-        for way in WAYS:
+        ways = [w for w in settings if w != VELOCITY_ONLY or label != "fixture"]
+        for way in ways:
             for attempt in range(1, ATTEMPTS + 1):
                 run = record(cfg, f, work / f"{label}_{task}_{way}.parquet", settings[way],
                              preset, q0=trajs[task].start_pose)
@@ -368,6 +378,22 @@ def run_variant(cfg: Any, robot: Any, trajs: dict[str, Any], names: list[str],
                   f"({run['stop_reason']})", flush=True)
         _plot(task, results[task], out / f"{label}_{task}.png", label)
     return results
+
+
+def zero_result(nominal: dict[str, Any]) -> dict[str, Any]:
+    """``nominal`` with every parameter 0: a model of zero torque (feed-forward then sends
+    the velocity offset alone, where the drives take one)."""
+    import copy
+
+    res = copy.deepcopy(nominal)
+    for m in res["methods"].values():
+        for e in m["parameters"]:
+            e["value"] = 0.0
+        m["base"] = [0.0] * len(m["base"])
+        m["physically_consistent"] = True
+        m.pop("inconsistent", None)
+    res["note"] = "zero model: no torque (bench/seam.py, velocity offset alone)"
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -416,9 +442,13 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     result = Path(args.result) if args.result else identify(cfg, args.preset, work)
-    nominal = write_result(work / "nominal.json", nominal_result(robot))
+    nominal_res = nominal_result(robot)
+    nominal = write_result(work / "nominal.json", nominal_res)
+    zero = write_result(work / "zero.json", zero_result(nominal_res))
     settings = {
         "none": None,
+        VELOCITY_ONLY: FeedforwardSettings(result=zero, method="nominal",
+                                           limit=(args.ff_limit,)),
         "nominal": FeedforwardSettings(result=nominal, method="nominal", limit=(args.ff_limit,)),
         "identified": FeedforwardSettings(result=result, method=args.method,
                                           limit=(args.ff_limit,)),
