@@ -23,8 +23,9 @@ Order of work (nothing reaches a bus before step 3):
    the session is safely written.
 
 Stop reasons: ``completed``, ``heartbeat_lost``, ``emergency``, ``drive_fault``,
-``following_error``, ``master_stalled``, ``bus_off``, ``bus_error_passive``, ``bus_error``,
-``stop_requested`` (Ctrl-C, SIGTERM or
+``following_error``, ``master_stalled``, ``foreign_master`` (a SYNC this master did not
+send: another master on the bus), ``torque_clipped``, ``bus_off``, ``bus_error_passive``,
+``bus_error``, ``stop_requested`` (Ctrl-C, SIGTERM or
 :meth:`Recording.request_stop`), ``unsafe_setpoint``, ``drive_error``, ``error`` (a
 crash in our own code), ``interrupted`` (a KeyboardInterrupt that escaped the cell),
 ``journal_failed`` (the disk stopped taking samples: the motion is stopped rather than
@@ -251,7 +252,7 @@ class Recording:
     def _run(self) -> RecordResult:
         from daq.journal import JournalWriter
         from daq.limits import check_setpoints, check_trajectory
-        from daq.lock import bus_lock_path, hold, output_lock_path
+        from daq.lock import hold, hold_bus, output_lock_path
         from daq.record_plan import check_existing_outputs
         from daq.traj.quintic import point_to_point
         from drivers.cycle.guard import SetpointGuard
@@ -269,8 +270,7 @@ class Recording:
         with contextlib.ExitStack() as stack:
             # one recorder per output and per bus channel, before any frame is sent
             stack.enter_context(hold(output_lock_path(req.out), f"{req.out}"))
-            stack.enter_context(hold(bus_lock_path(bus),
-                                     f"bus {bus.interface}:{bus.channel}"))
+            stack.enter_context(hold_bus(bus))
             check_existing_outputs(Path(req.out), plan.journal, force=req.force)
             # the journal (header fsynced) exists before the bus opens: a kill from here
             # on leaves a journal 'daq recover' reads
@@ -295,6 +295,8 @@ class Recording:
                             else {"sync_producer": cfg.sync_producer})
                 if plan.feedforward is not None:  # RPDO1 carries 0x60B2 (asked only then)
                     producer["torque_offset"] = True
+                if cfg.positions_only:  # asked for explicitly (drivers without torque)
+                    producer["positions_only"] = True
                 self.cell = stack.enter_context(
                     factory(
                         bus,
@@ -312,6 +314,7 @@ class Recording:
                 loop = self.cell.loop  # the cell's SYNC loop: its settings, the config's
                 loop.RT_PRIORITY = cfg.rt_priority
                 loop.CPU_LATENCY_US = cfg.cpu_latency_us
+                self.cell.listen_rate_hz = cfg.rate_hz  # the window before its first frame
                 if self._stop_reason is not None:
                     self.cell.request_stop(self._stop_reason)
                 self.cell.connect()
@@ -489,23 +492,29 @@ class Recording:
                 extra_meta=extra,
             )
         except JournalError as exc:
-            res.journal_kept = plan.journal
-            res.stop_detail += f" ({exc})"
-            if res.stop_reason == "completed":
-                res.stop_reason = "error"
+            _not_written(res, plan.journal, str(exc))
         except InputError as exc:  # the session would break the contract: keep the journal
-            res.journal_kept = plan.journal
-            res.stop_detail += f" (session not written: {exc})"
-            if res.stop_reason == "completed":
-                res.stop_reason = "error"
+            _not_written(res, plan.journal, f"session not written: {exc}")
         except OSError as exc:  # a full disk, a lost mount: the journal keeps every sample
             name = f"{exc.filename}: " if exc.filename else ""
-            res.journal_kept = plan.journal
-            res.stop_detail += f" (session not written: {name}{exc.strerror or exc})"
+            _not_written(res, plan.journal, f"session not written: {name}{exc.strerror or exc}")
             res.truth = None
-            if res.stop_reason == "completed":
-                res.stop_reason = "error"
         return res
+
+
+def _not_written(res: RecordResult, journal: Path, why: str) -> None:
+    """The session could not be written from the journal (kept): say so in the result. A
+    run that had completed ends ``error`` with a detail that names that cause, never an
+    empty one (issue 19: "stopped (error) ...:  (session not written: ...)")."""
+    res.journal_kept = journal
+    why = why.rstrip(".")
+    if res.stop_reason == "completed":
+        res.stop_reason = "error"
+        res.stop_detail = f"the run completed, but {why}"
+    elif res.stop_detail:
+        res.stop_detail += f" ({why})"
+    else:
+        res.stop_detail = why
 
 
 def record(req: RecordRequest, notify: Callable[[str], None] | None = None) -> RecordResult:

@@ -22,7 +22,10 @@ Decisions (documented in the session's metadata too):
   and last cycle of each. ``ident`` ignores unknown columns (the data of every phase
   obey the same dynamic model).
 * rows where a drive did not answer have ``valid = false`` and NaN (null for
-  ``enc``/``status``) in that drive's columns.
+  ``enc``/``status``) in that drive's columns; so have rows whose position or torque is
+  not finite (a drive without a torque reading, a positions-only recording). The extra
+  column ``invalid_reason`` says why per row (null in valid rows), ``meta["invalid_reasons"]``
+  counts them: whatever the journal holds becomes a session.
 
 The Parquet file is written by ``ident.session.files.write_session`` (atomic, validated
 against the contract). The journal is removed only after that succeeded.
@@ -44,7 +47,6 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from daq.errors import JournalError
 from daq.journal import Phase, read_journal
 from ident.session.files import write_session as _ident_write_session
 from ident.session.rules import SESSION_FORMAT  # the one spelling of the format name
@@ -102,7 +104,8 @@ def frame_from_table(table: pa.Table, rate_hz: float, *, latch_clock: bool = Tru
     """Journal rows (any order, maybe repeated) -> session columns, sorted by cycle.
 
     Returns a DataFrame with ``t, q{i}, tau{i}, q_cmd{i}, enc{i}, cur{i}, status{i},
-    cycle, valid, phase, t_cycle, t_master, stale, clipped``; ``frame.attrs["t_source"]``
+    cycle, valid, phase, t_cycle, t_master, stale, clipped, invalid_reason`` (see
+    :func:`_validity`); ``frame.attrs["t_source"]``
     says where ``t`` came from. ``latch_clock``: take ``t`` from the journal's ``t_latch``
     where it has one (see the module docstring).
     """
@@ -161,11 +164,51 @@ def frame_from_table(table: pa.Table, rate_hz: float, *, latch_clock: bool = Tru
             cols[flag] = table.column(flag).to_numpy(zero_copy_only=False)[keep].astype(bool)
         else:
             cols[flag] = np.zeros(len(cyc), dtype=bool)
-    # never a stale sample in a valid row (SESSION_FORMAT: stale rows are also invalid)
-    cols["valid"] = cols["valid"] & ~cols["stale"]
+    cols["valid"], cols["invalid_reason"] = _validity(cols, n)
     frame = pd.DataFrame(cols)
     frame.attrs["t_source"] = source
     return frame
+
+
+def _first_bad(cols: dict[str, Any], base: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows where some ``{base}{i}`` is not finite (N,) and the first such joint (1-based)."""
+    if n == 0:
+        return np.zeros(len(cols["cycle"]), bool), np.zeros(len(cols["cycle"]), int)
+    bad = ~np.isfinite(np.column_stack([cols[f"{base}{i}"] for i in range(1, n + 1)]))
+    return bad.any(axis=1), bad.argmax(axis=1) + 1
+
+
+def _validity(cols: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows' ``valid`` (N,) bool and ``invalid_reason`` (N,) object (None where valid).
+
+    A row is invalid when the recorder said so (a drive did not answer: ``missing
+    answer``), when it is ``stale`` (SESSION_FORMAT: stale rows are also invalid), or when a
+    position or torque it holds is not finite (``q3 not finite``, ``tau1 not finite``: a
+    drive without a torque reading, a reading beyond any number): whatever the journal
+    holds becomes a session, such rows are kept and marked, never a reason to lose the rest.
+    """
+    valid = np.asarray(cols["valid"], bool)
+    stale = np.asarray(cols["stale"], bool)
+    q_bad, q_joint = _first_bad(cols, "q", n)
+    tau_bad, tau_joint = _first_bad(cols, "tau", n)
+    reason = np.full(len(valid), None, dtype=object)
+    for mask, text in (
+        (tau_bad, np.char.add(np.char.add("tau", tau_joint.astype(str)), " not finite")),
+        (q_bad, np.char.add(np.char.add("q", q_joint.astype(str)), " not finite")),
+        (stale, np.full(len(valid), "stale")),
+        (~valid, np.full(len(valid), "missing answer")),
+    ):  # the last that applies wins: the recorder's own reason first
+        reason = np.where(mask, text.astype(object) if len(valid) else reason, reason)
+    ok = valid & ~stale & ~q_bad & ~tau_bad
+    return ok, reason
+
+
+def invalid_reasons(frame: pd.DataFrame) -> dict[str, int]:
+    """How many rows each ``invalid_reason`` holds (``{"tau1 not finite": 2100, ...}``)."""
+    if "invalid_reason" not in frame or not len(frame):
+        return {}
+    counts = frame["invalid_reason"].dropna().value_counts()
+    return {str(k): int(v) for k, v in counts.items()}
 
 
 def skipped_slots(t: np.ndarray, rate_hz: float) -> int:
@@ -208,6 +251,50 @@ def _phase_ranges(frame: pd.DataFrame) -> dict[str, list[int]]:
     return out
 
 
+def _journal_rate(journal: Path, given: Any, table: pa.Table) -> float:
+    """The journal's SYNC rate (Hz): its header's, else (a header without a usable one) the
+    median interval of the master's clock, else 1 Hz for a journal without two rows (no
+    times to scale); logged, so a header never keeps the samples from becoming a session."""
+    try:
+        rate = float(given)
+    except (TypeError, ValueError):
+        rate = math.nan
+    if math.isfinite(rate) and rate > 0:
+        return rate
+    t = np.sort(table.column("t_master").to_numpy(zero_copy_only=False).astype(float)) \
+        if "t_master" in table.column_names else np.zeros(0)
+    steps = np.diff(t[np.isfinite(t)])
+    steps = steps[steps > 0]
+    rate = 1.0 / float(np.median(steps)) if len(steps) else 1.0
+    log.warning("%s: the journal header has no usable rate_hz (%r); %.6g Hz taken from the "
+                "master's clock", journal, given, rate)
+    return rate
+
+
+def _named(joints: Any, n: int) -> bool:
+    """``joints`` is a list of ``n`` objects with distinct, non-empty ``name`` strings."""
+    if not isinstance(joints, list) or len(joints) != n or n == 0:
+        return False
+    names = [j.get("name") if isinstance(j, dict) else None for j in joints]
+    return all(isinstance(x, str) and x for x in names) and len(set(names)) == n
+
+
+def _session_joints(joints: Any, joint_names: Any, n: int) -> list[dict[str, Any]]:
+    """The session's ``joints``: the header's when they name the journal's ``n`` joints
+    properly, else ones named from ``joint_names``, else ``joint1..n`` (logged): a journal's
+    metadata never keeps its samples from becoming a session."""
+    if _named(joints, n):
+        return list(joints)
+    names = joint_names if isinstance(joint_names, list) else []
+    fallback = [{"name": str(x)} for x in names]
+    if not _named(fallback, n):
+        fallback = [{"name": f"joint{i}"} for i in range(1, n + 1)]
+    if joints is not None:
+        log.warning("the journal's joints metadata does not name its %d joints; using %s",
+                    n, ", ".join(j["name"] for j in fallback))
+    return fallback
+
+
 def session_stop_reason(path: str | os.PathLike[str]) -> str:
     """The ``stop_reason`` in a session file's metadata (``"unknown"`` when absent)."""
     import pyarrow.parquet as pq
@@ -247,9 +334,7 @@ def session_from_journal(
     out = Path(out)
     contents = read_journal(journal)
     header = contents.header
-    rate = float(header.get("rate_hz") or 0.0)
-    if not (math.isfinite(rate) and rate > 0):
-        raise JournalError(f"{journal}: journal header lacks a positive 'rate_hz'.")
+    rate = _journal_rate(journal, header.get("rate_hz"), contents.table)
     end = contents.end or {}
     if stop_reason is None:
         stop_reason = str(end.get("stop_reason") or "recovered")
@@ -274,12 +359,14 @@ def session_from_journal(
             "lost_cycles": int(frame["cycle"].iloc[-1] - frame["cycle"].iloc[0] + 1 - rows)
             if rows else 0,
             "invalid_rows": int((~frame["valid"]).sum()),
+            "invalid_reasons": invalid_reasons(frame),
             "skipped_sync_slots": skipped_slots(frame["t_master"].to_numpy(), rate),
         }
     )
     timing = timing_block(frame, rate)
-    if "joints" not in meta:
-        meta["joints"] = [{"name": n} for n in header.get("joint_names", [])]
+    meta["joints"] = _session_joints(meta.get("joints"), header.get("joint_names"),
+                                     sum(1 for c in frame.columns if c[:1] == "q"
+                                         and c[1:].isdigit()))
     for key in ("n_cycles_planned",):
         for marker in (end, start):
             if key in marker and key not in meta:

@@ -27,7 +27,6 @@ import os
 import signal
 import threading
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -37,17 +36,26 @@ from daq.errors import ConfigError, InputError
 from drivers.spec import BusSpec
 from ident.kit.atomic import write_text_atomic
 
-__all__ = ["log_handler_times", "make_sim_cell", "serve", "sim_effects", "true_params_path"]
+__all__ = ["log_handler_times", "make_sim_cell", "serve", "sim_effects", "urdf_truth"]
 
 log = logging.getLogger(__name__)
 
 
-def true_params_path(cfg: CellConfig) -> Path:
-    """The simulator's truth file: ``true_params.toml`` next to the cell config."""
-    p = cfg.folder / "true_params.toml"
-    if not p.is_file():
-        raise ConfigError(f"{p}: the simulated cell needs its true parameters file.")
-    return p
+def urdf_truth(cfg: CellConfig, model: Any, names: Sequence[str]) -> Any:
+    """The simulated robot of a cell without ``true_params.toml``: the URDF's inertials
+    (:meth:`TrueParameters.from_urdf`), said in a warning; refused when they hold no mass."""
+    from drivers.sim.truth import TrueParameters
+
+    path = cfg.folder / "true_params.toml"
+    true = TrueParameters.from_urdf(model, names)
+    if not np.any(true.dynamic[:, 0] > 0.0):
+        raise ConfigError(
+            f"{path} is missing and {cfg.robot_urdf} gives the joints {', '.join(names)} no "
+            "mass: the simulated robot would carry no load (every torque 0); write the true "
+            "parameters file.")
+    log.warning("%s is missing: the simulated robot has the inertials of %s, no rotor inertia, "
+                "no friction and no current noise", path, cfg.robot_urdf.name)
+    return true
 
 
 def make_sim_cell(
@@ -61,7 +69,9 @@ def make_sim_cell(
     """A not-yet-entered :class:`drivers.sim.cell.SimCell` for ``cfg`` on ``bus``.
 
     The plant (:class:`drivers.sim.plant.Plant`) from the config's URDF,
-    ``true_params.toml``, the drives' gains and ``cfg.sim`` (preset, effects, rate);
+    ``true_params.toml``, the drives' gains and ``cfg.sim`` (preset, effects, rate); without
+    that file the URDF's own inertials, no rotor inertia, no friction, no current noise, and
+    a warning saying so (a URDF without mass is refused: that robot would carry no load).
     ``inject`` fault strings (``heartbeat_stop:node=2:at=100``) go to its fault plan.
     """
     from drivers.sim.cell import SimCell
@@ -72,22 +82,21 @@ def make_sim_cell(
 
     names = list(cfg.joint_names)
     model, _ = build_model(cfg.robot_urdf, names)
-    true = TrueParameters.from_toml(true_params_path(cfg), model, names)
+    path = cfg.folder / "true_params.toml"
+    if path.is_file():
+        true = TrueParameters.from_toml(path, model, names)
+        noise_a = current_noise(path, names)
+    else:
+        true = urdf_truth(cfg, model, names)
+        noise_a = np.zeros(len(names))
     try:
         effects = sim_effects(cfg)
     except SimError as exc:
         raise ConfigError(f"{cfg.path}: {exc}.") from exc
-    physics = Plant(cfg.robot_urdf, cfg.joints, true, effects=effects,
-                    current_noise_a=current_noise(true_params_path(cfg), names),
+    physics = Plant(cfg.robot_urdf, cfg.joints, true, effects=effects, current_noise_a=noise_a,
                     rate_hz=cfg.sim.plant_rate_hz, seed=seed, preset=cfg.sim.preset)
     faults = FaultPlan.parse(",".join(inject)) if inject else None
-    cell = SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
-    # what the set-up built (pinocchio, six object dictionaries, canopen, and the process's
-    # imports) outlives the run: out of the garbage collector's reach, a full collection
-    # scans only what the cycles create (it scanned all of it in 40-360 ms on the 2-core
-    # test machine, inside a SYNC handler: the simulator's longest stalls)
-    gc.freeze()
-    return cell
+    return SimCell(bus, cfg.joints, cfg.eds, physics=physics, faults=faults, q0=q0, seed=seed)
 
 
 def sim_effects(cfg: CellConfig) -> Any:
@@ -161,6 +170,11 @@ def serve(
     try:
         with contextlib.ExitStack() as stack:
             sim = stack.enter_context(make_sim_cell(cfg, bus, inject=inject, q0=q0, seed=seed))
+            # what the set-up built (pinocchio, six object dictionaries, canopen, the
+            # imports) outlives the run: out of the collector's reach, a full collection
+            # scans only what the cycles create (this process's own; in a recorder's process
+            # drivers.realtime freezes the same way while its SYNC loop runs)
+            gc.freeze()
             if link:
                 actual = int(sim.bus_port)
                 log.warning("simulated cell serving a simlink on %s:%d", host, actual)

@@ -42,6 +42,7 @@ from drivers.cell.bringup import (
     stamp_mode_of,
     wait_for_boot,
 )
+from drivers.cell.foreign_master import BusWatch
 from drivers.cell.heartbeat import HeartbeatWatchdog
 from drivers.cell.stopping import disable_drives, pace_stop_ramps, quick_stop_drives
 from drivers.cell.supervision import (
@@ -56,7 +57,8 @@ from drivers.cycle.answers import StampMode
 from drivers.cycle.frames import MasterFrames
 from drivers.cycle.guard import SetpointGuard
 from drivers.cycle.inbox import FaultInbox
-from drivers.cycle.loop import SYNC_COB_ID, CellParts, SyncLoop
+from drivers.cycle.loop import SYNC_COB_ID, SyncLoop
+from drivers.cycle.parts import CellParts
 from drivers.cycle.producer import SyncProducer, check_echo
 from drivers.cycle.sample import CycleSample, RunSummary
 from drivers.drive.cia402 import Cia402Drive, Controlword
@@ -96,6 +98,9 @@ class DriveCell:
         of the motor rated torque); :meth:`start` refuses a drive that cannot map it, before
         any RPDO. The values: :attr:`torque_offsets` (one row per setpoint index), 0 where
         it is None. Off: RPDO1 is the 6-byte frame of before, bit for bit.
+    :param positions_only: accept drives that send no torque reading (neither 0x6077 nor
+        0x6078 mappable; their torque is NaN); else :meth:`start` refuses such a drive
+        before any PDO, RPDO or SYNC.
 
     Drive warnings (EMCY classed as warnings, what a drive cannot supervise) are kept in
     :attr:`warnings`, one dict each, for the session's metadata. The loop's own settings
@@ -117,6 +122,14 @@ class DriveCell:
     ARRIVAL_LATENCY_PERIODS: float = 3.0
     NOTIFIER_CYCLE_S: float = 0.1  #: canopen notifier poll (bounds shutdown time)
     QUICK_STOP_TIMEOUT_S: float = 2.0  #: shutdown waits this long for the quick-stop ramps
+    #: Before its first frame the cell listens this long at least for another master
+    #: (:mod:`drivers.cell.foreign_master`): 15 SYNC periods at 100 Hz, more at higher rates
+    LISTEN_MIN_S: float = 0.15
+    #: ... and at least this many heartbeat periods (the cell's producer time and the
+    #: master heartbeat period, the longer one): a master that sends only its heartbeat
+    LISTEN_HEARTBEAT_PERIODS: float = 2.0
+    #: ... and this many SYNC periods at :attr:`listen_rate_hz` where it is known
+    LISTEN_SYNC_PERIODS: float = 5.0
 
     def __init__(
         self,
@@ -131,6 +144,7 @@ class DriveCell:
         supervision: SupervisionSpec | None = None,
         sync_producer: str | SyncProducer = SyncProducer.LOOP,
         torque_offset: bool = False,
+        positions_only: bool = False,
     ) -> None:
         self.bus_spec = bus
         self.joints = tuple(joints)
@@ -162,6 +176,7 @@ class DriveCell:
         self.heartbeat_period_ms = int(heartbeat_period_ms)
         self.candump_path = None if candump is None else Path(candump)
         self.torque_offset = bool(torque_offset)
+        self.positions_only = bool(positions_only)
         self.network: LoggedNetwork | None = None
         self.drives: list[Cia402Drive] = []
         self._watchdog: HeartbeatWatchdog | None = None
@@ -184,6 +199,9 @@ class DriveCell:
         self.loop = SyncLoop(len(self.joints), guard, self.frames, self.inbox,
                              stamp_mode=self._stamp_mode, sync_producer=self.sync_producer,
                              stamp_plausible_s=self.STAMP_PLAUSIBLE_S)
+        #: the SYNC rate the cell will run at, when known before :meth:`connect` (the
+        #: listening window covers :attr:`LISTEN_SYNC_PERIODS` of it)
+        self.listen_rate_hz: float | None = None
 
     # ------------------------------------------------------------------ life cycle
     def __enter__(self) -> DriveCell:
@@ -249,9 +267,12 @@ class DriveCell:
                 raise
         network.NOTIFIER_CYCLE = self.NOTIFIER_CYCLE_S
         spec = self.bus_spec
-        self._health = BusHealth(bus, self.inbox.set_fault,
-                                 f"the CAN bus ({spec.interface} {spec.channel!r})")
+        where = f"the CAN bus ({spec.interface} {spec.channel!r})"
+        self._health = BusHealth(bus, self.inbox.set_fault, where)
         network.listeners.append(self._health)  # type: ignore[arg-type]
+        watch = BusWatch([j.node_id for j in self.joints], self.supervision.master_node_id,
+                         where, self.inbox.set_fault)
+        network.listeners.append(watch)  # type: ignore[arg-type]
         if self._candump is not None:
             self._candump.skip_echoes = self._stamp_mode == StampMode.BUS
             if self.sync_producer == SyncProducer.BUS:  # its SYNCs pass no send of ours
@@ -259,6 +280,18 @@ class DriveCell:
             network.candump = self._candump
             network.listeners.append(self._candump)  # type: ignore[arg-type]
         network.connect()
+        try:  # nothing sent yet: first hear whether another master is at work
+            watch.listen(self.listen_window_s())
+        except BaseException:
+            try:
+                network.disconnect()
+            except (can.CanError, OSError) as exc:
+                log.warning("closing the CAN bus failed: %s", exc)
+            self._stop_candump()
+            raise
+        watch.arm(echo_expected=self._stamp_mode == StampMode.BUS)
+        self.frames.before_sync = watch.sent_sync  # its echo, where one comes, is ours
+        self.frames.bus_sync = watch.bus_producer  # the bus's producer's SYNCs are ours
         self.network = network
         if self._stamp_mode == StampMode.BUS:
             network.subscribe(SYNC_COB_ID, self._on_sync_echo)
@@ -267,6 +300,7 @@ class DriveCell:
                 network, j, j.eds if j.eds is not None else self.eds,
                 state_timeout_s=self.STATE_TIMEOUT_S, sdo_timeout_s=self.SDO_TIMEOUT_S,
             )
+            drive.positions_only = self.positions_only
             # our own EMCY decoding: canopen's drops frames shorter than 8 bytes
             network.unsubscribe(0x80 + j.node_id, drive.node.emcy.on_emcy)
             network.subscribe(0x80 + j.node_id, partial(self._on_emcy_frame, j.node_id))
@@ -278,6 +312,14 @@ class DriveCell:
         wait_for_boot(self.drives, self._watchdog, self._health, self.bus_spec,
                       self.BOOT_TIMEOUT_S)
         self.inbox.raise_pending()  # bus-off / error-passive seen while booting
+
+    def listen_window_s(self) -> float:
+        """How long :meth:`connect` listens for another master before its first frame (s):
+        the longest of :attr:`LISTEN_MIN_S`, :attr:`LISTEN_HEARTBEAT_PERIODS` heartbeat
+        periods and :attr:`LISTEN_SYNC_PERIODS` periods of :attr:`listen_rate_hz`."""
+        beat_s = max(self.heartbeat_period_ms, self.supervision.master_heartbeat_ms) / 1e3
+        sync_s = self.LISTEN_SYNC_PERIODS / self.listen_rate_hz if self.listen_rate_hz else 0.0
+        return max(self.LISTEN_MIN_S, self.LISTEN_HEARTBEAT_PERIODS * beat_s, sync_s)
 
     @property
     def t_source(self) -> str:

@@ -148,7 +148,7 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
     cfg = load_config(cell_dir / "cell.toml", env={}, overrides={"cell.rate_hz": RATE})
     req = RecordRequest(config=cfg, traj="short", out=out, sim=True, rest_s=0.2)
     res = Recording(prepare(req)).run()
-    assert res.stop_reason == "drive_error", res.stop_detail
+    assert res.stop_reason == "torque_clipped", res.stop_detail
     # joint 2 cannot hold the arm; as it sags, joint 3 (rated 4 A) reaches its limit too
     named = [k for k in (2, 3) if f"joint{k}" in res.stop_detail]
     assert "clipping limit" in res.stop_detail and named, res.stop_detail
