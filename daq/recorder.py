@@ -12,6 +12,11 @@ Order of work (nothing reaches a bus before step 3):
    runs *approach + trajectory + rest* as one setpoint stream in
    :meth:`drivers.cell.drive_cell.DriveCell.run` (whose :class:`drivers.cycle.guard.SetpointGuard`
    checks every setpoint once more).
+   With feed-forward (:mod:`daq.feedforward`) the cell maps 0x60B2 into every RPDO1
+   and, once the drives' rated torques are known (:meth:`DriveCell.start`, before any
+   motion), the offsets of the whole stream are planned at the commanded state in one
+   vectorised call; each row's offset goes to the journal with it (``tau_ff{i}``,
+   ``ff_clipped{i}``).
 4. every cycle goes to the journal (:mod:`daq.journal`) as it arrives; at the end, and
    after any fault, the journal becomes the session (:mod:`daq.session_writer`) with
    ``stop_reason``/``stop_detail`` in its metadata; the journal is removed only after
@@ -46,10 +51,11 @@ import numpy as np
 
 from daq.errors import InputError, JournalError
 from daq.journal import Phase
-from daq.record_meta import jsonable, session_meta, sim_meta
+from daq.record_meta import feedforward_meta, jsonable, session_meta, sim_meta
 from daq.record_plan import (
     Plan,
     RecordRequest,
+    build_states,
     build_stream,
     prepare,
     sim_rest_pose,
@@ -114,6 +120,20 @@ class _Progress:
             self.bar.close()
 
 
+class _WithFeedforward:
+    """A cycle sample with the feed-forward its setpoint was sent with (for the journal)."""
+
+    __slots__ = ("_s", "ff_clipped", "tau_ff")
+
+    def __init__(self, sample: Any, tau_ff: np.ndarray, clipped: np.ndarray) -> None:
+        self._s = sample
+        self.tau_ff = tau_ff
+        self.ff_clipped = clipped
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._s, name)
+
+
 class Recording:
     """One run of ``daq record`` (used by :func:`record`; tests drive it directly).
 
@@ -140,6 +160,12 @@ class Recording:
         self._samples = 0
         self._t0_wall: float | None = None  # time.time() at the session's t = 0
         self._last_phase: int | None = None
+        #: the feed-forward of this run's stream (daq.feedforward.FeedforwardPlan), or None
+        self.ff_plan: Any = None
+        #: per joint: its drive took the feed-forward's velocity offset 0x60B1 (RPDO2)
+        self._velocity_joints: list[bool] = []
+        #: the commanded stream of the last run, ``(q, dq, ddq)`` each (N, n) (planned)
+        self.stream: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.on_cycle: Callable[[Any], None] | None = None  # test hook, after journaling
         #: one line for the user while stopping (a further Ctrl-C); default: a warning
         self.notify: Callable[[str], None] = log.warning
@@ -271,6 +297,8 @@ class Recording:
                 # cell factories without it keep working
                 producer: dict[str, Any] = ({} if cfg.sync_producer == "loop"
                             else {"sync_producer": cfg.sync_producer})
+                if plan.feedforward is not None:  # RPDO1 carries 0x60B2 (asked only then)
+                    producer["torque_offset"] = True
                 if cfg.positions_only:  # asked for explicitly (drivers without torque)
                     producer["positions_only"] = True
                 self.cell = stack.enter_context(
@@ -305,15 +333,39 @@ class Recording:
                                           cfg.approach_speed)
                 rep = check_trajectory(approach, lim, margin=0.0, rate_hz=cfg.rate_hz)
                 rep.raise_if_violated()
-                q_cmd, phases = build_stream(approach, plan.trajectory, req.rest_s, cfg.rate_hz)
+                q_cmd, dq_cmd, ddq_cmd, phases = build_states(
+                    approach, plan.trajectory, req.rest_s, cfg.rate_hz)
                 check_setpoints(q_cmd, dt, lim)
+                self.stream = (q_cmd, dq_cmd, ddq_cmd)
                 self.n_cycles = len(q_cmd)
                 # known after connect: where t comes from (a drive's 0x1013 latch time),
                 # in the journal before the first SYNC (the header was written earlier)
                 journal.mark_start({
                     "t_source": str(getattr(self.cell, "t_source", "master_clock")),
                     "n_cycles_planned": self.n_cycles})
+                tau_ff_model = None
+                if plan.feedforward is not None:  # the model over the whole stream, before
+                    # the drives are enabled (nothing ticks the master heartbeat meanwhile)
+                    from daq.feedforward import model_torque, plan_feedforward
+
+                    tau_ff_model = model_torque(plan.feedforward.model, q_cmd, dq_cmd, ddq_cmd)
                 self.cell.start(cfg.rate_hz)
+                ff = None
+                if plan.feedforward is not None:  # the drives' rated torques are known now
+                    drives = getattr(self.cell, "drives", None)
+                    joints = [d.joint for d in drives] if drives else list(cfg.joints)
+                    ff = self.ff_plan = plan_feedforward(
+                        plan.feedforward.model, q_cmd, dq_cmd, ddq_cmd, joints,
+                        req.ff_settings.limits(n), tau=tau_ff_model)
+                    self.cell.torque_offsets = ff.raw
+                    log.info("feed-forward planned: %s", ff.summary())
+                    mapped = getattr(self.cell, "velocity_drives", None)
+                    self._velocity_joints = list(mapped()) if mapped is not None else []
+                    if any(self._velocity_joints):  # 0x60B1 where the drive has it
+                        from daq.feedforward import velocity_raw
+
+                        self.cell.velocity_offsets = velocity_raw(dq_cmd, joints,
+                                                                  self._velocity_joints)
                 chains = getattr(self.cell, "torque_chains", None)
                 self._torque_chains = list(chains()) if chains is not None else []
                 progress = _Progress(self.n_cycles, req.progress)
@@ -331,8 +383,10 @@ class Recording:
                     # rows are SYNCs, the phases belong to setpoints: with the SYNC from the
                     # bus a late master's held setpoints make the two differ
                     sp = int(getattr(s, "setpoint_index", k))
-                    phase = int(phases[min(max(sp, 0), last)])
-                    jw.append(s, phase)
+                    row = min(max(sp, 0), last)
+                    phase = int(phases[row])
+                    jw.append(s if ff is None else
+                              _WithFeedforward(s, ff.tau_ff[row], ff.clipped[row]), phase)
                     if self._samples == 0:
                         self._t0_wall = time.time() - float(s.t)
                     self._samples += 1
@@ -444,6 +498,16 @@ class Recording:
                 timing["adapter_clock"] = jsonable(clock)
         if timing:
             extra["timing"] = timing
+        if plan.feedforward is not None:  # what planning knew, plus limits and clipping
+            names = plan.request.config.joint_names
+            extra["feedforward"] = {
+                **feedforward_meta(plan),
+                **({} if self.ff_plan is None else self.ff_plan.summary()),
+                # 0x60B1 (RPDO2): the commanded velocity, increments/s, where a drive has it
+                "velocity_offset": {"object": "0x60B1", "value": "commanded_dq",
+                                    "unit": "increments_per_s",
+                                    "joints": [nm for nm, on in zip(names, self._velocity_joints,
+                                                                    strict=False) if on]}}
         if self.sim is not None:  # the simulated plant: preset, effects, gains and its truth
             extra["sim"] = sim_meta(self.sim)
         if self._torque_chains:  # what start() found in the drives joins each joint's entry

@@ -94,6 +94,10 @@ class DriveCell:
     :param sync_producer: ``"loop"`` (default: :meth:`run` sends each SYNC) or ``"bus"`` (the
         bus's periodic sender does, :meth:`run` follows the echoes; refused with
         :class:`ConfigurationError` on a bus that does not echo; :mod:`drivers.cycle.echo_loop`).
+    :param torque_offset: every RPDO1 also carries 0x60B2 (feed-forward torque, thousandths
+        of the motor rated torque); :meth:`start` refuses a drive that cannot map it, before
+        any RPDO. The values: :attr:`torque_offsets` (one row per setpoint index), 0 where
+        it is None. Off: RPDO1 is the 6-byte frame of before, bit for bit.
     :param positions_only: accept drives that send no torque reading (neither 0x6077 nor
         0x6078 mappable; their torque is NaN); else :meth:`start` refuses such a drive
         before any PDO, RPDO or SYNC.
@@ -143,6 +147,7 @@ class DriveCell:
         sync_counter: int = 0,
         supervision: SupervisionSpec | None = None,
         sync_producer: str | SyncProducer = SyncProducer.LOOP,
+        torque_offset: bool = False,
         positions_only: bool = False,
     ) -> None:
         self.bus_spec = bus
@@ -174,6 +179,7 @@ class DriveCell:
         self.guard = guard
         self.heartbeat_period_ms = int(heartbeat_period_ms)
         self.candump_path = None if candump is None else Path(candump)
+        self.torque_offset = bool(torque_offset)
         self.positions_only = bool(positions_only)
         self.network: LoggedNetwork | None = None
         self.drives: list[Cia402Drive] = []
@@ -366,6 +372,7 @@ class DriveCell:
             commission_drives(
                 self.drives, period, heartbeat_period_ms=self.heartbeat_period_ms,
                 sync_counter=self.sync_counter, latch_drive=latch,
+                torque_offset=self.torque_offset,
                 supervision=self.supervision, consumer_subs=self._consumer_subs,
                 keep_warning=self._keep_warning)
             self._master = master = MasterWatch(
@@ -388,6 +395,8 @@ class DriveCell:
             self.inbox.clear_faults()
             q0 = np.zeros(self.n)
             targets = []
+            self.frames.offsets = [0] * self.n
+            self.frames.voffsets = [0] * self.n
             for i, d in enumerate(self.drives):
                 raw, q0[i] = d.hold_position()
                 targets.append(raw)
@@ -417,6 +426,32 @@ class DriveCell:
         """Per drive, after :meth:`start`: its torque model and where each value came from
         (:meth:`Cia402Drive.torque_chain`)."""
         return [d.torque_chain() for d in self.drives]
+
+    @property
+    def torque_offsets(self) -> np.ndarray | None:
+        """Feed-forward (with ``torque_offset``): ``(N, n)`` int per-mille of rated torque,
+        row i sent with setpoint i (:class:`drivers.cycle.frames.MasterFrames`); None: 0."""
+        return self.frames.torque_offsets
+
+    @torque_offsets.setter
+    def torque_offsets(self, table: np.ndarray | None) -> None:
+        self.frames.torque_offsets = table
+
+    @property
+    def velocity_offsets(self) -> np.ndarray | None:
+        """Feed-forward's velocity (0x60B1 where a drive maps it, :meth:`velocity_drives`):
+        ``(N, n)`` int increments per second, row i with setpoint i; None: 0."""
+        return self.frames.velocity_offsets
+
+    @velocity_offsets.setter
+    def velocity_offsets(self, table: np.ndarray | None) -> None:
+        self.frames.velocity_offsets = table
+
+    def velocity_drives(self) -> tuple[bool, ...]:
+        """Per drive (after :meth:`start` with ``torque_offset``): whether its RPDO2 carries
+        the 0x60B1 velocity offset."""
+        return tuple(d.layout is not None and d.layout.velocity_offset is not None
+                     for d in self.drives)
 
     def torque_sources(self) -> tuple[str, ...]:
         """Per drive: ``"current"`` | ``"torque"`` | ``"none"`` (after :meth:`start`)."""

@@ -240,6 +240,7 @@ class SyncLoop:
         self.guard.check(q_cmd)
         self.frames.targets = [d.encoder.target_raw(float(q))
                                for d, q in zip(self.parts.drives, q_cmd, strict=True)]
+        self.frames.select(k)  # feed-forward planned with the setpoints: a row look-up
         self.frames.rpdos(Controlword.ENABLE_OPERATION)
         return q_cmd
 

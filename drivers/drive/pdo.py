@@ -10,6 +10,12 @@ TPDO2 (only with ``latch_time`` and where the drive has a PDO-mappable 0x1013):
     that latched the TPDO1 values); one drive of a cell sends it as the cell's clock
 RPDO1 (master -> drive, transmission type 1: applied at the next SYNC):
     0x607A target position (32) + 0x6040 controlword (16)
+    + 0x60B2 torque offset (16, thousandths of the motor rated torque 0x6076), only with
+      ``torque_offset`` (feed-forward, :mod:`daq.feedforward`); without it RPDO1 is the
+      6 bytes above, bit for bit as before feed-forward existed
+RPDO2 (only with ``velocity_offset`` and where the drive has a PDO-mappable 32-bit 0x60B1
+and an RPDO2): 0x60B1 velocity offset (32, velocity units: position units, i.e. encoder
+increments, per second), the feed-forward's commanded velocity
 
 :func:`choose_layout` only reads the object dictionary (no bus); :func:`apply_layout`
 writes the mapping to the drive by SDO (the drive must be PRE-OPERATIONAL), using the
@@ -38,6 +44,8 @@ __all__ = [
     "apply_layout",
     "choose_layout",
     "has_latch_time",
+    "has_torque_offset",
+    "has_velocity_offset",
     "no_torque_sentence",
     "torque_objects",
 ]
@@ -52,6 +60,8 @@ TORQUE_ACTUAL = 0x6077
 STATUSWORD = 0x6041
 TARGET_POSITION = 0x607A
 CONTROLWORD = 0x6040
+TORQUE_OFFSET = 0x60B2
+VELOCITY_OFFSET = 0x60B1
 HIGH_RES_TIME_STAMP = 0x1013
 
 PDO_NOT_VALID = 1 << 31
@@ -91,6 +101,10 @@ class PdoLayout:
     tpdo: tuple[MapEntry, ...]
     rpdo: tuple[MapEntry, ...]
     latch: MapEntry | None = None  #: 0x1013 in TPDO2, or None (no latch time sent)
+    #: 0x60B2 in RPDO1 after the controlword (feed-forward), or None
+    torque_offset: MapEntry | None = None
+    #: 0x60B1 alone in RPDO2 (feed-forward, where the drive has it), or None
+    velocity_offset: MapEntry | None = None
 
     @property
     def tpdo_cob_id(self) -> int:
@@ -112,6 +126,17 @@ class PdoLayout:
         return 0x200 + self.node_id
 
     @property
+    def rpdo2_cob_id(self) -> int:
+        """COB-ID of RPDO2 (the velocity offset), predefined connection set."""
+        return 0x300 + self.node_id
+
+    def encode_rpdo2(self, velocity: int) -> bytes:
+        """Pack RPDO2: the 0x60B1 velocity offset (INTEGER32, increments per second)."""
+        if self.velocity_offset is None:
+            raise ValueError(f"drive {self.node_id} has no velocity offset mapped")
+        return struct.pack("<" + self.velocity_offset.fmt, int(velocity))
+
+    @property
     def _tpdo_struct(self) -> struct.Struct:
         return struct.Struct("<" + "".join(e.fmt for e in self.tpdo))
 
@@ -130,9 +155,13 @@ class PdoLayout:
             return TpdoValues(int(values[0]), None, int(values[1]))
         return TpdoValues(int(values[0]), int(values[1]), int(values[2]))
 
-    def encode_rpdo(self, target: int, controlword: int) -> bytes:
-        """Pack RPDO1: target position (INTEGER32 counts) and controlword."""
-        return self._rpdo_struct.pack(int(target), int(controlword) & 0xFFFF)
+    def encode_rpdo(self, target: int, controlword: int, torque_offset: int = 0) -> bytes:
+        """Pack RPDO1: target position (INTEGER32 counts), controlword and, where the layout
+        maps it, the torque offset (thousandths of rated torque; ignored where it does not)."""
+        if self.torque_offset is None:
+            return self._rpdo_struct.pack(int(target), int(controlword) & 0xFFFF)
+        return self._rpdo_struct.pack(int(target), int(controlword) & 0xFFFF,
+                                      int(torque_offset))
 
 
 def _variable(od: canopen.ObjectDictionary, index: int, subindex: int = 0) -> ODVariable | None:
@@ -199,6 +228,8 @@ def choose_layout(
     *,
     source: str = "EDS",
     latch_time: bool = False,
+    torque_offset: bool = False,
+    velocity_offset: bool = False,
 ) -> PdoLayout:
     """The TPDO1/RPDO1 layout for a drive described by ``od``.
 
@@ -206,6 +237,10 @@ def choose_layout(
         ``"torque"`` (the object must exist).
     :param latch_time: also map 0x1013 into TPDO2 where the drive has both
         (:func:`has_latch_time`); silently not where it has not.
+    :param torque_offset: also map 0x60B2 into RPDO1 (feed-forward); the drive must have it
+        PDO-mappable (:func:`has_torque_offset`), else :class:`ConfigurationError`.
+    :param velocity_offset: also map 0x60B1 into RPDO2 where the drive can
+        (:func:`has_velocity_offset`); silently not where it cannot.
     :param source: names the EDS in error messages.
     :raises ConfigurationError: a needed object or PDO is missing.
     """
@@ -259,7 +294,15 @@ def choose_layout(
     tpdo = tuple(
         e for e in (required[POSITION_ACTUAL], actual, required[STATUSWORD]) if e is not None
     )
-    rpdo = (required[TARGET_POSITION], required[CONTROLWORD])
+    offset: MapEntry | None = None
+    if torque_offset:
+        offset = _entry(od, TORQUE_OFFSET, source)
+        if offset is None or offset.bits != 16:
+            raise ConfigurationError(
+                f"{source}: drive {node_id} has no PDO-mappable 16-bit 0x60B2 torque offset, "
+                "which feed-forward needs", node_id=node_id)
+    rpdo = tuple(e for e in (required[TARGET_POSITION], required[CONTROLWORD], offset)
+                 if e is not None)
     for com, mapping, entries, name in (
         (0x1800, 0x1A00, tpdo, "TPDO1"),
         (0x1400, 0x1600, rpdo, "RPDO1"),
@@ -277,7 +320,24 @@ def choose_layout(
         if sum(e.bits for e in entries) > 64:
             raise ConfigurationError(f"{source}: drive {node_id} {name} exceeds 8 bytes")
     latch = _entry(od, HIGH_RES_TIME_STAMP, source) if latch_time and has_latch_time(od) else None
-    return PdoLayout(node_id=node_id, torque_source=chosen, tpdo=tpdo, rpdo=rpdo, latch=latch)
+    velocity = (_entry(od, VELOCITY_OFFSET, source)
+                if velocity_offset and has_velocity_offset(od) else None)
+    return PdoLayout(node_id=node_id, torque_source=chosen, tpdo=tpdo, rpdo=rpdo, latch=latch,
+                     torque_offset=offset, velocity_offset=velocity)
+
+
+def has_velocity_offset(od: canopen.ObjectDictionary) -> bool:
+    """Whether the drive can take a velocity offset by PDO: a PDO-mappable 32-bit 0x60B1 and
+    an RPDO2 (0x1401 / 0x1601 with at least one mapping entry)."""
+    var = _variable(od, VELOCITY_OFFSET)
+    return (var is not None and bool(var.pdo_mappable) and len(var) == 32
+            and 0x1401 in od and _slots(od, 0x1601) >= 1)
+
+
+def has_torque_offset(od: canopen.ObjectDictionary) -> bool:
+    """Whether feed-forward can reach the drive: a PDO-mappable 16-bit 0x60B2."""
+    var = _variable(od, TORQUE_OFFSET)
+    return var is not None and bool(var.pdo_mappable) and len(var) == 16
 
 
 def has_latch_time(od: canopen.ObjectDictionary) -> bool:
@@ -342,10 +402,18 @@ def apply_layout(node: canopen.RemoteNode, layout: PdoLayout) -> None:
         _configure_map(node.rpdo[1], layout.rpdo_cob_id, layout.rpdo, rtr_allowed=True)
     except (SdoAbortedError, SdoCommunicationError) as exc:
         raise _sdo_error(nid, "the RPDO1 mapping", exc) from exc
+    if layout.velocity_offset is not None:
+        try:
+            _configure_map(node.rpdo[2], layout.rpdo2_cob_id, (layout.velocity_offset,),
+                           rtr_allowed=True)
+        except (SdoAbortedError, SdoCommunicationError) as exc:
+            raise _sdo_error(nid, "the RPDO2 (velocity offset) mapping", exc) from exc
     for pdo_base in (node.tpdo, node.rpdo):
         for number, pdo_map in (pdo_base.map or {}).items():
             if number == 1 or (number == 2 and pdo_base is node.tpdo
                                 and layout.latch is not None):
+                continue
+            if number == 2 and pdo_base is node.rpdo and layout.velocity_offset is not None:
                 continue
             _disable(nid, pdo_map)
 

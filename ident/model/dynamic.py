@@ -9,7 +9,7 @@ joint in the contract order, then the friction extras of its
 through :func:`ident.model.design.predict_full`, *unfiltered*: the Coulomb sign is the
 model's own ``s(dq)`` of the velocities given (no parallel filtering, which only
 matters when comparing with low-pass filtered measurements). The same model is what
-``ident predict`` evaluates. Load one with :func:`load` (``ident.model.load``,
+``ident predict`` evaluates. Load one with :func:`load` (``ident.model.robot.load``,
 ``ident.load_model``).
 """
 
@@ -76,12 +76,15 @@ class DynamicModel:
     @classmethod
     def from_result(cls, result: Mapping[str, Any], method: str | None = None, *,
                     robot: Any = None, path: Path | str = "result.json") -> DynamicModel:
-        """The model of ``method`` (default: the first of :data:`PREFERRED` present)."""
+        """The model of ``method`` (default: the first of :data:`PREFERRED` present, else
+        the result's only method)."""
         from ident.model.design import extended_parameters
 
         methods = result.get("methods", {})
         if method is None:
             method = next((m for m in PREFERRED if m in methods), None)
+            if method is None and len(methods) == 1:
+                method = next(iter(methods))
             if method is None:
                 raise ResultError(f"{path}: no method to load (it has {', '.join(methods)}).")
         friction, p_ext, vs = extended_parameters(result, method, path)
