@@ -47,7 +47,7 @@ def cell_dir(tmp_path: Path, monkeypatch) -> Path:
     text = text.replace('channel = "dynid-cell"', f'channel = "dynid-test-{next(_channels)}"')
     # patient drives and master: a loaded test machine's pauses are no lost heartbeat (the
     # tests of a lost one stop the heartbeat outright)
-    text = text.replace("heartbeat_timeout_ms = 200", "heartbeat_timeout_ms = 600")
+    text = text.replace("heartbeat_timeout_ms = 200", "heartbeat_timeout_ms = 1500")
     text = text.replace("consumer_time_ms = 250", "consumer_time_ms = 2000")
     (d / "cell.toml").write_text(text)
     # a drive silent for 10 cycles (50 ms at 200 Hz) ends a run on the cell PC; a loaded

@@ -177,7 +177,7 @@ def test_signals_during_the_save_are_acknowledged_not_obeyed(cell_dir: Path, tmp
     real = rmod.session_from_journal
 
     def on_cycle(s) -> None:
-        if s.setpoint_index == 120:
+        if s.cycle == 120:  # the fake cell numbers its cycles without gaps
             os.kill(os.getpid(), signal.SIGINT)
 
     def saving(*a, **kw):

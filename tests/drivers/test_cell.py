@@ -104,9 +104,11 @@ def fast(monkeypatch):
     # patient enough that a loaded machine's pauses are no heartbeat loss; the test of a
     # lost heartbeat shortens it again
     monkeypatch.setattr(DriveCell, "HEARTBEAT_TIMEOUT_S", 2.0)
-    monkeypatch.setattr(DriveCell, "STATE_TIMEOUT_S", 1.0)
-    monkeypatch.setattr(DriveCell, "SDO_TIMEOUT_S", 0.5)
-    monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 1.0)
+    # waits, not deadlines of the behaviour under test: a loaded machine starves the
+    # simulated drives for a second or more now and then
+    monkeypatch.setattr(DriveCell, "STATE_TIMEOUT_S", 5.0)
+    monkeypatch.setattr(DriveCell, "SDO_TIMEOUT_S", 3.0)
+    monkeypatch.setattr(DriveCell, "BOOT_TIMEOUT_S", 3.0)
 
 
 #: the master's bus in the cell tests: python-can's virtual bus (wire-time stamps), an
@@ -358,7 +360,7 @@ def test_gc_and_switch_interval_restored_after_a_fault(env):
 
 
 def test_heartbeat_stop_quick_stops_all(env, monkeypatch):
-    monkeypatch.setattr(DriveCell, "HEARTBEAT_TIMEOUT_S", 0.3)
+    monkeypatch.setattr(DriveCell, "HEARTBEAT_TIMEOUT_S", 1.0)  # drive 2's stops outright
     cell, sniffer, _ = env([sim_faults.Fault("heartbeat_stop", node_id=2, at_cycle=5)])
     cell.start(RATE)
     err, samples = _run_until_error(cell, HeartbeatLost)

@@ -39,11 +39,11 @@ class FrameLog(can.Listener):
         with self._cond:
             return [(t, d) for t, i, d in self.frames if i == can_id]
 
-    def wait(self, pred: Callable[[], bool], timeout: float = 2.0) -> bool:
+    def wait(self, pred: Callable[[], bool], timeout: float = 10.0) -> bool:
         with self._cond:
             return self._cond.wait_for(pred, timeout)
 
-    def wait_count(self, can_id: int, n: int, timeout: float = 2.0) -> list[tuple[float, bytes]]:
+    def wait_count(self, can_id: int, n: int, timeout: float = 10.0) -> list[tuple[float, bytes]]:
         self.wait(lambda: sum(1 for _, i, _ in self.frames if i == can_id) >= n, timeout)
         return self.of(can_id)
 
@@ -64,13 +64,13 @@ class Master:
 
     def node(self, node_id: int, eds: Path | str = EDS) -> canopen.RemoteNode:
         node = self.net.add_node(node_id, str(eds))
-        node.sdo.RESPONSE_TIMEOUT = 1.0
+        node.sdo.RESPONSE_TIMEOUT = 5.0  # a wait: a loaded machine may pause the simulator
         return node
 
     def send(self, can_id: int, data: bytes) -> None:
         self.net.send_message(can_id, data)
 
-    def sync(self, n: int = 1, wait_ids: tuple[int, ...] = (), timeout: float = 1.0) -> None:
+    def sync(self, n: int = 1, wait_ids: tuple[int, ...] = (), timeout: float = 10.0) -> None:
         """Send ``n`` SYNCs; with ``wait_ids``, each only after the frames with those ids
         answering the previous one arrived (lock-step)."""
         for _ in range(n):
