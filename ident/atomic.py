@@ -54,8 +54,14 @@ def write_atomic(
     write: Callable[[Path], object],
     *,
     mode: int = FILE_MODE,
+    exclusive: bool = False,
 ) -> Path:
     """Write ``path`` atomically through ``write(tmp_path)``; returns ``Path(path)``.
+
+    ``exclusive``: never replace an existing ``path``: the finished file is hard-linked
+    to its name (which fails when the name exists: :class:`FileExistsError`, the
+    temporary file removed) instead of renamed over it, so of two writers racing for one
+    name exactly one wins and nobody's file is overwritten (``ident fleet``'s results).
 
     ``write`` gets the temporary file's path (an empty file already created in the
     destination folder) and must write the whole content there; it may open and close
@@ -72,7 +78,11 @@ def write_atomic(
         write(tmp)
         _fsync_file(tmp)
         os.chmod(tmp, mode)
-        os.replace(tmp, p)
+        if exclusive:
+            os.link(tmp, p)
+            tmp.unlink()
+        else:
+            os.replace(tmp, p)
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
@@ -82,14 +92,16 @@ def write_atomic(
 
 
 def write_bytes_atomic(
-    path: str | os.PathLike[str], data: bytes, *, mode: int = FILE_MODE
+    path: str | os.PathLike[str], data: bytes, *, mode: int = FILE_MODE,
+    exclusive: bool = False,
 ) -> Path:
     """Write ``data`` to ``path`` atomically (see :func:`write_atomic`)."""
-    return write_atomic(path, lambda tmp: tmp.write_bytes(data), mode=mode)
+    return write_atomic(path, lambda tmp: tmp.write_bytes(data), mode=mode, exclusive=exclusive)
 
 
 def write_text_atomic(
-    path: str | os.PathLike[str], text: str, *, mode: int = FILE_MODE, encoding: str = "utf-8"
+    path: str | os.PathLike[str], text: str, *, mode: int = FILE_MODE, encoding: str = "utf-8",
+    exclusive: bool = False,
 ) -> Path:
     """Write ``text`` to ``path`` atomically in ``encoding`` (see :func:`write_atomic`)."""
-    return write_bytes_atomic(path, text.encode(encoding), mode=mode)
+    return write_bytes_atomic(path, text.encode(encoding), mode=mode, exclusive=exclusive)

@@ -46,6 +46,7 @@ __all__ = [
     "PLOT_POINTS",
     "ValidationData",
     "base_blocks",
+    "identify_session",
     "predict_prepared",
     "run",
 ]
@@ -159,6 +160,47 @@ def run(
     _check_outputs(out, [("session", session_path),
                          *((f"validation session {lab!r}", Path(p)) for lab, p in validations),
                          *(() if robot_urdf is None else (("URDF", Path(robot_urdf)),))])
+    result, val_data = identify_session(
+        session_path, robot_urdf=robot_urdf, settings=settings, validations=validations,
+        methods=methods, ga=ga, progress=progress, chunk=chunk, base_seed=base_seed,
+        phase=phase, friction=friction, pc_bound=pc_bound, cv_folds=cv_folds, locked=locked)
+    out.mkdir(parents=True, exist_ok=True)
+    write_result(out / "result.json", result)
+    figures: list[str] = []
+    if plots:
+        from ident import plots as plotting
+
+        figures = plotting.write_all(out, result, val_data)
+    from ident.report import write_report
+
+    write_report(out / "report.md", result, figures)
+    return result
+
+
+def identify_session(
+    session_path: str | os.PathLike[str],
+    *,
+    robot_urdf: str | os.PathLike[str] | None = None,
+    settings: PreprocessSettings | None = None,
+    validations: Sequence[tuple[str, str | os.PathLike[str]]] = (),
+    methods: Sequence[str] = METHODS,
+    ga: Any = None,
+    progress: bool = False,
+    chunk: int = CHUNK,
+    base_seed: int = 0,
+    phase: str | None = None,
+    friction: Any = None,
+    pc_bound: float | None = None,
+    cv_folds: int = 0,
+    locked: Mapping[str, float] | None = None,
+) -> tuple[dict[str, Any], list[ValidationData]]:
+    """The result object of one session (as :func:`run` writes it) and the validation
+    data for its plots, without writing anything (``ident fleet`` writes the result
+    itself). Arguments and errors as :func:`run`."""
+    friction = friction or FrictionModel()
+    settings = friction_settings(settings, friction)
+    methods = check_methods(methods)
+    session_path = Path(session_path)
     t_start = time.perf_counter()
 
     robot = robot_for_session(session_path, robot_urdf, locked=dict(locked or {}))
@@ -221,14 +263,4 @@ def run(
                                 for v in ident_.validation for w in v.get("warnings", [])],
         "seconds_total": time.perf_counter() - t_start,
     }
-    out.mkdir(parents=True, exist_ok=True)
-    write_result(out / "result.json", result)
-    figures: list[str] = []
-    if plots:
-        from ident import plots as plotting
-
-        figures = plotting.write_all(out, result, ident_.val_data)
-    from ident.report import write_report
-
-    write_report(out / "report.md", result, figures)
-    return result
+    return result, ident_.val_data
