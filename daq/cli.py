@@ -111,6 +111,31 @@ def _cmd_sim_serve(args: argparse.Namespace) -> int:
                  seed=args.seed, ready_file=args.ready_file, link=args.link)
 
 
+def _cmd_sim_fleet(args: argparse.Namespace) -> int:
+    from daq.sim_fleet import FleetSpec, demo_events, parse_drift, parse_payload, write_fleet
+
+    cfg = _load_config(args)
+    events = tuple(parse_drift(t) for t in args.drift or ()) + tuple(
+        parse_payload(t) for t in args.payload or ())
+    if not events and not args.steady:
+        events = demo_events(args.robots, args.days)
+    spec = FleetSpec(robots=args.robots, days=args.days, per_day=args.per_day, seed=args.seed,
+                     events=events, traj=args.traj, rate_hz=args.rate)
+    out = Path(args.out)
+    quiet = bool(args.quiet)
+
+    def progress(done: int, total: int) -> None:
+        if not quiet and (done == total or done % 10 == 0):
+            print(f"daq sim fleet: {done}/{total} sessions", file=sys.stderr, flush=True)
+
+    paths = write_fleet(spec, cfg, out, progress=progress)
+    print(f"wrote {len(paths)} sessions of {spec.robots} robot(s) × {spec.days} day(s) under "
+          f"{out} (truth and events: {out / 'fleet_truth.json'})")
+    for ev in spec.events:
+        print(f"  event: {ev}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = clikit.Parser(prog="daq", description="dynid data acquisition: trajectories, "
                       "recording from CiA 402 drives, recovery, the simulated cell, the bus")
@@ -194,6 +219,32 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--ready-file", metavar="FILE",
                     help="write the port number here once listening")
     sv.set_defaults(func=_cmd_sim_serve)
+    sf = simsub.add_parser(
+        "fleet", help="write a simulated fleet's sessions offline (no bus)",
+        description="Write N robots × M days of contract-valid sessions, each robot with "
+        "its own true parameters drawn around the cell's true_params.toml, computed offline "
+        "from the simulator's physics (pinocchio inverse dynamics + friction + noise along "
+        "the trajectory; no bus, no drive cascade, nominal timing). Without --drift, "
+        "--payload or --steady: robot 2's joint2 friction rises 3 %%/day from the middle "
+        "day, robot 3 carries a 4 kg tool from two thirds of the days.")
+    sf.add_argument("--robots", type=int, required=True, metavar="N", help="robots")
+    sf.add_argument("--days", type=int, required=True, metavar="M", help="days")
+    sf.add_argument("--per-day", type=int, default=1, metavar="K",
+                    help="sessions per robot and day (1)")
+    sf.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    sf.add_argument("--config", metavar="TOML",
+                    help="cell configuration (default: the RH06 fixture cell)")
+    sf.add_argument("--traj", default="fourier5", metavar="NAME|FILE",
+                    help="trajectory (default fourier5)")
+    sf.add_argument("--rate", type=float, metavar="HZ", help="sample rate (default: the cell's)")
+    sf.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (0)")
+    sf.add_argument("--drift", action="append", metavar="ROBOT:JOINT:DAY:PER_DAY",
+                    help="friction of JOINT on ROBOT (1-based) rising PER_DAY (fraction) a "
+                    "day from DAY (0-based) on (repeatable)")
+    sf.add_argument("--payload", action="append", metavar="ROBOT:DAY:KG",
+                    help="a tool of KG on ROBOT's last link from DAY on (repeatable)")
+    sf.add_argument("--steady", action="store_true", help="no events at all")
+    sf.set_defaults(func=_cmd_sim_fleet)
 
     try:
         traj_cli = importlib.import_module("daq.traj.cli")

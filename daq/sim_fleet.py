@@ -51,6 +51,8 @@ ROTOR_SPREAD = 0.05
 FRICTION_SPREAD = 0.10
 #: the first recording day of a simulated fleet (UTC midnight; sessions at 06:00 + k h)
 EPOCH = _dt.datetime(2026, 1, 5, tzinfo=_dt.UTC)
+#: ``ident fleet report``'s default baseline (sessions; one session a day by default)
+BASELINE_DAYS = 5
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,7 @@ class Payload:
     robot: int
     day: int
     kg: float
-    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.08)
+    offset_m: tuple[float, float, float] = (0.06, 0.0, 0.10)
 
     kind = "payload"
 
@@ -110,14 +112,18 @@ class FleetSpec:
 
 
 def demo_events(robots: int, days: int) -> tuple[Event, ...]:
-    """The default events: robot 2's joint 2 friction rising 3 %/day from the middle day,
-    robot 3 carrying a 4 kg tool from two thirds of the days on (as far as the fleet has
-    those robots)."""
+    """The default events, after the report's default baseline (its first
+    ``BASELINE_DAYS`` days): robot 2's joint 2 friction rising 3 %/day from
+    ``max(BASELINE_DAYS + 1, days // 2)``, robot 3 carrying a 4 kg tool from
+    ``max(BASELINE_DAYS + 2, 2 * days // 3)`` (as far as the fleet has those robots and
+    days)."""
     out: list[Event] = []
-    if robots >= 2 and days >= 4:
-        out.append(FrictionDrift(robot=2, joint="joint2", day=days // 2, per_day=0.03))
-    if robots >= 3 and days >= 4:
-        out.append(Payload(robot=3, day=(2 * days) // 3, kg=4.0))
+    drift_day = max(BASELINE_DAYS + 1, days // 2)
+    payload_day = max(BASELINE_DAYS + 2, (2 * days) // 3)
+    if robots >= 2 and drift_day < days:
+        out.append(FrictionDrift(robot=2, joint="joint2", day=drift_day, per_day=0.03))
+    if robots >= 3 and payload_day < days:
+        out.append(Payload(robot=3, day=payload_day, kg=4.0))
     return tuple(out)
 
 

@@ -1,4 +1,4 @@
-"""The ``ident`` command: ``ident run | predict | show | export``.
+"""The ``ident`` command: ``ident run | predict | show | export | fleet``.
 
 Every :class:`ident.errors.InputError` becomes one sentence on stderr and exit
 status 2, any other :class:`ident.errors.DynidError` one sentence and exit 1;
@@ -226,6 +226,10 @@ def _parser() -> argparse.ArgumentParser:
     sh.add_argument("--json", action="store_true",
                     help="the tables as JSON on stdout: {\"tables\": [{title, header, rows}], "
                     "\"warnings\": [...]}")
+
+    from ident.fleet.cli import add_parser as add_fleet
+
+    add_fleet(sub, _finite, _lock_arg)
     return clikit.add_common_flags(ap)
 
 
@@ -455,9 +459,15 @@ class _BlockWriter:
             self._text.close()
 
 
+def _cmd_fleet(args: argparse.Namespace) -> int:
+    from ident.fleet.cli import run_command
+
+    return run_command(args, _merge, PREP_FLAGS)
+
+
 def _run_command(args: argparse.Namespace) -> int:
     commands = {"run": _cmd_run, "predict": _cmd_predict, "show": _cmd_show,
-                "export": _cmd_export}
+                "export": _cmd_export, "fleet": _cmd_fleet}
     return commands[args.command](args)
 
 

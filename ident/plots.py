@@ -22,7 +22,7 @@ from ident.atomic import write_atomic
 if TYPE_CHECKING:
     from ident.validation import ValidationData
 
-__all__ = ["ga_fitness", "rms_bars", "save_figure", "validation_torques", "write_all"]
+__all__ = ["ga_fitness", "pyplot", "rms_bars", "save_figure", "validation_torques", "write_all"]
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +44,10 @@ def _pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+#: matplotlib's pyplot on the Agg backend (for other figure writers: ``ident.fleet.plots``)
+pyplot = _pyplot
 
 
 def _slug(label: str) -> str:

@@ -30,6 +30,10 @@ __all__ = ["RUNNERS", "DaskRunner", "Job", "Runner", "SerialRunner", "cores", "m
 
 log = logging.getLogger(__name__)
 
+#: Dask's loggers, held to errors unless debugging (its start-up and shut-down
+#: chatter, e.g. a worker killed after a slow close, is no news to a fleet run's user)
+QUIET_LOGGERS = ("distributed", "tornado", "bokeh")
+
 
 def cores() -> int:
     """CPUs this process may run on."""
@@ -113,6 +117,9 @@ class DaskRunner(Runner):
         from distributed import Client, LocalCluster
 
         address = self.scheduler or dask.config.get("scheduler-address", None)
+        if not logging.getLogger().isEnabledFor(logging.DEBUG):  # -v -v shows Dask's own
+            for name in QUIET_LOGGERS:
+                logging.getLogger(name).setLevel(logging.ERROR)
         try:
             if address:
                 self.client = Client(address, timeout=self.CONNECT_TIMEOUT_S)

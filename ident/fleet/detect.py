@@ -1,0 +1,171 @@
+"""The change detector: each robot's identified parameters against its own baseline.
+
+Why this one. A parameter's sessions give estimates ``x_i`` with WLS standard
+deviations ``s_i``. Those deviations have the right *shape* (which terms are well or
+poorly identified, which sessions were short or noisy) but not the right *scale*: WLS
+assumes independent residuals, and the residuals of low-pass-filtered torque are not
+(on the simulated fleet the real scatter between sessions is a few times ``s_i``; on a
+real robot model error adds more). A k·σ rule on the identified ``s_i`` alone would
+therefore alarm on noise, and a CUSUM on residuals scaled by the baseline's own
+scatter alone has only a handful of baseline sessions to learn each term's scale from.
+So:
+
+1. **Scale from the baseline, pooled.** Over the first ``baseline`` sessions of the
+   robot, each term's sample variance is compared with its mean ``s_i²``; the
+   *median* ratio over all the robot's terms (corrected for the median of a χ² with
+   ``baseline - 1`` degrees of freedom, and never below 1) is one inflation factor
+   ``λ²`` for the robot. Pooled over ~50 terms it is well determined from five
+   sessions, where one term's own variance is not.
+2. **Standardised residuals** ``z_i = (x_i - μ₀) / sqrt(λ² s_i² + var μ₀)`` against the
+   baseline's inverse-variance mean ``μ₀``; a session with a poor estimate (large
+   ``s_i``) weighs less, as it should.
+3. **Two-sided CUSUM** on ``z`` (reference ``k``, decision interval ``h``: slow drifts,
+   a wearing reducer's friction, add up until they cross ``h``) **plus a Shewhart
+   limit** ``|z| > shewhart`` for jumps (a changed tool is one session, not a trend):
+   the classic combined scheme. The defaults (k 0.5, h 8, Shewhart 6) keep the
+   in-control run length of each term in the ten thousands of sessions, so the
+   roughly fifty terms per robot give a false alarm rarely, while a shift of 2 σ is
+   found within about five sessions and a jump of 6 σ at once.
+4. **Onset**: the change point of greatest likelihood for a shift of the mean between
+   the end of the baseline and the alarm, ``argmax_τ |Σ_{τ..i} z| / sqrt(i - τ + 1)``
+   (the CUSUM's own estimate, the session after it last stood at zero, is early by the
+   chance excursions before a jump).
+
+Functions over stacked arrays: ``x, s`` are ``(m,)`` per term or ``(m, p)`` for p terms
+of one robot, sessions in time order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Alarm", "DetectorSettings", "change_point", "cusum", "detect", "inflation", "standardise"]
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """The change detector's settings (module docstring).
+
+    Attributes:
+        baseline: the robot's first sessions taken as its own baseline.
+        k: CUSUM reference value (σ).
+        h: CUSUM decision interval (σ).
+        shewhart: single-session limit on ``|z|`` (σ).
+        floor_rel: the scale is at least this fraction of ``|μ₀|`` (changes smaller than
+            this are no maintenance signal, however well identified).
+    """
+
+    baseline: int = 5
+    k: float = 0.5
+    h: float = 8.0
+    shewhart: float = 6.0
+    floor_rel: float = 1e-3
+
+
+@dataclass(frozen=True)
+class Alarm:
+    """One term's first alarm: indices into the robot's sessions, and the evidence."""
+
+    term: int
+    onset: int
+    index: int
+    rule: str  # "cusum" or "shewhart"
+    direction: int  # +1 rising, -1 falling
+    z: float
+    statistic: float
+    baseline_mean: float
+    scale: float
+
+
+def inflation(x: np.ndarray, s: np.ndarray, baseline: int) -> float:
+    """``λ²`` (>= 1): how much more the baseline's estimates scatter than their standard
+    deviations say, the median over the terms (columns) of ``x, s`` ``(m, p)``."""
+    from scipy.stats import chi2
+
+    b = min(baseline, x.shape[0])
+    if b < 2:
+        return 1.0
+    xb, sb = x[:b], s[:b]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.var(xb, axis=0, ddof=1) / np.mean(sb**2, axis=0)
+    ratio = ratio[np.isfinite(ratio)]
+    if ratio.size == 0:
+        return 1.0
+    corr = chi2.median(b - 1) / (b - 1)  # median of the ratio when s is right
+    return float(max(1.0, np.median(ratio) / corr))
+
+
+def standardise(x: np.ndarray, s: np.ndarray, baseline: int, lam2: float,
+                floor_rel: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(z, mu0, scale)``: standardised residuals ``(m, p)`` against the baseline's
+    inverse-variance mean ``mu0`` ``(p,)``, and each session's scale ``(m, p)``."""
+    b = min(baseline, x.shape[0])
+    var = lam2 * s**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(var[:b] > 0, 1.0 / var[:b], 0.0)
+        wsum = w.sum(axis=0)
+        mu0 = np.where(wsum > 0, (w * x[:b]).sum(axis=0) / wsum, x[:b].mean(axis=0))
+        var_mu0 = np.where(wsum > 0, 1.0 / wsum, np.var(x[:b], axis=0))
+    scale = np.sqrt(var + var_mu0)
+    scale = np.maximum(scale, floor_rel * np.abs(mu0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(scale > 0, (x - mu0) / scale, 0.0)
+    return z, mu0, scale
+
+
+def cusum(z: np.ndarray, k: float, start: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Two-sided CUSUM ``(up, down)`` ``(m, ...)`` of ``z``, zero before ``start``:
+    ``up_i = max(0, up_{i-1} + z_i - k)``, ``down_i = max(0, down_{i-1} - z_i - k)``."""
+    up, down = np.zeros_like(z), np.zeros_like(z)
+    u = np.zeros(z.shape[1:])
+    d = np.zeros(z.shape[1:])
+    for i in range(start, z.shape[0]):
+        u = np.maximum(0.0, u + z[i] - k)
+        d = np.maximum(0.0, d - z[i] - k)
+        up[i], down[i] = u, d
+    return up, down
+
+
+def change_point(z: np.ndarray, start: int, end: int) -> int:
+    """The session ``τ`` in ``start..end`` after which the mean of ``z`` ``(m,)`` most
+    likely shifted: ``argmax |Σ_{τ..end} z| / sqrt(end - τ + 1)``."""
+    tail = np.cumsum(z[start:end + 1][::-1])[::-1]  # Σ_{τ..end} for τ = start..end
+    n = np.arange(end - start + 1, 0, -1)
+    return start + int(np.argmax(np.abs(tail) / np.sqrt(n)))
+
+
+def detect(x: np.ndarray, s: np.ndarray, settings: DetectorSettings
+           ) -> tuple[list[Alarm], dict[str, np.ndarray | float]]:
+    """Alarms of the terms (columns) of one robot's ``x, s`` ``(m, p)``, sessions in time
+    order, and the evidence arrays (``z``, ``up``, ``down``, ``mu0``, ``scale``, ``lam2``).
+
+    No alarm is possible within the baseline (nor with fewer sessions than it).
+    """
+    x = np.asarray(x, dtype=float)
+    s = np.asarray(s, dtype=float)
+    if x.ndim == 1:
+        x, s = x[:, None], s[:, None]
+    b = settings.baseline
+    lam2 = inflation(x, s, b)
+    z, mu0, scale = standardise(x, s, b, lam2, settings.floor_rel)
+    up, down = cusum(z, settings.k, start=b)
+    alarms: list[Alarm] = []
+    m = x.shape[0]
+    for j in range(x.shape[1]):
+        for i in range(b, m):
+            if abs(z[i, j]) > settings.shewhart:
+                rule, direction, stat = "shewhart", int(np.sign(z[i, j])), float(z[i, j])
+            elif up[i, j] > settings.h or down[i, j] > settings.h:
+                direction = 1 if up[i, j] > settings.h else -1
+                rule = "cusum"
+                stat = float((up if direction > 0 else down)[i, j])
+            else:
+                continue
+            onset = change_point(z[:, j], b, i)
+            alarms.append(Alarm(j, onset, i, rule, direction, float(z[i, j]), stat,
+                                float(mu0[j]), float(scale[i, j])))
+            break
+    return alarms, {"z": z, "up": up, "down": down, "mu0": mu0, "scale": scale,
+                    "lam2": lam2}
