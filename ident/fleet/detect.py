@@ -26,10 +26,11 @@ So:
    in-control run length of each term in the ten thousands of sessions, so the
    roughly fifty terms per robot give a false alarm rarely, while a shift of 2 σ is
    found within about five sessions and a jump of 6 σ at once.
-4. **Onset**: the change point of greatest likelihood for a shift of the mean between
-   the end of the baseline and the alarm, ``argmax_τ |Σ_{τ..i} z| / sqrt(i - τ + 1)``
-   (the CUSUM's own estimate, the session after it last stood at zero, is early by the
-   chance excursions before a jump).
+4. **Onset and shape**: the change point of greatest likelihood between the end of the
+   baseline and the alarm, for a step (a jump) and for a ramp (a drift) starting there,
+   whichever fits better (:func:`change_point`). The CUSUM's own estimate (the session
+   after it last stood at zero) is early by the chance excursions before a jump, and a
+   step model puts a slow drift's start late.
 
 Functions over stacked arrays: ``x, s`` are ``(m,)`` per term or ``(m, p)`` for p terms
 of one robot, sessions in time order.
@@ -77,6 +78,7 @@ class Alarm:
     statistic: float
     baseline_mean: float
     scale: float
+    shape: str = "step"  # the change's likelier form: "step" (a jump) or "ramp" (a drift)
 
 
 def inflation(x: np.ndarray, s: np.ndarray, baseline: int) -> float:
@@ -128,12 +130,20 @@ def cusum(z: np.ndarray, k: float, start: int = 0) -> tuple[np.ndarray, np.ndarr
     return up, down
 
 
-def change_point(z: np.ndarray, start: int, end: int) -> int:
-    """The session ``τ`` in ``start..end`` after which the mean of ``z`` ``(m,)`` most
-    likely shifted: ``argmax |Σ_{τ..end} z| / sqrt(end - τ + 1)``."""
-    tail = np.cumsum(z[start:end + 1][::-1])[::-1]  # Σ_{τ..end} for τ = start..end
-    n = np.arange(end - start + 1, 0, -1)
-    return start + int(np.argmax(np.abs(tail) / np.sqrt(n)))
+def change_point(z: np.ndarray, start: int, end: int) -> tuple[int, str]:
+    """``(τ, shape)``: the session ``τ`` in ``start..end`` from which the mean of ``z``
+    ``(m,)`` most likely changed, and how: ``step`` (a jump: ``z_i = δ`` for ``i >= τ``)
+    or ``ramp`` (a drift: ``z_i = β (i - τ + 1)``), whichever model's likelihood-ratio
+    statistic ``(Σ z_i r_i)² / Σ r_i²`` (``r``: the model's shape) is larger."""
+    best = (-1.0, start, "step")
+    seg = z[start:end + 1]
+    for k in range(seg.size):  # τ = start + k
+        tail = seg[k:]
+        for shape, r in (("step", np.ones(tail.size)), ("ramp", np.arange(1.0, tail.size + 1))):
+            stat = float(np.dot(tail, r) ** 2 / np.dot(r, r))
+            if stat > best[0]:
+                best = (stat, start + k, shape)
+    return best[1], best[2]
 
 
 def detect(x: np.ndarray, s: np.ndarray, settings: DetectorSettings
@@ -163,9 +173,9 @@ def detect(x: np.ndarray, s: np.ndarray, settings: DetectorSettings
                 stat = float((up if direction > 0 else down)[i, j])
             else:
                 continue
-            onset = change_point(z[:, j], b, i)
+            onset, shape = change_point(z[:, j], b, i)
             alarms.append(Alarm(j, onset, i, rule, direction, float(z[i, j]), stat,
-                                float(mu0[j]), float(scale[i, j])))
+                                float(mu0[j]), float(scale[i, j]), shape))
             break
     return alarms, {"z": z, "up": up, "down": down, "mu0": mu0, "scale": scale,
                     "lam2": lam2}

@@ -29,7 +29,7 @@ from ident.tables import format_table
 
 __all__ = ["fleet_report", "load_table", "write_fleet_report"]
 
-ALARM_HEADER = ("robot", "joint", "term", "kind", "rule", "change", "onset", "alarm",
+ALARM_HEADER = ("robot", "joint", "term", "kind", "rule", "shape", "change", "onset", "alarm",
                 "baseline", "at alarm", "z")
 
 
@@ -63,7 +63,7 @@ def _when(t: Any) -> str:
 
 def _finding_row(f: Finding) -> list[Any]:
     a = f.alarm
-    return [f.robot_id, f.term.owner, f.term.name, f.term.kind, a.rule,
+    return [f.robot_id, f.term.owner, f.term.name, f.term.kind, a.rule, a.shape,
             f"{'+' if f.change_pct >= 0 else ''}{f.change_pct:.3g} %",
             _when(f.onset_time), _when(f.alarm_time),
             f"{a.baseline_mean:.5g} ± {a.scale:.2g}", f"{f.value:.5g} ± {f.std:.2g}",
@@ -96,6 +96,7 @@ def report_data(method: str, trends: Sequence[RobotTrend],
         a = f.alarm
         return {"robot_id": f.robot_id, "joint": f.term.owner, "joints": list(f.term.joints),
                 "term": f.term.name, "kind": f.term.kind, "rule": a.rule,
+                "shape": a.shape,
                 "direction": a.direction, "onset": _when(f.onset_time),
                 "onset_session": f.onset_session, "alarm": _when(f.alarm_time),
                 "baseline_mean": a.baseline_mean, "scale": a.scale, "value": f.value,
