@@ -71,7 +71,8 @@ def add_parser(sub: Any, finite: Any, lock_arg: Any) -> None:
     p.add_argument("--baseline", type=int, metavar="N",
                    help="sessions of each robot taken as its baseline (default 5)")
     p.add_argument("--cusum-k", type=finite, metavar="SIGMA", help="CUSUM reference (0.5)")
-    p.add_argument("--cusum-h", type=finite, metavar="SIGMA", help="CUSUM decision interval (8)")
+    p.add_argument("--cusum-h", type=finite, metavar="SIGMA",
+                   help="CUSUM decision interval (10)")
     p.add_argument("--shewhart", type=finite, metavar="SIGMA",
                    help="single-session limit on |z| (6)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")

@@ -10,22 +10,34 @@ therefore alarm on noise, and a CUSUM on residuals scaled by the baseline's own
 scatter alone has only a handful of baseline sessions to learn each term's scale from.
 So:
 
-1. **Scale from the baseline, pooled.** Over the first ``baseline`` sessions of the
-   robot, each term's sample variance is compared with its mean ``s_i²``; the
+1. **Scale from the baseline, pooled.** Over the robot's first ``scale_window``
+   sessions (fewer if it has fewer), each term's sample variance is compared with its
+   mean ``s_i²``; the
    *median* ratio over all the robot's terms (corrected for the median of a χ² with
-   ``baseline - 1`` degrees of freedom, and never below 1) is one inflation factor
-   ``λ²`` for the robot. Pooled over ~50 terms it is well determined from five
-   sessions, where one term's own variance is not.
-2. **Standardised residuals** ``z_i = (x_i - μ₀) / sqrt(λ² s_i² + var μ₀)`` against the
-   baseline's inverse-variance mean ``μ₀``; a session with a poor estimate (large
-   ``s_i``) weighs less, as it should.
+   sessions - 1 degrees of freedom, and never below 1) is one inflation factor ``λ²``
+   for the robot. Pooled over ~50 terms it is well determined from a few sessions,
+   where one term's own variance is not, and a median does not mind the few terms a
+   change moves (a tool moves a dozen of fifty). As sessions come in, λ is refined up
+   to ``scale_window`` sessions: a report of a young robot may still change its mind.
+2. **Standardised residuals against a self-starting reference** (Hawkins' self-starting
+   CUSUM): session ``i`` is compared with the inverse-variance mean ``μ`` of all the
+   robot's sessions before it (the first ``baseline`` sessions alone start it),
+   ``z_i = (x_i - μ) / sqrt(λ² s_i² + var μ)``. Against a reference fixed at a few
+   sessions every later ``z`` shares that mean's error (``1/√5`` of a σ for five), and a
+   CUSUM adds a shared offset up: on noise alone, a few of fifty terms alarmed within
+   thirty sessions (a reference frozen at twenty sessions still gave five times the
+   false alarms of independent ``z``). Made only of earlier sessions, the ``z`` are
+   independent in control, as the CUSUM's run lengths assume; a drift joins the
+   reference only in the few sessions before its alarm, which for a long history moves
+   it little. A session with a poor estimate (large ``s_i``) weighs less.
 3. **Two-sided CUSUM** on ``z`` (reference ``k``, decision interval ``h``: slow drifts,
    a wearing reducer's friction, add up until they cross ``h``) **plus a Shewhart
    limit** ``|z| > shewhart`` for jumps (a changed tool is one session, not a trend):
-   the classic combined scheme. The defaults (k 0.5, h 8, Shewhart 6) keep the
-   in-control run length of each term in the ten thousands of sessions, so the
-   roughly fifty terms per robot give a false alarm rarely, while a shift of 2 σ is
-   found within about five sessions and a jump of 6 σ at once.
+   the classic combined scheme. With the defaults (k 0.5, h 10, Shewhart 6), on
+   independent in-control ``z`` a term alarms about once in 75 000 sessions (50 000
+   simulated CUSUMs of 400 sessions): a robot's ~50 terms with a session a day give
+   about one false alarm in four years, while a shift of 2 σ is found within about
+   seven sessions and a jump beyond 6 σ at once.
 4. **Onset and shape**: the change point of greatest likelihood between the end of the
    baseline and the alarm, for a step (a jump) and for a ramp (a drift) starting there,
    whichever fits better (:func:`change_point`). The CUSUM's own estimate (the session
@@ -51,6 +63,7 @@ class DetectorSettings:
 
     Attributes:
         baseline: the robot's first sessions taken as its own baseline.
+        scale_window: the first sessions (at most) the inflation ``λ²`` is taken from.
         k: CUSUM reference value (σ).
         h: CUSUM decision interval (σ).
         shewhart: single-session limit on ``|z|`` (σ).
@@ -59,8 +72,9 @@ class DetectorSettings:
     """
 
     baseline: int = 5
+    scale_window: int = 20
     k: float = 0.5
-    h: float = 8.0
+    h: float = 10.0
     shewhart: float = 6.0
     floor_rel: float = 1e-3
 
@@ -101,20 +115,29 @@ def inflation(x: np.ndarray, s: np.ndarray, baseline: int) -> float:
 
 def standardise(x: np.ndarray, s: np.ndarray, baseline: int, lam2: float,
                 floor_rel: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(z, mu0, scale)``: standardised residuals ``(m, p)`` against the baseline's
-    inverse-variance mean ``mu0`` ``(p,)``, and each session's scale ``(m, p)``."""
-    b = min(baseline, x.shape[0])
+    """``(z, ref, scale)``, each ``(m, p)``: session ``i``'s standardised residual against
+    the reference ``ref[i]``, the inverse-variance mean of all sessions before it (at
+    least the first ``baseline``), and its scale ``sqrt(λ² s_i² + var ref[i])``. Within
+    the baseline, residuals against the baseline's own mean (for the plots; no alarm
+    comes from them)."""
+    m = x.shape[0]
+    b = min(baseline, m)
     var = lam2 * s**2
+    with np.errstate(divide="ignore"):
+        w = np.where(var > 0, 1.0 / np.where(var > 0, var, 1.0), 0.0)
+    # n[i]: sessions 0..n-1 make the reference of session i
+    n = np.maximum(b, np.arange(m))
+    cw = np.cumsum(w, axis=0)[n - 1]
+    cwx = np.cumsum(w * x, axis=0)[n - 1]
+    cx = np.cumsum(x, axis=0)[n - 1]
     with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.where(var[:b] > 0, 1.0 / var[:b], 0.0)
-        wsum = w.sum(axis=0)
-        mu0 = np.where(wsum > 0, (w * x[:b]).sum(axis=0) / wsum, x[:b].mean(axis=0))
-        var_mu0 = np.where(wsum > 0, 1.0 / wsum, np.var(x[:b], axis=0))
-    scale = np.sqrt(var + var_mu0)
-    scale = np.maximum(scale, floor_rel * np.abs(mu0))
+        ref = np.where(cw > 0, cwx / cw, cx / n[:, None])
+        var_ref = np.where(cw > 0, 1.0 / cw, 0.0)
+    scale = np.sqrt(var + var_ref)
+    scale = np.maximum(scale, floor_rel * np.abs(ref))
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(scale > 0, (x - mu0) / scale, 0.0)
-    return z, mu0, scale
+        z = np.where(scale > 0, (x - ref) / scale, 0.0)
+    return z, ref, scale
 
 
 def cusum(z: np.ndarray, k: float, start: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -149,7 +172,8 @@ def change_point(z: np.ndarray, start: int, end: int) -> tuple[int, str]:
 def detect(x: np.ndarray, s: np.ndarray, settings: DetectorSettings
            ) -> tuple[list[Alarm], dict[str, np.ndarray | float]]:
     """Alarms of the terms (columns) of one robot's ``x, s`` ``(m, p)``, sessions in time
-    order, and the evidence arrays (``z``, ``up``, ``down``, ``mu0``, ``scale``, ``lam2``).
+    order, and the evidence arrays (``z``, ``up``, ``down``, ``ref``, ``scale``: ``(m, p)``;
+    ``lam2``).
 
     No alarm is possible within the baseline (nor with fewer sessions than it).
     """
@@ -158,8 +182,8 @@ def detect(x: np.ndarray, s: np.ndarray, settings: DetectorSettings
     if x.ndim == 1:
         x, s = x[:, None], s[:, None]
     b = settings.baseline
-    lam2 = inflation(x, s, b)
-    z, mu0, scale = standardise(x, s, b, lam2, settings.floor_rel)
+    lam2 = inflation(x, s, max(b, min(x.shape[0], settings.scale_window)))
+    z, ref, scale = standardise(x, s, b, lam2, settings.floor_rel)
     up, down = cusum(z, settings.k, start=b)
     alarms: list[Alarm] = []
     m = x.shape[0]
@@ -173,9 +197,15 @@ def detect(x: np.ndarray, s: np.ndarray, settings: DetectorSettings
                 stat = float((up if direction > 0 else down)[i, j])
             else:
                 continue
-            onset, shape = change_point(z[:, j], b, i)
+            # the change point on residuals against a reference from before the CUSUM
+            # last stood at zero: later references hold part of the change already
+            side = (up if direction > 0 else down)[:, j]
+            zero = np.flatnonzero(side[b:i + 1] == 0.0)
+            clean = b + int(zero[-1]) if zero.size else b
+            e = (x[:, j] - ref[clean, j]) / scale[:, j]
+            onset, shape = change_point(e, b, i)
             alarms.append(Alarm(j, onset, i, rule, direction, float(z[i, j]), stat,
-                                float(mu0[j]), float(scale[i, j]), shape))
+                                float(ref[i, j]), float(scale[i, j]), shape))
             break
-    return alarms, {"z": z, "up": up, "down": down, "mu0": mu0, "scale": scale,
+    return alarms, {"z": z, "up": up, "down": down, "ref": ref, "scale": scale,
                     "lam2": lam2}

@@ -3,7 +3,8 @@
 - ``robots/<id>.png``: one robot, one row per joint: the trend of each of the joint's
   friction terms and of its rotor-inertia term over time, each estimate with its
   ±2σ band (σ: the detector's scale, the identified standard deviation times the
-  robot's inflation), the baseline mean and band, and the onset of each alarm;
+  robot's inflation), the reference it was judged against (dashed, grey band) and the
+  onset of each alarm (red);
 - ``robots/<id>_alarms.png``: the same for every other term that alarmed;
 - ``summary.png``: robots × joints, the largest ``|z|`` of the joint's terms in the
   robot's latest session, alarmed joints marked.
@@ -49,12 +50,12 @@ def _panel(ax: Any, trend: RobotTrend, term: Term) -> None:
     scale = ev["scale"][:, i] if "scale" in ev else trend.s[:, i]
     ax.fill_between(t, x - 2 * scale, x + 2 * scale, color="tab:blue", alpha=0.25, lw=0)
     ax.plot(t, x, ".-", color="tab:blue", ms=3, lw=0.8)
-    if "mu0" in ev:
-        mu = ev["mu0"][i]
+    if "ref" in ev:  # the reference each session was judged against, ±2σ of it
+        ref = ev["ref"][:, i]
         b = min(trend.settings.baseline, len(x))
-        band = 2 * float(np.median(scale[:b]))
-        ax.axhline(mu, color="0.3", lw=0.8, ls="--")
-        ax.axhspan(mu - band, mu + band, color="0.5", alpha=0.12, lw=0)
+        ax.step(t[b:], ref[b:], where="mid", color="0.3", lw=0.8, ls="--")
+        ax.fill_between(t[b:], ref[b:] - 2 * scale[b:], ref[b:] + 2 * scale[b:],
+                        step="mid", color="0.5", alpha=0.12, lw=0)
     for f in trend.findings:
         if f.term.index == i:
             ax.axvline(t[f.alarm.onset], color="tab:red", lw=1.2)

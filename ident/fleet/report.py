@@ -135,13 +135,13 @@ def _robot_page(trend: RobotTrend, figures: Sequence[str]) -> str:
     for row in grid_terms(trend):
         for term in row:
             i = term.index
-            base = (f"{ev['mu0'][i]:.5g} ± {ev['scale'][min(trend.settings.baseline, len(trend.x)) - 1, i]:.2g}"
-                    if "mu0" in ev else "-")
+            base = (f"{ev['ref'][-1, i]:.5g} ± {ev['scale'][-1, i]:.2g}"
+                    if "ref" in ev else "-")
             z = f"{ev['z'][-1, i]:.2g}" if "z" in ev else "-"
             rows.append([term.owner, term.name, base,
                          f"{trend.x[-1, i]:.5g} ± {trend.s[-1, i]:.2g}", z])
-    lines += ["## Friction and rotor inertia, latest session against the baseline", "",
-              format_table(["joint", "term", "baseline", "latest ± std", "z"], rows,
+    lines += ["## Friction and rotor inertia, latest session against its reference", "",
+              format_table(["joint", "term", "reference ± σ", "latest ± std", "z"], rows,
                            markdown=True), ""]
     lines += ["## Alarms", ""]
     if trend.findings:
@@ -177,11 +177,12 @@ def write_fleet_report(root: Path, out: Path | None = None, *,
         "# Fleet report", "",
         f"Fleet folder `{root}`; {sum(t.x.shape[0] for t in trends)} result(s) of method "
         f"{method} on {len(trends)} robot(s); {len(failures)} session(s) failed.", "",
-        "Change detector: each base parameter of each robot against the robot's own first "
-        f"{s.baseline} sessions; standardised residuals (identified standard deviation × "
-        "the robot's baseline inflation λ), two-sided CUSUM (k "
-        f"{s.k:g}, h {s.h:g}) plus a single-session limit |z| > {s.shewhart:g}; onset = "
-        "the session after the CUSUM last stood at zero.", "",
+        "Change detector: each base parameter of each robot against the robot's own "
+        f"history (its first {s.baseline} sessions, then every session before the one "
+        "judged); standardised residuals (identified standard deviation × the "
+        f"robot's baseline inflation λ), two-sided CUSUM (k {s.k:g}, h {s.h:g}) plus a "
+        f"single-session limit |z| > {s.shewhart:g}; onset and shape (step or ramp) by "
+        "the likeliest change point (ident/fleet/detect.py says why).", "",
     ]
     if summary is not None:
         lines += [f"![summary]({summary.name})", ""]

@@ -49,6 +49,9 @@ class FleetRun:
         task_seconds: the identifications' own time as the tasks measured it (s).
         worker_memory_mb: peak resident memory per worker process at the end (MiB).
         written: keys written by this run.
+        refused: results not written because their key had one already (a second
+            writer); 0 unless two runs raced past the folder's lock.
+        table: the table written.
     """
 
     sessions: int = 0
@@ -61,6 +64,7 @@ class FleetRun:
     task_seconds: float = 0.0
     worker_memory_mb: dict[str, float] = field(default_factory=dict)
     written: list[str] = field(default_factory=list)
+    refused: int = 0
     table: Path | None = None
 
 
@@ -118,6 +122,7 @@ def run_fleet(
             book += time.perf_counter() - tb
             if on_record is not None:
                 on_record(rec)
+        outcome.refused = store.refused
         outcome.worker_memory_mb = runner.worker_memory_mb()
         tb = time.perf_counter()
         outcome.table = write_table(store.table, table_of(store.iter_results()))
