@@ -54,7 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Alarm", "DetectorSettings", "change_point", "cusum", "detect", "inflation", "standardise"]
+__all__ = ["Alarm", "DetectorSettings", "change_point", "cusum", "detect", "inflation",
+           "standardise"]
 
 
 @dataclass(frozen=True)

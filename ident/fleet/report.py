@@ -15,6 +15,7 @@ baseline (:mod:`ident.fleet.trends`, :mod:`ident.fleet.detect`) and writes into
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -50,10 +51,8 @@ def load_table(root: Path) -> Any:
     frame = table_of(store.iter_results())
     if frame.empty:
         raise FleetInputError(f"{root}: the fleet folder holds no result yet.")
-    try:
+    with contextlib.suppress(OSError):  # a read-only folder: report from it anyway
         write_table(store.table, frame)
-    except OSError:
-        pass  # a read-only fleet folder: report from the rebuilt table anyway
     return frame
 
 

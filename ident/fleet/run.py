@@ -52,6 +52,8 @@ class FleetRun:
         refused: results not written because their key had one already (a second
             writer); 0 unless two runs raced past the folder's lock.
         table: the table written.
+        costs: the bookkeeping's parts (s): ``hash_s`` (settings, hashing, keys),
+            ``write_s`` (validating and writing results and failures), ``table_s``.
     """
 
     sessions: int = 0
@@ -66,6 +68,8 @@ class FleetRun:
     written: list[str] = field(default_factory=list)
     refused: int = 0
     table: Path | None = None
+    costs: dict[str, float] = field(default_factory=lambda: {"hash_s": 0.0, "write_s": 0.0,
+                                                             "table_s": 0.0})
 
 
 def run_fleet(
@@ -80,11 +84,10 @@ def run_fleet(
     (:class:`ident.fleet.settings.FleetSettings`) on ``runner`` (an entered
     :class:`ident.fleet.runners.Runner`). ``on_record(record)`` is called after each
     record is stored."""
-    from ident.fleet.table import table_of, write_table
+    from ident.fleet.table import refresh_table, rows_of
     from ident.session_rules import sha256_file
 
     t0 = time.perf_counter()
-    book = 0.0
     outcome = FleetRun(sessions=len(sessions), runner=runner.describe())
     with FleetStore(out) as store:
         tb = time.perf_counter()
@@ -105,9 +108,10 @@ def run_fleet(
                 continue
             keys.add(key)
             jobs.append(Job(path.resolve(), key))
-        book += time.perf_counter() - tb
         log.info("%d session(s): %d already identified, %d to identify on %s",
                  len(sessions), outcome.skipped, len(jobs), outcome.runner)
+        outcome.costs["hash_s"] = time.perf_counter() - tb
+        new_rows: list[dict[str, Any]] = []
         for rec in runner.run(jobs, settings, digest):
             tb = time.perf_counter()
             outcome.task_seconds += float(rec.get("seconds", 0.0))
@@ -115,18 +119,19 @@ def run_fleet(
                 if store.put_result(rec["key"], rec["result"]):
                     outcome.identified += 1
                     outcome.written.append(rec["key"])
+                    new_rows.extend(rows_of(rec["result"]))
             else:
                 fail = {k: rec.get(k) for k in ("session", "key", "kind", "sentence")}
                 store.put_failure(rec["key"], fail)
                 outcome.failures.append(fail)
-            book += time.perf_counter() - tb
+            outcome.costs["write_s"] += time.perf_counter() - tb
             if on_record is not None:
                 on_record(rec)
         outcome.refused = store.refused
         outcome.worker_memory_mb = runner.worker_memory_mb()
         tb = time.perf_counter()
-        outcome.table = write_table(store.table, table_of(store.iter_results()))
-        book += time.perf_counter() - tb
-    outcome.bookkeeping_s = book
+        outcome.table = refresh_table(store, new_rows)
+        outcome.costs["table_s"] = time.perf_counter() - tb
+    outcome.bookkeeping_s = sum(outcome.costs.values())
     outcome.seconds = time.perf_counter() - t0
     return outcome

@@ -22,7 +22,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["FRICTION_TERMS", "TERMS", "rows_of", "table_of", "write_table"]
+__all__ = ["FRICTION_TERMS", "TERMS", "refresh_table", "rows_of", "table_of", "write_table"]
 
 #: per-joint terms the table lists by joint
 TERMS = ("fc", "fv", "Im")
@@ -97,3 +97,45 @@ def write_table(path: Path, frame: Any) -> Path:
     from ident.atomic import write_atomic
 
     return write_atomic(path, lambda tmp: frame.to_parquet(tmp, index=False))
+
+
+def refresh_table(store: Any, new_rows: Iterable[dict[str, Any]]) -> Path:
+    """Rewrite ``store``'s table: the rows of the old table whose results are still
+    there, ``new_rows`` (of results just written), and rows read from the results of
+    any other key (a table lost or out of date); the cost grows with the new results,
+    not with the fleet."""
+    import pandas as pd
+
+    done = store.done_keys()
+    frames = []
+    have: set[str] = set()
+    if store.table.is_file():
+        try:
+            old = pd.read_parquet(store.table)
+            old = old[old["key"].isin(done)]
+            frames.append(old)
+            have = set(old["key"])
+        except (OSError, ValueError, KeyError):
+            have = set()  # unreadable: rebuilt from the results below
+            frames = []
+    new = pd.DataFrame(list(new_rows))
+    if not new.empty:
+        new = new[~new["key"].isin(have)]
+        frames.append(new)
+        have |= set(new["key"])
+    missing = sorted(done - have)
+    if missing:
+        import json
+
+        results = []
+        for key in missing:
+            with open(store.result_path(key), encoding="utf-8") as f:
+                results.append(json.load(f))
+        frames.append(pd.DataFrame([r for res in results for r in rows_of(res)]))
+    frame = pd.concat([f for f in frames if not f.empty], ignore_index=True) if any(
+        not f.empty for f in frames) else pd.DataFrame()
+    if not frame.empty:
+        frame["time"] = pd.to_datetime(frame["time"], utc=True)
+        frame = frame.sort_values(["robot_id", "time", "method", "key"], kind="stable"
+                                  ).reset_index(drop=True)
+    return write_table(store.table, frame)

@@ -38,51 +38,34 @@ def test_sessions_are_contract_valid_and_name_their_robot(small_fleet) -> None:
 
 
 def test_torque_is_the_simulators_physics(small_fleet) -> None:
-    """The offline torque (minus its noise) is what drivers.sim.physics computes for the
-    same truth and state: checked on robot 2's day-2 truth (friction drift applied)."""
+    """The offline torque (less its noise) is what drivers.sim.physics computes for the
+    same truth and state: robot 2 on day 2, joint 3's friction drift (+10 %/day from
+    day 1) applied; and the drift is really in the data."""
     import pandas as pd
 
     from drivers.sim.physics import RobotPhysics
-    from drivers.sim.truth import TrueParameters
+    from drivers.sim.truth import PIN_NAMES, TrueParameters
 
-    out, paths = small_fleet
-    truth_doc = json.loads((out / "fleet_truth.json").read_text())
-    rec = truth_doc["robots"][1]
+    out, _ = small_fleet
+    doc = json.loads((out / "fleet_truth.json").read_text())
+    truth = doc["robots"][1]["truth"]
     cfg = load_config()
-    names = list(cfg.joint_names)
+    names = tuple(cfg.joint_names)
     frame = pd.read_parquet(out / "RH06-0002" / "RH06-0002_d002_0.parquet")
-    q = frame[[f"q{i}" for i in range(1, 7)]].to_numpy()
-    dq = frame[[f"dq{i}" for i in range(1, 7)]].to_numpy()
-    tau = frame[[f"tau{i}" for i in range(1, 7)]].to_numpy()
-    phys = RobotPhysics(cfg.robot_urdf, names)
-    base = phys.true
-    d = rec["truth"]
-    true = TrueParameters(base.joint_names, base.dynamic.copy(),
-                          np.array([d[j]["Im"] for j in names]),
-                          np.array([d[j]["fc"] for j in names]),
-                          np.array([d[j]["fv"] for j in names]))
-    # the truth file holds the day-0 truth; the drift of joint3 from day 1 is +10 %/day
-    drifted = truth_on_day(true, [FrictionDrift(2, "joint3", 1, 0.1)], 2)
-    assert drifted.fc[2] == pytest.approx(true.fc[2] * 1.2)
+    q, dq, tau = (frame[[f"{c}{i}" for i in range(1, 7)]].to_numpy() for c in ("q", "dq", "tau"))
     ddq = np.gradient(dq, 1 / 25.0, axis=0)
-    # inertials: the truth file's, through pinocchio (by name)
-    import pinocchio as pin
-
-    from drivers.sim.truth import PIN_NAMES
-
-    dyn = np.array([[d[j][nm] if nm in d[j] else 0.0 for nm in PIN_NAMES] for j in names])
-    phys2 = RobotPhysics(cfg.robot_urdf, names, TrueParameters(
-        base.joint_names, dyn, drifted.im, drifted.fc, drifted.fv))
-    del pin
+    day0 = TrueParameters(names, np.array([[truth[j][nm] for nm in PIN_NAMES] for j in names]),
+                          *(np.array([truth[j][t] for j in names]) for t in ("Im", "fc", "fv")))
+    day2 = truth_on_day(day0, [FrictionDrift(2, "joint3", 1, 0.1)], 2)
+    assert day2.fc[2] == pytest.approx(day0.fc[2] * 1.2)
     k = np.arange(50, 450, 40)
-    expect = np.array([phys2.torque(q[i], dq[i], ddq[i]) for i in k])
-    noise = np.array(truth_doc["noise_nm"])
+    expect = np.array([RobotPhysics(cfg.robot_urdf, names, day2).torque(q[i], dq[i], ddq[i])
+                       for i in k])
+    noise = np.array(doc["noise_nm"])
     assert np.all(np.abs(tau[k] - expect) < 6 * noise + 0.05 * np.abs(expect) + 0.5)
-    # and the drift is really in the data: joint 3's torque differs from day 0's truth
-    expect0 = np.array([RobotPhysics(cfg.robot_urdf, names, TrueParameters(
-        base.joint_names, dyn, true.im, true.fc, true.fv)).torque(q[i], dq[i], ddq[i])
-        for i in k])
-    assert np.max(np.abs(expect0[:, 2] - expect[:, 2])) > 0.5
+    before = np.array([RobotPhysics(cfg.robot_urdf, names, day0).torque(q[i], dq[i], ddq[i])
+                       for i in k])
+    assert np.max(np.abs(before[:, 2] - expect[:, 2])) > 0.5
 
 
 def test_payload_adds_mass_to_the_last_body() -> None:

@@ -82,3 +82,8 @@ def test_other_settings_are_other_results(sim_sessions: Path, tmp_path: Path) ->
     assert a.split("-")[0] == b.split("-")[0] and a != b
     assert len(list((tmp_path / "settings").glob("*.json"))) == 2
     assert len(pd.read_parquet(tmp_path / "fleet.parquet")) == 2
+    (tmp_path / "fleet.parquet").unlink()  # a lost table is rebuilt from the results
+    with SerialRunner() as serial:
+        assert run_fleet(one, tmp_path, FleetSettings(), serial).skipped == 1
+    table = pd.read_parquet(tmp_path / "fleet.parquet")
+    assert sorted(table["key"]) == sorted([a, b])
