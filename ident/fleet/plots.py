@@ -6,8 +6,8 @@
   robot's inflation), the reference it was judged against (dashed, grey band) and the
   onset of each alarm (red);
 - ``robots/<id>_alarms.png``: the same for every other term that alarmed;
-- ``summary.png``: robots × joints, the largest ``|z|`` of the joint's terms in the
-  robot's latest session, alarmed joints marked.
+- ``summary.png``: robots × joints, the largest ``|z|`` of the terms the joint owns in
+  the robot's latest session; ``!`` marks the joints that explain a robot's alarms.
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ def robot_figures(folder: Path, trend: RobotTrend) -> list[Path]:
 
 
 def summary_figure(path: Path, trends: Sequence[RobotTrend]) -> Path:
-    """Robots × joints heat map of the latest session's largest ``|z|``."""
+    """Robots × joints heat map of the latest session's largest ``|z|`` (joint-owned terms)."""
     plt = pyplot()
     joints = list(dict.fromkeys(j for t in trends for j in t.joints))
     z = np.full((len(trends), len(joints)), np.nan)
@@ -108,7 +108,7 @@ def summary_figure(path: Path, trends: Sequence[RobotTrend]) -> Path:
             continue
         last = np.abs(trend.evidence["z"][-1])
         for c, j in enumerate(joints):
-            cols = [t.index for t in trend.terms if j in t.joints]
+            cols = [t.index for t in trend.terms if t.owner == j]
             if cols:
                 z[r, c] = float(np.max(last[cols]))
     fig, ax = plt.subplots(figsize=(1.0 + 0.9 * len(joints), 0.9 + 0.4 * len(trends)),
@@ -117,12 +117,12 @@ def summary_figure(path: Path, trends: Sequence[RobotTrend]) -> Path:
     ax.set_xticks(range(len(joints)), joints, fontsize=7)
     ax.set_yticks(range(len(trends)), [t.robot_id for t in trends], fontsize=7)
     for r, trend in enumerate(trends):
-        alarmed = {j for f in trend.findings for j in f.term.joints[:1]}
+        alarmed = set(trend.suspects)
         for c, j in enumerate(joints):
             if np.isfinite(z[r, c]):
                 ax.text(c, r, f"{z[r, c]:.1f}" + (" !" if j in alarmed else ""),
                         ha="center", va="center", fontsize=6)
-    fig.colorbar(im, ax=ax, label="largest |z| of the joint's terms, latest session")
+    fig.colorbar(im, ax=ax, label="largest |z|, latest session")
     ax.set_title("fleet: distance from each robot's own baseline", fontsize=9)
     try:
         return save_figure(fig, path, DPI)

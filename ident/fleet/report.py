@@ -31,7 +31,7 @@ from ident.tables import format_table
 __all__ = ["fleet_report", "load_table", "write_fleet_report"]
 
 ALARM_HEADER = ("robot", "joint", "term", "kind", "rule", "shape", "change", "onset", "alarm",
-                "baseline", "at alarm", "z")
+                "reference ± σ", "at alarm ± std", "z")
 
 
 def load_table(root: Path) -> Any:
