@@ -6,15 +6,17 @@ File layout (see ``fixtures/rh06/cell.toml``)::
     [bus]    interface, channel, bitrate, [bus.options] (passed to python-can)
     [cell]   rate_hz, eds, heartbeat_period_ms, heartbeat_timeout_ms, margin,
              approach_speed, rt_priority (0: no SCHED_FIFO), cpu_latency_us (absent: no
-             CPU latency request, :mod:`drivers.cpu_latency`),
+             CPU latency request, :mod:`drivers.realtime.cpu_latency`),
              sync_producer ("loop": the SYNC loop sends each SYNC, the default; "bus":
              python-can's periodic sender does, the loop follows the echoes, see
-             :mod:`drivers.sync_producer`)
+             :mod:`drivers.cycle.producer`)
     [supervision] master_node_id, master_heartbeat_ms, consumer_time_ms,
              abort_connection_option, quick_stop_option, rpdo_timeout_ms,
              allow_unwatched, emcy_stop_mask (all optional; see
-             :class:`drivers.supervision.SupervisionSpec`)
-    [[joints]] one table per drive, in joint order (see :data:`_JOINT_KEYS`)
+             :class:`drivers.cell.supervision.SupervisionSpec`)
+    [[joints]] one table per drive, in joint order (see :data:`_JOINT_KEYS`; the
+             simulated drive's ``servo_*`` gains: :mod:`daq.config_sim`)
+    [sim]    the simulated cell: preset, plant rate, effects (:mod:`daq.config_sim`)
 
 ``rate_hz`` must fit on the bus: above :func:`daq.busload.bus_load`'s ``max_rate_hz`` for
 the configured bitrate (worst-case bit stuffing) it is refused, except on the ``virtual``
@@ -22,13 +24,13 @@ interface, whose bitrate is nominal.
 
 Relative paths resolve against the folder of the configuration file.
 
-Precedence (the one settings layer, :mod:`ident.settings`): ``overrides`` (command-line
+Precedence (the one settings layer, :mod:`ident.kit.settings`): ``overrides`` (command-line
 flags), then the environment, then the
 file, then (for ``bus.interface``, ``bus.channel`` and ``bus.bitrate`` only) python-can's
 own configuration: ``can.rc``, ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` /
 ``CAN_CONFIG``, ``~/.canrc`` and the other files of :func:`can.util.load_config` (read
 from ``os.environ``, not ``env``). ``bus.interface`` is any name python-can has (its
-plugins too) or dynid adds (:func:`drivers.interfaces.names`). Environment variables
+plugins too) or dynid adds (:func:`drivers.bus.names`). Environment variables
 (all optional):
 
 =============================  ===============================
@@ -44,6 +46,7 @@ plugins too) or dynid adds (:func:`drivers.interfaces.names`). Environment varia
 ``DYNID_EDS``                  ``cell.eds``
 ``DYNID_SYNC_PRODUCER``        ``cell.sync_producer`` (``loop`` | ``bus``)
 ``DYNID_URDF``                 ``robot.urdf``
+``DYNID_SIM_PRESET``           ``sim.preset`` (``ideal`` | ``realistic``)
 =============================  ===============================
 
 ``overrides`` uses the same dotted keys (``{"bus.channel": "can1"}``); values may be
@@ -64,15 +67,16 @@ from typing import Any
 
 from daq.busload import bus_load
 from daq.config_reader import TableReader
+from daq.config_sim import SERVO_KEYS, servo_gains, sim_spec
 from daq.errors import ConfigError
+from drivers.bus import check_name, python_can_config
+from drivers.cell.supervision import SupervisionSpec
+from drivers.cycle.producer import SyncProducer
 from drivers.errors import ConfigurationError
-from drivers.interfaces import check_name, python_can_config
-from drivers.spec import BusSpec, JointSpec
-from drivers.supervision import SupervisionSpec
-from drivers.sync_producer import SyncProducer
+from drivers.spec import BusSpec, JointSpec, SimSpec
 from dynid_fixtures import cell_dir
-from ident.settings import overrides as settings_overrides
-from ident.settings import read_toml
+from ident.kit.settings import overrides as settings_overrides
+from ident.kit.settings import read_toml
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -96,6 +100,7 @@ ENV_VARS: dict[str, str] = {
     "DYNID_EDS": "cell.eds",
     "DYNID_SYNC_PRODUCER": "cell.sync_producer",
     "DYNID_URDF": "robot.urdf",
+    "DYNID_SIM_PRESET": "sim.preset",
 }
 
 _TORQUE_SOURCES = ("auto", "current", "torque")
@@ -123,8 +128,10 @@ class CellConfig:
     rt_priority: int = 0  # SCHED_FIFO priority of the SYNC loop (0: unchanged)
     #: the most a CPU may take to wake while the SYNC loop runs, us (None: no request)
     cpu_latency_us: int | None = None
-    #: who sends the SYNC: "loop" or "bus" (:class:`drivers.sync_producer.SyncProducer`)
+    #: who sends the SYNC: "loop" or "bus" (:class:`drivers.cycle.producer.SyncProducer`)
     sync_producer: str = "loop"
+    #: the simulated cell's preset, plant rate and effects (``[sim]``)
+    sim: SimSpec = field(default_factory=SimSpec)
 
     @property
     def folder(self) -> Path:
@@ -140,7 +147,7 @@ class CellConfig:
         return joint.eds if joint.eds is not None else self.eds
 
 
-_TOP_KEYS = ("robot", "bus", "cell", "supervision", "joints")
+_TOP_KEYS = ("robot", "bus", "cell", "supervision", "joints", "sim")
 _SUPERVISION_KEYS = (
     "master_node_id",
     "master_heartbeat_ms",
@@ -185,6 +192,7 @@ _JOINT_KEYS = (
     "revision_number",
     "serial_number",
     "dcf",
+    *SERVO_KEYS,
 )
 
 
@@ -207,7 +215,7 @@ def _apply(data: dict[str, Any], file: Path, key: str, value: Any, origin: str) 
     if key in _PATH_KEYS and isinstance(value, (str, os.PathLike)) and str(value):
         value = str(Path(value).expanduser().absolute())
     section, _, name = key.partition(".")
-    if not name or section not in ("robot", "bus", "cell"):
+    if not name or section not in ("robot", "bus", "cell", "sim"):
         raise ConfigError(f"{file}: key '{key}' from {origin} is not a known setting.")
     tab = data.setdefault(section, {})
     if not isinstance(tab, dict):
@@ -218,7 +226,7 @@ def _apply(data: dict[str, Any], file: Path, key: str, value: Any, origin: str) 
 def _bus_spec(r: TableReader) -> BusSpec:
     """The ``[bus]`` table (flags and ``DYNID_*`` already in it); what it lacks of
     interface, channel and bitrate comes from python-can's own configuration
-    (:func:`drivers.interfaces.python_can_config`), the bitrate else 1 Mbit/s."""
+    (:func:`drivers.bus.python_can_config`), the bitrate else 1 Mbit/s."""
     given: dict[str, Any] = {}
     if not all(r.has(k) for k in ("interface", "channel", "bitrate")):
         try:
@@ -365,9 +373,12 @@ def load_config(
                 eds=j.path("eds", base) if j.has("eds") else None,
                 quick_stop_decel=None if qs_deg is None else math.radians(qs_deg),
                 dcf=j.path("dcf", base) if j.has("dcf") else None,
+                servo=servo_gains(j),
                 **ident,
             )
         )
+
+    sim = sim_spec(TableReader(file, "sim", _table(top, "sim")))
 
     sup_r = TableReader(file, "supervision", _table(top, "supervision"))
     sup_r.unknown(_SUPERVISION_KEYS)
@@ -414,4 +425,5 @@ def load_config(
         rt_priority=rt_priority,
         cpu_latency_us=cpu_latency_us,
         sync_producer=producer,
+        sim=sim,
     )

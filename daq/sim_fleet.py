@@ -221,8 +221,8 @@ def write_fleet(spec: FleetSpec, config: Any, out: Path,
     from daq.sim_serve import true_params_path
     from daq.traj import load_trajectory
     from drivers.sim.truth import TrueParameters, current_noise
-    from ident.atomic import write_text_atomic
-    from ident.session import write_session
+    from ident.kit.atomic import write_text_atomic
+    from ident.session.files import write_session
 
     names = tuple(config.joint_names)
     for ev in spec.events:

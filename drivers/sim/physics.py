@@ -1,7 +1,9 @@
 """Motion and joint torque of the simulated robot.
 
 A :class:`Physics` turns the drives' position setpoints into the joints' motion and
-the torque the motors must deliver. :class:`RobotPhysics` is the real one: a servo lag
+the torque the motors must deliver. The simulated cell's robot is
+:class:`drivers.sim.plant.Plant` (forward dynamics under the drives' cascades); the two
+kinematic models here stay for the tests that use them. :class:`RobotPhysics`: a servo lag
 (:class:`drivers.sim.servo.ServoFilter`), pinocchio's ``rnea`` with the TRUE link
 inertials (which may differ from the URDF's), plus rotor inertia and friction computed
 here::
@@ -28,13 +30,15 @@ __all__ = ["Physics", "PhysicsState", "RobotPhysics", "ServoPhysics"]
 
 @dataclass(frozen=True)
 class PhysicsState:
-    """The robot after a step: ``q, dq, ddq, tau`` (true), ``tau_measured`` (noisy), each (n,)."""
+    """The robot after a step: ``q, dq, ddq, tau`` (true), ``tau_measured`` (noisy), each (n,);
+    ``q_measured`` (n,) the position the encoders read, None: ``q`` itself."""
 
     q: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
     tau: np.ndarray
     tau_measured: np.ndarray
+    q_measured: np.ndarray | None = None
 
 
 @runtime_checkable

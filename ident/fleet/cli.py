@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ident import clikit
+from ident.kit import clikit
 
 __all__ = ["add_parser", "run_command"]
 

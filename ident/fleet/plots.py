@@ -1,4 +1,4 @@
-"""PNG figures of the fleet report (matplotlib, Agg backend, through ``ident.plots``).
+"""PNG figures of the fleet report (matplotlib, Agg backend, through ``ident.report.plots``).
 
 - ``robots/<id>.png``: one robot, one row per joint: the trend of each of the joint's
   friction terms and of its rotor-inertia term over time, each estimate with its
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ident.fleet.trends import RobotTrend, Term
-from ident.plots import pyplot, save_figure
+from ident.report.plots import pyplot, save_figure
 
 __all__ = ["grid_terms", "robot_figures", "slug", "summary_figure"]
 

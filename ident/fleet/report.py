@@ -21,12 +21,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ident.atomic import write_text_atomic
 from ident.fleet.detect import DetectorSettings
 from ident.fleet.errors import FleetInputError
 from ident.fleet.store import FleetStore
 from ident.fleet.trends import Finding, RobotTrend, analyse
-from ident.tables import format_table
+from ident.kit.atomic import write_text_atomic
+from ident.kit.tables import format_table
 
 __all__ = ["fleet_report", "load_table", "write_fleet_report"]
 

@@ -85,7 +85,7 @@ def run_fleet(
     :class:`ident.fleet.runners.Runner`). ``on_record(record)`` is called after each
     record is stored."""
     from ident.fleet.table import refresh_table, rows_of
-    from ident.session_rules import sha256_file
+    from ident.session.rules import sha256_file
 
     t0 = time.perf_counter()
     outcome = FleetRun(sessions=len(sessions), runner=runner.describe())

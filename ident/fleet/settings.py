@@ -32,10 +32,10 @@ class FleetSettings:
 
     Attributes:
         methods: estimator keys (``ident.api.ALL_METHODS``).
-        friction: the ``--friction`` text (``ident.friction.parse_friction``).
+        friction: the ``--friction`` text (``ident.model.friction.parse_friction``).
         preprocess: an :class:`ident.config.PreprocessSettings` (None: the defaults).
         ga: an :class:`ident.estimators.GASettings` or None.
-        robot_urdf: the robot model (None: the default model, ``ident.model.load_robot``).
+        robot_urdf: the robot model (None: the default model, ``ident.model.robot.load_robot``).
         phase: use only rows of this ``phase`` (None: all rows).
         locked: ``(joint, position)`` pairs of model joints the sessions do not record.
     """
@@ -54,7 +54,7 @@ class FleetSettings:
 
         from ident.api import check_methods
         from ident.config import PreprocessSettings
-        from ident.friction import parse_friction
+        from ident.model.friction import parse_friction
 
         prep = self.preprocess or PreprocessSettings()
         urdf: dict[str, Any] | None = None
@@ -78,7 +78,7 @@ class FleetSettings:
 
     def run_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`ident.pipeline.identify_session`."""
-        from ident.friction import parse_friction
+        from ident.model.friction import parse_friction
 
         return {
             "robot_urdf": self.robot_urdf,

@@ -9,7 +9,7 @@ Layout of ``FLEET/``::
     fleet.parquet         the table of key figures (ident.fleet.table), rebuilt per run
     .lock                 held (flock) by the one run writing here
 
-A result is written by :func:`ident.atomic.write_text_atomic` with ``exclusive=True``:
+A result is written by :func:`ident.kit.atomic.write_text_atomic` with ``exclusive=True``:
 a temporary file, fsynced, hard-linked to its name only if that name is free, so a
 result is never half on disk and never written twice; a kill leaves at most a hidden
 temporary file, which the next run removes (:meth:`FleetStore.sweep`) under the lock.
@@ -26,8 +26,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from ident.atomic import write_text_atomic
 from ident.fleet.errors import FleetBusy, FleetInputError
+from ident.kit.atomic import write_text_atomic
 
 __all__ = ["TABLE_NAME", "FleetStore"]
 

@@ -94,7 +94,7 @@ def table_of(results: Iterable[dict[str, Any]]) -> Any:
 
 def write_table(path: Path, frame: Any) -> Path:
     """Write ``frame`` as Parquet atomically."""
-    from ident.atomic import write_atomic
+    from ident.kit.atomic import write_atomic
 
     return write_atomic(path, lambda tmp: frame.to_parquet(tmp, index=False))
 

@@ -22,8 +22,8 @@ def small_fleet(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Pa
 
 
 def test_sessions_are_contract_valid_and_name_their_robot(small_fleet) -> None:
-    from ident.model import load_robot
-    from ident.session import read_session
+    from ident.model.robot import load_robot
+    from ident.session.files import read_session
 
     out, paths = small_fleet
     assert len(paths) == 6 and all(p.parent.parent == out for p in paths)

@@ -42,7 +42,7 @@ def test_keys_join_session_hash_and_settings_hash() -> None:
 
 
 def test_exclusive_atomic_write_never_replaces(tmp_path: Path) -> None:
-    from ident.atomic import write_text_atomic
+    from ident.kit.atomic import write_text_atomic
 
     p = tmp_path / "r.json"
     write_text_atomic(p, "first", exclusive=True)
