@@ -1,7 +1,7 @@
 """Fleet throughput: the plain serial loop against the local Dask cluster, on simulated sessions.
 
 Writes a simulated fleet (``daq sim fleet``'s generator: ``--robots`` robots, as many
-days as ``--sessions`` needs, the shipped fourier5 trajectory at ``--rate``), then
+days as ``--sessions`` needs, the shipped fourier5 trajectory at ``--sample-rate``), then
 identifies it twice with the same settings (WLS, ``ident fleet``'s default) into two
 fresh fleet folders:
 
@@ -18,7 +18,7 @@ per session (hashing, keys, writing the result and the table: this process's own
 work beside the identifications). The load average is printed beside the figures:
 on a shared machine they are only as good as the CPU the bench got.
 
-    .venv/bin/python bench/fleet_bench.py [--sessions 200] [--robots 10] [--rate 50]
+    .venv/bin/python bench/fleet_bench.py [--sessions 200] [--robots 10] [--sample-rate 50]
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sessions", type=int, default=200)
     ap.add_argument("--robots", type=int, default=10)
-    ap.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz (50)")
+    ap.add_argument("--sample-rate", type=float, default=50.0, help="session sample rate, Hz (50)")
     ap.add_argument("--workers", type=int, default=None, help="default: one per core")
     ap.add_argument("--keep", metavar="DIR", help="keep the sessions and fleets here")
     args = ap.parse_args()
@@ -57,9 +57,9 @@ def main() -> None:
     root.mkdir(parents=True, exist_ok=True)
     days = math.ceil(args.sessions / args.robots)
     print(f"# fleet bench: {args.sessions} sessions ({args.robots} robots x {days} days, "
-          f"fourier5 at {args.rate:g} Hz), {cores()} cores; {_load()}")
+          f"fourier5 at {args.sample_rate:g} Hz), {cores()} cores; {_load()}")
     t0 = time.perf_counter()
-    spec = FleetSpec(robots=args.robots, days=days, rate_hz=args.rate,
+    spec = FleetSpec(robots=args.robots, days=days, rate_hz=args.sample_rate,
                      events=demo_events(args.robots, days))
     write_fleet(spec, load_config(), root / "sessions")
     sessions = expand([root / "sessions"])[: args.sessions]

@@ -120,7 +120,7 @@ def _cmd_sim_fleet(args: argparse.Namespace) -> int:
     if not events and not args.steady:
         events = demo_events(args.robots, args.days)
     spec = FleetSpec(robots=args.robots, days=args.days, per_day=args.per_day, seed=args.seed,
-                     events=events, traj=args.traj, rate_hz=args.rate)
+                     events=events, traj=args.traj, rate_hz=args.sample_rate)
     out = Path(args.out)
     quiet = bool(args.quiet)
 
@@ -240,7 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="cell configuration (default: the RH06 fixture cell)")
     sf.add_argument("--traj", default="fourier5", metavar="NAME|FILE",
                     help="trajectory (default fourier5)")
-    sf.add_argument("--rate", type=float, metavar="HZ", help="sample rate (default: the cell's)")
+    sf.add_argument("--sample-rate", type=float, metavar="HZ",
+                    help="sample rate of the sessions, Hz (default: the cell's SYNC rate)")
     sf.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (0)")
     sf.add_argument("--drift", action="append", metavar="ROBOT:JOINT:DAY:PER_DAY",
                     help="friction of JOINT on ROBOT (1-based) rising PER_DAY (fraction) a "
