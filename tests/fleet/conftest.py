@@ -17,16 +17,17 @@ import pytest
 ROBOTS, DAYS, RATE_HZ = 4, 10, 25.0
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def cluster():
-    """A local Dask cluster of two single-threaded worker processes (a DaskRunner)."""
+    """A local Dask cluster of two single-threaded worker processes (a DaskRunner), closed
+    when the fleet tests are done (its workers are no load on the timing tests after)."""
     from ident.fleet.runners import DaskRunner
 
     with DaskRunner(workers=2) as runner:
         yield runner
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def sim_sessions(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The simulated fleet's session folder (with ``fleet_truth.json``)."""
     from daq.config import load_config
@@ -39,7 +40,7 @@ def sim_sessions(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def identified(sim_sessions: Path, cluster, tmp_path_factory: pytest.TempPathFactory):
     """``(fleet folder, FleetRun)`` of the whole simulated fleet, run on the cluster."""
     from ident.fleet.keys import expand
