@@ -38,6 +38,11 @@ def _load() -> str:
 
 
 def main() -> None:
+    # as the ident CLI does before numpy loads (and Dask's nanny does for its workers):
+    # one BLAS thread, else the serial loop's small factorisations fight over the cores
+    from ident.kit.clikit import prepare_environment
+
+    prepare_environment()
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sessions", type=int, default=200)
     ap.add_argument("--robots", type=int, default=10)
@@ -92,6 +97,9 @@ def main() -> None:
           f"{described} (start-up {start_s:.1f} s apart); bookkeeping "
           f"{1e3 * c_book / len(sessions):.1f} ms/session; {_load()}")
     print(f"speed-up: {c_rate / s_rate:.2f}x the serial loop (goal >= 1.8x)")
+    print(f"identification time per session as the tasks measured it: serial "
+          f"{s_run.task_seconds / max(1, s_run.identified):.3f} s, cluster workers "
+          f"{(first.task_seconds + rest.task_seconds) / max(1, c_n):.3f} s")
     for label, mem in (("after 1/4", mem_quarter), ("after all", mem_all)):
         print(f"peak memory per worker {label}: " + ", ".join(
             f"{v:.0f} MiB" for _, v in sorted(mem.items())))

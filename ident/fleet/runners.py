@@ -124,6 +124,9 @@ class DaskRunner(Runner):
             if address:
                 self.client = Client(address, timeout=self.CONNECT_TIMEOUT_S)
             else:
+                # the workers' statistical profiler samples every thread's stack every
+                # 10 ms under the interpreter lock: no use to a batch of identifications
+                dask.config.set({"distributed.worker.profile.enabled": False})
                 self.cluster = LocalCluster(
                     n_workers=self.workers or cores(), threads_per_worker=1, processes=True,
                     dashboard_address=None, silence_logs=logging.ERROR)
