@@ -27,6 +27,7 @@ import os
 import signal
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,9 +37,22 @@ from daq.errors import ConfigError, InputError
 from drivers.spec import BusSpec
 from ident.kit.atomic import write_text_atomic
 
-__all__ = ["log_handler_times", "make_sim_cell", "serve", "sim_effects", "urdf_truth"]
+__all__ = ["log_handler_times", "make_sim_cell", "serve", "sim_effects", "true_params_path",
+           "urdf_truth"]
 
 log = logging.getLogger(__name__)
+
+
+def true_params_path(cfg: CellConfig) -> Path:
+    """The simulator's truth file, ``true_params.toml`` next to the cell config, where a
+    simulation needs one (``daq sim fleet`` draws its robots around it).
+
+    :raises ConfigError: the file is missing.
+    """
+    p = cfg.folder / "true_params.toml"
+    if not p.is_file():
+        raise ConfigError(f"{p}: the simulated fleet needs its true parameters file.")
+    return p
 
 
 def urdf_truth(cfg: CellConfig, model: Any, names: Sequence[str]) -> Any:
