@@ -317,9 +317,7 @@ class Recording:
                 jw = journal
                 # a loop that sends the SYNC skips slots when late, and ``cycle`` (the slot
                 # of the SYNC grid) steps over them; the bus's sender keeps them all (each
-                # is a row), late ones are only late. A cell whose cycles count SYNCs sent
-                # shows a skipped slot in ``t`` alone.
-                slots_skippable = cfg.sync_producer == "loop"
+                # is a row), late ones are only late: lost = the gaps in ``cycle``
 
                 def on_sample(s: Any) -> None:
                     k = int(s.cycle)
@@ -332,11 +330,8 @@ class Recording:
                         self._t0_wall = time.time() - float(s.t)
                     self._samples += 1
                     self._last_phase = phase
-                    gap = (float(s.t) - self._last_t) * cfg.rate_hz
                     if self._last_cycle is not None and k > self._last_cycle + 1:
                         self._lost += k - self._last_cycle - 1  # lost cycles, skipped slots
-                    elif gap > 1.5 and slots_skippable:  # skipped slots, cycle contiguous
-                        self._lost += round(gap) - 1
                     self._last_cycle, self._last_t = k, float(s.t)
                     if not bool(np.all(s.valid)):
                         self._invalid += 1

@@ -37,6 +37,7 @@ def test_record_json_summary_matches_the_session(cell_dir: Path, tmp_path: Path,
     assert data["samples"] == pq.ParquetFile(out).metadata.num_rows > 0
     assert data["stop_reason"] == meta["stop_reason"] == "completed"
     # the recorder counts both missing cycles and SYNC slots the master skipped
-    assert data["lost_cycles"] == meta["lost_cycles"] + meta["skipped_sync_slots"]
+    # cycle is the SYNC grid's slot: its gaps are the cycles lost and the slots skipped
+    assert data["lost_cycles"] == meta["lost_cycles"] >= meta["skipped_sync_slots"]
     assert data["invalid_rows"] == meta["invalid_rows"]
     assert data["sentence"] == f"{out}: {data['samples']} samples recorded."
