@@ -210,7 +210,7 @@ def run_rate(cfg: Any, rate: float, seconds: float, journal_dir: Path,
         master_bus = getattr(cell.network, "bus", None)
         frames = int(getattr(master_bus, "frames_read", 0))
         mode = cell.stamp_mode.name.lower()
-        book = cell._answers
+        book = cell.loop.book
         off_fit, late_wire = int(book.off_fit), int(book.late_on_wire)
         # the simulator's late answers, where its drives are behind a simlink
         held = int(getattr(cell, "held_setpoints", 0))
