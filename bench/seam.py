@@ -175,6 +175,15 @@ def ident_check(off: Path, on: Path) -> dict[str, Any]:
         ma, mb = a["methods"].get(method), b["methods"].get(method)
         if ma is None or mb is None:
             continue
+        names_a = a.get("base", {}).get("names")
+        names_b = b.get("base", {}).get("names")
+        if names_a != names_b or len(ma["base"]) != len(mb["base"]):
+            # --friction auto chose other terms for the two sessions: no common base to
+            # compare parameter by parameter; the training RMS still says how each fits
+            out[method] = {"train_rms_off": ma["train_rms"], "train_rms_on": mb["train_rms"],
+                           "base_max_sigma": float("nan"), "base_median_sigma": float("nan"),
+                           "note": "different friction terms chosen (no common base)"}
+            continue
         ba, bb = np.asarray(ma["base"]), np.asarray(mb["base"])
         sd = np.asarray(ma["base_std"])
         z = np.abs(ba - bb) / np.where(sd > 0, sd, np.inf)
@@ -212,8 +221,14 @@ def tool_states(robot: Any, q: np.ndarray, dq: np.ndarray | None = None,
 
 def metrics(robot: Any, run: dict[str, Any], rate_hz: float, cfg: Any) -> dict[str, Any]:
     """Tool tracking error (mm) and vibration (m/s²) over the task and its rest, from the
-    plant's truth: session row of cycle k <-> the truth after SYNC k + 1 (its 1-based index),
-    the commanded state is the row's ``q_cmd``."""
+    plant's truth, the commanded state being the row's ``q_cmd``.
+
+    A row is matched to the truth after the SYNC that sampled it by the SYNC's ordinal,
+    not by ``cycle``: ``cycle`` is the slot of the SYNC grid and steps over the slots a
+    loaded master skipped, while the simulator counts the SYNCs it received. The simulated
+    drives' latch clock (the session's ``t``) advances one period per SYNC received, so the
+    ordinal of a row is the first row's (``cycle + 1``, no slot skipped before it) plus
+    ``round((t - t0) · rate)``."""
     from scipy.signal import butter, sosfiltfilt
 
     frame, truth = run["frame"], run["truth"]
@@ -221,7 +236,10 @@ def metrics(robot: Any, run: dict[str, Any], rate_hz: float, cfg: Any) -> dict[s
     rows = frame[frame["phase"].isin(["trajectory", "rest"])]
     sync = np.asarray(truth["sync_index"])
     at = {int(s): i for i, s in enumerate(sync)}
-    idx = np.array([at.get(int(c) + 1, -1) for c in rows["cycle"]], dtype=np.int64)
+    all_t = frame["t"].to_numpy(dtype=float)
+    first = int(frame["cycle"].iloc[0]) + 1
+    ordinal = first + np.rint((rows["t"].to_numpy(dtype=float) - all_t[0]) * rate_hz)
+    idx = np.array([at.get(int(o), -1) for o in ordinal], dtype=np.int64)
     ok = idx >= 0
     q_cmd = rows[[f"q_cmd{i}" for i in range(1, n + 1)]].to_numpy()[ok]
     ok_cmd = np.all(np.isfinite(q_cmd), axis=1)
