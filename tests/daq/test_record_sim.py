@@ -266,7 +266,9 @@ def test_emcy_warning_kept_in_the_session_and_recording_completes(cell_dir: Path
     assert warnings[0]["joint"] == "joint3" and warnings[0]["text"]
     frame = read_session_checked(out)
     t50 = float(frame["t"].iloc[50])  # the 51st row: setpoint 50
-    assert t50 <= warnings[0]["t"] <= t50 + 1.0
+    # the warning is stamped by the host's clock on arrival, the rows by the drives' latch
+    # clock: the two agree to the loop's jitter, a few ms, not to the microsecond
+    assert t50 - 0.02 <= warnings[0]["t"] <= t50 + 1.0
     assert meta["supervision"]["quick_stop_option"] == 6
 
 
