@@ -388,26 +388,22 @@ def apply_layout(node: canopen.RemoteNode, layout: PdoLayout) -> None:
     :raises SdoError: the drive refused a write (abort code kept) or did not answer.
     """
     nid = layout.node_id
-    try:
-        _configure_map(node.tpdo[1], layout.tpdo_cob_id, layout.tpdo, rtr_allowed=False)
-    except (SdoAbortedError, SdoCommunicationError) as exc:
-        raise _sdo_error(nid, "the TPDO1 mapping", exc) from exc
+
+    def configure(pdo_map: canopen.pdo.PdoMap, cob_id: int, entries: tuple[MapEntry, ...],
+                  rtr: bool, what: str) -> None:
+        try:
+            _configure_map(pdo_map, cob_id, entries, rtr_allowed=rtr)
+        except (SdoAbortedError, SdoCommunicationError) as exc:
+            raise _sdo_error(nid, what, exc) from exc
+
+    configure(node.tpdo[1], layout.tpdo_cob_id, layout.tpdo, False, "the TPDO1 mapping")
     if layout.latch is not None:
-        try:
-            _configure_map(node.tpdo[2], layout.latch_cob_id, (layout.latch,),
-                           rtr_allowed=False)
-        except (SdoAbortedError, SdoCommunicationError) as exc:
-            raise _sdo_error(nid, "the TPDO2 (latch time) mapping", exc) from exc
-    try:
-        _configure_map(node.rpdo[1], layout.rpdo_cob_id, layout.rpdo, rtr_allowed=True)
-    except (SdoAbortedError, SdoCommunicationError) as exc:
-        raise _sdo_error(nid, "the RPDO1 mapping", exc) from exc
+        configure(node.tpdo[2], layout.latch_cob_id, (layout.latch,), False,
+                  "the TPDO2 (latch time) mapping")
+    configure(node.rpdo[1], layout.rpdo_cob_id, layout.rpdo, True, "the RPDO1 mapping")
     if layout.velocity_offset is not None:
-        try:
-            _configure_map(node.rpdo[2], layout.rpdo2_cob_id, (layout.velocity_offset,),
-                           rtr_allowed=True)
-        except (SdoAbortedError, SdoCommunicationError) as exc:
-            raise _sdo_error(nid, "the RPDO2 (velocity offset) mapping", exc) from exc
+        configure(node.rpdo[2], layout.rpdo2_cob_id, (layout.velocity_offset,), True,
+                  "the RPDO2 (velocity offset) mapping")
     for pdo_base in (node.tpdo, node.rpdo):
         for number, pdo_map in (pdo_base.map or {}).items():
             if number == 1 or (number == 2 and pdo_base is node.tpdo
