@@ -54,6 +54,11 @@ def test_round_trip_with_python_can_slcan_client() -> None:
             back = client.recv(2.0)
             assert back is not None and back.is_extended_id and back.arbitration_id == 0x12345678
             assert bytes(back.data) == b"\xaa" * 8
+            # the bridge counts a frame once its send returned, which may be after the client
+            # has read it: give its thread the chance to get there (a generous deadline)
+            deadline = time.monotonic() + 5.0
+            while bridge.frames_out < 1 and time.monotonic() < deadline:
+                time.sleep(0.005)
             assert bridge.frames_in == 1 and bridge.frames_out == 1
         finally:
             client.shutdown()
