@@ -19,9 +19,10 @@ Training: a fifth-order Fourier excitation with rests. Validation kinds, each sc
 model, not a filtered prediction): another Fourier run, and point-to-point moves
 (quintic moves between random poses, with rests) that go beyond the excitation's
 states. Printed per friction option of ``ident run`` (the default ``auto`` first) and
-method: the mean over joints of RMS error / torque RMS, in %; then for each validation
-kind the default's ratio to the best option. Goals: default within 1.05x of the best on
-every case, point-to-point error <= 8 %.
+method: the mean over joints of RMS error / torque RMS, in %, averaged over ``--seeds``
+noise realisations (one realisation's OLS figure scatters by several tenths of a
+percent); then for each validation kind the default's ratio to the best option.
+Goals: default within 1.05x of the best on every case, point-to-point error <= 8 %.
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ sys.path.insert(0, str(ROOT))
 #: friction options of ``ident run`` compared (None: the default)
 OPTIONS: tuple[str | None, ...] = (None, "sign", "threshold", "tanh", "tanh,offset",
                                    "threshold,offset,stribeck", "tanh,offset,stribeck",
-                                   "threshold,offset,asymmetric,stribeck")
+                                   "threshold,offset,asymmetric,stribeck",
+                                   "tanh,offset,asymmetric,stribeck")
 METHODS = ("ols", "wls")
 
 
@@ -95,34 +97,6 @@ def _fourier(plant: Plant, seed: int, fill: float = 0.45) -> Any:
     from tests.ident import simdata
 
     return simdata.fourier(plant.sim, seed, base_hz=0.1, order=5, fill=fill)
-
-
-def _with_rests(t: np.ndarray, traj: Any, rests: list[tuple[float, float]], ramp: float = 1.0
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sample ``traj`` on a clock that slows smoothly to a stop for each ``(start, length)``
-    rest and picks up again (cosine ramps of ``ramp`` s): the joints come to rest and
-    start again without a velocity step."""
-    r = np.ones_like(t)
-    dr = np.zeros_like(t)
-    for start, length in rests:
-        down = (t >= start - ramp) & (t < start)
-        x = (t[down] - (start - ramp)) / ramp
-        r[down] = np.minimum(r[down], 0.5 * (1 + np.cos(np.pi * x)))
-        dr[down] = -0.5 * np.pi / ramp * np.sin(np.pi * x)
-        r[(t >= start) & (t < start + length)] = 0.0
-        up = (t >= start + length) & (t < start + length + ramp)
-        x = (t[up] - (start + length)) / ramp
-        r[up] = 0.5 * (1 - np.cos(np.pi * x))
-        dr[up] = 0.5 * np.pi / ramp * np.sin(np.pi * x)
-    # the warped clock tt(t) = integral of r, fine enough for the sample times
-    fine = np.linspace(t[0], t[-1], 20 * t.size)
-    rf = np.interp(fine, t, r)
-    ttf = np.concatenate([[0.0], np.cumsum(0.5 * (rf[1:] + rf[:-1]) * np.diff(fine))])
-    tt = np.interp(t, fine, ttf)
-    q, dqs, ddqs = traj.sample(tt)
-    dq = dqs * r[:, None]
-    ddq = ddqs * (r**2)[:, None] + dqs * dr[:, None]
-    return q, dq, ddq
 
 
 def _point_to_point(plant: Plant, seed: int, duration: float, t: np.ndarray
@@ -201,67 +175,76 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rate", type=float, default=250.0)
     ap.add_argument("--minutes", type=float, default=1.5, help="training length")
+    ap.add_argument("--seeds", type=int, default=3,
+                    help="noise realisations (logger jitter, losses, torque noise) averaged")
     ap.add_argument("--quick", action="store_true", help="the default and two options only")
     args = ap.parse_args()
     import ident
     from ident.estimators.friction_auto import parse_friction_spec
     from ident.pipeline import run
+    from tests.ident import simdata
 
     urdf = _urdf()
     plant = Plant(urdf)
     rate = args.rate
     dur = 60.0 * args.minutes
-    t, keep = logger_times(round(dur * rate), rate, 1)
     excite = _fourier(plant, 21)
     rests = [(0.3 * dur, 3.0), (0.7 * dur, 3.0)]
-    q, dq, ddq = _with_rests(t, excite, rests)
-    t_gen = time.perf_counter()
+    tv = np.arange(round(40.0 * rate)) / rate
+    checks: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+    qf, dqf, ddqf = _fourier(plant, 33).sample(tv)
+    checks["fourier"] = (qf, dqf, ddqf, plant.torque(qf, dqf, ddqf))
+    qp, dqp, ddqp = _point_to_point(plant, 44, 40.0, tv)
+    checks["point-to-point"] = (qp, dqp, ddqp, plant.torque(qp, dqp, ddqp))
+    options = (*OPTIONS[:1], "threshold", "tanh,offset,stribeck") if args.quick else OPTIONS
+    seeds = list(range(1, max(1, args.seeds) + 1))
+    print(f"ident real bench: UR5 ({urdf.name}), {rate:g} Hz, {dur:g} s Fourier excitation "
+          f"with two 3 s rests; {len(seeds)} noise realisations")
+    print("model error at the true states, mean over joints of RMS error / torque RMS (%), "
+          "mean over the realisations")
+    # (option, method, kind) -> per seed (n,) relative errors
+    rel: dict[tuple[str, str, str], list[np.ndarray]] = {}
+    secs: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="ident_real_") as tmp:
         d = Path(tmp)
-        _session(d / "train.parquet", plant, q, plant.torque(q, dq, ddq), t, keep, rate, 1,
-                 excite)
-        tv = np.arange(round(40.0 * rate)) / rate
-        checks: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
-        qf, dqf, ddqf = _fourier(plant, 33).sample(tv)
-        checks["fourier"] = (qf, dqf, ddqf, plant.torque(qf, dqf, ddqf))
-        qp, dqp, ddqp = _point_to_point(plant, 44, 40.0, tv)
-        checks["point-to-point"] = (qp, dqp, ddqp, plant.torque(qp, dqp, ddqp))
-        print(f"ident real bench: UR5 ({urdf.name}), {rate:g} Hz, {dur:g} s Fourier excitation "
-              f"with two 3 s rests; simulated in {time.perf_counter() - t_gen:.1f} s")
-        print("model error at the true states, mean over joints of RMS error / torque RMS (%)")
-        options = (*OPTIONS[:1], "threshold", "tanh,offset,stribeck") if args.quick else OPTIONS
-        table: dict[tuple[str, str], dict[str, float]] = {}
-        per_joint: dict[tuple[str, str, str], np.ndarray] = {}
-        print(f"{'friction':<38} {'method':<6} {'fourier %':>9} {'p2p %':>7} {'run s':>6}")
-        for opt in options:
-            name = opt or "auto (default)"
-            t0 = time.perf_counter()
-            out = d / f"o_{options.index(opt)}"
-            run(d / "train.parquet", robot_urdf=urdf, out_dir=out, methods=METHODS,
-                progress=False, plots=False, friction=parse_friction_spec(opt or "auto"))
-            secs = time.perf_counter() - t0
-            for m in METHODS:
-                model = ident.load_model(out / "result.json", m, urdf=urdf)
-                row = {}
-                for kind, (qq, dd, aa, tt) in checks.items():
-                    err = np.sqrt(np.mean((model.tau(qq, dd, aa) - tt) ** 2, axis=0))
-                    rel = err / np.sqrt(np.mean(tt**2, axis=0))
-                    per_joint[(name, m, kind)] = rel
-                    row[kind] = float(100 * np.mean(rel))
-                table[(name, m)] = row
-                print(f"{name:<38} {m:<6} {row['fourier']:9.2f} {row['point-to-point']:7.2f}"
-                      f" {secs:6.1f}")
-        print()
+        for seed in seeds:
+            t, keep = logger_times(round(dur * rate), rate, seed)
+            q, dq, ddq = simdata.with_rests(t, excite, rests)
+            train = d / f"train{seed}.parquet"
+            _session(train, plant, q, plant.torque(q, dq, ddq), t, keep, rate, seed, excite)
+            for i, opt in enumerate(options):
+                name = opt or "auto (default)"
+                t0 = time.perf_counter()
+                out = d / f"o_{seed}_{i}"
+                run(train, robot_urdf=urdf, out_dir=out, methods=METHODS, progress=False,
+                    plots=False, friction=parse_friction_spec(opt or "auto"))
+                secs[name] = secs.get(name, 0.0) + (time.perf_counter() - t0) / len(seeds)
+                for m in METHODS:
+                    model = ident.load_model(out / "result.json", m, urdf=urdf)
+                    for kind, (qq, dd, aa, tt) in checks.items():
+                        err = np.sqrt(np.mean((model.tau(qq, dd, aa) - tt) ** 2, axis=0))
+                        rel.setdefault((name, m, kind), []).append(
+                            err / np.sqrt(np.mean(tt**2, axis=0)))
+    table = {key: float(100 * np.mean(v)) for key, v in rel.items()}
+    spread = {key: float(100 * np.std([np.mean(x) for x in v])) for key, v in rel.items()}
+    print(f"{'friction':<38} {'method':<6} {'fourier %':>9} {'p2p %':>7} {'run s':>6}")
+    for opt in options:
+        name = opt or "auto (default)"
         for m in METHODS:
-            for kind in ("fourier", "point-to-point"):
-                best_name = min((k for k in table if k[1] == m), key=lambda k: table[k][kind])
-                dflt = table[("auto (default)", m)][kind]
-                best = table[best_name][kind]
-                print(f"{m} {kind}: default {dflt:.2f} %, best {best:.2f} % ({best_name[0]}), "
-                      f"ratio {dflt / best:.3f} (goal <= 1.05)")
-        rel = per_joint[("auto (default)", "wls", "point-to-point")]
-        print("default wls point-to-point per joint (%): "
-              + " ".join(f"{100 * x:.2f}" for x in rel) + " (goal: mean <= 8 %)")
+            print(f"{name:<38} {m:<6} {table[(name, m, 'fourier')]:9.2f} "
+                  f"{table[(name, m, 'point-to-point')]:7.2f} {secs[name]:6.1f}")
+    print()
+    names = [opt or "auto (default)" for opt in options]
+    for m in METHODS:
+        for kind in ("fourier", "point-to-point"):
+            best = min(names, key=lambda nm: table[(nm, m, kind)])
+            dflt = table[("auto (default)", m, kind)]
+            print(f"{m} {kind}: default {dflt:.2f} % (+-{spread[('auto (default)', m, kind)]:.2f}"
+                  f" over the realisations), best {table[(best, m, kind)]:.2f} % ({best}), "
+                  f"ratio {dflt / table[(best, m, kind)]:.3f} (goal <= 1.05)")
+    per_joint = np.mean(rel[("auto (default)", "wls", "point-to-point")], axis=0)
+    print("default wls point-to-point per joint (%): "
+          + " ".join(f"{100 * x:.2f}" for x in per_joint) + " (goal: mean <= 8 %)")
     return 0
 
 

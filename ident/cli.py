@@ -29,7 +29,7 @@ __all__ = ["main"]
 log = logging.getLogger("ident")
 
 #: ``ident run``'s friction model without --friction: ``auto``, each joint's model chosen
-#: by cross-validation over trajectory periods (:mod:`ident.estimators.friction_auto`). A fixed
+#: by cross-validation over interleaved blocks (:mod:`ident.estimators.friction_auto`). A fixed
 #: model was 1.1-3.1x worse than the best of the options on data nobody had tuned it
 #: for; ``--friction sign`` gives the paper's model, ``threshold`` the former default.
 DEFAULT_FRICTION = "auto"
@@ -152,7 +152,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="methods to run, comma-separated or space-separated: ols wls "
                      "wls-ga pc-wls pc-wls-ga (default: ols,wls,wls-ga)")
     run.add_argument("--cv", type=int, metavar="K", default=0,
-                     help="K-fold cross-validation over trajectory periods (K >= 2)")
+                     help="K-fold cross-validation over trajectory periods (K >= 2; with "
+                     "--friction auto over its selection's interleaved blocks)")
     run.add_argument("--pc-bound", type=_finite, metavar="FRACTION",
                      help="pc-wls: keep inertial parameters within this fraction of the URDF's")
     run.add_argument("--cutoff", type=_finite, metavar="HZ",
@@ -184,7 +185,7 @@ def _parser() -> argparse.ArgumentParser:
                      "(daq sessions: trajectory)")
     run.add_argument("--friction", metavar="SPEC",
                      help="friction model: auto (chosen per joint by cross-validation over "
-                     "trajectory periods from the models below; the default), or sign | "
+                     "interleaved blocks from the models below; the default), or sign | "
                      "threshold[=v0] | tanh[=v0] (v0 rad/s), plus any of offset, asymmetric, "
                      "stribeck[=vs], comma-separated")
     run.add_argument("--prior-hold", type=_finite, metavar="PCT",

@@ -3,7 +3,9 @@
 The training samples are dealt into ``k`` folds by time: with a periodic excitation
 (the session metadata's trajectory base frequency) period ``p`` of the trajectory
 goes to fold ``p mod k``, so every fold holds whole periods; otherwise the session is
-cut into ``k`` contiguous spans. One :class:`ident.estimators.lsq.LSQBuilder` per fold collects
+cut into ``k`` contiguous spans. Model selection (:mod:`ident.estimators.friction_auto`)
+deals short interleaved blocks instead (``block_s``): see :meth:`FoldBuilders.block_length`.
+One :class:`ident.estimators.lsq.LSQBuilder` per fold collects
 the fold's factors in the same streaming pass that builds the training problem;
 fold ``i``'s estimate is then computed from the merged factors of the other folds
 (:func:`merge`) and judged on fold ``i``'s own (``||y - Phi b||² = ||z - R b||² + rss0``),
@@ -64,26 +66,56 @@ def merge(parts: Sequence[JointLSQ]) -> JointLSQ:
 
 
 class FoldBuilders:
-    """``k`` builders; :meth:`add` deals a block's rows into folds by their times."""
+    """``k`` builders; :meth:`add` deals a block's rows into folds by their times.
+
+    ``block_s``: deal interleaved blocks of about this length (s), block ``b`` to fold
+    ``b mod k`` (:meth:`block_length`), instead of whole periods or contiguous spans.
+    """
 
     def __init__(self, n: int, r: int, k: int, t0: float, duration: float,
-                 period: float | None) -> None:
+                 period: float | None, *, block_s: float | None = None) -> None:
         if k < 2:
             raise ValueError(f"cross-validation needs at least 2 folds, got {k}")
         self.k, self.t0, self.period = int(k), float(t0), period
         n_periods = math.ceil(duration / period - 1e-9) if period else 0
-        self.by_period = period is not None and n_periods >= k
+        self.block = self.block_length(block_s, period, self.k) if block_s else None
+        self.by_period = self.block is None and period is not None and n_periods >= k
         self.span = duration / k if duration > 0 else 1.0
         self.builders = [LSQBuilder(n, r) for _ in range(self.k)]
 
+    @staticmethod
+    def block_length(block_s: float, period: float | None, k: int) -> float:
+        """The interleaved blocks' length (s): ``block_s``, or with a periodic excitation
+        the nearest whole fraction ``period / m`` of the period whose ``m`` is not a
+        multiple of ``k`` (so consecutive periods' blocks rotate through the folds and no
+        fold holds one phase of the trajectory only).
+
+        Why blocks for model selection: a term that acts only in part of the recording
+        (an offset against direction-dependent Coulomb levels, told apart only at
+        standstill) is judged only if every training set holds some of that part. Whole
+        periods or spans can put every standstill into one fold; blocks a few seconds
+        long spread each standstill over several folds, and are still far longer than
+        the filtered residual's correlation time (tens of ms), so held-out blocks stay
+        held out."""
+        if not period or period <= 0:
+            return float(block_s)
+        m = max(1, round(period / block_s))
+        while m % k == 0:
+            m += 1
+        return float(period) / m
+
     @property
     def split(self) -> str:
+        if self.block is not None:
+            return (f"interleaved blocks of {self.block:.4g} s, block b in fold b mod {self.k}")
         if self.by_period:
             return f"trajectory periods of {self.period:g} s, period p in fold p mod {self.k}"
         return f"{self.k} contiguous spans of {self.span:.4g} s"
 
     def fold_of(self, t: np.ndarray) -> np.ndarray:
         """Fold index ``(N,)`` of sample times ``t`` (s)."""
+        if self.block is not None:
+            return np.floor((t - self.t0) / self.block).astype(np.int64) % self.k
         if self.by_period:
             assert self.period is not None
             return np.floor((t - self.t0) / self.period).astype(np.int64) % self.k

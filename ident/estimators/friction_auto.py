@@ -1,29 +1,34 @@
-"""``--friction auto``: each joint's friction model chosen by cross-validation over periods.
+"""``--friction auto``: each joint's friction model chosen by cross-validation.
 
 The family is the project's (:mod:`ident.model.friction`): a Coulomb sign (``sign``,
 ``threshold``, ``tanh``; one for the whole robot, as the preprocessing and the result's
 ``model`` have one), and per joint any of a constant ``offset``, direction-dependent
 Coulomb levels (``asymmetric``) and a ``stribeck`` term with its velocity ``vs`` from a
-log-spaced grid.
+log-spaced grid, refined between the grid's points.
 
 Speed: the rigid-body regressor is built once. One streaming pass accumulates, per
-fold of trajectory periods (:class:`ident.estimators.crossval.FoldBuilders`), the least-squares
-factors of a *superset* of columns: the rigid base columns (every base column but the
-Coulomb ones) and, on each joint's own row, every candidate friction column
-(:meth:`AutoFriction.candidates`: for each sign, ``s``, ``|s|`` and the Stribeck column
-of every grid ``vs``, filtered like the torque, plus the offset's ones). Every
-candidate model is a linear combination of those columns, so its problem is a
-projection of the factors (:func:`ident.estimators.lsq_select.project`), never another pass.
+fold (interleaved blocks of a few seconds,
+:meth:`ident.estimators.crossval.FoldBuilders.block_length`), the least-squares factors
+of a *superset* of columns: the rigid base columns (every base column but the Coulomb
+ones) and, on each joint's own row, every candidate friction column
+(:meth:`AutoFriction.candidates`: for each sign ``s`` and ``|s|``, the Stribeck column of
+every grid ``vs`` once for all signs (:attr:`AutoFriction.stribeck_kind`), filtered like
+the torque, plus the offset's ones). Every candidate model is a linear combination of
+those columns (a ``vs`` between grid points too: :meth:`AutoFriction.stribeck_weights`),
+so its problem is a projection of the factors
+(:func:`ident.estimators.lsq_select.project`), never another pass.
 
 Selection (why cross-validation rather than an information criterion: the residual of
 filtered, oversampled torque is coloured, so the sample count overstates the
-information and AIC/BIC under-penalise; held-out whole periods do not care): for each
-sign, joints in order, each joint's options are scored by the held-out RMS of that
-joint (OLS on the other folds, the other joints at their current choice); the simplest
-option within :attr:`AutoFriction.min_gain` of the best wins. The sign whose choices
-give the lowest mean held-out RMS relative to each joint's torque RMS is chosen.
-:func:`select` returns the choice, and :meth:`Choice.record` the result's
-``friction_selection`` object (choice, score, runners-up).
+information and AIC/BIC under-penalise; held-out blocks far longer than the residual's
+correlation time do not care): for each sign, joints in order, each joint's options are
+scored by the held-out RMS of that joint (WLS on the other folds, the other joints at
+their current choice); the simplest option within one standard error (over the folds)
+of the best, or within :attr:`AutoFriction.min_gain` or :attr:`AutoFriction.resolution`
+of it, wins. The sign whose choices give the lowest mean held-out RMS relative to each
+joint's torque RMS is chosen. :func:`select` returns the choice, and
+:meth:`Choice.record` the result's ``friction_selection`` object (choice, score,
+runners-up).
 """
 
 from __future__ import annotations
@@ -51,25 +56,48 @@ class AutoFriction:
         kinds: Coulomb signs tried.
         v0: velocity scale of the threshold and tanh signs (rad/s).
         vs_grid: Stribeck velocities tried (rad/s).
-        folds: cross-validation folds (trajectory periods, period ``p`` in fold ``p mod k``).
-        min_gain: a richer option must lower the held-out RMS by more than this fraction
-            of the best option's to be chosen over a simpler one.
+        folds: cross-validation folds.
+        block_s: length of the folds' interleaved blocks (s;
+            :meth:`ident.estimators.crossval.FoldBuilders.block_length`).
+        min_gain: besides the one-standard-error rule, a richer option within this
+            fraction of the best option's held-out RMS is not chosen over a simpler one
+            (kept small: a term that acts only at standstill, such as an offset beside
+            direction-dependent levels, moves the RMS of the whole recording by 1-2 %
+            however well the data determine it, and leaving it out biases the rigid-body
+            estimates that the standstill's torque informs).
+        resolution: nor one whose held-out RMS is lower by at most this fraction of the
+            joint's torque RMS (differences of noise-free data's round-off and filter
+            residue, which any extra column fits a little).
     """
 
     kinds: tuple[str, ...] = ("sign", "threshold", "tanh")
     v0: float = DEFAULT_V0
-    vs_grid: tuple[float, ...] = tuple(float(x) for x in np.geomspace(0.01, 1.0, 8))
+    vs_grid: tuple[float, ...] = tuple(float(x) for x in np.geomspace(0.01, 1.0, 12))
     folds: int = 4
-    min_gain: float = 0.02
+    block_s: float = 2.0
+    min_gain: float = 0.01
+    resolution: float = 1e-4
+
+    @property
+    def stribeck_kind(self) -> str:
+        """The sign of the Stribeck candidates, shared by every kind (``tanh`` when tried):
+        they differ from a kind's own ``s(dq)·exp(-(dq/vs)²)`` only where ``|dq|`` is
+        within a few ``v0``, that is at standstill and at reversals, where the kind's own
+        Coulomb column carries the difference. The smooth sign is the one that is near 0
+        over the whole of a standstill (the threshold sign is the velocity estimate's
+        dither for its first :data:`ident.model.friction.HOLD_WINDOW_S`, where
+        ``exp(-(dq/vs)²)`` is 1)."""
+        return "tanh" if "tanh" in self.kinds else self.kinds[0]
 
     @property
     def per_kind(self) -> int:
-        return 2 + len(self.vs_grid)
+        return 2
 
     @property
     def own_width(self) -> int:
-        """Own candidate columns per joint: the offset's ones, then per sign s, |s|, Stribeck."""
-        return 1 + len(self.kinds) * self.per_kind
+        """Own candidate columns per joint: the offset's ones, per sign s and |s|, then the
+        shared Stribeck columns."""
+        return 1 + len(self.kinds) * self.per_kind + len(self.vs_grid)
 
     def candidates(self) -> list[tuple[str, float, str, float | None]]:
         """The preprocessing's candidate columns ``(kind, v0, what, vs)`` in own order
@@ -79,7 +107,9 @@ class AutoFriction:
             v0 = 0.0 if kind == "sign" else self.v0
             out.append((kind, v0, "sign", None))
             out.append((kind, v0, "abs", None))
-            out += [(kind, v0, "stribeck", float(v)) for v in self.vs_grid]
+        sk = self.stribeck_kind
+        sv0 = 0.0 if sk == "sign" else self.v0
+        out += [(sk, sv0, "stribeck", float(v)) for v in self.vs_grid]
         return out
 
     def col_s(self, ki: int) -> int:
@@ -88,8 +118,25 @@ class AutoFriction:
     def col_a(self, ki: int) -> int:
         return 2 + ki * self.per_kind
 
-    def col_st(self, ki: int, g: int) -> int:
-        return 3 + ki * self.per_kind + g
+    def col_st(self, g: int) -> int:
+        return 1 + len(self.kinds) * self.per_kind + g
+
+    def stribeck_weights(self, pos: float) -> list[tuple[int, float]]:
+        """``[(g, w), ...]``: the Stribeck column at grid position ``pos`` (a grid index,
+        or between two: ``g + f``) as its grid columns' weights. Between grid points the
+        column is interpolated linearly in ``log vs``, whose error against the exact
+        column at :meth:`vs_at` is at most ``(Δ log vs)²/8 · 1.24`` of ``fs`` (2.7 % on
+        the default grid), against up to 15 % for the nearest grid point."""
+        g = int(np.floor(pos))
+        f = float(pos) - g
+        if f <= 1e-12 or g + 1 >= len(self.vs_grid):
+            return [(min(g, len(self.vs_grid) - 1), 1.0)]
+        return [(g, 1.0 - f), (g + 1, f)]
+
+    def vs_at(self, pos: float) -> float:
+        """The Stribeck velocity (rad/s) at grid position ``pos`` (log-interpolated)."""
+        w = self.stribeck_weights(pos)
+        return float(np.exp(sum(f * np.log(self.vs_grid[g]) for g, f in w)))
 
 
 def parse_friction_spec(text: str) -> AutoFriction | FrictionModel:
@@ -102,11 +149,12 @@ def parse_friction_spec(text: str) -> AutoFriction | FrictionModel:
 
 @dataclass(frozen=True)
 class JointChoice:
-    """One joint's friction terms: ``offset``, ``asymmetric``, Stribeck grid index or None."""
+    """One joint's friction terms: ``offset``, ``asymmetric``, and the Stribeck term's
+    grid position (:meth:`AutoFriction.stribeck_weights`) or None."""
 
     offset: bool = False
     asymmetric: bool = False
-    stribeck: int | None = None
+    stribeck: float | None = None
 
     @property
     def size(self) -> int:
@@ -119,7 +167,7 @@ class JointChoice:
         if self.asymmetric:
             out.append("asymmetric")
         if self.stribeck is not None:
-            out.append(f"stribeck(vs={auto.vs_grid[self.stribeck]:.4g})")
+            out.append(f"stribeck(vs={auto.vs_at(self.stribeck):.4g})")
         return out
 
 
@@ -170,9 +218,9 @@ class Superset:
                            offset=any(c.offset for c in choices),
                            asymmetric=any(c.asymmetric for c in choices),
                            stribeck=any(c.stribeck is not None for c in choices))
-        mid = len(a.vs_grid) // 2
+        mid = float(len(a.vs_grid) // 2)
         g_of = [c.stribeck if c.stribeck is not None else mid for c in choices]
-        vs = np.array([a.vs_grid[g] for g in g_of]) if fr.stribeck else None
+        vs = np.array([a.vs_at(g) for g in g_of]) if fr.stribeck else None
         design = Design(self.robot, self.base, fr, vs)
         r, k, ex = int(self.base.rank), design.k, list(fr.extra_linear)
         maps = []
@@ -192,7 +240,8 @@ class Superset:
                 elif name == "fc_neg":
                     m[own + a.col_s(ki), col], m[own + a.col_a(ki), col] = 0.5, -0.5
                 else:  # fs
-                    m[own + a.col_st(ki, g_of[j]), col] = 1.0
+                    for g, f in a.stribeck_weights(g_of[j]):
+                        m[own + a.col_st(g), col] = f
             maps.append(m)
         t = np.eye(design.width)
         held: list[str] = []
@@ -236,7 +285,7 @@ class Choice:
             per_joint.append({
                 "joint": name,
                 "terms": chosen.terms(auto),
-                "vs": (auto.vs_grid[chosen.stribeck] if chosen.stribeck is not None
+                "vs": (auto.vs_at(chosen.stribeck) if chosen.stribeck is not None
                        else None),
                 "cv_rms": float(self.cv_rms[j]),
                 "runners_up": [{"terms": o.terms(auto), "cv_rms": float(s)}
@@ -244,8 +293,10 @@ class Choice:
             })
         return {
             "criterion": (f"held-out torque RMS per joint, {auto.folds}-fold cross-validation "
-                          f"({self.split}); the simplest option within "
-                          f"{100 * auto.min_gain:g} % of the best"),
+                          f"({self.split}); the simplest option within one standard "
+                          f"error (over the folds) of the best"
+                          + (f" or within {100 * auto.min_gain:g} % of it" if auto.min_gain
+                             else "")),
             "coulomb_sign": auto.kinds[self.kind_index],
             "coulomb_sign_scores": self.kind_scores,
             "coulomb_sign_score": ("mean over joints of held-out RMS / torque RMS "
@@ -311,7 +362,8 @@ class _CV:
             cols.append(o)
         if c.stribeck is not None:
             st = e.copy()
-            st[a.col_st(ki, c.stribeck)] = 1.0
+            for g, f in a.stribeck_weights(c.stribeck):
+                st[a.col_st(g)] = f
             cols.append(st)
         return np.stack(cols, axis=1)
 
@@ -364,10 +416,11 @@ SWEEPS = 2
 
 
 def _one_standard_error(tried: dict[JointChoice, tuple[float, np.ndarray]],
-                        min_gain: float) -> JointChoice:
+                        min_gain: float, floor: float = 0.0) -> JointChoice:
     """The simplest option whose held-out MSE is within one standard error (over folds)
-    of the best one's, and within ``min_gain`` (relative RMS) of it: a richer model must
-    win by more than the folds scatter (the one-standard-error rule)."""
+    of the best one's, or whose RMS is within ``min_gain`` (relative) or ``floor`` (N·m)
+    of it: a richer model must win by more than the folds scatter (the one-standard-error
+    rule) and by more than the data resolve."""
     best = min(tried, key=lambda c: tried[c][0])
     rms_b, mse_b = tried[best]
     k = mse_b.size
@@ -375,9 +428,31 @@ def _one_standard_error(tried: dict[JointChoice, tuple[float, np.ndarray]],
     for c, (rms, mse) in tried.items():
         diff = mse - mse_b  # paired over folds
         se = float(np.std(diff, ddof=1) / np.sqrt(k)) if k > 1 else 0.0
-        if float(np.mean(diff)) <= se or rms <= rms_b * (1.0 + min_gain):
+        if (float(np.mean(diff)) <= se or rms <= rms_b * (1.0 + min_gain)
+                or rms - rms_b <= floor):
             ok.append(c)
     return min(ok, key=lambda c: (c.size, tried[c][0]))
+
+
+#: Steps (in grid positions) around the chosen Stribeck grid point tried by :func:`_refine_vs`.
+VS_STEPS = (-0.75, -0.5, -0.25, 0.25, 0.5, 0.75)
+
+
+def _refine_vs(pick: JointChoice, trial: Any, auto: AutoFriction) -> JointChoice:
+    """``pick`` with its Stribeck velocity moved to the best held-out RMS of the positions
+    :data:`VS_STEPS` around it (columns interpolated between grid points, no new pass;
+    same terms, so no simplicity rule applies)."""
+    assert pick.stribeck is not None
+    top = len(auto.vs_grid) - 1
+    best, best_rms = pick, trial(pick)
+    for d in VS_STEPS:
+        pos = pick.stribeck + d
+        if 0.0 <= pos <= top:
+            c = JointChoice(pick.offset, pick.asymmetric, float(pos))
+            r = trial(c)
+            if r < best_rms:
+                best, best_rms = c, r
+    return best
 
 
 def select(sup: Superset, folds: Sequence[JointLSQ], split: str) -> Choice:
@@ -430,12 +505,15 @@ def select(sup: Superset, folds: Sequence[JointLSQ], split: str) -> Choice:
                     trial(c)
                 top = min(tried, key=lambda c: tried[c][0])
                 for g in range(len(auto.vs_grid)):
-                    trial(JointChoice(top.offset, top.asymmetric, g))
+                    trial(JointChoice(top.offset, top.asymmetric, float(g)))
                 top = min(tried, key=lambda c: tried[c][0])
                 if top.stribeck is not None:
                     for c in _options(auto):
                         trial(JointChoice(c.offset, c.asymmetric, top.stribeck))
-                pick = _one_standard_error(tried, auto.min_gain)
+                pick = _one_standard_error(tried, auto.min_gain,
+                                           auto.resolution * float(tau_rms[j]))
+                if pick.stribeck is not None:  # vs between the grid's points
+                    pick = _refine_vs(pick, trial, auto)
                 changed |= pick != choices[j]
                 choices[j] = pick
                 options[j] = [(c, v[0]) for c, v in tried.items()]
@@ -484,7 +562,7 @@ def auto_pass(robot: Any, base: Any, auto: AutoFriction, plans: Sequence[Any], *
         first, last = plan.segments[0], plan.segments[-1]
         t_end = last.t0 + (last.n_grid - 1) / rate
         fb = FoldBuilders(sup.n, sup.width, k, first.t0, t_end - first.t0,
-                          trajectory_period_s(plan.session.meta))
+                          trajectory_period_s(plan.session.meta), block_s=auto.block_s)
         split = split or fb.split
         with tqdm(total=plan.samples, desc="regressor (friction auto)", unit="sample",
                   file=sys.stderr, disable=not progress) as bar:

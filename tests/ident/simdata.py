@@ -89,6 +89,34 @@ def fourier(
     return Fourier(w, q0, a * scale, b * scale)
 
 
+def with_rests(t: np.ndarray, traj: Fourier, rests: list[tuple[float, float]],
+               ramp: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q, dq, ddq)`` of ``traj`` at times ``t (N,)`` s on a clock that slows smoothly to
+    a stop for each ``(start, length)`` rest (s) and picks up again (cosine ramps of
+    ``ramp`` s): the joints come to rest and start again without a velocity step."""
+    r = np.ones_like(t)
+    dr = np.zeros_like(t)
+    for start, length in rests:
+        down = (t >= start - ramp) & (t < start)
+        x = (t[down] - (start - ramp)) / ramp
+        r[down] = np.minimum(r[down], 0.5 * (1 + np.cos(np.pi * x)))
+        dr[down] = -0.5 * np.pi / ramp * np.sin(np.pi * x)
+        r[(t >= start) & (t < start + length)] = 0.0
+        up = (t >= start + length) & (t < start + length + ramp)
+        x = (t[up] - (start + length)) / ramp
+        r[up] = 0.5 * (1 - np.cos(np.pi * x))
+        dr[up] = 0.5 * np.pi / ramp * np.sin(np.pi * x)
+    # the warped clock tt(t) = integral of r, fine enough for the sample times
+    fine = np.linspace(t[0], t[-1], 20 * t.size)
+    rf = np.interp(fine, t, r)
+    ttf = np.concatenate([[0.0], np.cumsum(0.5 * (rf[1:] + rf[:-1]) * np.diff(fine))])
+    tt = np.interp(t, fine, ttf)
+    q, dqs, ddqs = traj.sample(tt)
+    dq = dqs * r[:, None]
+    ddq = ddqs * (r**2)[:, None] + dqs * dr[:, None]
+    return q, dq, ddq
+
+
 def torque(robot: SimRobot, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
     """Joint torque (N, n): rnea + Im·ddq + fc·sign(dq) + fv·dq."""
     data = robot.model.createData()

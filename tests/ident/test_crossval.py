@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from ident.estimators.crossval import FoldBuilders, merge, trajectory_period_s
 from ident.estimators.lsq import LSQBuilder
@@ -37,6 +38,31 @@ def test_folds_hold_whole_periods_or_contiguous_spans() -> None:
     assert not FoldBuilders(1, 1, 4, 0.0, 40.0, period=15.0).by_period
     assert trajectory_period_s({"trajectory": {"base_frequency_hz": 0.1}}) == 10.0
     assert trajectory_period_s({}) is None
+
+
+def test_interleaved_blocks_rotate_through_the_folds_and_spread_standstills() -> None:
+    """Model selection's folds: blocks of ~2 s, never a whole number of folds per period
+    (each fold sees every phase of the excitation), so two standstills in periods of the
+    same residue (one fold, dealt by period) reach several folds.
+    """
+    # 10 s periods: 5 blocks of 2 s per period (5 is no multiple of 4)
+    assert FoldBuilders.block_length(2.0, 10.0, 4) == 2.0
+    # 8 s periods: 4 blocks would lock each phase to one fold; 5 blocks of 1.6 s instead
+    assert FoldBuilders.block_length(2.0, 8.0, 4) == pytest.approx(1.6)
+    assert FoldBuilders.block_length(2.0, None, 4) == 2.0
+    fb = FoldBuilders(1, 1, 4, 0.0, 80.0, period=10.0, block_s=2.0)
+    assert not fb.by_period and "interleaved blocks of 2 s" in fb.split
+    t = np.arange(0, 80, 0.01)
+    f = fb.fold_of(t)
+    np.testing.assert_array_equal(f, (t // 2.0).astype(int) % 4)
+    phase = (t % 10.0) // 2.0
+    for k in range(4):  # every fold holds every fifth of the period
+        assert set(phase[f == k]) == {0, 1, 2, 3, 4}
+    rest = ((t >= 25) & (t < 28)) | ((t >= 65) & (t < 68))  # periods 2 and 6
+    by_period = FoldBuilders(1, 1, 4, 0.0, 80.0, period=10.0).fold_of(t)
+    assert set(by_period[rest]) == {2}  # held out together: no training set has a rest
+    for k in range(4):  # with blocks, every training set holds some standstill
+        assert np.any(rest & (f != k))
 
 
 def test_cross_validation_rms_is_the_noise_level(tmp_path) -> None:
