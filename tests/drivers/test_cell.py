@@ -623,6 +623,7 @@ def test_corrupt_tpdo_is_an_invalid_row(env):
     cell, _, _ = env([sim_faults.Fault("corrupt_frame", node_id=2, at_cycle=4, count=1)])
     cell.start(RATE)
     samples: list[CycleSample] = []
-    cell.run(wave, 8, samples.append, RATE)
-    assert not samples[3].valid and np.isnan(samples[3].q[1])
+    summary = cell.run(wave, 8, samples.append, RATE)
+    seen = [(s.cycle, s.valid, bool(np.isnan(s.q[1]))) for s in samples]
+    assert not samples[3].valid and np.isnan(samples[3].q[1]), (seen, summary)
     assert np.isfinite(samples[3].q[0]) and samples[4].valid
