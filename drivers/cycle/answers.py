@@ -17,8 +17,12 @@ order (the current cycle).
 ``BUS``: the adapter stamps frames with its own clock (offset, drift) and echoes the
 master's own frames (``receive_own_messages``). Each SYNC's echo (:meth:`AnswerBook.echo`)
 gives the cycle its stamp in that clock, and TPDOs are filed against those stamps by
-the same rule, so no host clock is ever compared with the adapter's. The pairs (host
-send time, echo stamp) give the adapter clock's offset and drift
+the same rule, so no host clock is ever compared with the adapter's. An answer stamped
+after every echo in while a SYNC sent since has no echo yet waits for that echo
+(:attr:`AnswerBook.MAX_DEFERRED`): filed at once, it would go to the previous cycle,
+which a drive that missed that cycle left open (seen on a loaded machine, whose
+receive thread read a SYNC's echo after the answers to it). The pairs (host send
+time, echo stamp) give the adapter clock's offset and drift
 (:meth:`AnswerBook.adapter_clock`).
 
 ``ARRIVAL``: the stamp is only when the host read the frame (slcan). What the protocol
@@ -167,6 +171,9 @@ class AnswerBook:
     HISTORY = 8  #: cycles remembered (closed ones too), for ARRIVAL and BUS filing
     FIT_AFTER = 10  #: BUS: echoes before the clock fit picks among pending SYNCs
     MAX_PAIRS = 4096  #: BUS: (host, echo) pairs kept for the fit (thinned beyond)
+    #: BUS: answers waiting for the echo of a SYNC sent after the last echo in (the
+    #: oldest beyond this are dropped: echoes stopped coming)
+    MAX_DEFERRED = 64
     #: DEVICE: how far (s) an answer's stamp may be before its cycle's predicted one, or
     #: after the previous cycle's, and still be that cycle's: millisecond stamps are
     #: floored (up to 1 ms early), plus the jitter of the SYNC's way to the bus
@@ -206,6 +213,7 @@ class AnswerBook:
         self._group_rank = 1 << 62
         self._echo_wait: deque[CycleAnswers] = deque()  # BUS: SYNCs whose echo is due
         self._pairs: list[tuple[float, float]] = []  # BUS: (wall at send, echo stamp)
+        self._deferred: deque[tuple[int, Any, float]] = deque()  # BUS: waiting for an echo
         self.period_s = float(period_s)
         self._dev_fit: tuple[float, float, float, float] | None = None  # DEVICE clock line
         self._dev_new = 0  # DEVICE: pairs since the last fit
@@ -257,6 +265,9 @@ class AnswerBook:
             self._pairs.append((c.wall, stamp))
             if len(self._pairs) > self.MAX_PAIRS:
                 del self._pairs[1:self.MAX_PAIRS // 2:2]  # thin the middle, keep the first
+            waiting, self._deferred = self._deferred, deque()
+            for index, values, at in waiting:  # in arrival order; some may wait on
+                self._offer_bus(index, values, at)
 
     def _fit(self) -> tuple[float, float, float, float]:
         """(slope, intercept, host0, bus0) of echo stamp against host send time."""
@@ -291,11 +302,30 @@ class AnswerBook:
             if self.mode == StampMode.DEVICE:
                 self._offer_device(index, values, stamp)
                 return
-            target = self._by_stamp(stamp)
-            if target is None or target.closed:
-                self.dropped += 1
-                return  # the answer to an older SYNC, or to one handed out already
-            self._file(target, index, values)
+            if self.mode == StampMode.BUS:
+                self._offer_bus(index, values, stamp)
+                return
+            self._file_by_stamp(index, values, stamp)
+
+    def _file_by_stamp(self, index: int, values: Any, stamp: float) -> None:
+        target = self._by_stamp(stamp)
+        if target is None or target.closed:
+            self.dropped += 1
+            return  # the answer to an older SYNC, or to one handed out already
+        self._file(target, index, values)
+
+    def _offer_bus(self, index: int, values: Any, stamp: float) -> None:
+        """BUS: file by stamp, or wait for the echo of a SYNC that may be the answer's."""
+        if self._echo_wait:
+            newest = next((c.bus_t for c in reversed(self._history) if c.bus_t is not None),
+                          None)
+            if newest is None or stamp >= newest:  # after every echo in: perhaps the pending one's
+                self._deferred.append((index, values, stamp))
+                if len(self._deferred) > self.MAX_DEFERRED:
+                    self._deferred.popleft()
+                    self.dropped += 1
+                return
+        self._file_by_stamp(index, values, stamp)
 
     def _by_stamp(self, stamp: float) -> CycleAnswers | None:
         """HOST / BUS: the newest remembered cycle whose SYNC went out before ``stamp``."""
@@ -478,6 +508,8 @@ class AnswerBook:
             for c in self._history:
                 c.closed = True
             self._current = self._late = None
+            self.dropped += len(self._deferred)
+            self._deferred.clear()
 
     def open_cycles(self) -> list[CycleAnswers]:
         """The cycles still taking answers, oldest first."""

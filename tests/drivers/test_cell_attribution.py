@@ -115,6 +115,42 @@ def test_bus_mode_files_by_the_sync_echo_in_the_adapters_clock() -> None:
     assert abs(clock["drift_ppm"]) < 1.0
 
 
+def test_bus_mode_answer_read_before_its_syncs_echo_waits_for_the_echo() -> None:
+    """A loaded host's receive thread read SYNC 4's echo after drive 1's answer to it; drive
+    1's answer to SYNC 3 had been lost (cycle 3 still open, late). Filed at once by the
+    echoes in, the answer went to cycle 3: a valid row with the next cycle's sample."""
+    from drivers.cycle.answers import StampMode
+
+    book = AnswerBook(N, mode=StampMode.BUS)
+    period, offset = 0.02, -0.25
+    for k in range(3):
+        _, late = book.open(k, wall=1000.0 + k * period)
+        if late is not None:
+            book.close(late)
+        book.echo(offset + 1000.0 + k * period)
+        book.offer(0, FRESH, offset + 1000.0 + k * period + 1e-3)
+        book.offer(1, FRESH, offset + 1000.0 + k * period + 1.2e-3)
+    c3, late = book.open(3, wall=1000.0 + 3 * period)
+    book.close(late)
+    book.echo(offset + 1000.0 + 3 * period)
+    book.offer(0, FRESH, offset + 1000.0 + 3 * period + 1e-3)  # drive 1's answer lost
+    c4, late = book.open(4, wall=1000.0 + 4 * period)
+    assert late is c3 and not c3.complete
+    book.offer(0, LATE, offset + 1000.0 + 4 * period + 1e-3)  # read before SYNC 4's echo
+    book.offer(1, LATE, offset + 1000.0 + 4 * period + 1.2e-3)
+    assert c3.got == [FRESH, None] and c4.got == [None, None]  # waiting for the echo
+    book.echo(offset + 1000.0 + 4 * period)
+    assert c3.got == [FRESH, None] and c4.got == [LATE, LATE] and c4.complete
+    # an answer stamped before the newest echo in is filed at once, echo pending or not
+    c5, _ = book.open(5, wall=1000.0 + 5 * period)  # cycle 3 handed out
+    dropped = book.dropped
+    book.offer(1, FRESH, offset + 1000.0 + 3 * period + 2e-3)  # cycle 3's, too late
+    assert book.dropped == dropped + 1 and c3.got == [FRESH, None]
+    book.offer(0, FRESH, offset + 1000.0 + 5 * period + 1e-3)  # waits for SYNC 5's echo
+    book.close_all()  # ... which never comes: dropped with the run's end
+    assert c5.got == [None, None] and book.dropped == dropped + 2
+
+
 def test_arrival_mode_files_groups_of_answers_and_uses_an_ambiguous_one_in_neither() -> None:
     from drivers.cycle.answers import StampMode
 
