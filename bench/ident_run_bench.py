@@ -5,8 +5,9 @@ Usage::
     .venv/bin/python bench/ident_run_bench.py [--minutes 1 5 10] [--rate 500] [--plots]
         [--fixed threshold]
 
-Per size it runs ``ident run`` twice: with a fixed friction model (``--fixed``, default
-``threshold``, the former default) and with the default ``--friction auto``, and prints
+Per size it runs ``ident run`` with a fixed friction model (``--fixed``, default
+``threshold``, the former default) and with the default ``--friction auto``,
+``--repeat`` times each (alternating; the least CPU time of each counts), and prints
 both CPU times (wall time beside: on the shared cell PC wall time says more about the
 neighbours), their ratio (target: auto at most 1.3x the fixed run) and each against the
 bare pinocchio regressor over the same samples (``computeJointTorqueRegressor`` in a
@@ -100,6 +101,9 @@ def main() -> int:
     ap.add_argument("--plots", action="store_true", help="also draw the figures")
     ap.add_argument("--fixed", default="threshold",
                     help="the fixed friction model to compare auto with")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs of each, alternating; the least CPU time counts (a shared "
+                         "machine only ever adds time)")
     args = ap.parse_args()
     print(f"ident run bench: {args.rate:g} Hz, OLS + WLS + WLS-GA (60 x 120), one process each")
     print("times are CPU seconds of each process (the cell PC is shared: wall time in "
@@ -112,11 +116,17 @@ def main() -> int:
             session = Path(tmp) / f"s{minutes:g}.parquet"
             gen = _make_session(session, minutes, args.rate)
             samples = round(minutes * 60 * args.rate)
-            fixed = _child(session, Path(tmp) / f"fixed{minutes:g}", args.plots, args.fixed)
-            auto = _child(session, Path(tmp) / f"auto{minutes:g}", args.plots, None)
+            fixed = auto = None
+            for i in range(max(1, args.repeat)):  # alternating: a busy spell hits both
+                f = _child(session, Path(tmp) / f"fixed{minutes:g}_{i}", args.plots, args.fixed)
+                a = _child(session, Path(tmp) / f"auto{minutes:g}_{i}", args.plots, None)
+                if f is not None and (fixed is None or f["cpu_s"] < fixed["cpu_s"]):
+                    fixed = f
+                if a is not None and (auto is None or a["cpu_s"] < auto["cpu_s"]):
+                    auto = a
             if fixed is None or auto is None:
                 continue
-            bare = _bare_regressor_s(samples)
+            bare = min(_bare_regressor_s(samples) for _ in range(max(1, args.repeat)))
             fw, aw = fixed["cpu_s"], auto["cpu_s"]
             peak = max(fixed["max_rss_mb"], auto["max_rss_mb"])
             print(f"{minutes:7g}  {samples:8d}  {fw:6.2f} ({fixed['wall_s']:5.1f})"
