@@ -34,6 +34,8 @@ from typing import Any
 import pyarrow as pa
 
 __all__ = [
+    "CYCLE_KEY",
+    "CYCLE_SYNC_SLOT",
     "END_KEY",
     "FF_FIELDS",
     "FLOAT_FIELDS",
@@ -49,6 +51,11 @@ __all__ = [
 ]
 
 JOURNAL_FORMAT = "dynid.journal/1"
+#: The header's word on what ``cycle`` counts: :data:`CYCLE_SYNC_SLOT`, the slot of the
+#: nominal SYNC grid (a skipped slot leaves a gap); journals without it counted the
+#: SYNCs sent, and their skipped slots are read off the master's clock.
+CYCLE_KEY = "cycle"
+CYCLE_SYNC_SLOT = "sync_grid_slot"
 HEADER_KEY = b"dynid.journal"
 #: custom metadata key of the end marker batch (see the module docstring)
 END_KEY = "dynid.journal.end"

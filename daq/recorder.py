@@ -51,6 +51,7 @@ import numpy as np
 
 from daq.errors import InputError, JournalError
 from daq.journal import Phase
+from daq.journal_format import CYCLE_KEY, CYCLE_SYNC_SLOT
 from daq.record_meta import feedforward_meta, jsonable, session_meta, sim_meta
 from daq.record_plan import (
     Plan,
@@ -281,7 +282,8 @@ class Recording:
             journal = JournalWriter(
                 plan.journal, n, cfg.rate_hz,
                 header={"session": session_meta(plan, bus),
-                        "joint_names": list(cfg.joint_names)},
+                        "joint_names": list(cfg.joint_names),
+                        CYCLE_KEY: CYCLE_SYNC_SLOT},
             )
             stack.callback(journal.close)
             try:

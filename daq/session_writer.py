@@ -48,6 +48,7 @@ import pandas as pd
 import pyarrow as pa
 
 from daq.journal import Phase, read_journal
+from daq.journal_format import CYCLE_KEY, CYCLE_SYNC_SLOT
 from ident.session.files import write_session as _ident_write_session
 from ident.session.rules import SESSION_FORMAT  # the one spelling of the format name
 
@@ -224,12 +225,15 @@ def skipped_slots(t: np.ndarray, rate_hz: float) -> int:
 def skipped_sync_slots(frame: pd.DataFrame, rate_hz: float) -> int:
     """SYNC slots the master skipped: the gaps in ``cycle``, the slot of the SYNC grid
     (SESSION_FORMAT; the master's SYNC loop never loses a row, so every gap is a skipped
-    slot); a journal whose ``cycle`` counts SYNCs sent (no gap) falls back to the
-    master's clock, :func:`skipped_slots`."""
+    slot). A journal whose ``cycle`` counts SYNCs sent (its header lacks
+    :data:`daq.journal_format.CYCLE_SYNC_SLOT`: ``frame.attrs["cycle_is_slot"]`` False)
+    and shows no gap falls back to the master's clock, :func:`skipped_slots`; a slot
+    journal never does (a SYNC sent late by more than half a period would count as a
+    skipped slot there)."""
     if len(frame) < 2:
         return 0
     gaps = int(np.sum(np.diff(frame["cycle"].to_numpy()) - 1))
-    if gaps > 0:
+    if gaps > 0 or frame.attrs.get("cycle_is_slot", False):
         return gaps
     master = frame["t_master"].to_numpy(dtype=float) if "t_master" in frame else frame["t"]
     return skipped_slots(np.asarray(master, dtype=float), rate_hz)
@@ -358,6 +362,7 @@ def session_from_journal(
     start = contents.start or {}
     t_source = header.get("t_source") or start.get("t_source")
     frame = frame_from_table(contents.table, rate, latch_clock=t_source == "drive_latch")
+    frame.attrs["cycle_is_slot"] = header.get(CYCLE_KEY) == CYCLE_SYNC_SLOT
     rows = len(frame)
     meta: dict[str, Any] = dict(header.get("session") or {})
     meta.update(

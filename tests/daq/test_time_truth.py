@@ -165,3 +165,41 @@ def test_a_reading_at_its_clipping_limit_is_flagged_and_a_stretch_of_it_refused(
     meta = json.loads(pq.read_schema(out).metadata[b"dynid"])
     assert meta["timing"]["clipped_rows"] == int(frame["clipped"].sum())
     assert meta["stop_reason"] == "torque_clipped" and "clipping limit" in meta["stop_detail"]
+
+
+def test_a_late_sync_is_no_skipped_slot_in_a_journal_whose_cycle_is_the_grid_slot() -> None:
+    """A loaded master sent one SYNC 0.6 periods late and the next on time: no slot was
+    skipped, and ``cycle`` (the grid's slot) has no gap. The master-clock fallback, for
+    journals whose ``cycle`` counted SYNCs sent, would call that gap of 1.6 periods a
+    skipped slot; it counts only for them."""
+    from daq.session_writer import frame_from_table, skipped_sync_slots
+
+    period = 1 / RATE
+    cycles = np.arange(6)
+    master = cycles * period
+    master[3] += 0.6 * period
+    frame = frame_from_table(_table(cycles, master), RATE)
+    assert skipped_sync_slots(frame, RATE) == 1  # a journal of SYNCs sent: its clock decides
+    frame.attrs["cycle_is_slot"] = True
+    assert skipped_sync_slots(frame, RATE) == 0
+    gap = frame_from_table(_table(np.array([0, 1, 2, 4, 5, 6]), master), RATE)
+    gap.attrs["cycle_is_slot"] = True
+    assert skipped_sync_slots(gap, RATE) == 1
+
+
+def test_the_recorders_journal_says_its_cycle_is_the_grid_slot(
+        cell_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import daq.recorder
+    from daq.journal_format import CYCLE_KEY, CYCLE_SYNC_SLOT
+    from daq.journal_read import read_journal
+
+    headers: list[dict] = []
+    original = daq.recorder.session_from_journal
+
+    def spy(journal, out, **kw):  # the journal as the writer is handed it
+        headers.append(read_journal(Path(journal)).header)
+        return original(journal, out, **kw)
+
+    monkeypatch.setattr(daq.recorder, "session_from_journal", spy)
+    _record(cell_dir, tmp_path / "s.parquet")
+    assert headers and headers[0].get(CYCLE_KEY) == CYCLE_SYNC_SLOT
