@@ -123,6 +123,13 @@ class FoldBuilders:
 
     def add(self, yb: np.ndarray, tau: np.ndarray, t: np.ndarray) -> None:
         fold = self.fold_of(np.asarray(t, dtype=float))
+        if fold.size == 0:
+            return
+        cuts = np.flatnonzero(np.diff(fold)) + 1
+        if cuts.size < self.k:  # time-ordered rows: a few runs, added as views (no copy)
+            for a, b in zip([0, *cuts], [*cuts, fold.size], strict=True):
+                self.builders[int(fold[a])].add(yb[a:b], tau[a:b])
+            return
         for i in range(self.k):
             sel = fold == i
             if sel.any():

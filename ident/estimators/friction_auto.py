@@ -72,7 +72,7 @@ class AutoFriction:
 
     kinds: tuple[str, ...] = ("sign", "threshold", "tanh")
     v0: float = DEFAULT_V0
-    vs_grid: tuple[float, ...] = tuple(float(x) for x in np.geomspace(0.01, 1.0, 12))
+    vs_grid: tuple[float, ...] = tuple(float(x) for x in np.geomspace(0.01, 1.0, 10))
     folds: int = 4
     block_s: float = 2.0
     min_gain: float = 0.01
@@ -125,8 +125,8 @@ class AutoFriction:
         """``[(g, w), ...]``: the Stribeck column at grid position ``pos`` (a grid index,
         or between two: ``g + f``) as its grid columns' weights. Between grid points the
         column is interpolated linearly in ``log vs``, whose error against the exact
-        column at :meth:`vs_at` is at most ``(Δ log vs)²/8 · 1.24`` of ``fs`` (2.7 % on
-        the default grid), against up to 15 % for the nearest grid point."""
+        column at :meth:`vs_at` is at most ``(Δ log vs)²/8 · 1.24`` of ``fs`` (4.1 % on
+        the default grid), against up to 19 % for the nearest grid point."""
         g = int(np.floor(pos))
         f = float(pos) - g
         if f <= 1e-12 or g + 1 >= len(self.vs_grid):
