@@ -304,7 +304,7 @@ def identify_plan(
                 raise ConfigError("idim-iv identifies from one session (its reference).")
             est = idim_iv(design, theta_map, start, np.asarray(start.extra["sigma"], dtype=float),
                           _iv_instruments(design, plan, theta_map, reference, chunk,
-                                          beta_offset))
+                                          beta_offset), lsq=lsq_theta)
         else:
             est = _estimate(m, lsq_theta, done, ga, progress, design, pc_bound, lsq)
         done[m] = est

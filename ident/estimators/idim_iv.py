@@ -39,7 +39,8 @@ import scipy.linalg
 from ident.errors import ConfigError, IdentificationError
 from ident.estimators.common import Estimate
 
-__all__ = ["ITERATIONS", "PDController", "Reference", "idim_iv", "simulate_closed_loop"]
+__all__ = ["DIVERGED_RSS", "ITERATIONS", "PDController", "Reference", "idim_iv",
+           "simulate_closed_loop"]
 
 #: IV iterations at most (stops earlier when the relative change falls below TOL).
 ITERATIONS = 6
@@ -139,32 +140,48 @@ def _integrate(ref: Reference, out: np.ndarray, q: np.ndarray, dq: np.ndarray, k
         out[i] = q
 
 
+#: An iterate whose weighted training RSS exceeds the least of the iterates before it by
+#: this factor has left the data: the iteration stops there (its loop is not simulated).
+DIVERGED_RSS = 10.0
+
+
 def idim_iv(design: Any, theta_map: np.ndarray, start: Estimate, sigma: np.ndarray,
             instruments: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
-            *, iterations: int = ITERATIONS) -> Estimate:
+            *, iterations: int = ITERATIONS, lsq: Any = None) -> Estimate:
     """IDIM-IV from ``start`` (WLS, free parameters ``θ``) with joint weights ``1/sigma``.
 
     ``instruments(beta)`` -> ``(ZtPhi (n, p, p), Zty (n, p), ZtZ (n, p, p))``: the cross
     products of the instruments of the loop simulated with the design-column estimate
-    ``beta`` and the measured regressor and torque, per joint.
+    ``beta`` and the measured regressor and torque, per joint. ``lsq``: the
+    :class:`ident.estimators.lsq.JointLSQ` of ``θ`` (WLS's problem).
+
+    On strongly disturbed data the iteration need not settle: it keeps moving along
+    directions the data hardly see (40-50 % of the estimate's norm per iteration on the
+    test's loop) and now and then leaves for estimates far from the data, so its last
+    iterate hung on the data's rounding (a 1e-12 change of the torque moved the model
+    error from 1.0 % to 3.2 %). Given ``lsq``, the estimate returned is the iterate with
+    the least weighted training RSS (each is an IV estimate; the one the data contradict
+    least); an iterate beyond :data:`DIVERGED_RSS` times the best before it, or one whose
+    loop cannot be simulated, ends the iteration.
     """
     t0 = time.perf_counter()
     theta = np.asarray(start.base, dtype=float)
     w2 = 1.0 / np.asarray(sigma, dtype=float) ** 2
+
+    def rss(x: np.ndarray) -> float:
+        return float(np.sum(w2 * lsq.residual_ss(x))) if lsq is not None else 0.0
+
+    rss_wls = rss(theta)
     changes: list[float] = []
-    zp = zy = zz = None
+    tried: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []  # rss, θ, Z'Φ, Z'Z
     good = None
     for _ in range(max(1, iterations)):
-        step = 1.0
-        while True:  # a step whose loop diverges is halved (back towards the last one)
-            try:
-                zp, zy, zz = instruments(theta_map @ theta)
-                break
-            except IdentificationError:
-                if good is None or step < 1 / 8:
-                    raise
-                step /= 2
-                theta = good + step * (theta - good)
+        try:
+            theta, (zp, zy, zz) = _instruments_at(instruments, theta_map, theta, good)
+        except IdentificationError:  # this iterate's loop cannot be simulated, however halved
+            if tried and lsq is not None:
+                break  # the best iterate so far stands
+            raise
         good = theta
         a = np.einsum("j,jab->ab", w2, zp)
         b = np.einsum("j,ja->a", w2, zy)
@@ -176,9 +193,13 @@ def idim_iv(design: Any, theta_map: np.ndarray, start: Estimate, sigma: np.ndarr
         change = float(np.max(np.abs(new - theta) / np.maximum(np.abs(theta), 1e-9)))
         changes.append(change)
         theta = new
-        if change < TOL:
+        best_before = min((t[0] for t in tried), default=float("inf"))
+        tried.append((rss(new), new, zp, zz))
+        if change < TOL or (lsq is not None and tried[-1][0] > DIVERGED_RSS * best_before):
             break
-    assert zp is not None and zz is not None
+    pick = min(range(len(tried)), key=lambda i: tried[i][0]) if lsq is not None \
+        else len(tried) - 1
+    _r, theta, zp, zz = tried[pick]
     # covariance of the IV estimate: s² A⁻¹ (Σ w⁴ Z'Z) A⁻ᵀ, s² from the WLS scale
     a = np.einsum("j,jab->ab", w2, zp)
     ainv = np.linalg.inv(a)
@@ -187,6 +208,27 @@ def idim_iv(design: Any, theta_map: np.ndarray, start: Estimate, sigma: np.ndarr
     return Estimate(method="idim-iv", base=theta, base_std=std,
                     seconds=time.perf_counter() - t0,
                     extra={"iterations": len(changes), "max_rel_change": changes,
+                           "chosen_iterate": pick + 1,
+                           "rss_over_wls": [t[0] / rss_wls if rss_wls > 0 else 1.0
+                                            for t in tried],
                            "instruments": "regressor of the closed loop simulated with the "
-                                          "previous estimate (PD drive model)",
+                                          "previous estimate (PD drive model); the "
+                                          "iterate with the least weighted training RSS",
                            "sigma": np.asarray(sigma, dtype=float).tolist()})
+
+
+def _instruments_at(instruments: Callable[[np.ndarray],
+                                          tuple[np.ndarray, np.ndarray, np.ndarray]],
+                    theta_map: np.ndarray, theta: np.ndarray, good: np.ndarray | None
+                    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``(θ, instruments)`` at ``θ``, or at ``θ`` halved back towards ``good`` (up to three
+    times) while its loop cannot be simulated (the simulation's error when none can)."""
+    step = 1.0
+    while True:
+        try:
+            return theta, instruments(theta_map @ theta)
+        except IdentificationError:
+            if good is None or step < 1 / 8:
+                raise
+            step /= 2
+            theta = good + step * (theta - good)

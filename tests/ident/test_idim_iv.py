@@ -61,8 +61,9 @@ def closed_loop(sim: simdata.SimRobot, traj: simdata.Fourier, duration: float,
     return t_out, q_out, tau_out
 
 
-@pytest.fixture(scope="module")
-def runs() -> dict:
+def _identify(rounding: float = 0.0) -> dict:
+    """The closed-loop session identified by OLS, WLS and IDIM-IV; ``rounding``: a relative
+    change of that size (seeded) of every torque sample."""
     sim = simdata.sim_robot()
     traj = simdata.fourier(sim, 7)
     m = np.diag(pin.crba(sim.model, sim.model.createData(), traj.q0)) + sim.im
@@ -71,6 +72,8 @@ def runs() -> dict:
     t, q, tau = closed_loop(sim, traj, 120.0, kp, kd, level=0.3, seed=1)
     _, dq_r, _ = traj.sample(t)
     q_r = traj.sample(t)[0]
+    if rounding:
+        tau = tau * (1 + rounding * np.random.default_rng(1).normal(size=tau.shape))
     robot = ident.load_robot()
     # the drive model integrates once per sample (the loop above: SUB times)
     ref = Reference(t=t, q=q_r, dq=dq_r, controller=PDController(tuple(kp), tuple(kd), 1))
@@ -83,6 +86,11 @@ def runs() -> dict:
     err = {mm: np.sqrt(np.mean((res.model(mm).tau(qv, dqv, ddqv) - true) ** 2)) /
            np.sqrt(np.mean(true**2)) for mm in ("ols", "wls", "idim-iv")}
     return {"res": res, "err": err}
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict:
+    return _identify()
 
 
 def test_idim_iv_removes_the_least_squares_bias_on_closed_loop_data(runs) -> None:
@@ -107,3 +115,13 @@ def test_idim_iv_on_a_session_file_says_what_it_needs(tmp_path, capsys) -> None:
                  "--friction", "sign", "--no-plots", "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and "reference" in err and "Traceback" not in err
+
+
+def test_idim_iv_does_not_hang_on_the_rounding_of_the_data(runs) -> None:
+    """The iteration does not settle on this loop; its last iterate once moved from 1.0 %
+    to 3.2 % model error with a 1e-12 change of the torque. The iterate the data
+    contradict least is the estimate: the same to a few percent either way."""
+    other = _identify(rounding=1e-12)["err"]
+    err = runs["err"]
+    assert other["idim-iv"] < 0.6 * min(other["ols"], other["wls"]), other
+    assert abs(other["idim-iv"] - err["idim-iv"]) < 0.1 * err["idim-iv"], (err, other)
