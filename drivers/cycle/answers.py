@@ -94,16 +94,20 @@ __all__ = ["AnswerBook", "CycleAnswers", "StampMode", "clock_fit"]
 CLOCK_FIT_MADS = 4.0
 #: Floor of that spread (s): an adapter clock with sub-microsecond scatter keeps every pair.
 CLOCK_FIT_FLOOR_S = 20e-6
+#: DEVICE stamps' resolution (s): Lawicel ``Z1`` millisecond stamps.
+DEVICE_STAMP_RESOLUTION_S = 1e-3
 
 
-def clock_fit(host: np.ndarray, bus: np.ndarray) -> tuple[float, float, np.ndarray]:
+def clock_fit(host: np.ndarray, bus: np.ndarray, floor_s: float = CLOCK_FIT_FLOOR_S
+              ) -> tuple[float, float, np.ndarray]:
     """Robust line ``bus ≈ slope·host + icpt`` of adapter stamps against host times.
 
     ``host``, ``bus``: ``(m,)`` seconds, relative to their first pair. A plain least-squares
     line lets one pair that a scheduling stall put milliseconds off move the slope by
     hundreds of ppm over a short run; so pairs beyond :data:`CLOCK_FIT_MADS` median absolute
-    deviations (at least :data:`CLOCK_FIT_FLOOR_S`) of the residuals are dropped and the
-    line refitted, a few times. Returns ``(slope, icpt, residuals of the kept pairs)``.
+    deviations (at least ``floor_s``, :data:`CLOCK_FIT_FLOOR_S` by default; the stamps'
+    resolution for coarse ones) of the residuals are dropped and the line refitted, a few
+    times. Returns ``(slope, icpt, residuals of the kept pairs)``.
     """
     keep = np.ones(len(host), bool)
     slope, icpt = np.polyfit(host, bus, 1)
@@ -111,7 +115,7 @@ def clock_fit(host: np.ndarray, bus: np.ndarray) -> tuple[float, float, np.ndarr
         resid = bus - (slope * host + icpt)
         centre = np.median(resid[keep])
         spread = max(CLOCK_FIT_MADS * float(np.median(np.abs(resid[keep] - centre))),
-                     CLOCK_FIT_FLOOR_S)
+                     floor_s)
         new = np.abs(resid - centre) <= spread
         if new.sum() < max(3, len(host) // 2) or np.array_equal(new, keep):
             break
@@ -273,8 +277,15 @@ class AnswerBook:
         """(slope, intercept, host0, bus0) of echo stamp against host send time."""
         pairs = np.array(self._pairs, dtype=float)
         h0, b0 = float(pairs[0, 0]), float(pairs[0, 1])
-        slope, icpt, _ = clock_fit(pairs[:, 0] - h0, pairs[:, 1] - b0)
+        slope, icpt, _ = clock_fit(pairs[:, 0] - h0, pairs[:, 1] - b0, self._fit_floor())
         return slope, icpt, h0, b0
+
+    def _fit_floor(self) -> float:
+        """The clock fit's outlier floor (s): DEVICE stamps are floored to milliseconds, so
+        their residuals spread over a whole millisecond; a floor of microseconds kept only
+        the pairs of one rounding phase, whose line can miss the drift by hundreds of ppm
+        (seen on a loaded machine: 0.8 ppm for 300)."""
+        return DEVICE_STAMP_RESOLUTION_S if self.mode == StampMode.DEVICE else CLOCK_FIT_FLOOR_S
 
     def adapter_clock(self) -> dict[str, float] | None:
         """BUS mode: the adapter clock against the host's, from the SYNC echoes of this
@@ -287,7 +298,7 @@ class AnswerBook:
         if len(pairs) < 10:
             return None
         host, bus = pairs[:, 0] - pairs[0, 0], pairs[:, 1] - pairs[0, 1]
-        slope, icpt, resid = clock_fit(host, bus)
+        slope, icpt, resid = clock_fit(host, bus, self._fit_floor())
         return {"offset_s": float(pairs[0, 1] - pairs[0, 0] + icpt),
                 "drift_ppm": float((slope - 1.0) * 1e6),
                 "residual_s": float(np.sqrt(np.mean(resid**2)))}

@@ -277,3 +277,24 @@ def test_device_mode_files_a_late_delivered_answer_by_its_stamp(monkeypatch) -> 
     assert c13.got[1] is FRESH and book.ambiguous == 2
     clock = book.adapter_clock()
     assert clock is not None and clock["offset_s"] == pytest.approx(offset, abs=1.5e-3)
+
+
+def test_device_mode_fits_the_adapter_drift_from_millisecond_stamps() -> None:
+    """Millisecond-floored stamps spread a fit's residuals over a whole millisecond; an
+    outlier cut at microseconds kept only the pairs of one rounding phase and once
+    reported 0.8 ppm for an adapter 300 ppm fast (a loaded run of test_cell_stamps)."""
+    from drivers.cycle.answers import StampMode
+
+    period, drift = 0.02, 300e-6
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        book = AnswerBook(N, mode=StampMode.DEVICE, period_s=period)
+        k = np.arange(150)
+        late = rng.exponential(5e-4, k.size) * (rng.random(k.size) < 0.5)  # host sends late
+        host = 1000.0 + k * period + late
+        wire = 42.0 + (k * period + late) * (1 + drift) + rng.uniform(0, 3e-4, k.size)
+        for h, w in zip(host, np.floor(wire * 1000) / 1000, strict=True):
+            book._dev_pair(float(h), float(w))
+        clock = book.adapter_clock()
+        assert clock is not None
+        assert abs(clock["drift_ppm"] - drift * 1e6) < 150, (seed, clock)
