@@ -38,6 +38,7 @@ import scipy.linalg
 
 from ident.errors import ConfigError, IdentificationError
 from ident.estimators.common import Estimate
+from ident.estimators.lsq import JointLSQ
 
 __all__ = ["DIVERGED_RSS", "ITERATIONS", "PDController", "Reference", "idim_iv",
            "simulate_closed_loop"]
@@ -147,7 +148,7 @@ DIVERGED_RSS = 10.0
 
 def idim_iv(design: Any, theta_map: np.ndarray, start: Estimate, sigma: np.ndarray,
             instruments: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
-            *, iterations: int = ITERATIONS, lsq: Any = None) -> Estimate:
+            *, lsq: JointLSQ, iterations: int = ITERATIONS) -> Estimate:
     """IDIM-IV from ``start`` (WLS, free parameters ``θ``) with joint weights ``1/sigma``.
 
     ``instruments(beta)`` -> ``(ZtPhi (n, p, p), Zty (n, p), ZtZ (n, p, p))``: the cross
@@ -159,8 +160,8 @@ def idim_iv(design: Any, theta_map: np.ndarray, start: Estimate, sigma: np.ndarr
     directions the data hardly see (40-50 % of the estimate's norm per iteration on the
     test's loop) and now and then leaves for estimates far from the data, so its last
     iterate hung on the data's rounding (a 1e-12 change of the torque moved the model
-    error from 1.0 % to 3.2 %). Given ``lsq``, the estimate returned is the iterate with
-    the least weighted training RSS (each is an IV estimate; the one the data contradict
+    error from 1.0 % to 3.2 %). So the estimate returned is the iterate with the least
+    weighted training RSS (each is an IV estimate; the one the data contradict
     least); an iterate beyond :data:`DIVERGED_RSS` times the best before it, or one whose
     loop cannot be simulated, ends the iteration.
     """
@@ -169,7 +170,7 @@ def idim_iv(design: Any, theta_map: np.ndarray, start: Estimate, sigma: np.ndarr
     w2 = 1.0 / np.asarray(sigma, dtype=float) ** 2
 
     def rss(x: np.ndarray) -> float:
-        return float(np.sum(w2 * lsq.residual_ss(x))) if lsq is not None else 0.0
+        return float(np.sum(w2 * lsq.residual_ss(x)))
 
     rss_wls = rss(theta)
     changes: list[float] = []
@@ -179,7 +180,7 @@ def idim_iv(design: Any, theta_map: np.ndarray, start: Estimate, sigma: np.ndarr
         try:
             theta, (zp, zy, zz) = _instruments_at(instruments, theta_map, theta, good)
         except IdentificationError:  # this iterate's loop cannot be simulated, however halved
-            if tried and lsq is not None:
+            if tried:
                 break  # the best iterate so far stands
             raise
         good = theta
@@ -195,10 +196,9 @@ def idim_iv(design: Any, theta_map: np.ndarray, start: Estimate, sigma: np.ndarr
         theta = new
         best_before = min((t[0] for t in tried), default=float("inf"))
         tried.append((rss(new), new, zp, zz))
-        if change < TOL or (lsq is not None and tried[-1][0] > DIVERGED_RSS * best_before):
+        if change < TOL or tried[-1][0] > DIVERGED_RSS * best_before:
             break
-    pick = min(range(len(tried)), key=lambda i: tried[i][0]) if lsq is not None \
-        else len(tried) - 1
+    pick = min(range(len(tried)), key=lambda i: tried[i][0])
     _r, theta, zp, zz = tried[pick]
     # covariance of the IV estimate: s² A⁻¹ (Σ w⁴ Z'Z) A⁻ᵀ, s² from the WLS scale
     a = np.einsum("j,jab->ab", w2, zp)
